@@ -1,0 +1,23 @@
+"""Error hierarchy of the daq package: one root, a few subclasses by scenario."""
+
+from __future__ import annotations
+
+
+class DaqError(Exception):
+    """Root of every error raised by :mod:`daq`."""
+
+
+class DbcError(DaqError):
+    """The DBC file cannot be loaded or lacks what the rig needs."""
+
+
+class BusError(DaqError):
+    """A CAN bus cannot be opened, or failed while in use."""
+
+
+class RecordingError(DaqError):
+    """An MCAP recording cannot be written, read or is corrupt (message names the file)."""
+
+
+class ConfigError(DaqError):
+    """A command-line option, trigger or test configuration is invalid."""

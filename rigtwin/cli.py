@@ -1,0 +1,62 @@
+"""The ``rigtwin`` command line: a thin dispatcher over one module per subcommand.
+
+Subcommand modules are imported lazily so that ``rigtwin play`` does not pay for scipy and
+``rigtwin simulate`` does not pay for python-can.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Sequence
+
+from rigtwin import __version__
+
+# Explicit registry: name -> (module, one-line help). Never discovered by scanning.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("rigtwin.commands.demo", "the main job: emulated test recorded over CAN, replayed"),
+    "modes": ("rigtwin.commands.modes", "modal analysis of a model in a contact state"),
+    "simulate": ("rigtwin.commands.simulate", "simulate a registered experiment"),
+    "model": ("rigtwin.commands.model", "export a model for independent checking"),
+    "record": ("rigtwin.commands.record", "record CAN traffic to MCAP (optionally triggered)"),
+    "play": ("rigtwin.commands.play", "replay an MCAP recording onto a CAN bus"),
+    "emulate": ("rigtwin.commands.emulate", "put an emulated rig test on a CAN bus"),
+    "recover": ("rigtwin.commands.recover", "rebuild a truncated MCAP recording"),
+    "export": ("rigtwin.commands.export", "export an MCAP recording to candump/asc/blf/csv"),
+    "info": ("rigtwin.commands.info", "summarise an MCAP recording"),
+}
+
+
+def _usage() -> str:
+    width = max(len(n) for n in COMMANDS)
+    lines = [
+        f"usage: rigtwin [--version] COMMAND [ARGS...]   (rigtwin {__version__})",
+        "",
+        "Digital twin of a driveline clunk test rig with CAN acquisition, recording and replay.",
+        "",
+        "commands:",
+    ]
+    lines += [f"  {name:<{width}}  {text}" for name, (_, text) in COMMANDS.items()]
+    lines += ["", "Run 'rigtwin COMMAND --help' for the options of one command."]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help", "help"):
+        print(_usage())
+        return 0 if args else 2
+    if args[0] == "--version":
+        print(f"rigtwin {__version__}")
+        return 0
+    name, rest = args[0], args[1:]
+    if name not in COMMANDS:
+        print(f"rigtwin: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[name][0])
+    code: int = module.main(rest)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""One module per ``rigtwin`` subcommand; each exposes ``main(argv=None) -> int``."""

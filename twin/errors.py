@@ -1,0 +1,23 @@
+"""Error hierarchy of the twin package: one root, a few subclasses by scenario."""
+
+from __future__ import annotations
+
+
+class TwinError(Exception):
+    """Root of every error raised by :mod:`twin`."""
+
+
+class ParameterError(TwinError):
+    """A parameter file or parameter value is invalid (message names file, key and problem)."""
+
+
+class ModelError(TwinError):
+    """A model cannot be assembled or is inconsistent (bad coordinate, non-symmetric K, ...)."""
+
+
+class SolverError(TwinError):
+    """A solver failed or was asked for something it cannot do."""
+
+
+class ExperimentError(TwinError):
+    """An experiment is unknown or badly configured."""
