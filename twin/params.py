@@ -1,0 +1,208 @@
+"""Rig parameters: a frozen dataclass and a validating TOML loader.
+
+The file (``twin/params/rig.toml``) is organised in sections; the dataclass field is
+``<section>_<key>`` (``[inertia] hub_kgm2`` -> ``RigParams.inertia_hub_kgm2``). Every key is
+required, unknown keys are rejected, values must be numbers, and physical sanity is checked. After
+the field checks the model is assembled once and its stiffness matrix checked for symmetry and
+positive semi-definiteness. Every failure is a :class:`twin.errors.ParameterError` that names the
+file, the key and the problem.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twin.errors import ParameterError, TwinError
+
+DEFAULT_RIG_PARAMS = Path(__file__).resolve().parent / "params" / "rig.toml"
+
+# Section of each key; the field name is f"{section}_{key}".
+_SECTIONS = ("inertia", "stiffness", "damping", "geometry", "clearance", "load")
+
+
+@dataclass(frozen=True)
+class RigParams:
+    """Every number of the grounded-at-parking-pawl rig model (SI unless the name says deg)."""
+
+    # inertia
+    inertia_trans_ring_gear_kgm2: float
+    inertia_output_shaft_kgm2: float
+    inertia_propshaft_mid_kgm2: float
+    inertia_fd_pinion_kgm2: float
+    inertia_fd_ring_kgm2: float
+    inertia_hub_kgm2: float
+    inertia_torsion_bar_kgm2: float
+    inertia_tyre_kgm2: float
+    inertia_flywheel_kgm2: float
+    # stiffness
+    stiffness_parking_pawl_n_per_m: float
+    stiffness_output_shaft_nm_per_rad: float
+    stiffness_propshaft_front_nm_per_rad: float
+    stiffness_propshaft_rear_nm_per_rad: float
+    stiffness_final_drive_mesh_n_per_m: float
+    stiffness_axle_left_nm_per_rad: float
+    stiffness_axle_right_nm_per_rad: float
+    stiffness_tyre_nm_per_rad: float
+    stiffness_tyre_roller_n_per_m: float
+    # damping
+    damping_output_shaft_nms_per_rad: float
+    damping_propshaft_nms_per_rad: float
+    damping_axle_nms_per_rad: float
+    damping_tyre_nms_per_rad: float
+    damping_tyre_inertial_each_nms_per_rad: float
+    damping_tyre_roller_ns_per_m: float
+    damping_parking_pawl_contact_ns_per_m: float
+    damping_final_drive_contact_ns_per_m: float
+    # geometry
+    geometry_parking_pawl_radius_m: float
+    geometry_fd_ring_radius_m: float
+    geometry_final_drive_ratio: float
+    geometry_tyre_radius_m: float
+    geometry_flywheel_radius_m: float
+    # clearance
+    clearance_parking_pawl_lash_m: float
+    clearance_final_drive_lash_deg: float
+    # load
+    load_arm_length_m: float
+    load_electromagnet_mass_kg: float
+    load_torsion_bar_mass_kg: float
+    load_torsion_bar_cg_arm_m: float
+    load_g_m_per_s2: float
+    # where the numbers came from (not a file key)
+    source_path: str = ""
+
+    @property
+    def final_drive_lash_m(self) -> float:
+        """Final drive lash converted from degrees at the ring gear to metres at its radius."""
+        return math.radians(self.clearance_final_drive_lash_deg) * self.geometry_fd_ring_radius_m
+
+    @property
+    def fd_pinion_radius_m(self) -> float:
+        return self.geometry_fd_ring_radius_m / self.geometry_final_drive_ratio
+
+    @property
+    def mean_load_torque_nm(self) -> float:
+        """T_M per side: weight moment of electromagnet (at the arm) plus overhanging bar."""
+        return self.load_g_m_per_s2 * (
+            self.load_electromagnet_mass_kg * self.load_arm_length_m
+            + self.load_torsion_bar_mass_kg * self.load_torsion_bar_cg_arm_m
+        )
+
+
+def file_keys() -> dict[str, tuple[str, ...]]:
+    """Required keys of each section of a rig parameter file."""
+    out: dict[str, list[str]] = {s: [] for s in _SECTIONS}
+    for f in fields(RigParams):
+        if f.name == "source_path":
+            continue
+        section, key = f.name.split("_", 1)
+        out[section].append(key)
+    return {s: tuple(k) for s, k in out.items()}
+
+
+def _check_value(section: str, key: str, value: float) -> str | None:
+    """Problem with one value, or None if it is sane."""
+    if not math.isfinite(value):
+        return "must be finite"
+    if section == "damping":
+        return None if value >= 0.0 else "damping must be >= 0"
+    if section == "clearance":
+        if key == "final_drive_lash_deg":
+            return None if 0.0 < value <= 10.0 else "lash must be in (0, 10] deg"
+        return None if 0.0 < value <= 0.02 else "lash must be in (0, 20 mm]"
+    return None if value > 0.0 else "must be positive"
+
+
+def params_from_mapping(data: dict[str, Any], source: str) -> RigParams:
+    """Validate a parsed TOML document and build :class:`RigParams` (no assembly check)."""
+    expected = file_keys()
+    for section in data:
+        if section not in expected:
+            raise ParameterError(f"{source}: unknown section [{section}]")
+    values: dict[str, float] = {}
+    for section, keys in expected.items():
+        table = data.get(section)
+        if not isinstance(table, dict):
+            raise ParameterError(f"{source}: missing section [{section}]")
+        for key in table:
+            if key not in keys:
+                raise ParameterError(f"{source}: unknown key {section}.{key}")
+        for key in keys:
+            if key not in table:
+                raise ParameterError(f"{source}: missing key {section}.{key}")
+            raw = table[key]
+            if isinstance(raw, bool) or not isinstance(raw, int | float):
+                raise ParameterError(
+                    f"{source}: key {section}.{key} must be a number, got {type(raw).__name__} "
+                    f"{raw!r}"
+                )
+            problem = _check_value(section, key, float(raw))
+            if problem:
+                raise ParameterError(f"{source}: key {section}.{key} = {raw!r}: {problem}")
+            values[f"{section}_{key}"] = float(raw)
+    p = RigParams(**values, source_path=source)
+    ring_rad = p.clearance_parking_pawl_lash_m / p.geometry_parking_pawl_radius_m
+    if ring_rad > 0.5:
+        raise ParameterError(
+            f"{source}: key clearance.parking_pawl_lash_m = {p.clearance_parking_pawl_lash_m!r}: "
+            f"{math.degrees(ring_rad):.1f} deg at the ring radius is not a sane pawl lash"
+        )
+    if p.load_torsion_bar_cg_arm_m > p.load_arm_length_m * 2.0:
+        raise ParameterError(
+            f"{source}: key load.torsion_bar_cg_arm_m: centre of gravity beyond twice the arm"
+        )
+    return p
+
+
+def check_assembly(p: RigParams, source: str) -> None:
+    """Assemble the model once; K must be symmetric positive semi-definite."""
+    from twin.model import build_rig  # local: model imports this module
+
+    try:
+        system = build_rig(p)
+    except TwinError as exc:
+        raise ParameterError(f"{source}: model does not assemble: {exc}") from exc
+    k = system.stiffness_nm_per_rad
+    if not np.allclose(k, k.T, rtol=1e-12, atol=0.0):
+        raise ParameterError(f"{source}: assembled stiffness matrix is not symmetric")
+    eig = np.linalg.eigvalsh(k)
+    if eig.min() < -1e-9 * max(abs(eig.max()), 1.0):
+        raise ParameterError(
+            f"{source}: assembled stiffness matrix is not positive semi-definite "
+            f"(eigenvalue {eig.min():.3g}); check the stiffness section"
+        )
+
+
+def _offending_line(text: str, exc: tomllib.TOMLDecodeError) -> str:
+    """Quote the line a TOML error points at, so the message names the key being written."""
+    m = re.search(r"at line (\d+)", str(exc))
+    lines = text.splitlines()
+    if m is None or not 1 <= int(m.group(1)) <= len(lines):
+        return ""
+    return f"; line {m.group(1)}: {lines[int(m.group(1)) - 1].strip()!r}"
+
+
+def load_rig_params(path: Path | str | None = None) -> RigParams:
+    """Read and validate a rig parameter file (default: the shipped, calibrated one)."""
+    file = Path(path) if path is not None else DEFAULT_RIG_PARAMS
+    source = str(file)
+    try:
+        text = file.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ParameterError(f"{source}: cannot read parameter file: {exc.strerror}") from exc
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(
+            f"{source}: not valid TOML: {exc}{_offending_line(text, exc)}"
+        ) from exc
+    params = params_from_mapping(data, source)
+    check_assembly(params, source)
+    return params
