@@ -1,0 +1,333 @@
+"""Frame -> physical samples: a thin layer over cantools with counter tracking and sample timing.
+
+The hot path is :meth:`Codec.decode`, called once per received frame. cantools' own
+``Message.decode`` (bitstruct in C, ``decode_choices=False``) costs about 2.5 µs per rig frame,
+so the codec calls it directly from a per-id table built once; everything else here is a few
+integer operations per frame.
+
+Sample timing
+-------------
+A sensor node samples at a nominal rate and stamps each frame with an 8-bit rolling counter.
+The receive time of a frame is the sample time plus a bus/host latency that is never negative
+and jitters. The codec numbers samples with an unwrapped sequence ``n`` and estimates the
+latency-free offset ``t_rx - n * T`` with a *minimum-delay anchor*: the running minimum of that
+offset, allowed to creep upwards by ``drift_ppm`` so a node clock slightly slower than nominal
+is followed. Jitter only ever raises the offset of one frame, so it does not bend the time axis.
+After a gap whose frame timestamps say more time passed than the counter accounts for (node
+reset, lost wraps), the anchor is re-taken from the current frame; if that frame was late, the
+next prompt frame pulls the anchor back down.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cantools
+import cantools.database
+
+from daq.errors import ConfigError, DbcError
+from daq.schema import DEFAULT_DBC
+
+COUNTER_MODULO = 256
+#: at most one unknown-id / bad-length event per id per this many ns (all are counted)
+EVENT_HOLDOFF_NS = 1_000_000_000
+
+
+@dataclass(frozen=True, slots=True)
+class DecodedSample:
+    """One decoded frame: physical values of one DBC message at one sample time."""
+
+    message: str
+    t_ns: int
+    rx_t_ns: int
+    counter: int | None
+    values: dict[str, float]
+
+
+@dataclass(frozen=True, slots=True)
+class CodecEvent:
+    """Something the codec noticed; maps 1:1 onto the ``/events`` schema."""
+
+    t_ns: int
+    kind: str
+    source: str
+    detail: str
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class MessageInfo:
+    """What the recorder needs about one DBC message."""
+
+    name: str
+    frame_id: int
+    is_extended: bool
+    length: int
+    sample_rate_hz: float | None
+    units: dict[str, str]
+    counter_signal: str | None
+
+
+@dataclass
+class _Track:
+    """Counter and timing state of one message (mutable, private)."""
+
+    info: MessageInfo
+    period_ns: float | None
+    last_counter: int = -1
+    last_rx_ns: int = 0
+    n: int = 0
+    base_rx_ns: int = 0
+    offset_ns: float = 0.0
+    frames: int = 0
+    dropped: int = 0
+    gaps: int = 0
+    repeats: int = 0
+
+
+@dataclass(frozen=True)
+class CodecStats:
+    """Counts since the codec was created."""
+
+    frames: dict[str, int]
+    dropped: dict[str, int]
+    gaps: dict[str, int]
+    repeats: dict[str, int]
+    unknown_ids: dict[int, int]
+    bad_lengths: dict[int, int]
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(self.dropped.values())
+
+    @property
+    def unknown_total(self) -> int:
+        return sum(self.unknown_ids.values())
+
+    @property
+    def bad_length_total(self) -> int:
+        return sum(self.bad_lengths.values())
+
+
+def load_dbc(path: str | Path = DEFAULT_DBC) -> cantools.database.can.Database:
+    """Load a DBC in strict mode; every failure is a :class:`DbcError` naming the file."""
+    path = Path(path)
+    try:
+        db = cantools.database.load_file(str(path), database_format="dbc", strict=True)
+    except FileNotFoundError as exc:
+        raise DbcError(f"{path}: DBC file not found") from exc
+    except Exception as exc:  # cantools raises many unrelated types for a bad file
+        raise DbcError(f"{path}: cannot load DBC: {exc}") from exc
+    if not isinstance(db, cantools.database.can.Database):
+        raise DbcError(f"{path}: not a CAN database")
+    return db
+
+
+def _message_rate_hz(msg: Any) -> float | None:
+    attrs = msg.dbc.attributes if msg.dbc is not None else {}
+    if "SampleRateHz" in attrs:
+        return float(attrs["SampleRateHz"].value)
+    if "GenMsgCycleTime" in attrs and attrs["GenMsgCycleTime"].value:
+        return 1000.0 / float(attrs["GenMsgCycleTime"].value)
+    return None
+
+
+class Codec:
+    """Decode rig frames with cantools; track counters and sample times per message.
+
+    Parameters
+    ----------
+    dbc : path of the DBC (loaded strict).
+    sample_rates_hz : override of the nominal node rate per message name, e.g.
+        ``{"STRAIN": 200.0}`` when the emulator runs slower than the DBC says.
+    counter_signal : name of the rolling-counter signal in each message.
+    drift_ppm : how fast the timing anchor may follow a node clock slower than nominal.
+    """
+
+    def __init__(
+        self,
+        dbc: str | Path = DEFAULT_DBC,
+        *,
+        sample_rates_hz: Mapping[str, float] | None = None,
+        counter_signal: str = "counter",
+        drift_ppm: float = 200.0,
+    ) -> None:
+        self.dbc_path = Path(dbc)
+        self.db = load_dbc(self.dbc_path)
+        rates = dict(sample_rates_hz or {})
+        names = {m.name for m in self.db.messages}
+        for name, hz in rates.items():
+            if name not in names:
+                raise ConfigError(f"sample rate override for {name!r}: no such message in "
+                                  f"{self.dbc_path}")
+            if not hz > 0:
+                raise ConfigError(f"sample rate override for {name!r} must be > 0, got {hz}")
+        self._drift = drift_ppm * 1e-6
+        self._by_key: dict[tuple[int, bool], tuple[Any, _Track]] = {}
+        self.messages: dict[str, MessageInfo] = {}
+        for msg in self.db.messages:
+            units = {s.name: s.unit or "" for s in msg.signals}
+            rate = rates.get(msg.name, _message_rate_hz(msg))
+            info = MessageInfo(
+                name=msg.name,
+                frame_id=msg.frame_id,
+                is_extended=bool(msg.is_extended_frame),
+                length=msg.length,
+                sample_rate_hz=rate,
+                units=units,
+                counter_signal=counter_signal if counter_signal in units else None,
+            )
+            self.messages[msg.name] = info
+            track = _Track(info=info, period_ns=1e9 / rate if rate else None)
+            self._by_key[(msg.frame_id, info.is_extended)] = (msg, track)
+        self._unknown: dict[int, int] = {}
+        self._bad_len: dict[int, int] = {}
+        self._last_note: dict[tuple[str, int], int] = {}
+
+    # ----------------------------------------------------------------- hot path
+    def decode(
+        self, frame_id: int, data: bytes, rx_t_ns: int, is_extended: bool = False
+    ) -> tuple[DecodedSample | None, CodecEvent | None]:
+        """Decode one frame.
+
+        Returns ``(sample, event)``: the sample is ``None`` for an unknown id or a wrong length
+        (both counted; the caller keeps the raw frame); the event reports a gap, a repeated
+        counter, an unknown id or a bad length (the last two rate-limited per id).
+        """
+        entry = self._by_key.get((frame_id, is_extended))
+        if entry is None:
+            self._unknown[frame_id] = self._unknown.get(frame_id, 0) + 1
+            return None, self._note("unknown_id", frame_id, rx_t_ns, len(data), self._unknown)
+        msg, track = entry
+        if len(data) != track.info.length:
+            self._bad_len[frame_id] = self._bad_len.get(frame_id, 0) + 1
+            return None, self._note("bad_length", frame_id, rx_t_ns, len(data), self._bad_len,
+                                    track.info)
+        try:
+            values = msg.decode(data, decode_choices=False)
+        except Exception:  # cantools DecodeError for a payload the DBC cannot represent
+            self._bad_len[frame_id] = self._bad_len.get(frame_id, 0) + 1
+            return None, self._note("bad_length", frame_id, rx_t_ns, len(data), self._bad_len,
+                                    track.info)
+        track.frames += 1
+        cname = track.info.counter_signal
+        if cname is None:
+            return DecodedSample(track.info.name, rx_t_ns, rx_t_ns, None, values), None
+        counter = int(values[cname])
+        event = None
+        period = track.period_ns
+        if track.last_counter < 0:
+            track.n = 0
+            track.base_rx_ns = rx_t_ns
+            track.offset_ns = 0.0
+        else:
+            step = (counter - track.last_counter) % COUNTER_MODULO
+            if step != 1 or period is None:
+                event = self._counter_step(track, counter, step, rx_t_ns)
+            else:
+                track.n += 1
+        track.last_counter = counter
+        track.last_rx_ns = rx_t_ns
+        if period is None:
+            return DecodedSample(track.info.name, rx_t_ns, rx_t_ns, counter, values), event
+        nominal = track.n * period
+        # minimum-delay anchor with a slow upward creep (see module docstring)
+        cand = (rx_t_ns - track.base_rx_ns) - nominal
+        off = track.offset_ns + self._drift * period
+        if cand < off:
+            off = cand
+        track.offset_ns = off
+        t_ns = track.base_rx_ns + round(off + nominal)
+        return DecodedSample(track.info.name, t_ns, rx_t_ns, counter, values), event
+
+    # ----------------------------------------------------------------- slow paths
+    def _counter_step(
+        self, track: _Track, counter: int, step: int, rx_t_ns: int
+    ) -> CodecEvent | None:
+        """Resolve a counter step other than +1; returns the event to record, if any."""
+        name = track.info.name
+        period = track.period_ns
+        prev = track.last_counter
+        if period is None:
+            # no rate known: trust the counter modulo one wrap
+            if step == 0:
+                track.repeats += 1
+                return CodecEvent(rx_t_ns, "gap", name, f"{name}: counter {counter} repeated",
+                                  {"dropped": 0, "repeated": True, "counter": counter})
+            track.n += step
+            lost = step - 1
+        else:
+            elapsed = (rx_t_ns - track.last_rx_ns) / period
+            wraps = max(0, round((elapsed - step) / COUNTER_MODULO))
+            total = step + COUNTER_MODULO * wraps
+            if total == 0:
+                track.repeats += 1
+                return CodecEvent(rx_t_ns, "gap", name, f"{name}: counter {counter} repeated",
+                                  {"dropped": 0, "repeated": True, "counter": counter})
+            track.n += total
+            lost = total - 1
+            # re-anchor when the frame times say the counter under-counts the elapsed time
+            cand = (rx_t_ns - track.base_rx_ns) - track.n * period
+            if cand > track.offset_ns + 2 * period:
+                track.offset_ns = cand
+        if lost <= 0:
+            return None
+        track.dropped += lost
+        track.gaps += 1
+        return CodecEvent(
+            rx_t_ns, "gap", name,
+            f"{name}: {lost} frame(s) dropped (counter {prev} -> {counter})",
+            {"dropped": lost, "from_counter": prev, "to_counter": counter},
+        )
+
+    def _note(
+        self, kind: str, frame_id: int, t_ns: int, length: int, counts: dict[int, int],
+        info: MessageInfo | None = None,
+    ) -> CodecEvent | None:
+        key = (kind, frame_id)
+        last = self._last_note.get(key)
+        if last is not None and t_ns - last < EVENT_HOLDOFF_NS:
+            return None
+        self._last_note[key] = t_ns
+        if info is None:
+            detail = f"unknown id 0x{frame_id:X} (length {length})"
+            source = f"0x{frame_id:X}"
+        else:
+            detail = f"{info.name}: length {length}, DBC says {info.length}"
+            source = info.name
+        return CodecEvent(t_ns, kind, source, detail,
+                          {"id": frame_id, "length": length, "count": counts[frame_id]})
+
+    # ----------------------------------------------------------------- queries
+    def message_for_id(self, frame_id: int, is_extended: bool = False) -> MessageInfo | None:
+        entry = self._by_key.get((frame_id, is_extended))
+        return entry[1].info if entry else None
+
+    def stats(self) -> CodecStats:
+        tracks = [t for _, t in self._by_key.values()]
+        return CodecStats(
+            frames={t.info.name: t.frames for t in tracks},
+            dropped={t.info.name: t.dropped for t in tracks},
+            gaps={t.info.name: t.gaps for t in tracks},
+            repeats={t.info.name: t.repeats for t in tracks},
+            unknown_ids=dict(self._unknown),
+            bad_lengths=dict(self._bad_len),
+        )
+
+
+def parse_sample_rates(items: list[str] | None) -> dict[str, float]:
+    """Parse ``["STRAIN=200", "ACCEL=200"]`` into a rate override mapping."""
+    out: dict[str, float] = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        try:
+            hz = float(value)
+        except ValueError:
+            hz = float("nan")
+        if not sep or not name or not hz > 0:
+            raise ConfigError(f"--sample-rate {item!r}: expected MESSAGE=HZ with HZ > 0")
+        out[name.strip()] = hz
+    return out

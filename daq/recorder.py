@@ -1,0 +1,628 @@
+"""Record CAN frames to MCAP: raw frames, decoded signals, events, DBC and test configuration.
+
+Layout as in :mod:`daq.schema`. Chunks are closed by time (``chunk_interval_s``, default 0.5 s)
+rather than only by size, so a crash (kill -9, power loss) loses at most that much; the
+complete chunks of a truncated file are rebuilt by ``rigtwin recover``.
+
+With a trigger in ``single`` mode nothing is written until it fires: a ring buffer holds the
+pre-trigger time, and each trigger produces its own file (the first at ``path``, then
+``<stem>-002.mcap`` ...). In ``continuous`` mode everything is written and each trigger is
+marked by an event. The recorder is not thread-safe: call it from the thread that reads the bus.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from types import FrameType, TracebackType
+from typing import IO, Any
+
+import can
+from mcap.writer import CompressionType, Writer
+
+from daq.codec import Codec, CodecEvent, DecodedSample
+from daq.errors import BusError, ConfigError, RecordingError
+from daq.schema import (
+    CONFIG_ATTACHMENT,
+    DBC_ATTACHMENT,
+    DEFAULT_DBC,
+    EVENT_SCHEMA,
+    EVENT_SCHEMA_NAME,
+    EVENTS_TOPIC,
+    RAW_SCHEMA,
+    RAW_SCHEMA_NAME,
+    RAW_TOPIC,
+    SUMMARY_METADATA,
+    TEST_METADATA,
+    signal_schema,
+    signal_topic,
+)
+from daq.trigger import (
+    Detection,
+    PreTriggerRing,
+    ReleaseDetector,
+    TriggerConfig,
+    TriggerController,
+    TriggerFire,
+)
+
+PROFILE = "rigtwin"
+_RAW = 0  # topic index of /can/raw in every sink
+_EVENTS = 1  # topic index of /events
+_B = ("false", "true")
+
+
+def _software_version() -> str:
+    try:
+        from rigtwin import __version__
+    except ImportError:  # pragma: no cover - daq used without the CLI package
+        return "unknown"
+    return str(__version__)
+
+
+@dataclass(frozen=True)
+class TestMetadata:
+    """Who/what the test is; written to the ``rigtwin.test`` metadata record."""
+
+    __test__ = False  # not a pytest test class
+
+    test_id: int | None = None
+    experiment: str = ""
+    operator: str = ""
+    mass_left_kg: float | None = None
+    mass_right_kg: float | None = None
+    notes: str = ""
+
+    def to_strings(self) -> dict[str, str]:
+        return {k: "" if v is None else str(v) for k, v in asdict(self).items()}
+
+
+@dataclass(frozen=True)
+class RecordingSummary:
+    """What a recording session produced."""
+
+    paths: tuple[Path, ...]
+    frames: int
+    frames_written: int
+    decoded: int
+    dropped: dict[str, int]
+    unknown_frames: int
+    bad_length_frames: int
+    bus_errors: int
+    rx_overflows: int | None
+    bus_down_count: int
+    trigger_times_ns: tuple[int, ...]
+    start_ns: int | None
+    end_ns: int | None
+    file_size_bytes: int
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(self.dropped.values())
+
+    @property
+    def duration_s(self) -> float:
+        if self.start_ns is None or self.end_ns is None:
+            return 0.0
+        return (self.end_ns - self.start_ns) / 1e9
+
+    def format(self) -> str:
+        files = ", ".join(str(p) for p in self.paths) or "(no file: trigger never fired)"
+        drops = ", ".join(f"{k} {v}" for k, v in self.dropped.items() if v) or "none"
+        ovf = "not available" if self.rx_overflows is None else str(self.rx_overflows)
+        lines = [
+            f"recorded {self.frames} frames ({self.frames_written} written, "
+            f"{self.decoded} decoded) over {self.duration_s:.3f} s",
+            f"dropped frames: {self.dropped_total} ({drops}); unknown ids: {self.unknown_frames}; "
+            f"bad lengths: {self.bad_length_frames}; bus errors: {self.bus_errors}; "
+            f"rx overflows: {ovf}; bus down: {self.bus_down_count}x",
+        ]
+        if self.trigger_times_ns:
+            lines.append("trigger at " + ", ".join(
+                f"{t / 1e9:.6f} s" for t in self.trigger_times_ns))
+        lines.append(f"file: {files} ({self.file_size_bytes / 1e6:.2f} MB)")
+        return "\n".join(lines)
+
+
+def raw_frame_json(msg: can.Message, t_ns: int, channel: str) -> bytes:
+    """Encode a frame as ``rigtwin.CanDataFrame`` JSON; same content as ``RawFrame.to_json``."""
+    data = msg.data
+    n = len(data)
+    dlc = can.util.len2dlc(n) if msg.is_fd else (msg.dlc if msg.dlc is not None else n)
+    return (
+        f'{{"timestamp_ns":{t_ns},"BusChannel":{json.dumps(channel)},"ID":{msg.arbitration_id},'
+        f'"IDE":{_B[msg.is_extended_id]},"DLC":{dlc},"DataLength":{n},'
+        f'"DataBytes":[{",".join(map(str, data))}],"Dir":"{"Rx" if msg.is_rx else "Tx"}",'
+        f'"EDL":{_B[msg.is_fd]},"BRS":{_B[msg.bitrate_switch]},'
+        f'"ESI":{_B[msg.error_state_indicator]},"RTR":{_B[msg.is_remote_frame]},'
+        f'"ErrorFrame":{_B[msg.is_error_frame]}}}'
+    ).encode()
+
+
+def _event_json(ev: CodecEvent) -> bytes:
+    return json.dumps(
+        {"timestamp_ns": ev.t_ns, "kind": ev.kind, "source": ev.source, "detail": ev.detail,
+         "data": ev.data},
+        separators=(",", ":"),
+    ).encode()
+
+
+# an item waiting for a sink: (topic index, log_time, publish_time, payload)
+_Item = tuple[int, int, int, bytes]
+
+
+class _Sink:
+    """One open MCAP file: channels in a fixed order, time-bounded chunks, file-level counts."""
+
+    def __init__(
+        self,
+        path: Path,
+        codec: Codec,
+        dbc_text: str,
+        test_meta: dict[str, str],
+        config_json: bytes,
+        chunk_interval_ns: int,
+        compression: CompressionType,
+    ) -> None:
+        self.path = path
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh: IO[bytes] = open(path, "wb")  # noqa: SIM115 - owned by the sink
+        except OSError as exc:
+            raise RecordingError(f"{path}: cannot create recording: {exc.strerror}") from exc
+        self._writer = Writer(self._fh, chunk_size=8 * 1024 * 1024, compression=compression)
+        w = self._writer
+        w.start(profile=PROFILE, library=f"rigtwin {_software_version()}")
+        raw_sid = w.register_schema(RAW_SCHEMA_NAME, "jsonschema", json.dumps(RAW_SCHEMA).encode())
+        ev_sid = w.register_schema(EVENT_SCHEMA_NAME, "jsonschema",
+                                   json.dumps(EVENT_SCHEMA).encode())
+        self.channel_ids: list[int] = [
+            w.register_channel(RAW_TOPIC, "json", raw_sid),
+            w.register_channel(EVENTS_TOPIC, "json", ev_sid),
+        ]
+        for info in codec.messages.values():
+            schema = signal_schema(info.name, info.units)
+            sid = w.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
+            self.channel_ids.append(w.register_channel(signal_topic(info.name), "json", sid))
+        now = time.time_ns()
+        w.add_attachment(now, now, DBC_ATTACHMENT, "text/plain", dbc_text.encode())
+        w.add_attachment(now, now, CONFIG_ATTACHMENT, "application/json", config_json)
+        w.add_metadata(TEST_METADATA, test_meta)
+        self._seq = [0] * len(self.channel_ids)
+        self._interval = chunk_interval_ns
+        self._next_flush = time.monotonic_ns() + chunk_interval_ns
+        self.counts = [0] * len(self.channel_ids)
+        self.dropped: dict[str, int] = {}
+        self.kinds: dict[str, int] = {}
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
+        self.triggers: list[TriggerFire] = []
+        self.closed = False
+        w.flush()
+
+    def write(self, item: _Item) -> None:
+        topic, log_ns, pub_ns, payload = item
+        seq = self._seq[topic] = self._seq[topic] + 1
+        self._writer.add_message(self.channel_ids[topic], log_ns, payload, pub_ns, seq)
+        self.counts[topic] += 1
+        if topic == _RAW:
+            if self.first_ns is None:
+                self.first_ns = log_ns
+            self.last_ns = log_ns
+
+    def note_event(self, ev: CodecEvent) -> None:
+        self.kinds[ev.kind] = self.kinds.get(ev.kind, 0) + 1
+        lost = ev.data.get("dropped") if ev.kind == "gap" else None
+        if isinstance(lost, int) and lost > 0:
+            self.dropped[ev.source] = self.dropped.get(ev.source, 0) + lost
+
+    def maybe_flush(self) -> None:
+        now = time.monotonic_ns()
+        if now >= self._next_flush:
+            self._writer.flush()
+            self._next_flush = now + self._interval
+
+    def close(self, summary: dict[str, str]) -> int:
+        """Write the summary metadata, the index and close the file; returns the file size."""
+        if self.closed:
+            return self.path.stat().st_size if self.path.exists() else 0
+        self.closed = True
+        try:
+            self._writer.add_metadata(SUMMARY_METADATA, summary)
+            self._writer.finish()
+        finally:
+            self._fh.close()
+        return self.path.stat().st_size
+
+
+class Recorder:
+    """Record frames to MCAP; a context manager whose ``close()`` is safe twice.
+
+    Parameters
+    ----------
+    path : output file (with a ``single``-mode trigger: the first triggered file).
+    dbc : DBC file decoding the frames.
+    metadata : test id, experiment, masses, operator (``TestMetadata`` or a mapping of the
+        same field names).
+    trigger : ``None`` records everything; else a :class:`TriggerConfig`.
+    sample_rates_hz : node-rate override per message name (see :class:`daq.codec.Codec`).
+    channel : bus channel name stored in each raw frame when the frame carries none.
+    config : extra test configuration merged into the ``test-config.json`` attachment.
+    chunk_interval_s : the longest time a chunk stays open (bounds crash loss).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        dbc: str | Path = DEFAULT_DBC,
+        metadata: TestMetadata | Mapping[str, Any] | None = None,
+        trigger: TriggerConfig | None = None,
+        sample_rates_hz: Mapping[str, float] | None = None,
+        channel: str = "",
+        config: Mapping[str, Any] | None = None,
+        chunk_interval_s: float = 0.5,
+        compression: str = "zstd",
+    ) -> None:
+        if not 0 < chunk_interval_s <= 1.0:
+            raise ConfigError(f"chunk interval must be in (0, 1] s, got {chunk_interval_s}")
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE}.get(compression)
+        if comp is None:
+            raise ConfigError(f"compression {compression!r}: expected zstd, lz4 or none")
+        self.path = Path(path)
+        self.codec = Codec(dbc, sample_rates_hz=sample_rates_hz)
+        self.trigger = trigger
+        self.channel = channel
+        if isinstance(metadata, TestMetadata) or metadata is None:
+            meta = metadata or TestMetadata()
+        else:
+            try:
+                meta = TestMetadata(**dict(metadata))
+            except TypeError as exc:
+                raise ConfigError(f"test metadata: {exc}") from exc
+        self.metadata = meta
+        self._test_meta = {
+            **meta.to_strings(),
+            "software_version": _software_version(),
+            "dbc_file": self.codec.dbc_path.name,
+            "sample_rates_hz": json.dumps(
+                {n: i.sample_rate_hz for n, i in self.codec.messages.items()}),
+            "trigger": json.dumps(asdict(trigger)) if trigger else "",
+        }
+        self._config_json = json.dumps(
+            {
+                "test": asdict(meta),
+                "trigger": asdict(trigger) if trigger else None,
+                "sample_rates_hz": {n: i.sample_rate_hz for n, i in self.codec.messages.items()},
+                "dbc_file": str(self.codec.dbc_path),
+                "software_version": _software_version(),
+                **dict(config or {}),
+            },
+            indent=2,
+            default=str,
+        ).encode()
+        try:
+            self._dbc_text = self.codec.dbc_path.read_text()
+        except OSError as exc:  # pragma: no cover - the codec just read it
+            raise RecordingError(f"{self.codec.dbc_path}: {exc.strerror}") from exc
+        self._chunk_ns = round(chunk_interval_s * 1e9)
+        self._compression = comp
+        self._topic_of = {name: i + 2 for i, name in enumerate(self.codec.messages)}
+        self._detector = ReleaseDetector(trigger or TriggerConfig())
+        self._controller = TriggerController(trigger) if trigger else None
+        single = trigger is not None and trigger.mode == "single"
+        self._ring: PreTriggerRing[tuple[_Item, CodecEvent | None]] | None = (
+            PreTriggerRing(trigger.pre_ns) if single and trigger is not None else None
+        )
+        self._sink: _Sink | None = None
+        self._closed_paths: list[Path] = []
+        self._size = 0
+        self._written = 0
+        self._frames = 0
+        self._decoded = 0
+        self._bus_errors = 0
+        self._bus_down = 0
+        self._rx_overflows: int | None = None
+        self._first_ns: int | None = None
+        self._last_ns: int | None = None
+        self._summary: RecordingSummary | None = None
+        if self._ring is None:
+            self._sink = self._open_sink(self.path)
+            self._emit(CodecEvent(time.time_ns(), "start", "recorder", "recording started"))
+
+    # ----------------------------------------------------------------- context manager
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # ----------------------------------------------------------------- sinks
+    def _open_sink(self, path: Path) -> _Sink:
+        return _Sink(path, self.codec, self._dbc_text, self._test_meta, self._config_json,
+                     self._chunk_ns, self._compression)
+
+    def _next_path(self) -> Path:
+        n = len(self._closed_paths) + (self._sink is not None)
+        if n == 0:
+            return self.path
+        return self.path.with_name(f"{self.path.stem}-{n + 1:03d}{self.path.suffix}")
+
+    def _file_summary(self, sink: _Sink) -> dict[str, str]:
+        stats = self.codec.stats()
+        fires = sink.triggers
+        out = {
+            "frames": str(sink.counts[_RAW]),
+            "events": str(sink.counts[_EVENTS]),
+            "dropped_total": str(sum(sink.dropped.values())),
+            "dropped": json.dumps({n: sink.dropped.get(n, 0) for n in self.codec.messages}),
+            "unknown_frames": str(stats.unknown_total),
+            "bad_length_frames": str(stats.bad_length_total),
+            "event_counts": json.dumps(sink.kinds),
+            "rx_overflows": "not available" if self._rx_overflows is None
+            else str(self._rx_overflows),
+            "start_ns": "" if sink.first_ns is None else str(sink.first_ns),
+            "end_ns": "" if sink.last_ns is None else str(sink.last_ns),
+            "duration_s": "0" if sink.first_ns is None or sink.last_ns is None
+            else f"{(sink.last_ns - sink.first_ns) / 1e9:.9f}",
+            "trigger_time_ns": str(fires[0].t_ns) if fires else "",
+            "trigger_times_ns": json.dumps([f.t_ns for f in fires]),
+            "trigger_source": fires[0].detection.kind if fires else "",
+            "trigger_signal": fires[0].detection.signal if fires else "",
+            "pre_trigger_s": "" if not fires or sink.first_ns is None
+            else f"{(fires[0].t_ns - sink.first_ns) / 1e9:.9f}",
+            "recovered": "false",
+        }
+        return out
+
+    def _close_sink(self) -> None:
+        sink = self._sink
+        if sink is None:
+            return
+        self._sink = None
+        self._emit_to(sink, CodecEvent(sink.last_ns or time.time_ns(), "stop", "recorder",
+                                       "recording stopped"))
+        self._size += sink.close(self._file_summary(sink))
+        self._written += sink.counts[_RAW]
+        self._closed_paths.append(sink.path)
+
+    # ----------------------------------------------------------------- writing
+    def _emit_to(self, sink: _Sink, ev: CodecEvent) -> None:
+        sink.write((_EVENTS, ev.t_ns, ev.t_ns, _event_json(ev)))
+        sink.note_event(ev)
+
+    def _emit(self, ev: CodecEvent) -> None:
+        item: _Item = (_EVENTS, ev.t_ns, ev.t_ns, _event_json(ev))
+        if self._sink is not None:
+            self._sink.write(item)
+            self._sink.note_event(ev)
+        elif self._ring is not None:
+            self._ring.append(ev.t_ns, (item, ev))
+
+    def _put(self, item: _Item, rx_ns: int) -> None:
+        if self._sink is not None:
+            self._sink.write(item)
+        elif self._ring is not None:
+            self._ring.append(rx_ns, (item, None))
+
+    def mark(self, kind: str, *, t_ns: int | None = None, source: str = "", detail: str = "",
+             data: Mapping[str, Any] | None = None) -> None:
+        """Record an event from outside the codec (bus_down, bus_up, rx_overflow, note)."""
+        self._check_open()
+        t = time.time_ns() if t_ns is None else t_ns
+        if kind == "bus_down":
+            self._bus_down += 1
+        self._emit(CodecEvent(t, kind, source, detail, dict(data or {})))
+
+    def set_rx_overflows(self, total: int | None) -> None:
+        """Total kernel receive-queue drops so far (``None``: not available on this bus)."""
+        self._rx_overflows = total
+
+    def _check_open(self) -> None:
+        if self._summary is not None:
+            raise RecordingError(f"{self.path}: recorder already closed")
+
+    def on_frame(self, msg: can.Message) -> None:
+        """Record one received frame: raw always, decoded when the DBC knows it."""
+        if self._summary is not None:
+            raise RecordingError(f"{self.path}: recorder already closed")
+        t_ns = round(msg.timestamp * 1e9)
+        self._frames += 1
+        if self._first_ns is None:
+            self._first_ns = t_ns
+        self._last_ns = t_ns
+        ctrl = self._controller
+        if ctrl is not None and ctrl.active is not None:
+            done = ctrl.window_done(t_ns)
+            if done is not None and self._ring is not None:
+                self._close_sink()
+        chan = str(msg.channel) if msg.channel else self.channel
+        self._put((_RAW, t_ns, t_ns, raw_frame_json(msg, t_ns, chan)), t_ns)
+        if msg.is_error_frame:
+            self._bus_errors += 1
+            self._emit(CodecEvent(t_ns, "bus_error", f"0x{msg.arbitration_id:X}",
+                                  "error frame", {"id": msg.arbitration_id,
+                                                  "data": list(msg.data)}))
+        elif not msg.is_remote_frame:
+            sample, ev = self.codec.decode(msg.arbitration_id, bytes(msg.data), t_ns,
+                                           msg.is_extended_id)
+            if ev is not None:
+                self._emit(ev)
+            if sample is not None:
+                self._decoded += 1
+                self._put(self._sample_item(sample), t_ns)
+                self._on_sample(sample)
+        sink = self._sink
+        if sink is not None:
+            sink.maybe_flush()
+
+    def _sample_item(self, s: DecodedSample) -> _Item:
+        payload = json.dumps(
+            {"timestamp_ns": s.t_ns, "rx_timestamp_ns": s.rx_t_ns, "counter": s.counter,
+             **s.values},
+            separators=(",", ":"),
+        ).encode()
+        return (self._topic_of[s.message], s.t_ns, s.rx_t_ns, payload)
+
+    def _on_sample(self, sample: DecodedSample) -> None:
+        ctrl = self._controller
+        if ctrl is None:
+            dets, fire = self._detector.feed(sample), None
+        else:
+            dets, fire = ctrl.feed(sample)
+        for det in dets:
+            if det.kind == "release":
+                self._emit(CodecEvent(det.t_ns, "release", f"{sample.message}.{det.signal}",
+                                      f"{det.signal} released", {"signal": det.signal}))
+        if fire is not None:
+            self._fire(fire, sample.message)
+
+    def _fire(self, fire: TriggerFire, message: str) -> None:
+        assert self.trigger is not None
+        det: Detection = fire.detection
+        if self._ring is not None:
+            sink = self._sink = self._open_sink(self._next_path())
+            self._emit_to(sink, CodecEvent(fire.window_start_ns, "start", "recorder",
+                                           f"triggered file {fire.index + 1}"))
+            for item, ev in self._ring.drain(fire.window_start_ns - self._ring.margin_ns):
+                sink.write(item)
+                if ev is not None:
+                    sink.note_event(ev)
+        assert self._sink is not None
+        self._sink.triggers.append(fire)
+        self._emit(CodecEvent(
+            fire.t_ns, "trigger", f"{message}.{det.signal}",
+            f"trigger {fire.index + 1} on {det.kind} ({det.signal} = {det.value:g})",
+            {"index": fire.index, "t_ns": fire.t_ns, "source": det.kind, "signal": det.signal,
+             "value": det.value, "pre_s": self.trigger.pre_s, "post_s": self.trigger.post_s,
+             "mode": self.trigger.mode},
+        ))
+
+    def tick(self) -> None:
+        """Call when the bus is idle: closes a due chunk so idle time loses nothing."""
+        if self._sink is not None:
+            self._sink.maybe_flush()
+
+    # ----------------------------------------------------------------- state
+    @property
+    def finished(self) -> bool:
+        """A trigger with ``max_triggers`` has completed all its windows."""
+        return self._controller is not None and self._controller.finished
+
+    @property
+    def trigger_times_ns(self) -> tuple[int, ...]:
+        return tuple(f.t_ns for f in self._controller.fires) if self._controller else ()
+
+    @property
+    def frames(self) -> int:
+        return self._frames
+
+    def close(self) -> RecordingSummary:
+        """Finish the file(s) and return the summary; safe to call again."""
+        if self._summary is not None:
+            return self._summary
+        try:
+            self._close_sink()
+        finally:
+            stats = self.codec.stats()
+            self._summary = RecordingSummary(
+                paths=tuple(self._closed_paths),
+                frames=self._frames,
+                frames_written=self._written,
+                decoded=self._decoded,
+                dropped=stats.dropped,
+                unknown_frames=stats.unknown_total,
+                bad_length_frames=stats.bad_length_total,
+                bus_errors=self._bus_errors,
+                rx_overflows=self._rx_overflows,
+                bus_down_count=self._bus_down,
+                trigger_times_ns=self.trigger_times_ns,
+                start_ns=self._first_ns,
+                end_ns=self._last_ns,
+                file_size_bytes=self._size,
+            )
+        return self._summary
+
+
+
+# ---------------------------------------------------------------------------- the loop
+def record_bus(
+    bus: Any,
+    recorder: Recorder,
+    *,
+    duration_s: float | None = None,
+    stop: threading.Event | None = None,
+    handle_signals: bool = True,
+    progress: Callable[[Recorder, float], None] | None = None,
+    progress_interval_s: float = 1.0,
+    poll_s: float = 0.05,
+) -> RecordingSummary:
+    """Receive from ``bus`` into ``recorder`` until duration, ``stop``, SIGINT/SIGTERM, or the
+    trigger's last window; then close the recorder and return its summary.
+
+    ``bus`` is a :class:`daq.bus.RigBus` (bus down/up and rx overflows are recorded) or any
+    ``can.BusABC``. Signal handlers are installed only in the main thread.
+    """
+    stop_event = stop or threading.Event()
+    old: dict[signal.Signals, Any] = {}
+    if handle_signals and threading.current_thread() is threading.main_thread():
+        def _handler(signum: int, frame: FrameType | None) -> None:
+            stop_event.set()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, _handler)
+    t0 = time.monotonic()
+    next_progress = t0 + progress_interval_s
+    recv = bus.recv
+    poll_events = getattr(bus, "poll_events", None)
+    try:
+        while not stop_event.is_set():
+            now = time.monotonic()
+            if duration_s is not None and now - t0 >= duration_s:
+                break
+            try:
+                msg = recv(poll_s)
+            except can.CanError as exc:
+                raise BusError(f"bus {getattr(bus, 'channel_info', '')}: {exc}") from exc
+            if msg is not None:
+                recorder.on_frame(msg)
+                # drain what is already queued without re-checking the clock each frame
+                for _ in range(256):
+                    msg = recv(0.0)
+                    if msg is None:
+                        break
+                    recorder.on_frame(msg)
+            else:
+                recorder.tick()
+            if poll_events is not None:
+                for ev in poll_events():
+                    recorder.mark(ev.kind, t_ns=ev.t_ns, source=ev.source, detail=ev.detail,
+                                  data=ev.data)
+                recorder.set_rx_overflows(getattr(bus, "rx_overflows", None))
+            if recorder.finished:
+                break
+            if progress is not None and now >= next_progress:
+                progress(recorder, now - t0)
+                next_progress = now + progress_interval_s
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    return recorder.close()
+
+
+def print_progress(recorder: Recorder, elapsed_s: float) -> None:
+    """A one-line progress report on stderr (overwritten in place on a terminal)."""
+    stats = recorder.codec.stats()
+    end = "\r" if sys.stderr.isatty() else "\n"
+    sys.stderr.write(f"{elapsed_s:8.1f} s  {recorder.frames} frames  "
+                     f"{stats.dropped_total} dropped  {stats.unknown_total} unknown{end}")
+    sys.stderr.flush()
