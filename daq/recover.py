@@ -1,0 +1,178 @@
+"""Rebuild a truncated or partly corrupt recording from its complete chunks.
+
+The seeking reader needs the footer and summary, which a crashed recorder never wrote. The
+stream reader walks the file from the start; every complete chunk (CRC-checked) is kept, a
+corrupt chunk is skipped and counted, and the torn record at the end is dropped. Schemas,
+channels, attachments and metadata are carried over; a fresh ``rigtwin.summary`` computed from
+what was recovered replaces the lost one, with ``recovered = true``.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+from mcap.exceptions import McapError
+from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType, Writer
+
+from daq.errors import RecordingError
+from daq.mcapio import MCAP_MAGIC
+from daq.schema import EVENTS_TOPIC, RAW_TOPIC, SUMMARY_METADATA
+
+# what the mcap stream reader raises on a torn or garbled record (struct.error included)
+_TAIL_ERRORS = (McapError, ValueError, EOFError, OSError, MemoryError, IndexError, KeyError,
+                struct.error)
+
+
+@dataclass(frozen=True)
+class RecoverResult:
+    path: Path
+    messages: int
+    frames: int
+    chunks: int
+    bad_chunks: int
+    truncated: bool
+    start_ns: int | None
+    end_ns: int | None
+
+    def format(self) -> str:
+        dur = 0.0 if self.start_ns is None or self.end_ns is None else \
+            (self.end_ns - self.start_ns) / 1e9
+        return (f"recovered {self.frames} frames ({self.messages} messages, {self.chunks} "
+                f"chunks, {dur:.3f} s) into {self.path}"
+                + (f"; skipped {self.bad_chunks} corrupt chunk(s)" if self.bad_chunks else "")
+                + ("" if self.truncated else "; input was complete"))
+
+
+def recover(src: str | Path, dst: str | Path) -> RecoverResult:
+    """Copy every readable record of ``src`` into a complete, indexed MCAP at ``dst``."""
+    src, dst = Path(src), Path(dst)
+    if src.resolve() == dst.resolve():
+        raise RecordingError(f"{dst}: output must differ from the input")
+    try:
+        fin: IO[bytes] = open(src, "rb")  # noqa: SIM115 - closed below
+    except OSError as exc:
+        raise RecordingError(f"{src}: cannot read: {exc.strerror}") from exc
+    with fin:
+        if fin.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise RecordingError(f"{src}: not an MCAP file (bad magic), nothing to recover")
+        fin.seek(0)
+        try:
+            fout: IO[bytes] = open(dst, "wb")  # noqa: SIM115
+        except OSError as exc:
+            raise RecordingError(f"{dst}: cannot create: {exc.strerror}") from exc
+        with fout:
+            return _copy(src, fin, dst, fout)
+
+
+def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes]) -> RecoverResult:
+    writer = Writer(fout, compression=CompressionType.ZSTD)
+    writer.start(profile="rigtwin", library="rigtwin recover")
+    schema_ids: dict[int, int] = {}
+    channel_ids: dict[int, int] = {}
+    topics: dict[int, str] = {}
+    metadata: list[Metadata] = []
+    messages = frames = chunks = bad = 0
+    start = end = None
+    dropped: dict[str, int] = {}
+    triggers: list[int] = []
+    kinds: dict[str, int] = {}
+    truncated = True
+
+    def on_record(rec: object) -> None:
+        nonlocal messages, frames, start, end
+        if isinstance(rec, Schema):
+            if rec.id not in schema_ids:
+                schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
+        elif isinstance(rec, Channel):
+            if rec.id not in channel_ids:
+                if rec.schema_id != 0 and rec.schema_id not in schema_ids:
+                    return  # its schema was in a lost chunk
+                channel_ids[rec.id] = writer.register_channel(
+                    rec.topic, rec.message_encoding,
+                    schema_ids.get(rec.schema_id, 0), dict(rec.metadata))
+                topics[rec.id] = rec.topic
+        elif isinstance(rec, Message):
+            cid = channel_ids.get(rec.channel_id)
+            if cid is None:
+                return  # its channel record was in a lost chunk
+            writer.add_message(cid, rec.log_time, rec.data, rec.publish_time, rec.sequence)
+            messages += 1
+            topic = topics[rec.channel_id]
+            if topic == RAW_TOPIC:
+                frames += 1
+                start = rec.log_time if start is None else min(start, rec.log_time)
+                end = rec.log_time if end is None else max(end, rec.log_time)
+            elif topic == EVENTS_TOPIC:
+                _count_event(rec.data, dropped, triggers, kinds)
+        elif isinstance(rec, Attachment):
+            writer.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type,
+                                  rec.data)
+        elif isinstance(rec, Metadata):
+            if rec.name != SUMMARY_METADATA:
+                writer.add_metadata(rec.name, dict(rec.metadata))
+            else:
+                metadata.append(rec)
+
+    reader = StreamReader(fin, emit_chunks=True, validate_crcs=False)
+    try:
+        for rec in reader.records:
+            if isinstance(rec, Chunk):
+                try:
+                    inner = breakup_chunk(rec, validate_crc=True)
+                except _TAIL_ERRORS:
+                    bad += 1
+                    continue
+                chunks += 1
+                for r in inner:
+                    on_record(r)
+            else:
+                on_record(rec)
+    except _TAIL_ERRORS:
+        pass  # the torn tail of a crashed recording
+    else:
+        truncated = False
+    if messages == 0 and not channel_ids:
+        writer.finish()
+        raise RecordingError(f"{src}: no complete chunk to recover")
+    summary = {
+        "frames": str(frames),
+        "dropped_total": str(sum(dropped.values())),
+        "dropped": json.dumps(dropped),
+        "event_counts": json.dumps(kinds),
+        "start_ns": "" if start is None else str(start),
+        "end_ns": "" if end is None else str(end),
+        "duration_s": "0" if start is None or end is None else f"{(end - start) / 1e9:.9f}",
+        "trigger_time_ns": str(triggers[0]) if triggers else "",
+        "trigger_times_ns": json.dumps(triggers),
+        "recovered": "true" if truncated or bad else "false",
+        "recovered_from": str(src),
+        "bad_chunks": str(bad),
+    }
+    if metadata and not truncated:
+        summary = {**dict(metadata[-1].metadata), "recovered_from": str(src)}
+    writer.add_metadata(SUMMARY_METADATA, summary)
+    writer.finish()
+    return RecoverResult(dst, messages, frames, chunks, bad, truncated, start, end)
+
+
+def _count_event(data: bytes, dropped: dict[str, int], triggers: list[int],
+                 kinds: dict[str, int]) -> None:
+    try:
+        d = json.loads(data)
+    except ValueError:
+        return
+    kind = str(d.get("kind", ""))
+    kinds[kind] = kinds.get(kind, 0) + 1
+    if kind == "gap":
+        lost = (d.get("data") or {}).get("dropped")
+        if isinstance(lost, int):
+            src = str(d.get("source", ""))
+            dropped[src] = dropped.get(src, 0) + lost
+    elif kind == "trigger":
+        triggers.append(int(d["timestamp_ns"]))

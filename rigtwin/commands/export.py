@@ -1,0 +1,43 @@
+"""``rigtwin export``: write a recording's raw frames as candump/asc/blf/csv via python-can."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from daq.errors import DaqError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from daq.export import EXPORT_FORMATS
+
+    formats = "\n".join(f"  {f.name:<8} {f.suffix:<5} {f.description}"
+                        for f in EXPORT_FORMATS.values())
+    p = argparse.ArgumentParser(
+        prog="rigtwin export",
+        description="Export every raw CAN frame of an MCAP recording through python-can's "
+                    "log writers (timestamps = receive times).",
+        epilog="formats:\n" + formats,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("input", type=Path, metavar="IN.mcap")
+    p.add_argument("--format", "-f", required=True, choices=sorted(EXPORT_FORMATS),
+                   help="output format")
+    p.add_argument("-o", "--output", type=Path, default=None, metavar="OUT",
+                   help="output file (default: IN with the format's suffix)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from daq.export import export
+
+    try:
+        out, count = export(args.input, args.format, args.output)
+    except DaqError as exc:
+        print(f"rigtwin export: error: {exc}", file=sys.stderr)
+        return 1
+    print(f"exported {count} frames to {out}")
+    return 0

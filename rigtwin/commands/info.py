@@ -1,0 +1,65 @@
+"""``rigtwin info``: summarise an MCAP recording (channels, counts, duration, drops, trigger)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from daq.errors import DaqError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="rigtwin info",
+        description="Summarise a rig recording: channels and message counts, duration, dropped "
+                    "frames per message, trigger time(s), test metadata and attachments.",
+    )
+    p.add_argument("file", type=Path, metavar="FILE.mcap")
+    p.add_argument("--json", action="store_true", help="machine-readable JSON on stdout")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from daq.mcapio import read_info
+    from daq.schema import SUMMARY_METADATA, TEST_METADATA
+
+    try:
+        info = read_info(args.file)
+    except DaqError as exc:
+        print(f"rigtwin info: error: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(info.to_json(), indent=2))
+        return 0
+    print(f"file:      {info.path} ({info.file_size_bytes / 1e6:.2f} MB, "
+          f"{info.chunk_count} chunks)")
+    print(f"duration:  {info.duration_s:.3f} s, {info.frames} raw frames, "
+          f"{info.message_count} messages")
+    print("channels:")
+    width = max((len(t) for t in info.channels), default=0)
+    for topic, count in sorted(info.channels.items()):
+        print(f"  {topic:<{width}}  {count}")
+    drops = ", ".join(f"{k} {v}" for k, v in sorted(info.dropped.items())) or "none"
+    print(f"dropped:   {info.dropped_total} ({drops})")
+    if info.event_counts:
+        print("events:    " + ", ".join(f"{k} {v}" for k, v in sorted(info.event_counts.items())))
+    if info.trigger_times_ns:
+        t0 = info.start_ns or 0
+        print("trigger:   " + ", ".join(f"{t} ns (+{(t - t0) / 1e9:.6f} s)"
+                                        for t in info.trigger_times_ns))
+    else:
+        print("trigger:   none")
+    test = info.metadata.get(TEST_METADATA, {})
+    if test:
+        print("test:      " + ", ".join(f"{k}={v}" for k, v in test.items() if v))
+    summ = info.metadata.get(SUMMARY_METADATA)
+    if summ is None:
+        print("summary:   missing (recording not closed?)")
+    elif summ.get("recovered") == "true":
+        print(f"summary:   recovered from {summ.get('recovered_from', '?')}")
+    print("attachments: " + (", ".join(info.attachments) or "none"))
+    return 0

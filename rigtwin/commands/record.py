@@ -1,0 +1,126 @@
+"""``rigtwin record``: record CAN traffic to MCAP, optionally triggered on the mass release."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from daq.errors import DaqError
+
+EPILOG = """\
+examples:
+  rigtwin record -i socketcan -c vcan0 -o test.mcap              record until Ctrl-C
+  rigtwin record -i socketcan -c can0 -b 1000000 -o t.mcap --duration 30
+  rigtwin record -c vcan0 -o drop.mcap --trigger any --pre 1 --post 5 \\
+      --test-id 12 --experiment drop --mass-left 10 --mass-right 10 --operator kim
+  rigtwin record -c vcan0 -o slow.mcap --sample-rate STRAIN=200 --sample-rate ACCEL=200
+
+Without --trigger everything is recorded until SIGINT/SIGTERM or --duration. With --trigger the
+recorder arms on the torsion-bar release (magnet falling edge in RIG_STATUS, 'release'), on the
+bar-end accelerometer exceeding --accel-threshold ('accel'), or whichever comes first ('any').
+--mode single writes one file per trigger (OUT, then OUT-002.mcap, ...) holding --pre seconds
+before and --post seconds after; --mode continuous records everything and marks each trigger.
+Chunks are closed every --chunk-interval seconds, so a crash loses at most that much; rebuild a
+crashed file with 'rigtwin recover'.
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from daq.bus import add_bus_arguments
+
+    p = argparse.ArgumentParser(
+        prog="rigtwin record",
+        description="Record every CAN frame (raw) and the DBC-decoded signals to an MCAP file.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_bus_arguments(p)
+    p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.mcap",
+                   help="output MCAP file")
+    p.add_argument("--dbc", type=Path, default=None, help="DBC file (default: dbc/rig.dbc)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds (default: until SIGINT/SIGTERM)")
+    p.add_argument("--sample-rate", action="append", default=[], metavar="MSG=HZ",
+                   help="override a node's nominal sample rate (repeatable)")
+    p.add_argument("--chunk-interval", type=float, default=0.5, metavar="S",
+                   help="longest time an MCAP chunk stays open, <= 1 s (default: %(default)s)")
+    t = p.add_argument_group("trigger (like a Vector logging block)")
+    t.add_argument("--trigger", choices=("release", "accel", "any"), default=None,
+                   help="arm on the mass release; omitted: record everything")
+    t.add_argument("--pre", type=float, default=1.0, metavar="S",
+                   help="pre-trigger time kept (default: %(default)s s)")
+    t.add_argument("--post", type=float, default=5.0, metavar="S",
+                   help="post-trigger time kept (default: %(default)s s)")
+    t.add_argument("--mode", choices=("single", "continuous"), default="single",
+                   help="one file per trigger, or one continuous file with trigger marks "
+                        "(default: %(default)s)")
+    t.add_argument("--accel-threshold", type=float, default=50.0, metavar="M_PER_S2",
+                   help="|a| of a bar-end accelerometer that fires 'accel' (default: %(default)s)")
+    t.add_argument("--max-triggers", type=int, default=None, metavar="N",
+                   help="stop after N triggers (default: keep re-arming)")
+    m = p.add_argument_group("test metadata (stored in the file)")
+    m.add_argument("--test-id", type=int, default=None, metavar="N")
+    m.add_argument("--experiment", default="", metavar="NAME")
+    m.add_argument("--operator", default="", metavar="NAME")
+    m.add_argument("--mass-left", type=float, default=None, metavar="KG")
+    m.add_argument("--mass-right", type=float, default=None, metavar="KG")
+    m.add_argument("--notes", default="", metavar="TEXT")
+    m.add_argument("--test-config", type=Path, default=None, metavar="FILE.json",
+                   help="extra test configuration (JSON) merged into the test-config attachment")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return _run(args)
+    except DaqError as exc:
+        print(f"rigtwin record: error: {exc}", file=sys.stderr)
+        return 1
+
+
+def _run(args: argparse.Namespace) -> int:
+    import json
+
+    from daq.bus import RigBus, bus_config_from_args
+    from daq.codec import parse_sample_rates
+    from daq.errors import ConfigError
+    from daq.recorder import Recorder, TestMetadata, print_progress, record_bus
+    from daq.schema import DEFAULT_DBC
+    from daq.trigger import TriggerConfig
+
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError(f"--duration must be > 0 s, got {args.duration}")
+    rates = parse_sample_rates(args.sample_rate)
+    trigger = None
+    if args.trigger is not None:
+        trigger = TriggerConfig(source=args.trigger, pre_s=args.pre, post_s=args.post,
+                                mode=args.mode, accel_threshold_m_per_s2=args.accel_threshold,
+                                max_triggers=args.max_triggers)
+    extra: dict[str, object] = {}
+    if args.test_config is not None:
+        try:
+            extra = dict(json.loads(args.test_config.read_text()))
+        except (OSError, ValueError, TypeError) as exc:
+            raise ConfigError(f"{args.test_config}: cannot read test config: {exc}") from exc
+    meta = TestMetadata(test_id=args.test_id, experiment=args.experiment, operator=args.operator,
+                        mass_left_kg=args.mass_left, mass_right_kg=args.mass_right,
+                        notes=args.notes)
+    config = bus_config_from_args(args)
+    with RigBus(config) as bus:
+        extra = {"bus": {k: str(v) for k, v in bus.config.resolve().items()}, **extra}
+        recorder = Recorder(args.output, dbc=args.dbc or DEFAULT_DBC, metadata=meta,
+                            trigger=trigger, sample_rates_hz=rates, channel=bus.channel,
+                            config=extra, chunk_interval_s=args.chunk_interval)
+        with recorder:
+            if not args.quiet:
+                arm = f", trigger {args.trigger} ({args.mode})" if trigger else ""
+                print(f"recording {bus.channel_info} -> {args.output}{arm}; Ctrl-C stops",
+                      file=sys.stderr)
+            summary = record_bus(bus, recorder, duration_s=args.duration,
+                                 progress=None if args.quiet else print_progress)
+    print(summary.format())
+    return 0

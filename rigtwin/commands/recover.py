@@ -1,0 +1,35 @@
+"""``rigtwin recover``: rebuild a truncated (crashed) MCAP recording from its complete chunks."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from daq.errors import DaqError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="rigtwin recover",
+        description="Rebuild a recording whose writer died (kill -9, power loss): every "
+                    "complete chunk is copied into a new, indexed file with a fresh summary; "
+                    "the torn tail (at most one chunk interval, <= 1 s) is lost.",
+    )
+    p.add_argument("input", type=Path, metavar="IN.mcap", help="truncated recording")
+    p.add_argument("output", type=Path, metavar="OUT.mcap", help="rebuilt recording")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from daq.recover import recover
+
+    try:
+        result = recover(args.input, args.output)
+    except DaqError as exc:
+        print(f"rigtwin recover: error: {exc}", file=sys.stderr)
+        return 1
+    print(result.format())
+    return 0
