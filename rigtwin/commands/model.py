@@ -115,7 +115,6 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=(
             "example: rigtwin model export --model rig --experiment mass-release-2 --json rig.json"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = ap.add_subparsers(dest="action", required=True, metavar="ACTION")
     ex = sub.add_parser(
