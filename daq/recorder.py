@@ -130,13 +130,26 @@ class RecordingSummary:
         return "\n".join(lines)
 
 
+# an item waiting for a sink: (topic index, log_time, publish_time, payload)
+_Item = tuple[int, int, int, bytes]
+
+
+_CHANNEL_JSON: dict[str, str] = {}
+
+
 def raw_frame_json(msg: can.Message, t_ns: int, channel: str) -> bytes:
-    """Encode a frame as ``rigtwin.CanDataFrame`` JSON; same content as ``RawFrame.to_json``."""
+    """Encode a frame as ``rigtwin.CanDataFrame`` JSON; same content as ``RawFrame.to_json``.
+
+    Hand-formatted: about twice as fast as ``json.dumps`` on a dict, and this runs per frame.
+    """
+    chan = _CHANNEL_JSON.get(channel)
+    if chan is None:
+        chan = _CHANNEL_JSON[channel] = json.dumps(channel)
     data = msg.data
     n = len(data)
     dlc = can.util.len2dlc(n) if msg.is_fd else (msg.dlc if msg.dlc is not None else n)
     return (
-        f'{{"timestamp_ns":{t_ns},"BusChannel":{json.dumps(channel)},"ID":{msg.arbitration_id},'
+        f'{{"timestamp_ns":{t_ns},"BusChannel":{chan},"ID":{msg.arbitration_id},'
         f'"IDE":{_B[msg.is_extended_id]},"DLC":{dlc},"DataLength":{n},'
         f'"DataBytes":[{",".join(map(str, data))}],"Dir":"{"Rx" if msg.is_rx else "Tx"}",'
         f'"EDL":{_B[msg.is_fd]},"BRS":{_B[msg.bitrate_switch]},'
@@ -145,16 +158,46 @@ def raw_frame_json(msg: can.Message, t_ns: int, channel: str) -> bytes:
     ).encode()
 
 
+class _SampleEncoder:
+    """JSON of one decoded-signal message with a %-template per DBC message.
+
+    Valid JSON as long as every value is finite, which holds for integer-coded signals; a
+    message with IEEE float signals is encoded with ``json.dumps`` instead.
+    """
+
+    def __init__(self, codec: Codec, first_topic: int) -> None:
+        self._by_name: dict[str, tuple[int, str | None, tuple[str, ...]]] = {}
+        for i, (name, info) in enumerate(codec.messages.items()):
+            sigs = tuple(s for s in info.units if s != info.counter_signal)
+            msg = codec.db.get_message_by_name(name)
+            plain = not any(s.is_float for s in msg.signals)
+            tmpl = ('{"timestamp_ns":%d,"rx_timestamp_ns":%d,"counter":%d'
+                    + "".join(f',"{s}":%r' for s in sigs) + "}") if plain else None
+            self._by_name[name] = (first_topic + i, tmpl, sigs)
+
+    def topic(self, message: str) -> int:
+        return self._by_name[message][0]
+
+    def encode(self, s: DecodedSample) -> _Item:
+        topic, tmpl, sigs = self._by_name[s.message]
+        v = s.values
+        if tmpl is not None and s.counter is not None:
+            payload = (tmpl % (s.t_ns, s.rx_t_ns, s.counter, *[v[k] for k in sigs])).encode()
+        else:
+            payload = json.dumps(
+                {"timestamp_ns": s.t_ns, "rx_timestamp_ns": s.rx_t_ns, "counter": s.counter,
+                 **v},
+                separators=(",", ":"),
+            ).encode()
+        return (topic, s.t_ns, s.rx_t_ns, payload)
+
+
 def _event_json(ev: CodecEvent) -> bytes:
     return json.dumps(
         {"timestamp_ns": ev.t_ns, "kind": ev.kind, "source": ev.source, "detail": ev.detail,
          "data": ev.data},
         separators=(",", ":"),
     ).encode()
-
-
-# an item waiting for a sink: (topic index, log_time, publish_time, payload)
-_Item = tuple[int, int, int, bytes]
 
 
 class _Sink:
@@ -314,7 +357,7 @@ class Recorder:
             raise RecordingError(f"{self.codec.dbc_path}: {exc.strerror}") from exc
         self._chunk_ns = round(chunk_interval_s * 1e9)
         self._compression = comp
-        self._topic_of = {name: i + 2 for i, name in enumerate(self.codec.messages)}
+        self._encoder = _SampleEncoder(self.codec, first_topic=2)
         self._detector = ReleaseDetector(trigger or TriggerConfig())
         self._controller = TriggerController(trigger) if trigger else None
         single = trigger is not None and trigger.mode == "single"
@@ -436,7 +479,7 @@ class Recorder:
         """Record one received frame: raw always, decoded when the DBC knows it."""
         if self._summary is not None:
             raise RecordingError(f"{self.path}: recorder already closed")
-        t_ns = round(msg.timestamp * 1e9)
+        t_ns = int(msg.timestamp * 1e9 + 0.5)
         self._frames += 1
         if self._first_ns is None:
             self._first_ns = t_ns
@@ -460,19 +503,11 @@ class Recorder:
                 self._emit(ev)
             if sample is not None:
                 self._decoded += 1
-                self._put(self._sample_item(sample), t_ns)
+                self._put(self._encoder.encode(sample), t_ns)
                 self._on_sample(sample)
         sink = self._sink
         if sink is not None:
             sink.maybe_flush()
-
-    def _sample_item(self, s: DecodedSample) -> _Item:
-        payload = json.dumps(
-            {"timestamp_ns": s.t_ns, "rx_timestamp_ns": s.rx_t_ns, "counter": s.counter,
-             **s.values},
-            separators=(",", ":"),
-        ).encode()
-        return (self._topic_of[s.message], s.t_ns, s.rx_t_ns, payload)
 
     def _on_sample(self, sample: DecodedSample) -> None:
         ctrl = self._controller
