@@ -464,8 +464,9 @@ class RigEmulator:
                                                    f.fault)
                         changed += 1
                 faults.append(InjectedFault(
-                    kind, t_f, "ACCEL", accel.frame_id, 0, jump - 1, 0, 0,
-                    f"ACCEL counter advanced by {jump} instead of 1 from t = {t_f:.3f} s "
+                    kind, t_f, "ACCEL", accel.frame_id, 0, jump, 0, 0,
+                    f"ACCEL counter skipped {jump} counts (advanced by {jump + 1}) at "
+                    f"t = {t_f:.3f} s "
                     f"({changed} frames renumbered)",
                 ))  # fmt: skip
         frames.sort(key=lambda f: f.t_s)
