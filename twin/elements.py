@@ -95,28 +95,55 @@ class InertialDamper:
 
 
 @dataclass(frozen=True)
+class Shaft:
+    """A shaft element as in the paper's eq. 13: spring, parallel damper, own inertia split 50/50.
+
+    ``j=None`` grounds the far end (its half of the inertia then goes to ground, i.e. is dropped).
+    """
+
+    i: int
+    j: int | None
+    stiffness_nm_per_rad: float
+    damping_nms_per_rad: float = 0.0
+    inertia_kgm2: float = 0.0
+
+    def stamp(self, asm: Assembler) -> None:
+        if self.inertia_kgm2 < 0.0:
+            raise ModelError(f"shaft {asm.dof_label(self.i)}: negative inertia")
+        asm.add(
+            ShaftSpring(self.i, self.j, self.stiffness_nm_per_rad),
+            ShaftDamper(self.i, self.j, self.damping_nms_per_rad),
+        )
+        for d in (self.i, self.j):
+            if d is not None and self.inertia_kgm2 > 0.0:
+                asm.add_inertia(d, 0.5 * self.inertia_kgm2)
+
+
+@dataclass(frozen=True)
 class LinearContact:
     """A linear contact spring (N/m) acting on ``x = sum_k a_k theta_k`` (m).
 
-    The general form behind gear meshes and grounded contacts; ``dofs``/``coefficients_m`` hold one
-    or two coordinates.
+    The general form behind gear meshes and grounded contacts. Any number of coordinates may take
+    part (a planetary mesh moves with sun, planet and carrier, paper eq. 7); a ``None`` dof is
+    ground and contributes nothing. Only one- and two-coordinate contacts can become clearances
+    (the :class:`twin.system.Clearance` contract).
     """
 
-    dofs: tuple[int, int | None]
-    coefficients_m: tuple[float, float]
+    dofs: tuple[int | None, ...]
+    coefficients_m: tuple[float, ...]
     stiffness_n_per_m: float
     damping_ns_per_m: float = 0.0
 
     def terms(self) -> list[tuple[int, float]]:
-        i, j = self.dofs
-        out = [(i, self.coefficients_m[0])]
-        if j is not None:
-            out.append((j, self.coefficients_m[1]))
-        return out
+        if len(self.dofs) != len(self.coefficients_m):
+            raise ModelError(f"contact {self.dofs}: one coefficient per coordinate is needed")
+        return [
+            (d, a) for d, a in zip(self.dofs, self.coefficients_m, strict=True) if d is not None
+        ]
 
     def stamp(self, asm: Assembler) -> None:
         if not self.stiffness_n_per_m >= 0.0 or not self.damping_ns_per_m >= 0.0:
-            raise ModelError(f"contact at {asm.dof_label(self.dofs[0])}: negative coefficient")
+            raise ModelError(f"contact on {self.dofs}: negative stiffness or damping")
         asm.add_quadratic("K", self.terms(), self.stiffness_n_per_m)
         asm.add_quadratic("C", self.terms(), self.damping_ns_per_m)
 
@@ -173,11 +200,17 @@ class ClearanceElement:
     def stamp(self, asm: Assembler) -> None:
         if not (np.isfinite(self.lash_m) and self.lash_m >= 0.0):
             raise ModelError(f"clearance {self.name!r}: lash must be >= 0, got {self.lash_m!r} m")
+        terms = self.contact.terms()
+        if not 1 <= len(terms) <= 2:
+            raise ModelError(
+                f"clearance {self.name!r}: needs one or two coordinates, got {len(terms)}"
+            )
+        (i, a_i), (j, a_j) = terms[0], (terms[1] if len(terms) == 2 else (None, 0.0))
         asm.add_clearance(
             Clearance(
                 name=self.name,
-                dofs=self.contact.dofs,
-                coefficients_m=self.contact.coefficients_m,
+                dofs=(i, j),
+                coefficients_m=(a_i, a_j),
                 stiffness_n_per_m=self.contact.stiffness_n_per_m,
                 lash_m=self.lash_m,
                 contact_damping_ns_per_m=self.contact.damping_ns_per_m,

@@ -7,8 +7,13 @@ damped state-space eigenproblem, each complex eigenvalue pair matched to the und
 displacement vector resembles most (modal assurance criterion, optimal assignment), so heavily
 non-proportional damping (inertial damping to ground) is handled honestly.
 
-Modes are named from where their kinetic energy sits (``System.meta["mode_groups"]``: mode name ->
-coordinates; without it, the coordinate names), never by position in the list.
+Modes are named from where their kinetic energy sits, never by position in the list:
+``System.meta["mode_groups"]`` maps a mode name to coordinates (default: one group per coordinate);
+a group holding at least 60 % of the kinetic energy names the mode. Otherwise a pair from
+``System.meta["mode_pairs"]`` (e.g. ``"axles": ("axle left", "axle right")``) holding 70 % names it
+``"axles in phase"`` / ``"axles anti-phase"``; failing that the largest group does. Repeated names
+get roman numerals (``propshaft I``, ``propshaft II``) in frequency order; 0 Hz modes are
+``rigid body``. A rigid-body mode has no damping ratio; it is reported as 0.
 """
 
 from __future__ import annotations
@@ -153,21 +158,55 @@ def _roman(k: int) -> str:
     return ["I", "II", "III", "IV", "V", "VI", "VII", "VIII", "IX", "X"][k] if k < 10 else str(k)
 
 
-def _names(system: System, inertia: FloatArray, phi: FloatArray, w2: FloatArray) -> list[str]:
+# A single group must hold this share of a mode's kinetic energy to name the mode alone; a pair
+# of groups (meta "mode_pairs") that together hold _PAIR_SHARE names it as in phase / anti-phase.
+_SINGLE_SHARE = 0.6
+_PAIR_SHARE = 0.7
+
+
+def _groups(system: System) -> dict[str, tuple[int, ...]]:
     groups_meta = system.meta.get("mode_groups")
     if isinstance(groups_meta, Mapping):
-        groups = {str(k): tuple(int(i) for i in v) for k, v in groups_meta.items()}
-    else:
-        groups = {name: (k,) for k, name in enumerate(system.dof_names)}
+        return {str(k): tuple(int(i) for i in v) for k, v in groups_meta.items()}
+    return {name: (k,) for k, name in enumerate(system.dof_names)}
+
+
+def _pairs(system: System) -> dict[str, tuple[str, str]]:
+    pairs_meta = system.meta.get("mode_pairs")
+    if isinstance(pairs_meta, Mapping):
+        return {str(k): (str(v[0]), str(v[1])) for k, v in pairs_meta.items()}
+    return {}
+
+
+def _name_one(
+    shape: FloatArray,
+    energy: FloatArray,
+    groups: dict[str, tuple[int, ...]],
+    pairs: dict[str, tuple[str, str]],
+) -> str:
+    share = {
+        g: float(sum(energy[i] for i in dofs)) / float(energy.sum()) for g, dofs in groups.items()
+    }
+    best = max(share, key=lambda g: share[g])
+    if share[best] >= _SINGLE_SHARE:
+        return best
+    for pair, (a, b) in pairs.items():
+        if a in share and b in share and share[a] + share[b] >= _PAIR_SHARE:
+            ia = max(groups[a], key=lambda i: abs(shape[i]))
+            ib = max(groups[b], key=lambda i: abs(shape[i]))
+            return f"{pair} {'in phase' if shape[ia] * shape[ib] > 0 else 'anti-phase'}"
+    return best
+
+
+def _names(system: System, inertia: FloatArray, phi: FloatArray, w2: FloatArray) -> list[str]:
+    groups, pairs = _groups(system), _pairs(system)
     diag = np.diag(inertia)
     raw: list[str] = []
     for m in range(phi.shape[1]):
         if w2[m] == 0.0:
             raw.append("rigid body")
-            continue
-        energy = diag * phi[:, m] ** 2  # kinetic energy distribution (I is lumped, diagonal)
-        best = max(groups, key=lambda g: float(sum(energy[i] for i in groups[g])))
-        raw.append(best)
+        else:  # kinetic energy distribution (I is lumped, diagonal)
+            raw.append(_name_one(phi[:, m], diag * phi[:, m] ** 2, groups, pairs))
     counts = {n: raw.count(n) for n in raw}
     seen: dict[str, int] = {}
     out = []

@@ -64,7 +64,8 @@ RIG_DOFS: tuple[str, ...] = (
     "flywheel",
 )
 
-# Mode naming (twin.modal): the name of the group holding most of a mode's kinetic energy.
+# Mode naming (twin.modal): the group holding most of a mode's kinetic energy names it; two
+# groups sharing it name it as a pair, in phase or anti-phase.
 RIG_MODE_GROUPS: dict[str, tuple[int, ...]] = {
     "transmission": (0,),
     "output shaft": (1,),
@@ -76,6 +77,10 @@ RIG_MODE_GROUPS: dict[str, tuple[int, ...]] = {
     "axle right": (7,),
     "tyre right": (8,),
     "shuffle": (9,),
+}
+RIG_MODE_PAIRS: dict[str, tuple[str, str]] = {
+    "axles": ("axle left", "axle right"),
+    "tyres": ("tyre left", "tyre right"),
 }
 
 
@@ -173,6 +178,7 @@ def build_rig(params: RigParams, *, with_bar: bool = True) -> System:
         "params_path": p.source_path,
         "with_bar": with_bar,
         "mode_groups": dict(RIG_MODE_GROUPS),
+        "mode_pairs": dict(RIG_MODE_PAIRS),
     }
     return asm.build("rig", channels, meta)
 

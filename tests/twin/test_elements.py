@@ -10,6 +10,8 @@ from twin.elements import (
     ClearanceElement,
     Inertia,
     InertialDamper,
+    LinearContact,
+    Shaft,
     ShaftDamper,
     ShaftSpring,
     gear_mesh,
@@ -131,3 +133,21 @@ def test_assembly_errors() -> None:
         Assembler(("a",)).add(ClearanceElement("x", grounded_contact(0, 0.1, 1.0), -0.1))
     with pytest.raises(ModelError, match="duplicate coordinate"):
         Assembler(("a", "a"))
+
+
+def test_shaft_element_is_eq13() -> None:
+    """Spring, damper and the shaft's own inertia lumped half on each end."""
+    asm = Assembler(("a", "b")).add(Shaft(0, 1, 5e3, 2.0, 0.02))
+    np.testing.assert_allclose(asm.stiffness, [[5e3, -5e3], [-5e3, 5e3]])
+    np.testing.assert_allclose(asm.damping, [[2.0, -2.0], [-2.0, 2.0]])
+    np.testing.assert_allclose(asm.inertia, np.diag([0.01, 0.01]))
+
+
+def test_three_coordinate_contact() -> None:
+    """A planetary-style mesh x = r_s th_s - r_p th_p - r_c th_c stamps k g g^T."""
+    g = np.array([0.03, -0.015, -0.045])
+    contact = LinearContact((0, 1, 2), tuple(g), 2e8)
+    asm = Assembler(("sun", "planet", "carrier")).add(contact)
+    np.testing.assert_allclose(asm.stiffness, 2e8 * np.outer(g, g), rtol=1e-15)
+    with pytest.raises(ModelError, match="one or two coordinates"):
+        Assembler(("sun", "planet", "carrier")).add(ClearanceElement("x", contact, 1e-4))

@@ -145,3 +145,13 @@ def test_cli_errors(capsys: pytest.CaptureFixture[str]) -> None:
     assert err.startswith("rigtwin modes: error:") and "clutch" in err
     assert modes_cmd.main(["--model", "tractor"]) == 1
     assert "unknown model" in capsys.readouterr().err
+
+
+def test_pair_names_in_phase_and_anti_phase(rig: System) -> None:
+    """With the pawl open the two hubs share the axle modes equally: named as a pair."""
+    r = modal_analysis(rig, (0, 1))
+    hub_l, hub_r = rig.dof("hub_left"), rig.dof("hub_right")
+    inph, anti = r.mode("axles in phase"), r.mode("axles anti-phase")
+    assert inph.shape[hub_l] * inph.shape[hub_r] > 0 > anti.shape[hub_l] * anti.shape[hub_r]
+    # in phase the differential moves too and softens the mode
+    assert inph.frequency_hz < anti.frequency_hz
