@@ -1,0 +1,124 @@
+"""``rigtwin emulate``: put an emulated rig test (status, release, strain, accel) on a CAN bus."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from types import FrameType
+
+from daq.errors import DaqError
+
+FAULTS = ("drop", "unknown-burst", "bad-dlc", "counter-jump")
+
+EPILOG = """\
+examples:
+  rigtwin emulate                                      mass-release-2 on socketcan vcan0
+  rigtwin emulate --experiment mass-release-1 --seed 7 --pre 1 --post 3
+  rigtwin emulate -i virtual -c demo --experiment rocking --json
+  rigtwin emulate --rate-scale 0.1 --fault drop --fault counter-jump   (slow VM)
+
+The test is simulated first (a hidden, seeded perturbation of the twin's rig model plus tyre
+friction, sensor gains/offsets/noise/quantisation/delay and an accelerometer resonance), then
+streamed in real time: RIG_STATUS at 50 Hz, STRAIN and ACCEL at 2 kHz with rolling counters. The
+magnets release at --pre seconds. With --rate-scale F every message is sent F times as often as
+its DBC rate (counters still +1 per frame, samples at the real sample times): record it with
+'rigtwin record --sample-rate STRAIN=<2000F> --sample-rate ACCEL=<2000F> --sample-rate
+RIG_STATUS=<50F>'. Faults are injected after the release; the report lists each one.
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from daq.bus import add_bus_arguments
+    from daq.plant import EXPERIMENTS
+
+    p = argparse.ArgumentParser(
+        prog="rigtwin emulate",
+        description="Emulate the rig's sensor nodes and controller on a CAN bus in real time.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_bus_arguments(p)
+    p.add_argument("--experiment", choices=sorted(EXPERIMENTS), default="mass-release-2",
+                   help="test to emulate (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the hidden plant perturbation and the sensor model "
+                        "(default: %(default)s)")
+    p.add_argument("--pre", type=float, default=2.0, metavar="S",
+                   help="hold time before the release (default: %(default)s s)")
+    p.add_argument("--post", type=float, default=5.0, metavar="S",
+                   help="time after the release (default: %(default)s s)")
+    p.add_argument("--rate-scale", type=float, default=1.0, metavar="F",
+                   help="send every message at F times its DBC rate (default: %(default)s)")
+    p.add_argument("--fault", action="append", choices=FAULTS, default=[],
+                   help="inject a fault after the release (repeatable)")
+    p.add_argument("--test-id", type=int, default=1, metavar="N",
+                   help="test id in RIG_STATUS (default: %(default)s)")
+    p.add_argument("--json", action="store_true", help="print the ground-truth report as JSON")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return _run(args)
+    except DaqError as exc:
+        print(f"rigtwin emulate: error: {exc}", file=sys.stderr)
+        return 1
+
+
+def _run(args: argparse.Namespace) -> int:
+    from daq.bus import RigBus, bus_config_from_args
+    from daq.emulator import EmulatorConfig, RigEmulator, sample_rate_overrides
+
+    config = EmulatorConfig(
+        experiment=args.experiment,
+        seed=args.seed,
+        pre_s=args.pre,
+        post_s=args.post,
+        rate_scale=args.rate_scale,
+        faults=tuple(args.fault),
+        test_id=args.test_id,
+    )
+    with RigBus(bus_config_from_args(args)) as bus:
+        emu = RigEmulator(bus.bus, config)
+        with emu:
+            print(f"simulating {args.experiment} (seed {args.seed}) ...", file=sys.stderr)
+            n = len(emu.schedule)
+            wall = (args.pre + args.post) / args.rate_scale
+            print(f"sending {n} frames on {bus.channel_info} over {wall:.1f} s; release at "
+                  f"{args.pre / args.rate_scale:.1f} s; Ctrl-C stops", file=sys.stderr)
+            if args.rate_scale != 1.0:
+                rates = " ".join(f"--sample-rate {k}={v:g}"
+                                 for k, v in sample_rate_overrides(args.rate_scale).items())
+                print(f"record with: {rates}", file=sys.stderr)
+            old = {}
+            if threading.current_thread() is threading.main_thread():
+
+                def _stop(signum: int, frame: FrameType | None) -> None:
+                    emu.close()
+
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    old[sig] = signal.signal(sig, _stop)
+            try:
+                report = emu.run()
+            finally:
+                for sig, handler in old.items():
+                    signal.signal(sig, handler)
+    if args.json:
+        print(json.dumps(report.summary(), indent=2))
+    else:
+        s = report.summary()
+        err = s["send_error_s"]
+        print(f"sent {s['frames_sent']} frames of {s['experiment']} (seed {s['seed']}, test id "
+              f"{s['test_id']}) over {s['duration_s']:.3f} s"
+              + ("" if report.completed else " (stopped early)"))
+        print(f"release at {report.release_t_ns / 1e9:.6f} s; send error p50 "
+              f"{err['p50'] * 1e6:.0f} µs, p99 {err['p99'] * 1e6:.0f} µs, max "
+              f"{err['max'] * 1e6:.0f} µs")
+        for f in s["faults"]:
+            print(f"fault {f['kind']} at {f['t_s']:.4f} s: {f['detail']}")
+    return 0

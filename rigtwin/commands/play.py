@@ -1,0 +1,97 @@
+"""``rigtwin play``: replay the raw frames of an MCAP recording onto a CAN bus, original timing."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+
+from daq.errors import DaqError
+
+EPILOG = """\
+examples:
+  rigtwin play test.mcap                               onto socketcan vcan0 (the rig default)
+  rigtwin play test.mcap -i socketcan -c can0 -b 1000000 --rate 0.5
+  rigtwin play test.mcap --start-offset 1.0 --duration 2.0 --ids 110,120
+  rigtwin play test.mcap -i virtual -c demo --loop --exclude-ids 300 --json
+
+Frames are scheduled on absolute times (frame k at start + (t_k - t_0) / rate), sleeping until
+about 1 ms before each frame and spinning the rest, so errors never accumulate. Ids are hex
+(as candump/canplayer). The report gives the timing error (actual send - scheduled) per frame as
+p50/p99/max. Ctrl-C stops and still prints the report.
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from daq.bus import add_bus_arguments
+
+    p = argparse.ArgumentParser(
+        prog="rigtwin play",
+        description="Replay the raw CAN frames of an MCAP recording onto a bus, like canplayer "
+        "and 'ros2 bag play'.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("input", type=Path, metavar="IN.mcap", help="recording to play")
+    add_bus_arguments(p)
+    p.add_argument("--rate", type=float, default=1.0, metavar="F",
+                   help="playback speed factor: 2 plays twice as fast (default: %(default)s)")
+    p.add_argument("--loop", action="store_true", help="play again and again until Ctrl-C")
+    p.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+                   help="skip the first S seconds of the recording (default: %(default)s)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="play only S seconds of the recording (default: to the end)")
+    ids = p.add_mutually_exclusive_group()
+    ids.add_argument("--ids", default=None, metavar="ID,ID...",
+                     help="play only these ids (hex, e.g. 110,120)")
+    ids.add_argument("--exclude-ids", default=None, metavar="ID,ID...",
+                     help="play every id except these (hex)")
+    p.add_argument("--json", action="store_true", help="print the timing report as JSON")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return _run(args)
+    except DaqError as exc:
+        print(f"rigtwin play: error: {exc}", file=sys.stderr)
+        return 1
+
+
+def _run(args: argparse.Namespace) -> int:
+    from daq.bus import RigBus, bus_config_from_args
+    from daq.replay import ReplayConfig, Replayer, parse_ids
+
+    config = ReplayConfig(
+        rate=args.rate,
+        loop=args.loop,
+        start_offset_s=args.start_offset,
+        duration_s=args.duration,
+        include_ids=parse_ids(args.ids),
+        exclude_ids=parse_ids(args.exclude_ids) or frozenset(),
+    )
+    with RigBus(bus_config_from_args(args)) as bus, Replayer(args.input, bus.bus, config) as rp:
+        old = {}
+        if threading.current_thread() is threading.main_thread():
+
+            def _stop(signum: int, frame: FrameType | None) -> None:
+                rp.stop()
+
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                old[sig] = signal.signal(sig, _stop)
+        try:
+            report = rp.run()
+        finally:
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
+    if args.json:
+        print(json.dumps(report.to_json(), indent=2))
+    else:
+        print(report.format())
+    return 0
