@@ -77,6 +77,7 @@ class _Track:
 
     info: MessageInfo
     period_ns: float | None
+    half_wrap_ns: float = float("inf")
     last_counter: int = -1
     last_rx_ns: int = 0
     n: int = 0
@@ -153,7 +154,7 @@ class Codec:
         *,
         sample_rates_hz: Mapping[str, float] | None = None,
         counter_signal: str = "counter",
-        drift_ppm: float = 200.0,
+        drift_ppm: float = 100.0,
     ) -> None:
         self.dbc_path = Path(dbc)
         self.db = load_dbc(self.dbc_path)
@@ -181,7 +182,9 @@ class Codec:
                 counter_signal=counter_signal if counter_signal in units else None,
             )
             self.messages[msg.name] = info
-            track = _Track(info=info, period_ns=1e9 / rate if rate else None)
+            period = 1e9 / rate if rate else None
+            track = _Track(info=info, period_ns=period,
+                           half_wrap_ns=COUNTER_MODULO / 2 * period if period else float("inf"))
             self._by_key[(msg.frame_id, info.is_extended)] = (msg, track)
         self._unknown: dict[int, int] = {}
         self._bad_len: dict[int, int] = {}
@@ -225,7 +228,8 @@ class Codec:
             track.offset_ns = 0.0
         else:
             step = (counter - track.last_counter) % COUNTER_MODULO
-            if step != 1 or period is None:
+            # a +1 step can also hide whole wraps: check the frame times too
+            if step != 1 or period is None or rx_t_ns - track.last_rx_ns > track.half_wrap_ns:
                 event = self._counter_step(track, counter, step, rx_t_ns)
             else:
                 track.n += 1
