@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from twin.errors import TwinError
+from twin.errors import ExperimentError, TwinError
 from twin.system import System
 
 CONVENTION = (
@@ -102,6 +102,19 @@ def _write_atomic(path: Path, text: str) -> None:
         raise
 
 
+def _overrides(items: Sequence[str]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            if not sep or not name.strip():
+                raise ValueError
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise ExperimentError(f"bad override {item!r}: expected NAME=NUMBER") from None
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="rigtwin model",
@@ -130,6 +143,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ex.add_argument("--experiment", default=None, help="also export this registered experiment")
     ex.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="experiment override, repeatable (e.g. --set mass_left_kg=10 --set duration_s=2)",
+    )
+    ex.add_argument(
         "--json", dest="out", required=True, metavar="OUT", help="output file ('-' for stdout)"
     )
     return ap
@@ -146,7 +166,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.experiment:
             from twin.experiments import build_experiment
 
-            experiment = build_experiment(args.experiment, system)
+            experiment = build_experiment(args.experiment, system, **_overrides(args.set))
+        elif args.set:
+            raise ExperimentError("--set needs --experiment")
         text = json.dumps(export_dict(system, experiment), indent=1) + "\n"
     except TwinError as exc:
         print(f"rigtwin model: error: {exc}", file=sys.stderr)

@@ -121,3 +121,24 @@ def test_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert "juggling" in capsys.readouterr().err and not out.exists()
     assert model_cmd.main(["export", "--json", str(tmp_path / "no" / "dir.json")]) == 1
     assert "cannot write" in capsys.readouterr().err
+
+
+def test_experiment_overrides(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    base = _export(tmp_path, "--experiment", "mass-release-1")["experiment"]
+    more = _export(tmp_path, "--experiment", "mass-release-1", "--set", "mass_left_kg=10")
+    ex, meta = more["experiment"], more["meta"]
+    left, right = meta["load_dofs"]
+    extra = 5.0 * meta["g_m_per_s2"] * meta["arm_length_m"]  # 5 kg more on the left bar
+    assert ex["torque_before_nm"][left] == pytest.approx(
+        base["torque_before_nm"][left] + meta["load_torque_sign"] * extra
+    )
+    assert ex["torque_before_nm"][right] == pytest.approx(base["torque_before_nm"][right])
+    out = tmp_path / "y.json"
+    assert model_cmd.main(["export", "--set", "mass_left_kg=1", "--json", str(out)]) == 1
+    assert (
+        model_cmd.main(
+            ["export", "--experiment", "rocking", "--set", "mass_left_kg", "--json", str(out)]
+        )
+        == 1
+    )
+    assert "NAME=NUMBER" in capsys.readouterr().err and not out.exists()
