@@ -34,7 +34,13 @@ _RIGID_RTOL = 1e-10
 
 @dataclass(frozen=True)
 class Mode:
-    """One mode: undamped natural frequency, damping ratio, normalised undamped shape."""
+    """One mode: undamped natural frequency, damping ratio, normalised undamped shape.
+
+    ``damping_ratio`` and ``damped_frequency_hz`` come from the matched state-space eigenvalue
+    ``lambda``: ``-Re(lambda) / |lambda|`` and ``Im(lambda) / 2 pi``. A rigid-body mode reports 0
+    for both; an elastic mode left without an oscillatory eigenvalue (overdamped) reports a
+    damping ratio of 1 and a damped frequency of 0.
+    """
 
     name: str
     frequency_hz: float
