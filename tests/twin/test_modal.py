@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from rigtwin.commands import modes as modes_cmd
-from twin.elements import Assembler, Inertia, ShaftSpring
+from twin.elements import Assembler, Inertia, InertialDamper, ShaftSpring
 from twin.errors import ModelError
 from twin.modal import modal_analysis
 from twin.model import get_model
@@ -155,3 +155,11 @@ def test_pair_names_in_phase_and_anti_phase(rig: System) -> None:
     assert inph.shape[hub_l] * inph.shape[hub_r] > 0 > anti.shape[hub_l] * anti.shape[hub_r]
     # in phase the differential moves too and softens the mode
     assert inph.frequency_hz < anti.frequency_hz
+
+
+def test_overdamped_mode_is_flagged() -> None:
+    j, k = 1.0, 100.0
+    s = Assembler(("a",)).add(Inertia(0, j), ShaftSpring(0, None, k), InertialDamper(0, 50.0))
+    (mode,) = modal_analysis(s.build("overdamped")).modes  # c = 2.5 x critical
+    assert (mode.damping_ratio, mode.damped_frequency_hz) == (1.0, 0.0)
+    assert mode.frequency_hz == pytest.approx(np.sqrt(k / j) / (2 * np.pi))
