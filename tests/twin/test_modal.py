@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+import scipy.linalg
 
 from rigtwin.commands import modes as modes_cmd
 from twin.elements import Assembler, Inertia, InertialDamper, ShaftSpring
@@ -163,3 +164,34 @@ def test_overdamped_mode_is_flagged() -> None:
     (mode,) = modal_analysis(s.build("overdamped")).modes  # c = 2.5 x critical
     assert (mode.damping_ratio, mode.damped_frequency_hz) == (1.0, 0.0)
     assert mode.frequency_hz == pytest.approx(np.sqrt(k / j) / (2 * np.pi))
+
+
+@pytest.mark.parametrize(
+    ("name", "dof", "dt_s", "rtol"),
+    [("shuffle", "flywheel", 1e-3, 1e-3), ("axle left", "hub_left", 1e-4, 0.1),
+     ("axle right", "hub_right", 1e-4, 0.1)],
+)  # fmt: skip
+def test_damping_matches_free_decay(
+    rig: System, name: str, dof: str, dt_s: float, rtol: float
+) -> None:
+    """Independent check of the non-proportional damping: logarithmic decrement of a free decay
+    (exact linear propagation) started from the undamped mode shape. The axle modes are close
+    together and beat a little, hence the looser tolerance there."""
+    n = rig.n_dof
+    m, k, c = rig.inertia_kgm2, rig.contact_stiffness((1, 1)), rig.damping_nms_per_rad
+    a = np.block([[np.zeros((n, n)), np.eye(n)], [-np.linalg.solve(m, k), -np.linalg.solve(m, c)]])
+    step = scipy.linalg.expm(a * dt_s)
+    mode = modal_analysis(rig).mode(name)
+    x = np.concatenate([np.array(mode.shape), np.zeros(n)])
+    d = rig.dof(dof)
+    y = np.empty(round(4.5 / mode.frequency_hz / dt_s))
+    for i in range(y.size):
+        y[i] = x[d]
+        x = step @ x
+    extrema = np.flatnonzero(
+        (np.abs(y[1:-1]) > np.abs(y[:-2])) & (np.abs(y[1:-1]) >= np.abs(y[2:]))
+    )
+    amp = np.abs(y[extrema + 1])[:5]
+    delta = 2 * np.log(amp[:-1] / amp[1:])  # per full cycle from successive half cycles
+    zeta = float(np.mean(delta / np.sqrt(4 * np.pi**2 + delta**2)))
+    assert zeta == pytest.approx(mode.damping_ratio, rel=rtol)
