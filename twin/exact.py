@@ -21,6 +21,7 @@ two crossings inside one output step. Nothing here does I/O.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass
@@ -41,7 +42,9 @@ _MAX_COND = 1e11  # eigenvector condition number beyond which a regime is called
 _TIME_TOL_S = 1e-14  # root location tolerance
 _MIN_INTERVAL_S = 1e-13  # below this an uncertain interval is taken as a grazing touch, no event
 _SPLIT = 8  # sub-intervals per refinement level
-_CHUNK0, _CHUNK_MAX = 32, 4096  # output samples per chunk of one segment (doubling)
+_CHUNK0, _CHUNK_MAX = 8, 4096
+_MARCH_MAX = 400  # safe steps per interval before falling back to subdivision
+_PRECOMPUTE_MAX_CLEARANCES = 5  # 3**5 = 243 regimes at most  # output samples per chunk of one segment (doubling)
 
 
 @dataclass(frozen=True)
@@ -144,73 +147,137 @@ class _Regime:
                 kappa += [half, half]
                 which += [ci, ci]
                 new_side += [1, -1]
-        self.ev_rows = np.array(rows).reshape(len(rows), n)
+        ev_rows = np.array(rows).reshape(len(rows), n)
+        ne = len(rows)
         self.ev_kappa = np.array(kappa, dtype=float)
         self.ev_clearance = which
         self.ev_new_side = new_side
+        # Stacked forms used by _Segment.
+        hm = self.lam.size
+        self.lam_re = self.lam.real
+        self.zero_f = self.zero.astype(float)
+        self.inv_lam = np.where(self.zero, 0.0, 1.0 / np.where(self.zero, 1.0, self.lam))
+        self.psi2 = np.vstack((self.psi, self.psi * self.lam))
+        p_all = np.zeros((2 * hm, 3 * n), dtype=complex)
+        p_all[:hm, :n] = self.p_theta
+        p_all[:hm, n : 2 * n] = self.p_omega
+        p_all[hm:, 2 * n :] = self.p_input
+        self.p_all = p_all
+        self.has_rigid = self.rigid.shape[1] > 0
+        rows2 = np.zeros((2 * ne, 2 * n))
+        rows2[:ne, :n] = ev_rows
+        rows2[ne:, n:] = ev_rows
+        self.ev_rows2 = rows2
+        self.ev_psi2 = rows2 @ self.psi2
+        self.ev_m2 = np.abs((ev_rows @ self.psi) * self.lam**2)
 
 
 class _Segment:
-    """Closed-form motion from one state under one constant torque in one regime."""
+    """Closed-form motion from one state under one constant torque in one regime.
 
-    def __init__(
-        self, reg: _Regime, theta: FloatArray, omega: FloatArray, torque: FloatArray
-    ) -> None:
-        self.lam = reg.lam
-        lam = reg.lam
-        eta0 = reg.p_theta @ theta + reg.p_omega @ omega
-        beta = reg.p_input @ torque
-        zero = reg.zero
-        safe = np.where(zero, 1.0, lam)
-        xi = np.where(zero, eta0, eta0 + beta / safe)
-        c0 = np.where(zero, 0.0, -beta / safe)
-        d = np.where(zero, beta, 0.0)
-        self.g = reg.psi * xi  # (n, h)
-        self.glam = self.g * lam
-        u = reg.rigid
-        q0 = reg.rigid_proj @ theta
-        v0 = reg.rigid_proj @ omega
-        acc = u.T @ torque
-        self.p0 = (reg.psi @ c0).real + u @ q0
-        self.p1 = (reg.psi @ d).real + u @ v0
-        self.p2 = 0.5 * (u @ acc)
-        rows = reg.ev_rows
-        self.eg = rows @ self.g  # (e, h)
-        self.eglam = self.eg * lam
-        self.m2w = np.abs(self.eglam * lam)  # second-derivative weights
-        self.ep0 = rows @ self.p0 + reg.ev_kappa
-        self.ep1 = rows @ self.p1
-        self.ep2 = rows @ self.p2
-        self.lam_re = lam.real
+    Stacked layout: rows [theta (n); omega (n)] = Re(g2 @ exp(lambda tau)) + q2 @ [1, tau, tau^2]
+    and rows [h (e); h' (e)] of the watched functions likewise with eg2, eq2.
+    """
+
+    __slots__ = ("e", "eg2", "eq2", "g2", "lam", "lam_re", "m2w", "n", "p2abs", "q2")
+
+    def __init__(self, reg: _Regime, theta: FloatArray, omega: FloatArray,
+                 torque: FloatArray) -> None:
+        lam = self.lam = reg.lam
+        self.lam_re = reg.lam_re
+        self.n = n = theta.size
+        z = reg.p_all @ np.concatenate((theta, omega, torque))
+        h = lam.size
+        eta0, beta = z[:h], z[h:]
+        xi = eta0 + beta * reg.inv_lam
+        self.g2 = reg.psi2 * xi
+        poly = (reg.psi @ np.stack((-beta * reg.inv_lam, beta * reg.zero_f), axis=1)).real
+        q2 = np.zeros((2 * n, 3))
+        q2[:n, :2] = poly
+        q2[n:, 0] = poly[:, 1]
+        if reg.has_rigid:
+            r = reg.rigid_proj @ np.stack((theta, omega), axis=1)  # (r, 2)
+            acc = reg.rigid.T @ torque
+            q2[:n, 0] += reg.rigid @ r[:, 0]
+            v = reg.rigid @ r[:, 1]
+            q2[:n, 1] += v
+            q2[n:, 0] += v
+            a2 = reg.rigid @ acc
+            q2[:n, 2] = 0.5 * a2
+            q2[n:, 1] = a2
+        self.q2 = q2
+        self.e = e = reg.ev_kappa.size
+        self.eg2 = reg.ev_psi2 * xi
+        eq2 = reg.ev_rows2 @ q2
+        eq2[:e, 0] += reg.ev_kappa
+        self.eq2 = eq2
+        self.m2w = reg.ev_m2 * np.abs(xi)
+        self.p2abs = 2.0 * np.abs(eq2[:e, 2])
 
     def state_at(self, tau: float) -> tuple[FloatArray, FloatArray]:
-        e = np.exp(self.lam * tau)
-        th = (self.g @ e).real + self.p0 + self.p1 * tau + self.p2 * tau * tau
-        om = (self.glam @ e).real + self.p1 + 2.0 * self.p2 * tau
-        return th, om
+        x = (self.g2 @ np.exp(self.lam * tau)).real + self.q2 @ np.array((1.0, tau, tau * tau))
+        return x[: self.n], x[self.n :]
 
-    def events_at(self, tau: FloatArray) -> tuple[FloatArray, FloatArray, ComplexArray]:
-        """Watched functions and slopes at times tau (e, k), and exp(lambda tau) (h, k)."""
-        e = np.exp(np.multiply.outer(self.lam, tau))
-        h = (self.eg @ e).real + self.ep0[:, None] + np.multiply.outer(self.ep1, tau)
-        h += np.multiply.outer(self.ep2, tau * tau)
-        hp = (self.eglam @ e).real + self.ep1[:, None] + np.multiply.outer(2.0 * self.ep2, tau)
-        return h, hp, e
+    def states_from(self, e: ComplexArray, tau: FloatArray) -> FloatArray:
+        """Stacked [theta; omega] from exp(lambda tau) (h, k) at times tau, shape (2n, k)."""
+        v = np.stack((np.ones_like(tau), tau, tau * tau))
+        out: FloatArray = (self.g2 @ e).real + self.q2 @ v
+        return out
+
+    def events_from(self, e: ComplexArray, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Watched functions and slopes from exp(lambda tau) (h, k), each shape (e, k)."""
+        v = np.stack((np.ones_like(tau), tau, tau * tau))
+        x = (self.eg2 @ e).real + self.eq2 @ v
+        return x[: self.e], x[self.e :]
+
+    def states_at(self, tau: FloatArray) -> FloatArray:
+        """Stacked [theta; omega] at times tau, shape (2 n_dof, k)."""
+        v = np.stack((np.ones_like(tau), tau, tau * tau))
+        out: FloatArray = (self.g2 @ np.exp(np.multiply.outer(self.lam, tau))).real + self.q2 @ v
+        return out
+
+    def events_at(self, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Watched functions and slopes at times tau, each shape (e, k)."""
+        v = np.stack((np.ones_like(tau), tau, tau * tau))
+        x = (self.eg2 @ np.exp(np.multiply.outer(self.lam, tau))).real + self.eq2 @ v
+        return x[: self.e], x[self.e :]
 
     def bound2(self, tau_left: FloatArray) -> FloatArray:
         """Upper bound of |h''| on intervals starting at tau_left, shape (e, k)."""
-        decay = np.exp(np.multiply.outer(self.lam_re, tau_left))
-        return self.m2w @ decay + 2.0 * np.abs(self.ep2)[:, None]
+        out: FloatArray = self.m2w @ np.exp(np.multiply.outer(self.lam_re, tau_left))
+        out += self.p2abs[:, None]
+        return out
 
     def event_scalar(self, i: int, tau: float) -> tuple[float, float]:
-        e = np.exp(self.lam * tau)
-        h = float((self.eg[i] @ e).real) + self.ep0[i] + (self.ep1[i] + self.ep2[i] * tau) * tau
-        hp = float((self.eglam[i] @ e).real) + self.ep1[i] + 2.0 * self.ep2[i] * tau
-        return h, hp
+        x = (self.eg2[i :: self.e] @ np.exp(self.lam * tau)).real
+        q = self.eq2[i :: self.e]
+        return (float(x[0]) + q[0, 0] + tau * (q[0, 1] + tau * q[0, 2]),
+                float(x[1]) + q[1, 0] + tau * q[1, 1])
+
+
+def _exp_grid(lam: ComplexArray, tau: FloatArray, dt: float) -> ComplexArray:
+    """exp(lambda tau) for sorted tau, shape (h, k); powers of exp(lambda dt) on a uniform grid."""
+    k = tau.size
+    if dt <= 0.0 or k < 16:
+        return np.exp(np.multiply.outer(lam, tau))
+    out = np.empty((lam.size, k), dtype=complex)
+    out[:, 0] = np.exp(lam * tau[0])
+    zk = np.exp(lam * dt)[:, None]
+    done = 1
+    while done < k:  # doubling: columns [done, 2 done) from [0, done)
+        m = min(done, k - done)
+        np.multiply(out[:, :m], zk, out=out[:, done : done + m])
+        zk = zk * zk
+        done += m
+    return out
 
 
 def _certified(
-    ha: FloatArray, hpa: FloatArray, hb: FloatArray, hpb: FloatArray, m2: FloatArray,
+    ha: FloatArray,
+    hpa: FloatArray,
+    hb: FloatArray,
+    hpb: FloatArray,
+    m2: FloatArray,
     length: FloatArray,
 ) -> FloatArray:
     """True where h stays positive on [a, b] given |h''| <= m2 (all arrays broadcast)."""
@@ -227,57 +294,118 @@ def _newton_root(seg: _Segment, i: int, lo: float, hi: float) -> float:
     """Root of watched function i in [lo, hi] with h(lo) >= 0 > h(hi) (safeguarded Newton)."""
     tau = hi
     h, hp = seg.event_scalar(i, tau)
-    for _ in range(100):
-        if hi - lo <= _TIME_TOL_S:
-            break
-        step_ok = hp != 0.0
-        cand = tau - h / hp if step_ok else 0.5 * (lo + hi)
+    for _ in range(200):
+        cand = tau - h / hp if hp != 0.0 else 0.5 * (lo + hi)
         if not lo < cand < hi:
             cand = 0.5 * (lo + hi)
-        h, hp = seg.event_scalar(i, cand)
-        if h >= 0.0:
-            lo = cand
-        else:
-            hi = cand
-        if abs(cand - tau) <= _TIME_TOL_S:
-            tau = cand
-            break
+        step = abs(cand - tau)
         tau = cand
-    return lo if h >= 0.0 else tau
+        h, hp = seg.event_scalar(i, tau)
+        if h >= 0.0:
+            lo = tau
+        else:
+            hi = tau
+        if step <= _TIME_TOL_S or hi - lo <= _TIME_TOL_S:
+            break
+    return tau
+
+_GAVE_UP = (-1.0, -1)
+
+
+def _march(
+    seg: _Segment, a: float, b: float, h: FloatArray, hp: FloatArray, m2: FloatArray
+) -> tuple[float, int] | None:
+    """Step from a towards b by distances that provably contain no root.
+
+    From values h >= 0 and slopes h' at tau, and |h''| <= M on [a, b], no function can reach
+    zero before tau + s with s the positive root of h + h' s - M s^2 / 2. Near a crossing the
+    steps shrink like Newton steps (quadratic convergence) but never overshoot, so the earliest
+    root is found. Returns (tau, function) or None when b is reached, _GAVE_UP after too many
+    steps (grazing), for the caller to subdivide instead.
+    """
+    lam, eg2, e = seg.lam, seg.eg2, seg.e
+    q = seg.eq2.tolist()
+    hl, hpl = h.tolist(), hp.tolist()
+    ml = [max(v, 1e-300) for v in m2.tolist()]
+    tau = a
+    sqrt = math.sqrt
+    for _ in range(_MARCH_MAX):
+        best, ib = math.inf, -1
+        for i in range(e):
+            hi = hl[i] if hl[i] > 0.0 else 0.0
+            d = hpl[i]
+            r = sqrt(d * d + 2.0 * ml[i] * hi)
+            si = 2.0 * hi / (r - d) if d < 0.0 else (d + r) / ml[i]
+            if si < best:
+                best, ib = si, i
+        if tau + best >= b:
+            return None
+        if best <= _TIME_TOL_S:
+            return tau + best, ib
+        tau += best
+        x = (eg2 @ np.exp(lam * tau)).real.tolist()
+        t2 = tau * tau
+        hl = [x[i] + q[i][0] + tau * q[i][1] + t2 * q[i][2] for i in range(e)]
+        hpl = [x[e + i] + q[e + i][0] + tau * q[e + i][1] for i in range(e)]
+    return _GAVE_UP
 
 
 def _first_event(
-    seg: _Segment, nodes: FloatArray, h: FloatArray, hp: FloatArray
+    seg: _Segment, nodes: FloatArray, h: FloatArray, hp: FloatArray, m2: FloatArray
 ) -> tuple[float, int] | None:
     """Earliest root of any watched function on the node grid, or None (certified free)."""
     a, b = nodes[:-1], nodes[1:]
     ha, hpa, hb, hpb = h[:, :-1], hp[:, :-1], h[:, 1:], hp[:, 1:]
+    root = (ha >= 0.0) & (hb < 0.0)
+    flagged = np.flatnonzero((root | ~_certified(ha, hpa, hb, hpb, m2, b - a)).any(axis=0))
+    for k in flagged.tolist():
+        res = _march(seg, float(a[k]), float(b[k]), ha[:, k], hpa[:, k], m2[:, k])
+        if res is None:
+            continue
+        if res != _GAVE_UP:
+            return res
+        sl = slice(k, k + 1)
+        res = _subdivide(seg, a[sl], b[sl], ha[:, sl], hpa[:, sl], hb[:, sl], hpb[:, sl])
+        if res is not None:
+            return res
+    return None
+
+
+def _subdivide(
+    seg: _Segment, a: FloatArray, b: FloatArray, ha: FloatArray, hpa: FloatArray,
+    hb: FloatArray, hpb: FloatArray,
+) -> tuple[float, int] | None:
+    """Fallback of _first_event: vectorised bisection into _SPLIT parts, then Newton."""
     while a.size:
         m2 = seg.bound2(a)
         length = b - a
+        big = (length > _MIN_INTERVAL_S)[None, :]
         root = (ha >= 0.0) & (hb < 0.0)
-        unsure = ~root & ~_certified(ha, hpa, hb, hpb, m2, length)
-        unsure &= (length > _MIN_INTERVAL_S)[None, :]
+        # A sign change is refined only where h is provably decreasing (one root): otherwise
+        # an earlier pair of crossings could hide inside the same interval.
+        single = (hpa + hpb + m2 * length < 0.0) | ~big
+        unsure = (~root & ~_certified(ha, hpa, hb, hpb, m2, length)) | (root & ~single)
+        unsure &= big
         root_any, unsure_any = root.any(axis=0), unsure.any(axis=0)
         flagged = np.flatnonzero(root_any | unsure_any)
         if flagged.size == 0:
             return None
         k = int(flagged[0])
-        if root_any[k] and not unsure_any[k]:
+        if not unsure_any[k]:
             best: tuple[float, int] | None = None
             for i in np.flatnonzero(root[:, k]):
                 t = _newton_root(seg, int(i), float(a[k]), float(b[k]))
                 if best is None or t < best[0]:
                     best = (t, int(i))
             return best
-        # Subdivide every flagged interval up to the first root interval.
-        later_roots = np.flatnonzero(root_any)
-        stop = int(later_roots[0]) if later_roots.size else a.size - 1
+        # Subdivide every flagged interval up to the first clean root interval.
+        clean = np.flatnonzero(root_any & ~unsure_any)
+        stop = int(clean[0]) if clean.size else a.size - 1
         sel = flagged[flagged <= stop]
         frac = np.arange(_SPLIT + 1) / _SPLIT
         sub = a[sel, None] + (b[sel] - a[sel])[:, None] * frac[None, :]  # (s, SPLIT+1)
         inner = sub[:, 1:-1].ravel()
-        hi_in, hpi_in, _ = seg.events_at(inner)
+        hi_in, hpi_in = seg.events_at(inner)
         ne = h.shape[0]
         hs = np.empty((ne, sel.size, _SPLIT + 1))
         hps = np.empty_like(hs)
@@ -303,6 +431,14 @@ class ExactSolver:
         check_system(system)
         self.system = system
         self._cache: dict[State, _Regime] = {}
+        self._failed: dict[State, SolverError] = {}
+        if len(system.clearances) <= _PRECOMPUTE_MAX_CLEARANCES:
+            # Few states: factor all of them now, so a run pays only for integration.
+            for st in itertools.product((0, 1, -1), repeat=len(system.clearances)):
+                try:
+                    self._cache[st] = _Regime(system, st)
+                except SolverError as exc:
+                    self._failed[st] = exc
         self._g = np.array([c.gap_vector(system.n_dof) for c in system.clearances]).reshape(
             len(system.clearances), system.n_dof
         )
@@ -310,6 +446,8 @@ class ExactSolver:
     def regime(self, state: State) -> _Regime:
         reg = self._cache.get(state)
         if reg is None:
+            if state in self._failed:
+                raise self._failed[state]
             reg = self._cache[state] = _Regime(self.system, state)
         return reg
 
@@ -330,6 +468,10 @@ class ExactSolver:
         """
         wall0 = time.perf_counter()
         n = self.system.n_dof
+        steps = np.diff(t_out)
+        dt_out = float(steps.mean()) if steps.size else 0.0
+        if steps.size and np.abs(steps - dt_out).max() > 1e-9 * dt_out:
+            dt_out = 0.0  # not uniform: evaluate exp directly
         n_out = t_out.size
         theta_out = np.empty((n, n_out))
         omega_out = np.empty((n, n_out))
@@ -358,34 +500,35 @@ class ExactSolver:
             while True:
                 cand = t_out[k_out : k_out + chunk] - t
                 samp = cand[cand <= span] if last else cand[cand < span]
-                more = samp.size == chunk and k_out + chunk < n_out
+                m = samp.size
+                more = m == chunk and k_out + chunk < n_out
                 tau_hi = float(samp[-1]) if more and samp[-1] < span else span
-                nodes = np.concatenate(([tau_lo], samp[samp > tau_lo]))
-                if tau_hi > nodes[-1]:
-                    nodes = np.append(nodes, tau_hi)
+                head = not (m and samp[0] == tau_lo)
+                tail = tau_hi > (samp[-1] if m else tau_lo)
+                parts_t = [np.array([tau_lo])] if head else []
+                parts_e = [np.exp(seg.lam * tau_lo)[:, None]] if head else []
+                if m:
+                    parts_t.append(samp)
+                    parts_e.append(_exp_grid(seg.lam, samp, dt_out))
+                if tail:
+                    parts_t.append(np.array([tau_hi]))
+                    parts_e.append(np.exp(seg.lam * tau_hi)[:, None])
+                nodes = np.concatenate(parts_t) if len(parts_t) > 1 else parts_t[0]
+                e_nodes = np.hstack(parts_e) if len(parts_e) > 1 else parts_e[0]
                 event = None
                 if nodes.size > 1:
-                    h, hp, _ = seg.events_at(nodes)
+                    h, hp = seg.events_from(e_nodes, nodes)
                     if tau_lo == 0.0:
                         h[:, 0] = np.maximum(h[:, 0], 0.0)
-                    event = _first_event(seg, nodes, h, hp)
-                if event is not None:
-                    samp = samp[samp < event[0]]
-                if samp.size:
-                    es = np.exp(np.multiply.outer(seg.lam, samp))
-                    sl = slice(k_out, k_out + samp.size)
-                    theta_out[:, sl] = (
-                        (seg.g @ es).real
-                        + seg.p0[:, None]
-                        + np.multiply.outer(seg.p1, samp)
-                        + np.multiply.outer(seg.p2, samp * samp)
-                    )
-                    omega_out[:, sl] = (
-                        (seg.glam @ es).real
-                        + seg.p1[:, None]
-                        + np.multiply.outer(2.0 * seg.p2, samp)
-                    )
-                    k_out += samp.size
+                    m2 = seg.m2w @ np.abs(e_nodes[:, :-1]) + seg.p2abs[:, None]
+                    event = _first_event(seg, nodes, h, hp, m2)
+                keep = m if event is None else int(np.searchsorted(samp, event[0], "left"))
+                if keep:
+                    c0 = 1 if head else 0
+                    x = seg.states_from(e_nodes[:, c0 : c0 + keep], samp[:keep])
+                    theta_out[:, k_out : k_out + keep] = x[:n]
+                    omega_out[:, k_out : k_out + keep] = x[n:]
+                    k_out += keep
                 if event is not None or tau_hi >= span:
                     break
                 tau_lo = tau_hi
@@ -410,9 +553,7 @@ class ExactSolver:
             old_side = new[ci]
             new[ci] = reg.ev_new_side[i_ev]
             state = tuple(new)
-            events.append(
-                RawEvent(t, ci, new[ci], old_side, float(self._g[ci] @ omega))
-            )
+            events.append(RawEvent(t, ci, new[ci], old_side, float(self._g[ci] @ omega)))
             state_t.append(t)
             states.append(state)
         if k_out < n_out:  # samples at exactly t = duration

@@ -247,10 +247,8 @@ def _result(system: System, solver: str, t: FloatArray, raw: RawResult) -> Simul
 
 def _event(names: tuple[str, ...], e: RawEvent) -> ContactEvent:
     if e.new_side != 0:
-        return ContactEvent(e.t_s, names[e.clearance], "impact", e.new_side,
-                            e.rel_velocity_m_per_s)
-    return ContactEvent(e.t_s, names[e.clearance], "separation", e.old_side,
-                        e.rel_velocity_m_per_s)
+        return ContactEvent(e.t_s, names[e.clearance], "impact", e.new_side, e.rel_velocity_m_per_s)
+    return ContactEvent(e.t_s, names[e.clearance], "separation", e.old_side, e.rel_velocity_m_per_s)
 
 
 # --- solver hooks -------------------------------------------------------------------------
@@ -260,8 +258,13 @@ def _solve_exact(system: System, inp: Inputs, opts: SolveOptions) -> tuple[RawRe
     solver = ExactSolver(system)
     assert inp.state0 is not None
     raw = solver.run(
-        inp.theta0_rad, inp.omega0_rad_per_s, inp.state0, inp.schedule_t_s,
-        inp.schedule_torque_nm, opts.t_eval_s, opts.duration_s,
+        inp.theta0_rad,
+        inp.omega0_rad_per_s,
+        inp.state0,
+        inp.schedule_t_s,
+        inp.schedule_torque_nm,
+        opts.t_eval_s,
+        opts.duration_s,
     )
     return raw, "exact"
 
@@ -331,8 +334,11 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
         if key not in jac_cache:
             kz = system.contact_stiffness(key)
             cz = damp + sum(
-                (contact.c[i] * np.outer(contact.g[i], contact.g[i])
-                 for i, s in enumerate(key) if s != 0),
+                (
+                    contact.c[i] * np.outer(contact.g[i], contact.g[i])
+                    for i, s in enumerate(key)
+                    if s != 0
+                ),
                 np.zeros((n, n)),
             )
             jac_cache[key] = np.block([[np.zeros((n, n)), np.eye(n)], [-minv @ kz, -minv @ cz]])
@@ -347,8 +353,16 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
         if extra:
             te = np.append(te, t_end)
         sol = solve_ivp(
-            rhs, (t, t_end), y, method=method, t_eval=te, events=evs,
-            max_step=opts.max_step_s, rtol=opts.rtol, atol=opts.atol, **kw,
+            rhs,
+            (t, t_end),
+            y,
+            method=method,
+            t_eval=te,
+            events=evs,
+            max_step=opts.max_step_s,
+            rtol=opts.rtol,
+            atol=opts.atol,
+            **kw,
         )
         if sol.status < 0:
             raise SolverError(f"{system.name}: {method} failed at t = {t:.6g} s: {sol.message}")
@@ -357,8 +371,8 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
             y = np.array(sol.y[:, -1], dtype=float)
             if extra:
                 m -= 1
-        theta_out[:, k_out:k_out + m] = sol.y[:n, :m]
-        omega_out[:, k_out:k_out + m] = sol.y[n:, :m]
+        theta_out[:, k_out : k_out + m] = sol.y[:n, :m]
+        omega_out[:, k_out : k_out + m] = sol.y[n:, :m]
         k_out += m
         if sol.status == 1:
             hit = [(float(te_[0]), i) for i, te_ in enumerate(sol.t_events) if te_.size]
@@ -378,8 +392,12 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
         theta_out[:, k_out:] = y[:n, None]
         omega_out[:, k_out:] = y[n:, None]
     return RawResult(
-        theta_out, omega_out, np.array(state_t),
-        np.array(states, dtype=np.int64).reshape(len(states), len(zone)), tuple(events), wall,
+        theta_out,
+        omega_out,
+        np.array(state_t),
+        np.array(states, dtype=np.int64).reshape(len(states), len(zone)),
+        tuple(events),
+        wall,
     )
 
 
