@@ -42,9 +42,9 @@ _MAX_COND = 1e11  # eigenvector condition number beyond which a regime is called
 _TIME_TOL_S = 1e-14  # root location tolerance
 _MIN_INTERVAL_S = 1e-13  # below this an uncertain interval is taken as a grazing touch, no event
 _SPLIT = 8  # sub-intervals per refinement level
-_CHUNK0, _CHUNK_MAX = 8, 4096
+_CHUNK0, _CHUNK_MAX = 8, 4096  # output samples per chunk of one segment (doubling)
 _MARCH_MAX = 400  # safe steps per interval before falling back to subdivision
-_PRECOMPUTE_MAX_CLEARANCES = 5  # 3**5 = 243 regimes at most  # output samples per chunk of one segment (doubling)
+_PRECOMPUTE_MAX_CLEARANCES = 5  # 3**5 = 243 regimes at most
 
 
 @dataclass(frozen=True)
@@ -279,14 +279,14 @@ def _certified(
     hpb: FloatArray,
     m2: FloatArray,
     length: FloatArray,
-) -> FloatArray:
+) -> NDArray[np.bool_]:
     """True where h stays positive on [a, b] given |h''| <= m2 (all arrays broadcast)."""
     m2 = np.maximum(m2, 1e-300)
     ha = np.maximum(ha, 0.0)
     with np.errstate(over="ignore", invalid="ignore"):
         s_left = (hpa + np.sqrt(hpa * hpa + 2.0 * m2 * ha)) / m2
         s_right = (-hpb + np.sqrt(hpb * hpb + 2.0 * m2 * np.maximum(hb, 0.0))) / m2
-    ok: FloatArray = (hb > 0.0) & (s_left + s_right > length)
+    ok: NDArray[np.bool_] = (hb > 0.0) & (s_left + s_right > length)
     return ok
 
 
@@ -386,7 +386,8 @@ def _subdivide(
         single = (hpa + hpb + m2 * length < 0.0) | ~big
         unsure = (~root & ~_certified(ha, hpa, hb, hpb, m2, length)) | (root & ~single)
         unsure &= big
-        root_any, unsure_any = root.any(axis=0), unsure.any(axis=0)
+        root_any: NDArray[np.bool_] = root.any(axis=0)
+        unsure_any: NDArray[np.bool_] = unsure.any(axis=0)
         flagged = np.flatnonzero(root_any | unsure_any)
         if flagged.size == 0:
             return None
@@ -406,7 +407,7 @@ def _subdivide(
         sub = a[sel, None] + (b[sel] - a[sel])[:, None] * frac[None, :]  # (s, SPLIT+1)
         inner = sub[:, 1:-1].ravel()
         hi_in, hpi_in = seg.events_at(inner)
-        ne = h.shape[0]
+        ne = ha.shape[0]
         hs = np.empty((ne, sel.size, _SPLIT + 1))
         hps = np.empty_like(hs)
         hs[:, :, 0], hps[:, :, 0] = ha[:, sel], hpa[:, sel]

@@ -84,8 +84,9 @@ def static_equilibrium(system: System, torque_nm: FloatArray) -> tuple[FloatArra
     for state in itertools.product((1, -1, 0), repeat=len(system.clearances)):
         k = system.contact_stiffness(state)
         rhs = torque + system.contact_offset_torque(state)
-        theta, *_ = np.linalg.lstsq(k, rhs, rcond=None)
-        if np.linalg.norm(k @ theta - rhs) > 1e-9 * max(np.linalg.norm(rhs), 1e-12):
+        sol, *_ = np.linalg.lstsq(k, rhs, rcond=None)
+        theta: FloatArray = np.asarray(sol, dtype=np.float64)
+        if float(np.linalg.norm(k @ theta - rhs)) > 1e-9 * max(float(np.linalg.norm(rhs)), 1e-12):
             continue  # singular here and the load has no equilibrium in this state
         if np.linalg.matrix_rank(k) < system.n_dof:
             continue  # neutral: no unique equilibrium
