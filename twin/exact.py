@@ -386,8 +386,8 @@ def _subdivide(
         single = (hpa + hpb + m2 * length < 0.0) | ~big
         unsure = (~root & ~_certified(ha, hpa, hb, hpb, m2, length)) | (root & ~single)
         unsure &= big
-        root_any: NDArray[np.bool_] = root.any(axis=0)
-        unsure_any: NDArray[np.bool_] = unsure.any(axis=0)
+        root_any = np.asarray(root.any(axis=0), dtype=bool)
+        unsure_any = np.asarray(unsure.any(axis=0), dtype=bool)
         flagged = np.flatnonzero(root_any | unsure_any)
         if flagged.size == 0:
             return None
