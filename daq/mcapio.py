@@ -118,9 +118,11 @@ def iter_samples(
         topics = [t for t in topics if t in wanted]
     if not topics:
         return
-    skip = ("timestamp_ns", "rx_timestamp_ns", "counter")
+    skip = ("timestamp_ns", "rx_timestamp_ns")
     for topic, _log, _pub, data in iter_messages(path, topics):
         d = json.loads(data)
+        if d.get("counter", 0) is None:
+            del d["counter"]  # a message without a counter signal
         yield DecodedSample(
             message=topic[len(SIGNALS_PREFIX):],
             t_ns=int(d["timestamp_ns"]),
