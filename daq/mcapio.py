@@ -7,14 +7,12 @@ Every failure to read (missing file, not MCAP, truncated, corrupt chunk) raises
 from __future__ import annotations
 
 import json
-import struct
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from mcap.exceptions import McapError
 from mcap.reader import SeekingReader, make_reader
 
 from daq.codec import DecodedSample
@@ -29,8 +27,9 @@ from daq.schema import (
 )
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-_READ_ERRORS = (McapError, ValueError, KeyError, EOFError, OSError, MemoryError,
-                UnicodeDecodeError, IndexError, struct.error)
+# A garbled file makes the mcap reader (and zstd/lz4 below it) raise almost anything:
+# McapError, struct.error, OverflowError, ZstdError, KeyError... all mean "corrupt" here.
+_READ_ERRORS = (Exception,)
 
 
 @dataclass(frozen=True)
@@ -72,7 +71,7 @@ def open_recording(path: str | Path) -> Iterator[SeekingReader]:
     fh: IO[bytes]
     with open(p, "rb") as fh:
         try:
-            reader = make_reader(fh)
+            reader = make_reader(fh, validate_crcs=True)
             if not isinstance(reader, SeekingReader):  # pragma: no cover - files are seekable
                 raise RecordingError(f"{p}: not seekable")
             if reader.get_summary() is None:

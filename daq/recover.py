@@ -10,12 +10,10 @@ what was recovered replaces the lost one, with ``recovered = true``.
 from __future__ import annotations
 
 import json
-import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
-from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
@@ -24,9 +22,9 @@ from daq.errors import RecordingError
 from daq.mcapio import MCAP_MAGIC
 from daq.schema import EVENTS_TOPIC, RAW_TOPIC, SUMMARY_METADATA
 
-# what the mcap stream reader raises on a torn or garbled record (struct.error included)
-_TAIL_ERRORS = (McapError, ValueError, EOFError, OSError, MemoryError, IndexError, KeyError,
-                struct.error)
+# A torn or garbled record makes the mcap stream reader (and zstd/lz4 below it) raise almost
+# anything (McapError, struct.error, OverflowError, ZstdError...): all mean "unreadable".
+_TAIL_ERRORS = (Exception,)
 
 
 @dataclass(frozen=True)
