@@ -498,7 +498,28 @@ class ExactSolver:
             tau_lo = 0.0
             event: tuple[float, int] | None = None
             last = t_in_end >= duration_s
-            while True:
+            # Look ahead by safe steps first: after an impact the next event is often within
+            # one output step, and then the vectorised chunk machinery is not worth its cost.
+            k2 = k_out + 1 if k_out < n_out and t_out[k_out] - t <= 0.0 else k_out
+            horizon = min(span, float(t_out[k2]) - t) if k2 < n_out else span
+            x0 = seg.eq2[:, 0] + seg.eg2.real.sum(axis=1)
+            h0 = np.maximum(x0[: seg.e], 0.0)
+            look = _march(seg, 0.0, horizon, h0, x0[seg.e :],
+                          seg.m2w.sum(axis=1) + seg.p2abs) if horizon > 0.0 else None
+            if look != _GAVE_UP:
+                event = look
+                cut = horizon if event is None else event[0]
+                k_end = k_out
+                while k_end < n_out and t_out[k_end] - t < cut:
+                    k_end += 1
+                if k_end > k_out:
+                    samp = t_out[k_out:k_end] - t
+                    x = seg.states_from(np.exp(np.multiply.outer(seg.lam, samp)), samp)
+                    theta_out[:, k_out:k_end] = x[:n]
+                    omega_out[:, k_out:k_end] = x[n:]
+                    k_out = k_end
+                tau_lo = horizon
+            while event is None and tau_lo < span:
                 cand = t_out[k_out : k_out + chunk] - t
                 samp = cand[cand <= span] if last else cand[cand < span]
                 m = samp.size

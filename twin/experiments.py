@@ -20,7 +20,7 @@ with zero velocity.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -67,12 +67,15 @@ class ExperimentSetup:
         )
 
 
-def static_equilibrium(system: System, torque_nm: FloatArray) -> tuple[FloatArray, State]:
+def static_equilibrium(
+    system: System, torque_nm: FloatArray, states: Sequence[State] | None = None
+) -> tuple[FloatArray, State]:
     """Static equilibrium of the piecewise-linear system under a constant torque.
 
     Every contact state is tried: K_s theta = T + T_delta(s) is solved where K_s is regular and
     the solution is kept only if it is consistent (closed clearances compressed on their own
-    flank, open ones inside their lash band).
+    flank, open ones inside their lash band). ``states`` restricts the search (e.g. to the state
+    found for a similar load); all 3**n_clearance states are tried by default.
 
     Returns
     -------
@@ -81,7 +84,9 @@ def static_equilibrium(system: System, torque_nm: FloatArray) -> tuple[FloatArra
     """
     torque = np.asarray(torque_nm, dtype=float)
     found: list[tuple[FloatArray, State]] = []
-    for state in itertools.product((1, -1, 0), repeat=len(system.clearances)):
+    candidates = (itertools.product((1, -1, 0), repeat=len(system.clearances))
+                  if states is None else states)
+    for state in candidates:
         k = system.contact_stiffness(state)
         rhs = torque + system.contact_offset_torque(state)
         sol, *_ = np.linalg.lstsq(k, rhs, rcond=None)

@@ -347,7 +347,8 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
         sel = (t_out >= t) & ((t_out <= t_end) if last else (t_out < t_end))
         kw: dict[str, object] = {}
         if method != "RK45":
-            kw["jac"] = jac_cache[key]
+            jmat = jac_cache[key]
+            kw["jac"] = lambda _t, _y, jmat=jmat: jmat  # LSODA needs a callable
         te = t_out[sel]
         extra = te.size == 0 or te[-1] != t_end
         if extra:
@@ -366,13 +367,14 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
         )
         if sol.status < 0:
             raise SolverError(f"{system.name}: {method} failed at t = {t:.6g} s: {sol.message}")
-        m = sol.t.size
+        m = len(sol.t)  # a plain empty list when no t_eval point was reached
+        ys = np.asarray(sol.y, dtype=float).reshape(2 * n, m)
         if sol.status == 0:
-            y = np.array(sol.y[:, -1], dtype=float)
+            y = np.array(ys[:, -1])
             if extra:
                 m -= 1
-        theta_out[:, k_out : k_out + m] = sol.y[:n, :m]
-        omega_out[:, k_out : k_out + m] = sol.y[n:, :m]
+        theta_out[:, k_out : k_out + m] = ys[:n, :m]
+        omega_out[:, k_out : k_out + m] = ys[n:, :m]
         k_out += m
         if sol.status == 1:
             hit = [(float(te_[0]), i) for i, te_ in enumerate(sol.t_events) if te_.size]

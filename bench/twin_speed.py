@@ -1,0 +1,136 @@
+"""Speed and accuracy of the twin's solvers on experiment II, side by side in one run.
+
+Experiment II (20 kg per side released, clunk at the pawl and the final drive) for 3 s on a 0.5 ms
+output grid, with:
+
+* the exact piecewise-linear solver (best of several runs; the regime factorisation, done once
+  per model, is reported separately);
+* scipy Radau, BDF and LSODA with max_step 1e-4 s (the paper's setting) at rtol 1e-6;
+* Radau at rtol 1e-10 as the reference for the error columns.
+
+Errors are the maximum absolute deviation of the axle and output-shaft twists from the reference,
+relative to the peak of that twist. Impacts: the number found, and the largest time offset of the
+exact solver's impacts against the reference's (same order). Then a batch of 1000 parameter
+variants (masses 15-25 kg per side, T_M +-10 %) through one ExactSolver, so the regime matrices
+are reused. Everything runs on one core (BLAS threads pinned to 1 before numpy loads).
+
+Usage: ``python bench/twin_speed.py [--quick]`` (--quick: 100 variants, no rtol 1e-10 Radau
+reference; BDF and LSODA still run).
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from twin.exact import ExactSolver  # noqa: E402
+from twin.experiments import build_experiment, static_equilibrium  # noqa: E402
+from twin.model import get_model  # noqa: E402
+from twin.solvers import SimulationResult, output_grid, solve  # noqa: E402
+
+DURATION_S = 3.0
+DT_S = 5e-4
+CHANNELS = ("twist_axle_left", "twist_axle_right", "twist_output_shaft")
+
+
+def _errors(res: SimulationResult, ref: SimulationResult) -> list[float]:
+    out = []
+    for ch in CHANNELS:
+        peak = float(np.abs(ref.channels[ch]).max())
+        out.append(float(np.abs(res.channels[ch] - ref.channels[ch]).max()) / peak)
+    return out
+
+
+def _impact_offset(res: SimulationResult, ref: SimulationResult) -> float:
+    n = min(len(res.impacts), len(ref.impacts))
+    if n == 0:
+        return float("nan")
+    same = [a.element == b.element and a.side == b.side
+            for a, b in zip(res.impacts[:n], ref.impacts[:n], strict=True)]
+    if not all(same):
+        return float("inf")
+    return max(abs(a.t_s - b.t_s) for a, b in zip(res.impacts[:n], ref.impacts[:n], strict=True))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="smaller batch, no tight reference")
+    ap.add_argument("--repeat", type=int, default=7, help="exact-solver repeats (best of)")
+    args = ap.parse_args()
+
+    system = get_model("rig")
+    setup = build_experiment("mass-release-2", system, duration_s=DURATION_S)
+    t = output_grid(DURATION_S, DT_S)
+
+    t0 = time.perf_counter()
+    exact = ExactSolver(system)
+    setup_s = time.perf_counter() - t0
+    inp = setup.to_inputs()
+    assert inp.state0 is not None
+    walls = []
+    for _ in range(args.repeat):
+        raw = exact.run(inp.theta0_rad, inp.omega0_rad_per_s, inp.state0, inp.schedule_t_s,
+                        inp.schedule_torque_nm, t, DURATION_S)
+        walls.append(raw.wall_s)
+    res_exact = solve(system, setup, solver="exact", dt_s=DT_S)
+    rows: list[tuple[str, float, SimulationResult]] = [("exact", min(walls), res_exact)]
+    for name in ("radau", "bdf", "lsoda"):
+        r = solve(system, setup, solver=name, dt_s=DT_S, max_step_s=1e-4, rtol=1e-6, atol=1e-10)
+        rows.append((f"{name} rtol1e-6", r.solve_wall_s, r))
+    if args.quick:
+        ref = rows[1][2]
+        ref_name = "radau rtol 1e-6 (quick)"
+    else:
+        ref = solve(system, setup, solver="radau", dt_s=DT_S, max_step_s=1e-4, rtol=1e-10,
+                    atol=1e-14)
+        rows.append(("radau rtol1e-10", ref.solve_wall_s, ref))
+        ref_name = "radau rtol 1e-10, max_step 1e-4"
+
+    bdf_wall = rows[2][1]
+    print(f"experiment II, {DURATION_S:g} s, output every {DT_S * 1e3:g} ms "
+          f"({t.size} samples), one core; reference: {ref_name}")
+    print(f"exact solver: regime factorisation {setup_s * 1e3:.1f} ms once per model "
+          f"({len(exact._cache)} contact states), runs best of {args.repeat} "
+          f"(median {np.median(walls) * 1e3:.1f} ms)")
+    head = (f"{'solver':<17}{'wall s':>10}{'x real':>9}{'BDF/this':>10}"
+            f"{'err axL':>10}{'err axR':>10}{'err OS':>10}{'impacts':>9}{'max dt imp s':>14}")
+    print(head)
+    print("-" * len(head))
+    for name, wall, r in rows:
+        e = _errors(r, ref)
+        print(f"{name:<17}{wall:>10.4f}{DURATION_S / wall:>9.0f}{bdf_wall / wall:>10.1f}"
+              f"{e[0]:>10.2e}{e[1]:>10.2e}{e[2]:>10.2e}{len(r.impacts):>9d}"
+              f"{_impact_offset(r, ref):>14.2e}")
+
+    # Batch of parameter variants through one solver (regime matrices reused).
+    n_var = 100 if args.quick else 1000
+    rng = np.random.default_rng(1)
+    masses = rng.uniform(15.0, 25.0, size=(n_var, 2))
+    t_m = float(system.meta["mean_load_torque_nm"]) * rng.uniform(0.9, 1.1, size=n_var)  # type: ignore[arg-type]
+    t0 = time.perf_counter()
+    n_imp = 0
+    integ = 0.0
+    for k in range(n_var):
+        s = build_experiment("mass-release-2", system, mass_left_kg=masses[k, 0],
+                             mass_right_kg=masses[k, 1], mean_load_torque_nm=t_m[k])
+        theta0, state0 = static_equilibrium(system, s.torque_before_nm, [inp.state0])
+        raw = exact.run(theta0, s.omega0_rad_per_s, state0, s.schedule_t_s,
+                        s.schedule_torque_nm, t, DURATION_S)
+        integ += raw.wall_s
+        n_imp += sum(1 for e in raw.events if e.new_side != 0)
+    batch = time.perf_counter() - t0
+    print(f"batch: {n_var} variants of experiment II (masses 15-25 kg, T_M +-10 %) in "
+          f"{batch:.2f} s total ({integ:.2f} s integrating, {batch / n_var * 1e3:.1f} ms per "
+          f"variant), {n_imp / n_var:.1f} impacts per variant on average")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,208 @@
+"""``rigtwin simulate``: run a registered experiment on a model with a registered solver."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twin.errors import TwinError
+from twin.experiments import EXPERIMENTS, build_experiment
+from twin.solvers import SOLVERS, SimulationResult, solve
+
+# Derived channels reported as peak twists, by their short JSON name.
+_TWISTS = {
+    "axle_left": "twist_axle_left",
+    "axle_right": "twist_axle_right",
+    "output_shaft": "twist_output_shaft",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="rigtwin simulate",
+        description=(
+            "Simulate one of the rig's free-vibration experiments (masses hung on the torsion "
+            "bars, released at t = 0; or the driveline rocked by hand) and report the tooth "
+            "impacts at the parking pawl and the final drive and the peak axle and output-shaft "
+            "twists. The default solver is exact: the model is linear between contact changes, "
+            "so each stretch is solved in closed form and every lash crossing is located by "
+            "root finding. radau, bdf and lsoda are scipy reference solvers."
+        ),
+        epilog=(
+            "examples:\n"
+            "  rigtwin simulate mass-release-2\n"
+            "  rigtwin simulate mass-release-2 --solver radau --duration 1 --json\n"
+            "  rigtwin simulate mass-release-1 --mass-left 6 --mass-right 4 --out run.npz\n"
+            "  rigtwin simulate rocking --hand-torque 100 --rock-cycles 4 --out run.csv\n"
+            f"experiments: {', '.join(EXPERIMENTS)}\n"
+            f"output formats (by suffix): {', '.join(EXPORTERS)}\n"
+            "impact side +1 is the flank loaded by the hanging masses, -1 the other one."
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("experiment", choices=list(EXPERIMENTS), help="registered experiment")
+    ap.add_argument("--model", default="rig", help="registered model name (default: rig)")
+    ap.add_argument("--params", type=Path, default=None, help="parameter file (default: shipped)")
+    ap.add_argument("--solver", choices=list(SOLVERS), default="exact", help="default: exact")
+    ap.add_argument("--duration", type=float, default=None, metavar="S",
+                    help="simulated time in s (default: the experiment's own, 3 s or 6 s)")
+    ap.add_argument("--dt", type=float, default=5e-4, metavar="S",
+                    help="output step in s (default: 0.0005)")
+    ap.add_argument("--max-step", type=float, default=1e-4, metavar="S",
+                    help="max step of the scipy solvers in s (default: 1e-4, as in the paper)")
+    ap.add_argument("--rtol", type=float, default=1e-6, help="scipy solvers' rtol (1e-6)")
+    ap.add_argument("--atol", type=float, default=1e-12, help="scipy solvers' atol (1e-12)")
+    ap.add_argument("--mass-left", type=float, default=None, metavar="KG",
+                    help="released mass on the left bar")
+    ap.add_argument("--mass-right", type=float, default=None, metavar="KG",
+                    help="released mass on the right bar")
+    ap.add_argument("--arm", type=float, default=None, metavar="M",
+                    help="load arm length (default: from the model)")
+    ap.add_argument("--mean-load", type=float, default=None, metavar="NM",
+                    help="mean load T_M per side (default: from the model)")
+    ap.add_argument("--hand-torque", type=float, default=None, metavar="NM",
+                    help="rocking: hand torque amplitude per hub")
+    ap.add_argument("--rock-cycles", type=int, default=None, help="rocking: number of cycles")
+    ap.add_argument("--rock-frequency", type=float, default=None, metavar="HZ",
+                    help="rocking: frequency (default: first mode)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="write the sampled result (.npz or .csv)")
+    ap.add_argument("--json", action="store_true", help="print a JSON summary")
+    return ap
+
+
+def summary(experiment: str, duration_s: float, result: SimulationResult) -> dict[str, Any]:
+    """The machine-readable summary printed by ``--json``."""
+    return {
+        "experiment": experiment,
+        "solver": result.solver,
+        "duration_s": duration_s,
+        "solve_wall_s": result.solve_wall_s,
+        "impacts": [
+            {"t_s": float(i.t_s), "element": i.element, "side": int(i.side),
+             "rel_velocity_m_per_s": float(i.rel_velocity_m_per_s)}
+            for i in result.impacts
+        ],
+        "peak_twist_rad": {
+            short: float(np.abs(result.channels[name]).max()) if name in result.channels
+            else None
+            for short, name in _TWISTS.items()
+        },
+    }
+
+
+def _columns(result: SimulationResult) -> dict[str, np.ndarray]:
+    cols: dict[str, np.ndarray] = {"t_s": result.t_s}
+    for name, values in result.channels.items():
+        cols[f"{name}_rad"] = values
+    for k, name in enumerate(result.clearance_names):
+        cols[f"gap_{name}_m"] = result.gaps_m[k]
+    return cols
+
+
+def _write_npz(path: Path, result: SimulationResult) -> None:
+    imp = result.impacts
+    np.savez_compressed(
+        path,
+        theta_rad=result.theta_rad,
+        omega_rad_per_s=result.omega_rad_per_s,
+        dof_names=np.array(result.dof_names),
+        clearance_names=np.array(result.clearance_names),
+        state_t_s=result.state_t_s,
+        states=result.states,
+        impact_t_s=np.array([i.t_s for i in imp], dtype=float),
+        impact_element=np.array([i.element for i in imp], dtype=str),
+        impact_side=np.array([i.side for i in imp], dtype=np.int64),
+        impact_rel_velocity_m_per_s=np.array([i.rel_velocity_m_per_s for i in imp], dtype=float),
+        solver=np.array(result.solver),
+        **_columns(result),
+    )
+
+
+def _write_csv(path: Path, result: SimulationResult) -> None:
+    cols = _columns(result)
+    for k, name in enumerate(result.dof_names):
+        cols[f"theta_{name}_rad"] = result.theta_rad[k]
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(cols)
+        w.writerows(zip(*(c.tolist() for c in cols.values()), strict=True))
+
+
+# Explicit registry of export formats by file suffix.
+EXPORTERS: dict[str, Callable[[Path, SimulationResult], None]] = {
+    ".npz": _write_npz,
+    ".csv": _write_csv,
+}
+
+
+def _text(info: dict[str, Any], setup_params: dict[str, float]) -> str:
+    lines = [
+        f"experiment {info['experiment']}  solver {info['solver']}  "
+        f"{info['duration_s']:g} s simulated in {info['solve_wall_s'] * 1e3:.1f} ms",
+        "parameters: " + ", ".join(f"{k}={v:g}" for k, v in setup_params.items()),
+        "peak twist: " + ", ".join(
+            f"{k} {v * 1e3:.3f} mrad" for k, v in info["peak_twist_rad"].items() if v is not None
+        ),
+    ]
+    imps = info["impacts"]
+    if not imps:
+        lines.append("impacts: none (the lashes stay closed)")
+    else:
+        by: dict[tuple[str, int], list[float]] = {}
+        for i in imps:
+            by.setdefault((i["element"], i["side"]), []).append(i["t_s"])
+        lines.append(f"impacts: {len(imps)}")
+        for (el, side), ts in sorted(by.items()):
+            lines.append(f"  {el:<13} side {side:+d}: {len(ts):4d}  first {ts[0]:.4f} s  "
+                         f"last {ts[-1]:.4f} s")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        from twin.model import get_model
+
+        if args.out is not None and args.out.suffix.lower() not in EXPORTERS:
+            raise TwinError(
+                f"{args.out}: unknown output format {args.out.suffix!r}; "
+                f"use one of {', '.join(EXPORTERS)}"
+            )
+        system = get_model(args.model, params_path=args.params)
+        overrides = {
+            "mass_left_kg": args.mass_left, "mass_right_kg": args.mass_right,
+            "arm_length_m": args.arm, "mean_load_torque_nm": args.mean_load,
+            "duration_s": args.duration, "hand_torque_nm": args.hand_torque,
+            "rock_cycles": args.rock_cycles, "rock_frequency_hz": args.rock_frequency,
+        }
+        setup = build_experiment(args.experiment, system, **overrides)
+        result = solve(system, setup, solver=args.solver, dt_s=args.dt,
+                       max_step_s=args.max_step, rtol=args.rtol, atol=args.atol)
+        info = summary(args.experiment, setup.duration_s, result)
+        if args.out is not None:
+            try:
+                EXPORTERS[args.out.suffix.lower()](args.out, result)
+            except OSError as exc:
+                raise TwinError(f"{args.out}: cannot write: {exc.strerror or exc}") from exc
+    except TwinError as exc:
+        print(f"rigtwin simulate: error: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        print(_text(info, setup.parameters))
+        if args.out is not None:
+            print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
