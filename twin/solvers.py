@@ -58,7 +58,8 @@ class Inputs:
 class SupportsInputs(Protocol):
     """Anything that can produce :class:`Inputs` (e.g. an ExperimentSetup)."""
 
-    duration_s: float
+    @property
+    def duration_s(self) -> float: ...
 
     def to_inputs(self) -> Inputs: ...
 

@@ -109,21 +109,24 @@ def _columns(result: SimulationResult) -> dict[str, np.ndarray]:
 
 def _write_npz(path: Path, result: SimulationResult) -> None:
     imp = result.impacts
-    np.savez_compressed(
-        path,
-        theta_rad=result.theta_rad,
-        omega_rad_per_s=result.omega_rad_per_s,
-        dof_names=np.array(result.dof_names),
-        clearance_names=np.array(result.clearance_names),
-        state_t_s=result.state_t_s,
-        states=result.states,
-        impact_t_s=np.array([i.t_s for i in imp], dtype=float),
-        impact_element=np.array([i.element for i in imp], dtype=str),
-        impact_side=np.array([i.side for i in imp], dtype=np.int64),
-        impact_rel_velocity_m_per_s=np.array([i.rel_velocity_m_per_s for i in imp], dtype=float),
-        solver=np.array(result.solver),
+    arrays: dict[str, np.ndarray] = {
+        "theta_rad": result.theta_rad,
+        "omega_rad_per_s": result.omega_rad_per_s,
+        "dof_names": np.array(result.dof_names),
+        "clearance_names": np.array(result.clearance_names),
+        "state_t_s": result.state_t_s,
+        "states": result.states,
+        "impact_t_s": np.array([i.t_s for i in imp], dtype=float),
+        "impact_element": np.array([i.element for i in imp], dtype=str),
+        "impact_side": np.array([i.side for i in imp], dtype=np.int64),
+        "impact_rel_velocity_m_per_s": np.array(
+            [i.rel_velocity_m_per_s for i in imp], dtype=float
+        ),
+        "solver": np.array(result.solver),
         **_columns(result),
-    )
+    }
+    with path.open("wb") as fh:
+        np.savez_compressed(fh, allow_pickle=False, **arrays)
 
 
 def _write_csv(path: Path, result: SimulationResult) -> None:
