@@ -66,6 +66,7 @@ class SensorParams:
     accel_resonance_hz: tuple[float, float] = (1200.0, 1800.0)  # drawn uniformly
     accel_resonance_damping: float = 0.02
     release_shock_m_per_s2: float = 150.0  # bar end, magnet letting go
+    release_shock_decay_s: float = 1.5e-3
     impact_ring_pinion_per_m_per_s: float = 3000.0  # ringing amplitude per closing speed
     impact_ring_bar_per_m_per_s: float = 100.0
 
@@ -316,10 +317,13 @@ class RigEmulator:
         self.truth["ACCEL"] = out
         f_res = rng.uniform(*s.accel_resonance_hz, size=3)
         ring = [np.zeros(len(t)) for _ in range(3)]
-        release_ring = (s.release_shock_m_per_s2, s.release_shock_m_per_s2, 0.0)
-        for ch in range(3):
-            if release_ring[ch]:
-                ring[ch] += self._ring(ta, 0.0, release_ring[ch], f_res[ch])
+        # the bar springs back when the magnet lets go: a broadband knock in the direction of
+        # the acceleration step (load removed), plus some ringing of the accelerometer
+        knock = -self.plant.sign * s.release_shock_m_per_s2
+        after = ta > 0
+        for ch in (0, 1):
+            ring[ch][after] += knock * np.exp(-ta[after] / s.release_shock_decay_s)
+            ring[ch] += self._ring(ta, 0.0, 0.3 * knock, f_res[ch])
         for imp in out.impacts:
             v = abs(imp.rel_velocity_m_per_s)
             ring[0] += self._ring(ta, imp.t_s, s.impact_ring_bar_per_m_per_s * v, f_res[0])

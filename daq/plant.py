@@ -25,7 +25,7 @@ import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from itertools import pairwise, product
+from itertools import product
 from typing import Any
 
 import numpy as np
@@ -38,6 +38,7 @@ from twin.system import System
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
+CHUNK_S = 0.5  # integration chunk after the release (see Plant._trajectory)
 TEST_STATE_ARMED = 2
 TEST_STATE_RELEASED = 3
 TEST_STATE_ROCKING = 4
@@ -316,8 +317,11 @@ class _Trajectory:
     t_start_s: float
     t_end_s: float
     y_rest: FloatArray
+    y_end: FloatArray
     pieces: list[tuple[float, float, Any]] = field(default_factory=list)
     impacts: list[Impact] = field(default_factory=list)
+    #: allowed crossing direction of each lash event (after a crossing only the reverse)
+    allowed: list[float] = field(default_factory=list)
 
     def state(self, t_s: FloatArray) -> FloatArray:
         """State y (2 n_dof, n) at times t_s (n,); constant rest state before t_start."""
@@ -385,21 +389,29 @@ class Plant:
         return _Dynamics(self.system, self.params, lambda t: self.hub_torque_nm(test, t))
 
     def _trajectory(self, test: EmulatedTest, t_end_s: float) -> _Trajectory:
-        cached = self._cache.get(test)
-        if cached is not None and cached.t_end_s >= t_end_s:
-            return cached
-        dyn = self._dynamics(test)
-        t_start = -test.rocking_duration_s if test.rocking_cycles else 0.0
-        theta0 = dyn.equilibrium(self.sign * (self.mean_load_torque_nm + self.released_torque_nm(
-            test)))
-        y0 = np.concatenate((theta0, np.zeros(self.system.n_dof)))
-        traj = _Trajectory(t_start, t_end_s, y0)
-        breaks = sorted({t_start, 0.0, t_end_s})
-        y = y0
-        for a, b in pairwise(breaks):
-            if b > a:
-                y = self._integrate(dyn, a, b, y, traj)
-        self._cache[test] = traj
+        """The cached trajectory of a test, extended to at least ``t_end_s``.
+
+        The span is integrated in fixed chunks (the excitation, then CHUNK_S pieces after the
+        release), so the result does not depend on how far the first caller asked for: after a
+        clunk the response is sensitive to every step-size choice, and the emulator must be
+        reproducible."""
+        traj = self._cache.get(test)
+        if traj is None:
+            dyn = self._dynamics(test)
+            t_start = -test.rocking_duration_s if test.rocking_cycles else 0.0
+            load = self.sign * (self.mean_load_torque_nm + self.released_torque_nm(test))
+            y0 = np.concatenate((dyn.equilibrium(load), np.zeros(self.system.n_dof)))
+            traj = _Trajectory(t_start, t_start, y0, y_end=y0)
+            if t_start < 0.0:
+                traj.y_end = self._integrate(dyn, t_start, 0.0, y0, traj)
+                traj.t_end_s = 0.0
+            self._cache[test] = traj
+        if traj.t_end_s < t_end_s:
+            dyn = self._dynamics(test)
+            while traj.t_end_s < t_end_s:
+                t1 = traj.t_end_s + CHUNK_S
+                traj.y_end = self._integrate(dyn, traj.t_end_s, t1, traj.y_end, traj)
+                traj.t_end_s = t1
         return traj
 
     def _integrate(
@@ -409,7 +421,9 @@ class Plant:
         n = dyn.n
         n_c = len(dyn.half)
         # allowed crossing direction of each event function; after a crossing only the reverse
-        allowed = [0.0] * (2 * n_c)
+        if not traj.allowed:
+            traj.allowed = [0.0] * (2 * n_c)
+        allowed = traj.allowed
         pp = self.params
         atol = np.concatenate((np.full(n, pp.atol_rad), np.full(n, pp.atol_rad * 1e3)))
         t, y = t0, y0
