@@ -28,7 +28,7 @@ import cantools
 from daq.recorder import Recorder, record_bus
 from daq.schema import DEFAULT_DBC
 
-FULL_BUS_FPS = 9000  # 8-byte standard frames at 1 Mbit/s with worst-case stuffing ~ 7,600-9,000
+FULL_BUS_FPS = 9000  # 8-byte standard frames at 1 Mbit/s: 111 bits unstuffed -> 9,009 frames/s
 
 
 @dataclass
@@ -169,8 +169,9 @@ def main() -> None:
     main_row = rows[0]
     ok = [r.rate_fps for r in rows if r.sustained]
     print()
-    print(f"at {main_row.rate_fps:.0f} frames/s: recorder thread {100 * main_row.recorder_cpu:.1f}% "
-          f"of one core (target <= 35%), lost {main_row.lost}")
+    print(f"at {main_row.rate_fps:.0f} frames/s: recorder thread "
+          f"{100 * main_row.recorder_cpu:.1f}% of one core (target <= 35%), "
+          f"lost {main_row.lost}")
     if len(rows) > 1:
         print(f"max sustained rate found: {max(ok) if ok else 0:.0f} frames/s "
               "(virtual bus; sender shares the GIL)")

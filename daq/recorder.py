@@ -21,28 +21,25 @@ from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from types import FrameType, TracebackType
-from typing import IO, Any
+from typing import Any
 
 import can
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
 from daq.codec import Codec, CodecEvent, DecodedSample
 from daq.errors import BusError, ConfigError, RecordingError
-from daq.schema import (
-    CONFIG_ATTACHMENT,
-    DBC_ATTACHMENT,
-    DEFAULT_DBC,
-    EVENT_SCHEMA,
-    EVENT_SCHEMA_NAME,
-    EVENTS_TOPIC,
-    RAW_SCHEMA,
-    RAW_SCHEMA_NAME,
-    RAW_TOPIC,
-    SUMMARY_METADATA,
-    TEST_METADATA,
-    signal_schema,
-    signal_topic,
+from daq.mcapwrite import (
+    EVENTS,
+    RAW,
+    SIGNALS,
+    Item,
+    SampleEncoder,
+    Sink,
+    event_json,
+    raw_frame_json,
+    software_version,
 )
+from daq.schema import DEFAULT_DBC
 from daq.trigger import (
     Detection,
     PreTriggerRing,
@@ -52,18 +49,14 @@ from daq.trigger import (
     TriggerFire,
 )
 
-PROFILE = "rigtwin"
-_RAW = 0  # topic index of /can/raw in every sink
-_EVENTS = 1  # topic index of /events
-_B = ("false", "true")
-
-
-def _software_version() -> str:
-    try:
-        from rigtwin import __version__
-    except ImportError:  # pragma: no cover - daq used without the CLI package
-        return "unknown"
-    return str(__version__)
+__all__ = [
+    "Recorder",
+    "RecordingSummary",
+    "TestMetadata",
+    "print_progress",
+    "raw_frame_json",
+    "record_bus",
+]
 
 
 @dataclass(frozen=True)
@@ -130,160 +123,6 @@ class RecordingSummary:
         return "\n".join(lines)
 
 
-# an item waiting for a sink: (topic index, log_time, publish_time, payload)
-_Item = tuple[int, int, int, bytes]
-
-
-_CHANNEL_JSON: dict[str, str] = {}
-
-
-def raw_frame_json(msg: can.Message, t_ns: int, channel: str) -> bytes:
-    """Encode a frame as ``rigtwin.CanDataFrame`` JSON; same content as ``RawFrame.to_json``.
-
-    Hand-formatted: about twice as fast as ``json.dumps`` on a dict, and this runs per frame.
-    """
-    chan = _CHANNEL_JSON.get(channel)
-    if chan is None:
-        chan = _CHANNEL_JSON[channel] = json.dumps(channel)
-    data = msg.data
-    n = len(data)
-    dlc = can.util.len2dlc(n) if msg.is_fd else (msg.dlc if msg.dlc is not None else n)
-    return (
-        f'{{"timestamp_ns":{t_ns},"BusChannel":{chan},"ID":{msg.arbitration_id},'
-        f'"IDE":{_B[msg.is_extended_id]},"DLC":{dlc},"DataLength":{n},'
-        f'"DataBytes":[{",".join(map(str, data))}],"Dir":"{"Rx" if msg.is_rx else "Tx"}",'
-        f'"EDL":{_B[msg.is_fd]},"BRS":{_B[msg.bitrate_switch]},'
-        f'"ESI":{_B[msg.error_state_indicator]},"RTR":{_B[msg.is_remote_frame]},'
-        f'"ErrorFrame":{_B[msg.is_error_frame]}}}'
-    ).encode()
-
-
-class _SampleEncoder:
-    """JSON of one decoded-signal message with a %-template per DBC message.
-
-    Valid JSON as long as every value is finite, which holds for integer-coded signals; a
-    message with IEEE float signals is encoded with ``json.dumps`` instead.
-    """
-
-    def __init__(self, codec: Codec, first_topic: int) -> None:
-        self._by_name: dict[str, tuple[int, str | None, tuple[str, ...]]] = {}
-        for i, (name, info) in enumerate(codec.messages.items()):
-            sigs = tuple(s for s in info.units if s != info.counter_signal)
-            msg = codec.db.get_message_by_name(name)
-            plain = not any(s.is_float for s in msg.signals)
-            tmpl = ('{"timestamp_ns":%d,"rx_timestamp_ns":%d,"counter":%d'
-                    + "".join(f',"{s}":%r' for s in sigs) + "}") if plain else None
-            self._by_name[name] = (first_topic + i, tmpl, sigs)
-
-    def topic(self, message: str) -> int:
-        return self._by_name[message][0]
-
-    def encode(self, s: DecodedSample) -> _Item:
-        topic, tmpl, sigs = self._by_name[s.message]
-        v = s.values
-        if tmpl is not None and s.counter is not None:
-            payload = (tmpl % (s.t_ns, s.rx_t_ns, s.counter, *[v[k] for k in sigs])).encode()
-        else:
-            payload = json.dumps(
-                {"timestamp_ns": s.t_ns, "rx_timestamp_ns": s.rx_t_ns, "counter": s.counter,
-                 **v},
-                separators=(",", ":"),
-            ).encode()
-        return (topic, s.t_ns, s.rx_t_ns, payload)
-
-
-def _event_json(ev: CodecEvent) -> bytes:
-    return json.dumps(
-        {"timestamp_ns": ev.t_ns, "kind": ev.kind, "source": ev.source, "detail": ev.detail,
-         "data": ev.data},
-        separators=(",", ":"),
-    ).encode()
-
-
-class _Sink:
-    """One open MCAP file: channels in a fixed order, time-bounded chunks, file-level counts."""
-
-    def __init__(
-        self,
-        path: Path,
-        codec: Codec,
-        dbc_text: str,
-        test_meta: dict[str, str],
-        config_json: bytes,
-        chunk_interval_ns: int,
-        compression: CompressionType,
-    ) -> None:
-        self.path = path
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh: IO[bytes] = open(path, "wb")  # noqa: SIM115 - owned by the sink
-        except OSError as exc:
-            raise RecordingError(f"{path}: cannot create recording: {exc.strerror}") from exc
-        self._writer = Writer(self._fh, chunk_size=8 * 1024 * 1024, compression=compression)
-        w = self._writer
-        w.start(profile=PROFILE, library=f"rigtwin {_software_version()}")
-        raw_sid = w.register_schema(RAW_SCHEMA_NAME, "jsonschema", json.dumps(RAW_SCHEMA).encode())
-        ev_sid = w.register_schema(EVENT_SCHEMA_NAME, "jsonschema",
-                                   json.dumps(EVENT_SCHEMA).encode())
-        self.channel_ids: list[int] = [
-            w.register_channel(RAW_TOPIC, "json", raw_sid),
-            w.register_channel(EVENTS_TOPIC, "json", ev_sid),
-        ]
-        for info in codec.messages.values():
-            schema = signal_schema(info.name, info.units)
-            sid = w.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
-            self.channel_ids.append(w.register_channel(signal_topic(info.name), "json", sid))
-        now = time.time_ns()
-        w.add_attachment(now, now, DBC_ATTACHMENT, "text/plain", dbc_text.encode())
-        w.add_attachment(now, now, CONFIG_ATTACHMENT, "application/json", config_json)
-        w.add_metadata(TEST_METADATA, test_meta)
-        self._seq = [0] * len(self.channel_ids)
-        self._interval = chunk_interval_ns
-        self._next_flush = time.monotonic_ns() + chunk_interval_ns
-        self.counts = [0] * len(self.channel_ids)
-        self.dropped: dict[str, int] = {}
-        self.kinds: dict[str, int] = {}
-        self.first_ns: int | None = None
-        self.last_ns: int | None = None
-        self.triggers: list[TriggerFire] = []
-        self.closed = False
-        w.flush()
-
-    def write(self, item: _Item) -> None:
-        topic, log_ns, pub_ns, payload = item
-        seq = self._seq[topic] = self._seq[topic] + 1
-        self._writer.add_message(self.channel_ids[topic], log_ns, payload, pub_ns, seq)
-        self.counts[topic] += 1
-        if topic == _RAW:
-            if self.first_ns is None:
-                self.first_ns = log_ns
-            self.last_ns = log_ns
-
-    def note_event(self, ev: CodecEvent) -> None:
-        self.kinds[ev.kind] = self.kinds.get(ev.kind, 0) + 1
-        lost = ev.data.get("dropped") if ev.kind == "gap" else None
-        if isinstance(lost, int) and lost > 0:
-            self.dropped[ev.source] = self.dropped.get(ev.source, 0) + lost
-
-    def maybe_flush(self) -> None:
-        now = time.monotonic_ns()
-        if now >= self._next_flush:
-            self._writer.flush()
-            self._next_flush = now + self._interval
-
-    def close(self, summary: dict[str, str]) -> int:
-        """Write the summary metadata, the index and close the file; returns the file size."""
-        if self.closed:
-            return self.path.stat().st_size if self.path.exists() else 0
-        self.closed = True
-        try:
-            self._writer.add_metadata(SUMMARY_METADATA, summary)
-            self._writer.finish()
-        finally:
-            self._fh.close()
-        return self.path.stat().st_size
-
-
 class Recorder:
     """Record frames to MCAP; a context manager whose ``close()`` is safe twice.
 
@@ -333,7 +172,7 @@ class Recorder:
         self.metadata = meta
         self._test_meta = {
             **meta.to_strings(),
-            "software_version": _software_version(),
+            "software_version": software_version(),
             "dbc_file": self.codec.dbc_path.name,
             "sample_rates_hz": json.dumps(
                 {n: i.sample_rate_hz for n, i in self.codec.messages.items()}),
@@ -345,7 +184,7 @@ class Recorder:
                 "trigger": asdict(trigger) if trigger else None,
                 "sample_rates_hz": {n: i.sample_rate_hz for n, i in self.codec.messages.items()},
                 "dbc_file": str(self.codec.dbc_path),
-                "software_version": _software_version(),
+                "software_version": software_version(),
                 **dict(config or {}),
             },
             indent=2,
@@ -357,14 +196,14 @@ class Recorder:
             raise RecordingError(f"{self.codec.dbc_path}: {exc.strerror}") from exc
         self._chunk_ns = round(chunk_interval_s * 1e9)
         self._compression = comp
-        self._encoder = _SampleEncoder(self.codec, first_topic=2)
+        self._encoder = SampleEncoder(self.codec, first_topic=SIGNALS)
         self._detector = ReleaseDetector(trigger or TriggerConfig())
         self._controller = TriggerController(trigger) if trigger else None
         single = trigger is not None and trigger.mode == "single"
-        self._ring: PreTriggerRing[tuple[_Item, CodecEvent | None]] | None = (
+        self._ring: PreTriggerRing[tuple[Item, CodecEvent | None]] | None = (
             PreTriggerRing(trigger.pre_ns) if single and trigger is not None else None
         )
-        self._sink: _Sink | None = None
+        self._sink: Sink | None = None
         self._closed_paths: list[Path] = []
         self._size = 0
         self._written = 0
@@ -391,8 +230,8 @@ class Recorder:
         self.close()
 
     # ----------------------------------------------------------------- sinks
-    def _open_sink(self, path: Path) -> _Sink:
-        return _Sink(path, self.codec, self._dbc_text, self._test_meta, self._config_json,
+    def _open_sink(self, path: Path) -> Sink:
+        return Sink(path, self.codec, self._dbc_text, self._test_meta, self._config_json,
                      self._chunk_ns, self._compression)
 
     def _next_path(self) -> Path:
@@ -401,12 +240,12 @@ class Recorder:
             return self.path
         return self.path.with_name(f"{self.path.stem}-{n + 1:03d}{self.path.suffix}")
 
-    def _file_summary(self, sink: _Sink) -> dict[str, str]:
+    def _file_summary(self, sink: Sink) -> dict[str, str]:
         stats = self.codec.stats()
         fires = sink.triggers
         out = {
-            "frames": str(sink.counts[_RAW]),
-            "events": str(sink.counts[_EVENTS]),
+            "frames": str(sink.counts[RAW]),
+            "events": str(sink.counts[EVENTS]),
             "dropped_total": str(sum(sink.dropped.values())),
             "dropped": json.dumps({n: sink.dropped.get(n, 0) for n in self.codec.messages}),
             "unknown_frames": str(stats.unknown_total),
@@ -436,23 +275,23 @@ class Recorder:
         self._emit_to(sink, CodecEvent(sink.last_ns or time.time_ns(), "stop", "recorder",
                                        "recording stopped"))
         self._size += sink.close(self._file_summary(sink))
-        self._written += sink.counts[_RAW]
+        self._written += sink.counts[RAW]
         self._closed_paths.append(sink.path)
 
     # ----------------------------------------------------------------- writing
-    def _emit_to(self, sink: _Sink, ev: CodecEvent) -> None:
-        sink.write((_EVENTS, ev.t_ns, ev.t_ns, _event_json(ev)))
+    def _emit_to(self, sink: Sink, ev: CodecEvent) -> None:
+        sink.write((EVENTS, ev.t_ns, ev.t_ns, event_json(ev)))
         sink.note_event(ev)
 
     def _emit(self, ev: CodecEvent) -> None:
-        item: _Item = (_EVENTS, ev.t_ns, ev.t_ns, _event_json(ev))
+        item: Item = (EVENTS, ev.t_ns, ev.t_ns, event_json(ev))
         if self._sink is not None:
             self._sink.write(item)
             self._sink.note_event(ev)
         elif self._ring is not None:
             self._ring.append(ev.t_ns, (item, ev))
 
-    def _put(self, item: _Item, rx_ns: int) -> None:
+    def _put(self, item: Item, rx_ns: int) -> None:
         if self._sink is not None:
             self._sink.write(item)
         elif self._ring is not None:
@@ -490,7 +329,7 @@ class Recorder:
             if done is not None and self._ring is not None:
                 self._close_sink()
         chan = str(msg.channel) if msg.channel else self.channel
-        self._put((_RAW, t_ns, t_ns, raw_frame_json(msg, t_ns, chan)), t_ns)
+        self._put((RAW, t_ns, t_ns, raw_frame_json(msg, t_ns, chan)), t_ns)
         if msg.is_error_frame:
             self._bus_errors += 1
             self._emit(CodecEvent(t_ns, "bus_error", f"0x{msg.arbitration_id:X}",
