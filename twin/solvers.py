@@ -6,9 +6,10 @@ Public entry point :func:`solve`; solvers are registered by name in :data:`SOLVE
   contact regime, every lash crossing located by certified root finding);
 * ``radau``, ``bdf``, ``lsoda`` -- reference solvers through :func:`scipy.integrate.solve_ivp`
   with ``max_step`` (default 1e-4 s as in the paper). Their right-hand side is an independent
-  implementation of the memoryless contact law of ``twin.system`` (including contact damping,
-  clipped so that it never pulls the flanks together); each lash crossing is a terminal event and
-  the integration restarts there, so impacts are located to the solver's tolerance.
+  implementation of the contact law of ``twin.system`` (including contact damping, clipped so
+  that it never pulls the flanks together); each lash crossing x = +-lash/2 is a terminal event
+  and the integration restarts there with the new side, so impacts are located to the solver's
+  tolerance and the force law never flips on rounding noise at a crossing.
 
 Conventions of the result: ``gaps_m[c]`` is the relative displacement x = a_i theta_i +
 a_j theta_j of clearance c, i.e. the flank of side +1 is touched at x = +lash/2 and the flank of
@@ -281,11 +282,21 @@ class _Contact:
         self.c = np.array([c.contact_damping_ns_per_m for c in cl])
         self.half = 0.5 * np.array([c.lash_m for c in cl])
 
-    def force(self, theta: FloatArray, omega: FloatArray) -> FloatArray:
+    def force(
+        self, theta: FloatArray, omega: FloatArray, zone: NDArray[np.int64] | None = None
+    ) -> FloatArray:
+        """Contact forces, shape (n_clearance,).
+
+        ``zone`` (+1/-1/0 per clearance) is the side of the lash band the integrator is on; it
+        is known exactly from the located crossings, so right at a crossing the force law does
+        not flip on rounding noise. None: decide from the geometry of theta.
+        """
         x = self.g @ theta
         v = self.g @ omega
-        up = x > self.half
-        lo = x < -self.half
+        if zone is None:
+            up, lo = x > self.half, x < -self.half
+        else:
+            up, lo = zone > 0, zone < 0
         f_up = np.maximum(self.k * (x - self.half) + self.c * v, 0.0)
         f_lo = np.minimum(self.k * (x + self.half) + self.c * v, 0.0)
         out: FloatArray = np.where(up, f_up, np.where(lo, f_lo, 0.0))
@@ -325,9 +336,14 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
         t_end = min(breaks[k_sched], opts.duration_s)
         torque = inp.schedule_torque_nm[k_sched]
 
-        def rhs(_t: float, yy: FloatArray, torque: FloatArray = torque) -> FloatArray:
+        zone_arr = np.array(zone, dtype=np.int64)
+
+        def rhs(
+            _t: float, yy: FloatArray, torque: FloatArray = torque,
+            zone_arr: NDArray[np.int64] = zone_arr,
+        ) -> FloatArray:
             th, om = yy[:n], yy[n:]
-            f = contact.force(th, om)
+            f = contact.force(th, om, zone_arr)
             acc = minv @ (torque - damp @ om - stiff @ th - contact.g.T @ f)
             return np.concatenate([om, acc])
 
