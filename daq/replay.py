@@ -12,7 +12,9 @@ The timing error of every frame (actual send time − scheduled, measured just b
 
 from __future__ import annotations
 
+import contextlib
 import gc
+import os
 import threading
 import time
 from collections.abc import Collection, Sequence
@@ -38,6 +40,9 @@ class ReplayConfig:
     include_ids: frozenset[int] | None = None
     exclude_ids: frozenset[int] = frozenset()
     spin_s: float = 0.001
+    #: play from a SCHED_FIFO thread where permitted (like ``chrt -f 10 canplayer``), so other
+    #: load on the machine cannot preempt the scheduler; falls back silently otherwise
+    realtime: bool = False
 
     def __post_init__(self) -> None:
         if not self.rate > 0:
@@ -70,6 +75,7 @@ class ReplayReport:
     timing_error_mean_s: float
     late_over_1ms: int
     stopped: bool
+    realtime: bool = False  # played from a SCHED_FIFO thread
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -89,6 +95,7 @@ class ReplayReport:
             },
             "late_over_1ms": self.late_over_1ms,
             "stopped": self.stopped,
+            "realtime": self.realtime,
         }
 
     def format(self) -> str:
@@ -164,6 +171,7 @@ class Replayer:
         self.config = config or ReplayConfig()
         self._all = load_frames(self.path)
         self._stop = threading.Event()
+        self._realtime = False
 
     def __enter__(self) -> Replayer:
         return self
@@ -207,10 +215,14 @@ class Replayer:
         # a gen-2 collection over a large heap stalls for milliseconds: none while playing
         gc_was_enabled = gc.isenabled()
         gc.disable()
+        old_policy = _enter_realtime() if cfg.realtime else None
+        self._realtime = old_policy is not None
         wall0 = clock()
         try:
             loops, stopped = self._play(msgs, rel_s, wall0 + 0.002, period / cfg.rate, errors)
         finally:
+            if old_policy is not None:
+                _leave_realtime(old_policy)
             if gc_was_enabled:
                 gc.enable()
         wall = clock() - wall0
@@ -230,6 +242,7 @@ class Replayer:
             timing_error_mean_s=float(err.mean()),
             late_over_1ms=int((err > 1e-3).sum()),
             stopped=stopped,
+            realtime=old_policy is not None,
         )
 
 
@@ -239,19 +252,23 @@ class Replayer:
     ) -> tuple[int, bool]:
         """The scheduler loop; appends each frame's timing error, returns (passes, stopped)."""
         cfg = self.config
-        spin = cfg.spin_s
+        # an RT thread wakes on time, and spinning at RT priority would run into the kernel's
+        # RT throttling (95 % of each second): spin only the last 100 µs there
+        spin = min(cfg.spin_s, 1e-4) if self._realtime else cfg.spin_s
         sleep, clock, stop, send = time.sleep, time.perf_counter, self._stop.is_set, self.bus.send
         loops = 0
         while msgs:
             for msg, r in zip(msgs, rel_s, strict=True):
                 due = start + r
                 now = clock()
+                if stop():
+                    return loops, True
                 while now < due:
                     gap = due - now
                     if gap > spin:
+                        sleep(min(gap - spin, 0.1))
                         if stop():
                             return loops, True
-                        sleep(min(gap - spin, 0.1))
                     now = clock()
                 errors.append(now - due)
                 try:
@@ -266,6 +283,21 @@ class Replayer:
                 break
             start += period_s
         return loops, False
+
+
+def _enter_realtime(priority: int = 10) -> tuple[int, int] | None:
+    """Switch the calling thread to SCHED_FIFO; returns the old (policy, priority) or None."""
+    try:
+        old = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError):  # not Linux, or no CAP_SYS_NICE / RLIMIT_RTPRIO
+        return None
+    return old
+
+
+def _leave_realtime(old: tuple[int, int]) -> None:
+    with contextlib.suppress(OSError):
+        os.sched_setscheduler(0, old[0], os.sched_param(old[1]))
 
 
 def replay(

@@ -51,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="play only these ids (hex, e.g. 110,120)")
     ids.add_argument("--exclude-ids", default=None, metavar="ID,ID...",
                      help="play every id except these (hex)")
+    p.add_argument("--realtime", action="store_true",
+                   help="play from a SCHED_FIFO thread where permitted (as 'chrt -f 10'), so "
+                        "other load cannot delay frames")
     p.add_argument("--json", action="store_true", help="print the timing report as JSON")
     return p
 
@@ -75,6 +78,7 @@ def _run(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         include_ids=parse_ids(args.ids),
         exclude_ids=parse_ids(args.exclude_ids) or frozenset(),
+        realtime=args.realtime,
     )
     with RigBus(bus_config_from_args(args)) as bus, Replayer(args.input, bus.bus, config) as rp:
         old = {}

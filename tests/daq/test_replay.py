@@ -1,0 +1,183 @@
+"""Replay of a recording onto a virtual bus: every frame, in order, on time; rate, offsets, ids."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from daq.emulator import EmulatorConfig, RigEmulator
+from daq.errors import ConfigError, RecordingError
+from daq.recorder import Recorder, TestMetadata
+from daq.replay import ReplayConfig, Replayer, load_frames, parse_ids, replay
+from daq.schema import RawFrame
+from rigtwin.commands import play as play_cmd
+
+T0 = 1_700_000_000.0
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real recorder file of an emulated test (fed with timestamps, not in real time), plus an
+    extended-id frame and an error frame."""
+    path = tmp_path_factory.mktemp("replay") / "test.mcap"
+    emu = RigEmulator(None, EmulatorConfig("mass-release-2", seed=2, pre_s=0.5, post_s=1.5))  # type: ignore[arg-type]
+    with Recorder(path, metadata=TestMetadata(test_id=4, experiment="mass-release-2")) as rec:
+        for f in emu.schedule:
+            rec.on_frame(can.Message(timestamp=T0 + 0.5 + f.t_s, arbitration_id=f.arbitration_id,
+                                     data=f.data, is_extended_id=False, channel="vcan0"))
+        rec.on_frame(can.Message(timestamp=T0 + 2.0004, arbitration_id=0x1ABCDE01,
+                                 is_extended_id=True, data=b"\x01\x02\x03", channel="vcan0"))
+        rec.on_frame(can.Message(timestamp=T0 + 2.0006, arbitration_id=0, is_error_frame=True,
+                                 data=b"", channel="vcan0"))
+    return path
+
+
+@pytest.fixture()
+def buses() -> Iterator[tuple[can.BusABC, can.BusABC]]:
+    chan = f"replay-{time.perf_counter_ns()}"
+    tx = can.Bus(interface="virtual", channel=chan)
+    rx = can.Bus(interface="virtual", channel=chan)
+    yield tx, rx
+    tx.shutdown()
+    rx.shutdown()
+
+
+def _drain(rx: can.BusABC) -> list[can.Message]:
+    out = []
+    while (m := rx.recv(0)) is not None:
+        out.append(m)
+    return out
+
+
+def _key(f: RawFrame | can.Message) -> tuple[int, bool, bytes]:
+    if isinstance(f, RawFrame):
+        return f.arbitration_id, f.is_extended_id, f.data
+    return f.arbitration_id, f.is_extended_id, bytes(f.data)
+
+
+def test_replay_reproduces_every_frame_in_order_on_time(
+    recording: Path, buses: tuple[can.BusABC, can.BusABC]
+) -> None:
+    tx, rx = buses
+    original = load_frames(recording)
+    playable = [f for f in original if not f.is_error_frame]
+    # realtime: a SCHED_FIFO thread where permitted, so the other developers' VMs on this
+    # shared machine cannot preempt the scheduler under test; the property holds without it
+    # on an idle machine
+    report = replay(recording, tx, ReplayConfig(realtime=True))
+    got = _drain(rx)
+    assert [_key(m) for m in got] == [_key(f) for f in playable]
+    assert report.frames_sent == len(playable) and report.error_frames_skipped == 1
+    # timing error measured by the player: p99 within 1 ms (scheduler correctness)
+    assert report.timing_error_p99_s <= 1e-3
+    assert 0 <= report.timing_error_p50_s <= report.timing_error_p99_s <= report.timing_error_max_s
+    # and seen by the receiver: relative times match the recording's
+    rec_rel = np.array([(f.t_ns - playable[0].t_ns) / 1e9 for f in playable])
+    got_rel = np.array([m.timestamp - got[0].timestamp for m in got])
+    err = np.abs(got_rel - rec_rel)
+    assert np.percentile(err, 99) <= 1e-3
+    assert report.wall_s == pytest.approx(rec_rel[-1], abs=0.05)
+
+
+def test_rate_two_halves_the_duration(
+    recording: Path, buses: tuple[can.BusABC, can.BusABC]
+) -> None:
+    tx, rx = buses
+    report = replay(recording, tx, ReplayConfig(rate=2.0))
+    got = _drain(rx)
+    span = got[-1].timestamp - got[0].timestamp
+    assert span == pytest.approx(report.recording_span_s / 2, abs=0.01)
+    assert report.recording_span_s == pytest.approx(2.0006, abs=1e-3)
+    assert len(got) == report.frames_sent
+
+
+def test_start_offset_duration_and_id_filters(
+    recording: Path, buses: tuple[can.BusABC, can.BusABC]
+) -> None:
+    tx, rx = buses
+    frames = load_frames(recording)
+    t0 = frames[0].t_ns
+    cfg = ReplayConfig(start_offset_s=1.2, duration_s=0.3, include_ids=frozenset({0x110, 0x300}))
+    report = replay(recording, tx, cfg)
+    got = _drain(rx)
+    want = [f for f in frames
+            if 1.2e9 <= f.t_ns - t0 < 1.5e9 and f.arbitration_id in (0x110, 0x300)]
+    assert [_key(m) for m in got] == [_key(f) for f in want]
+    assert len(want) == 0.3 * 2000 + 0.3 * 50  # 2 kHz STRAIN and 50 Hz status in 0.3 s
+    assert report.wall_s < 0.35
+    report = replay(recording, tx, ReplayConfig(start_offset_s=1.9,
+                                                exclude_ids=frozenset({0x110, 0x120})))
+    got = _drain(rx)
+    assert {m.arbitration_id for m in got} == {0x300, 0x1ABCDE01}
+    assert report.frames_in_file == len(frames)
+
+
+def test_loop_plays_twice_with_the_frame_spacing(
+    recording: Path, buses: tuple[can.BusABC, can.BusABC]
+) -> None:
+    tx, rx = buses
+    cfg = ReplayConfig(duration_s=0.1, include_ids=frozenset({0x300}), loop=True, max_loops=3,
+                       realtime=True)
+    report = replay(recording, tx, cfg)
+    got = _drain(rx)
+    assert report.loops == 3 and len(got) == 3 * 5  # 5 status frames per 0.1 s
+    gaps = np.diff([m.timestamp for m in got])
+    np.testing.assert_allclose(gaps, 0.02, atol=2e-3)  # the pass boundary keeps 20 ms too
+
+
+def test_stop_from_another_thread(recording: Path, buses: tuple[can.BusABC, can.BusABC]) -> None:
+    tx, _ = buses
+    with Replayer(recording, tx) as player:
+        threading.Timer(0.3, player.stop).start()
+        report = player.run()
+    assert report.stopped and 0 < report.frames_sent < len(player.frames)
+    assert report.wall_s == pytest.approx(0.3, abs=0.1)
+
+
+def test_truncated_and_corrupt_files_name_the_file(recording: Path, tmp_path: Path) -> None:
+    truncated = tmp_path / "cut.mcap"
+    truncated.write_bytes(recording.read_bytes()[: recording.stat().st_size // 2])
+    with pytest.raises(RecordingError, match=r"cut\.mcap.*recover"):
+        load_frames(truncated)
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all" * 10)
+    with pytest.raises(RecordingError, match=r"junk\.mcap"):
+        Replayer(junk, None)  # type: ignore[arg-type]
+    with pytest.raises(RecordingError, match=r"missing\.mcap"):
+        load_frames(tmp_path / "missing.mcap")
+
+
+def test_bad_options() -> None:
+    with pytest.raises(ConfigError, match="rate"):
+        ReplayConfig(rate=0)
+    with pytest.raises(ConfigError, match="offset"):
+        ReplayConfig(start_offset_s=-1)
+    with pytest.raises(ConfigError, match="bad CAN id"):
+        parse_ids("110,zz")
+    assert parse_ids("110, 0x120,300") == frozenset({0x110, 0x120, 0x300})
+
+
+def test_cli_play(recording: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rx = can.Bus(interface="virtual", channel="cli-play")
+    try:
+        rc = play_cmd.main([str(recording), "-i", "virtual", "-c", "cli-play", "--rate", "4",
+                            "--start-offset", "1.5", "--ids", "300", "--json"])
+        assert rc == 0
+        report = json.loads(capsys.readouterr().out)
+        got = _drain(rx)
+    finally:
+        rx.shutdown()
+    assert report["frames_sent"] == len(got) == 26  # status frames from 1.5 s to 2.0 s
+    assert set(report["timing_error_s"]) == {"p50", "p99", "max", "mean"}
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n" + b"\0" * 50)
+    assert play_cmd.main([str(bad), "-i", "virtual", "-c", "x"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("rigtwin play: error: ") and "bad.mcap" in err
