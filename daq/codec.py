@@ -77,7 +77,7 @@ class _Track:
 
     info: MessageInfo
     period_ns: float | None
-    half_wrap_ns: float = float("inf")
+    wrap_check_ns: float = float("inf")
     last_counter: int = -1
     last_rx_ns: int = 0
     n: int = 0
@@ -184,7 +184,8 @@ class Codec:
             self.messages[msg.name] = info
             period = 1e9 / rate if rate else None
             track = _Track(info=info, period_ns=period,
-                           half_wrap_ns=COUNTER_MODULO / 2 * period if period else float("inf"))
+                           wrap_check_ns=(COUNTER_MODULO - 2) * period if period
+                           else float("inf"))
             self._by_key[(msg.frame_id, info.is_extended)] = (msg, track)
         self._unknown: dict[int, int] = {}
         self._bad_len: dict[int, int] = {}
@@ -228,11 +229,15 @@ class Codec:
             track.offset_ns = 0.0
         else:
             step = (counter - track.last_counter) % COUNTER_MODULO
-            # a +1 step can also hide whole wraps: check the frame times too
-            if step != 1 or period is None or rx_t_ns - track.last_rx_ns > track.half_wrap_ns:
+            if step != 1 or period is None:
                 event = self._counter_step(track, counter, step, rx_t_ns)
             else:
                 track.n += 1
+                # a +1 step can hide whole wraps: only the frame time can tell
+                if ((rx_t_ns - track.base_rx_ns) - track.n * period - track.offset_ns
+                        > track.wrap_check_ns):
+                    track.n -= 1
+                    event = self._counter_step(track, counter, step, rx_t_ns)
         track.last_counter = counter
         track.last_rx_ns = rx_t_ns
         if period is None:
@@ -264,8 +269,14 @@ class Codec:
             track.n += step
             lost = step - 1
         else:
-            elapsed = (rx_t_ns - track.last_rx_ns) / period
-            wraps = max(0, round((elapsed - step) / COUNTER_MODULO))
+            # A frame is never received before it was sampled, so its delay over the anchor
+            # (the minimum delay seen) cannot be negative: take the most whole counter wraps
+            # that keep it >= -tol. Delays shorter than one wrap (128 ms at 2 kHz) are thus
+            # never mistaken for 256 lost frames.
+            tol = 2 * period
+            wrap = COUNTER_MODULO * period
+            excess = (rx_t_ns - track.base_rx_ns) - (track.n + step) * period - track.offset_ns
+            wraps = max(0, int((excess + tol) // wrap))
             total = step + COUNTER_MODULO * wraps
             if total == 0:
                 track.repeats += 1
@@ -273,10 +284,11 @@ class Codec:
                                   {"dropped": 0, "repeated": True, "counter": counter})
             track.n += total
             lost = total - 1
-            # re-anchor when the frame times say the counter under-counts the elapsed time
-            cand = (rx_t_ns - track.base_rx_ns) - track.n * period
-            if cand > track.offset_ns + 2 * period:
-                track.offset_ns = cand
+            # the frame times say the counter under-counts (node restarted, time jump):
+            # re-anchor; if the frame was merely late, the next prompt frame pulls it back
+            residual = excess - wraps * wrap
+            if residual > tol:
+                track.offset_ns += residual
         if lost <= 0:
             return None
         track.dropped += lost

@@ -122,5 +122,7 @@ def _run(args: argparse.Namespace) -> int:
                       file=sys.stderr)
             summary = record_bus(bus, recorder, duration_s=args.duration,
                                  progress=None if args.quiet else print_progress)
+            if not args.quiet and sys.stderr.isatty():
+                sys.stderr.write("\n")  # end the in-place progress line
     print(summary.format())
     return 0

@@ -110,6 +110,28 @@ def test_multi_wrap_gap_resolved_from_timestamps(make_frame: MakeFrame, lost: in
     assert abs(s_last.t_ns - (T0_NS + idx[-1] * T_NS)) < 0.35 * T_NS
 
 
+@pytest.mark.parametrize("stall_periods", [150, 240])
+def test_late_burst_after_a_stall_is_not_a_gap(make_frame: MakeFrame,
+                                               stall_periods: int) -> None:
+    """A host stall shorter than one counter wrap: frames arrive late in a burst, none lost."""
+    codec = Codec()
+    n = 800
+    stall_at = 100
+    rx = []
+    for i in range(n):
+        t = T0_NS + i * T_NS + 30_000
+        if stall_at <= i < stall_at + stall_periods:  # queued, delivered at the stall's end
+            t = T0_NS + (stall_at + stall_periods) * T_NS + 30_000 + (i - stall_at) * 1_000
+        rx.append(t)
+    res = _feed(codec, make_frame, "STRAIN", list(range(n)), rx)
+    assert codec.stats().dropped["STRAIN"] == 0
+    assert all(ev is None for _, ev in res)
+    t = np.array([s.t_ns for s, _ in res])
+    true = T0_NS + 30_000 + np.arange(n) * T_NS
+    # the late frames are put back on the sample grid (up to the anchor's 100 ppm creep)
+    assert np.abs(t - true).max() < 0.03 * T_NS
+
+
 def test_repeated_counter_is_flagged_not_dropped(make_frame: MakeFrame) -> None:
     codec = Codec()
     idx = [0, 1, 2, 2, 3, 4]
