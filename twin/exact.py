@@ -44,6 +44,8 @@ _MIN_INTERVAL_S = 1e-13  # below this an uncertain interval is taken as a grazin
 _SPLIT = 8  # sub-intervals per refinement level
 _CHUNK0, _CHUNK_MAX = 8, 4096  # output samples per chunk of one segment (doubling)
 _MARCH_MAX = 400  # safe steps per interval before falling back to subdivision
+_POW3 = np.arange(3.0)[:, None]  # tau ** _POW3 = rows 1, tau, tau^2
+_LOOK_SAMPLES, _LOOK_STEPS = 16, 24  # look-ahead window of a new segment
 _PRECOMPUTE_MAX_CLEARANCES = 5  # 3**5 = 243 regimes at most
 
 
@@ -158,6 +160,7 @@ class _Regime:
         self.zero_f = self.zero.astype(float)
         self.inv_lam = np.where(self.zero, 0.0, 1.0 / np.where(self.zero, 1.0, self.lam))
         self.psi2 = np.vstack((self.psi, self.psi * self.lam))
+        self.poly_w = np.stack((-self.inv_lam, self.zero_f), axis=1)  # (h, 2)
         p_all = np.zeros((2 * hm, 3 * n), dtype=complex)
         p_all[:hm, :n] = self.p_theta
         p_all[:hm, n : 2 * n] = self.p_omega
@@ -191,7 +194,7 @@ class _Segment:
         eta0, beta = z[:h], z[h:]
         xi = eta0 + beta * reg.inv_lam
         self.g2 = reg.psi2 * xi
-        poly = (reg.psi @ np.stack((-beta * reg.inv_lam, beta * reg.zero_f), axis=1)).real
+        poly = (reg.psi @ (beta[:, None] * reg.poly_w)).real  # columns: constant, linear
         q2 = np.zeros((2 * n, 3))
         q2[:n, :2] = poly
         q2[n:, 0] = poly[:, 1]
@@ -220,25 +223,25 @@ class _Segment:
 
     def states_from(self, e: ComplexArray, tau: FloatArray) -> FloatArray:
         """Stacked [theta; omega] from exp(lambda tau) (h, k) at times tau, shape (2n, k)."""
-        v = np.stack((np.ones_like(tau), tau, tau * tau))
+        v = tau ** _POW3
         out: FloatArray = (self.g2 @ e).real + self.q2 @ v
         return out
 
     def events_from(self, e: ComplexArray, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Watched functions and slopes from exp(lambda tau) (h, k), each shape (e, k)."""
-        v = np.stack((np.ones_like(tau), tau, tau * tau))
+        v = tau ** _POW3
         x = (self.eg2 @ e).real + self.eq2 @ v
         return x[: self.e], x[self.e :]
 
     def states_at(self, tau: FloatArray) -> FloatArray:
         """Stacked [theta; omega] at times tau, shape (2 n_dof, k)."""
-        v = np.stack((np.ones_like(tau), tau, tau * tau))
+        v = tau ** _POW3
         out: FloatArray = (self.g2 @ np.exp(np.multiply.outer(self.lam, tau))).real + self.q2 @ v
         return out
 
     def events_at(self, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Watched functions and slopes at times tau, each shape (e, k)."""
-        v = np.stack((np.ones_like(tau), tau, tau * tau))
+        v = tau ** _POW3
         x = (self.eg2 @ np.exp(np.multiply.outer(self.lam, tau))).real + self.eq2 @ v
         return x[: self.e], x[self.e :]
 
@@ -309,19 +312,24 @@ def _newton_root(seg: _Segment, i: int, lo: float, hi: float) -> float:
             break
     return tau
 
-_GAVE_UP = (-1.0, -1)
+_CERTIFIED, _EVENT, _STOPPED = 0, 1, 2
 
 
 def _march(
-    seg: _Segment, a: float, b: float, h: FloatArray, hp: FloatArray, m2: FloatArray
-) -> tuple[float, int] | None:
+    seg: _Segment, a: float, b: float, h: FloatArray, hp: FloatArray, m2: FloatArray,
+    max_steps: int = 400,
+) -> tuple[int, float, int]:
     """Step from a towards b by distances that provably contain no root.
 
     From values h >= 0 and slopes h' at tau, and |h''| <= M on [a, b], no function can reach
     zero before tau + s with s the positive root of h + h' s - M s^2 / 2. Near a crossing the
     steps shrink like Newton steps (quadratic convergence) but never overshoot, so the earliest
-    root is found. Returns (tau, function) or None when b is reached, _GAVE_UP after too many
-    steps (grazing), for the caller to subdivide instead.
+    root is found.
+
+    Returns
+    -------
+    (_CERTIFIED, b, -1) when b is reached, (_EVENT, tau, function) at a root, or
+    (_STOPPED, tau, -1) after max_steps (no root before tau).
     """
     lam, eg2, e = seg.lam, seg.eg2, seg.e
     q = seg.eq2.tolist()
@@ -329,7 +337,7 @@ def _march(
     ml = [max(v, 1e-300) for v in m2.tolist()]
     tau = a
     sqrt = math.sqrt
-    for _ in range(_MARCH_MAX):
+    for _ in range(max_steps):
         best, ib = math.inf, -1
         for i in range(e):
             hi = hl[i] if hl[i] > 0.0 else 0.0
@@ -339,15 +347,15 @@ def _march(
             if si < best:
                 best, ib = si, i
         if tau + best >= b:
-            return None
+            return _CERTIFIED, b, -1
         if best <= _TIME_TOL_S:
-            return tau + best, ib
+            return _EVENT, tau + best, ib
         tau += best
         x = (eg2 @ np.exp(lam * tau)).real.tolist()
         t2 = tau * tau
         hl = [x[i] + q[i][0] + tau * q[i][1] + t2 * q[i][2] for i in range(e)]
         hpl = [x[e + i] + q[e + i][0] + tau * q[e + i][1] for i in range(e)]
-    return _GAVE_UP
+    return _STOPPED, tau, -1
 
 
 def _first_event(
@@ -359,11 +367,13 @@ def _first_event(
     root = (ha >= 0.0) & (hb < 0.0)
     flagged = np.flatnonzero((root | ~_certified(ha, hpa, hb, hpb, m2, b - a)).any(axis=0))
     for k in flagged.tolist():
-        res = _march(seg, float(a[k]), float(b[k]), ha[:, k], hpa[:, k], m2[:, k])
-        if res is None:
+        status, tau, i = _march(
+            seg, float(a[k]), float(b[k]), ha[:, k], hpa[:, k], m2[:, k], _MARCH_MAX
+        )
+        if status == _CERTIFIED:
             continue
-        if res != _GAVE_UP:
-            return res
+        if status == _EVENT:
+            return tau, i
         sl = slice(k, k + 1)
         res = _subdivide(seg, a[sl], b[sl], ha[:, sl], hpa[:, sl], hb[:, sl], hpb[:, sl])
         if res is not None:
@@ -499,26 +509,28 @@ class ExactSolver:
             event: tuple[float, int] | None = None
             last = t_in_end >= duration_s
             # Look ahead by safe steps first: after an impact the next event is often within
-            # one output step, and then the vectorised chunk machinery is not worth its cost.
-            k2 = k_out + 1 if k_out < n_out and t_out[k_out] - t <= 0.0 else k_out
-            horizon = min(span, float(t_out[k2]) - t) if k2 < n_out else span
+            # a few output steps, and then the vectorised chunk machinery is not worth its cost.
+            k2 = min(k_out + _LOOK_SAMPLES, n_out - 1)
+            horizon = min(span, float(t_out[k2]) - t) if n_out else span
+            if horizon <= 0.0:
+                horizon = span
             x0 = seg.eq2[:, 0] + seg.eg2.real.sum(axis=1)
-            h0 = np.maximum(x0[: seg.e], 0.0)
-            look = _march(seg, 0.0, horizon, h0, x0[seg.e :],
-                          seg.m2w.sum(axis=1) + seg.p2abs) if horizon > 0.0 else None
-            if look != _GAVE_UP:
-                event = look
-                cut = horizon if event is None else event[0]
-                k_end = k_out
-                while k_end < n_out and t_out[k_end] - t < cut:
-                    k_end += 1
-                if k_end > k_out:
-                    samp = t_out[k_out:k_end] - t
-                    x = seg.states_from(np.exp(np.multiply.outer(seg.lam, samp)), samp)
-                    theta_out[:, k_out:k_end] = x[:n]
-                    omega_out[:, k_out:k_end] = x[n:]
-                    k_out = k_end
-                tau_lo = horizon
+            status, tau_r, i_r = _march(
+                seg, 0.0, horizon, np.maximum(x0[: seg.e], 0.0), x0[seg.e :],
+                seg.m2w.sum(axis=1) + seg.p2abs, _LOOK_STEPS,
+            )
+            if status == _EVENT:
+                event = (tau_r, i_r)
+            k_end = k_out
+            while k_end < n_out and t_out[k_end] - t < tau_r:
+                k_end += 1
+            if k_end > k_out:
+                samp = t_out[k_out:k_end] - t
+                x = seg.states_from(np.exp(np.multiply.outer(seg.lam, samp)), samp)
+                theta_out[:, k_out:k_end] = x[:n]
+                omega_out[:, k_out:k_end] = x[n:]
+                k_out = k_end
+            tau_lo = tau_r
             while event is None and tau_lo < span:
                 cand = t_out[k_out : k_out + chunk] - t
                 samp = cand[cand <= span] if last else cand[cand < span]

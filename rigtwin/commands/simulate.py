@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
+# The solver works on 10-20 wide matrices: BLAS threads only add contention, so one thread
+# unless the user asks otherwise (must be set before numpy loads).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import csv
 import json
