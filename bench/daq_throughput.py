@@ -48,6 +48,11 @@ class Result:
         return self.sent - self.recorded + self.codec_dropped
 
     @property
+    def capacity_fps(self) -> float:
+        """Frames/s one full core would record at this cost per frame."""
+        return self.recorded / self.seconds / self.recorder_cpu if self.recorder_cpu else 0.0
+
+    @property
     def sustained(self) -> bool:
         return self.lost == 0 and self.backlog_frames <= 0.1 * self.rate_fps
 
@@ -85,7 +90,10 @@ def run(rate_fps: float, seconds: float, workdir: Path) -> Result:
     pattern = _frames(db, 180 * 256)
     channel = f"bench-{rate_fps:.0f}-{time.monotonic_ns()}"
     rx = can.Bus(interface="virtual", channel=channel)
-    tx = can.Bus(interface="virtual", channel=channel)
+    # the sender stamps each frame with its scheduled time, like a punctual node seen through
+    # kernel receive timestamps: a stall of this thread (GIL, a loaded machine) then shows up
+    # as a backlog for the recorder, as it would on a real bus, not as a node that paused
+    tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     total = round(rate_fps * seconds)
     stop = threading.Event()
     sent = [0]
@@ -93,11 +101,14 @@ def run(rate_fps: float, seconds: float, workdir: Path) -> Result:
 
     def sender() -> None:
         t0 = time.perf_counter()
+        wall0 = time.time()
         batch = max(1, round(rate_fps / 1000))
         i = 0
         while i < total:
             for _ in range(min(batch, total - i)):
-                tx.send(pattern[i % len(pattern)])
+                msg = pattern[i % len(pattern)]
+                msg.timestamp = wall0 + i / rate_fps
+                tx.send(msg)
                 i += 1
             sent[0] = i
             delay = t0 + i / rate_fps - time.perf_counter()
@@ -159,13 +170,13 @@ def main() -> None:
                     break
                 rate *= 1.33
     hdr = (f"{'frames/s':>9} {'s':>5} {'sent':>8} {'recorded':>9} {'lost':>5} {'backlog':>8} "
-           f"{'recorder CPU':>13} {'process CPU':>12} {'MB':>7}  sustained")
+           f"{'recorder CPU':>13} {'process CPU':>12} {'capacity/core':>14} {'MB':>7}  sustained")
     print(hdr)
     print("-" * len(hdr))
     for r in rows:
         print(f"{r.rate_fps:9.0f} {r.seconds:5.0f} {r.sent:8d} {r.recorded:9d} {r.lost:5d} "
               f"{r.backlog_frames:8d} {100 * r.recorder_cpu:12.1f}% {100 * r.process_cpu:11.1f}% "
-              f"{r.file_mb:7.2f}  {'yes' if r.sustained else 'NO'}")
+              f"{r.capacity_fps:14.0f} {r.file_mb:7.2f}  {'yes' if r.sustained else 'NO'}")
     main_row = rows[0]
     ok = [r.rate_fps for r in rows if r.sustained]
     print()
