@@ -44,6 +44,7 @@ from daq.plant import (
     PlantParams,
     get_experiment,
 )
+from daq.replay import enter_realtime, leave_realtime
 from daq.schema import DEFAULT_DBC
 
 FloatArray = NDArray[np.float64]
@@ -87,6 +88,9 @@ class EmulatorConfig:
     drop_frames: int = 5
     unknown_burst_frames: int = 20
     counter_jump: int = 17
+    #: stream from a SCHED_FIFO thread where permitted (the sender mostly sleeps, so this costs
+    #: little CPU), so other load on the machine delays frames less
+    realtime: bool = False
 
     def __post_init__(self) -> None:
         if not self.rate_scale > 0:
@@ -147,6 +151,14 @@ class EmulatorReport:
     send_error_p99_s: float
     send_error_max_s: float
     completed: bool
+    realtime: bool = False
+
+    @property
+    def stalled(self) -> bool:
+        """Some frame left more than half a counter wrap late: a receiver may then (rightly)
+        count lost wraps, so this run is no ground truth for drop counting."""
+        wrap_s = 256 / (2000.0 * self.config.rate_scale)
+        return self.send_error_max_s > 0.5 * wrap_s
 
     @property
     def frames_by_id(self) -> dict[int, int]:
@@ -180,6 +192,7 @@ class EmulatorReport:
                             expected_bad_length=f.expected_bad_length, detail=f.detail)
                        for f in self.faults],
             "completed": self.completed,
+            "stalled": self.stalled,
         }  # fmt: skip
 
 
@@ -491,30 +504,12 @@ class RigEmulator:
         sent: list[SentFrame] = []
         errors = np.empty(len(plan))
         scale = 1.0 / c.rate_scale
-        completed = True
-        for i, fr in enumerate(plan):
-            due = start + (fr.t_s - t_first) * scale
-            while True:
-                now = time.perf_counter()
-                if now >= due:
-                    break
-                if self._stop.is_set():
-                    break
-                time.sleep(min(due - now, 0.05))
-            if self._stop.is_set():
-                completed = False
-                break
-            msg = can.Message(
-                arbitration_id=fr.arbitration_id,
-                data=fr.data,
-                is_extended_id=False,
-                dlc=len(fr.data),
-                channel=c.channel or None,
-            )
-            now = time.perf_counter()
-            self._send(msg)
-            errors[i] = now - due
-            sent.append(SentFrame(fr, epoch0_ns + round((now - perf0) * 1e9), now - due))
+        old_policy = enter_realtime() if c.realtime else None
+        try:
+            completed = self._stream(plan, start, scale, t_first, epoch0_ns, perf0, sent, errors)
+        finally:
+            if old_policy is not None:
+                leave_realtime(old_policy)
         err = errors[: len(sent)] if sent else np.zeros(1)
         to_ns = lambda ts: epoch0_ns + round((start + (ts - t_first) * scale - perf0) * 1e9)  # noqa: E731
         return EmulatorReport(
@@ -528,7 +523,45 @@ class RigEmulator:
             send_error_p99_s=float(np.percentile(err, 99)),
             send_error_max_s=float(np.max(err)),
             completed=completed,
+            realtime=old_policy is not None,
         )
+
+    def _stream(
+        self,
+        plan: tuple[ScheduledFrame, ...],
+        start: float,
+        scale: float,
+        t_first: float,
+        epoch0_ns: int,
+        perf0: float,
+        sent: list[SentFrame],
+        errors: FloatArray,
+    ) -> bool:
+        """Send the plan on absolute times; returns False when stopped early."""
+        c = self.config
+        for i, fr in enumerate(plan):
+            due = start + (fr.t_s - t_first) * scale
+            while True:
+                now = time.perf_counter()
+                if now >= due:
+                    break
+                if self._stop.is_set():
+                    break
+                time.sleep(min(due - now, 0.05))
+            if self._stop.is_set():
+                return False
+            msg = can.Message(
+                arbitration_id=fr.arbitration_id,
+                data=fr.data,
+                is_extended_id=False,
+                dlc=len(fr.data),
+                channel=c.channel or None,
+            )
+            now = time.perf_counter()
+            self._send(msg)
+            errors[i] = now - due
+            sent.append(SentFrame(fr, epoch0_ns + round((now - perf0) * 1e9), now - due))
+        return True
 
     def _send(self, msg: can.Message) -> None:
         for attempt in range(50):

@@ -215,14 +215,14 @@ class Replayer:
         # a gen-2 collection over a large heap stalls for milliseconds: none while playing
         gc_was_enabled = gc.isenabled()
         gc.disable()
-        old_policy = _enter_realtime() if cfg.realtime else None
+        old_policy = enter_realtime() if cfg.realtime else None
         self._realtime = old_policy is not None
         wall0 = clock()
         try:
             loops, stopped = self._play(msgs, rel_s, wall0 + 0.002, period / cfg.rate, errors)
         finally:
             if old_policy is not None:
-                _leave_realtime(old_policy)
+                leave_realtime(old_policy)
             if gc_was_enabled:
                 gc.enable()
         wall = clock() - wall0
@@ -285,7 +285,7 @@ class Replayer:
         return loops, False
 
 
-def _enter_realtime(priority: int = 10) -> tuple[int, int] | None:
+def enter_realtime(priority: int = 10) -> tuple[int, int] | None:
     """Switch the calling thread to SCHED_FIFO; returns the old (policy, priority) or None."""
     try:
         old = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
@@ -295,7 +295,7 @@ def _enter_realtime(priority: int = 10) -> tuple[int, int] | None:
     return old
 
 
-def _leave_realtime(old: tuple[int, int]) -> None:
+def leave_realtime(old: tuple[int, int]) -> None:
     with contextlib.suppress(OSError):
         os.sched_setscheduler(0, old[0], os.sched_param(old[1]))
 

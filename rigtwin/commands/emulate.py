@@ -57,6 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="inject a fault after the release (repeatable)")
     p.add_argument("--test-id", type=int, default=1, metavar="N",
                    help="test id in RIG_STATUS (default: %(default)s)")
+    p.add_argument("--realtime", action="store_true",
+                   help="send from a SCHED_FIFO thread where permitted (as 'chrt -f 10')")
     p.add_argument("--json", action="store_true", help="print the ground-truth report as JSON")
     return p
 
@@ -82,6 +84,7 @@ def _run(args: argparse.Namespace) -> int:
         rate_scale=args.rate_scale,
         faults=tuple(args.fault),
         test_id=args.test_id,
+        realtime=args.realtime,
     )
     with RigBus(bus_config_from_args(args)) as bus:
         emu = RigEmulator(bus.bus, config)
@@ -121,4 +124,7 @@ def _run(args: argparse.Namespace) -> int:
               f"{err['max'] * 1e6:.0f} µs")
         for f in s["faults"]:
             print(f"fault {f['kind']} at {f['t_s']:.4f} s: {f['detail']}")
+        if report.stalled:
+            print("warning: the sender stalled for more than half a counter wrap; a receiver "
+                  "may count lost wraps", file=sys.stderr)
     return 0
