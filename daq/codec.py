@@ -20,6 +20,7 @@ next prompt frame pulls the anchor back down.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +35,10 @@ from daq.schema import DEFAULT_DBC
 COUNTER_MODULO = 256
 #: at most one unknown-id / bad-length event per id per this many ns (all are counted)
 EVENT_HOLDOFF_NS = 1_000_000_000
+#: samples per window of the node-rate check, and the mismatch that triggers adoption
+RATE_WINDOW = 64
+RATE_WINDOWS = 5
+RATE_TOLERANCE = 0.02
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,6 +83,10 @@ class _Track:
     info: MessageInfo
     period_ns: float | None
     wrap_check_ns: float = float("inf")
+    win_min: float = float("inf")
+    win_mins: list[float] = field(default_factory=list)
+    win_count: int = 0
+    rate_notes: int = 0
     last_counter: int = -1
     last_rx_ns: int = 0
     n: int = 0
@@ -99,6 +108,7 @@ class CodecStats:
     repeats: dict[str, int]
     unknown_ids: dict[int, int]
     bad_lengths: dict[int, int]
+    rates_hz: dict[str, float | None]
 
     @property
     def dropped_total(self) -> int:
@@ -233,8 +243,9 @@ class Codec:
                 event = self._counter_step(track, counter, step, rx_t_ns)
             else:
                 track.n += 1
-                # a +1 step can hide whole wraps: only the frame time can tell
-                if ((rx_t_ns - track.base_rx_ns) - track.n * period - track.offset_ns
+                # a +1 step can hide whole wraps: only the frame times can tell
+                if (rx_t_ns - track.last_rx_ns > track.wrap_check_ns
+                        and (rx_t_ns - track.base_rx_ns) - track.n * period - track.offset_ns
                         > track.wrap_check_ns):
                     track.n -= 1
                     event = self._counter_step(track, counter, step, rx_t_ns)
@@ -250,7 +261,54 @@ class Codec:
             off = cand
         track.offset_ns = off
         t_ns = track.base_rx_ns + round(off + nominal)
+        if cand < track.win_min:
+            track.win_min = cand
+        track.win_count += 1
+        if track.win_count >= RATE_WINDOW and event is None:
+            event = self._check_rate(track, rx_t_ns)
         return DecodedSample(track.info.name, t_ns, rx_t_ns, counter, values), event
+
+    def _check_rate(self, track: _Track, rx_t_ns: int) -> CodecEvent | None:
+        """Adopt the node's real rate when it is off the nominal one by more than 2 %.
+
+        The per-window minimum of ``t_rx - n*T`` must move the same way, by similar amounts,
+        over ``RATE_WINDOWS`` consecutive windows (more samples than one counter wrap): jitter
+        cannot do that, and neither can a late burst after a stall, which only raises the
+        delay for a while and then falls back.
+        """
+        period = track.period_ns
+        assert period is not None
+        mins = track.win_mins
+        mins.append(track.win_min)
+        track.win_min, track.win_count = float("inf"), 0
+        if len(mins) <= RATE_WINDOWS:
+            return None
+        del mins[: len(mins) - RATE_WINDOWS - 1]
+        steps = [b - a for a, b in itertools.pairwise(mins)]
+        lo, hi = min(steps), max(steps)
+        limit = RATE_TOLERANCE * RATE_WINDOW * period
+        same_way = lo > limit or hi < -limit
+        if not same_way or abs(hi) > 1.5 * abs(lo) or abs(lo) > 1.5 * abs(hi):
+            return None
+        rel = sum(steps) / len(steps) / RATE_WINDOW / period
+        new_period = period * (1 + rel)
+        name = track.info.name
+        nominal_hz = 1e9 / period
+        measured_hz = 1e9 / new_period
+        track.period_ns = new_period
+        track.wrap_check_ns = (COUNTER_MODULO - 2) * new_period
+        # re-anchor on this frame under the new rate; the min-delay anchor refines it
+        track.base_rx_ns = rx_t_ns
+        track.n = 0
+        track.offset_ns = 0.0
+        mins.clear()
+        track.rate_notes += 1
+        return CodecEvent(
+            rx_t_ns, "note", name,
+            f"{name}: frames arrive at {measured_hz:.1f} Hz, not {nominal_hz:.1f} Hz; using the "
+            f"measured rate (set it with --sample-rate {name}={measured_hz:.0f})",
+            {"nominal_hz": nominal_hz, "measured_hz": measured_hz},
+        )
 
     # ----------------------------------------------------------------- slow paths
     def _counter_step(
@@ -269,14 +327,16 @@ class Codec:
             track.n += step
             lost = step - 1
         else:
-            # A frame is never received before it was sampled, so its delay over the anchor
-            # (the minimum delay seen) cannot be negative: take the most whole counter wraps
-            # that keep it >= -tol. Delays shorter than one wrap (128 ms at 2 kHz) are thus
-            # never mistaken for 256 lost frames.
+            # Whole counter wraps hidden in a gap, from two bounds that must agree: a frame is
+            # never received before it was sampled, so its delay over the anchor (the minimum
+            # delay seen) is >= -tol; and the time since the previous frame must cover them.
+            # A late burst after a host stall shorter than one wrap (128 ms at 2 kHz) or a node
+            # slower than nominal is thus never taken for 256 lost frames.
             tol = 2 * period
             wrap = COUNTER_MODULO * period
             excess = (rx_t_ns - track.base_rx_ns) - (track.n + step) * period - track.offset_ns
-            wraps = max(0, int((excess + tol) // wrap))
+            since = (rx_t_ns - track.last_rx_ns) - step * period
+            wraps = max(0, int((min(excess, since) + tol) // wrap))
             total = step + COUNTER_MODULO * wraps
             if total == 0:
                 track.repeats += 1
@@ -331,6 +391,7 @@ class Codec:
             repeats={t.info.name: t.repeats for t in tracks},
             unknown_ids=dict(self._unknown),
             bad_lengths=dict(self._bad_len),
+            rates_hz={t.info.name: 1e9 / t.period_ns if t.period_ns else None for t in tracks},
         )
 
 

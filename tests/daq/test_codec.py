@@ -207,6 +207,27 @@ def test_slow_node_clock_is_followed(make_frame: MakeFrame) -> None:
     assert np.abs(err[1000:]).max() < 60_000  # vs 2 ms of accumulated drift if not followed
 
 
+@pytest.mark.parametrize("real_hz", [1000.0, 200.0, 2300.0])
+def test_node_off_its_nominal_rate_is_measured_not_dropped(make_frame: MakeFrame,
+                                                           real_hz: float) -> None:
+    """DBC says 2 kHz, the node runs at real_hz (no --sample-rate): no false drops, a note,
+    and sample times on the node's real grid once measured."""
+    codec = Codec()
+    n = 1500
+    period = 1e9 / real_hz
+    rng = np.random.default_rng(11)
+    rx = [T0_NS + round(i * period) + int(rng.uniform(0, 0.2 * period)) for i in range(n)]
+    res = _feed(codec, make_frame, "STRAIN", list(range(n)), rx)
+    notes = [ev for _, ev in res if ev is not None]
+    assert codec.stats().dropped["STRAIN"] == 0
+    assert len(notes) == 1 and notes[0].kind == "note"
+    assert notes[0].data["measured_hz"] == pytest.approx(real_hz, rel=0.01)
+    assert codec.stats().rates_hz["STRAIN"] == pytest.approx(real_hz, rel=0.01)
+    t = np.array([s.t_ns for s, _ in res[-500:]])
+    true = T0_NS + np.arange(n - 500, n) * period
+    assert np.abs((t - t[0]) - (true - true[0])).max() < 0.05 * period
+
+
 def test_rate_override(make_frame: MakeFrame) -> None:
     codec = Codec(sample_rates_hz={"STRAIN": 200.0})
     period = 5_000_000
