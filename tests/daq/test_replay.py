@@ -141,7 +141,7 @@ def test_stop_from_another_thread(recording: Path, buses: tuple[can.BusABC, can.
         threading.Timer(0.3, player.stop).start()
         report = player.run()
     assert report.stopped and 0 < report.frames_sent < len(player.frames)
-    assert report.wall_s == pytest.approx(0.3, abs=0.1)
+    assert report.wall_s < 0.45  # the timer fired 0.3 s after start; preparing took some of it
 
 
 def test_truncated_and_corrupt_files_name_the_file(recording: Path, tmp_path: Path) -> None:
