@@ -8,7 +8,9 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
+from pathlib import Path
 from types import FrameType
+from typing import Any
 
 from daq.errors import DaqError
 
@@ -57,6 +59,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="inject a fault after the release (repeatable)")
     p.add_argument("--test-id", type=int, default=1, metavar="N",
                    help="test id in RIG_STATUS (default: %(default)s)")
+    r = p.add_argument_group("recording (emulator and recorder in one process)")
+    r.add_argument("--record", type=Path, default=None, metavar="OUT.mcap",
+                   help="also record the test from the same bus, triggered on the release")
+    r.add_argument("--record-pre", type=float, default=1.0, metavar="S",
+                   help="pre-trigger time of the recording (default: %(default)s s)")
+    r.add_argument("--record-post", type=float, default=None, metavar="S",
+                   help="post-trigger time of the recording (default: --post)")
+    r.add_argument("--operator", default="rigtwin emulate", metavar="NAME",
+                   help="operator stored in the recording (default: %(default)s)")
     p.add_argument("--realtime", action="store_true",
                    help="send from a SCHED_FIFO thread where permitted (as 'chrt -f 10')")
     p.add_argument("--json", action="store_true", help="print the ground-truth report as JSON")
@@ -107,7 +118,8 @@ def _run(args: argparse.Namespace) -> int:
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     old[sig] = signal.signal(sig, _stop)
             try:
-                report = emu.run()
+                record = args.record is not None
+                report = _run_and_record(args, bus, emu) if record else emu.run()
             finally:
                 for sig, handler in old.items():
                     signal.signal(sig, handler)
@@ -128,3 +140,33 @@ def _run(args: argparse.Namespace) -> int:
             print("warning: the sender stalled for more than half a counter wrap; a receiver "
                   "may count lost wraps", file=sys.stderr)
     return 0
+
+
+def _run_and_record(args: argparse.Namespace, bus: Any, emu: Any) -> Any:
+    """Stream in a thread and record from a second handle on the same bus (main thread)."""
+    from daq.bus import RigBus, bus_config_from_args
+    from daq.emulator import sample_rate_overrides
+    from daq.recorder import Recorder, TestMetadata, record_bus
+    from daq.trigger import TriggerConfig
+
+    post = args.post if args.record_post is None else args.record_post
+    trigger = TriggerConfig(source="any", pre_s=args.record_pre, post_s=post, mode="single",
+                            max_triggers=1)
+    meta = TestMetadata(test_id=args.test_id, experiment=args.experiment,
+                        operator=args.operator, mass_left_kg=emu.test.mass_left_kg,
+                        mass_right_kg=emu.test.mass_right_kg,
+                        notes=f"emulated by rigtwin emulate, seed {args.seed}")
+    rates = sample_rate_overrides(args.rate_scale) if args.rate_scale != 1.0 else None
+    extra = {"emulator": {"experiment": args.experiment, "seed": args.seed, "pre_s": args.pre,
+                          "post_s": args.post, "rate_scale": args.rate_scale,
+                          "faults": list(args.fault)}}
+    with RigBus(bus_config_from_args(args)) as rx:
+        recorder = Recorder(args.record, metadata=meta, trigger=trigger, sample_rates_hz=rates,
+                            channel=rx.channel, config=extra)
+        with recorder:
+            emu.start()
+            wall = (args.pre + args.post) / args.rate_scale + 1.0
+            summary = record_bus(rx, recorder, duration_s=wall, handle_signals=False)
+        report = emu.wait(timeout=wall + 10)
+    print(summary.format(), file=sys.stderr)
+    return report
