@@ -39,7 +39,7 @@ from daq.mcapwrite import (
     raw_frame_json,
     software_version,
 )
-from daq.schema import DEFAULT_DBC
+from daq.schema import DEFAULT_DBC, EVENT_SCHEMA
 from daq.trigger import (
     Detection,
     PreTriggerRing,
@@ -48,6 +48,8 @@ from daq.trigger import (
     TriggerController,
     TriggerFire,
 )
+
+_EVENT_KINDS: tuple[str, ...] = tuple(EVENT_SCHEMA["properties"]["kind"]["enum"])
 
 __all__ = [
     "Recorder",
@@ -263,6 +265,7 @@ class Recorder:
             "trigger_signal": fires[0].detection.signal if fires else "",
             "pre_trigger_s": "" if not fires or sink.first_ns is None
             else f"{(fires[0].t_ns - sink.first_ns) / 1e9:.9f}",
+            "rates_hz": json.dumps(stats.rates_hz),
             "recovered": "false",
         }
         return out
@@ -301,6 +304,8 @@ class Recorder:
              data: Mapping[str, Any] | None = None) -> None:
         """Record an event from outside the codec (bus_down, bus_up, rx_overflow, note)."""
         self._check_open()
+        if kind not in _EVENT_KINDS:
+            raise ConfigError(f"event kind {kind!r}: expected one of {', '.join(_EVENT_KINDS)}")
         t = time.time_ns() if t_ns is None else t_ns
         if kind == "bus_down":
             self._bus_down += 1

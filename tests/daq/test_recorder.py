@@ -19,7 +19,7 @@ from mcap.records import Chunk
 from mcap.stream_reader import StreamReader
 
 from daq import mcapio
-from daq.errors import RecordingError
+from daq.errors import ConfigError, RecordingError
 from daq.recorder import Recorder, TestMetadata, raw_frame_json, record_bus
 from daq.schema import RAW_TOPIC, SUMMARY_METADATA, TEST_METADATA, RawFrame
 from daq.trigger import TriggerConfig
@@ -287,6 +287,26 @@ def test_continuous_mode_marks_and_one_file_per_trigger(make_frame: MakeFrame,
         assert int(mcapio.read_summary_metadata(p)["trigger_time_ns"]) == t
 
 
+def test_close_mid_window_finishes_the_file(make_frame: MakeFrame, tmp_path: Path) -> None:
+    t0 = 1_700_000_400.0
+    frames = _drop_test(make_frame, t0, release_at_s=1.2, seconds=2.0)
+    path = tmp_path / "mid.mcap"
+    rec = Recorder(path, trigger=TriggerConfig(source="release", post_s=5.0))
+    for m in frames:  # stops 0.8 s into a 5 s post window
+        rec.on_frame(m)
+    s = rec.close()
+    assert s.paths == (path,) and len(s.trigger_times_ns) == 1
+    raw = list(mcapio.iter_raw(path))
+    assert raw[-1].t_ns == round(frames[-1].timestamp * 1e9)
+    assert mcapio.read_summary_metadata(path)["trigger_time_ns"] == str(s.trigger_times_ns[0])
+    # armed but never fired: no file at all
+    none = tmp_path / "none.mcap"
+    with Recorder(none, trigger=TriggerConfig(source="release")) as rec2:
+        for m in frames[:500]:
+            rec2.on_frame(m)
+    assert rec2.close().paths == () and not none.exists()
+
+
 def test_chunks_are_bounded_in_time(make_frame: MakeFrame, vchannel: str,
                                     tmp_path: Path) -> None:
     path = tmp_path / "chunks.mcap"
@@ -326,6 +346,8 @@ def test_marks_errors_and_double_close(make_frame: MakeFrame, tmp_path: Path) ->
              detail="down")
     rec.mark("bus_up", t_ns=1_700_000_000_900_000_000, source="socketcan:vcan0")
     rec.set_rx_overflows(3)
+    with pytest.raises(ConfigError, match="bus_explode"):
+        rec.mark("bus_explode")
     s = rec.close()
     assert rec.close() is s and s.bus_down_count == 1 and s.rx_overflows == 3
     with pytest.raises(RecordingError, match=r"m\.mcap"):
