@@ -147,6 +147,7 @@ def _run_and_record(args: argparse.Namespace, bus: Any, emu: Any) -> Any:
     from daq.bus import RigBus, bus_config_from_args
     from daq.emulator import sample_rate_overrides
     from daq.recorder import Recorder, TestMetadata, record_bus
+    from daq.replay import enter_realtime, leave_realtime
     from daq.trigger import TriggerConfig
 
     post = args.post if args.record_post is None else args.record_post
@@ -166,7 +167,14 @@ def _run_and_record(args: argparse.Namespace, bus: Any, emu: Any) -> Any:
         with recorder:
             emu.start()
             wall = (args.pre + args.post) / args.rate_scale + 1.0
-            summary = record_bus(rx, recorder, duration_s=wall, handle_signals=False)
+            # the receiving thread holds the GIL most of the time; preempted while holding it,
+            # it would stall the (realtime) sender too
+            old_policy = enter_realtime() if args.realtime else None
+            try:
+                summary = record_bus(rx, recorder, duration_s=wall, handle_signals=False)
+            finally:
+                if old_policy is not None:
+                    leave_realtime(old_policy)
         report = emu.wait(timeout=wall + 10)
     print(summary.format(), file=sys.stderr)
     return report

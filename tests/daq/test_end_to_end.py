@@ -16,7 +16,7 @@ import pytest
 from daq.emulator import FAULT_KINDS, EmulatorConfig, EmulatorReport, RigEmulator
 from daq.mcapio import iter_events, iter_raw, iter_samples
 from daq.recorder import Recorder, RecordingSummary, TestMetadata, record_bus
-from daq.replay import ReplayConfig, replay
+from daq.replay import ReplayConfig, enter_realtime, leave_realtime, replay
 from daq.schema import DEFAULT_DBC
 from daq.trigger import TriggerConfig
 
@@ -48,8 +48,13 @@ def _record_once(path: Path, config: EmulatorConfig, trigger: TriggerConfig,
                                 mass_right_kg=emu.test.mass_right_kg)
             with Recorder(path, metadata=meta, trigger=trigger, channel=channel) as rec:
                 emu.start()
-                summary = record_bus(rx, rec, duration_s=PRE + POST + 0.5,
-                                     handle_signals=False)
+                old_policy = enter_realtime()  # see rigtwin emulate --record --realtime
+                try:
+                    summary = record_bus(rx, rec, duration_s=PRE + POST + 0.5,
+                                         handle_signals=False)
+                finally:
+                    if old_policy is not None:
+                        leave_realtime(old_policy)
             report = emu.wait(timeout=30)
     finally:
         rx.shutdown()
