@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -603,16 +602,3 @@ class RigEmulator:
         assert self._report is not None
         return self._report
 
-
-def decode_truth(
-    emulator: RigEmulator, message: str
-) -> tuple[FloatArray, dict[str, FloatArray]]:
-    """Sample times (test time) and pre-quantisation physical values sent for one message."""
-    vals = emulator.sensor_values[message]
-    return vals["t_s"], {k: v for k, v in vals.items() if k != "t_s"}
-
-
-def experiments() -> Sequence[str]:
-    from daq.plant import EXPERIMENTS
-
-    return tuple(EXPERIMENTS)
