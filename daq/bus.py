@@ -208,10 +208,22 @@ class RigBus:
 
     # ----------------------------------------------------------------- I/O
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        try:
-            self.bus.send(msg, timeout)
-        except can.CanError as exc:
-            raise BusError(f"send on {self.channel_info} failed: {exc}") from exc
+        """Send a frame; a link that went down and is up again does not fail the send.
+
+        After ``ip link set ... down`` the kernel leaves ENETDOWN pending on every socket and
+        reports it on the next operation, even if the link is back up by then: retry once.
+        """
+        for attempt in (0, 1):
+            try:
+                self.bus.send(msg, timeout)
+                return
+            except can.CanOperationError as exc:
+                stale = (exc.error_code in _DOWN_ERRNOS and attempt == 0
+                         and self.interface == "socketcan" and _link_up(self.channel))
+                if not stale:
+                    raise BusError(f"send on {self.channel_info} failed: {exc}") from exc
+            except can.CanError as exc:
+                raise BusError(f"send on {self.channel_info} failed: {exc}") from exc
 
     def poll_events(self) -> list[BusEvent]:
         out, self._events = self._events, []

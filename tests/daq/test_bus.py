@@ -80,3 +80,34 @@ def test_socketcan_receive_path_with_overflow_counter() -> None:
         assert [(m.arbitration_id, bytes(m.data)) for m in got if m] == [
             (m.arbitration_id, bytes(m.data)) for m in sent]
         assert all(m is not None and m.channel == "vcan0" for m in got)
+
+
+@pytest.mark.skipif(not (hasattr(socket, "AF_CAN") and os.path.exists("/sys/class/net/vcan0")
+                         and os.geteuid() == 0),
+                    reason="needs vcan0 and root (runs inside tools/vcan-vm)")
+def test_socketcan_link_down_and_up_is_survived() -> None:
+    import subprocess
+    import time
+
+    with RigBus(BusConfig(interface="socketcan", channel="vcan0")) as rx, \
+            RigBus(BusConfig(interface="socketcan", channel="vcan0")) as tx:
+        tx.send(can.Message(arbitration_id=0x1, data=b"\x01", is_extended_id=False))
+        assert rx.recv(1.0) is not None
+        subprocess.run(["ip", "link", "set", "vcan0", "down"], check=True)
+        try:
+            deadline = time.monotonic() + 5
+            kinds: list[str] = []
+            while "bus_down" not in kinds and time.monotonic() < deadline:
+                assert rx.recv(0.1) is None
+                kinds += [e.kind for e in rx.poll_events()]
+            assert kinds == ["bus_down"]
+        finally:
+            subprocess.run(["ip", "link", "set", "vcan0", "up"], check=True)
+        deadline = time.monotonic() + 5
+        while "bus_up" not in kinds and time.monotonic() < deadline:
+            rx.recv(0.1)
+            kinds += [e.kind for e in rx.poll_events()]
+        assert kinds == ["bus_down", "bus_up"]
+        tx.send(can.Message(arbitration_id=0x2, data=b"\x02", is_extended_id=False))
+        got = rx.recv(2.0)
+        assert got is not None and got.arbitration_id == 0x2
