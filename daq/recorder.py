@@ -217,6 +217,7 @@ class Recorder:
         self._first_ns: int | None = None
         self._last_ns: int | None = None
         self._summary: RecordingSummary | None = None
+        self._last_status: dict[str, float] = {}
         if self._ring is None:
             self._sink = self._open_sink(self.path)
             self._emit(CodecEvent(time.time_ns(), "start", "recorder", "recording started"))
@@ -266,6 +267,8 @@ class Recorder:
             "pre_trigger_s": "" if not fires or sink.first_ns is None
             else f"{(fires[0].t_ns - sink.first_ns) / 1e9:.9f}",
             "rates_hz": json.dumps(stats.rates_hz),
+            # what the rig controller last reported (test id, masses, magnets) as a cross-check
+            "rig_status": json.dumps(self._last_status),
             "recovered": "false",
         }
         return out
@@ -354,6 +357,8 @@ class Recorder:
             sink.maybe_flush()
 
     def _on_sample(self, sample: DecodedSample) -> None:
+        if sample.message == self._detector.config.status_message:
+            self._last_status = sample.values
         ctrl = self._controller
         if ctrl is None:
             dets, fire = self._detector.feed(sample), None

@@ -157,6 +157,8 @@ def test_virtual_bus_recording_keeps_every_frame(
     assert meta[TEST_METADATA]["mass_right_kg"] == "12.5"
     assert meta[SUMMARY_METADATA]["dropped_total"] == "2"
     assert json.loads(meta[SUMMARY_METADATA]["dropped"])["STRAIN"] == 2
+    status = json.loads(meta[SUMMARY_METADATA]["rig_status"])
+    assert status["test_id"] == 42 and status["mass_right_kg"] == 12.5
     att = mcapio.read_attachments(path)
     assert att["rig.dbc"].decode().startswith('VERSION "rigtwin rig')
     assert json.loads(att["test-config.json"])["test"]["experiment"] == "drop"
