@@ -80,6 +80,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DaqError as exc:
         print(f"rigtwin record: error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # Ctrl-C before the recording loop took over the signals
+        print("rigtwin record: interrupted", file=sys.stderr)
+        return 130
 
 
 def _run(args: argparse.Namespace) -> int:
