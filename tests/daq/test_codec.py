@@ -247,3 +247,17 @@ def test_parse_sample_rates() -> None:
     for bad in ("STRAIN", "STRAIN=", "STRAIN=-1", "=3", "STRAIN=abc"):
         with pytest.raises(ConfigError, match="--sample-rate"):
             parse_sample_rates([bad])
+
+
+def test_dbc_frame_budget_under_60_percent_of_1_mbit() -> None:
+    """Worst-case stuffed bits of classic frames at the DBC rates (the budget in docs/daq.md)."""
+    codec = Codec()
+    total = 0.0
+    for info in codec.messages.values():
+        assert not info.is_extended and info.length <= 8
+        stuffable = 34 + 8 * info.length  # SOF .. CRC of a standard data frame
+        bits = stuffable + (stuffable - 1) // 4 + 13
+        assert info.sample_rate_hz is not None
+        total += bits * info.sample_rate_hz
+    assert total == 4050 * 135  # all three are 8-byte frames: 135 bits each
+    assert total / 1e6 <= 0.60
