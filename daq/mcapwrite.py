@@ -5,6 +5,7 @@ Private to :mod:`daq.recorder`, which decides what goes into which file.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -130,18 +131,40 @@ class Sink:
         compression: CompressionType,
     ) -> None:
         self.path = path
+        self.channel_ids: list[int] = []
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             self._fh: IO[bytes] = open(path, "wb")  # noqa: SIM115 - owned by the sink
         except OSError as exc:
             raise RecordingError(f"{path}: cannot create recording: {exc.strerror}") from exc
+        try:
+            self._start(codec, dbc_text, test_meta, config_json, compression)
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                self._fh.close()
+            raise RecordingError(f"{path}: cannot write recording: {exc.strerror}") from exc
+        self._seq = [0] * len(self.channel_ids)
+        self._interval = chunk_interval_ns
+        self._next_flush = time.monotonic_ns() + chunk_interval_ns
+        self.counts = [0] * len(self.channel_ids)
+        self.dropped: dict[str, int] = {}
+        self.kinds: dict[str, int] = {}
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
+        self.triggers: list[TriggerFire] = []
+        self.closed = False
+
+    def _start(self, codec: Codec, dbc_text: str, test_meta: dict[str, str],
+               config_json: bytes, compression: CompressionType) -> None:
+        """Header, schemas and channels (fixed order), attachments, test metadata."""
         self._writer = Writer(self._fh, chunk_size=8 * 1024 * 1024, compression=compression)
         w = self._writer
         w.start(profile=PROFILE, library=f"rigtwin {software_version()}")
-        raw_sid = w.register_schema(RAW_SCHEMA_NAME, "jsonschema", json.dumps(RAW_SCHEMA).encode())
+        raw_sid = w.register_schema(RAW_SCHEMA_NAME, "jsonschema",
+                                    json.dumps(RAW_SCHEMA).encode())
         ev_sid = w.register_schema(EVENT_SCHEMA_NAME, "jsonschema",
                                    json.dumps(EVENT_SCHEMA).encode())
-        self.channel_ids: list[int] = [
+        self.channel_ids = [
             w.register_channel(RAW_TOPIC, "json", raw_sid),
             w.register_channel(EVENTS_TOPIC, "json", ev_sid),
         ]
@@ -153,16 +176,6 @@ class Sink:
         w.add_attachment(now, now, DBC_ATTACHMENT, "text/plain", dbc_text.encode())
         w.add_attachment(now, now, CONFIG_ATTACHMENT, "application/json", config_json)
         w.add_metadata(TEST_METADATA, test_meta)
-        self._seq = [0] * len(self.channel_ids)
-        self._interval = chunk_interval_ns
-        self._next_flush = time.monotonic_ns() + chunk_interval_ns
-        self.counts = [0] * len(self.channel_ids)
-        self.dropped: dict[str, int] = {}
-        self.kinds: dict[str, int] = {}
-        self.first_ns: int | None = None
-        self.last_ns: int | None = None
-        self.triggers: list[TriggerFire] = []
-        self.closed = False
         w.flush()
 
     def write(self, item: Item) -> None:
@@ -182,9 +195,13 @@ class Sink:
             self.dropped[ev.source] = self.dropped.get(ev.source, 0) + lost
 
     def maybe_flush(self) -> None:
+        """Close the open chunk and hand it to the OS once it is ``interval`` old."""
         now = time.monotonic_ns()
         if now >= self._next_flush:
-            self._writer.flush()
+            try:
+                self._writer.flush()
+            except OSError as exc:  # disk full, file system gone: say which file
+                raise RecordingError(f"{self.path}: write failed: {exc.strerror}") from exc
             self._next_flush = now + self._interval
 
     def close(self, summary: dict[str, str]) -> int:
@@ -195,6 +212,10 @@ class Sink:
         try:
             self._writer.add_metadata(SUMMARY_METADATA, summary)
             self._writer.finish()
-        finally:
             self._fh.close()
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                self._fh.close()
+            raise RecordingError(f"{self.path}: cannot finish recording: {exc.strerror}; "
+                                 f"'rigtwin recover' rebuilds its complete chunks") from exc
         return self.path.stat().st_size

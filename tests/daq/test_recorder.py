@@ -363,6 +363,12 @@ def test_marks_errors_and_double_close(make_frame: MakeFrame, tmp_path: Path) ->
         Recorder(blocker / "sub" / "x.mcap")
 
 
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+def test_disk_full_is_a_recording_error() -> None:
+    with pytest.raises(RecordingError, match=r"/dev/full: cannot write recording"):
+        Recorder("/dev/full")
+
+
 def test_cli_record_runs_and_reports(tmp_path: Path, vchannel: str) -> None:
     out = tmp_path / "cli.mcap"
     res = subprocess.run(
