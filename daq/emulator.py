@@ -242,13 +242,18 @@ class RigEmulator:
 
     Parameters
     ----------
-    bus : any python-can bus (``virtual`` for tests, socketcan vcan0 on the rig).
+    bus : any python-can bus (``virtual`` for tests, socketcan vcan0 on the rig); ``None`` to
+        only compute the plan (:attr:`schedule`, :attr:`sensor_values`).
     config : experiment, seed, timing and faults.
     plant : override the hidden plant (default: seeded perturbation of the twin's rig model).
     """
 
     def __init__(
-        self, bus: can.BusABC, config: EmulatorConfig | None = None, *, plant: Plant | None = None
+        self,
+        bus: can.BusABC | None,
+        config: EmulatorConfig | None = None,
+        *,
+        plant: Plant | None = None,
     ) -> None:
         self.bus = bus
         self.config = config or EmulatorConfig()
@@ -494,6 +499,8 @@ class RigEmulator:
         """Stream the whole test in real time (blocking) and return the ground truth."""
         plan = self.schedule
         c = self.config
+        if self.bus is None:
+            raise ConfigError("emulator: no bus to send on")
         if not plan:
             raise ConfigError("emulator: empty schedule")
         t_first = plan[0].t_s
@@ -563,6 +570,7 @@ class RigEmulator:
         return True
 
     def _send(self, msg: can.Message) -> None:
+        assert self.bus is not None
         for attempt in range(50):
             try:
                 self.bus.send(msg)

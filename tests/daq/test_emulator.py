@@ -31,7 +31,7 @@ STRAIN, ACCEL, STATUS = (DB.get_message_by_name(n) for n in ("STRAIN", "ACCEL", 
 
 @pytest.fixture(scope="module")
 def clean() -> RigEmulator:
-    emu = RigEmulator(None, EmulatorConfig("mass-release-2", seed=SEED, pre_s=PRE, post_s=POST))  # type: ignore[arg-type]
+    emu = RigEmulator(None, EmulatorConfig("mass-release-2", seed=SEED, pre_s=PRE, post_s=POST))
     _ = emu.schedule
     return emu
 
@@ -39,7 +39,7 @@ def clean() -> RigEmulator:
 @pytest.fixture(scope="module")
 def faulty() -> RigEmulator:
     cfg = EmulatorConfig("mass-release-2", seed=SEED, pre_s=PRE, post_s=POST, faults=FAULT_KINDS)
-    emu = RigEmulator(None, cfg)  # type: ignore[arg-type]
+    emu = RigEmulator(None, cfg)
     _ = emu.schedule
     return emu
 
@@ -163,10 +163,10 @@ def test_faults_are_injected_and_reported(clean: RigEmulator, faulty: RigEmulato
 
 
 def test_seeded_and_reproducible(clean: RigEmulator) -> None:
-    again = RigEmulator(None, clean.config)  # type: ignore[arg-type]
+    again = RigEmulator(None, clean.config)
     assert [f.data for f in again.schedule] == [f.data for f in clean.schedule]
     cfg = EmulatorConfig("mass-release-2", seed=SEED + 1, pre_s=PRE, post_s=POST)
-    other = RigEmulator(None, cfg)  # type: ignore[arg-type]
+    other = RigEmulator(None, cfg)
     assert [f.data for f in other.schedule[:200]] != [f.data for f in clean.schedule[:200]]
 
 
@@ -205,7 +205,7 @@ def test_rate_scale_slows_the_wire_not_the_samples(
         got.append(m)
     assert 0.495 < got[-1].timestamp - got[0].timestamp < 0.6  # 0.25 s of test at half speed
     assert (report.end_t_ns - report.start_t_ns) / 1e9 == pytest.approx(0.5, abs=1e-6)
-    fast = RigEmulator(None, base)  # type: ignore[arg-type]
+    fast = RigEmulator(None, base)
     assert [bytes(m.data) for m in got] == [f.data for f in fast.schedule]  # same samples
     assert report.completed
     assert sample_rate_overrides(0.5) == {"STRAIN": 1000.0, "ACCEL": 1000.0, "RIG_STATUS": 25.0}

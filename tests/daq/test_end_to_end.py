@@ -13,12 +13,19 @@ import cantools
 import numpy as np
 import pytest
 
-from daq.emulator import FAULT_KINDS, EmulatorConfig, EmulatorReport, RigEmulator
-from daq.mcapio import iter_events, iter_raw, iter_samples
+from daq.emulator import (
+    FAULT_KINDS,
+    EmulatorConfig,
+    EmulatorReport,
+    RigEmulator,
+    sample_rate_overrides,
+)
+from daq.mcapio import iter_events, iter_raw, iter_samples, read_info, read_test_metadata
 from daq.recorder import Recorder, RecordingSummary, TestMetadata, record_bus
 from daq.replay import ReplayConfig, enter_realtime, leave_realtime, replay
 from daq.schema import DEFAULT_DBC
 from daq.trigger import TriggerConfig
+from rigtwin.commands import emulate as emulate_cmd
 
 DB = cantools.database.load_file(str(DEFAULT_DBC), strict=True)
 PRE, POST = 0.5, 1.5
@@ -169,3 +176,44 @@ def test_replay_of_the_recording_reproduces_the_test(
         (f.arbitration_id, f.data) for f in raw
     ]
     assert report.frames_sent == len(raw)  # timing itself is checked in test_replay
+
+
+def test_reduced_rate_with_matching_sample_rate_override(tmp_path: Path) -> None:
+    """rate_scale 0.5 on the wire + the recorder's --sample-rate override: nothing counted as
+    lost, sample times on the slowed grid, trigger on the release."""
+    cfg = EmulatorConfig("mass-release-1", seed=23, pre_s=0.2, post_s=0.3, rate_scale=0.5,
+                         realtime=True)
+    rates = sample_rate_overrides(0.5)
+    rx, tx = _bus("e2e-slow"), _bus("e2e-slow")
+    try:
+        with RigEmulator(tx, cfg) as emu:
+            _ = emu.schedule
+            with Recorder(tmp_path / "slow.mcap", sample_rates_hz=rates,
+                          trigger=TriggerConfig(mode="continuous", pre_s=0.1, post_s=0.2)) as rec:
+                emu.start()
+                summary = record_bus(rx, rec, duration_s=1.3, handle_signals=False)
+            report = emu.wait(timeout=10)
+    finally:
+        rx.shutdown()
+        tx.shutdown()
+    assert summary.frames == len(report.frames) and summary.dropped_total == 0
+    (t_trig,) = summary.trigger_times_ns
+    assert abs(t_trig - report.release_t_ns) <= 2 * SAMPLE_S * 1e9  # one slowed sample
+    t = np.array([s.t_ns for s in iter_samples(tmp_path / "slow.mcap", ["STRAIN"])])
+    # the codec's time base follows the override (without it: 0.5 ms spacing, and gaps)
+    assert np.median(np.diff(t)) == pytest.approx(1e9 / rates["STRAIN"], rel=1e-3)
+
+
+def test_cli_emulate_record(tmp_path: Path) -> None:
+    out = tmp_path / "cli.mcap"
+    rc = emulate_cmd.main(["-i", "virtual", "-c", "e2e-cli", "--experiment", "mass-release-1",
+                           "--seed", "24", "--pre", "0.4", "--post", "0.6", "--record", str(out),
+                           "--record-pre", "0.2", "--test-id", "9", "--realtime"])  # fmt: skip
+    assert rc == 0
+    info = read_info(out)
+    assert info.dropped_total == 0
+    assert read_test_metadata(out)["test_id"] == "9"
+    raw = list(iter_raw(out))
+    (trig,) = [e.t_ns for e in iter_events(out) if e.kind == "trigger"]
+    assert trig - raw[0].t_ns >= 0.2e9 - SAMPLE_S * 1e9
+    assert raw[-1].t_ns - trig >= 0.6e9 - 2 * SAMPLE_S * 1e9

@@ -27,7 +27,7 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real recorder file of an emulated test (fed with timestamps, not in real time), plus an
     extended-id frame and an error frame."""
     path = tmp_path_factory.mktemp("replay") / "test.mcap"
-    emu = RigEmulator(None, EmulatorConfig("mass-release-2", seed=2, pre_s=0.5, post_s=1.5))  # type: ignore[arg-type]
+    emu = RigEmulator(None, EmulatorConfig("mass-release-2", seed=2, pre_s=0.5, post_s=1.5))
     with Recorder(path, metadata=TestMetadata(test_id=4, experiment="mass-release-2")) as rec:
         for f in emu.schedule:
             rec.on_frame(can.Message(timestamp=T0 + 0.5 + f.t_s, arbitration_id=f.arbitration_id,
@@ -152,7 +152,7 @@ def test_truncated_and_corrupt_files_name_the_file(recording: Path, tmp_path: Pa
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all" * 10)
     with pytest.raises(RecordingError, match=r"junk\.mcap"):
-        Replayer(junk, None)  # type: ignore[arg-type]
+        Replayer(junk, None)
     with pytest.raises(RecordingError, match=r"missing\.mcap"):
         load_frames(tmp_path / "missing.mcap")
 
