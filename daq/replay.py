@@ -3,8 +3,9 @@
 Like ``canplayer`` and ``ros2 bag play``: ``rate`` factor, ``loop``, ``start_offset_s``,
 ``duration_s`` and an id filter. Scheduling is absolute: frame k is due at
 ``t_start + (t_k - t_0) / rate`` on ``perf_counter``, so sleep overshoot never accumulates. The
-player sleeps until about ``spin_s`` (1 ms) before a frame is due and busy-waits the rest. A frame
-that is already late is sent at once (a burst catches up; nothing is skipped).
+player sleeps until ``spin_s`` (0.2 ms) before a frame is due and busy-waits the rest. A frame
+that is already late is sent at once (a burst catches up; nothing is skipped). The garbage
+collector is paused while playing, and ``realtime`` plays from a SCHED_FIFO thread.
 
 The timing error of every frame (actual send time − scheduled, measured just before
 ``bus.send``) is summarised in the returned :class:`ReplayReport`.
@@ -39,7 +40,9 @@ class ReplayConfig:
     duration_s: float | None = None
     include_ids: frozenset[int] | None = None
     exclude_ids: frozenset[int] = frozenset()
-    spin_s: float = 0.001
+    #: busy-wait this long before each frame; 0.2 ms beats 1 ms on a loaded machine, where the
+    #: scheduler treats a thread that never sleeps as a CPU hog and preempts it for whole slices
+    spin_s: float = 2e-4
     #: play from a SCHED_FIFO thread where permitted (like ``chrt -f 10 canplayer``), so other
     #: load on the machine cannot preempt the scheduler; falls back silently otherwise
     realtime: bool = False

@@ -21,7 +21,7 @@ examples:
   rigtwin play test.mcap -i virtual -c demo --loop --exclude-ids 300 --json
 
 Frames are scheduled on absolute times (frame k at start + (t_k - t_0) / rate), sleeping until
-about 1 ms before each frame and spinning the rest, so errors never accumulate. Ids are hex
+0.2 ms before each frame and spinning the rest, so errors never accumulate. Ids are hex
 (as candump/canplayer). The report gives the timing error (actual send - scheduled) per frame as
 p50/p99/max. Ctrl-C stops and still prints the report.
 """
