@@ -1,0 +1,210 @@
+"""rigtwin record / play / emulate on the real Linux SocketCAN stack (vcan0 in the QEMU VM).
+
+All scenarios ran in one VM boot (``vm_run`` in conftest.py); each test here judges one
+scenario's evidence on the host. References are independent of the code under test: can-utils'
+candump (kernel timestamps, own socket), the plain mcap reader, and cantools for decoding.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from typing import Any
+
+import cantools
+import pytest
+
+from daq.schema import CONFIG_ATTACHMENT, DBC_ATTACHMENT, DEFAULT_DBC, TEST_METADATA
+from tests.vm.conftest import VmRun
+from tests.vm.vmcheck import Frame, Recording, parse_candump, percentile, read_recording
+
+pytestmark = pytest.mark.vm
+
+# Recorder and candump read the *same* kernel skb timestamp (SO_TIMESTAMPNS vs SO_TIMESTAMP);
+# candump truncates to µs and the recorder passes the time through a float in python-can's
+# Message, so 2 µs covers both roundings. A user-space timestamp would be off by far more.
+SAME_STAMP_TOL_NS = 2_000
+
+
+def _cansend_frame(spec: str) -> tuple[int, bool, bytes, bool]:
+    """The (id, extended, data, remote) a ``cansend`` argument puts on the bus."""
+    ident, payload = spec.split("#")
+    remote = payload.startswith("R")
+    return (int(ident, 16), len(ident) == 8, b"" if remote else bytes.fromhex(payload), remote)
+
+
+def _first_mismatch(got: list[Frame], want: list[Frame]) -> str:
+    for i, (a, b) in enumerate(zip(got, want, strict=False)):
+        if a.key != b.key:
+            return f"frame {i}: recorded {a} but candump saw {b}"
+    return f"lengths differ: {len(got)} vs {len(want)}"
+
+
+def _assert_same_frames(got: list[Frame], want: list[Frame]) -> None:
+    assert [f.key for f in got] == [f.key for f in want], _first_mismatch(got, want)
+
+
+def _assert_finished_file(rec: Recording) -> None:
+    """Written completely: summary metadata, DBC and config attachments, JSON schemas."""
+    assert rec.summary, f"{rec.path}: no rigtwin.summary metadata"
+    assert TEST_METADATA in rec.metadata
+    assert rec.attachments[DBC_ATTACHMENT] == DEFAULT_DBC.read_bytes()
+    json.loads(rec.attachments[CONFIG_ATTACHMENT])
+    assert rec.schemas["/can/raw"] == "rigtwin.CanDataFrame"
+    assert rec.schemas["/events"] == "rigtwin.Event"
+
+
+# ------------------------------------------------------------------------- (a) record
+def test_record_matches_candump_frame_by_frame(vm_run: VmRun) -> None:
+    sc = vm_run.scenario("record")
+    assert sc.result["record"]["returncode"] == 0, sc.result["record"]["stderr"]
+    rec = read_recording(sc.path("mcap"))
+    ref = parse_candump(sc.path("candump_log"))
+    sent = sc.result["sent"]
+    assert len(ref) == sent, "candump (the reference) itself missed frames"
+    assert len(rec.raw) == sent, f"recorded {len(rec.raw)} of {sent} frames"
+    _assert_same_frames(rec.raw, ref)
+    # the hand-made frames (standard, extended, empty, remote, bad length) exactly as sent
+    singles = sc.result["singles"]
+    assert [f.key for f in rec.raw[: len(singles)]] == [_cansend_frame(s) for s in singles]
+    # timestamps: the kernel's receive time, in order, log_time = timestamp_ns (schema)
+    worst = max(abs(a.t_ns - b.t_ns) for a, b in zip(rec.raw, ref, strict=True))
+    assert worst <= SAME_STAMP_TOL_NS, f"recorded times differ from candump by {worst} ns"
+    assert rec.raw_log_time_ns == [f.t_ns for f in rec.raw]
+    assert all(b.t_ns >= a.t_ns for a, b in itertools.pairwise(rec.raw))
+    for j in rec.raw_json:
+        assert j["BusChannel"] == "vcan0"
+        assert j["DataLength"] == len(j["DataBytes"]) and j["DLC"] == j["DataLength"]
+        assert not j["EDL"] and not j["ErrorFrame"]
+    # the file tells the same story in its summary
+    _assert_finished_file(rec)
+    assert int(rec.summary["frames"]) == sent
+    assert int(rec.summary["bad_length_frames"]) == 1  # 110#0102: STRAIN with 2 bytes
+    assert rec.summary["rx_overflows"] == "0"
+    assert f"recorded {sent} frames" in sc.result["record"]["stdout"]
+
+
+def test_record_decodes_rig_frames_like_cantools(vm_run: VmRun) -> None:
+    """The ACCEL frames cangen sent (id 0x120) decode to what cantools makes of the bytes."""
+    sc = vm_run.scenario("record")
+    rec = read_recording(sc.path("mcap"))
+    db: Any = cantools.database.load_file(str(DEFAULT_DBC), strict=True)
+    raw = {f.t_ns: f for f in rec.raw if f.can_id == 0x120}
+    samples = rec.signals.get("ACCEL", [])
+    assert len(samples) == len(raw) == 100
+    for s in samples:
+        want = db.decode_message(0x120, raw[s["rx_timestamp_ns"]].data, decode_choices=False)
+        for name, value in want.items():
+            assert s[name] == pytest.approx(float(value), abs=1e-9), name
+
+
+# ------------------------------------------------------------------------- (b) play
+def test_play_reproduces_the_recording_on_the_bus(vm_run: VmRun) -> None:
+    sc = vm_run.scenario("play")
+    play = sc.result["play"]
+    assert play["returncode"] == 0, play["stderr"]
+    src = read_recording(vm_run.out / sc.result["input"])
+    seen = parse_candump(sc.path("candump_log"))
+    report = json.loads(play["stdout"])
+    assert report["frames_sent"] == len(src.raw)
+    _assert_same_frames(seen, src.raw)  # every frame, in order, incl. remote and extended
+    # relative timing as candump saw it vs. the recording (TCG: ~25x slower CPU, shared host)
+    err_ms = [((b.t_ns - seen[0].t_ns) - (a.t_ns - src.raw[0].t_ns)) / 1e6
+              for a, b in zip(src.raw, seen, strict=True)]
+    abs_ms = [abs(e) for e in err_ms]
+    assert percentile(abs_ms, 50) <= 10.0, f"median timing error {percentile(abs_ms, 50)} ms"
+    assert percentile(abs_ms, 99) <= 150.0, f"p99 timing error {percentile(abs_ms, 99)} ms"
+    # absolute-time scheduling: late frames catch up, the error does not accumulate
+    assert abs(err_ms[-1]) <= 50.0, f"replay drifted by {err_ms[-1]} ms over the recording"
+    span_rec = (src.raw[-1].t_ns - src.raw[0].t_ns) / 1e9
+    span_bus = (seen[-1].t_ns - seen[0].t_ns) / 1e9
+    assert span_bus == pytest.approx(span_rec, abs=0.05)
+    # the player's own timing report agrees with what the bus saw
+    assert report["timing_error_s"]["max"] * 1e3 >= percentile(abs_ms, 50) - 1.0
+
+
+# ------------------------------------------------------------------------- (c) trigger
+def test_emulator_to_triggered_recorder(vm_run: VmRun) -> None:
+    sc = vm_run.scenario("trigger")
+    r = sc.result
+    assert r["emulate_returncode"] == 0, r["emulate"]["stderr"]
+    assert r["record_returncode"] == 0, r["record"]["stderr"]
+    emu = json.loads(r["emulate"]["stdout"])
+    assert emu["completed"]
+    rec = read_recording(sc.path("mcap"))
+    _assert_finished_file(rec)
+    triggers = rec.events_of("trigger")
+    assert len(triggers) == 1, f"{len(triggers)} trigger events"
+    t_trig = triggers[0]["timestamp_ns"]
+    assert int(rec.summary["trigger_time_ns"]) == t_trig
+    assert rec.summary["trigger_source"] == "release"
+    # the trigger is the first status frame showing the magnet released: within one status
+    # period after the emulator's release (+50 ms for TCG scheduling)
+    status_period_ns = 1e9 / r["sample_rates_hz"]["RIG_STATUS"]
+    lag_ns = t_trig - emu["release_t_ns"]
+    assert -5e6 <= lag_ns <= status_period_ns + 50e6, f"trigger {lag_ns / 1e6:.1f} ms after release"
+    assert rec.events_of("release"), "release edge not recorded as an event"
+    # pre-trigger >= configured and the post window kept, on the decoded sample times
+    pre_ns, post_ns = r["rec_pre_s"] * 1e9, r["rec_post_s"] * 1e9
+    for msg in ("STRAIN", "ACCEL"):
+        period_ns = 1e9 / r["sample_rates_hz"][msg]
+        s = rec.signals[msg]
+        assert t_trig - s[0]["timestamp_ns"] >= pre_ns - period_ns, f"{msg}: pre-trigger short"
+        assert s[-1]["timestamp_ns"] - t_trig >= post_ns - 2 * period_ns, f"{msg}: post short"
+        counters = [x["counter"] for x in s]
+        assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(counters)), msg
+    assert float(rec.summary["pre_trigger_s"]) >= r["rec_pre_s"] - 0.01
+    # nothing lost inside the window: it is a contiguous stretch of what candump saw
+    ref = parse_candump(sc.path("candump_log"))
+    assert len(ref) == emu["frames_sent"], "candump (the reference) missed frames"
+    first = next(i for i, f in enumerate(ref) if abs(f.t_ns - rec.raw[0].t_ns) <= 2_000)
+    _assert_same_frames(rec.raw, ref[first:first + len(rec.raw)])
+    assert rec.summary["dropped_total"] == "0" and rec.summary["rx_overflows"] == "0"
+    assert not rec.events_of("gap")
+
+
+# ------------------------------------------------------------------------- (d) link down/up
+def test_link_down_up_survived_and_marked(vm_run: VmRun) -> None:
+    sc = vm_run.scenario("link")
+    r = sc.result
+    assert r["record"]["returncode"] == 0, r["record"]["stderr"]
+    rec = read_recording(sc.path("mcap"))  # seeking reader: index and summary were written
+    _assert_finished_file(rec)
+    downs, ups = rec.events_of("bus_down"), rec.events_of("bus_up")
+    assert len(downs) == 1 and len(ups) == 1, [e["kind"] for e in rec.events]
+    t_down, t_up = downs[0]["timestamp_ns"], ups[0]["timestamp_ns"]
+    # marked between the driver's 'ip link set down' and 'up' (+ the recorder's 0.1 s polling)
+    assert r["t_down_ns"] <= t_down <= r["t_up_ns"]
+    assert r["t_up_ns"] - 100e6 <= t_up <= r["t_up_ns"] + 1.0e9
+    assert t_up - t_down >= 1.0e9
+    n = r["frames_per_phase"]
+    before = [f for f in rec.raw if f.can_id == 0x7A0]
+    after = [f for f in rec.raw if f.can_id == 0x7A1]
+    assert len(before) == n and len(after) == n, (len(before), len(after))
+    assert before[-1].t_ns < t_down
+    assert after[0].t_ns > t_up, "recording did not continue after the link came back"
+    _assert_same_frames(rec.raw, parse_candump(sc.path("candump_log")))
+    assert int(rec.summary["frames"]) == 2 * n
+    counts = json.loads(rec.summary["event_counts"])
+    assert counts["bus_down"] == 1 and counts["bus_up"] == 1
+
+
+# ------------------------------------------------------------------------- (e) rx overflow
+def test_rx_queue_overflow_counted(vm_run: VmRun) -> None:
+    """Frames the kernel dropped while the recorder was stopped are counted (SO_RXQ_OVFL)."""
+    sc = vm_run.scenario("overflow")
+    r = sc.result
+    assert r["record"]["returncode"] == 0, r["record"]["stderr"]
+    rec = read_recording(sc.path("mcap"))
+    flood = [f for f in rec.raw if f.can_id == 0x7B0]
+    tail = [f for f in rec.raw if f.can_id == 0x7B1]
+    dropped = int(rec.summary["rx_overflows"])
+    assert 0 < len(flood) < r["flood"], "the flood did not overflow the socket queue"
+    # exact accounting: every frame of the flood is either in the file or counted as dropped
+    assert len(flood) + dropped == r["flood"]
+    assert sum(e["data"]["dropped"] for e in rec.events_of("rx_overflow")) == dropped
+    # the queue kept the earliest frames: cangen -D i numbers them (little-endian) 0, 1, 2...
+    assert [int.from_bytes(f.data, "little") for f in flood] == list(range(len(flood)))
+    assert len(tail) == r["tail"]
+    assert f"rx overflows: {dropped}" in r["record"]["stdout"]
+
