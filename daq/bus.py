@@ -37,6 +37,8 @@ DEFAULT_INTERFACE = "socketcan"
 DEFAULT_CHANNEL = "vcan0"
 SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+DEFAULT_RCVBUF_BYTES = 8 * 1024 * 1024
 _TIMESPEC = struct.Struct("@ll")
 _U32 = struct.Struct("@I")
 _IFF_UP = 0x1
@@ -146,8 +148,12 @@ class RigBus:
     ``rx_overflows`` is the kernel's total of dropped frames, ``None`` where not available.
     """
 
-    def __init__(self, config: BusConfig | None = None, **kwargs: Any) -> None:
+    def __init__(self, config: BusConfig | None = None, *,
+                 rcvbuf_bytes: int | None = DEFAULT_RCVBUF_BYTES, **kwargs: Any) -> None:
         self.config = config or BusConfig(extra=kwargs)
+        self.rcvbuf_bytes = rcvbuf_bytes
+        #: socket receive buffer the kernel granted (socketcan only)
+        self.rcvbuf_granted: int | None = None
         self._kwargs = self.config.resolve()
         self.interface = str(self._kwargs["interface"])
         self.channel = str(self._kwargs["channel"])
@@ -171,6 +177,8 @@ class RigBus:
         self._sock = None
         sock = getattr(bus, "socket", None)
         if self.interface == "socketcan" and isinstance(sock, socket.socket):
+            if self.rcvbuf_bytes:
+                self._grow_rcvbuf(sock, self.rcvbuf_bytes)
             try:
                 sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
                 self._sock = sock
@@ -179,6 +187,19 @@ class RigBus:
             except OSError:
                 self._sock = None  # kernel without SO_RXQ_OVFL: python-can's path
         return bus
+
+    def _grow_rcvbuf(self, sock: socket.socket, size: int) -> None:
+        """A large receive queue rides out scheduling hiccups (as ``candump -r``): the default
+        ~200 kB holds only a few hundred CAN frames. SO_RCVBUFFORCE needs CAP_NET_ADMIN;
+        otherwise SO_RCVBUF, capped by net.core.rmem_max."""
+        for opt in (SO_RCVBUFFORCE, socket.SO_RCVBUF):
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, opt, size)
+                break
+            except OSError:
+                continue
+        with contextlib.suppress(OSError):
+            self.rcvbuf_granted = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
     def __enter__(self) -> RigBus:
         return self

@@ -44,6 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after S seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--sample-rate", action="append", default=[], metavar="MSG=HZ",
                    help="override a node's nominal sample rate (repeatable)")
+    p.add_argument("--rcvbuf", type=int, default=8 * 1024 * 1024, metavar="BYTES",
+                   help="socketcan receive buffer to request, as candump -r "
+                        "(default: %(default)s; 0 keeps the kernel default)")
     p.add_argument("--chunk-interval", type=float, default=0.5, metavar="S",
                    help="longest time an MCAP chunk stays open, <= 1 s (default: %(default)s)")
     t = p.add_argument_group("trigger (like a Vector logging block)")
@@ -113,7 +116,7 @@ def _run(args: argparse.Namespace) -> int:
                         mass_left_kg=args.mass_left, mass_right_kg=args.mass_right,
                         notes=args.notes)
     config = bus_config_from_args(args)
-    with RigBus(config) as bus:
+    with RigBus(config, rcvbuf_bytes=args.rcvbuf or None) as bus:
         extra = {"bus": {k: str(v) for k, v in bus.config.resolve().items()}, **extra}
         recorder = Recorder(args.output, dbc=args.dbc or DEFAULT_DBC, metadata=meta,
                             trigger=trigger, sample_rates_hz=rates, channel=bus.channel,

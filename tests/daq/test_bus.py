@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import socket
 from pathlib import Path
 
@@ -80,6 +81,34 @@ def test_socketcan_receive_path_with_overflow_counter() -> None:
         assert [(m.arbitration_id, bytes(m.data)) for m in got if m] == [
             (m.arbitration_id, bytes(m.data)) for m in sent]
         assert all(m is not None and m.channel == "vcan0" for m in got)
+        assert rx.rcvbuf_granted is not None and rx.rcvbuf_granted >= 4 * 1024 * 1024
+
+
+@pytest.mark.skipif(not (hasattr(socket, "AF_CAN") and os.path.exists("/sys/class/net/vcan0")
+                         and shutil.which("cangen")),
+                    reason="needs vcan0 and can-utils (runs inside tools/vcan-vm)")
+@pytest.mark.parametrize(("rcvbuf", "lossless"), [(None, False), (8 * 1024 * 1024, True)])
+def test_socketcan_queue_overflow_is_counted(rcvbuf: int | None, lossless: bool) -> None:
+    """A 3000-frame burst into an unread socket: the default queue overflows (and the kernel
+    says by how much), the enlarged one does not."""
+    import subprocess
+
+    with RigBus(BusConfig(interface="socketcan", channel="vcan0"), rcvbuf_bytes=rcvbuf) as rx:
+        subprocess.run(["cangen", "vcan0", "-g", "0", "-n", "3000", "-I", "123", "-L", "8"],
+                       check=True)
+        n = 0
+        while rx.recv(0.3) is not None:
+            n += 1
+        # the drop count rides on the next frame the kernel queues
+        subprocess.run(["cangen", "vcan0", "-n", "1", "-I", "124", "-L", "8"], check=True)
+        while rx.recv(0.5) is not None:
+            n += 1
+        kinds = [e.kind for e in rx.poll_events()]
+        if lossless:
+            assert n == 3001 and rx.rx_overflows == 0 and kinds == []
+        else:
+            assert rx.rx_overflows is not None and rx.rx_overflows > 0
+            assert n + rx.rx_overflows == 3001 and kinds == ["rx_overflow"]
 
 
 @pytest.mark.skipif(not (hasattr(socket, "AF_CAN") and os.path.exists("/sys/class/net/vcan0")
