@@ -120,6 +120,15 @@ def bus_config_from_args(ns: argparse.Namespace) -> BusConfig:
     )
 
 
+class RxMessage(can.Message):
+    """A received frame that also carries the kernel's receive time exactly, in integer ns
+    (``timestamp`` as a float loses the last ~100 ns at today's epoch)."""
+
+    __slots__ = ("t_ns",)
+
+    t_ns: int
+
+
 @dataclass(frozen=True)
 class BusEvent:
     """Bus health change for the ``/events`` channel."""
@@ -340,8 +349,10 @@ class RigBus:
                     self._ovfl_reported = total
         can_id, dlc, fd_flags, data = dissect_can_frame(cf)
         ext = bool(can_id & constants.CAN_EFF_FLAG)
-        return can.Message(
-            timestamp=(ts_ns / 1e9) if ts_ns is not None else time.time(),
+        if ts_ns is None:
+            ts_ns = time.time_ns()
+        msg = RxMessage(
+            timestamp=ts_ns / 1e9,
             channel=addr[0] if isinstance(addr, tuple) else self.channel,
             arbitration_id=can_id & (0x1FFFFFFF if ext else 0x7FF),
             is_extended_id=ext,
@@ -354,6 +365,8 @@ class RigBus:
             dlc=dlc,
             data=data,
         )
+        msg.t_ns = ts_ns
+        return msg
 
 
 def open_bus(config: BusConfig | None = None, **kwargs: Any) -> RigBus:

@@ -326,7 +326,9 @@ class Recorder:
         """Record one received frame: raw always, decoded when the DBC knows it."""
         if self._summary is not None:
             raise RecordingError(f"{self.path}: recorder already closed")
-        t_ns = int(msg.timestamp * 1e9 + 0.5)
+        t_ns = getattr(msg, "t_ns", None)  # exact kernel time from daq.bus.RxMessage
+        if t_ns is None:
+            t_ns = int(msg.timestamp * 1e9 + 0.5)
         self._frames += 1
         if self._first_ns is None:
             self._first_ns = t_ns

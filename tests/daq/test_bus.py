@@ -11,7 +11,7 @@ from pathlib import Path
 import can
 import pytest
 
-from daq.bus import BusConfig, RigBus, add_bus_arguments, bus_config_from_args, open_bus
+from daq.bus import BusConfig, RigBus, RxMessage, add_bus_arguments, bus_config_from_args, open_bus
 from daq.errors import BusError, ConfigError
 
 
@@ -81,6 +81,9 @@ def test_socketcan_receive_path_with_overflow_counter() -> None:
         assert [(m.arbitration_id, bytes(m.data)) for m in got if m] == [
             (m.arbitration_id, bytes(m.data)) for m in sent]
         assert all(m is not None and m.channel == "vcan0" for m in got)
+        # the exact kernel receive time rides along in integer ns
+        assert all(isinstance(m, RxMessage) and abs(m.t_ns - m.timestamp * 1e9) < 1000
+                   for m in got)
         assert rx.rcvbuf_granted is not None and rx.rcvbuf_granted >= 4 * 1024 * 1024
 
 
