@@ -19,13 +19,15 @@ import argparse
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import can
 import cantools
 
-from daq.recorder import Recorder, record_bus
+from daq.codec import Codec
+from daq.recorder import Recorder, raw_frame_json, record_bus
 from daq.schema import DEFAULT_DBC
 
 FULL_BUS_FPS = 9000  # 8-byte standard frames at 1 Mbit/s: 111 bits unstuffed -> 9,009 frames/s
@@ -149,6 +151,53 @@ def run(rate_fps: float, seconds: float, workdir: Path) -> Result:
     return res
 
 
+def per_frame_costs(n: int = 20000) -> list[tuple[str, float]]:
+    """CPU µs per frame of the hot path's parts, measured on the same rig frame mix."""
+    db = cantools.database.load_file(str(DEFAULT_DBC))
+    frames = _frames(db, n)
+    t0 = 1_700_000_000.0
+    for i, m in enumerate(frames):
+        m.timestamp = t0 + i / FULL_BUS_FPS
+        m.channel = "vcan0"
+    by_id = {m.frame_id: m for m in db.messages}
+    out: list[tuple[str, float]] = []
+
+    def clock(label: str, fn: Callable[[], None]) -> None:
+        c0 = time.process_time()
+        fn()
+        out.append((label, (time.process_time() - c0) / n * 1e6))
+
+    def cantools_only() -> None:
+        for m in frames:
+            by_id[m.arbitration_id].decode(m.data, decode_choices=False)
+
+    rates = {"STRAIN": FULL_BUS_FPS * 89 / 180, "ACCEL": FULL_BUS_FPS * 90 / 180,
+             "RIG_STATUS": FULL_BUS_FPS / 180}
+    codec = Codec(sample_rates_hz=rates)
+
+    def codec_only() -> None:
+        for m in frames:
+            codec.decode(m.arbitration_id, bytes(m.data), int(m.timestamp * 1e9))
+
+    def raw_json() -> None:
+        for m in frames:
+            raw_frame_json(m, int(m.timestamp * 1e9), "vcan0")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = Recorder(Path(tmp) / "cost.mcap", sample_rates_hz=rates)
+
+        def full() -> None:
+            for m in frames:
+                rec.on_frame(m)
+
+        clock("cantools Message.decode", cantools_only)
+        clock("codec.decode (cantools + counters + timing)", codec_only)
+        clock("raw frame JSON", raw_json)
+        clock("Recorder.on_frame (decode + 2 JSON + 2 MCAP writes)", full)
+        rec.close()
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -159,6 +208,7 @@ def main() -> None:
     ap.add_argument("--no-search", action="store_true", help="skip the max-rate search")
     args = ap.parse_args()
     rows: list[Result] = []
+    costs = per_frame_costs()
     with tempfile.TemporaryDirectory() as tmp:
         rows.append(run(args.rate, args.seconds, Path(tmp)))
         if not args.no_search:
@@ -177,6 +227,13 @@ def main() -> None:
         print(f"{r.rate_fps:9.0f} {r.seconds:5.0f} {r.sent:8d} {r.recorded:9d} {r.lost:5d} "
               f"{r.backlog_frames:8d} {100 * r.recorder_cpu:12.1f}% {100 * r.process_cpu:11.1f}% "
               f"{r.capacity_fps:14.0f} {r.file_mb:7.2f}  {'yes' if r.sustained else 'NO'}")
+    print()
+    total = costs[-1][1]
+    print(f"{'per-frame CPU cost':<56} {'µs':>6} {'share':>6}")
+    for label, us in costs:
+        print(f"{label:<56} {us:6.2f} {us / total:6.0%}")
+    print(f"{'=> one core at ' + str(FULL_BUS_FPS) + ' frames/s (no bus receive)':<56} "
+          f"{total * FULL_BUS_FPS / 1e4:5.1f}%")
     main_row = rows[0]
     ok = [r.rate_fps for r in rows if r.sustained]
     print()
