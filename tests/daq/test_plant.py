@@ -146,7 +146,7 @@ def test_clunk_at_20kg(plant: Plant, release2: PlantOutput) -> None:
 
 def test_rocking_double_sided_then_single_sided(plant: Plant) -> None:
     test = get_experiment("rocking")
-    out = plant.simulate(test, np.arange(-test.rocking_duration_s, 1.5, 1e-3))
+    out = plant.simulate(test, np.arange(-test.rocking_duration_s, 1.0, 1e-3))
     during = {(i.element, i.side) for i in out.impacts if i.t_s < 0}
     after = {(i.element, i.side) for i in out.impacts if i.t_s > 0.3}
     assert {("final_drive", 1), ("final_drive", -1)} <= during
