@@ -21,7 +21,11 @@ still carries the next counter and the sample of its real sample time); the reco
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import math
+import os
+import pickle
 import threading
 import time
 from dataclasses import dataclass, field
@@ -87,6 +91,9 @@ class EmulatorConfig:
     drop_frames: int = 5
     unknown_burst_frames: int = 20
     counter_jump: int = 17
+    #: keep computed plans here (keyed by everything they depend on, code included), so a slow
+    #: machine (the QEMU test VM) reuses what the host simulated; None: no cache
+    cache_dir: Path | None = None
     #: stream from a SCHED_FIFO thread where permitted (the sender mostly sleeps, so this costs
     #: little CPU), so other load on the machine delays frames less
     realtime: bool = False
@@ -258,6 +265,7 @@ class RigEmulator:
         self.bus = bus
         self.config = config or EmulatorConfig()
         self.test: EmulatedTest = get_experiment(self.config.experiment)
+        self._custom_plant = plant is not None
         self.plant = plant or _hidden_plant(self.config.seed, self.config.plant)
         self.db = load_dbc(self.config.dbc_path)
         self._rng = np.random.default_rng(np.random.SeedSequence([self.config.seed, 0x5E75]))
@@ -290,8 +298,55 @@ class RigEmulator:
     def schedule(self) -> tuple[ScheduledFrame, ...]:
         """Every frame to send, sorted by test time (faults applied)."""
         if self._schedule is None:
-            self._schedule = self._build()
+            cached = self._load_cached()
+            if cached is None:
+                self._schedule = self._build()
+                self._store_cached()
+            else:
+                self._schedule, self._faults, self.sensor_values = cached
         return self._schedule
+
+    # -- plan cache (I/O at the edge; a failed read or write only costs a re-simulation) ----
+    def _cache_path(self) -> Path | None:
+        c = self.config
+        if c.cache_dir is None or self._custom_plant:
+            return None
+        h = hashlib.sha256()
+        relevant = (c.experiment, c.seed, c.pre_s, c.post_s, c.faults, c.test_id, c.sensor,
+                    c.plant, c.drop_frames, c.unknown_burst_frames, c.counter_jump)
+        h.update(repr(relevant).encode())
+        import twin.model
+
+        twin_dir = Path(twin.model.__file__).parent
+        for f in (Path(c.dbc_path), Path(__file__), Path(__file__).with_name("plant.py"),
+                  twin_dir / "model.py", twin_dir / "elements.py",
+                  twin_dir / "params" / "rig.toml"):
+            with contextlib.suppress(OSError):
+                h.update(f.read_bytes())
+        return Path(c.cache_dir) / f"plan-{c.experiment}-{c.seed}-{h.hexdigest()[:16]}.pickle"
+
+    def _load_cached(self) -> Any:
+        path = self._cache_path()
+        if path is None or not path.is_file():
+            return None
+        try:
+            with open(path, "rb") as fh:
+                return pickle.load(fh)
+        except Exception:  # stale or damaged cache entry: simulate again
+            return None
+
+    def _store_cached(self) -> None:
+        path = self._cache_path()
+        if path is None:
+            return
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            with open(tmp, "wb") as fh:
+                pickle.dump((self._schedule, self._faults, self.sensor_values), fh)
+            os.replace(tmp, path)
+        except OSError:
+            pass
 
     @property
     def faults(self) -> tuple[InjectedFault, ...]:

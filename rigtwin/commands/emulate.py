@@ -68,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="post-trigger time of the recording (default: --post)")
     r.add_argument("--operator", default="rigtwin emulate", metavar="NAME",
                    help="operator stored in the recording (default: %(default)s)")
+    p.add_argument("--no-cache", action="store_true",
+                   help="always simulate; by default computed tests are kept in "
+                        "$XDG_CACHE_HOME/rigtwin/emulator (~/.cache/rigtwin/emulator)")
     p.add_argument("--realtime", action="store_true",
                    help="send from a SCHED_FIFO thread where permitted (as 'chrt -f 10')")
     p.add_argument("--json", action="store_true", help="print the ground-truth report as JSON")
@@ -96,6 +99,7 @@ def _run(args: argparse.Namespace) -> int:
         faults=tuple(args.fault),
         test_id=args.test_id,
         realtime=args.realtime,
+        cache_dir=None if args.no_cache else _cache_dir(),
     )
     with RigBus(bus_config_from_args(args)) as bus:
         emu = RigEmulator(bus.bus, config)
@@ -178,3 +182,10 @@ def _run_and_record(args: argparse.Namespace, bus: Any, emu: Any) -> Any:
         report = emu.wait(timeout=wall + 10)
     print(summary.format(), file=sys.stderr)
     return report
+
+
+def _cache_dir() -> Path:
+    import os
+
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "rigtwin" / "emulator"

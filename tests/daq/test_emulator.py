@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import can
 import cantools
@@ -242,3 +244,18 @@ def test_cli_emulate_json(capsys: pytest.CaptureFixture[str]) -> None:
     rc = emulate_cmd.main(["-i", "virtual", "-c", "x", "--rate-scale", "-1"])
     assert rc == 1
     assert "rigtwin emulate: error: rate_scale" in capsys.readouterr().err
+
+
+def test_plan_cache_round_trip(clean: RigEmulator, tmp_path: Path) -> None:
+    cfg = dataclasses.replace(clean.config, cache_dir=tmp_path)
+    first = RigEmulator(None, cfg)
+    assert [f.data for f in first.schedule] == [f.data for f in clean.schedule]
+    (entry,) = tmp_path.glob("plan-*.pickle")
+    second = RigEmulator(None, cfg)
+    second.plant = None  # type: ignore[assignment]  # a cache hit must not need the plant
+    assert second.schedule == first.schedule and second.faults == first.faults
+    np.testing.assert_array_equal(second.sensor_values["STRAIN"]["axle_left_mV"],
+                                  first.sensor_values["STRAIN"]["axle_left_mV"])
+    entry.write_bytes(b"damaged")
+    third = RigEmulator(None, cfg)
+    assert third.schedule == first.schedule  # re-simulated, not crashed
