@@ -39,6 +39,13 @@ from numpy.typing import NDArray
 
 from daq.codec import load_dbc
 from daq.errors import BusError, ConfigError
+from daq.faults import (
+    FAULT_KINDS,
+    UNKNOWN_IDS,
+    InjectedFault,
+    ScheduledFrame,
+    inject_faults,
+)
 from daq.plant import (
     TEST_STATE_RELEASED,
     EmulatedTest,
@@ -49,30 +56,22 @@ from daq.plant import (
 )
 from daq.replay import enter_realtime, leave_realtime
 from daq.schema import DEFAULT_DBC
+from daq.sensors import SensorParams, damped_ring, pack_frames, quantise
 
 FloatArray = NDArray[np.float64]
 
-FAULT_KINDS = ("drop", "unknown-burst", "bad-dlc", "counter-jump")
-UNKNOWN_IDS = tuple(range(0x6F0, 0x700))  # not in rig.dbc
-
-
-@dataclass(frozen=True)
-class SensorParams:
-    """Nominal sensor chain; per-channel values are drawn around these from the seed."""
-
-    strain_gain_mv_per_rad: tuple[float, float, float] = (5000.0, 1200.0, 1200.0)  # os, L, R
-    strain_gain_spread: float = 0.03
-    strain_offset_mv: float = 0.3  # std of the bridge offset
-    strain_noise_mv: float = 0.004
-    strain_delay_s: float = 150e-6
-    accel_noise_m_per_s2: float = 0.3
-    accel_delay_s: float = 50e-6
-    accel_resonance_hz: tuple[float, float] = (1200.0, 1800.0)  # drawn uniformly
-    accel_resonance_damping: float = 0.02
-    release_shock_m_per_s2: float = 150.0  # bar end, magnet letting go
-    release_shock_decay_s: float = 1.5e-3
-    impact_ring_pinion_per_m_per_s: float = 3000.0  # ringing amplitude per closing speed
-    impact_ring_bar_per_m_per_s: float = 100.0
+__all__ = [
+    "FAULT_KINDS",
+    "UNKNOWN_IDS",
+    "EmulatorConfig",
+    "EmulatorReport",
+    "InjectedFault",
+    "RigEmulator",
+    "ScheduledFrame",
+    "SensorParams",
+    "SentFrame",
+    "sample_rate_overrides",
+]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -113,36 +112,10 @@ class EmulatorConfig:
 
 
 @dataclass(frozen=True)
-class ScheduledFrame:
-    """One frame of the plan; ``t_s`` is test time (0 = release)."""
-
-    t_s: float
-    arbitration_id: int
-    data: bytes
-    message: str  # DBC message name, "" for an injected unknown id
-    fault: str = ""  # fault kind when this frame is (part of) an injected fault
-
-
-@dataclass(frozen=True)
 class SentFrame:
     frame: ScheduledFrame
     t_ns: int  # epoch ns just before bus.send
     error_s: float  # actual - scheduled send time
-
-
-@dataclass(frozen=True)
-class InjectedFault:
-    """Ground truth of one fault: what a recorder must count."""
-
-    kind: str
-    t_s: float
-    message: str
-    arbitration_id: int
-    frames: int  # frames removed (drop) or added (unknown-burst, bad-dlc)
-    expected_dropped: int  # counter gap the codec must count
-    expected_unknown: int
-    expected_bad_length: int
-    detail: str
 
 
 @dataclass(frozen=True)
@@ -223,27 +196,6 @@ def _rates(db: Any) -> dict[str, float]:
     return out
 
 
-def _pack(message: Any, values: dict[str, NDArray[Any]], n: int) -> list[bytes]:
-    """Vectorised little-endian packing of raw integer signal values into frame payloads."""
-    word = np.zeros(n, dtype=np.uint64)
-    for sig in message.signals:
-        if sig.byte_order != "little_endian":
-            raise ConfigError(f"{message.name}.{sig.name}: only little-endian signals supported")
-        raw = np.asarray(values.get(sig.name, np.zeros(n)), dtype=np.int64)
-        mask = (1 << sig.length) - 1
-        word |= (raw.astype(np.uint64) & np.uint64(mask)) << np.uint64(sig.start)
-    return [int(w).to_bytes(8, "little")[: message.length] for w in word]
-
-
-def _quantise(sig: Any, phys: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
-    """Physical -> raw integer at the DBC scale, clipped to the signal's range."""
-    lo = -(1 << (sig.length - 1)) if sig.is_signed else 0
-    hi = (1 << (sig.length - 1)) - 1 if sig.is_signed else (1 << sig.length) - 1
-    raw = np.rint((phys - sig.offset) / sig.scale)
-    clipped = (raw < lo) | (raw > hi)
-    return np.clip(raw, lo, hi).astype(np.int64), clipped
-
-
 class RigEmulator:
     """Emulated rig on a python-can bus (the bus is not owned; close() only stops streaming).
 
@@ -318,7 +270,9 @@ class RigEmulator:
         import twin.model
 
         twin_dir = Path(twin.model.__file__).parent
-        for f in (Path(c.dbc_path), Path(__file__), Path(__file__).with_name("plant.py"),
+        here = Path(__file__)
+        for f in (Path(c.dbc_path), here, here.with_name("plant.py"),
+                  here.with_name("sensors.py"), here.with_name("faults.py"),
                   twin_dir / "model.py", twin_dir / "elements.py",
                   twin_dir / "params" / "rig.toml"):
             with contextlib.suppress(OSError):
@@ -388,6 +342,7 @@ class RigEmulator:
         out = self.plant.simulate(self.test, ta)
         self.truth["ACCEL"] = out
         f_res = rng.uniform(*s.accel_resonance_hz, size=3)
+        zeta = s.accel_resonance_damping
         ring = [np.zeros(len(t)) for _ in range(3)]
         # the bar springs back when the magnet lets go: a broadband knock in the direction of
         # the acceleration step (load removed), plus some ringing of the accelerometer
@@ -395,12 +350,16 @@ class RigEmulator:
         after = ta > 0
         for ch in (0, 1):
             ring[ch][after] += knock * np.exp(-ta[after] / s.release_shock_decay_s)
-            ring[ch] += self._ring(ta, 0.0, 0.3 * knock, f_res[ch])
+            ring[ch] += damped_ring(ta, 0.0, 0.3 * knock, f_res[ch], zeta)
+        ring_gain = (
+            s.impact_ring_bar_per_m_per_s,
+            s.impact_ring_bar_per_m_per_s,
+            s.impact_ring_pinion_per_m_per_s,
+        )
         for imp in out.impacts:
             v = abs(imp.rel_velocity_m_per_s)
-            ring[0] += self._ring(ta, imp.t_s, s.impact_ring_bar_per_m_per_s * v, f_res[0])
-            ring[1] += self._ring(ta, imp.t_s, s.impact_ring_bar_per_m_per_s * v, f_res[1])
-            ring[2] += self._ring(ta, imp.t_s, s.impact_ring_pinion_per_m_per_s * v, f_res[2])
+            for ch in range(3):
+                ring[ch] += damped_ring(ta, imp.t_s, ring_gain[ch] * v, f_res[ch], zeta)
         base = (
             out.bar_left_accel_m_per_s2,
             out.bar_right_accel_m_per_s2,
@@ -419,17 +378,6 @@ class RigEmulator:
         frames = self._inject(frames)
         return tuple(frames)
 
-    @staticmethod
-    def _ring(t: FloatArray, t0: float, amp: float, f_hz: float, zeta: float = 0.02) -> FloatArray:
-        """Damped sinusoid started at t0 (zero before), evaluated at t."""
-        out = np.zeros(len(t))
-        tau = t - t0
-        wn = 2 * math.pi * f_hz
-        sel = (tau > 0) & (tau < 8.0 / (zeta * wn))
-        wd = wn * math.sqrt(1 - zeta * zeta)
-        out[sel] = amp * np.exp(-zeta * wn * tau[sel]) * np.sin(wd * tau[sel] + 0.5 * math.pi)
-        return out
-
     def _frames(
         self,
         msg: Any,
@@ -442,7 +390,7 @@ class RigEmulator:
         stored: dict[str, FloatArray] = {"t_s": t}
         for name, values in phys.items():
             sig = msg.get_signal_by_name(name)
-            raw[name], clipped = _quantise(sig, values)
+            raw[name], clipped = quantise(sig, values)
             raw[flag_of[name]] = clipped.astype(np.int64)
             lo, hi = sig.minimum, sig.maximum
             stored[name] = np.clip(values, lo, hi) if lo is not None else values
@@ -452,7 +400,7 @@ class RigEmulator:
         raw["counter"] = counter
         stored["counter"] = counter.astype(float)
         self.sensor_values[msg.name] = stored
-        data = _pack(msg, raw, len(k))
+        data = pack_frames(msg, raw, len(k))
         return [
             ScheduledFrame(float(tt), msg.frame_id, d, msg.name)
             for tt, d in zip(t, data, strict=True)
@@ -485,67 +433,12 @@ class RigEmulator:
         return out
 
     def _inject(self, frames: list[ScheduledFrame]) -> list[ScheduledFrame]:
-        """Apply the requested faults at fixed fractions of the post-release window."""
         c = self.config
-        faults: list[InjectedFault] = []
-        strain = self.db.get_message_by_name("STRAIN")
-        accel = self.db.get_message_by_name("ACCEL")
-        for kind in c.faults:
-            t_f = {"drop": 0.25, "unknown-burst": 0.45, "bad-dlc": 0.65, "counter-jump": 0.85}[
-                kind
-            ] * c.post_s
-            if kind == "drop":
-                idx = [i for i, f in enumerate(frames) if f.message == "STRAIN" and f.t_s >= t_f]
-                gone = idx[: c.drop_frames]
-                counters = [frames[i].data[6] for i in gone]
-                t_first = frames[gone[0]].t_s if gone else t_f
-                frames = [f for i, f in enumerate(frames) if i not in set(gone)]
-                faults.append(InjectedFault(
-                    kind, t_first, "STRAIN", strain.frame_id, len(gone), len(gone), 0, 0,
-                    f"dropped {len(gone)} STRAIN frames, counters {counters}",
-                ))  # fmt: skip
-            elif kind == "unknown-burst":
-                n = c.unknown_burst_frames
-                burst = [
-                    ScheduledFrame(
-                        t_f + 50e-6 * i,
-                        UNKNOWN_IDS[i % len(UNKNOWN_IDS)],
-                        bytes(self._rng.integers(0, 256, 8).tolist()),
-                        "",
-                        kind,
-                    )
-                    for i in range(n)
-                ]
-                frames += burst
-                faults.append(InjectedFault(
-                    kind, t_f, "", UNKNOWN_IDS[0], n, 0, n, 0,
-                    f"{n} frames with ids 0x{UNKNOWN_IDS[0]:03X}.. not in the DBC",
-                ))  # fmt: skip
-            elif kind == "bad-dlc":
-                frames.append(ScheduledFrame(
-                    t_f + 1e-4, accel.frame_id, bytes([0x55] * 5), "ACCEL", kind
-                ))  # fmt: skip
-                faults.append(InjectedFault(
-                    kind, t_f + 1e-4, "ACCEL", accel.frame_id, 1, 0, 0, 1,
-                    f"one ACCEL frame with DLC 5 instead of {accel.length}",
-                ))  # fmt: skip
-            elif kind == "counter-jump":
-                jump = c.counter_jump
-                changed = 0
-                for i, f in enumerate(frames):
-                    if f.message == "ACCEL" and f.t_s >= t_f and len(f.data) == accel.length:
-                        d = bytearray(f.data)
-                        d[6] = (d[6] + jump) % 256
-                        frames[i] = ScheduledFrame(f.t_s, f.arbitration_id, bytes(d), f.message,
-                                                   f.fault)
-                        changed += 1
-                faults.append(InjectedFault(
-                    kind, t_f, "ACCEL", accel.frame_id, 0, jump, 0, 0,
-                    f"ACCEL counter skipped {jump} counts (advanced by {jump + 1}) at "
-                    f"t = {t_f:.3f} s "
-                    f"({changed} frames renumbered)",
-                ))  # fmt: skip
-        frames.sort(key=lambda f: f.t_s)
+        frames, faults = inject_faults(
+            frames, c.faults, c.post_s, self.db, self._rng,
+            drop_frames=c.drop_frames, unknown_frames=c.unknown_burst_frames,
+            counter_jump=c.counter_jump,
+        )  # fmt: skip
         self._faults = tuple(faults)
         return frames
 
