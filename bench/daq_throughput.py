@@ -4,7 +4,8 @@ A sender thread puts rig frames (STRAIN, ACCEL with their counters, RIG_STATUS a
 ``virtual`` bus at a fixed total rate, paced in 1 ms batches; the recorder runs
 :func:`daq.recorder.record_bus` in the main thread, raw + decoded + written to MCAP. Loss is
 ``sent - recorded`` plus counter gaps found by the codec; a rate is *sustained* when both are 0
-and the recorder's backlog at the end of sending is under 0.1 s of frames.
+and the recorder's backlog at the end of sending is under 0.25 s of frames (an 8 MiB
+socketcan receive buffer holds about 2 s of the rig's traffic).
 
 CPU is reported two ways: the recorder thread alone (``time.thread_time`` around the loop) and
 the whole process (``time.process_time`` / wall, sender included; both share one GIL).
@@ -56,7 +57,7 @@ class Result:
 
     @property
     def sustained(self) -> bool:
-        return self.lost == 0 and self.backlog_frames <= 0.1 * self.rate_fps
+        return self.lost == 0 and self.backlog_frames <= 0.25 * self.rate_fps
 
 
 def _frames(db: cantools.database.can.Database, n: int) -> list[can.Message]:
