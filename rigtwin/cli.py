@@ -7,6 +7,7 @@ Subcommand modules are imported lazily so that ``rigtwin play`` does not pay for
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -54,7 +55,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"rigtwin: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
     module = importlib.import_module(COMMANDS[name][0])
-    code: int = module.main(rest)
+    try:
+        code: int = module.main(rest)
+    except BrokenPipeError:
+        # output piped into e.g. `head`: stop quietly, as cat and candump do
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
+    except KeyboardInterrupt:
+        print(f"rigtwin {name}: interrupted", file=sys.stderr)
+        return 130
     return code
 
 
