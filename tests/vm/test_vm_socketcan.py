@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import xml.etree.ElementTree as ET
 from typing import Any
 
 import cantools
@@ -191,20 +192,38 @@ def test_link_down_up_survived_and_marked(vm_run: VmRun) -> None:
 
 # ------------------------------------------------------------------------- (e) rx overflow
 def test_rx_queue_overflow_counted(vm_run: VmRun) -> None:
-    """Frames the kernel dropped while the recorder was stopped are counted (SO_RXQ_OVFL)."""
+    """With the kernel's default socket buffer, frames dropped while the recorder was stalled
+    are counted exactly (SO_RXQ_OVFL); the recorder's own large buffer loses none."""
     sc = vm_run.scenario("overflow")
     r = sc.result
-    assert r["record"]["returncode"] == 0, r["record"]["stderr"]
-    rec = read_recording(sc.path("mcap"))
-    flood = [f for f in rec.raw if f.can_id == 0x7B0]
-    tail = [f for f in rec.raw if f.can_id == 0x7B1]
-    dropped = int(rec.summary["rx_overflows"])
-    assert 0 < len(flood) < r["flood"], "the flood did not overflow the socket queue"
+    for name in ("small", "big"):
+        assert r["record"][name]["returncode"] == 0, r["record"][name]["stderr"]
+    small = read_recording(sc.dir / r["mcap"]["small"])
+    flood = [f for f in small.raw if f.can_id == 0x7B0]
+    tail = [f for f in small.raw if f.can_id == 0x7B1]
+    dropped = int(small.summary["rx_overflows"])
+    assert 0 < len(flood) < r["flood"], "the flood did not overflow the default socket queue"
     # exact accounting: every frame of the flood is either in the file or counted as dropped
     assert len(flood) + dropped == r["flood"]
-    assert sum(e["data"]["dropped"] for e in rec.events_of("rx_overflow")) == dropped
+    assert sum(e["data"]["dropped"] for e in small.events_of("rx_overflow")) == dropped
     # the queue kept the earliest frames: cangen -D i numbers them (little-endian) 0, 1, 2...
     assert [int.from_bytes(f.data, "little") for f in flood] == list(range(len(flood)))
     assert len(tail) == r["tail"]
-    assert f"rx overflows: {dropped}" in r["record"]["stdout"]
+    assert f"rx overflows: {dropped}" in r["record"]["small"]["stdout"]
+    big = read_recording(sc.dir / r["mcap"]["big"])
+    big_flood = [f for f in big.raw if f.can_id == 0x7B0]
+    assert [int.from_bytes(f.data, "little") for f in big_flood] == list(range(r["flood"]))
+    assert big.summary["rx_overflows"] == "0" and not big.events_of("rx_overflow")
 
+
+# ------------------------------------------------------------------------- unit tests in the VM
+def test_vcan0_unit_tests_of_the_suite_pass_in_the_vm(vm_run: VmRun) -> None:
+    """tests/daq's socketcan tests skip on the host (no CAN); here they ran on vcan0."""
+    sc = vm_run.scenario("pytest")
+    out = sc.result["pytest"]["stdout"] + sc.result["pytest"]["stderr"]
+    suite = ET.parse(sc.path("junit")).getroot()
+    suite = suite if suite.tag == "testsuite" else suite[0]
+    counts = {k: int(suite.get(k, 0)) for k in ("tests", "failures", "errors", "skipped")}
+    assert sc.result["returncode"] == 0, out
+    assert counts["tests"] >= 1 and counts["failures"] == counts["errors"] == 0, (counts, out)
+    assert counts["skipped"] == 0, f"skipped inside the VM: {out}"

@@ -307,29 +307,75 @@ def scenario_link(d: Path) -> dict[str, Any]:
             "mcap": "link.mcap", "candump_log": log.name, "record": rec.report()}
 
 
+def _wait_stopped(child: Child, timeout_s: float = 10.0) -> None:
+    """SIGSTOP is asynchronous: wait until the kernel shows the process stopped ('T')."""
+    deadline = time.monotonic() + timeout_s
+    while Path(f"/proc/{child.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "T":
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{child.name} did not stop")
+        time.sleep(0.01)
+
+
 def scenario_overflow(d: Path) -> dict[str, Any]:
-    """(e) SO_RXQ_OVFL: flood vcan0 while the recorder is stopped (SIGSTOP), then resume."""
+    """(e) SO_RXQ_OVFL: flood vcan0 while two recorders are stopped (SIGSTOP), then resume.
+
+    ``small`` keeps the kernel's default socket buffer (--rcvbuf 0) and must count what the
+    kernel dropped; ``big`` uses the recorder's default (large) buffer and must lose nothing.
+    """
     base = receivers()
-    rec = Child("record", record_cmd.main, [*BUS, "-o", str(d / "ovfl.mcap")], d)
-    wait_receivers(base + 1, children=[rec])
+    recs = {name: Child(name, record_cmd.main, [*BUS, "-o", str(d / f"{name}.mcap"), *extra], d)
+            for name, extra in (("small", ["--rcvbuf", "0"]), ("big", []))}
+    wait_receivers(base + 2, children=list(recs.values()))
     rmem = int(Path("/proc/sys/net/core/rmem_default").read_text())
     flood, tail = 3000, 20
-    rec.signal(signal.SIGSTOP)
+    for rec in recs.values():
+        rec.signal(signal.SIGSTOP)
     try:
+        for rec in recs.values():
+            _wait_stopped(rec)
         sh("cangen", CHANNEL, "-p", "100", "-g", "0", "-n", str(flood), "-I", "7B0", "-L", "8",
            "-D", "i")
     finally:
-        rec.signal(signal.SIGCONT)
-    time.sleep(2.5)  # at least one progress line after the recorder resumed
-    queued = wait_frames(rec)
+        for rec in recs.values():
+            rec.signal(signal.SIGCONT)
+    time.sleep(2.5)  # at least one progress line after the recorders resumed
+    queued = {name: wait_frames(rec) for name, rec in recs.items()}
     # frames after the flood carry the kernel's final drop count in their ancillary data
     sh("cangen", CHANNEL, "-p", "100", "-g", "10", "-n", str(tail), "-I", "7B1", "-L", "8",
        "-D", "i")
-    wait_frames(rec, queued + tail)
+    for name, rec in recs.items():
+        wait_frames(rec, queued[name] + tail)
     time.sleep(0.3)
-    rec.stop()
+    for rec in recs.values():
+        rec.stop()
     return {"flood": flood, "tail": tail, "queued_seen": queued, "ids": [0x7B0, 0x7B1],
-            "rmem_default": rmem, "mcap": "ovfl.mcap", "record": rec.report()}
+            "rmem_default": rmem, "mcap": {name: f"{name}.mcap" for name in recs},
+            "record": {name: rec.report() for name, rec in recs.items()}}
+
+
+# Unit tests elsewhere in the suite that need a real vcan0 (they skip on the host).
+IN_VM_PYTEST = ["tests/daq/test_bus.py", "-k", "socketcan"]
+
+
+def _pytest_main(argv: Sequence[str] | None) -> int:
+    import pytest
+
+    return int(pytest.main(list(argv or [])))
+
+
+def scenario_pytest(d: Path) -> dict[str, Any]:
+    """The suite's own vcan0-only tests, run here so that they do not skip in CI."""
+    junit = d / "junit.xml"
+    argv = ["-q", "-p", "no:cacheprovider", "-o", "addopts=", f"--junitxml={junit}",
+            "--rootdir", str(REPO), *IN_VM_PYTEST]
+    cwd = os.getcwd()
+    os.chdir(REPO)
+    try:
+        child = Child("pytest", _pytest_main, argv, d)
+    finally:
+        os.chdir(cwd)
+    code = child.wait(240)
+    return {"argv": argv, "returncode": code, "junit": junit.name, "pytest": child.report()}
 
 
 SCENARIOS: dict[str, Callable[[Path, Path], dict[str, Any]]] = {
@@ -338,6 +384,7 @@ SCENARIOS: dict[str, Callable[[Path, Path], dict[str, Any]]] = {
     "trigger": lambda d, out: scenario_trigger(d),
     "link": lambda d, out: scenario_link(d),
     "overflow": lambda d, out: scenario_overflow(d),
+    "pytest": lambda d, out: scenario_pytest(d),
 }
 
 
