@@ -504,7 +504,11 @@ class RigEmulator:
                 time.sleep(min(due - now, 0.05))
             if self._stop.is_set():
                 return False
+            # Stamped with the node's scheduled wire time: a virtual bus opened with
+            # preserve_timestamps=True then delivers what a receiver's hardware clock would
+            # show even when this thread is held up by the GIL; socketcan ignores the stamp.
             msg = can.Message(
+                timestamp=(epoch0_ns + (due - perf0) * 1e9) * 1e-9,
                 arbitration_id=fr.arbitration_id,
                 data=fr.data,
                 is_extended_id=False,

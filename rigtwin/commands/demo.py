@@ -9,6 +9,7 @@ measured first-mode frequency and twist step are set against the model's.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import threading
@@ -56,13 +57,17 @@ def _record(args: argparse.Namespace, path: Path) -> dict[str, Any]:
     from daq.trigger import TriggerConfig
 
     channel = f"rigtwin-demo-{os.getpid()}"
+    # realtime: a SCHED_FIFO sender where permitted, so the emulated nodes keep their rate
+    # while the recorder shares the interpreter; the plan cache skips re-simulating a seed.
     config = EmulatorConfig(experiment=args.experiment, seed=args.seed,
-                            pre_s=args.pre + 1.0, post_s=args.post + 0.5)
+                            pre_s=args.pre + 1.0, post_s=args.post + 0.5, realtime=True,
+                            cache_dir=Path.home() / ".cache" / "rigtwin" / "emulator")
     trigger = TriggerConfig(source="any", pre_s=args.pre, post_s=args.post, max_triggers=1)
     meta = TestMetadata(test_id=config.test_id, experiment=args.experiment,
                         operator="rigtwin demo", notes=f"emulator seed {args.seed}")
     with can.Bus(interface="virtual", channel=channel, receive_own_messages=False) as rx_bus, \
-            can.Bus(interface="virtual", channel=channel, receive_own_messages=False) as tx_bus:
+            can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
+                    preserve_timestamps=True) as tx_bus:
         recorder = Recorder(path, metadata=meta, trigger=trigger, channel=channel,
                             config={"emulator": {"experiment": args.experiment,
                                                  "seed": args.seed}})
@@ -71,6 +76,8 @@ def _record(args: argparse.Namespace, path: Path) -> dict[str, Any]:
                   f"{len(emulator.schedule)} frames over "
                   f"{config.pre_s + config.post_s:.1f} s ...", flush=True)
             stop = threading.Event()
+            _ = emulator.schedule  # simulate the plant before the clock starts
+            gc.freeze()  # the plan's objects need no collecting; keeps GC pauses short
             emulator.start()
             watchdog = threading.Timer(config.pre_s + config.post_s + 10.0, stop.set)
             watchdog.start()
@@ -92,9 +99,14 @@ def _record(args: argparse.Namespace, path: Path) -> dict[str, Any]:
     }
 
 
-def _zero_crossing_hz(t_s: np.ndarray, y: np.ndarray) -> float:
-    """Mean frequency from upward zero crossings of ``y`` about its final mean."""
+def _zero_crossing_hz(t_s: np.ndarray, y: np.ndarray, window_s: float = 2.0) -> float:
+    """Mean frequency from upward zero crossings of ``y`` about its final mean.
+
+    Only the first ``window_s`` after release count: later the motion has died out (friction,
+    inertial damping) and noise crossings would masquerade as a higher frequency.
+    """
     y = y - np.mean(y[-max(len(y) // 5, 1):])
+    y = y[t_s - t_s[0] <= window_s]
     up = np.flatnonzero((y[:-1] < 0) & (y[1:] >= 0))
     if len(up) < 2:
         return float("nan")
