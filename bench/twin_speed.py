@@ -27,11 +27,12 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import time  # noqa: E402
+from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 from twin.exact import ExactSolver  # noqa: E402
-from twin.experiments import build_experiment, static_equilibrium  # noqa: E402
+from twin.experiments import build_experiment  # noqa: E402
 from twin.model import get_model  # noqa: E402
 from twin.solvers import SimulationResult, output_grid, solve  # noqa: E402
 
@@ -84,14 +85,15 @@ def main() -> int:
     for name in ("radau", "bdf", "lsoda"):
         r = solve(system, setup, solver=name, dt_s=DT_S, max_step_s=1e-4, rtol=1e-6, atol=1e-10)
         rows.append((f"{name} rtol1e-6", r.solve_wall_s, r))
+        print(f"  ... {name} done in {r.solve_wall_s:.1f} s", flush=True)
     if args.quick:
         ref = rows[1][2]
         ref_name = "radau rtol 1e-6 (quick)"
     else:
         ref = solve(system, setup, solver="radau", dt_s=DT_S, max_step_s=1e-4, rtol=1e-10,
-                    atol=1e-14)
+                    atol=1e-12)
         rows.append(("radau rtol1e-10", ref.solve_wall_s, ref))
-        ref_name = "radau rtol 1e-10, max_step 1e-4"
+        ref_name = "radau rtol 1e-10, atol 1e-12, max_step 1e-4"
 
     bdf_wall = rows[2][1]
     print(f"experiment II, {DURATION_S:g} s, output every {DT_S * 1e3:g} ms "
@@ -107,29 +109,52 @@ def main() -> int:
         e = _errors(r, ref)
         print(f"{name:<17}{wall:>10.4f}{DURATION_S / wall:>9.0f}{bdf_wall / wall:>10.1f}"
               f"{e[0]:>10.2e}{e[1]:>10.2e}{e[2]:>10.2e}{len(r.impacts):>9d}"
-              f"{_impact_offset(r, ref):>14.2e}")
+              f"{_impact_offset(r, ref):>14.2e}", flush=True)
 
     # Batch of parameter variants through one solver (regime matrices reused).
     n_var = 100 if args.quick else 1000
     rng = np.random.default_rng(1)
-    masses = rng.uniform(15.0, 25.0, size=(n_var, 2))
-    t_m = float(system.meta["mean_load_torque_nm"]) * rng.uniform(0.9, 1.1, size=n_var)  # type: ignore[arg-type]
+    variants = np.column_stack([
+        rng.uniform(15.0, 25.0, size=(n_var, 2)),
+        float(system.meta["mean_load_torque_nm"]) * rng.uniform(0.9, 1.1, size=n_var),  # type: ignore[arg-type]
+    ])
     t0 = time.perf_counter()
-    n_imp = 0
-    integ = 0.0
-    for k in range(n_var):
-        s = build_experiment("mass-release-2", system, mass_left_kg=masses[k, 0],
-                             mass_right_kg=masses[k, 1], mean_load_torque_nm=t_m[k])
-        theta0, state0 = static_equilibrium(system, s.torque_before_nm, [inp.state0])
-        raw = exact.run(theta0, s.omega0_rad_per_s, state0, s.schedule_t_s,
-                        s.schedule_torque_nm, t, DURATION_S)
+    n_imp, integ = _batch(variants)
+    batch = time.perf_counter() - t0
+    print(f"batch, 1 core: {n_var} variants of experiment II (masses 15-25 kg, T_M +-10 %) in "
+          f"{batch:.2f} s total ({integ:.2f} s integrating, {batch / n_var * 1e3:.1f} ms per "
+          f"variant incl. equilibrium), {n_imp / n_var:.1f} impacts per variant on average")
+    workers = 2
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(workers) as pool:
+        parts = list(pool.map(_batch, np.array_split(variants, 4 * workers)))
+    batch2 = time.perf_counter() - t0
+    print(f"batch, {workers} processes: {n_var} variants in {batch2:.2f} s "
+          f"({sum(p[0] for p in parts) / n_var:.1f} impacts per variant)")
+    return 0
+
+
+_WORKER: dict[str, object] = {}
+
+
+def _batch(variants: np.ndarray) -> tuple[int, float]:
+    """Run experiment II for rows (mass_left, mass_right, T_M); one ExactSolver per process."""
+    if "solver" not in _WORKER:
+        _WORKER["system"] = get_model("rig")
+        _WORKER["solver"] = ExactSolver(_WORKER["system"])  # type: ignore[arg-type]
+    system = _WORKER["system"]
+    solver = _WORKER["solver"]
+    assert isinstance(solver, ExactSolver)
+    t = output_grid(DURATION_S, DT_S)
+    n_imp, integ = 0, 0.0
+    for m_l, m_r, t_m in variants:
+        s = build_experiment("mass-release-2", system, mass_left_kg=m_l,  # type: ignore[arg-type]
+                             mass_right_kg=m_r, mean_load_torque_nm=t_m)
+        raw = solver.run(s.theta0_rad, s.omega0_rad_per_s, s.state0, s.schedule_t_s,
+                         s.schedule_torque_nm, t, DURATION_S)
         integ += raw.wall_s
         n_imp += sum(1 for e in raw.events if e.new_side != 0)
-    batch = time.perf_counter() - t0
-    print(f"batch: {n_var} variants of experiment II (masses 15-25 kg, T_M +-10 %) in "
-          f"{batch:.2f} s total ({integ:.2f} s integrating, {batch / n_var * 1e3:.1f} ms per "
-          f"variant), {n_imp / n_var:.1f} impacts per variant on average")
-    return 0
+    return n_imp, integ
 
 
 if __name__ == "__main__":

@@ -113,6 +113,12 @@ class _Regime:
                     f"{system.name}: contact state {state} is not diagonalisable "
                     f"(eigenvector condition {cond:.3g}); use a reference solver (radau)"
                 )
+            if lam.real.max() > 1e-9 * max(1.0, float(np.abs(lam).max())):
+                # Growing modes would void the decaying second-derivative bounds.
+                raise SolverError(
+                    f"{system.name}: contact state {state} has growing modes (K or C not "
+                    "positive semi-definite); the exact solver needs a passive system"
+                )
             vinv = np.linalg.inv(vec)
             nz = damped_null.shape[1]
             if nz:
@@ -521,9 +527,7 @@ class ExactSolver:
             )
             if status == _EVENT:
                 event = (tau_r, i_r)
-            k_end = k_out
-            while k_end < n_out and t_out[k_end] - t < tau_r:
-                k_end += 1
+            k_end = k_out + int(np.searchsorted(t_out[k_out : k2 + 1] - t, tau_r, "left"))
             if k_end > k_out:
                 samp = t_out[k_out:k_end] - t
                 x = seg.states_from(np.exp(np.multiply.outer(seg.lam, samp)), samp)

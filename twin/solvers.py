@@ -98,7 +98,8 @@ class SimulationResult:
     state_t_s : (k,) times of the contact-state timeline (first entry 0)
     states : (k, n_clearance) contact state from state_t_s[i] on (+1/-1 flank, 0 open)
     channels : name -> (n,) derived outputs (axle and output-shaft twists, rad)
-    solve_wall_s : wall time of the integration itself (model set-up and start-up excluded)
+    solve_wall_s : wall time of the integration itself; model assembly, the exact solver's
+        one-off regime factorisation and interpreter start-up are excluded
     """
 
     solver: str

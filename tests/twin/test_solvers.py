@@ -229,3 +229,14 @@ def test_bad_requests_are_solver_errors() -> None:
     with pytest.raises(SolverError, match="positive"):
         solve(sysm, _inputs(0.0, 0.0), duration_s=-1.0)
     assert set(SOLVERS) == {"exact", "radau", "bdf", "lsoda"}
+
+
+def test_non_uniform_output_times_and_growing_modes() -> None:
+    j, k = 0.8, 320.0
+    w = math.sqrt(k / j)
+    t_eval = np.sort(np.random.default_rng(3).uniform(0.0, 1.0, 300))
+    res = solve(_one_dof(j, k), _inputs(0.01, 0.0), duration_s=1.0, t_eval_s=t_eval)
+    assert np.array_equal(res.t_s, t_eval)
+    assert np.abs(res.theta_rad[0] - 0.01 * np.cos(w * t_eval)).max() < 1e-12
+    with pytest.raises(SolverError, match="growing modes"):
+        solve(_one_dof(1.0, -5.0), _inputs(0.0, 0.1), duration_s=1.0)
