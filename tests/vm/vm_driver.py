@@ -185,41 +185,60 @@ def wait_frames(child: Child, at_least: int | None = None, timeout_s: float = 60
 
 
 class Candump:
-    """``candump`` as the independent reference: ``-l`` (log file) or ``-L`` (to stdout)."""
+    """``candump -L`` (the ``-l`` log-file format, on stdout) as the independent reference.
 
-    def __init__(self, workdir: Path, mode: str = "-L", extra: Sequence[str] = ()) -> None:
-        self.workdir = workdir
-        self.mode = mode
-        self.out = workdir / "candump.stdout.log"
-        self.argv = ["candump", mode, *extra, CHANNEL]
+    Line-buffered (stdbuf -oL), so the driver can see how far it is: under TCG candump may lag
+    behind the bus, and a SIGINT before it drained its socket queue would lose the backlog.
+    """
+
+    def __init__(self, workdir: Path, extra: Sequence[str] = ()) -> None:
+        self.out = workdir / "candump.log"
+        # -r: a large socket buffer, so the reference itself does not drop under TCG load
+        self.argv = ["stdbuf", "-oL", "candump", "-L", "-r", str(8 * 1024 * 1024), *extra,
+                     CHANNEL]
         with open(self.out, "wb") as f:
             self.proc = subprocess.Popen(self.argv, cwd=workdir, stdout=f,
                                          stderr=subprocess.PIPE)
         _LIVE.append(self)
+
+    def lines(self) -> int:
+        with open(self.out, "rb") as f:
+            return f.read().count(b"\n")
 
     def kill(self) -> None:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
 
-    def stop(self) -> Path:
+    def stop(self, expect: int | None = None, timeout_s: float = 30.0) -> Path:
+        """Let candump drain (``expect`` frames logged, or no growth for 1 s), then SIGINT."""
+        deadline = time.monotonic() + timeout_s
+        last = -1
+        while time.monotonic() < deadline and self.proc.poll() is None:
+            n = self.lines()
+            if (expect is not None and n >= expect) or (expect is None and n == last):
+                break
+            last = n
+            time.sleep(0.1 if expect is not None else 1.0)
         self.proc.send_signal(signal.SIGINT)
         _, err = self.proc.communicate(timeout=20)
         if self.proc.returncode not in (0, -signal.SIGINT, 130):
             raise RuntimeError(f"candump exited {self.proc.returncode}: {err.decode()}")
-        if self.mode == "-l":
-            logs = sorted(self.workdir.glob("candump-*.log"))
-            if len(logs) != 1:
-                raise RuntimeError(f"candump -l wrote {len(logs)} log files in {self.workdir}")
-            return logs[0].rename(self.workdir / "candump.log")
         return self.out
+
+
+def _json_field(text: str, key: str) -> int | None:
+    try:
+        return int(json.loads(text)[key])
+    except (ValueError, KeyError, TypeError):
+        return None
 
 
 # ---------------------------------------------------------------------------- scenarios
 def scenario_record(d: Path) -> dict[str, Any]:
-    """(a) cangen/cansend -> rigtwin record, with candump -l logging the same traffic."""
+    """(a) cangen/cansend -> rigtwin record, with candump logging the same traffic."""
     base = receivers()
-    dump = Candump(d, "-l")
+    dump = Candump(d)
     rec = Child("record", record_cmd.main, [*BUS, "-o", str(d / "rec.mcap")], d)
     wait_receivers(base + 2, children=[rec])
     # Hand-picked frames: standard, extended, empty, remote, a DBC id with a wrong length.
@@ -238,7 +257,7 @@ def scenario_record(d: Path) -> dict[str, Any]:
     wait_frames(rec, sent)
     time.sleep(0.3)
     rec.stop()
-    log = dump.stop()
+    log = dump.stop(sent)
     return {"sent": sent, "singles": singles, "cangen": gens, "candump_log": log.name,
             "mcap": "rec.mcap", "record": rec.report()}
 
@@ -249,12 +268,11 @@ def scenario_play(d: Path, out: Path) -> dict[str, Any]:
     if not src.is_file():
         raise ScenarioSkip(f"no input: scenario 'record' did not produce {src}")
     base = receivers()
-    dump = Candump(d, "-L")
+    dump = Candump(d)
     wait_receivers(base + 1)
     play = Child("play", play_cmd.main, [str(src), *BUS, "--json"], d)
     play.wait(120)
-    time.sleep(0.5)
-    log = dump.stop()
+    log = dump.stop(_json_field(_read(play.stdout), "frames_sent"))
     return {"input": str(src.relative_to(out)), "candump_log": log.name, "play": play.report()}
 
 
@@ -264,7 +282,7 @@ def scenario_trigger(d: Path) -> dict[str, Any]:
     rec_pre, rec_post = 2.0, 1.5                  # wall seconds (the recorder's clock)
     rates = {"STRAIN": 2000 * scale, "ACCEL": 2000 * scale, "RIG_STATUS": 50 * scale}
     base = receivers()
-    dump = Candump(d, "-L")
+    dump = Candump(d)
     rec = Child("record", record_cmd.main,
                 [*BUS, "-o", str(d / "trig.mcap"), "--trigger", "release", "--pre", str(rec_pre),
                  "--post", str(rec_post), "--max-triggers", "1", "--mode", "single",
@@ -275,8 +293,7 @@ def scenario_trigger(d: Path) -> dict[str, Any]:
                  "--post", str(emu_post), "--rate-scale", str(scale), "--json"], d)
     emu_code = emu.wait(180)
     rec_code = rec.wait(60)
-    time.sleep(0.3)
-    log = dump.stop()
+    log = dump.stop(_json_field(_read(emu.stdout), "frames_sent"))
     return {"rate_scale": scale, "emu_pre_s": emu_pre, "emu_post_s": emu_post,
             "rec_pre_s": rec_pre, "rec_post_s": rec_post, "sample_rates_hz": rates,
             "mcap": "trig.mcap", "candump_log": log.name, "emulate_returncode": emu_code,
@@ -286,7 +303,7 @@ def scenario_trigger(d: Path) -> dict[str, Any]:
 def scenario_link(d: Path) -> dict[str, Any]:
     """(d) ip link set vcan0 down / up in the middle of a recording."""
     base = receivers()
-    dump = Candump(d, "-L", ["-D"])  # -D: candump keeps going over the down time
+    dump = Candump(d, ["-D"])  # -D: candump keeps going over the down time
     rec = Child("record", record_cmd.main, [*BUS, "-o", str(d / "link.mcap")], d)
     wait_receivers(base + 2, children=[rec])
     n = 250
@@ -302,7 +319,7 @@ def scenario_link(d: Path) -> dict[str, Any]:
     wait_frames(rec, 2 * n)
     time.sleep(0.3)
     rec.stop()
-    log = dump.stop()
+    log = dump.stop(2 * n)
     return {"frames_per_phase": n, "ids": [0x7A0, 0x7A1], "t_down_ns": t_down, "t_up_ns": t_up,
             "mcap": "link.mcap", "candump_log": log.name, "record": rec.report()}
 
