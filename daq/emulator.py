@@ -35,6 +35,7 @@ from typing import Any
 
 import can
 import numpy as np
+from can.interfaces.virtual import VirtualBus
 from numpy.typing import NDArray
 
 from daq.codec import load_dbc
@@ -215,6 +216,9 @@ class RigEmulator:
         plant: Plant | None = None,
     ) -> None:
         self.bus = bus
+        if isinstance(bus, VirtualBus):
+            # let the frames keep the wire times the nodes stamp on them (see _stream)
+            bus.preserve_timestamps = True
         self.config = config or EmulatorConfig()
         self.test: EmulatedTest = get_experiment(self.config.experiment)
         self._custom_plant = plant is not None
