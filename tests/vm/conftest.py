@@ -9,6 +9,7 @@ the reason ``tools/vcan-vm --check`` gives.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -67,6 +68,8 @@ class VmRun:
 
 def vm_unavailable() -> str | None:
     """Why the VM cannot run here, or None (also builds/refreshes the cached initramfs)."""
+    if os.uname().nodename == "vcan-vm":
+        return "already inside tools/vcan-vm (no nested VM)"
     proc = subprocess.run([sys.executable, str(VCAN_VM), "--check"], capture_output=True,
                           text=True, check=False, timeout=120)
     if proc.returncode == 0:
