@@ -277,7 +277,11 @@ def scenario_play(d: Path, out: Path) -> dict[str, Any]:
 
 
 def scenario_trigger(d: Path) -> dict[str, Any]:
-    """(c) rigtwin emulate at 0.1x rate -> rigtwin record --trigger release over vcan0."""
+    """(c) rigtwin emulate at 0.05x rate -> rigtwin record --trigger release over vcan0.
+
+    0.05x = 203 frames/s: at 0.1x (405 frames/s) the emulator fell up to 2 s behind its
+    schedule under TCG on a shared 2-core host; the trigger logic does not care about the rate.
+    """
     scale, emu_pre, emu_post = 0.05, 0.3, 0.15    # test seconds; x20 on the wall clock
     rec_pre, rec_post = 2.0, 1.5                  # wall seconds (the recorder's clock)
     rates = {"STRAIN": 2000 * scale, "ACCEL": 2000 * scale, "RIG_STATUS": 50 * scale}
