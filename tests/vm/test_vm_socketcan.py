@@ -80,7 +80,12 @@ def test_record_matches_candump_frame_by_frame(vm_run: VmRun) -> None:
     # the file tells the same story in its summary
     _assert_finished_file(rec)
     assert int(rec.summary["frames"]) == sent
-    assert int(rec.summary["bad_length_frames"]) == 1  # 110#0102: STRAIN with 2 bytes
+    # 110#0102 (STRAIN with 2 bytes), and whatever random frame happened to hit a DBC id
+    db: Any = cantools.database.load_file(str(DEFAULT_DBC), strict=True)
+    lengths = {m.frame_id: m.length for m in db.messages}
+    bad = sum(1 for f in ref if not f.extended and f.can_id in lengths
+              and len(f.data) != lengths[f.can_id])
+    assert bad >= 1 and int(rec.summary["bad_length_frames"]) == bad
     assert rec.summary["rx_overflows"] == "0"
     assert f"recorded {sent} frames" in sc.result["record"]["stdout"]
 
@@ -90,9 +95,11 @@ def test_record_decodes_rig_frames_like_cantools(vm_run: VmRun) -> None:
     sc = vm_run.scenario("record")
     rec = read_recording(sc.path("mcap"))
     db: Any = cantools.database.load_file(str(DEFAULT_DBC), strict=True)
-    raw = {f.t_ns: f for f in rec.raw if f.can_id == 0x120}
+    raw = {f.t_ns: f for f in rec.raw if f.can_id == 0x120 and not f.extended and
+           len(f.data) == 8}
     samples = rec.signals.get("ACCEL", [])
-    assert len(samples) == len(raw) == 100
+    assert len(raw) >= 100  # cangen -I 120 sent 100; random ids may add one
+    assert len(samples) == len(raw)
     for s in samples:
         want = db.decode_message(0x120, raw[s["rx_timestamp_ns"]].data, decode_choices=False)
         for name, value in want.items():
