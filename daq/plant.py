@@ -30,7 +30,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.integrate import solve_ivp
 
 from daq.errors import ConfigError
 from twin.system import System
@@ -418,6 +417,10 @@ class Plant:
         self, dyn: _Dynamics, t0: float, t1: float, y0: FloatArray, traj: _Trajectory
     ) -> FloatArray:
         """Integrate [t0, t1] restarting at every lash crossing; returns the end state."""
+        # imported here: a cached emulator plan never integrates, and scipy.integrate
+        # costs seconds to import inside the TCG-emulated test VM
+        from scipy.integrate import solve_ivp
+
         n = dyn.n
         n_c = len(dyn.half)
         # allowed crossing direction of each event function; after a crossing only the reverse
