@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test lint unit bench clean
+.PHONY: demo test lint unit vm-test bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -23,6 +23,9 @@ unit: $(STAMP)
 	$(PY) -m pytest -q
 
 test: lint unit
+
+vm-test: $(STAMP)
+	$(PY) -m pytest -q tests/vm
 
 bench: $(STAMP)
 	$(PY) bench/twin_speed.py
