@@ -134,6 +134,8 @@ class SolveOptions:
     atol: float = 1e-12
 
 
+_HYSTERESIS = 1e-9  # of the lash; far below any solver tolerance, far above rounding
+
 SolverHook = Callable[[System, Inputs, SolveOptions], tuple[RawResult, str]]
 
 
@@ -428,8 +430,12 @@ def _events(
     evs: list[Callable[[float, FloatArray], float]] = []
     info: list[tuple[int, int]] = []
 
-    def make(ci: int, offset: float, direction: int) -> Callable[[float, FloatArray], float]:
+    def make(ci: int, level: float, direction: int) -> Callable[[float, FloatArray], float]:
         g = contact.g[ci]
+        # A restart sits exactly on the crossing just found (g = 0), and scipy's root finder
+        # would return that same instant again when the motion turns back within the first
+        # step (grazing): a crossing counts only once the flank is passed by a hair.
+        offset = level + direction * _HYSTERESIS * 2.0 * float(contact.half[ci])
 
         def ev(_t: float, yy: FloatArray) -> float:
             return float(g @ yy[:n]) - offset
