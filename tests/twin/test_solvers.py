@@ -240,3 +240,17 @@ def test_non_uniform_output_times_and_growing_modes() -> None:
     assert np.abs(res.theta_rad[0] - 0.01 * np.cos(w * t_eval)).max() < 1e-12
     with pytest.raises(SolverError, match="growing modes"):
         solve(_one_dof(1.0, -5.0), _inputs(0.0, 0.1), duration_s=1.0)
+
+
+@pytest.mark.timeout(120)
+def test_rig_loose_radau_passes_grazing_separations() -> None:
+    """At rtol 1e-6 the clunk has grazing separations; restarts must not re-find them forever."""
+    from twin.experiments import build_experiment
+    from twin.model import get_model
+
+    rig = get_model("rig")
+    setup = build_experiment("mass-release-2", rig, duration_s=0.6)
+    a = solve(rig, setup)
+    b = solve(rig, setup, solver="radau", max_step_s=1e-4, rtol=1e-6, atol=1e-10)
+    assert abs(len(b.impacts) - len(a.impacts)) <= 0.2 * len(a.impacts)
+    assert {i.element for i in b.impacts} == {"parking_pawl", "final_drive"}
