@@ -179,6 +179,40 @@ class _Regime:
         self.ev_rows2 = rows2
         self.ev_psi2 = rows2 @ self.psi2
         self.ev_m2 = np.abs((ev_rows @ self.psi) * self.lam**2)
+        # Everything a segment needs is linear in (theta, omega, torque): tabulate the maps
+        # once, so that starting a segment costs a few small products.
+        eye = np.eye(3 * n)
+        cols = [_linear_parts(self, eye[:n, k], eye[n : 2 * n, k], eye[2 * n :, k])
+                for k in range(3 * n)]
+        self.xi_map = np.array([c[0] for c in cols]).T.reshape(hm, 3 * n)
+        q2s = np.array([c[1] for c in cols])  # (3n, 2n, 3)
+        self.q2_map = q2s.reshape(3 * n, -1).T.copy()  # (2n*3, 3n)
+        self.eq2_map = np.einsum("ij,kjl->ilk", rows2, q2s).reshape(2 * ne * 3, 3 * n)
+
+
+def _linear_parts(
+    reg: _Regime, theta: FloatArray, omega: FloatArray, torque: FloatArray
+) -> tuple[ComplexArray, FloatArray]:
+    """Modal amplitudes xi (h,) and polynomial part q2 (2n, 3) of a segment; linear in inputs."""
+    n = theta.size
+    h = reg.lam.size
+    z = reg.p_all @ np.concatenate((theta, omega, torque))
+    eta0, beta = z[:h], z[h:]
+    xi = eta0 + beta * reg.inv_lam
+    poly = (reg.psi @ (beta[:, None] * reg.poly_w)).real  # columns: constant, linear
+    q2 = np.zeros((2 * n, 3))
+    q2[:n, :2] = poly
+    q2[n:, 0] = poly[:, 1]
+    if reg.has_rigid:
+        r = reg.rigid_proj @ np.stack((theta, omega), axis=1)  # (r, 2)
+        q2[:n, 0] += reg.rigid @ r[:, 0]
+        v = reg.rigid @ r[:, 1]
+        q2[:n, 1] += v
+        q2[n:, 0] += v
+        a2 = reg.rigid @ (reg.rigid.T @ torque)
+        q2[:n, 2] = 0.5 * a2
+        q2[n:, 1] = a2
+    return xi, q2
 
 
 class _Segment:
@@ -192,36 +226,21 @@ class _Segment:
 
     def __init__(self, reg: _Regime, theta: FloatArray, omega: FloatArray,
                  torque: FloatArray) -> None:
-        lam = self.lam = reg.lam
+        self.lam = reg.lam
         self.lam_re = reg.lam_re
-        self.n = n = theta.size
-        z = reg.p_all @ np.concatenate((theta, omega, torque))
-        h = lam.size
-        eta0, beta = z[:h], z[h:]
-        xi = eta0 + beta * reg.inv_lam
+        self.n = theta.size
+        u = np.concatenate((theta, omega, torque))
+        xi = reg.xi_map @ u
         self.g2 = reg.psi2 * xi
-        poly = (reg.psi @ (beta[:, None] * reg.poly_w)).real  # columns: constant, linear
-        q2 = np.zeros((2 * n, 3))
-        q2[:n, :2] = poly
-        q2[n:, 0] = poly[:, 1]
-        if reg.has_rigid:
-            r = reg.rigid_proj @ np.stack((theta, omega), axis=1)  # (r, 2)
-            acc = reg.rigid.T @ torque
-            q2[:n, 0] += reg.rigid @ r[:, 0]
-            v = reg.rigid @ r[:, 1]
-            q2[:n, 1] += v
-            q2[n:, 0] += v
-            a2 = reg.rigid @ acc
-            q2[:n, 2] = 0.5 * a2
-            q2[n:, 1] = a2
-        self.q2 = q2
+        self.q2 = (reg.q2_map @ u).reshape(2 * self.n, 3)
         self.e = e = reg.ev_kappa.size
         self.eg2 = reg.ev_psi2 * xi
-        eq2 = reg.ev_rows2 @ q2
+        eq2 = (reg.eq2_map @ u).reshape(2 * e, 3)
         eq2[:e, 0] += reg.ev_kappa
         self.eq2 = eq2
         self.m2w = reg.ev_m2 * np.abs(xi)
         self.p2abs = 2.0 * np.abs(eq2[:e, 2])
+
 
     def state_at(self, tau: float) -> tuple[FloatArray, FloatArray]:
         x = (self.g2 @ np.exp(self.lam * tau)).real + self.q2 @ np.array((1.0, tau, tau * tau))
@@ -337,8 +356,10 @@ def _march(
     (_CERTIFIED, b, -1) when b is reached, (_EVENT, tau, function) at a root, or
     (_STOPPED, tau, -1) after max_steps (no root before tau).
     """
-    lam, eg2, e = seg.lam, seg.eg2, seg.e
-    q = seg.eq2.tolist()
+    lam, e = seg.lam, seg.e
+    aug = np.hstack((seg.eg2, seg.eq2))  # one product gives h and h' with their polynomials
+    nh = lam.size
+    buf = np.ones(nh + 3, dtype=complex)
     hl, hpl = h.tolist(), hp.tolist()
     ml = [max(v, 1e-300) for v in m2.tolist()]
     tau = a
@@ -357,10 +378,11 @@ def _march(
         if best <= _TIME_TOL_S:
             return _EVENT, tau + best, ib
         tau += best
-        x = (eg2 @ np.exp(lam * tau)).real.tolist()
-        t2 = tau * tau
-        hl = [x[i] + q[i][0] + tau * q[i][1] + t2 * q[i][2] for i in range(e)]
-        hpl = [x[e + i] + q[e + i][0] + tau * q[e + i][1] for i in range(e)]
+        buf[:nh] = np.exp(lam * tau)
+        buf[nh + 1] = tau
+        buf[nh + 2] = tau * tau
+        x = (aug @ buf).real.tolist()
+        hl, hpl = x[:e], x[e:]
     return _STOPPED, tau, -1
 
 
