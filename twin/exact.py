@@ -258,12 +258,6 @@ class _Segment:
         x = (self.eg2 @ e).real + self.eq2 @ v
         return x[: self.e], x[self.e :]
 
-    def states_at(self, tau: FloatArray) -> FloatArray:
-        """Stacked [theta; omega] at times tau, shape (2 n_dof, k)."""
-        v = tau ** _POW3
-        out: FloatArray = (self.g2 @ np.exp(np.multiply.outer(self.lam, tau))).real + self.q2 @ v
-        return out
-
     def events_at(self, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Watched functions and slopes at times tau, each shape (e, k)."""
         v = tau ** _POW3
