@@ -12,6 +12,7 @@ import argparse
 import gc
 import json
 import os
+import sys
 import threading
 import time
 from collections.abc import Sequence
@@ -191,7 +192,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         rec = _record(args, path)
         cmp = _compare(path, rec["trigger_t_ns"], args.post)
     except (DaqError, TwinError, OSError) as exc:
-        print(f"rigtwin demo: error: {exc}")
+        print(f"rigtwin demo: error: {exc}", file=sys.stderr)
         return 1
     result = cmp.pop("npz")
     npz_path = path.with_suffix(".sim.npz")
