@@ -25,6 +25,7 @@ import itertools
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -460,14 +461,18 @@ class ExactSolver:
     system : the assembled model. Contact damping must be zero (see :func:`check_system`).
     """
 
-    def __init__(self, system: System) -> None:
+    def __init__(self, system: System, backend: str = "auto") -> None:
+        if backend not in ("auto", "numba", "numpy"):
+            raise SolverError(f"exact solver backend {backend!r}: expected auto, numba or numpy")
         check_system(system)
         self.system = system
         self._cache: dict[State, _Regime] = {}
         self._failed: dict[State, SolverError] = {}
+        self._states: list[State] = []
         if len(system.clearances) <= _PRECOMPUTE_MAX_CLEARANCES:
             # Few states: factor all of them now, so a run pays only for integration.
             for st in itertools.product((0, 1, -1), repeat=len(system.clearances)):
+                self._states.append(st)
                 try:
                     self._cache[st] = _Regime(system, st)
                 except SolverError as exc:
@@ -475,6 +480,79 @@ class ExactSolver:
         self._g = np.array([c.gap_vector(system.n_dof) for c in system.clearances]).reshape(
             len(system.clearances), system.n_dof
         )
+        self._kernel: Any = None
+        self._tables: tuple[NDArray[Any], ...] = ()
+        self._index = {st: r for r, st in enumerate(self._states)}
+        self.last_safe_steps = 0  # diagnostics of the compiled path: safe steps of the last run
+        if backend != "numpy" and self._states:
+            kernel = _load_kernel()
+            if kernel is None and backend == "numba":
+                raise SolverError("exact solver backend 'numba': numba is not installed")
+            if kernel is not None:
+                self._kernel = kernel
+                self._tables = self._build_tables()
+        elif backend == "numba":
+            raise SolverError(
+                f"exact solver backend 'numba': {system.name} has more than "
+                f"{_PRECOMPUTE_MAX_CLEARANCES} clearances (regimes are not tabulated)"
+            )
+
+    @property
+    def backend(self) -> str:
+        """'numba' (compiled loop) or 'numpy' (pure Python/numpy loop)."""
+        return "numpy" if self._kernel is None else "numba"
+
+    def _build_tables(self) -> tuple[NDArray[Any], ...]:
+        """Regime maps padded to common sizes, indexed by the position in self._states."""
+        n = self.system.n_dof
+        sts = self._states
+        index = self._index
+        regs = [self._cache.get(st) for st in sts]
+        nr = len(sts)
+        hmax = max([reg.lam.size for reg in regs if reg is not None] + [1])
+        emax = max([reg.ev_kappa.size for reg in regs if reg is not None] + [1])
+        lam = np.zeros((nr, hmax), dtype=complex)
+        nh = np.zeros(nr, dtype=np.int64)
+        psi2 = np.zeros((nr, 2 * n, hmax), dtype=complex)
+        xi_map = np.zeros((nr, hmax, 3 * n), dtype=complex)
+        q2_map = np.zeros((nr, 6 * n, 3 * n))
+        evh = np.zeros((nr, emax, hmax), dtype=complex)
+        evhp = np.zeros((nr, emax, hmax), dtype=complex)
+        eq_map = np.zeros((nr, emax, 3, 3 * n))
+        eqp_map = np.zeros((nr, emax, 3, 3 * n))
+        kappa = np.zeros((nr, emax))
+        ev_m2 = np.zeros((nr, emax, hmax))
+        ne = np.zeros(nr, dtype=np.int64)
+        offset = np.zeros((nr, n))
+        valid = np.zeros(nr, dtype=np.int64)
+        trans = np.zeros((nr, emax), dtype=np.int64)
+        ev_clear = np.zeros((nr, emax), dtype=np.int64)
+        for r, reg in enumerate(regs):
+            if reg is None:
+                continue
+            h, e = reg.lam.size, reg.ev_kappa.size
+            valid[r], nh[r], ne[r] = 1, h, e
+            lam[r, :h] = reg.lam
+            psi2[r, :, :h] = reg.psi2
+            xi_map[r, :h] = reg.xi_map
+            q2_map[r] = reg.q2_map
+            evh[r, :e, :h] = reg.ev_psi2[:e]
+            evhp[r, :e, :h] = reg.ev_psi2[e:]
+            eqm = reg.eq2_map.reshape(2 * e, 3, 3 * n)
+            eq_map[r, :e], eqp_map[r, :e] = eqm[:e], eqm[e:]
+            kappa[r, :e] = reg.ev_kappa
+            ev_m2[r, :e, :h] = reg.ev_m2
+            offset[r] = reg.offset_torque
+            for i in range(e):
+                ci = reg.ev_clearance[i]
+                new = list(sts[r])
+                new[ci] = reg.ev_new_side[i]
+                trans[r, i] = index[tuple(new)]
+                ev_clear[r, i] = ci
+        return (lam.real.copy(), lam.imag.copy(), nh, psi2.real.copy(), psi2.imag.copy(),
+                xi_map.real.copy(), xi_map.imag.copy(), q2_map, evh.real.copy(),
+                evh.imag.copy(), evhp.real.copy(), evhp.imag.copy(), eq_map, eqp_map, kappa,
+                ev_m2, ne, offset, valid, trans, ev_clear, np.ascontiguousarray(self._g))
 
     def regime(self, state: State) -> _Regime:
         reg = self._cache.get(state)
@@ -499,12 +577,99 @@ class ExactSolver:
 
         schedule_torque_nm[i] (n_dof,) acts on [schedule_t_s[i], schedule_t_s[i+1]).
         """
+        if self._kernel is not None and tuple(int(s) for s in state0) in self._index:
+            return self._run_compiled(theta0, omega0, state0, schedule_t_s, schedule_torque_nm,
+                                      t_out, duration_s, max_events)
+        return self._run_numpy(theta0, omega0, state0, schedule_t_s, schedule_torque_nm,
+                               t_out, duration_s, max_events)
+
+    def _run_compiled(
+        self,
+        theta0: FloatArray,
+        omega0: FloatArray,
+        state0: State,
+        schedule_t_s: FloatArray,
+        schedule_torque_nm: FloatArray,
+        t_out: FloatArray,
+        duration_s: float,
+        max_events: int,
+    ) -> RawResult:
+        wall0 = time.perf_counter()
+        kern = self._kernel
+        assert kern is not None
+        n = self.system.n_dof
+        t_out = np.ascontiguousarray(t_out, dtype=float)
+        dt_out = _uniform_step(t_out)
+        n_out = t_out.size
+        x_out = np.empty((n_out, 2 * n))
+        state = tuple(int(s) for s in state0)
+        reg0 = self._index[state]
+        breaks = np.array([*list(schedule_t_s[1:]), math.inf], dtype=float)
+        torques = np.ascontiguousarray(schedule_torque_nm, dtype=float)
+        cap = 1024
+        while True:
+            ev_t = np.empty(cap)
+            ev_fn = np.empty(cap, dtype=np.int64)
+            ev_reg = np.empty(cap, dtype=np.int64)
+            ev_vel = np.empty(cap)
+            x_end = np.empty(2 * n)
+            info = np.zeros(5)
+            status = kern.run_kernel(
+                *self._tables, np.array(theta0, dtype=float), np.array(omega0, dtype=float),
+                reg0, breaks, torques, t_out, dt_out, float(duration_s), int(max_events),
+                x_out, ev_t, ev_fn, ev_reg, ev_vel, x_end, info,
+            )
+            if status != kern.FULL:
+                break
+            cap *= 4
+        n_ev, k_out, reg_end, t_end = int(info[0]), int(info[1]), int(info[2]), float(info[3])
+        self.last_safe_steps = int(info[4])
+        if status == kern.CHATTER:
+            raise SolverError(
+                f"{self.system.name}: contact chatter at t = {t_end:.9g} s "
+                f"({n_ev} events); use a reference solver"
+            )
+        if status == kern.BAD_REGIME:
+            raise self._failed[self._states[reg_end]]
+        if status == kern.STUCK:  # never seen; the numpy path subdivides instead
+            return self._run_numpy(theta0, omega0, state0, schedule_t_s, schedule_torque_nm,
+                                   t_out, duration_s, max_events)
+        x_out[k_out:] = x_end  # samples at exactly t = duration
+        theta_out = np.ascontiguousarray(x_out[:, :n].T)
+        omega_out = np.ascontiguousarray(x_out[:, n:].T)
+        events: list[RawEvent] = []
+        states = [state]
+        trans, ev_clear = self._tables[19], self._tables[20]
+        for k in range(n_ev):
+            r, i = int(ev_reg[k]), int(ev_fn[k])
+            ci = int(ev_clear[r, i])
+            new = self._states[int(trans[r, i])]
+            events.append(RawEvent(float(ev_t[k]), ci, new[ci], self._states[r][ci],
+                                   float(ev_vel[k])))
+            states.append(new)
+        return RawResult(
+            theta_out,
+            omega_out,
+            np.concatenate(([0.0], ev_t[:n_ev])),
+            np.array(states, dtype=np.int64).reshape(len(states), len(state0)),
+            tuple(events),
+            time.perf_counter() - wall0,
+        )
+
+    def _run_numpy(
+        self,
+        theta0: FloatArray,
+        omega0: FloatArray,
+        state0: State,
+        schedule_t_s: FloatArray,
+        schedule_torque_nm: FloatArray,
+        t_out: FloatArray,
+        duration_s: float,
+        max_events: int,
+    ) -> RawResult:
         wall0 = time.perf_counter()
         n = self.system.n_dof
-        steps = np.diff(t_out)
-        dt_out = float(steps.mean()) if steps.size else 0.0
-        if steps.size and np.abs(steps - dt_out).max() > 1e-9 * dt_out:
-            dt_out = 0.0  # not uniform: evaluate exp directly
+        dt_out = _uniform_step(t_out)
         n_out = t_out.size
         theta_out = np.empty((n, n_out))
         omega_out = np.empty((n, n_out))
@@ -621,6 +786,24 @@ class ExactSolver:
             tuple(events),
             time.perf_counter() - wall0,
         )
+
+
+def _uniform_step(t_out: FloatArray) -> float:
+    """Step of a uniform output grid, or 0.0 when it is not uniform (exp evaluated directly)."""
+    steps = np.diff(t_out)
+    dt_out = float(steps.mean()) if steps.size else 0.0
+    if steps.size and np.abs(steps - dt_out).max() > 1e-9 * dt_out:
+        return 0.0
+    return dt_out
+
+
+def _load_kernel() -> Any:
+    """The compiled kernel module, or None when numba is not installed."""
+    try:
+        from twin import exact_kernel
+    except ImportError:
+        return None
+    return exact_kernel
 
 
 def check_system(system: System) -> None:
