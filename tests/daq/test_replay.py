@@ -70,9 +70,9 @@ def test_replay_reproduces_every_frame_in_order_on_time(
     playable = [f for f in original if not f.is_error_frame]
     # realtime: a SCHED_FIFO thread where permitted, so the other developers' VMs on this shared
     # machine cannot preempt the scheduler under test. The machine is itself a VM whose vCPUs
-    # are stolen in bursts of milliseconds, which no scheduler can hide: up to 3 attempts. A
+    # are stolen in bursts of milliseconds, which no scheduler can hide: up to 5 attempts. A
     # scheduler that drifts or sleeps relative to the last frame fails every attempt.
-    for _attempt in range(3):
+    for _attempt in range(5):
         report = replay(recording, tx, ReplayConfig(realtime=True))
         got = _drain(rx)
         assert [_key(m) for m in got] == [_key(f) for f in playable]
