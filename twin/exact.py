@@ -2,7 +2,7 @@
 
 In a contact regime (each clearance open or closed on one flank) the equations are linear with
 constant coefficients, and the inputs are piecewise constant, so the motion between two events is
-known in closed form. Per regime this module caches (``_Regime``):
+known in closed form. Per regime this module caches (``Regime``):
 
 * an I-orthonormal split of the coordinates into undamped rigid-body motions ``U`` (double
   integrators, solved as polynomials) and the rest ``W`` (which may still hold damped rigid-body
@@ -28,18 +28,16 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
 
 from twin.errors import SolverError
+from twin.exact_regime import Regime, tabulate
 from twin.system import System
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
 State = tuple[int, ...]
 
-_NULL_RTOL = 1e-12  # relative size below which an eigenvalue of K (or C on null(K)) is zero
-_MAX_COND = 1e11  # eigenvector condition number beyond which a regime is called defective
 _TIME_TOL_S = 1e-14  # root location tolerance
 _MIN_INTERVAL_S = 1e-13  # below this an uncertain interval is taken as a grazing touch, no event
 _SPLIT = 8  # sub-intervals per refinement level
@@ -73,149 +71,6 @@ class RawResult:
     wall_s: float
 
 
-class _Regime:
-    """Cached linear algebra of one contact state."""
-
-    def __init__(self, system: System, state: State) -> None:
-        n = system.n_dof
-        inertia = np.asarray(system.inertia_kgm2, dtype=float)
-        damping = np.asarray(system.damping_nms_per_rad, dtype=float)
-        stiff = system.contact_stiffness(state)
-        self.state = state
-        self.offset_torque = system.contact_offset_torque(state)
-        try:
-            w2, phi = scipy.linalg.eigh(stiff, inertia)
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            raise SolverError(
-                f"{system.name}: inertia matrix is not positive definite ({exc})"
-            ) from exc
-        null = np.abs(w2) <= _NULL_RTOL * max(float(np.abs(w2).max()), 1.0)
-        phi0, phie = phi[:, null], phi[:, ~null]
-        rigid = np.zeros((n, 0))
-        damped_null = np.zeros((n, 0))
-        if phi0.shape[1]:
-            cn = phi0.T @ damping @ phi0
-            cs, q = scipy.linalg.eigh(0.5 * (cn + cn.T))
-            cscale = max(float(np.abs(phi.T @ damping @ phi).max()), 1e-300)
-            und = cs <= _NULL_RTOL * cscale
-            rigid, damped_null = phi0 @ q[:, und], phi0 @ q[:, ~und]
-        w = np.hstack([damped_null, phie])
-        m = w.shape[1]
-        self.rigid = rigid  # (n, r), U^T I U = 1
-        self.rigid_proj = rigid.T @ inertia  # (r, n)
-        if m:
-            kt = np.diag(np.concatenate([np.zeros(damped_null.shape[1]), w2[~null]]))
-            ct = w.T @ damping @ w
-            a = np.block([[np.zeros((m, m)), np.eye(m)], [-kt, -ct]])
-            lam, vec = scipy.linalg.eig(a)
-            cond = np.linalg.cond(vec)
-            if not np.isfinite(cond) or cond > _MAX_COND:
-                raise SolverError(
-                    f"{system.name}: contact state {state} is not diagonalisable "
-                    f"(eigenvector condition {cond:.3g}); use a reference solver (radau)"
-                )
-            if lam.real.max() > 1e-9 * max(1.0, float(np.abs(lam).max())):
-                # Growing modes would void the decaying second-derivative bounds.
-                raise SolverError(
-                    f"{system.name}: contact state {state} has growing modes (K or C not "
-                    "positive semi-definite); the exact solver needs a passive system"
-                )
-            vinv = np.linalg.inv(vec)
-            nz = damped_null.shape[1]
-            if nz:
-                # Damped rigid-body motions have an exactly zero eigenvalue; make it exact.
-                lam = lam.copy()
-                lam[np.argsort(np.abs(lam))[:nz]] = 0.0
-            keep = lam.imag >= 0.0
-            weight = np.where(lam.imag > 0.0, 2.0, 1.0)[keep]
-            self.lam = lam[keep]
-            self.zero = self.lam == 0.0
-            self.psi = (w @ vec[:m, :])[:, keep] * weight  # (n, h), theta = Re(psi @ eta)
-            self.p_theta = (vinv[:, :m] @ w.T @ inertia)[keep]  # (h, n)
-            self.p_omega = (vinv[:, m:] @ w.T @ inertia)[keep]
-            self.p_input = (vinv[:, m:] @ w.T)[keep]
-        else:
-            self.lam = np.zeros(0, dtype=complex)
-            self.zero = np.zeros(0, dtype=bool)
-            self.psi = np.zeros((n, 0), dtype=complex)
-            self.p_theta = np.zeros((0, n), dtype=complex)
-            self.p_omega = np.zeros((0, n), dtype=complex)
-            self.p_input = np.zeros((0, n), dtype=complex)
-        # Watched functions, positive while the regime holds: rows sigma*g, constants kappa.
-        rows, kappa, which, new_side = [], [], [], []
-        for ci, (c, s) in enumerate(zip(system.clearances, state, strict=True)):
-            g = c.gap_vector(n)
-            half = 0.5 * c.lash_m
-            if s != 0:  # compression s*x - lash/2 >= 0; zero force means separation
-                rows.append(s * g)
-                kappa.append(-half)
-                which.append(ci)
-                new_side.append(0)
-            else:  # distance to each flank
-                rows += [-g, g]
-                kappa += [half, half]
-                which += [ci, ci]
-                new_side += [1, -1]
-        ev_rows = np.array(rows).reshape(len(rows), n)
-        ne = len(rows)
-        self.ev_kappa = np.array(kappa, dtype=float)
-        self.ev_clearance = which
-        self.ev_new_side = new_side
-        # Stacked forms used by _Segment.
-        hm = self.lam.size
-        self.lam_re = self.lam.real
-        self.zero_f = self.zero.astype(float)
-        self.inv_lam = np.where(self.zero, 0.0, 1.0 / np.where(self.zero, 1.0, self.lam))
-        self.psi2 = np.vstack((self.psi, self.psi * self.lam))
-        self.poly_w = np.stack((-self.inv_lam, self.zero_f), axis=1)  # (h, 2)
-        p_all = np.zeros((2 * hm, 3 * n), dtype=complex)
-        p_all[:hm, :n] = self.p_theta
-        p_all[:hm, n : 2 * n] = self.p_omega
-        p_all[hm:, 2 * n :] = self.p_input
-        self.p_all = p_all
-        self.has_rigid = self.rigid.shape[1] > 0
-        rows2 = np.zeros((2 * ne, 2 * n))
-        rows2[:ne, :n] = ev_rows
-        rows2[ne:, n:] = ev_rows
-        self.ev_rows2 = rows2
-        self.ev_psi2 = rows2 @ self.psi2
-        self.ev_m2 = np.abs((ev_rows @ self.psi) * self.lam**2)
-        # Everything a segment needs is linear in (theta, omega, torque): tabulate the maps
-        # once, so that starting a segment costs a few small products.
-        eye = np.eye(3 * n)
-        cols = [_linear_parts(self, eye[:n, k], eye[n : 2 * n, k], eye[2 * n :, k])
-                for k in range(3 * n)]
-        self.xi_map = np.array([c[0] for c in cols]).T.reshape(hm, 3 * n)
-        q2s = np.array([c[1] for c in cols])  # (3n, 2n, 3)
-        self.q2_map = q2s.reshape(3 * n, -1).T.copy()  # (2n*3, 3n)
-        self.eq2_map = np.einsum("ij,kjl->ilk", rows2, q2s).reshape(2 * ne * 3, 3 * n)
-
-
-def _linear_parts(
-    reg: _Regime, theta: FloatArray, omega: FloatArray, torque: FloatArray
-) -> tuple[ComplexArray, FloatArray]:
-    """Modal amplitudes xi (h,) and polynomial part q2 (2n, 3) of a segment; linear in inputs."""
-    n = theta.size
-    h = reg.lam.size
-    z = reg.p_all @ np.concatenate((theta, omega, torque))
-    eta0, beta = z[:h], z[h:]
-    xi = eta0 + beta * reg.inv_lam
-    poly = (reg.psi @ (beta[:, None] * reg.poly_w)).real  # columns: constant, linear
-    q2 = np.zeros((2 * n, 3))
-    q2[:n, :2] = poly
-    q2[n:, 0] = poly[:, 1]
-    if reg.has_rigid:
-        r = reg.rigid_proj @ np.stack((theta, omega), axis=1)  # (r, 2)
-        q2[:n, 0] += reg.rigid @ r[:, 0]
-        v = reg.rigid @ r[:, 1]
-        q2[:n, 1] += v
-        q2[n:, 0] += v
-        a2 = reg.rigid @ (reg.rigid.T @ torque)
-        q2[:n, 2] = 0.5 * a2
-        q2[n:, 1] = a2
-    return xi, q2
-
-
 class _Segment:
     """Closed-form motion from one state under one constant torque in one regime.
 
@@ -225,7 +80,7 @@ class _Segment:
 
     __slots__ = ("e", "eg2", "eq2", "g2", "lam", "lam_re", "m2w", "n", "p2abs", "q2")
 
-    def __init__(self, reg: _Regime, theta: FloatArray, omega: FloatArray,
+    def __init__(self, reg: Regime, theta: FloatArray, omega: FloatArray,
                  torque: FloatArray) -> None:
         self.lam = reg.lam
         self.lam_re = reg.lam_re
@@ -466,7 +321,7 @@ class ExactSolver:
             raise SolverError(f"exact solver backend {backend!r}: expected auto, numba or numpy")
         check_system(system)
         self.system = system
-        self._cache: dict[State, _Regime] = {}
+        self._cache: dict[State, Regime] = {}
         self._failed: dict[State, SolverError] = {}
         self._states: list[State] = []
         if len(system.clearances) <= _PRECOMPUTE_MAX_CLEARANCES:
@@ -474,7 +329,7 @@ class ExactSolver:
             for st in itertools.product((0, 1, -1), repeat=len(system.clearances)):
                 self._states.append(st)
                 try:
-                    self._cache[st] = _Regime(system, st)
+                    self._cache[st] = Regime(system, st)
                 except SolverError as exc:
                     self._failed[st] = exc
         self._g = np.array([c.gap_vector(system.n_dof) for c in system.clearances]).reshape(
@@ -490,7 +345,9 @@ class ExactSolver:
                 raise SolverError("exact solver backend 'numba': numba is not installed")
             if kernel is not None:
                 self._kernel = kernel
-                self._tables = self._build_tables()
+                self._tables = tabulate(
+                    self._states, [self._cache.get(st) for st in self._states], self._g
+                )
         elif backend == "numba":
             raise SolverError(
                 f"exact solver backend 'numba': {system.name} has more than "
@@ -502,64 +359,12 @@ class ExactSolver:
         """'numba' (compiled loop) or 'numpy' (pure Python/numpy loop)."""
         return "numpy" if self._kernel is None else "numba"
 
-    def _build_tables(self) -> tuple[NDArray[Any], ...]:
-        """Regime maps padded to common sizes, indexed by the position in self._states."""
-        n = self.system.n_dof
-        sts = self._states
-        index = self._index
-        regs = [self._cache.get(st) for st in sts]
-        nr = len(sts)
-        hmax = max([reg.lam.size for reg in regs if reg is not None] + [1])
-        emax = max([reg.ev_kappa.size for reg in regs if reg is not None] + [1])
-        lam = np.zeros((nr, hmax), dtype=complex)
-        nh = np.zeros(nr, dtype=np.int64)
-        psi2 = np.zeros((nr, 2 * n, hmax), dtype=complex)
-        xi_map = np.zeros((nr, hmax, 3 * n), dtype=complex)
-        q2_map = np.zeros((nr, 6 * n, 3 * n))
-        evh = np.zeros((nr, emax, hmax), dtype=complex)
-        evhp = np.zeros((nr, emax, hmax), dtype=complex)
-        eq_map = np.zeros((nr, emax, 3, 3 * n))
-        eqp_map = np.zeros((nr, emax, 3, 3 * n))
-        kappa = np.zeros((nr, emax))
-        ev_m2 = np.zeros((nr, emax, hmax))
-        ne = np.zeros(nr, dtype=np.int64)
-        offset = np.zeros((nr, n))
-        valid = np.zeros(nr, dtype=np.int64)
-        trans = np.zeros((nr, emax), dtype=np.int64)
-        ev_clear = np.zeros((nr, emax), dtype=np.int64)
-        for r, reg in enumerate(regs):
-            if reg is None:
-                continue
-            h, e = reg.lam.size, reg.ev_kappa.size
-            valid[r], nh[r], ne[r] = 1, h, e
-            lam[r, :h] = reg.lam
-            psi2[r, :, :h] = reg.psi2
-            xi_map[r, :h] = reg.xi_map
-            q2_map[r] = reg.q2_map
-            evh[r, :e, :h] = reg.ev_psi2[:e]
-            evhp[r, :e, :h] = reg.ev_psi2[e:]
-            eqm = reg.eq2_map.reshape(2 * e, 3, 3 * n)
-            eq_map[r, :e], eqp_map[r, :e] = eqm[:e], eqm[e:]
-            kappa[r, :e] = reg.ev_kappa
-            ev_m2[r, :e, :h] = reg.ev_m2
-            offset[r] = reg.offset_torque
-            for i in range(e):
-                ci = reg.ev_clearance[i]
-                new = list(sts[r])
-                new[ci] = reg.ev_new_side[i]
-                trans[r, i] = index[tuple(new)]
-                ev_clear[r, i] = ci
-        return (lam.real.copy(), lam.imag.copy(), nh, psi2.real.copy(), psi2.imag.copy(),
-                xi_map.real.copy(), xi_map.imag.copy(), q2_map, evh.real.copy(),
-                evh.imag.copy(), evhp.real.copy(), evhp.imag.copy(), eq_map, eqp_map, kappa,
-                ev_m2, ne, offset, valid, trans, ev_clear, np.ascontiguousarray(self._g))
-
-    def regime(self, state: State) -> _Regime:
+    def regime(self, state: State) -> Regime:
         reg = self._cache.get(state)
         if reg is None:
             if state in self._failed:
                 raise self._failed[state]
-            reg = self._cache[state] = _Regime(self.system, state)
+            reg = self._cache[state] = Regime(self.system, state)
         return reg
 
     def run(
@@ -601,7 +406,8 @@ class ExactSolver:
         t_out = np.ascontiguousarray(t_out, dtype=float)
         dt_out = _uniform_step(t_out)
         n_out = t_out.size
-        x_out = np.empty((n_out, 2 * n))
+        theta_out = np.empty((n, n_out))
+        omega_out = np.empty((n, n_out))
         state = tuple(int(s) for s in state0)
         reg0 = self._index[state]
         breaks = np.array([*list(schedule_t_s[1:]), math.inf], dtype=float)
@@ -617,7 +423,7 @@ class ExactSolver:
             status = kern.run_kernel(
                 *self._tables, np.array(theta0, dtype=float), np.array(omega0, dtype=float),
                 reg0, breaks, torques, t_out, dt_out, float(duration_s), int(max_events),
-                x_out, ev_t, ev_fn, ev_reg, ev_vel, x_end, info,
+                theta_out, omega_out, ev_t, ev_fn, ev_reg, ev_vel, x_end, info,
             )
             if status != kern.FULL:
                 break
@@ -634,18 +440,19 @@ class ExactSolver:
         if status == kern.STUCK:  # never seen; the numpy path subdivides instead
             return self._run_numpy(theta0, omega0, state0, schedule_t_s, schedule_torque_nm,
                                    t_out, duration_s, max_events)
-        x_out[k_out:] = x_end  # samples at exactly t = duration
-        theta_out = np.ascontiguousarray(x_out[:, :n].T)
-        omega_out = np.ascontiguousarray(x_out[:, n:].T)
+        if k_out < n_out:  # samples at exactly t = duration
+            theta_out[:, k_out:] = x_end[:n, None]
+            omega_out[:, k_out:] = x_end[n:, None]
         events: list[RawEvent] = []
         states = [state]
         trans, ev_clear = self._tables[19], self._tables[20]
-        for k in range(n_ev):
-            r, i = int(ev_reg[k]), int(ev_fn[k])
-            ci = int(ev_clear[r, i])
-            new = self._states[int(trans[r, i])]
-            events.append(RawEvent(float(ev_t[k]), ci, new[ci], self._states[r][ci],
-                                   float(ev_vel[k])))
+        sts = self._states
+        trans_l, clear_l = trans.tolist(), ev_clear.tolist()
+        for tk, r, i, vk in zip(ev_t[:n_ev].tolist(), ev_reg[:n_ev].tolist(),
+                                ev_fn[:n_ev].tolist(), ev_vel[:n_ev].tolist(), strict=True):
+            ci = clear_l[r][i]
+            new = sts[trans_l[r][i]]
+            events.append(RawEvent(tk, ci, new[ci], sts[r][ci], vk))
             states.append(new)
         return RawResult(
             theta_out,

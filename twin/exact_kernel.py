@@ -64,12 +64,12 @@ def run_kernel(
     ev_clear: np.ndarray, gmat: np.ndarray,
     theta0: np.ndarray, omega0: np.ndarray, reg0: int, breaks: np.ndarray,
     torques: np.ndarray, t_out: np.ndarray, dt_out: float, duration: float, max_events: int,
-    x_out: np.ndarray, ev_t: np.ndarray, ev_fn: np.ndarray,
+    theta_out: np.ndarray, omega_out: np.ndarray, ev_t: np.ndarray, ev_fn: np.ndarray,
     ev_reg: np.ndarray, ev_vel: np.ndarray, x_end: np.ndarray, info: np.ndarray,
 ) -> int:
     """Integrate one run; returns a status code (OK, FULL, CHATTER, BAD_REGIME, STUCK).
 
-    x_out (n_out, 2 n) receives the samples [theta, omega]; info [number of events, next unfilled
+    theta_out, omega_out (n, n_out) receive the samples; info [number of events, next unfilled
     output sample, regime, t, safe steps taken]; x_end the final [theta; omega].
     """
     n = theta0.size
@@ -87,6 +87,7 @@ def run_kernel(
     grt = np.empty((hmax, n2))
     git = np.empty((hmax, n2))
     q2t = np.empty((3, n2))
+    xo = np.empty(n2)
     egr = np.empty((emax, hmax))
     egi = np.empty((emax, hmax))
     egpr = np.empty((emax, hmax))
@@ -274,7 +275,6 @@ def run_kernel(
                 # era/eia were overwritten by the steps; they are reset from node b below.
             if is_sample:
                 # Rows innermost (contiguous, vectorisable).
-                xo = x_out[k_out]
                 tb2 = tau_b * tau_b
                 for row in range(n2):
                     xo[row] = q2t[0, row] + tau_b * q2t[1, row] + tb2 * q2t[2, row]
@@ -283,6 +283,9 @@ def run_kernel(
                     b = eib[j]
                     for row in range(n2):
                         xo[row] += grt[j, row] * a - git[j, row] * b
+                for row in range(n):
+                    theta_out[row, k_out] = xo[row]
+                    omega_out[row, k_out] = xo[n + row]
                 prev_sample = k_out
                 k_out += 1
             tau_a = tau_b
