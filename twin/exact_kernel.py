@@ -55,6 +55,21 @@ def _exp_at(nh: int, lr: np.ndarray, li: np.ndarray, tau: float, er: np.ndarray,
 
 
 @numba.njit(cache=True)
+def _safe_step(ne: int, h: np.ndarray, hp: np.ndarray, m2: np.ndarray) -> float:
+    """Distance over which no watched function can reach zero: min positive root of
+    h + h' s - M s^2 / 2 (h clamped at 0)."""
+    best = math.inf
+    for i in range(ne):
+        h0 = h[i] if h[i] > 0.0 else 0.0
+        d = hp[i]
+        r = math.sqrt(d * d + 2.0 * m2[i] * h0)
+        st = 2.0 * h0 / (r - d) if d < 0.0 else (d + r) / m2[i]
+        if st < best:
+            best = st
+    return best
+
+
+@numba.njit(cache=True)
 def run_kernel(
     lam_r: np.ndarray, lam_i: np.ndarray, nh_r: np.ndarray, psi2_r: np.ndarray,
     psi2_i: np.ndarray, xi_map_r: np.ndarray, xi_map_i: np.ndarray, q2_map: np.ndarray,
@@ -115,6 +130,8 @@ def run_kernel(
     magb = np.empty(hmax)
     mags = np.empty(hmax)
     zm = np.empty(hmax)
+    ers = np.empty(hmax)
+    eis = np.empty(hmax)
     theta = theta0.copy()
     omega = omega0.copy()
     reg = reg0
@@ -194,6 +211,7 @@ def run_kernel(
         for i in range(ne):
             if ha[i] < 0.0:
                 ha[i] = 0.0
+        horizon = _safe_step(ne, ha, hpa, ma)
         ev_tau = -1.0
         ev_i = -1
         prev_sample = -2
@@ -216,63 +234,71 @@ def run_kernel(
             else:
                 _exp_at(nh, lam_r[reg], lam_i[reg], tau_b, erb, eib, magb)
                 since = 0
-            _eval_events(ne, nh, egr, egi, egpr, egpi, eq, eqp, m2w, p2abs, erb, eib, tau_b,
-                         hb, hpb, mb, magb)
-            # Certify [tau_a, tau_b] free of roots.
-            length = tau_b - tau_a
-            ok = True
-            for i in range(ne):
-                if not hb[i] > 0.0:
-                    ok = False
-                    break
-                h0 = ha[i] if ha[i] > 0.0 else 0.0
-                m = ma[i]
-                if h0 > 0.0 and h0 + length * (hpa[i] - 0.5 * m * length) > 0.0:
-                    continue  # concave lower bound positive at both ends: no sqrt needed
-                sl = (hpa[i] + math.sqrt(hpa[i] * hpa[i] + 2.0 * m * h0)) / m
-                sr = (-hpb[i] + math.sqrt(hpb[i] * hpb[i] + 2.0 * m * hb[i])) / m
-                if not sl + sr > length:
-                    ok = False
-                    break
-            if not ok:
-                # Safe steps from tau_a; the bound is refreshed at every step (it decays).
-                tau = tau_a
+            # No root before the horizon of the last evaluated node (its first safe step):
+            # only nodes beyond it need the watched functions.
+            if tau_b >= horizon:
+                _eval_events(ne, nh, egr, egi, egpr, egpi, eq, eqp, m2w, p2abs, erb, eib, tau_b,
+                             hb, hpb, mb, magb)
+                # Certify [tau_a, tau_b] free of roots.
+                length = tau_b - tau_a
+                ok = True
                 for i in range(ne):
-                    hs[i] = ha[i]
-                    hps[i] = hpa[i]
-                    ms[i] = ma[i]
-                found = False
-                done = False
-                for _ in range(_MARCH_STEPS):
-                    best = math.inf
-                    ib = -1
+                    if not hb[i] > 0.0:
+                        ok = False
+                        break
+                    h0 = ha[i] if ha[i] > 0.0 else 0.0
+                    m = ma[i]
+                    if h0 > 0.0 and h0 + length * (hpa[i] - 0.5 * m * length) > 0.0:
+                        continue  # concave lower bound positive at both ends: no sqrt needed
+                    sl = (hpa[i] + math.sqrt(hpa[i] * hpa[i] + 2.0 * m * h0)) / m
+                    sr = (-hpb[i] + math.sqrt(hpb[i] * hpb[i] + 2.0 * m * hb[i])) / m
+                    if not sl + sr > length:
+                        ok = False
+                        break
+                if not ok:
+                    # Safe steps from tau_a; the bound is refreshed at every step (it decays).
+                    tau = tau_a
                     for i in range(ne):
-                        h0 = hs[i] if hs[i] > 0.0 else 0.0
-                        d = hps[i]
-                        r = math.sqrt(d * d + 2.0 * ms[i] * h0)
-                        st = 2.0 * h0 / (r - d) if d < 0.0 else (d + r) / ms[i]
-                        if st < best:
-                            best = st
-                            ib = i
-                    if tau + best >= tau_b:
-                        done = True
+                        hs[i] = ha[i]
+                        hps[i] = hpa[i]
+                        ms[i] = ma[i]
+                    found = False
+                    done = False
+                    for _ in range(_MARCH_STEPS):
+                        best = math.inf
+                        ib = -1
+                        for i in range(ne):
+                            h0 = hs[i] if hs[i] > 0.0 else 0.0
+                            d = hps[i]
+                            r = math.sqrt(d * d + 2.0 * ms[i] * h0)
+                            st = 2.0 * h0 / (r - d) if d < 0.0 else (d + r) / ms[i]
+                            if st < best:
+                                best = st
+                                ib = i
+                        if tau + best >= tau_b:
+                            done = True
+                            break
+                        if best <= _TIME_TOL_S:
+                            found = True
+                            ev_tau = tau + best
+                            ev_i = ib
+                            break
+                        tau += best
+                        n_steps += 1
+                        _exp_at(nh, lam_r[reg], lam_i[reg], tau, ers, eis, mags)
+                        _eval_events(ne, nh, egr, egi, egpr, egpi, eq, eqp, m2w, p2abs, ers, eis,
+                                     tau, hs, hps, ms, mags)
+                    if not (found or done):
+                        status = STUCK
                         break
-                    if best <= _TIME_TOL_S:
-                        found = True
-                        ev_tau = tau + best
-                        ev_i = ib
+                    if found:
                         break
-                    tau += best
-                    n_steps += 1
-                    _exp_at(nh, lam_r[reg], lam_i[reg], tau, era, eia, mags)
-                    _eval_events(ne, nh, egr, egi, egpr, egpi, eq, eqp, m2w, p2abs, era, eia,
-                                 tau, hs, hps, ms, mags)
-                if not (found or done):
-                    status = STUCK
-                    break
-                if found:
-                    break
-                # era/eia were overwritten by the steps; they are reset from node b below.
+                tau_a = tau_b
+                for i in range(ne):
+                    ha[i] = hb[i]
+                    hpa[i] = hpb[i]
+                    ma[i] = mb[i]
+                horizon = tau_a + _safe_step(ne, ha, hpa, ma)
             if is_sample:
                 # Rows innermost (contiguous, vectorisable).
                 tb2 = tau_b * tau_b
@@ -288,15 +314,10 @@ def run_kernel(
                     omega_out[row, k_out] = xo[n + row]
                 prev_sample = k_out
                 k_out += 1
-            tau_a = tau_b
             for j in range(nh):
                 era[j] = erb[j]
                 eia[j] = eib[j]
                 maga[j] = magb[j]
-            for i in range(ne):
-                ha[i] = hb[i]
-                hpa[i] = hpb[i]
-                ma[i] = mb[i]
             if not is_sample:
                 break
         if status != OK:
