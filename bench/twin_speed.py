@@ -71,6 +71,9 @@ def main() -> int:
     t = output_grid(DURATION_S, DT_S)
 
     t0 = time.perf_counter()
+    ExactSolver(system)  # first use also loads the compiled kernel (numba) when installed
+    first_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
     exact = ExactSolver(system)
     setup_s = time.perf_counter() - t0
     inp = setup.to_inputs()
@@ -98,9 +101,10 @@ def main() -> int:
     bdf_wall = rows[2][1]
     print(f"experiment II, {DURATION_S:g} s, output every {DT_S * 1e3:g} ms "
           f"({t.size} samples), one core; reference: {ref_name}")
-    print(f"exact solver: regime factorisation {setup_s * 1e3:.1f} ms once per model "
-          f"({len(exact._cache)} contact states), runs best of {args.repeat} "
-          f"(median {np.median(walls) * 1e3:.1f} ms)")
+    print(f"exact solver ({exact.backend} backend): regime factorisation {setup_s * 1e3:.1f} ms "
+          f"once per model ({len(exact._cache)} contact states; first use in a process "
+          f"{first_s * 1e3:.0f} ms incl. loading the kernel), runs best of {args.repeat} "
+          f"(median {np.median(walls) * 1e3:.2f} ms)")
     head = (f"{'solver':<17}{'wall s':>10}{'x real':>9}{'BDF/this':>10}"
             f"{'err axL':>10}{'err axR':>10}{'err OS':>10}{'impacts':>9}{'max dt imp s':>14}")
     print(head)

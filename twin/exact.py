@@ -17,6 +17,11 @@ free of roots when a bound ``M`` on its second derivative (from the modal amplit
 values and slopes at both ends prove it stays positive; uncertain intervals are subdivided, and a
 sign change is refined by safeguarded Newton on the exact solution. So no crossing is missed, also
 two crossings inside one output step. Nothing here does I/O.
+
+Two implementations of the run loop: with numba installed the whole loop runs compiled
+(:mod:`twin.exact_kernel`, regimes tabulated by :func:`twin.exact_regime.tabulate`; uncertain
+intervals are crossed by safe steps instead of subdivision), otherwise the numpy loop below. Both
+locate the same events; ``ExactSolver(system, backend=...)`` picks one explicitly.
 """
 
 from __future__ import annotations
@@ -314,6 +319,8 @@ class ExactSolver:
     Parameters
     ----------
     system : the assembled model. Contact damping must be zero (see :func:`check_system`).
+    backend : "auto" (compiled loop when numba is installed and the regimes are tabulated, i.e.
+        at most 5 clearances; else numpy), "numba" (error if unavailable) or "numpy".
     """
 
     def __init__(self, system: System, backend: str = "auto") -> None:
@@ -339,6 +346,7 @@ class ExactSolver:
         self._tables: tuple[NDArray[Any], ...] = ()
         self._index = {st: r for r, st in enumerate(self._states)}
         self.last_safe_steps = 0  # diagnostics of the compiled path: safe steps of the last run
+        self._event_capacity = 1024  # first guess of the compiled path; grows (rerun) if short
         if backend != "numpy" and self._states:
             kernel = _load_kernel()
             if kernel is None and backend == "numba":
@@ -412,7 +420,7 @@ class ExactSolver:
         reg0 = self._index[state]
         breaks = np.array([*list(schedule_t_s[1:]), math.inf], dtype=float)
         torques = np.ascontiguousarray(schedule_torque_nm, dtype=float)
-        cap = 1024
+        cap = self._event_capacity
         while True:
             ev_t = np.empty(cap)
             ev_fn = np.empty(cap, dtype=np.int64)
