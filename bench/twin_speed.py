@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 from twin.exact import ExactSolver  # noqa: E402
 from twin.experiments import build_experiment  # noqa: E402
 from twin.model import get_model  # noqa: E402
-from twin.solvers import SimulationResult, output_grid, solve  # noqa: E402
+from twin.solvers import SimulationResult, _result, output_grid, solve  # noqa: E402
 
 DURATION_S = 3.0
 DT_S = 5e-4
@@ -64,17 +64,20 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller batch, no tight reference")
     ap.add_argument("--repeat", type=int, default=7, help="exact-solver repeats (best of)")
+    ap.add_argument("--backend", choices=("auto", "numba", "numpy"), default="auto",
+                    help="exact solver loop: compiled (numba) or pure numpy (default: auto)")
     args = ap.parse_args()
+    _WORKER["backend"] = args.backend
 
     system = get_model("rig")
     setup = build_experiment("mass-release-2", system, duration_s=DURATION_S)
     t = output_grid(DURATION_S, DT_S)
 
     t0 = time.perf_counter()
-    ExactSolver(system)  # first use also loads the compiled kernel (numba) when installed
+    ExactSolver(system, args.backend)  # first use also loads the compiled kernel (numba)
     first_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    exact = ExactSolver(system)
+    exact = ExactSolver(system, args.backend)
     setup_s = time.perf_counter() - t0
     inp = setup.to_inputs()
     assert inp.state0 is not None
@@ -83,7 +86,8 @@ def main() -> int:
         raw = exact.run(inp.theta0_rad, inp.omega0_rad_per_s, inp.state0, inp.schedule_t_s,
                         inp.schedule_torque_nm, t, DURATION_S)
         walls.append(raw.wall_s)
-    res_exact = solve(system, setup, solver="exact", dt_s=DT_S)
+    # The timed runs' own output (chosen backend), wrapped like solve() does.
+    res_exact = _result(system, "exact", t, raw)
     rows: list[tuple[str, float, SimulationResult]] = [("exact", min(walls), res_exact)]
     for name in ("radau", "bdf", "lsoda"):
         r = solve(system, setup, solver=name, dt_s=DT_S, max_step_s=1e-4, rtol=1e-6, atol=1e-10)
@@ -145,7 +149,9 @@ def _batch(variants: np.ndarray) -> tuple[int, float]:
     """Run experiment II for rows (mass_left, mass_right, T_M); one ExactSolver per process."""
     if "solver" not in _WORKER:
         _WORKER["system"] = get_model("rig")
-        _WORKER["solver"] = ExactSolver(_WORKER["system"])  # type: ignore[arg-type]
+        _WORKER["solver"] = ExactSolver(
+            _WORKER["system"], str(_WORKER.get("backend", "auto"))  # type: ignore[arg-type]
+        )
     system = _WORKER["system"]
     solver = _WORKER["solver"]
     assert isinstance(solver, ExactSolver)

@@ -616,7 +616,7 @@ def _load_kernel() -> Any:
     """The compiled kernel module, or None when numba is not installed."""
     try:
         from twin import exact_kernel
-    except ImportError:
+    except (ImportError, OSError):  # numba missing, or its llvmlite library unloadable
         return None
     return exact_kernel
 

@@ -45,7 +45,7 @@ def _assert_same(a: RawResult, b: RawResult) -> None:
 
 @pytest.fixture(scope="module")
 def solvers() -> tuple[ExactSolver, ExactSolver]:
-    pytest.importorskip("numba")
+    pytest.importorskip("numba", exc_type=ImportError)
     system = get_model("rig")
     fast = ExactSolver(system, backend="numba")
     slow = ExactSolver(system, backend="numpy")
