@@ -12,7 +12,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from daq.errors import DaqError
+from rigtwin.commands._common import run_reporting_errors
 
 FAULTS = ("drop", "unknown-burst", "bad-dlc", "counter-jump")
 
@@ -79,11 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        return _run(args)
-    except DaqError as exc:
-        print(f"rigtwin emulate: error: {exc}", file=sys.stderr)
-        return 1
+    return run_reporting_errors("emulate", lambda: _run(args))
 
 
 def _run(args: argparse.Namespace) -> int:

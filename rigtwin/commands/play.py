@@ -5,13 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 import signal
-import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
 
-from daq.errors import DaqError
+from rigtwin.commands._common import run_reporting_errors
 
 EPILOG = """\
 examples:
@@ -60,11 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        return _run(args)
-    except DaqError as exc:
-        print(f"rigtwin play: error: {exc}", file=sys.stderr)
-        return 1
+    return run_reporting_errors("play", lambda: _run(args))
 
 
 def _run(args: argparse.Namespace) -> int:

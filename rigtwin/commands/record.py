@@ -7,7 +7,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from daq.errors import DaqError
+from rigtwin.commands._common import run_reporting_errors
 
 EPILOG = """\
 examples:
@@ -78,14 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        return _run(args)
-    except DaqError as exc:
-        print(f"rigtwin record: error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:  # Ctrl-C before the recording loop took over the signals
-        print("rigtwin record: interrupted", file=sys.stderr)
-        return 130
+    return run_reporting_errors("record", lambda: _run(args))
 
 
 def _run(args: argparse.Namespace) -> int:
