@@ -212,9 +212,14 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"simulated {f['simulated_first_mode_hz']:.3f} Hz; "
               f"gauge gain from the load step {f['gauge_gain_mV_per_rad']:.0f} mV/rad")
     impacts = cmp["simulated_impacts"]
-    print(f"  simulated impacts: {len(impacts)}"
-          + "".join(f"\n    {i['t_s']:.4f} s  {i['element']:<13} side {i['side']:+d}  "
-                    f"{i['rel_velocity_m_per_s']:+.4f} m/s" for i in impacts[:8]))
+    print(f"  simulated impacts: {len(impacts)}")
+    for element in sorted({i["element"] for i in impacts}):
+        mine = [i for i in impacts if i["element"] == element]
+        fastest = max(abs(i["rel_velocity_m_per_s"]) for i in mine)
+        sides = sorted({i["side"] for i in mine})
+        print(f"    {element:<13} {len(mine):3d} between {mine[0]['t_s']:.3f} and "
+              f"{mine[-1]['t_s']:.3f} s, flank(s) {', '.join(f'{s:+d}' for s in sides)}, "
+              f"fastest closing {fastest * 1e3:.2f} mm/s")
     print()
     print(f"recording:  {path}   (inspect: rigtwin info {path})")
     print(f"simulation: {npz_path}")
