@@ -321,9 +321,7 @@ class Codec:
         if period is None:
             # no rate known: trust the counter modulo one wrap
             if step == 0:
-                track.repeats += 1
-                return CodecEvent(rx_t_ns, "gap", name, f"{name}: counter {counter} repeated",
-                                  {"dropped": 0, "repeated": True, "counter": counter})
+                return _repeated(track, counter, rx_t_ns)
             track.n += step
             lost = step - 1
         else:
@@ -339,9 +337,7 @@ class Codec:
             wraps = max(0, int((min(excess, since) + tol) // wrap))
             total = step + COUNTER_MODULO * wraps
             if total == 0:
-                track.repeats += 1
-                return CodecEvent(rx_t_ns, "gap", name, f"{name}: counter {counter} repeated",
-                                  {"dropped": 0, "repeated": True, "counter": counter})
+                return _repeated(track, counter, rx_t_ns)
             track.n += total
             lost = total - 1
             # the frame times say the counter under-counts (node restarted, time jump):
@@ -408,3 +404,11 @@ def parse_sample_rates(items: list[str] | None) -> dict[str, float]:
             raise ConfigError(f"--sample-rate {item!r}: expected MESSAGE=HZ with HZ > 0")
         out[name.strip()] = hz
     return out
+
+
+def _repeated(track: _Track, counter: int, rx_t_ns: int) -> CodecEvent:
+    """A frame whose counter did not advance: flagged, not counted as a drop."""
+    track.repeats += 1
+    name = track.info.name
+    return CodecEvent(rx_t_ns, "gap", name, f"{name}: counter {counter} repeated",
+                      {"dropped": 0, "repeated": True, "counter": counter})
