@@ -131,8 +131,11 @@ def test_loop_plays_twice_with_the_frame_spacing(
     report = replay(recording, tx, cfg)
     got = _drain(rx)
     assert report.loops == 3 and len(got) == 3 * 5  # 5 status frames per 0.1 s
-    gaps = np.diff([m.timestamp for m in got])
-    np.testing.assert_allclose(gaps, 0.02, atol=2e-3)  # the pass boundary keeps 20 ms too
+    # Absolute positions, not gaps: one stolen vCPU burst delays a frame and shortens the next gap,
+    # which absolute scheduling is meant to do. A lost or doubled pass boundary is 20 ms off.
+    t = np.array([m.timestamp for m in got])
+    np.testing.assert_allclose(t - t[0], 0.02 * np.arange(len(t)), atol=6e-3)
+    assert np.median(np.diff(t)) == pytest.approx(0.02, abs=1e-3)
 
 
 def test_stop_from_another_thread(recording: Path, buses: tuple[can.BusABC, can.BusABC]) -> None:
