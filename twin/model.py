@@ -33,6 +33,7 @@ theta_4``). The twist channels are signed to read positive under the mass load:
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -190,8 +191,26 @@ def _rig(params_path: Path | None = None, **options: Any) -> System:
     return build_rig(load_rig_params(params_path), with_bar=bool(options.get("with_bar", True)))
 
 
-# Explicit registry; "at-powertrain" / "at-detailed" are added by their own modules later.
-MODELS: dict[str, Callable[..., System]] = {"rig": _rig}
+def _lazy(module: str) -> Callable[..., System]:
+    """A factory that imports ``module`` on first use and calls its ``build(params_path, **opts)``.
+
+    The powertrain models live in their own modules; importing them only when asked keeps
+    ``import twin.model`` cheap for the rig tools.
+    """
+
+    def factory(params_path: Path | None = None, **options: Any) -> System:
+        built: System = importlib.import_module(module).build(params_path, **options)
+        return built
+
+    return factory
+
+
+# Explicit registry, never discovered by scanning: name -> factory(params_path, **options).
+MODELS: dict[str, Callable[..., System]] = {
+    "rig": _rig,
+    "at-powertrain": _lazy("twin.powertrain"),  # reduced 10-DOF AT powertrain, paper section 5
+    "at-detailed": _lazy("twin.detailed"),  # detailed 26-DOF AT powertrain, paper section 4
+}
 
 
 def get_model(name: str, params_path: Path | None = None, **options: Any) -> System:
