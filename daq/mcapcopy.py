@@ -50,7 +50,8 @@ def copy_with_channels(
         raise RecordingError(f"{dst_p}: refusing to overwrite the source recording")
     tmp = dst_p.with_name(dst_p.name + ".part")
     try:
-        with open_recording(src_p) as reader, open(tmp, "wb") as fh:
+        # the destination first: open_recording reports any error inside it as a corrupt source
+        with open(tmp, "wb") as fh, open_recording(src_p) as reader:
             summary = reader.get_summary()
             assert summary is not None  # open_recording checked
             header = reader.get_header()
