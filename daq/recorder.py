@@ -8,6 +8,12 @@ With a trigger in ``single`` mode nothing is written until it fires: a ring buff
 pre-trigger time, and each trigger produces its own file (the first at ``path``, then
 ``<stem>-002.mcap`` ...). In ``continuous`` mode everything is written and each trigger is
 marked by an event. The recorder is not thread-safe: call it from the thread that reads the bus.
+
+Listeners (``Recorder(..., listeners=[fn])`` or :meth:`Recorder.add_listener`) see the stream as
+it is received: every :class:`~daq.codec.DecodedSample` and every event (codec gaps, release,
+trigger, start/stop, bus events), whether or not a triggered file is open yet. They run on the
+receive thread, so they must be cheap (hand the item to a queue); an exception in one is counted
+and noted once in the recording, never lost frames.
 """
 
 from __future__ import annotations
@@ -17,7 +23,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from types import FrameType, TracebackType
@@ -51,7 +57,11 @@ from daq.trigger import (
 
 _EVENT_KINDS: tuple[str, ...] = tuple(EVENT_SCHEMA["properties"]["kind"]["enum"])
 
+#: A receive-path listener: called with each decoded sample and each event, in receive order.
+Listener = Callable[[DecodedSample | CodecEvent], None]
+
 __all__ = [
+    "Listener",
     "Recorder",
     "RecordingSummary",
     "TestMetadata",
@@ -139,6 +149,8 @@ class Recorder:
     channel : bus channel name stored in each raw frame when the frame carries none.
     config : extra test configuration merged into the ``test-config.json`` attachment.
     chunk_interval_s : the longest time a chunk stays open (bounds crash loss).
+    listeners : called on the receive thread with each DecodedSample (before the release or
+        trigger events it causes) and each CodecEvent; see :meth:`add_listener`.
     """
 
     def __init__(
@@ -153,6 +165,7 @@ class Recorder:
         config: Mapping[str, Any] | None = None,
         chunk_interval_s: float = 0.5,
         compression: str = "zstd",
+        listeners: Sequence[Listener] = (),
     ) -> None:
         if not 0 < chunk_interval_s <= 1.0:
             raise ConfigError(f"chunk interval must be in (0, 1] s, got {chunk_interval_s}")
@@ -218,6 +231,9 @@ class Recorder:
         self._last_ns: int | None = None
         self._summary: RecordingSummary | None = None
         self._last_status: dict[str, float] = {}
+        self._listeners: list[Listener] = list(listeners)
+        self._listener_failed: set[int] = set()
+        self.listener_errors = 0
         if self._ring is None:
             self._sink = self._open_sink(self.path)
             self._emit(CodecEvent(time.time_ns(), "start", "recorder", "recording started"))
@@ -284,12 +300,43 @@ class Recorder:
         self._written += sink.counts[RAW]
         self._closed_paths.append(sink.path)
 
+    # ----------------------------------------------------------------- listeners
+    def add_listener(self, listener: Listener) -> None:
+        """Call ``listener(item)`` with every later DecodedSample and CodecEvent.
+
+        It runs on the receive thread: keep it to a few microseconds (e.g. ``queue.put``). An
+        exception it raises is swallowed and counted in :attr:`listener_errors`; the first one
+        of each listener is recorded as a ``note`` event.
+        """
+        self._listeners.append(listener)
+
+    def remove_listener(self, listener: Listener) -> None:
+        """Stop calling ``listener`` (no error if it was not added)."""
+        if listener in self._listeners:
+            self._listeners.remove(listener)
+
+    def _notify(self, item: DecodedSample | CodecEvent) -> None:
+        for fn in self._listeners:
+            try:
+                fn(item)
+            except Exception as exc:  # a consumer's bug must not cost recorded frames
+                self.listener_errors += 1
+                if id(fn) not in self._listener_failed:
+                    self._listener_failed.add(id(fn))
+                    name = getattr(fn, "__qualname__", type(fn).__name__)
+                    self._emit(CodecEvent(time.time_ns(), "note", "recorder",
+                                          f"listener {name} failed: {exc!r}"))
+
     # ----------------------------------------------------------------- writing
     def _emit_to(self, sink: Sink, ev: CodecEvent) -> None:
         sink.write((EVENTS, ev.t_ns, ev.t_ns, event_json(ev)))
         sink.note_event(ev)
+        if self._listeners:
+            self._notify(ev)
 
     def _emit(self, ev: CodecEvent) -> None:
+        if self._listeners:
+            self._notify(ev)
         item: Item = (EVENTS, ev.t_ns, ev.t_ns, event_json(ev))
         if self._sink is not None:
             self._sink.write(item)
@@ -353,6 +400,8 @@ class Recorder:
             if sample is not None:
                 self._decoded += 1
                 self._put(self._encoder.encode(sample), t_ns)
+                if self._listeners:
+                    self._notify(sample)
                 self._on_sample(sample)
         sink = self._sink
         if sink is not None:
