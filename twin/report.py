@@ -104,7 +104,7 @@ def build_figure(run: TestRun) -> Figure:
     fig.patch.set_facecolor("white")
     grid = fig.add_gridspec(
         6, 3, left=0.05, right=0.985, bottom=0.05, top=0.80, hspace=0.3, wspace=0.16,
-        width_ratios=[2.25, 1.0, 1.35], height_ratios=[1, 1, 1, 0.72, 0.72, 0.05],
+        width_ratios=[2.2, 0.95, 1.4], height_ratios=[1, 1, 1, 0.72, 0.72, 0.05],
     )
     t_s = _time_s(run)
     comparison = run.comparison if isinstance(run.comparison, Mapping) else {}
@@ -128,7 +128,7 @@ def build_figure(run: TestRun) -> Figure:
         ax.set_label(f"gap:{name}")
         zx.set_label(f"zoomgap:{name}")
         for a, zoom in ((ax, False), (zx, True)):
-            _gap_panel(a, run, name, t_s, crossings, zoom=zoom, legend=(k == 0 and not zoom))
+            _gap_panel(a, run, name, t_s, crossings, zoom=zoom)
         full_axes.append(ax)
         zoom_axes.append(zx)
 
@@ -144,9 +144,8 @@ def build_figure(run: TestRun) -> Figure:
         _fit_y_to_window(a, *ZOOM_S)
     zoom_axes[0].set_title(f"Zoom on {ZOOM_S[0]:g} .. {ZOOM_S[1]:g} s: the clunk", fontsize=10,
                            loc="left")
-    full_axes[0].set_title("Twist, measured vs simulated, whole record (grey: residual = "
-                           "measured - simulated)", fontsize=10, loc="left")
-    full_axes[0].legend(loc="upper right", fontsize=8, ncol=6, framealpha=0.9)
+    full_axes[0].legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=8, ncol=6,
+                        frameon=False, borderaxespad=0.1, handlelength=2.5)
 
     sub = grid[0:5, 2].subgridspec(4, 1, hspace=0.45, height_ratios=[1.0, 1.0, 0.08, 1.45])
     hz_ax = fig.add_subplot(sub[0])
@@ -243,7 +242,7 @@ def _twist_panel(ax: Axes, run: TestRun, ch: str, t_s: FloatArray,
                 label="measured")
     if sim is not None:
         ax.plot(t_s, sim * 1e3, color=SIMULATED_COLOUR, linewidth=1.0, linestyle="--",
-                gid=f"simulated:{ch}", label="simulated (twin)")
+                gid=f"simulated:{ch}", label="simulated")
     if meas is None and sim is None:
         _no_data(ax, f"{ch}: no measured or simulated data")
     elif meas is None or sim is None:
@@ -289,7 +288,7 @@ def _crossing_handles(crossings: list[dict[str, Any]]) -> list[Line2D]:
 
 
 def _gap_panel(ax: Axes, run: TestRun, name: str, t_s: FloatArray,
-               crossings: list[dict[str, Any]], *, zoom: bool, legend: bool) -> None:
+               crossings: list[dict[str, Any]], *, zoom: bool) -> None:
     colour = CLEARANCE_COLOURS.get(name, "0.3")
     title = CLEARANCE_TITLES.get(name, name)
     ax.grid(True, color="0.88", linewidth=0.6)
@@ -298,7 +297,7 @@ def _gap_panel(ax: Axes, run: TestRun, name: str, t_s: FloatArray,
     if not math.isnan(lash_m):
         half_mm = 0.5 * lash_m * 1e3
         band = ax.axhspan(-half_mm, half_mm, color=colour, alpha=0.12, linewidth=0,
-                          label=f"lash {lash_m * 1e3:.2f} mm (open)")
+                          label="lash (open)")
         band.set_gid(f"lash_band:{name}")
         for s in (-1, 1):
             ax.axhline(s * half_mm, color=colour, linewidth=0.7, alpha=0.7)
@@ -314,23 +313,27 @@ def _gap_panel(ax: Axes, run: TestRun, name: str, t_s: FloatArray,
         yi = np.array([np.sign(i.side) * 0.5 * lash_m * 1e3 for i in impacts])
         ax.plot(ti, yi, linestyle="none", marker="o", markersize=4, markerfacecolor="white",
                 markeredgecolor="black", markeredgewidth=0.8, zorder=5, gid=f"impacts:{name}",
-                label=f"simulated impact ({len(impacts)})")
+                label=f"simulated impacts: {len(impacts)}")
     mine = [c for c in crossings if c.get("element") == name]
     if mine:
         tc = np.array([_num(c["t_s"]) for c in mine])
         ax.plot(tc, np.full(tc.size, 0.93), linestyle="none", marker="|", markersize=12,
                 markeredgewidth=1.6, color="black",
                 transform=blended_transform_factory(ax.transData, ax.transAxes),
-                gid=f"measured_crossings:{name}", label=f"measured crossing ({len(mine)})")
+                gid=f"measured_crossings:{name}", label=f"measured crossings: {len(mine)}")
     if not zoom:
         lash_txt = "n/a" if math.isnan(lash_m) else f"{lash_m * 1e3:.2f} mm"
-        ax.set_title(f"{title}: displacement across the clearance (simulated), "
-                     f"lash {lash_txt} shaded", fontsize=9.5, loc="left")
-        ax.set_title(f"impacts simulated: {len(impacts) if impacts else 'none'}   "
-                     f"crossings measured: {len(mine) if mine else 'none'}",
-                     fontsize=9, loc="right")
-    if legend:
-        ax.legend(loc="lower right", fontsize=7.5, ncol=4, framealpha=0.9)
+        ax.set_title(f"{title} gap x (simulated), lash {lash_txt} shaded: open while "
+                     "|x| < lash/2", fontsize=9.5, loc="left")
+        # counts always in the legend, "none" included, so the panel reads without markers
+        handles, _ = ax.get_legend_handles_labels()
+        if not impacts:
+            handles.append(Line2D([], [], linestyle="none", marker="o", markerfacecolor="white",
+                                  markeredgecolor="black", label="simulated impacts: none"))
+        if not mine:
+            handles.append(Line2D([], [], linestyle="none", marker="|", color="black",
+                                  label="measured crossings: none"))
+        ax.legend(handles=handles, loc="lower right", fontsize=7.5, ncol=4, framealpha=0.9)
     _fit_gap_y(ax, gap, lash_m)
 
 
@@ -426,8 +429,20 @@ def _first_mode_panels(hz_ax: Axes, zeta_ax: Axes, fm: Any) -> None:
             _no_data(ax, f"n/a: no {what} found")
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7.5, loc="best", framealpha=0.9)
-    if not any_hz and not math.isnan(model_hz):
-        hz_ax.set_ylim(0.8 * model_hz, 1.2 * model_hz)
+    if not math.isnan(model_hz):
+        _hz_limits(hz_ax, model_hz)
+
+
+def _hz_limits(ax: Axes, model_hz: float) -> None:
+    """Y range: the data and the model's +-5 % band, with room for the legend."""
+    lo, hi = 0.93 * model_hz, 1.07 * model_hz
+    for line in ax.get_lines():
+        if str(line.get_gid()).startswith("hz:"):
+            y = np.asarray(line.get_ydata(), dtype=np.float64)
+            y = y[np.isfinite(y)]
+            if y.size:
+                lo, hi = min(lo, float(y.min())), max(hi, float(y.max()))
+    ax.set_ylim(lo - 0.1 * (hi - lo), hi + 0.35 * (hi - lo))
 
 
 def _metrics_table(ax: Axes, run: TestRun, comparison: Mapping[str, Any]) -> None:
@@ -435,7 +450,7 @@ def _metrics_table(ax: Axes, run: TestRun, comparison: Mapping[str, Any]) -> Non
     windows = _values(comparison.get("windows_s"))
     wins = [w for w in windows if not math.isnan(w)] or [1.0, 1.4]
     keys = [_window_key(comparison, w) for w in wins]
-    header = ["channel", *[f"NRMSE\n0-{w:g} s" for w in wins], "measured\nHz (ζ)",
+    header = ["channel", *[f"NRMSE\n{w:.1f} s" for w in wins], "measured\nHz (ζ)",
               "simulated\nHz (ζ)", "model\nHz"]
     rows = []
     for ch in TWIST_CHANNELS:
@@ -456,7 +471,7 @@ def _metrics_table(ax: Axes, run: TestRun, comparison: Mapping[str, Any]) -> Non
                    f"({_fmt(_get(fm, side, 'mean_damping_ratio'), '.1f', ' %', 100.0)})")
     row.append(_fmt(_get(fm, "model_hz"), ".3f"))
     rows.append(row)
-    widths = [0.16, *[0.12 for _ in keys], 0.22, 0.22, 0.1]
+    widths = [0.2, *[0.11 for _ in keys], 0.22, 0.22, 0.1]
     table = ax.table(cellText=rows, colLabels=header, loc="upper center", cellLoc="center",
                      colWidths=widths, bbox=Bbox.from_bounds(0.0, 0.42, 1.0, 0.58))
     table.auto_set_font_size(False)
