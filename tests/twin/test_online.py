@@ -1,0 +1,231 @@
+"""OnlineTwin: chunked stepping equals one long exact run, release refinement, sensor offsets.
+
+The references are independent of the chunking: :func:`twin.solvers.solve` over the whole test
+in one call, and synthetic sample streams whose release instant and sensor law are known.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from daq.codec import DecodedSample
+from daq.mcapio import iter_events, iter_samples
+from twin.experiments import build_experiment
+from twin.model import get_model
+from twin.online import OnlineConfig, OnlineTwin, TwinChunk, concat, replay_recording
+from twin.online_worker import OnlineWorker
+from twin.solvers import solve
+from twin.system import System
+from twin.testrun import TWIST_CHANNELS
+
+REC = Path(__file__).resolve().parents[2] / "recordings"
+T0_NS = 1_800_000_000_000_000_000
+STRAIN_T_NS = 500_000  # 2 kHz
+GAINS = {"axle_left": 1200.0, "axle_right": 1200.0, "output_shaft": 5000.0}
+SIGNAL = {"axle_left": "axle_left_mV", "axle_right": "axle_right_mV",
+          "output_shaft": "output_shaft_mV"}
+
+
+@pytest.fixture(scope="module")
+def system() -> System:
+    return get_model("rig")
+
+
+def _row(system: System, ch: str) -> np.ndarray:
+    c = system.channel("twist_" + ch)
+    g = np.zeros(system.n_dof)
+    for d, k in zip(c.dofs, c.coefficients, strict=True):
+        g[d] += k
+    return g
+
+
+def _stream(system: System, *, release_ns: int, pre_s: float, post_s: float,
+            masses: tuple[float, float] = (20.0, 20.0), arm_m: float = 0.6,
+            offsets_mv: dict[str, float] | None = None, knock: bool = True,
+            strain_from_model: bool = False, seed: int = 0) -> list[DecodedSample]:
+    """STRAIN and ACCEL at 2 kHz on a grid from T0_NS, RIG_STATUS at 50 Hz; merged in time.
+
+    Strain: the loaded twist before the release; after it the exact model's twist when
+    ``strain_from_model`` (so the measurement *is* the model), else the loaded value. The bar
+    accelerometers carry noise and, after the release, a decaying knock.
+    """
+    rng = np.random.default_rng(seed)
+    offsets_mv = offsets_mv or {"axle_left": 0.4, "axle_right": -0.3, "output_shaft": 0.1}
+    setup = build_experiment("mass-release-2", system, mass_left_kg=masses[0],
+                             mass_right_kg=masses[1], arm_length_m=arm_m, duration_s=post_s)
+    n = int((pre_s + post_s) / 5e-4)
+    t_ns = T0_NS + np.arange(n, dtype=np.int64) * STRAIN_T_NS
+    t_s = np.asarray((t_ns - release_ns) * 1e-9, dtype=np.float64)
+    after = t_s >= 0
+    twist = {ch: np.full(n, float(_row(system, ch) @ setup.theta0_rad)) for ch in TWIST_CHANNELS}
+    if strain_from_model:
+        res = solve(system, setup, t_eval_s=t_s[after], duration_s=float(t_s[after][-1]))
+        for ch in TWIST_CHANNELS:
+            twist[ch][after] = res.channels["twist_" + ch]
+    out = []
+    for i in range(n):
+        out.append(DecodedSample("STRAIN", int(t_ns[i]), int(t_ns[i]) + 80_000, i % 256, {
+            SIGNAL[ch]: GAINS[ch] * twist[ch][i] + offsets_mv[ch] for ch in TWIST_CHANNELS}))
+        a = rng.normal(0.0, 0.3, 3)
+        if knock and t_s[i] > 0:
+            a[:2] += 150.0 * np.exp(-t_s[i] / 1.5e-3)
+        out.append(DecodedSample("ACCEL", int(t_ns[i]), int(t_ns[i]) + 90_000, i % 256, {
+            "bar_left_m_per_s2": a[0], "bar_right_m_per_s2": a[1],
+            "pinion_tangential_m_per_s2": a[2]}))
+    for j, ts in enumerate(np.arange(T0_NS, t_ns[-1], 20_000_000)):
+        held = float(ts < release_ns)
+        out.append(DecodedSample("RIG_STATUS", int(ts), int(ts) + 100_000, j % 256, {
+            "magnet_left": held, "magnet_right": held, "test_state": 2.0 - held,
+            "mass_left_kg": masses[0], "mass_right_kg": masses[1], "test_id": 1.0,
+            "arm_length_m": arm_m}))
+    out.sort(key=lambda s: s.t_ns)
+    return out
+
+
+def _rel(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+
+
+@pytest.mark.parametrize("every", [1, 37, 700])
+def test_chunked_stepping_equals_one_long_exact_run(system: System, every: int) -> None:
+    release = T0_NS + 300 * STRAIN_T_NS + 250_000  # mid-interval: the onset refinement's estimate
+    samples = _stream(system, release_ns=release, pre_s=0.3, post_s=1.5)
+    twin = OnlineTwin(system, config=OnlineConfig(duration_s=1.5))
+    run = concat(twin.process(samples, every=every))
+    assert twin.tests and twin.tests[0].t_ns == release
+    m = run.simulated
+    t_s = np.asarray((run.t_ns[m] - release) * 1e-9, dtype=np.float64)
+    setup = build_experiment("mass-release-2", system, mass_left_kg=20.0, mass_right_kg=20.0,
+                             arm_length_m=0.6, duration_s=float(t_s[-1]))
+    ref = solve(system, setup, solver="exact", t_eval_s=t_s)
+    # Each restart maps the state into modal coordinates and back (about 1e-12 of rounding with
+    # this model's spread of inertias), and the impacts amplify such differences; one chunk per
+    # sample restarts 3000 times in 1.5 s, so there 1e-9 holds only up to the first impact.
+    tol = 1e-9 if every > 1 else 1e-7
+    if every == 1:
+        quiet = t_s < 0.45
+        ref0 = solve(system, build_experiment(
+            "mass-release-2", system, mass_left_kg=20.0, mass_right_kg=20.0, arm_length_m=0.6,
+            duration_s=0.45), t_eval_s=t_s[quiet], duration_s=0.45)
+        for ch in TWIST_CHANNELS:
+            assert _rel(run.simulated_rad[ch][m][quiet], ref0.channels["twist_" + ch]) < 1e-9
+    for ch in TWIST_CHANNELS:
+        assert _rel(run.simulated_rad[ch][m], ref.channels["twist_" + ch]) < tol, ch
+    for i, c in enumerate(ref.clearance_names):
+        assert _rel(run.gaps_m[c][m], ref.gaps_m[i]) < tol, c
+    # the same impacts (a clunk: both clearances cross), at the same instants
+    assert len(ref.impacts) > 4
+    assert {i.element for i in ref.impacts} == {"parking_pawl", "final_drive"}
+    assert [(i.element, i.side) for i in run.impacts] == [(i.element, i.side)
+                                                         for i in ref.impacts]
+    got_t = np.array([(i.t_ns - release) * 1e-9 for i in run.impacts])
+    assert np.max(np.abs(got_t - [i.t_s for i in ref.impacts])) < 2e-9  # ns rounding
+
+
+def test_model_generated_strain_is_reproduced_exactly(system: System) -> None:
+    """Strain made by gain x model twist + offset: measured rad equals simulated rad, so the
+    release time, the offsets (pre-release mean vs loaded twist) and the gains line up.
+
+    Light masses keep the lashes closed: with a long rattle, restart rounding is amplified from
+    impact to impact (vibro-impact motion is that sensitive) and would hide what is checked."""
+    release = T0_NS + 400 * STRAIN_T_NS + 250_000
+    samples = _stream(system, release_ns=release, pre_s=0.3, post_s=0.8,
+                      strain_from_model=True, masses=(8.0, 9.0), arm_m=0.55)
+    twin = OnlineTwin(system, config=OnlineConfig(duration_s=1.0))
+    run = concat(twin.process(samples, every=50))
+    info = twin.tests[0]
+    assert (info.mass_left_kg, info.mass_right_kg, info.arm_length_m) == (8.0, 9.0, 0.55)
+    assert info.load_source == "status"
+    assert info.calibration["axle_left"]["offset_mv"] == pytest.approx(0.4, abs=1e-9)
+    assert info.calibration["output_shaft"]["offset_mv"] == pytest.approx(0.1, abs=1e-9)
+    m = run.simulated
+    assert m.sum() == sum(1 for s in samples if s.message == "STRAIN" and s.t_ns >= release)
+    for ch in TWIST_CHANNELS:
+        meas, sim = run.measured_rad[ch][m], run.simulated_rad[ch][m]
+        assert np.max(np.abs(meas - sim)) < 1e-9 * np.max(np.abs(sim)), ch
+        assert np.ptp(sim) > 1e-4  # the test moves: the comparison means something
+    assert np.all(np.isnan(run.simulated_rad["axle_left"][~m]))
+
+
+@pytest.mark.parametrize("threshold", [50.0, 1e6])
+def test_release_refined_from_the_accelerometer_onset(system: System, threshold: float) -> None:
+    """True release between two 2 kHz samples, status edge up to 20 ms late; with a huge accel
+    threshold only the late magnet edge fires, and the onset search still finds the knock."""
+    release = T0_NS + 1000 * STRAIN_T_NS + 70_000_000 % 20_000_000 + 123_457
+    samples = _stream(system, release_ns=release, pre_s=0.6, post_s=0.2, seed=3)
+    twin = OnlineTwin(system, config=OnlineConfig(duration_s=0.2,
+                                                  accel_threshold_m_per_s2=threshold))
+    twin.process(samples, every=20)
+    info = twin.tests[0]
+    assert info.refined_by == "accel onset"
+    assert info.source == ("accel" if threshold < 1e3 else "release")
+    if info.source == "release":
+        assert info.candidate_t_ns - release > 1_000_000  # the status edge alone was late
+    assert abs(info.t_ns - release) <= STRAIN_T_NS // 2
+
+
+def test_no_onset_falls_back_to_the_candidate(system: System) -> None:
+    release = T0_NS + 1000 * STRAIN_T_NS
+    samples = _stream(system, release_ns=release, pre_s=0.6, post_s=0.1, knock=False)
+    twin = OnlineTwin(system, config=OnlineConfig(duration_s=0.1))
+    twin.process(samples)
+    info = twin.tests[0]
+    assert info.refined_by == "candidate" and info.source == "release"
+    assert 0 <= info.candidate_t_ns - release < 20_000_000
+
+
+@pytest.mark.parametrize("name", ["mass-release-1", "mass-release-2"])
+def test_replay_of_a_sample_recording(name: str) -> None:
+    path = REC / f"{name}.mcap"
+    twin = OnlineTwin(config=OnlineConfig(duration_s=10.0))
+    run = replay_recording(path, twin)
+    trigger = next(e.t_ns for e in iter_events(path) if e.kind == "trigger")
+    strain_t = np.array([s.t_ns for s in iter_samples(path, ["STRAIN"])])
+    assert np.array_equal(run.t_ns, strain_t)
+    # every sample after the trigger has a simulated partner, none before the release
+    assert run.simulated[strain_t > trigger].all()
+    rel = twin.tests[0].t_ns
+    assert not run.simulated[strain_t < rel].any()
+    # the emulator releases on a status tick, so the edge is on time: onset within a sample
+    assert abs(rel - trigger) <= STRAIN_T_NS
+    crossed = {i.element for i in run.impacts}
+    assert crossed == (set() if name == "mass-release-1" else {"parking_pawl", "final_drive"})
+    m = run.simulated
+    for ch in TWIST_CHANNELS:  # measured and simulated tell the same story: the released step
+        meas, sim = run.measured_rad[ch][m], run.simulated_rad[ch][m]
+        step_meas = np.mean(meas[-200:]) - meas[0]
+        step_sim = np.mean(sim[-200:]) - sim[0]
+        assert step_meas == pytest.approx(step_sim, rel=0.15), ch
+
+
+def test_worker_thread_gives_the_same_simulation(system: System) -> None:
+    release = T0_NS + 300 * STRAIN_T_NS + 250_000
+    samples = _stream(system, release_ns=release, pre_s=0.3, post_s=0.5)
+    ref = concat(OnlineTwin(system, config=OnlineConfig(duration_s=0.6)).process(samples))
+    got: list[TwinChunk] = []
+    with OnlineWorker(OnlineTwin(system, config=OnlineConfig(duration_s=0.6)), got.append,
+                      interval_s=0.002, clock_ns=lambda: T0_NS + 10**10) as worker:
+        for s in samples:
+            worker.put(s)
+    lag = worker.close()
+    run = concat(got)
+    assert not worker.errors
+    assert np.array_equal(run.t_ns, ref.t_ns) and np.array_equal(run.simulated, ref.simulated)
+    m = ref.simulated
+    for ch in TWIST_CHANNELS:
+        assert _rel(run.simulated_rad[ch][m], ref.simulated_rad[ch][m]) < 1e-9  # other chunks
+    assert lag.samples == int(m.sum())
+    # the fixed clock: lag = clock - receive stamp, exactly
+    expect = (T0_NS + 10**10 - ref.rx_t_ns[m]) * 1e-6
+    assert lag.max_ms == pytest.approx(expect.max()) and lag.p50_ms == pytest.approx(
+        np.percentile(expect, 50))
+
+
+def test_bad_config_is_named() -> None:
+    from twin.errors import ExperimentError
+
+    with pytest.raises(ExperimentError, match="time_scale"):
+        OnlineConfig(time_scale=0.0)
