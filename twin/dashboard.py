@@ -457,7 +457,10 @@ class LiveDashboard:
         t = self._t(t_ns)
         self._log.twist("simulated", t, simulated_rad, SIMULATED_RGB)
         self._log.gaps(t, gaps_m)
-        self._extend_band(t)
+        live = np.zeros(t.size, dtype=bool)
+        for g in gaps_m.values():
+            live |= np.isfinite(np.asarray(g, dtype=np.float64))
+        self._extend_band(t[live])
         if measured_rad is not None:
             self._log.residual(t, measured_rad, simulated_rad)
 
