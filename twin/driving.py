@@ -12,7 +12,9 @@ call time. Each has a closed form the tests check:
   :func:`hill_position_stepwise`); that recursion is the explicit Euler rule for
   ``dx/dtheta = r cos(c x)`` with ``c = 8 h / w^2``, whose exact solution is the Gudermannian
   ``c x = gd(c r theta + gd^-1(c x_0))``. The closed form is used in the simulation, so the position
-  is a function of the state, independent of the step; beyond the hill's domain the road is flat.
+  is a function of the state, independent of the step. Beyond the hill's domain the road goes on
+  straight along the tangent at the foot (constant gradient), so the gradient torque stays
+  continuous when a run carries the vehicle past x = +-w/2.
 * :func:`road_gradient_rad` -- ``chi = -(8 h / w^2) x`` (the paper takes the slope value as the
   angle: 0.2 at x = -w/2, i.e. the quoted 11.46 deg), and :func:`gradient_torque_nm`
   ``T_grad = r m g sin(chi)``.
@@ -71,7 +73,7 @@ class EngineMap:
     The default is a plausible part-load map of a 3 l six-cylinder petrol engine: full-load torque
     240-285 N m, motoring (zero throttle) torque -12 to -38 N m from friction and pumping, and, as
     for any throttled engine, torque falling with speed at a fixed small throttle opening. It is
-    chosen so that throttle 0.1 at about 2100 rpm gives about 70 N m (enough to crest the hill with
+    chosen so that throttle 0.1 at about 2100 rpm gives about 90 N m (enough to crest the hill with
     the speed falling slightly) and throttle 0.05 gives about 15 N m, the "practically zero" torque
     of paper 5.7 that still keeps a small drive load on the gears.
     """
@@ -81,7 +83,7 @@ class EngineMap:
     torque_nm: tuple[tuple[float, ...], ...] = (
         (-12.0, -15.0, -19.0, -23.0, -28.0, -33.0, -38.0),  # throttle 0.00
         (40.0, 28.0, 15.0, 2.0, -10.0, -20.0, -28.0),  # 0.05
-        (110.0, 90.0, 70.0, 48.0, 25.0, 8.0, -5.0),  # 0.10
+        (120.0, 105.0, 88.0, 65.0, 38.0, 18.0, 2.0),  # 0.10
         (180.0, 170.0, 150.0, 125.0, 95.0, 65.0, 40.0),  # 0.20
         (225.0, 240.0, 235.0, 220.0, 190.0, 155.0, 120.0),  # 0.40
         (235.0, 260.0, 270.0, 272.0, 255.0, 230.0, 200.0),  # 0.70
@@ -159,8 +161,8 @@ def _gd_inv(phi: float) -> float:
 def hill_position(theta_tyre_rad: ArrayLike, tyre_radius_m: float, hill: Hill) -> FloatArray:
     """Longitudinal position x (m) for tyre angles theta_10 (rad), shape (n,) -> (n,).
 
-    Rolling without slip along the road: dx/dtheta = r cos(chi(x)) on the hill, r on the flat
-    road beyond x = +-w/2.
+    Rolling without slip along the road: dx/dtheta = r cos(chi(x)); beyond x = +-w/2 the gradient
+    stays at its value at the foot.
     """
     th = np.asarray(theta_tyre_rad, dtype=float)
     r = tyre_radius_m
@@ -171,9 +173,10 @@ def hill_position(theta_tyre_rad: ArrayLike, tyre_radius_m: float, hill: Hill) -
     g0 = _gd_inv(c * hill.x0_m)
     th_end = (_gd_inv(c * half) - g0) / (c * r)  # tyre angle at the far foot (x = +w/2)
     th_beg = (_gd_inv(-c * half) - g0) / (c * r)  # and at the near foot, if rolled back
-    on_hill = _gd(c * r * np.clip(th, th_beg, th_end) + g0) / c
-    out = np.where(th > th_end, half + r * (th - th_end),
-                   np.where(th < th_beg, -half + r * (th - th_beg), on_hill))
+    on_hill = np.clip(_gd(c * r * np.clip(th, th_beg, th_end) + g0) / c, -half, half)
+    r_foot = r * math.cos(c * half)
+    out = np.where(th > th_end, half + r_foot * (th - th_end),
+                   np.where(th < th_beg, -half + r_foot * (th - th_beg), on_hill))
     return np.asarray(out, dtype=float)
 
 
@@ -190,10 +193,9 @@ def hill_position_stepwise(theta_tyre_rad: ArrayLike, tyre_radius_m: float,
 
 
 def road_gradient_rad(x_m: ArrayLike, hill: Hill) -> FloatArray:
-    """Road gradient chi(x) = -(8 h / w^2) x on the hill, 0 beyond it; shape (n,) -> (n,)."""
-    x = np.asarray(x_m, dtype=float)
-    chi = -(8.0 * hill.height_m / hill.width_m**2) * x
-    return np.asarray(np.where(np.abs(x) <= 0.5 * hill.width_m, chi, 0.0), dtype=float)
+    """Road gradient chi(x) = -(8 h / w^2) x on the hill, its foot value beyond; (n,) -> (n,)."""
+    x = np.clip(np.asarray(x_m, dtype=float), -0.5 * hill.width_m, 0.5 * hill.width_m)
+    return np.asarray(-(8.0 * hill.height_m / hill.width_m**2) * x, dtype=float)
 
 
 def gradient_torque_nm(x_m: ArrayLike, tyre_radius_m: float, mass_kg: float, g_m_per_s2: float,

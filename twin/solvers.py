@@ -35,6 +35,7 @@ from twin.system import System
 
 FloatArray = NDArray[np.float64]
 State = tuple[int, ...]
+TorqueFn = Callable[[float, FloatArray, FloatArray], FloatArray]
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,10 @@ class Inputs:
     schedule_t_s : shape (k,), increasing, first entry 0: torque i acts from schedule_t_s[i]
     schedule_torque_nm : shape (k, n_dof)
     state0 : initial contact state (one entry per clearance); None = from the geometry of theta0
+    torque_fn : optional state-dependent torque ``f(t, theta (n_dof,), omega (n_dof,)) -> (n_dof,)``
+        added to the schedule; only the scipy solvers take it (the exact solver needs
+        piecewise-constant torques). The schedule's breaks still restart the integration, so a
+        jump of ``torque_fn`` should fall on one.
     """
 
     theta0_rad: FloatArray
@@ -54,6 +59,7 @@ class Inputs:
     schedule_t_s: FloatArray
     schedule_torque_nm: FloatArray
     state0: State | None = None
+    torque_fn: TorqueFn | None = None
 
 
 class SupportsInputs(Protocol):
@@ -159,6 +165,7 @@ def solve(
     max_step_s: float = 1e-4,
     rtol: float = 1e-6,
     atol: float = 1e-12,
+    exact_solver: ExactSolver | None = None,
 ) -> SimulationResult:
     """Simulate ``system`` from ``inputs`` with a registered solver.
 
@@ -169,6 +176,8 @@ def solve(
     dt_s : output step (ignored when t_eval_s is given)
     t_eval_s : explicit output times, shape (n,), sorted, within [0, duration_s]
     max_step_s, rtol, atol : for the scipy solvers
+    exact_solver : an ExactSolver already built for ``system`` (solver "exact" only), to reuse
+        its regime factorisation over many short runs
     """
     if solver not in SOLVERS:
         raise SolverError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
@@ -189,7 +198,12 @@ def solve(
         if t_eval[0] < 0 or t_eval[-1] > duration_s:
             raise SolverError(f"t_eval_s must lie within [0, {duration_s}]")
     opts = SolveOptions(duration_s, t_eval, max_step_s, rtol, atol)
-    raw, name = SOLVERS[solver](system, inp, opts)
+    if exact_solver is not None:
+        if solver != "exact" or exact_solver.system is not system:
+            raise SolverError("exact_solver is only for solver 'exact' on its own system")
+        raw, name = _run_exact(exact_solver, inp, opts), "exact"
+    else:
+        raw, name = SOLVERS[solver](system, inp, opts)
     return _result(system, name, t_eval, raw)
 
 
@@ -218,7 +232,7 @@ def _checked(system: System, inp: Inputs) -> Inputs:
     state = initial_state(system, th) if inp.state0 is None else tuple(inp.state0)
     if len(state) != len(system.clearances) or any(s not in (-1, 0, 1) for s in state):
         raise SolverError(f"{system.name}: bad initial contact state {state}")
-    return Inputs(th, om, ts, tq, state)
+    return Inputs(th, om, ts, tq, state, inp.torque_fn)
 
 
 def _result(system: System, solver: str, t: FloatArray, raw: RawResult) -> SimulationResult:
@@ -260,7 +274,15 @@ def _event(names: tuple[str, ...], e: RawEvent) -> ContactEvent:
 
 
 def _solve_exact(system: System, inp: Inputs, opts: SolveOptions) -> tuple[RawResult, str]:
-    solver = ExactSolver(system)
+    return _run_exact(ExactSolver(system), inp, opts), "exact"
+
+
+def _run_exact(solver: ExactSolver, inp: Inputs, opts: SolveOptions) -> RawResult:
+    if inp.torque_fn is not None:
+        raise SolverError(
+            f"{solver.system.name}: the exact solver takes piecewise-constant torques only; hold "
+            "the state-dependent inputs per step (twin.clunk) or use radau, bdf or lsoda"
+        )
     assert inp.state0 is not None
     raw = solver.run(
         inp.theta0_rad,
@@ -271,7 +293,7 @@ def _solve_exact(system: System, inp: Inputs, opts: SolveOptions) -> tuple[RawRe
         opts.t_eval_s,
         opts.duration_s,
     )
-    return raw, "exact"
+    return raw
 
 
 class _Contact:
@@ -342,12 +364,13 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
         zone_arr = np.array(zone, dtype=np.int64)
 
         def rhs(
-            _t: float, yy: FloatArray, torque: FloatArray = torque,
-            zone_arr: NDArray[np.int64] = zone_arr,
+            tt: float, yy: FloatArray, torque: FloatArray = torque,
+            zone_arr: NDArray[np.int64] = zone_arr, fn: TorqueFn | None = inp.torque_fn,
         ) -> FloatArray:
             th, om = yy[:n], yy[n:]
             f = contact.force(th, om, zone_arr)
-            acc = minv @ (torque - damp @ om - stiff @ th - contact.g.T @ f)
+            tq = torque if fn is None else torque + fn(tt, th, om)
+            acc = minv @ (tq - damp @ om - stiff @ th - contact.g.T @ f)
             return np.concatenate([om, acc])
 
         key = tuple(zone)
