@@ -1,0 +1,532 @@
+"""Measured against simulated: the metrics of one test (pure numerics, no I/O).
+
+All signals are twists in rad on one time base ``t_s`` (n,), seconds from the release. Metrics:
+
+NRMSE
+    per channel and window ``W`` in ``windows_s`` (the paper's 1.0 s and 1.4 s): the RMS of
+    measured minus simulated over the samples with ``0 <= t_s <= W``, divided by the **measured
+    peak-to-peak in that window** (so 0 is a perfect match and 1 an error as large as the
+    motion itself).
+
+First mode per half cycle / per cycle (the paper's figure 19)
+    the signal (default the left axle twist) is low-passed (zero-phase Butterworth well below
+    the axle modes) and its alternating extrema after the release are located to sub-sample
+    precision (parabola through the three samples about each). Half cycle ``k`` runs from
+    extremum ``k`` to ``k+1``: frequency ``1 / (2 (t_{k+1} - t_k))``. The range of a half cycle
+    is ``R_k = |x_{k+1} - x_k|``; one cycle later it has decayed by the logarithmic decrement
+    ``delta = ln(R_k / R_{k+2})``, so the damping ratio of that cycle is
+    ``delta / sqrt(4 pi^2 + delta^2)``. Ranges, unlike extrema, need no equilibrium level, and
+    for a damped sinusoid both formulas are exact (damped frequency, true damping ratio).
+    Extrema stop once the range falls below ``floor_fraction`` of the first one. Half cycles that
+    overlap a lash passage are flagged; ``mean_hz`` is over the others (the linear mode exists
+    only while the lashes are closed; ``mean_hz_all`` includes them).
+
+Axle modes
+    each axle twist is band-passed around the model's axle mode (factor 2 either side) and, in a
+    window after the release that ends before the first lash separation, its extrema give the
+    frequency (mean half-period) and the damping (slope ``-sigma`` of ``ln|extremum|`` against
+    time: ``zeta = sigma / sqrt(sigma^2 + omega_d^2)``).
+
+Lash passages (the paper's experiment III)
+    while a clearance is in lash the shafts on one side of it carry (almost) no torque, so
+    their strain goes flat at zero: the output-shaft strain for the parking pawl, both axle
+    strains for the final drive. A stretch of at least ``min_flat_s`` where the
+    median-filtered twist stays below ``zero_fraction`` of the channel's rest twist under the
+    mean load (both axles for the final drive) is one passage: a ``separation`` at its start
+    from the flank the twist came from (sign before it: +1 = the loaded flank) and a
+    ``contact`` at its end on the flank it goes to. Stretches closer than ``merge_s`` are one.
+    Note the strains cannot tell the pawl from the final drive when both (or only the final
+    drive) are open: the output shaft then reads zero too; this follows the rule above. The
+    simulated side is the solver's contact timeline with open intervals closer than
+    ``merge_s`` merged and the remainder shorter than ``min_flat_s`` dropped (what the strain
+    detector could resolve); ``count_raw`` keeps every solver crossing. ``count[element]`` is
+    the number of crossings (separations plus contacts) of that element after the release.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.signal
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+#: twist channels whose flat stretches show each clearance in lash
+LASH_SIGNALS: dict[str, tuple[str, ...]] = {
+    "parking_pawl": ("output_shaft",),
+    "final_drive": ("axle_left", "axle_right"),
+}
+AXLE_MODES: dict[str, str] = {"axle_left": "axle left", "axle_right": "axle right"}
+
+
+@dataclass(frozen=True)
+class CompareOptions:
+    """Tuning of the metrics (defaults suit the rig at 2 kHz)."""
+
+    windows_s: tuple[float, ...] = (1.0, 1.4)
+    first_mode_signal: str = "axle_left"
+    first_mode_lowpass_factor: float = 3.5  # cut-off = factor x model first mode
+    floor_fraction: float = 0.04
+    axle_window_s: tuple[float, float] = (0.03, 0.4)
+    axle_floor_fraction: float = 0.05
+    zero_fraction: float = 0.12
+    median_s: float = 0.005
+    min_flat_s: float = 0.010
+    merge_s: float = 0.005
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """The metrics of one test; :meth:`to_dict` is the JSON form (NaN as None)."""
+
+    windows_s: tuple[float, ...]
+    channels: dict[str, Any]
+    first_mode: dict[str, Any]
+    axle_mode: dict[str, Any]
+    lash: dict[str, Any]
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {"windows_s": list(self.windows_s), "channels": self.channels,
+               "first_mode": self.first_mode, "axle_mode": self.axle_mode, "lash": self.lash,
+               **self.extra}
+        cleaned: dict[str, Any] = _clean(out)
+        return cleaned
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, Mapping):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_clean(x) for x in v]
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        f = float(v)
+        return f if math.isfinite(f) else None
+    return v
+
+
+# -- NRMSE ------------------------------------------------------------------------------------
+
+
+def nrmse(t_s: FloatArray, measured: FloatArray, simulated: FloatArray, window_s: float) -> float:
+    """RMS(measured - simulated) / peak-to-peak(measured) over ``0 <= t_s <= window_s``.
+
+    Shapes (n,); NaN samples are skipped; NaN when the window holds fewer than 2 samples or the
+    measured signal is constant there.
+    """
+    sel = (t_s >= 0.0) & (t_s <= window_s) & np.isfinite(measured) & np.isfinite(simulated)
+    if sel.sum() < 2:
+        return math.nan
+    m = measured[sel]
+    p2p = float(m.max() - m.min())
+    if not p2p > 0:
+        return math.nan
+    return float(np.sqrt(np.mean((m - simulated[sel]) ** 2)) / p2p)
+
+
+# -- extrema and per-cycle analysis -----------------------------------------------------------
+
+
+def _fs(t_s: FloatArray) -> float:
+    dt = float(np.median(np.diff(t_s)))
+    if not dt > 0:
+        raise ValueError("time base must increase")
+    return 1.0 / dt
+
+
+def _filled(x: FloatArray) -> FloatArray:
+    """NaNs before the first finite sample set to it (a simulation starting at the release
+    holds its initial state before), later NaNs linearly interpolated; shape (n,)."""
+    x = np.asarray(x, dtype=float)
+    ok = np.isfinite(x)
+    if not ok.any():
+        return np.zeros_like(x)
+    idx = np.arange(x.size)
+    return np.asarray(np.interp(idx, idx[ok], x[ok]), dtype=np.float64)
+
+
+def lowpass(t_s: FloatArray, x: FloatArray, cutoff_hz: float, order: int = 4) -> FloatArray:
+    """Zero-phase Butterworth low-pass (second-order sections), shape (n,) -> (n,)."""
+    fs = _fs(t_s)
+    sos = scipy.signal.butter(order, cutoff_hz, "lowpass", fs=fs, output="sos")
+    return np.asarray(scipy.signal.sosfiltfilt(sos, _filled(x)), dtype=np.float64)
+
+
+def bandpass(t_s: FloatArray, x: FloatArray, lo_hz: float, hi_hz: float,
+             order: int = 3) -> FloatArray:
+    """Zero-phase Butterworth band-pass, shape (n,) -> (n,)."""
+    fs = _fs(t_s)
+    sos = scipy.signal.butter(order, [lo_hz, hi_hz], "bandpass", fs=fs, output="sos")
+    return np.asarray(scipy.signal.sosfiltfilt(sos, _filled(x)), dtype=np.float64)
+
+
+def extrema(t_s: FloatArray, x: FloatArray, t_min: float = -math.inf,
+            t_max: float = math.inf) -> tuple[FloatArray, FloatArray]:
+    """Alternating local extrema of x in [t_min, t_max], sub-sample refined.
+
+    Returns times (k,) and values (k,), maxima and minima alternating (of two neighbours of
+    the same kind the more extreme one is kept).
+    """
+    d = np.diff(x)
+    sgn = np.sign(d)
+    # carry the last non-zero slope sign over flat samples
+    nz = np.flatnonzero(sgn)
+    if nz.size < 2:
+        return np.zeros(0), np.zeros(0)
+    filled = sgn[nz][np.searchsorted(nz, np.arange(sgn.size), side="right").clip(1) - 1]
+    turn = np.flatnonzero(filled[1:] != filled[:-1]) + 1  # index of the extremum sample
+    times: list[float] = []
+    values: list[float] = []
+    kinds: list[int] = []
+    for i in turn:
+        if not (0 < i < x.size - 1):
+            continue
+        if not (t_min <= t_s[i] <= t_max):
+            continue
+        y0, y1, y2 = x[i - 1], x[i], x[i + 1]
+        den = y0 - 2 * y1 + y2
+        u = 0.5 * (y0 - y2) / den if den != 0 else 0.0
+        u = float(np.clip(u, -1.0, 1.0))
+        dt = t_s[i + 1] - t_s[i] if u > 0 else t_s[i] - t_s[i - 1]
+        tt = float(t_s[i] + u * dt)
+        val = float(y1 - 0.25 * (y0 - y2) * u)
+        kind = 1 if filled[i - 1] > 0 else -1  # rising before: a maximum
+        if kinds and kinds[-1] == kind:
+            if (kind > 0 and val > values[-1]) or (kind < 0 and val < values[-1]):
+                times[-1], values[-1] = tt, val
+            continue
+        times.append(tt)
+        values.append(val)
+        kinds.append(kind)
+    return np.array(times), np.array(values)
+
+
+def _significant(times: FloatArray, values: FloatArray,
+                 floor_fraction: float) -> tuple[FloatArray, FloatArray]:
+    """Extrema up to the first half cycle whose range drops below floor x the first range."""
+    if values.size < 2:
+        return times, values
+    ranges = np.abs(np.diff(values))
+    small = np.flatnonzero(ranges < floor_fraction * ranges[0])
+    end = int(small[0]) + 1 if small.size else values.size
+    return times[:end], values[:end]
+
+
+def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
+              t_min: float = 0.0, floor_fraction: float = 0.04,
+              lash_intervals: Sequence[tuple[float, float]] = ()) -> dict[str, Any]:
+    """First-mode frequency per half cycle and damping ratio per cycle (see module doc).
+
+    Parameters
+    ----------
+    t_s, x : (n,) time (s from the release) and signal
+    lowpass_hz : cut-off of the zero-phase low-pass applied first (None: no filter)
+    lash_intervals : (start, end) of lash passages; half cycles overlapping them are flagged
+
+    Returns
+    -------
+    dict with half_cycle_t_s, half_cycle_hz, half_cycle_in_lash, cycle_t_s,
+    cycle_damping_ratio, mean_hz (lash-free half cycles), mean_hz_all, mean_damping_ratio,
+    extrema_t_s, extrema_value
+    """
+    y = lowpass(t_s, x, lowpass_hz) if lowpass_hz else _filled(x)
+    te, ve = _significant(*extrema(t_s, y, t_min), floor_fraction)
+    half_t = 0.5 * (te[1:] + te[:-1])
+    half_hz = 0.5 / np.diff(te) if te.size > 1 else np.zeros(0)
+    in_lash = np.array([any(a < te[k + 1] and b > te[k] for a, b in lash_intervals)
+                        for k in range(max(te.size - 1, 0))], dtype=bool)
+    ranges = np.abs(np.diff(ve))
+    cyc_t: list[float] = []
+    cyc_z: list[float] = []
+    for k in range(ranges.size - 2):
+        delta = math.log(ranges[k] / ranges[k + 2])
+        cyc_z.append(delta / math.sqrt(4 * math.pi**2 + delta**2))
+        cyc_t.append(float(np.mean(te[k:k + 4])))
+    free = half_hz[~in_lash]
+    return {
+        "half_cycle_t_s": half_t.tolist(),
+        "half_cycle_hz": half_hz.tolist(),
+        "half_cycle_in_lash": in_lash.tolist(),
+        "cycle_t_s": cyc_t,
+        "cycle_damping_ratio": cyc_z,
+        "mean_hz": float(np.mean(free)) if free.size else math.nan,
+        "mean_hz_all": float(np.mean(half_hz)) if half_hz.size else math.nan,
+        "mean_damping_ratio": float(np.mean(cyc_z)) if cyc_z else math.nan,
+        "extrema_t_s": te.tolist(),
+        "extrema_value": ve.tolist(),
+    }
+
+
+def decay_fit(t_s: FloatArray, x: FloatArray, window_s: tuple[float, float],
+              floor_fraction: float = 0.05) -> dict[str, float]:
+    """Frequency and damping ratio of an oscillation about zero from its extrema in a window.
+
+    Returns {"hz", "damping_ratio", "extrema"}; NaN when fewer than 4 extrema are found.
+    """
+    te, ve = extrema(t_s, x, window_s[0], window_s[1])
+    if ve.size:
+        keep = np.abs(ve) >= floor_fraction * np.abs(ve).max()
+        first_small = np.flatnonzero(~keep)
+        if first_small.size:
+            te, ve = te[:first_small[0]], ve[:first_small[0]]
+    if ve.size < 4:
+        return {"hz": math.nan, "damping_ratio": math.nan, "extrema": float(ve.size)}
+    wd = math.pi / float(np.mean(np.diff(te)))
+    slope = float(np.polyfit(te, np.log(np.abs(ve)), 1)[0])
+    sigma = -slope
+    return {"hz": wd / (2 * math.pi), "damping_ratio": sigma / math.hypot(sigma, wd),
+            "extrema": float(ve.size)}
+
+
+# -- lash passages ----------------------------------------------------------------------------
+
+
+def _runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """[start, stop) index runs of True."""
+    if not mask.any():
+        return []
+    m = np.concatenate(([False], mask, [False])).astype(np.int8)
+    d = np.diff(m)
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(),
+                    strict=True))
+
+
+def flat_stretches(t_s: FloatArray, signals: Sequence[FloatArray], rest: Sequence[float], *,
+                   zero_fraction: float = 0.12, median_s: float = 0.005,
+                   min_flat_s: float = 0.010, merge_s: float = 0.005) -> list[tuple[int, int]]:
+    """Index runs [start, stop) where every signal is near zero (see module doc)."""
+    fs = _fs(t_s)
+    width = max(1, round(median_s * fs)) | 1
+    near = np.ones(t_s.size, dtype=bool)
+    for x, r in zip(signals, rest, strict=True):
+        xf = scipy.signal.medfilt(_filled(x), width)
+        near &= np.abs(xf) < zero_fraction * abs(r)
+    runs = _runs(near)
+    merged: list[tuple[int, int]] = []
+    for a, b in runs:
+        if merged and t_s[a] - t_s[merged[-1][1] - 1] <= merge_s:
+            merged[-1] = (merged[-1][0], b)
+        else:
+            merged.append((a, b))
+    return [(a, b) for a, b in merged if t_s[b - 1] - t_s[a] >= min_flat_s]
+
+
+def _side(x: FloatArray, idx: FloatArray | NDArray[np.int64]) -> int:
+    v = x[idx]
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return 0
+    return 1 if float(np.median(v)) > 0 else -1
+
+
+def lash_from_signals(t_s: FloatArray, twists: Mapping[str, FloatArray],
+                      rest_rad: Mapping[str, float],
+                      opts: CompareOptions = CompareOptions()) -> dict[str, Any]:
+    """Lash passages found in the twists (flat near-zero stretches) after the release."""
+    crossings: list[dict[str, Any]] = []
+    intervals: dict[str, list[tuple[float, float]]] = {}
+    fs = _fs(t_s)
+    look = max(2, round(opts.median_s * fs))
+    for element, chans in LASH_SIGNALS.items():
+        if not all(c in twists for c in chans):
+            continue
+        sigs = [twists[c] for c in chans]
+        runs = flat_stretches(t_s, sigs, [rest_rad[c] for c in chans],
+                              zero_fraction=opts.zero_fraction, median_s=opts.median_s,
+                              min_flat_s=opts.min_flat_s, merge_s=opts.merge_s)
+        ref = np.sum([x / abs(rest_rad[c]) for x, c in zip(sigs, chans, strict=True)], axis=0)
+        intervals[element] = []
+        for a, b in runs:
+            if t_s[b - 1] < 0.0:
+                continue
+            intervals[element].append((float(t_s[a]), float(t_s[b - 1])))
+            if t_s[a] >= 0.0 and a > 0:
+                crossings.append({"t_s": float(t_s[a]), "element": element, "kind": "separation",
+                                  "side": _side(ref, np.arange(max(0, a - look), a))})
+            if b < t_s.size:
+                crossings.append({"t_s": float(t_s[b - 1]), "element": element,
+                                  "kind": "contact",
+                                  "side": _side(ref, np.arange(b, min(t_s.size, b + look)))})
+    return _lash_summary(crossings, intervals)
+
+
+def lash_from_timeline(state_t_s: FloatArray, states: NDArray[np.int64],
+                       clearance_names: Sequence[str], t_end_s: float,
+                       opts: CompareOptions = CompareOptions()) -> dict[str, Any]:
+    """Lash passages of the simulated contact timeline after the release (see module doc).
+
+    ``state_t_s`` (k,) in seconds from the release, ``states`` (k, n_clearance).
+    """
+    crossings: list[dict[str, Any]] = []
+    intervals: dict[str, list[tuple[float, float]]] = {}
+    raw_count: dict[str, int] = {}
+    st = np.asarray(states).reshape(len(state_t_s), len(clearance_names))
+    for c, element in enumerate(clearance_names):
+        col = st[:, c]
+        opens: list[list[float]] = []  # [t_open, t_close, side_from, side_to]
+        n_raw = 0
+        for i in range(1, col.size):
+            if col[i] == col[i - 1]:
+                continue
+            if state_t_s[i] >= 0.0:
+                n_raw += 1
+            if col[i] == 0 and col[i - 1] != 0:
+                opens.append([float(state_t_s[i]), math.inf, float(col[i - 1]), 0.0])
+            elif col[i] != 0 and col[i - 1] == 0:
+                if opens and math.isinf(opens[-1][1]):
+                    opens[-1][1], opens[-1][3] = float(state_t_s[i]), float(col[i])
+                else:  # open from the start
+                    opens.append([-math.inf, float(state_t_s[i]), 0.0, float(col[i])])
+        if col.size and col[0] == 0 and not opens:
+            opens.append([-math.inf, math.inf, 0.0, 0.0])
+        merged: list[list[float]] = []
+        for o in opens:
+            if merged and o[0] - merged[-1][1] <= opts.merge_s:
+                merged[-1][1], merged[-1][3] = o[1], o[3]
+            else:
+                merged.append(list(o))
+        raw_count[element] = n_raw
+        intervals[element] = []
+        for a, b, s_from, s_to in merged:
+            if min(b, t_end_s) - a < opts.min_flat_s or b < 0.0:
+                continue
+            intervals[element].append((a, min(b, t_end_s)))
+            if a >= 0.0:
+                crossings.append({"t_s": a, "element": element, "kind": "separation",
+                                  "side": int(s_from)})
+            if b <= t_end_s:
+                crossings.append({"t_s": b, "element": element, "kind": "contact",
+                                  "side": int(s_to)})
+    out = _lash_summary(crossings, intervals)
+    out["count_raw"] = raw_count
+    return out
+
+
+def _lash_summary(crossings: list[dict[str, Any]],
+                  intervals: Mapping[str, list[tuple[float, float]]]) -> dict[str, Any]:
+    crossings.sort(key=lambda c: c["t_s"])
+    count = {e: sum(1 for c in crossings if c["element"] == e) for e in intervals}
+    seps = [c["t_s"] for c in crossings if c["kind"] == "separation"]
+    # a passage is double-sided when it leaves one flank and closes on the other
+    passages: list[tuple[float, bool]] = []
+    for e in intervals:
+        ce = [c for c in crossings if c["element"] == e]
+        for s, k in itertools.pairwise(ce):
+            if s["kind"] == "separation" and k["kind"] == "contact":
+                passages.append((s["t_s"], s["side"] != k["side"]))
+    passages.sort()
+    double = any(c["side"] == -1 for c in crossings) or any(d for _, d in passages)
+    return {
+        "crossings": crossings,
+        "count": count,
+        "first_separation_t_s": min(seps) if seps else None,
+        "double_sided": bool(double),
+        "pattern": _pattern([d for _, d in passages]),
+        "last_double_sided_t_s": max((t for t, d in passages if d), default=None),
+        "intervals_s": {e: [list(iv) for iv in ivs] for e, ivs in intervals.items()},
+    }
+
+
+def _pattern(doubles: Sequence[bool]) -> str:
+    """Sequence of passage kinds, runs collapsed: e.g. ``double-single``; ``none`` if empty."""
+    out: list[str] = []
+    for d in doubles:
+        name = "double" if d else "single"
+        if not out or out[-1] != name:
+            out.append(name)
+    return "-".join(out) if out else "none"
+
+
+# -- all together -----------------------------------------------------------------------------
+
+
+def compare(
+    t_s: FloatArray,
+    measured_rad: Mapping[str, FloatArray],
+    simulated_rad: Mapping[str, FloatArray],
+    *,
+    rest_rad: Mapping[str, float],
+    model_first_mode_hz: float,
+    model_axle_mode_hz: Mapping[str, float],
+    sim_state_t_s: FloatArray,
+    sim_states: NDArray[np.int64],
+    clearance_names: Sequence[str],
+    options: CompareOptions = CompareOptions(),
+) -> Comparison:
+    """All metrics of one test.
+
+    Parameters
+    ----------
+    t_s : (n,) seconds from the release (measured STRAIN times)
+    measured_rad, simulated_rad : channel -> (n,) twist; simulated NaN where not simulated
+    rest_rad : channel -> model static twist under the mean load (after the release)
+    model_first_mode_hz : the model's first (shuffle) mode with the lashes closed
+    model_axle_mode_hz : channel -> model axle-mode frequency (``axle_left``, ``axle_right``)
+    sim_state_t_s, sim_states : simulated contact timeline, (k,) s from the release, (k, n_c)
+    clearance_names : names of the clearances (columns of ``sim_states``)
+    """
+    o = options
+    t = np.asarray(t_s, dtype=float)
+    channels = {
+        ch: {"nrmse": {_wkey(w): nrmse(t, measured_rad[ch], simulated_rad[ch], w)
+                       for w in o.windows_s}}
+        for ch in measured_rad if ch in simulated_rad
+    }
+    after = t >= 0
+    t_end = float(t[-1])
+    lash_meas = lash_from_signals(t, measured_rad, rest_rad, o)
+    lash_sim = lash_from_timeline(np.asarray(sim_state_t_s, dtype=float), sim_states,
+                                  clearance_names, t_end, o)
+    sim_sel = after & np.all([np.isfinite(simulated_rad[c]) for c in simulated_rad], axis=0)
+    lash_sim_sig = lash_from_signals(t, {c: np.where(sim_sel, v, np.nan)
+                                         for c, v in simulated_rad.items()}, rest_rad, o)
+    sig = o.first_mode_signal
+    cut = o.first_mode_lowpass_factor * model_first_mode_hz
+    fm_meas = per_cycle(t, measured_rad[sig], lowpass_hz=cut, t_min=0.0,
+                        floor_fraction=o.floor_fraction,
+                        lash_intervals=_all_intervals(lash_meas))
+    fm_sim = per_cycle(t, simulated_rad[sig], lowpass_hz=cut, t_min=0.0,
+                       floor_fraction=o.floor_fraction,
+                       lash_intervals=_all_intervals(lash_sim))
+    axle: dict[str, Any] = {}
+    for ch, f_model in model_axle_mode_hz.items():
+        if ch not in measured_rad or ch not in simulated_rad:
+            continue
+        out: dict[str, Any] = {"model_hz": f_model}
+        for label, x, lash in (("measured", measured_rad[ch], lash_meas),
+                               ("simulated", simulated_rad[ch], lash_sim)):
+            t1 = o.axle_window_s[1]
+            if lash["first_separation_t_s"] is not None:
+                t1 = min(t1, float(lash["first_separation_t_s"]))
+            xb = bandpass(t, x, 0.5 * f_model, 2.0 * f_model)
+            out[label] = decay_fit(t, xb, (o.axle_window_s[0], t1), o.axle_floor_fraction)
+            out[label]["window_s"] = [o.axle_window_s[0], t1]
+        axle[ch] = out
+    return Comparison(
+        windows_s=tuple(o.windows_s),
+        channels=channels,
+        first_mode={"model_hz": model_first_mode_hz, "signal": sig, "lowpass_hz": cut,
+                    "measured": fm_meas, "simulated": fm_sim},
+        axle_mode=axle,
+        lash={"measured": lash_meas, "simulated": lash_sim,
+              "simulated_from_signals": lash_sim_sig,
+              "rule": "pawl: output-shaft twist flat at zero; final drive: both axle twists"},
+    )
+
+
+def _wkey(w: float) -> str:
+    return f"{w:.1f}"
+
+
+def _all_intervals(lash: Mapping[str, Any]) -> list[tuple[float, float]]:
+    return [(float(iv[0]), float(iv[1])) for ivs in lash["intervals_s"].values() for iv in ivs]
