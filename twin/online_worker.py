@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from daq.codec import CodecEvent, DecodedSample
 from twin.online import IntArray, OnlineTwin, TwinChunk
@@ -139,8 +140,14 @@ class OnlineWorker:
                 self._thread.join()
         return self.summary()
 
+    def lag_ms(self) -> NDArray[np.float64]:
+        """Lag of every simulated sample so far, in the order logged, shape (n,)."""
+        if not self._lags:
+            return np.zeros(0)
+        return np.asarray(np.concatenate(self._lags) * 1e-6, dtype=np.float64)
+
     def summary(self) -> LagSummary:
-        lag = np.concatenate(self._lags) * 1e-6 if self._lags else np.zeros(0)
+        lag = self.lag_ms()
         if not lag.size:
             return LagSummary(0, math.nan, math.nan, math.nan, self._cpu_s, self._steps)
         return LagSummary(int(lag.size), float(np.percentile(lag, 50)),

@@ -1,0 +1,279 @@
+"""``rigtwin live``: record a test and run the twin and the dashboard alongside, as it happens.
+
+The DAQ recorder receives the bus (main thread) and writes the MCAP file with the release trigger
+armed; every decoded sample and event is also queued to the twin (a listener), which runs on its
+own thread (:class:`twin.online_worker.OnlineWorker`): it waits for the release, starts the
+model from the load the rig reports, and logs each measured STRAIN sample with its simulated
+partner to the dashboard (:class:`twin.dashboard.LiveDashboard`, only when --rrd or --web is
+given). At the end the lag from a frame's receive time to its simulated sample being logged is
+reported (p50/p99), with the CPU time of the receive and twin threads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from rigtwin.commands._common import run_reporting_errors
+
+EPILOG = """\
+examples:
+  rigtwin live -i socketcan -c vcan0 --rrd live.rrd            drop the masses; Ctrl-C stops
+  rigtwin live -i socketcan -c can0 -b 1000000 --web -o test.mcap --post 5
+  rigtwin live -c vcan0 --rrd x.rrd --sample-rate STRAIN=100 --sample-rate ACCEL=100 \\
+      --sample-rate RIG_STATUS=2.5 --max-triggers 1              an emulator at --rate-scale 0.05
+
+The recording is a triggered one (as 'rigtwin record --trigger any --mode single'): --pre s
+before and --post s after the release go to OUT.mcap (default recordings/live-<time>.mcap).
+The twin simulates every STRAIN sample from the release on for --post s. With node rates slowed
+down (--sample-rate, e.g. an emulator at a reduced --rate-scale) the twin runs its model time
+slower by the same factor (STRAIN rate / DBC rate), or as --time-scale says.
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from daq.bus import add_bus_arguments
+
+    p = argparse.ArgumentParser(
+        prog="rigtwin live",
+        description="Record CAN traffic with the release trigger armed and run the twin and the "
+                    "dashboard on the live samples: measured and simulated twist side by side.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_bus_arguments(p)
+    p.add_argument("-o", "--output", type=Path, default=None, metavar="OUT.mcap",
+                   help="recording (default: recordings/live-<time>.mcap)")
+    p.add_argument("--rrd", type=Path, default=None, metavar="FILE.rrd",
+                   help="stream the dashboard to this Rerun file")
+    p.add_argument("--web", action="store_true",
+                   help="serve the Rerun web viewer on 127.0.0.1 (when no display is there)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds (default: after --max-triggers, or Ctrl-C)")
+    p.add_argument("--pre", type=float, default=1.0, metavar="S",
+                   help="pre-trigger time kept in the file (default: %(default)s s)")
+    p.add_argument("--post", type=float, default=5.0, metavar="S",
+                   help="post-trigger time kept and simulated (default: %(default)s s)")
+    p.add_argument("--trigger", choices=("release", "accel", "any"), default="any",
+                   help="what fires the recorder's trigger (default: %(default)s)")
+    p.add_argument("--max-triggers", type=int, default=None, metavar="N",
+                   help="stop after N tests (default: keep re-arming)")
+    p.add_argument("--sample-rate", action="append", default=[], metavar="MSG=HZ",
+                   help="override a node's nominal sample rate (repeatable)")
+    p.add_argument("--time-scale", type=float, default=None, metavar="X",
+                   help="test seconds per recorded second (default: from --sample-rate STRAIN)")
+    p.add_argument("--experiment", default="mass-release-2", metavar="NAME",
+                   help="experiment whose load law starts the model (default: %(default)s)")
+    p.add_argument("--sensor-map", type=Path, default=None, metavar="FILE",
+                   help="sensor calibration (TOML/JSON; default: the nominal map)")
+    p.add_argument("--step-interval", type=float, default=0.02, metavar="S",
+                   help="how often the twin steps and logs, at most (default: %(default)s s)")
+    p.add_argument("--sim-out", type=Path, default=None, metavar="FILE.npz",
+                   help="also save the measured/simulated samples and per-sample lag here")
+    p.add_argument("--summary-json", type=Path, default=None, metavar="FILE.json",
+                   help="write the run's summary (tests, samples, lag, CPU) as JSON")
+    p.add_argument("--rcvbuf", type=int, default=8 * 1024 * 1024, metavar="BYTES",
+                   help="socketcan receive buffer to request (default: %(default)s)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_reporting_errors("live", lambda: _run(args))
+
+
+class _Consumer:
+    """Runs on the twin thread: each TwinChunk to the dashboard; keeps totals (and arrays)."""
+
+    def __init__(self, dashboard: Any, keep: bool) -> None:
+        self.dashboard = dashboard
+        self.keep = keep
+        self.chunks: list[Any] = []
+        self.measured = 0
+        self.simulated = 0
+        self.impacts = 0
+
+    def __call__(self, chunk: Any) -> None:
+        import numpy as np
+
+        m = chunk.simulated
+        self.measured += chunk.size
+        self.simulated += int(m.sum())
+        self.impacts += len(chunk.impacts)
+        if self.keep:
+            self.chunks.append(chunk)
+        dash = self.dashboard
+        if dash is None:
+            return
+        for ev in chunk.events:
+            dash.log_event(ev.t_ns, ev.kind, ev.detail)
+        if chunk.release is not None:
+            dash.log_summary(_release_text(chunk.release))
+        if chunk.size:
+            ok = np.isfinite(chunk.measured_rad["axle_left"])
+            if ok.any():
+                dash.log_measured(chunk.t_ns[ok], {k: v[ok] for k, v in chunk.measured_rad.items()},
+                                  {k: v[ok] for k, v in chunk.measured_mv.items()})
+            if m.any():
+                dash.log_simulated(chunk.t_ns[m], {k: v[m] for k, v in chunk.simulated_rad.items()},
+                                   {k: v[m] for k, v in chunk.gaps_m.items()},
+                                   {k: v[m] for k, v in chunk.measured_rad.items()})
+        if chunk.accel_t_ns.size:
+            dash.log_accel(chunk.accel_t_ns, chunk.accel)
+        for imp in chunk.impacts:
+            dash.log_impact(imp.t_ns, imp.element, imp.side, imp.rel_velocity_m_per_s)
+
+
+def _release_text(info: Any) -> str:
+    cal = ", ".join(f"{ch} {c['gain_mv_per_rad']:.0f} mV/rad" for ch, c in info.calibration.items())
+    return (f"## Live test\n\nreleased at {info.t_ns / 1e9:.6f} s (epoch; {info.refined_by}, "
+            f"first seen by {info.source})  \nmasses {info.mass_left_kg:.2f} / "
+            f"{info.mass_right_kg:.2f} kg, arm {info.arm_length_m:.3f} m ({info.load_source})  \n"
+            f"gains: {cal}")
+
+
+def _time_scale(args: argparse.Namespace, rates: dict[str, float], codec_rate: float | None
+                ) -> float:
+    from daq.errors import ConfigError
+
+    if args.time_scale is not None:
+        if not args.time_scale > 0:
+            raise ConfigError(f"--time-scale must be > 0, got {args.time_scale}")
+        return float(args.time_scale)
+    if "STRAIN" in rates and codec_rate:
+        return rates["STRAIN"] / codec_rate
+    return 1.0
+
+
+def _run(args: argparse.Namespace) -> int:
+    from daq.bus import RigBus, bus_config_from_args
+    from daq.codec import Codec, parse_sample_rates
+    from daq.errors import ConfigError
+    from daq.recorder import Recorder, TestMetadata, print_progress, record_bus
+    from daq.trigger import TriggerConfig
+    from twin.model import get_model
+    from twin.online import OnlineConfig, OnlineTwin
+    from twin.online_worker import OnlineWorker
+
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError(f"--duration must be > 0 s, got {args.duration}")
+    if not 0 < args.step_interval <= 1.0:
+        raise ConfigError(f"--step-interval must be in (0, 1] s, got {args.step_interval}")
+    rates = parse_sample_rates(args.sample_rate)
+    trigger = TriggerConfig(source=args.trigger, pre_s=args.pre, post_s=args.post,
+                            mode="single", max_triggers=args.max_triggers)
+    scale = _time_scale(args, rates, Codec().messages["STRAIN"].sample_rate_hz)
+    sensor_map = None
+    if args.sensor_map is not None:
+        from twin.sensors import load_sensor_map
+
+        sensor_map = load_sensor_map(args.sensor_map)
+    system = get_model("rig")
+    cfg = OnlineConfig(experiment=args.experiment, time_scale=scale,
+                       duration_s=args.post * scale + 0.03)
+    twin = OnlineTwin(system, config=cfg, sensor_map=sensor_map)
+    out = args.output or Path("recordings") / f"live-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    dashboard: Any = None
+    if args.rrd is not None or args.web:
+        from twin.dashboard import LiveDashboard
+
+        dashboard = LiveDashboard(rrd_path=args.rrd, web=args.web)
+        dashboard.set_lash({c.name: c.lash_m for c in system.clearances})
+        if dashboard.url and not args.quiet:
+            print(f"dashboard: {dashboard.url}", file=sys.stderr)
+    consumer = _Consumer(dashboard, keep=args.sim_out is not None)
+    worker = OnlineWorker(twin, consumer, interval_s=args.step_interval)
+    cpu0, proc0, wall0 = time.thread_time(), time.process_time(), time.monotonic()
+    try:
+        with RigBus(bus_config_from_args(args), rcvbuf_bytes=args.rcvbuf or None) as bus:
+            recorder = Recorder(out, trigger=trigger, sample_rates_hz=rates,
+                                channel=bus.channel, listeners=[worker.put],
+                                metadata=TestMetadata(experiment=args.experiment,
+                                                      operator="rigtwin live"),
+                                config={"live": {"time_scale": scale}})
+            with recorder, worker:
+                if not args.quiet:
+                    print(f"live: {bus.channel_info} -> {out}, twin "
+                          f"{'and dashboard ' if dashboard else ''}armed; Ctrl-C stops",
+                          file=sys.stderr)
+                summary = record_bus(bus, recorder, duration_s=args.duration,
+                                     progress=None if args.quiet else print_progress)
+                rx_cpu = time.thread_time() - cpu0
+            lag = worker.close()
+    finally:
+        worker.close()
+        if dashboard is not None:
+            dashboard.close()
+    wall = time.monotonic() - wall0
+    proc_cpu = time.process_time() - proc0
+    if not args.quiet and sys.stderr.isatty():
+        sys.stderr.write("\n")
+    report: dict[str, Any] = {
+        "recording": [str(p) for p in summary.paths],
+        "frames": summary.frames,
+        "dropped": summary.dropped_total,
+        "trigger_times_ns": list(summary.trigger_times_ns),
+        "time_scale": scale,
+        "tests": [{"release_t_ns": t.t_ns, "candidate_t_ns": t.candidate_t_ns,
+                   "source": t.source, "refined_by": t.refined_by,
+                   "masses_kg": [t.mass_left_kg, t.mass_right_kg],
+                   "arm_length_m": t.arm_length_m, "calibration": t.calibration}
+                  for t in twin.tests],
+        "measured_samples": consumer.measured,
+        "simulated_samples": consumer.simulated,
+        "simulated_impacts": consumer.impacts,
+        "lag": lag.to_dict(),
+        "cpu": {"wall_s": wall, "process_s": proc_cpu, "receive_thread_s": rx_cpu,
+                "twin_thread_s": lag.worker_cpu_s,
+                "process_per_core": proc_cpu / wall / _cores() if wall > 0 else 0.0},
+        "errors": twin.errors + worker.errors,
+    }
+    print(summary.format())
+    for t in twin.tests:
+        print(f"twin: release at {t.t_ns} ns ({t.refined_by}, seen by {t.source}), masses "
+              f"{t.mass_left_kg:.2f}/{t.mass_right_kg:.2f} kg, arm {t.arm_length_m:.3f} m")
+    print(f"twin: {consumer.simulated} of {consumer.measured} STRAIN samples simulated, "
+          f"{consumer.impacts} impacts")
+    print(lag.format())
+    print(f"cpu: process {proc_cpu:.2f} s over {wall:.2f} s wall "
+          f"({100 * report['cpu']['process_per_core']:.0f} % of {_cores()} cores); "
+          f"receive thread {rx_cpu:.2f} s, twin thread {lag.worker_cpu_s:.2f} s")
+    for err in report["errors"]:
+        print(f"rigtwin live: warning: {err}", file=sys.stderr)
+    if args.sim_out is not None:
+        _save_sim(args.sim_out, consumer.chunks, worker)
+    if args.summary_json is not None:
+        args.summary_json.write_text(json.dumps(report, indent=2, default=float) + "\n")
+    return 0
+
+
+def _cores() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
+        os.cpu_count() or 1)
+
+
+def _save_sim(path: Path, chunks: list[Any], worker: Any) -> None:
+    import numpy as np
+
+    from twin.online import concat
+
+    run = concat(chunks)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays: dict[str, Any] = {
+        "t_ns": run.t_ns, "rx_t_ns": run.rx_t_ns, "simulated": run.simulated,
+        "lag_ms": worker.lag_ms(),
+        "impact_t_ns": np.array([i.t_ns for i in run.impacts], dtype=np.int64),
+    }
+    for prefix, group in (("measured_rad_", run.measured_rad), ("measured_mv_", run.measured_mv),
+                          ("simulated_rad_", run.simulated_rad), ("gap_m_", run.gaps_m)):
+        arrays.update({prefix + k: v for k, v in group.items()})
+    np.savez_compressed(path, **arrays)
