@@ -119,7 +119,7 @@ RANGES: dict[str, tuple[float, float]] = {
 }
 FREE_KEYS: tuple[str, ...] = tuple(RANGES)
 _PRIOR_SIGMA = np.log(4.0)  # one sigma of the pull towards the starting value, in log units
-_SHAPE_WEIGHT = 1.0
+_SHAPE_WEIGHT = 2.0
 _FREQ_TOL = 0.005  # relative frequency error that costs as much as one sigma of prior
 
 

@@ -76,6 +76,12 @@ def _positive(label: str, values: dict[str, float]) -> None:
             raise ModelError(f"{label}: {key} must be positive and finite, got {v!r}")
 
 
+def _gram(k: FloatArray, g: FloatArray) -> FloatArray:
+    """``sum_m k_m g_m g_m^T``, exactly symmetric, shape (n, n) from g of shape (n_mesh, n)."""
+    out = np.einsum("m,mi,mj->ij", k, g, g)
+    return np.asarray(0.5 * (out + out.T), dtype=float)
+
+
 def _stamp_local(
     asm: Assembler,
     label: str,
@@ -160,7 +166,7 @@ class RavigneauxSet:
         ])  # fmt: skip
         g = self.mesh_vectors()
         k = n * np.asarray(self.mesh_stiffness_n_per_m, dtype=float)
-        return inertia, np.einsum("m,mi,mj->ij", k, g, g)
+        return inertia, _gram(k, g)
 
     def stamp(self, asm: Assembler) -> None:
         inertia, _ = self.local_matrices()
@@ -219,8 +225,7 @@ class FinalDriveDifferential:
             self.inertia_pinion_kgm2, self.inertia_ring_kgm2, self.inertia_spider_kgm2,
             self.inertia_side_gear_kgm2, self.inertia_spider_kgm2, self.inertia_side_gear_kgm2,
         ])  # fmt: skip
-        g = self.mesh_vectors()
-        return inertia, np.einsum("m,mi,mj->ij", self._stiffness_per_mesh(), g, g)
+        return inertia, _gram(self._stiffness_per_mesh(), self.mesh_vectors())
 
     def stamp(self, asm: Assembler) -> None:
         inertia, _ = self.local_matrices()

@@ -48,12 +48,32 @@ def build_parser() -> argparse.ArgumentParser:
             "  rigtwin modes --model rig\n"
             "  rigtwin modes --model rig --no-bar --json\n"
             "  rigtwin modes --model rig --state parking_pawl=0,final_drive=+1\n"
+            "  rigtwin modes --model at-detailed --gear 2\n"
+            "  rigtwin modes --model at-powertrain --gear 2 --json\n"
             "contact state: +1 / -1 closed on that flank (+1 is the flank the hanging masses\n"
-            "load), 0 open; clearances not named stay at +1. Aliases: pawl, fd."
+            "load), 0 open; clearances not named stay at +1. Aliases: pawl, fd.\n"
+            "--gear selects the forward gear of the AT powertrain models (paper table 1);\n"
+            "at-detailed grounds the differential spiders unless --spiders-free."
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    ap.add_argument("--model", default="rig", help="registered model name (default: rig)")
+    ap.add_argument(
+        "--model",
+        default="rig",
+        help="registered model name: rig, at-powertrain or at-detailed (default: rig)",
+    )
+    ap.add_argument(
+        "--gear",
+        type=int,
+        choices=(1, 2, 3, 4),
+        default=None,
+        help="AT powertrain models: forward gear 1..4 (default: the model's, 2nd)",
+    )
+    ap.add_argument(
+        "--spiders-free",
+        action="store_true",
+        help="at-detailed: leave the differential free (default: spiders grounded)",
+    )
     ap.add_argument("--params", type=Path, default=None, help="parameter file (default: shipped)")
     ap.add_argument(
         "--no-bar", action="store_true", help="remove the torsion bar + electromagnet inertia"
@@ -93,7 +113,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         from twin.modal import modal_analysis
         from twin.model import get_model
 
-        options = {"with_bar": False} if args.no_bar else {}
+        options: dict[str, object] = {"with_bar": False} if args.no_bar else {}
+        if args.gear is not None:
+            options["gear"] = args.gear
+        if args.spiders_free:
+            options["spiders_grounded"] = False
         system = get_model(args.model, args.params, **options)
         state = parse_state(system, args.state)
         result = modal_analysis(system, state)
