@@ -17,13 +17,15 @@ First mode per half cycle / per cycle (the paper's figure 19)
     ``delta = ln(R_k / R_{k+2})``, so the damping ratio of that cycle is
     ``delta / sqrt(4 pi^2 + delta^2)``. Ranges, unlike extrema, need no equilibrium level, and
     for a damped sinusoid both formulas are exact (damped frequency, true damping ratio).
-    Extrema stop once the range falls below ``floor_fraction`` of the first one. Half cycles that
+    Extrema count only beyond a hysteresis of ``floor_fraction`` of the signal's range after the
+    release (so noise and flat lash stretches make none). Half cycles that
     overlap a lash passage are flagged; ``mean_hz`` is over the others (the linear mode exists
     only while the lashes are closed; ``mean_hz_all`` includes them).
 
 Axle modes
-    each axle twist is band-passed around the model's axle mode (factor 2 either side) and, in a
-    window after the release that ends before the first lash separation, its extrema give the
+    each axle twist is band-passed around the model's axle mode (factor 2 either side) and, in
+    the first window after the release with the lashes closed (:func:`closed_window`), its
+    extrema give the
     frequency (mean half-period) and the damping (slope ``-sigma`` of ``ln|extremum|`` against
     time: ``zeta = sigma / sqrt(sigma^2 + omega_d^2)``).
 
@@ -34,7 +36,10 @@ Lash passages (the paper's experiment III)
     median-filtered twist stays below ``zero_fraction`` of the channel's rest twist under the
     mean load (both axles for the final drive) is one passage: a ``separation`` at its start
     from the flank the twist came from (sign before it: +1 = the loaded flank) and a
-    ``contact`` at its end on the flank it goes to. Stretches closer than ``merge_s`` are one.
+    ``contact`` at its end on the flank it goes to. Stretches closer than ``merge_s`` are one
+    (a bounce). Passages of the two clearances that overlap in time form one swing of the
+    driveline; ``pattern`` lists the swings' kinds in order, runs collapsed (e.g.
+    ``double-single``: double-sided impacts receding to single-sided ones).
     Note the strains cannot tell the pawl from the final drive when both (or only the final
     drive) are open: the output shaft then reads zero too; this follows the rule above. The
     simulated side is the solver's contact timeline with open intervals closer than
@@ -72,13 +77,14 @@ class CompareOptions:
     windows_s: tuple[float, ...] = (1.0, 1.4)
     first_mode_signal: str = "axle_left"
     first_mode_lowpass_factor: float = 3.5  # cut-off = factor x model first mode
-    floor_fraction: float = 0.04
+    floor_fraction: float = 0.005  # extremum hysteresis, of the range after the release
     axle_window_s: tuple[float, float] = (0.03, 0.4)
     axle_floor_fraction: float = 0.05
     zero_fraction: float = 0.12
     median_s: float = 0.005
     min_flat_s: float = 0.010
-    merge_s: float = 0.005
+    merge_s: float = 0.010  # flat stretches (open intervals) closer than this are one
+    side_s: float = 0.02  # flank of a crossing: mean twist over this long before/after
 
 
 @dataclass(frozen=True)
@@ -171,59 +177,65 @@ def bandpass(t_s: FloatArray, x: FloatArray, lo_hz: float, hi_hz: float,
 
 
 def extrema(t_s: FloatArray, x: FloatArray, t_min: float = -math.inf,
-            t_max: float = math.inf) -> tuple[FloatArray, FloatArray]:
-    """Alternating local extrema of x in [t_min, t_max], sub-sample refined.
+            t_max: float = math.inf, hysteresis: float = 0.0) -> tuple[FloatArray, FloatArray]:
+    """Alternating extrema of x in [t_min, t_max], sub-sample refined.
 
-    Returns times (k,) and values (k,), maxima and minima alternating (of two neighbours of
-    the same kind the more extreme one is kept).
+    Zig-zag search: a maximum counts once the signal has fallen more than ``hysteresis``
+    below it (a minimum once it has risen that much above it), so wiggles smaller than that
+    (noise, a flat lash stretch) make no extrema; the window's first sample is never one. Each
+    is refined by the parabola through its sample and the two neighbours.
+
+    Returns times (k,) and values (k,), maxima and minima alternating.
     """
-    d = np.diff(x)
-    sgn = np.sign(d)
-    # carry the last non-zero slope sign over flat samples
-    nz = np.flatnonzero(sgn)
-    if nz.size < 2:
+    idx = np.flatnonzero((t_s >= t_min) & (t_s <= t_max) & np.isfinite(x))
+    if idx.size < 3:
         return np.zeros(0), np.zeros(0)
-    filled = sgn[nz][np.searchsorted(nz, np.arange(sgn.size), side="right").clip(1) - 1]
-    turn = np.flatnonzero(filled[1:] != filled[:-1]) + 1  # index of the extremum sample
+    xs = x[idx]
+    h = max(float(hysteresis), 0.0)
+    found: list[int] = []
+    trend = 0
+    hi = lo = cand = 0
+    for k in range(1, xs.size):
+        v = xs[k]
+        if trend == 0:  # no direction yet: the first move larger than h sets it
+            hi = k if v > xs[hi] else hi
+            lo = k if v < xs[lo] else lo
+            if xs[hi] - v > h:
+                trend, cand = -1, k
+                if hi > 0:
+                    found.append(hi)
+            elif v - xs[lo] > h:
+                trend, cand = 1, k
+                if lo > 0:
+                    found.append(lo)
+        elif trend == 1:
+            if v >= xs[cand]:
+                cand = k
+            elif xs[cand] - v > h:
+                found.append(cand)
+                trend, cand = -1, k
+        elif v <= xs[cand]:
+            cand = k
+        elif v - xs[cand] > h:
+            found.append(cand)
+            trend, cand = 1, k
     times: list[float] = []
     values: list[float] = []
-    kinds: list[int] = []
-    for i in turn:
-        if not (0 < i < x.size - 1):
-            continue
-        if not (t_min <= t_s[i] <= t_max):
+    for k in found:
+        i = int(idx[k])
+        if not 0 < i < x.size - 1:
             continue
         y0, y1, y2 = x[i - 1], x[i], x[i + 1]
         den = y0 - 2 * y1 + y2
-        u = 0.5 * (y0 - y2) / den if den != 0 else 0.0
-        u = float(np.clip(u, -1.0, 1.0))
+        u = float(np.clip(0.5 * (y0 - y2) / den, -1.0, 1.0)) if den != 0 else 0.0
         dt = t_s[i + 1] - t_s[i] if u > 0 else t_s[i] - t_s[i - 1]
-        tt = float(t_s[i] + u * dt)
-        val = float(y1 - 0.25 * (y0 - y2) * u)
-        kind = 1 if filled[i - 1] > 0 else -1  # rising before: a maximum
-        if kinds and kinds[-1] == kind:
-            if (kind > 0 and val > values[-1]) or (kind < 0 and val < values[-1]):
-                times[-1], values[-1] = tt, val
-            continue
-        times.append(tt)
-        values.append(val)
-        kinds.append(kind)
+        times.append(float(t_s[i] + u * dt))
+        values.append(float(y1 - 0.25 * (y0 - y2) * u))
     return np.array(times), np.array(values)
 
 
-def _significant(times: FloatArray, values: FloatArray,
-                 floor_fraction: float) -> tuple[FloatArray, FloatArray]:
-    """Extrema up to the first half cycle whose range drops below floor x the first range."""
-    if values.size < 2:
-        return times, values
-    ranges = np.abs(np.diff(values))
-    small = np.flatnonzero(ranges < floor_fraction * ranges[0])
-    end = int(small[0]) + 1 if small.size else values.size
-    return times[:end], values[:end]
-
-
 def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
-              t_min: float = 0.0, floor_fraction: float = 0.04,
+              t_min: float = 0.0, floor_fraction: float = 0.005,
               lash_intervals: Sequence[tuple[float, float]] = ()) -> dict[str, Any]:
     """First-mode frequency per half cycle and damping ratio per cycle (see module doc).
 
@@ -236,11 +248,14 @@ def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
     Returns
     -------
     dict with half_cycle_t_s, half_cycle_hz, half_cycle_in_lash, cycle_t_s,
-    cycle_damping_ratio, mean_hz (lash-free half cycles), mean_hz_all, mean_damping_ratio,
-    extrema_t_s, extrema_value
+    cycle_damping_ratio, cycle_in_lash, mean_hz (damped, lash-free half cycles), mean_hz_all,
+    mean_damping_ratio (lash-free cycles), natural_hz (``mean_hz / sqrt(1 - zeta^2)``, the
+    undamped frequency to set against a modal value), extrema_t_s, extrema_value
     """
     y = lowpass(t_s, x, lowpass_hz) if lowpass_hz else _filled(x)
-    te, ve = _significant(*extrema(t_s, y, t_min), floor_fraction)
+    after = (t_s >= t_min) & np.isfinite(x)
+    h = floor_fraction * float(np.ptp(y[after])) if after.any() else 0.0
+    te, ve = extrema(t_s, y, t_min, hysteresis=h)
     half_t = 0.5 * (te[1:] + te[:-1])
     half_hz = 0.5 / np.diff(te) if te.size > 1 else np.zeros(0)
     in_lash = np.array([any(a < te[k + 1] and b > te[k] for a, b in lash_intervals)
@@ -248,20 +263,29 @@ def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
     ranges = np.abs(np.diff(ve))
     cyc_t: list[float] = []
     cyc_z: list[float] = []
+    cyc_lash: list[bool] = []
     for k in range(ranges.size - 2):
         delta = math.log(ranges[k] / ranges[k + 2])
         cyc_z.append(delta / math.sqrt(4 * math.pi**2 + delta**2))
         cyc_t.append(float(np.mean(te[k:k + 4])))
+        cyc_lash.append(bool(in_lash[k] or in_lash[k + 2]))
     free = half_hz[~in_lash]
+    z_free = np.array([z for z, lash in zip(cyc_z, cyc_lash, strict=True) if not lash])
+    mean_hz = float(np.mean(free)) if free.size else math.nan
+    mean_z = float(np.mean(z_free)) if z_free.size else math.nan
+    natural = (mean_hz / math.sqrt(1 - mean_z**2) if math.isfinite(mean_z) and 0 <= mean_z < 1
+               else mean_hz)
     return {
         "half_cycle_t_s": half_t.tolist(),
         "half_cycle_hz": half_hz.tolist(),
         "half_cycle_in_lash": in_lash.tolist(),
         "cycle_t_s": cyc_t,
         "cycle_damping_ratio": cyc_z,
-        "mean_hz": float(np.mean(free)) if free.size else math.nan,
+        "cycle_in_lash": cyc_lash,
+        "mean_hz": mean_hz,
         "mean_hz_all": float(np.mean(half_hz)) if half_hz.size else math.nan,
-        "mean_damping_ratio": float(np.mean(cyc_z)) if cyc_z else math.nan,
+        "mean_damping_ratio": mean_z,
+        "natural_hz": natural,
         "extrema_t_s": te.tolist(),
         "extrema_value": ve.tolist(),
     }
@@ -273,12 +297,9 @@ def decay_fit(t_s: FloatArray, x: FloatArray, window_s: tuple[float, float],
 
     Returns {"hz", "damping_ratio", "extrema"}; NaN when fewer than 4 extrema are found.
     """
-    te, ve = extrema(t_s, x, window_s[0], window_s[1])
-    if ve.size:
-        keep = np.abs(ve) >= floor_fraction * np.abs(ve).max()
-        first_small = np.flatnonzero(~keep)
-        if first_small.size:
-            te, ve = te[:first_small[0]], ve[:first_small[0]]
+    sel = (t_s >= window_s[0]) & (t_s <= window_s[1]) & np.isfinite(x)
+    h = floor_fraction * float(np.max(np.abs(x[sel]))) if sel.any() else 0.0
+    te, ve = extrema(t_s, x, window_s[0], window_s[1], hysteresis=h)
     if ve.size < 4:
         return {"hz": math.nan, "damping_ratio": math.nan, "extrema": float(ve.size)}
     wd = math.pi / float(np.mean(np.diff(te)))
@@ -326,7 +347,7 @@ def _side(x: FloatArray, idx: FloatArray | NDArray[np.int64]) -> int:
     v = v[np.isfinite(v)]
     if v.size == 0:
         return 0
-    return 1 if float(np.median(v)) > 0 else -1
+    return 1 if float(np.mean(v)) > 0 else -1  # the mean: impact ringing averages out
 
 
 def lash_from_signals(t_s: FloatArray, twists: Mapping[str, FloatArray],
@@ -336,7 +357,7 @@ def lash_from_signals(t_s: FloatArray, twists: Mapping[str, FloatArray],
     crossings: list[dict[str, Any]] = []
     intervals: dict[str, list[tuple[float, float]]] = {}
     fs = _fs(t_s)
-    look = max(2, round(opts.median_s * fs))
+    look = max(2, round(opts.side_s * fs))
     for element, chans in LASH_SIGNALS.items():
         if not all(c in twists for c in chans):
             continue
@@ -346,17 +367,20 @@ def lash_from_signals(t_s: FloatArray, twists: Mapping[str, FloatArray],
                               min_flat_s=opts.min_flat_s, merge_s=opts.merge_s)
         ref = np.sum([x / abs(rest_rad[c]) for x, c in zip(sigs, chans, strict=True)], axis=0)
         intervals[element] = []
-        for a, b in runs:
+        for j, (a, b) in enumerate(runs):
             if t_s[b - 1] < 0.0:
                 continue
             intervals[element].append((float(t_s[a]), float(t_s[b - 1])))
+            prev_end = runs[j - 1][1] if j > 0 else 0
+            next_start = runs[j + 1][0] if j + 1 < len(runs) else t_s.size
             if t_s[a] >= 0.0 and a > 0:
+                before = np.arange(max(prev_end, a - look), a)
                 crossings.append({"t_s": float(t_s[a]), "element": element, "kind": "separation",
-                                  "side": _side(ref, np.arange(max(0, a - look), a))})
+                                  "side": _side(ref, before)})
             if b < t_s.size:
+                after = np.arange(b, min(next_start, b + look))
                 crossings.append({"t_s": float(t_s[b - 1]), "element": element,
-                                  "kind": "contact",
-                                  "side": _side(ref, np.arange(b, min(t_s.size, b + look)))})
+                                  "kind": "contact", "side": _side(ref, after)})
     return _lash_summary(crossings, intervals)
 
 
@@ -418,21 +442,33 @@ def _lash_summary(crossings: list[dict[str, Any]],
     count = {e: sum(1 for c in crossings if c["element"] == e) for e in intervals}
     seps = [c["t_s"] for c in crossings if c["kind"] == "separation"]
     # a passage is double-sided when it leaves one flank and closes on the other
-    passages: list[tuple[float, bool]] = []
+    passages: list[tuple[float, float, bool]] = []
+    by_element: dict[str, str] = {}
     for e in intervals:
         ce = [c for c in crossings if c["element"] == e]
-        for s, k in itertools.pairwise(ce):
-            if s["kind"] == "separation" and k["kind"] == "contact":
-                passages.append((s["t_s"], s["side"] != k["side"]))
-    passages.sort()
-    double = any(c["side"] == -1 for c in crossings) or any(d for _, d in passages)
+        mine = [(s["t_s"], k["t_s"], s["side"] != k["side"]) for s, k in itertools.pairwise(ce)
+                if s["kind"] == "separation" and k["kind"] == "contact"]
+        by_element[e] = _pattern([d for _, _, d in mine])
+        passages += mine
+    # passages of different clearances that overlap in time are one swing of the driveline
+    swings: list[list[Any]] = []
+    for a, b, d in sorted(passages):
+        if swings and a <= swings[-1][1]:
+            swings[-1][1] = max(swings[-1][1], b)
+            swings[-1][2] = swings[-1][2] or d
+        else:
+            swings.append([a, b, d])
+    double = any(c["side"] == -1 for c in crossings) or any(d for _, _, d in passages)
     return {
         "crossings": crossings,
         "count": count,
         "first_separation_t_s": min(seps) if seps else None,
         "double_sided": bool(double),
-        "pattern": _pattern([d for _, d in passages]),
-        "last_double_sided_t_s": max((t for t, d in passages if d), default=None),
+        "pattern": _pattern([bool(sw[2]) for sw in swings]),
+        "pattern_by_element": by_element,
+        "swings_s": [[float(sw[0]), float(sw[1]), "double" if sw[2] else "single"]
+                     for sw in swings],
+        "last_double_sided_t_s": max((float(sw[0]) for sw in swings if sw[2]), default=None),
         "intervals_s": {e: [list(iv) for iv in ivs] for e, ivs in intervals.items()},
     }
 
@@ -505,12 +541,10 @@ def compare(
         out: dict[str, Any] = {"model_hz": f_model}
         for label, x, lash in (("measured", measured_rad[ch], lash_meas),
                                ("simulated", simulated_rad[ch], lash_sim)):
-            t1 = o.axle_window_s[1]
-            if lash["first_separation_t_s"] is not None:
-                t1 = min(t1, float(lash["first_separation_t_s"]))
+            win = closed_window(_all_intervals(lash), o.axle_window_s, t_end)
             xb = bandpass(t, x, 0.5 * f_model, 2.0 * f_model)
-            out[label] = decay_fit(t, xb, (o.axle_window_s[0], t1), o.axle_floor_fraction)
-            out[label]["window_s"] = [o.axle_window_s[0], t1]
+            out[label] = decay_fit(t, xb, win, o.axle_floor_fraction)
+            out[label]["window_s"] = list(win)
         axle[ch] = out
     return Comparison(
         windows_s=tuple(o.windows_s),
@@ -522,6 +556,28 @@ def compare(
               "simulated_from_signals": lash_sim_sig,
               "rule": "pawl: output-shaft twist flat at zero; final drive: both axle twists"},
     )
+
+
+def closed_window(lash_intervals: Sequence[tuple[float, float]], window_s: tuple[float, float],
+                  t_end: float, settle_s: float = 0.02,
+                  min_s: float = 0.1) -> tuple[float, float]:
+    """First stretch with every lash closed, as long as ``window_s`` at most: from
+    ``window_s[0]`` (or ``settle_s`` after a lash passage covering it) to the next passage.
+    Stretches shorter than ``min_s`` are skipped; the last resort is ``window_s`` itself."""
+    ivs = sorted(lash_intervals)
+    length = window_s[1] - window_s[0]
+    start = window_s[0]
+    while start < t_end:
+        covering = [b for a, b in ivs if a <= start <= b]
+        if covering:
+            start = max(covering) + settle_s
+            continue
+        nxt = min((a for a, _ in ivs if a > start), default=math.inf)
+        end = min(start + length, nxt, t_end)
+        if end - start >= min_s:
+            return (start, end)
+        start = nxt
+    return window_s
 
 
 def _wkey(w: float) -> str:

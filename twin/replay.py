@@ -46,7 +46,7 @@ from twin.testrun import ACCEL_SIGNALS, TWIST_CHANNELS, MarkedEvent, SimImpact, 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-ROCK_FIT_ITERATIONS = 4
+ROCK_FIT_ITERATIONS = 16  # bisection steps for the hand torque (0.02 % of the bracket)
 HAND_PROFILE = "sine"
 SINE_STEPS = 40
 
@@ -144,15 +144,21 @@ def _rocking_setup(measured: MeasuredTest, system: System, over: dict[str, Any],
 
     fitted = hand is None
     if hand is None:
-        hand = 3.0 * float(system.meta.get("mean_load_torque_nm", 30.0))  # type: ignore[arg-type]
         ch = system.channel("twist_axle_left")
+        tt = np.linspace(duration - 1.0 / f, duration, 400)
+
+        def p2p(amp: float) -> float:
+            r = solve(system, make(amp, duration), t_eval_s=tt, duration_s=duration)
+            return float(np.ptp(ch.evaluate(r.theta_rad)))
+
+        # the response jumps once the far flank is reached, so bisect (in log) rather than
+        # scale: the last-cycle peak-to-peak grows monotonically with the hand torque
+        t_m = max(float(system.meta.get("mean_load_torque_nm", 30.0)), 1.0)  # type: ignore[arg-type]
+        lo, hi = math.log(0.05 * t_m), math.log(30.0 * t_m)
         for _ in range(ROCK_FIT_ITERATIONS):
-            tt = np.linspace(duration - 1.0 / f, duration, 400)
-            r = solve(system, make(hand, duration), t_eval_s=tt, duration_s=duration)
-            p2p_sim = float(np.ptp(ch.evaluate(r.theta_rad)))
-            if not p2p_sim > 0:
-                break
-            hand *= p2p_meas / p2p_sim
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if p2p(math.exp(mid)) < p2p_meas else (lo, mid)
+        hand = math.exp(0.5 * (lo + hi))
     info = {"rock_cycles": cycles, "rock_frequency_hz": f, "hand_torque_nm": hand,
             "hand_torque_fitted": fitted, "hand_profile": HAND_PROFILE,
             "hands_on_t_s": -duration, "motion_onset_t_s": t_on,
