@@ -33,6 +33,13 @@ class ExtraChannel:
     messages: Iterable[tuple[int, dict[str, Any]]]
 
 
+def _encoded(messages: Iterable[tuple[int, dict[str, Any]]], order: int,
+             channel_id: int) -> Iterator[tuple[int, int, int, int, bytes]]:
+    # a function, not a generator expression in the loop: that would bind the last channel id
+    for t, d in messages:
+        yield t, order, channel_id, t, json.dumps(d, allow_nan=False).encode()
+
+
 def copy_with_channels(
     src: str | Path,
     dst: str | Path,
@@ -76,8 +83,7 @@ def copy_with_channels(
                 sid = w.register_schema(e.schema_name, "jsonschema",
                                         json.dumps(e.schema).encode())
                 cid = w.register_channel(e.topic, "json", sid)
-                streams.append(((t, k, cid, t, json.dumps(d, allow_nan=False).encode())
-                                for t, d in e.messages))
+                streams.append(_encoded(e.messages, k, cid))
             seq: dict[int, int] = {}
             for log_ns, _k, cid, pub_ns, data in heapq.merge(*streams):
                 seq[cid] = seq.get(cid, -1) + 1

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from daq.mcapio import iter_events, read_info
@@ -13,33 +12,35 @@ from rigtwin.commands import demo
 
 
 @pytest.mark.slow
-def test_demo_records_a_triggered_test_and_runs_the_twin(
+def test_demo_records_a_triggered_test_and_writes_the_dashboard_and_report(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     assert demo.main(["-o", str(tmp_path), "--pre", "0.5", "--post", "2.5"]) == 0
     out = capsys.readouterr().out
     (rec,) = tmp_path.glob("demo-*.mcap")
-    summary = json.loads(rec.with_suffix(".summary.json").read_text())
-    assert str(rec) in out
+    summary = json.loads(rec.with_name(rec.stem + ".summary.json").read_text())
+    rrd = rec.with_name(rec.stem + ".rrd")
+    png = rec.with_name(rec.stem + ".report.png")
+    for path in (rec, rrd, png):
+        assert str(path) in out and path.stat().st_size > 10_000
+    assert f"rerun {rrd}" in out
 
     info = read_info(rec)
     assert info.dropped_total == 0
     triggers = [e for e in iter_events(rec) if e.kind == "trigger"]
     assert len(triggers) == 1
     assert summary["recorder"]["trigger_t_ns"] == triggers[0].t_ns
-    # the trigger is the release the emulator made, to within one status period (20 ms)
-    assert abs(triggers[0].t_ns - summary["recorder"]["release_t_ns"]) <= 20_000_000
+    # the refined release is the release the emulator made, to well within a status period
+    assert abs(summary["release_t_ns"] - summary["recorder"]["release_t_ns"]) <= 2_000_000
 
-    twin = summary["twin"]
-    assert twin["masses_kg"] == [20.0, 20.0]
-    assert twin["model_first_mode_hz"] == pytest.approx(1.44, rel=0.02)
-    elements = {i["element"] for i in twin["simulated_impacts"]}
-    assert elements == {"parking_pawl", "final_drive"}
-    for figures in twin["channels"].values():
-        # the hidden plant is a perturbed rig with friction: close to the model, not equal
-        assert figures["measured_first_mode_hz"] == pytest.approx(
-            figures["simulated_first_mode_hz"], rel=0.15)
-        assert figures["gauge_gain_mV_per_rad"] > 0
-
-    with np.load(rec.with_suffix(".sim.npz")) as sim:
-        assert sim["theta_rad"].shape == (10, sim["t_s"].size)
+    assert summary["setup"]["masses_kg"] == [20.0, 20.0]
+    first = summary["comparison"]["first_mode"]
+    assert first["model_hz"] == pytest.approx(1.44, rel=0.02)
+    # The hidden plant is a perturbed rig (seeded, up to 2.5 sigma per parameter) with friction:
+    # close to the model, not equal; seed 7 sits about 6 % low, so 5 % would be too tight here.
+    assert first["measured"]["mean_hz"] == pytest.approx(first["model_hz"], rel=0.08)
+    assert {i["element"] for i in summary["simulated_impacts"]} == {"parking_pawl", "final_drive"}
+    counts = summary["comparison"]["lash"]["measured"]["count"]
+    assert counts["parking_pawl"] > 0 and counts["final_drive"] > 0
+    for ch in summary["calibration"]["channels"].values():
+        assert ch["gain_mv_per_rad"] > 0

@@ -24,10 +24,11 @@ def _extra(start_ns: int, n: int = 50, topic: str = "/twin/simulated") -> ExtraC
 def test_copy_keeps_everything_and_adds_the_channel(tmp_path: Path) -> None:
     info = read_info(SRC)
     assert info.start_ns is not None
-    dst = copy_with_channels(SRC, tmp_path / "c.mcap", [_extra(info.start_ns)],
+    dst = copy_with_channels(SRC, tmp_path / "c.mcap",
+                             [_extra(info.start_ns), _extra(info.start_ns, 20, "/twin/b")],
                              metadata={"rigtwin.twin": {"model": "rig"}})
     got = read_info(dst)
-    assert got.channels == {**info.channels, "/twin/simulated": 50}
+    assert got.channels == {**info.channels, "/twin/simulated": 50, "/twin/b": 20}
     assert read_attachments(dst) == read_attachments(SRC)
     meta = read_metadata(dst)
     assert meta["rigtwin.twin"] == {"model": "rig"}
@@ -35,7 +36,7 @@ def test_copy_keeps_everything_and_adds_the_channel(tmp_path: Path) -> None:
     orig = sorted((t, log, data) for t, log, _p, data in iter_messages(SRC))
     copied = list(iter_messages(dst))
     assert sorted((t, log, data) for t, log, _p, data in copied
-                  if t != "/twin/simulated") == orig
+                  if not t.startswith("/twin/")) == orig
     logs = [log for _t, log, _p, _d in copied]
     assert logs == sorted(logs)  # merged by log time
     extra = [json.loads(d) for t, _l, _p, d in copied if t == "/twin/simulated"]

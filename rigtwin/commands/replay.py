@@ -1,0 +1,244 @@
+"""``rigtwin replay``: run the twin against a recorded test and write the comparison.
+
+The recording's masses and load arm set up the matching experiment; the model is simulated at
+the measured timestamps from the release; the sensor map turns bridge millivolts into twist.
+Outputs: a JSON summary (always), a Rerun recording with the dashboard blueprint (``--rrd``), a
+PNG report (``--report``) and a copy of the MCAP with the simulated channels (``--write-sim``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from daq.errors import DaqError
+from twin.errors import TwinError
+from twin.testrun import TWIST_CHANNELS, TestRun
+
+EPILOG = """\
+outputs (beside the recording unless a path is given):
+  REC.summary.json   metrics, calibration and set-up (always)
+  REC.rrd            --rrd: open with 'rerun REC.rrd'
+  REC.report.png     --report: overlays, gaps, per-cycle frequency and damping
+  REC.sim.mcap       --write-sim: the recording plus /twin/* channels (Foxglove plots them)
+
+examples:
+  rigtwin replay recordings/mass-release-2.mcap --rrd --report
+  rigtwin replay rec.mcap --calibration gauges.toml --write-sim out.mcap
+  rigtwin replay rec.mcap --save-calibration gauges.toml   # keep the load-step gains
+"""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="rigtwin replay",
+        description=(
+            "Run the twin against a recorded mass-release or rocking test: simulate the "
+            "recorded test at the measured timestamps, compare measured and simulated twist "
+            "(NRMSE, first-mode frequency and damping per cycle, axle modes, lash crossings) "
+            "and write a summary, a Rerun dashboard recording and a PNG report."
+        ),
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("recording", type=Path, help="MCAP recording made by 'rigtwin record'")
+    p.add_argument("--rrd", nargs="?", type=Path, const=True, default=None, metavar="OUT.rrd",
+                   help="write the Rerun recording with the dashboard blueprint")
+    p.add_argument("--report", nargs="?", type=Path, const=True, default=None,
+                   metavar="OUT.png", help="write the PNG report")
+    p.add_argument("--write-sim", nargs="?", type=Path, const=True, default=None,
+                   metavar="OUT.mcap", help="write a copy of the MCAP with simulated channels")
+    p.add_argument("--summary", type=Path, default=None, metavar="OUT.json",
+                   help="where the JSON summary goes (default: REC.summary.json)")
+    p.add_argument("--calibration", type=Path, default=None, metavar="FILE",
+                   help="gauge calibration file (TOML/JSON); default: gains from the load step")
+    p.add_argument("--save-calibration", type=Path, default=None, metavar="FILE",
+                   help="write the calibration used to FILE (reuse it with --calibration)")
+    p.add_argument("--model", default="rig", help="registered model (default: %(default)s)")
+    p.add_argument("--params", type=Path, default=None, metavar="FILE",
+                   help="model parameter file (default: the shipped calibrated one)")
+    p.add_argument("--solver", default="exact",
+                   help="exact (default), radau, bdf or lsoda")
+    p.add_argument("--json", action="store_true", help="print the summary JSON to stdout")
+    p.add_argument("-q", "--quiet", action="store_true", help="print only errors")
+    return p
+
+
+def _beside(rec: Path, value: Path | bool | None, suffix: str) -> Path | None:
+    if value is None:
+        return None
+    if value is True:
+        return rec.with_name(rec.stem + suffix)
+    assert isinstance(value, Path)
+    return value
+
+
+def _jsonable(x: Any) -> Any:
+    """NaN and inf become null; numpy scalars and arrays become plain Python."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def sim_channels(run: TestRun) -> list[Any]:
+    """The /twin/* channels added by ``--write-sim``: twist measured (rad) and simulated, gaps."""
+    from daq.mcapcopy import ExtraChannel
+
+    post = np.flatnonzero(np.isfinite(run.simulated_rad[TWIST_CHANNELS[0]]))
+
+    def rows(kind: str) -> Iterator[tuple[int, dict[str, Any]]]:
+        for i in post:
+            t = int(run.t_ns[i])
+            d: dict[str, Any] = {"timestamp_ns": t}
+            if kind == "gaps":
+                d.update({f"{k}_m": float(v[i]) for k, v in run.gaps_m.items()})
+            else:
+                src = run.measured_rad if kind == "measured" else run.simulated_rad
+                d.update({f"twist_{c}_rad": float(src[c][i]) for c in TWIST_CHANNELS})
+                if kind == "residual":
+                    d.update({f"twist_{c}_rad": float(run.residual_rad(c)[i])
+                              for c in TWIST_CHANNELS})
+            yield t, d
+
+    def schema(kind: str, fields: list[str], unit: str) -> dict[str, Any]:
+        props: dict[str, Any] = {"timestamp_ns": {"type": "integer",
+                                                  "description": "measured sample time, ns"}}
+        props.update({f: {"type": "number", "description": unit} for f in fields})
+        return {"title": f"rigtwin.twin.{kind}", "type": "object", "properties": props,
+                "required": ["timestamp_ns", *fields]}
+
+    twist = [f"twist_{c}_rad" for c in TWIST_CHANNELS]
+    gaps = [f"{k}_m" for k in run.gaps_m]
+    return [
+        ExtraChannel(f"/twin/{kind}", f"rigtwin.twin.{kind}", schema(kind, fields, unit),
+                     rows(kind))
+        for kind, fields, unit in (("measured", twist, "rad"), ("simulated", twist, "rad"),
+                                   ("residual", twist, "rad"), ("gaps", gaps, "m"))
+    ]
+
+
+def _print_table(run: TestRun) -> None:
+    cmp = run.comparison
+    setup = run.setup
+    print(f"test {run.test_id} ({run.experiment}) from {run.source}")
+    masses = setup.get("masses_kg")
+    if masses:
+        print(f"  masses {masses[0]:.1f} / {masses[1]:.1f} kg, arm "
+              f"{setup.get('arm_length_m', float('nan')):.2f} m, model {run.model}")
+    fm = cmp.get("first_mode", {})
+    meas = fm.get("measured", {}) or {}
+    sim = fm.get("simulated", {}) or {}
+    print(f"  first mode: model {_f(fm.get('model_hz'))} Hz, measured {_f(meas.get('mean_hz'))} "
+          f"Hz, simulated {_f(sim.get('mean_hz'))} Hz; damping measured "
+          f"{_pct(meas.get('mean_damping_ratio'))}, simulated "
+          f"{_pct(sim.get('mean_damping_ratio'))}")
+    print(f"  {'channel':<14}{'gain mV/rad':>12}{'NRMSE 1.0 s':>13}{'NRMSE 1.4 s':>13}"
+          f"{'axle mode meas/sim Hz':>24}")
+    gains = run.calibration.get("channels", {})
+    for ch in TWIST_CHANNELS:
+        nr = cmp.get("channels", {}).get(ch, {}).get("nrmse", {})
+        ax = cmp.get("axle_mode", {}).get(ch, {})
+        g = (gains.get(ch) or {}).get("gain_mv_per_rad")
+        axs = (f"{_f(ax.get('measured', {}).get('hz'))} / "
+               f"{_f(ax.get('simulated', {}).get('hz'))}") if ax else "n/a"
+        print(f"  {ch:<14}{_f(g, 0):>12}{_f(nr.get('1.0'), 3):>13}{_f(nr.get('1.4'), 3):>13}"
+              f"{axs:>24}")
+    lash = cmp.get("lash", {})
+    for side in ("measured", "simulated"):
+        d = lash.get(side, {}) or {}
+        counts = d.get("count", {}) or {}
+        text = ", ".join(f"{k} {v}" for k, v in counts.items()) or "none"
+        print(f"  lash crossings {side:<9}: {text}; first separation "
+              f"{_f(d.get('first_separation_t_s'), 3)} s")
+
+
+def _f(x: Any, nd: int = 2) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) \
+        else f"{float(x):.{nd}f}"
+
+
+def _pct(x: Any) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) \
+        else f"{100 * float(x):.2f} %"
+
+
+def replay_recording(args: argparse.Namespace) -> dict[str, Path]:
+    """Run the twin against ``args.recording`` and write the outputs; returns what was written."""
+    from twin.measured import load_measured
+    from twin.replay import run_against_twin
+    from twin.sensors import load_sensor_map
+
+    rec: Path = args.recording
+    sensor_map = load_sensor_map(args.calibration) if args.calibration else None
+    t0 = time.perf_counter()
+    measured = load_measured(rec)
+    run = run_against_twin(measured, model=args.model, params_path=args.params,
+                           sensor_map=sensor_map, solver=args.solver)
+    written: dict[str, Path] = {}
+    summary = _jsonable(run.summary())
+    summary["replay_wall_s"] = time.perf_counter() - t0
+    out = args.summary or rec.with_name(rec.stem + ".summary.json")
+    out.write_text(json.dumps(summary, indent=2) + "\n")
+    written["summary"] = out
+    if args.save_calibration:
+        from twin.sensors import SensorMap
+
+        SensorMap.from_dict(run.calibration).save(args.save_calibration)
+        written["calibration"] = args.save_calibration
+    rrd = _beside(rec, args.rrd, ".rrd")
+    if rrd is not None:
+        from twin.dashboard import write_rrd
+
+        written["rrd"] = write_rrd(rrd, run)
+    png = _beside(rec, args.report, ".report.png")
+    if png is not None:
+        from twin.report import write_report
+
+        written["report"] = write_report(png, run)
+    sim = _beside(rec, args.write_sim, ".sim.mcap")
+    if sim is not None:
+        from daq.mcapcopy import copy_with_channels
+
+        meta = {"rigtwin.twin": {
+            "model": run.model,
+            "calibration": json.dumps(_jsonable(run.calibration)),
+            "setup": json.dumps(_jsonable(run.setup)),
+            "release_t_ns": str(run.release_t_ns),
+        }}
+        written["sim"] = copy_with_channels(rec, sim, sim_channels(run), metadata=meta)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    elif not args.quiet:
+        _print_table(run)
+    return written
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        written = replay_recording(args)
+    except (DaqError, TwinError, OSError) as exc:
+        print(f"rigtwin replay: error: {exc}", file=sys.stderr)
+        return 1
+    if not args.quiet and not args.json:
+        for kind, path in written.items():
+            print(f"  {kind:<12}{path}")
+        if "rrd" in written:
+            print(f"open the dashboard: rerun {written['rrd']}")
+    return 0
