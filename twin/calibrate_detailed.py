@@ -120,7 +120,7 @@ RANGES: dict[str, tuple[float, float]] = {
 FREE_KEYS: tuple[str, ...] = tuple(RANGES)
 _PRIOR_SIGMA = np.log(4.0)  # one sigma of the pull towards the starting value, in log units
 _SHAPE_WEIGHT = 2.0
-_FREQ_TOL = 0.005  # relative frequency error that costs as much as one sigma of prior
+_FREQ_TOL = 0.0035  # relative frequency error that costs as much as one sigma of prior
 
 
 @dataclass(frozen=True)
@@ -231,9 +231,14 @@ def write_params(path: Path, p: DetailedParams, keys: Sequence[str]) -> None:
         value = f"{getattr(p, k):.6g}"
 
         def put(m: re.Match[str], v: str = value) -> str:
-            return f"{m.group(1)}{v}{m.group(2)}"
+            # keep the comment in its column: pad the new value to the old value's width
+            if not m.group(3).endswith("#"):
+                return f"{m.group(1)}{v}"
+            width = len(m.group(2)) + len(m.group(3)) - 1
+            return f"{m.group(1)}{v.ljust(width - 1)} #"
 
-        text, n = re.subn(rf"(?m)^({re.escape(key)}\s*=\s*)[^#\n]*?(\s*#|\s*$)", put, text, count=1)
+        pattern = rf"(?m)^({re.escape(key)}\s*=\s*)([^#\n]*?)(\s*#|\s*$)"
+        text, n = re.subn(pattern, put, text, count=1)
         if n != 1:
             raise ValueError(f"{path}: key {section}.{key} not found")
     path.write_text(text, encoding="utf-8")
