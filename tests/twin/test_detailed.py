@@ -216,3 +216,38 @@ def test_cli_modes_at_detailed_gear(capsys: pytest.CaptureFixture[str]) -> None:
     assert len(json.loads(capsys.readouterr().out)["modes"]) == 24
     assert modes_cmd.main(["--model", "rig", "--gear", "2"]) == 1
     assert "gear" in capsys.readouterr().err
+
+
+def test_cli_modes_passes_gear_to_the_reduced_model(capsys: pytest.CaptureFixture[str]) -> None:
+    """``--gear`` reaches the at-powertrain builder too (its ratio changes the modes)."""
+    for gear in (1, 4):
+        assert modes_cmd.main(["--model", "at-powertrain", "--gear", str(gear), "--json"]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        ref = modal_analysis(get_model("at-powertrain", gear=gear))
+        assert [m["frequency_hz"] for m in doc["modes"]] == pytest.approx(list(ref.frequencies_hz))
+    with pytest.raises(SystemExit):  # argparse: gear outside 1..4
+        modes_cmd.main(["--model", "at-powertrain", "--gear", "9"])
+
+
+def test_calibration_tool_matches_and_rewrites_values_in_place(tmp_path: Path) -> None:
+    import dataclasses
+
+    from twin.calibrate_detailed import TABLE2_DETAILED, match_table2, write_params
+
+    p = load_detailed_params()
+    matches = match_table2(build_detailed(p))
+    assert sorted(m.name for m in matches) == sorted(t[0] for t in TABLE2_DETAILED)
+    assert len({m.model_index for m in matches}) == len(matches)
+    assert all(abs(m.model_hz / m.table_hz - 1) <= 0.03 and m.mac >= 0.8 for m in matches)
+    f = tmp_path / "p.toml"
+    f.write_text(DEFAULT_DETAILED_PARAMS.read_text(encoding="utf-8"), encoding="utf-8")
+    changed = dataclasses.replace(
+        p, inertia_turbine_kgm2=0.123, stiffness_input_shaft_nm_per_rad=4.5e4
+    )
+    write_params(f, changed, ("inertia_turbine_kgm2", "stiffness_input_shaft_nm_per_rad"))
+    q = load_detailed_params(f)
+    assert q.inertia_turbine_kgm2 == 0.123 and q.stiffness_input_shaft_nm_per_rad == 4.5e4
+    assert q.inertia_clutch_drum_kgm2 == p.inertia_clutch_drum_kgm2
+    old = DEFAULT_DETAILED_PARAMS.read_text(encoding="utf-8").splitlines()
+    new = f.read_text(encoding="utf-8").splitlines()
+    assert [ln.split("#", 1)[-1] for ln in old] == [ln.split("#", 1)[-1] for ln in new]
