@@ -12,6 +12,7 @@ reported (p50/p99), with the CPU time of the receive and twin threads.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import sys
 import time
@@ -190,6 +191,12 @@ def _run(args: argparse.Namespace) -> int:
             print(f"dashboard: {dashboard.url}", file=sys.stderr)
     consumer = _Consumer(dashboard, keep=args.sim_out is not None)
     worker = OnlineWorker(twin, consumer, interval_s=args.step_interval)
+    # The twin thread drops the GIL inside every numpy/Rerun call and then waits up to one
+    # switch interval (5 ms by default) to get it back from the busy receive thread; with ~20
+    # such calls per step that alone was ~100 ms of lag. 0.5 ms keeps it to a few ms.
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(min(old_switch, 0.0005))
+    gc.freeze()  # what exists now is never garbage: full collections stay short (~100 ms -> ms)
     cpu0, proc0, wall0 = time.thread_time(), time.process_time(), time.monotonic()
     try:
         with RigBus(bus_config_from_args(args), rcvbuf_bytes=args.rcvbuf or None) as bus:
@@ -211,6 +218,8 @@ def _run(args: argparse.Namespace) -> int:
         worker.close()
         if dashboard is not None:
             dashboard.close()
+        sys.setswitchinterval(old_switch)
+        gc.unfreeze()
     wall = time.monotonic() - wall0
     proc_cpu = time.process_time() - proc0
     if not args.quiet and sys.stderr.isatty():

@@ -1,0 +1,175 @@
+"""``rigtwin live`` lag and CPU on python-can's virtual bus at the rig's full rate.
+
+The rig emulator sends a mass-release test (STRAIN and ACCEL at 2 kHz, RIG_STATUS at 50 Hz,
+4,050 frames/s) on a virtual bus; ``rigtwin live`` (its ``main``, in this process) records it
+with the trigger armed, runs the online twin on its worker thread and, in the second
+configuration, streams the dashboard to an ``.rrd`` file. Lag: from each STRAIN frame's receive
+stamp (the wire time the emulator's node stamps; a virtual bus keeps it) to its simulated
+partner having been logged, over every simulated sample. CPU: process CPU time / wall time (per
+core of this machine), and per thread from ``/proc/self/task`` (sampled while the threads live),
+as % of one core. Everything shares one interpreter (one GIL), as in ``make demo``.
+
+    python bench/live_lag.py                 # both configurations, 3 s after the release
+    python bench/live_lag.py --post 5 --repeats 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import os
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import can
+from can.interfaces import virtual
+
+from daq.emulator import EmulatorConfig, RigEmulator
+from rigtwin.commands import live
+
+_TICK = os.sysconf("SC_CLK_TCK")
+
+
+class ThreadCpu:
+    """Samples utime+stime of every thread of this process until stopped (keeps the last)."""
+
+    def __init__(self, period_s: float = 0.1) -> None:
+        self.cpu_s: dict[int, tuple[str, float]] = {}
+        self._base: dict[int, float] = {}
+        self._stop = threading.Event()
+        self._period = period_s
+        self._sample(base=True)
+        self._thread = threading.Thread(target=self._run, name="bench-cpu", daemon=True)
+        self._thread.start()
+
+    def _sample(self, base: bool = False) -> None:
+        names = {t.native_id: t.name for t in threading.enumerate()}
+        for tid_s in os.listdir("/proc/self/task"):
+            try:
+                with open(f"/proc/self/task/{tid_s}/stat") as f:
+                    stat = f.read()
+                with open(f"/proc/self/task/{tid_s}/comm") as f:
+                    comm = f.read().strip()
+            except OSError:
+                continue  # the thread just ended
+            fields = stat.rsplit(")", 1)[1].split()
+            cpu = (int(fields[11]) + int(fields[12])) / _TICK
+            tid = int(tid_s)
+            comm = names.get(tid, comm)
+            if base:
+                self._base[tid] = cpu
+            else:
+                self.cpu_s[tid] = (comm, cpu - self._base.get(tid, 0.0))
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._period):
+            self._sample()
+
+    def stop(self) -> dict[str, float]:
+        self._stop.set()
+        self._thread.join()
+        self._sample()
+        out: dict[str, float] = {}
+        for comm, cpu in self.cpu_s.values():
+            key = _group(comm)
+            out[key] = out.get(key, 0.0) + cpu
+        return out
+
+
+def _group(comm: str) -> str:
+    if comm.startswith("rigtwin-online"):
+        return "twin"
+    if comm.startswith("rig-emulator"):
+        return "emulator"
+    if comm.startswith("bench-cpu"):
+        return "sampler"
+    if comm == "MainThread":
+        return "receive (main)"
+    return "other (rerun, numba)"
+
+
+def run_once(dashboard: bool, post_s: float, seed: int, tmp: Path) -> dict[str, Any]:
+    channel = f"bench-live-{os.getpid()}-{int(dashboard)}"
+    cfg = EmulatorConfig(experiment="mass-release-2", seed=seed, pre_s=1.5, post_s=post_s + 0.5,
+                         realtime=True,
+                         cache_dir=Path.home() / ".cache" / "rigtwin" / "emulator")
+    summary_path = tmp / f"summary-{int(dashboard)}.json"
+    argv = ["-i", "virtual", "-c", channel, "-o", str(tmp / f"live-{int(dashboard)}.mcap"),
+            "--pre", "1.0", "--post", str(post_s), "--max-triggers", "1",
+            "--duration", str(post_s + 20), "--summary-json", str(summary_path), "-q"]
+    if dashboard:
+        argv += ["--rrd", str(tmp / "live.rrd")]
+    with can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
+                 preserve_timestamps=True) as tx:
+        emu = RigEmulator(tx, cfg)
+        _ = emu.schedule
+
+        def go() -> None:
+            while len(virtual.channels.get(channel, [])) < 2:
+                time.sleep(0.002)
+            emu.start()
+
+        threading.Thread(target=go, daemon=True).start()
+        cpu = ThreadCpu()
+        wall0 = time.monotonic()
+        with contextlib.redirect_stdout(io.StringIO()):
+            code = live.main(argv)
+        wall = time.monotonic() - wall0
+        threads = cpu.stop()
+        emu.close()
+    if code != 0:
+        raise SystemExit(f"rigtwin live exited {code}")
+    s = json.loads(summary_path.read_text())
+    s["threads_cpu_s"] = threads
+    s["bench_wall_s"] = wall
+    return s
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--post", type=float, default=3.0, help="seconds after the release")
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=7)
+    args = ap.parse_args()
+    os.environ.setdefault("RERUN_ANALYTICS", "0")
+    for var in ("DISPLAY", "WAYLAND_DISPLAY"):  # file sink only: no viewer window
+        os.environ.pop(var, None)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="live-lag-") as d:
+        for rep in range(args.repeats):
+            for dash in (False, True):
+                s = run_once(dash, args.post, args.seed, Path(d))
+                rows.append((("twin + rrd dashboard" if dash else "twin only"), rep, s))
+    cores = len(os.sched_getaffinity(0))
+    print(f"rigtwin live on a virtual bus, full rate (4,050 frames/s), {args.post:g} s after "
+          f"the release; {cores} cores, load average {os.getloadavg()[0]:.1f}")
+    head = (f"{'configuration':<22}{'samples':>8}{'p50 ms':>8}{'p99 ms':>8}{'max ms':>8}"
+            f"{'drops':>6}{'CPU/core':>10}{'receive':>9}{'twin':>7}{'emulator':>10}{'other':>7}")
+    print(head)
+    print("-" * len(head))
+    for name, _rep, s in rows:
+        lag, cpu, th = s["lag"], s["cpu"], s["threads_cpu_s"]
+        wall = cpu["wall_s"]
+
+        def pct(key: str, th: dict[str, float] = th, wall: float = wall) -> str:
+            return f"{100 * th.get(key, 0.0) / wall:.0f} %"
+
+        print(f"{name:<22}{lag['samples']:>8}{lag['p50_ms']:>8.1f}{lag['p99_ms']:>8.1f}"
+              f"{lag['max_ms']:>8.1f}{s['dropped']:>6}{100 * cpu['process_per_core']:>8.0f} %"
+              f"{pct('receive (main)'):>9}{pct('twin'):>7}{pct('emulator'):>10}"
+              f"{pct('other (rerun, numba)'):>7}")
+    print("CPU/core: process CPU time / wall / cores; thread columns: % of one core over the "
+          "same wall time")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
