@@ -1,0 +1,75 @@
+"""``rigtwin view``: open a written dashboard (.rrd) in Rerun's viewer.
+
+With a display the native viewer opens; without one (a rig PC over SSH, a CI box), ``--web``
+serves the web viewer on 127.0.0.1 only and prints the address (forward it with
+``ssh -L PORT:127.0.0.1:PORT``). The .rrd is handed to the browser by a small local HTTP server,
+which idles at no CPU, rather than through rerun's gRPC proxy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+
+from twin.errors import TwinError
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="rigtwin view",
+        description=(
+            "Open a dashboard recording (.rrd, from 'rigtwin replay --rrd', 'rigtwin demo' or "
+            "'rigtwin live --rrd') in Rerun's native viewer, or with --web in the web viewer "
+            "served on 127.0.0.1. Stops with Ctrl-C."
+        ),
+    )
+    p.add_argument("rrd", type=Path, help="the .rrd file")
+    p.add_argument("--web", action="store_true",
+                   help="serve the web viewer on 127.0.0.1 instead of opening a window "
+                        "(the default when no display is available)")
+    p.add_argument("--web-viewer-port", type=int, default=9090, metavar="PORT",
+                   help="web viewer port on 127.0.0.1 (default: %(default)s; 0 = any free)")
+    p.add_argument("--renderer", default="webgl", choices=("webgl", "webgpu"),
+                   help="web viewer renderer (default: %(default)s; WebGPU fails on software "
+                        "rendering)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop serving after S seconds (default: until Ctrl-C)")
+    return p
+
+
+def _has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from twin.webviewer import rerun_binary, serve_rrd
+
+    args = _parser().parse_args(argv)
+    if not args.rrd.is_file():
+        print(f"rigtwin view: error: {args.rrd}: no such file", file=sys.stderr)
+        return 1
+    try:
+        if not args.web and _has_display():
+            import subprocess
+
+            subprocess.Popen([str(rerun_binary()), str(args.rrd)])
+            print(f"opened {args.rrd} in the native viewer")
+            return 0
+        # SIGTERM must unwind like Ctrl-C, or the viewer child outlives us
+        signal.signal(signal.SIGTERM, lambda _s, _f: sys.exit(0))
+        with serve_rrd(args.rrd, web_viewer_port=args.web_viewer_port,
+                       renderer=args.renderer) as viewer:
+            print(f"web viewer for {args.rrd} (127.0.0.1 only): {viewer.url}", flush=True)
+            print("Ctrl-C stops it.", flush=True)
+            threading.Event().wait(args.duration)
+    except TwinError as exc:
+        print(f"rigtwin view: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 0
+    return 0

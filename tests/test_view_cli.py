@@ -1,0 +1,52 @@
+"""``rigtwin view --web`` serves the viewer and the .rrd on 127.0.0.1 only."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import urllib.parse
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from rigtwin.cli import main
+
+
+def test_missing_file_is_an_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["view", str(tmp_path / "nope.rrd"), "--web"]) == 1
+    assert "nope.rrd" in capsys.readouterr().err
+
+
+def test_web_viewer_serves_the_file_on_loopback(tmp_path: Path) -> None:
+    pytest.importorskip("rerun")
+    rrd = tmp_path / "x.rrd"
+    rrd.write_bytes(b"RRF2" + bytes(range(256)) * 8)  # served verbatim; the viewer parses it
+    env = {"XDG_CONFIG_HOME": str(tmp_path), "XDG_DATA_HOME": str(tmp_path),
+           "PATH": str(Path(sys.executable).parent), "HOME": str(tmp_path)}
+    proc = subprocess.Popen([sys.executable, "-m", "rigtwin.cli", "view", str(rrd), "--web",
+                             "--web-viewer-port", "0", "--duration", "30"],
+                            stdout=subprocess.PIPE, text=True, env=env)
+    children: list[str] = []
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        url = line.split(": ", 1)[1].strip()
+        parts = urllib.parse.urlsplit(url)
+        assert parts.hostname == "127.0.0.1"
+        data_url = urllib.parse.parse_qs(parts.query)["url"][0]
+        assert urllib.parse.urlsplit(data_url).hostname == "127.0.0.1"
+        with urllib.request.urlopen(data_url, timeout=10) as resp:
+            assert resp.read() == rrd.read_bytes()
+            assert resp.headers["Access-Control-Allow-Origin"] == "*"
+        with urllib.request.urlopen(f"http://127.0.0.1:{parts.port}/", timeout=10) as resp:
+            assert b"<html" in resp.read().lower()
+        children = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True,
+                                  text=True).stdout.split()
+        assert children  # the rerun web viewer process
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    for pid in children:  # stopped with us, not orphaned
+        assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(
+            f"/proc/{pid}/status").read_text().lower()
