@@ -9,7 +9,9 @@ Each builder turns a :class:`~twin.system.System` (which must carry the rig's lo
 * ``mass-release-2`` -- 20 kg per side released: the pawl and final drive separate (clunk);
 * ``rocking`` -- experiment III: the driveline is rocked by hand at the torsion bars with
   alternating piecewise-constant hub torques near the first-mode frequency, then left free;
-  double-sided impacts recede to single-sided ones.
+  double-sided impacts recede to single-sided ones;
+* ``at-clunk`` -- the driving clunk event of paper section 5 on the at-powertrain model, in the
+  parallel registry :data:`DRIVING_EXPERIMENTS` (run by :func:`run_driving_experiment`).
 
 Load torque at each hub: ``sign * (T_M + m g arm)`` before release, ``sign * T_M`` after. The
 initial state is the static equilibrium of the piecewise-linear system under the full load, found
@@ -22,7 +24,8 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,6 +33,9 @@ from numpy.typing import NDArray
 from twin.errors import ExperimentError
 from twin.solvers import Inputs
 from twin.system import System
+
+if TYPE_CHECKING:
+    from twin.clunk import ClunkResult
 
 FloatArray = NDArray[np.float64]
 State = tuple[int, ...]
@@ -240,11 +246,43 @@ EXPERIMENTS: dict[str, Callable[[str, System, dict[str, Any]], ExperimentSetup]]
 }
 
 
+def _at_clunk(variant: str = "baseline", params_path: Path | None = None,
+              **options: Any) -> ClunkResult:
+    from twin import clunk  # local: the driving event pulls in the powertrain model
+
+    return clunk.run(clunk.setup(variant, params_path), **options)
+
+
+# Driving events (paper section 5): their inputs vary with time and with the state (engine speed,
+# tyre angle), which an ExperimentSetup's piecewise-constant torque schedule cannot carry, so each
+# runs its own integration: name -> run(variant, params_path, **options) -> result.
+DRIVING_EXPERIMENTS: dict[str, Callable[..., ClunkResult]] = {
+    "at-clunk": _at_clunk,  # twin.clunk: throttle lift, brake tap and hold on the hill
+}
+
+
+def run_driving_experiment(name: str, variant: str = "baseline",
+                           params_path: Path | None = None, **options: Any) -> ClunkResult:
+    """Run a registered driving event (see DRIVING_EXPERIMENTS)."""
+    try:
+        runner = DRIVING_EXPERIMENTS[name]
+    except KeyError:
+        raise ExperimentError(
+            f"unknown driving experiment {name!r}; known: {', '.join(DRIVING_EXPERIMENTS)}"
+        ) from None
+    return runner(variant, params_path, **options)
+
+
 def build_experiment(name: str, system: System, **overrides: Any) -> ExperimentSetup:
     """Build a registered experiment for ``system``; overrides name the parameters to change."""
     try:
         builder = EXPERIMENTS[name]
     except KeyError:
+        if name in DRIVING_EXPERIMENTS:
+            raise ExperimentError(
+                f"{name!r} is a driving event with state-dependent inputs, not a "
+                "piecewise-constant setup; run it with run_driving_experiment()"
+            ) from None
         raise ExperimentError(
             f"unknown experiment {name!r}; known: {', '.join(EXPERIMENTS)}"
         ) from None

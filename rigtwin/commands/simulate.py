@@ -14,13 +14,22 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from twin.clunk import VARIANTS
 from twin.errors import TwinError
-from twin.experiments import EXPERIMENTS, build_experiment
+from twin.experiments import (
+    DRIVING_EXPERIMENTS,
+    EXPERIMENTS,
+    build_experiment,
+    run_driving_experiment,
+)
 from twin.solvers import SOLVERS, SimulationResult, solve
+
+if TYPE_CHECKING:
+    from twin.clunk import ClunkResult
 
 # Derived channels reported as peak twists, by their short JSON name.
 _TWISTS = {
@@ -39,7 +48,10 @@ def build_parser() -> argparse.ArgumentParser:
             "impacts at the parking pawl and the final drive and the peak axle and output-shaft "
             "twists. The default solver is exact: the model is linear between contact changes, "
             "so each stretch is solved in closed form and every lash crossing is located by "
-            "root finding. radau, bdf and lsoda are scipy reference solvers."
+            "root finding. radau, bdf and lsoda are scipy reference solvers. "
+            "at-clunk is the paper's driving event on the automatic-transmission powertrain "
+            "(at-powertrain): throttle lift at 4 s, brake tap released at 4.5 s and held from "
+            "5 s, over a hill; 8 s with the exact solver and inputs held per 0.2 ms step."
         ),
         epilog=(
             "examples:\n"
@@ -47,20 +59,25 @@ def build_parser() -> argparse.ArgumentParser:
             "  rigtwin simulate mass-release-2 --solver radau --duration 1 --json\n"
             "  rigtwin simulate mass-release-1 --mass-left 6 --mass-right 4 --out run.npz\n"
             "  rigtwin simulate rocking --hand-torque 100 --rock-cycles 4 --out run.csv\n"
-            f"experiments: {', '.join(EXPERIMENTS)}\n"
+            "  rigtwin simulate at-clunk --variant low-damping --report clunk.png\n"
+            f"experiments: {', '.join([*EXPERIMENTS, *DRIVING_EXPERIMENTS])}\n"
+            f"at-clunk variants: {', '.join(VARIANTS)}\n"
             f"output formats (by suffix): {', '.join(EXPORTERS)}\n"
-            "impact side +1 is the flank loaded by the hanging masses, -1 the other one."
+            "impact side +1 is the flank loaded by the hanging masses (rig) or the drive flank "
+            "(at-clunk), -1 the other one."
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    ap.add_argument("experiment", choices=list(EXPERIMENTS), help="registered experiment")
-    ap.add_argument("--model", default="rig", help="registered model name (default: rig)")
+    ap.add_argument("experiment", choices=[*EXPERIMENTS, *DRIVING_EXPERIMENTS],
+                    help="registered experiment")
+    ap.add_argument("--model", default=None,
+                    help="registered model name (default: rig; at-powertrain for at-clunk)")
     ap.add_argument("--params", type=Path, default=None, help="parameter file (default: shipped)")
     ap.add_argument("--solver", choices=list(SOLVERS), default="exact", help="default: exact")
     ap.add_argument("--duration", type=float, default=None, metavar="S",
                     help="simulated time in s (default: the experiment's own, 3 s or 6 s)")
-    ap.add_argument("--dt", type=float, default=5e-4, metavar="S",
-                    help="output step in s (default: 0.0005)")
+    ap.add_argument("--dt", type=float, default=None, metavar="S",
+                    help="output step in s (default: 0.0005; at-clunk: its 0.2 ms hold step)")
     ap.add_argument("--max-step", type=float, default=1e-4, metavar="S",
                     help="max step of the scipy solvers in s (default: 1e-4, as in the paper)")
     ap.add_argument("--rtol", type=float, default=1e-6, help="scipy solvers' rtol (1e-6)")
@@ -78,6 +95,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--rock-cycles", type=int, default=None, help="rocking: number of cycles")
     ap.add_argument("--rock-frequency", type=float, default=None, metavar="HZ",
                     help="rocking: frequency (default: first mode)")
+    ap.add_argument("--variant", choices=list(VARIANTS), default=None,
+                    help="at-clunk: study of paper 5.7 (default: baseline)")
+    ap.add_argument("--report", type=Path, default=None, metavar="OUT.png",
+                    help="at-clunk: write a PNG like the paper's figures 9-15")
     ap.add_argument("--out", type=Path, default=None,
                     help="write the sampled result (.npz or .csv)")
     ap.add_argument("--json", action="store_true", help="print a JSON summary")
@@ -175,10 +196,125 @@ def _text(info: dict[str, Any], setup_params: dict[str, float]) -> str:
     return "\n".join(lines)
 
 
+_RIG_ONLY = ("mass_left", "mass_right", "arm", "mean_load", "hand_torque", "rock_cycles",
+             "rock_frequency", "dt")
+
+
+def _first(times: list[float]) -> float | None:
+    return times[0] if times else None
+
+
+def _meta_float(r: ClunkResult, key: str) -> float:
+    return float(r.setup.system.meta[key])  # type: ignore[arg-type]
+
+
+def driving_summary(name: str, r: ClunkResult) -> dict[str, Any]:
+    """The ``--json`` summary of a driving event."""
+    sim = r.sim
+    meshes = sim.clearance_names
+    return {
+        "experiment": name,
+        "variant": r.setup.variant.name,
+        "model": r.setup.system.name,
+        "solver": "exact (inputs held per step)",
+        "step_s": r.step_s,
+        "duration_s": float(sim.t_s[-1]),
+        "wall_s": r.wall_s,
+        "solve_wall_s": sim.solve_wall_s,
+        "relaxation_passes": r.passes,
+        "turbine_drag_nms_per_rad": _meta_float(r, "turbine_drag_nms_per_rad"),
+        "first_separation_t_s": {m: _first(r.separations_in(m, 0.0, np.inf)) for m in meshes},
+        "impact_bursts": {
+            m: [{"t_first_s": a, "t_last_s": b, "impacts": n} for a, b, n in r.bursts(m)]
+            for m in meshes
+        },
+        "impacts": [
+            {"t_s": float(i.t_s), "element": i.element, "side": int(i.side),
+             "rel_velocity_m_per_s": float(i.rel_velocity_m_per_s)}
+            for i in sim.impacts
+        ],
+        "peak_twist_rad": {
+            name.removeprefix("twist_"): float(np.abs(v).max()) for name, v in sim.channels.items()
+        },
+    }
+
+
+def _driving_text(info: dict[str, Any]) -> str:
+    lines = [
+        f"experiment {info['experiment']}  variant {info['variant']}  model {info['model']}  "
+        f"{info['duration_s']:g} s simulated in {info['wall_s']:.2f} s "
+        f"({info['relaxation_passes']} exact runs, inputs held per {info['step_s'] * 1e3:g} ms)",
+        f"turbine drag d1 {info['turbine_drag_nms_per_rad']:.3g} N m s/rad",
+        "peak twist: " + ", ".join(
+            f"{k} {v * 1e3:.2f} mrad" for k, v in info["peak_twist_rad"].items()),
+    ]
+    for mesh, bursts in info["impact_bursts"].items():
+        sep = info["first_separation_t_s"][mesh]
+        n = sum(b["impacts"] for b in bursts)
+        head = f"  {mesh:<10} first separation " + ("none" if sep is None else f"{sep:.4f} s")
+        lines.append(f"{head}, {n} impacts in {len(bursts)} bursts")
+        for b in bursts[:12]:
+            lines.append(f"      {b['t_first_s']:.4f}-{b['t_last_s']:.4f} s  {b['impacts']:3d}")
+        if len(bursts) > 12:
+            lines.append(f"      ... {len(bursts) - 12} more bursts")
+    return "\n".join(lines)
+
+
+def _main_driving(args: argparse.Namespace) -> int:
+    from twin.clunk_report import write_clunk_report
+
+    try:
+        given = [f"--{k.replace('_', '-')}" for k in _RIG_ONLY if getattr(args, k) is not None]
+        if given:
+            raise TwinError(f"{args.experiment}: option(s) {', '.join(given)} are for the rig "
+                            "experiments only")
+        if args.model not in (None, "at-powertrain"):
+            raise TwinError(f"{args.experiment}: runs on model at-powertrain, not {args.model!r}")
+        if args.solver != "exact":
+            raise TwinError(f"{args.experiment}: runs the exact solver with held inputs; the "
+                            "continuous-input Radau reference is twin.clunk.reference_run")
+        if args.out is not None and args.out.suffix.lower() not in EXPORTERS:
+            raise TwinError(f"{args.out}: unknown output format {args.out.suffix!r}; "
+                            f"use one of {', '.join(EXPORTERS)}")
+        opts: dict[str, Any] = {}
+        if args.duration is not None:
+            opts["duration_s"] = args.duration
+        result = run_driving_experiment(args.experiment, args.variant or "baseline",
+                                        args.params, **opts)
+        info = driving_summary(args.experiment, result)
+        if args.out is not None:
+            try:
+                EXPORTERS[args.out.suffix.lower()](args.out, result.sim)
+            except OSError as exc:
+                raise TwinError(f"{args.out}: cannot write: {exc.strerror or exc}") from exc
+        if args.report is not None:
+            write_clunk_report(args.report, result)
+    except TwinError as exc:
+        print(f"rigtwin simulate: error: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        print(_driving_text(info))
+        for path in (args.out, args.report):
+            if path is not None:
+                print(f"wrote {path}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.experiment in DRIVING_EXPERIMENTS:
+        return _main_driving(args)
     try:
         from twin.model import get_model
+
+        if args.variant is not None or args.report is not None:
+            raise TwinError(f"{args.experiment}: --variant and --report are for at-clunk only")
+        if args.dt is None:
+            args.dt = 5e-4
+        if args.model is None:
+            args.model = "rig"
 
         if args.out is not None and args.out.suffix.lower() not in EXPORTERS:
             raise TwinError(
