@@ -14,16 +14,19 @@ Equations: the at-powertrain system (``twin.powertrain``) with the torque vector
 Integration, and why this way. The inputs depend on time and on the state (engine speed, crank
 angle, tyre angle), while the exact piecewise-linear solver (``twin.exact``) takes piecewise-
 constant torques. The torques are therefore held over short steps (default 0.2 ms, evaluated at
-each step's midpoint, a second-order hold; the 9th engine order at 315 Hz gets 16 steps per
-period) and the state-dependent parts are found by waveform relaxation: pass 0 evaluates them on
-a rigid-body prediction of the whole 8 s (one scalar ODE), every further pass on the trajectory
-of the previous exact run, until the held torques change by less than ``tol_nm`` (typically 3-4
-passes: the feedback is weak, it runs through the slow engine-speed and vehicle states and the
-crank phase). Each pass is one exact run: every lash crossing located by certified root finding,
-no time-step error in the linear dynamics or the impact times, and orders of magnitude faster
-than a stiff scipy integration with a 0.1 ms maximum step (``bench/at_clunk.py`` measures both).
-A continuous-input Radau reference (:func:`reference_run`, via ``Inputs.torque_fn`` of
-``twin.solvers``) checks the held-input result in the tests.
+each step's midpoint, a second-order hold; the 9th engine order at about 300 Hz gets 16 steps per
+period) and the state-dependent parts are found by waveform relaxation, window by window (0.1 s):
+the first pass of a window evaluates them on a rigid-body prediction (one scalar ODE for the whole
+run, shifted onto the window's actual start state), every further pass on the trajectory of the
+previous exact run, until the held torques change by less than ``tol_nm`` (1e-3 N m; about four
+passes per window, the feedback runs through the engine speed, the crank phase of the pulsations
+and the slow vehicle states). Windows keep the relaxation short where the gears rattle, when the
+trajectory is most sensitive to the crank phase. Each pass is one exact run from the window's
+start state (one ExactSolver, its regimes factorised once): every lash crossing located by
+certified root finding, no time-step error in the linear dynamics. A stiff scipy integration with
+the inputs evaluated continuously and a 0.1 ms maximum step (the paper's ode15s-style setting,
+:func:`reference_run`, via ``Inputs.torque_fn`` of ``twin.solvers``) agrees to 20 us in the
+impact times across the brake release (tested) but is about 200x slower (``bench/at_clunk.py``).
 
 Initial conditions (eq. 21-24): rigid-body acceleration from the equivalent inertia, the grounded
 sub-structure's static deflection under it, lash offsets so both meshes start loaded on the drive
