@@ -27,7 +27,9 @@ Axle modes
     the first window after the release with the lashes closed (:func:`closed_window`), its
     extrema give the
     frequency (mean half-period) and the damping (slope ``-sigma`` of ``ln|extremum|`` against
-    time: ``zeta = sigma / sqrt(sigma^2 + omega_d^2)``).
+    time: ``zeta = sigma / sqrt(sigma^2 + omega_d^2)``). A fit outside the inner part of the
+    band (:data:`AXLE_BAND_INNER`) or with a damping ratio outside (0, 0.5) is the filter
+    ringing, not a mode, and is reported as NaN.
 
 Lash passages (the paper's experiment III)
     while a clearance is in lash the shafts on one side of it carry (almost) no torque, so
@@ -68,6 +70,8 @@ LASH_SIGNALS: dict[str, tuple[str, ...]] = {
     "final_drive": ("axle_left", "axle_right"),
 }
 AXLE_MODES: dict[str, str] = {"axle_left": "axle left", "axle_right": "axle right"}
+#: an axle-mode fit counts only inside this part of the (0.5x-2x) pass band
+AXLE_BAND_INNER: tuple[float, float] = (0.65, 1.6)
 
 
 @dataclass(frozen=True)
@@ -543,8 +547,14 @@ def compare(
                                ("simulated", simulated_rad[ch], lash_sim)):
             win = closed_window(_all_intervals(lash), o.axle_window_s, t_end)
             xb = bandpass(t, x, 0.5 * f_model, 2.0 * f_model)
-            out[label] = decay_fit(t, xb, win, o.axle_floor_fraction)
-            out[label]["window_s"] = list(win)
+            fit: dict[str, Any] = dict(decay_fit(t, xb, win, o.axle_floor_fraction))
+            if not (AXLE_BAND_INNER[0] * f_model <= fit["hz"] <= AXLE_BAND_INNER[1] * f_model
+                    and 0.0 < fit["damping_ratio"] < 0.5):
+                # a band-pass always rings at something; near its edges that is the filter,
+                # not a mode
+                fit.update(hz=math.nan, damping_ratio=math.nan, note="no mode in the band")
+            fit["window_s"] = list(win)
+            out[label] = fit
         axle[ch] = out
     return Comparison(
         windows_s=tuple(o.windows_s),
