@@ -11,14 +11,23 @@ Time alignment. Model time 0 is the refined release of the recording
 
 Rocking (experiment III). The twin's ``rocking`` experiment starts at rest under the mean load,
 rocks the hubs with an alternating (square-wave) hand torque for ``rock_cycles`` cycles at
-``rock_frequency_hz`` and then lets go. The emulated (and the real) test is the other way round
-in what is known: the recorder's "release" is when the hands let go, the hand torque is not
-measured. So the twin's hands-off instant is put on the recorded release (model time
-``D = rock_cycles / rock_frequency_hz`` is recorded time 0; the simulation is shown from
-``-D`` on, while the hands act), the rocking frequency and the number of cycles come from the
-measured pre-release motion (dominant half-period of the axle twist; cycles from when the motion
-began), and the hand torque amplitude is fitted so the simulated axle-twist peak-to-peak over
-the last rocking cycle matches the measured one. All of it is in ``TestRun.setup``.
+``rock_frequency_hz`` and then lets go. In the recording (emulated or real) only the hands-off
+instant is marked (the recorder's "release"); the hand torque is not measured. So:
+
+* the twin's hands-off is put on the recorded release: model time ``D = rock_cycles /
+  rock_frequency_hz`` is recorded time 0, and the simulation is shown from ``-D`` on;
+* hands-on is where the measured axle twist first leaves its rest level (5 % of the largest
+  excursion), the number of cycles is the number of big loaded-side humps (maxima above half
+  the largest) before the release, and the frequency is cycles over that span;
+* a hand does not push in square waves: the schedule is replaced by a sine of the same
+  fundamental (``4/pi`` of the square wave's amplitude), held piecewise constant over
+  :data:`SINE_STEPS` steps per cycle as the exact solver requires (:data:`HAND_PROFILE`);
+* the amplitude is bisected (in log, :data:`ROCK_FIT_ITERATIONS` steps) until the simulated
+  left-axle peak-to-peak over the last rocking cycle equals the measured one (the response
+  jumps once the far flank is reached, so a proportional update does not converge).
+
+The estimates and the fitted torque are in ``TestRun.setup["rocking"]``; the NRMSE windows
+still start at the release.
 """
 
 from __future__ import annotations
