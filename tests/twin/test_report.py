@@ -219,9 +219,10 @@ def test_first_mode_points_are_the_comparison_values(run: testrun.TestRun) -> No
     zeta_ax = _axes(fig, "first_mode_damping")
     for side in ("measured", "simulated"):
         hz = _line(hz_ax, f"hz:{side}")
-        np.testing.assert_array_equal(_x(hz), np.arange(1, 5))
+        np.testing.assert_allclose(_x(hz), fm[side]["half_cycle_t_s"])
         np.testing.assert_allclose(_y(hz), fm[side]["half_cycle_hz"])
         z = _line(zeta_ax, f"damping:{side}")
+        np.testing.assert_allclose(_x(z), fm[side]["cycle_t_s"])
         np.testing.assert_allclose(_y(z), np.array(fm[side]["cycle_damping_ratio"]) * 100)
     np.testing.assert_allclose(_y(_line(hz_ax, "model_hz")), [1.439, 1.439])
 
