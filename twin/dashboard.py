@@ -138,6 +138,7 @@ class _Logger:
         self.rec = rec
         self.release_t_ns = release_t_ns
         self._styled: set[str] = set()
+        self._t_cache: tuple[NDArray[np.int64], list[rr.TimeColumn]] | None = None
 
     def _times(self, t_ns: NDArray[np.int64]) -> list[rr.TimeColumn]:
         cols = [rr.TimeColumn(RECORDED_TIMELINE, timestamp=t_ns.astype("datetime64[ns]"))]
@@ -152,29 +153,40 @@ class _Logger:
             self.rec.set_time(RELEASE_TIMELINE,
                               duration=np.timedelta64(int(t_ns) - self.release_t_ns, "ns"))
 
-    def _style(self, entity: str, style: rr.SeriesLines | rr.SeriesPoints) -> None:
-        if entity not in self._styled:
-            self.rec.log(entity, style, static=True)
-            self._styled.add(entity)
+    def forget_times(self) -> None:
+        self._t_cache = None
+
+    def _send(self, entity: str, t_ns: NDArray[np.int64], values: FloatArray) -> None:
+        keep = np.isfinite(values)
+        if keep.all():
+            # The entities of one call share their t_ns array: build its columns once.
+            if self._t_cache is None or self._t_cache[0] is not t_ns:
+                self._t_cache = (t_ns, self._times(t_ns))
+            times = self._t_cache[1]
+        elif keep.any():
+            times = self._times(t_ns[keep])
+        else:
+            return
+        self.rec.send_columns(entity, indexes=times,
+                              columns=rr.Scalars.columns(scalars=values[keep]))
 
     def line(self, entity: str, t_ns: NDArray[np.int64], values: FloatArray,
              name: str, rgb: tuple[int, int, int], width: float = 1.5) -> None:
-        """Send the finite samples of one series as columns."""
-        self._style(entity, rr.SeriesLines(colors=[rgb], names=[name], widths=[width]))
-        keep = np.isfinite(values)
-        if keep.any():
-            self.rec.send_columns(entity, indexes=self._times(t_ns[keep]),
-                                  columns=rr.Scalars.columns(scalars=values[keep]))
+        """Send the finite samples of one series as columns (style logged once, static)."""
+        if entity not in self._styled:
+            self.rec.log(entity, rr.SeriesLines(colors=[rgb], names=[name], widths=[width]),
+                         static=True)
+            self._styled.add(entity)
+        self._send(entity, t_ns, values)
 
     def points(self, entity: str, t_ns: NDArray[np.int64], values: FloatArray, name: str,
                rgb: tuple[int, int, int], marker: MarkerShape = MarkerShape.Cross,
                size: float = 6.0) -> None:
-        self._style(entity, rr.SeriesPoints(colors=[rgb], names=[name], markers=[marker],
-                                            marker_sizes=[size]))
-        keep = np.isfinite(values)
-        if keep.any():
-            self.rec.send_columns(entity, indexes=self._times(t_ns[keep]),
-                                  columns=rr.Scalars.columns(scalars=values[keep]))
+        if entity not in self._styled:
+            self.rec.log(entity, rr.SeriesPoints(colors=[rgb], names=[name], markers=[marker],
+                                                 marker_sizes=[size]), static=True)
+            self._styled.add(entity)
+        self._send(entity, t_ns, values)
 
     def twist(self, kind: str, t_ns: NDArray[np.int64], values: Mapping[str, ArrayLike],
               rgb: tuple[int, int, int]) -> None:
@@ -428,6 +440,7 @@ class LiveDashboard:
     def _t(self, t_ns: ArrayLike) -> NDArray[np.int64]:
         if self._closed:
             raise DashboardError("live dashboard is closed")
+        self._log.forget_times()  # a caller may refill the same array between calls
         return _i64(t_ns, "live t_ns")
 
     def _extend_band(self, t: NDArray[np.int64], force: bool = False) -> None:
@@ -477,6 +490,7 @@ class LiveDashboard:
         self._t(np.array([t_ns], dtype=np.int64))
         if kind == "release" and self._log.release_t_ns is None:
             self._log.release_t_ns = int(t_ns)
+            self._log.forget_times()
         self._log.event(int(t_ns), kind, detail)
 
     def log_impact(self, t_ns: int, element: str, side: int,

@@ -123,6 +123,7 @@ class Chromium:
         self._ws: WebSocket | None = None
         self._next_id = 0
         self.console_errors: list[str] = []
+        self._events: list[str] = []
         try:
             port = self._devtools_port(profile_dir / "DevToolsActivePort", timeout_s)
             self._ws = WebSocket(self._page_ws_url(port, timeout_s))
@@ -166,17 +167,36 @@ class Chromium:
         mid = self._next_id
         self._ws.send_text(json.dumps({"id": mid, "method": method, "params": params}))
         while True:
-            msg = json.loads(self._ws.recv_text())
+            msg = self._next_message()
             if msg.get("id") == mid:
                 if "error" in msg:
                     raise RuntimeError(f"{method}: {msg['error']}")
                 result: dict[str, Any] = msg.get("result", {})
                 return result
-            if msg.get("method") == "Runtime.exceptionThrown":
-                self.console_errors.append(json.dumps(msg["params"])[:500])
 
-    def navigate(self, url: str) -> None:
+    def _next_message(self) -> dict[str, Any]:
+        assert self._ws is not None
+        msg: dict[str, Any] = json.loads(self._ws.recv_text())
+        if msg.get("method") == "Runtime.exceptionThrown":
+            self.console_errors.append(json.dumps(msg["params"])[:500])
+        elif "method" in msg and len(self._events) < 10_000:
+            self._events.append(msg["method"])
+        return msg
+
+    def wait_event(self, method: str, timeout_s: float) -> None:
+        """Block until the page reports ``method`` (e.g. Page.loadEventFired)."""
+        deadline = time.monotonic() + timeout_s
+        while method not in self._events:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no {method} within {timeout_s:.0f} s")
+            self._next_message()
+        self._events.remove(method)
+
+    def navigate(self, url: str, timeout_s: float = 30.0) -> None:
+        """Open ``url`` and wait for its load event (screenshots fail during the commit)."""
+        self._events.clear()
         self.call("Page.navigate", url=url)
+        self.wait_event("Page.loadEventFired", timeout_s)
 
     def screenshot_png(self) -> bytes:
         res = self.call("Page.captureScreenshot", format="png")
