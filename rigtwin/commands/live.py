@@ -70,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="test seconds per recorded second (default: from --sample-rate STRAIN)")
     p.add_argument("--experiment", default="mass-release-2", metavar="NAME",
                    help="experiment whose load law starts the model (default: %(default)s)")
+    p.add_argument("--backend", choices=("auto", "numba", "numpy"), default="auto",
+                   help="exact solver loop: compiled when numba is there (auto), or numpy "
+                        "(no compile step; for slow emulated machines) (default: %(default)s)")
     p.add_argument("--sensor-map", type=Path, default=None, metavar="FILE",
                    help="sensor calibration (TOML/JSON; default: the nominal map)")
     p.add_argument("--step-interval", type=float, default=0.02, metavar="S",
@@ -158,6 +161,7 @@ def _run(args: argparse.Namespace) -> int:
     from daq.errors import ConfigError
     from daq.recorder import Recorder, TestMetadata, print_progress, record_bus
     from daq.trigger import TriggerConfig
+    from twin.exact import ExactSolver
     from twin.model import get_model
     from twin.online import OnlineConfig, OnlineTwin
     from twin.online_worker import OnlineWorker
@@ -178,7 +182,8 @@ def _run(args: argparse.Namespace) -> int:
     system = get_model("rig")
     cfg = OnlineConfig(experiment=args.experiment, time_scale=scale,
                        duration_s=args.post * scale + 0.03)
-    twin = OnlineTwin(system, config=cfg, sensor_map=sensor_map)
+    twin = OnlineTwin(system, config=cfg, sensor_map=sensor_map,
+                      solver=ExactSolver(system, backend=args.backend))
     out = args.output or Path("recordings") / f"live-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
     out.parent.mkdir(parents=True, exist_ok=True)
     dashboard: Any = None

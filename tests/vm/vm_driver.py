@@ -14,6 +14,7 @@ can-utils (candump, cangen, cansend) are the independent reference.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -35,9 +36,14 @@ import daq.bus  # noqa: E402  (imported lazily by the commands; pay for it once 
 import daq.emulator  # noqa: E402
 import daq.recorder  # noqa: E402
 import daq.replay  # noqa: E402, F401
+import twin.online_worker  # noqa: E402  (rigtwin live: the twin and its thread)
 from rigtwin.commands import emulate as emulate_cmd  # noqa: E402
+from rigtwin.commands import live as live_cmd  # noqa: E402
 from rigtwin.commands import play as play_cmd  # noqa: E402
 from rigtwin.commands import record as record_cmd  # noqa: E402
+
+with contextlib.suppress(ImportError):  # rigtwin live --rrd (rerun)
+    import twin.dashboard  # noqa: F401
 
 IMPORT_S = time.monotonic() - T_START
 CHANNEL = "vcan0"
@@ -328,6 +334,34 @@ def scenario_link(d: Path) -> dict[str, Any]:
             "mcap": "link.mcap", "candump_log": log.name, "record": rec.report()}
 
 
+def scenario_live(d: Path) -> dict[str, Any]:
+    """(f) rigtwin emulate at 0.05x -> rigtwin live (recorder + twin + .rrd) over vcan0.
+
+    The same emulated test as (c), so the host's cached plan serves both; the twin runs the
+    numpy loop of the exact solver (numba would compile its kernel anew for the VM's CPU).
+    """
+    scale, emu_pre, emu_post = 0.05, 0.3, 0.15
+    rec_pre, rec_post = 2.0, 1.5
+    rates = {"STRAIN": 2000 * scale, "ACCEL": 2000 * scale, "RIG_STATUS": 50 * scale}
+    base = receivers()
+    live = Child("live", live_cmd.main,
+                 [*BUS, "-o", str(d / "live.mcap"), "--rrd", str(d / "live.rrd"),
+                  "--pre", str(rec_pre), "--post", str(rec_post), "--max-triggers", "1",
+                  "--duration", "120", "--backend", "numpy", "--sim-out", str(d / "sim.npz"),
+                  "--summary-json", str(d / "summary.json"), "-q",
+                  *(a for k, v in rates.items() for a in ("--sample-rate", f"{k}={v:g}"))], d)
+    wait_receivers(base + 1, timeout_s=120, children=[live])
+    emu = Child("emulate", emulate_cmd.main,
+                [*BUS, "--experiment", "mass-release-2", "--seed", "3", "--pre", str(emu_pre),
+                 "--post", str(emu_post), "--rate-scale", str(scale), "--json"], d)
+    emu_code = emu.wait(180)
+    live_code = live.wait(120)
+    return {"rate_scale": scale, "sample_rates_hz": rates, "mcap": "live.mcap",
+            "rrd": "live.rrd", "sim": "sim.npz", "summary": "summary.json",
+            "emulate_returncode": emu_code, "live_returncode": live_code,
+            "emulate": emu.report(), "live": live.report()}
+
+
 def _wait_stopped(child: Child, timeout_s: float = 10.0) -> None:
     """SIGSTOP is asynchronous: wait until the kernel shows the process stopped ('T')."""
     deadline = time.monotonic() + timeout_s
@@ -406,6 +440,7 @@ SCENARIOS: dict[str, Callable[[Path, Path], dict[str, Any]]] = {
     "link": lambda d, out: scenario_link(d),
     "overflow": lambda d, out: scenario_overflow(d),
     "pytest": lambda d, out: scenario_pytest(d),
+    "live": lambda d, out: scenario_live(d),
 }
 
 
