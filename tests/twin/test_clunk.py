@@ -182,3 +182,20 @@ def test_pulsation_amplitude_no_significant_change(
             peak_speed(base, mesh, RELEASE_S, MAIN_END_S), rel=0.3)
         assert r.impacts_in(mesh, 4.8, 8.0) == []
         assert {i.side for i in r.sim.impacts} == {1}
+
+
+def test_windows_do_not_change_the_result() -> None:
+    # The same event relaxed over one 4.7 s window and over 0.1 s windows: the joins carry the
+    # exact state and contact state on, so the impact lists agree.
+    st = clunk.setup("baseline")
+    short = clunk.run(st, duration_s=4.7)
+    whole = clunk.run(st, duration_s=4.7, window_s=4.7, max_passes=30)
+    a = [(e.element, e.kind, e.side) for e in short.sim.events]
+    b = [(e.element, e.kind, e.side) for e in whole.sim.events]
+    assert len(a) >= 20 and a == b
+    np.testing.assert_allclose([e.t_s for e in short.sim.events],
+                               [e.t_s for e in whole.sim.events], rtol=0, atol=1e-6)
+    # both relaxations stop at 1e-3 N m; the angles (about 900 rad by then) agree to 1e-8
+    np.testing.assert_allclose(short.sim.theta_rad, whole.sim.theta_rad, rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(short.sim.gaps_m, whole.sim.gaps_m, rtol=0, atol=1e-7)
+    assert short.sim.t_s.size == whole.sim.t_s.size == round(4.7 / short.step_s) + 1

@@ -14,11 +14,11 @@ from rigtwin.commands.simulate import main
 
 def test_at_clunk_json_report_and_npz(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     png, npz = tmp_path / "clunk.png", tmp_path / "clunk.npz"
-    assert main(["at-clunk", "--duration", "4.8", "--json", "--report", str(png),
+    assert main(["at-clunk", "--duration", "4.6", "--json", "--report", str(png),
                  "--out", str(npz)]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["experiment"] == "at-clunk" and info["variant"] == "baseline"
-    assert info["model"] == "at-powertrain" and info["duration_s"] == pytest.approx(4.8)
+    assert info["model"] == "at-powertrain" and info["duration_s"] == pytest.approx(4.6)
     for mesh in ("trans_mesh", "fd_mesh"):
         assert 4.5 < info["first_separation_t_s"][mesh] < 4.52
         assert info["impact_bursts"][mesh]
