@@ -74,7 +74,16 @@ TABLE1_RATIOS: dict[int, float] = {1: 2.393, 2: 1.480, 3: 1.000, 4: 0.677}
 
 _SECTIONS = ("inertia", "stiffness", "damping", "geometry", "clearance", "vehicle")
 
-AT_MODE_GROUPS: dict[str, tuple[int, ...]] = {name: (k,) for k, name in enumerate(AT_DOFS)}
+# Mode naming (twin.modal, by kinetic energy), close to the labels of the paper's table 2.
+AT_MODE_GROUPS: dict[str, tuple[int, ...]] = {
+    "driveline shuffle": (0,),
+    "transmission": (1, 2, 3),
+    "propeller shaft": (4, 5),
+    "final drive ring": (6,),
+    "axle right": (7,),
+    "axle left": (8,),
+    "vehicle": (9,),
+}
 
 
 @dataclass(frozen=True)
