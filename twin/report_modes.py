@@ -17,6 +17,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.lines import Line2D
 from matplotlib.transforms import Bbox
+from numpy.typing import NDArray
 
 from twin.report_panels import (
     CHANNEL_TITLES,
@@ -32,6 +33,9 @@ from twin.report_panels import (
     values,
 )
 from twin.testrun import TWIST_CHANNELS
+
+#: x, y, lash flags, colour of one plotted series
+_Series = tuple[FloatArray, FloatArray, NDArray[np.bool_], str]
 
 SIDES = {"measured": (MEASURED_COLOUR, "o", "-"), "simulated": (SIMULATED_COLOUR, "s", "--")}
 
@@ -54,6 +58,8 @@ def first_mode_panels(hz_ax: Axes, zeta_ax: Axes, fm: Any) -> None:
     by_time = all(s["hz_x_is_time"] for s in series.values() if s["hz"].size)
     free_hz: list[float] = []
     free_zeta: list[float] = [0.0]
+    hz_series: list[_Series] = []
+    zeta_series: list[_Series] = []
     for side, (colour, marker, ls) in SIDES.items():
         s = series[side]
         hz, lash = s["hz"], s["hz_lash"]
@@ -61,6 +67,7 @@ def first_mode_panels(hz_ax: Axes, zeta_ax: Axes, fm: Any) -> None:
             x = s["hz_t"] if by_time else np.arange(1.0, hz.size + 1)
             label = f"{side} (mean {fmt(get(fm, side, 'mean_hz'), '.3f', ' Hz')})"
             _plot(hz_ax, x, hz, lash, colour, marker, ls, f"hz:{side}", label)
+            hz_series.append((x, hz, lash, colour))
             free_hz += [v for v in hz[~lash] if math.isfinite(v)]
         zeta = s["zeta"] * 100.0
         if np.isfinite(zeta).any():
@@ -68,6 +75,7 @@ def first_mode_panels(hz_ax: Axes, zeta_ax: Axes, fm: Any) -> None:
             mean = fmt(get(fm, side, "mean_damping_ratio"), ".1f", " %", 100.0)
             _plot(zeta_ax, x, zeta, s["zeta_lash"], colour, marker, ls, f"damping:{side}",
                   f"{side} (mean {mean})")
+            zeta_series.append((x, zeta, s["zeta_lash"], colour))
             free_zeta += [v for v in zeta[~s["zeta_lash"]] if math.isfinite(v)]
     if not math.isnan(model_hz):
         hz_ax.axhspan(0.95 * model_hz, 1.05 * model_hz, color="0.5", alpha=0.12, linewidth=0,
@@ -75,8 +83,8 @@ def first_mode_panels(hz_ax: Axes, zeta_ax: Axes, fm: Any) -> None:
         hz_ax.axhline(model_hz, color="black", linewidth=0.9, linestyle=":", gid="model_hz",
                       label=f"model modal {model_hz:.3f} Hz")
         free_hz += [0.93 * model_hz, 1.07 * model_hz]
-    _limits(hz_ax, free_hz, "hz:", ".2f")
-    _limits(zeta_ax, free_zeta, "damping:", ".0f")
+    _limits(hz_ax, free_hz, hz_series, ".2f")
+    _limits(zeta_ax, free_zeta, zeta_series, ".0f")
     lashed = any(s["hz_lash"].any() or s["zeta_lash"].any() for s in series.values())
     xlab = "time from release (s)" if by_time else "half cycle / cycle"
     for ax, what, ylab in ((hz_ax, "half cycles", "frequency (Hz)"),
@@ -115,7 +123,7 @@ def _series(fm: Any, side: str) -> dict[str, Any]:
             "zeta_lash": zeta_lash, "hz_x_is_time": ok_t}
 
 
-def _plot(ax: Axes, x: FloatArray, y: FloatArray, lash: np.ndarray[Any, Any], colour: str,
+def _plot(ax: Axes, x: FloatArray, y: FloatArray, lash: NDArray[np.bool_], colour: str,
           marker: str, ls: str, gid: str, label: str) -> None:
     """Every point as a marker (``gid``); the line joins only the lash-free neighbours."""
     ax.plot(x, y, color=colour, marker=marker, linestyle="none", markersize=5, gid=gid)
@@ -127,14 +135,11 @@ def _plot(ax: Axes, x: FloatArray, y: FloatArray, lash: np.ndarray[Any, Any], co
                 markerfacecolor="white", markeredgecolor=colour, zorder=4, gid=f"{gid}:lash")
 
 
-def _limits(ax: Axes, keep: list[float], prefix: str, spec: str) -> None:
+def _limits(ax: Axes, keep: list[float], series: list[_Series], spec: str) -> None:
     """Y range over ``keep`` (lash-free values and references); others marked at the edge."""
     if not keep:
         return
-    lines = [ln for ln in ax.get_lines() if str(ln.get_gid()).startswith(prefix)
-             and str(ln.get_gid()).count(":") == 1]
-    all_y = np.concatenate([np.asarray(ln.get_ydata(), dtype=np.float64) for ln in lines]
-                           or [np.zeros(0)])
+    all_y = np.concatenate([y for _, y, _, _ in series] or [np.zeros(0)])
     all_y = all_y[np.isfinite(all_y)]
     lo, hi = min(keep), max(keep)
     if len(keep) <= 1 and all_y.size:  # nothing lash-free to protect: show everything
@@ -142,23 +147,17 @@ def _limits(ax: Axes, keep: list[float], prefix: str, spec: str) -> None:
     span = hi - lo if hi > lo else max(abs(hi), 1.0)
     lo, hi = lo - 0.6 * span, hi + 0.12 * span  # room below for the legend
     ax.set_ylim(lo, hi)
-    for ln in lines:
-        x = np.asarray(ln.get_xdata(), dtype=np.float64)
-        y = np.asarray(ln.get_ydata(), dtype=np.float64)
-        hollow = {(float(a), float(b)) for lash in ax.get_lines()
-                  if lash.get_gid() == f"{ln.get_gid()}:lash"
-                  for a, b in zip(lash.get_xdata(), lash.get_ydata(), strict=True)}
-        for xi, yi in zip(x, y, strict=True):
+    for x, y, lash, colour in series:
+        for xi, yi, in_lash in zip(x, y, lash, strict=True):
             if not math.isfinite(yi) or lo <= yi <= hi:
                 continue
             edge = hi if yi > hi else lo
-            in_lash = (float(xi), float(yi)) in hollow
             ax.plot([xi], [edge], linestyle="none", marker="^" if yi > hi else "v",
-                    markersize=6, color=ln.get_color(), clip_on=False, gid="off_scale",
-                    markerfacecolor="white" if in_lash else ln.get_color())
+                    markersize=6, color=colour, clip_on=False, gid="off_scale",
+                    markerfacecolor="white" if in_lash else colour)
             if not in_lash:  # a lash passage's value is no estimate of the mode: no number
                 ax.annotate(f"{yi:{spec}}", (xi, edge), xytext=(4, -10 if yi > hi else 4),
-                            textcoords="offset points", fontsize=7, color=ln.get_color())
+                            textcoords="offset points", fontsize=7, color=colour)
 
 
 def metrics_table(ax: Axes, comparison: Mapping[str, Any]) -> None:

@@ -295,3 +295,50 @@ def test_unwritable_path_names_the_file(run: testrun.TestRun, tmp_path: Path) ->
     blocker.write_text("x")
     with pytest.raises(ReportError, match="file"):
         write_report(blocker / "report.png", run)
+
+
+def test_half_cycles_across_a_lash_passage_are_hollow_and_off_the_range(
+    run: testrun.TestRun,
+) -> None:
+    c = _comparison([])
+    m = c["first_mode"]["measured"]
+    m["half_cycle_hz"] = [7.0, 1.43, 1.46, 1.41]  # the first spans a lash passage
+    m["half_cycle_in_lash"] = [True, False, False, False]
+    fig = build_figure(dataclasses.replace(run, comparison=c))
+    hz_ax = _axes(fig, "first_mode_hz")
+    np.testing.assert_allclose(_y(_line(hz_ax, "hz:measured")), m["half_cycle_hz"])
+    hollow = _line(hz_ax, "hz:measured:lash")
+    np.testing.assert_allclose(_x(hollow), [0.35])
+    assert hollow.get_markerfacecolor() == "white"
+    # the joining line skips it, and the axis range is set by the lash-free estimates
+    assert np.isnan(_y(_line(hz_ax, "hz:measured:line"))[0])
+    lo, hi = hz_ax.get_ylim()
+    assert hi < 2.0 and lo < 1.40
+    edge = [ln for ln in hz_ax.get_lines() if ln.get_gid() == "off_scale"]
+    assert len(edge) == 1 and _x(edge[0])[0] == pytest.approx(0.35)
+    assert _y(edge[0])[0] == pytest.approx(hi)
+    # cycle 1 spans half cycles 1..3, so it is flagged too; cycle 2 (half cycles 2..4) is not
+    np.testing.assert_allclose(_x(_line(_axes(fig, "first_mode_damping"),
+                                        "damping:measured:lash")), [0.7])
+
+
+def test_record_starts_shortly_before_the_simulation(run: testrun.TestRun) -> None:
+    fig = build_figure(run)
+    lo, hi = _axes(fig, "twist:axle_left").get_xlim()
+    assert lo == pytest.approx(-0.25) and hi == pytest.approx(run.t_s[-1])
+    # a twin run from the start of the record (rocking) shows all of it
+    sim = {ch: np.where(np.isfinite(v), v, 0.0) for ch, v in run.simulated_rad.items()}
+    fig = build_figure(dataclasses.replace(run, simulated_rad=sim))
+    assert _axes(fig, "twist:axle_left").get_xlim()[0] == pytest.approx(run.t_s[0])
+
+
+def test_no_lash_crossing_reads_none(run: testrun.TestRun) -> None:
+    c = _comparison([])
+    for side in ("measured", "simulated"):
+        c["lash"][side].update(count={"parking_pawl": 0, "final_drive": 0},
+                               first_separation_t_s=None)
+    texts = _all_text(build_figure(dataclasses.replace(run, comparison=c, impacts=())))
+    assert "measured crossings: none" in texts and "simulated impacts: none" in texts
+    lash_block = next(t for t in texts.split("\n\n") if "Lash crossings" in t)
+    assert "parking pawl        none            none" in lash_block
+    assert "first separation    none            none" in lash_block
