@@ -17,7 +17,10 @@ shaft/tyre/mesh dampers to table 3's first column (d_1 = 0); the tests check bot
 exact complex eigenvalues.
 
 Known limit: the two highest modes (about 1.7 and 2.1 kHz) match the frequencies but come out with
-their characters swapped against the table (transmission gear vs final drive pinion).
+their characters swapped against the table (transmission gear vs final drive pinion). Started from
+a lighter driving gear and a heavier pinion the fit reproduces those two shapes as well (MAC 0.96
+and 0.68), but then the eight Voigt dampers no longer reach table 3's 2.5 % on transmission I
+(2.0 %); the shipped fit keeps the damping, which the clunk transient depends on.
 """
 
 from __future__ import annotations

@@ -91,6 +91,11 @@ def test_table2_mode_shapes_first_seven(no_drag: System) -> None:
         assert mac > 0.95, (mode.frequency_hz, mac)
 
 
+def test_mode_names_follow_table2(no_drag: System) -> None:
+    names = [m.name for m in elastic(no_drag)]
+    assert names[:3] == ["driveline shuffle", "axle left", "axle right"]
+
+
 def test_table3_damping_without_drag(no_drag: System) -> None:
     z = np.array([m.damping_ratio for m in elastic(no_drag)])
     np.testing.assert_allclose(z, ZETA, rtol=0.05)
