@@ -186,7 +186,7 @@ def _x_limits(ax: Axes, run: TestRun, t_s: FloatArray) -> None:
 
 def _title_block(fig: Figure, run: TestRun) -> None:
     exp = EXPERIMENT_TITLES.get(run.experiment, run.experiment or "unknown experiment")
-    fig.text(0.045, 0.965, f"Test {run.test_id or 'n/a'}  -  {exp}", fontsize=17,
+    fig.text(0.045, 0.965, f"Test {run.test_id or 'n/a'}  –  {exp}", fontsize=17,
              weight="bold", va="top")
     fig.text(0.045, 0.928, "Driveline clunk rig: measured strain (calibrated to twist) against "
              "the digital twin, time from release", fontsize=10.5, color="0.3", va="top")

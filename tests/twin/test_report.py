@@ -254,7 +254,7 @@ def _nan_metrics(d: Any) -> Any:
     return d
 
 
-@pytest.mark.parametrize("case", ["empty", "nan", "none_values", "missing_channel"])
+@pytest.mark.parametrize("case", ["empty", "nan", "none_values", "missing_channel", "no_samples"])
 def test_renders_with_missing_metrics_and_data(
     run: testrun.TestRun, tmp_path: Path, case: str
 ) -> None:
@@ -273,6 +273,12 @@ def test_renders_with_missing_metrics_and_data(
         c["channels"] = {"axle_left": {"nrmse": {"1.0": None}}}
         c["axle_mode"] = None
         bad = dataclasses.replace(run, comparison=c)
+    elif case == "no_samples":
+        empty = np.zeros(0)
+        bad = dataclasses.replace(
+            run, t_ns=np.zeros(0, dtype=np.int64),
+            measured_rad={ch: empty for ch in TWIST_CHANNELS},
+            simulated_rad={ch: empty for ch in TWIST_CHANNELS}, gaps_m={}, comparison={})
     else:
         meas = dict(run.measured_rad)
         del meas["axle_right"]
@@ -281,11 +287,12 @@ def test_renders_with_missing_metrics_and_data(
                                   gaps_m={"parking_pawl": run.gaps_m["parking_pawl"]})
     out = write_report(tmp_path / "r.png", bad)
     assert _png_size(out) == PAGE_PX
-    texts = _all_text(build_figure(bad))
+    fig = build_figure(bad)
+    texts = _all_text(fig)
     if case != "missing_channel":
         assert "n/a" in texts
     else:
-        right = _axes(build_figure(bad), "twist:axle_right")
+        right = _axes(fig, "twist:axle_right")
         assert not [ln for ln in right.get_lines() if ln.get_gid() == "measured:axle_right"]
         assert "no measured data" in texts
 
