@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -123,8 +123,8 @@ def _dominant_hz(t_s: FloatArray, x: FloatArray) -> float:
 
 
 def _rocking_setup(measured: MeasuredTest, system: System, over: dict[str, Any],
-                   t_s: FloatArray, axle_rad: FloatArray,
-                   rest_rad: float) -> tuple[ExperimentSetup, dict[str, Any]]:
+                   t_s: FloatArray, axle_rad: FloatArray, rest_rad: float,
+                   t_end: float) -> tuple[ExperimentSetup, dict[str, Any]]:
     """The twin's rocking experiment aligned on the recording (see module doc)."""
     pre = t_s < 0
     if pre.sum() < 200:
@@ -145,7 +145,7 @@ def _rocking_setup(measured: MeasuredTest, system: System, over: dict[str, Any],
     p2p_meas = float(np.ptp(xp[last]))
     hand = float(over.pop("hand_torque_nm", 0.0)) or None
     base = dict(over, rock_cycles=cycles, rock_frequency_hz=f)
-    total = max(duration + float(t_s[-1]), duration + 1e-3)
+    total = duration + max(t_end, 1e-3)
 
     def make(amp: float, dur: float) -> ExperimentSetup:
         s = build_experiment("rocking", system, **base, hand_torque_nm=amp, duration_s=dur)
@@ -220,6 +220,51 @@ def angular_acceleration(system: System, setup: ExperimentSetup, result: Simulat
 # -- the run ----------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class TwinSetup:
+    """What the twin runs for one recording (see module doc).
+
+    ``shift_s`` is the model time at the recorded release (0, or the hands-on span ``D`` of a
+    rocking test): a sample at ``t_s`` from the release is simulated at ``t_s + shift_s``.
+    """
+
+    system: System
+    setup: ExperimentSetup
+    sensor_map: SensorMap
+    shift_s: float
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def twin_setup(measured: MeasuredTest, *, model: str = "rig", params_path: Path | None = None,
+               sensor_map: SensorMap | None = None) -> TwinSetup:
+    """Model, experiment (recorded masses and arm; rocking aligned) and sensor map of a test."""
+    system = get_model(model, params_path)
+    over = _overrides(measured)
+    t_s = measured.t_s(STRAIN_MESSAGE)
+    if not (t_s > 0).any():
+        raise ExperimentError(f"{measured.source}: no STRAIN samples after the release")
+    acc_block = measured.blocks.get(ACCEL_MESSAGE)
+    t_end = float(t_s[-1])
+    if acc_block is not None and acc_block.t_ns.size:
+        t_end = max(t_end, (int(acc_block.t_ns[-1]) - measured.release_t_ns) * 1e-9)
+    info: dict[str, Any] = {}
+    shift = 0.0
+    if measured.experiment == "rocking":
+        prelim = build_experiment("rocking", system, **over)
+        smap = sensor_map or _calibrate(measured, system, prelim)
+        _, rad0 = _twists(measured, smap)
+        theta_rest, _ = static_equilibrium(system, prelim.torque_after_nm)
+        rest_left = float(system.channel("twist_axle_left").evaluate(theta_rest))
+        setup, info = _rocking_setup(measured, system, dict(over), t_s, rad0["axle_left"],
+                                     rest_left, t_end)
+        shift = float(info["rock_cycles"]) / float(info["rock_frequency_hz"])
+    else:
+        setup = build_experiment(measured.experiment, system, **over,
+                                 duration_s=max(t_end, 1e-3))
+        smap = sensor_map or _calibrate(measured, system, setup)
+    return TwinSetup(system, setup, smap.with_arm(measured.arm_length_m), shift, info)
+
+
 def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
                      params_path: Path | None = None, sensor_map: SensorMap | None = None,
                      solver: str = "exact") -> TestRun:
@@ -233,33 +278,14 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
         rest level for tests without one)
     solver : registered solver name
     """
-    system = get_model(model, params_path)
-    over = _overrides(measured)
+    ts = twin_setup(measured, model=model, params_path=params_path, sensor_map=sensor_map)
+    system, setup, smap, shift, setup_info = (ts.system, ts.setup, ts.sensor_map, ts.shift_s,
+                                              ts.info)
     t_ns = measured.block(STRAIN_MESSAGE).t_ns
     t_s = measured.t_s(STRAIN_MESSAGE)
-    if not (t_s > 0).any():
-        raise ExperimentError(f"{measured.source}: no STRAIN samples after the release")
     acc_block = measured.blocks.get(ACCEL_MESSAGE)
     acc_t_ns = acc_block.t_ns if acc_block is not None else np.zeros(0, dtype=np.int64)
     acc_t_s = (acc_t_ns - measured.release_t_ns) * 1e-9
-    t_end = float(max(t_s[-1], acc_t_s[-1] if acc_t_s.size else 0.0))
-
-    setup_info: dict[str, Any] = {}
-    shift = 0.0  # model time of recorded t_s = 0
-    if measured.experiment == "rocking":
-        prelim = build_experiment("rocking", system, **over)
-        smap = sensor_map or _calibrate(measured, system, prelim)
-        _, rad0 = _twists(measured, smap)
-        theta_rest, _ = static_equilibrium(system, prelim.torque_after_nm)
-        rest_left = float(system.channel("twist_axle_left").evaluate(theta_rest))
-        setup, setup_info = _rocking_setup(measured, system, dict(over), t_s,
-                                           rad0["axle_left"], rest_left)
-        shift = float(setup_info["rock_cycles"]) / float(setup_info["rock_frequency_hz"])
-    else:
-        setup = build_experiment(measured.experiment, system, **over,
-                                 duration_s=max(t_end, 1e-3))
-        smap = sensor_map or _calibrate(measured, system, setup)
-    smap = smap.with_arm(measured.arm_length_m)
 
     # one solve on the union of the strain and accelerometer times
     t_lo = -shift
