@@ -14,7 +14,6 @@ can-utils (candump, cangen, cansend) are the independent reference.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import re
@@ -36,14 +35,11 @@ import daq.bus  # noqa: E402  (imported lazily by the commands; pay for it once 
 import daq.emulator  # noqa: E402
 import daq.recorder  # noqa: E402
 import daq.replay  # noqa: E402, F401
-import twin.online_worker  # noqa: E402  (rigtwin live: the twin and its thread)
+import twin.online_worker  # noqa: E402, F401  (rigtwin live: the twin and its thread)
 from rigtwin.commands import emulate as emulate_cmd  # noqa: E402
 from rigtwin.commands import live as live_cmd  # noqa: E402
 from rigtwin.commands import play as play_cmd  # noqa: E402
 from rigtwin.commands import record as record_cmd  # noqa: E402
-
-with contextlib.suppress(ImportError):  # rigtwin live --rrd (rerun)
-    import twin.dashboard  # noqa: F401
 
 IMPORT_S = time.monotonic() - T_START
 CHANNEL = "vcan0"
@@ -339,6 +335,7 @@ def scenario_live(d: Path) -> dict[str, Any]:
 
     The same emulated test as (c), so the host's cached plan serves both; the twin runs the
     numpy loop of the exact solver (numba would compile its kernel anew for the VM's CPU).
+    rerun is imported by the live child itself, after the fork: it starts threads at import.
     """
     scale, emu_pre, emu_post = 0.05, 0.3, 0.15
     rec_pre, rec_post = 2.0, 1.5
