@@ -39,7 +39,7 @@ from rerun.components import MarkerShape
 
 from twin import webviewer
 from twin.errors import TwinError
-from twin.testrun import TWIST_CHANNELS, TestRun
+from twin.testrun import ACCEL_SIGNALS, TWIST_CHANNELS, TestRun
 
 RECORDED_TIMELINE = "recorded_time"
 RELEASE_TIMELINE = "since_release"
@@ -51,11 +51,13 @@ RESIDUAL_RGB = (220, 60, 220)
 LASH_RGB = (150, 150, 150)
 IMPACT_RGB = (255, 50, 50)
 EVENT_RGB = (40, 40, 40)
-#: Multi-signal views (raw mV, accelerations) use one hue per signal.
+#: The raw-mV view (three measured signals) uses one hue per signal.
 SIGNAL_RGB = ((60, 200, 120), (240, 210, 40), (170, 120, 255))
 
 CHANNEL_TITLES = {"axle_left": "Left axle", "axle_right": "Right axle",
                   "output_shaft": "Output shaft"}
+ACCEL_TITLES = {"bar_left_m_per_s2": "Left bar accel", "bar_right_m_per_s2": "Right bar accel",
+                "pinion_tangential_m_per_s2": "Pinion tangential accel"}
 CLEARANCE_TITLES = {"parking_pawl": "Parking pawl", "final_drive": "Final drive"}
 _MARKED_EVENTS = ("trigger", "release")
 
@@ -75,8 +77,9 @@ def blueprint(*, timeline: str = RELEASE_TIMELINE,
     """The default layout: three twist views on the left, gaps, signals and summary on the right.
 
     Each twist view overlays measured and simulated (a second tab holds the residual); the
-    right column has one gap view per clearance with its lash band and impacts, accelerometer
-    and raw-mV tabs, and the summary beside the event log. ``timeline`` is shown first.
+    right column has one gap view per clearance with its lash band and impacts, a tab per
+    accelerometer (measured and simulated overlaid) and one with the raw mV, and the summary
+    beside the event log. ``timeline`` is shown first.
     """
     twist = []
     for ch in TWIST_CHANNELS:
@@ -99,10 +102,12 @@ def blueprint(*, timeline: str = RELEASE_TIMELINE,
         )
         for c in clearances
     ]
-    signals = rrb.Tabs(
-        rrb.TimeSeriesView(name="Accelerometers (m/s²)", origin="/accel"),
-        rrb.TimeSeriesView(name="Bridges (mV)", origin="/measured_mv"),
-    )
+    accel = [
+        rrb.TimeSeriesView(name=f"{_title(sig, ACCEL_TITLES)} (m/s²)", origin="/",
+                           contents=[f"/accel/measured/{sig}", f"/accel/simulated/{sig}"])
+        for sig in ACCEL_SIGNALS
+    ]
+    signals = rrb.Tabs(*accel, rrb.TimeSeriesView(name="Bridges (mV)", origin="/measured_mv"))
     text = rrb.Tabs(rrb.TextDocumentView(name="Summary", origin="/summary"),
                     rrb.TextLogView(name="Events", origin="/events"))
     return rrb.Blueprint(
@@ -222,11 +227,8 @@ class _Logger:
 
     def accel(self, t_ns: NDArray[np.int64], values: Mapping[str, ArrayLike],
               kind: str) -> None:
-        for i, (sig, v) in enumerate(values.items()):
-            rgb = SIGNAL_RGB[i % len(SIGNAL_RGB)]
-            if kind == "simulated":  # same hue, mixed towards the simulated orange
-                rgb = ((rgb[0] + SIMULATED_RGB[0]) // 2, (rgb[1] + SIMULATED_RGB[1]) // 2,
-                       (rgb[2] + SIMULATED_RGB[2]) // 2)
+        rgb = SIMULATED_RGB if kind == "simulated" else MEASURED_RGB
+        for sig, v in values.items():
             self.line(f"/accel/{kind}/{sig}", t_ns, _f64(v, t_ns.size, f"accel {sig}"),
                       f"{kind} {sig}", rgb)
 
@@ -262,9 +264,12 @@ def summary_markdown(run: TestRun) -> str:
     out = [f"# Test {s['test_id']} — {s['experiment']}", "",
            f"- source: `{s['source']}`", f"- model: `{s['model']}`",
            f"- samples: {s['samples']}"]
-    if "mass_left_kg" in setup or "mass_right_kg" in setup:
-        out.append(f"- masses: left {_fmt(setup.get('mass_left_kg'))} kg, "
-                   f"right {_fmt(setup.get('mass_right_kg'))} kg")
+    masses = setup.get("masses_kg") or [setup.get("mass_left_kg"), setup.get("mass_right_kg")]
+    if any(m is not None for m in masses):
+        out.append(f"- masses: left {_fmt(masses[0])} kg, right {_fmt(masses[-1])} kg")
+    release = setup.get("release")
+    if isinstance(release, dict) and release.get("method"):
+        out.append(f"- release instant: {release['method']}")
     for key in ("arm_length_m", "mean_load_torque_nm", "solver"):
         if key in setup:
             out.append(f"- {key}: {_fmt(setup[key])}")
@@ -367,14 +372,14 @@ def write_rrd(path: str | Path, run: TestRun, *, application_id: str = "rigtwin"
 
 def _event_marks(log: _Logger, t_ns: NDArray[np.int64], measured: Mapping[str, ArrayLike],
                  events: list[tuple[int, str]]) -> None:
-    """Diamonds on the measured curve at trigger/release (nearest sample at or after each)."""
+    """Diamonds on the measured curves at the trigger/release instants (value interpolated)."""
     if not events or not t_ns.size:
         return
     ev_t = np.array(sorted(t for t, _ in events), dtype=np.int64)
-    idx = np.minimum(np.searchsorted(t_ns, ev_t), t_ns.size - 1)
+    x = (t_ns - t_ns[0]).astype(np.float64)
     for ch, v in measured.items():
-        vals = np.asarray(v, dtype=np.float64)[idx]
-        log.points(f"/events/marks/{ch}", t_ns[idx], vals, "trigger / release", EVENT_RGB,
+        vals = np.interp((ev_t - t_ns[0]).astype(np.float64), x, np.asarray(v, dtype=np.float64))
+        log.points(f"/events/marks/{ch}", ev_t, vals, "trigger / release", EVENT_RGB,
                    marker=MarkerShape.Diamond, size=7.0)
 
 

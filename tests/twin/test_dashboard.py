@@ -17,6 +17,7 @@ from rerun.chunk import RrdReader
 from tests.twin._dashboard_data import RELEASE_T_NS, rerun_analytics_off, synthetic_run
 from twin import webviewer
 from twin.dashboard import (
+    ACCEL_TITLES,
     MEASURED_RGB,
     RECORDED_TIMELINE,
     RELEASE_TIMELINE,
@@ -27,8 +28,12 @@ from twin.dashboard import (
     summary_markdown,
     write_rrd,
 )
+from twin.measured import load_measured
+from twin.replay import run_against_twin
 from twin.testrun import TWIST_CHANNELS
 from twin.testrun import TestRun as Run  # not 'Test*': pytest would collect it
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -205,7 +210,10 @@ def test_blueprint_stored_with_the_views(rrd: Path) -> None:
         assert f"/measured/{ch}" in query and f"/simulated/{ch}" in query
         assert by_name[f"{title} residual (rad)"][1] == [f"/residual/{ch}"]
     assert by_name["Summary"][0] == "TextDocument"
-    assert by_name["Accelerometers (m/s²)"][0] == "TimeSeries"
+    for sig, title in ACCEL_TITLES.items():
+        kind, query = by_name[f"{title} (m/s²)"]
+        assert kind == "TimeSeries"
+        assert query == [f"/accel/measured/{sig}", f"/accel/simulated/{sig}"]
     assert by_name["Bridges (mV)"][0] == "TimeSeries"
     gap_views = [n for n in by_name if "gap" in n]
     assert len(gap_views) == 2
@@ -221,6 +229,39 @@ def test_summary_text_carries_the_run_numbers(run: Run, content: Any) -> None:
         assert row == f"| {ch} | {m['nrmse']['1.0']:.3f} | {m['nrmse']['1.4']:.3f} |"
     assert f"{run.comparison['first_mode']['model_hz']:.4g} Hz" in text
     assert f"Simulated impacts: {len(run.impacts)}" in text
+
+
+@pytest.fixture(scope="module")
+def recorded_run() -> Run:
+    """The shipped experiment-II recording replayed against the twin (H-compare's pipeline)."""
+    return run_against_twin(load_measured(REPO / "recordings" / "mass-release-2.mcap"))
+
+
+def test_recorded_test_round_trip(recorded_run: Run, tmp_path: Path) -> None:
+    run = recorded_run
+    series, static, events = read_rrd(write_rrd(tmp_path / "rec.rrd", run))
+    for ch in TWIST_CHANNELS:
+        meas, sim, res = (series[f"/{k}/{ch}"] for k in ("measured", "simulated", "residual"))
+        np.testing.assert_array_equal(meas.recorded_ns, run.t_ns)
+        np.testing.assert_array_equal(meas.values, run.measured_rad[ch])
+        live = np.isfinite(run.simulated_rad[ch])
+        assert live.sum() > 0.5 * run.t_ns.size
+        np.testing.assert_array_equal(sim.recorded_ns, run.t_ns[live])
+        np.testing.assert_array_equal(res.recorded_ns, sim.recorded_ns)
+        m_at = meas.values[np.searchsorted(meas.recorded_ns, res.recorded_ns)]
+        np.testing.assert_allclose(res.values, m_at - sim.values, rtol=0, atol=1e-15)
+    for sig, v in run.accel_simulated.items():
+        acc = series[f"/accel/simulated/{sig}"]
+        np.testing.assert_array_equal(acc.values, v[np.isfinite(v)])
+    assert series["/events/marks/axle_left"].recorded_ns.tolist() == sorted(
+        e.t_ns for e in run.events if e.kind in ("trigger", "release"))
+    assert len(events) == len(run.events)
+    text = static["/summary"]["TextDocument:text"][0][0]
+    for ch, m in run.comparison["channels"].items():
+        assert f"| {ch} | {m['nrmse']['1.0']:.3f} | {m['nrmse']['1.4']:.3f} |" in text
+    impacts = sum(len(series[f"/impacts/{c}"].values) for c in run.lash_m
+                  if f"/impacts/{c}" in series)
+    assert impacts == len(run.impacts) == len(run.summary()["simulated_impacts"])
 
 
 def test_summary_survives_missing_metrics(run: Run) -> None:

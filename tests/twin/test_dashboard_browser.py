@@ -1,10 +1,11 @@
 """The dashboard as a person sees it: the .rrd in Rerun's web viewer in headless Chromium.
 
-The .rrd is served on 127.0.0.1 (CORS file server + ``rerun --serve-web --bind 127.0.0.1``),
-Chromium opens the viewer page (WebGL on SwiftShader) and the test polls screenshots over the
-DevTools protocol until each of the three twist views shows both series' colours drawn across
-the plot -- long lines, not just the legend swatches. The last screenshot is kept as an artifact
-(``$RIGTWIN_ARTIFACTS``, default ``build/artifacts/``).
+The .rrd is the shipped experiment-II recording replayed against the twin. It is served on
+127.0.0.1 (CORS file server + ``rerun --serve-web --bind 127.0.0.1``), Chromium opens the viewer
+page (WebGL on SwiftShader) and the test polls screenshots over the DevTools protocol until each
+of the three twist views shows both series' colours drawn across the plot -- long lines, not
+just the legend swatches. The last screenshot is kept as an artifact (``$RIGTWIN_ARTIFACTS``,
+default ``build/artifacts/``).
 """
 
 from __future__ import annotations
@@ -22,9 +23,11 @@ from matplotlib import image as mpimg
 from numpy.typing import NDArray
 
 from tests.twin._chromium import Chromium, find_chromium
-from tests.twin._dashboard_data import rerun_analytics_off, synthetic_run
+from tests.twin._dashboard_data import rerun_analytics_off
 from twin import webviewer
 from twin.dashboard import MEASURED_RGB, SIMULATED_RGB, write_rrd
+from twin.measured import load_measured
+from twin.replay import run_against_twin
 
 REPO = Path(__file__).resolve().parents[2]
 WIDTH, HEIGHT = 1600, 1000
@@ -118,7 +121,8 @@ def test_detector_rejects_legend_only_and_finds_lines() -> None:
 
 def test_web_viewer_draws_measured_and_simulated_in_each_view(
         rerun_env: None, tmp_path: Path) -> None:
-    rrd = write_rrd(tmp_path / "dashboard.rrd", synthetic_run())
+    run = run_against_twin(load_measured(REPO / "recordings" / "mass-release-2.mcap"))
+    rrd = write_rrd(tmp_path / "dashboard.rrd", run)
     shot = tmp_path / "dashboard.png"
     found: list[dict[str, tuple[int, float]]] = []
     with webviewer.serve_rrd(rrd) as viewer, \
