@@ -283,6 +283,7 @@ def _first(*values: float | None) -> float:
 SEARCH_BEFORE_S = 0.025
 SEARCH_AFTER_S = 0.0025
 BASELINE_S = 0.2
+DEPARTURE_LATE_S = 0.008
 
 
 def _robust_sigma(x: FloatArray) -> float:
@@ -331,6 +332,9 @@ def strain_departure_ns(block: SignalBlock, raw_ns: int,
     t = block.t_ns
     lo = raw_ns - round(SEARCH_BEFORE_S * 1e9)
     hi = raw_ns + round(SEARCH_AFTER_S * 1e9)
+    # a small step needs a few ms to rise out of the noise: look for it a little longer, but
+    # its back-extrapolated start must fall inside the search window
+    hi_seen = hi + round(DEPARTURE_LATE_S * 1e9)
     base = (t >= lo - round(BASELINE_S * 1e9)) & (t < lo)
     if base.sum() < 20:
         return None
@@ -346,7 +350,7 @@ def strain_departure_ns(block: SignalBlock, raw_ns: int,
         if not sigma > 0:
             continue
         above = np.abs(dev) > k_sigma * sigma
-        idx = np.flatnonzero((t >= lo) & (t <= hi) & above)
+        idx = np.flatnonzero((t >= lo) & (t <= hi_seen) & above)
         start = next((int(i) for i in idx if i + 2 < t.size and above[i + 1] and above[i + 2]),
                      None)
         if start is None:
@@ -360,8 +364,9 @@ def strain_departure_ns(block: SignalBlock, raw_ns: int,
         if not a > 0:
             continue
         t0 = -b / a  # seconds from the departure sample (negative: before it)
-        if -0.005 < t0 <= 0.0005:  # within a few samples: a genuine quadratic onset
-            estimates.append(int(t[start]) + round(t0 * 1e9))
+        est = int(t[start]) + round(t0 * 1e9)
+        if -0.01 < t0 <= 0.0005 and lo <= est <= hi:  # a genuine quadratic onset
+            estimates.append(est)
     if not estimates:
         return None
     return int(np.median(estimates))

@@ -63,6 +63,9 @@ def test_release_lies_between_the_last_quiet_and_the_first_knocked_accel_sample(
     assert t[k - 1] < m.release_t_ns < t[k]
     # the emulator puts the release on a status tick: the raw edge is within one sample
     assert abs(m.release_t_ns - m.release_raw_t_ns) <= 500_000
+    if name != "rocking":  # a load step: the strain departure agrees to a sample
+        est = m.release_estimates_ns["strain departure"]
+        assert abs(est - m.release_t_ns) <= 500_000
 
 
 def _block(message: str, t_ns: np.ndarray, **values: np.ndarray) -> SignalBlock:
