@@ -389,7 +389,8 @@ def _events(measured: MeasuredTest) -> tuple[MarkedEvent, ...]:
                            f"release refined ({measured.release_method})"))
     for e in measured.events:
         if e.kind == "gap":
-            out.append(MarkedEvent(e.t_ns, "gap", f"{e.source}: {e.detail}".strip(": ")))
+            detail = e.detail if e.detail.startswith(e.source) else f"{e.source}: {e.detail}"
+            out.append(MarkedEvent(e.t_ns, "gap", detail.strip(": ")))
     return tuple(sorted(out, key=lambda e: e.t_ns))
 
 
