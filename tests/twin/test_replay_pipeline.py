@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -12,10 +13,10 @@ import scipy.linalg
 
 from twin import testrun
 from twin.experiments import build_experiment
-from twin.measured import load_measured
+from twin.measured import SignalBlock, load_measured
 from twin.model import get_model
 from twin.replay import angular_acceleration, run_against_twin, twin_setup
-from twin.sensors import nominal_sensor_map
+from twin.sensors import SensorMap, nominal_sensor_map
 from twin.solvers import solve
 from twin.system import System
 from twin.testrun import TWIST_CHANNELS
@@ -211,3 +212,21 @@ def test_a_given_sensor_map_is_used() -> None:
     c = run.calibration["channels"]["axle_left"]
     assert c["gain_mv_per_rad"] == 1200.0 and c["offset_mv"] == 0.0
     assert np.allclose(run.measured_rad["axle_left"], run.measured_mv["axle_left"] / 1200.0)
+
+
+def test_dropped_samples_leave_a_hole_and_change_nothing_else(runs: Runs) -> None:
+    m = load_measured(RECORDINGS / "mass-release-1.mcap")
+    blk = m.blocks["STRAIN"]
+    t_s = m.t_s("STRAIN")
+    keep = ~((t_s > 0.75) & (t_s < 0.7526))  # five frames lost
+    assert (~keep).sum() == 5
+    holed = dataclasses.replace(m, blocks={**m.blocks, "STRAIN": SignalBlock(
+        "STRAIN", blk.t_ns[keep], {k: v[keep] for k, v in blk.values.items()})})
+    run = run_against_twin(holed, sensor_map=SensorMap.from_dict(
+        runs["mass-release-1"].calibration))
+    full = runs["mass-release-1"]
+    assert np.array_equal(run.t_ns, full.t_ns[keep])
+    for ch in TWIST_CHANNELS:
+        # no lash crossing: the exact solution at a time does not depend on the other times
+        assert np.allclose(run.simulated_rad[ch], full.simulated_rad[ch][keep], rtol=0,
+                           atol=1e-12, equal_nan=True)
