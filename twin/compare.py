@@ -254,7 +254,8 @@ def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
     dict with half_cycle_t_s, half_cycle_hz, half_cycle_in_lash, cycle_t_s,
     cycle_damping_ratio, cycle_in_lash, mean_hz (damped, lash-free half cycles), mean_hz_all,
     mean_damping_ratio (lash-free cycles), natural_hz (``mean_hz / sqrt(1 - zeta^2)``, the
-    undamped frequency to set against a modal value), extrema_t_s, extrema_value
+    undamped frequency to set against a modal value; ``mean_hz`` when no lash-free cycle gives
+    a damping ratio), extrema_t_s, extrema_value
     """
     y = lowpass(t_s, x, lowpass_hz) if lowpass_hz else _filled(x)
     after = (t_s >= t_min) & np.isfinite(x)

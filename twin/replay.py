@@ -170,6 +170,7 @@ def _rocking_setup(measured: MeasuredTest, system: System, over: dict[str, Any],
         hand = math.exp(0.5 * (lo + hi))
     info = {"rock_cycles": cycles, "rock_frequency_hz": f, "hand_torque_nm": hand,
             "hand_torque_fitted": fitted, "hand_profile": HAND_PROFILE,
+            "hand_sine_amplitude_nm": (4.0 / math.pi) * hand if HAND_PROFILE == "sine" else None,
             "hands_on_t_s": -duration, "motion_onset_t_s": t_on,
             "last_cycle_p2p_axle_left_rad": p2p_meas,
             "alignment": "twin hands-off on the recorded release"}
