@@ -276,21 +276,39 @@ def test_mismatched_array_is_named(run: Run, tmp_path: Path) -> None:
         write_rrd(tmp_path / "bad.rrd", bad)
 
 
-def test_live_dashboard_to_rrd(run: Run, tmp_path: Path) -> None:
+@pytest.mark.parametrize("flush_interval_s", [0.0, 0.1])
+def test_live_dashboard_to_rrd(run: Run, tmp_path: Path, flush_interval_s: float) -> None:
     out = tmp_path / "live.rrd"
-    dash = LiveDashboard(rrd_path=out, spawn=False)
+    dash = LiveDashboard(rrd_path=out, spawn=False, flush_interval_s=flush_interval_s)
     assert dash.url is None
     dash.set_lash(run.lash_m)
     rel_i = int(np.searchsorted(run.t_ns, run.release_t_ns))
     step = 40  # 20 ms batches, as the online twin hands them over
+    # One set of buffers refilled for every batch, as a live reader would: the dashboard
+    # must not keep references into them.
+    t_buf = np.empty(step, dtype=np.int64)
+    buf = {k: np.empty(step) for k in ("m", "mv", "s", "g0", "g1")}
     dash.log_event(run.release_t_ns, "release", "bar onset")
     for a in range(0, run.t_ns.size, step):
-        sl = slice(a, a + step)
-        meas = {ch: run.measured_rad[ch][sl] for ch in TWIST_CHANNELS}
-        dash.log_measured(run.t_ns[sl], meas, {ch: run.measured_mv[ch][sl] for ch in meas})
+        n = min(step, run.t_ns.size - a)
+        t_buf[:n] = run.t_ns[a:a + n]
+        meas, mv, sim_b = {}, {}, {}
+        for ch in TWIST_CHANNELS:
+            meas[ch] = run.measured_rad[ch][a:a + n].copy()
+            mv[ch] = run.measured_mv[ch][a:a + n].copy()
+            sim_b[ch] = run.simulated_rad[ch][a:a + n].copy()
+        buf["m"][:n] = meas["axle_left"]
+        meas["axle_left"] = buf["m"][:n]
+        dash.log_measured(t_buf[:n], meas, mv)
         if a + step > rel_i:
-            dash.log_simulated(run.t_ns[sl], {ch: run.simulated_rad[ch][sl] for ch in meas},
-                               {c: g[sl] for c, g in run.gaps_m.items()}, measured_rad=meas)
+            gaps = {}
+            for c, key in zip(run.gaps_m, ("g0", "g1"), strict=True):
+                buf[key][:n] = run.gaps_m[c][a:a + n]
+                gaps[c] = buf[key][:n]
+            dash.log_simulated(t_buf[:n], sim_b, gaps, measured_rad=meas)
+        t_buf[:] = -1  # scribble: anything still referenced would be corrupted
+        for b in buf.values():
+            b[:] = np.nan
     imp = run.impacts[0]
     dash.log_impact(imp.t_ns, imp.element, imp.side, imp.rel_velocity_m_per_s)
     dash.log_summary("# live test\n")
