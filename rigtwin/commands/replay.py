@@ -144,8 +144,9 @@ def _print_table(run: TestRun) -> None:
     fm = cmp.get("first_mode", {})
     meas = fm.get("measured", {}) or {}
     sim = fm.get("simulated", {}) or {}
-    print(f"  first mode: model {_f(fm.get('model_hz'))} Hz, measured {_f(meas.get('mean_hz'))} "
-          f"Hz, simulated {_f(sim.get('mean_hz'))} Hz; damping measured "
+    print(f"  first mode: model {_f(fm.get('model_hz'), 3)} Hz; measured "
+          f"{_f(meas.get('mean_hz'), 3)} Hz damped, {_f(meas.get('natural_hz'), 3)} Hz natural; "
+          f"simulated {_f(sim.get('mean_hz'), 3)} Hz damped; damping measured "
           f"{_pct(meas.get('mean_damping_ratio'))}, simulated "
           f"{_pct(sim.get('mean_damping_ratio'))}")
     print(f"  {'channel':<14}{'gain mV/rad':>12}{'NRMSE 1.0 s':>13}{'NRMSE 1.4 s':>13}"
