@@ -2,14 +2,16 @@
 
 The rig emulator sends a mass-release test (STRAIN and ACCEL at 2 kHz, RIG_STATUS at 50 Hz,
 4,050 frames/s) on a virtual bus; ``rigtwin live`` (its ``main``, in this process) records it
-with the trigger armed, runs the online twin on its worker thread and, in the second
-configuration, streams the dashboard to an ``.rrd`` file. Lag: from each STRAIN frame's receive
+with the trigger armed and runs the online twin; the second and third configurations also
+stream the dashboard to an ``.rrd`` file, with the twin in a child process (the default) or in
+a thread of the recording process. Lag: from each STRAIN frame's receive
 stamp (the wire time the emulator's node stamps; a virtual bus keeps it) to its simulated
 partner having been logged, over every simulated sample. CPU: process CPU time / wall time (per
 core of this machine), and per thread from ``/proc/self/task`` (sampled while the threads live),
-as % of one core. Everything shares one interpreter (one GIL), as in ``make demo``.
+as % of one core; the twin's child process reports its own CPU time. The emulator runs in the
+recording process (a virtual bus does not cross processes), so it shares that GIL.
 
-    python bench/live_lag.py                 # both configurations, 3 s after the release
+    python bench/live_lag.py                 # three configurations, 3 s after the release
     python bench/live_lag.py --post 5 --repeats 3
 """
 
@@ -96,15 +98,17 @@ def _group(comm: str) -> str:
     return "other (rerun, numba)"
 
 
-def run_once(dashboard: bool, post_s: float, seed: int, tmp: Path) -> dict[str, Any]:
-    channel = f"bench-live-{os.getpid()}-{int(dashboard)}"
+def run_once(dashboard: bool, twin_in: str, post_s: float, seed: int, tmp: Path
+             ) -> dict[str, Any]:
+    channel = f"bench-live-{os.getpid()}-{int(dashboard)}-{twin_in}"
     cfg = EmulatorConfig(experiment="mass-release-2", seed=seed, pre_s=1.5, post_s=post_s + 0.5,
                          realtime=True,
                          cache_dir=Path.home() / ".cache" / "rigtwin" / "emulator")
     summary_path = tmp / f"summary-{int(dashboard)}.json"
     argv = ["-i", "virtual", "-c", channel, "-o", str(tmp / f"live-{int(dashboard)}.mcap"),
             "--pre", "1.0", "--post", str(post_s), "--max-triggers", "1",
-            "--duration", str(post_s + 20), "--summary-json", str(summary_path), "-q"]
+            "--duration", str(post_s + 20), "--summary-json", str(summary_path), "-q",
+            "--twin-in", twin_in]
     if dashboard:
         argv += ["--rrd", str(tmp / "live.rrd")]
     with can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
@@ -143,31 +147,34 @@ def main() -> int:
     for var in ("DISPLAY", "WAYLAND_DISPLAY"):  # file sink only: no viewer window
         os.environ.pop(var, None)
     rows = []
+    configs = (("twin only", False, "process"), ("twin + rrd dashboard", True, "process"),
+               ("twin + rrd, thread", True, "thread"))
     with tempfile.TemporaryDirectory(prefix="live-lag-") as d:
         for rep in range(args.repeats):
-            for dash in (False, True):
-                s = run_once(dash, args.post, args.seed, Path(d))
-                rows.append((("twin + rrd dashboard" if dash else "twin only"), rep, s))
+            for name, dash, twin_in in configs:
+                rows.append((name, rep, run_once(dash, twin_in, args.post, args.seed, Path(d))))
     cores = len(os.sched_getaffinity(0))
     print(f"rigtwin live on a virtual bus, full rate (4,050 frames/s), {args.post:g} s after "
           f"the release; {cores} cores, load average {os.getloadavg()[0]:.1f}")
     head = (f"{'configuration':<22}{'samples':>8}{'p50 ms':>8}{'p99 ms':>8}{'max ms':>8}"
-            f"{'drops':>6}{'CPU/core':>10}{'receive':>9}{'twin':>7}{'emulator':>10}{'other':>7}")
+            f"{'drops':>6}{'CPU/core':>10}{'receive':>9}{'emulator':>10}{'twin thr':>10}"
+            f"{'twin proc':>11}")
     print(head)
     print("-" * len(head))
     for name, _rep, s in rows:
         lag, cpu, th = s["lag"], s["cpu"], s["threads_cpu_s"]
         wall = cpu["wall_s"]
 
-        def pct(key: str, th: dict[str, float] = th, wall: float = wall) -> str:
-            return f"{100 * th.get(key, 0.0) / wall:.0f} %"
+        def pct(v: float, wall: float = wall) -> str:
+            return f"{100 * v / wall:.0f} %"
 
         print(f"{name:<22}{lag['samples']:>8}{lag['p50_ms']:>8.1f}{lag['p99_ms']:>8.1f}"
               f"{lag['max_ms']:>8.1f}{s['dropped']:>6}{100 * cpu['process_per_core']:>8.0f} %"
-              f"{pct('receive (main)'):>9}{pct('twin'):>7}{pct('emulator'):>10}"
-              f"{pct('other (rerun, numba)'):>7}")
-    print("CPU/core: process CPU time / wall / cores; thread columns: % of one core over the "
-          "same wall time")
+              f"{pct(th.get('receive (main)', 0.0)):>9}{pct(th.get('emulator', 0.0)):>10}"
+              f"{pct(cpu['twin_thread_s']):>10}{pct(cpu['twin_process_s']):>11}")
+    print("CPU/core: CPU time of this process and the twin's child process / wall / cores; the "
+          "other columns: % of one core over the same wall time (twin thr: the twin's worker "
+          "thread, in whichever process; twin proc: the whole child process)")
     return 0
 
 

@@ -130,23 +130,26 @@ def _run_live(tmp_path: Path, channel: str, config: EmulatorConfig, extra: list[
         tmp_path / "sim.npz")
 
 
-@pytest.mark.parametrize("dashboard", [False, True], ids=["twin", "twin+rrd"])
+@pytest.mark.parametrize(("dashboard", "twin_in"),
+                         [(False, "process"), (True, "process"), (True, "thread")],
+                         ids=["twin", "twin+rrd", "twin+rrd-thread"])
 def test_live_on_the_virtual_bus_with_the_emulator(tmp_path: Path, dashboard: bool,
+                                                   twin_in: str,
                                                    monkeypatch: pytest.MonkeyPatch,
                                                    capsys: pytest.CaptureFixture[str]) -> None:
-    extra: list[str] = []
+    extra: list[str] = ["--twin-in", twin_in]
     if dashboard:
         pytest.importorskip("twin.dashboard")
         monkeypatch.delenv("DISPLAY", raising=False)  # file sink only, no viewer window
         monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-        extra = ["--rrd", str(tmp_path / "live.rrd")]
-    channel = f"live-cli-{os.getpid()}-{int(dashboard)}"
+        extra += ["--rrd", str(tmp_path / "live.rrd")]
+    channel = f"live-cli-{os.getpid()}-{int(dashboard)}-{twin_in}"
     cfg = EmulatorConfig(experiment="mass-release-2", seed=9, pre_s=0.45, post_s=0.5,
                          rate_scale=SCALE)
     code, summary, sim = _run_live(tmp_path, channel, cfg, extra)
     out = capsys.readouterr().out
     assert code == 0, out
-    assert summary["time_scale"] == pytest.approx(SCALE)
+    assert summary["time_scale"] == pytest.approx(SCALE) and summary["twin_in"] == twin_in
     (test,) = summary["tests"]
     assert test["refined_by"] == "accel onset" and test["masses_kg"] == [20.0, 20.0]
     # every STRAIN sample the recording holds after the trigger has a simulated partner
@@ -191,3 +194,19 @@ def test_live_bad_options_are_named(capsys: pytest.CaptureFixture[str]) -> None:
     assert "--duration must be > 0" in capsys.readouterr().err
     assert live.main(["-i", "virtual", "-c", "x", "--time-scale", "-1"]) == 1
     assert "--time-scale must be > 0" in capsys.readouterr().err
+
+
+def _failing_setup() -> Any:
+    from twin.errors import ParameterError
+
+    raise ParameterError("sensors.toml: key 'gain_mv_per_rad' missing")
+
+
+def test_twin_process_reports_a_failed_setup() -> None:
+    from twin.errors import ExperimentError
+    from twin.online_process import OnlineProcess
+
+    proc = OnlineProcess(_failing_setup, ready_timeout_s=60)
+    with pytest.raises(ExperimentError, match=r"ParameterError: sensors\.toml: key"):
+        proc.start()
+    assert proc.close() is None and proc.close() is None

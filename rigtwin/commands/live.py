@@ -77,6 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sensor calibration (TOML/JSON; default: the nominal map)")
     p.add_argument("--step-interval", type=float, default=0.02, metavar="S",
                    help="how often the twin steps and logs, at most (default: %(default)s s)")
+    p.add_argument("--twin-in", choices=("process", "thread"), default="process",
+                   help="run the twin and dashboard in a child process (own GIL; the default) "
+                        "or in a thread of this one (no second interpreter to start)")
     p.add_argument("--sim-out", type=Path, default=None, metavar="FILE.npz",
                    help="also save the measured/simulated samples and per-sample lag here")
     p.add_argument("--summary-json", type=Path, default=None, metavar="FILE.json",
@@ -133,6 +136,41 @@ class _Consumer:
         for imp in chunk.impacts:
             dash.log_impact(imp.t_ns, imp.element, imp.side, imp.rel_velocity_m_per_s)
 
+    def finish(self) -> dict[str, Any]:
+        """Close the dashboard; the totals and (when kept) all samples, picklable."""
+        from twin.online import concat
+
+        if self.dashboard is not None:
+            self.dashboard.close()
+        return {"measured": self.measured, "simulated": self.simulated, "impacts": self.impacts,
+                "run": concat(self.chunks) if self.keep else None}
+
+
+def _setup(opts: dict[str, Any]) -> tuple[Any, _Consumer, Any]:
+    """Twin, dashboard and consumer (in the twin's process: a child one or this one)."""
+    from twin.exact import ExactSolver
+    from twin.model import get_model
+    from twin.online import OnlineConfig, OnlineTwin
+
+    sensor_map = None
+    if opts["sensor_map"] is not None:
+        from twin.sensors import load_sensor_map
+
+        sensor_map = load_sensor_map(opts["sensor_map"])
+    system = get_model("rig")
+    twin = OnlineTwin(system, config=OnlineConfig(**opts["config"]), sensor_map=sensor_map,
+                      solver=ExactSolver(system, backend=opts["backend"]))
+    dashboard: Any = None
+    if opts["rrd"] is not None or opts["web"]:
+        from twin.dashboard import LiveDashboard
+
+        dashboard = LiveDashboard(rrd_path=opts["rrd"], web=opts["web"])
+        dashboard.set_lash({c.name: c.lash_m for c in system.clearances})
+        if dashboard.url and not opts["quiet"]:
+            print(f"dashboard: {dashboard.url}", file=sys.stderr, flush=True)
+    consumer = _Consumer(dashboard, keep=opts["keep"])
+    return twin, consumer, consumer.finish
+
 
 def _release_text(info: Any) -> str:
     cal = ", ".join(f"{ch} {c['gain_mv_per_rad']:.0f} mV/rad" for ch, c in info.calibration.items())
@@ -156,14 +194,14 @@ def _time_scale(args: argparse.Namespace, rates: dict[str, float], codec_rate: f
 
 
 def _run(args: argparse.Namespace) -> int:
+    import functools
+
     from daq.bus import RigBus, bus_config_from_args
     from daq.codec import Codec, parse_sample_rates
     from daq.errors import ConfigError
     from daq.recorder import Recorder, TestMetadata, print_progress, record_bus
     from daq.trigger import TriggerConfig
-    from twin.exact import ExactSolver
-    from twin.model import get_model
-    from twin.online import OnlineConfig, OnlineTwin
+    from twin.online_process import OnlineProcess
     from twin.online_worker import OnlineWorker
 
     if args.duration is not None and not args.duration > 0:
@@ -174,98 +212,113 @@ def _run(args: argparse.Namespace) -> int:
     trigger = TriggerConfig(source=args.trigger, pre_s=args.pre, post_s=args.post,
                             mode="single", max_triggers=args.max_triggers)
     scale = _time_scale(args, rates, Codec().messages["STRAIN"].sample_rate_hz)
-    sensor_map = None
-    if args.sensor_map is not None:
-        from twin.sensors import load_sensor_map
-
-        sensor_map = load_sensor_map(args.sensor_map)
-    system = get_model("rig")
-    cfg = OnlineConfig(experiment=args.experiment, time_scale=scale,
-                       duration_s=args.post * scale + 0.03)
-    twin = OnlineTwin(system, config=cfg, sensor_map=sensor_map,
-                      solver=ExactSolver(system, backend=args.backend))
+    opts = {"config": {"experiment": args.experiment, "time_scale": scale,
+                       "duration_s": args.post * scale + 0.03},
+            "sensor_map": args.sensor_map, "backend": args.backend, "rrd": args.rrd,
+            "web": args.web, "quiet": args.quiet, "keep": args.sim_out is not None}
     out = args.output or Path("recordings") / f"live-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
     out.parent.mkdir(parents=True, exist_ok=True)
-    dashboard: Any = None
-    if args.rrd is not None or args.web:
-        from twin.dashboard import LiveDashboard
-
-        dashboard = LiveDashboard(rrd_path=args.rrd, web=args.web)
-        dashboard.set_lash({c.name: c.lash_m for c in system.clearances})
-        if dashboard.url and not args.quiet:
-            print(f"dashboard: {dashboard.url}", file=sys.stderr)
-    consumer = _Consumer(dashboard, keep=args.sim_out is not None)
-    worker = OnlineWorker(twin, consumer, interval_s=args.step_interval)
-    # The twin thread drops the GIL inside every numpy/Rerun call and then waits up to one
-    # switch interval (5 ms by default) to get it back from the busy receive thread; with ~20
-    # such calls per step that alone was ~100 ms of lag. 0.5 ms keeps it to a few ms.
+    twin_side: Any
+    if args.twin_in == "process":
+        twin_side = OnlineProcess(functools.partial(_setup, opts),
+                                  interval_s=args.step_interval)
+        twin_side.start()
+        twin = consumer = None
+    else:
+        twin, consumer, _finish = _setup(opts)
+        twin_side = OnlineWorker(twin, consumer, interval_s=args.step_interval)
+    # In thread mode the twin thread drops the GIL inside every numpy/Rerun call and then waits
+    # up to one switch interval (5 ms by default) to get it back from the busy receive thread;
+    # with ~20 such calls per step that alone was ~100 ms of lag. 0.5 ms keeps it to a few ms.
     old_switch = sys.getswitchinterval()
     sys.setswitchinterval(min(old_switch, 0.0005))
-    gc.freeze()  # what exists now is never garbage: full collections stay short (~100 ms -> ms)
+    gc.freeze()  # what exists now is never garbage: full collections stay short
     cpu0, proc0, wall0 = time.thread_time(), time.process_time(), time.monotonic()
     try:
         with RigBus(bus_config_from_args(args), rcvbuf_bytes=args.rcvbuf or None) as bus:
             recorder = Recorder(out, trigger=trigger, sample_rates_hz=rates,
-                                channel=bus.channel, listeners=[worker.put],
+                                channel=bus.channel, listeners=[twin_side.put],
                                 metadata=TestMetadata(experiment=args.experiment,
                                                       operator="rigtwin live"),
-                                config={"live": {"time_scale": scale}})
-            with recorder, worker:
+                                config={"live": {"time_scale": scale,
+                                                 "twin_in": args.twin_in}})
+            with recorder:
+                twin_side.start()
                 if not args.quiet:
-                    print(f"live: {bus.channel_info} -> {out}, twin "
-                          f"{'and dashboard ' if dashboard else ''}armed; Ctrl-C stops",
-                          file=sys.stderr)
+                    print(f"live: {bus.channel_info} -> {out}, twin ({args.twin_in}) "
+                          f"{'and dashboard ' if opts['rrd'] or opts['web'] else ''}armed; "
+                          "Ctrl-C stops", file=sys.stderr)
                 summary = record_bus(bus, recorder, duration_s=args.duration,
                                      progress=None if args.quiet else print_progress)
                 rx_cpu = time.thread_time() - cpu0
-            lag = worker.close()
+            res = _finish_twin(twin_side, twin, consumer)
     finally:
-        worker.close()
-        if dashboard is not None:
-            dashboard.close()
+        twin_side.close()
+        if consumer is not None and consumer.dashboard is not None:
+            consumer.dashboard.close()  # safe twice; here for an error on the way
         sys.setswitchinterval(old_switch)
         gc.unfreeze()
     wall = time.monotonic() - wall0
-    proc_cpu = time.process_time() - proc0
+    proc_cpu = time.process_time() - proc0 + res["child_cpu_s"]
     if not args.quiet and sys.stderr.isatty():
         sys.stderr.write("\n")
+    lag, tests, counts = res["lag"], res["tests"], res["consumer"]
     report: dict[str, Any] = {
         "recording": [str(p) for p in summary.paths],
         "frames": summary.frames,
         "dropped": summary.dropped_total,
         "trigger_times_ns": list(summary.trigger_times_ns),
         "time_scale": scale,
+        "twin_in": args.twin_in,
         "tests": [{"release_t_ns": t.t_ns, "candidate_t_ns": t.candidate_t_ns,
                    "source": t.source, "refined_by": t.refined_by,
                    "masses_kg": [t.mass_left_kg, t.mass_right_kg],
                    "arm_length_m": t.arm_length_m, "calibration": t.calibration}
-                  for t in twin.tests],
-        "measured_samples": consumer.measured,
-        "simulated_samples": consumer.simulated,
-        "simulated_impacts": consumer.impacts,
+                  for t in tests],
+        "measured_samples": counts["measured"],
+        "simulated_samples": counts["simulated"],
+        "simulated_impacts": counts["impacts"],
         "lag": lag.to_dict(),
         "cpu": {"wall_s": wall, "process_s": proc_cpu, "receive_thread_s": rx_cpu,
-                "twin_thread_s": lag.worker_cpu_s,
+                "twin_thread_s": lag.worker_cpu_s, "twin_process_s": res["child_cpu_s"],
                 "process_per_core": proc_cpu / wall / _cores() if wall > 0 else 0.0},
-        "errors": twin.errors + worker.errors,
+        "errors": res["errors"],
     }
     print(summary.format())
-    for t in twin.tests:
+    for t in tests:
         print(f"twin: release at {t.t_ns} ns ({t.refined_by}, seen by {t.source}), masses "
               f"{t.mass_left_kg:.2f}/{t.mass_right_kg:.2f} kg, arm {t.arm_length_m:.3f} m")
-    print(f"twin: {consumer.simulated} of {consumer.measured} STRAIN samples simulated, "
-          f"{consumer.impacts} impacts")
+    print(f"twin: {counts['simulated']} of {counts['measured']} STRAIN samples simulated, "
+          f"{counts['impacts']} impacts")
     print(lag.format())
-    print(f"cpu: process {proc_cpu:.2f} s over {wall:.2f} s wall "
-          f"({100 * report['cpu']['process_per_core']:.0f} % of {_cores()} cores); "
-          f"receive thread {rx_cpu:.2f} s, twin thread {lag.worker_cpu_s:.2f} s")
+    where = "twin process" if args.twin_in == "process" else "twin thread"
+    print(f"cpu: {proc_cpu:.2f} s over {wall:.2f} s wall "
+          f"({100 * report['cpu']['process_per_core']:.0f} % of {_cores()} cores, incl. the "
+          f"{where}); receive thread {rx_cpu:.2f} s, twin thread {lag.worker_cpu_s:.2f} s")
     for err in report["errors"]:
         print(f"rigtwin live: warning: {err}", file=sys.stderr)
-    if args.sim_out is not None:
-        _save_sim(args.sim_out, consumer.chunks, worker)
+    if args.sim_out is not None and counts["run"] is not None:
+        _save_sim(args.sim_out, counts["run"], res["lag_ms"])
     if args.summary_json is not None:
         args.summary_json.write_text(json.dumps(report, indent=2, default=float) + "\n")
     return 0
+
+
+def _finish_twin(side: Any, twin: Any, consumer: Any) -> dict[str, Any]:
+    """The twin side's results, the same way for a child process and a thread."""
+    from daq.errors import RecordingError
+
+    if consumer is None:  # child process
+        res = side.close()
+        if res is None:
+            raise RecordingError("online twin process returned no result")
+        return {"lag": res.lag, "lag_ms": res.lag_ms, "tests": list(res.tests),
+                "errors": list(res.errors), "consumer": res.consumer,
+                "child_cpu_s": res.process_cpu_s}
+    lag = side.close()
+    return {"lag": lag, "lag_ms": side.lag_ms(), "tests": list(twin.tests),
+            "errors": side.errors + twin.errors, "consumer": consumer.finish(),
+            "child_cpu_s": 0.0}
 
 
 def _cores() -> int:
@@ -275,16 +328,13 @@ def _cores() -> int:
         os.cpu_count() or 1)
 
 
-def _save_sim(path: Path, chunks: list[Any], worker: Any) -> None:
+def _save_sim(path: Path, run: Any, lag_ms: Any) -> None:
     import numpy as np
 
-    from twin.online import concat
-
-    run = concat(chunks)
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays: dict[str, Any] = {
         "t_ns": run.t_ns, "rx_t_ns": run.rx_t_ns, "simulated": run.simulated,
-        "lag_ms": worker.lag_ms(),
+        "lag_ms": lag_ms,
         "impact_t_ns": np.array([i.t_ns for i in run.impacts], dtype=np.int64),
     }
     for prefix, group in (("measured_rad_", run.measured_rad), ("measured_mv_", run.measured_mv),

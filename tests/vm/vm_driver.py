@@ -334,8 +334,9 @@ def scenario_live(d: Path) -> dict[str, Any]:
     """(f) rigtwin emulate at 0.05x -> rigtwin live (recorder + twin + .rrd) over vcan0.
 
     The same emulated test as (c), so the host's cached plan serves both; the twin runs the
-    numpy loop of the exact solver (numba would compile its kernel anew for the VM's CPU).
-    rerun is imported by the live child itself, after the fork: it starts threads at import.
+    numpy loop of the exact solver (numba would compile its kernel anew for the VM's CPU) on a
+    thread (a spawned twin process would pay the imports again under TCG). rerun is imported
+    by the live child itself, after the fork: it starts threads at import.
     """
     scale, emu_pre, emu_post = 0.05, 0.3, 0.15
     rec_pre, rec_post = 2.0, 1.5
@@ -344,7 +345,8 @@ def scenario_live(d: Path) -> dict[str, Any]:
     live = Child("live", live_cmd.main,
                  [*BUS, "-o", str(d / "live.mcap"), "--rrd", str(d / "live.rrd"),
                   "--pre", str(rec_pre), "--post", str(rec_post), "--max-triggers", "1",
-                  "--duration", "120", "--backend", "numpy", "--sim-out", str(d / "sim.npz"),
+                  "--duration", "120", "--backend", "numpy", "--twin-in", "thread",
+                  "--sim-out", str(d / "sim.npz"),
                   "--summary-json", str(d / "summary.json"), "-q",
                   *(a for k, v in rates.items() for a in ("--sample-rate", f"{k}={v:g}"))], d)
     wait_receivers(base + 1, timeout_s=120, children=[live])

@@ -1,0 +1,174 @@
+"""Run the online twin and its consumer in a child process: its own interpreter, its own GIL.
+
+In one interpreter the receive thread (decoding ~4,000 frames/s) and the twin thread (solver
+plus dashboard logging) take turns on one GIL, and every numpy or Rerun call that drops it costs
+the twin thread a wait to get it back. :class:`OnlineProcess` moves the twin side to a child
+process (``spawn``: a clean interpreter, no threads inherited): the receive thread only appends
+each item to a list and hands a batch to a :class:`multiprocessing.Queue` every few ms (its
+feeder thread pickles it). In the child an :class:`~twin.online_worker.OnlineWorker` does the
+rest, and measures the lag on the same clock (epoch ns) as in the receiving process.
+
+The child is built by ``setup()``, a picklable zero-argument callable (e.g. a
+:func:`functools.partial` of a module-level function) returning ``(twin, on_chunk, finish)``;
+``finish()`` runs in the child at the end and its (picklable) return value comes back in
+:attr:`ProcessResult.consumer`.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from twin.errors import ExperimentError
+from twin.online import OnlineTwin, ReleaseInfo, TwinChunk
+from twin.online_worker import LagSummary, OnlineWorker
+
+Setup = Callable[[], tuple[OnlineTwin, Callable[[TwinChunk], None] | None, Callable[[], Any]]]
+
+
+@dataclass(frozen=True)
+class ProcessResult:
+    """What the child reports at the end."""
+
+    lag: LagSummary
+    lag_ms: NDArray[np.float64]  # (n,) per simulated sample, in the order logged
+    errors: tuple[str, ...]  # the worker's and the twin's
+    tests: tuple[ReleaseInfo, ...]
+    consumer: Any  # finish()'s return value
+    process_cpu_s: float  # the child as a whole
+    reader_cpu_s: float  # its thread that takes the batches off the queue
+
+
+def _child(setup: Setup, inbox: Any, outbox: Any, interval_s: float) -> None:
+    try:
+        twin, on_chunk, finish = setup()
+    except BaseException as exc:  # reported to the parent, which raises it there
+        outbox.put(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    outbox.put(("ready", None))
+    cpu0, proc0 = time.thread_time(), time.process_time()
+    worker = OnlineWorker(twin, on_chunk, interval_s=interval_s)
+    worker.start()
+    for batch in iter(inbox.get, None):
+        for item in batch:
+            worker.put(item)
+    reader_s = time.thread_time() - cpu0
+    lag = worker.close()
+    errors = [*worker.errors, *twin.errors]
+    try:
+        consumer = finish()
+    except Exception as exc:
+        consumer = None
+        errors.append(f"finishing the consumer: {type(exc).__name__}: {exc}")
+    outbox.put(("done", ProcessResult(lag, worker.lag_ms(), tuple(errors), tuple(twin.tests),
+                                      consumer, time.process_time() - proc0, reader_s)))
+
+
+class OnlineProcess:
+    """The online twin in a child process; a context manager whose close() is safe twice.
+
+    Parameters
+    ----------
+    setup : picklable; builds (twin, on_chunk, finish) in the child (see module doc).
+    interval_s : the child worker's step interval.
+    flush_s : longest time an item waits in this process before it is sent.
+    ready_timeout_s : how long :meth:`start` waits for the child to be set up.
+    """
+
+    def __init__(self, setup: Setup, *, interval_s: float = 0.01, flush_s: float = 0.004,
+                 ready_timeout_s: float = 120.0, start_method: str = "spawn") -> None:
+        ctx: Any = mp.get_context(start_method)
+        self._inbox: Any = ctx.Queue()
+        self._outbox: Any = ctx.Queue()
+        self._proc = ctx.Process(target=_child, name="rigtwin-online-twin", daemon=True,
+                                 args=(setup, self._inbox, self._outbox, interval_s))
+        self._flush_s = flush_s
+        self._ready_s = ready_timeout_s
+        self._buf: list[Any] = []
+        self._last = time.monotonic()
+        self._result: ProcessResult | None = None
+        self._started = False
+        self._closed = False
+
+    def __enter__(self) -> OnlineProcess:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _get(self, timeout_s: float, what: str) -> tuple[str, Any]:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                msg: tuple[str, Any] = self._outbox.get(timeout=0.2)
+                return msg
+            except queue.Empty:
+                if not self._proc.is_alive():
+                    raise ExperimentError(f"online twin process exited ({self._proc.exitcode}) "
+                                          f"before {what}") from None
+                if time.monotonic() > deadline:
+                    raise ExperimentError(f"online twin process: no {what} within "
+                                          f"{timeout_s:g} s") from None
+
+    def start(self) -> None:
+        """Start the child and wait until its twin (and dashboard) are set up."""
+        if self._started:
+            return
+        self._started = True
+        self._proc.start()
+        try:
+            kind, detail = self._get(self._ready_s, "start-up")
+        except ExperimentError:
+            self._abandon()
+            raise
+        if kind != "ready":
+            self._abandon()
+            raise ExperimentError(f"online twin process could not start: {detail}")
+
+    def _abandon(self) -> None:
+        self._closed = True
+        self._proc.join(5.0)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join()
+        self._inbox.close()
+        self._outbox.close()
+
+    def put(self, item: Any) -> None:
+        """Queue one sample or event (receive thread: a list append, a queue put per batch)."""
+        buf = self._buf
+        buf.append(item)
+        now = time.monotonic()
+        if now - self._last >= self._flush_s or len(buf) >= 1024:
+            self._inbox.put(buf)
+            self._buf = []
+            self._last = now
+
+    __call__ = put
+
+    def close(self, timeout_s: float = 120.0) -> ProcessResult | None:
+        """Send what is left, let the child finish and return its result (None: no child)."""
+        if self._closed:
+            return self._result
+        self._closed = True
+        if not self._started:
+            return None
+        try:
+            if self._buf:
+                self._inbox.put(self._buf)
+                self._buf = []
+            self._inbox.put(None)
+            kind, res = self._get(timeout_s, "result")
+            if kind == "done":
+                self._result = res
+        finally:
+            self._abandon()
+        return self._result
