@@ -1,11 +1,12 @@
-"""The dashboard as a person sees it: the .rrd in Rerun's web viewer in headless Chromium.
+"""The dashboard as a person sees it: Rerun's web viewer in headless Chromium.
 
 The .rrd is the shipped experiment-II recording replayed against the twin. It is served on
 127.0.0.1 (CORS file server + ``rerun --serve-web --bind 127.0.0.1``), Chromium opens the viewer
 page (WebGL on SwiftShader) and the test polls screenshots over the DevTools protocol until each
 of the three twist views shows both series' colours drawn across the plot -- long lines, not
-just the legend swatches. The last screenshot is kept as an artifact (``$RIGTWIN_ARTIFACTS``,
-default ``build/artifacts/``).
+just the legend swatches. The same is checked for a live stream (``LiveDashboard(web=True)``).
+The last screenshots are kept as artifacts (``$RIGTWIN_ARTIFACTS``, default
+``build/artifacts/``).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import os
 import shutil
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -25,9 +27,11 @@ from numpy.typing import NDArray
 from tests.twin._chromium import Chromium, find_chromium
 from tests.twin._dashboard_data import rerun_analytics_off
 from twin import webviewer
-from twin.dashboard import MEASURED_RGB, SIMULATED_RGB, write_rrd
+from twin.dashboard import MEASURED_RGB, SIMULATED_RGB, LiveDashboard, write_rrd
 from twin.measured import load_measured
 from twin.replay import run_against_twin
+from twin.testrun import TWIST_CHANNELS
+from twin.testrun import TestRun as Run  # not 'Test*': pytest would collect it
 
 REPO = Path(__file__).resolve().parents[2]
 WIDTH, HEIGHT = 1600, 1000
@@ -96,10 +100,10 @@ def _decode(png: bytes) -> NDArray[np.uint8]:
     return np.asarray(np.round(arr * 255.0), dtype=np.uint8)
 
 
-def _keep(png_path: Path) -> Path:
+def _keep(png_path: Path, name: str) -> Path:
     dest = Path(os.environ.get("RIGTWIN_ARTIFACTS") or REPO / "build" / "artifacts")
     dest.mkdir(parents=True, exist_ok=True)
-    out = dest / "dashboard-web-viewer.png"
+    out = dest / name
     shutil.copyfile(png_path, out)
     return out
 
@@ -119,31 +123,74 @@ def test_detector_rejects_legend_only_and_finds_lines() -> None:
     assert _all_drawn(lines_drawn(img))
 
 
+@dataclass
+class Seen:
+    img: NDArray[np.uint8]
+    found: list[dict[str, tuple[int, float]]]
+    waited_s: float
+    errors: list[str]
+
+
+def _watch(page: Chromium, shot: Path, t0: float) -> Seen:
+    """Poll screenshots until every twist view shows both lines (or the time is up)."""
+    while True:
+        png = page.screenshot_png()
+        shot.write_bytes(png)
+        img = _decode(png)
+        found = lines_drawn(img)
+        waited = time.monotonic() - t0
+        if _all_drawn(found) or waited > DATA_TIMEOUT_S:
+            return Seen(img, found, waited, list(page.console_errors))
+        time.sleep(0.5)
+
+
+def _check(seen: Seen, shot: Path, name: str) -> None:
+    kept = _keep(shot, name)
+    print(f"\n{name}: lines drawn after {seen.waited_s:.1f} s; screenshot {kept}; "
+          f"(pixels, width span) per view {seen.found}")
+    assert seen.img.shape[:2] == (HEIGHT, WIDTH)
+    assert _all_drawn(seen.found), (
+        f"after {seen.waited_s:.0f} s not every twist view shows both lines "
+        f"(pixels, width span) per view: {seen.found}; screenshot: {kept}; "
+        f"page errors: {seen.errors}")
+
+
+@pytest.fixture(scope="module")
+def run() -> Run:
+    return run_against_twin(load_measured(REPO / "recordings" / "mass-release-2.mcap"))
+
+
 def test_web_viewer_draws_measured_and_simulated_in_each_view(
-        rerun_env: None, tmp_path: Path) -> None:
-    run = run_against_twin(load_measured(REPO / "recordings" / "mass-release-2.mcap"))
+        rerun_env: None, run: Run, tmp_path: Path) -> None:
     rrd = write_rrd(tmp_path / "dashboard.rrd", run)
     shot = tmp_path / "dashboard.png"
-    found: list[dict[str, tuple[int, float]]] = []
     with webviewer.serve_rrd(rrd) as viewer, \
             Chromium(str(find_chromium()), tmp_path / "chromium-profile", WIDTH, HEIGHT) as page:
         assert viewer.url is not None and viewer.url.startswith("http://127.0.0.1:")
         assert "renderer=webgl" in viewer.url
         t0 = time.monotonic()
         page.navigate(viewer.url)
-        while time.monotonic() - t0 < DATA_TIMEOUT_S:
-            png = page.screenshot_png()
-            img = _decode(png)
-            shot.write_bytes(png)
-            found = lines_drawn(img)
-            if _all_drawn(found):
-                break
-            time.sleep(0.5)
-        waited = time.monotonic() - t0
-        errors = page.console_errors
-    kept = _keep(shot)
-    print(f"\ndata drawn after {waited:.1f} s; screenshot {kept}; per view {found}")
-    assert img.shape[:2] == (HEIGHT, WIDTH)
-    assert _all_drawn(found), (
-        f"after {waited:.0f} s not every twist view shows both lines "
-        f"(pixels, width span) per view: {found}; screenshot: {kept}; page errors: {errors}")
+        seen = _watch(page, shot, t0)
+    _check(seen, shot, "dashboard-web-viewer.png")
+
+
+def test_live_stream_reaches_the_web_viewer(rerun_env: None, run: Run, tmp_path: Path) -> None:
+    """rigtwin live --web: the gRPC proxy on 127.0.0.1 feeds the browser while logging."""
+    shot = tmp_path / "live.png"
+    step = 40  # 20 ms batches as the online twin produces them, pumped as fast as possible
+    with LiveDashboard(web=True, spawn=False) as dash, \
+            Chromium(str(find_chromium()), tmp_path / "chromium-profile", WIDTH, HEIGHT) as page:
+        assert dash.url is not None and dash.url.startswith("http://127.0.0.1:")
+        t0 = time.monotonic()
+        page.navigate(dash.url)
+        dash.set_lash(run.lash_m)
+        dash.log_event(run.release_t_ns, "release")
+        for a in range(0, run.t_ns.size, step):
+            sl = slice(a, a + step)
+            meas = {ch: run.measured_rad[ch][sl] for ch in TWIST_CHANNELS}
+            dash.log_measured(run.t_ns[sl], meas, {ch: run.measured_mv[ch][sl] for ch in meas})
+            dash.log_simulated(run.t_ns[sl], {ch: run.simulated_rad[ch][sl] for ch in meas},
+                               {c: g[sl] for c, g in run.gaps_m.items()}, measured_rad=meas)
+        dash.flush()
+        seen = _watch(page, shot, t0)
+    _check(seen, shot, "dashboard-live-web-viewer.png")
