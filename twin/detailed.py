@@ -43,6 +43,9 @@ DETAILED_DOFS: tuple[str, ...] = (
 )  # fmt: skip
 
 # Table 1: clutch/brake state of each forward gear and its reported ratio (input / ring gear).
+# The set has two radius ratios, so its four ratios are not independent: i2 = i1 + i4 - i1 i4.
+# The radii take 1st (2.393) and 4th (0.677) exactly, which makes 2nd 1.450, 2 % below the
+# table's 1.480 (the reduced model's n_T = 1.47 sits in between).
 GEAR_STATES: dict[int, ConstraintState] = {
     1: ConstraintState("1st", joined=(("clutch_drum", "c24_hub"),), grounded=("carrier",)),
     2: ConstraintState("2nd", joined=(("clutch_drum", "c24_hub"),), grounded=("c3_drum",)),
