@@ -30,7 +30,7 @@ import time
 from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import rerun as rr
@@ -74,13 +74,14 @@ def _title(name: str, titles: Mapping[str, str]) -> str:
 
 
 def blueprint(*, timeline: str = RELEASE_TIMELINE,
-              clearances: tuple[str, ...] = ("parking_pawl", "final_drive")) -> rrb.Blueprint:
+              clearances: tuple[str, ...] = ("parking_pawl", "final_drive"),
+              play_state: Literal["paused", "following", "playing"] = "paused") -> rrb.Blueprint:
     """The default layout: three twist views on the left, gaps, signals and summary on the right.
 
     Each twist view overlays measured and simulated (a second tab holds the residual); the
     right column has one gap view per clearance with its lash band and impacts, a tab per
     accelerometer (measured and simulated overlaid) and one with the raw mV, and the summary
-    beside the event log. ``timeline`` is shown first.
+    beside the event log. ``timeline`` is shown first; ``play_state`` "following" suits live.
     """
     twist = []
     for ch in TWIST_CHANNELS:
@@ -117,7 +118,7 @@ def blueprint(*, timeline: str = RELEASE_TIMELINE,
             rrb.Vertical(rrb.Vertical(*gaps), signals, text, row_shares=[2.4, 1.3, 1.3]),
             column_shares=[3.0, 2.0],
         ),
-        rrb.TimePanel(timeline=timeline, state="collapsed", play_state="paused"),
+        rrb.TimePanel(timeline=timeline, state="collapsed", play_state=play_state),
         collapse_panels=True,
     )
 
@@ -435,7 +436,8 @@ class LiveDashboard:
                 self.rrd_path.parent.mkdir(parents=True, exist_ok=True)
                 sinks.append(rr.FileSink(str(self.rrd_path)))
             if sinks:
-                self._rec.set_sinks(*sinks, default_blueprint=blueprint(timeline=RECORDED_TIMELINE))
+                self._rec.set_sinks(*sinks, default_blueprint=blueprint(timeline=RECORDED_TIMELINE,
+                                                                  play_state="following"))
         except webviewer.ViewerError as exc:
             self.close()
             raise DashboardError(str(exc)) from exc
