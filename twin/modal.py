@@ -250,6 +250,8 @@ def modal_analysis(system: System, state: Sequence[int] | None = None) -> ModalR
     modes = []
     for m in range(len(w2)):
         z, wd = zeta.get(m, (0.0, 0.0))
+        if abs(z) < 1e-12:
+            z = 0.0  # an undamped model: round-off, not a (negative) damping ratio
         modes.append(
             Mode(
                 name=names[m],
