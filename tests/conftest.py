@@ -1,0 +1,31 @@
+"""Session-wide test settings."""
+
+from __future__ import annotations
+
+import subprocess
+from collections.abc import Iterator
+
+import pytest
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _rerun_analytics_off(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """Every rerun viewer or CLI a test starts reads a config with analytics disabled."""
+    from tests.twin._dashboard_data import rerun_analytics_off
+
+    try:
+        from twin.webviewer import ViewerError, rerun_binary
+
+        exe = rerun_binary()
+    except (ImportError, ViewerError):  # no rerun: nothing to switch off
+        yield
+        return
+    try:
+        env = rerun_analytics_off(tmp_path_factory.mktemp("rerun-home"), exe)
+    except (OSError, subprocess.SubprocessError):  # e.g. inside the minimal vcan VM
+        yield
+        return
+    with pytest.MonkeyPatch.context() as mp:
+        for key, value in env.items():
+            mp.setenv(key, value)
+        yield
