@@ -128,11 +128,14 @@ def run_once(dashboard: bool, twin_in: str, post_s: float, seed: int, tmp: Path
             code = live.main(argv)
         wall = time.monotonic() - wall0
         threads = cpu.stop()
+        report = emu.wait(timeout=30.0)
         emu.close()
     if code != 0:
         raise SystemExit(f"rigtwin live exited {code}")
     s = json.loads(summary_path.read_text())
     s["threads_cpu_s"] = threads
+    # a late sender stamps its frames with the time they were due: that lateness is lag too
+    s["send_late_ms"] = (report.send_error_p99_s * 1e3, report.send_error_max_s * 1e3)
     s["bench_wall_s"] = wall
     return s
 
@@ -158,7 +161,7 @@ def main() -> int:
           f"the release; {cores} cores, load average {os.getloadavg()[0]:.1f}")
     head = (f"{'configuration':<22}{'samples':>8}{'p50 ms':>8}{'p99 ms':>8}{'max ms':>8}"
             f"{'drops':>6}{'CPU/core':>10}{'receive':>9}{'emulator':>10}{'twin thr':>10}"
-            f"{'twin proc':>11}")
+            f"{'twin proc':>11}{'send late p99/max':>19}")
     print(head)
     print("-" * len(head))
     for name, _rep, s in rows:
@@ -171,10 +174,12 @@ def main() -> int:
         print(f"{name:<22}{lag['samples']:>8}{lag['p50_ms']:>8.1f}{lag['p99_ms']:>8.1f}"
               f"{lag['max_ms']:>8.1f}{s['dropped']:>6}{100 * cpu['process_per_core']:>8.0f} %"
               f"{pct(th.get('receive (main)', 0.0)):>9}{pct(th.get('emulator', 0.0)):>10}"
-              f"{pct(cpu['twin_thread_s']):>10}{pct(cpu['twin_process_s']):>11}")
+              f"{pct(cpu['twin_thread_s']):>10}{pct(cpu['twin_process_s']):>11}"
+              f"{s['send_late_ms'][0]:>10.1f}/{s['send_late_ms'][1]:.1f} ms")
     print("CPU/core: CPU time of this process and the twin's child process / wall / cores; the "
           "other columns: % of one core over the same wall time (twin thr: the twin's worker "
-          "thread, in whichever process; twin proc: the whole child process)")
+          "thread, in whichever process; twin proc: the whole child process); send late: how "
+          "far the emulator's sender fell behind its schedule (included in the lag)")
     return 0
 
 

@@ -75,8 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(no compile step; for slow emulated machines) (default: %(default)s)")
     p.add_argument("--sensor-map", type=Path, default=None, metavar="FILE",
                    help="sensor calibration (TOML/JSON; default: the nominal map)")
-    p.add_argument("--step-interval", type=float, default=0.02, metavar="S",
-                   help="how often the twin steps and logs, at most (default: %(default)s s)")
+    p.add_argument("--step-interval", type=float, default=0.01, metavar="S",
+                   help="how often the twin steps and logs, at most (default: %(default)s s; "
+                        "with --twin-in thread 0.02 leaves the receive thread more of the GIL)")
     p.add_argument("--twin-in", choices=("process", "thread"), default="process",
                    help="run the twin and dashboard in a child process (own GIL; the default) "
                         "or in a thread of this one (no second interpreter to start)")
