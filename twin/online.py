@@ -8,9 +8,10 @@ release its simulated partner.
 * **Release**: armed, it watches for the magnet falling edge in RIG_STATUS or a bar-end
   accelerometer above threshold (:class:`daq.trigger.ReleaseDetector`), or is told by a
   recorder ``release``/``trigger`` event. The first of these is a candidate only: the release
-  instant is refined on the 2 kHz accelerometer data, as the first sample whose deviation from
-  the pre-release baseline exceeds ``onset_sigma`` noise deviations, minus half a sample period
-  (the release lies somewhere within the preceding sample interval).
+  instant is refined on the 2 kHz accelerometer data: the first sample whose deviation from
+  the pre-release baseline exceeds ``onset_sigma`` noise deviations has moved, the one before
+  has not, and the release is put halfway between them (the same estimate as
+  :mod:`twin.measured` makes from a whole recording).
 * **Model start**: the load from the last status message before the release (masses, arm) gives
   the experiment's static equilibrium (:func:`twin.experiments.build_experiment`), with zero
   velocity.
@@ -342,8 +343,8 @@ class OnlineTwin:
         if over.size == 0:
             return cand_ns, "candidate"
         k = int(look[over[0]])
-        period = float(np.median(np.diff(t[base]))) if base.sum() > 1 else 0.0
-        return int(t[k] - round(0.5 * period)), "accel onset"
+        # halfway between the last quiet sample and the first moved one (as twin.measured does)
+        return int((t[k - 1] + t[k]) // 2), "accel onset"
 
     def _start(self, cand_ns: int, source: str) -> None:
         cfg = self.config

@@ -201,6 +201,16 @@ def test_replay_of_a_sample_recording(name: str) -> None:
         assert step_meas == pytest.approx(step_sim, rel=0.15), ch
 
 
+@pytest.mark.parametrize("name", ["mass-release-1", "mass-release-2", "rocking"])
+def test_release_matches_the_replay_of_the_whole_recording(name: str) -> None:
+    """Live and replay start the model at the same instant (twin.measured, from the file)."""
+    measured = pytest.importorskip("twin.measured")
+    path = REC / f"{name}.mcap"
+    twin = OnlineTwin(config=OnlineConfig(duration_s=0.2))
+    replay_recording(path, twin)
+    assert [t.t_ns for t in twin.tests] == [measured.load_measured(path).release_t_ns]
+
+
 def test_worker_thread_gives_the_same_simulation(system: System) -> None:
     release = T0_NS + 300 * STRAIN_T_NS + 250_000
     samples = _stream(system, release_ns=release, pre_s=0.3, post_s=0.5)
