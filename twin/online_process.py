@@ -9,7 +9,8 @@ feeder thread pickles it). In the child an :class:`~twin.online_worker.OnlineWor
 rest, and measures the lag on the same clock (epoch ns) as in the receiving process.
 
 The child is built by ``setup()``, a picklable zero-argument callable (e.g. a
-:func:`functools.partial` of a module-level function) returning ``(twin, on_chunk, finish)``;
+:func:`functools.partial` of a module-level function) returning ``(twin, on_chunk, on_close,
+finish)`` (the first three as for :class:`~twin.online_worker.OnlineWorker`);
 ``finish()`` runs in the child at the end and its (picklable) return value comes back in
 :attr:`ProcessResult.consumer`.
 """
@@ -27,10 +28,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twin.errors import ExperimentError
-from twin.online import OnlineTwin, ReleaseInfo, TwinChunk
-from twin.online_worker import LagSummary, OnlineWorker
+from twin.online import IntArray, OnlineTwin, ReleaseInfo
+from twin.online_worker import LagSummary, OnChunk, OnlineWorker
 
-Setup = Callable[[], tuple[OnlineTwin, Callable[[TwinChunk], None] | None, Callable[[], Any]]]
+#: builds (twin, on_chunk, on_close, finish) in the child; see OnlineWorker for the first three
+Setup = Callable[[], tuple[OnlineTwin, OnChunk | None, Callable[[], IntArray] | None,
+                           Callable[[], Any]]]
 
 
 @dataclass(frozen=True)
@@ -48,13 +51,13 @@ class ProcessResult:
 
 def _child(setup: Setup, inbox: Any, outbox: Any, interval_s: float) -> None:
     try:
-        twin, on_chunk, finish = setup()
+        twin, on_chunk, on_close, finish = setup()
     except BaseException as exc:  # reported to the parent, which raises it there
         outbox.put(("error", f"{type(exc).__name__}: {exc}"))
         return
     outbox.put(("ready", None))
     cpu0, proc0 = time.thread_time(), time.process_time()
-    worker = OnlineWorker(twin, on_chunk, interval_s=interval_s)
+    worker = OnlineWorker(twin, on_chunk, interval_s=interval_s, on_close=on_close)
     worker.start()
     for batch in iter(inbox.get, None):
         for item in batch:

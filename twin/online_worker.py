@@ -22,6 +22,10 @@ from numpy.typing import NDArray
 from daq.codec import CodecEvent, DecodedSample
 from twin.online import IntArray, OnlineTwin, TwinChunk
 
+#: A consumer: gets each chunk; returns the receive stamps (k,) of the simulated samples it
+#: delivered by now, or None for "all of this chunk's".
+OnChunk = Callable[[TwinChunk], "IntArray | None"]
+
 
 @dataclass(frozen=True)
 class LagSummary:
@@ -52,15 +56,21 @@ class OnlineWorker:
     :meth:`put` (use it as a recorder listener) only queues. The worker takes everything
     queued, feeds the twin, steps it, and calls ``on_chunk(chunk)`` on its thread, at most once
     per ``interval_s`` (batching keeps the per-step cost of the consumer, e.g. the dashboard,
-    bounded). The lag of each simulated sample is taken when ``on_chunk`` has returned, against
-    the sample's receive time ``rx_t_ns`` (epoch ns, the clock of :func:`time.time_ns`).
-    An exception in the twin or ``on_chunk`` is kept in :attr:`errors`; the worker goes on.
+    bounded). The lag of each simulated sample is taken when it has been delivered, against
+    its receive time ``rx_t_ns`` (epoch ns, the clock of :func:`time.time_ns`): when
+    ``on_chunk`` returns ``None``, the chunk's simulated samples count as delivered on return;
+    a consumer that holds samples back (to send larger batches) returns instead the receive
+    stamps of those it has just sent, and hands over the rest from ``on_close()`` (called after
+    the last step). An exception in the twin or the consumer is kept in :attr:`errors`; the
+    worker goes on.
     """
 
-    def __init__(self, twin: OnlineTwin, on_chunk: Callable[[TwinChunk], None] | None = None,
-                 *, interval_s: float = 0.01, clock_ns: Callable[[], int] | None = None) -> None:
+    def __init__(self, twin: OnlineTwin, on_chunk: OnChunk | None = None,
+                 *, interval_s: float = 0.01, clock_ns: Callable[[], int] | None = None,
+                 on_close: Callable[[], IntArray] | None = None) -> None:
         self.twin = twin
         self._on_chunk = on_chunk
+        self._on_close = on_close
         self._interval = interval_s
         self._clock = clock_ns or time.time_ns
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
@@ -108,10 +118,11 @@ class OnlineWorker:
                 self.twin.feed(it)
             chunk = self.twin.step()
             if chunk.size or chunk.accel_t_ns.size or chunk.events:
-                if self._on_chunk is not None:
-                    self._on_chunk(chunk)
-                if chunk.simulated.any():
-                    self._lags.append(self._clock() - chunk.rx_t_ns[chunk.simulated])
+                sent = None if self._on_chunk is None else self._on_chunk(chunk)
+                if sent is None:
+                    sent = chunk.rx_t_ns[chunk.simulated]
+                if sent.size:
+                    self._lags.append(self._clock() - sent)
             self._steps += 1
         except Exception as exc:  # keep following the test; report at the end
             if len(self.errors) < 20:
@@ -129,6 +140,13 @@ class OnlineWorker:
             if wait > 0:
                 self._stop.wait(wait)
         self._once(self._drain(0.0))
+        if self._on_close is not None:
+            try:
+                sent = self._on_close()
+                if sent.size:
+                    self._lags.append(self._clock() - sent)
+            except Exception as exc:
+                self.errors.append(f"{type(exc).__name__}: {exc}")
         self._cpu_s = time.thread_time() - cpu0
 
     def close(self) -> LagSummary:

@@ -78,6 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--step-interval", type=float, default=0.01, metavar="S",
                    help="how often the twin steps and logs, at most (default: %(default)s s; "
                         "with --twin-in thread 0.02 leaves the receive thread more of the GIL)")
+    p.add_argument("--dashboard-interval", type=float, default=0.02, metavar="S",
+                   help="send the dashboard's queued samples this often (default: %(default)s s;"
+                        " a web viewer on a slow machine keeps up better with 0.1)")
     p.add_argument("--twin-in", choices=("process", "thread"), default="process",
                    help="run the twin and dashboard in a child process (own GIL; the default) "
                         "or in a thread of this one (no second interpreter to start)")
@@ -97,17 +100,50 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 class _Consumer:
-    """Runs on the twin thread: each TwinChunk to the dashboard; keeps totals (and arrays)."""
+    """Runs on the twin thread: each TwinChunk to the dashboard; keeps totals (and arrays).
 
-    def __init__(self, dashboard: Any, keep: bool) -> None:
+    The dashboard queues what it is given; this sends it every ``send_s`` (one batch per entity)
+    and reports the receive stamps of the simulated samples just sent, so the lag measured is
+    the lag to the Rerun stream, not to a queue.
+    """
+
+    def __init__(self, dashboard: Any, keep: bool, send_s: float = 0.02) -> None:
+        import numpy as np
+
         self.dashboard = dashboard
         self.keep = keep
+        self.send_s = send_s
         self.chunks: list[Any] = []
         self.measured = 0
         self.simulated = 0
         self.impacts = 0
+        self._held: list[Any] = []
+        self._last_send = time.monotonic()
+        self._none = np.zeros(0, dtype=np.int64)
 
-    def __call__(self, chunk: Any) -> None:
+    def _send(self) -> Any:
+        import numpy as np
+
+        self.dashboard.flush()
+        self._last_send = time.monotonic()
+        held, self._held = self._held, []
+        return np.concatenate(held) if held else self._none
+
+    def on_close(self) -> Any:
+        """Send what is held; its receive stamps."""
+        return self._none if self.dashboard is None else self._send()
+
+    def __call__(self, chunk: Any) -> Any:
+        self._log(chunk)
+        if self.dashboard is None:
+            return None
+        if chunk.simulated.any():
+            self._held.append(chunk.rx_t_ns[chunk.simulated])
+        if time.monotonic() - self._last_send >= self.send_s:
+            return self._send()
+        return self._none
+
+    def _log(self, chunk: Any) -> None:
         import numpy as np
 
         m = chunk.simulated
@@ -147,7 +183,7 @@ class _Consumer:
                 "run": concat(self.chunks) if self.keep else None}
 
 
-def _setup(opts: dict[str, Any]) -> tuple[Any, _Consumer, Any]:
+def _setup(opts: dict[str, Any]) -> tuple[Any, _Consumer, Any, Any]:
     """Twin, dashboard and consumer (in the twin's process: a child one or this one)."""
     from twin.exact import ExactSolver
     from twin.model import get_model
@@ -165,12 +201,14 @@ def _setup(opts: dict[str, Any]) -> tuple[Any, _Consumer, Any]:
     if opts["rrd"] is not None or opts["web"]:
         from twin.dashboard import LiveDashboard
 
-        dashboard = LiveDashboard(rrd_path=opts["rrd"], web=opts["web"])
+        # flushed by the consumer (every --dashboard-interval), never on its own
+        dashboard = LiveDashboard(rrd_path=opts["rrd"], web=opts["web"],
+                                  flush_interval_s=1e9)
         dashboard.set_lash({c.name: c.lash_m for c in system.clearances})
         if dashboard.url and not opts["quiet"]:
             print(f"dashboard: {dashboard.url}", file=sys.stderr, flush=True)
-    consumer = _Consumer(dashboard, keep=opts["keep"])
-    return twin, consumer, consumer.finish
+    consumer = _Consumer(dashboard, keep=opts["keep"], send_s=opts["send_s"])
+    return twin, consumer, consumer.on_close, consumer.finish
 
 
 def _release_text(info: Any) -> str:
@@ -209,6 +247,9 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--duration must be > 0 s, got {args.duration}")
     if not 0 < args.step_interval <= 1.0:
         raise ConfigError(f"--step-interval must be in (0, 1] s, got {args.step_interval}")
+    if not 0 <= args.dashboard_interval <= 1.0:
+        raise ConfigError(f"--dashboard-interval must be in [0, 1] s, got "
+                          f"{args.dashboard_interval}")
     rates = parse_sample_rates(args.sample_rate)
     trigger = TriggerConfig(source=args.trigger, pre_s=args.pre, post_s=args.post,
                             mode="single", max_triggers=args.max_triggers)
@@ -216,7 +257,8 @@ def _run(args: argparse.Namespace) -> int:
     opts = {"config": {"experiment": args.experiment, "time_scale": scale,
                        "duration_s": args.post * scale + 0.03},
             "sensor_map": args.sensor_map, "backend": args.backend, "rrd": args.rrd,
-            "web": args.web, "quiet": args.quiet, "keep": args.sim_out is not None}
+            "web": args.web, "quiet": args.quiet, "keep": args.sim_out is not None,
+            "send_s": args.dashboard_interval}
     out = args.output or Path("recordings") / f"live-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
     out.parent.mkdir(parents=True, exist_ok=True)
     twin_side: Any
@@ -226,8 +268,9 @@ def _run(args: argparse.Namespace) -> int:
         twin_side.start()
         twin = consumer = None
     else:
-        twin, consumer, _finish = _setup(opts)
-        twin_side = OnlineWorker(twin, consumer, interval_s=args.step_interval)
+        twin, consumer, on_close, _finish = _setup(opts)
+        twin_side = OnlineWorker(twin, consumer, interval_s=args.step_interval,
+                                 on_close=on_close)
     # In thread mode the twin thread drops the GIL inside every numpy/Rerun call and then waits
     # up to one switch interval (5 ms by default) to get it back from the busy receive thread;
     # with ~20 such calls per step that alone was ~100 ms of lag. 0.5 ms keeps it to a few ms.
