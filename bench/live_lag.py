@@ -98,8 +98,8 @@ def _group(comm: str) -> str:
     return "other (rerun, numba)"
 
 
-def run_once(dashboard: bool, twin_in: str, post_s: float, seed: int, tmp: Path
-             ) -> dict[str, Any]:
+def run_once(dashboard: bool, twin_in: str, post_s: float, seed: int, tmp: Path,
+             extra: list[str] | None = None) -> dict[str, Any]:
     channel = f"bench-live-{os.getpid()}-{int(dashboard)}-{twin_in}"
     cfg = EmulatorConfig(experiment="mass-release-2", seed=seed, pre_s=1.5, post_s=post_s + 0.5,
                          realtime=True,
@@ -111,6 +111,7 @@ def run_once(dashboard: bool, twin_in: str, post_s: float, seed: int, tmp: Path
             "--twin-in", twin_in]
     if dashboard:
         argv += ["--rrd", str(tmp / "live.rrd")]
+    argv += extra or []
     with can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
                  preserve_timestamps=True) as tx:
         emu = RigEmulator(tx, cfg)
@@ -145,6 +146,9 @@ def main() -> int:
     ap.add_argument("--post", type=float, default=3.0, help="seconds after the release")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--live-args", default="", metavar="ARGS",
+                    help="extra 'rigtwin live' options for every run, e.g. "
+                         "'--dashboard-interval 0.01 --step-interval 0.005'")
     args = ap.parse_args()
     os.environ.setdefault("RERUN_ANALYTICS", "0")
     for var in ("DISPLAY", "WAYLAND_DISPLAY"):  # file sink only: no viewer window
@@ -155,7 +159,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="live-lag-") as d:
         for rep in range(args.repeats):
             for name, dash, twin_in in configs:
-                rows.append((name, rep, run_once(dash, twin_in, args.post, args.seed, Path(d))))
+                rows.append((name, rep, run_once(dash, twin_in, args.post, args.seed, Path(d),
+                                                 args.live_args.split())))
     cores = len(os.sched_getaffinity(0))
     print(f"rigtwin live on a virtual bus, full rate (4,050 frames/s), {args.post:g} s after "
           f"the release; {cores} cores, load average {os.getloadavg()[0]:.1f}")
