@@ -30,6 +30,9 @@ vm-test: $(STAMP)
 bench: $(STAMP)
 	$(PY) bench/twin_speed.py
 	$(PY) bench/daq_throughput.py
+	$(PY) bench/live_lag.py
+	$(PY) bench/at_clunk.py
+	$(PY) bench/dashboard_web_cpu.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
