@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from twin.errors import ParameterError, TwinError
-from twin.params import _offending_line
+from twin.params import offending_line, section_keys, validated_values
 
 DEFAULT_DETAILED_PARAMS = Path(__file__).resolve().parent / "params" / "at_detailed.toml"
 _SECTIONS = ("inertia", "stiffness", "geometry")
@@ -96,47 +96,20 @@ class DetailedParams:
 
 def file_keys() -> dict[str, tuple[str, ...]]:
     """Required keys of each section of a detailed-model parameter file."""
-    out: dict[str, list[str]] = {s: [] for s in _SECTIONS}
-    for f in fields(DetailedParams):
-        if f.name != "source_path":
-            section, key = f.name.split("_", 1)
-            out[section].append(key)
-    return {s: tuple(k) for s, k in out.items()}
+    return section_keys(DetailedParams, _SECTIONS)
+
+
+def _problem(section: str, key: str, value: float) -> str | None:
+    if not (math.isfinite(value) and value > 0.0):
+        return "must be positive and finite"
+    if key == "planet_branches_count" and value != int(value):
+        return "must be a whole number"
+    return None
 
 
 def params_from_mapping(data: dict[str, Any], source: str) -> DetailedParams:
     """Validate a parsed TOML document and build :class:`DetailedParams` (no assembly check)."""
-    expected = file_keys()
-    for section in data:
-        if section not in expected:
-            raise ParameterError(f"{source}: unknown section [{section}]")
-    values: dict[str, float] = {}
-    for section, keys in expected.items():
-        table = data.get(section)
-        if not isinstance(table, dict):
-            raise ParameterError(f"{source}: missing section [{section}]")
-        for key in table:
-            if key not in keys:
-                raise ParameterError(f"{source}: unknown key {section}.{key}")
-        for key in keys:
-            if key not in table:
-                raise ParameterError(f"{source}: missing key {section}.{key}")
-            raw = table[key]
-            if isinstance(raw, bool) or not isinstance(raw, int | float):
-                raise ParameterError(
-                    f"{source}: key {section}.{key} must be a number, got "
-                    f"{type(raw).__name__} {raw!r}"
-                )
-            value = float(raw)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ParameterError(
-                    f"{source}: key {section}.{key} = {raw!r}: must be positive and finite"
-                )
-            if key == "planet_branches_count" and value != int(value):
-                raise ParameterError(
-                    f"{source}: key {section}.{key} = {raw!r}: must be a whole number"
-                )
-            values[f"{section}_{key}"] = value
+    values = validated_values(data, source, file_keys(), _problem)
     p = DetailedParams(**values, source_path=source)
     spanned = p.geometry_rear_sun_radius_m + 2.0 * p.geometry_long_pinion_radius_m
     if abs(spanned - p.geometry_ring_gear_radius_m) > 1e-3 * p.geometry_ring_gear_radius_m:
@@ -181,7 +154,7 @@ def load_detailed_params(path: Path | str | None = None) -> DetailedParams:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(
-            f"{source}: not valid TOML: {exc}{_offending_line(text, exc)}"
+            f"{source}: not valid TOML: {exc}{offending_line(text, exc)}"
         ) from exc
     params = params_from_mapping(data, source)
     check_assembly(params, source)

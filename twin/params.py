@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import re
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -96,33 +97,25 @@ class RigParams:
         )
 
 
-def file_keys() -> dict[str, tuple[str, ...]]:
-    """Required keys of each section of a rig parameter file."""
-    out: dict[str, list[str]] = {s: [] for s in _SECTIONS}
-    for f in fields(RigParams):
-        if f.name == "source_path":
-            continue
-        section, key = f.name.split("_", 1)
-        out[section].append(key)
+def section_keys(cls: type, sections: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
+    """Required keys per section of a parameter dataclass whose fields are ``<section>_<key>``."""
+    out: dict[str, list[str]] = {s: [] for s in sections}
+    for f in fields(cls):
+        if f.name != "source_path":
+            section, key = f.name.split("_", 1)
+            out[section].append(key)
     return {s: tuple(k) for s, k in out.items()}
 
 
-def _check_value(section: str, key: str, value: float) -> str | None:
-    """Problem with one value, or None if it is sane."""
-    if not math.isfinite(value):
-        return "must be finite"
-    if section == "damping":
-        return None if value >= 0.0 else "damping must be >= 0"
-    if section == "clearance":
-        if key == "final_drive_lash_deg":
-            return None if 0.0 < value <= 10.0 else "lash must be in (0, 10] deg"
-        return None if 0.0 < value <= 0.02 else "lash must be in (0, 20 mm]"
-    return None if value > 0.0 else "must be positive"
+def validated_values(
+    data: dict[str, Any], source: str, expected: dict[str, tuple[str, ...]],
+    check: Callable[[str, str, float], str | None],
+) -> dict[str, float]:
+    """``{"<section>_<key>": value}`` from a parsed TOML document, every key required.
 
-
-def params_from_mapping(data: dict[str, Any], source: str) -> RigParams:
-    """Validate a parsed TOML document and build :class:`RigParams` (no assembly check)."""
-    expected = file_keys()
+    Unknown or missing sections and keys, non-numbers and values ``check(section, key, value)``
+    objects to raise ParameterError naming ``source`` and the key.
+    """
     for section in data:
         if section not in expected:
             raise ParameterError(f"{source}: unknown section [{section}]")
@@ -143,10 +136,34 @@ def params_from_mapping(data: dict[str, Any], source: str) -> RigParams:
                     f"{source}: key {section}.{key} must be a number, got {type(raw).__name__} "
                     f"{raw!r}"
                 )
-            problem = _check_value(section, key, float(raw))
+            problem = check(section, key, float(raw))
             if problem:
                 raise ParameterError(f"{source}: key {section}.{key} = {raw!r}: {problem}")
             values[f"{section}_{key}"] = float(raw)
+    return values
+
+
+def file_keys() -> dict[str, tuple[str, ...]]:
+    """Required keys of each section of a rig parameter file."""
+    return section_keys(RigParams, _SECTIONS)
+
+
+def _check_value(section: str, key: str, value: float) -> str | None:
+    """Problem with one value, or None if it is sane."""
+    if not math.isfinite(value):
+        return "must be finite"
+    if section == "damping":
+        return None if value >= 0.0 else "damping must be >= 0"
+    if section == "clearance":
+        if key == "final_drive_lash_deg":
+            return None if 0.0 < value <= 10.0 else "lash must be in (0, 10] deg"
+        return None if 0.0 < value <= 0.02 else "lash must be in (0, 20 mm]"
+    return None if value > 0.0 else "must be positive"
+
+
+def params_from_mapping(data: dict[str, Any], source: str) -> RigParams:
+    """Validate a parsed TOML document and build :class:`RigParams` (no assembly check)."""
+    values = validated_values(data, source, file_keys(), _check_value)
     p = RigParams(**values, source_path=source)
     ring_rad = p.clearance_parking_pawl_lash_m / p.geometry_parking_pawl_radius_m
     if ring_rad > 0.5:
@@ -180,7 +197,7 @@ def check_assembly(p: RigParams, source: str) -> None:
         )
 
 
-def _offending_line(text: str, exc: tomllib.TOMLDecodeError) -> str:
+def offending_line(text: str, exc: tomllib.TOMLDecodeError) -> str:
     """Quote the line a TOML error points at, so the message names the key being written."""
     m = re.search(r"at line (\d+)", str(exc))
     lines = text.splitlines()
@@ -201,7 +218,7 @@ def load_rig_params(path: Path | str | None = None) -> RigParams:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(
-            f"{source}: not valid TOML: {exc}{_offending_line(text, exc)}"
+            f"{source}: not valid TOML: {exc}{offending_line(text, exc)}"
         ) from exc
     params = params_from_mapping(data, source)
     check_assembly(params, source)

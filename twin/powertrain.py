@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -51,7 +51,7 @@ from twin.elements import (
     gear_mesh,
 )
 from twin.errors import ModelError, ParameterError
-from twin.params import _offending_line
+from twin.params import offending_line, section_keys, validated_values
 from twin.system import Channel, System
 
 DEFAULT_AT_PARAMS = Path(__file__).resolve().parent / "params" / "at_powertrain.toml"
@@ -144,12 +144,7 @@ class PowertrainParams:
 
 def file_keys() -> dict[str, tuple[str, ...]]:
     """Required keys of each section of an at-powertrain parameter file."""
-    out: dict[str, list[str]] = {s: [] for s in _SECTIONS}
-    for f in fields(PowertrainParams):
-        if f.name != "source_path":
-            section, key = f.name.split("_", 1)
-            out[section].append(key)
-    return {s: tuple(k) for s, k in out.items()}
+    return section_keys(PowertrainParams, _SECTIONS)
 
 
 def _problem(section: str, key: str, value: float) -> str | None:
@@ -166,31 +161,7 @@ def _problem(section: str, key: str, value: float) -> str | None:
 
 def params_from_mapping(data: dict[str, Any], source: str) -> PowertrainParams:
     """Validate a parsed TOML document (every key required, numbers only, sane values)."""
-    expected = file_keys()
-    for section in data:
-        if section not in expected:
-            raise ParameterError(f"{source}: unknown section [{section}]")
-    values: dict[str, float] = {}
-    for section, keys in expected.items():
-        table = data.get(section)
-        if not isinstance(table, dict):
-            raise ParameterError(f"{source}: missing section [{section}]")
-        for key in table:
-            if key not in keys:
-                raise ParameterError(f"{source}: unknown key {section}.{key}")
-        for key in keys:
-            if key not in table:
-                raise ParameterError(f"{source}: missing key {section}.{key}")
-            raw = table[key]
-            if isinstance(raw, bool) or not isinstance(raw, int | float):
-                raise ParameterError(
-                    f"{source}: key {section}.{key} must be a number, got "
-                    f"{type(raw).__name__} {raw!r}"
-                )
-            problem = _problem(section, key, float(raw))
-            if problem:
-                raise ParameterError(f"{source}: key {section}.{key} = {raw!r}: {problem}")
-            values[f"{section}_{key}"] = float(raw)
+    values = validated_values(data, source, file_keys(), _problem)
     return PowertrainParams(**values, source_path=source)
 
 
@@ -205,7 +176,7 @@ def load_powertrain_params(path: Path | str | None = None) -> PowertrainParams:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        where = _offending_line(text, exc)
+        where = offending_line(text, exc)
         raise ParameterError(f"{source}: not valid TOML: {exc}{where}") from exc
     return params_from_mapping(data, source)
 
