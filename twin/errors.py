@@ -21,3 +21,15 @@ class SolverError(TwinError):
 
 class ExperimentError(TwinError):
     """An experiment is unknown or badly configured."""
+
+
+class MeasurementError(TwinError):
+    """A recording cannot be turned into a measured test (message names the file and what)."""
+
+
+class OutputError(TwinError):
+    """An output (report, dashboard recording) could not be written (message names the file)."""
+
+
+class ViewerError(TwinError):
+    """The rerun binary is missing, or a viewer or its server did not come up."""

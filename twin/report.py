@@ -30,7 +30,7 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from twin.errors import TwinError
+from twin.errors import OutputError
 from twin.report_modes import first_mode_panels, metrics_table
 from twin.report_panels import (
     CLEARANCES,
@@ -63,8 +63,7 @@ EXPERIMENT_TITLES = {
 }
 
 
-class ReportError(TwinError):
-    """The report could not be written (message names the file)."""
+ReportError = OutputError  # the name this module's callers and tests know
 
 
 def write_report(path: str | Path, run: TestRun) -> Path:

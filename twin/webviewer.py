@@ -29,13 +29,9 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-from twin.errors import TwinError
+from twin.errors import ViewerError
 
 HOST = "127.0.0.1"
-
-
-class ViewerError(TwinError):
-    """The rerun binary is missing, or a viewer/server did not come up."""
 
 
 def rerun_binary() -> Path:
