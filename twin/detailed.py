@@ -71,7 +71,7 @@ TABLE2_COORDINATES: dict[str, str] = {
 }
 
 _GROUPS: dict[str, tuple[str, ...]] = {
-    "turbine": ("turbine",),
+    "driveline shuffle": ("turbine",),  # the turbine swings against the vehicle
     "transmission": ("clutch_drum", "c1_hub", "c24_hub", "c3_drum", "forward_sun",
                      "short_pinion", "long_pinion", "rear_sun", "carrier", "ring_gear"),
     "propshaft": ("upper_uj", "propshaft_1", "propshaft_2", "propshaft_3", "propshaft_4"),
