@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 from twin.exact import ExactSolver  # noqa: E402
 from twin.experiments import build_experiment  # noqa: E402
 from twin.model import get_model  # noqa: E402
-from twin.solvers import SimulationResult, _result, output_grid, solve  # noqa: E402
+from twin.solvers import SimulationResult, output_grid, result_from_raw, solve  # noqa: E402
 
 DURATION_S = 3.0
 DT_S = 5e-4
@@ -87,7 +87,7 @@ def main() -> int:
                         inp.schedule_torque_nm, t, DURATION_S)
         walls.append(raw.wall_s)
     # The timed runs' own output (chosen backend), wrapped like solve() does.
-    res_exact = _result(system, "exact", t, raw)
+    res_exact = result_from_raw(system, "exact", t, raw)
     rows: list[tuple[str, float, SimulationResult]] = [("exact", min(walls), res_exact)]
     for name in ("radau", "bdf", "lsoda"):
         r = solve(system, setup, solver=name, dt_s=DT_S, max_step_s=1e-4, rtol=1e-6, atol=1e-10)

@@ -204,7 +204,7 @@ def solve(
         raw, name = _run_exact(exact_solver, inp, opts), "exact"
     else:
         raw, name = SOLVERS[solver](system, inp, opts)
-    return _result(system, name, t_eval, raw)
+    return result_from_raw(system, name, t_eval, raw)
 
 
 def initial_state(system: System, theta_rad: FloatArray) -> State:
@@ -235,7 +235,8 @@ def _checked(system: System, inp: Inputs) -> Inputs:
     return Inputs(th, om, ts, tq, state, inp.torque_fn)
 
 
-def _result(system: System, solver: str, t: FloatArray, raw: RawResult) -> SimulationResult:
+def result_from_raw(system: System, solver: str, t: FloatArray, raw: RawResult) -> SimulationResult:
+    """Wrap a solver's raw arrays (sampled at ``t``, shape (n,)) into a SimulationResult."""
     names = tuple(c.name for c in system.clearances)
     g = np.array([c.gap_vector(system.n_dof) for c in system.clearances]).reshape(
         len(names), system.n_dof
