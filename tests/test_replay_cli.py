@@ -92,3 +92,27 @@ def test_bad_input_is_reported_without_a_traceback(tmp_path: Path,
                  "--summary", str(tmp_path / "s.json")]) == 1
     err = capsys.readouterr().err
     assert "bad.toml" in err and "Traceback" not in err
+
+
+def test_a_series_of_recordings_gets_one_table(tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    recs = []
+    for name in ("mass-release-1", "mass-release-2"):
+        shutil.copy(RECORDINGS / f"{name}.mcap", tmp_path / f"{name}.mcap")
+        recs.append(str(tmp_path / f"{name}.mcap"))
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    assert main(["replay", *recs, str(bad)]) == 1  # one failed; the others are done
+    out, err = capsys.readouterr()
+    assert "bad.mcap" in err
+    rows = {line.split()[0]: line.split() for line in out.splitlines()
+            if line.split() and line.split()[0] in ("101", "102")}
+    assert set(rows) == {"101", "102"}
+    for rec in recs:
+        summary = json.loads(Path(rec).with_name(Path(rec).stem + ".summary.json").read_text())
+        row = rows[summary["test_id"]]
+        assert float(row[2]) == summary["setup"]["masses_kg"][0]
+        assert float(row[4]) == pytest.approx(
+            summary["comparison"]["first_mode"]["measured"]["mean_hz"], abs=6e-4)
+    assert main(["replay", *recs, "--report", str(tmp_path / "one.png")]) == 2
+    assert "single recording" in capsys.readouterr().err

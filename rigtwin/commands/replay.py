@@ -34,6 +34,7 @@ examples:
   rigtwin replay recordings/mass-release-2.mcap --rrd --report
   rigtwin replay rec.mcap --calibration gauges.toml --write-sim out.mcap
   rigtwin replay rec.mcap --save-calibration gauges.toml   # keep the load-step gains
+  rigtwin replay drops/*.mcap --report                       # a series of tests, one table
 """
 
 
@@ -49,7 +50,9 @@ def _parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("recording", type=Path, help="MCAP recording made by 'rigtwin record'")
+    p.add_argument("recordings", type=Path, nargs="+", metavar="REC.mcap",
+                   help="MCAP recording(s) made by 'rigtwin record' or 'rigtwin live'; with "
+                        "several, each gets its outputs beside it and a table compares them")
     p.add_argument("--rrd", nargs="?", type=Path, const=True, default=None, metavar="OUT.rrd",
                    help="write the Rerun recording with the dashboard blueprint")
     p.add_argument("--report", nargs="?", type=Path, const=True, default=None,
@@ -230,16 +233,55 @@ def replay_recording(args: argparse.Namespace) -> dict[str, Path]:
     return written
 
 
+def _series_row(summary: dict[str, Any]) -> str:
+    cmp = summary.get("comparison", {})
+    fm = cmp.get("first_mode", {})
+    meas = fm.get("measured", {}) or {}
+    nr = cmp.get("channels", {}).get("axle_left", {}).get("nrmse", {})
+    lash = (cmp.get("lash", {}).get("measured", {}) or {}).get("count", {}) or {}
+    masses = summary.get("setup", {}).get("masses_kg") or [math.nan, math.nan]
+    return (f"{summary.get('test_id', '?')!s:>6} {summary.get('experiment', '?'):<16}"
+            f"{_f(masses[0], 1):>8}{_f(masses[1], 1):>8}{_f(meas.get('mean_hz'), 3):>9}"
+            f"{_f(meas.get('natural_hz'), 3):>9}{_f(fm.get('model_hz'), 3):>8}"
+            f"{_f(nr.get('1.0'), 3):>8}{lash.get('parking_pawl', 0):>6}"
+            f"{lash.get('final_drive', 0):>6}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    try:
-        written = replay_recording(args)
-    except (DaqError, TwinError, OSError) as exc:
-        print(f"rigtwin replay: error: {exc}", file=sys.stderr)
-        return 1
-    if not args.quiet and not args.json:
-        for kind, path in written.items():
-            print(f"  {kind:<12}{path}")
-        if "rrd" in written:
-            print(f"open the dashboard: rerun {written['rrd']}")
-    return 0
+    recordings: list[Path] = args.recordings
+    if len(recordings) > 1:
+        explicit = [name for name in ("rrd", "report", "write_sim")
+                    if isinstance(getattr(args, name), Path)]
+        explicit += [name for name in ("summary", "save_calibration") if getattr(args, name)]
+        if explicit:
+            flags = ", ".join("--" + n.replace("_", "-") for n in explicit)
+            print(f"rigtwin replay: error: {flags} with a path needs a single recording "
+                  "(with several, outputs go beside each)", file=sys.stderr)
+            return 2
+    failed = 0
+    rows: list[str] = []
+    for rec in recordings:
+        args.recording = rec
+        try:
+            written = replay_recording(args)
+        except (DaqError, TwinError, OSError) as exc:
+            print(f"rigtwin replay: error: {exc}", file=sys.stderr)
+            failed += 1
+            continue
+        if not args.quiet and not args.json:
+            for kind, path in written.items():
+                print(f"  {kind:<12}{path}")
+            if "rrd" in written:
+                print(f"open the dashboard: rerun {written['rrd']}")
+            if len(recordings) > 1:
+                print()
+        if len(recordings) > 1:
+            rows.append(_series_row(json.loads(written["summary"].read_text())))
+    if rows and not args.quiet and not args.json:
+        print(f"{'test':>6} {'experiment':<16}{'m_L kg':>8}{'m_R kg':>8}{'f1 meas':>9}"
+              f"{'f1 nat':>9}{'model':>8}{'NRMSE':>8}{'pawl':>6}{'FD':>6}")
+        print("\n".join(rows))
+        print("f1: first mode (Hz), damped and damping-corrected; NRMSE: left axle over 1.0 s; "
+              "pawl/FD: measured lash passages")
+    return 1 if failed else 0
