@@ -9,18 +9,33 @@ order model" and rig-facts lists the pairs in that order), so the reduced target
 values: 6.41, 32.1, 33.0, 137, 247, 476, 1195, 1709, 2114 Hz, with the second mode-shape columns.
 
 Stage 1 fits the inertias (the vehicle term J_10 and the tyre inertia fixed) and all ten stiffness
-elements, in log space within plausible bounds, to the nine frequencies (weight 1 on relative
-error), the mode-shape entries (weight 0.05 per entry, sign-free) and the 7.6 % that the drag adds
-to the first mode (first-order modal estimate; it sets the turbine's share of the shuffle modal
-inertia), with a weak pull towards the typical starting values. Stage 2 fits the eight
-shaft/tyre/mesh dampers to table 3's first column (d_1 = 0); the tests check both columns with the
-exact complex eigenvalues.
+elements, in log space within plausible bounds, to the nine frequencies (weight 3 on relative
+error), the mode-shape entries (weight 0.3 per entry, sign-free; 0.05 for transmission III, see
+below), the 7.6 % that the drag adds to the first mode (first-order modal estimate; it sets the
+turbine's share of the shuffle modal inertia) and the reach of table 3: the damping ratios that the
+best non-negative set of the eight Voigt dampers can give with these shapes (first-order modal
+estimate, non-negative least squares, mesh dampers held). Without that last term the shapes of the
+top modes can leave table 3 out of reach of any physical damper set (one such fit gave
+transmission I 2.0 %, not 2.5 %, or needed mesh dampers of ~1 N s/m). A weak pull keeps the values
+near the typical starting ones. Stage 2 fits the six shaft/tyre dampers to table 3's first column
+(d_1 = 0); the two mesh dampers stay at typical lubricant values (about 1 % and 2 % of each mesh's
+critical damping). The tests check both columns with the exact complex eigenvalues.
 
-Known limit: the two highest modes (about 1.7 and 2.1 kHz) match the frequencies but come out with
-their characters swapped against the table (transmission gear vs final drive pinion). Started from
-a lighter driving gear and a heavier pinion the fit reproduces those two shapes as well (MAC 0.96
-and 0.68), but then the eight Voigt dampers no longer reach table 3's 2.5 % on transmission I
-(2.0 %); the shipped fit keeps the damping, which the clunk transient depends on.
+Start. The least-squares fit is local. From the typical values it lands in a basin where the two
+highest modes (about 1.7 and 2.1 kHz) have the right frequencies but swapped characters (driving
+gear at 1.7 kHz, pinion at 2.1 kHz). The shipped values come from a multi-start search (random
+log-uniform starts within the bounds, best kept) followed by this fit; ``--write`` refines from the
+file's current values, so it stays in that basin.
+
+Transmission III (2114 Hz). Table 2's reduced shape has the driven gear in phase with the driving
+gear (driving 1.00, driven a = 0.55, UJ b = -0.13). The driven gear's equation of motion, with
+a < 1 / n_T (mesh compressed), then needs ``J_driven < k4 (a - b) / (a omega^2)``, about
+7e-9 k4, i.e. 2.5e-4 kg m^2 for k4 = 3.5e4 N m/rad: far too light for the ring gear, output hub and
+parking gear (0.01-0.03 kg m^2), and the other modes hold k4 near that value. So this mode's shape
+counts only weakly in the fit; it comes out with the table's character (driving gear leading, the
+energy in the transmission) but the driven gear slightly out of phase, as in the detailed
+model's transmission III (1.00 / -0.50 / 0.13), which the paper says the reduced one matches in
+magnitude but not in sign.
 """
 
 from __future__ import annotations
@@ -33,7 +48,7 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, nnls
 
 from twin.modal import modal_analysis
 from twin.powertrain import (
@@ -86,8 +101,15 @@ DAMPING_KEYS: tuple[str, ...] = (
     "damping_propshaft_nms_per_rad", "damping_fd_mesh_ns_per_m", "damping_axle_nms_per_rad",
     "damping_tyre_nms_per_rad",
 )
+# The two mesh (lubricant) dampers are typical values, not fitted: table 3's lightly damped
+# kilohertz modes would otherwise drive them to ~0 (see the module doc).
+MESH_DAMPING_KEYS: tuple[str, ...] = ("damping_trans_mesh_ns_per_m", "damping_fd_mesh_ns_per_m")
+FITTED_DAMPING_KEYS: tuple[str, ...] = tuple(k for k in DAMPING_KEYS if k not in MESH_DAMPING_KEYS)
 _DRAG_GAIN = TABLE3_DAMPING_DRAG[0] - TABLE3_DAMPING[0]  # 7.6 % added by d_1 = 2 N m s/rad
 _SPAN = 6.0  # each fitted value stays within start / SPAN .. start * SPAN
+# Stage-1 weights of each mode's shape residual (transmission III weak, see the module doc).
+_SHAPE_WEIGHTS = np.array([0.3] * 8 + [0.05])
+_FREQ_WEIGHT = 3.0
 
 
 def modal_figures(p: PowertrainParams, drag: float = 0.0) -> tuple[np.ndarray, np.ndarray,
@@ -119,10 +141,45 @@ def _replaced(p: PowertrainParams, keys: Sequence[str], log_values: np.ndarray) 
     return replace(p, **changes)
 
 
+def damper_matrices(p: PowertrainParams) -> np.ndarray:
+    """Damping matrix of each unit damper of ``DAMPING_KEYS``, shape (8, 10, 10).
+
+    The matrices depend on the geometry only (radii), not on the fitted inertias or stiffnesses.
+    """
+    out = []
+    for key in DAMPING_KEYS:
+        unit: dict[str, Any] = {k: float(k == key) for k in DAMPING_KEYS}
+        q = replace(p, **unit)
+        out.append(build_powertrain(q, turbine_drag_nms_per_rad=0.0).damping_nms_per_rad)
+    return np.array(out)
+
+
+def damping_reach(p: PowertrainParams, c_unit: np.ndarray, f_hz: np.ndarray,
+                  shapes: np.ndarray) -> np.ndarray:
+    """Table-3 damping ratios reachable with non-negative dampers, first-order estimate, (9,).
+
+    ``zeta_i = sum_g c_g phi_i^T C_g phi_i / (2 omega_i phi_i^T J phi_i)``; the mesh dampers keep
+    the file's values, the six others (c_g >= 0) minimise the relative error to table 3
+    (non-negative least squares).
+    """
+    j = np.diag(build_powertrain(p, turbine_drag_nms_per_rad=0.0).inertia_kgm2)
+    m = np.einsum("ij,j,ij->i", shapes, j, shapes)
+    a = np.einsum("ij,gjk,ik->ig", shapes, c_unit, shapes) / (4 * np.pi * f_hz * m)[:, None]
+    target = np.array(TABLE3_DAMPING)
+    mesh = [DAMPING_KEYS.index(k) for k in MESH_DAMPING_KEYS]
+    free = [DAMPING_KEYS.index(k) for k in FITTED_DAMPING_KEYS]
+    fixed = a[:, mesh] @ np.array([getattr(p, k) for k in MESH_DAMPING_KEYS])
+    aw = a[:, free] / target[:, None]
+    scale = np.maximum(aw.max(axis=0), 1e-300)
+    c, _ = nnls(aw / scale, 1.0 - fixed / target)
+    return np.asarray(a[:, free] @ (c / scale) + fixed)
+
+
 def fit_stiffness(p0: PowertrainParams) -> PowertrainParams:
     start = np.log([getattr(p0, k) for k in STIFFNESS_KEYS])
     target = np.array(TABLE2_REDUCED_HZ)
     shapes = np.array(TABLE2_REDUCED_SHAPES)
+    c_unit = damper_matrices(p0)
 
     def params(x: np.ndarray) -> PowertrainParams:
         return _replaced(p0, STIFFNESS_KEYS, x)
@@ -130,7 +187,11 @@ def fit_stiffness(p0: PowertrainParams) -> PowertrainParams:
     def res(x: np.ndarray) -> np.ndarray:
         pp = params(x)
         f, _, sh = modal_figures(pp)
-        return np.concatenate([f / target - 1.0, 0.05 * _shape_residual(sh, shapes),
+        shape_res = _shape_residual(sh, shapes).reshape(len(target), -1)
+        reach = damping_reach(pp, c_unit, f, sh)
+        return np.concatenate([_FREQ_WEIGHT * (f / target - 1.0),
+                               (_SHAPE_WEIGHTS[:, None] * shape_res).ravel(),
+                               reach / np.array(TABLE3_DAMPING) - 1.0,
                                [drag_gain(pp, f[0], sh[0]) / _DRAG_GAIN - 1.0],
                                0.01 * (x - start)])
 
@@ -139,12 +200,17 @@ def fit_stiffness(p0: PowertrainParams) -> PowertrainParams:
     return params(sol.x)
 
 
+def mac(a: np.ndarray, b: np.ndarray) -> float:
+    """Modal assurance criterion of two shapes (n,): 1 for parallel, 0 for orthogonal."""
+    return float((a @ b) ** 2 / ((a @ a) * (b @ b)))
+
+
 def fit_damping(p0: PowertrainParams) -> PowertrainParams:
-    start = np.log([max(getattr(p0, k), 1e-3) for k in DAMPING_KEYS])
+    start = np.log([max(getattr(p0, k), 1e-3) for k in FITTED_DAMPING_KEYS])
     target = np.array(TABLE3_DAMPING)
 
     def params(x: np.ndarray) -> PowertrainParams:
-        return _replaced(p0, DAMPING_KEYS, x)
+        return _replaced(p0, FITTED_DAMPING_KEYS, x)
 
     def res(x: np.ndarray) -> np.ndarray:
         _, z, _ = modal_figures(params(x))
@@ -155,15 +221,21 @@ def fit_damping(p0: PowertrainParams) -> PowertrainParams:
 
 
 def report(p: PowertrainParams) -> str:
-    f, z0, _ = modal_figures(p, 0.0)
+    f, z0, sh = modal_figures(p, 0.0)
     _, z2, _ = modal_figures(p, p.damping_turbine_drag_nms_per_rad)
-    lines = [f"{'mode':32s} {'paper Hz':>9s} {'model Hz':>9s} {'err %':>6s}  "
-             f"{'zeta %':>6s} {'model':>6s}  {'+drag':>6s} {'model':>6s}"]
+    dofs = build_powertrain(p).dof_names
+    lines = [f"{'mode':30s} {'paper Hz':>8s} {'model Hz':>8s} {'err %':>6s}  "
+             f"{'zeta %':>6s} {'model':>6s}  {'+drag':>6s} {'model':>6s}  {'MAC':>5s}  "
+             f"{'leading (table / model)'}"]
     for k, name in enumerate(TABLE2_MODE_NAMES):
+        table = np.array(TABLE2_REDUCED_SHAPES[k])
+        lead_t = dofs[int(np.argmax(np.abs(table)))]
+        lead_m = dofs[int(np.argmax(np.abs(sh[k])))]
         lines.append(
-            f"{name:32s} {TABLE2_REDUCED_HZ[k]:9.2f} {f[k]:9.2f} "
+            f"{name:30s} {TABLE2_REDUCED_HZ[k]:8.1f} {f[k]:8.1f} "
             f"{100 * (f[k] / TABLE2_REDUCED_HZ[k] - 1):6.2f}  {100 * TABLE3_DAMPING[k]:6.2f} "
-            f"{100 * z0[k]:6.2f}  {100 * TABLE3_DAMPING_DRAG[k]:6.2f} {100 * z2[k]:6.2f}"
+            f"{100 * z0[k]:6.2f}  {100 * TABLE3_DAMPING_DRAG[k]:6.2f} {100 * z2[k]:6.2f}  "
+            f"{mac(sh[k], table):5.3f}  {lead_t} / {lead_m}"
         )
     return "\n".join(lines)
 
@@ -192,7 +264,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.write:
         p = fit_stiffness(p)
         p = fit_damping(p)
-        write_values(p, STIFFNESS_KEYS + DAMPING_KEYS)
+        write_values(p, STIFFNESS_KEYS + FITTED_DAMPING_KEYS)
         p = load_powertrain_params()
     print(report(p))
     return 0
