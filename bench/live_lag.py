@@ -21,6 +21,7 @@ import argparse
 import contextlib
 import io
 import json
+import math
 import os
 import sys
 import tempfile
@@ -32,6 +33,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import can
+import numpy as np
 from can.interfaces import virtual
 
 from daq.emulator import EmulatorConfig, RigEmulator
@@ -108,6 +110,7 @@ def run_once(dashboard: bool, twin_in: str, post_s: float, seed: int, tmp: Path,
     argv = ["-i", "virtual", "-c", channel, "-o", str(tmp / f"live-{int(dashboard)}.mcap"),
             "--pre", "1.0", "--post", str(post_s), "--max-triggers", "1",
             "--duration", str(post_s + 20), "--summary-json", str(summary_path), "-q",
+            "--sim-out", str(tmp / f"sim-{int(dashboard)}.npz"),
             "--twin-in", twin_in]
     if dashboard:
         argv += ["--rrd", str(tmp / "live.rrd")]
@@ -134,6 +137,13 @@ def run_once(dashboard: bool, twin_in: str, post_s: float, seed: int, tmp: Path,
     if code != 0:
         raise SystemExit(f"rigtwin live exited {code}")
     s = json.loads(summary_path.read_text())
+    sim = np.load(tmp / f"sim-{int(dashboard)}.npz")
+    since_ms = (sim["t_ns"][sim["simulated"]] - s["tests"][0]["release_t_ns"]) * 1e-6
+    lag = sim["lag_ms"]
+    early = since_ms < 100.0
+    # the first 0.1 s waits for the release to be confirmed: shown apart from the steady state
+    s["early_p50_ms"] = float(np.median(lag[early])) if early.any() else math.nan
+    s["steady_p99_ms"] = float(np.percentile(lag[~early], 99)) if (~early).any() else math.nan
     s["threads_cpu_s"] = threads
     # a late sender stamps its frames with the time they were due: that lateness is lag too
     s["send_late_ms"] = (report.send_error_p99_s * 1e3, report.send_error_max_s * 1e3)
@@ -149,13 +159,17 @@ def main() -> int:
     ap.add_argument("--live-args", default="", metavar="ARGS",
                     help="extra 'rigtwin live' options for every run, e.g. "
                          "'--dashboard-interval 0.01 --step-interval 0.005'")
+    ap.add_argument("--configs", default="twin,rrd,thread", metavar="LIST",
+                    help="which configurations, of: twin, rrd, thread (default: %(default)s)")
     args = ap.parse_args()
     os.environ.setdefault("RERUN_ANALYTICS", "0")
     for var in ("DISPLAY", "WAYLAND_DISPLAY"):  # file sink only: no viewer window
         os.environ.pop(var, None)
     rows = []
-    configs = (("twin only", False, "process"), ("twin + rrd dashboard", True, "process"),
-               ("twin + rrd, thread", True, "thread"))
+    known = {"twin": ("twin only", False, "process"),
+             "rrd": ("twin + rrd dashboard", True, "process"),
+             "thread": ("twin + rrd, thread", True, "thread")}
+    configs = [known[c] for c in args.configs.split(",")]
     with tempfile.TemporaryDirectory(prefix="live-lag-") as d:
         for rep in range(args.repeats):
             for name, dash, twin_in in configs:
@@ -166,7 +180,7 @@ def main() -> int:
           f"the release; {cores} cores, load average {os.getloadavg()[0]:.1f}")
     head = (f"{'configuration':<22}{'samples':>8}{'p50 ms':>8}{'p99 ms':>8}{'max ms':>8}"
             f"{'drops':>6}{'CPU/core':>10}{'receive':>9}{'emulator':>10}{'twin thr':>10}"
-            f"{'twin proc':>11}{'send late p99/max':>19}")
+            f"{'twin proc':>11}{'send late p99/max':>19}{'0-0.1 s p50':>12}{'later p99':>10}")
     print(head)
     print("-" * len(head))
     for name, _rep, s in rows:
@@ -180,11 +194,14 @@ def main() -> int:
               f"{lag['max_ms']:>8.1f}{s['dropped']:>6}{100 * cpu['process_per_core']:>8.0f} %"
               f"{pct(th.get('receive (main)', 0.0)):>9}{pct(th.get('emulator', 0.0)):>10}"
               f"{pct(cpu['twin_thread_s']):>10}{pct(cpu['twin_process_s']):>11}"
-              f"{s['send_late_ms'][0]:>10.1f}/{s['send_late_ms'][1]:.1f} ms")
+              f"{s['send_late_ms'][0]:>10.1f}/{s['send_late_ms'][1]:.1f} ms"
+              f"{s['early_p50_ms']:>12.1f}{s['steady_p99_ms']:>10.1f}")
     print("CPU/core: CPU time of this process and the twin's child process / wall / cores; the "
           "other columns: % of one core over the same wall time (twin thr: the twin's worker "
           "thread, in whichever process; twin proc: the whole child process); send late: how "
-          "far the emulator's sender fell behind its schedule (included in the lag)")
+          "far the emulator's sender fell behind its schedule (included in the lag); 0-0.1 s p50: "
+          "median lag of the samples in the first 0.1 s after the release (they wait for it to "
+          "be confirmed); later p99: p99 of the others")
     return 0
 
 

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal
@@ -467,9 +467,13 @@ class LiveDashboard:
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
             self.flush()
 
-    def flush(self) -> None:
-        """Send the queued arrays now."""
-        pending, self._pending = self._pending, {}
+    def flush(self, kinds: Collection[str] | None = None) -> None:
+        """Send the queued arrays now; only those of ``kinds`` when given (of "measured",
+        "measured_mv", "simulated", "residual", "gaps", "accel"), the others stay queued."""
+        if kinds is None:
+            pending, self._pending = self._pending, {}
+        else:
+            pending = {k: self._pending.pop(k) for k in kinds if k in self._pending}
         self._last_flush = time.monotonic()
         for kind, entries in pending.items():
             groups: list[list[tuple[NDArray[np.int64], dict[str, FloatArray]]]] = []

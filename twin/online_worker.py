@@ -62,7 +62,8 @@ class OnlineWorker:
     a consumer that holds samples back (to send larger batches) returns instead the receive
     stamps of those it has just sent, and hands over the rest from ``on_close()`` (called after
     the last step). An exception in the twin or the consumer is kept in :attr:`errors`; the
-    worker goes on.
+    worker goes on. Not started, it can be driven from one thread instead: :meth:`run_batch`
+    per batch, then :meth:`close`.
     """
 
     def __init__(self, twin: OnlineTwin, on_chunk: OnChunk | None = None,
@@ -82,6 +83,7 @@ class OnlineWorker:
         self._thread = threading.Thread(target=self._run, name="rigtwin-online-twin",
                                         daemon=True)
         self._started = False
+        self._batched = False
         self._closed = False
 
     def __enter__(self) -> OnlineWorker:
@@ -112,6 +114,17 @@ class OnlineWorker:
             pass
         return items
 
+    def run_batch(self, items: list[Any]) -> None:
+        """Feed ``items``, step and deliver, on the calling thread (for a worker not started:
+        a caller with its own loop, e.g. the twin's child process, which needs no second
+        thread contending for its GIL)."""
+        if self._started:
+            raise RuntimeError("OnlineWorker.run_batch: the worker thread is running")
+        self._batched = True
+        cpu0 = time.thread_time()
+        self._once(items)
+        self._cpu_s += time.thread_time() - cpu0
+
     def _once(self, items: list[Any]) -> None:
         try:
             for it in items:
@@ -139,6 +152,10 @@ class OnlineWorker:
             wait = next_t - time.monotonic()
             if wait > 0:
                 self._stop.wait(wait)
+        self._finish()
+        self._cpu_s += time.thread_time() - cpu0
+
+    def _finish(self) -> None:
         self._once(self._drain(0.0))
         if self._on_close is not None:
             try:
@@ -147,7 +164,6 @@ class OnlineWorker:
                     self._lags.append(self._clock() - sent)
             except Exception as exc:
                 self.errors.append(f"{type(exc).__name__}: {exc}")
-        self._cpu_s = time.thread_time() - cpu0
 
     def close(self) -> LagSummary:
         """Process what is queued, stop the thread, and return the lag summary."""
@@ -156,6 +172,10 @@ class OnlineWorker:
             self._stop.set()
             if self._started:
                 self._thread.join()
+            elif self._batched:  # driven by run_batch: finish on this thread
+                cpu0 = time.thread_time()
+                self._finish()
+                self._cpu_s += time.thread_time() - cpu0
         return self.summary()
 
     def lag_ms(self) -> NDArray[np.float64]:

@@ -84,6 +84,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--twin-in", choices=("process", "thread"), default="process",
                    help="run the twin and dashboard in a child process (own GIL; the default) "
                         "or in a thread of this one (no second interpreter to start)")
+    p.add_argument("--no-realtime", action="store_true",
+                   help="do not run the twin's child process at SCHED_FIFO priority (by default "
+                        "it does where permitted: root, CAP_SYS_NICE or an rtprio limit)")
     p.add_argument("--sim-out", type=Path, default=None, metavar="FILE.npz",
                    help="also save the measured/simulated samples and per-sample lag here")
     p.add_argument("--summary-json", type=Path, default=None, metavar="FILE.json",
@@ -102,30 +105,40 @@ def main(argv: Sequence[str] | None = None) -> int:
 class _Consumer:
     """Runs on the twin thread: each TwinChunk to the dashboard; keeps totals (and arrays).
 
-    The dashboard queues what it is given; this sends it every ``send_s`` (one batch per entity)
-    and reports the receive stamps of the simulated samples just sent, so the lag measured is
-    the lag to the Rerun stream, not to a queue.
+    The dashboard queues what it is given; this sends the twist and gap series every
+    ``send_s`` (one batch per entity) and reports the receive stamps of the simulated samples
+    just sent, so the lag measured is the lag to the Rerun stream, not to a queue. The raw mV
+    and accelerometer series (no simulated partner; six more entities) go every ``slow_s``.
+    A chunk arriving up to ``slack_s`` early counts as due (steps come at a fixed cadence; a
+    step a hair early must not wait for the next).
     """
 
-    def __init__(self, dashboard: Any, keep: bool, send_s: float = 0.02) -> None:
+    def __init__(self, dashboard: Any, keep: bool, send_s: float = 0.02, slow_s: float = 0.1,
+                 slack_s: float = 0.0) -> None:
         import numpy as np
 
         self.dashboard = dashboard
         self.keep = keep
         self.send_s = send_s
+        self.slow_s = max(slow_s, send_s)
+        self.slack_s = slack_s
         self.chunks: list[Any] = []
         self.measured = 0
         self.simulated = 0
         self.impacts = 0
         self._held: list[Any] = []
-        self._last_send = time.monotonic()
+        self._last_send = self._last_full = time.monotonic()
         self._none = np.zeros(0, dtype=np.int64)
 
-    def _send(self) -> Any:
+    def _send(self, full: bool = True) -> Any:
         import numpy as np
 
-        self.dashboard.flush()
-        self._last_send = time.monotonic()
+        now = time.monotonic()
+        full = full or now - self._last_full >= self.slow_s - self.slack_s
+        self.dashboard.flush(None if full else _FAST_KINDS)
+        self._last_send = now
+        if full:
+            self._last_full = now
         held, self._held = self._held, []
         return np.concatenate(held) if held else self._none
 
@@ -139,8 +152,8 @@ class _Consumer:
             return None
         if chunk.simulated.any():
             self._held.append(chunk.rx_t_ns[chunk.simulated])
-        if time.monotonic() - self._last_send >= self.send_s:
-            return self._send()
+        if time.monotonic() - self._last_send >= self.send_s - self.slack_s:
+            return self._send(full=False)
         return self._none
 
     def _log(self, chunk: Any) -> None:
@@ -183,6 +196,13 @@ class _Consumer:
                 "run": concat(self.chunks) if self.keep else None}
 
 
+#: the dashboard series sent every --dashboard-interval (the others every _SLOW_S)
+_FAST_KINDS = ("measured", "simulated", "residual", "gaps")
+_SLOW_S = 0.1
+#: SCHED_FIFO priority of the twin's child process (below the emulator's sender, 10)
+_TWIN_PRIORITY = 5
+
+
 def _setup(opts: dict[str, Any]) -> tuple[Any, _Consumer, Any, Any]:
     """Twin, dashboard and consumer (in the twin's process: a child one or this one)."""
     from twin.exact import ExactSolver
@@ -207,7 +227,8 @@ def _setup(opts: dict[str, Any]) -> tuple[Any, _Consumer, Any, Any]:
         dashboard.set_lash({c.name: c.lash_m for c in system.clearances})
         if dashboard.url and not opts["quiet"]:
             print(f"dashboard: {dashboard.url}", file=sys.stderr, flush=True)
-    consumer = _Consumer(dashboard, keep=opts["keep"], send_s=opts["send_s"])
+    consumer = _Consumer(dashboard, keep=opts["keep"], send_s=opts["send_s"], slow_s=_SLOW_S,
+                         slack_s=opts["slack_s"])
     return twin, consumer, consumer.on_close, consumer.finish
 
 
@@ -258,13 +279,14 @@ def _run(args: argparse.Namespace) -> int:
                        "duration_s": args.post * scale + 0.03},
             "sensor_map": args.sensor_map, "backend": args.backend, "rrd": args.rrd,
             "web": args.web, "quiet": args.quiet, "keep": args.sim_out is not None,
-            "send_s": args.dashboard_interval}
+            "send_s": args.dashboard_interval, "slack_s": args.step_interval / 2}
     out = args.output or Path("recordings") / f"live-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
     out.parent.mkdir(parents=True, exist_ok=True)
     twin_side: Any
     if args.twin_in == "process":
         twin_side = OnlineProcess(functools.partial(_setup, opts),
-                                  interval_s=args.step_interval)
+                                  interval_s=args.step_interval,
+                                  realtime_priority=0 if args.no_realtime else _TWIN_PRIORITY)
         twin_side.start()
         twin = consumer = None
     else:
