@@ -9,7 +9,7 @@ order model" and rig-facts lists the pairs in that order), so the reduced target
 values: 6.41, 32.1, 33.0, 137, 247, 476, 1195, 1709, 2114 Hz, with the second mode-shape columns.
 
 Stage 1 fits the inertias (the vehicle term J_10 and the tyre inertia fixed) and all ten stiffness
-elements, in log space within plausible bounds, to the nine frequencies (weight 3 on relative
+elements, in log space within plausible bounds, to the nine frequencies (weight 10 on relative
 error), the mode-shape entries (weight 0.3 per entry, sign-free; 0.05 for transmission III, see
 below), the 7.6 % that the drag adds to the first mode (first-order modal estimate; it sets the
 turbine's share of the shuffle modal inertia) and the reach of table 3: the damping ratios that the
@@ -109,7 +109,7 @@ _DRAG_GAIN = TABLE3_DAMPING_DRAG[0] - TABLE3_DAMPING[0]  # 7.6 % added by d_1 = 
 _SPAN = 6.0  # each fitted value stays within start / SPAN .. start * SPAN
 # Stage-1 weights of each mode's shape residual (transmission III weak, see the module doc).
 _SHAPE_WEIGHTS = np.array([0.3] * 8 + [0.05])
-_FREQ_WEIGHT = 3.0
+_FREQ_WEIGHT = 10.0
 
 
 def modal_figures(p: PowertrainParams, drag: float = 0.0) -> tuple[np.ndarray, np.ndarray,

@@ -12,6 +12,7 @@ from twin.modal import Mode, modal_analysis
 from twin.model import get_model
 from twin.powertrain import (
     AT_DOFS,
+    AT_MODE_GROUPS,
     DEFAULT_AT_PARAMS,
     build_powertrain,
     load_powertrain_params,
@@ -24,7 +25,7 @@ REDUCED_HZ = (6.41, 32.1, 33.0, 137.0, 247.0, 476.0, 1195.0, 1709.0, 2114.0)
 # Table 3 damping ratios without / with the 2 N m s/rad turbine drag.
 ZETA = (0.006, 0.051, 0.052, 0.038, 0.027, 0.025, 0.054, 0.018, 0.020)
 ZETA_DRAG = (0.082, 0.051, 0.052, 0.038, 0.027, 0.025, 0.054, 0.018, 0.020)
-# Reduced-model mode shapes of table 2 for the first seven elastic modes.
+# Reduced-model mode shapes of table 2, all nine elastic modes.
 SHAPES = (
     (1.00, 0.99, 0.97, 0.66, 0.63, 0.60, 0.18, 0.05, 0.04, -0.01),
     (-0.18, -0.08, -0.03, -0.01, 0.08, 0.18, 0.06, 0.25, 1.00, 0.00),
@@ -33,7 +34,12 @@ SHAPES = (
     (0.02, -0.57, -0.33, -0.16, 0.39, 1.00, 0.30, 0.00, 0.00, 0.00),
     (0.00, -0.48, 0.95, 1.00, 0.46, -0.30, -0.11, 0.00, 0.00, 0.00),
     (0.00, 0.00, -0.04, -0.04, 1.00, 0.02, -0.05, 0.00, 0.00, 0.00),
+    (0.00, 0.00, -0.02, 0.00, -0.85, 1.00, -0.16, 0.00, 0.00, 0.00),
+    (0.00, 0.00, 1.00, 0.55, -0.13, 0.06, 0.00, 0.00, 0.00, 0.00),
 )
+NAMES = ("driveline shuffle", "axle left", "axle right", "transmission and driveline I",
+         "transmission and driveline II", "transmission II", "propeller shaft I",
+         "propeller shaft II", "transmission III")
 
 
 def elastic(system: System) -> list[Mode]:
@@ -84,16 +90,52 @@ def test_table2_reduced_frequencies(no_drag: System, with_drag: System) -> None:
         np.testing.assert_allclose(f, REDUCED_HZ, rtol=0.03)
 
 
-def test_table2_mode_shapes_first_seven(no_drag: System) -> None:
-    for mode, ref in zip(elastic(no_drag), SHAPES, strict=False):
-        a, b = np.array(mode.shape), np.array(ref)
-        mac = (a @ b) ** 2 / ((a @ a) * (b @ b))
-        assert mac > 0.95, (mode.frequency_hz, mac)
+def mac(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a @ b) ** 2 / ((a @ a) * (b @ b)))
+
+
+def test_table2_mode_shapes_first_eight(no_drag: System) -> None:
+    # transmission III: see test_table2_mode_characters_all_nine
+    for mode, ref in zip(elastic(no_drag)[:8], SHAPES[:8], strict=True):
+        m = mac(np.array(mode.shape), np.array(ref))
+        assert m > 0.95, (mode.frequency_hz, m)
+
+
+def kinetic_group(shape: np.ndarray, j: np.ndarray) -> str:
+    """The coordinate group of AT_MODE_GROUPS holding most of the mode's kinetic energy."""
+    e = j * shape**2
+    return max(AT_MODE_GROUPS, key=lambda g: float(e[list(AT_MODE_GROUPS[g])].sum()))
+
+
+def test_table2_mode_characters_all_nine(no_drag: System) -> None:
+    j = np.diag(no_drag.inertia_kgm2)
+    modes = elastic(no_drag)
+    assert len(modes) == len(SHAPES) == 9
+    for mode, ref in zip(modes, SHAPES, strict=True):
+        a, b = np.abs(np.array(mode.shape)), np.abs(np.array(ref))
+        # leading entry: where the table has (nearly) its largest entry
+        assert b[int(np.argmax(a))] >= 0.9 * b.max(), (mode.frequency_hz, mode.shape)
+        # kinetic energy in the same part of the driveline as the table's shape
+        assert kinetic_group(a, j) == kinetic_group(b, j), (mode.frequency_hz, mode.shape)
+    # the two highest are not swapped: pinion against the UJ at 1.7 kHz, the driving gear at 2.1 kHz
+    assert AT_DOFS[int(np.argmax(np.abs(modes[7].shape)))] == "fd_pinion"
+    assert modes[7].shape[4] * modes[7].shape[5] < 0
+    assert AT_DOFS[int(np.argmax(np.abs(modes[8].shape)))] == "trans_driving"
+    # Transmission III's driven gear: table 2 has it in phase (0.55, UJ -0.13). The driven gear's
+    # equation of motion then needs J_driven < k4 (a - b) / (a w^2) (mesh compressed, a < 1/n_T),
+    # which the model's driven-gear inertia exceeds many times over, so its MAC is not asserted.
+    a_t, b_t = 0.55, -0.13
+    w = 2 * np.pi * modes[8].frequency_hz
+    k4 = -no_drag.stiffness_nm_per_rad[3, 4]
+    assert a_t < 1 / 1.47 and j[3] > 10 * k4 * (a_t - b_t) / (a_t * w**2)
 
 
 def test_mode_names_follow_table2(no_drag: System) -> None:
+    # twin.modal names modes by where their kinetic energy sits; where it uses table 2's words
+    # (all but the three mixed transmission-and-driveline modes) they match the table
     names = [m.name for m in elastic(no_drag)]
-    assert names[:3] == ["driveline shuffle", "axle left", "axle right"]
+    for k in (0, 1, 2, 5, 6, 7, 8):
+        assert names[k] == NAMES[k], (k, names)
 
 
 def test_table3_damping_without_drag(no_drag: System) -> None:
