@@ -199,7 +199,9 @@ class _Consumer:
 #: the dashboard series sent every --dashboard-interval (the others every _SLOW_S)
 _FAST_KINDS = ("measured", "simulated", "residual", "gaps")
 _SLOW_S = 0.1
-#: SCHED_FIFO priority of the twin's child process (below the emulator's sender, 10)
+#: SCHED_FIFO priority of the twin's child process (below the emulator's sender, 10); the
+#: receive thread at SCHED_FIFO too was measured: more CPU (GIL hand-offs with the sender), no
+#: less lag
 _TWIN_PRIORITY = 5
 
 
