@@ -210,3 +210,33 @@ def test_twin_process_reports_a_failed_setup() -> None:
     with pytest.raises(ExperimentError, match=r"ParameterError: sensors\.toml: key"):
         proc.start()
     assert proc.close() is None and proc.close() is None
+
+
+def test_twin_process_sends_samples_and_events_unchanged() -> None:
+    """The compact batches (tuples plus signal-name tables) unpack to the very items put."""
+    import itertools
+    import pickle
+    import queue
+
+    from twin.online_process import OnlineProcess, _unpack
+
+    rec = Path(__file__).resolve().parents[1] / "recordings" / "mass-release-1.mcap"
+    items: list[Any] = list(itertools.islice(
+        iter_samples(rec, ["STRAIN", "ACCEL", "RIG_STATUS"]), 1500))
+    assert {s.message for s in items} == {"STRAIN", "ACCEL", "RIG_STATUS"}
+    items.insert(700, CodecEvent(items[700].t_ns, "release", "RIG_STATUS.magnet_left", "x"))
+    proc = OnlineProcess(_failing_setup, flush_s=1e9)  # never started: nothing leaves
+    for it in items:
+        proc.put(it)
+    batches = []
+    while True:  # full batches (1024 items) went to the queue, the rest is still held
+        try:
+            batches.append(proc._inbox.get(timeout=2.0))
+        except queue.Empty:
+            break
+    batches.append((proc._new, proc._buf))
+    assert len(batches) == 2 and not batches[1][0]  # the names went once, with the first
+    schemas: dict[int, Any] = {}
+    got = [x for b in batches for x in _unpack(pickle.loads(pickle.dumps(b)), schemas)]
+    assert got == items
+    assert proc.close() is None

@@ -91,6 +91,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also save the measured/simulated samples and per-sample lag here")
     p.add_argument("--summary-json", type=Path, default=None, metavar="FILE.json",
                    help="write the run's summary (tests, samples, lag, CPU) as JSON")
+    p.add_argument("--chunk-interval", type=float, default=0.1, metavar="S",
+                   help="close an MCAP chunk this often (default: %(default)s s; closing one "
+                        "compresses it on the receive thread, and a 0.5 s chunk held the "
+                        "twin's samples up ~10 ms)")
     p.add_argument("--rcvbuf", type=int, default=8 * 1024 * 1024, metavar="BYTES",
                    help="socketcan receive buffer to request (default: %(default)s)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
@@ -268,6 +272,8 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.duration is not None and not args.duration > 0:
         raise ConfigError(f"--duration must be > 0 s, got {args.duration}")
+    if not 0 < args.chunk_interval <= 1.0:
+        raise ConfigError(f"--chunk-interval must be in (0, 1] s, got {args.chunk_interval}")
     if not 0 < args.step_interval <= 1.0:
         raise ConfigError(f"--step-interval must be in (0, 1] s, got {args.step_interval}")
     if not 0 <= args.dashboard_interval <= 1.0:
@@ -306,6 +312,7 @@ def _run(args: argparse.Namespace) -> int:
         with RigBus(bus_config_from_args(args), rcvbuf_bytes=args.rcvbuf or None) as bus:
             recorder = Recorder(out, trigger=trigger, sample_rates_hz=rates,
                                 channel=bus.channel, listeners=[twin_side.put],
+                                chunk_interval_s=args.chunk_interval,
                                 metadata=TestMetadata(experiment=args.experiment,
                                                       operator="rigtwin live"),
                                 config={"live": {"time_scale": scale,

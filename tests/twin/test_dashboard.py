@@ -276,10 +276,15 @@ def test_mismatched_array_is_named(run: Run, tmp_path: Path) -> None:
         write_rrd(tmp_path / "bad.rrd", bad)
 
 
-@pytest.mark.parametrize("flush_interval_s", [0.0, 0.1])
-def test_live_dashboard_to_rrd(run: Run, tmp_path: Path, flush_interval_s: float) -> None:
+@pytest.mark.parametrize("flush_interval_s", [0.0, 0.1, None],
+                         ids=["flush-each", "flush-0.1s", "twist-each-rest-every-5th"])
+def test_live_dashboard_to_rrd(run: Run, tmp_path: Path, flush_interval_s: float | None
+                               ) -> None:
     out = tmp_path / "live.rrd"
-    dash = LiveDashboard(rrd_path=out, spawn=False, flush_interval_s=flush_interval_s)
+    # None: flushed by the caller, as rigtwin live does: the twist and gap series every
+    # batch, the raw mV (and the rest) every fifth
+    dash = LiveDashboard(rrd_path=out, spawn=False,
+                         flush_interval_s=1e9 if flush_interval_s is None else flush_interval_s)
     assert dash.url is None
     dash.set_lash(run.lash_m)
     rel_i = int(np.searchsorted(run.t_ns, run.release_t_ns))
@@ -306,6 +311,9 @@ def test_live_dashboard_to_rrd(run: Run, tmp_path: Path, flush_interval_s: float
                 buf[key][:n] = run.gaps_m[c][a:a + n]
                 gaps[c] = buf[key][:n]
             dash.log_simulated(t_buf[:n], sim_b, gaps, measured_rad=meas)
+        if flush_interval_s is None:
+            dash.flush(None if (a // step) % 5 == 4 else
+                       ("measured", "simulated", "residual", "gaps"))
         t_buf[:] = -1  # scribble: anything still referenced would be corrupted
         for b in buf.values():
             b[:] = np.nan
@@ -327,6 +335,9 @@ def test_live_dashboard_to_rrd(run: Run, tmp_path: Path, flush_interval_s: float
         assert sim.release_ns is not None
         np.testing.assert_array_equal(sim.release_ns, run.t_ns[after] - run.release_t_ns)
         np.testing.assert_allclose(res.values, m_s.values[after] - sim.values, atol=1e-15)
+        mv_s = series[f"/measured_mv/{ch}"]
+        np.testing.assert_array_equal(mv_s.recorded_ns, run.t_ns)
+        np.testing.assert_array_equal(mv_s.values, run.measured_mv[ch])
     lash = run.lash_m[imp.element]
     np.testing.assert_array_equal(series[f"/impacts/{imp.element}"].values, [imp.side * lash / 2])
     band = series[f"/gaps/{imp.element}/lash_upper"]

@@ -234,6 +234,27 @@ def test_worker_thread_gives_the_same_simulation(system: System) -> None:
         np.percentile(expect, 50))
 
 
+def test_worker_run_on_the_callers_thread_gives_the_same_simulation(system: System) -> None:
+    """run_batch (the twin's child process: one thread) equals one offline pass."""
+    release = T0_NS + 300 * STRAIN_T_NS + 250_000
+    samples = _stream(system, release_ns=release, pre_s=0.3, post_s=0.5)
+    ref = concat(OnlineTwin(system, config=OnlineConfig(duration_s=0.6)).process(samples))
+    got: list[TwinChunk] = []
+    worker = OnlineWorker(OnlineTwin(system, config=OnlineConfig(duration_s=0.6)), got.append,
+                          clock_ns=lambda: T0_NS + 10**10)
+    for a in range(0, len(samples), 37):
+        worker.run_batch(samples[a:a + 37])
+    lag = worker.close()
+    assert worker.close() == lag  # safe twice
+    run = concat(got)
+    assert not worker.errors
+    assert np.array_equal(run.t_ns, ref.t_ns) and np.array_equal(run.simulated, ref.simulated)
+    m = ref.simulated
+    for ch in TWIST_CHANNELS:
+        assert _rel(run.simulated_rad[ch][m], ref.simulated_rad[ch][m]) < 1e-9
+    assert lag.samples == int(m.sum()) and lag.steps >= len(samples) // 37
+
+
 def test_bad_config_is_named() -> None:
     from twin.errors import ExperimentError
 
