@@ -1,12 +1,15 @@
 """``rigtwin live``: record a test and run the twin and the dashboard alongside, as it happens.
 
 The DAQ recorder receives the bus (main thread) and writes the MCAP file with the release trigger
-armed; every decoded sample and event is also queued to the twin (a listener), which runs on its
-own thread (:class:`twin.online_worker.OnlineWorker`): it waits for the release, starts the
-model from the load the rig reports, and logs each measured STRAIN sample with its simulated
-partner to the dashboard (:class:`twin.dashboard.LiveDashboard`, only when --rrd or --web is
-given). At the end the lag from a frame's receive time to its simulated sample being logged is
-reported (p50/p99), with the CPU time of the receive and twin threads.
+armed; every decoded sample and event is also handed to the twin (a listener), which runs in a
+child process (:class:`twin.online_process.OnlineProcess`; batches every --step-interval, at
+SCHED_FIFO where permitted) or on a thread of this one (:class:`twin.online_worker.
+OnlineWorker`): it waits for the release, starts the model from the load the rig reports, and
+logs each measured STRAIN sample with its simulated partner to the dashboard
+(:class:`twin.dashboard.LiveDashboard`, only when --rrd or --web is given; twist and gaps every
+--dashboard-interval, raw mV and accelerometers every 0.1 s). At the end the lag from a frame's
+receive time to its simulated sample being sent to the Rerun stream is reported (p50/p99), with
+the CPU time of the receive and twin threads.
 """
 
 from __future__ import annotations
@@ -76,11 +79,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sensor-map", type=Path, default=None, metavar="FILE",
                    help="sensor calibration (TOML/JSON; default: the nominal map)")
     p.add_argument("--step-interval", type=float, default=0.01, metavar="S",
-                   help="how often the twin steps and logs, at most (default: %(default)s s; "
-                        "with --twin-in thread 0.02 leaves the receive thread more of the GIL)")
+                   help="how often samples go to the twin, which steps on each batch (default: "
+                        "%(default)s s; with --twin-in thread 0.02 leaves the receive thread "
+                        "more of the GIL)")
     p.add_argument("--dashboard-interval", type=float, default=0.02, metavar="S",
-                   help="send the dashboard's queued samples this often (default: %(default)s s;"
-                        " a web viewer on a slow machine keeps up better with 0.1)")
+                   help="send the dashboard's queued twist and gap samples this often (default: "
+                        "%(default)s s; a web viewer on a slow machine keeps up better with 0.1)")
     p.add_argument("--twin-in", choices=("process", "thread"), default="process",
                    help="run the twin and dashboard in a child process (own GIL; the default) "
                         "or in a thread of this one (no second interpreter to start)")
