@@ -23,6 +23,7 @@ import signal
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -219,6 +220,9 @@ class Recorder:
             PreTriggerRing(trigger.pre_ns) if single and trigger is not None else None
         )
         self._sink: Sink | None = None
+        # pre-trigger items still to be written after a trigger: a few per received frame, so
+        # that the receive thread (and its listeners) are not held up by writing ~1 s of data
+        self._backlog: deque[tuple[Item, CodecEvent | None]] = deque()
         self._closed_paths: list[Path] = []
         self._size = 0
         self._written = 0
@@ -294,6 +298,7 @@ class Recorder:
         if sink is None:
             return
         self._sink = None
+        self._write_backlog(sink, len(self._backlog))
         self._emit_to(sink, CodecEvent(sink.last_ns or time.time_ns(), "stop", "recorder",
                                        "recording stopped"))
         self._size += sink.close(self._file_summary(sink))
@@ -328,6 +333,14 @@ class Recorder:
                                           f"listener {name} failed: {exc!r}"))
 
     # ----------------------------------------------------------------- writing
+    def _write_backlog(self, sink: Sink, n: int) -> None:
+        backlog = self._backlog
+        for _ in range(min(n, len(backlog))):
+            item, ev = backlog.popleft()
+            sink.write(item)
+            if ev is not None:
+                sink.note_event(ev)
+
     def _emit_to(self, sink: Sink, ev: CodecEvent) -> None:
         sink.write((EVENTS, ev.t_ns, ev.t_ns, event_json(ev)))
         sink.note_event(ev)
@@ -338,14 +351,18 @@ class Recorder:
         if self._listeners:
             self._notify(ev)
         item: Item = (EVENTS, ev.t_ns, ev.t_ns, event_json(ev))
-        if self._sink is not None:
+        if self._backlog:
+            self._backlog.append((item, ev))
+        elif self._sink is not None:
             self._sink.write(item)
             self._sink.note_event(ev)
         elif self._ring is not None:
             self._ring.append(ev.t_ns, (item, ev))
 
     def _put(self, item: Item, rx_ns: int) -> None:
-        if self._sink is not None:
+        if self._backlog:
+            self._backlog.append((item, None))
+        elif self._sink is not None:
             self._sink.write(item)
         elif self._ring is not None:
             self._ring.append(rx_ns, (item, None))
@@ -405,6 +422,8 @@ class Recorder:
                 self._on_sample(sample)
         sink = self._sink
         if sink is not None:
+            if self._backlog:
+                self._write_backlog(sink, 4)
             sink.maybe_flush()
 
     def _on_sample(self, sample: DecodedSample) -> None:
@@ -429,10 +448,7 @@ class Recorder:
             sink = self._sink = self._open_sink(self._next_path())
             self._emit_to(sink, CodecEvent(fire.window_start_ns, "start", "recorder",
                                            f"triggered file {fire.index + 1}"))
-            for item, ev in self._ring.drain(fire.window_start_ns - self._ring.margin_ns):
-                sink.write(item)
-                if ev is not None:
-                    sink.note_event(ev)
+            self._backlog.extend(self._ring.drain(fire.window_start_ns - self._ring.margin_ns))
         assert self._sink is not None
         self._sink.triggers.append(fire)
         self._emit(CodecEvent(
@@ -446,6 +462,7 @@ class Recorder:
     def tick(self) -> None:
         """Call when the bus is idle: closes a due chunk so idle time loses nothing."""
         if self._sink is not None:
+            self._write_backlog(self._sink, len(self._backlog))
             self._sink.maybe_flush()
 
     # ----------------------------------------------------------------- state
