@@ -11,7 +11,6 @@ problem.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from twin.errors import ParameterError, TwinError
-from twin.params import offending_line, section_keys, validated_values
+from twin.params import read_toml, section_keys, validated_values
 
 DEFAULT_DETAILED_PARAMS = Path(__file__).resolve().parent / "params" / "at_detailed.toml"
 _SECTIONS = ("inertia", "stiffness", "geometry")
@@ -146,16 +145,6 @@ def load_detailed_params(path: Path | str | None = None) -> DetailedParams:
     """Read and validate a detailed-model parameter file (default: the shipped, calibrated one)."""
     file = Path(path) if path is not None else DEFAULT_DETAILED_PARAMS
     source = str(file)
-    try:
-        text = file.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ParameterError(f"{source}: cannot read parameter file: {exc.strerror}") from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(
-            f"{source}: not valid TOML: {exc}{offending_line(text, exc)}"
-        ) from exc
-    params = params_from_mapping(data, source)
+    params = params_from_mapping(read_toml(file), source)
     check_assembly(params, source)
     return params

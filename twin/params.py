@@ -206,20 +206,25 @@ def offending_line(text: str, exc: tomllib.TOMLDecodeError) -> str:
     return f"; line {m.group(1)}: {lines[int(m.group(1)) - 1].strip()!r}"
 
 
-def load_rig_params(path: Path | str | None = None) -> RigParams:
-    """Read and validate a rig parameter file (default: the shipped, calibrated one)."""
-    file = Path(path) if path is not None else DEFAULT_RIG_PARAMS
+def read_toml(file: Path) -> dict[str, Any]:
+    """A parameter file's TOML document; unreadable or invalid files raise ParameterError."""
     source = str(file)
     try:
         text = file.read_text(encoding="utf-8")
     except OSError as exc:
         raise ParameterError(f"{source}: cannot read parameter file: {exc.strerror}") from exc
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(
             f"{source}: not valid TOML: {exc}{offending_line(text, exc)}"
         ) from exc
-    params = params_from_mapping(data, source)
+
+
+def load_rig_params(path: Path | str | None = None) -> RigParams:
+    """Read and validate a rig parameter file (default: the shipped, calibrated one)."""
+    file = Path(path) if path is not None else DEFAULT_RIG_PARAMS
+    source = str(file)
+    params = params_from_mapping(read_toml(file), source)
     check_assembly(params, source)
     return params

@@ -33,7 +33,6 @@ experiment adds back ``d_1`` times the mean turbine speed as an input torque.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,7 +50,7 @@ from twin.elements import (
     gear_mesh,
 )
 from twin.errors import ModelError, ParameterError
-from twin.params import offending_line, section_keys, validated_values
+from twin.params import read_toml, section_keys, validated_values
 from twin.system import Channel, System
 
 DEFAULT_AT_PARAMS = Path(__file__).resolve().parent / "params" / "at_powertrain.toml"
@@ -168,17 +167,7 @@ def params_from_mapping(data: dict[str, Any], source: str) -> PowertrainParams:
 def load_powertrain_params(path: Path | str | None = None) -> PowertrainParams:
     """Read and validate an at-powertrain parameter file (default: the shipped one)."""
     file = Path(path) if path is not None else DEFAULT_AT_PARAMS
-    source = str(file)
-    try:
-        text = file.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ParameterError(f"{source}: cannot read parameter file: {exc.strerror}") from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        where = offending_line(text, exc)
-        raise ParameterError(f"{source}: not valid TOML: {exc}{where}") from exc
-    return params_from_mapping(data, source)
+    return params_from_mapping(read_toml(file), str(file))
 
 
 def gear_ratio(params: PowertrainParams, gear: int, *, table1_ratio: bool = False) -> float:
