@@ -9,14 +9,17 @@ from __future__ import annotations
 
 import os
 import subprocess
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from twin.experiments import build_experiment
+from twin.experiments import ExperimentSetup, build_experiment
 from twin.model import get_model
-from twin.solvers import solve
+from twin.solvers import SimulationResult, solve
+from twin.system import System
 from twin.testrun import ACCEL_SIGNALS, TWIST_CHANNELS, MarkedEvent, SimImpact, TestRun
 
 FS_HZ = 2000.0
@@ -24,6 +27,7 @@ PRE_S = 0.25
 DURATION_S = 1.5
 RELEASE_T_NS = 1_781_000_000_000_000_000  # 2026-06 in ns since the epoch, like a recording
 GAIN_MV_PER_RAD = 250.0
+FloatArray = NDArray[np.float64]
 OFFSET_MV = 1.5
 
 
@@ -47,30 +51,54 @@ def comparison() -> dict[str, Any]:
     }
 
 
-def synthetic_run() -> TestRun:
+@dataclass(frozen=True)
+class SimulatedGrid:
+    """Experiment II simulated by the twin on a measured-like grid (NaN before the release)."""
+
+    system: System
+    setup: ExperimentSetup
+    result: SimulationResult
+    t_s: FloatArray  # (n,) from the release, starting pre_s before it
+    t_ns: NDArray[np.int64]  # (n,)
+    after: NDArray[np.bool_]  # (n,) at or after the release
+    simulated_rad: dict[str, FloatArray]  # channel -> (n,)
+    gaps_m: dict[str, FloatArray]  # clearance -> (n,)
+    impacts: tuple[SimImpact, ...]
+
+
+def simulated_grid(pre_s: float, duration_s: float, fs_hz: float,
+                   release_t_ns: int) -> SimulatedGrid:
     system = get_model("rig")
-    setup = build_experiment("mass-release-2", system, duration_s=DURATION_S)
-    t_s = np.arange(-round(PRE_S * FS_HZ), round(DURATION_S * FS_HZ)) / FS_HZ
+    setup = build_experiment("mass-release-2", system, duration_s=duration_s)
+    t_s = np.arange(-round(pre_s * fs_hz), round(duration_s * fs_hz)) / fs_hz
     after = t_s >= 0.0
     res = solve(system, setup, t_eval_s=t_s[after])
+    n = t_s.size
+    sim: dict[str, FloatArray] = {}
+    for ch in TWIST_CHANNELS:
+        sim[ch] = np.full(n, np.nan)
+        sim[ch][after] = res.channels["twist_" + ch]
+    gaps: dict[str, FloatArray] = {}
+    for name in res.clearance_names:
+        gaps[name] = np.full(n, np.nan)
+        gaps[name][after] = res.gap(name)
+    impacts = tuple(SimImpact(release_t_ns + round(i.t_s * 1e9), i.element, i.side,
+                              i.rel_velocity_m_per_s) for i in res.impacts)
+    return SimulatedGrid(system, setup, res, t_s,
+                         release_t_ns + np.round(t_s * 1e9).astype(np.int64), after, sim, gaps,
+                         impacts)
+
+
+def synthetic_run() -> TestRun:
+    grid = simulated_grid(PRE_S, DURATION_S, FS_HZ, RELEASE_T_NS)
+    system, setup, res, t_s, t_ns = grid.system, grid.setup, grid.result, grid.t_s, grid.t_ns
+    after, sim, gaps, impacts = grid.after, grid.simulated_rad, grid.gaps_m, grid.impacts
     rng = np.random.default_rng(7)
     n = t_s.size
-    sim: dict[str, np.ndarray] = {}
     meas: dict[str, np.ndarray] = {}
     for ch in TWIST_CHANNELS:
-        s = np.full(n, np.nan)
-        s[after] = res.channels["twist_" + ch]
-        sim[ch] = s
-        shifted = np.interp(t_s - 4e-4, t_s[after], s[after])  # holds s[0] before release
+        shifted = np.interp(t_s - 4e-4, t_s[after], sim[ch][after])  # holds s[0] before release
         meas[ch] = 1.08 * shifted + rng.normal(0.0, 2e-5, n)
-    gaps = {}
-    for name in res.clearance_names:
-        g = np.full(n, np.nan)
-        g[after] = res.gap(name)
-        gaps[name] = g
-    t_ns = RELEASE_T_NS + np.round(t_s * 1e9).astype(np.int64)
-    impacts = tuple(SimImpact(RELEASE_T_NS + round(i.t_s * 1e9), i.element, i.side,
-                              i.rel_velocity_m_per_s) for i in res.impacts)
     accel = {sig: np.sin(2 * np.pi * (5.0 + k) * t_s) * (k + 1) for k, sig in
              enumerate(ACCEL_SIGNALS)}
     calibration = {"channels": {ch: {"channel": ch, "signal": f"{ch}_mV",

@@ -17,12 +17,10 @@ from matplotlib.patches import Rectangle
 from matplotlib.text import Text
 from numpy.typing import NDArray
 
+from tests.twin._dashboard_data import simulated_grid
 from twin import testrun
-from twin.experiments import build_experiment
-from twin.model import get_model
 from twin.report import PAGE_PX, ReportError, build_figure, write_report
-from twin.solvers import solve
-from twin.testrun import TWIST_CHANNELS, MarkedEvent, SimImpact
+from twin.testrun import TWIST_CHANNELS, MarkedEvent
 
 FloatArray = NDArray[np.float64]
 FS_HZ = 2000.0
@@ -68,31 +66,17 @@ def run() -> testrun.TestRun:
 
 def make_run() -> testrun.TestRun:
     """Experiment II simulated by the twin; 'measured' = 1.05 x simulated + known noise."""
-    system = get_model("rig")
-    setup = build_experiment("mass-release-2", system, duration_s=DURATION_S)
-    t_s = np.arange(-round(PRE_S * FS_HZ), round(DURATION_S * FS_HZ)) / FS_HZ
-    after = t_s >= 0
-    res = solve(system, setup, t_eval_s=t_s[after])
+    grid = simulated_grid(PRE_S, DURATION_S, FS_HZ, RELEASE_T_NS)
+    system, setup, res, t_ns = grid.system, grid.setup, grid.result, grid.t_ns
+    after, sim, gaps, impacts = grid.after, grid.simulated_rad, grid.gaps_m, grid.impacts
     rng = np.random.default_rng(4)
-    n = t_s.size
-    sim: dict[str, np.ndarray] = {}
+    n = grid.t_s.size
     meas: dict[str, np.ndarray] = {}
     for ch in TWIST_CHANNELS:
-        s = np.full(n, np.nan)
-        s[after] = res.channels["twist_" + ch]
-        sim[ch] = s
         m = np.empty(n)
         m[~after] = res.channels["twist_" + ch][0]
-        m[after] = s[after]
+        m[after] = sim[ch][after]
         meas[ch] = 1.05 * m + rng.normal(0.0, 2e-5, n)
-    gaps = {}
-    for name in res.clearance_names:
-        g = np.full(n, np.nan)
-        g[after] = res.gap(name)
-        gaps[name] = g
-    t_ns = RELEASE_T_NS + np.round(t_s * 1e9).astype(np.int64)
-    impacts = tuple(SimImpact(RELEASE_T_NS + round(i.t_s * 1e9), i.element, i.side,
-                              i.rel_velocity_m_per_s) for i in res.impacts)
     crossings = [
         {"t_s": 0.26, "element": "parking_pawl", "kind": "separation", "side": 1},
         {"t_s": 0.27, "element": "final_drive", "kind": "separation", "side": 1},
