@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from daq.errors import ConfigError
-from twin.system import System
+from twin.system import Impact, System
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -112,16 +112,6 @@ class PlantParams:
     max_step_s: float = 1e-4
     rtol: float = 1e-7
     atol_rad: float = 1e-10
-
-
-@dataclass(frozen=True)
-class Impact:
-    """A clearance closing: teeth (or pawl) coming into contact on ``side`` (+1 loaded flank)."""
-
-    t_s: float
-    element: str
-    side: int
-    rel_velocity_m_per_s: float
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ from scipy.integrate import solve_ivp
 
 from twin.errors import SolverError
 from twin.exact import ExactSolver, RawEvent, RawResult
-from twin.system import System
+from twin.system import Impact, System
 
 FloatArray = NDArray[np.float64]
 State = tuple[int, ...]
@@ -69,16 +69,6 @@ class SupportsInputs(Protocol):
     def duration_s(self) -> float: ...
 
     def to_inputs(self) -> Inputs: ...
-
-
-@dataclass(frozen=True)
-class Impact:
-    """Closing of a clearance on one flank."""
-
-    t_s: float
-    element: str
-    side: int
-    rel_velocity_m_per_s: float
 
 
 @dataclass(frozen=True)

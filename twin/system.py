@@ -163,3 +163,16 @@ class System:
             if s != 0:
                 t += c.gap_vector(self.n_dof) * c.stiffness_n_per_m * s * 0.5 * c.lash_m
         return t
+
+
+@dataclass(frozen=True)
+class Impact:
+    """A clearance closing on one flank (``side`` +1: the flank the load presses), at ``t_s``.
+
+    Shared by the twin's solvers and the emulator's plant, which both report impacts.
+    """
+
+    t_s: float
+    element: str
+    side: int
+    rel_velocity_m_per_s: float
