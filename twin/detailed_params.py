@@ -15,10 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from twin.errors import ParameterError, TwinError
-from twin.params import read_toml, section_keys, validated_values
+from twin.params import check_stiffness, read_toml, section_keys, validated_values
 
 DEFAULT_DETAILED_PARAMS = Path(__file__).resolve().parent / "params" / "at_detailed.toml"
 _SECTIONS = ("inertia", "stiffness", "geometry")
@@ -132,13 +130,7 @@ def check_assembly(p: DetailedParams, source: str) -> None:
         system = assemble(p)
     except TwinError as exc:
         raise ParameterError(f"{source}: model does not assemble: {exc}") from exc
-    k = system.stiffness_nm_per_rad
-    eig = np.linalg.eigvalsh(k)
-    if eig.min() < -1e-9 * max(abs(eig.max()), 1.0):
-        raise ParameterError(
-            f"{source}: assembled stiffness matrix is not positive semi-definite "
-            f"(eigenvalue {eig.min():.3g}); check the stiffness section"
-        )
+    check_stiffness(system.stiffness_nm_per_rad, source)
 
 
 def load_detailed_params(path: Path | str | None = None) -> DetailedParams:

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from twin.errors import ParameterError, TwinError
 
@@ -186,15 +187,20 @@ def check_assembly(p: RigParams, source: str) -> None:
         system = build_rig(p)
     except TwinError as exc:
         raise ParameterError(f"{source}: model does not assemble: {exc}") from exc
-    k = system.stiffness_nm_per_rad
+    check_stiffness(system.stiffness_nm_per_rad, source)
+
+
+def check_stiffness(k: NDArray[np.float64], source: str) -> NDArray[np.float64]:
+    """An assembled K (n, n) must be symmetric positive semi-definite; returns its eigenvalues."""
     if not np.allclose(k, k.T, rtol=1e-12, atol=0.0):
         raise ParameterError(f"{source}: assembled stiffness matrix is not symmetric")
-    eig = np.linalg.eigvalsh(k)
+    eig: NDArray[np.float64] = np.linalg.eigvalsh(k).astype(np.float64)
     if eig.min() < -1e-9 * max(abs(eig.max()), 1.0):
         raise ParameterError(
             f"{source}: assembled stiffness matrix is not positive semi-definite "
             f"(eigenvalue {eig.min():.3g}); check the stiffness section"
         )
+    return eig
 
 
 def offending_line(text: str, exc: tomllib.TOMLDecodeError) -> str:

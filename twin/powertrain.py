@@ -50,7 +50,7 @@ from twin.elements import (
     gear_mesh,
 )
 from twin.errors import ModelError, ParameterError
-from twin.params import read_toml, section_keys, validated_values
+from twin.params import check_stiffness, read_toml, section_keys, validated_values
 from twin.system import Channel, System
 
 DEFAULT_AT_PARAMS = Path(__file__).resolve().parent / "params" / "at_powertrain.toml"
@@ -280,11 +280,8 @@ def build_powertrain(
 
 def _check_matrices(system: System, source: str) -> None:
     """K (clearances closed) must be symmetric PSD with exactly one rigid-body mode."""
-    k = system.contact_stiffness((1, 1))
-    eig = np.linalg.eigvalsh(k)
+    eig = check_stiffness(system.contact_stiffness((1, 1)), source)
     scale = max(abs(float(eig.max())), 1.0)
-    if eig.min() < -1e-9 * scale:
-        raise ParameterError(f"{source}: assembled stiffness is not positive semi-definite")
     if int(np.sum(eig < 1e-9 * scale)) != 1:
         raise ParameterError(f"{source}: expected one rigid-body mode; check the stiffness section")
 
