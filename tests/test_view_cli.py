@@ -50,3 +50,30 @@ def test_web_viewer_serves_the_file_on_loopback(tmp_path: Path) -> None:
     for pid in children:  # stopped with us, not orphaned
         assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(
             f"/proc/{pid}/status").read_text().lower()
+
+
+@pytest.mark.parametrize("head, expect", [
+    (b"\x89MCAP0\r\n" + bytes(64), "MCAP recording, not a dashboard"),
+    (b"garbage, not a recording", "not a Rerun recording"),
+])
+def test_a_file_that_is_not_an_rrd_is_refused(tmp_path: Path, head: bytes, expect: str,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "x.rrd"
+    path.write_bytes(head)
+    assert main(["view", str(path), "--web", "--duration", "0"]) == 1
+    err = capsys.readouterr().err
+    assert str(path) in err and expect in err
+
+
+def test_an_rrd_written_by_rerun_passes_the_header_check(tmp_path: Path) -> None:
+    rr = pytest.importorskip("rerun")
+    from rigtwin.commands.view import _not_an_rrd
+
+    path = tmp_path / "real.rrd"
+    rec = rr.RecordingStream("rigtwin-view-test")
+    rec.save(str(path))
+    rec.log("x", rr.Scalars(1.0))
+    rec.flush()
+    rec.disconnect()
+    assert path.stat().st_size > 0
+    assert _not_an_rrd(path) == ""

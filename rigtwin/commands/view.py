@@ -18,6 +18,9 @@ from pathlib import Path
 
 from twin.errors import TwinError
 
+RRD_MAGIC = b"RRF2"  # the Rerun file header (rerun-sdk 0.41)
+MCAP_MAGIC = b"\x89MCAP"
+
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -46,12 +49,31 @@ def _has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
+def _not_an_rrd(path: Path) -> str:
+    """Why ``path`` is not a Rerun recording, or '' when its header says it is one."""
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(8)
+    except OSError as exc:
+        return f"cannot read: {exc.strerror}"
+    if head.startswith(RRD_MAGIC):
+        return ""
+    if head.startswith(MCAP_MAGIC):
+        return ("this is an MCAP recording, not a dashboard; 'rigtwin replay FILE.mcap --rrd "
+                "OUT.rrd' writes one")
+    return "not a Rerun recording (.rrd): bad file header"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from twin.webviewer import rerun_binary, serve_rrd
 
     args = _parser().parse_args(argv)
     if not args.rrd.is_file():
         print(f"rigtwin view: error: {args.rrd}: no such file", file=sys.stderr)
+        return 1
+    problem = _not_an_rrd(args.rrd)
+    if problem:
+        print(f"rigtwin view: error: {args.rrd}: {problem}", file=sys.stderr)
         return 1
     try:
         if not args.web and _has_display():
