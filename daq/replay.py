@@ -194,10 +194,20 @@ class Replayer:
         """Frames of one pass after the filters (error frames included, they are skipped)."""
         return select_frames(self._all, self.config)
 
+    def _why_empty(self) -> str:
+        cfg = self.config
+        span_s = (self._all[-1].t_ns - self._all[0].t_ns) / 1e9
+        if cfg.start_offset_s > span_s:
+            return (f"start offset {cfg.start_offset_s:g} s is past the end of the recording "
+                    f"({span_s:.3f} s of frames)")
+        return "the id filter and the time window select no frame"
+
     def run(self) -> ReplayReport:
         """Play (blocking) and report the timing error."""
         cfg = self.config
         sel = self.frames
+        if self._all and not sel:
+            raise ConfigError(f"{self.path}: nothing to play: {self._why_empty()}")
         playable = [f for f in sel if not f.is_error_frame]
         skipped = len(sel) - len(playable)
         msgs = [to_message(f) for f in playable]

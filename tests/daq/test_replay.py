@@ -122,6 +122,20 @@ def test_start_offset_duration_and_id_filters(
     assert report.frames_in_file == len(frames)
 
 
+@pytest.mark.parametrize("cfg, why", [
+    (ReplayConfig(start_offset_s=100.0), "start offset 100 s is past the end"),
+    (ReplayConfig(include_ids=frozenset({0x7FF})), "select no frame"),
+])
+def test_a_selection_with_nothing_to_play_is_an_error(
+    recording: Path, buses: tuple[can.BusABC, can.BusABC], cfg: ReplayConfig, why: str
+) -> None:
+    tx, rx = buses
+    with pytest.raises(ConfigError, match=why) as err:
+        replay(recording, tx, cfg)
+    assert str(recording) in str(err.value)
+    assert _drain(rx) == []
+
+
 def test_loop_plays_twice_with_the_frame_spacing(
     recording: Path, buses: tuple[can.BusABC, can.BusABC]
 ) -> None:
