@@ -189,6 +189,42 @@ def test_live_on_the_virtual_bus_with_the_emulator(tmp_path: Path, dashboard: bo
         assert any(text.startswith("release") for _t, text in events)
 
 
+def test_live_rocking_test_starts_the_twin_from_the_rocked_state(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Experiment III live: hand torque fitted at the hands-off, free response followed."""
+    channel = f"live-cli-rocking-{os.getpid()}"
+    cfg = EmulatorConfig(experiment="rocking", seed=4, pre_s=2.8, post_s=0.6,
+                         rate_scale=SCALE)
+    code, summary, sim = _run_live(tmp_path, channel, cfg,
+                                   ["--experiment", "rocking", "--pre", "12"])  # wall s
+    out = capsys.readouterr().out
+    assert code == 0, out
+    (test,) = summary["tests"]
+    fit = test["rocking"]
+    assert fit["rock_cycles"] == 3 and fit["rock_frequency_hz"] == pytest.approx(1.2, rel=0.03)
+    assert "rocking: 3 cycles" in out
+    m = sim["simulated"]
+    assert m.sum() > 300
+    for ch in TWIST_CHANNELS:  # the free response after the hands-off is followed
+        meas, simulated = sim[f"measured_rad_{ch}"][m], sim[f"simulated_rad_{ch}"][m]
+        nrmse = np.sqrt(np.mean((simulated - meas) ** 2)) / np.ptp(meas)
+        assert nrmse < 0.1, (ch, nrmse)
+    # the same fit and simulation as the twin run over the recorded file
+    twin = OnlineTwin(config=OnlineConfig(experiment="rocking", time_scale=SCALE,
+                                          duration_s=1.0))
+    offline = replay_recording(tmp_path / "live.mcap", twin)
+    assert twin.tests[0].rocking is not None
+    assert twin.tests[0].rocking["hand_torque_nm"] == pytest.approx(fit["hand_torque_nm"],
+                                                                    rel=1e-3)
+    common, i_live, i_off = np.intersect1d(sim["t_ns"][m], offline.t_ns[offline.simulated],
+                                           return_indices=True)
+    assert common.size > 300
+    for ch in TWIST_CHANNELS:
+        a = sim[f"simulated_rad_{ch}"][m][i_live]
+        b = offline.simulated_rad[ch][offline.simulated][i_off]
+        assert np.max(np.abs(a - b)) <= 0.01 * np.ptp(b), ch
+
+
 def test_live_bad_options_are_named(capsys: pytest.CaptureFixture[str]) -> None:
     assert live.main(["-i", "virtual", "-c", "x", "--duration", "0"]) == 1
     assert "--duration must be > 0" in capsys.readouterr().err

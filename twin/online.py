@@ -31,6 +31,7 @@ queue put.
 from __future__ import annotations
 
 import importlib
+import itertools
 import math
 from collections import deque
 from collections.abc import Iterable
@@ -74,12 +75,15 @@ class OnlineConfig:
     onset_sigma: float = 10.0
     onset_floor_m_per_s2: float = 5.0
     accel_threshold_m_per_s2: float = 50.0
+    rocking_history_s: float = 12.0  # rocking: history kept for the rest level and the fit
+    rocking_rest_min_s: float = 0.1  # rocking: least rest before the hands go on
     mass_left_kg: float | None = None  # used only when no status message came before release
     mass_right_kg: float | None = None
     arm_length_m: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("duration_s", "time_scale", "pre_mean_s", "onset_after_s", "onset_sigma"):
+        for name in ("duration_s", "time_scale", "pre_mean_s", "onset_after_s", "onset_sigma",
+                     "rocking_history_s", "rocking_rest_min_s"):
             if not getattr(self, name) > 0:
                 raise ExperimentError(f"online twin: {name} must be > 0, got {getattr(self, name)}")
         if self.ring_s < self.pre_mean_s + self.onset_search_s:
@@ -99,6 +103,7 @@ class ReleaseInfo:
     arm_length_m: float
     load_source: str  # "status" or "config"
     calibration: dict[str, dict[str, Any]]
+    rocking: dict[str, Any] | None = None  # rocking: the hand-torque fit (twin.replay)
 
 
 @dataclass(frozen=True)
@@ -140,7 +145,8 @@ class _Test:
     theta: FloatArray
     omega: FloatArray
     state: State
-    t_s: float = 0.0
+    t_s: float = 0.0  # model time reached
+    shift_s: float = 0.0  # model time at the release (rocking: the hands-on span)
     impacts: list[SimImpact] = field(default_factory=list)
 
 
@@ -216,7 +222,9 @@ class OnlineTwin:
         self._detector = ReleaseDetector(TriggerConfig(
             accel_threshold_m_per_s2=cfg.accel_threshold_m_per_s2))
         self._ns_per_test_s = 1e9 / cfg.time_scale
-        self._ring_ns = round(cfg.ring_s * self._ns_per_test_s)
+        self._rocking = cfg.experiment == "rocking"
+        ring_s = max(cfg.ring_s, cfg.rocking_history_s) if self._rocking else cfg.ring_s
+        self._ring_ns = round(ring_s * self._ns_per_test_s)
         # pre-release history: (t_ns, values) of STRAIN; (t_ns, bar values) of ACCEL
         self._strain_ring: deque[tuple[int, tuple[float, float, float]]] = deque()
         self._accel_ring: deque[tuple[int, tuple[float, ...]]] = deque()
@@ -360,6 +368,16 @@ class OnlineTwin:
             self._candidate = None
             return
         means = np.mean(np.array(pre), axis=0)
+        offset_source = "offset from the pre-release mean"
+        rocking: dict[str, Any] | None = None
+        if self._rocking:
+            history = sorted([(t, v) for t, v in self._strain_ring if t < rel_ns]
+                             + [(t, v) for t, _, v in self._pending if t < rel_ns])
+            rest = self._rest_before_hands_on(history, rel_ns)
+            if rest is None:
+                self._candidate = None
+                return
+            means, offset_source = rest, "offset from the rest level before the hands went on"
         offsets, calib = {}, {}
         for i, ch in enumerate(("axle_left", "axle_right", "output_shaft")):
             gain = self._gains[ch]
@@ -367,11 +385,19 @@ class OnlineTwin:
             offsets[ch] = float(means[i]) - gain * loaded
             calib[ch] = {"channel": ch, "signal": STRAIN_SIGNALS[ch], "offset_mv": offsets[ch],
                          "gain_mv_per_rad": gain,
-                         "source": f"{self._gain_source}; offset from the pre-release mean"}
-        info = ReleaseInfo(rel_ns, cand_ns, source, how, m_l, m_r, arm, load_src, calib)
-        self.test = _Test(info, setup, offsets, dict(self._gains),
-                          setup.theta0_rad.copy(), setup.omega0_rad_per_s.copy(),
-                          tuple(int(s) for s in setup.state0))
+                         "source": f"{self._gain_source}; {offset_source}"}
+        theta, omega = setup.theta0_rad.copy(), setup.omega0_rad_per_s.copy()
+        state, shift = tuple(int(s) for s in setup.state0), 0.0
+        if self._rocking:
+            fitted = self._fit_rocking(history, rel_ns, offsets, setup, (m_l, m_r, arm))
+            if fitted is None:
+                self._candidate = None
+                return
+            setup, rocking, theta, omega, state, shift = fitted
+        info = ReleaseInfo(rel_ns, cand_ns, source, how, m_l, m_r, arm, load_src, calib,
+                           rocking)
+        self.test = _Test(info, setup, offsets, dict(self._gains), theta, omega, state,
+                          t_s=shift, shift_s=shift)
         self.tests.append(info)
         self._new_release = info
         self._candidate = None
@@ -379,6 +405,68 @@ class OnlineTwin:
         self._accel_ring.clear()
         self._events.append(MarkedEvent(rel_ns, "release",
                                         f"refined by {how} from {source} at {cand_ns} ns"))
+
+    # ----------------------------------------------------------------- rocking
+    def _rest_before_hands_on(self, history: list[tuple[int, tuple[float, float, float]]],
+                              rel_ns: int) -> FloatArray | None:
+        """Mean mV (3,) of the rest before the rocking began, or None (error noted).
+
+        The motion onset is where the left axle first leaves the level of the oldest
+        ``rocking_rest_min_s`` by 5 % of its largest excursion. The rest window is the last
+        ``pre_mean_s`` before it (10 ms margin); it must last ``rocking_rest_min_s`` and be
+        still (peak-to-peak under 2 % of the rocking's), or the twin joined mid-rocking.
+        """
+        cfg = self.config
+        need = round(cfg.rocking_rest_min_s * self._ns_per_test_s)
+        skipped = (f"rocking test released at {rel_ns} ns: no {cfg.rocking_rest_min_s:g} s of "
+                   "rest before the hands went on in the live history (start the twin before "
+                   "the rocking); test skipped")
+        if len(history) < 20 or history[0][0] > rel_ns - need:
+            self.errors.append(skipped)
+            return None
+        t = np.array([h[0] for h in history], dtype=np.int64)
+        v = np.array([h[1] for h in history], dtype=float)  # (n, 3)
+        dev = np.abs(v[:, 0] - np.median(v[t < t[0] + need, 0]))
+        moving = np.flatnonzero(dev > 0.05 * float(dev.max()))
+        onset = int(t[moving[0]]) if moving.size else rel_ns
+        hi = onset - round(0.01 * self._ns_per_test_s)
+        lo = max(int(t[0]), hi - round(cfg.pre_mean_s * self._ns_per_test_s))
+        win = (t >= lo) & (t < hi)
+        if (hi - int(t[0]) < need or not win.any()
+                or np.ptp(v[win, 0]) > 0.02 * float(np.ptp(v[:, 0]))):
+            self.errors.append(skipped)
+            return None
+        return np.asarray(v[win].mean(axis=0), dtype=float)
+
+    def _fit_rocking(self, history: list[tuple[int, tuple[float, float, float]]], rel_ns: int,
+                     offsets: dict[str, float], rest: ExperimentSetup,
+                     load: tuple[float, float, float]) -> tuple[
+                         ExperimentSetup, dict[str, Any], FloatArray, FloatArray, State,
+                         float] | None:
+        """Fit the hand torque on the measured rocking (:func:`twin.replay.rocking_setup`) and
+        run the model through it to the hands-off: (setup, fit, theta, omega, state, shift)."""
+        from twin.replay import rocking_setup
+
+        t = np.array([h[0] for h in history], dtype=np.int64)
+        mv = np.array([h[1][0] for h in history], dtype=float)
+        t_s = (t - rel_ns).astype(float) / self._ns_per_test_s
+        axle = (mv - offsets["axle_left"]) / self._gains["axle_left"]
+        rest_rad = float(self._rows["axle_left"] @ rest.theta0_rad)
+        m_l, m_r, arm = load
+        over = {"mass_left_kg": m_l, "mass_right_kg": m_r, "arm_length_m": arm}
+        try:
+            setup, fit = rocking_setup(f"rocking test released at {rel_ns} ns", self.system,
+                                       over, t_s, axle, rest_rad, self.config.duration_s,
+                                       exact_solver=self.solver)
+            shift = float(fit["rock_cycles"]) / float(fit["rock_frequency_hz"])
+            raw = self.solver.run(setup.theta0_rad, setup.omega0_rad_per_s, setup.state0,
+                                  setup.schedule_t_s, setup.schedule_torque_nm,
+                                  np.array([shift]), shift)
+        except (ExperimentError, SolverError) as exc:
+            self.errors.append(f"{exc}; test skipped")
+            return None
+        return (setup, fit, raw.theta_rad[:, -1].copy(), raw.omega_rad_per_s[:, -1].copy(),
+                tuple(int(s) for s in raw.states[-1]), shift)
 
     # ----------------------------------------------------------------- stepping
     def step(self) -> TwinChunk:
@@ -426,8 +514,15 @@ class OnlineTwin:
             return {}
         m_l, m_r, arm, _ = self._load()
         setup = self._setup_for(m_l, m_r, arm)
-        lo = self._strain_ring[-1][0] - round(self.config.pre_mean_s * self._ns_per_test_s)
-        means = np.mean(np.array([v for t, v in self._strain_ring if t >= lo]), axis=0)
+        span = round(self.config.pre_mean_s * self._ns_per_test_s)
+        if self._rocking:  # the rest before the hands go on: the oldest history
+            lo = self._strain_ring[0][0] + span
+            win = [v for _, v in itertools.takewhile(lambda x: x[0] < lo, self._strain_ring)]
+        else:  # scanned from the newest end: the history is long
+            lo = self._strain_ring[-1][0] - span
+            win = [v for _, v in itertools.takewhile(lambda x: x[0] >= lo,
+                                                     reversed(self._strain_ring))]
+        means = np.mean(np.array(win), axis=0)
         return {ch: float(means[i]) - self._gains[ch] * float(self._rows[ch] @ setup.theta0_rad)
                 for i, ch in enumerate(("axle_left", "axle_right", "output_shaft"))}
 
@@ -441,8 +536,9 @@ class OnlineTwin:
         if sel.size == 0:
             self._maybe_finish(test, t_s)
             return ()
+        t_model = t_s[sel] + test.shift_s
         # a sample stamped before the carried time (codec re-anchoring) gets the current state
-        t_rel = np.maximum(t_s[sel], test.t_s) - test.t_s
+        t_rel = np.maximum(t_model, test.t_s) - test.t_s
         span = float(t_rel[-1])
         if span > 0.0:
             times, torques = shifted_schedule(test.setup, test.t_s, span)
@@ -457,7 +553,8 @@ class OnlineTwin:
             new: list[SimImpact] = []
             for e in raw.events:
                 if e.new_side != 0:
-                    new.append(SimImpact(rel + round((test.t_s + e.t_s) * self._ns_per_test_s),
+                    new.append(SimImpact(rel + round((test.t_s - test.shift_s + e.t_s)
+                                                     * self._ns_per_test_s),
                                          self._clearances[e.clearance], e.new_side,
                                          e.rel_velocity_m_per_s))
             test.theta = theta[:, -1].copy()

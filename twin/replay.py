@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 
 from twin.compare import compare, extrema, lowpass
 from twin.errors import ExperimentError
+from twin.exact import ExactSolver
 from twin.experiments import ExperimentSetup, build_experiment, static_equilibrium
 from twin.measured import ACCEL_MESSAGE, STRAIN_MESSAGE, MeasuredTest, describe
 from twin.modal import contact_damping, modal_analysis
@@ -122,13 +123,19 @@ def _dominant_hz(t_s: FloatArray, x: FloatArray) -> float:
     return best_hz
 
 
-def _rocking_setup(measured: MeasuredTest, system: System, over: dict[str, Any],
-                   t_s: FloatArray, axle_rad: FloatArray, rest_rad: float,
-                   t_end: float) -> tuple[ExperimentSetup, dict[str, Any]]:
-    """The twin's rocking experiment aligned on the recording (see module doc)."""
+def rocking_setup(source: str, system: System, over: dict[str, Any], t_s: FloatArray,
+                  axle_rad: FloatArray, rest_rad: float, t_end: float,
+                  exact_solver: ExactSolver | None = None
+                  ) -> tuple[ExperimentSetup, dict[str, Any]]:
+    """The twin's rocking experiment aligned on a test's left-axle twist (see module doc).
+
+    ``t_s`` (n,) is time from the hands-off, ``axle_rad`` (n,) the measured left-axle twist and
+    ``rest_rad`` the model's left-axle twist at rest under the mean load; ``source`` names the
+    test in errors. Returns the setup (model time 0 is hands-on) and the fit's estimates.
+    """
     pre = t_s < 0
     if pre.sum() < 200:
-        raise ExperimentError(f"{measured.source}: rocking needs at least 0.1 s of recording "
+        raise ExperimentError(f"{source}: rocking needs at least 0.1 s of recording "
                               "before the hands let go")
     tp, xp = t_s[pre], axle_rad[pre] - rest_rad
     amp = float(np.max(np.abs(xp)))
@@ -157,7 +164,8 @@ def _rocking_setup(measured: MeasuredTest, system: System, over: dict[str, Any],
         tt = np.linspace(duration - 1.0 / f, duration, 400)
 
         def p2p(amp: float) -> float:
-            r = solve(system, make(amp, duration), t_eval_s=tt, duration_s=duration)
+            r = solve(system, make(amp, duration), t_eval_s=tt, duration_s=duration,
+                      exact_solver=exact_solver)
             return float(np.ptp(ch.evaluate(r.theta_rad)))
 
         # the response jumps once the far flank is reached, so bisect (in log) rather than
@@ -256,8 +264,8 @@ def twin_setup(measured: MeasuredTest, *, model: str = "rig", params_path: Path 
         _, rad0 = _twists(measured, smap)
         theta_rest, _ = static_equilibrium(system, prelim.torque_after_nm)
         rest_left = float(system.channel("twist_axle_left").evaluate(theta_rest))
-        setup, info = _rocking_setup(measured, system, dict(over), t_s, rad0["axle_left"],
-                                     rest_left, t_end)
+        setup, info = rocking_setup(measured.source, system, dict(over), t_s,
+                                    rad0["axle_left"], rest_left, t_end)
         shift = float(info["rock_cycles"]) / float(info["rock_frequency_hz"])
     else:
         setup = build_experiment(measured.experiment, system, **over,

@@ -72,7 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-scale", type=float, default=None, metavar="X",
                    help="test seconds per recorded second (default: from --sample-rate STRAIN)")
     p.add_argument("--experiment", default="mass-release-2", metavar="NAME",
-                   help="experiment whose load law starts the model (default: %(default)s)")
+                   help="experiment whose load law starts the model (default: %(default)s); "
+                        "'rocking' fits the hand torque on the history at the hands-off and "
+                        "starts the model from the rocked state")
     p.add_argument("--backend", choices=("auto", "numba", "numpy"), default="auto",
                    help="exact solver loop: compiled when numba is there (auto), or numpy "
                         "(no compile step; for slow emulated machines) (default: %(default)s)")
@@ -247,7 +249,17 @@ def _release_text(info: Any) -> str:
     return (f"## Live test\n\nreleased at {info.t_ns / 1e9:.6f} s (epoch; {info.refined_by}, "
             f"first seen by {info.source})  \nmasses {info.mass_left_kg:.2f} / "
             f"{info.mass_right_kg:.2f} kg, arm {info.arm_length_m:.3f} m ({info.load_source})  \n"
-            f"gains: {cal}")
+            f"gains: {cal}" + _rocking_text(info))
+
+
+def _rocking_text(info: Any) -> str:
+    fit = getattr(info, "rocking", None)
+    if not fit:
+        return ""
+    return (f"  \nrocking: {fit['rock_cycles']} cycles at {fit['rock_frequency_hz']:.3f} Hz, "
+            f"hand torque fitted {fit['hand_torque_nm']:.1f} N m (sine amplitude "
+            f"{fit['hand_sine_amplitude_nm']:.1f} N m); the model was run through the rocking "
+            "to the hands-off")
 
 
 def _time_scale(args: argparse.Namespace, rates: dict[str, float], codec_rate: float | None
@@ -352,7 +364,8 @@ def _run(args: argparse.Namespace) -> int:
         "tests": [{"release_t_ns": t.t_ns, "candidate_t_ns": t.candidate_t_ns,
                    "source": t.source, "refined_by": t.refined_by,
                    "masses_kg": [t.mass_left_kg, t.mass_right_kg],
-                   "arm_length_m": t.arm_length_m, "calibration": t.calibration}
+                   "arm_length_m": t.arm_length_m, "calibration": t.calibration,
+                   "rocking": t.rocking}
                   for t in tests],
         "measured_samples": counts["measured"],
         "simulated_samples": counts["simulated"],
@@ -366,7 +379,8 @@ def _run(args: argparse.Namespace) -> int:
     print(summary.format())
     for t in tests:
         print(f"twin: release at {t.t_ns} ns ({t.refined_by}, seen by {t.source}), masses "
-              f"{t.mass_left_kg:.2f}/{t.mass_right_kg:.2f} kg, arm {t.arm_length_m:.3f} m")
+              f"{t.mass_left_kg:.2f}/{t.mass_right_kg:.2f} kg, arm {t.arm_length_m:.3f} m"
+              + _rocking_text(t).replace("  \n", "; "))
     print(f"twin: {counts['simulated']} of {counts['measured']} STRAIN samples simulated, "
           f"{counts['impacts']} impacts")
     print(lag.format())

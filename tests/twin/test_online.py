@@ -211,6 +211,47 @@ def test_release_matches_the_replay_of_the_whole_recording(name: str) -> None:
     assert [t.t_ns for t in twin.tests] == [measured.load_measured(path).release_t_ns]
 
 
+def test_live_rocking_fits_the_hands_as_the_replay_does() -> None:
+    """Experiment III live: the hand torque is fitted on the history at the hands-off and the
+    model is run through the rocking, so the free response starts from the rocked state. The
+    reference is the replay of the whole recording (same fit, offsets from the end rest)."""
+    from twin.measured import load_measured
+    from twin.replay import run_against_twin
+
+    path = REC / "rocking.mcap"
+    twin = OnlineTwin(config=OnlineConfig(experiment="rocking", duration_s=2.0))
+    live = replay_recording(path, twin)
+    assert twin.errors == []
+    offline = run_against_twin(load_measured(path))
+    fit, ref = twin.tests[0].rocking, offline.setup["rocking"]
+    assert fit is not None and fit["rock_cycles"] == ref["rock_cycles"] == 3  # the emulator's
+    assert fit["rock_frequency_hz"] == pytest.approx(1.2, rel=0.02)
+    assert fit["hand_torque_nm"] == pytest.approx(ref["hand_torque_nm"], rel=0.01)
+    rel = twin.tests[0].t_ns
+    m = live.simulated & (live.t_ns <= rel + 1_000_000_000)
+    idx = np.searchsorted(offline.t_ns, live.t_ns[m])
+    assert np.array_equal(offline.t_ns[idx], live.t_ns[m])
+    # the live twin follows the replay's simulation: their motion onsets differ by a sample,
+    # which the output shaft, crossing the pawl lash, shows most
+    follow = {"axle_left": 0.01, "axle_right": 0.01, "output_shaft": 0.05}
+    for ch in TWIST_CHANNELS:
+        meas, sim = live.measured_rad[ch][m], live.simulated_rad[ch][m]
+        p2p = float(np.ptp(meas))
+        assert np.sqrt(np.mean((sim - offline.simulated_rad[ch][idx]) ** 2)) < follow[ch] * p2p
+        # ... and the measurement: a start from rest under the load would be off by ~0.3
+        assert np.sqrt(np.mean((sim - meas) ** 2)) < 0.07 * p2p, ch
+
+
+def test_live_rocking_needs_rest_before_the_hands_go_on() -> None:
+    path = REC / "rocking.mcap"
+    samples = list(iter_samples(path, ["STRAIN", "ACCEL", "RIG_STATUS"]))
+    start = samples[0].t_ns + 1_000_000_000  # joined mid-rocking
+    twin = OnlineTwin(config=OnlineConfig(experiment="rocking", duration_s=0.5))
+    run = concat(twin.process(s for s in samples if s.t_ns >= start))
+    assert twin.tests == [] and not run.simulated.any()
+    assert len(twin.errors) == 1 and "rest" in twin.errors[0] and "skipped" in twin.errors[0]
+
+
 def test_worker_thread_gives_the_same_simulation(system: System) -> None:
     release = T0_NS + 300 * STRAIN_T_NS + 250_000
     samples = _stream(system, release_ns=release, pre_s=0.3, post_s=0.5)
