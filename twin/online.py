@@ -244,7 +244,10 @@ class OnlineTwin:
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """One tiny run, so the compiled kernel is loaded before the first live chunk."""
+        """One tiny run, so the compiled kernel is loaded before the first live chunk (and the
+        rocking fit's modules, ~0.3 s to import, before the first hands-off)."""
+        if self._rocking:
+            importlib.import_module("twin.replay")
         setup = self._setup_for(*self._fallback_load())
         self.solver.run(setup.theta0_rad, setup.omega0_rad_per_s, setup.state0,
                         setup.schedule_t_s, setup.schedule_torque_nm, np.array([1e-4]), 1e-4)
