@@ -105,6 +105,52 @@ def test_rocking_double_sided_then_single_sided(rig: System) -> None:
     assert len(sides) >= 3 and sides[-2:] == [1, 1]
 
 
+def test_experiment_one_dies_out_by_the_end_of_the_third_cycle(rig: System) -> None:
+    """Rig facts, experiment I: the motion dies out by the end of the first mode's 3rd cycle."""
+    s = build_experiment("mass-release-1", rig, duration_s=4.0)
+    res = solve(rig, s, dt_s=5e-4)
+    theta_end, _ = static_equilibrium(rig, s.torque_after_nm)
+    period_s = 1.0 / 1.44
+    for name in ("twist_axle_left", "twist_axle_right", "twist_output_shaft"):
+        ch = rig.channel(name)
+        dev = np.abs(ch.evaluate(res.theta_rad) - float(ch.evaluate(theta_end)))
+        step = dev[0]
+        in_cycle = [float(dev[(res.t_s >= k * period_s) & (res.t_s < (k + 1) * period_s)].max())
+                    for k in range(3)]
+        assert in_cycle[0] == pytest.approx(step)
+        assert in_cycle[0] > in_cycle[1] > in_cycle[2]
+        assert float(dev[res.t_s >= 3 * period_s].max()) < 0.05 * step, name
+
+
+def test_rocking_flat_in_lash_humps_on_the_load_side_spikes_at_contact(rig: System) -> None:
+    """Rig facts, experiment III: flat stretches while the driveline passes through lash, larger
+    humps on the side of the mean load, acceleration spikes where the flanks meet."""
+    from twin.replay import angular_acceleration
+
+    s = build_experiment("rocking", rig)
+    res = solve(rig, s, dt_s=2.5e-4)
+    x = rig.channel("twist_axle_left").evaluate(res.theta_rad)
+    k = np.searchsorted(res.state_t_s, res.t_s, side="right") - 1
+    open_ = (res.states[np.maximum(k, 0)] == 0).any(axis=1)
+    peak = float(np.abs(x).max())
+    # every stretch in lash longer than 20 ms is flat: its median twist a few % of the humps
+    edges = np.flatnonzero(np.diff(np.r_[0, open_.astype(int), 0]))
+    stretches = [(a, b) for a, b in zip(edges[::2], edges[1::2], strict=True)
+                 if res.t_s[b - 1] - res.t_s[a] > 0.02]
+    assert len(stretches) >= 6
+    for a, b in stretches:
+        assert float(np.median(np.abs(x[a:b]))) < 0.08 * peak, res.t_s[a]
+    # the masses' side (+, the mean load's flank) carries the larger humps
+    assert x.max() > 1.5 * -x.min() > 0
+    # pinion acceleration: spikes within 1 ms of each impact, quiet elsewhere
+    acc = np.abs(angular_acceleration(rig, s, res, np.arange(res.t_s.size))[
+        rig.dof_names.index("fd_pinion")])
+    near = np.zeros(res.t_s.size, dtype=bool)
+    for imp in res.impacts:
+        near |= np.abs(res.t_s - imp.t_s) < 1e-3
+    assert float(acc[near].max()) > 10 * float(np.percentile(acc[~near], 99))
+
+
 def test_bad_overrides(rig: System) -> None:
     with pytest.raises(ExperimentError, match="unknown experiment"):
         build_experiment("drop-test", rig)
