@@ -190,13 +190,20 @@ def test_live_on_the_virtual_bus_with_the_emulator(tmp_path: Path, dashboard: bo
 
 
 def test_live_rocking_test_starts_the_twin_from_the_rocked_state(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """Experiment III live: hand torque fitted at the hands-off, free response followed."""
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """Experiment III live: hand torque fitted at the hands-off, free response followed, the
+    hands-on phase simulated back in time on the dashboard."""
+    pytest.importorskip("twin.dashboard")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     channel = f"live-cli-rocking-{os.getpid()}"
     cfg = EmulatorConfig(experiment="rocking", seed=4, pre_s=2.8, post_s=0.6,
                          rate_scale=SCALE)
+    rrd = tmp_path / "live.rrd"
     code, summary, sim = _run_live(tmp_path, channel, cfg,
-                                   ["--experiment", "rocking", "--pre", "12"])  # wall s
+                                   ["--experiment", "rocking", "--pre", "12",  # wall s
+                                    "--rrd", str(rrd)])
     out = capsys.readouterr().out
     assert code == 0, out
     (test,) = summary["tests"]
@@ -223,6 +230,17 @@ def test_live_rocking_test_starts_the_twin_from_the_rocked_state(
         a = sim[f"simulated_rad_{ch}"][m][i_live]
         b = offline.simulated_rad[ch][offline.simulated][i_off]
         assert np.max(np.abs(a - b)) <= 0.01 * np.ptp(b), ch
+    # the dashboard holds the rocking phase simulated back to the hands-on, then the rest
+    bf_t = sim["backfill_t_ns"]
+    assert summary["backfilled_samples"] == bf_t.size > 1000 and bf_t[-1] < test["release_t_ns"]
+    assert "rocking samples simulated back to the hands-on" in out
+    from tests.twin.test_dashboard import read_rrd
+
+    series, _static, _events = read_rrd(rrd)
+    for ch in TWIST_CHANNELS:
+        got = series[f"/simulated/{ch}"]
+        np.testing.assert_array_equal(got.recorded_ns, np.concatenate((bf_t, sim["t_ns"][m])))
+        np.testing.assert_allclose(got.values[:bf_t.size], sim[f"backfill_simulated_rad_{ch}"])
 
 
 def test_live_bad_options_are_named(capsys: pytest.CaptureFixture[str]) -> None:

@@ -107,6 +107,26 @@ class ReleaseInfo:
 
 
 @dataclass(frozen=True)
+class Backfill:
+    """The model's run through a rocking test's hands-on phase, sent once at the hands-off.
+
+    Shapes: ``t_ns`` and every array of ``measured_rad``, ``simulated_rad`` and ``gaps_m``
+    (k,): the STRAIN samples from the fitted hands-on to the hands-off, measured with the
+    test's offsets.
+    """
+
+    t_ns: IntArray
+    measured_rad: dict[str, FloatArray]
+    simulated_rad: dict[str, FloatArray]
+    gaps_m: dict[str, FloatArray]
+    impacts: tuple[SimImpact, ...]
+
+    @property
+    def size(self) -> int:
+        return int(self.t_ns.size)
+
+
+@dataclass(frozen=True)
 class TwinChunk:
     """What one step produced.
 
@@ -128,6 +148,7 @@ class TwinChunk:
     accel: dict[str, FloatArray]
     events: tuple[MarkedEvent, ...]
     release: ReleaseInfo | None  # set in the chunk where a test starts
+    backfill: Backfill | None = None  # rocking: simulated hands-on phase, with the release
 
     @property
     def size(self) -> int:
@@ -240,6 +261,7 @@ class OnlineTwin:
         self.tests: list[ReleaseInfo] = []
         self.errors: list[str] = []
         self._new_release: ReleaseInfo | None = None
+        self._new_backfill: Backfill | None = None
         self._bar = tuple(s for s in ACCEL_SIGNALS if s.startswith("bar_"))
         self._warm_up()
 
@@ -462,12 +484,24 @@ class OnlineTwin:
                                        over, t_s, axle, rest_rad, self.config.duration_s,
                                        exact_solver=self.solver)
             shift = float(fit["rock_cycles"]) / float(fit["rock_frequency_hz"])
+            on = t_s + shift >= 0.0  # the history from the fitted hands-on
+            t_eval = np.r_[t_s[on] + shift, shift]
             raw = self.solver.run(setup.theta0_rad, setup.omega0_rad_per_s, setup.state0,
-                                  setup.schedule_t_s, setup.schedule_torque_nm,
-                                  np.array([shift]), shift)
+                                  setup.schedule_t_s, setup.schedule_torque_nm, t_eval, shift)
         except (ExperimentError, SolverError) as exc:
             self.errors.append(f"{exc}; test skipped")
             return None
+        theta = raw.theta_rad[:, :-1]
+        v = np.array([h[1] for h in history], dtype=float)[on]  # (k, 3)
+        names = ("axle_left", "axle_right", "output_shaft")
+        self._new_backfill = Backfill(
+            t[on],
+            {ch: (v[:, i] - offsets[ch]) / self._gains[ch] for i, ch in enumerate(names)},
+            {ch: self._rows[ch] @ theta for ch in TWIST_CHANNELS},
+            {c: self._g[i] @ theta for i, c in enumerate(self._clearances)},
+            tuple(SimImpact(rel_ns + round((e.t_s - shift) * self._ns_per_test_s),
+                            self._clearances[e.clearance], e.new_side, e.rel_velocity_m_per_s)
+                  for e in raw.events if e.new_side != 0))
         return (setup, fit, raw.theta_rad[:, -1].copy(), raw.omega_rad_per_s[:, -1].copy(),
                 tuple(int(s) for s in raw.states[-1]), shift)
 
@@ -507,9 +541,10 @@ class OnlineTwin:
         av = np.array([a[1] for a in acc], dtype=float).reshape(m, len(ACCEL_SIGNALS)).T
         events, self._events = tuple(self._events), []
         release, self._new_release = self._new_release, None
+        backfill, self._new_backfill = self._new_backfill, None
         return TwinChunk(t_ns, rx_ns, measured_mv, measured_rad, sim_mask, sim, gaps, impacts,
                          accel_t, {s: av[i] for i, s in enumerate(ACCEL_SIGNALS)}, events,
-                         release)
+                         release, backfill)
 
     def _provisional_offsets(self) -> dict[str, float]:
         """Offsets as they would be at a release now (empty before any status message)."""
@@ -622,6 +657,7 @@ def concat(chunks: Iterable[TwinChunk]) -> TwinChunk:
         {s: _cat([c.accel[s] for c in cs], float) for s in ACCEL_SIGNALS},
         tuple(e for c in cs for e in c.events),
         next((c.release for c in cs if c.release is not None), None),
+        next((c.backfill for c in cs if c.backfill is not None), None),
     )
 
 

@@ -136,6 +136,7 @@ class _Consumer:
         self.measured = 0
         self.simulated = 0
         self.impacts = 0
+        self.backfilled = 0
         self._held: list[Any] = []
         self._last_send = self._last_full = time.monotonic()
         self._none = np.zeros(0, dtype=np.int64)
@@ -173,6 +174,8 @@ class _Consumer:
         self.measured += chunk.size
         self.simulated += int(m.sum())
         self.impacts += len(chunk.impacts)
+        if chunk.backfill is not None:
+            self.backfilled += chunk.backfill.size
         if self.keep:
             self.chunks.append(chunk)
         dash = self.dashboard
@@ -182,6 +185,11 @@ class _Consumer:
             dash.log_event(ev.t_ns, ev.kind, ev.detail)
         if chunk.release is not None:
             dash.log_summary(_release_text(chunk.release))
+        bf = chunk.backfill
+        if bf is not None and bf.size:  # rocking: the fitted hands-on phase, back in time
+            dash.log_simulated(bf.t_ns, bf.simulated_rad, bf.gaps_m, bf.measured_rad)
+            for imp in bf.impacts:
+                dash.log_impact(imp.t_ns, imp.element, imp.side, imp.rel_velocity_m_per_s)
         if chunk.size:
             ok = np.isfinite(chunk.measured_rad["axle_left"])
             if ok.any():
@@ -203,7 +211,7 @@ class _Consumer:
         if self.dashboard is not None:
             self.dashboard.close()
         return {"measured": self.measured, "simulated": self.simulated, "impacts": self.impacts,
-                "run": concat(self.chunks) if self.keep else None}
+                "backfilled": self.backfilled, "run": concat(self.chunks) if self.keep else None}
 
 
 #: the dashboard series sent every --dashboard-interval (the others every _SLOW_S)
@@ -370,6 +378,7 @@ def _run(args: argparse.Namespace) -> int:
         "measured_samples": counts["measured"],
         "simulated_samples": counts["simulated"],
         "simulated_impacts": counts["impacts"],
+        "backfilled_samples": counts["backfilled"],
         "lag": lag.to_dict(),
         "cpu": {"wall_s": wall, "process_s": proc_cpu, "receive_thread_s": rx_cpu,
                 "twin_thread_s": lag.worker_cpu_s, "twin_process_s": res["child_cpu_s"],
@@ -382,7 +391,9 @@ def _run(args: argparse.Namespace) -> int:
               f"{t.mass_left_kg:.2f}/{t.mass_right_kg:.2f} kg, arm {t.arm_length_m:.3f} m"
               + _rocking_text(t).replace("  \n", "; "))
     print(f"twin: {counts['simulated']} of {counts['measured']} STRAIN samples simulated, "
-          f"{counts['impacts']} impacts")
+          f"{counts['impacts']} impacts"
+          + (f"; {counts['backfilled']} rocking samples simulated back to the hands-on"
+             if counts["backfilled"] else ""))
     print(lag.format())
     where = "twin process" if args.twin_in == "process" else "twin thread"
     print(f"cpu: {proc_cpu:.2f} s over {wall:.2f} s wall "
@@ -433,4 +444,11 @@ def _save_sim(path: Path, run: Any, lag_ms: Any) -> None:
     for prefix, group in (("measured_rad_", run.measured_rad), ("measured_mv_", run.measured_mv),
                           ("simulated_rad_", run.simulated_rad), ("gap_m_", run.gaps_m)):
         arrays.update({prefix + k: v for k, v in group.items()})
+    bf = run.backfill
+    if bf is not None:  # rocking: the model's run through the hands-on phase
+        arrays["backfill_t_ns"] = bf.t_ns
+        for prefix, group in (("backfill_measured_rad_", bf.measured_rad),
+                              ("backfill_simulated_rad_", bf.simulated_rad),
+                              ("backfill_gap_m_", bf.gaps_m)):
+            arrays.update({prefix + k: v for k, v in group.items()})
     np.savez_compressed(path, **arrays)

@@ -240,6 +240,19 @@ def test_live_rocking_fits_the_hands_as_the_replay_does() -> None:
         assert np.sqrt(np.mean((sim - offline.simulated_rad[ch][idx]) ** 2)) < follow[ch] * p2p
         # ... and the measurement: a start from rest under the load would be off by ~0.3
         assert np.sqrt(np.mean((sim - meas) ** 2)) < 0.07 * p2p, ch
+    # the hands-on phase, simulated back in time at the hands-off, is the replay's too
+    bf = live.backfill
+    assert bf is not None and bf.size > 1000
+    shift_ns = 1e9 * fit["rock_cycles"] / fit["rock_frequency_hz"]
+    assert abs(int(bf.t_ns[0]) - (rel - shift_ns)) <= STRAIN_T_NS and bf.t_ns[-1] < rel
+    idx = np.searchsorted(offline.t_ns, bf.t_ns)
+    assert np.array_equal(offline.t_ns[idx], bf.t_ns)
+    for ch in TWIST_CHANNELS:
+        p2p = float(np.ptp(bf.measured_rad[ch]))
+        sim = bf.simulated_rad[ch]
+        assert np.sqrt(np.mean((sim - offline.simulated_rad[ch][idx]) ** 2)) < follow[ch] * p2p
+        assert np.sqrt(np.mean((sim - bf.measured_rad[ch]) ** 2)) < 0.15 * p2p, ch
+    assert {i.side for i in bf.impacts} == {-1, 1}  # rocked through both flanks
 
 
 def test_live_rocking_needs_rest_before_the_hands_go_on() -> None:
