@@ -61,3 +61,8 @@ def test_export_cli_and_errors(recording: Path, tmp_path: Path,
     assert not (tmp_path / "b.csv").exists()  # nothing half-written on a bad input
     with pytest.raises(RecordingError):
         export(broken, "csv")
+
+
+def test_mf4_is_offered_when_asammdf_is_installed() -> None:
+    pytest.importorskip("asammdf")
+    assert "mf4" in EXPORT_FORMATS  # and so the round trip above runs for it
