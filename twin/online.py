@@ -15,6 +15,10 @@ release its simulated partner.
 * **Model start**: the load from the last status message before the release (masses, arm) gives
   the experiment's static equilibrium (:func:`twin.experiments.build_experiment`), with zero
   velocity.
+* **Rocking** (``experiment="rocking"``): the offsets come from the rest before the hands went
+  on, the hand torque is fitted on the history and the model is run through the rocking to the
+  hands-off; that run reaches the consumer once, as the chunk's ``backfill``
+  (:mod:`twin.online_rocking`).
 * **Stepping**: each step advances :class:`twin.exact.ExactSolver` from the carried state
   (angles, velocities, contact state) over the new samples' times; the closed-form motion is
   restarted exactly, so chunked stepping equals one long run (tests/twin/test_online.py).
@@ -47,6 +51,7 @@ from twin.errors import ExperimentError, SolverError
 from twin.exact import ExactSolver
 from twin.experiments import ExperimentSetup, build_experiment
 from twin.model import get_model
+from twin.online_rocking import Backfill, fit_rocking, rest_before_hands_on
 from twin.system import System
 from twin.testrun import ACCEL_SIGNALS, STRAIN_SIGNALS, TWIST_CHANNELS, MarkedEvent, SimImpact
 
@@ -104,26 +109,6 @@ class ReleaseInfo:
     load_source: str  # "status" or "config"
     calibration: dict[str, dict[str, Any]]
     rocking: dict[str, Any] | None = None  # rocking: the hand-torque fit (twin.replay)
-
-
-@dataclass(frozen=True)
-class Backfill:
-    """The model's run through a rocking test's hands-on phase, sent once at the hands-off.
-
-    Shapes: ``t_ns`` and every array of ``measured_rad``, ``simulated_rad`` and ``gaps_m``
-    (k,): the STRAIN samples from the fitted hands-on to the hands-off, measured with the
-    test's offsets.
-    """
-
-    t_ns: IntArray
-    measured_rad: dict[str, FloatArray]
-    simulated_rad: dict[str, FloatArray]
-    gaps_m: dict[str, FloatArray]
-    impacts: tuple[SimImpact, ...]
-
-    @property
-    def size(self) -> int:
-        return int(self.t_ns.size)
 
 
 @dataclass(frozen=True)
@@ -398,8 +383,11 @@ class OnlineTwin:
         if self._rocking:
             history = sorted([(t, v) for t, v in self._strain_ring if t < rel_ns]
                              + [(t, v) for t, _, v in self._pending if t < rel_ns])
-            rest = self._rest_before_hands_on(history, rel_ns)
-            if rest is None:
+            rest = rest_before_hands_on(history, rel_ns, rest_min_s=cfg.rocking_rest_min_s,
+                                        pre_mean_s=cfg.pre_mean_s,
+                                        ns_per_s=self._ns_per_test_s)
+            if isinstance(rest, str):
+                self.errors.append(rest)
                 self._candidate = None
                 return
             means, offset_source = rest, "offset from the rest level before the hands went on"
@@ -414,11 +402,18 @@ class OnlineTwin:
         theta, omega = setup.theta0_rad.copy(), setup.omega0_rad_per_s.copy()
         state, shift = tuple(int(s) for s in setup.state0), 0.0
         if self._rocking:
-            fitted = self._fit_rocking(history, rel_ns, offsets, setup, (m_l, m_r, arm))
-            if fitted is None:
+            start = fit_rocking(history, rel_ns, system=self.system, solver=self.solver,
+                                rest=setup, load=(m_l, m_r, arm), offsets_mv=offsets,
+                                gains_mv_per_rad=self._gains, rows=self._rows,
+                                gap_rows=self._g, duration_s=cfg.duration_s,
+                                ns_per_s=self._ns_per_test_s)
+            if isinstance(start, str):
+                self.errors.append(start)
                 self._candidate = None
                 return
-            setup, rocking, theta, omega, state, shift = fitted
+            setup, rocking, shift = start.setup, start.fit, start.shift_s
+            theta, omega, state = start.theta_rad, start.omega_rad_per_s, start.state
+            self._new_backfill = start.backfill
         info = ReleaseInfo(rel_ns, cand_ns, source, how, m_l, m_r, arm, load_src, calib,
                            rocking)
         self.test = _Test(info, setup, offsets, dict(self._gains), theta, omega, state,
@@ -430,80 +425,6 @@ class OnlineTwin:
         self._accel_ring.clear()
         self._events.append(MarkedEvent(rel_ns, "release",
                                         f"refined by {how} from {source} at {cand_ns} ns"))
-
-    # ----------------------------------------------------------------- rocking
-    def _rest_before_hands_on(self, history: list[tuple[int, tuple[float, float, float]]],
-                              rel_ns: int) -> FloatArray | None:
-        """Mean mV (3,) of the rest before the rocking began, or None (error noted).
-
-        The motion onset is where the left axle first leaves the level of the oldest
-        ``rocking_rest_min_s`` by 5 % of its largest excursion. The rest window is the last
-        ``pre_mean_s`` before it (10 ms margin); it must last ``rocking_rest_min_s`` and be
-        still (peak-to-peak under 2 % of the rocking's), or the twin joined mid-rocking.
-        """
-        cfg = self.config
-        need = round(cfg.rocking_rest_min_s * self._ns_per_test_s)
-        skipped = (f"rocking test released at {rel_ns} ns: no {cfg.rocking_rest_min_s:g} s of "
-                   "rest before the hands went on in the live history (start the twin before "
-                   "the rocking); test skipped")
-        if len(history) < 20 or history[0][0] > rel_ns - need:
-            self.errors.append(skipped)
-            return None
-        t = np.array([h[0] for h in history], dtype=np.int64)
-        v = np.array([h[1] for h in history], dtype=float)  # (n, 3)
-        dev = np.abs(v[:, 0] - np.median(v[t < t[0] + need, 0]))
-        moving = np.flatnonzero(dev > 0.05 * float(dev.max()))
-        onset = int(t[moving[0]]) if moving.size else rel_ns
-        hi = onset - round(0.01 * self._ns_per_test_s)
-        lo = max(int(t[0]), hi - round(cfg.pre_mean_s * self._ns_per_test_s))
-        win = (t >= lo) & (t < hi)
-        if (hi - int(t[0]) < need or not win.any()
-                or np.ptp(v[win, 0]) > 0.02 * float(np.ptp(v[:, 0]))):
-            self.errors.append(skipped)
-            return None
-        return np.asarray(v[win].mean(axis=0), dtype=float)
-
-    def _fit_rocking(self, history: list[tuple[int, tuple[float, float, float]]], rel_ns: int,
-                     offsets: dict[str, float], rest: ExperimentSetup,
-                     load: tuple[float, float, float]) -> tuple[
-                         ExperimentSetup, dict[str, Any], FloatArray, FloatArray, State,
-                         float] | None:
-        """Fit the hand torque on the measured rocking (:func:`twin.replay.rocking_setup`) and
-        run the model through it to the hands-off: (setup, fit, theta, omega, state, shift)."""
-        from twin.replay import rocking_setup
-
-        t = np.array([h[0] for h in history], dtype=np.int64)
-        mv = np.array([h[1][0] for h in history], dtype=float)
-        t_s = (t - rel_ns).astype(float) / self._ns_per_test_s
-        axle = (mv - offsets["axle_left"]) / self._gains["axle_left"]
-        rest_rad = float(self._rows["axle_left"] @ rest.theta0_rad)
-        m_l, m_r, arm = load
-        over = {"mass_left_kg": m_l, "mass_right_kg": m_r, "arm_length_m": arm}
-        try:
-            setup, fit = rocking_setup(f"rocking test released at {rel_ns} ns", self.system,
-                                       over, t_s, axle, rest_rad, self.config.duration_s,
-                                       exact_solver=self.solver)
-            shift = float(fit["rock_cycles"]) / float(fit["rock_frequency_hz"])
-            on = t_s + shift >= 0.0  # the history from the fitted hands-on
-            t_eval = np.r_[t_s[on] + shift, shift]
-            raw = self.solver.run(setup.theta0_rad, setup.omega0_rad_per_s, setup.state0,
-                                  setup.schedule_t_s, setup.schedule_torque_nm, t_eval, shift)
-        except (ExperimentError, SolverError) as exc:
-            self.errors.append(f"{exc}; test skipped")
-            return None
-        theta = raw.theta_rad[:, :-1]
-        v = np.array([h[1] for h in history], dtype=float)[on]  # (k, 3)
-        names = ("axle_left", "axle_right", "output_shaft")
-        self._new_backfill = Backfill(
-            t[on],
-            {ch: (v[:, i] - offsets[ch]) / self._gains[ch] for i, ch in enumerate(names)},
-            {ch: self._rows[ch] @ theta for ch in TWIST_CHANNELS},
-            {c: self._g[i] @ theta for i, c in enumerate(self._clearances)},
-            tuple(SimImpact(rel_ns + round((e.t_s - shift) * self._ns_per_test_s),
-                            self._clearances[e.clearance], e.new_side, e.rel_velocity_m_per_s)
-                  for e in raw.events if e.new_side != 0))
-        return (setup, fit, raw.theta_rad[:, -1].copy(), raw.omega_rad_per_s[:, -1].copy(),
-                tuple(int(s) for s in raw.states[-1]), shift)
 
     # ----------------------------------------------------------------- stepping
     def step(self) -> TwinChunk:
