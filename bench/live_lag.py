@@ -101,9 +101,12 @@ def _group(comm: str) -> str:
 
 
 def run_once(dashboard: bool, twin_in: str, post_s: float, seed: int, tmp: Path,
-             extra: list[str] | None = None) -> dict[str, Any]:
+             extra: list[str] | None = None, experiment: str = "mass-release-2"
+             ) -> dict[str, Any]:
     channel = f"bench-live-{os.getpid()}-{int(dashboard)}-{twin_in}"
-    cfg = EmulatorConfig(experiment="mass-release-2", seed=seed, pre_s=1.5, post_s=post_s + 0.5,
+    # a rocking test needs its hands-on phase (2.5 s) and some rest before it in the history
+    pre_s = 3.0 if experiment == "rocking" else 1.5
+    cfg = EmulatorConfig(experiment=experiment, seed=seed, pre_s=pre_s, post_s=post_s + 0.5,
                          realtime=True,
                          cache_dir=Path.home() / ".cache" / "rigtwin" / "emulator")
     summary_path = tmp / f"summary-{int(dashboard)}.json"
@@ -111,7 +114,7 @@ def run_once(dashboard: bool, twin_in: str, post_s: float, seed: int, tmp: Path,
             "--pre", "1.0", "--post", str(post_s), "--max-triggers", "1",
             "--duration", str(post_s + 20), "--summary-json", str(summary_path), "-q",
             "--sim-out", str(tmp / f"sim-{int(dashboard)}.npz"),
-            "--twin-in", twin_in]
+            "--twin-in", twin_in, "--experiment", experiment]
     if dashboard:
         argv += ["--rrd", str(tmp / "live.rrd")]
     argv += extra or []
@@ -156,6 +159,9 @@ def main() -> int:
     ap.add_argument("--post", type=float, default=3.0, help="seconds after the release")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--experiment", default="mass-release-2",
+                    choices=("mass-release-1", "mass-release-2", "rocking"),
+                    help="emulated test (rocking: the hand-torque fit runs at the hands-off)")
     ap.add_argument("--live-args", default="", metavar="ARGS",
                     help="extra 'rigtwin live' options for every run, e.g. "
                          "'--dashboard-interval 0.01 --step-interval 0.005'")
@@ -174,10 +180,11 @@ def main() -> int:
         for rep in range(args.repeats):
             for name, dash, twin_in in configs:
                 rows.append((name, rep, run_once(dash, twin_in, args.post, args.seed, Path(d),
-                                                 args.live_args.split())))
+                                                 args.live_args.split(), args.experiment)))
     cores = len(os.sched_getaffinity(0))
-    print(f"rigtwin live on a virtual bus, full rate (4,050 frames/s), {args.post:g} s after "
-          f"the release; {cores} cores, load average {os.getloadavg()[0]:.1f}")
+    print(f"rigtwin live on a virtual bus, full rate (4,050 frames/s), {args.experiment}, "
+          f"{args.post:g} s after the release; {cores} cores, load average "
+          f"{os.getloadavg()[0]:.1f}")
     head = (f"{'configuration':<22}{'samples':>8}{'p50 ms':>8}{'p99 ms':>8}{'max ms':>8}"
             f"{'drops':>6}{'CPU/core':>10}{'receive':>9}{'emulator':>10}{'twin thr':>10}"
             f"{'twin proc':>11}{'send late p99/max':>19}{'0-0.1 s p50':>12}{'later p99':>10}")
