@@ -162,11 +162,14 @@ def rocking_setup(source: str, system: System, over: dict[str, Any], t_s: FloatA
     if hand is None:
         ch = system.channel("twist_axle_left")
         tt = np.linspace(duration - 1.0 / f, duration, 400)
+        exact = exact_solver if exact_solver is not None else ExactSolver(system)
 
         def p2p(amp: float) -> float:
-            r = solve(system, make(amp, duration), t_eval_s=tt, duration_s=duration,
-                      exact_solver=exact_solver)
-            return float(np.ptp(ch.evaluate(r.theta_rad)))
+            # the raw exact run: only theta is needed, not a full SimulationResult
+            s = make(amp, duration)
+            raw = exact.run(s.theta0_rad, s.omega0_rad_per_s, s.state0, s.schedule_t_s,
+                            s.schedule_torque_nm, tt, duration)
+            return float(np.ptp(ch.evaluate(raw.theta_rad)))
 
         # the response jumps once the far flank is reached, so bisect (in log) rather than
         # scale: the last-cycle peak-to-peak grows monotonically with the hand torque
