@@ -111,11 +111,12 @@ def test_failing_listener_costs_no_frames(tmp_path: Path) -> None:
 
 
 # ------------------------------------------------------------------------- rigtwin live
-def _run_live(tmp_path: Path, channel: str, config: EmulatorConfig, extra: list[str]
-              ) -> tuple[int, dict[str, Any], Any]:
+def _run_live(tmp_path: Path, channel: str, config: EmulatorConfig, extra: list[str],
+              pre: list[str] | None = None) -> tuple[int, dict[str, Any], Any]:
     rates = sample_rate_overrides(SCALE)
     argv = ["-i", "virtual", "-c", channel, "-o", str(tmp_path / "live.mcap"),
-            "--pre", "1.0", "--post", "1.6", "--max-triggers", "1", "--duration", "30",
+            *(["--pre", "1.0"] if pre is None else pre),
+            "--post", "1.6", "--max-triggers", "1", "--duration", "30",
             "--sim-out", str(tmp_path / "sim.npz"),
             "--summary-json", str(tmp_path / "summary.json"), "-q", *extra,
             *(a for k, v in rates.items() for a in ("--sample-rate", f"{k}={v:g}"))]
@@ -201,9 +202,9 @@ def test_live_rocking_test_starts_the_twin_from_the_rocked_state(
     cfg = EmulatorConfig(experiment="rocking", seed=4, pre_s=2.8, post_s=0.6,
                          rate_scale=SCALE)
     rrd = tmp_path / "live.rrd"
+    # the default --pre of a rocking test (6 test s) keeps the rocking and the rest before it
     code, summary, sim = _run_live(tmp_path, channel, cfg,
-                                   ["--experiment", "rocking", "--pre", "12",  # wall s
-                                    "--rrd", str(rrd)])
+                                   ["--experiment", "rocking", "--rrd", str(rrd)], pre=[])
     out = capsys.readouterr().out
     assert code == 0, out
     (test,) = summary["tests"]

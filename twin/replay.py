@@ -56,6 +56,7 @@ from twin.testrun import ACCEL_SIGNALS, TWIST_CHANNELS, MarkedEvent, SimImpact, 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
+ROCK_REST_MIN_S = 0.1  # rest needed before the hands go on (as the online twin)
 ROCK_FIT_ITERATIONS = 16  # bisection steps for the hand torque (0.02 % of the bracket)
 HAND_PROFILE = "sine"
 SINE_STEPS = 40
@@ -138,9 +139,16 @@ def rocking_setup(source: str, system: System, over: dict[str, Any], t_s: FloatA
         raise ExperimentError(f"{source}: rocking needs at least 0.1 s of recording "
                               "before the hands let go")
     tp, xp = t_s[pre], axle_rad[pre] - rest_rad
-    amp = float(np.max(np.abs(xp)))
-    moving = np.flatnonzero(np.abs(xp) > 0.05 * amp)
+    # onset: leaving the level the record starts at (the rest, whatever the gauge offsets)
+    dev = np.abs(xp - float(np.median(xp[tp < tp[0] + ROCK_REST_MIN_S])))
+    moving = np.flatnonzero(dev > 0.05 * float(dev.max()))
     t_on = float(tp[moving[0]]) if moving.size else float(tp[0])
+    if t_on - float(tp[0]) < ROCK_REST_MIN_S:
+        raise ExperimentError(
+            f"{source}: the record starts {t_on - float(tp[0]):.3f} s before the driveline "
+            f"moves; the hand fit needs the whole rocking and {ROCK_REST_MIN_S:g} s of rest "
+            "before it (record rocking tests with a longer pre-trigger time, e.g. "
+            "'rigtwin record --experiment rocking', whose default is 6 s)")
     cycles = _rocking_cycles(tp[tp >= t_on], xp[tp >= t_on])
     if cycles >= 1:
         f = cycles / -t_on  # the hands act from the onset of motion to the release

@@ -49,8 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0,
                    help="seed of the hidden plant perturbation and the sensor model "
                         "(default: %(default)s)")
-    p.add_argument("--pre", type=float, default=2.0, metavar="S",
-                   help="hold time before the release (default: %(default)s s)")
+    p.add_argument("--pre", type=float, default=None, metavar="S",
+                   help="hold time before the release (default: 2 s; rocking: the rocking "
+                        "plus 0.5 s of rest before the hands go on)")
     p.add_argument("--post", type=float, default=5.0, metavar="S",
                    help="time after the release (default: %(default)s s)")
     p.add_argument("--rate-scale", type=float, default=1.0, metavar="F",
@@ -62,8 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     r = p.add_argument_group("recording (emulator and recorder in one process)")
     r.add_argument("--record", type=Path, default=None, metavar="OUT.mcap",
                    help="also record the test from the same bus, triggered on the release")
-    r.add_argument("--record-pre", type=float, default=1.0, metavar="S",
-                   help="pre-trigger time of the recording (default: %(default)s s)")
+    r.add_argument("--record-pre", type=float, default=None, metavar="S",
+                   help="pre-trigger time of the recording (default: 1 s; rocking: all of "
+                        "--pre, so the file holds the rocking and the rest before it)")
     r.add_argument("--record-post", type=float, default=None, metavar="S",
                    help="post-trigger time of the recording (default: --post)")
     r.add_argument("--operator", default="rigtwin emulate", metavar="NAME",
@@ -79,7 +81,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    _default_times(args)
     return run_reporting_errors("emulate", lambda: _run(args))
+
+
+def _default_times(args: argparse.Namespace) -> None:
+    """A rocking test needs its hands-on phase and some rest before it on the bus and in the
+    file, or neither the replay nor the live twin can fit the hands."""
+    from daq.plant import EXPERIMENTS as TESTS
+
+    rocking_s = TESTS[args.experiment].rocking_duration_s
+    if args.pre is None:
+        args.pre = rocking_s + 0.5 if rocking_s else 2.0
+    if args.record_pre is None:
+        wall_pre = (args.pre + 0.1) / args.rate_scale if args.rate_scale > 0 else args.pre
+        args.record_pre = wall_pre if rocking_s else 1.0
 
 
 def _run(args: argparse.Namespace) -> int:

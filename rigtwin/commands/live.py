@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from rigtwin.commands._common import run_reporting_errors
+from rigtwin.commands.record import ROCKING_PRE_S
 
 EPILOG = """\
 examples:
@@ -59,8 +60,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve the Rerun web viewer on 127.0.0.1 (when no display is there)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds (default: after --max-triggers, or Ctrl-C)")
-    p.add_argument("--pre", type=float, default=1.0, metavar="S",
-                   help="pre-trigger time kept in the file (default: %(default)s s)")
+    p.add_argument("--pre", type=float, default=None, metavar="S",
+                   help="pre-trigger time kept in the file (default: 1 s; with --experiment "
+                        "rocking 6 test seconds, so the file holds the rocking and the rest "
+                        "before it, as 'rigtwin replay' needs)")
     p.add_argument("--post", type=float, default=5.0, metavar="S",
                    help="post-trigger time kept and simulated (default: %(default)s s)")
     p.add_argument("--trigger", choices=("release", "accel", "any"), default="any",
@@ -304,9 +307,11 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--dashboard-interval must be in [0, 1] s, got "
                           f"{args.dashboard_interval}")
     rates = parse_sample_rates(args.sample_rate)
-    trigger = TriggerConfig(source=args.trigger, pre_s=args.pre, post_s=args.post,
-                            mode="single", max_triggers=args.max_triggers)
     scale = _time_scale(args, rates, Codec().messages["STRAIN"].sample_rate_hz)
+    pre = args.pre if args.pre is not None else (
+        ROCKING_PRE_S / scale if args.experiment == "rocking" else 1.0)
+    trigger = TriggerConfig(source=args.trigger, pre_s=pre, post_s=args.post,
+                            mode="single", max_triggers=args.max_triggers)
     opts = {"config": {"experiment": args.experiment, "time_scale": scale,
                        "duration_s": args.post * scale + 0.03},
             "sensor_map": args.sensor_map, "backend": args.backend, "rrd": args.rrd,

@@ -27,6 +27,10 @@ crashed file with 'rigtwin recover'.
 """
 
 
+#: default pre-trigger time of a rocking test: a few hand cycles at ~1.4 Hz and the rest before
+ROCKING_PRE_S = 6.0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from daq.bus import add_bus_arguments
 
@@ -52,8 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     t = p.add_argument_group("trigger (like a Vector logging block)")
     t.add_argument("--trigger", choices=("release", "accel", "any"), default=None,
                    help="arm on the mass release; omitted: record everything")
-    t.add_argument("--pre", type=float, default=1.0, metavar="S",
-                   help="pre-trigger time kept (default: %(default)s s)")
+    t.add_argument("--pre", type=float, default=None, metavar="S",
+                   help="pre-trigger time kept (default: 1 s; 6 s with --experiment rocking, "
+                        "so the file holds the rocking and the rest before the hands go on)")
     t.add_argument("--post", type=float, default=5.0, metavar="S",
                    help="post-trigger time kept (default: %(default)s s)")
     t.add_argument("--mode", choices=("single", "continuous"), default="single",
@@ -96,7 +101,9 @@ def _run(args: argparse.Namespace) -> int:
     rates = parse_sample_rates(args.sample_rate)
     trigger = None
     if args.trigger is not None:
-        trigger = TriggerConfig(source=args.trigger, pre_s=args.pre, post_s=args.post,
+        pre = args.pre if args.pre is not None else ROCKING_PRE_S if (
+            args.experiment == "rocking") else 1.0
+        trigger = TriggerConfig(source=args.trigger, pre_s=pre, post_s=args.post,
                                 mode=args.mode, accel_threshold_m_per_s2=args.accel_threshold,
                                 max_triggers=args.max_triggers)
     extra: dict[str, object] = {}

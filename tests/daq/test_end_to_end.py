@@ -217,3 +217,21 @@ def test_cli_emulate_record(tmp_path: Path) -> None:
     (trig,) = [e.t_ns for e in iter_events(out) if e.kind == "trigger"]
     assert trig - raw[0].t_ns >= 0.2e9 - SAMPLE_S * 1e9
     assert raw[-1].t_ns - trig >= 0.6e9 - 2 * SAMPLE_S * 1e9
+
+
+def test_cli_emulate_rocking_defaults_record_what_the_replay_needs(tmp_path: Path) -> None:
+    """Default times of a rocking test: the stream and the file hold the whole rocking and the
+    rest before the hands go on, so the replay can fit the hands (3 cycles at 1.2 Hz)."""
+    from twin.measured import load_measured
+    from twin.replay import run_against_twin
+
+    out = tmp_path / "rocking.mcap"
+    rc = emulate_cmd.main(["-i", "virtual", "-c", "e2e-rocking", "--experiment", "rocking",
+                           "--seed", "5", "--post", "1.5", "--record", str(out), "--realtime"])
+    assert rc == 0
+    raw = list(iter_raw(out))
+    (trig,) = [e.t_ns for e in iter_events(out) if e.kind == "trigger"]
+    assert trig - raw[0].t_ns >= 2.9e9  # 2.5 s of rocking and 0.5 s of rest, less a sample
+    fit = run_against_twin(load_measured(out)).setup["rocking"]
+    assert fit["rock_cycles"] == 3
+    assert fit["rock_frequency_hz"] == pytest.approx(1.2, rel=0.02)

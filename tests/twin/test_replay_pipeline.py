@@ -230,3 +230,15 @@ def test_dropped_samples_leave_a_hole_and_change_nothing_else(runs: Runs) -> Non
         # no lash crossing: the exact solution at a time does not depend on the other times
         assert np.allclose(run.simulated_rad[ch], full.simulated_rad[ch][keep], rtol=0,
                            atol=1e-12, equal_nan=True)
+
+
+def test_rocking_fit_refuses_a_record_that_starts_mid_rocking() -> None:
+    """Without the rest before the hands go on, the cycles and the hands-on are unknowable."""
+    from twin.errors import ExperimentError
+    from twin.model import get_model
+    from twin.replay import rocking_setup
+
+    t_s = np.arange(-2.0, 0.5, 5e-4)
+    axle = np.where(t_s < 0, 0.01 * np.sin(2 * np.pi * 1.3 * t_s + 1.0), 0.0)
+    with pytest.raises(ExperimentError, match=r"rec\.mcap: the record starts 0\.000 s before"):
+        rocking_setup("rec.mcap", get_model("rig"), {}, t_s, axle, 0.0, 0.5)
