@@ -153,6 +153,7 @@ def test_live_on_the_virtual_bus_with_the_emulator(tmp_path: Path, dashboard: bo
     assert summary["time_scale"] == pytest.approx(SCALE) and summary["twin_in"] == twin_in
     (test,) = summary["tests"]
     assert test["refined_by"] == "accel onset" and test["masses_kg"] == [20.0, 20.0]
+    assert test["experiment"] == "mass-release-2" and test["rocking"] is None  # auto, by status
     # every STRAIN sample the recording holds after the trigger has a simulated partner
     rec = tmp_path / "live.mcap"
     trigger = next(e.t_ns for e in iter_events(rec) if e.kind == "trigger")
@@ -295,3 +296,15 @@ def test_twin_process_sends_samples_and_events_unchanged() -> None:
     got = [x for b in batches for x in _unpack(pickle.loads(pickle.dumps(b)), schemas)]
     assert got == items
     assert proc.close() is None
+
+
+def test_a_rocking_test_recorded_too_short_is_warned_about() -> None:
+    from twin.online import ReleaseInfo
+
+    info = ReleaseInfo(5, 5, "release", "accel onset", 0.0, 0.0, 0.6, "status", {},
+                       {"hands_on_t_s": -2.5}, "rocking")
+    (warning,) = live._short_rocking_records([info], pre_s=1.0, scale=1.0)
+    assert "keeps 1 s before the hands-off" in warning and "2.6 s before it" in warning
+    assert live._short_rocking_records([info], pre_s=6.0, scale=1.0) == []
+    # a slowed emulator (a quarter of the rate) takes four times as long on the wire
+    assert live._short_rocking_records([info], pre_s=6.0, scale=0.25) != []

@@ -38,6 +38,7 @@ from numpy.typing import NDArray
 from daq.errors import RecordingError
 from daq.mcapio import Event, iter_events, iter_samples, read_metadata
 from twin.errors import MeasurementError
+from twin.testrun import TEST_STATE_ROCKING
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -49,7 +50,6 @@ ACCEL_MESSAGE = "ACCEL"
 BAR_ACCEL_SIGNALS: tuple[str, ...] = ("bar_left_m_per_s2", "bar_right_m_per_s2")
 STRAIN_SIGNAL_NAMES: tuple[str, ...] = ("axle_left_mV", "axle_right_mV", "output_shaft_mV")
 MAGNET_SIGNALS: tuple[str, ...] = ("magnet_left", "magnet_right")
-TEST_STATE_ROCKING = 4  # RIG_STATUS.test_state while the bars are rocked by hand
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,8 @@ release its simulated partner.
 * **Model start**: the load from the last status message before the release (masses, arm) gives
   the experiment's static equilibrium (:func:`twin.experiments.build_experiment`), with zero
   velocity.
-* **Rocking** (``experiment="rocking"``): the offsets come from the rest before the hands went
+* **Rocking** (``experiment="rocking"``, or ``"auto"`` with RIG_STATUS reporting the rocking
+  state before the release): the offsets come from the rest before the hands went
   on, the hand torque is fitted on the history and the model is run through the rocking to the
   hands-off; that run reaches the consumer once, as the chunk's ``backfill``
   (:mod:`twin.online_rocking`).
@@ -53,7 +54,14 @@ from twin.experiments import ExperimentSetup, build_experiment
 from twin.model import get_model
 from twin.online_rocking import Backfill, fit_rocking, rest_before_hands_on
 from twin.system import System
-from twin.testrun import ACCEL_SIGNALS, STRAIN_SIGNALS, TWIST_CHANNELS, MarkedEvent, SimImpact
+from twin.testrun import (
+    ACCEL_SIGNALS,
+    STRAIN_SIGNALS,
+    TEST_STATE_ROCKING,
+    TWIST_CHANNELS,
+    MarkedEvent,
+    SimImpact,
+)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -70,6 +78,8 @@ class OnlineConfig:
     Times are test seconds (the model's clock); recorded times are divided by ``time_scale``.
     """
 
+    #: the registered experiment whose load law starts the model, or "auto": rocking when the
+    #: last RIG_STATUS before the release says so, else a mass release of the reported masses
     experiment: str = "mass-release-2"
     duration_s: float = 5.0  # simulated time after the release, then the twin re-arms
     time_scale: float = 1.0  # test seconds per recorded second (emulator rate_scale)
@@ -109,6 +119,7 @@ class ReleaseInfo:
     load_source: str  # "status" or "config"
     calibration: dict[str, dict[str, Any]]
     rocking: dict[str, Any] | None = None  # rocking: the hand-torque fit (twin.replay)
+    experiment: str = ""  # the experiment the model ran (config, or chosen by "auto")
 
 
 @dataclass(frozen=True)
@@ -228,9 +239,10 @@ class OnlineTwin:
         self._detector = ReleaseDetector(TriggerConfig(
             accel_threshold_m_per_s2=cfg.accel_threshold_m_per_s2))
         self._ns_per_test_s = 1e9 / cfg.time_scale
-        self._rocking = cfg.experiment == "rocking"
-        ring_s = max(cfg.ring_s, cfg.rocking_history_s) if self._rocking else cfg.ring_s
+        self._may_rock = cfg.experiment in ("rocking", "auto")
+        ring_s = max(cfg.ring_s, cfg.rocking_history_s) if self._may_rock else cfg.ring_s
         self._ring_ns = round(ring_s * self._ns_per_test_s)
+        self._release_ring_ns = round(cfg.ring_s * self._ns_per_test_s)
         # pre-release history: (t_ns, values) of STRAIN; (t_ns, bar values) of ACCEL
         self._strain_ring: deque[tuple[int, tuple[float, float, float]]] = deque()
         self._accel_ring: deque[tuple[int, tuple[float, ...]]] = deque()
@@ -238,7 +250,8 @@ class OnlineTwin:
         self._accel_new: list[tuple[int, tuple[float, ...]]] = []
         self._events: list[MarkedEvent] = []
         self._status: dict[str, float] | None = None
-        self._setups: dict[tuple[float, float, float], ExperimentSetup] = {}
+        self._prev_status: dict[str, float] | None = None  # the edge's status says "released"
+        self._setups: dict[tuple[str, float, float, float], ExperimentSetup] = {}
         self._candidate: tuple[int, str] | None = None
         self._last_accel_ns: int | None = None
         self._last_strain_ns: int | None = None
@@ -253,7 +266,7 @@ class OnlineTwin:
     def _warm_up(self) -> None:
         """One tiny run, so the compiled kernel is loaded before the first live chunk (and the
         rocking fit's modules, ~0.3 s to import, before the first hands-off)."""
-        if self._rocking:
+        if self._may_rock:
             importlib.import_module("twin.replay")
         setup = self._setup_for(*self._fallback_load())
         self.solver.run(setup.theta0_rad, setup.omega0_rad_per_s, setup.state0,
@@ -289,7 +302,7 @@ class OnlineTwin:
                 self._trim(self._accel_ring, item.t_ns)
             self._last_accel_ns = item.t_ns
         elif msg == "RIG_STATUS" and self.test is None and self._candidate is None:
-            self._status = dict(item.values)
+            self._prev_status, self._status = self._status, dict(item.values)
         for det in self._detector.feed(item):
             if self.armed:
                 self._candidate = (det.t_ns, det.kind)
@@ -305,9 +318,27 @@ class OnlineTwin:
             ring.popleft()
 
     # ----------------------------------------------------------------- load and release
+    def _rocking(self) -> bool:
+        """Is the test that is being released a rocking test (see OnlineConfig.experiment)?"""
+        exp = self.config.experiment
+        return exp == "rocking" or (exp == "auto" and any(
+            st is not None and st.get("test_state") == TEST_STATE_ROCKING
+            for st in (self._status, self._prev_status)))
+
+    def _experiment(self) -> str:
+        exp = self.config.experiment
+        if exp != "auto":
+            return exp
+        if self._rocking():
+            return "rocking"
+        # the reported masses load the model either way; the name follows twin.measured's rule
+        st = self._status or {}
+        heavier = max(float(st.get("mass_left_kg", 20.0)), float(st.get("mass_right_kg", 20.0)))
+        return "mass-release-2" if heavier >= 12.5 else "mass-release-1"
+
     def _fallback_load(self) -> tuple[float, float, float]:
         cfg = self.config
-        probe = build_experiment(cfg.experiment, self.system)
+        probe = build_experiment(self._experiment(), self.system)
         arm = cfg.arm_length_m if cfg.arm_length_m is not None else probe.parameters[
             "arm_length_m"]
         return (cfg.mass_left_kg if cfg.mass_left_kg is not None
@@ -316,12 +347,13 @@ class OnlineTwin:
                 else probe.parameters["mass_right_kg"], arm)
 
     def _setup_for(self, m_l: float, m_r: float, arm: float) -> ExperimentSetup:
-        key = (m_l, m_r, arm)
+        exp = self._experiment()
+        key = (exp, m_l, m_r, arm)
         setup = self._setups.get(key)
         if setup is None:
             setup = self._setups[key] = build_experiment(
-                self.config.experiment, self.system, mass_left_kg=m_l, mass_right_kg=m_r,
-                arm_length_m=arm, duration_s=self.config.duration_s)
+                exp, self.system, mass_left_kg=m_l, mass_right_kg=m_r, arm_length_m=arm,
+                duration_s=self.config.duration_s)
         return setup
 
     def _load(self) -> tuple[float, float, float, str]:
@@ -345,9 +377,15 @@ class OnlineTwin:
         cfg = self.config
         if not self._accel_ring:
             return cand_ns, "candidate"
-        t = np.array([a[0] for a in self._accel_ring], dtype=np.int64)
+        # the last ring_s before the candidate (a rocking history is longer), oldest first
+        since = cand_ns - self._release_ring_ns
+        recent = list(itertools.takewhile(lambda x: x[0] >= since, reversed(self._accel_ring)))
+        recent.reverse()
+        if not recent:
+            return cand_ns, "candidate"
+        t = np.array([a[0] for a in recent], dtype=np.int64)
         bars = [ACCEL_SIGNALS.index(s) for s in self._bar]
-        a = np.array([[a[1][i] for i in bars] for a in self._accel_ring]).T  # (2, m)
+        a = np.array([[a[1][i] for i in bars] for a in recent]).T  # (2, m)
         lo = cand_ns - round(cfg.onset_search_s * self._ns_per_test_s)
         hi = cand_ns + round(cfg.onset_after_s * self._ns_per_test_s)
         base = t < lo
@@ -380,7 +418,8 @@ class OnlineTwin:
         means = np.mean(np.array(pre), axis=0)
         offset_source = "offset from the pre-release mean"
         rocking: dict[str, Any] | None = None
-        if self._rocking:
+        is_rocking = self._rocking()
+        if is_rocking:
             history = sorted([(t, v) for t, v in self._strain_ring if t < rel_ns]
                              + [(t, v) for t, _, v in self._pending if t < rel_ns])
             rest = rest_before_hands_on(history, rel_ns, rest_min_s=cfg.rocking_rest_min_s,
@@ -401,7 +440,7 @@ class OnlineTwin:
                          "source": f"{self._gain_source}; {offset_source}"}
         theta, omega = setup.theta0_rad.copy(), setup.omega0_rad_per_s.copy()
         state, shift = tuple(int(s) for s in setup.state0), 0.0
-        if self._rocking:
+        if is_rocking:
             start = fit_rocking(history, rel_ns, system=self.system, solver=self.solver,
                                 rest=setup, load=(m_l, m_r, arm), offsets_mv=offsets,
                                 gains_mv_per_rad=self._gains, rows=self._rows,
@@ -415,7 +454,7 @@ class OnlineTwin:
             theta, omega, state = start.theta_rad, start.omega_rad_per_s, start.state
             self._new_backfill = start.backfill
         info = ReleaseInfo(rel_ns, cand_ns, source, how, m_l, m_r, arm, load_src, calib,
-                           rocking)
+                           rocking, self._experiment())
         self.test = _Test(info, setup, offsets, dict(self._gains), theta, omega, state,
                           t_s=shift, shift_s=shift)
         self.tests.append(info)
@@ -474,7 +513,7 @@ class OnlineTwin:
         m_l, m_r, arm, _ = self._load()
         setup = self._setup_for(m_l, m_r, arm)
         span = round(self.config.pre_mean_s * self._ns_per_test_s)
-        if self._rocking:  # the rest before the hands go on: the oldest history
+        if self._rocking():  # the rest before the hands go on: the oldest history
             lo = self._strain_ring[0][0] + span
             win = [v for _, v in itertools.takewhile(lambda x: x[0] < lo, self._strain_ring)]
         else:  # scanned from the newest end: the history is long

@@ -29,6 +29,8 @@ STRAIN_SIGNALS: dict[str, str] = {
     "axle_right": "axle_right_mV",
     "output_shaft": "output_shaft_mV",
 }
+#: RIG_STATUS.test_state while the bars are rocked by hand (dbc/rig.dbc VAL_ "rocking").
+TEST_STATE_ROCKING = 4
 #: ACCEL message signals (m/s^2).
 ACCEL_SIGNALS: tuple[str, ...] = (
     "bar_left_m_per_s2",

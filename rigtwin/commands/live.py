@@ -74,10 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a node's nominal sample rate (repeatable)")
     p.add_argument("--time-scale", type=float, default=None, metavar="X",
                    help="test seconds per recorded second (default: from --sample-rate STRAIN)")
-    p.add_argument("--experiment", default="mass-release-2", metavar="NAME",
-                   help="experiment whose load law starts the model (default: %(default)s); "
-                        "'rocking' fits the hand torque on the history at the hands-off and "
-                        "starts the model from the rocked state")
+    p.add_argument("--experiment", default="auto", metavar="NAME",
+                   help="experiment whose load law starts the model: mass-release-1, "
+                        "mass-release-2, rocking, or auto (default): rocking when RIG_STATUS "
+                        "reports the rocking state before the release, else a mass release of "
+                        "the reported masses. Rocking fits the hand torque on the history at "
+                        "the hands-off and starts the model from the rocked state")
     p.add_argument("--backend", choices=("auto", "numba", "numpy"), default="auto",
                    help="exact solver loop: compiled when numba is there (auto), or numpy "
                         "(no compile step; for slow emulated machines) (default: %(default)s)")
@@ -257,10 +259,27 @@ def _setup(opts: dict[str, Any]) -> tuple[Any, _Consumer, Any, Any]:
 
 def _release_text(info: Any) -> str:
     cal = ", ".join(f"{ch} {c['gain_mv_per_rad']:.0f} mV/rad" for ch, c in info.calibration.items())
-    return (f"## Live test\n\nreleased at {info.t_ns / 1e9:.6f} s (epoch; {info.refined_by}, "
+    return (f"## Live test: {info.experiment or 'mass release'}\n\n"
+            f"released at {info.t_ns / 1e9:.6f} s (epoch; {info.refined_by}, "
             f"first seen by {info.source})  \nmasses {info.mass_left_kg:.2f} / "
             f"{info.mass_right_kg:.2f} kg, arm {info.arm_length_m:.3f} m ({info.load_source})  \n"
             f"gains: {cal}" + _rocking_text(info))
+
+
+def _short_rocking_records(tests: Any, pre_s: float, scale: float) -> list[str]:
+    """Warnings for rocking tests whose file does not hold the rocking (replay needs it)."""
+    out = []
+    for t in tests:
+        fit = getattr(t, "rocking", None)
+        if not fit:
+            continue
+        need_s = (-float(fit["hands_on_t_s"]) + 0.1) / scale  # recorded seconds
+        if pre_s < need_s:
+            out.append(f"rocking test released at {t.t_ns} ns: the recording keeps {pre_s:g} s "
+                       f"before the hands-off but the hands went on {need_s:.1f} s before it; "
+                       "'rigtwin replay' needs all of it (use --experiment rocking, whose "
+                       "default --pre is 6 s, or a longer --pre)")
+    return out
 
 
 def _rocking_text(info: Any) -> str:
@@ -342,8 +361,9 @@ def _run(args: argparse.Namespace) -> int:
             recorder = Recorder(out, trigger=trigger, sample_rates_hz=rates,
                                 channel=bus.channel, listeners=[twin_side.put],
                                 chunk_interval_s=args.chunk_interval,
-                                metadata=TestMetadata(experiment=args.experiment,
-                                                      operator="rigtwin live"),
+                                metadata=TestMetadata(
+                                    experiment="" if args.experiment == "auto"
+                                    else args.experiment, operator="rigtwin live"),
                                 config={"live": {"time_scale": scale,
                                                  "twin_in": args.twin_in}})
             with recorder:
@@ -378,7 +398,7 @@ def _run(args: argparse.Namespace) -> int:
                    "source": t.source, "refined_by": t.refined_by,
                    "masses_kg": [t.mass_left_kg, t.mass_right_kg],
                    "arm_length_m": t.arm_length_m, "calibration": t.calibration,
-                   "rocking": t.rocking}
+                   "experiment": t.experiment, "rocking": t.rocking}
                   for t in tests],
         "measured_samples": counts["measured"],
         "simulated_samples": counts["simulated"],
@@ -404,6 +424,7 @@ def _run(args: argparse.Namespace) -> int:
     print(f"cpu: {proc_cpu:.2f} s over {wall:.2f} s wall "
           f"({100 * report['cpu']['process_per_core']:.0f} % of {_cores()} cores, incl. the "
           f"{where}); receive thread {rx_cpu:.2f} s, twin thread {lag.worker_cpu_s:.2f} s")
+    report["errors"] += _short_rocking_records(tests, pre, scale)
     for err in report["errors"]:
         print(f"rigtwin live: warning: {err}", file=sys.stderr)
     if args.sim_out is not None and counts["run"] is not None:

@@ -255,6 +255,22 @@ def test_live_rocking_fits_the_hands_as_the_replay_does() -> None:
     assert {i.side for i in bf.impacts} == {-1, 1}  # rocked through both flanks
 
 
+@pytest.mark.parametrize("name", ["mass-release-1", "mass-release-2", "rocking"])
+def test_auto_picks_the_experiment_from_the_rig_status(name: str) -> None:
+    """experiment="auto" (the live default) runs what RIG_STATUS reports: the same simulation
+    as the experiment named explicitly."""
+    path = REC / f"{name}.mcap"
+    auto = OnlineTwin(config=OnlineConfig(experiment="auto", duration_s=0.5))
+    run_auto = replay_recording(path, auto)
+    named = OnlineTwin(config=OnlineConfig(experiment=name, duration_s=0.5))
+    run_named = replay_recording(path, named)
+    assert auto.errors == [] and [t.experiment for t in auto.tests] == [name]
+    assert (auto.tests[0].rocking is not None) == (name == "rocking")
+    assert np.array_equal(run_auto.simulated, run_named.simulated)
+    for ch in TWIST_CHANNELS:
+        np.testing.assert_array_equal(run_auto.simulated_rad[ch], run_named.simulated_rad[ch])
+
+
 def test_live_rocking_needs_rest_before_the_hands_go_on() -> None:
     path = REC / "rocking.mcap"
     samples = list(iter_samples(path, ["STRAIN", "ACCEL", "RIG_STATUS"]))
