@@ -52,7 +52,7 @@ from twin.errors import ExperimentError, SolverError
 from twin.exact import ExactSolver
 from twin.experiments import ExperimentSetup, build_experiment
 from twin.model import get_model
-from twin.online_rocking import Backfill, fit_rocking, rest_before_hands_on
+from twin.online_rocking import Backfill, fit_rocking, history_arrays, rest_before_hands_on
 from twin.system import System
 from twin.testrun import (
     ACCEL_SIGNALS,
@@ -420,9 +420,10 @@ class OnlineTwin:
         rocking: dict[str, Any] | None = None
         is_rocking = self._rocking()
         if is_rocking:
-            history = sorted([(t, v) for t, v in self._strain_ring if t < rel_ns]
-                             + [(t, v) for t, _, v in self._pending if t < rel_ns])
-            rest = rest_before_hands_on(history, rel_ns, rest_min_s=cfg.rocking_rest_min_s,
+            hist_t, hist_mv = history_arrays(
+                [(t, v) for t, v in self._strain_ring if t < rel_ns]
+                + [(t, v) for t, _, v in self._pending if t < rel_ns])
+            rest = rest_before_hands_on(hist_t, hist_mv, rel_ns, rest_min_s=cfg.rocking_rest_min_s,
                                         pre_mean_s=cfg.pre_mean_s,
                                         ns_per_s=self._ns_per_test_s)
             if isinstance(rest, str):
@@ -441,7 +442,8 @@ class OnlineTwin:
         theta, omega = setup.theta0_rad.copy(), setup.omega0_rad_per_s.copy()
         state, shift = tuple(int(s) for s in setup.state0), 0.0
         if is_rocking:
-            start = fit_rocking(history, rel_ns, system=self.system, solver=self.solver,
+            start = fit_rocking(hist_t, hist_mv, rel_ns, system=self.system,
+                                solver=self.solver,
                                 rest=setup, load=(m_l, m_r, arm), offsets_mv=offsets,
                                 gains_mv_per_rad=self._gains, rows=self._rows,
                                 gap_rows=self._g, duration_s=cfg.duration_s,

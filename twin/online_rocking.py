@@ -15,7 +15,7 @@ No I/O; errors come back as a message for the caller's error list.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -30,9 +30,15 @@ from twin.testrun import TWIST_CHANNELS, SimImpact
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-#: STRAIN history: (t_ns, (axle_left, axle_right, output_shaft) mV), sorted by time
-History = Sequence[tuple[int, tuple[float, float, float]]]
 STRAIN_ORDER = ("axle_left", "axle_right", "output_shaft")
+
+
+def history_arrays(items: Iterable[tuple[int, tuple[float, float, float]]]
+                   ) -> tuple[IntArray, FloatArray]:
+    """STRAIN history as arrays sorted by time: t_ns (n,) and mV (n, 3) in STRAIN_ORDER."""
+    rows = sorted(items)
+    t = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
+    return t, np.array([r[1] for r in rows], dtype=float).reshape(len(rows), 3)
 
 
 @dataclass(frozen=True)
@@ -68,9 +74,12 @@ class RockingStart:
     backfill: Backfill
 
 
-def rest_before_hands_on(history: History, rel_ns: int, *, rest_min_s: float,
+def rest_before_hands_on(t: IntArray, v: FloatArray, rel_ns: int, *, rest_min_s: float,
                          pre_mean_s: float, ns_per_s: float) -> FloatArray | str:
     """Mean mV (3,) of the rest before the rocking began, or why there is none.
+
+    ``t`` (n,) and ``v`` (n, 3) are the STRAIN history before the hands-off
+    (:func:`history_arrays`).
 
     The motion onset is where the left axle first leaves the level of the oldest
     ``rest_min_s`` by 5 % of its largest excursion. The rest window is the last ``pre_mean_s``
@@ -80,10 +89,8 @@ def rest_before_hands_on(history: History, rel_ns: int, *, rest_min_s: float,
     need = round(rest_min_s * ns_per_s)
     why = (f"rocking test released at {rel_ns} ns: no {rest_min_s:g} s of rest before the "
            "hands went on in the live history (start the twin before the rocking); test skipped")
-    if len(history) < 20 or history[0][0] > rel_ns - need:
+    if t.size < 20 or int(t[0]) > rel_ns - need:
         return why
-    t = np.array([h[0] for h in history], dtype=np.int64)
-    v = np.array([h[1] for h in history], dtype=float)  # (n, 3)
     dev = np.abs(v[:, 0] - np.median(v[t < t[0] + need, 0]))
     moving = np.flatnonzero(dev > 0.05 * float(dev.max()))
     onset = int(t[moving[0]]) if moving.size else rel_ns
@@ -96,21 +103,20 @@ def rest_before_hands_on(history: History, rel_ns: int, *, rest_min_s: float,
     return np.asarray(v[win].mean(axis=0), dtype=float)
 
 
-def fit_rocking(history: History, rel_ns: int, *, system: System, solver: ExactSolver,
-                rest: ExperimentSetup, load: tuple[float, float, float],
+def fit_rocking(t: IntArray, v: FloatArray, rel_ns: int, *, system: System,
+                solver: ExactSolver, rest: ExperimentSetup, load: tuple[float, float, float],
                 offsets_mv: dict[str, float], gains_mv_per_rad: dict[str, float],
                 rows: dict[str, FloatArray], gap_rows: FloatArray, duration_s: float,
                 ns_per_s: float) -> RockingStart | str:
     """Fit the hand torque on the measured rocking and run the model to the hands-off.
 
-    ``rest`` is the rocking experiment at rest under the mean load, ``load`` (mass left, mass
-    right, arm), ``rows`` the twist-channel rows (n_dof,) and ``gap_rows`` (n_clear, n_dof).
-    Returns the start, or why the fit failed.
+    ``t`` (n,) and ``v`` (n, 3) are the STRAIN history before the hands-off; ``rest`` is the
+    rocking experiment at rest under the mean load; ``load`` is (mass left, mass right, arm);
+    ``rows`` are the twist-channel rows (n_dof,) and ``gap_rows`` (n_clear, n_dof). Returns the
+    start, or why the fit failed.
     """
     from twin.replay import rocking_setup  # the replay's fit, shared; heavy imports
 
-    t = np.array([h[0] for h in history], dtype=np.int64)
-    v = np.array([h[1] for h in history], dtype=float)  # (n, 3)
     t_s = (t - rel_ns).astype(float) / ns_per_s
     axle = (v[:, 0] - offsets_mv["axle_left"]) / gains_mv_per_rad["axle_left"]
     rest_rad = float(rows["axle_left"] @ rest.theta0_rad)
