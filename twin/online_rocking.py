@@ -74,6 +74,15 @@ class RockingStart:
     backfill: Backfill
 
 
+def motion_onset(x: FloatArray, early: NDArray[np.bool_]) -> int | None:
+    """Index of the first sample of ``x`` (n,) that leaves the level of the ``early`` (n,)
+    samples (their median) by 5 % of its largest excursion; None when nothing moves. The
+    rocking onset rule of both the live twin and the replay."""
+    dev = np.abs(x - float(np.median(x[early])))
+    moving = np.flatnonzero(dev > 0.05 * float(dev.max()))
+    return int(moving[0]) if moving.size else None
+
+
 def rest_before_hands_on(t: IntArray, v: FloatArray, rel_ns: int, *, rest_min_s: float,
                          pre_mean_s: float, ns_per_s: float) -> FloatArray | str:
     """Mean mV (3,) of the rest before the rocking began, or why there is none.
@@ -91,9 +100,8 @@ def rest_before_hands_on(t: IntArray, v: FloatArray, rel_ns: int, *, rest_min_s:
            "hands went on in the live history (start the twin before the rocking); test skipped")
     if t.size < 20 or int(t[0]) > rel_ns - need:
         return why
-    dev = np.abs(v[:, 0] - np.median(v[t < t[0] + need, 0]))
-    moving = np.flatnonzero(dev > 0.05 * float(dev.max()))
-    onset = int(t[moving[0]]) if moving.size else rel_ns
+    k = motion_onset(v[:, 0], t < t[0] + need)
+    onset = int(t[k]) if k is not None else rel_ns
     hi = onset - round(0.01 * ns_per_s)
     lo = max(int(t[0]), hi - round(pre_mean_s * ns_per_s))
     win = (t >= lo) & (t < hi)

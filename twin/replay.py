@@ -48,6 +48,7 @@ from twin.experiments import ExperimentSetup, build_experiment, static_equilibri
 from twin.measured import ACCEL_MESSAGE, STRAIN_MESSAGE, MeasuredTest, describe
 from twin.modal import contact_damping, modal_analysis
 from twin.model import get_model
+from twin.online_rocking import motion_onset
 from twin.sensors import SensorMap, calibrate_at_rest, calibrate_from_load_step
 from twin.solvers import SimulationResult, solve
 from twin.system import System
@@ -140,9 +141,8 @@ def rocking_setup(source: str, system: System, over: dict[str, Any], t_s: FloatA
                               "before the hands let go")
     tp, xp = t_s[pre], axle_rad[pre] - rest_rad
     # onset: leaving the level the record starts at (the rest, whatever the gauge offsets)
-    dev = np.abs(xp - float(np.median(xp[tp < tp[0] + ROCK_REST_MIN_S])))
-    moving = np.flatnonzero(dev > 0.05 * float(dev.max()))
-    t_on = float(tp[moving[0]]) if moving.size else float(tp[0])
+    k = motion_onset(xp, tp < tp[0] + ROCK_REST_MIN_S)
+    t_on = float(tp[k]) if k is not None else float(tp[0])
     if t_on - float(tp[0]) < ROCK_REST_MIN_S:
         raise ExperimentError(
             f"{source}: the record starts {t_on - float(tp[0]):.3f} s before the driveline "
