@@ -6,7 +6,6 @@ in one call, and synthetic sample streams whose release instant and sensor law a
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +13,7 @@ import pytest
 
 from daq.codec import DecodedSample
 from daq.mcapio import iter_events, iter_samples
+from tests.twin._roundoff import impact_time_tol_s, restart_tol
 from twin.experiments import build_experiment
 from twin.model import get_model
 from twin.online import OnlineConfig, OnlineTwin, TwinChunk, concat, replay_recording
@@ -90,43 +90,6 @@ def _rel(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
 
 
-#: Round-off of one restart, relative to the state: the state is mapped into the regime's modal
-#: coordinates and back, eps (2.2e-16) times the eigenvector condition of this model (a few
-#: thousand for its spread of inertias). Which bits are lost differs between CPUs and BLAS kernels.
-RESTART_ROUNDOFF = 1e-12
-
-
-def _amplification(system: System, duration_s: float) -> float:
-    """How much the motion up to ``duration_s`` amplifies a relative error of the initial state.
-
-    Measured by perturbing the initial state by 1e-10, far above round-off, so the figure is the
-    dynamics' own (the same on every CPU): about 11 before the first impact, a few hundred after
-    the impacts of experiment II.
-    """
-    setup = build_experiment("mass-release-2", system, mass_left_kg=20.0, mass_right_kg=20.0,
-                             arm_length_m=0.6, duration_s=duration_s)
-    t_s = np.linspace(0.0, duration_s, 2001)
-    ref = solve(system, setup, t_eval_s=t_s)
-    theta = setup.theta0_rad * (1.0 + 1e-10 * np.random.default_rng(0).standard_normal(
-        system.n_dof))
-    got = solve(system, dataclasses.replace(setup, theta0_rad=theta), t_eval_s=t_s)
-    return max(_rel(got.channels["twist_" + ch], ref.channels["twist_" + ch])
-               for ch in TWIST_CHANNELS) / 1e-10
-
-
-def _restart_tol(system: System, duration_s: float, restarts: int) -> float:
-    """Bound on the relative twist/gap difference between two runs that restart ``restarts``
-    times in all: each restart's round-off, amplified by the motion after it, adds up (worst
-    case, linearly)."""
-    return max(restarts, 1) * RESTART_ROUNDOFF * _amplification(system, duration_s)
-
-
-def _impact_time_tol_s(tol: float, gap_scale_m: float, closing_m_per_s: float) -> float:
-    """An impact is a zero of the gap: a gap error ``tol * gap_scale_m`` moves it by that over
-    the closing speed; 1 ns more for the integer-nanosecond stamps of the online twin."""
-    return 1e-9 + tol * gap_scale_m / abs(closing_m_per_s)
-
-
 @pytest.mark.parametrize("every", [1, 37, 700])
 def test_chunked_stepping_equals_one_long_exact_run(system: System, every: int) -> None:
     release = T0_NS + 300 * STRAIN_T_NS + 250_000  # mid-interval: the onset refinement's estimate
@@ -144,8 +107,8 @@ def test_chunked_stepping_equals_one_long_exact_run(system: System, every: int) 
     # amplify that round-off, so the bound follows from the restart count and the amplification.
     restarts = len(chunks)
     quiet = t_s < 0.45  # before the first impact
-    tol_quiet = _restart_tol(system, 0.45, restarts)
-    tol = _restart_tol(system, float(t_s[-1]), restarts)
+    tol_quiet = restart_tol(system, 0.45, restarts)
+    tol = restart_tol(system, float(t_s[-1]), restarts)
     ref0 = solve(system, build_experiment(
         "mass-release-2", system, mass_left_kg=20.0, mass_right_kg=20.0, arm_length_m=0.6,
         duration_s=0.45), t_eval_s=t_s[quiet], duration_s=0.45)
@@ -165,7 +128,7 @@ def test_chunked_stepping_equals_one_long_exact_run(system: System, every: int) 
                  for i, c in enumerate(ref.clearance_names)}
     for got, want in zip(run.impacts, ref.impacts, strict=True):
         err_s = abs((got.t_ns - release) * 1e-9 - want.t_s)
-        assert err_s < _impact_time_tol_s(tol, gap_scale[want.element],
+        assert err_s < impact_time_tol_s(tol, gap_scale[want.element],
                                           want.rel_velocity_m_per_s), (want, err_s)
 
 
@@ -340,7 +303,7 @@ def test_worker_thread_gives_the_same_simulation(system: System) -> None:
     assert not worker.errors
     assert np.array_equal(run.t_ns, ref.t_ns) and np.array_equal(run.simulated, ref.simulated)
     m = ref.simulated
-    tol = _restart_tol(system, 0.6, len(ref_chunks) + len(got))  # other chunks: other restarts
+    tol = restart_tol(system, 0.6, len(ref_chunks) + len(got))  # other chunks: other restarts
     for ch in TWIST_CHANNELS:
         assert _rel(run.simulated_rad[ch][m], ref.simulated_rad[ch][m]) < tol
     assert lag.samples == int(m.sum())
@@ -367,7 +330,7 @@ def test_worker_run_on_the_callers_thread_gives_the_same_simulation(system: Syst
     assert not worker.errors
     assert np.array_equal(run.t_ns, ref.t_ns) and np.array_equal(run.simulated, ref.simulated)
     m = ref.simulated
-    tol = _restart_tol(system, 0.6, len(ref_chunks) + len(got))
+    tol = restart_tol(system, 0.6, len(ref_chunks) + len(got))
     for ch in TWIST_CHANNELS:
         assert _rel(run.simulated_rad[ch][m], ref.simulated_rad[ch][m]) < tol
     assert lag.samples == int(m.sum()) and lag.steps >= len(samples) // 37

@@ -14,8 +14,10 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
+from tests.twin._roundoff import restart_tol
 from tests.vm.conftest import VmRun
 from tests.vm.vmcheck import read_recording
+from twin.model import get_model
 from twin.online import OnlineConfig, OnlineTwin, replay_recording
 from twin.testrun import TWIST_CHANNELS
 
@@ -50,11 +52,16 @@ def test_live_twin_follows_every_sample_over_vcan0(vm_run: VmRun,
     common, i_vm, i_host = np.intersect1d(sim_t, offline.t_ns[offline.simulated],
                                           return_indices=True)
     assert common.size >= after.size
+    # other chunks (the live twin steps as samples arrive, offline every 64 STRAIN samples) and
+    # another CPU's round-off: bounded by the restart count and the impacts' amplification
+    lag = summary["lag"]
+    restarts = int(lag["steps"]) + int(np.count_nonzero(offline.simulated)) // 64 + 1
+    tol = restart_tol(get_model("rig"), 1.0, restarts, mass_kg=20.0,
+                      arm_length_m=float(test["arm_length_m"]))
     for ch in TWIST_CHANNELS:
         a = sim[f"simulated_rad_{ch}"][sim["simulated"]][i_vm]
         b = offline.simulated_rad[ch][offline.simulated][i_host]
-        assert np.max(np.abs(a - b)) <= 1e-9 * np.max(np.abs(b)), ch
-    lag = summary["lag"]
+        assert np.max(np.abs(a - b)) <= tol * np.max(np.abs(b)), ch
     assert lag["samples"] == sim_t.size == sim["lag_ms"].size
     record_property("live_lag_ms", {k: lag[k] for k in ("samples", "p50_ms", "p99_ms",
                                                          "max_ms")})
