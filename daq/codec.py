@@ -400,8 +400,8 @@ def parse_sample_rates(items: list[str] | None) -> dict[str, float]:
             hz = float(value)
         except ValueError:
             hz = float("nan")
-        if not sep or not name or not hz > 0:
-            raise ConfigError(f"--sample-rate {item!r}: expected MESSAGE=HZ with HZ > 0")
+        if not sep or not name or not 0 < hz <= 1e6:
+            raise ConfigError(f"--sample-rate {item!r}: expected MESSAGE=HZ with HZ in (0, 1e6]")
         out[name.strip()] = hz
     return out
 

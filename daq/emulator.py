@@ -99,6 +99,9 @@ class EmulatorConfig:
     realtime: bool = False
 
     def __post_init__(self) -> None:
+        for name in ("pre_s", "post_s", "rate_scale"):
+            if not math.isfinite(getattr(self, name)):
+                raise ConfigError(f"{name} must be a finite number, got {getattr(self, name)}")
         if not self.rate_scale > 0:
             raise ConfigError(f"rate_scale must be > 0, got {self.rate_scale}")
         if self.pre_s < 0 or self.post_s <= 0:

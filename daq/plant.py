@@ -56,6 +56,10 @@ class EmulatedTest:
     description: str = ""
 
     def __post_init__(self) -> None:
+        for name in ("mass_left_kg", "mass_right_kg", "rocking_torque_nm",
+                     "rocking_frequency_hz"):
+            if not math.isfinite(getattr(self, name)):
+                raise ConfigError(f"experiment {self.name!r}: {name} must be finite")
         if self.mass_left_kg < 0 or self.mass_right_kg < 0:
             raise ConfigError(f"experiment {self.name!r}: masses must be >= 0 kg")
         if self.rocking_cycles < 0 or self.rocking_frequency_hz <= 0:

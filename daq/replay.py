@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import math
 import os
 import threading
 import time
@@ -48,6 +49,10 @@ class ReplayConfig:
     realtime: bool = False
 
     def __post_init__(self) -> None:
+        for name in ("rate", "start_offset_s", "duration_s", "spin_s"):
+            value = getattr(self, name)
+            if value is not None and not math.isfinite(value):
+                raise ConfigError(f"{name} must be a finite number, got {value}")
         if not self.rate > 0:
             raise ConfigError(f"rate must be > 0, got {self.rate}")
         if self.start_offset_s < 0:

@@ -18,6 +18,7 @@ trigger with an event.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -48,6 +49,10 @@ class TriggerConfig:
     max_triggers: int | None = None
 
     def __post_init__(self) -> None:
+        for name in ("pre_s", "post_s", "accel_threshold_m_per_s2"):
+            if not math.isfinite(getattr(self, name)):
+                raise ConfigError(f"trigger {name} must be a finite number, got "
+                                  f"{getattr(self, name)}")
         if self.source not in TRIGGER_SOURCES:
             raise ConfigError(f"trigger source {self.source!r}: expected one of "
                               f"{', '.join(TRIGGER_SOURCES)}")

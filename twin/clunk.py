@@ -298,6 +298,8 @@ def run(
     wall0 = time.perf_counter()
     st = setup(s) if isinstance(s, str) else s
     duration = st.event.duration_s if duration_s is None else float(duration_s)
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ExperimentError(f"at-clunk: duration_s = {duration} must be positive and finite")
     if not 0 < step_s <= 1e-3:
         raise ExperimentError(f"at-clunk: step_s = {step_s} must be in (0, 1 ms]")
     n_steps = round(duration / step_s)

@@ -22,6 +22,7 @@ with zero velocity.
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -152,8 +153,10 @@ def _load(system: System, over: dict[str, Any]) -> _Load:
         (int(dofs[0]), int(dofs[1])), sign, _meta_float(system, "arm_length_m", over),
         _meta_float(system, "mean_load_torque_nm", over), _meta_float(system, "g_m_per_s2", over),
     )
-    if load.arm_m < 0 or load.mean_nm < 0 or load.g <= 0:
-        raise ExperimentError(f"{system.name}: arm, mean load and g must be non-negative")
+    finite = all(math.isfinite(v) for v in (load.arm_m, load.mean_nm, load.g))
+    if not finite or load.arm_m < 0 or load.mean_nm < 0 or load.g <= 0:
+        raise ExperimentError(f"{system.name}: arm ({load.arm_m}), mean load ({load.mean_nm}) "
+                              f"and g ({load.g}) must be finite and non-negative")
     return load
 
 
@@ -166,8 +169,8 @@ def _mass(over: dict[str, Any], key: str, default: float) -> float:
 
 def _duration(over: dict[str, Any], default: float) -> float:
     v = float(over.pop("duration_s", default))
-    if not v > 0:
-        raise ExperimentError(f"duration_s = {v} must be positive")
+    if not (v > 0 and math.isfinite(v)):
+        raise ExperimentError(f"duration_s = {v} must be positive and finite")
     return v
 
 
@@ -213,13 +216,14 @@ def _rocking(name: str, system: System, over: dict[str, Any]) -> ExperimentSetup
     duration = _duration(over, 6.0)
     freq = over.pop("rock_frequency_hz", None)
     _no_leftovers(name, over)
-    if cycles < 1 or hand <= 0:
-        raise ExperimentError(f"{name}: rock_cycles must be >= 1 and hand_torque_nm > 0")
+    if cycles < 1 or not (hand > 0 and math.isfinite(hand)):
+        raise ExperimentError(f"{name}: rock_cycles must be >= 1 and hand_torque_nm finite and "
+                              f"> 0 (got {cycles}, {hand})")
     rest = load.torque(system.n_dof, m_l, m_r)
     theta0, state0 = static_equilibrium(system, rest)
     f = first_mode_hz(system, state0) if freq is None else float(freq)
-    if not f > 0:
-        raise ExperimentError(f"{name}: rock_frequency_hz must be positive")
+    if not (f > 0 and math.isfinite(f)):
+        raise ExperimentError(f"{name}: rock_frequency_hz must be positive and finite, got {f}")
     half = 0.5 / f
     push = np.zeros(system.n_dof)
     push[list(load.dofs)] = load.sign * hand  # first push along the load, then against it

@@ -35,6 +35,7 @@ queue put.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import itertools
 import math
@@ -97,6 +98,10 @@ class OnlineConfig:
     arm_length_m: float | None = None
 
     def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ExperimentError(f"online twin: {f.name} must be finite, got {value}")
         for name in ("duration_s", "time_scale", "pre_mean_s", "onset_after_s", "onset_sigma",
                      "rocking_history_s", "rocking_rest_min_s"):
             if not getattr(self, name) > 0:

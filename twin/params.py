@@ -219,6 +219,10 @@ def read_toml(file: Path) -> dict[str, Any]:
         text = file.read_text(encoding="utf-8")
     except OSError as exc:
         raise ParameterError(f"{source}: cannot read parameter file: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ParameterError(
+            f"{source}: not a UTF-8 text file (byte {exc.start}: {exc.reason})"
+        ) from exc
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -243,11 +243,13 @@ def load_sensor_map(path: str | Path) -> SensorMap:
     """Read a sensor map from TOML or JSON (by suffix); errors name the file and the key."""
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ParameterError(f"{p}: no such sensor map file") from None
     except OSError as exc:
         raise ParameterError(f"{p}: cannot read: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"{p}: not a UTF-8 text file (byte {exc.start}: {exc.reason})") from exc
     try:
         d = json.loads(text) if p.suffix.lower() == ".json" else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:

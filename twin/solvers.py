@@ -137,8 +137,10 @@ SolverHook = Callable[[System, Inputs, SolveOptions], tuple[RawResult, str]]
 
 def output_grid(duration_s: float, dt_s: float) -> FloatArray:
     """Uniform output times 0, dt, ... up to duration_s inclusive, shape (n,)."""
-    if not duration_s > 0.0 or not dt_s > 0.0:
-        raise SolverError(f"duration ({duration_s}) and output step ({dt_s}) must be positive")
+    if not (0.0 < duration_s < np.inf and 0.0 < dt_s < np.inf):
+        raise SolverError(
+            f"duration ({duration_s}) and output step ({dt_s}) must be positive and finite"
+        )
     n = int(np.floor(duration_s / dt_s + 1e-9)) + 1
     t: FloatArray = np.minimum(np.arange(n) * dt_s, duration_s)
     return t
@@ -178,13 +180,17 @@ def solve(
     else:
         inp = inputs.to_inputs()
         duration_s = inputs.duration_s if duration_s is None else duration_s
+    if not 0.0 < duration_s < np.inf:
+        raise SolverError(f"duration_s = {duration_s} must be positive and finite")
+    check_tolerances(max_step_s, rtol, atol)
     inp = _checked(system, inp)
     if t_eval_s is None:
         t_eval = output_grid(duration_s, dt_s)
     else:
         t_eval = np.asarray(t_eval_s, dtype=float)
-        if t_eval.ndim != 1 or np.any(np.diff(t_eval) < 0) or t_eval.size == 0:
-            raise SolverError("t_eval_s must be a non-empty sorted 1-d array")
+        if (t_eval.ndim != 1 or t_eval.size == 0 or not np.all(np.isfinite(t_eval))
+                or np.any(np.diff(t_eval) < 0)):
+            raise SolverError("t_eval_s must be a non-empty sorted 1-d array of finite times")
         if t_eval[0] < 0 or t_eval[-1] > duration_s:
             raise SolverError(f"t_eval_s must lie within [0, {duration_s}]")
     opts = SolveOptions(duration_s, t_eval, max_step_s, rtol, atol)
@@ -195,6 +201,15 @@ def solve(
     else:
         raw, name = SOLVERS[solver](system, inp, opts)
     return result_from_raw(system, name, t_eval, raw)
+
+
+def check_tolerances(max_step_s: float, rtol: float, atol: float) -> None:
+    """The scipy solvers' options must be finite and positive, rtol below 1 (SolverError)."""
+    for name, value in (("max_step_s", max_step_s), ("rtol", rtol), ("atol", atol)):
+        if not 0.0 < value < np.inf:
+            raise SolverError(f"{name} = {value} must be a positive finite number")
+    if not rtol < 1.0:
+        raise SolverError(f"rtol = {rtol} must be below 1")
 
 
 def initial_state(system: System, theta_rad: FloatArray) -> State:

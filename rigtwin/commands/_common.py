@@ -1,12 +1,21 @@
-"""What every subcommand shares: turning package errors into one line and an exit code."""
+"""What every subcommand shares: turning package errors into one line and an exit code, and
+the argparse ``type=`` functions that reject bad numbers before anything runs (exit 2)."""
 
 from __future__ import annotations
 
+import argparse
+import math
 import sys
 from collections.abc import Callable
 
 from daq.errors import DaqError
 from twin.errors import TwinError
+
+# Upper bounds shared by several commands (documented in the options' help and README).
+MAX_WALL_S = 1e7  # a wait of ~115 days; beyond, threading's timeouts overflow
+MAX_EMULATED_PHASE_S = 30.0  # the emulator holds ~40 MB per test second in memory
+MAX_TRIGGER_S = 600.0  # pre/post-trigger time of the recorder (the pre-time is held in memory)
+MAX_SEED = 2**32 - 1
 
 
 def run_reporting_errors(name: str, run: Callable[[], int]) -> int:
@@ -20,3 +29,67 @@ def run_reporting_errors(name: str, run: Callable[[], int]) -> int:
     except KeyboardInterrupt:
         print(f"rigtwin {name}: interrupted", file=sys.stderr)
         return 130
+
+
+def _bounds_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
+    if hi == math.inf:
+        return f"{'>' if lo_open else '>='} {lo:g}"
+    left, right = "(" if lo_open else "[", ")" if hi_open else "]"
+    return f"in {left}{lo:g}, {hi:g}{right}"
+
+
+def float_in(lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = False,
+             hi_open: bool = False, name: str = "") -> Callable[[str], float]:
+    """An argparse ``type=``: a finite float within the bounds (nan, inf and words refused).
+
+    Also a plain validator: ``float_in(0, 1)("0.5") == 0.5``; a bad value raises
+    ``argparse.ArgumentTypeError`` whose text argparse prefixes with the option's name.
+    """
+    where = "" if lo == -math.inf and hi == math.inf else " " + _bounds_text(
+        lo, hi, lo_open, hi_open)
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(
+                f"expected a number{where}, got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"must be a finite number{where}, got {text!r}")
+        if value < lo or value > hi or (lo_open and value == lo) or (hi_open and value == hi):
+            raise argparse.ArgumentTypeError(f"must be{where}, got {text!r}")
+        return value
+
+    parse.__name__ = name or "float"
+    return parse
+
+
+def int_in(lo: int, hi: int | None = None, *, name: str = "") -> Callable[[str], int]:
+    """An argparse ``type=``: a whole number lo..hi (hi None: no upper bound)."""
+    where = f">= {lo}" if hi is None else f"in {lo}..{hi}"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(
+                f"expected a whole number {where}, got {text!r}") from None
+        if value < lo or (hi is not None and value > hi):
+            raise argparse.ArgumentTypeError(f"must be {where}, got {text!r}")
+        return value
+
+    parse.__name__ = name or "int"
+    return parse
+
+
+finite_float = float_in(name="finite_float")
+positive_float = float_in(0.0, lo_open=True, name="positive_float")
+nonneg_float = float_in(0.0, name="nonneg_float")
+positive_int = int_in(1, name="positive_int")
+nonneg_int = int_in(0, name="nonneg_int")
+#: a wall-clock duration (record/live/view --duration)
+wall_seconds = float_in(0.0, MAX_WALL_S, lo_open=True, name="wall_seconds")
+seed_int = int_in(0, MAX_SEED, name="seed")
+test_id_int = int_in(0, 65535, name="test_id")  # RIG_STATUS carries it in 16 bits
+#: released mass per side, as twin.experiments accepts it
+mass_kg = float_in(0.0, 1000.0, name="mass_kg")

@@ -12,7 +12,16 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from rigtwin.commands._common import run_reporting_errors
+from rigtwin.commands._common import (
+    MAX_EMULATED_PHASE_S,
+    MAX_TRIGGER_S,
+    float_in,
+    run_reporting_errors,
+    seed_int,
+    test_id_int,
+)
+
+_PHASE_S = float_in(0.0, MAX_EMULATED_PHASE_S, lo_open=True)
 
 FAULTS = ("drop", "unknown-burst", "bad-dlc", "counter-jump")
 
@@ -46,27 +55,27 @@ def build_parser() -> argparse.ArgumentParser:
     add_bus_arguments(p)
     p.add_argument("--experiment", choices=sorted(EXPERIMENTS), default="mass-release-2",
                    help="test to emulate (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seed", type=seed_int, default=0,
                    help="seed of the hidden plant perturbation and the sensor model "
                         "(default: %(default)s)")
-    p.add_argument("--pre", type=float, default=None, metavar="S",
+    p.add_argument("--pre", type=float_in(0.0, MAX_EMULATED_PHASE_S), default=None, metavar="S",
                    help="hold time before the release (default: 2 s; rocking: the rocking "
                         "plus 0.5 s of rest before the hands go on)")
-    p.add_argument("--post", type=float, default=5.0, metavar="S",
+    p.add_argument("--post", type=_PHASE_S, default=5.0, metavar="S",
                    help="time after the release (default: %(default)s s)")
-    p.add_argument("--rate-scale", type=float, default=1.0, metavar="F",
+    p.add_argument("--rate-scale", type=float_in(1e-3, 1e3), default=1.0, metavar="F",
                    help="send every message at F times its DBC rate (default: %(default)s)")
     p.add_argument("--fault", action="append", choices=FAULTS, default=[],
                    help="inject a fault after the release (repeatable)")
-    p.add_argument("--test-id", type=int, default=1, metavar="N",
+    p.add_argument("--test-id", type=test_id_int, default=1, metavar="N",
                    help="test id in RIG_STATUS (default: %(default)s)")
     r = p.add_argument_group("recording (emulator and recorder in one process)")
     r.add_argument("--record", type=Path, default=None, metavar="OUT.mcap",
                    help="also record the test from the same bus, triggered on the release")
-    r.add_argument("--record-pre", type=float, default=None, metavar="S",
+    r.add_argument("--record-pre", type=float_in(0.0, MAX_TRIGGER_S), default=None, metavar="S",
                    help="pre-trigger time of the recording (default: 1 s; rocking: all of "
                         "--pre, so the file holds the rocking and the rest before it)")
-    r.add_argument("--record-post", type=float, default=None, metavar="S",
+    r.add_argument("--record-post", type=float_in(0.0, MAX_TRIGGER_S, lo_open=True), default=None, metavar="S",
                    help="post-trigger time of the recording (default: --post)")
     r.add_argument("--operator", default="rigtwin emulate", metavar="NAME",
                    help="operator stored in the recording (default: %(default)s)")

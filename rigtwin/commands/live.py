@@ -23,7 +23,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from rigtwin.commands._common import run_reporting_errors
+from rigtwin.commands._common import (
+    MAX_TRIGGER_S,
+    float_in,
+    int_in,
+    positive_int,
+    run_reporting_errors,
+    wall_seconds,
+)
 from rigtwin.commands.record import ROCKING_PRE_S
 
 EPILOG = """\
@@ -58,21 +65,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stream the dashboard to this Rerun file")
     p.add_argument("--web", action="store_true",
                    help="serve the Rerun web viewer on 127.0.0.1 (when no display is there)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=wall_seconds, default=None, metavar="S",
                    help="stop after S seconds (default: after --max-triggers, or Ctrl-C)")
-    p.add_argument("--pre", type=float, default=None, metavar="S",
+    p.add_argument("--pre", type=float_in(0.0, MAX_TRIGGER_S), default=None, metavar="S",
                    help="pre-trigger time kept in the file (default: 1 s; with --experiment "
                         "rocking 6 test seconds, so the file holds the rocking and the rest "
                         "before it, as 'rigtwin replay' needs)")
-    p.add_argument("--post", type=float, default=5.0, metavar="S",
+    p.add_argument("--post", type=float_in(0.0, MAX_TRIGGER_S, lo_open=True), default=5.0, metavar="S",
                    help="post-trigger time kept and simulated (default: %(default)s s)")
     p.add_argument("--trigger", choices=("release", "accel", "any"), default="any",
                    help="what fires the recorder's trigger (default: %(default)s)")
-    p.add_argument("--max-triggers", type=int, default=None, metavar="N",
+    p.add_argument("--max-triggers", type=positive_int, default=None, metavar="N",
                    help="stop after N tests (default: keep re-arming)")
     p.add_argument("--sample-rate", action="append", default=[], metavar="MSG=HZ",
                    help="override a node's nominal sample rate (repeatable)")
-    p.add_argument("--time-scale", type=float, default=None, metavar="X",
+    p.add_argument("--time-scale", type=float_in(1e-3, 1e3), default=None, metavar="X",
                    help="test seconds per recorded second (default: from --sample-rate STRAIN)")
     p.add_argument("--experiment", default="auto", metavar="NAME",
                    help="experiment whose load law starts the model: mass-release-1, "
@@ -85,11 +92,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "(no compile step; for slow emulated machines) (default: %(default)s)")
     p.add_argument("--sensor-map", type=Path, default=None, metavar="FILE",
                    help="sensor calibration (TOML/JSON; default: the nominal map)")
-    p.add_argument("--step-interval", type=float, default=0.01, metavar="S",
+    p.add_argument("--step-interval", type=float_in(1e-4, 10.0), default=0.01, metavar="S",
                    help="how often samples go to the twin, which steps on each batch (default: "
                         "%(default)s s; with --twin-in thread 0.02 leaves the receive thread "
                         "more of the GIL)")
-    p.add_argument("--dashboard-interval", type=float, default=0.02, metavar="S",
+    p.add_argument("--dashboard-interval", type=float_in(1e-3, 10.0), default=0.02, metavar="S",
                    help="send the dashboard's queued twist and gap samples this often (default: "
                         "%(default)s s; a web viewer on a slow machine keeps up better with 0.1)")
     p.add_argument("--twin-in", choices=("process", "thread"), default="process",
@@ -102,11 +109,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also save the measured/simulated samples and per-sample lag here")
     p.add_argument("--summary-json", type=Path, default=None, metavar="FILE.json",
                    help="write the run's summary (tests, samples, lag, CPU) as JSON")
-    p.add_argument("--chunk-interval", type=float, default=0.1, metavar="S",
+    p.add_argument("--chunk-interval", type=float_in(0.0, 1.0, lo_open=True), default=0.1, metavar="S",
                    help="close an MCAP chunk this often (default: %(default)s s; closing one "
                         "compresses it on the receive thread, and a 0.5 s chunk held the "
                         "twin's samples up ~10 ms)")
-    p.add_argument("--rcvbuf", type=int, default=8 * 1024 * 1024, metavar="BYTES",
+    p.add_argument("--rcvbuf", type=int_in(0, 2**31 - 1), default=8 * 1024 * 1024, metavar="BYTES",
                    help="socketcan receive buffer to request (default: %(default)s)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
     return p

@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
 
-from rigtwin.commands._common import run_reporting_errors
+from rigtwin.commands._common import float_in, nonneg_float, run_reporting_errors, wall_seconds
 
 EPILOG = """\
 examples:
@@ -38,12 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("input", type=Path, metavar="IN.mcap", help="recording to play")
     add_bus_arguments(p)
-    p.add_argument("--rate", type=float, default=1.0, metavar="F",
+    p.add_argument("--rate", type=float_in(1e-3, 1e3), default=1.0, metavar="F",
                    help="playback speed factor: 2 plays twice as fast (default: %(default)s)")
     p.add_argument("--loop", action="store_true", help="play again and again until Ctrl-C")
-    p.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+    p.add_argument("--start-offset", type=nonneg_float, default=0.0, metavar="S",
                    help="skip the first S seconds of the recording (default: %(default)s)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=wall_seconds, default=None, metavar="S",
                    help="play only S seconds of the recording (default: to the end)")
     ids = p.add_mutually_exclusive_group()
     ids.add_argument("--ids", default=None, metavar="ID,ID...",

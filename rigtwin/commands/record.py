@@ -7,7 +7,17 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from rigtwin.commands._common import run_reporting_errors
+from rigtwin.commands._common import (
+    MAX_TRIGGER_S,
+    float_in,
+    int_in,
+    mass_kg,
+    positive_float,
+    positive_int,
+    run_reporting_errors,
+    test_id_int,
+    wall_seconds,
+)
 
 EPILOG = """\
 examples:
@@ -44,36 +54,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.mcap",
                    help="output MCAP file")
     p.add_argument("--dbc", type=Path, default=None, help="DBC file (default: dbc/rig.dbc)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=wall_seconds, default=None, metavar="S",
                    help="stop after S seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--sample-rate", action="append", default=[], metavar="MSG=HZ",
                    help="override a node's nominal sample rate (repeatable)")
-    p.add_argument("--rcvbuf", type=int, default=8 * 1024 * 1024, metavar="BYTES",
+    p.add_argument("--rcvbuf", type=int_in(0, 2**31 - 1), default=8 * 1024 * 1024, metavar="BYTES",
                    help="socketcan receive buffer to request, as candump -r "
                         "(default: %(default)s; 0 keeps the kernel default)")
-    p.add_argument("--chunk-interval", type=float, default=0.5, metavar="S",
+    p.add_argument("--chunk-interval", type=float_in(0.0, 1.0, lo_open=True), default=0.5, metavar="S",
                    help="longest time an MCAP chunk stays open, <= 1 s (default: %(default)s)")
     t = p.add_argument_group("trigger (like a Vector logging block)")
     t.add_argument("--trigger", choices=("release", "accel", "any"), default=None,
                    help="arm on the mass release; omitted: record everything")
-    t.add_argument("--pre", type=float, default=None, metavar="S",
+    t.add_argument("--pre", type=float_in(0.0, MAX_TRIGGER_S), default=None, metavar="S",
                    help="pre-trigger time kept (default: 1 s; 6 s with --experiment rocking, "
                         "so the file holds the rocking and the rest before the hands go on)")
-    t.add_argument("--post", type=float, default=5.0, metavar="S",
+    t.add_argument("--post", type=float_in(0.0, MAX_TRIGGER_S, lo_open=True), default=5.0, metavar="S",
                    help="post-trigger time kept (default: %(default)s s)")
     t.add_argument("--mode", choices=("single", "continuous"), default="single",
                    help="one file per trigger, or one continuous file with trigger marks "
                         "(default: %(default)s)")
-    t.add_argument("--accel-threshold", type=float, default=50.0, metavar="M_PER_S2",
+    t.add_argument("--accel-threshold", type=positive_float, default=50.0, metavar="M_PER_S2",
                    help="|a| of a bar-end accelerometer that fires 'accel' (default: %(default)s)")
-    t.add_argument("--max-triggers", type=int, default=None, metavar="N",
+    t.add_argument("--max-triggers", type=positive_int, default=None, metavar="N",
                    help="stop after N triggers (default: keep re-arming)")
     m = p.add_argument_group("test metadata (stored in the file)")
-    m.add_argument("--test-id", type=int, default=None, metavar="N")
+    m.add_argument("--test-id", type=test_id_int, default=None, metavar="N")
     m.add_argument("--experiment", default="", metavar="NAME")
     m.add_argument("--operator", default="", metavar="NAME")
-    m.add_argument("--mass-left", type=float, default=None, metavar="KG")
-    m.add_argument("--mass-right", type=float, default=None, metavar="KG")
+    m.add_argument("--mass-left", type=mass_kg, default=None, metavar="KG")
+    m.add_argument("--mass-right", type=mass_kg, default=None, metavar="KG")
     m.add_argument("--notes", default="", metavar="TEXT")
     m.add_argument("--test-config", type=Path, default=None, metavar="FILE.json",
                    help="extra test configuration (JSON) merged into the test-config attachment")

@@ -18,6 +18,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from rigtwin.commands._common import (
+    float_in,
+    mass_kg,
+    nonneg_float,
+    positive_float,
+    positive_int,
+)
 from twin.clunk import VARIANTS
 from twin.errors import TwinError
 from twin.experiments import (
@@ -74,26 +81,26 @@ def build_parser() -> argparse.ArgumentParser:
                     help="registered model name (default: rig; at-powertrain for at-clunk)")
     ap.add_argument("--params", type=Path, default=None, help="parameter file (default: shipped)")
     ap.add_argument("--solver", choices=list(SOLVERS), default="exact", help="default: exact")
-    ap.add_argument("--duration", type=float, default=None, metavar="S",
+    ap.add_argument("--duration", type=positive_float, default=None, metavar="S",
                     help="simulated time in s (default: the experiment's own, 3 s or 6 s)")
-    ap.add_argument("--dt", type=float, default=None, metavar="S",
+    ap.add_argument("--dt", type=positive_float, default=None, metavar="S",
                     help="output step in s (default: 0.0005; at-clunk: its 0.2 ms hold step)")
-    ap.add_argument("--max-step", type=float, default=1e-4, metavar="S",
+    ap.add_argument("--max-step", type=positive_float, default=1e-4, metavar="S",
                     help="max step of the scipy solvers in s (default: 1e-4, as in the paper)")
-    ap.add_argument("--rtol", type=float, default=1e-6, help="scipy solvers' rtol (1e-6)")
-    ap.add_argument("--atol", type=float, default=1e-12, help="scipy solvers' atol (1e-12)")
-    ap.add_argument("--mass-left", type=float, default=None, metavar="KG",
+    ap.add_argument("--rtol", type=float_in(0.0, 1.0, lo_open=True, hi_open=True), default=1e-6, help="scipy solvers' rtol (1e-6)")
+    ap.add_argument("--atol", type=positive_float, default=1e-12, help="scipy solvers' atol (1e-12)")
+    ap.add_argument("--mass-left", type=mass_kg, default=None, metavar="KG",
                     help="released mass on the left bar")
-    ap.add_argument("--mass-right", type=float, default=None, metavar="KG",
+    ap.add_argument("--mass-right", type=mass_kg, default=None, metavar="KG",
                     help="released mass on the right bar")
-    ap.add_argument("--arm", type=float, default=None, metavar="M",
+    ap.add_argument("--arm", type=float_in(0.0, 10.0), default=None, metavar="M",
                     help="load arm length (default: from the model)")
-    ap.add_argument("--mean-load", type=float, default=None, metavar="NM",
+    ap.add_argument("--mean-load", type=nonneg_float, default=None, metavar="NM",
                     help="mean load T_M per side (default: from the model)")
-    ap.add_argument("--hand-torque", type=float, default=None, metavar="NM",
+    ap.add_argument("--hand-torque", type=positive_float, default=None, metavar="NM",
                     help="rocking: hand torque amplitude per hub")
-    ap.add_argument("--rock-cycles", type=int, default=None, help="rocking: number of cycles")
-    ap.add_argument("--rock-frequency", type=float, default=None, metavar="HZ",
+    ap.add_argument("--rock-cycles", type=positive_int, default=None, help="rocking: number of cycles")
+    ap.add_argument("--rock-frequency", type=float_in(0.01, 5e4), default=None, metavar="HZ",
                     help="rocking: frequency (default: first mode)")
     ap.add_argument("--variant", choices=list(VARIANTS), default=None,
                     help="at-clunk: study of paper 5.7 (default: baseline)")

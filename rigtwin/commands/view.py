@@ -16,6 +16,7 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
+from rigtwin.commands._common import int_in, wall_seconds
 from twin.errors import TwinError
 
 RRD_MAGIC = b"RRF2"  # the Rerun file header (rerun-sdk 0.41)
@@ -35,12 +36,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--web", action="store_true",
                    help="serve the web viewer on 127.0.0.1 instead of opening a window "
                         "(the default when no display is available)")
-    p.add_argument("--web-viewer-port", type=int, default=9090, metavar="PORT",
+    p.add_argument("--web-viewer-port", type=int_in(0, 65535), default=9090, metavar="PORT",
                    help="web viewer port on 127.0.0.1 (default: %(default)s; 0 = any free)")
     p.add_argument("--renderer", default="webgl", choices=("webgl", "webgpu"),
                    help="web viewer renderer (default: %(default)s; WebGPU fails on software "
                         "rendering)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=wall_seconds, default=None, metavar="S",
                    help="stop serving after S seconds (default: until Ctrl-C)")
     return p
 
