@@ -16,7 +16,14 @@ from pathlib import Path
 from typing import Any
 
 from twin.errors import ParameterError, TwinError
-from twin.params import check_stiffness, read_toml, section_keys, validated_values
+from twin.params import (
+    check_natural_frequencies,
+    check_stiffness,
+    range_problem,
+    read_toml,
+    section_keys,
+    validated_values,
+)
 
 DEFAULT_DETAILED_PARAMS = Path(__file__).resolve().parent / "params" / "at_detailed.toml"
 _SECTIONS = ("inertia", "stiffness", "geometry")
@@ -101,7 +108,11 @@ def _problem(section: str, key: str, value: float) -> str | None:
         return "must be positive and finite"
     if key == "planet_branches_count" and value != int(value):
         return "must be a whole number"
-    return None
+    if key == "planet_branches_count" and not 1 <= value <= 8:
+        return "must be 1..8"
+    if key.endswith("ratio") and not 0.2 <= value <= 10.0:
+        return "gear ratio must be in [0.2, 10]"
+    return range_problem(key, value)
 
 
 def params_from_mapping(data: dict[str, Any], source: str) -> DetailedParams:
@@ -131,6 +142,7 @@ def check_assembly(p: DetailedParams, source: str) -> None:
     except TwinError as exc:
         raise ParameterError(f"{source}: model does not assemble: {exc}") from exc
     check_stiffness(system.stiffness_nm_per_rad, source)
+    check_natural_frequencies(system, (), 3, source)  # every clutch open: three rigid modes
 
 
 def load_detailed_params(path: Path | str | None = None) -> DetailedParams:

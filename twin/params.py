@@ -16,17 +16,38 @@ import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from twin.errors import ParameterError, TwinError
 
+if TYPE_CHECKING:
+    from twin.system import System
+
 DEFAULT_RIG_PARAMS = Path(__file__).resolve().parent / "params" / "rig.toml"
 
 # Section of each key; the field name is f"{section}_{key}".
 _SECTIONS = ("inertia", "stiffness", "damping", "geometry", "clearance", "load")
+
+# Physical ranges of a vehicle driveline by key suffix (lo, hi, unit), for every parameter file.
+# The shipped files lie well inside (inertia 4e-5..304 kg m2, shaft stiffness 1e4..8e5 N m/rad,
+# mesh stiffness 1e7..1.3e9 N/m); the bounds refuse typos and unit slips (1e-30, 1e300).
+PHYSICAL_RANGES: dict[str, tuple[float, float, str]] = {
+    "_kgm2": (1e-6, 1e5, "kg m2"),
+    "_nm_per_rad": (1.0, 1e10, "N m/rad"),
+    "_n_per_m": (1e3, 1e12, "N/m"),
+    "_nms_per_rad": (0.0, 1e6, "N m s/rad"),
+    "_ns_per_m": (0.0, 1e8, "N s/m"),
+    "radius_m": (1e-3, 5.0, "m"),
+    "arm_m": (1e-3, 10.0, "m"),
+    "mass_kg": (0.0, 1e5, "kg"),
+    "g_m_per_s2": (0.1, 100.0, "m/s2"),
+}
+# Natural frequencies (Hz) an assembled driveline model must have; the stiffest shipped mode is
+# 18 kHz (at-detailed), the softest 1.4 Hz (rig).
+MODE_RANGE_HZ = (0.01, 5e4)
 
 
 @dataclass(frozen=True)
@@ -162,9 +183,23 @@ def _check_value(section: str, key: str, value: float) -> str | None:
     return None if value > 0.0 else "must be positive"
 
 
+def range_problem(key: str, value: float) -> str | None:
+    """Why ``value`` of a parameter key is outside :data:`PHYSICAL_RANGES`, or None."""
+    for suffix, (lo, hi, unit) in PHYSICAL_RANGES.items():
+        if key.endswith(suffix):
+            if lo <= value <= hi:
+                return None
+            return f"outside the physical range {lo:g}..{hi:g} {unit} of a vehicle driveline"
+    return None
+
+
+def _rig_problem(section: str, key: str, value: float) -> str | None:
+    return _check_value(section, key, value) or range_problem(key, value)
+
+
 def params_from_mapping(data: dict[str, Any], source: str) -> RigParams:
     """Validate a parsed TOML document and build :class:`RigParams` (no assembly check)."""
-    values = validated_values(data, source, file_keys(), _check_value)
+    values = validated_values(data, source, file_keys(), _rig_problem)
     p = RigParams(**values, source_path=source)
     ring_rad = p.clearance_parking_pawl_lash_m / p.geometry_parking_pawl_radius_m
     if ring_rad > 0.5:
@@ -188,6 +223,51 @@ def check_assembly(p: RigParams, source: str) -> None:
     except TwinError as exc:
         raise ParameterError(f"{source}: model does not assemble: {exc}") from exc
     check_stiffness(system.stiffness_nm_per_rad, source)
+    check_natural_frequencies(system, tuple(1 for _ in system.clearances), 0, source)
+
+
+def check_natural_frequencies(system: System, state: tuple[int, ...], n_rigid: int,
+                              source: str) -> NDArray[np.float64]:
+    """Undamped natural frequencies (Hz, ascending) of ``system`` in a contact state.
+
+    The model must have exactly ``n_rigid`` rigid-body modes (below the lower bound of
+    :data:`MODE_RANGE_HZ`) and every other mode within it; else ParameterError naming the
+    coordinate that moves most in the offending mode (its inertia and stiffness keys are the
+    ones to check). Also refuses an inertia matrix that is not positive definite.
+    """
+    f_lo, f_hi = MODE_RANGE_HZ
+    m = np.asarray(system.inertia_kgm2, dtype=float)
+    k = np.asarray(system.contact_stiffness(state), dtype=float)
+    try:
+        chol = np.linalg.cholesky(m)
+    except np.linalg.LinAlgError:
+        raise ParameterError(f"{source}: assembled inertia matrix is not positive definite; "
+                             "check the inertia section") from None
+    # eigenproblem K phi = w2 M phi as the symmetric L^-1 K L^-T v = w2 v
+    a = np.linalg.solve(chol, np.linalg.solve(chol, k).T)
+    if not np.all(np.isfinite(a)):
+        raise ParameterError(f"{source}: model matrices overflow; check inertia and stiffness")
+    w2, v = np.linalg.eigh(0.5 * (a + a.T))
+    f_hz: NDArray[np.float64] = np.sqrt(np.maximum(w2, 0.0)) / (2.0 * np.pi)
+
+    def coordinate(i: int) -> str:
+        return system.dof_names[int(np.argmax(np.abs(v[:, i])))]
+
+    rigid = int(np.sum(f_hz < f_lo))
+    if rigid != n_rigid:
+        i = n_rigid if rigid > n_rigid else rigid  # the first mode in the wrong class
+        raise ParameterError(
+            f"{source}: {rigid} mode(s) below {f_lo:g} Hz where the model has {n_rigid} "
+            f"rigid-body mode(s) (mode {i + 1} at {f_hz[i]:.3g} Hz mostly in coordinate "
+            f"{coordinate(i)!r}): check the inertia and stiffness keys of that part"
+        )
+    if f_hz[-1] > f_hi:
+        raise ParameterError(
+            f"{source}: natural frequency {f_hz[-1]:.3g} Hz is above {f_hi:g} Hz (mode mostly "
+            f"in coordinate {coordinate(len(f_hz) - 1)!r}): check the inertia and stiffness "
+            "keys of that part"
+        )
+    return f_hz
 
 
 def check_stiffness(k: NDArray[np.float64], source: str) -> NDArray[np.float64]:

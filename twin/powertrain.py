@@ -50,7 +50,14 @@ from twin.elements import (
     gear_mesh,
 )
 from twin.errors import ModelError, ParameterError
-from twin.params import check_stiffness, read_toml, section_keys, validated_values
+from twin.params import (
+    check_natural_frequencies,
+    check_stiffness,
+    range_problem,
+    read_toml,
+    section_keys,
+    validated_values,
+)
 from twin.system import Channel, System
 
 DEFAULT_AT_PARAMS = Path(__file__).resolve().parent / "params" / "at_powertrain.toml"
@@ -150,12 +157,14 @@ def _problem(section: str, key: str, value: float) -> str | None:
     if not math.isfinite(value):
         return "must be finite"
     if section == "damping":
-        return None if value >= 0.0 else "damping must be >= 0"
+        return range_problem(key, value) if value >= 0.0 else "damping must be >= 0"
     if section == "clearance":
         return None if 0.0 < value <= 0.02 else "lash must be in (0, 20 mm]"
     if key.endswith("ratio"):
         return None if 0.2 <= value <= 10.0 else "gear ratio must be in [0.2, 10]"
-    return None if value > 0.0 else "must be positive"
+    if not value > 0.0:
+        return "must be positive"
+    return range_problem(key, value)
 
 
 def params_from_mapping(data: dict[str, Any], source: str) -> PowertrainParams:
@@ -284,6 +293,7 @@ def _check_matrices(system: System, source: str) -> None:
     scale = max(abs(float(eig.max())), 1.0)
     if int(np.sum(eig < 1e-9 * scale)) != 1:
         raise ParameterError(f"{source}: expected one rigid-body mode; check the stiffness section")
+    check_natural_frequencies(system, (1, 1), 1, source)
 
 
 def rigid_body_mode(system: System) -> np.ndarray:
