@@ -137,13 +137,25 @@ SolverHook = Callable[[System, Inputs, SolveOptions], tuple[RawResult, str]]
 
 def output_grid(duration_s: float, dt_s: float) -> FloatArray:
     """Uniform output times 0, dt, ... up to duration_s inclusive, shape (n,)."""
+    n = n_output_samples(duration_s, dt_s)
+    t: FloatArray = np.minimum(np.arange(n) * dt_s, duration_s)
+    return t
+
+
+def output_bytes(system: System, n_samples: int) -> int:
+    """Bytes of a result's float64 arrays for n_samples output times: time, theta, omega,
+    gaps and derived channels (measured: the peak memory of a run grows by this much)."""
+    per_sample = 1 + 2 * system.n_dof + len(system.clearances) + len(system.channels)
+    return 8 * per_sample * int(n_samples)
+
+
+def n_output_samples(duration_s: float, dt_s: float) -> int:
+    """Number of output times :func:`output_grid` gives (no allocation; inf/nan refused)."""
     if not (0.0 < duration_s < np.inf and 0.0 < dt_s < np.inf):
         raise SolverError(
             f"duration ({duration_s}) and output step ({dt_s}) must be positive and finite"
         )
-    n = int(np.floor(duration_s / dt_s + 1e-9)) + 1
-    t: FloatArray = np.minimum(np.arange(n) * dt_s, duration_s)
-    return t
+    return int(np.floor(duration_s / dt_s + 1e-9)) + 1
 
 
 def solve(

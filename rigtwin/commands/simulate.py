@@ -33,10 +33,11 @@ from twin.experiments import (
     build_experiment,
     run_driving_experiment,
 )
-from twin.solvers import SOLVERS, SimulationResult, solve
+from twin.solvers import SOLVERS, SimulationResult, n_output_samples, output_bytes, solve
 
 if TYPE_CHECKING:
     from twin.clunk import ClunkResult
+    from twin.system import System
 
 # Derived channels reported as peak twists, by their short JSON name.
 _TWISTS = {
@@ -108,8 +109,36 @@ def build_parser() -> argparse.ArgumentParser:
                     help="at-clunk: write a PNG like the paper's figures 9-15")
     ap.add_argument("--out", type=Path, default=None,
                     help="write the sampled result (.npz or .csv)")
+    ap.add_argument("--max-memory-gb", type=positive_float, default=DEFAULT_MAX_MEMORY_GB,
+                    metavar="GB", help="refuse a run whose sampled output would need more "
+                    "memory than this (default: %(default)s)")
     ap.add_argument("--json", action="store_true", help="print a JSON summary")
     return ap
+
+
+DEFAULT_MAX_MEMORY_GB = 4.0
+# Peak memory per byte of result by output format (measured with --dt 1e-5: the run alone grows
+# by 1x the result, writing .npz by 1.7x, .csv by 4x through its Python lists).
+_MEMORY_FACTOR = {None: 1.0, ".npz": 2.0, ".csv": 4.0}
+_CLUNK_STEP_S = 2e-4  # at-clunk's fixed hold step (twin.clunk.run's default)
+
+
+def check_memory(system: System, duration_s: float, dt_s: float, out: Path | None,
+                 max_memory_gb: float) -> None:
+    """Refuse (OptionError) a run whose output would need more than ``max_memory_gb``."""
+    n = n_output_samples(duration_s, dt_s)
+    suffix = None if out is None else out.suffix.lower()
+    need_gb = output_bytes(system, n) * _MEMORY_FACTOR.get(suffix, 4.0) / 1e9
+    if need_gb > max_memory_gb:
+        raise OptionError(
+            f"{duration_s:g} s at an output step of {dt_s:g} s is {n} samples, about "
+            f"{need_gb:.3g} GB in memory, above --max-memory-gb {max_memory_gb:g}; raise --dt, "
+            "shorten --duration or raise --max-memory-gb"
+        )
+
+
+class OptionError(TwinError):
+    """The options together ask for something refused before running (exit 2)."""
 
 
 def summary(experiment: str, duration_s: float, result: SimulationResult) -> dict[str, Any]:
@@ -285,7 +314,11 @@ def _main_driving(args: argparse.Namespace) -> int:
                             f"use one of {', '.join(EXPORTERS)}")
         opts: dict[str, Any] = {}
         if args.duration is not None:
+            from twin.model import get_model
+
             opts["duration_s"] = args.duration
+            check_memory(get_model("at-powertrain", params_path=args.params), args.duration,
+                         _CLUNK_STEP_S, args.out, args.max_memory_gb)
         result = run_driving_experiment(args.experiment, args.variant or "baseline",
                                         args.params, **opts)
         info = driving_summary(args.experiment, result)
@@ -298,7 +331,7 @@ def _main_driving(args: argparse.Namespace) -> int:
             write_clunk_report(args.report, result)
     except TwinError as exc:
         print(f"rigtwin simulate: error: {exc}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(exc, OptionError) else 1
     if args.json:
         print(json.dumps(info, indent=2))
     else:
@@ -336,6 +369,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "rock_cycles": args.rock_cycles, "rock_frequency_hz": args.rock_frequency,
         }
         setup = build_experiment(args.experiment, system, **overrides)
+        check_memory(system, setup.duration_s, args.dt, args.out, args.max_memory_gb)
         result = solve(system, setup, solver=args.solver, dt_s=args.dt,
                        max_step_s=args.max_step, rtol=args.rtol, atol=args.atol)
         info = summary(args.experiment, setup.duration_s, result)
@@ -346,7 +380,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise TwinError(f"{args.out}: cannot write: {exc.strerror or exc}") from exc
     except TwinError as exc:
         print(f"rigtwin simulate: error: {exc}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(exc, OptionError) else 1
     if args.json:
         print(json.dumps(info, indent=2))
     else:
