@@ -113,10 +113,16 @@ def test_memory_of_the_output_is_refused_before_allocating(
     assert code == 2 and "--max-memory-gb" in err
 
 
-def test_memory_limit_can_be_raised(capsys: pytest.CaptureFixture[str]) -> None:
-    argv = ["simulate", "mass-release-2", "--duration", "0.002", "--dt", "1e-4", "--json"]
-    assert _run([*argv, "--max-memory-gb", "1e-7"], capsys)[0] == 2  # 21 samples x 208 B
-    assert _run([*argv, "--max-memory-gb", "1e-5"], capsys)[0] == 0
+def test_memory_limit_is_the_estimate_and_can_be_raised() -> None:
+    from rigtwin.commands.simulate import OptionError, check_memory
+    from twin.model import get_model
+
+    rig = get_model("rig")  # 1 + 2 x 10 dof + 2 gaps + 3 twists = 26 float64 per sample
+    check_memory(rig, 1.0, 1e-3, None, 1001 * 26 * 8 / 1e9)  # exactly at the limit: runs
+    with pytest.raises(OptionError, match="1001 samples"):
+        check_memory(rig, 1.0, 1e-3, None, 1000 * 26 * 8 / 1e9)
+    with pytest.raises(OptionError):  # writing CSV needs 4x the result (measured)
+        check_memory(rig, 1.0, 1e-3, Path("x.csv"), 3 * 1001 * 26 * 8 / 1e9)
 
 
 @pytest.fixture
@@ -130,7 +136,6 @@ def not_utf8(tmp_path: Path) -> Path:
     ["simulate", "mass-release-2", "--params", "{f}"],
     ["modes", "--params", "{f}"],
     ["model", "export", "--params", "{f}", "--json", "-"],
-    ["replay", "missing.mcap", "--calibration", "{f}"],
 ], ids=lambda a: a[0])
 def test_non_utf8_file_is_a_runtime_error_naming_it(
         argv: list[str], not_utf8: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -139,6 +144,15 @@ def test_non_utf8_file_is_a_runtime_error_naming_it(
     assert err.strip().splitlines() == [
         f"rigtwin {argv[0]}: error: {not_utf8}: not a UTF-8 text file (byte 14: invalid "
         "continuation byte)"]
+
+
+def test_non_utf8_calibration_file_is_a_parameter_error(not_utf8: Path) -> None:
+    # what `rigtwin replay --calibration` and `live --sensor-map` load
+    from twin.errors import ParameterError
+    from twin.sensors import load_sensor_map
+
+    with pytest.raises(ParameterError, match=r"latin1\.toml: not a UTF-8 text file \(byte 14"):
+        load_sensor_map(not_utf8)
 
 
 # -- the type functions themselves ------------------------------------------------------------
@@ -178,3 +192,46 @@ def test_a_bad_value_message_names_the_option_through_argparse() -> None:
     p.add_argument("--x", type=positive_float)
     with pytest.raises(argparse.ArgumentError, match=r"argument --x: must be a finite number > 0"):
         p.parse_args(["--x", "inf"])
+
+
+# -- the library's own checks (the API is public) ---------------------------------------------
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_config_dataclasses_refuse_non_finite_numbers(bad: float) -> None:
+    from daq.emulator import EmulatorConfig
+    from daq.errors import ConfigError
+    from daq.replay import ReplayConfig
+    from daq.trigger import TriggerConfig
+    from twin.errors import ExperimentError
+    from twin.online import OnlineConfig
+
+    daq_cases = [
+        lambda: EmulatorConfig(pre_s=bad), lambda: EmulatorConfig(post_s=bad),
+        lambda: ReplayConfig(start_offset_s=bad), lambda: ReplayConfig(duration_s=bad),
+        lambda: TriggerConfig(pre_s=bad), lambda: TriggerConfig(post_s=bad),
+    ]
+    for make in daq_cases:
+        with pytest.raises(ConfigError, match="finite"):
+            make()
+    with pytest.raises(ExperimentError, match="ring_s must be finite"):
+        OnlineConfig(ring_s=bad)
+
+
+def test_solve_refuses_non_finite_options() -> None:
+    from twin.errors import ExperimentError, SolverError
+    from twin.experiments import build_experiment
+    from twin.model import get_model
+    from twin.solvers import check_tolerances, output_grid
+
+    for args in ((0.0, 1e-6, 1e-12), (1e-4, -1.0, 1e-12), (1e-4, 1e-6, math.nan),
+                 (1e-4, 1.0, 1e-12), (math.inf, 1e-6, 1e-12)):
+        with pytest.raises(SolverError):
+            check_tolerances(*args)
+    with pytest.raises(SolverError, match="positive and finite"):
+        output_grid(math.inf, 5e-4)
+    rig = get_model("rig")
+    for over in ({"duration_s": math.inf}, {"hand_torque_nm": math.nan},
+                 {"rock_frequency_hz": math.inf}, {"arm_length_m": math.nan}):
+        with pytest.raises(ExperimentError, match="finite"):
+            build_experiment("rocking", rig, **over)

@@ -249,7 +249,9 @@ def load_sensor_map(path: str | Path) -> SensorMap:
     except OSError as exc:
         raise ParameterError(f"{p}: cannot read: {exc.strerror}") from exc
     except UnicodeDecodeError as exc:
-        raise ParameterError(f"{p}: not a UTF-8 text file (byte {exc.start}: {exc.reason})") from exc
+        raise ParameterError(
+            f"{p}: not a UTF-8 text file (byte {exc.start}: {exc.reason})"
+        ) from exc
     try:
         d = json.loads(text) if p.suffix.lower() == ".json" else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:

@@ -93,3 +93,7 @@ seed_int = int_in(0, MAX_SEED, name="seed")
 test_id_int = int_in(0, 65535, name="test_id")  # RIG_STATUS carries it in 16 bits
 #: released mass per side, as twin.experiments accepts it
 mass_kg = float_in(0.0, 1000.0, name="mass_kg")
+#: MCAP chunk interval (record/live --chunk-interval): at most 1 s of data at risk per chunk
+chunk_seconds = float_in(0.0, 1.0, lo_open=True, name="chunk_seconds")
+trigger_pre_seconds = float_in(0.0, MAX_TRIGGER_S, name="trigger_pre_seconds")
+trigger_post_seconds = float_in(0.0, MAX_TRIGGER_S, lo_open=True, name="trigger_post_seconds")

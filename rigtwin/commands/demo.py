@@ -39,10 +39,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--experiment", default="mass-release-2",
                    choices=("mass-release-1", "mass-release-2"),
                    help="emulated experiment (default: %(default)s)")
-    p.add_argument("--seed", type=seed_int, default=7, help="emulator seed (default: %(default)s)")
-    p.add_argument("--pre", type=float_in(0.0, MAX_EMULATED_PHASE_S - 1.0), default=1.0, metavar="S",
+    p.add_argument("--seed", type=seed_int, default=7,
+                   help="emulator seed (default: %(default)s)")
+    p.add_argument("--pre", type=float_in(0.0, MAX_EMULATED_PHASE_S - 1.0), default=1.0,
+                   metavar="S",
                    help="pre-trigger time kept, s (default: %(default)s)")
-    p.add_argument("--post", type=float_in(0.0, MAX_EMULATED_PHASE_S - 0.5, lo_open=True), default=4.0, metavar="S",
+    p.add_argument("--post", type=float_in(0.0, MAX_EMULATED_PHASE_S - 0.5, lo_open=True),
+                   default=4.0, metavar="S",
                    help="post-trigger time kept, s (default: %(default)s)")
     p.add_argument("-o", "--out-dir", type=Path, default=DEFAULT_OUT_DIR,
                    help="where the recording and results go (default: %(default)s)")

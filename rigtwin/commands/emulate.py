@@ -14,11 +14,12 @@ from typing import Any
 
 from rigtwin.commands._common import (
     MAX_EMULATED_PHASE_S,
-    MAX_TRIGGER_S,
     float_in,
     run_reporting_errors,
     seed_int,
     test_id_int,
+    trigger_post_seconds,
+    trigger_pre_seconds,
 )
 
 _PHASE_S = float_in(0.0, MAX_EMULATED_PHASE_S, lo_open=True)
@@ -72,10 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
     r = p.add_argument_group("recording (emulator and recorder in one process)")
     r.add_argument("--record", type=Path, default=None, metavar="OUT.mcap",
                    help="also record the test from the same bus, triggered on the release")
-    r.add_argument("--record-pre", type=float_in(0.0, MAX_TRIGGER_S), default=None, metavar="S",
+    r.add_argument("--record-pre", type=trigger_pre_seconds, default=None, metavar="S",
                    help="pre-trigger time of the recording (default: 1 s; rocking: all of "
                         "--pre, so the file holds the rocking and the rest before it)")
-    r.add_argument("--record-post", type=float_in(0.0, MAX_TRIGGER_S, lo_open=True), default=None, metavar="S",
+    r.add_argument("--record-post", type=trigger_post_seconds, default=None, metavar="S",
                    help="post-trigger time of the recording (default: --post)")
     r.add_argument("--operator", default="rigtwin emulate", metavar="NAME",
                    help="operator stored in the recording (default: %(default)s)")

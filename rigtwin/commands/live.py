@@ -24,11 +24,13 @@ from pathlib import Path
 from typing import Any
 
 from rigtwin.commands._common import (
-    MAX_TRIGGER_S,
+    chunk_seconds,
     float_in,
     int_in,
     positive_int,
     run_reporting_errors,
+    trigger_post_seconds,
+    trigger_pre_seconds,
     wall_seconds,
 )
 from rigtwin.commands.record import ROCKING_PRE_S
@@ -67,11 +69,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve the Rerun web viewer on 127.0.0.1 (when no display is there)")
     p.add_argument("--duration", type=wall_seconds, default=None, metavar="S",
                    help="stop after S seconds (default: after --max-triggers, or Ctrl-C)")
-    p.add_argument("--pre", type=float_in(0.0, MAX_TRIGGER_S), default=None, metavar="S",
+    p.add_argument("--pre", type=trigger_pre_seconds, default=None, metavar="S",
                    help="pre-trigger time kept in the file (default: 1 s; with --experiment "
                         "rocking 6 test seconds, so the file holds the rocking and the rest "
                         "before it, as 'rigtwin replay' needs)")
-    p.add_argument("--post", type=float_in(0.0, MAX_TRIGGER_S, lo_open=True), default=5.0, metavar="S",
+    p.add_argument("--post", type=trigger_post_seconds, default=5.0, metavar="S",
                    help="post-trigger time kept and simulated (default: %(default)s s)")
     p.add_argument("--trigger", choices=("release", "accel", "any"), default="any",
                    help="what fires the recorder's trigger (default: %(default)s)")
@@ -109,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also save the measured/simulated samples and per-sample lag here")
     p.add_argument("--summary-json", type=Path, default=None, metavar="FILE.json",
                    help="write the run's summary (tests, samples, lag, CPU) as JSON")
-    p.add_argument("--chunk-interval", type=float_in(0.0, 1.0, lo_open=True), default=0.1, metavar="S",
+    p.add_argument("--chunk-interval", type=chunk_seconds, default=0.1, metavar="S",
                    help="close an MCAP chunk this often (default: %(default)s s; closing one "
                         "compresses it on the receive thread, and a 0.5 s chunk held the "
                         "twin's samples up ~10 ms)")

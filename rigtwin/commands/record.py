@@ -8,14 +8,15 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from rigtwin.commands._common import (
-    MAX_TRIGGER_S,
-    float_in,
+    chunk_seconds,
     int_in,
     mass_kg,
     positive_float,
     positive_int,
     run_reporting_errors,
     test_id_int,
+    trigger_post_seconds,
+    trigger_pre_seconds,
     wall_seconds,
 )
 
@@ -61,15 +62,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rcvbuf", type=int_in(0, 2**31 - 1), default=8 * 1024 * 1024, metavar="BYTES",
                    help="socketcan receive buffer to request, as candump -r "
                         "(default: %(default)s; 0 keeps the kernel default)")
-    p.add_argument("--chunk-interval", type=float_in(0.0, 1.0, lo_open=True), default=0.5, metavar="S",
+    p.add_argument("--chunk-interval", type=chunk_seconds, default=0.5, metavar="S",
                    help="longest time an MCAP chunk stays open, <= 1 s (default: %(default)s)")
     t = p.add_argument_group("trigger (like a Vector logging block)")
     t.add_argument("--trigger", choices=("release", "accel", "any"), default=None,
                    help="arm on the mass release; omitted: record everything")
-    t.add_argument("--pre", type=float_in(0.0, MAX_TRIGGER_S), default=None, metavar="S",
+    t.add_argument("--pre", type=trigger_pre_seconds, default=None, metavar="S",
                    help="pre-trigger time kept (default: 1 s; 6 s with --experiment rocking, "
                         "so the file holds the rocking and the rest before the hands go on)")
-    t.add_argument("--post", type=float_in(0.0, MAX_TRIGGER_S, lo_open=True), default=5.0, metavar="S",
+    t.add_argument("--post", type=trigger_post_seconds, default=5.0, metavar="S",
                    help="post-trigger time kept (default: %(default)s s)")
     t.add_argument("--mode", choices=("single", "continuous"), default="single",
                    help="one file per trigger, or one continuous file with trigger marks "

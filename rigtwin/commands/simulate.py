@@ -88,8 +88,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="output step in s (default: 0.0005; at-clunk: its 0.2 ms hold step)")
     ap.add_argument("--max-step", type=positive_float, default=1e-4, metavar="S",
                     help="max step of the scipy solvers in s (default: 1e-4, as in the paper)")
-    ap.add_argument("--rtol", type=float_in(0.0, 1.0, lo_open=True, hi_open=True), default=1e-6, help="scipy solvers' rtol (1e-6)")
-    ap.add_argument("--atol", type=positive_float, default=1e-12, help="scipy solvers' atol (1e-12)")
+    ap.add_argument("--rtol", type=float_in(0.0, 1.0, lo_open=True, hi_open=True), default=1e-6,
+                    help="scipy solvers' rtol (1e-6)")
+    ap.add_argument("--atol", type=positive_float, default=1e-12,
+                    help="scipy solvers' atol (1e-12)")
     ap.add_argument("--mass-left", type=mass_kg, default=None, metavar="KG",
                     help="released mass on the left bar")
     ap.add_argument("--mass-right", type=mass_kg, default=None, metavar="KG",
@@ -100,7 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="mean load T_M per side (default: from the model)")
     ap.add_argument("--hand-torque", type=positive_float, default=None, metavar="NM",
                     help="rocking: hand torque amplitude per hub")
-    ap.add_argument("--rock-cycles", type=positive_int, default=None, help="rocking: number of cycles")
+    ap.add_argument("--rock-cycles", type=positive_int, default=None,
+                    help="rocking: number of cycles")
     ap.add_argument("--rock-frequency", type=float_in(0.01, 5e4), default=None, metavar="HZ",
                     help="rocking: frequency (default: first mode)")
     ap.add_argument("--variant", choices=list(VARIANTS), default=None,

@@ -112,3 +112,59 @@ def test_zero_damping_is_allowed_negative_is_not(tmp_path: Path) -> None:
     load_rig_params(_edit(tmp_path, "axle_nms_per_rad", "axle_nms_per_rad = 0.0"))
     msg = _error(_edit(tmp_path, "axle_nms_per_rad", "axle_nms_per_rad = -1.0"))
     assert "damping.axle_nms_per_rad" in msg
+
+
+# -- physically absurd values (issue 15 §4): refused with the key named --------------------
+
+
+@pytest.mark.parametrize(("key", "line", "expect"), [
+    ("output_shaft_kgm2", "output_shaft_kgm2 = 1e-30", "inertia.output_shaft_kgm2 = 1e-30"),
+    ("output_shaft_nm_per_rad", "output_shaft_nm_per_rad = 1e300",
+     "stiffness.output_shaft_nm_per_rad = 1e+300"),
+    ("parking_pawl_n_per_m", "parking_pawl_n_per_m = 1.0", "stiffness.parking_pawl_n_per_m"),
+    ("tyre_nms_per_rad", "tyre_nms_per_rad = 1e9", "damping.tyre_nms_per_rad"),
+    ("tyre_radius_m", "tyre_radius_m = 30.0", "geometry.tyre_radius_m"),
+    ("g_m_per_s2", "g_m_per_s2 = 1e-3", "load.g_m_per_s2"),
+])
+def test_value_outside_the_physical_range(tmp_path: Path, key: str, line: str,
+                                          expect: str) -> None:
+    msg = _error(_edit(tmp_path, key, line))
+    assert expect in msg and "outside the physical range" in msg
+
+
+def test_in_range_values_whose_mode_is_above_50_khz_name_the_part(tmp_path: Path) -> None:
+    # 1e-6 kg m2 is in range, but between 45 and 60 kN m/rad shafts it rings at 51.6 kHz
+    msg = _error(_edit(tmp_path, "output_shaft_kgm2", "output_shaft_kgm2 = 1e-6"))
+    assert "natural frequency 5.16e+04 Hz is above 50000 Hz" in msg
+    assert "'output_shaft'" in msg
+
+
+def test_shipped_models_lie_inside_the_mode_range() -> None:
+    from twin.detailed_params import load_detailed_params
+    from twin.model import get_model
+    from twin.params import MODE_RANGE_HZ, check_natural_frequencies
+
+    load_detailed_params()  # checks its three rigid-body modes and the rest
+    rig = get_model("rig")
+    f = check_natural_frequencies(rig, (1, 1), 0, "rig")
+    assert MODE_RANGE_HZ[0] < f[0] and f[-1] < MODE_RANGE_HZ[1]
+    with pytest.raises(ParameterError, match=r"0 mode\(s\) below 0\.01 Hz where the model has 1"):
+        check_natural_frequencies(rig, (1, 1), 1, "rig")
+
+
+def test_at_powertrain_file_ranges(tmp_path: Path) -> None:
+    from twin.powertrain import DEFAULT_AT_PARAMS, load_powertrain_params
+
+    text = DEFAULT_AT_PARAMS.read_text(encoding="utf-8")
+    bad = tmp_path / "at.toml"
+    bad.write_text(re.sub(r"(?m)^turbine_kgm2\s*=\s*\S+", "turbine_kgm2 = 1e6", text, count=1),
+                   encoding="utf-8")
+    with pytest.raises(ParameterError,
+                       match=r"inertia\.turbine_kgm2 = 1000000\.0: outside the physical range"):
+        load_powertrain_params(bad)
+
+
+def test_non_utf8_file(tmp_path: Path) -> None:
+    f = tmp_path / "rig.toml"
+    f.write_bytes(SHIPPED.encode("utf-8") + b"\n# \xff\n")
+    assert "not a UTF-8 text file" in _error(f) and str(f) in _error(f)
