@@ -246,10 +246,12 @@ def test_live_rocking_test_starts_the_twin_from_the_rocked_state(
 
 
 def test_live_bad_options_are_named(capsys: pytest.CaptureFixture[str]) -> None:
-    assert live.main(["-i", "virtual", "-c", "x", "--duration", "0"]) == 1
-    assert "--duration must be > 0" in capsys.readouterr().err
-    assert live.main(["-i", "virtual", "-c", "x", "--time-scale", "-1"]) == 1
-    assert "--time-scale must be > 0" in capsys.readouterr().err
+    # refused by argparse now (exit 2); tests/test_cli_values.py covers every option
+    for option, value in (("--duration", "0"), ("--time-scale", "-1")):
+        with pytest.raises(SystemExit) as exc:
+            live.main(["-i", "virtual", "-c", "x", option, value])
+        assert exc.value.code == 2
+        assert f"argument {option}: must be in" in capsys.readouterr().err
 
 
 def _failing_setup() -> Any:

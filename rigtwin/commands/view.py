@@ -16,7 +16,7 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
-from rigtwin.commands._common import int_in, wall_seconds
+from rigtwin.commands._common import MAX_WALL_S, float_in, int_in
 from twin.errors import TwinError
 
 RRD_MAGIC = b"RRF2"  # the Rerun file header (rerun-sdk 0.41)
@@ -41,7 +41,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--renderer", default="webgl", choices=("webgl", "webgpu"),
                    help="web viewer renderer (default: %(default)s; WebGPU fails on software "
                         "rendering)")
-    p.add_argument("--duration", type=wall_seconds, default=None, metavar="S",
+    p.add_argument("--duration", type=float_in(0.0, MAX_WALL_S), default=None, metavar="S",
                    help="stop serving after S seconds (default: until Ctrl-C)")
     return p
 

@@ -70,8 +70,11 @@ def test_errors_are_reported_without_traceback(
     assert main(["mass-release-2", "--out", str(tmp_path / "run.txt")]) == 1
     err = capsys.readouterr().err
     assert err.startswith("rigtwin simulate: error:") and ".txt" in err
-    assert main(["mass-release-1", "--mass-left", "-2"]) == 1
-    assert "mass_left_kg" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # a usage error now, refused by argparse
+        main(["mass-release-1", "--mass-left", "-2"])
+    assert exc.value.code == 2 and "argument --mass-left" in capsys.readouterr().err
+    assert main(["mass-release-1", "--duration", "0.01", "--params", str(tmp_path)]) == 1
+    assert "cannot read parameter file" in capsys.readouterr().err
     bad = tmp_path / "bad.toml"
     bad.write_text("this is = = not toml\n")
     assert main(["mass-release-1", "--params", str(bad)]) == 1
