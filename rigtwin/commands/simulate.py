@@ -18,6 +18,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from rigtwin.commands._common import (
+    float_in,
+    mass_kg,
+    nonneg_float,
+    positive_float,
+    positive_int,
+)
 from twin.clunk import VARIANTS
 from twin.errors import TwinError
 from twin.experiments import (
@@ -26,10 +33,11 @@ from twin.experiments import (
     build_experiment,
     run_driving_experiment,
 )
-from twin.solvers import SOLVERS, SimulationResult, solve
+from twin.solvers import SOLVERS, SimulationResult, n_output_samples, output_bytes, solve
 
 if TYPE_CHECKING:
     from twin.clunk import ClunkResult
+    from twin.system import System
 
 # Derived channels reported as peak twists, by their short JSON name.
 _TWISTS = {
@@ -74,26 +82,29 @@ def build_parser() -> argparse.ArgumentParser:
                     help="registered model name (default: rig; at-powertrain for at-clunk)")
     ap.add_argument("--params", type=Path, default=None, help="parameter file (default: shipped)")
     ap.add_argument("--solver", choices=list(SOLVERS), default="exact", help="default: exact")
-    ap.add_argument("--duration", type=float, default=None, metavar="S",
+    ap.add_argument("--duration", type=positive_float, default=None, metavar="S",
                     help="simulated time in s (default: the experiment's own, 3 s or 6 s)")
-    ap.add_argument("--dt", type=float, default=None, metavar="S",
+    ap.add_argument("--dt", type=positive_float, default=None, metavar="S",
                     help="output step in s (default: 0.0005; at-clunk: its 0.2 ms hold step)")
-    ap.add_argument("--max-step", type=float, default=1e-4, metavar="S",
+    ap.add_argument("--max-step", type=positive_float, default=1e-4, metavar="S",
                     help="max step of the scipy solvers in s (default: 1e-4, as in the paper)")
-    ap.add_argument("--rtol", type=float, default=1e-6, help="scipy solvers' rtol (1e-6)")
-    ap.add_argument("--atol", type=float, default=1e-12, help="scipy solvers' atol (1e-12)")
-    ap.add_argument("--mass-left", type=float, default=None, metavar="KG",
+    ap.add_argument("--rtol", type=float_in(0.0, 1.0, lo_open=True, hi_open=True), default=1e-6,
+                    help="scipy solvers' rtol (1e-6)")
+    ap.add_argument("--atol", type=positive_float, default=1e-12,
+                    help="scipy solvers' atol (1e-12)")
+    ap.add_argument("--mass-left", type=mass_kg, default=None, metavar="KG",
                     help="released mass on the left bar")
-    ap.add_argument("--mass-right", type=float, default=None, metavar="KG",
+    ap.add_argument("--mass-right", type=mass_kg, default=None, metavar="KG",
                     help="released mass on the right bar")
-    ap.add_argument("--arm", type=float, default=None, metavar="M",
+    ap.add_argument("--arm", type=float_in(0.0, 10.0), default=None, metavar="M",
                     help="load arm length (default: from the model)")
-    ap.add_argument("--mean-load", type=float, default=None, metavar="NM",
+    ap.add_argument("--mean-load", type=nonneg_float, default=None, metavar="NM",
                     help="mean load T_M per side (default: from the model)")
-    ap.add_argument("--hand-torque", type=float, default=None, metavar="NM",
+    ap.add_argument("--hand-torque", type=positive_float, default=None, metavar="NM",
                     help="rocking: hand torque amplitude per hub")
-    ap.add_argument("--rock-cycles", type=int, default=None, help="rocking: number of cycles")
-    ap.add_argument("--rock-frequency", type=float, default=None, metavar="HZ",
+    ap.add_argument("--rock-cycles", type=positive_int, default=None,
+                    help="rocking: number of cycles")
+    ap.add_argument("--rock-frequency", type=float_in(0.01, 5e4), default=None, metavar="HZ",
                     help="rocking: frequency (default: first mode)")
     ap.add_argument("--variant", choices=list(VARIANTS), default=None,
                     help="at-clunk: study of paper 5.7 (default: baseline)")
@@ -101,8 +112,36 @@ def build_parser() -> argparse.ArgumentParser:
                     help="at-clunk: write a PNG like the paper's figures 9-15")
     ap.add_argument("--out", type=Path, default=None,
                     help="write the sampled result (.npz or .csv)")
+    ap.add_argument("--max-memory-gb", type=positive_float, default=DEFAULT_MAX_MEMORY_GB,
+                    metavar="GB", help="refuse a run whose sampled output would need more "
+                    "memory than this (default: %(default)s)")
     ap.add_argument("--json", action="store_true", help="print a JSON summary")
     return ap
+
+
+DEFAULT_MAX_MEMORY_GB = 4.0
+# Peak memory per byte of result by output format (measured with --dt 1e-5: the run alone grows
+# by 1x the result, writing .npz by 1.7x, .csv by 4x through its Python lists).
+_MEMORY_FACTOR = {None: 1.0, ".npz": 2.0, ".csv": 4.0}
+_CLUNK_STEP_S = 2e-4  # at-clunk's fixed hold step (twin.clunk.run's default)
+
+
+def check_memory(system: System, duration_s: float, dt_s: float, out: Path | None,
+                 max_memory_gb: float) -> None:
+    """Refuse (OptionError) a run whose output would need more than ``max_memory_gb``."""
+    n = n_output_samples(duration_s, dt_s)
+    suffix = None if out is None else out.suffix.lower()
+    need_gb = output_bytes(system, n) * _MEMORY_FACTOR.get(suffix, 4.0) / 1e9
+    if need_gb > max_memory_gb:
+        raise OptionError(
+            f"{duration_s:g} s at an output step of {dt_s:g} s is {n} samples, about "
+            f"{need_gb:.3g} GB in memory, above --max-memory-gb {max_memory_gb:g}; raise --dt, "
+            "shorten --duration or raise --max-memory-gb"
+        )
+
+
+class OptionError(TwinError):
+    """The options together ask for something refused before running (exit 2)."""
 
 
 def summary(experiment: str, duration_s: float, result: SimulationResult) -> dict[str, Any]:
@@ -278,7 +317,11 @@ def _main_driving(args: argparse.Namespace) -> int:
                             f"use one of {', '.join(EXPORTERS)}")
         opts: dict[str, Any] = {}
         if args.duration is not None:
+            from twin.model import get_model
+
             opts["duration_s"] = args.duration
+            check_memory(get_model("at-powertrain", params_path=args.params), args.duration,
+                         _CLUNK_STEP_S, args.out, args.max_memory_gb)
         result = run_driving_experiment(args.experiment, args.variant or "baseline",
                                         args.params, **opts)
         info = driving_summary(args.experiment, result)
@@ -291,7 +334,7 @@ def _main_driving(args: argparse.Namespace) -> int:
             write_clunk_report(args.report, result)
     except TwinError as exc:
         print(f"rigtwin simulate: error: {exc}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(exc, OptionError) else 1
     if args.json:
         print(json.dumps(info, indent=2))
     else:
@@ -329,6 +372,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "rock_cycles": args.rock_cycles, "rock_frequency_hz": args.rock_frequency,
         }
         setup = build_experiment(args.experiment, system, **overrides)
+        check_memory(system, setup.duration_s, args.dt, args.out, args.max_memory_gb)
         result = solve(system, setup, solver=args.solver, dt_s=args.dt,
                        max_step_s=args.max_step, rtol=args.rtol, atol=args.atol)
         info = summary(args.experiment, setup.duration_s, result)
@@ -339,7 +383,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise TwinError(f"{args.out}: cannot write: {exc.strerror or exc}") from exc
     except TwinError as exc:
         print(f"rigtwin simulate: error: {exc}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(exc, OptionError) else 1
     if args.json:
         print(json.dumps(info, indent=2))
     else:
