@@ -61,6 +61,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     module = importlib.import_module(COMMANDS[name][0])
     try:
         code: int = module.main(rest)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2), already printed
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     except BrokenPipeError:
         # output piped into e.g. `head`: stop quietly, as cat and candump do
         devnull = os.open(os.devnull, os.O_WRONLY)
