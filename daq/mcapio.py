@@ -6,20 +6,30 @@ Every failure to read (missing file, not MCAP, truncated, corrupt chunk) raises
 
 from __future__ import annotations
 
+import heapq
 import json
+import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from mcap.data_stream import ReadDataStream
 from mcap.reader import SeekingReader, make_reader
+from mcap.records import Chunk, ChunkIndex, Message
+from mcap.stream_reader import breakup_chunk
+from mcap.summary import Summary
 
 from daq.codec import DecodedSample
 from daq.errors import RecordingError
+from daq.source import DataGap, data_gaps
 from daq.schema import (
+    EVENT_SCHEMA_NAME,
     EVENTS_TOPIC,
+    RAW_SCHEMA_NAME,
     RAW_TOPIC,
+    SIGNAL_SCHEMA_PREFIX,
     SIGNALS_PREFIX,
     SUMMARY_METADATA,
     TEST_METADATA,
@@ -30,6 +40,8 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 # A garbled file makes the mcap reader (and zstd/lz4 below it) raise almost anything:
 # McapError, struct.error, OverflowError, ZstdError, KeyError... all mean "corrupt" here.
 _READ_ERRORS = (Exception,)
+#: magic, header, footer, magic: anything shorter cannot hold a complete MCAP
+_MIN_COMPLETE_BYTES = 8 + 17 + 29 + 8
 
 
 @dataclass(frozen=True)
@@ -58,6 +70,9 @@ def check_complete(path: str | Path) -> Path:
         raise RecordingError(f"{p}: cannot read: {exc.strerror}") from exc
     if head != MCAP_MAGIC:
         raise RecordingError(f"{p}: not an MCAP file (bad magic)")
+    if size < _MIN_COMPLETE_BYTES and tail == MCAP_MAGIC:
+        raise RecordingError(f"{p}: only {size} bytes, the MCAP magic and no records: "
+                             "an empty or cut file, not a recording")
     if size < 2 * len(MCAP_MAGIC) or tail != MCAP_MAGIC:
         raise RecordingError(f"{p}: truncated recording (no footer); "
                              f"rebuild it with 'rigtwin recover {p} OUT.mcap'")
@@ -81,72 +96,323 @@ def open_recording(path: str | Path) -> Iterator[SeekingReader]:
         except RecordingError:
             raise
         except _READ_ERRORS as exc:
-            raise RecordingError(f"{p}: corrupt recording: {exc}") from exc
+            raise RecordingError(f"{p}: corrupt recording: {_why(exc)}") from exc
+
+
+def _why(exc: BaseException) -> str:
+    return exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc) or \
+        type(exc).__name__
+
+
+@dataclass(frozen=True)
+class ChunkDamage:
+    """A chunk whose CRC or decompression failed: its messages are unreadable."""
+
+    offset: int
+    start_ns: int
+    end_ns: int
+    reason: str
+
+
+# (log_time, position, channel id, message): a heap entry; the position keeps file order on ties
+_Queued = tuple[int, int, int, Message]
+
+
+class McapSource:
+    """A rigtwin MCAP recording as time-ordered streams (see :mod:`daq.source`).
+
+    Only the chunks overlapping the requested topics and time window are read, one at a time:
+    a message is handed out once no chunk still unread can hold an earlier one, so memory is
+    bounded by the chunks that overlap in time (the recorder writes them in time order), not
+    by the file. Every chunk read is CRC-checked; a bad one raises :class:`RecordingError`
+    naming the file and the damaged time span.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = check_complete(path)
+        try:
+            self._fh: IO[bytes] = open(self.path, "rb")  # noqa: SIM115 - closed by close()
+        except OSError as exc:
+            raise RecordingError(f"{self.path}: cannot read: {exc.strerror}") from exc
+        try:
+            reader = make_reader(self._fh, validate_crcs=True)
+            summary = reader.get_summary() if isinstance(reader, SeekingReader) else None
+        except _READ_ERRORS as exc:
+            self._fh.close()
+            raise RecordingError(f"{self.path}: corrupt recording (unreadable summary): "
+                                 f"{_why(exc)}; try 'rigtwin recover {self.path} OUT.mcap'"
+                                 ) from exc
+        if summary is None:
+            self._fh.close()
+            raise RecordingError(f"{self.path}: recording has no summary section (corrupt); "
+                                 f"try 'rigtwin recover {self.path} OUT.mcap'")
+        assert isinstance(reader, SeekingReader)
+        self._reader = reader
+        self.summary: Summary = summary
+        self._topics = {cid: c.topic for cid, c in summary.channels.items()}
+        self.damage: list[ChunkDamage] = []  # filled by verify() and skip-mode reads
+
+    def __enter__(self) -> McapSource:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the file; safe twice."""
+        self._fh.close()
+
+    # ----------------------------------------------------------------- channels
+    def _check_schema(self, topic: str, expected: str) -> None:
+        """A channel of ours must carry our JSON schema, or the payloads mean something else."""
+        for c in self.summary.channels.values():
+            if c.topic != topic:
+                continue
+            schema = self.summary.schemas.get(c.schema_id)
+            name = schema.name if schema is not None else "(none)"
+            if name != expected or c.message_encoding != "json":
+                raise RecordingError(
+                    f"{self.path}: channel {topic} has schema {name!r} ({c.message_encoding} "
+                    f"encoding), not {expected!r} (json): not a rigtwin recording")
+
+    def _ids(self, topics: Iterable[str]) -> set[int]:
+        wanted = set(topics)
+        return {cid for cid, t in self._topics.items() if t in wanted}
+
+    def signal_messages(self) -> list[str]:
+        return sorted(t[len(SIGNALS_PREFIX):] for t in self._topics.values()
+                      if t.startswith(SIGNALS_PREFIX))
+
+    # ----------------------------------------------------------------- chunks
+    def _chunks(self, ids: set[int] | None, start_ns: int | None,
+                end_ns: int | None) -> list[ChunkIndex]:
+        out = []
+        for ci in self.summary.chunk_indexes:
+            if ids is not None and ci.message_index_offsets and \
+                    not ids.intersection(ci.message_index_offsets):
+                continue
+            if start_ns is not None and ci.message_end_time < start_ns:
+                continue
+            if end_ns is not None and ci.message_start_time >= end_ns:
+                continue
+            out.append(ci)
+        return sorted(out, key=lambda c: (c.message_start_time, c.chunk_start_offset))
+
+    def _read_chunk(self, ci: ChunkIndex) -> list[Any]:
+        try:
+            self._fh.seek(ci.chunk_start_offset + 1 + 8)  # past opcode and record length
+            chunk = Chunk.read(ReadDataStream(self._fh))
+            return breakup_chunk(chunk, validate_crc=True)
+        except _READ_ERRORS as exc:
+            raise _ChunkError(ChunkDamage(ci.chunk_start_offset, ci.message_start_time,
+                                          ci.message_end_time, _why(exc))) from exc
+
+    def _damaged(self, d: ChunkDamage) -> RecordingError:
+        return RecordingError(
+            f"{self.path}: corrupt chunk at byte {d.offset} (data from {d.start_ns} to "
+            f"{d.end_ns} ns, {(d.end_ns - d.start_ns) / 1e9:.3f} s): {d.reason}; "
+            f"'rigtwin recover {self.path} OUT.mcap' rebuilds the file without it")
+
+    def verify(self) -> list[ChunkDamage]:
+        """CRC-check and decompress every chunk; the damaged ones (also in ``damage``)."""
+        self.damage = []
+        for ci in sorted(self.summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            try:
+                self._read_chunk(ci)
+            except _ChunkError as exc:
+                self.damage.append(exc.damage)
+        return list(self.damage)
+
+    def messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
+                 end_ns: int | None = None, *, skip_damaged: bool = False
+                 ) -> Iterator[tuple[str, Message]]:
+        """``(topic, message)`` with ``start_ns <= log_time < end_ns`` in log-time order.
+
+        ``skip_damaged`` records a bad chunk in :attr:`damage` and goes on (``info``);
+        otherwise it raises :class:`RecordingError`.
+        """
+        ids = self._ids(topics) if topics is not None else None
+        if ids is not None and not ids:
+            return
+        heap: list[_Queued] = []
+        pos = 0
+        pop, push = heapq.heappop, heapq.heappush
+        for ci in self._chunks(ids, start_ns, end_ns):
+            while heap and heap[0][0] < ci.message_start_time:
+                q = pop(heap)
+                yield self._topics[q[2]], q[3]
+            try:
+                records = self._read_chunk(ci)
+            except _ChunkError as exc:
+                if not skip_damaged:
+                    raise self._damaged(exc.damage) from exc
+                self.damage.append(exc.damage)
+                continue
+            for rec in records:
+                if not isinstance(rec, Message):
+                    continue
+                t = rec.log_time
+                if (ids is not None and rec.channel_id not in ids) or \
+                        (start_ns is not None and t < start_ns) or \
+                        (end_ns is not None and t >= end_ns) or \
+                        rec.channel_id not in self._topics:
+                    continue
+                pos += 1
+                push(heap, (t, pos, rec.channel_id, rec))
+        while heap:
+            q = pop(heap)
+            yield self._topics[q[2]], q[3]
+
+    # ----------------------------------------------------------------- typed streams
+    def frames(self, start_ns: int | None = None,
+               end_ns: int | None = None) -> Iterator[RawFrame]:
+        self._check_schema(RAW_TOPIC, RAW_SCHEMA_NAME)
+        for _topic, msg in self.messages([RAW_TOPIC], start_ns, end_ns):
+            try:
+                yield RawFrame.from_json(msg.data)
+            except (ValueError, KeyError, TypeError) as exc:
+                raise RecordingError(f"{self.path}: bad raw frame on {RAW_TOPIC} at "
+                                     f"{msg.log_time} ns: {exc!r}") from exc
+
+    def samples(self, messages: Iterable[str] | None = None, start_ns: int | None = None,
+                end_ns: int | None = None) -> Iterator[DecodedSample]:
+        names = self.signal_messages()
+        if messages is not None:
+            wanted = set(messages)
+            names = [m for m in names if m in wanted]
+        for m in names:
+            self._check_schema(SIGNALS_PREFIX + m, SIGNAL_SCHEMA_PREFIX + m)
+        skip = ("timestamp_ns", "rx_timestamp_ns", "counter")
+        for topic, msg in self.messages([SIGNALS_PREFIX + m for m in names], start_ns, end_ns):
+            try:
+                d = json.loads(msg.data)
+                t_ns = int(d["timestamp_ns"])
+                counter = d.get("counter")
+                yield DecodedSample(
+                    message=topic[len(SIGNALS_PREFIX):], t_ns=t_ns,
+                    rx_t_ns=int(d.get("rx_timestamp_ns", t_ns)),
+                    counter=None if counter is None else int(counter),
+                    values={k: v for k, v in d.items() if k not in skip},
+                )
+            except (ValueError, KeyError, TypeError, AttributeError) as exc:
+                raise RecordingError(f"{self.path}: bad sample on {topic} at {msg.log_time} "
+                                     f"ns: {exc!r}") from exc
+
+    def events(self, *, skip_damaged: bool = False) -> Iterator[Event]:
+        self._check_schema(EVENTS_TOPIC, EVENT_SCHEMA_NAME)
+        for _topic, msg in self.messages([EVENTS_TOPIC], skip_damaged=skip_damaged):
+            try:
+                d = json.loads(msg.data)
+                yield Event(int(d["timestamp_ns"]), str(d["kind"]), str(d.get("source", "")),
+                            str(d.get("detail", "")), dict(d.get("data") or {}))
+            except (ValueError, KeyError, TypeError, AttributeError) as exc:
+                raise RecordingError(f"{self.path}: bad event on {EVENTS_TOPIC} at "
+                                     f"{msg.log_time} ns: {exc!r}") from exc
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        try:
+            return {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
+        except _READ_ERRORS as exc:
+            raise RecordingError(f"{self.path}: corrupt metadata: {_why(exc)}") from exc
+
+    def attachments(self) -> dict[str, bytes]:
+        try:
+            return {a.name: bytes(a.data) for a in self._reader.iter_attachments()}
+        except _READ_ERRORS as exc:
+            raise RecordingError(f"{self.path}: corrupt attachment: {_why(exc)}") from exc
+
+    def time_range_ns(self, *, skip_damaged: bool = False) -> tuple[int | None, int | None]:
+        """Receive times of the first and last raw frame, reading only the end chunks."""
+        ids = self._ids([RAW_TOPIC])
+        cis = self._chunks(ids, None, None) if ids else []
+        return (self._extreme(cis, ids, True, skip_damaged),
+                self._extreme(cis, ids, False, skip_damaged))
+
+    def _extreme(self, cis: list[ChunkIndex], ids: set[int], first: bool,
+                 skip_damaged: bool) -> int | None:
+        order = cis if first else sorted(cis, key=lambda c: c.message_end_time, reverse=True)
+        best: int | None = None
+        for ci in order:
+            bound = ci.message_start_time if first else ci.message_end_time
+            if best is not None and (bound > best if first else bound < best):
+                break
+            try:
+                records = self._read_chunk(ci)
+            except _ChunkError as exc:
+                if not skip_damaged:
+                    raise self._damaged(exc.damage) from exc
+                continue
+            times = [r.log_time for r in records
+                     if isinstance(r, Message) and r.channel_id in ids]
+            if times:
+                t = min(times) if first else max(times)
+                best = t if best is None or (t < best if first else t > best) else best
+        return best
+
+
+class _ChunkError(Exception):
+    def __init__(self, damage: ChunkDamage) -> None:
+        super().__init__(damage.reason)
+        self.damage = damage
 
 
 def iter_messages(
     path: str | Path, topics: Iterable[str] | None = None
 ) -> Iterator[tuple[str, int, int, bytes]]:
-    """``(topic, log_time_ns, publish_time_ns, payload)`` in file order."""
-    tlist = list(topics) if topics is not None else None
-    with open_recording(path) as reader:
-        try:
-            for _schema, channel, msg in reader.iter_messages(topics=tlist, log_time_order=False):
-                yield channel.topic, msg.log_time, msg.publish_time, msg.data
-        except _READ_ERRORS as exc:
-            raise RecordingError(f"{path}: corrupt recording: {exc}") from exc
+    """``(topic, log_time_ns, publish_time_ns, payload)`` in log-time order, streamed."""
+    with McapSource(path) as src:
+        for topic, msg in src.messages(topics):
+            yield topic, msg.log_time, msg.publish_time, msg.data
 
 
 def iter_raw(path: str | Path) -> Iterator[RawFrame]:
-    """Every frame on ``/can/raw`` in receive order."""
-    for _topic, _log, _pub, data in iter_messages(path, [RAW_TOPIC]):
-        yield RawFrame.from_json(data)
+    """Every frame on ``/can/raw`` in receive order, streamed."""
+    with McapSource(path) as src:
+        yield from src.frames()
 
 
 def iter_samples(
     path: str | Path, messages: Iterable[str] | None = None
 ) -> Iterator[DecodedSample]:
-    """Decoded samples of the given DBC messages (all when ``None``), in file order."""
-    with open_recording(path) as reader:
-        summary = reader.get_summary()
-        assert summary is not None
-        topics = sorted(c.topic for c in summary.channels.values()
-                        if c.topic.startswith(SIGNALS_PREFIX))
-    if messages is not None:
-        wanted = {SIGNALS_PREFIX + m for m in messages}
-        topics = [t for t in topics if t in wanted]
-    if not topics:
-        return
-    skip = ("timestamp_ns", "rx_timestamp_ns")
-    for topic, _log, _pub, data in iter_messages(path, topics):
-        d = json.loads(data)
-        if d.get("counter", 0) is None:
-            del d["counter"]  # a message without a counter signal
-        yield DecodedSample(
-            message=topic[len(SIGNALS_PREFIX):],
-            t_ns=int(d["timestamp_ns"]),
-            rx_t_ns=int(d.get("rx_timestamp_ns", d["timestamp_ns"])),
-            counter=None if d.get("counter") is None else int(d["counter"]),
-            values={k: v for k, v in d.items() if k not in skip},
-        )
+    """Decoded samples of the given DBC messages (all when ``None``) by sample time."""
+    with McapSource(path) as src:
+        yield from src.samples(messages)
 
 
 def iter_events(path: str | Path) -> Iterator[Event]:
-    for _topic, _log, _pub, data in iter_messages(path, [EVENTS_TOPIC]):
-        d = json.loads(data)
-        yield Event(int(d["timestamp_ns"]), str(d["kind"]), str(d.get("source", "")),
-                    str(d.get("detail", "")), dict(d.get("data") or {}))
+    with McapSource(path) as src:
+        yield from src.events()
 
 
 def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
     """Metadata records by name (the last one wins when a name repeats)."""
-    with open_recording(path) as reader:
-        return {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    with McapSource(path) as src:
+        return src.metadata()
 
 
 def read_attachments(path: str | Path) -> dict[str, bytes]:
-    with open_recording(path) as reader:
-        return {a.name: bytes(a.data) for a in reader.iter_attachments()}
+    with McapSource(path) as src:
+        return src.attachments()
+
+
+#: the counter kinds ``info`` and the recorder summary report, per message
+COUNTER_KINDS = ("dropped", "duplicated", "reordered", "counter_resets", "time_gaps")
+
+
+def counter_kind(ev: Event) -> str | None:
+    """Which counter kind a codec ``gap`` event counts towards (None: not a codec event)."""
+    d = ev.data
+    if ev.kind != "gap" or d.get("reason") == "lost chunk":
+        return None
+    if d.get("reason") == "time gap":
+        return "time_gaps"
+    if d.get("reason") == "counter reset":
+        return "counter_resets"
+    if d.get("reordered"):
+        return "reordered"
+    if d.get("repeated"):
+        return "duplicated"
+    return "dropped" if isinstance(d.get("dropped"), int) else None
 
 
 @dataclass(frozen=True)
@@ -166,6 +432,11 @@ class RecordingInfo:
     trigger_times_ns: tuple[int, ...]
     metadata: dict[str, dict[str, str]]
     attachments: tuple[str, ...]
+    #: kind (COUNTER_KINDS) -> message -> count; "dropped" counts frames, the others events
+    counters: dict[str, dict[str, int]] = field(default_factory=dict)
+    gaps: tuple[DataGap, ...] = ()
+    damaged: tuple[ChunkDamage, ...] = ()
+    verify_s: float = 0.0  # wall time of the CRC and decompression check of every chunk
 
     @property
     def duration_s(self) -> float:
@@ -185,34 +456,47 @@ class RecordingInfo:
             "duration_s": self.duration_s, "frames": self.frames, "dropped": self.dropped,
             "dropped_total": self.dropped_total, "event_counts": self.event_counts,
             "trigger_times_ns": list(self.trigger_times_ns), "metadata": self.metadata,
-            "attachments": list(self.attachments),
+            "attachments": list(self.attachments), "counters": self.counters,
+            "gaps": [g.to_json() for g in self.gaps],
+            "damaged_chunks": [{"offset": d.offset, "start_ns": d.start_ns,
+                                "end_ns": d.end_ns, "reason": d.reason} for d in self.damaged],
+            "verify_s": self.verify_s,
         }
 
 
 def read_info(path: str | Path) -> RecordingInfo:
-    """Channels and counts from the summary; drops and triggers from the events."""
-    p = Path(path)
-    with open_recording(p) as reader:
-        summary = reader.get_summary()
-        assert summary is not None
+    """Channels and counts from the summary; every chunk checked; drops, gaps, triggers from
+    the events (those in damaged chunks are lost and the damage is listed instead)."""
+    with McapSource(path) as src:
+        summary = src.summary
         stats = summary.statistics
         counts = dict(stats.channel_message_counts) if stats else {}
         channels = {c.topic: int(counts.get(cid, 0)) for cid, c in summary.channels.items()}
+        metadata = src.metadata()
         try:
-            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            attachments = tuple(a.name for a in reader.iter_attachments())
+            attachments = tuple(a.name for a in src._reader.iter_attachments())
         except _READ_ERRORS as exc:
-            raise RecordingError(f"{p}: corrupt recording: {exc}") from exc
-    dropped: dict[str, int] = {}
+            raise RecordingError(f"{src.path}: corrupt attachment index: {_why(exc)}") from exc
+        t0 = time.perf_counter()
+        damaged = src.verify()
+        verify_s = time.perf_counter() - t0
+        events = list(src.events(skip_damaged=True)) if EVENTS_TOPIC in channels else []
+        start, end = src.time_range_ns(skip_damaged=True)
     kinds: dict[str, int] = {}
     triggers: list[int] = []
-    for ev in iter_events(p):
+    counters: dict[str, dict[str, int]] = {k: {} for k in COUNTER_KINDS}
+    for ev in events:
         kinds[ev.kind] = kinds.get(ev.kind, 0) + 1
-        if ev.kind == "gap" and isinstance(ev.data.get("dropped"), int):
-            dropped[ev.source] = dropped.get(ev.source, 0) + ev.data["dropped"]
+        ck = counter_kind(ev)
+        if ck is not None:
+            n = int(ev.data.get("dropped", 0)) if ck == "dropped" else 1
+            counters[ck][ev.source] = counters[ck].get(ev.source, 0) + n
+            if ck == "time_gaps" and int(ev.data.get("dropped", 0)) > 0:
+                dr = counters["dropped"]
+                dr[ev.source] = dr.get(ev.source, 0) + int(ev.data["dropped"])
         elif ev.kind == "trigger":
             triggers.append(ev.t_ns)
-    start, end = _raw_time_range(p)
+    p = Path(path)
     return RecordingInfo(
         path=p,
         file_size_bytes=p.stat().st_size,
@@ -222,23 +506,16 @@ def read_info(path: str | Path) -> RecordingInfo:
         start_ns=start,
         end_ns=end,
         frames=channels.get(RAW_TOPIC, 0),
-        dropped=dropped,
+        dropped=dict(counters["dropped"]),
         event_counts=kinds,
         trigger_times_ns=tuple(triggers),
         metadata=metadata,
         attachments=attachments,
+        counters={k: v for k, v in counters.items() if v},
+        gaps=tuple(data_gaps(events)),
+        damaged=tuple(damaged),
+        verify_s=verify_s,
     )
-
-
-def _raw_time_range(path: Path) -> tuple[int | None, int | None]:
-    """Receive times of the first and last raw frame, via the message index."""
-    with open_recording(path) as reader:
-        try:
-            first = next(reader.iter_messages(topics=[RAW_TOPIC]), None)
-            last = next(reader.iter_messages(topics=[RAW_TOPIC], reverse=True), None)
-        except _READ_ERRORS as exc:
-            raise RecordingError(f"{path}: corrupt recording: {exc}") from exc
-    return (first[2].log_time if first else None, last[2].log_time if last else None)
 
 
 def read_test_metadata(path: str | Path) -> dict[str, str]:
