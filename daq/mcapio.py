@@ -23,7 +23,6 @@ from mcap.summary import Summary
 
 from daq.codec import DecodedSample
 from daq.errors import RecordingError
-from daq.source import DataGap, data_gaps
 from daq.schema import (
     EVENT_SCHEMA_NAME,
     EVENTS_TOPIC,
@@ -35,6 +34,7 @@ from daq.schema import (
     TEST_METADATA,
     RawFrame,
 )
+from daq.source import DataGap, data_gaps
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 # A garbled file makes the mcap reader (and zstd/lz4 below it) raise almost anything:
@@ -224,9 +224,10 @@ class McapSource:
         return list(self.damage)
 
     def messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
-                 end_ns: int | None = None, *, skip_damaged: bool = False
-                 ) -> Iterator[tuple[str, Message]]:
-        """``(topic, message)`` with ``start_ns <= log_time < end_ns`` in log-time order.
+                 end_ns: int | None = None, *, skip_damaged: bool = False,
+                 file_order: bool = False) -> Iterator[tuple[str, Message]]:
+        """``(topic, message)`` with ``start_ns <= log_time < end_ns`` in log-time order
+        (``file_order``: as written, which for frames and events is the order received).
 
         ``skip_damaged`` records a bad chunk in :attr:`damage` and goes on (``info``);
         otherwise it raises :class:`RecordingError`.
@@ -237,8 +238,11 @@ class McapSource:
         heap: list[_Queued] = []
         pos = 0
         pop, push = heapq.heappop, heapq.heappush
-        for ci in self._chunks(ids, start_ns, end_ns):
-            while heap and heap[0][0] < ci.message_start_time:
+        chunks = self._chunks(ids, start_ns, end_ns)
+        if file_order:
+            chunks.sort(key=lambda c: c.chunk_start_offset)
+        for ci in chunks:
+            while heap and (file_order or heap[0][0] < ci.message_start_time):
                 q = pop(heap)
                 yield self._topics[q[2]], q[3]
             try:
@@ -258,7 +262,7 @@ class McapSource:
                         rec.channel_id not in self._topics:
                     continue
                 pos += 1
-                push(heap, (t, pos, rec.channel_id, rec))
+                push(heap, (0 if file_order else t, pos, rec.channel_id, rec))
         while heap:
             q = pop(heap)
             yield self._topics[q[2]], q[3]
@@ -267,7 +271,7 @@ class McapSource:
     def frames(self, start_ns: int | None = None,
                end_ns: int | None = None) -> Iterator[RawFrame]:
         self._check_schema(RAW_TOPIC, RAW_SCHEMA_NAME)
-        for _topic, msg in self.messages([RAW_TOPIC], start_ns, end_ns):
+        for _topic, msg in self.messages([RAW_TOPIC], start_ns, end_ns, file_order=True):
             try:
                 yield RawFrame.from_json(msg.data)
             except (ValueError, KeyError, TypeError) as exc:
@@ -282,12 +286,14 @@ class McapSource:
             names = [m for m in names if m in wanted]
         for m in names:
             self._check_schema(SIGNALS_PREFIX + m, SIGNAL_SCHEMA_PREFIX + m)
-        skip = ("timestamp_ns", "rx_timestamp_ns", "counter")
+        skip = ("timestamp_ns", "rx_timestamp_ns")
         for topic, msg in self.messages([SIGNALS_PREFIX + m for m in names], start_ns, end_ns):
             try:
                 d = json.loads(msg.data)
                 t_ns = int(d["timestamp_ns"])
-                counter = d.get("counter")
+                counter = d.get("counter", 0)
+                if counter is None:
+                    del d["counter"]  # a message without a counter signal
                 yield DecodedSample(
                     message=topic[len(SIGNALS_PREFIX):], t_ns=t_ns,
                     rx_t_ns=int(d.get("rx_timestamp_ns", t_ns)),
@@ -300,7 +306,8 @@ class McapSource:
 
     def events(self, *, skip_damaged: bool = False) -> Iterator[Event]:
         self._check_schema(EVENTS_TOPIC, EVENT_SCHEMA_NAME)
-        for _topic, msg in self.messages([EVENTS_TOPIC], skip_damaged=skip_damaged):
+        for _topic, msg in self.messages([EVENTS_TOPIC], skip_damaged=skip_damaged,
+                                         file_order=True):
             try:
                 d = json.loads(msg.data)
                 yield Event(int(d["timestamp_ns"]), str(d["kind"]), str(d.get("source", "")),

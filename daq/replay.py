@@ -16,9 +16,11 @@ from __future__ import annotations
 import contextlib
 import gc
 import os
+import queue
+import sys
 import threading
 import time
-from collections.abc import Collection, Sequence
+from collections.abc import Collection, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,9 +28,10 @@ from typing import Any
 import can
 import numpy as np
 
-from daq.errors import BusError, ConfigError, RecordingError
+from daq.errors import BusError, ConfigError
 from daq.mcapio import iter_raw
-from daq.schema import RawFrame
+from daq.schema import RAW_TOPIC, RawFrame
+from daq.source import open_source
 
 
 @dataclass(frozen=True)
@@ -115,32 +118,28 @@ class ReplayReport:
 
 
 def load_frames(path: str | Path) -> list[RawFrame]:
-    """Every raw frame of a recording in file (receive) order; RecordingError names the file."""
-    try:
-        return list(iter_raw(path))
-    except RecordingError:
-        raise
-    except (ValueError, KeyError, TypeError) as exc:  # bad JSON payload on /can/raw
-        raise RecordingError(f"{path}: bad raw frame on /can/raw: {exc}") from exc
+    """Every raw frame of a recording in file (receive) order, all in memory (tests, tools);
+    the player streams instead. RecordingError names the file."""
+    return list(iter_raw(path))
 
 
-def select_frames(frames: Sequence[RawFrame], config: ReplayConfig) -> list[RawFrame]:
-    """Apply start offset, duration and id filters (times relative to the first frame)."""
-    if not frames:
-        return []
-    t0 = frames[0].t_ns
-    lo = t0 + round(config.start_offset_s * 1e9)
-    hi = None if config.duration_s is None else lo + round(config.duration_s * 1e9)
-    out = []
+def select_frames(frames: Iterable[RawFrame], config: ReplayConfig,
+                  t0_ns: int | None = None) -> Iterator[RawFrame]:
+    """Apply start offset, duration and id filters (times relative to ``t0_ns``, by default
+    the first frame), lazily."""
+    lo = hi = None
     for f in frames:
+        if lo is None:
+            t0 = f.t_ns if t0_ns is None else t0_ns
+            lo = t0 + round(config.start_offset_s * 1e9)
+            hi = None if config.duration_s is None else lo + round(config.duration_s * 1e9)
         if f.t_ns < lo or (hi is not None and f.t_ns >= hi):
             continue
         if config.include_ids is not None and f.arbitration_id not in config.include_ids:
             continue
         if f.arbitration_id in config.exclude_ids:
             continue
-        out.append(f)
-    return out
+        yield f
 
 
 def to_message(f: RawFrame) -> can.Message:
@@ -156,8 +155,88 @@ def to_message(f: RawFrame) -> can.Message:
     )
 
 
+#: frames per batch handed from the reader thread to the player, and batches queued at most:
+#: the lookahead (here ~2 s at the rig's 4 kHz) bounds memory whatever the file's length
+BATCH_FRAMES = 256
+QUEUE_BATCHES = 32
+#: while playing, a thread waiting for the GIL gets it within this long (default 5 ms): the
+#: reader thread must not delay a frame that is due
+PLAY_SWITCH_INTERVAL_S = 1e-4
+
+
+@dataclass(frozen=True)
+class _PassEnd:
+    """What the reader thread knows at the end of one pass."""
+
+    selected: int  # frames selected, error frames included
+    errors: int  # error frames skipped
+    span_s: float  # recording span of the playable frames (monotone)
+    count: int  # playable frames
+
+
+class _Feeder:
+    """Reads one pass of a recording on a thread: (message, due offset in s) batches into a
+    bounded queue, then a :class:`_PassEnd` (or the exception that stopped it)."""
+
+    def __init__(self, path: Path, config: ReplayConfig, t0_ns: int | None,
+                 stop: threading.Event) -> None:
+        self._path, self._cfg, self._t0, self._stop = path, config, t0_ns, stop
+        self.queue: queue.Queue[list[tuple[can.Message, float]] | _PassEnd | BaseException]
+        self.queue = queue.Queue(maxsize=QUEUE_BATCHES)
+        self._thread = threading.Thread(target=self._run, name="replay-reader", daemon=True)
+        self._thread.start()
+
+    def _put(self, item: Any) -> bool:
+        while not self._stop.is_set():
+            try:
+                self.queue.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self) -> None:
+        try:
+            self._feed()
+        except BaseException as exc:  # handed to the player, which raises it
+            self._put(exc)
+
+    def _feed(self) -> None:
+        rate = self._cfg.rate
+        selected = errors = count = 0
+        first: int | None = None
+        rel = 0.0
+        batch: list[tuple[can.Message, float]] = []
+        with open_source(self._path) as src:
+            for f in select_frames(src.frames(), self._cfg, self._t0):
+                selected += 1
+                if f.is_error_frame:
+                    errors += 1
+                    continue
+                if first is None:
+                    first = f.t_ns
+                # monotone schedule even if the recorded clock stepped back
+                rel = max(rel, (f.t_ns - first) / 1e9)
+                count += 1
+                batch.append((to_message(f), rel / rate))
+                if len(batch) >= BATCH_FRAMES:
+                    if not self._put(batch):
+                        return
+                    batch = []
+        if batch and not self._put(batch):
+            return
+        self._put(_PassEnd(selected, errors, rel, count))
+
+    def close(self) -> None:
+        self._thread.join(timeout=1.0)
+
+
 class Replayer:
     """Plays one recording onto a bus (the bus is not owned; close() stops a running replay).
+
+    Frames are streamed: a reader thread decodes them a chunk at a time into a bounded
+    lookahead while the player sends, so the first frame goes out as soon as the first chunk
+    is read and memory does not grow with the recording. ``loop`` re-reads the file per pass.
 
     Parameters
     ----------
@@ -172,7 +251,16 @@ class Replayer:
         self.path = Path(path)
         self.bus = bus
         self.config = config or ReplayConfig()
-        self._all = load_frames(self.path)
+        # open once up front: a missing, corrupt or foreign file fails here, before playing
+        with open_source(self.path) as src:
+            self._t0, self._t_end = src.time_range_ns()
+            stats = getattr(src, "summary", None)
+            counts = stats.statistics.channel_message_counts if stats and stats.statistics \
+                else {}
+            self._n_file = sum(int(counts.get(cid, 0)) for cid, c in stats.channels.items()
+                               if c.topic == RAW_TOPIC) if stats else 0
+            if self._t0 is not None:
+                next(src.frames(), None)  # a foreign /can/raw schema fails here too
         self._stop = threading.Event()
         self._realtime = False
 
@@ -191,12 +279,12 @@ class Replayer:
 
     @property
     def frames(self) -> list[RawFrame]:
-        """Frames of one pass after the filters (error frames included, they are skipped)."""
-        return select_frames(self._all, self.config)
+        """Frames of one pass after the filters (error frames included), read into memory."""
+        return list(select_frames(iter_raw(self.path), self.config, self._t0))
 
     def _why_empty(self) -> str:
         cfg = self.config
-        span_s = (self._all[-1].t_ns - self._all[0].t_ns) / 1e9
+        span_s = ((self._t_end or 0) - (self._t0 or 0)) / 1e9
         if cfg.start_offset_s > span_s:
             return (f"start offset {cfg.start_offset_s:g} s is past the end of the recording "
                     f"({span_s:.3f} s of frames)")
@@ -205,49 +293,34 @@ class Replayer:
     def run(self) -> ReplayReport:
         """Play (blocking) and report the timing error."""
         cfg = self.config
-        sel = self.frames
-        if self._all and not sel:
-            raise ConfigError(f"{self.path}: nothing to play: {self._why_empty()}")
-        playable = [f for f in sel if not f.is_error_frame]
-        skipped = len(sel) - len(playable)
-        msgs = [to_message(f) for f in playable]
-        if playable:
-            t0 = playable[0].t_ns
-            # monotone schedule even if the recorded clock stepped back
-            rel = np.maximum.accumulate(
-                np.array([(f.t_ns - t0) / 1e9 for f in playable])
-            ) / cfg.rate
-        else:
-            rel = np.zeros(0)
-        span = float(rel[-1] * cfg.rate) if len(rel) else 0.0
-        # one pass lasts span + one mean frame interval, so a loop keeps the frame spacing
-        period = span + (span / (len(rel) - 1) if len(rel) > 1 else 0.0)
         errors: list[float] = []
         clock = time.perf_counter
-        rel_s = [float(r) for r in rel]
         # a gen-2 collection over a large heap stalls for milliseconds: none while playing
         gc_was_enabled = gc.isenabled()
         gc.disable()
+        old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(PLAY_SWITCH_INTERVAL_S)
         old_policy = enter_realtime() if cfg.realtime else None
         self._realtime = old_policy is not None
         wall0 = clock()
         try:
-            loops, stopped = self._play(msgs, rel_s, wall0 + 0.002, period / cfg.rate, errors)
+            loops, stopped, end = self._play(errors)
         finally:
             if old_policy is not None:
                 leave_realtime(old_policy)
+            sys.setswitchinterval(old_switch)
             if gc_was_enabled:
                 gc.enable()
         wall = clock() - wall0
         err = np.array(errors) if errors else np.zeros(1)
         return ReplayReport(
             path=str(self.path),
-            frames_in_file=len(self._all),
-            frames_selected=len(sel),
+            frames_in_file=self._n_file,
+            frames_selected=end.selected,
             frames_sent=len(errors),
-            error_frames_skipped=skipped * max(loops, 1),
+            error_frames_skipped=end.errors * max(loops, 1),
             loops=loops,
-            recording_span_s=span,
+            recording_span_s=end.span_s,
             wall_s=wall,
             timing_error_p50_s=float(np.percentile(err, 50)),
             timing_error_p99_s=float(np.percentile(err, 99)),
@@ -258,44 +331,73 @@ class Replayer:
             realtime=old_policy is not None,
         )
 
-
-    def _play(
-        self, msgs: list[can.Message], rel_s: list[float], start: float, period_s: float,
-        errors: list[float],
-    ) -> tuple[int, bool]:
-        """The scheduler loop; appends each frame's timing error, returns (passes, stopped)."""
+    def _play(self, errors: list[float]) -> tuple[int, bool, _PassEnd]:
+        """The scheduler loop; appends each frame's timing error, returns (passes, stopped,
+        what the first pass held)."""
         cfg = self.config
         # an RT thread wakes on time, and spinning at RT priority would run into the kernel's
         # RT throttling (95 % of each second): spin only the last 100 µs there
         spin = min(cfg.spin_s, 1e-4) if self._realtime else cfg.spin_s
         sleep, clock, stop, send = time.sleep, time.perf_counter, self._stop.is_set, self.bus.send
         loops = 0
-        while msgs:
-            for msg, r in zip(msgs, rel_s, strict=True):
-                due = start + r
-                now = clock()
-                if stop():
-                    return loops, True
-                while now < due:
-                    gap = due - now
-                    if gap > spin:
-                        sleep(min(gap - spin, 0.1))
+        first_pass: _PassEnd | None = None
+        start: float | None = None
+        while True:
+            feeder = _Feeder(self.path, cfg, self._t0, self._stop)
+            get = feeder.queue.get
+            sent = 0
+            try:
+                while True:
+                    try:
+                        item = get(timeout=0.05)
+                    except queue.Empty:
                         if stop():
-                            return loops, True
-                    now = clock()
-                errors.append(now - due)
-                try:
-                    send(msg)
-                except can.CanError as exc:
-                    raise BusError(f"replay of {self.path}: send of 0x{msg.arbitration_id:X} "
-                                   f"failed: {exc}") from exc
+                            return loops, True, first_pass or _PassEnd(0, 0, 0.0, sent)
+                        continue
+                    if isinstance(item, BaseException):
+                        raise item
+                    if isinstance(item, _PassEnd):
+                        break
+                    if start is None:  # the clock starts when the first frames are in hand
+                        start = clock() + 0.002
+                    for msg, r in item:
+                        due = start + r
+                        now = clock()
+                        if stop():
+                            return loops, True, first_pass or _PassEnd(0, 0, 0.0, sent)
+                        while now < due:
+                            gap = due - now
+                            if gap > spin:
+                                sleep(min(gap - spin, 0.1))
+                                if stop():
+                                    return loops, True, first_pass or _PassEnd(0, 0, 0.0, sent)
+                            now = clock()
+                        errors.append(now - due)
+                        try:
+                            send(msg)
+                        except can.CanError as exc:
+                            raise BusError(f"replay of {self.path}: send of "
+                                           f"0x{msg.arbitration_id:X} failed: {exc}") from exc
+                        sent += 1
+            finally:
+                if stop() or sys.exc_info()[0] is not None:
+                    self._stop.set()  # releases a reader blocked on a full queue
+                feeder.close()
+            if first_pass is None:
+                first_pass = item
+                if item.selected == 0:
+                    raise ConfigError(f"{self.path}: nothing to play: {self._why_empty()}")
             loops += 1
             if stop():
-                return loops, True
-            if not cfg.loop or (cfg.max_loops is not None and loops >= cfg.max_loops):
-                break
-            start += period_s
-        return loops, False
+                return loops, True, first_pass
+            if item.count == 0 or not cfg.loop or \
+                    (cfg.max_loops is not None and loops >= cfg.max_loops):
+                return loops, False, first_pass
+            # one pass lasts span + one mean frame interval, so a loop keeps the frame spacing
+            span = item.span_s
+            period = span + (span / (item.count - 1) if item.count > 1 else 0.0)
+            assert start is not None
+            start += period / cfg.rate
 
 
 def enter_realtime(priority: int = 10) -> tuple[int, int] | None:

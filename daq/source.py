@@ -1,8 +1,9 @@
 """One streaming interface over recordings, whatever their format.
 
-A :class:`RecordingSource` hands out the raw frames, the decoded samples and the events of a
-recording as iterators in time order, optionally limited to a time window, holding only a
-bounded part of the file in memory (for MCAP: the chunks overlapping the current position).
+A :class:`RecordingSource` hands out the raw frames and the events of a recording in the order
+received and its decoded samples in sample-time order, as iterators, optionally limited to a
+time window, holding only a bounded part of the file in memory (for MCAP: the chunks
+overlapping the current position).
 ``rigtwin play`` streams :meth:`RecordingSource.frames`; ``rigtwin replay`` reads
 :meth:`RecordingSource.samples` over the analysis window only; ``export`` and ``info`` stream.
 
@@ -42,7 +43,7 @@ class RecordingSource(Protocol):
 
     def frames(self, start_ns: int | None = None,
                end_ns: int | None = None) -> Iterator[RawFrame]:
-        """Raw frames with ``start_ns <= t_ns < end_ns``, in receive-time order."""
+        """Raw frames with ``start_ns <= t_ns < end_ns``, in the order received."""
         ...
 
     def samples(self, messages: Iterable[str] | None = None, start_ns: int | None = None,
@@ -51,7 +52,7 @@ class RecordingSource(Protocol):
         ...
 
     def events(self) -> Iterator[Event]:
-        """Every event of the recording, by time."""
+        """Every event of the recording, in the order written."""
         ...
 
     def metadata(self) -> dict[str, dict[str, str]]:
