@@ -8,17 +8,19 @@ from __future__ import annotations
 
 import heapq
 import json
+import struct
 import time
+import zlib
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.reader import SeekingReader, make_reader
-from mcap.records import Chunk, ChunkIndex, Message
-from mcap.stream_reader import breakup_chunk
+from mcap.records import Chunk, ChunkIndex
 from mcap.summary import Summary
 
 from daq.codec import DecodedSample
@@ -114,8 +116,10 @@ class ChunkDamage:
     reason: str
 
 
-# (log_time, position, channel id, message): a heap entry; the position keeps file order on ties
-_Queued = tuple[int, int, int, Message]
+# a message as read: (channel id, log_time, publish_time, payload)
+_Msg = tuple[int, int, int, bytes]
+# (log_time, position, message): a heap entry; the position keeps file order on ties
+_Queued = tuple[int, int, "_Msg"]
 
 
 class McapSource:
@@ -198,11 +202,21 @@ class McapSource:
             out.append(ci)
         return sorted(out, key=lambda c: (c.message_start_time, c.chunk_start_offset))
 
-    def _read_chunk(self, ci: ChunkIndex) -> list[Any]:
+    def _read_chunk(self, ci: ChunkIndex, ids: set[int] | None = None,
+                    lazy: bool = False) -> Iterable[_Msg]:
+        """The messages of one chunk (of channels ``ids``; all when None), CRC-checked.
+
+        The records are walked with ``struct`` rather than mcap's ``breakup_chunk``, which
+        builds an object per record and costs ~12 µs each: too slow to stream 4 kHz of frames.
+        """
         try:
             self._fh.seek(ci.chunk_start_offset + 1 + 8)  # past opcode and record length
             chunk = Chunk.read(ReadDataStream(self._fh))
-            return breakup_chunk(chunk, validate_crc=True)
+            data = _decompress(chunk)
+            if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+                raise RecordingError(f"chunk CRC mismatch (stored {chunk.uncompressed_crc:#010x}"
+                                     f", computed {zlib.crc32(data):#010x})")
+            return _walk(data, ids) if not lazy else _iwalk(data, ids)
         except _READ_ERRORS as exc:
             raise _ChunkError(ChunkDamage(ci.chunk_start_offset, ci.message_start_time,
                                           ci.message_end_time, _why(exc))) from exc
@@ -225,7 +239,7 @@ class McapSource:
 
     def messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
                  end_ns: int | None = None, *, skip_damaged: bool = False,
-                 file_order: bool = False) -> Iterator[tuple[str, Message]]:
+                 file_order: bool = False) -> Iterator[tuple[str, _Msg]]:
         """``(topic, message)`` with ``start_ns <= log_time < end_ns`` in log-time order
         (``file_order``: as written, which for frames and events is the order received).
 
@@ -241,31 +255,37 @@ class McapSource:
         chunks = self._chunks(ids, start_ns, end_ns)
         if file_order:
             chunks.sort(key=lambda c: c.chunk_start_offset)
+        names = self._topics
         for ci in chunks:
             while heap and (file_order or heap[0][0] < ci.message_start_time):
                 q = pop(heap)
-                yield self._topics[q[2]], q[3]
+                yield names[q[2][0]], q[2]
+            plain = file_order and start_ns is None and end_ns is None
             try:
-                records = self._read_chunk(ci)
-            except _ChunkError as exc:
-                if not skip_damaged:
-                    raise self._damaged(exc.damage) from exc
-                self.damage.append(exc.damage)
-                continue
-            for rec in records:
-                if not isinstance(rec, Message):
+                records = self._read_chunk(ci, ids, lazy=plain)
+                if plain:  # the common case: no heap, one message at a time (play)
+                    for m in records:
+                        if m[0] in names:
+                            yield names[m[0]], m
                     continue
-                t = rec.log_time
-                if (ids is not None and rec.channel_id not in ids) or \
-                        (start_ns is not None and t < start_ns) or \
-                        (end_ns is not None and t >= end_ns) or \
-                        rec.channel_id not in self._topics:
+            except _ChunkError as exc:
+                d = exc.damage if exc.damage.offset >= 0 else ChunkDamage(
+                    ci.chunk_start_offset, ci.message_start_time, ci.message_end_time,
+                    exc.damage.reason)
+                if not skip_damaged:
+                    raise self._damaged(d) from exc
+                self.damage.append(d)
+                continue
+            for m in records:
+                t = m[1]
+                if (start_ns is not None and t < start_ns) or \
+                        (end_ns is not None and t >= end_ns) or m[0] not in names:
                     continue
                 pos += 1
-                push(heap, (0 if file_order else t, pos, rec.channel_id, rec))
+                push(heap, (0 if file_order else t, pos, m))
         while heap:
             q = pop(heap)
-            yield self._topics[q[2]], q[3]
+            yield names[q[2][0]], q[2]
 
     # ----------------------------------------------------------------- typed streams
     def frames(self, start_ns: int | None = None,
@@ -273,10 +293,10 @@ class McapSource:
         self._check_schema(RAW_TOPIC, RAW_SCHEMA_NAME)
         for _topic, msg in self.messages([RAW_TOPIC], start_ns, end_ns, file_order=True):
             try:
-                yield RawFrame.from_json(msg.data)
+                yield RawFrame.from_json(msg[3])
             except (ValueError, KeyError, TypeError) as exc:
                 raise RecordingError(f"{self.path}: bad raw frame on {RAW_TOPIC} at "
-                                     f"{msg.log_time} ns: {exc!r}") from exc
+                                     f"{msg[1]} ns: {exc!r}") from exc
 
     def samples(self, messages: Iterable[str] | None = None, start_ns: int | None = None,
                 end_ns: int | None = None) -> Iterator[DecodedSample]:
@@ -289,7 +309,7 @@ class McapSource:
         skip = ("timestamp_ns", "rx_timestamp_ns")
         for topic, msg in self.messages([SIGNALS_PREFIX + m for m in names], start_ns, end_ns):
             try:
-                d = json.loads(msg.data)
+                d = json.loads(msg[3])
                 t_ns = int(d["timestamp_ns"])
                 counter = d.get("counter", 0)
                 if counter is None:
@@ -301,7 +321,7 @@ class McapSource:
                     values={k: v for k, v in d.items() if k not in skip},
                 )
             except (ValueError, KeyError, TypeError, AttributeError) as exc:
-                raise RecordingError(f"{self.path}: bad sample on {topic} at {msg.log_time} "
+                raise RecordingError(f"{self.path}: bad sample on {topic} at {msg[1]} "
                                      f"ns: {exc!r}") from exc
 
     def events(self, *, skip_damaged: bool = False) -> Iterator[Event]:
@@ -309,12 +329,12 @@ class McapSource:
         for _topic, msg in self.messages([EVENTS_TOPIC], skip_damaged=skip_damaged,
                                          file_order=True):
             try:
-                d = json.loads(msg.data)
+                d = json.loads(msg[3])
                 yield Event(int(d["timestamp_ns"]), str(d["kind"]), str(d.get("source", "")),
                             str(d.get("detail", "")), dict(d.get("data") or {}))
             except (ValueError, KeyError, TypeError, AttributeError) as exc:
                 raise RecordingError(f"{self.path}: bad event on {EVENTS_TOPIC} at "
-                                     f"{msg.log_time} ns: {exc!r}") from exc
+                                     f"{msg[1]} ns: {exc!r}") from exc
 
     def metadata(self) -> dict[str, dict[str, str]]:
         try:
@@ -344,17 +364,73 @@ class McapSource:
             if best is not None and (bound > best if first else bound < best):
                 break
             try:
-                records = self._read_chunk(ci)
+                times = [r[1] for r in self._read_chunk(ci, ids)]
             except _ChunkError as exc:
                 if not skip_damaged:
                     raise self._damaged(exc.damage) from exc
                 continue
-            times = [r.log_time for r in records
-                     if isinstance(r, Message) and r.channel_id in ids]
             if times:
                 t = min(times) if first else max(times)
                 best = t if best is None or (t < best if first else t > best) else best
         return best
+
+
+_REC_HEAD = struct.Struct("<BQ")  # opcode, record length
+_MSG_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_OP_MESSAGE = 0x05
+
+
+def _decompress(chunk: Chunk) -> bytes:
+    if chunk.compression == "zstd":
+        return bytes(zstandard.decompress(chunk.data, chunk.uncompressed_size))
+    if chunk.compression == "lz4":
+        import lz4.frame  # type: ignore[import-untyped, unused-ignore]
+
+        return bytes(lz4.frame.decompress(chunk.data))
+    if chunk.compression == "":
+        return bytes(chunk.data)
+    raise RecordingError(f"unsupported chunk compression {chunk.compression!r}")
+
+
+def _walk(data: bytes, ids: set[int] | None) -> list[_Msg]:
+    """Messages of an uncompressed chunk; a record running past the end is corruption."""
+    out: list[_Msg] = []
+    rec, head = _REC_HEAD.unpack_from, _MSG_HEAD.unpack_from
+    pos, end = 0, len(data)
+    while pos < end:
+        op, length = rec(data, pos)
+        body = pos + 9
+        nxt = body + length
+        if nxt > end:
+            raise RecordingError(f"record at chunk byte {pos} runs past the chunk end")
+        if op == _OP_MESSAGE:
+            if length < 22:
+                raise RecordingError(f"message record at chunk byte {pos} too short")
+            cid, _seq, log_t, pub_t = head(data, body)
+            if ids is None or cid in ids:
+                out.append((cid, log_t, pub_t, data[body + 22:nxt]))
+        pos = nxt
+    return out
+
+
+def _iwalk(data: bytes, ids: set[int] | None) -> Iterator[_Msg]:
+    """:func:`_walk` one message at a time, so a reader never stalls for a whole chunk."""
+    try:
+        rec, head = _REC_HEAD.unpack_from, _MSG_HEAD.unpack_from
+        pos, end = 0, len(data)
+        while pos < end:
+            op, length = rec(data, pos)
+            body = pos + 9
+            nxt = body + length
+            if nxt > end or (op == _OP_MESSAGE and length < 22):
+                raise RecordingError(f"record at chunk byte {pos} is cut short")
+            if op == _OP_MESSAGE:
+                cid, _seq, log_t, pub_t = head(data, body)
+                if ids is None or cid in ids:
+                    yield cid, log_t, pub_t, data[body + 22:nxt]
+            pos = nxt
+    except (struct.error, RecordingError) as exc:
+        raise _ChunkError(ChunkDamage(-1, 0, 0, _why(exc))) from exc
 
 
 class _ChunkError(Exception):
@@ -369,7 +445,7 @@ def iter_messages(
     """``(topic, log_time_ns, publish_time_ns, payload)`` in log-time order, streamed."""
     with McapSource(path) as src:
         for topic, msg in src.messages(topics):
-            yield topic, msg.log_time, msg.publish_time, msg.data
+            yield topic, msg[1], msg[2], msg[3]
 
 
 def iter_raw(path: str | Path) -> Iterator[RawFrame]:

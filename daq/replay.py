@@ -16,11 +16,10 @@ from __future__ import annotations
 import contextlib
 import gc
 import os
-import queue
-import sys
 import threading
 import time
-from collections.abc import Collection, Iterable, Iterator
+from collections import deque
+from collections.abc import Collection, Generator, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -155,18 +154,18 @@ def to_message(f: RawFrame) -> can.Message:
     )
 
 
-#: frames per batch handed from the reader thread to the player, and batches queued at most:
-#: the lookahead (here ~2 s at the rig's 4 kHz) bounds memory whatever the file's length
-BATCH_FRAMES = 256
-QUEUE_BATCHES = 32
-#: while playing, a thread waiting for the GIL gets it within this long (default 5 ms): the
-#: reader thread must not delay a frame that is due
-PLAY_SWITCH_INTERVAL_S = 1e-4
+#: frames decoded ahead of the schedule at most: bounds memory whatever the file's length
+LOOKAHEAD_FRAMES = 8192
+#: frames decoded before the clock starts (or until PREFILL_MAX_S has passed)
+PREFILL_FRAMES = 2048
+PREFILL_MAX_S = 0.5
+#: decode the next frame only while the next send is at least this far away
+READ_SLACK_S = 4e-4
 
 
 @dataclass(frozen=True)
 class _PassEnd:
-    """What the reader thread knows at the end of one pass."""
+    """What one pass held, known once it is read."""
 
     selected: int  # frames selected, error frames included
     errors: int  # error frames skipped
@@ -174,69 +173,14 @@ class _PassEnd:
     count: int  # playable frames
 
 
-class _Feeder:
-    """Reads one pass of a recording on a thread: (message, due offset in s) batches into a
-    bounded queue, then a :class:`_PassEnd` (or the exception that stopped it)."""
-
-    def __init__(self, path: Path, config: ReplayConfig, t0_ns: int | None,
-                 stop: threading.Event) -> None:
-        self._path, self._cfg, self._t0, self._stop = path, config, t0_ns, stop
-        self.queue: queue.Queue[list[tuple[can.Message, float]] | _PassEnd | BaseException]
-        self.queue = queue.Queue(maxsize=QUEUE_BATCHES)
-        self._thread = threading.Thread(target=self._run, name="replay-reader", daemon=True)
-        self._thread.start()
-
-    def _put(self, item: Any) -> bool:
-        while not self._stop.is_set():
-            try:
-                self.queue.put(item, timeout=0.05)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def _run(self) -> None:
-        try:
-            self._feed()
-        except BaseException as exc:  # handed to the player, which raises it
-            self._put(exc)
-
-    def _feed(self) -> None:
-        rate = self._cfg.rate
-        selected = errors = count = 0
-        first: int | None = None
-        rel = 0.0
-        batch: list[tuple[can.Message, float]] = []
-        with open_source(self._path) as src:
-            for f in select_frames(src.frames(), self._cfg, self._t0):
-                selected += 1
-                if f.is_error_frame:
-                    errors += 1
-                    continue
-                if first is None:
-                    first = f.t_ns
-                # monotone schedule even if the recorded clock stepped back
-                rel = max(rel, (f.t_ns - first) / 1e9)
-                count += 1
-                batch.append((to_message(f), rel / rate))
-                if len(batch) >= BATCH_FRAMES:
-                    if not self._put(batch):
-                        return
-                    batch = []
-        if batch and not self._put(batch):
-            return
-        self._put(_PassEnd(selected, errors, rel, count))
-
-    def close(self) -> None:
-        self._thread.join(timeout=1.0)
-
-
 class Replayer:
     """Plays one recording onto a bus (the bus is not owned; close() stops a running replay).
 
-    Frames are streamed: a reader thread decodes them a chunk at a time into a bounded
-    lookahead while the player sends, so the first frame goes out as soon as the first chunk
-    is read and memory does not grow with the recording. ``loop`` re-reads the file per pass.
+    Frames are streamed: the player decodes them one at a time into a bounded lookahead in
+    the slack before each send (no reader thread: one holding the GIL while the OS preempts
+    it would delay the sender by a whole time slice), so the first frame goes out once a
+    head start is read and memory does not grow with the recording. ``loop`` re-reads the
+    file per pass.
 
     Parameters
     ----------
@@ -298,8 +242,6 @@ class Replayer:
         # a gen-2 collection over a large heap stalls for milliseconds: none while playing
         gc_was_enabled = gc.isenabled()
         gc.disable()
-        old_switch = sys.getswitchinterval()
-        sys.setswitchinterval(PLAY_SWITCH_INTERVAL_S)
         old_policy = enter_realtime() if cfg.realtime else None
         self._realtime = old_policy is not None
         wall0 = clock()
@@ -308,7 +250,6 @@ class Replayer:
         finally:
             if old_policy is not None:
                 leave_realtime(old_policy)
-            sys.setswitchinterval(old_switch)
             if gc_was_enabled:
                 gc.enable()
         wall = clock() - wall0
@@ -342,62 +283,102 @@ class Replayer:
         loops = 0
         first_pass: _PassEnd | None = None
         start: float | None = None
+        sent = 0
+        look: deque[tuple[can.Message, float] | _PassEnd] = deque()
+        source = self._schedule()
+        more = True
+
+        def pull() -> None:
+            nonlocal more
+            item = next(source, None)
+            if item is None:
+                more = False
+            else:
+                look.append(item)
+
+        def stopped_at() -> tuple[int, bool, _PassEnd]:
+            return loops, True, first_pass or _PassEnd(0, 0, 0.0, sent)
+
+        try:
+            limit = clock() + PREFILL_MAX_S
+            while more and len(look) < PREFILL_FRAMES and clock() < limit:
+                pull()
+            while True:
+                if not look:
+                    if not more:
+                        return loops, False, first_pass or _PassEnd(0, 0, 0.0, sent)
+                    pull()
+                    continue
+                item = look.popleft()
+                if isinstance(item, _PassEnd):
+                    if first_pass is None:
+                        first_pass = item
+                        if item.selected == 0:
+                            raise ConfigError(f"{self.path}: nothing to play: "
+                                              f"{self._why_empty()}")
+                    loops += 1
+                    if stop():
+                        return loops, True, first_pass
+                    if item.count == 0 or not cfg.loop or \
+                            (cfg.max_loops is not None and loops >= cfg.max_loops):
+                        return loops, False, first_pass
+                    # one pass lasts span + one mean frame interval: a loop keeps the spacing
+                    span = item.span_s
+                    period = span + (span / (item.count - 1) if item.count > 1 else 0.0)
+                    assert start is not None
+                    start += period / cfg.rate
+                    continue
+                msg, r = item
+                if start is None:
+                    start = clock() + 0.002
+                due = start + r
+                now = clock()
+                if stop():
+                    return stopped_at()
+                while now < due:
+                    gap = due - now
+                    if gap > READ_SLACK_S and more and len(look) < LOOKAHEAD_FRAMES:
+                        pull()  # read ahead in the slack
+                    elif gap > spin:
+                        sleep(min(gap - spin, 0.1))
+                        if stop():
+                            return stopped_at()
+                    now = clock()
+                errors.append(now - due)
+                try:
+                    send(msg)
+                except can.CanError as exc:
+                    raise BusError(f"replay of {self.path}: send of "
+                                   f"0x{msg.arbitration_id:X} failed: {exc}") from exc
+                sent += 1
+        finally:
+            source.close()
+
+    def _schedule(self) -> Generator[tuple[can.Message, float] | _PassEnd, None, None]:
+        """(message, due offset in s) per playable frame, then a :class:`_PassEnd`, per pass;
+        the file is re-opened for each pass."""
+        cfg = self.config
+        passes = 0
         while True:
-            feeder = _Feeder(self.path, cfg, self._t0, self._stop)
-            get = feeder.queue.get
-            sent = 0
-            try:
-                while True:
-                    try:
-                        item = get(timeout=0.05)
-                    except queue.Empty:
-                        if stop():
-                            return loops, True, first_pass or _PassEnd(0, 0, 0.0, sent)
+            selected = errors = count = 0
+            first: int | None = None
+            rel = 0.0
+            with open_source(self.path) as src:
+                for f in select_frames(src.frames(), cfg, self._t0):
+                    selected += 1
+                    if f.is_error_frame:
+                        errors += 1
                         continue
-                    if isinstance(item, BaseException):
-                        raise item
-                    if isinstance(item, _PassEnd):
-                        break
-                    if start is None:  # the clock starts when the first frames are in hand
-                        start = clock() + 0.002
-                    for msg, r in item:
-                        due = start + r
-                        now = clock()
-                        if stop():
-                            return loops, True, first_pass or _PassEnd(0, 0, 0.0, sent)
-                        while now < due:
-                            gap = due - now
-                            if gap > spin:
-                                sleep(min(gap - spin, 0.1))
-                                if stop():
-                                    return loops, True, first_pass or _PassEnd(0, 0, 0.0, sent)
-                            now = clock()
-                        errors.append(now - due)
-                        try:
-                            send(msg)
-                        except can.CanError as exc:
-                            raise BusError(f"replay of {self.path}: send of "
-                                           f"0x{msg.arbitration_id:X} failed: {exc}") from exc
-                        sent += 1
-            finally:
-                if stop() or sys.exc_info()[0] is not None:
-                    self._stop.set()  # releases a reader blocked on a full queue
-                feeder.close()
-            if first_pass is None:
-                first_pass = item
-                if item.selected == 0:
-                    raise ConfigError(f"{self.path}: nothing to play: {self._why_empty()}")
-            loops += 1
-            if stop():
-                return loops, True, first_pass
-            if item.count == 0 or not cfg.loop or \
-                    (cfg.max_loops is not None and loops >= cfg.max_loops):
-                return loops, False, first_pass
-            # one pass lasts span + one mean frame interval, so a loop keeps the frame spacing
-            span = item.span_s
-            period = span + (span / (item.count - 1) if item.count > 1 else 0.0)
-            assert start is not None
-            start += period / cfg.rate
+                    if first is None:
+                        first = f.t_ns
+                    rel = max(rel, (f.t_ns - first) / 1e9)  # monotone if the clock stepped back
+                    count += 1
+                    yield to_message(f), rel / cfg.rate
+            yield _PassEnd(selected, errors, rel, count)
+            passes += 1
+            if count == 0 or not cfg.loop or (cfg.max_loops is not None
+                                               and passes >= cfg.max_loops):
+                return
 
 
 def enter_realtime(priority: int = 10) -> tuple[int, int] | None:
