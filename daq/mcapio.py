@@ -260,12 +260,13 @@ class McapSource:
             while heap and (file_order or heap[0][0] < ci.message_start_time):
                 q = pop(heap)
                 yield names[q[2][0]], q[2]
-            plain = file_order and start_ns is None and end_ns is None
             try:
-                records = self._read_chunk(ci, ids, lazy=plain)
-                if plain:  # the common case: no heap, one message at a time (play)
+                records = self._read_chunk(ci, ids, lazy=file_order)
+                if file_order:  # no heap, one message at a time (play)
                     for m in records:
-                        if m[0] in names:
+                        t = m[1]
+                        if m[0] in names and (start_ns is None or t >= start_ns) and \
+                                (end_ns is None or t < end_ns):
                             yield names[m[0]], m
                     continue
             except _ChunkError as exc:

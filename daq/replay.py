@@ -81,6 +81,7 @@ class ReplayReport:
     late_over_1ms: int
     stopped: bool
     realtime: bool = False  # played from a SCHED_FIFO thread
+    startup_s: float = 0.0  # from run() to the first frame's due time (reading the head start)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -101,6 +102,7 @@ class ReplayReport:
             "late_over_1ms": self.late_over_1ms,
             "stopped": self.stopped,
             "realtime": self.realtime,
+            "startup_s": self.startup_s,
         }
 
     def format(self) -> str:
@@ -109,7 +111,8 @@ class ReplayReport:
             f"{self.loops} pass(es)) of {self.path} in {self.wall_s:.3f} s; "
             f"timing error p50 {self.timing_error_p50_s * 1e6:.0f} µs, "
             f"p99 {self.timing_error_p99_s * 1e6:.0f} µs, "
-            f"max {self.timing_error_max_s * 1e6:.0f} µs"
+            f"max {self.timing_error_max_s * 1e6:.0f} µs; first frame after "
+            f"{self.startup_s:.3f} s"
             + (f"; {self.error_frames_skipped} error frames skipped"
                if self.error_frames_skipped else "")
             + ("; stopped" if self.stopped else "")
@@ -155,12 +158,14 @@ def to_message(f: RawFrame) -> can.Message:
 
 
 #: frames decoded ahead of the schedule at most: bounds memory whatever the file's length
-LOOKAHEAD_FRAMES = 8192
-#: frames decoded before the clock starts (or until PREFILL_MAX_S has passed)
-PREFILL_FRAMES = 2048
+LOOKAHEAD_FRAMES = 16384
+#: frames decoded before the clock starts (or until PREFILL_MAX_S has passed): the head start
+#: covers a sender that decodes slower than real time for a while (rate > 1 on a busy machine)
+PREFILL_FRAMES = LOOKAHEAD_FRAMES
 PREFILL_MAX_S = 0.5
-#: decode the next frame only while the next send is at least this far away
-READ_SLACK_S = 4e-4
+#: decode the next frame only while the next send is at least this far away (one decode
+#: takes 10-40 µs; reading in what would otherwise be the busy-wait keeps up at rate 2)
+READ_SLACK_S = 1e-4
 
 
 @dataclass(frozen=True)
@@ -207,6 +212,7 @@ class Replayer:
                 next(src.frames(), None)  # a foreign /can/raw schema fails here too
         self._stop = threading.Event()
         self._realtime = False
+        self._first_due: float | None = None
 
     def __enter__(self) -> Replayer:
         return self
@@ -252,7 +258,8 @@ class Replayer:
                 leave_realtime(old_policy)
             if gc_was_enabled:
                 gc.enable()
-        wall = clock() - wall0
+        startup = self._first_due - wall0 if self._first_due is not None else 0.0
+        wall = clock() - (self._first_due if self._first_due is not None else wall0)
         err = np.array(errors) if errors else np.zeros(1)
         return ReplayReport(
             path=str(self.path),
@@ -270,6 +277,7 @@ class Replayer:
             late_over_1ms=int((err > 1e-3).sum()),
             stopped=stopped,
             realtime=old_policy is not None,
+            startup_s=startup,
         )
 
     def _play(self, errors: list[float]) -> tuple[int, bool, _PassEnd]:
@@ -331,6 +339,7 @@ class Replayer:
                 msg, r = item
                 if start is None:
                     start = clock() + 0.002
+                    self._first_due = start
                 due = start + r
                 now = clock()
                 if stop():
@@ -364,7 +373,11 @@ class Replayer:
             first: int | None = None
             rel = 0.0
             with open_source(self.path) as src:
-                for f in select_frames(src.frames(), cfg, self._t0):
+                lo = hi = None
+                if self._t0 is not None:  # cut by time before decoding: an offset costs nothing
+                    lo = self._t0 + round(cfg.start_offset_s * 1e9)
+                    hi = None if cfg.duration_s is None else lo + round(cfg.duration_s * 1e9)
+                for f in select_frames(src.frames(lo, hi), cfg, self._t0):
                     selected += 1
                     if f.is_error_frame:
                         errors += 1
