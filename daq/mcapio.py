@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+import can
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.reader import SeekingReader, make_reader
@@ -295,6 +296,29 @@ class McapSource:
         for _topic, msg in self.messages([RAW_TOPIC], start_ns, end_ns, file_order=True):
             try:
                 yield RawFrame.from_json(msg[3])
+            except (ValueError, KeyError, TypeError) as exc:
+                raise RecordingError(f"{self.path}: bad raw frame on {RAW_TOPIC} at "
+                                     f"{msg[1]} ns: {exc!r}") from exc
+
+    def bus_frames(self, start_ns: int | None = None,
+                   end_ns: int | None = None) -> Iterator[tuple[int, can.Message]]:
+        """``(t_ns, message)`` per raw frame as :meth:`frames`, built straight from the JSON:
+        half the cost of a RawFrame plus a conversion, which is what lets ``play`` decode
+        on the fly at twice real time."""
+        self._check_schema(RAW_TOPIC, RAW_SCHEMA_NAME)
+        loads, message = json.loads, can.Message
+        for _topic, msg in self.messages([RAW_TOPIC], start_ns, end_ns, file_order=True):
+            try:
+                d = loads(msg[3])
+                data = bytes(d["DataBytes"])
+                yield int(d["timestamp_ns"]), message(
+                    arbitration_id=int(d["ID"]), data=data,
+                    is_extended_id=bool(d.get("IDE", False)),
+                    dlc=int(d["DLC"]) if "DLC" in d else len(data),
+                    is_fd=bool(d.get("EDL", False)), bitrate_switch=bool(d.get("BRS", False)),
+                    error_state_indicator=bool(d.get("ESI", False)),
+                    is_remote_frame=bool(d.get("RTR", False)),
+                    is_error_frame=bool(d.get("ErrorFrame", False)), check=False)
             except (ValueError, KeyError, TypeError) as exc:
                 raise RecordingError(f"{self.path}: bad raw frame on {RAW_TOPIC} at "
                                      f"{msg[1]} ns: {exc!r}") from exc

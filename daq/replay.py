@@ -162,7 +162,7 @@ LOOKAHEAD_FRAMES = 16384
 #: frames decoded before the clock starts (or until PREFILL_MAX_S has passed): the head start
 #: covers a sender that decodes slower than real time for a while (rate > 1 on a busy machine)
 PREFILL_FRAMES = LOOKAHEAD_FRAMES
-PREFILL_MAX_S = 0.5
+PREFILL_MAX_S = 0.25
 #: decode the next frame only while the next send is at least this far away (one decode
 #: takes 10-40 µs; reading in what would otherwise be the busy-wait keeps up at rate 2)
 READ_SLACK_S = 1e-4
@@ -309,7 +309,7 @@ class Replayer:
 
         try:
             limit = clock() + PREFILL_MAX_S
-            while more and len(look) < PREFILL_FRAMES and clock() < limit:
+            while more and len(look) < PREFILL_FRAMES and clock() < limit and not stop():
                 pull()
             while True:
                 if not look:
@@ -377,16 +377,20 @@ class Replayer:
                 if self._t0 is not None:  # cut by time before decoding: an offset costs nothing
                     lo = self._t0 + round(cfg.start_offset_s * 1e9)
                     hi = None if cfg.duration_s is None else lo + round(cfg.duration_s * 1e9)
-                for f in select_frames(src.frames(lo, hi), cfg, self._t0):
+                inc, exc = cfg.include_ids, cfg.exclude_ids
+                for t_ns, msg in src.bus_frames(lo, hi):
+                    if (inc is not None and msg.arbitration_id not in inc) or \
+                            msg.arbitration_id in exc:
+                        continue
                     selected += 1
-                    if f.is_error_frame:
+                    if msg.is_error_frame:
                         errors += 1
                         continue
                     if first is None:
-                        first = f.t_ns
-                    rel = max(rel, (f.t_ns - first) / 1e9)  # monotone if the clock stepped back
+                        first = t_ns
+                    rel = max(rel, (t_ns - first) / 1e9)  # monotone if the clock stepped back
                     count += 1
-                    yield to_message(f), rel / cfg.rate
+                    yield msg, rel / cfg.rate
             yield _PassEnd(selected, errors, rel, count)
             passes += 1
             if count == 0 or not cfg.loop or (cfg.max_loops is not None

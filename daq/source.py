@@ -26,6 +26,8 @@ from types import TracebackType
 from typing import TYPE_CHECKING, Any, Protocol
 
 if TYPE_CHECKING:
+    import can
+
     from daq.codec import DecodedSample
     from daq.mcapio import Event
     from daq.schema import RawFrame
@@ -44,6 +46,12 @@ class RecordingSource(Protocol):
     def frames(self, start_ns: int | None = None,
                end_ns: int | None = None) -> Iterator[RawFrame]:
         """Raw frames with ``start_ns <= t_ns < end_ns``, in the order received."""
+        ...
+
+    def bus_frames(self, start_ns: int | None = None,
+                   end_ns: int | None = None) -> Iterator[tuple[int, can.Message]]:
+        """The same frames as ``(t_ns, python-can message)``, what a player sends (a
+        python-can ``LogReader`` source yields these natively)."""
         ...
 
     def samples(self, messages: Iterable[str] | None = None, start_ns: int | None = None,
