@@ -233,7 +233,7 @@ class McapSource:
         self.damage = []
         for ci in sorted(self.summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
             try:
-                self._read_chunk(ci)
+                self._read_chunk(ci, set())  # structure only: no payload is kept
             except _ChunkError as exc:
                 self.damage.append(exc.damage)
         return list(self.damage)

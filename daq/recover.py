@@ -20,7 +20,14 @@ from mcap.writer import CompressionType, Writer
 
 from daq.errors import RecordingError
 from daq.mcapio import MCAP_MAGIC
-from daq.schema import EVENTS_TOPIC, RAW_TOPIC, SUMMARY_METADATA
+from daq.schema import (
+    EVENT_SCHEMA,
+    EVENT_SCHEMA_NAME,
+    EVENTS_TOPIC,
+    RAW_SCHEMA_NAME,
+    RAW_TOPIC,
+    SUMMARY_METADATA,
+)
 
 # A torn or garbled record makes the mcap stream reader (and zstd/lz4 below it) raise almost
 # anything (McapError, struct.error, OverflowError, ZstdError...): all mean "unreadable".
@@ -43,7 +50,8 @@ class RecoverResult:
             (self.end_ns - self.start_ns) / 1e9
         return (f"recovered {self.frames} frames ({self.messages} messages, {self.chunks} "
                 f"chunks, {dur:.3f} s) into {self.path}"
-                + (f"; skipped {self.bad_chunks} corrupt chunk(s)" if self.bad_chunks else "")
+                + (f"; skipped {self.bad_chunks} corrupt chunk(s), each marked by a gap event "
+                   "('rigtwin info' lists them)" if self.bad_chunks else "")
                 + ("" if self.truncated else "; input was complete"))
 
 
@@ -64,14 +72,19 @@ def recover(src: str | Path, dst: str | Path) -> RecoverResult:
             fout: IO[bytes] = open(dst, "wb")  # noqa: SIM115
         except OSError as exc:
             raise RecordingError(f"{dst}: cannot create: {exc.strerror}") from exc
-        with fout:
-            return _copy(src, fin, dst, fout)
+        try:
+            with fout:
+                return _copy(src, fin, dst, fout)
+        except RecordingError:
+            dst.unlink(missing_ok=True)  # nothing useful was written
+            raise
 
 
 def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes]) -> RecoverResult:
     writer = Writer(fout, compression=CompressionType.ZSTD)
     writer.start(profile="rigtwin", library="rigtwin recover")
     schema_ids: dict[int, int] = {}
+    schema_names: dict[int, str] = {}
     channel_ids: dict[int, int] = {}
     topics: dict[int, str] = {}
     metadata: list[Metadata] = []
@@ -85,9 +98,18 @@ def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes]) -> RecoverResul
     def on_record(rec: object) -> None:
         nonlocal messages, frames, start, end
         if isinstance(rec, Schema):
+            schema_names[rec.id] = rec.name
             if rec.id not in schema_ids:
                 schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
         elif isinstance(rec, Channel):
+            if rec.topic in (RAW_TOPIC, EVENTS_TOPIC):
+                want = RAW_SCHEMA_NAME if rec.topic == RAW_TOPIC else EVENT_SCHEMA_NAME
+                have = schema_names.get(rec.schema_id, "(none)")
+                if have != want or rec.message_encoding != "json":
+                    raise RecordingError(
+                        f"{src}: channel {rec.topic} has schema {have!r} "
+                        f"({rec.message_encoding} encoding), not {want!r} (json): not a "
+                        "rigtwin recording, nothing recovered")
             if rec.id not in channel_ids:
                 if rec.schema_id != 0 and rec.schema_id not in schema_ids:
                     return  # its schema was in a lost chunk
@@ -117,20 +139,25 @@ def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes]) -> RecoverResul
             else:
                 metadata.append(rec)
 
+    lost: list[tuple[int, int, str]] = []  # (start, end, reason) of every skipped chunk
     reader = StreamReader(fin, emit_chunks=True, validate_crcs=False)
     try:
         for rec in reader.records:
             if isinstance(rec, Chunk):
                 try:
                     inner = breakup_chunk(rec, validate_crc=True)
-                except _TAIL_ERRORS:
+                except _TAIL_ERRORS as exc:
                     bad += 1
+                    lost.append((rec.message_start_time, rec.message_end_time,
+                                 f"{type(exc).__name__}: {exc}"))
                     continue
                 chunks += 1
                 for r in inner:
                     on_record(r)
             else:
                 on_record(rec)
+    except RecordingError:
+        raise  # a foreign file: not ours to rebuild
     except _TAIL_ERRORS:
         pass  # the torn tail of a crashed recording
     else:
@@ -138,6 +165,23 @@ def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes]) -> RecoverResul
     if messages == 0 and not channel_ids:
         writer.finish()
         raise RecordingError(f"{src}: no complete chunk to recover")
+    # the hole a skipped chunk leaves must stay visible: one gap event each (daq.source)
+    ev_cid = next((cid for sid, cid in channel_ids.items() if topics[sid] == EVENTS_TOPIC),
+                  None)
+    if lost and ev_cid is None:
+        sid = writer.register_schema(EVENT_SCHEMA_NAME, "jsonschema",
+                                     json.dumps(EVENT_SCHEMA).encode())
+        ev_cid = writer.register_channel(EVENTS_TOPIC, "json", sid)
+    for lo, hi, why in lost:
+        detail = (f"chunk skipped by 'rigtwin recover' ({why}): data from {lo} to {hi} ns "
+                  f"({(hi - lo) / 1e9:.3f} s) lost")
+        payload = json.dumps({"timestamp_ns": lo, "kind": "gap", "source": "recover",
+                              "detail": detail,
+                              "data": {"reason": "lost chunk", "start_ns": lo, "end_ns": hi}},
+                             separators=(",", ":")).encode()
+        assert ev_cid is not None
+        writer.add_message(ev_cid, lo, payload, lo, 0)
+        kinds["gap"] = kinds.get("gap", 0) + 1
     summary = {
         "frames": str(frames),
         "dropped_total": str(sum(dropped.values())),
@@ -151,6 +195,7 @@ def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes]) -> RecoverResul
         "recovered": "true" if truncated or bad else "false",
         "recovered_from": str(src),
         "bad_chunks": str(bad),
+        "lost_spans_ns": json.dumps([[lo, hi] for lo, hi, _ in lost]),
     }
     if metadata and not truncated:
         summary = {**dict(metadata[-1].metadata), "recovered_from": str(src)}

@@ -15,7 +15,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rigtwin info",
         description="Summarise a rig recording: channels and message counts, duration, dropped "
-                    "frames per message, trigger time(s), test metadata and attachments.",
+                    "frames and other counter anomalies per message, gaps, trigger time(s), "
+                    "test metadata and attachments. Every chunk is CRC-checked and "
+                    "decompressed; exit 1 when one is damaged.",
     )
     p.add_argument("file", type=Path, metavar="FILE.mcap")
     p.add_argument("--json", action="store_true", help="machine-readable JSON on stdout")
@@ -34,7 +36,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     if args.json:
         print(json.dumps(info.to_json(), indent=2))
-        return 0
+        return 1 if info.damaged else 0
     print(f"file:      {info.path} ({info.file_size_bytes / 1e6:.2f} MB, "
           f"{info.chunk_count} chunks)")
     print(f"duration:  {info.duration_s:.3f} s, {info.frames} raw frames, "
@@ -45,6 +47,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"  {topic:<{width}}  {count}")
     drops = ", ".join(f"{k} {v}" for k, v in sorted(info.dropped.items())) or "none"
     print(f"dropped:   {info.dropped_total} ({drops})")
+    others = [(k, v) for k, v in info.counters.items() if k != "dropped"]
+    if others:
+        print("counters:  " + "; ".join(
+            f"{k.replace('_', ' ')} " + ", ".join(f"{m} {n}" for m, n in sorted(v.items()))
+            for k, v in others))
+    t0 = info.start_ns
+    lost = [g for g in info.gaps if g.kind != "dropped frames"]
+    print(f"gaps:      {len(lost)}" + (f" ({sum(g.duration_s for g in lost):.3f} s without "
+                                        "data)" if lost else ""))
+    for g in lost:
+        print(f"  {g.format(t0)}")
+    print(f"chunks:    {info.chunk_count} checked (CRC and decompression) in "
+          f"{info.verify_s:.3f} s: " + (f"{len(info.damaged)} DAMAGED" if info.damaged
+                                         else "all intact"))
+    for d in info.damaged:
+        rel = "" if t0 is None else f" (+{(d.start_ns - t0) / 1e9:.3f} .. " \
+            f"+{(d.end_ns - t0) / 1e9:.3f} s)"
+        print(f"  damaged chunk at byte {d.offset}: data {d.start_ns}..{d.end_ns} ns{rel} "
+              f"unreadable: {d.reason}")
     if info.event_counts:
         print("events:    " + ", ".join(f"{k} {v}" for k, v in sorted(info.event_counts.items())))
     if info.trigger_times_ns:
@@ -62,4 +83,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     elif summ.get("recovered") == "true":
         print(f"summary:   recovered from {summ.get('recovered_from', '?')}")
     print("attachments: " + (", ".join(info.attachments) or "none"))
+    if info.damaged:
+        print(f"rigtwin info: error: {info.path}: {len(info.damaged)} damaged chunk(s); "
+              f"'rigtwin recover {info.path} OUT.mcap' keeps the rest and marks the gaps",
+              file=sys.stderr)
+        return 1
     return 0
