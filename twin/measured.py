@@ -35,8 +35,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from daq.codec import DecodedSample
 from daq.errors import RecordingError
-from daq.mcapio import Event, iter_events, iter_samples, read_metadata
+from daq.mcapio import Event
+from daq.source import DataGap, data_gaps, open_source
 from twin.errors import MeasurementError
 from twin.testrun import TEST_STATE_ROCKING
 
@@ -113,6 +115,8 @@ class MeasuredTest:
     release_raw_t_ns: int = 0
     release_method: str = "status edge"
     release_estimates_ns: dict[str, int] = field(default_factory=dict)
+    #: lost data (skipped chunks, time gaps, dropped frames) overlapping the samples read
+    gaps: tuple[DataGap, ...] = ()
 
     def block(self, message: str) -> SignalBlock:
         try:
@@ -128,21 +132,29 @@ class MeasuredTest:
 # -- reading ----------------------------------------------------------------------------------
 
 
-def _blocks(path: Path, messages: Iterable[str] | None = None) -> dict[str, SignalBlock]:
+def _blocks(samples: Iterable[DecodedSample]) -> dict[str, SignalBlock]:
+    """Samples into per-message arrays: one column list per signal, no row dicts kept."""
     times: dict[str, list[int]] = {}
-    rows: dict[str, list[dict[str, Any]]] = {}
-    for s in iter_samples(path, messages):
-        times.setdefault(s.message, []).append(s.t_ns)
-        rows.setdefault(s.message, []).append(s.values)
+    cols: dict[str, dict[str, list[float]]] = {}
+    for s in samples:
+        t = times.setdefault(s.message, [])
+        c = cols.setdefault(s.message, {})
+        n = len(t)
+        t.append(s.t_ns)
+        for k, v in s.values.items():
+            col = c.get(k)
+            if col is None:
+                col = c[k] = [math.nan] * n  # a signal first seen late: NaN before
+            col.append(_num(v))
+        for col in c.values():
+            if len(col) == n:  # a sample lacking the signal
+                col.append(math.nan)
     out: dict[str, SignalBlock] = {}
-    for msg, t in times.items():
-        t_arr = np.asarray(t, dtype=np.int64)
+    for msg, tl in times.items():
+        t_arr = np.asarray(tl, dtype=np.int64)
         order = np.argsort(t_arr, kind="stable")
-        names = sorted({k for r in rows[msg] for k in r})
-        values: dict[str, FloatArray] = {}
-        for name in names:
-            col = np.array([_num(r.get(name)) for r in rows[msg]], dtype=np.float64)
-            values[name] = col[order]
+        values = {name: np.asarray(col, dtype=np.float64)[order]
+                  for name, col in sorted(cols[msg].items())}
         out[msg] = SignalBlock(msg, t_arr[order], values)
     return out
 
@@ -224,8 +236,18 @@ def _experiment(path: Path, meta: dict[str, str], status: dict[str, float],
                            "no masses and no rocking state in RIG_STATUS)")
 
 
-def load_measured(path: str | Path) -> MeasuredTest:
+#: the analysis window read around the recorded release: rocking needs its pre-trigger time
+#: (6 s by default) and some rest before it; the comparison windows end 1.4 s after release
+ANALYSIS_PRE_S = 10.0
+ANALYSIS_POST_S = 10.0
+
+
+def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
+                  post_s: float = ANALYSIS_POST_S) -> MeasuredTest:
     """Read a rig recording into a :class:`MeasuredTest`.
+
+    Only the samples from ``pre_s`` before to ``post_s`` after the recorded release are read
+    (for MCAP, only the chunks holding them), so memory follows the window, not the file.
 
     Raises
     ------
@@ -235,9 +257,15 @@ def load_measured(path: str | Path) -> MeasuredTest:
     """
     p = Path(path)
     try:
-        blocks = _blocks(p)
-        events = tuple(iter_events(p))
-        records = read_metadata(p)
+        with open_source(p) as src:
+            events = tuple(src.events())
+            records = src.metadata()
+            status = None
+            if not any(e.kind in ("release", "trigger") for e in events):
+                status = _blocks(src.samples([STATUS_MESSAGE])).get(STATUS_MESSAGE)
+            raw_ns, trigger_ns = _raw_release_ns(p, events, status)
+            lo, hi = raw_ns - round(pre_s * 1e9), raw_ns + round(post_s * 1e9)
+            blocks = _blocks(src.samples(start_ns=lo, end_ns=hi))
     except RecordingError as exc:
         raise MeasurementError(f"{p}: cannot read the recording: {exc}") from exc
     if STRAIN_MESSAGE not in blocks or blocks[STRAIN_MESSAGE].t_ns.size < 16:
@@ -246,9 +274,11 @@ def load_measured(path: str | Path) -> MeasuredTest:
     missing = [s for s in STRAIN_SIGNAL_NAMES if s not in blocks[STRAIN_MESSAGE].values]
     if missing:
         raise MeasurementError(f"{p}: {STRAIN_MESSAGE} lacks signal(s) {', '.join(missing)}")
+    t_strain = blocks[STRAIN_MESSAGE].t_ns
+    gaps = tuple(g for g in data_gaps(events)
+                 if g.overlaps(int(t_strain[0]), int(t_strain[-1]) + 1))
     meta = _flat_metadata(records)
     status = blocks.get(STATUS_MESSAGE)
-    raw_ns, trigger_ns = _raw_release_ns(p, events, status)
     st = _status_before(status, raw_ns)
     masses = (
         _first(st.get("mass_left_kg"), _meta_float(meta, "mass_left_kg"), 0.0),
@@ -262,7 +292,7 @@ def load_measured(path: str | Path) -> MeasuredTest:
         source=str(p), test_id=test_id, experiment=experiment, trigger_t_ns=trigger_ns,
         release_t_ns=release_ns, masses_kg=masses, arm_length_m=arm, blocks=blocks,
         events=events, metadata=meta, release_raw_t_ns=raw_ns, release_method=method,
-        release_estimates_ns=estimates,
+        release_estimates_ns=estimates, gaps=gaps,
     )
 
 

@@ -70,6 +70,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="model parameter file (default: the shipped calibrated one)")
     p.add_argument("--solver", default="exact",
                    help="exact (default), radau, bdf or lsoda")
+    p.add_argument("--allow-gaps", action="store_true",
+                   help="run even when data is missing inside the analysis window (a chunk "
+                        "'rigtwin recover' skipped, a time gap, dropped frames); the gaps are "
+                        "marked in the summary, report and dashboard")
     p.add_argument("--json", action="store_true", help="print the summary JSON to stdout")
     p.add_argument("-q", "--quiet", action="store_true", help="print only errors")
     return p
@@ -184,6 +188,7 @@ def _pct(x: Any) -> str:
 
 def replay_recording(args: argparse.Namespace) -> dict[str, Path]:
     """Run the twin against ``args.recording`` and write the outputs; returns what was written."""
+    from twin.errors import MeasurementError
     from twin.measured import load_measured
     from twin.replay import run_against_twin
     from twin.sensors import load_sensor_map
@@ -192,10 +197,23 @@ def replay_recording(args: argparse.Namespace) -> dict[str, Path]:
     sensor_map = load_sensor_map(args.calibration) if args.calibration else None
     t0 = time.perf_counter()
     measured = load_measured(rec)
+    if measured.gaps:
+        t0 = measured.release_t_ns
+        listed = "; ".join(g.format(t0) for g in measured.gaps[:3]) + \
+            (f"; and {len(measured.gaps) - 3} more" if len(measured.gaps) > 3 else "")
+        if not getattr(args, "allow_gaps", False):
+            raise MeasurementError(
+                f"{rec}: {len(measured.gaps)} gap(s) in the analysis window, the comparison "
+                f"would be wrong there: {listed} (times from the release); "
+                "--allow-gaps runs anyway and marks them")
+        if not args.quiet:
+            print(f"rigtwin replay: warning: {rec}: running across {len(measured.gaps)} "
+                  f"gap(s): {listed}", file=sys.stderr)
     run = run_against_twin(measured, model=args.model, params_path=args.params,
                            sensor_map=sensor_map, solver=args.solver)
     written: dict[str, Path] = {}
     summary = _jsonable(run.summary())
+    summary["gaps"] = [g.to_json() for g in measured.gaps]
     summary["replay_wall_s"] = time.perf_counter() - t0
     out = args.summary or rec.with_name(rec.stem + ".summary.json")
     out.write_text(json.dumps(summary, indent=2) + "\n")
