@@ -168,14 +168,15 @@ class McapSource:
         self._fh.close()
 
     # ----------------------------------------------------------------- channels
-    def _check_schema(self, topic: str, expected: str) -> None:
-        """A channel of ours must carry our JSON schema, or the payloads mean something else."""
+    def _check_schema(self, topic: str, expected: str, strict: bool = True) -> None:
+        """A channel of ours must carry our JSON schema, or the payloads mean something else
+        (not ``strict``: any JSON schema; the payloads are checked as they are decoded)."""
         for c in self.summary.channels.values():
             if c.topic != topic:
                 continue
             schema = self.summary.schemas.get(c.schema_id)
             name = schema.name if schema is not None else "(none)"
-            if name != expected or c.message_encoding != "json":
+            if (strict and name != expected) or c.message_encoding != "json":
                 raise RecordingError(
                     f"{self.path}: channel {topic} has schema {name!r} ({c.message_encoding} "
                     f"encoding), not {expected!r} (json): not a rigtwin recording")
@@ -330,7 +331,7 @@ class McapSource:
             wanted = set(messages)
             names = [m for m in names if m in wanted]
         for m in names:
-            self._check_schema(SIGNALS_PREFIX + m, SIGNAL_SCHEMA_PREFIX + m)
+            self._check_schema(SIGNALS_PREFIX + m, SIGNAL_SCHEMA_PREFIX + m, strict=False)
         skip = ("timestamp_ns", "rx_timestamp_ns")
         for topic, msg in self.messages([SIGNALS_PREFIX + m for m in names], start_ns, end_ns):
             try:
@@ -350,7 +351,7 @@ class McapSource:
                                      f"ns: {exc!r}") from exc
 
     def events(self, *, skip_damaged: bool = False) -> Iterator[Event]:
-        self._check_schema(EVENTS_TOPIC, EVENT_SCHEMA_NAME)
+        self._check_schema(EVENTS_TOPIC, EVENT_SCHEMA_NAME, strict=False)
         for _topic, msg in self.messages([EVENTS_TOPIC], skip_damaged=skip_damaged,
                                          file_order=True):
             try:
@@ -580,6 +581,8 @@ def read_info(path: str | Path) -> RecordingInfo:
         stats = summary.statistics
         counts = dict(stats.channel_message_counts) if stats else {}
         channels = {c.topic: int(counts.get(cid, 0)) for cid, c in summary.channels.items()}
+        if RAW_TOPIC in channels:
+            src._check_schema(RAW_TOPIC, RAW_SCHEMA_NAME)
         metadata = src.metadata()
         try:
             attachments = tuple(a.name for a in src._reader.iter_attachments())
