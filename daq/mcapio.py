@@ -325,7 +325,9 @@ class McapSource:
                                      f"{msg[1]} ns: {exc!r}") from exc
 
     def samples(self, messages: Iterable[str] | None = None, start_ns: int | None = None,
-                end_ns: int | None = None) -> Iterator[DecodedSample]:
+                end_ns: int | None = None, *, file_order: bool = False
+                ) -> Iterator[DecodedSample]:
+        """By sample time (``file_order``: as written, the order the frames arrived)."""
         names = self.signal_messages()
         if messages is not None:
             wanted = set(messages)
@@ -333,7 +335,8 @@ class McapSource:
         for m in names:
             self._check_schema(SIGNALS_PREFIX + m, SIGNAL_SCHEMA_PREFIX + m, strict=False)
         skip = ("timestamp_ns", "rx_timestamp_ns")
-        for topic, msg in self.messages([SIGNALS_PREFIX + m for m in names], start_ns, end_ns):
+        for topic, msg in self.messages([SIGNALS_PREFIX + m for m in names], start_ns, end_ns,
+                                        file_order=file_order):
             try:
                 d = json.loads(msg[3])
                 t_ns = int(d["timestamp_ns"])
@@ -483,9 +486,10 @@ def iter_raw(path: str | Path) -> Iterator[RawFrame]:
 def iter_samples(
     path: str | Path, messages: Iterable[str] | None = None
 ) -> Iterator[DecodedSample]:
-    """Decoded samples of the given DBC messages (all when ``None``) by sample time."""
+    """Decoded samples of the given DBC messages (all when ``None``) in file (arrival) order,
+    as the online twin saw them."""
     with McapSource(path) as src:
-        yield from src.samples(messages)
+        yield from src.samples(messages, file_order=True)
 
 
 def iter_events(path: str | Path) -> Iterator[Event]:
