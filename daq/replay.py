@@ -19,7 +19,8 @@ import math
 import os
 import threading
 import time
-from collections.abc import Collection, Sequence
+from collections import deque
+from collections.abc import Collection, Generator, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,9 +28,10 @@ from typing import Any
 import can
 import numpy as np
 
-from daq.errors import BusError, ConfigError, RecordingError
+from daq.errors import BusError, ConfigError
 from daq.mcapio import iter_raw
-from daq.schema import RawFrame
+from daq.schema import RAW_TOPIC, RawFrame
+from daq.source import open_source
 
 
 @dataclass(frozen=True)
@@ -84,6 +86,7 @@ class ReplayReport:
     late_over_1ms: int
     stopped: bool
     realtime: bool = False  # played from a SCHED_FIFO thread
+    startup_s: float = 0.0  # from run() to the first frame's due time (reading the head start)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -104,6 +107,7 @@ class ReplayReport:
             "late_over_1ms": self.late_over_1ms,
             "stopped": self.stopped,
             "realtime": self.realtime,
+            "startup_s": self.startup_s,
         }
 
     def format(self) -> str:
@@ -112,7 +116,8 @@ class ReplayReport:
             f"{self.loops} pass(es)) of {self.path} in {self.wall_s:.3f} s; "
             f"timing error p50 {self.timing_error_p50_s * 1e6:.0f} µs, "
             f"p99 {self.timing_error_p99_s * 1e6:.0f} µs, "
-            f"max {self.timing_error_max_s * 1e6:.0f} µs"
+            f"max {self.timing_error_max_s * 1e6:.0f} µs; first frame after "
+            f"{self.startup_s:.3f} s"
             + (f"; {self.error_frames_skipped} error frames skipped"
                if self.error_frames_skipped else "")
             + ("; stopped" if self.stopped else "")
@@ -120,32 +125,28 @@ class ReplayReport:
 
 
 def load_frames(path: str | Path) -> list[RawFrame]:
-    """Every raw frame of a recording in file (receive) order; RecordingError names the file."""
-    try:
-        return list(iter_raw(path))
-    except RecordingError:
-        raise
-    except (ValueError, KeyError, TypeError) as exc:  # bad JSON payload on /can/raw
-        raise RecordingError(f"{path}: bad raw frame on /can/raw: {exc}") from exc
+    """Every raw frame of a recording in file (receive) order, all in memory (tests, tools);
+    the player streams instead. RecordingError names the file."""
+    return list(iter_raw(path))
 
 
-def select_frames(frames: Sequence[RawFrame], config: ReplayConfig) -> list[RawFrame]:
-    """Apply start offset, duration and id filters (times relative to the first frame)."""
-    if not frames:
-        return []
-    t0 = frames[0].t_ns
-    lo = t0 + round(config.start_offset_s * 1e9)
-    hi = None if config.duration_s is None else lo + round(config.duration_s * 1e9)
-    out = []
+def select_frames(frames: Iterable[RawFrame], config: ReplayConfig,
+                  t0_ns: int | None = None) -> Iterator[RawFrame]:
+    """Apply start offset, duration and id filters (times relative to ``t0_ns``, by default
+    the first frame), lazily."""
+    lo = hi = None
     for f in frames:
+        if lo is None:
+            t0 = f.t_ns if t0_ns is None else t0_ns
+            lo = t0 + round(config.start_offset_s * 1e9)
+            hi = None if config.duration_s is None else lo + round(config.duration_s * 1e9)
         if f.t_ns < lo or (hi is not None and f.t_ns >= hi):
             continue
         if config.include_ids is not None and f.arbitration_id not in config.include_ids:
             continue
         if f.arbitration_id in config.exclude_ids:
             continue
-        out.append(f)
-    return out
+        yield f
 
 
 def to_message(f: RawFrame) -> can.Message:
@@ -161,8 +162,35 @@ def to_message(f: RawFrame) -> can.Message:
     )
 
 
+#: frames decoded ahead of the schedule at most: bounds memory whatever the file's length
+LOOKAHEAD_FRAMES = 16384
+#: frames decoded before the clock starts (or until PREFILL_MAX_S has passed): the head start
+#: covers a sender that decodes slower than real time for a while (rate > 1 on a busy machine)
+PREFILL_FRAMES = LOOKAHEAD_FRAMES
+PREFILL_MAX_S = 0.25
+#: decode the next frame only while the next send is at least this far away (one decode
+#: takes 10-40 µs; reading in what would otherwise be the busy-wait keeps up at rate 2)
+READ_SLACK_S = 1e-4
+
+
+@dataclass(frozen=True)
+class _PassEnd:
+    """What one pass held, known once it is read."""
+
+    selected: int  # frames selected, error frames included
+    errors: int  # error frames skipped
+    span_s: float  # recording span of the playable frames (monotone)
+    count: int  # playable frames
+
+
 class Replayer:
     """Plays one recording onto a bus (the bus is not owned; close() stops a running replay).
+
+    Frames are streamed: the player decodes them one at a time into a bounded lookahead in
+    the slack before each send (no reader thread: one holding the GIL while the OS preempts
+    it would delay the sender by a whole time slice), so the first frame goes out once a
+    head start is read and memory does not grow with the recording. ``loop`` re-reads the
+    file per pass.
 
     Parameters
     ----------
@@ -177,9 +205,19 @@ class Replayer:
         self.path = Path(path)
         self.bus = bus
         self.config = config or ReplayConfig()
-        self._all = load_frames(self.path)
+        # open once up front: a missing, corrupt or foreign file fails here, before playing
+        with open_source(self.path) as src:
+            self._t0, self._t_end = src.time_range_ns()
+            stats = getattr(src, "summary", None)
+            counts = stats.statistics.channel_message_counts if stats and stats.statistics \
+                else {}
+            self._n_file = sum(int(counts.get(cid, 0)) for cid, c in stats.channels.items()
+                               if c.topic == RAW_TOPIC) if stats else 0
+            if self._t0 is not None:
+                next(src.frames(), None)  # a foreign /can/raw schema fails here too
         self._stop = threading.Event()
         self._realtime = False
+        self._first_due: float | None = None
 
     def __enter__(self) -> Replayer:
         return self
@@ -196,12 +234,12 @@ class Replayer:
 
     @property
     def frames(self) -> list[RawFrame]:
-        """Frames of one pass after the filters (error frames included, they are skipped)."""
-        return select_frames(self._all, self.config)
+        """Frames of one pass after the filters (error frames included), read into memory."""
+        return list(select_frames(iter_raw(self.path), self.config, self._t0))
 
     def _why_empty(self) -> str:
         cfg = self.config
-        span_s = (self._all[-1].t_ns - self._all[0].t_ns) / 1e9
+        span_s = ((self._t_end or 0) - (self._t0 or 0)) / 1e9
         if cfg.start_offset_s > span_s:
             return (f"start offset {cfg.start_offset_s:g} s is past the end of the recording "
                     f"({span_s:.3f} s of frames)")
@@ -210,26 +248,8 @@ class Replayer:
     def run(self) -> ReplayReport:
         """Play (blocking) and report the timing error."""
         cfg = self.config
-        sel = self.frames
-        if self._all and not sel:
-            raise ConfigError(f"{self.path}: nothing to play: {self._why_empty()}")
-        playable = [f for f in sel if not f.is_error_frame]
-        skipped = len(sel) - len(playable)
-        msgs = [to_message(f) for f in playable]
-        if playable:
-            t0 = playable[0].t_ns
-            # monotone schedule even if the recorded clock stepped back
-            rel = np.maximum.accumulate(
-                np.array([(f.t_ns - t0) / 1e9 for f in playable])
-            ) / cfg.rate
-        else:
-            rel = np.zeros(0)
-        span = float(rel[-1] * cfg.rate) if len(rel) else 0.0
-        # one pass lasts span + one mean frame interval, so a loop keeps the frame spacing
-        period = span + (span / (len(rel) - 1) if len(rel) > 1 else 0.0)
         errors: list[float] = []
         clock = time.perf_counter
-        rel_s = [float(r) for r in rel]
         # a gen-2 collection over a large heap stalls for milliseconds: none while playing
         gc_was_enabled = gc.isenabled()
         gc.disable()
@@ -237,22 +257,23 @@ class Replayer:
         self._realtime = old_policy is not None
         wall0 = clock()
         try:
-            loops, stopped = self._play(msgs, rel_s, wall0 + 0.002, period / cfg.rate, errors)
+            loops, stopped, end = self._play(errors)
         finally:
             if old_policy is not None:
                 leave_realtime(old_policy)
             if gc_was_enabled:
                 gc.enable()
-        wall = clock() - wall0
+        startup = self._first_due - wall0 if self._first_due is not None else 0.0
+        wall = clock() - (self._first_due if self._first_due is not None else wall0)
         err = np.array(errors) if errors else np.zeros(1)
         return ReplayReport(
             path=str(self.path),
-            frames_in_file=len(self._all),
-            frames_selected=len(sel),
+            frames_in_file=self._n_file,
+            frames_selected=end.selected,
             frames_sent=len(errors),
-            error_frames_skipped=skipped * max(loops, 1),
+            error_frames_skipped=end.errors * max(loops, 1),
             loops=loops,
-            recording_span_s=span,
+            recording_span_s=end.span_s,
             wall_s=wall,
             timing_error_p50_s=float(np.percentile(err, 50)),
             timing_error_p99_s=float(np.percentile(err, 99)),
@@ -261,46 +282,125 @@ class Replayer:
             late_over_1ms=int((err > 1e-3).sum()),
             stopped=stopped,
             realtime=old_policy is not None,
+            startup_s=startup,
         )
 
-
-    def _play(
-        self, msgs: list[can.Message], rel_s: list[float], start: float, period_s: float,
-        errors: list[float],
-    ) -> tuple[int, bool]:
-        """The scheduler loop; appends each frame's timing error, returns (passes, stopped)."""
+    def _play(self, errors: list[float]) -> tuple[int, bool, _PassEnd]:
+        """The scheduler loop; appends each frame's timing error, returns (passes, stopped,
+        what the first pass held)."""
         cfg = self.config
         # an RT thread wakes on time, and spinning at RT priority would run into the kernel's
         # RT throttling (95 % of each second): spin only the last 100 µs there
         spin = min(cfg.spin_s, 1e-4) if self._realtime else cfg.spin_s
         sleep, clock, stop, send = time.sleep, time.perf_counter, self._stop.is_set, self.bus.send
         loops = 0
-        while msgs:
-            for msg, r in zip(msgs, rel_s, strict=True):
+        first_pass: _PassEnd | None = None
+        start: float | None = None
+        sent = 0
+        look: deque[tuple[can.Message, float] | _PassEnd] = deque()
+        source = self._schedule()
+        more = True
+
+        def pull() -> None:
+            nonlocal more
+            item = next(source, None)
+            if item is None:
+                more = False
+            else:
+                look.append(item)
+
+        def stopped_at() -> tuple[int, bool, _PassEnd]:
+            return loops, True, first_pass or _PassEnd(0, 0, 0.0, sent)
+
+        try:
+            limit = clock() + PREFILL_MAX_S
+            while more and len(look) < PREFILL_FRAMES and clock() < limit and not stop():
+                pull()
+            while True:
+                if not look:
+                    if not more:
+                        return loops, False, first_pass or _PassEnd(0, 0, 0.0, sent)
+                    pull()
+                    continue
+                item = look.popleft()
+                if isinstance(item, _PassEnd):
+                    if first_pass is None:
+                        first_pass = item
+                        if item.selected == 0:
+                            raise ConfigError(f"{self.path}: nothing to play: "
+                                              f"{self._why_empty()}")
+                    loops += 1
+                    if stop():
+                        return loops, True, first_pass
+                    if item.count == 0 or not cfg.loop or \
+                            (cfg.max_loops is not None and loops >= cfg.max_loops):
+                        return loops, False, first_pass
+                    # one pass lasts span + one mean frame interval: a loop keeps the spacing
+                    span = item.span_s
+                    period = span + (span / (item.count - 1) if item.count > 1 else 0.0)
+                    assert start is not None
+                    start += period / cfg.rate
+                    continue
+                msg, r = item
+                if start is None:
+                    start = clock() + 0.002
+                    self._first_due = start
                 due = start + r
                 now = clock()
                 if stop():
-                    return loops, True
+                    return stopped_at()
                 while now < due:
                     gap = due - now
-                    if gap > spin:
+                    if gap > READ_SLACK_S and more and len(look) < LOOKAHEAD_FRAMES:
+                        pull()  # read ahead in the slack
+                    elif gap > spin:
                         sleep(min(gap - spin, 0.1))
                         if stop():
-                            return loops, True
+                            return stopped_at()
                     now = clock()
                 errors.append(now - due)
                 try:
                     send(msg)
                 except can.CanError as exc:
-                    raise BusError(f"replay of {self.path}: send of 0x{msg.arbitration_id:X} "
-                                   f"failed: {exc}") from exc
-            loops += 1
-            if stop():
-                return loops, True
-            if not cfg.loop or (cfg.max_loops is not None and loops >= cfg.max_loops):
-                break
-            start += period_s
-        return loops, False
+                    raise BusError(f"replay of {self.path}: send of "
+                                   f"0x{msg.arbitration_id:X} failed: {exc}") from exc
+                sent += 1
+        finally:
+            source.close()
+
+    def _schedule(self) -> Generator[tuple[can.Message, float] | _PassEnd, None, None]:
+        """(message, due offset in s) per playable frame, then a :class:`_PassEnd`, per pass;
+        the file is re-opened for each pass."""
+        cfg = self.config
+        passes = 0
+        while True:
+            selected = errors = count = 0
+            first: int | None = None
+            rel = 0.0
+            with open_source(self.path) as src:
+                lo = hi = None
+                if self._t0 is not None:  # cut by time before decoding: an offset costs nothing
+                    lo = self._t0 + round(cfg.start_offset_s * 1e9)
+                    hi = None if cfg.duration_s is None else lo + round(cfg.duration_s * 1e9)
+                inc, exc = cfg.include_ids, cfg.exclude_ids
+                for t_ns, msg in src.bus_frames(lo, hi):
+                    if (inc is not None and msg.arbitration_id not in inc) or \
+                            msg.arbitration_id in exc:
+                        continue
+                    selected += 1
+                    if msg.is_error_frame:
+                        errors += 1
+                        continue
+                    if first is None:
+                        first = t_ns
+                    rel = max(rel, (t_ns - first) / 1e9)  # monotone if the clock stepped back
+                    count += 1
+                    yield msg, rel / cfg.rate
+            yield _PassEnd(selected, errors, rel, count)
+            passes += 1
+            if count == 0 or not cfg.loop or (cfg.max_loops is not None
+                                               and passes >= cfg.max_loops):
+                return
 
 
 def enter_realtime(priority: int = 10) -> tuple[int, int] | None:
