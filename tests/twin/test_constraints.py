@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.linalg
 
 from twin.constraints import (
     ConstraintState,
@@ -18,6 +19,7 @@ from twin.detailed_params import DetailedParams, load_detailed_params
 from twin.elements import Assembler, ClearanceElement, Inertia, ShaftSpring, gear_mesh
 from twin.errors import ModelError
 from twin.modal import modal_analysis
+from twin.system import System
 
 # Table 1 of the paper: ratio input / output per gear.
 TABLE1 = {1: 2.393, 2: 1.480, 3: 1.000, 4: 0.677}
@@ -85,23 +87,35 @@ def test_clearances_and_channels_follow_the_transform() -> None:
         apply_constraints(s, ConstraintState("lock", grounded=("b", "c")))
 
 
+def _null_mode_rtol(system: System) -> float:
+    """Accuracy of a ratio read off the computed rigid-body mode: a symmetric eigensolver gets an
+    eigenvector to about eps * ||K|| / gap, the gap being the lowest elastic eigenvalue (the
+    rounding itself differs between BLAS kernels). 10x margin."""
+    w2 = scipy.linalg.eigvalsh(system.stiffness_nm_per_rad, system.inertia_kgm2)
+    scale = float(np.max(np.abs(w2)))
+    gap = float(np.min(w2[w2 > 1e-9 * scale]))
+    return 10 * np.finfo(float).eps * scale / gap
+
+
 @pytest.mark.parametrize("gear", [1, 2, 3, 4])
 def test_gear_ratio_from_the_rigid_body_mode(params: DetailedParams, gear: int) -> None:
     system = build_detailed(params, gear=gear, spiders_grounded=True)
     assert system.n_dof == 22
     assert rigid_body_modes(system).shape[1] == 1
     ratio = rigid_body_ratio(system, "clutch_drum", "ring_gear")
-    assert ratio == pytest.approx(_willis(params, gear), rel=1e-9)
+    rtol = _null_mode_rtol(system)
+    assert rtol < 1e-6  # still a sharp check
+    assert ratio == pytest.approx(_willis(params, gear), rel=rtol)
     # table 1; 2nd is kinematically tied to 1st and 4th in a Ravigneaux set
     # (r1 (r_fs + r_rs) / (r_r + r_rs) = 1.450 for 2.393 and 0.677): the table's 1.480 is 2 % off
     assert ratio == pytest.approx(TABLE1[gear], rel=0.021 if gear == 2 else 1e-3)
     # the turbine turns with the drum, the final drive and both wheels at the axle ratio
-    assert rigid_body_ratio(system, "turbine", "clutch_drum") == pytest.approx(1.0, rel=1e-9)
+    assert rigid_body_ratio(system, "turbine", "clutch_drum") == pytest.approx(1.0, rel=rtol)
     assert rigid_body_ratio(system, "fd_pinion", "fd_ring") == pytest.approx(
-        params.geometry_final_drive_ratio, rel=1e-9
+        params.geometry_final_drive_ratio, rel=rtol
     )
     for side in ("side_gear_left", "side_gear_right", "tyre_left", "tyre_right"):
-        assert rigid_body_ratio(system, side, "fd_ring") == pytest.approx(1.0, rel=1e-9)
+        assert rigid_body_ratio(system, side, "fd_ring") == pytest.approx(1.0, rel=rtol)
 
 
 def test_second_ratio_is_tied_to_first_and_fourth(params: DetailedParams) -> None:
