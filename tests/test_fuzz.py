@@ -9,7 +9,9 @@ small by default (the share of ``make test`` stays well under a minute); ``make 
 
 from __future__ import annotations
 
+import argparse
 import contextlib
+import importlib
 import io
 import math
 import os
@@ -72,24 +74,24 @@ def run_cli(argv: list[str]) -> tuple[int, str]:
             rc = cli.main(argv)
         except SystemExit as exc:  # argparse usage errors
             rc = exc.code if isinstance(exc.code, int) else 2
-    text = err.getvalue()
+    text = out.getvalue() + err.getvalue()
     assert "Traceback" not in text, text
     assert rc in (0, 1, 2), (argv, rc, text)
-    if rc:
+    if rc:  # on stderr, or in the --json document on stdout
         assert text.strip(), f"{argv}: exit {rc} without a message"
-    return rc, out.getvalue() + text
+    return rc, text
 
 
 # --------------------------------------------------------------------------- recordings
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory: pytest.TempPathFactory) -> bytes:
+def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("fuzz") / "small.mcap"
     emu = RigEmulator(None, EmulatorConfig("mass-release-2", seed=3, pre_s=0.2, post_s=0.2))
     with Recorder(path, metadata=TestMetadata(test_id=1, experiment="mass-release-2")) as rec:
         for f in emu.schedule:
             rec.on_frame(can.Message(timestamp=1.7e9 + f.t_s, arbitration_id=f.arbitration_id,
                                      data=f.data, is_extended_id=False, channel="vcan0"))
-    return path.read_bytes()
+    return path
 
 
 def _mutate(data: bytes, draw: st.DrawFn) -> bytes:
@@ -143,11 +145,11 @@ READ_COMMANDS = [
 @FUZZ
 @given(data=st.data(), which=st.sampled_from(range(len(READ_COMMANDS))))
 def test_damaged_recordings_give_a_clear_error_or_a_result(
-    recording: bytes, tmp_path_factory: pytest.TempPathFactory, data: st.DataObject, which: int
+    recording: Path, tmp_path_factory: pytest.TempPathFactory, data: st.DataObject, which: int
 ) -> None:
     d = tmp_path_factory.mktemp("case")
     bad = d / "bad.mcap"
-    bad.write_bytes(data.draw(damaged(recording)))
+    bad.write_bytes(data.draw(damaged(recording.read_bytes())))
     cmd = READ_COMMANDS[which]
     if cmd[0] == "recover":
         argv = ["recover", str(bad), str(d / "out.mcap")]
@@ -286,7 +288,7 @@ def mutated_dbc(draw: st.DrawFn, text: str) -> bytes:
 @FUZZ
 @given(data=st.data())
 def test_dbc_files_load_and_decode_or_name_the_problem(
-    recording: bytes, tmp_path_factory: pytest.TempPathFactory, data: st.DataObject
+    tmp_path_factory: pytest.TempPathFactory, data: st.DataObject
 ) -> None:
     f = tmp_path_factory.mktemp("dbc") / "rig.dbc"
     f.write_bytes(data.draw(mutated_dbc(DEFAULT_DBC.read_text())))
@@ -300,3 +302,116 @@ def test_dbc_files_load_and_decode_or_name_the_problem(
                              + i * 500_000)
     except DaqError as exc:
         assert "rig.dbc" in str(exc), exc
+
+
+def _chunk_payload_spans(path: Path) -> list[tuple[int, int]]:
+    """Byte spans of every chunk's compressed records (what its CRC and decompression cover)."""
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    spans = []
+    for ci in summary.chunk_indexes:
+        assert ci.compression == "zstd", ci.compression  # what _same_records decompresses
+        # opcode, record length, start/end time, uncompressed size, CRC, compression, data length
+        head = 1 + 8 + 8 + 8 + 8 + 4 + 4 + len(ci.compression) + 8
+        spans.append((ci.chunk_start_offset + head, ci.chunk_start_offset + ci.chunk_length))
+    return spans
+
+
+@FUZZ
+@given(data=st.data())
+def test_a_flipped_bit_in_any_chunk_is_reported_with_its_time_span(
+    recording: Path, tmp_path_factory: pytest.TempPathFactory, data: st.DataObject
+) -> None:
+    spans = _chunk_payload_spans(recording)
+    a, b = data.draw(st.sampled_from(spans))
+    pos = data.draw(st.integers(a, b - 1))
+    buf = bytearray(recording.read_bytes())
+    buf[pos] ^= 1 << data.draw(st.integers(0, 7))
+    bad = tmp_path_factory.mktemp("flip") / "flipped.mcap"
+    bad.write_bytes(bytes(buf))
+    rc, text = run_cli(["info", str(bad)])
+    if _same_records(recording.read_bytes()[a:b], bytes(buf[a:b])):
+        # some bits of a zstd stream are unused: the flip changed no record, the file is intact
+        assert rc == 0 and "all intact" in text, text
+        return
+    assert rc == 1, text  # a silent "all is well" would be a wrong result
+    assert "DAMAGED" in text and "damaged chunk at byte" in text, text
+
+
+def _same_records(original: bytes, flipped: bytes) -> bool:
+    """Whether the flipped chunk payload still decompresses to the original records."""
+    import zstandard
+
+    want = zstandard.ZstdDecompressor().decompressobj().decompress(original)
+    try:
+        got = zstandard.ZstdDecompressor().decompressobj().decompress(flipped)
+    except zstandard.ZstdError:
+        return False
+    return bool(got == want)
+
+
+# --------------------------------------------------------------------------- CLI numbers
+def _parsers() -> dict[str, argparse.ArgumentParser]:
+    out = {}
+    for name, (module_name, _) in cli.COMMANDS.items():
+        module = importlib.import_module(module_name)
+        build = getattr(module, "build_parser", None) or module._parser
+        out[name] = build()
+    return out
+
+
+PARSERS = _parsers()
+NUMERIC = [(name, a) for name, p in PARSERS.items() for a in p._actions
+           if a.option_strings and a.type is not None and a.nargs is None
+           and a.type not in (str, Path) and not isinstance(a.type, type(Path))
+           and getattr(a.type, "__name__", "") not in ("Path", "str", "parse_state")]
+
+
+def _minimal_argv(parser: argparse.ArgumentParser, skip: argparse.Action) -> list[str]:
+    argv: list[str] = []
+    for a in parser._actions:
+        if a is skip or isinstance(a, argparse._HelpAction):
+            continue
+        if not a.option_strings and a.nargs not in ("?", "*"):
+            argv += [str(a.choices[0]) if a.choices else "x.mcap"] * (
+                a.nargs if isinstance(a.nargs, int) else 1)
+        elif a.option_strings and a.required:
+            argv += [a.option_strings[0], str(sorted(a.choices)[0]) if a.choices else "x"]
+    return argv
+
+
+NUMBER_TEXT = st.sampled_from(["nan", "-nan", "inf", "-inf", "1e999", "-1e999", "0", "-0",
+                               "-1", "1e-320", "", "x", "0x10", "1_0", " 5", "١", "+inf",
+                               "9" * 400]) | st.floats().map(repr) | st.integers().map(str)
+
+
+def test_every_numeric_option_is_fuzzed() -> None:
+    assert len(NUMERIC) >= 30, [f"{n} {a.option_strings[0]}" for n, a in NUMERIC]
+
+
+@FUZZ
+@given(which=st.sampled_from(range(len(NUMERIC))), text=NUMBER_TEXT)
+def test_command_line_numbers_are_finite_or_refused_naming_the_option(
+    which: int, text: str
+) -> None:
+    name, action = NUMERIC[which]
+    parser = PARSERS[name]
+    argv = [*_minimal_argv(parser, action), f"{action.option_strings[0]}={text}"]
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exc:
+            assert exc.code == 2
+            assert action.option_strings[0] in err.getvalue() or any(
+                o in err.getvalue() for o in action.option_strings), err.getvalue()
+            assert "Traceback" not in err.getvalue()
+            return
+    value = getattr(args, action.dest)
+    values = value if isinstance(value, list | tuple) else [value]
+    for v in values:
+        if isinstance(v, float | int):
+            assert math.isfinite(v), (name, action.option_strings, text, v)
