@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test lint unit vm-test bench clean
+.PHONY: demo test lint unit vm-test bench fuzz clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,10 @@ test: lint unit
 
 vm-test: $(STAMP)
 	$(PY) -m pytest -q tests/vm
+
+# the property-based fuzz test at length (make test runs it with a few examples per property)
+fuzz: $(STAMP)
+	RIGTWIN_FUZZ_EXAMPLES=$${RIGTWIN_FUZZ_EXAMPLES:-2000} $(PY) -m pytest -q tests/test_fuzz.py
 
 bench: $(STAMP)
 	$(PY) bench/twin_speed.py
