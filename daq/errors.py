@@ -21,3 +21,8 @@ class RecordingError(DaqError):
 
 class ConfigError(DaqError):
     """A command-line option, trigger or test configuration is invalid."""
+
+
+class OutputError(ConfigError):
+    """An output file cannot be created: it exists (no --force), is an input, or its directory
+    is missing or not writable (message names the file)."""

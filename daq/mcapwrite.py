@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import time
 from pathlib import Path
 from typing import IO
@@ -129,14 +130,15 @@ class Sink:
         config_json: bytes,
         chunk_interval_ns: int,
         compression: CompressionType,
+        fh: IO[bytes],
+        *,
+        fsync: bool = True,
     ) -> None:
         self.path = path
         self.channel_ids: list[int] = []
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh: IO[bytes] = open(path, "wb")  # noqa: SIM115 - owned by the sink
-        except OSError as exc:
-            raise RecordingError(f"{path}: cannot create recording: {exc.strerror}") from exc
+        # created by daq.outputs.open_exclusive (O_EXCL + flock); owned by the sink from here
+        self._fh = fh
+        self._fsync = fsync
         try:
             self._start(codec, dbc_text, test_meta, config_json, compression)
         except OSError as exc:
@@ -200,6 +202,10 @@ class Sink:
         if now >= self._next_flush:
             try:
                 self._writer.flush()
+                if self._fsync:
+                    # to the disk, not just the page cache: a power cut then loses at most
+                    # the open chunk too (measured: docs/daq.md)
+                    os.fdatasync(self._fh.fileno())
             except OSError as exc:  # disk full, file system gone: say which file
                 raise RecordingError(f"{self.path}: write failed: {exc.strerror}") from exc
             self._next_flush = now + self._interval

@@ -18,23 +18,23 @@ and noted once in the recording, never lost frames.
 
 from __future__ import annotations
 
+import contextlib
 import json
-import signal
-import sys
-import threading
+import os
+import re
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from types import FrameType, TracebackType
-from typing import Any
+from types import TracebackType
+from typing import IO, Any
 
 import can
 from mcap.writer import CompressionType
 
 from daq.codec import Codec, CodecEvent, DecodedSample
-from daq.errors import BusError, ConfigError, RecordingError
+from daq.errors import ConfigError, OutputError, RecordingError
 from daq.mcapwrite import (
     EVENTS,
     RAW,
@@ -46,6 +46,7 @@ from daq.mcapwrite import (
     raw_frame_json,
     software_version,
 )
+from daq.outputs import check_output, open_exclusive
 from daq.schema import DEFAULT_DBC, EVENT_SCHEMA
 from daq.trigger import (
     Detection,
@@ -107,6 +108,8 @@ class RecordingSummary:
     start_ns: int | None
     end_ns: int | None
     file_size_bytes: int
+    #: frames still queued at the stop and written before closing
+    stop_drained_frames: int = 0
 
     @property
     def dropped_total(self) -> int:
@@ -132,6 +135,8 @@ class RecordingSummary:
         if self.trigger_times_ns:
             lines.append("trigger at " + ", ".join(
                 f"{t / 1e9:.6f} s" for t in self.trigger_times_ns))
+        if self.stop_drained_frames:
+            lines.append(f"at the stop: {self.stop_drained_frames} queued frames written")
         lines.append(f"file: {files} ({self.file_size_bytes / 1e6:.2f} MB)")
         return "\n".join(lines)
 
@@ -152,6 +157,13 @@ class Recorder:
     chunk_interval_s : the longest time a chunk stays open (bounds crash loss).
     listeners : called on the receive thread with each DecodedSample (before the release or
         trigger events it causes) and each CodecEvent; see :meth:`add_listener`.
+    force : replace existing files (never one being written by another process).
+    fsync : ``fdatasync`` each closed chunk, so a power cut loses at most one chunk interval.
+
+    Every name the recorder will write is checked here, before anything is armed (directory
+    writable, name free unless ``force``): a ``single``-mode trigger then holds the next
+    file's name claimed (an empty file, ``O_EXCL``) while armed, and removes it if it never
+    fires.
     """
 
     def __init__(
@@ -167,6 +179,8 @@ class Recorder:
         chunk_interval_s: float = 0.5,
         compression: str = "zstd",
         listeners: Sequence[Listener] = (),
+        force: bool = False,
+        fsync: bool = True,
     ) -> None:
         if not 0 < chunk_interval_s <= 1.0:
             raise ConfigError(f"chunk interval must be in (0, 1] s, got {chunk_interval_s}")
@@ -175,6 +189,9 @@ class Recorder:
         if comp is None:
             raise ConfigError(f"compression {compression!r}: expected zstd, lz4 or none")
         self.path = Path(path)
+        self._force = force
+        self._fsync = fsync
+        self._check_names(trigger)
         self.codec = Codec(dbc, sample_rates_hz=sample_rates_hz)
         self.trigger = trigger
         self.channel = channel
@@ -224,6 +241,8 @@ class Recorder:
         # that the receive thread (and its listeners) are not held up by writing ~1 s of data
         self._backlog: deque[tuple[Item, CodecEvent | None]] = deque()
         self._closed_paths: list[Path] = []
+        # single mode: the next triggered file's name, claimed while armed
+        self._claim: tuple[Path, IO[bytes]] | None = None
         self._size = 0
         self._written = 0
         self._frames = 0
@@ -235,12 +254,15 @@ class Recorder:
         self._last_ns: int | None = None
         self._summary: RecordingSummary | None = None
         self._last_status: dict[str, float] = {}
+        self._drained = 0
         self._listeners: list[Listener] = list(listeners)
         self._listener_failed: set[int] = set()
         self.listener_errors = 0
         if self._ring is None:
             self._sink = self._open_sink(self.path)
             self._emit(CodecEvent(time.time_ns(), "start", "recorder", "recording started"))
+        else:
+            self._claim_next()
 
     # ----------------------------------------------------------------- context manager
     def __enter__(self) -> Recorder:
@@ -253,15 +275,77 @@ class Recorder:
         self.close()
 
     # ----------------------------------------------------------------- sinks
-    def _open_sink(self, path: Path) -> Sink:
-        return Sink(path, self.codec, self._dbc_text, self._test_meta, self._config_json,
-                     self._chunk_ns, self._compression)
+    def _check_names(self, trigger: TriggerConfig | None) -> None:
+        """Every file this recorder may write can be created (before arming; no side effect)."""
+        check_output(self.path, force=self._force, what="recording")
+        if trigger is None or trigger.mode != "single" or self._force:
+            return
+        if trigger.max_triggers is not None:
+            for n in range(1, trigger.max_triggers):
+                check_output(self._numbered(n), what="recording")
+            return
+        # unbounded: no name of the pattern may be taken
+        pat = re.compile(rf"{re.escape(self.path.stem)}-\d{{3,}}{re.escape(self.path.suffix)}")
+        taken = sorted(q.name for q in self.path.parent.iterdir() if pat.fullmatch(q.name))
+        if taken:
+            raise OutputError(
+                f"{self.path.parent / taken[0]}: recording already exists ({len(taken)} "
+                f"file(s) named {self.path.stem}-NNN{self.path.suffix}, which later triggers "
+                "write); --force replaces them")
 
-    def _next_path(self) -> Path:
-        n = len(self._closed_paths) + (self._sink is not None)
+    def _numbered(self, n: int) -> Path:
+        """The name of triggered file ``n`` (0-based): OUT, OUT-002, OUT-003, ..."""
         if n == 0:
             return self.path
         return self.path.with_name(f"{self.path.stem}-{n + 1:03d}{self.path.suffix}")
+
+    def _open_sink(self, path: Path, fh: IO[bytes] | None = None) -> Sink:
+        if fh is None:
+            fh = open_exclusive(path, force=self._force, what="recording")
+        try:
+            return Sink(path, self.codec, self._dbc_text, self._test_meta, self._config_json,
+                        self._chunk_ns, self._compression, fh, fsync=self._fsync)
+        except BaseException:
+            fh.close()
+            raise
+
+    def _next_path(self) -> Path:
+        return self._numbered(len(self._closed_paths) + (self._sink is not None))
+
+    def _claim_next(self) -> None:
+        """Hold the next triggered file's name while armed: a second recorder to the same
+        name fails now, not when the trigger fires and the test is lost."""
+        path = self._next_path()
+        self._claim = (path, open_exclusive(path, force=self._force, what="recording"))
+
+    def _release_claim(self) -> None:
+        """The trigger never fired: remove the empty claimed file (if it is still ours)."""
+        claim, self._claim = self._claim, None
+        if claim is None:
+            return
+        path, fh = claim
+        with contextlib.suppress(OSError):
+            st = os.fstat(fh.fileno())
+            now = os.stat(path)
+            if (now.st_dev, now.st_ino) == (st.st_dev, st.st_ino) and st.st_size == 0:
+                path.unlink()
+        fh.close()
+
+    def keep_pretrigger(self, reason: str) -> None:
+        """Write what the pre-trigger buffer holds now (a test stopped before its trigger,
+        e.g. ``rigtwin emulate --record`` interrupted), marked by a ``note`` event."""
+        if self._ring is None or self._sink is not None or not len(self._ring):
+            return
+        assert self._claim is not None
+        path, fh = self._claim
+        self._claim = None
+        sink = self._sink = self._open_sink(path, fh)
+        oldest = self._ring.oldest_ns() or time.time_ns()
+        self._emit_to(sink, CodecEvent(oldest, "start", "recorder", "untriggered buffer"))
+        self._backlog.extend(self._ring.drain(oldest))
+        self._emit(CodecEvent(time.time_ns(), "note", "recorder",
+                              f"stopped before the trigger fired ({reason}); the pre-trigger "
+                              "buffer is kept"))
 
     def _file_summary(self, sink: Sink) -> dict[str, str]:
         stats = self.codec.stats()
@@ -402,6 +486,8 @@ class Recorder:
             done = ctrl.window_done(t_ns)
             if done is not None and self._ring is not None:
                 self._close_sink()
+                if not ctrl.finished:
+                    self._claim_next()
         chan = str(msg.channel) if msg.channel else self.channel
         self._put((RAW, t_ns, t_ns, raw_frame_json(msg, t_ns, chan)), t_ns)
         if msg.is_error_frame:
@@ -445,7 +531,9 @@ class Recorder:
         assert self.trigger is not None
         det: Detection = fire.detection
         if self._ring is not None:
-            sink = self._sink = self._open_sink(self._next_path())
+            claim, self._claim = self._claim, None
+            path, fh = claim if claim is not None else (self._next_path(), None)
+            sink = self._sink = self._open_sink(path, fh)
             self._emit_to(sink, CodecEvent(fire.window_start_ns, "start", "recorder",
                                            f"triggered file {fire.index + 1}"))
             self._backlog.extend(self._ring.drain(fire.window_start_ns - self._ring.margin_ns))
@@ -458,6 +546,15 @@ class Recorder:
              "value": det.value, "pre_s": self.trigger.pre_s, "post_s": self.trigger.post_s,
              "mode": self.trigger.mode},
         ))
+
+    def note_drained(self, frames: int, took_s: float, cut: bool) -> None:
+        """Record what the stop drained from the bus queue (see :func:`record_bus`)."""
+        self._drained += frames
+        if frames or cut:
+            more = "; cut short, more may have been queued" if cut else ""
+            self.mark("note", source="recorder",
+                      detail=f"stop: {frames} queued frames written in {took_s:.3f} s{more}",
+                      data={"drained_frames": frames, "drain_s": took_s, "cut": cut})
 
     def tick(self) -> None:
         """Call when the bus is idle: closes a due chunk so idle time loses nothing."""
@@ -486,6 +583,7 @@ class Recorder:
         try:
             self._close_sink()
         finally:
+            self._release_claim()
             stats = self.codec.stats()
             self._summary = RecordingSummary(
                 paths=tuple(self._closed_paths),
@@ -502,79 +600,10 @@ class Recorder:
                 start_ns=self._first_ns,
                 end_ns=self._last_ns,
                 file_size_bytes=self._size,
+                stop_drained_frames=self._drained,
             )
         return self._summary
 
 
-
-# ---------------------------------------------------------------------------- the loop
-def record_bus(
-    bus: Any,
-    recorder: Recorder,
-    *,
-    duration_s: float | None = None,
-    stop: threading.Event | None = None,
-    handle_signals: bool = True,
-    progress: Callable[[Recorder, float], None] | None = None,
-    progress_interval_s: float = 1.0,
-    poll_s: float = 0.05,
-) -> RecordingSummary:
-    """Receive from ``bus`` into ``recorder`` until duration, ``stop``, SIGINT/SIGTERM, or the
-    trigger's last window; then close the recorder and return its summary.
-
-    ``bus`` is a :class:`daq.bus.RigBus` (bus down/up and rx overflows are recorded) or any
-    ``can.BusABC``. Signal handlers are installed only in the main thread.
-    """
-    stop_event = stop or threading.Event()
-    old: dict[signal.Signals, Any] = {}
-    if handle_signals and threading.current_thread() is threading.main_thread():
-        def _handler(signum: int, frame: FrameType | None) -> None:
-            stop_event.set()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            old[sig] = signal.signal(sig, _handler)
-    t0 = time.monotonic()
-    next_progress = t0 + progress_interval_s
-    recv = bus.recv
-    poll_events = getattr(bus, "poll_events", None)
-    try:
-        while not stop_event.is_set():
-            now = time.monotonic()
-            if duration_s is not None and now - t0 >= duration_s:
-                break
-            try:
-                msg = recv(poll_s)
-            except can.CanError as exc:
-                raise BusError(f"bus {getattr(bus, 'channel_info', '')}: {exc}") from exc
-            if msg is not None:
-                recorder.on_frame(msg)
-                # drain what is already queued without re-checking the clock each frame
-                for _ in range(256):
-                    msg = recv(0.0)
-                    if msg is None:
-                        break
-                    recorder.on_frame(msg)
-            else:
-                recorder.tick()
-            if poll_events is not None:
-                for ev in poll_events():
-                    recorder.mark(ev.kind, t_ns=ev.t_ns, source=ev.source, detail=ev.detail,
-                                  data=ev.data)
-                recorder.set_rx_overflows(getattr(bus, "rx_overflows", None))
-            if recorder.finished:
-                break
-            if progress is not None and now >= next_progress:
-                progress(recorder, now - t0)
-                next_progress = now + progress_interval_s
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-    return recorder.close()
-
-
-def print_progress(recorder: Recorder, elapsed_s: float) -> None:
-    """A one-line progress report on stderr (overwritten in place on a terminal)."""
-    stats = recorder.codec.stats()
-    end = "\r" if sys.stderr.isatty() else "\n"
-    sys.stderr.write(f"{elapsed_s:8.1f} s  {recorder.frames} frames  "
-                     f"{stats.dropped_total} dropped  {stats.unknown_total} unknown{end}")
-    sys.stderr.flush()
+# the receive loop lives in daq.recordloop (kept apart for size); imported here for callers
+from daq.recordloop import print_progress, record_bus  # noqa: E402
