@@ -23,6 +23,7 @@ class ConfigError(DaqError):
     """A command-line option, trigger or test configuration is invalid."""
 
 
-class OutputError(ConfigError):
+class OutputError(ConfigError, RecordingError):
     """An output file cannot be created: it exists (no --force), is an input, or its directory
-    is missing or not writable (message names the file)."""
+    is missing or not writable (message names the file). Both a configuration and a recording
+    error, so callers catching either (as before this class existed) still do."""

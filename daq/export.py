@@ -15,6 +15,7 @@ import can
 
 from daq.errors import ConfigError, RecordingError
 from daq.mcapio import iter_raw
+from daq.outputs import check_output, claimed_output
 from daq.schema import RawFrame
 
 
@@ -63,9 +64,11 @@ def frame_to_message(frame: RawFrame) -> can.Message:
     )
 
 
-def export(src: str | Path, fmt: str, dst: str | Path | None = None) -> tuple[Path, int]:
+def export(src: str | Path, fmt: str, dst: str | Path | None = None, *,
+           force: bool = False) -> tuple[Path, int]:
     """Write every raw frame of ``src`` to ``dst`` (default: ``src`` with the format's suffix).
 
+    ``dst`` must not exist unless ``force``, and is never ``src`` (hard links included).
     Returns the output path and the number of frames written.
     """
     spec = EXPORT_FORMATS.get(fmt)
@@ -76,20 +79,23 @@ def export(src: str | Path, fmt: str, dst: str | Path | None = None) -> tuple[Pa
     out = Path(dst) if dst is not None else src.with_suffix(spec.suffix)
     if out.resolve() == src.resolve():
         raise ConfigError(f"{out}: output would overwrite the recording")
+    check_output(out, force=force, inputs=(src,), what="export")
     frames = iter_raw(src)
     first = next(frames, None)  # read errors surface before the output exists
-    try:
-        writer = spec.factory(out)
-    except OSError as exc:
-        raise RecordingError(f"{out}: cannot create: {exc.strerror}") from exc
     count = 0
-    try:
-        if first is not None:
-            writer.on_message_received(frame_to_message(first))
-            count = 1
-            for frame in frames:
-                writer.on_message_received(frame_to_message(frame))
-                count += 1
-    finally:
-        writer.stop()
+    # claimed (O_EXCL) while python-can's writer fills it; removed if the export fails
+    with claimed_output(out, force=force, inputs=(src,), what="export"):
+        try:
+            writer = spec.factory(out)
+        except OSError as exc:
+            raise RecordingError(f"{out}: cannot create: {exc.strerror}") from exc
+        try:
+            if first is not None:
+                writer.on_message_received(frame_to_message(first))
+                count = 1
+                for frame in frames:
+                    writer.on_message_received(frame_to_message(frame))
+                    count += 1
+        finally:
+            writer.stop()
     return out, count

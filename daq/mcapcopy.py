@@ -19,6 +19,7 @@ from mcap.writer import CompressionType, Writer
 from daq.errors import RecordingError
 from daq.mcapio import _READ_ERRORS, open_recording
 from daq.mcapwrite import PROFILE
+from daq.outputs import same_file
 
 _CHUNK_BYTES = 1 << 20
 
@@ -53,7 +54,7 @@ def copy_with_channels(
     unreadable, a topic already exists in the source, or the destination cannot be written.
     """
     src_p, dst_p = Path(src), Path(dst)
-    if src_p.resolve() == dst_p.resolve():
+    if src_p.resolve() == dst_p.resolve() or same_file(src_p, dst_p):  # hard links too
         raise RecordingError(f"{dst_p}: refusing to overwrite the source recording")
     tmp = dst_p.with_name(dst_p.name + ".part")
     try:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import stat
 import time
 from pathlib import Path
 from typing import IO
@@ -138,7 +139,7 @@ class Sink:
         self.channel_ids: list[int] = []
         # created by daq.outputs.open_exclusive (O_EXCL + flock); owned by the sink from here
         self._fh = fh
-        self._fsync = fsync
+        self._fsync = fsync and stat.S_ISREG(os.fstat(fh.fileno()).st_mode)
         try:
             self._start(codec, dbc_text, test_meta, config_json, compression)
         except OSError as exc:

@@ -17,6 +17,7 @@ Imports only the standard library and :mod:`daq.errors` (``rigtwin simulate`` us
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import fcntl
 import os
@@ -27,9 +28,18 @@ from typing import IO
 
 from daq.errors import OutputError
 
-__all__ = ["check_output", "claimed_output", "open_exclusive", "same_file"]
+__all__ = ["add_force_argument", "check_output", "claimed_output", "open_exclusive",
+           "same_file"]
 
 _FORCE_HINT = "--force replaces it"
+
+
+def add_force_argument(p: argparse.ArgumentParser | argparse._ArgumentGroup,
+                       what: str = "output files") -> None:
+    """The ``--force`` option every writing command has, with one wording."""
+    p.add_argument("--force", action="store_true",
+                   help=f"replace existing {what} (never an input, never a file another "
+                        "process is writing; default: refuse)")
 
 
 def same_file(a: str | Path, b: str | Path) -> bool:
@@ -54,18 +64,34 @@ def check_output(path: str | Path, *, force: bool = False,
                               "over it, even with --force")
     try:
         st = os.lstat(p)
-    except FileNotFoundError:
+    except OSError:  # missing, or a path through a non-directory: judged by the directory
         st = None
-    except OSError as exc:
-        raise OutputError(f"{p}: cannot check {what}: {exc.strerror}") from exc
     if st is not None:
-        if stat.S_ISDIR(st.st_mode):
+        mode = _target_mode(p)
+        if mode is not None and stat.S_ISDIR(mode):
             raise OutputError(f"{p}: {what} is a directory")
+        if mode is not None and _is_stream(mode):
+            return p  # /dev/null, /dev/stdout, a FIFO: written into, nothing replaced
+        if mode is not None and not stat.S_ISREG(mode):
+            raise OutputError(f"{p}: {what} exists and is not a regular file; refusing to "
+                              "write to it")
         if not force:
-            size = f"{st.st_size} bytes" if stat.S_ISREG(st.st_mode) else "not a regular file"
-            raise OutputError(f"{p}: {what} already exists ({size}); {_FORCE_HINT}")
+            raise OutputError(f"{p}: {what} already exists ({st.st_size} bytes); "
+                              f"{_FORCE_HINT}")
     _check_directory(p, what)
     return p
+
+
+def _target_mode(p: Path) -> int | None:
+    """The mode of what ``p`` points to (``None``: a dangling symlink)."""
+    try:
+        return os.stat(p).st_mode
+    except OSError:
+        return None
+
+
+def _is_stream(mode: int) -> bool:
+    return stat.S_ISCHR(mode) or stat.S_ISFIFO(mode)
 
 
 def _check_directory(p: Path, what: str) -> None:
@@ -103,6 +129,12 @@ def open_exclusive(path: str | Path, *, force: bool = False,
     replaced. The lock is released when the file is closed.
     """
     p = Path(path)
+    mode = _target_mode(p)
+    if mode is not None and _is_stream(mode):
+        try:
+            return open(p, "wb")  # a character device or FIFO: written into, no replacing
+        except OSError as exc:
+            raise OutputError(f"{p}: cannot open {what}: {exc.strerror}") from exc
     for _attempt in range(3):
         try:
             fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o644)

@@ -63,6 +63,7 @@ _EVENT_KINDS: tuple[str, ...] = tuple(EVENT_SCHEMA["properties"]["kind"]["enum"]
 Listener = Callable[[DecodedSample | CodecEvent], None]
 
 __all__ = [
+    "STOP_SIGNALS",
     "Listener",
     "Recorder",
     "RecordingSummary",
@@ -606,4 +607,4 @@ class Recorder:
 
 
 # the receive loop lives in daq.recordloop (kept apart for size); imported here for callers
-from daq.recordloop import print_progress, record_bus  # noqa: E402
+from daq.recordloop import STOP_SIGNALS, print_progress, record_bus  # noqa: E402

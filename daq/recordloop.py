@@ -36,6 +36,7 @@ def record_bus(
     progress_interval_s: float = 1.0,
     poll_s: float = 0.05,
     drain_max_s: float = 10.0,
+    keep_untriggered: bool = False,
 ) -> RecordingSummary:
     """Receive from ``bus`` into ``recorder`` until duration, ``stop``, SIGINT/SIGTERM/SIGHUP,
     or the trigger's last window; then close the recorder and return its summary.
@@ -44,6 +45,9 @@ def record_bus(
     bus (socket buffer, python-can's queue) are drained into the file up to the first frame
     stamped after the stop instant, or until the queue is empty (at most ``drain_max_s`` of
     work, noted in the file if cut short). The count is in the summary and a ``note`` event.
+
+    ``keep_untriggered``: when a ``single``-mode trigger has not fired by the end, write the
+    pre-trigger buffer anyway (:meth:`Recorder.keep_pretrigger`) instead of no file.
 
     ``bus`` is a :class:`daq.bus.RigBus` (bus down/up and rx overflows are recorded) or any
     ``can.BusABC``. Signal handlers are installed only in the main thread.
@@ -90,6 +94,8 @@ def record_bus(
                 next_progress = now + progress_interval_s
         if not recorder.finished:
             _drain(bus, recorder, stop_at[0] if stop_at else time.time_ns(), drain_max_s)
+        if keep_untriggered and not recorder.trigger_times_ns:
+            recorder.keep_pretrigger("stopped" if stop_event.is_set() else "ended")
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)

@@ -20,6 +20,7 @@ from mcap.writer import CompressionType, Writer
 
 from daq.errors import RecordingError
 from daq.mcapio import MCAP_MAGIC
+from daq.outputs import check_output, open_exclusive
 from daq.schema import EVENTS_TOPIC, RAW_TOPIC, SUMMARY_METADATA
 
 # A torn or garbled record makes the mcap stream reader (and zstd/lz4 below it) raise almost
@@ -47,11 +48,14 @@ class RecoverResult:
                 + ("" if self.truncated else "; input was complete"))
 
 
-def recover(src: str | Path, dst: str | Path) -> RecoverResult:
-    """Copy every readable record of ``src`` into a complete, indexed MCAP at ``dst``."""
+def recover(src: str | Path, dst: str | Path, *, force: bool = False) -> RecoverResult:
+    """Copy every readable record of ``src`` into a complete, indexed MCAP at ``dst``.
+
+    ``dst`` must not exist (unless ``force``) and is never ``src`` itself, not even through a
+    hard link (see :mod:`daq.outputs`).
+    """
     src, dst = Path(src), Path(dst)
-    if src.resolve() == dst.resolve():
-        raise RecordingError(f"{dst}: output must differ from the input")
+    check_output(dst, force=force, inputs=(src,), what="recovered recording")
     try:
         fin: IO[bytes] = open(src, "rb")  # noqa: SIM115 - closed below
     except OSError as exc:
@@ -60,10 +64,7 @@ def recover(src: str | Path, dst: str | Path) -> RecoverResult:
         if fin.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             raise RecordingError(f"{src}: not an MCAP file (bad magic), nothing to recover")
         fin.seek(0)
-        try:
-            fout: IO[bytes] = open(dst, "wb")  # noqa: SIM115
-        except OSError as exc:
-            raise RecordingError(f"{dst}: cannot create: {exc.strerror}") from exc
+        fout = open_exclusive(dst, force=force, what="recovered recording")
         with fout:
             return _copy(src, fin, dst, fout)
 

@@ -110,12 +110,34 @@ def _replay(path: Path) -> dict[str, Path]:
     return replay_recording(ns)
 
 
+def _fresh_path(out_dir: Path, stamp: str) -> Path:
+    """``demo-<stamp>.mcap`` (``-2``, ``-3``... within one second) whose recording and
+    replay outputs are all free and can be created: checked before the emulator starts."""
+    from daq.outputs import check_output
+
+    for k in range(1, 1000):
+        stem = f"demo-{stamp}" + (f"-{k}" if k > 1 else "")
+        names = [f"{stem}{suffix}" for suffix in _OUTPUT_SUFFIXES]
+        if not any((out_dir / n).exists() or (out_dir / n).is_symlink() for n in names):
+            for n in names:
+                check_output(out_dir / n, what="demo output")
+            return out_dir / names[0]
+    raise DaqError(f"{out_dir}: no free demo-{stamp}-N.mcap name")
+
+
+#: what a demo writes: the recording, then the replay's outputs beside it
+_OUTPUT_SUFFIXES = (".mcap", ".summary.json", ".rrd", ".report.png")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        args.out_dir.mkdir(parents=True, exist_ok=True)
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        path = args.out_dir / f"demo-{stamp}.mcap"
+        try:
+            args.out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise DaqError(f"{args.out_dir}: cannot create the output directory: "
+                           f"{exc.strerror}") from exc
+        path = _fresh_path(args.out_dir, time.strftime("%Y%m%d-%H%M%S"))
         rec = _record(args, path)
         written = _replay(path)
     except (DaqError, TwinError, OSError) as exc:

@@ -35,6 +35,7 @@ RIG_STATUS=<50F>'. Faults are injected after the release; the report lists each 
 
 def build_parser() -> argparse.ArgumentParser:
     from daq.bus import add_bus_arguments
+    from daq.outputs import add_force_argument
     from daq.plant import EXPERIMENTS
 
     p = argparse.ArgumentParser(
@@ -70,6 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="post-trigger time of the recording (default: --post)")
     r.add_argument("--operator", default="rigtwin emulate", metavar="NAME",
                    help="operator stored in the recording (default: %(default)s)")
+    add_force_argument(r, "recordings")
     p.add_argument("--no-cache", action="store_true",
                    help="always simulate; by default computed tests are kept in "
                         "$XDG_CACHE_HOME/rigtwin/emulator (~/.cache/rigtwin/emulator)")
@@ -101,6 +103,11 @@ def _default_times(args: argparse.Namespace) -> None:
 def _run(args: argparse.Namespace) -> int:
     from daq.bus import RigBus, bus_config_from_args
     from daq.emulator import EmulatorConfig, RigEmulator, sample_rate_overrides
+    from daq.outputs import check_output
+    from daq.recorder import STOP_SIGNALS
+
+    if args.record is not None:  # before simulating and sending: a test is never lost to it
+        check_output(args.record, force=args.force, what="recording")
 
     config = EmulatorConfig(
         experiment=args.experiment,
@@ -126,16 +133,18 @@ def _run(args: argparse.Namespace) -> int:
                                  for k, v in sample_rate_overrides(args.rate_scale).items())
                 print(f"record with: {rates}", file=sys.stderr)
             old = {}
+            stop = threading.Event()
             if threading.current_thread() is threading.main_thread():
 
                 def _stop(signum: int, frame: FrameType | None) -> None:
+                    stop.set()  # the recorder (if any) keeps what it has and closes its file
                     emu.close()
 
-                for sig in (signal.SIGINT, signal.SIGTERM):
+                for sig in STOP_SIGNALS:
                     old[sig] = signal.signal(sig, _stop)
             try:
                 record = args.record is not None
-                report = _run_and_record(args, bus, emu) if record else emu.run()
+                report = _run_and_record(args, bus, emu, stop) if record else emu.run()
             finally:
                 for sig, handler in old.items():
                     signal.signal(sig, handler)
@@ -158,7 +167,7 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_and_record(args: argparse.Namespace, bus: Any, emu: Any) -> Any:
+def _run_and_record(args: argparse.Namespace, bus: Any, emu: Any, stop: Any) -> Any:
     """Stream in a thread and record from a second handle on the same bus (main thread)."""
     from daq.bus import RigBus, bus_config_from_args
     from daq.emulator import sample_rate_overrides
@@ -179,7 +188,7 @@ def _run_and_record(args: argparse.Namespace, bus: Any, emu: Any) -> Any:
                           "faults": list(args.fault)}}
     with RigBus(bus_config_from_args(args)) as rx:
         recorder = Recorder(args.record, metadata=meta, trigger=trigger, sample_rates_hz=rates,
-                            channel=rx.channel, config=extra)
+                            channel=rx.channel, config=extra, force=args.force)
         with recorder:
             emu.start()
             wall = (args.pre + args.post) / args.rate_scale + 1.0
@@ -187,7 +196,9 @@ def _run_and_record(args: argparse.Namespace, bus: Any, emu: Any) -> Any:
             # it would stall the (realtime) sender too
             old_policy = enter_realtime() if args.realtime else None
             try:
-                summary = record_bus(rx, recorder, duration_s=wall, handle_signals=False)
+                # stopped (or ended) before the release: the buffer is kept, not dropped
+                summary = record_bus(rx, recorder, duration_s=wall, stop=stop,
+                                     handle_signals=False, keep_untriggered=True)
             finally:
                 if old_policy is not None:
                     leave_realtime(old_policy)

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from daq.errors import DaqError
+from daq.outputs import add_force_argument
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -27,6 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output format")
     p.add_argument("-o", "--output", type=Path, default=None, metavar="OUT",
                    help="output file (default: IN with the format's suffix)")
+    add_force_argument(p, "OUT")
     return p
 
 
@@ -35,7 +37,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from daq.export import export
 
     try:
-        out, count = export(args.input, args.format, args.output)
+        out, count = export(args.input, args.format, args.output, force=args.force)
     except DaqError as exc:
         print(f"rigtwin export: error: {exc}", file=sys.stderr)
         return 1

@@ -43,6 +43,7 @@ slower by the same factor (STRAIN rate / DBC rate), or as --time-scale says.
 
 def build_parser() -> argparse.ArgumentParser:
     from daq.bus import add_bus_arguments
+    from daq.outputs import add_force_argument
 
     p = argparse.ArgumentParser(
         prog="rigtwin live",
@@ -56,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="recording (default: recordings/live-<time>.mcap)")
     p.add_argument("--rrd", type=Path, default=None, metavar="FILE.rrd",
                    help="stream the dashboard to this Rerun file")
+    add_force_argument(p, "outputs (recordings, --rrd, --sim-out, --summary-json)")
     p.add_argument("--web", action="store_true",
                    help="serve the Rerun web viewer on 127.0.0.1 (when no display is there)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -311,6 +313,7 @@ def _run(args: argparse.Namespace) -> int:
     from daq.bus import RigBus, bus_config_from_args
     from daq.codec import Codec, parse_sample_rates
     from daq.errors import ConfigError
+    from daq.outputs import check_output
     from daq.recorder import Recorder, TestMetadata, print_progress, record_bus
     from daq.trigger import TriggerConfig
     from twin.online_process import OnlineProcess
@@ -336,8 +339,20 @@ def _run(args: argparse.Namespace) -> int:
             "sensor_map": args.sensor_map, "backend": args.backend, "rrd": args.rrd,
             "web": args.web, "quiet": args.quiet, "keep": args.sim_out is not None,
             "send_s": args.dashboard_interval, "slack_s": args.step_interval / 2}
-    out = args.output or Path("recordings") / f"live-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out = args.output
+    if out is None:
+        out = Path("recordings") / f"live-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"{out.parent}: cannot create the recordings directory: "
+                              f"{exc.strerror}") from exc
+    # every output, before the twin starts and the trigger is armed (the recorder checks its
+    # own names again, with the OUT-NNN pattern of later triggers)
+    for path, what in ((out, "recording"), (args.rrd, "--rrd"), (args.sim_out, "--sim-out"),
+                       (args.summary_json, "--summary-json")):
+        if path is not None:
+            check_output(path, force=args.force, what=what)
     twin_side: Any
     if args.twin_in == "process":
         twin_side = OnlineProcess(functools.partial(_setup, opts),
@@ -365,7 +380,8 @@ def _run(args: argparse.Namespace) -> int:
                                     experiment="" if args.experiment == "auto"
                                     else args.experiment, operator="rigtwin live"),
                                 config={"live": {"time_scale": scale,
-                                                 "twin_in": args.twin_in}})
+                                                 "twin_in": args.twin_in}},
+                                force=args.force)
             with recorder:
                 twin_side.start()
                 if not args.quiet:
@@ -382,6 +398,8 @@ def _run(args: argparse.Namespace) -> int:
             consumer.dashboard.close()  # safe twice; here for an error on the way
         sys.setswitchinterval(old_switch)
         gc.unfreeze()
+    from daq.outputs import claimed_output
+
     wall = time.monotonic() - wall0
     proc_cpu = time.process_time() - proc0 + res["child_cpu_s"]
     if not args.quiet and sys.stderr.isatty():
@@ -428,9 +446,11 @@ def _run(args: argparse.Namespace) -> int:
     for err in report["errors"]:
         print(f"rigtwin live: warning: {err}", file=sys.stderr)
     if args.sim_out is not None and counts["run"] is not None:
-        _save_sim(args.sim_out, counts["run"], res["lag_ms"])
+        with claimed_output(args.sim_out, force=args.force, what="--sim-out") as sim_out:
+            _save_sim(sim_out, counts["run"], res["lag_ms"])
     if args.summary_json is not None:
-        args.summary_json.write_text(json.dumps(report, indent=2, default=float) + "\n")
+        with claimed_output(args.summary_json, force=args.force, what="--summary-json") as js:
+            js.write_text(json.dumps(report, indent=2, default=float) + "\n")
     return 0
 
 
@@ -461,7 +481,6 @@ def _cores() -> int:
 def _save_sim(path: Path, run: Any, lag_ms: Any) -> None:
     import numpy as np
 
-    path.parent.mkdir(parents=True, exist_ok=True)
     arrays: dict[str, Any] = {
         "t_ns": run.t_ns, "rx_t_ns": run.rx_t_ns, "simulated": run.simulated,
         "lag_ms": lag_ms,

@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from daq.errors import DaqError
+from daq.outputs import add_force_argument, check_output
 from twin.errors import ExperimentError, TwinError
 from twin.system import System
 
@@ -90,16 +92,20 @@ def export_dict(system: System, experiment: Any | None = None) -> dict[str, Any]
     return doc
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    """Write via a temporary file in the same directory so a failure leaves no half file."""
+def _write_atomic(path: Path, text: str, force: bool = False) -> None:
+    """Write via a temporary file in the same directory so a failure leaves no half file;
+    without ``force`` it is linked into place, which fails rather than replace a file that
+    appeared meanwhile."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
+        if force:
+            os.replace(tmp, path)
+        else:
+            os.link(tmp, path)
+    finally:
         Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _overrides(items: Sequence[str]) -> dict[str, float]:
@@ -152,11 +158,19 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument(
         "--json", dest="out", required=True, metavar="OUT", help="output file ('-' for stdout)"
     )
+    add_force_argument(ex, "OUT")
     return ap
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.out != "-":
+        inputs = [args.params] if args.params is not None else []
+        try:  # before building anything
+            check_output(args.out, force=args.force, inputs=inputs, what="--json output")
+        except DaqError as exc:
+            print(f"rigtwin model: error: {exc}", file=sys.stderr)
+            return 1
     try:
         from twin.model import get_model
 
@@ -177,7 +191,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stdout.write(text)
         return 0
     try:
-        _write_atomic(Path(args.out), text)
+        _write_atomic(Path(args.out), text, args.force)
+    except FileExistsError:
+        print(f"rigtwin model: error: {args.out}: --json output already exists (created "
+              "meanwhile); --force replaces it", file=sys.stderr)
+        return 1
     except OSError as exc:
         print(f"rigtwin model: error: cannot write {args.out}: {exc.strerror}", file=sys.stderr)
         return 1

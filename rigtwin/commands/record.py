@@ -22,8 +22,10 @@ recorder arms on the torsion-bar release (magnet falling edge in RIG_STATUS, 're
 bar-end accelerometer exceeding --accel-threshold ('accel'), or whichever comes first ('any').
 --mode single writes one file per trigger (OUT, then OUT-002.mcap, ...) holding --pre seconds
 before and --post seconds after; --mode continuous records everything and marks each trigger.
-Chunks are closed every --chunk-interval seconds, so a crash loses at most that much; rebuild a
-crashed file with 'rigtwin recover'.
+Chunks are closed (and fdatasync'd) every --chunk-interval seconds, so a crash or power cut loses
+at most that much; rebuild a crashed file with 'rigtwin recover'. An existing OUT is never
+replaced without --force; every name is checked before the trigger is armed. SIGINT, SIGTERM
+and SIGHUP stop cleanly: the frames already received are written, then the file is closed.
 """
 
 
@@ -33,6 +35,7 @@ ROCKING_PRE_S = 6.0
 
 def build_parser() -> argparse.ArgumentParser:
     from daq.bus import add_bus_arguments
+    from daq.outputs import add_force_argument
 
     p = argparse.ArgumentParser(
         prog="rigtwin record",
@@ -43,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_bus_arguments(p)
     p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.mcap",
                    help="output MCAP file")
+    add_force_argument(p, "recordings (OUT and, with --trigger, OUT-NNN.mcap)")
     p.add_argument("--dbc", type=Path, default=None, help="DBC file (default: dbc/rig.dbc)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds (default: until SIGINT/SIGTERM)")
@@ -120,7 +124,8 @@ def _run(args: argparse.Namespace) -> int:
         extra = {"bus": {k: str(v) for k, v in bus.config.resolve().items()}, **extra}
         recorder = Recorder(args.output, dbc=args.dbc or DEFAULT_DBC, metadata=meta,
                             trigger=trigger, sample_rates_hz=rates, channel=bus.channel,
-                            config=extra, chunk_interval_s=args.chunk_interval)
+                            config=extra, chunk_interval_s=args.chunk_interval,
+                            force=args.force)
         with recorder:
             if not args.quiet:
                 arm = f", trigger {args.trigger} ({args.mode})" if trigger else ""

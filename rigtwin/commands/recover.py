@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from daq.errors import DaqError
+from daq.outputs import add_force_argument
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -18,7 +19,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "the torn tail (at most one chunk interval, <= 1 s) is lost.",
     )
     p.add_argument("input", type=Path, metavar="IN.mcap", help="truncated recording")
-    p.add_argument("output", type=Path, metavar="OUT.mcap", help="rebuilt recording")
+    p.add_argument("output", type=Path, metavar="OUT.mcap",
+                   help="rebuilt recording (must not exist, and is never IN itself)")
+    add_force_argument(p, "OUT")
     return p
 
 
@@ -27,7 +30,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from daq.recover import recover
 
     try:
-        result = recover(args.input, args.output)
+        result = recover(args.input, args.output, force=args.force)
     except DaqError as exc:
         print(f"rigtwin recover: error: {exc}", file=sys.stderr)
         return 1

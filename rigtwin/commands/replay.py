@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from daq.errors import DaqError
+from daq.outputs import add_force_argument, check_output, claimed_output
 from twin.errors import TwinError
 from twin.testrun import TWIST_CHANNELS, TestRun
 
@@ -29,6 +30,7 @@ outputs (beside the recording unless a path is given):
   REC.rrd            --rrd: open with 'rerun REC.rrd'
   REC.report.png     --report: overlays, gaps, per-cycle frequency and damping
   REC.sim.mcap       --write-sim: the recording plus /twin/* channels (Foxglove plots them)
+An existing output is refused (before the run) unless --force; an input never is written over.
 
 examples:
   rigtwin replay recordings/mass-release-2.mcap --rrd --report
@@ -71,6 +73,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--solver", default="exact",
                    help="exact (default), radau, bdf or lsoda")
     p.add_argument("--json", action="store_true", help="print the summary JSON to stdout")
+    add_force_argument(p, "outputs (summary, --rrd, --report, --write-sim, --save-calibration)")
     p.add_argument("-q", "--quiet", action="store_true", help="print only errors")
     return p
 
@@ -82,6 +85,20 @@ def _beside(rec: Path, value: Path | bool | None, suffix: str) -> Path | None:
         return rec.with_name(rec.stem + suffix)
     assert isinstance(value, Path)
     return value
+
+
+def _outputs(args: argparse.Namespace, rec: Path) -> dict[str, Path]:
+    """Every file this replay writes, by the option that names it."""
+    outs = {"summary": args.summary or rec.with_name(rec.stem + ".summary.json")}
+    for what, value, suffix in (("--rrd", args.rrd, ".rrd"),
+                                ("--report", args.report, ".report.png"),
+                                ("--write-sim", args.write_sim, ".sim.mcap")):
+        path = _beside(rec, value, suffix)
+        if path is not None:
+            outs[what] = path
+    if args.save_calibration:
+        outs["--save-calibration"] = Path(args.save_calibration)
+    return outs
 
 
 def _jsonable(x: Any) -> Any:
@@ -189,6 +206,11 @@ def replay_recording(args: argparse.Namespace) -> dict[str, Path]:
     from twin.sensors import load_sensor_map
 
     rec: Path = args.recording
+    force = bool(getattr(args, "force", False))
+    outs = _outputs(args, rec)
+    inputs = [p for p in (rec, args.calibration, args.params) if p is not None]
+    for what, path in outs.items():  # all of them before the (slow) run
+        check_output(path, force=force, inputs=inputs, what=what)
     sensor_map = load_sensor_map(args.calibration) if args.calibration else None
     t0 = time.perf_counter()
     measured = load_measured(rec)
@@ -197,26 +219,29 @@ def replay_recording(args: argparse.Namespace) -> dict[str, Path]:
     written: dict[str, Path] = {}
     summary = _jsonable(run.summary())
     summary["replay_wall_s"] = time.perf_counter() - t0
-    out = args.summary or rec.with_name(rec.stem + ".summary.json")
-    out.write_text(json.dumps(summary, indent=2) + "\n")
+    def claim(what: str) -> Any:
+        return claimed_output(outs[what], force=force, inputs=inputs, what=what)
+
+    with claim("summary") as out:
+        out.write_text(json.dumps(summary, indent=2) + "\n")
     written["summary"] = out
     if args.save_calibration:
         from twin.sensors import SensorMap
 
-        SensorMap.from_dict(run.calibration).save(args.save_calibration)
-        written["calibration"] = args.save_calibration
-    rrd = _beside(rec, args.rrd, ".rrd")
-    if rrd is not None:
+        with claim("--save-calibration") as cal:
+            SensorMap.from_dict(run.calibration).save(cal)
+        written["calibration"] = cal
+    if "--rrd" in outs:
         from twin.dashboard import write_rrd
 
-        written["rrd"] = write_rrd(rrd, run)
-    png = _beside(rec, args.report, ".report.png")
-    if png is not None:
+        with claim("--rrd") as rrd:
+            written["rrd"] = write_rrd(rrd, run)
+    if "--report" in outs:
         from twin.report import write_report
 
-        written["report"] = write_report(png, run)
-    sim = _beside(rec, args.write_sim, ".sim.mcap")
-    if sim is not None:
+        with claim("--report") as png:
+            written["report"] = write_report(png, run)
+    if "--write-sim" in outs:
         from daq.mcapcopy import copy_with_channels
 
         meta = {"rigtwin.twin": {
@@ -225,7 +250,8 @@ def replay_recording(args: argparse.Namespace) -> dict[str, Path]:
             "setup": json.dumps(_jsonable(run.setup)),
             "release_t_ns": str(run.release_t_ns),
         }}
-        written["sim"] = copy_with_channels(rec, sim, sim_channels(run), metadata=meta)
+        with claim("--write-sim") as sim:
+            written["sim"] = copy_with_channels(rec, sim, sim_channels(run), metadata=meta)
     if args.json:
         print(json.dumps(summary, indent=2))
     elif not args.quiet:

@@ -18,6 +18,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from daq.errors import DaqError
+from daq.outputs import add_force_argument, check_output, claimed_output
 from twin.clunk import VARIANTS
 from twin.errors import TwinError
 from twin.experiments import (
@@ -102,7 +104,30 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", type=Path, default=None,
                     help="write the sampled result (.npz or .csv)")
     ap.add_argument("--json", action="store_true", help="print a JSON summary")
+    add_force_argument(ap, "--out/--report files")
     return ap
+
+
+def _check_outputs(args: argparse.Namespace) -> None:
+    """--out and --report can be created, before any simulating (raises TwinError)."""
+    inputs = [args.params] if args.params is not None else []
+    try:
+        for path, what in ((args.out, "--out"), (args.report, "--report")):
+            if path is not None:
+                check_output(path, force=args.force, inputs=inputs, what=what)
+    except DaqError as exc:
+        raise TwinError(str(exc)) from exc
+
+
+def _export(path: Path, force: bool, write: Any) -> None:
+    """Claim ``path`` (O_EXCL) and let ``write(path)`` fill it; removed again on failure."""
+    try:
+        with claimed_output(path, force=force, what="--out") as out:
+            write(out)
+    except DaqError as exc:
+        raise TwinError(str(exc)) from exc
+    except OSError as exc:
+        raise TwinError(f"{path}: cannot write: {exc.strerror or exc}") from exc
 
 
 def summary(experiment: str, duration_s: float, result: SimulationResult) -> dict[str, Any]:
@@ -276,6 +301,7 @@ def _main_driving(args: argparse.Namespace) -> int:
         if args.out is not None and args.out.suffix.lower() not in EXPORTERS:
             raise TwinError(f"{args.out}: unknown output format {args.out.suffix!r}; "
                             f"use one of {', '.join(EXPORTERS)}")
+        _check_outputs(args)
         opts: dict[str, Any] = {}
         if args.duration is not None:
             opts["duration_s"] = args.duration
@@ -283,12 +309,14 @@ def _main_driving(args: argparse.Namespace) -> int:
                                         args.params, **opts)
         info = driving_summary(args.experiment, result)
         if args.out is not None:
-            try:
-                EXPORTERS[args.out.suffix.lower()](args.out, result.sim)
-            except OSError as exc:
-                raise TwinError(f"{args.out}: cannot write: {exc.strerror or exc}") from exc
+            _export(args.out, args.force,
+                    lambda p: EXPORTERS[args.out.suffix.lower()](p, result.sim))
         if args.report is not None:
-            write_clunk_report(args.report, result)
+            try:
+                with claimed_output(args.report, force=args.force, what="--report") as png:
+                    write_clunk_report(png, result)
+            except DaqError as exc:
+                raise TwinError(str(exc)) from exc
     except TwinError as exc:
         print(f"rigtwin simulate: error: {exc}", file=sys.stderr)
         return 1
@@ -321,6 +349,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"{args.out}: unknown output format {args.out.suffix!r}; "
                 f"use one of {', '.join(EXPORTERS)}"
             )
+        _check_outputs(args)
         system = get_model(args.model, params_path=args.params)
         overrides = {
             "mass_left_kg": args.mass_left, "mass_right_kg": args.mass_right,
@@ -333,10 +362,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                        max_step_s=args.max_step, rtol=args.rtol, atol=args.atol)
         info = summary(args.experiment, setup.duration_s, result)
         if args.out is not None:
-            try:
-                EXPORTERS[args.out.suffix.lower()](args.out, result)
-            except OSError as exc:
-                raise TwinError(f"{args.out}: cannot write: {exc.strerror or exc}") from exc
+            _export(args.out, args.force, lambda p: EXPORTERS[args.out.suffix.lower()](p, result))
     except TwinError as exc:
         print(f"rigtwin simulate: error: {exc}", file=sys.stderr)
         return 1
