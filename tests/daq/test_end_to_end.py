@@ -45,7 +45,7 @@ def _bus(channel: str) -> can.BusABC:
 
 
 def _record_once(path: Path, config: EmulatorConfig, trigger: TriggerConfig,
-                 channel: str) -> Run:
+                 channel: str, force: bool = False) -> Run:
     rx, tx = _bus(channel), _bus(channel)
     try:
         with RigEmulator(tx, config) as emu:
@@ -53,7 +53,8 @@ def _record_once(path: Path, config: EmulatorConfig, trigger: TriggerConfig,
             meta = TestMetadata(test_id=config.test_id, experiment=config.experiment,
                                 mass_left_kg=emu.test.mass_left_kg,
                                 mass_right_kg=emu.test.mass_right_kg)
-            with Recorder(path, metadata=meta, trigger=trigger, channel=channel) as rec:
+            with Recorder(path, metadata=meta, trigger=trigger, channel=channel,
+                          force=force) as rec:
                 emu.start()
                 old_policy = enter_realtime()  # see rigtwin emulate --record --realtime
                 try:
@@ -73,8 +74,8 @@ def _record(path: Path, config: EmulatorConfig, trigger: TriggerConfig, channel:
     """Record an emulated test; repeated (at most twice) only when the emulator reports that it
     stalled for over half a counter wrap on this shared machine, because then the recorder
     rightly counts lost wraps and the run is no ground truth."""
-    for _attempt in range(3):
-        run = _record_once(path, config, trigger, channel)
+    for attempt in range(3):
+        run = _record_once(path, config, trigger, channel, force=attempt > 0)  # a retry replaces
         if not run.report.stalled:
             break
     assert not run.report.stalled

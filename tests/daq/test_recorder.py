@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
 import threading
@@ -19,12 +21,14 @@ from mcap.records import Chunk
 from mcap.stream_reader import StreamReader
 
 from daq import mcapio
+from daq.codec import DecodedSample
 from daq.errors import ConfigError, RecordingError
 from daq.recorder import Recorder, TestMetadata, raw_frame_json, record_bus
-from daq.schema import RAW_TOPIC, SUMMARY_METADATA, TEST_METADATA, RawFrame
+from daq.schema import DEFAULT_DBC, RAW_TOPIC, SUMMARY_METADATA, TEST_METADATA, RawFrame
 from daq.trigger import TriggerConfig
 
 MakeFrame = Callable[..., can.Message]
+_STRAIN_ID = cantools.database.load_file(str(DEFAULT_DBC)).get_message_by_name("STRAIN").frame_id
 REPO = Path(__file__).resolve().parents[2]
 HELPER = Path(__file__).with_name("feed_and_record.py")
 
@@ -389,3 +393,64 @@ def test_cli_record_runs_and_reports(tmp_path: Path, vchannel: str) -> None:
     assert bad.returncode == 1
     assert bad.stderr.startswith("rigtwin record: error: --sample-rate") and "Traceback" \
         not in bad.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
+def test_stop_signal_writes_every_frame_already_received(
+        sig: signal.Signals, make_frame: MakeFrame, vchannel: str, tmp_path: Path) -> None:
+    """The queue is full when the signal comes (sent from inside the first frame's handling,
+    so deterministically mid-backlog): every frame received before it is in the file."""
+    n = 3000
+    path = tmp_path / "stop.mcap"
+    with can.Bus(interface="virtual", channel=vchannel) as rx, \
+            can.Bus(interface="virtual", channel=vchannel) as tx:
+        payloads = [bytes(make_frame("STRAIN", 0.0, i, axle_left_mV=float(i % 30)).data)
+                    for i in range(n)]
+        for data in payloads:
+            tx.send(can.Message(arbitration_id=_STRAIN_ID, data=data,
+                                is_extended_id=False))
+        sent: list[int] = []
+
+        def signal_once(item: object) -> None:
+            if not sent and isinstance(item, DecodedSample):  # i.e. in record_bus
+                sent.append(rx.queue.qsize())  # type: ignore[attr-defined]
+                os.kill(os.getpid(), sig)
+
+        rec = Recorder(path, listeners=[signal_once])
+        summary = record_bus(rx, rec)  # no duration: only the signal ends it
+    assert sent and sent[0] >= n - 300  # the signal came with (nearly) all of them queued
+    frames = list(mcapio.iter_raw(path))
+    assert summary.frames == summary.frames_written == len(frames) == n
+    assert [f.data for f in frames] == payloads  # every one, in order
+    assert summary.stop_drained_frames >= n - 300
+    notes = [e.detail for e in mcapio.iter_events(path) if e.kind == "note"]
+    assert any(f"stop: {summary.stop_drained_frames} queued frames written" in d for d in notes)
+    assert signal.getsignal(signal.SIGHUP) is not None  # our handler is gone again
+
+
+def test_emulate_record_stops_on_ctrl_c_and_keeps_its_frames(tmp_path: Path) -> None:
+    out = tmp_path / "em.mcap"
+    # a short test sent slowly (release 7.5 s in): the stop comes before the trigger
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rigtwin.cli", "emulate", "-i", "virtual", "-c",
+         f"emu-int-{os.getpid()}", "--record", str(out), "--pre", "1.5", "--post", "0.3",
+         "--rate-scale", "0.2", "--seed", "5"],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stderr is not None
+    for line in proc.stderr:  # wait until it streams
+        if line.startswith("sending"):
+            break
+    time.sleep(1.0)
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    out_text, err = proc.communicate(timeout=60)
+    took = time.monotonic() - t0
+    print(f"emulate --record: SIGINT to exit {took:.2f} s (target 0.5 s for the file; "
+          "the rest is interpreter teardown)")
+    assert proc.returncode == 0, err
+    assert "stopped early" in out_text and "Traceback" not in err
+    assert took < 5.0  # 10x the 0.5 s target
+    info = mcapio.read_info(out)  # complete, with what the pre-trigger buffer held
+    assert info.frames > 100 and info.metadata[SUMMARY_METADATA]["frames"] == str(info.frames)
+    notes = [e.detail for e in mcapio.iter_events(out) if e.kind == "note"]
+    assert any("stopped before the trigger fired" in d for d in notes)

@@ -20,8 +20,9 @@ from twin.model import get_model
 
 
 def _export(tmp_path: Path, *extra: str) -> dict[str, Any]:
-    out = tmp_path / "rig.json"
-    assert model_cmd.main(["export", "--model", "rig", *extra, "--json", str(out)]) == 0
+    out = tmp_path / "rig.json"  # reused by design: --force
+    assert model_cmd.main(["export", "--model", "rig", *extra, "--json", str(out),
+                           "--force"]) == 0
     doc: dict[str, Any] = json.loads(out.read_text())
     return doc
 
@@ -120,7 +121,10 @@ def test_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert model_cmd.main(["export", "--experiment", "juggling", "--json", str(out)]) == 1
     assert "juggling" in capsys.readouterr().err and not out.exists()
     assert model_cmd.main(["export", "--json", str(tmp_path / "no" / "dir.json")]) == 1
-    assert "cannot write" in capsys.readouterr().err
+    assert "directory" in (err := capsys.readouterr().err) and "does not exist" in err
+    out.write_text("keep")
+    assert model_cmd.main(["export", "--json", str(out)]) == 1
+    assert "already exists" in capsys.readouterr().err and out.read_text() == "keep"
 
 
 def test_experiment_overrides(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
