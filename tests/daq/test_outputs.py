@@ -38,9 +38,9 @@ def test_check_output_refuses_what_it_must(tmp_path: Path) -> None:
     link = tmp_path / "link.mcap"
     os.link(old, link)
     assert same_file(old, link)
-    with pytest.raises(OutputError, match="is the input .*old.mcap.*even with --force"):
+    with pytest.raises(OutputError, match=r"is the input .*old\.mcap.*even with --force"):
         check_output(link, force=True, inputs=[old])
-    with pytest.raises(OutputError, match="directory .*missing does not exist"):
+    with pytest.raises(OutputError, match=r"directory .*missing does not exist"):
         check_output(tmp_path / "missing" / "x.mcap")
     with pytest.raises(OutputError, match="cannot create output in /sys"):
         check_output(UNWRITABLE / "x.mcap")
