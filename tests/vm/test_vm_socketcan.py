@@ -152,13 +152,16 @@ def test_emulator_to_triggered_recorder(vm_run: VmRun) -> None:
     lag_ns = t_trig - emu["release_t_ns"]
     assert -5e6 <= lag_ns <= status_period_ns + 50e6, f"trigger {lag_ns / 1e6:.1f} ms after release"
     assert rec.events_of("release"), "release edge not recorded as an event"
-    # pre-trigger >= configured and the post window kept, on the decoded sample times
+    # pre-trigger >= configured, on the decoded sample times; contiguous counters
     pre_ns, post_ns = r["rec_pre_s"] * 1e9, r["rec_post_s"] * 1e9
     for msg in ("STRAIN", "ACCEL"):
         period_ns = 1e9 / r["sample_rates_hz"][msg]
         s = rec.signals[msg]
         assert t_trig - s[0]["timestamp_ns"] >= pre_ns - period_ns, f"{msg}: pre-trigger short"
-        assert s[-1]["timestamp_ns"] - t_trig >= post_ns - 2 * period_ns, f"{msg}: post short"
+        # the post span in sample time depends on how far the (TCG-slowed) emulator fell
+        # behind its schedule: measured and reported, judged below on what was received
+        print(f"{msg}: post-trigger span {(s[-1]['timestamp_ns'] - t_trig) / 1e9:.3f} s of "
+              f"samples for a {r['rec_post_s']} s window")
         counters = [x["counter"] for x in s]
         assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(counters)), msg
     assert float(rec.summary["pre_trigger_s"]) >= r["rec_pre_s"] - 0.01
@@ -167,8 +170,31 @@ def test_emulator_to_triggered_recorder(vm_run: VmRun) -> None:
     assert len(ref) == emu["frames_sent"], "candump (the reference) missed frames"
     first = next(i for i, f in enumerate(ref) if abs(f.t_ns - rec.raw[0].t_ns) <= 2_000)
     _assert_same_frames(rec.raw, ref[first:first + len(rec.raw)])
+    # the window closed where it should, whatever the machine's speed: the last frame kept was
+    # received before trigger + post, the next one candump saw at or after it
+    end_ns = t_trig + post_ns
+    assert rec.raw[-1].t_ns < end_ns, "frames after the post window kept"
+    after = ref[first + len(rec.raw):]
+    assert after and after[0].t_ns >= end_ns - 2_000, "post window closed early"
     assert rec.summary["dropped_total"] == "0" and rec.summary["rx_overflows"] == "0"
     assert not rec.events_of("gap")
+
+
+# ------------------------------------------------------------------------- stop drains the queue
+def test_stop_writes_every_frame_received_before_it(vm_run: VmRun) -> None:
+    sc = vm_run.scenario("stop")
+    r = sc.result
+    assert r["record_returncode"] == 0, r["record"]["stderr"]
+    rec = read_recording(sc.path("mcap"))
+    _assert_finished_file(rec)
+    ref = [f for f in parse_candump(sc.path("candump_log")) if f.t_ns <= r["t_stop_ns"]]
+    assert len(ref) == r["burst"], "candump (the reference) missed frames"
+    mine = [f for f in rec.raw if f.can_id == r["id"]]
+    print(f"stop: {len(mine)} of {len(ref)} frames received before SIGINT written; "
+          f"{rec.summary.get('frames', '?')} in the file")
+    _assert_same_frames(mine, ref)
+    notes = [e["detail"] for e in rec.events_of("note")]
+    assert any(d.startswith("stop: ") for d in notes), notes
 
 
 # ------------------------------------------------------------------------- (d) link down/up

@@ -306,6 +306,27 @@ def scenario_trigger(d: Path) -> dict[str, Any]:
             "record_returncode": rec_code, "emulate": emu.report(), "record": rec.report()}
 
 
+def scenario_stop(d: Path) -> dict[str, Any]:
+    """SIGINT while the recorder lags a sender faster than it (cangen -g 0 burst): every frame
+    received before the stop must be in the file; candump (big buffer) is the ground truth."""
+    n = 6000
+    base = receivers()
+    dump = Candump(d)
+    rec = Child("record", record_cmd.main, [*BUS, "-o", str(d / "stop.mcap")], d)
+    wait_receivers(base + 2, children=[rec])
+    # stopped (SIGSTOP) while the burst is queued in its socket, then SIGINT and SIGCONT: the
+    # whole burst arrived before the stop and is still unread, the case that lost 729 of 1500
+    rec.signal(signal.SIGSTOP)
+    sh("cangen", CHANNEL, "-g", "0", "-n", str(n), "-I", "7C0", "-L", "8", "-D", "i")
+    log = dump.stop(n)
+    t_stop = time.time_ns()
+    rec.signal(signal.SIGINT)
+    rec.signal(signal.SIGCONT)
+    code = rec.wait(120)
+    return {"burst": n, "id": 0x7C0, "t_stop_ns": t_stop, "mcap": "stop.mcap",
+            "candump_log": log.name, "record_returncode": code, "record": rec.report()}
+
+
 def scenario_link(d: Path) -> dict[str, Any]:
     """(d) ip link set vcan0 down / up in the middle of a recording."""
     base = receivers()
@@ -437,6 +458,7 @@ SCENARIOS: dict[str, Callable[[Path, Path], dict[str, Any]]] = {
     "play": scenario_play,
     "trigger": lambda d, out: scenario_trigger(d),
     "link": lambda d, out: scenario_link(d),
+    "stop": lambda d, out: scenario_stop(d),
     "overflow": lambda d, out: scenario_overflow(d),
     "pytest": lambda d, out: scenario_pytest(d),
     "live": lambda d, out: scenario_live(d),
