@@ -9,6 +9,7 @@ import contextlib
 import json
 import os
 import stat
+import threading
 import time
 from pathlib import Path
 from typing import IO
@@ -119,6 +120,45 @@ def event_json(ev: CodecEvent) -> bytes:
     ).encode()
 
 
+class _Syncer:
+    """``fdatasync`` of a file on a thread of its own, so a slow disk never holds up the
+    receive thread (which would let chunks grow and a kill -9 lose more); the error of a
+    failed sync is raised by the next :meth:`request`."""
+
+    def __init__(self, fd: int, path: Path) -> None:
+        self._fd = fd
+        self._path = path
+        self._wake = threading.Event()
+        self._stop = False
+        self.error: OSError | None = None
+        self._thread = threading.Thread(target=self._run, name=f"fsync {path.name}",
+                                        daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            if self._stop:
+                return
+            try:
+                os.fdatasync(self._fd)
+            except OSError as exc:
+                self.error = exc
+
+    def request(self) -> None:
+        if self.error is not None:
+            exc, self.error = self.error, None
+            raise exc
+        self._wake.set()
+
+    def close(self) -> None:
+        """Stop the thread (safe twice); the caller syncs the finished file itself."""
+        self._stop = True
+        self._wake.set()
+        self._thread.join()
+
+
 class Sink:
     """One open MCAP file: channels in a fixed order, time-bounded chunks, file-level counts."""
 
@@ -139,13 +179,14 @@ class Sink:
         self.channel_ids: list[int] = []
         # created by daq.outputs.open_exclusive (O_EXCL + flock); owned by the sink from here
         self._fh = fh
-        self._fsync = fsync and stat.S_ISREG(os.fstat(fh.fileno()).st_mode)
         try:
             self._start(codec, dbc_text, test_meta, config_json, compression)
         except OSError as exc:
             with contextlib.suppress(OSError):
                 self._fh.close()
             raise RecordingError(f"{path}: cannot write recording: {exc.strerror}") from exc
+        regular = stat.S_ISREG(os.fstat(fh.fileno()).st_mode)
+        self._syncer = _Syncer(fh.fileno(), path) if fsync and regular else None
         self._seq = [0] * len(self.channel_ids)
         self._interval = chunk_interval_ns
         self._next_flush = time.monotonic_ns() + chunk_interval_ns
@@ -203,10 +244,10 @@ class Sink:
         if now >= self._next_flush:
             try:
                 self._writer.flush()
-                if self._fsync:
+                if self._syncer is not None:
                     # to the disk, not just the page cache: a power cut then loses at most
                     # the open chunk too (measured: docs/daq.md)
-                    os.fdatasync(self._fh.fileno())
+                    self._syncer.request()
             except OSError as exc:  # disk full, file system gone: say which file
                 raise RecordingError(f"{self.path}: write failed: {exc.strerror}") from exc
             self._next_flush = now + self._interval
@@ -217,8 +258,12 @@ class Sink:
             return self.path.stat().st_size if self.path.exists() else 0
         self.closed = True
         try:
+            if self._syncer is not None:
+                self._syncer.close()
             self._writer.add_metadata(SUMMARY_METADATA, summary)
             self._writer.finish()
+            if self._syncer is not None:
+                os.fdatasync(self._fh.fileno())
             self._fh.close()
         except OSError as exc:
             with contextlib.suppress(OSError):
