@@ -152,24 +152,25 @@ def test_emulator_to_triggered_recorder(vm_run: VmRun) -> None:
     lag_ns = t_trig - emu["release_t_ns"]
     assert -5e6 <= lag_ns <= status_period_ns + 50e6, f"trigger {lag_ns / 1e6:.1f} ms after release"
     assert rec.events_of("release"), "release edge not recorded as an event"
-    # pre-trigger >= configured, on the decoded sample times; contiguous counters
+    # The pre/post spans in sample time depend on how far the (TCG-slowed) emulator fell
+    # behind its schedule: measured and reported. What the recorder guarantees is judged on
+    # receive times against candump below: contiguous counters, and the window's frames.
     pre_ns, post_ns = r["rec_pre_s"] * 1e9, r["rec_post_s"] * 1e9
     for msg in ("STRAIN", "ACCEL"):
-        period_ns = 1e9 / r["sample_rates_hz"][msg]
         s = rec.signals[msg]
-        assert t_trig - s[0]["timestamp_ns"] >= pre_ns - period_ns, f"{msg}: pre-trigger short"
-        # the post span in sample time depends on how far the (TCG-slowed) emulator fell
-        # behind its schedule: measured and reported, judged below on what was received
-        print(f"{msg}: post-trigger span {(s[-1]['timestamp_ns'] - t_trig) / 1e9:.3f} s of "
-              f"samples for a {r['rec_post_s']} s window")
+        print(f"{msg}: {(t_trig - s[0]['timestamp_ns']) / 1e9:.3f} s of samples before the "
+              f"trigger ({r['rec_pre_s']} s window), {(s[-1]['timestamp_ns'] - t_trig) / 1e9:.3f}"
+              f" s after ({r['rec_post_s']} s window)")
         counters = [x["counter"] for x in s]
         assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(counters)), msg
-    assert float(rec.summary["pre_trigger_s"]) >= r["rec_pre_s"] - 0.01
+    print(f"pre_trigger_s in the summary: {rec.summary['pre_trigger_s']}")
     # nothing lost inside the window: it is a contiguous stretch of what candump saw
     ref = parse_candump(sc.path("candump_log"))
     assert len(ref) == emu["frames_sent"], "candump (the reference) missed frames"
     first = next(i for i, f in enumerate(ref) if abs(f.t_ns - rec.raw[0].t_ns) <= 2_000)
     _assert_same_frames(rec.raw, ref[first:first + len(rec.raw)])
+    # it starts early enough: everything received in the pre window is kept
+    assert first > 0 and ref[first - 1].t_ns < t_trig - pre_ns, "pre-trigger window cut"
     # the window closed where it should, whatever the machine's speed: the last frame kept was
     # received before trigger + post, the next one candump saw at or after it
     end_ns = t_trig + post_ns
@@ -187,7 +188,8 @@ def test_stop_writes_every_frame_received_before_it(vm_run: VmRun) -> None:
     assert r["record_returncode"] == 0, r["record"]["stderr"]
     rec = read_recording(sc.path("mcap"))
     _assert_finished_file(rec)
-    ref = [f for f in parse_candump(sc.path("candump_log")) if f.t_ns <= r["t_stop_ns"]]
+    ref = [f for f in parse_candump(sc.path("candump_log"))
+           if f.t_ns <= r["t_stop_ns"] and f.can_id == r["id"]]
     assert len(ref) == r["burst"], "candump (the reference) missed frames"
     mine = [f for f in rec.raw if f.can_id == r["id"]]
     print(f"stop: {len(mine)} of {len(ref)} frames received before SIGINT written; "

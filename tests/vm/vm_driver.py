@@ -314,11 +314,14 @@ def scenario_stop(d: Path) -> dict[str, Any]:
     dump = Candump(d)
     rec = Child("record", record_cmd.main, [*BUS, "-o", str(d / "stop.mcap")], d)
     wait_receivers(base + 2, children=[rec])
+    # a few frames first: once they are counted the recorder is in its loop, with its handlers
+    sh("cangen", CHANNEL, "-g", "10", "-n", "10", "-I", "7C1", "-L", "8", "-D", "i")
+    wait_frames(rec, 10)
     # stopped (SIGSTOP) while the burst is queued in its socket, then SIGINT and SIGCONT: the
     # whole burst arrived before the stop and is still unread, the case that lost 729 of 1500
     rec.signal(signal.SIGSTOP)
     sh("cangen", CHANNEL, "-g", "0", "-n", str(n), "-I", "7C0", "-L", "8", "-D", "i")
-    log = dump.stop(n)
+    log = dump.stop(n + 10)
     t_stop = time.time_ns()
     rec.signal(signal.SIGINT)
     rec.signal(signal.SIGCONT)
