@@ -169,8 +169,13 @@ def test_emulator_to_triggered_recorder(vm_run: VmRun) -> None:
     assert len(ref) == emu["frames_sent"], "candump (the reference) missed frames"
     first = next(i for i, f in enumerate(ref) if abs(f.t_ns - rec.raw[0].t_ns) <= 2_000)
     _assert_same_frames(rec.raw, ref[first:first + len(rec.raw)])
-    # it starts early enough: everything received in the pre window is kept
-    assert first > 0 and ref[first - 1].t_ns < t_trig - pre_ns, "pre-trigger window cut"
+    # it starts early enough: everything received in the pre window (before the receive time
+    # of the status frame that fired) is kept. Known: the ring buffer keeps pre_s of receive
+    # time, so a sender that fell behind its schedule leaves less than pre_s of sample time.
+    (fired,) = [x for x in rec.signals["RIG_STATUS"] if x["timestamp_ns"] == t_trig]
+    rx_trig = fired["rx_timestamp_ns"]
+    print(f"trigger sample stamped {(rx_trig - t_trig) / 1e6:.1f} ms before its receive time")
+    assert first > 0 and ref[first - 1].t_ns < rx_trig - pre_ns, "pre-trigger window cut"
     # the window closed where it should, whatever the machine's speed: the last frame kept was
     # received before trigger + post, the next one candump saw at or after it
     end_ns = t_trig + post_ns
