@@ -308,8 +308,11 @@ def scenario_trigger(d: Path) -> dict[str, Any]:
 
 def scenario_stop(d: Path) -> dict[str, Any]:
     """SIGINT while the recorder lags a sender faster than it (cangen -g 0 burst): every frame
-    received before the stop must be in the file; candump (big buffer) is the ground truth."""
-    n = 6000
+    received before the stop must be in the file; candump (big buffer) is the ground truth.
+
+    4000 frames: the recorder's 8 MiB socket buffer holds ~5100 CAN frames (measured: 5120 of a
+    6000 burst, the rest dropped by the kernel while it was stopped, counted as rx overflows)."""
+    n = 4000
     base = receivers()
     dump = Candump(d)
     rec = Child("record", record_cmd.main, [*BUS, "-o", str(d / "stop.mcap")], d)
