@@ -16,6 +16,35 @@ is followed. Jitter only ever raises the offset of one frame, so it does not ben
 After a gap whose frame timestamps say more time passed than the counter accounts for (node
 reset, lost wraps), the anchor is re-taken from the current frame; if that frame was late, the
 next prompt frame pulls the anchor back down.
+
+Counter anomalies
+-----------------
+Each counter step other than +1 is judged against the time elapsed (from the anchor and from
+the previous frame) and counted as exactly one kind (:data:`COUNTER_KINDS`; the ``gap`` event's
+fields say which, see :func:`counter_kind`):
+
+``dropped``
+    the counter skipped forward and the elapsed time agrees with the skip (a frame is never
+    received before it was sampled, so a skip the time cannot cover is no loss).
+``duplicated``
+    the counter did not advance.
+``reordered``
+    a step back by less than half the modulo, after which the stream carries on from where it
+    was: a late frame. Whether it is that or a reset is decided on the next frame, so its event
+    comes one frame late; the frame's sample is timed as a late one (its own counter slot).
+``counter_resets``
+    a jump the elapsed time does not explain (node reboot to 0, a counter glitch), or a step
+    back after which the stream carries on from the new value. Nothing is counted as dropped
+    and the time axis carries on from the frame times.
+``time_gaps``
+    no frame for longer than one counter wrap (``COUNTER_MODULO - 2`` periods), so the counter
+    alone cannot count what is missing. The event has the gap's ``start_ns``/``end_ns``, the
+    samples missing by the time (``missing``) and ``dropped``: the frames lost on the way when
+    the counter agrees with the time modulo the wraps (the sender kept counting), else the
+    counter's own skip (a silent sender that resumes at +1 lost nothing: 0).
+
+A silence shorter than one wrap that the counter does not account for cannot be told from a
+late burst (host stall) at the frame after it; it is taken as late delivery (no event).
 """
 
 from __future__ import annotations
@@ -33,6 +62,8 @@ from daq.errors import ConfigError, DbcError
 from daq.schema import DEFAULT_DBC
 
 COUNTER_MODULO = 256
+#: the counter anomaly kinds, in the order ``info`` and the recorder summary report them
+COUNTER_KINDS = ("dropped", "duplicated", "reordered", "counter_resets", "time_gaps")
 #: at most one unknown-id / bad-length event per id per this many ns (all are counted)
 EVENT_HOLDOFF_NS = 1_000_000_000
 #: samples per window of the node-rate check, and the mismatch that triggers adoption
@@ -96,6 +127,11 @@ class _Track:
     dropped: int = 0
     gaps: int = 0
     repeats: int = 0
+    reordered: int = 0
+    resets: int = 0
+    time_gaps: int = 0
+    #: a step back not yet judged: (counter, rx_t_ns), resolved by the next frame
+    pending: tuple[int, int] | None = None
 
 
 @dataclass(frozen=True)
@@ -109,10 +145,22 @@ class CodecStats:
     unknown_ids: dict[int, int]
     bad_lengths: dict[int, int]
     rates_hz: dict[str, float | None]
+    reordered: dict[str, int] = field(default_factory=dict)
+    counter_resets: dict[str, int] = field(default_factory=dict)
+    time_gaps: dict[str, int] = field(default_factory=dict)
 
     @property
     def dropped_total(self) -> int:
         return sum(self.dropped.values())
+
+    @property
+    def counters(self) -> dict[str, dict[str, int]]:
+        """Kind (:data:`COUNTER_KINDS`) -> message -> count, non-zero entries only; ``dropped``
+        counts frames, the others events."""
+        by = {"dropped": self.dropped, "duplicated": self.repeats, "reordered": self.reordered,
+              "counter_resets": self.counter_resets, "time_gaps": self.time_gaps}
+        return {k: {m: n for m, n in by[k].items() if n} for k in COUNTER_KINDS
+                if any(by[k].values())}
 
     @property
     def unknown_total(self) -> int:
@@ -204,35 +252,41 @@ class Codec:
     # ----------------------------------------------------------------- hot path
     def decode(
         self, frame_id: int, data: bytes, rx_t_ns: int, is_extended: bool = False
-    ) -> tuple[DecodedSample | None, CodecEvent | None]:
+    ) -> tuple[DecodedSample | None, tuple[CodecEvent, ...]]:
         """Decode one frame.
 
-        Returns ``(sample, event)``: the sample is ``None`` for an unknown id or a wrong length
-        (both counted; the caller keeps the raw frame); the event reports a gap, a repeated
-        counter, an unknown id or a bad length (the last two rate-limited per id).
+        Returns ``(sample, events)``: the sample is ``None`` for an unknown id or a wrong length
+        (both counted; the caller keeps the raw frame); the events (usually none) report a
+        counter anomaly (see the module doc; a step back is reported with the next frame), a
+        rate note, an unknown id or a bad length (the last two rate-limited per id).
         """
         entry = self._by_key.get((frame_id, is_extended))
         if entry is None:
             self._unknown[frame_id] = self._unknown.get(frame_id, 0) + 1
-            return None, self._note("unknown_id", frame_id, rx_t_ns, len(data), self._unknown)
+            return None, _one(self._note("unknown_id", frame_id, rx_t_ns, len(data),
+                                         self._unknown))
         msg, track = entry
         if len(data) != track.info.length:
             self._bad_len[frame_id] = self._bad_len.get(frame_id, 0) + 1
-            return None, self._note("bad_length", frame_id, rx_t_ns, len(data), self._bad_len,
-                                    track.info)
+            return None, _one(self._note("bad_length", frame_id, rx_t_ns, len(data),
+                                         self._bad_len, track.info))
         try:
             values = msg.decode(data, decode_choices=False)
         except Exception:  # cantools DecodeError for a payload the DBC cannot represent
             self._bad_len[frame_id] = self._bad_len.get(frame_id, 0) + 1
-            return None, self._note("bad_length", frame_id, rx_t_ns, len(data), self._bad_len,
-                                    track.info)
+            return None, _one(self._note("bad_length", frame_id, rx_t_ns, len(data),
+                                         self._bad_len, track.info))
         track.frames += 1
         cname = track.info.counter_signal
         if cname is None:
-            return DecodedSample(track.info.name, rx_t_ns, rx_t_ns, None, values), None
+            return DecodedSample(track.info.name, rx_t_ns, rx_t_ns, None, values), ()
         counter = int(values[cname])
+        events: tuple[CodecEvent, ...] = ()
         event = None
         period = track.period_ns
+        slot: int | None = None  # sample slot when not the sequence's (a late frame)
+        if track.pending is not None:
+            events = _one(self._resolve_pending(track, counter, rx_t_ns))
         if track.last_counter < 0:
             track.n = 0
             track.base_rx_ns = rx_t_ns
@@ -240,7 +294,7 @@ class Codec:
         else:
             step = (counter - track.last_counter) % COUNTER_MODULO
             if step != 1 or period is None:
-                event = self._counter_step(track, counter, step, rx_t_ns)
+                event, slot = self._counter_step(track, counter, step, rx_t_ns)
             else:
                 track.n += 1
                 # a +1 step can hide whole wraps: only the frame times can tell
@@ -248,11 +302,17 @@ class Codec:
                         and (rx_t_ns - track.base_rx_ns) - track.n * period - track.offset_ns
                         > track.wrap_check_ns):
                     track.n -= 1
-                    event = self._counter_step(track, counter, step, rx_t_ns)
-        track.last_counter = counter
-        track.last_rx_ns = rx_t_ns
+                    event, slot = self._counter_step(track, counter, step, rx_t_ns)
+        if event is not None:
+            events = (*events, event)
+        if slot is None:
+            track.last_counter = counter
+            track.last_rx_ns = rx_t_ns
         if period is None:
-            return DecodedSample(track.info.name, rx_t_ns, rx_t_ns, counter, values), event
+            return DecodedSample(track.info.name, rx_t_ns, rx_t_ns, counter, values), events
+        if slot is not None:  # a step back: timed as a late frame, the anchor untouched
+            t_ns = track.base_rx_ns + round(track.offset_ns + slot * period)
+            return DecodedSample(track.info.name, t_ns, rx_t_ns, counter, values), events
         nominal = track.n * period
         # minimum-delay anchor with a slow upward creep (see module docstring)
         cand = (rx_t_ns - track.base_rx_ns) - nominal
@@ -264,9 +324,18 @@ class Codec:
         if cand < track.win_min:
             track.win_min = cand
         track.win_count += 1
-        if track.win_count >= RATE_WINDOW and event is None:
-            event = self._check_rate(track, rx_t_ns)
-        return DecodedSample(track.info.name, t_ns, rx_t_ns, counter, values), event
+        if track.win_count >= RATE_WINDOW and not events:
+            events = _one(self._check_rate(track, rx_t_ns))
+        return DecodedSample(track.info.name, t_ns, rx_t_ns, counter, values), events
+
+    def finish(self) -> list[CodecEvent]:
+        """Events still undecided at the end of the stream (a step back on the last frame:
+        reordered); call once before closing the recording."""
+        out = []
+        for _, track in self._by_key.values():
+            if track.pending is not None:
+                out.append(self._reordered(track))
+        return out
 
     def _check_rate(self, track: _Track, rx_t_ns: int) -> CodecEvent | None:
         """Adopt the node's real rate when it is off the nominal one by more than 2 %.
@@ -313,46 +382,140 @@ class Codec:
     # ----------------------------------------------------------------- slow paths
     def _counter_step(
         self, track: _Track, counter: int, step: int, rx_t_ns: int
-    ) -> CodecEvent | None:
-        """Resolve a counter step other than +1; returns the event to record, if any."""
-        name = track.info.name
+    ) -> tuple[CodecEvent | None, int | None]:
+        """Resolve a counter step other than +1 (see the module doc): the event to record, if
+        any, and the sample slot of a step back (held pending, the sequence not advanced)."""
         period = track.period_ns
         prev = track.last_counter
         if period is None:
             # no rate known: trust the counter modulo one wrap
             if step == 0:
-                return _repeated(track, counter, rx_t_ns)
+                return _repeated(track, counter, rx_t_ns), None
             track.n += step
-            lost = step - 1
-        else:
-            # Whole counter wraps hidden in a gap, from two bounds that must agree: a frame is
-            # never received before it was sampled, so its delay over the anchor (the minimum
-            # delay seen) is >= -tol; and the time since the previous frame must cover them.
-            # A late burst after a host stall shorter than one wrap (128 ms at 2 kHz) or a node
-            # slower than nominal is thus never taken for 256 lost frames.
-            tol = 2 * period
-            wrap = COUNTER_MODULO * period
-            excess = (rx_t_ns - track.base_rx_ns) - (track.n + step) * period - track.offset_ns
-            since = (rx_t_ns - track.last_rx_ns) - step * period
-            wraps = max(0, int((min(excess, since) + tol) // wrap))
-            total = step + COUNTER_MODULO * wraps
-            if total == 0:
-                return _repeated(track, counter, rx_t_ns)
-            track.n += total
-            lost = total - 1
-            # the frame times say the counter under-counts (node restarted, time jump):
-            # re-anchor; if the frame was merely late, the next prompt frame pulls it back
-            residual = excess - wraps * wrap
-            if residual > tol:
-                track.offset_ns += residual
+            return self._dropped(track, prev, counter, step - 1, rx_t_ns), None
+        # Whole counter wraps hidden in a gap, from two bounds that must agree: a frame is
+        # never received before it was sampled, so its delay over the anchor (the minimum
+        # delay seen) is >= -tol; and the time since the previous frame must cover them.
+        # A late burst after a host stall shorter than one wrap (128 ms at 2 kHz) or a node
+        # slower than nominal is thus never taken for 256 lost frames.
+        tol = 2 * period
+        wrap = COUNTER_MODULO * period
+        silence_ns = rx_t_ns - track.last_rx_ns
+        excess = (rx_t_ns - track.base_rx_ns) - (track.n + step) * period - track.offset_ns
+        since = silence_ns - step * period
+        wraps = max(0, int((min(excess, since) + tol) // wrap))
+        if silence_ns > track.wrap_check_ns:
+            return self._time_gap(track, prev, counter, step, wraps, excess, rx_t_ns), None
+        if step == 0:
+            return _repeated(track, counter, rx_t_ns), None
+        if excess < -tol:
+            # the counter ran ahead of the time: no loss. A step back by less than half the
+            # modulo waits for the next frame (late frame or reset?); a jump is a reset.
+            if step > COUNTER_MODULO // 2:
+                track.pending = (counter, rx_t_ns)
+                return None, track.n - (COUNTER_MODULO - step)
+            return self._reset(track, prev, counter, rx_t_ns), None
+        track.n += step
+        # the frame times say the counter under-counts (late frame, node slower than
+        # nominal): re-anchor; if the frame was merely late, the next prompt frame pulls it back
+        if excess > tol:
+            track.offset_ns += excess
+        return self._dropped(track, prev, counter, step - 1, rx_t_ns), None
+
+    def _dropped(self, track: _Track, prev: int, counter: int, lost: int,
+                 rx_t_ns: int) -> CodecEvent | None:
         if lost <= 0:
             return None
+        name = track.info.name
         track.dropped += lost
         track.gaps += 1
         return CodecEvent(
             rx_t_ns, "gap", name,
             f"{name}: {lost} frame(s) dropped (counter {prev} -> {counter})",
             {"dropped": lost, "from_counter": prev, "to_counter": counter},
+        )
+
+    def _time_gap(self, track: _Track, prev: int, counter: int, step: int, wraps: int,
+                  excess: float, rx_t_ns: int) -> CodecEvent:
+        """No frame for longer than one wrap: the time counts what is missing; the counter
+        counts drops only where it agrees with the time (the sender kept counting)."""
+        period = track.period_ns
+        assert period is not None
+        name = track.info.name
+        start_ns, silence_ns = track.last_rx_ns, rx_t_ns - track.last_rx_ns
+        missing = max(0, round(silence_ns / period) - 1)
+        residual = excess - wraps * COUNTER_MODULO * period
+        if abs(residual) <= 2 * period and step + COUNTER_MODULO * wraps > 0:
+            total = step + COUNTER_MODULO * wraps
+            lost = total - 1
+            why = f"counter agrees: {lost} frame(s) lost on the way"
+        else:  # the sender was silent (or restarted): re-anchor on this frame's time
+            total = max(1, round(silence_ns / period))
+            track.offset_ns += excess - (total - step) * period
+            lost = step - 1 if 0 < step <= COUNTER_MODULO // 2 else 0
+            why = (f"the sender was silent; counter skipped {lost}" if lost
+                   else "the sender was silent, nothing lost on the way")
+        track.n += total
+        track.dropped += lost
+        track.time_gaps += 1
+        return CodecEvent(
+            rx_t_ns, "gap", name,
+            f"{name}: no frames for {silence_ns / 1e9:.3f} s, ~{missing} samples missing "
+            f"(counter {prev} -> {counter}; {why})",
+            {"reason": "time gap", "start_ns": start_ns, "end_ns": rx_t_ns,
+             "duration_s": silence_ns / 1e9, "missing": missing, "dropped": lost,
+             "from_counter": prev, "to_counter": counter},
+        )
+
+    def _reset(self, track: _Track, prev: int, counter: int, rx_t_ns: int) -> CodecEvent:
+        """A counter jump the time does not explain: the slot comes from the frame time."""
+        period = track.period_ns
+        assert period is not None
+        elapsed = (rx_t_ns - track.base_rx_ns) - track.n * period - track.offset_ns
+        track.n += max(1, round(elapsed / period))
+        track.resets += 1
+        name = track.info.name
+        return CodecEvent(
+            rx_t_ns, "gap", name,
+            f"{name}: counter reset {prev} -> {counter} (the time elapsed does not explain "
+            f"the jump; nothing counted as dropped)",
+            {"reason": "counter reset", "dropped": 0, "from_counter": prev,
+             "to_counter": counter},
+        )
+
+    def _resolve_pending(self, track: _Track, counter: int, rx_t_ns: int) -> CodecEvent:
+        """The frame after a step back says what it was: a reset when this one carries on
+        from the stepped-back counter and not from the sequence, else a late (reordered)
+        frame."""
+        assert track.pending is not None and track.period_ns is not None
+        p_counter, p_rx = track.pending
+        period = track.period_ns
+        tol = 2 * period
+        from_p = (counter - p_counter) % COUNTER_MODULO
+        from_seq = (counter - track.last_counter) % COUNTER_MODULO
+        fits_p = 0 < from_p <= COUNTER_MODULO // 2 and from_p * period <= rx_t_ns - p_rx + tol
+        fits_seq = (0 < from_seq <= COUNTER_MODULO // 2
+                    and from_seq * period <= rx_t_ns - track.last_rx_ns + tol)
+        if not fits_p or fits_seq:
+            return self._reordered(track)
+        track.pending = None
+        ev = self._reset(track, track.last_counter, p_counter, p_rx)
+        track.last_counter, track.last_rx_ns = p_counter, p_rx
+        return ev
+
+    def _reordered(self, track: _Track) -> CodecEvent:
+        assert track.pending is not None
+        p_counter, p_rx = track.pending
+        track.pending = None
+        track.reordered += 1
+        name = track.info.name
+        back = (track.last_counter - p_counter) % COUNTER_MODULO
+        return CodecEvent(
+            p_rx, "gap", name,
+            f"{name}: counter {p_counter} arrived after {track.last_counter} (reordered, "
+            f"{back} back; not dropped)",
+            {"reordered": True, "dropped": 0, "counter": p_counter,
+             "after_counter": track.last_counter},
         )
 
     def _note(
@@ -388,6 +551,9 @@ class Codec:
             unknown_ids=dict(self._unknown),
             bad_lengths=dict(self._bad_len),
             rates_hz={t.info.name: 1e9 / t.period_ns if t.period_ns else None for t in tracks},
+            reordered={t.info.name: t.reordered for t in tracks},
+            counter_resets={t.info.name: t.resets for t in tracks},
+            time_gaps={t.info.name: t.time_gaps for t in tracks},
         )
 
 
@@ -404,6 +570,26 @@ def parse_sample_rates(items: list[str] | None) -> dict[str, float]:
             raise ConfigError(f"--sample-rate {item!r}: expected MESSAGE=HZ with HZ in (0, 1e6]")
         out[name.strip()] = hz
     return out
+
+
+def counter_kind(kind: str, data: Mapping[str, Any]) -> str | None:
+    """Which of :data:`COUNTER_KINDS` a ``gap`` event counts towards (None: not a codec
+    counter event, e.g. a chunk ``rigtwin recover`` skipped)."""
+    if kind != "gap" or data.get("reason") == "lost chunk":
+        return None
+    if data.get("reason") == "time gap":
+        return "time_gaps"
+    if data.get("reason") == "counter reset":
+        return "counter_resets"
+    if data.get("reordered"):
+        return "reordered"
+    if data.get("repeated"):
+        return "duplicated"
+    return "dropped" if isinstance(data.get("dropped"), int) else None
+
+
+def _one(ev: CodecEvent | None) -> tuple[CodecEvent, ...]:
+    return () if ev is None else (ev,)
 
 
 def _repeated(track: _Track, counter: int, rx_t_ns: int) -> CodecEvent:

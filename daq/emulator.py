@@ -157,6 +157,13 @@ class EmulatorReport:
                 out[f.message] = out.get(f.message, 0) + f.expected_dropped
         return out
 
+    def expected_resets(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for f in self.faults:
+            if f.expected_resets:
+                out[f.message] = out.get(f.message, 0) + f.expected_resets
+        return out
+
     def summary(self) -> dict[str, Any]:
         return {
             "experiment": self.config.experiment,
@@ -172,7 +179,8 @@ class EmulatorReport:
             "faults": [dict(kind=f.kind, t_s=f.t_s, message=f.message, frames=f.frames,
                             expected_dropped=f.expected_dropped,
                             expected_unknown=f.expected_unknown,
-                            expected_bad_length=f.expected_bad_length, detail=f.detail)
+                            expected_bad_length=f.expected_bad_length,
+                            expected_resets=f.expected_resets, detail=f.detail)
                        for f in self.faults],
             "completed": self.completed,
             "stalled": self.stalled,

@@ -2,7 +2,8 @@
 
 Kinds: ``drop`` (consecutive STRAIN frames never sent: a counter gap), ``unknown-burst`` (frames
 with ids the DBC does not know), ``bad-dlc`` (an ACCEL frame of the wrong length) and
-``counter-jump`` (the ACCEL counter skips counts while frames keep coming).
+``counter-jump`` (the ACCEL counter skips counts while frames keep coming on time: a counter
+reset by the codec's rules, since the time elapsed does not explain the skip; nothing is lost).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ class InjectedFault:
     expected_unknown: int
     expected_bad_length: int
     detail: str
+    expected_resets: int = 0  # counter resets the codec must count
 
 
 def inject_faults(
@@ -109,10 +111,11 @@ def inject_faults(
                                                f.fault)
                     changed += 1
             faults.append(InjectedFault(
-                kind, t_f, "ACCEL", accel.frame_id, 0, jump, 0, 0,
+                kind, t_f, "ACCEL", accel.frame_id, 0, 0, 0, 0,
                 f"ACCEL counter skipped {jump} counts (advanced by {jump + 1}) at "
                 f"t = {t_f:.3f} s "
-                f"({changed} frames renumbered)",
+                f"({changed} frames renumbered, none lost: a counter reset)",
+                expected_resets=1,
             ))  # fmt: skip
     frames.sort(key=lambda f: f.t_s)
     return frames, faults

@@ -24,7 +24,8 @@ from mcap.reader import SeekingReader, make_reader
 from mcap.records import Chunk, ChunkIndex
 from mcap.summary import Summary
 
-from daq.codec import DecodedSample
+from daq.codec import COUNTER_KINDS, DecodedSample
+from daq.codec import counter_kind as _counter_kind
 from daq.errors import RecordingError
 from daq.schema import (
     EVENT_SCHEMA_NAME,
@@ -508,24 +509,9 @@ def read_attachments(path: str | Path) -> dict[str, bytes]:
         return src.attachments()
 
 
-#: the counter kinds ``info`` and the recorder summary report, per message
-COUNTER_KINDS = ("dropped", "duplicated", "reordered", "counter_resets", "time_gaps")
-
-
 def counter_kind(ev: Event) -> str | None:
-    """Which counter kind a codec ``gap`` event counts towards (None: not a codec event)."""
-    d = ev.data
-    if ev.kind != "gap" or d.get("reason") == "lost chunk":
-        return None
-    if d.get("reason") == "time gap":
-        return "time_gaps"
-    if d.get("reason") == "counter reset":
-        return "counter_resets"
-    if d.get("reordered"):
-        return "reordered"
-    if d.get("repeated"):
-        return "duplicated"
-    return "dropped" if isinstance(d.get("dropped"), int) else None
+    """Which counter kind (:data:`COUNTER_KINDS`) a codec ``gap`` event counts towards."""
+    return _counter_kind(ev.kind, ev.data)
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from typing import IO
 import can
 from mcap.writer import CompressionType, Writer
 
-from daq.codec import Codec, CodecEvent, DecodedSample
+from daq.codec import Codec, CodecEvent, DecodedSample, counter_kind
 from daq.errors import RecordingError
 from daq.schema import (
     CONFIG_ATTACHMENT,
@@ -148,6 +148,8 @@ class Sink:
         self._next_flush = time.monotonic_ns() + chunk_interval_ns
         self.counts = [0] * len(self.channel_ids)
         self.dropped: dict[str, int] = {}
+        #: counter kind (daq.codec.COUNTER_KINDS) -> message -> events in this file
+        self.counters: dict[str, dict[str, int]] = {}
         self.kinds: dict[str, int] = {}
         self.first_ns: int | None = None
         self.last_ns: int | None = None
@@ -193,6 +195,10 @@ class Sink:
         lost = ev.data.get("dropped") if ev.kind == "gap" else None
         if isinstance(lost, int) and lost > 0:
             self.dropped[ev.source] = self.dropped.get(ev.source, 0) + lost
+        ck = counter_kind(ev.kind, ev.data)
+        if ck is not None and ck != "dropped":
+            by = self.counters.setdefault(ck, {})
+            by[ev.source] = by.get(ev.source, 0) + 1
 
     def maybe_flush(self) -> None:
         """Close the open chunk and hand it to the OS once it is ``interval`` old."""

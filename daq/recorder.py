@@ -25,7 +25,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import FrameType, TracebackType
 from typing import Any
@@ -107,6 +107,9 @@ class RecordingSummary:
     start_ns: int | None
     end_ns: int | None
     file_size_bytes: int
+    #: counter anomaly kind (daq.codec.COUNTER_KINDS) -> message -> count, non-zero only;
+    #: "dropped" counts frames, the others events
+    counters: dict[str, dict[str, int]] = field(default_factory=dict)
 
     @property
     def dropped_total(self) -> int:
@@ -129,6 +132,11 @@ class RecordingSummary:
             f"bad lengths: {self.bad_length_frames}; bus errors: {self.bus_errors}; "
             f"rx overflows: {ovf}; bus down: {self.bus_down_count}x",
         ]
+        others = [(k, v) for k, v in self.counters.items() if k != "dropped"]
+        if others:
+            lines.append("counters: " + "; ".join(
+                f"{k.replace('_', ' ')} " + ", ".join(f"{m} {n}" for m, n in sorted(v.items()))
+                for k, v in others))
         if self.trigger_times_ns:
             lines.append("trigger at " + ", ".join(
                 f"{t / 1e9:.6f} s" for t in self.trigger_times_ns))
@@ -271,6 +279,8 @@ class Recorder:
             "events": str(sink.counts[EVENTS]),
             "dropped_total": str(sum(sink.dropped.values())),
             "dropped": json.dumps({n: sink.dropped.get(n, 0) for n in self.codec.messages}),
+            # duplicated / reordered / counter_resets / time_gaps events, per message
+            "counters": json.dumps(sink.counters),
             "unknown_frames": str(stats.unknown_total),
             "bad_length_frames": str(stats.bad_length_total),
             "event_counts": json.dumps(sink.kinds),
@@ -410,9 +420,9 @@ class Recorder:
                                   "error frame", {"id": msg.arbitration_id,
                                                   "data": list(msg.data)}))
         elif not msg.is_remote_frame:
-            sample, ev = self.codec.decode(msg.arbitration_id, bytes(msg.data), t_ns,
-                                           msg.is_extended_id)
-            if ev is not None:
+            sample, events = self.codec.decode(msg.arbitration_id, bytes(msg.data), t_ns,
+                                               msg.is_extended_id)
+            for ev in events:
                 self._emit(ev)
             if sample is not None:
                 self._decoded += 1
@@ -484,6 +494,8 @@ class Recorder:
         if self._summary is not None:
             return self._summary
         try:
+            for ev in self.codec.finish():  # a step back on the last frame
+                self._emit(ev)
             self._close_sink()
         finally:
             stats = self.codec.stats()
@@ -502,6 +514,7 @@ class Recorder:
                 start_ns=self._first_ns,
                 end_ns=self._last_ns,
                 file_size_bytes=self._size,
+                counters=stats.counters,
             )
         return self._summary
 

@@ -22,10 +22,13 @@ T0_NS = 1_700_000_000_000_000_000
 
 def _feed(codec: Codec, make_frame: MakeFrame, name: str, idx: list[int],
           rx_ns: list[int]) -> list:
+    """(sample, event or None) per frame; a frame never brings more than one event here."""
     out = []
     for i, t in zip(idx, rx_ns, strict=True):
         m = make_frame(name, 0.0, i)
-        out.append(codec.decode(m.arbitration_id, bytes(m.data), t))
+        sample, events = codec.decode(m.arbitration_id, bytes(m.data), t)
+        assert len(events) <= 1, events
+        out.append((sample, events[0] if events else None))
     return out
 
 
@@ -66,8 +69,8 @@ def test_values_equal_cantools_decode(make_frame: MakeFrame,
                     for s in msg.signals}
             vals["counter"] = k
             data = msg.encode(vals)
-            sample, ev = codec.decode(msg.frame_id, data, T0_NS + k * 10**6)
-            assert ev is None and sample is not None
+            sample, evs = codec.decode(msg.frame_id, data, T0_NS + k * 10**6)
+            assert evs == () and sample is not None
             assert sample.message == name and sample.counter == k
             ref = msg.decode(data, decode_choices=False)
             assert sample.values == ref
@@ -146,11 +149,11 @@ def test_unknown_id_counted_never_fatal() -> None:
     codec = Codec()
     events = []
     for k in range(50):
-        sample, ev = codec.decode(0x7AB, b"\x01\x02", T0_NS + k * 1_000_000)
+        sample, evs = codec.decode(0x7AB, b"\x01\x02", T0_NS + k * 1_000_000)
         assert sample is None
-        events.append(ev)
-    sample, ev = codec.decode(0x7AB, b"\x01\x02", T0_NS + 2_000_000_000)
-    events.append(ev)
+        events.extend(evs)
+    sample, evs = codec.decode(0x7AB, b"\x01\x02", T0_NS + 2_000_000_000)
+    events.extend(evs)
     st = codec.stats()
     assert st.unknown_ids == {0x7AB: 51} and st.unknown_total == 51
     got = [e for e in events if e is not None]
@@ -164,8 +167,8 @@ def test_unknown_id_counted_never_fatal() -> None:
 def test_wrong_length_counted_and_not_decoded(make_frame: MakeFrame) -> None:
     codec = Codec()
     m = make_frame("ACCEL", 0.0, 3)
-    sample, ev = codec.decode(m.arbitration_id, bytes(m.data[:6]), T0_NS)
-    assert sample is None and ev is not None
+    sample, (ev,) = codec.decode(m.arbitration_id, bytes(m.data[:6]), T0_NS)
+    assert sample is None
     assert ev.kind == "bad_length" and ev.source == "ACCEL" and ev.data["length"] == 6
     sample, _ = codec.decode(m.arbitration_id, bytes(m.data) + b"\x00", T0_NS + 1)
     assert sample is None

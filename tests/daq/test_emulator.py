@@ -158,7 +158,8 @@ def test_faults_are_injected_and_reported(clean: RigEmulator, faulty: RigEmulato
     # counter jump: exactly one step of 1 + jump in the ACCEL counter
     acc = [f for f in faulty.schedule if f.message == "ACCEL" and len(f.data) == ACCEL.length]
     steps = np.diff([f.data[6] for f in acc]) % 256
-    jump = by["counter-jump"].expected_dropped
+    jump = faulty.config.counter_jump
+    assert by["counter-jump"].expected_dropped == 0 and by["counter-jump"].expected_resets == 1
     assert sorted(set(steps.tolist())) == [1, jump + 1] and list(steps).count(jump + 1) == 1
     # frames outside the faults are untouched
     assert len(_of(faulty, "RIG_STATUS")) == len(_of(clean, "RIG_STATUS"))

@@ -132,6 +132,9 @@ def test_trigger_within_one_sample_of_the_release(continuous: Run) -> None:
 def test_injected_faults_are_all_counted(continuous: Run) -> None:
     s, r = continuous.summary, continuous.report
     assert s.dropped == {**dict.fromkeys(s.dropped, 0), **r.expected_dropped()}
+    # the ACCEL counter jump on time is a reset, not 17 drops; nothing else is an anomaly
+    assert s.counters == {"dropped": r.expected_dropped(),
+                          "counter_resets": r.expected_resets()}
     assert s.unknown_frames == sum(f.expected_unknown for f in r.faults) == 20
     assert s.bad_length_frames == sum(f.expected_bad_length for f in r.faults) == 1
     gaps = [e for e in iter_events(continuous.path) if e.kind == "gap"]
