@@ -13,6 +13,7 @@ import os
 import signal
 import sys
 import threading
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -51,18 +52,49 @@ def _has_display() -> bool:
 
 
 def _not_an_rrd(path: Path) -> str:
-    """Why ``path`` is not a Rerun recording, or '' when its header says it is one."""
+    """Why ``path`` is not a complete Rerun recording, or '' when it is one."""
     try:
         with path.open("rb") as fh:
             head = fh.read(8)
     except OSError as exc:
         return f"cannot read: {exc.strerror}"
+    if not head:
+        return "empty file, not a Rerun recording (.rrd)"
     if head.startswith(RRD_MAGIC):
-        return ""
+        return _incomplete_rrd(path)
     if head.startswith(MCAP_MAGIC):
         return ("this is an MCAP recording, not a dashboard; 'rigtwin replay FILE.mcap --rrd "
                 "OUT.rrd' writes one")
     return "not a Rerun recording (.rrd): bad file header"
+
+
+def _incomplete_rrd(path: Path) -> str:
+    """Why an .rrd with a good header is truncated or empty, read with rerun's own reader.
+
+    A closed .rrd (rerun-sdk 0.41) ends with a footer (the manifest of its chunks); a truncated
+    one, or one whose writer was killed, lacks it, and a cut inside a message fails to decode.
+    Reads the footer and decodes the first chunk only: ~5 ms for a 1.8 MB dashboard.
+    """
+    try:
+        import rerun.chunk
+    except ImportError:  # no SDK: the viewer will have to judge (the header is right)
+        return ""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            reader = rerun.chunk.RrdReader(str(path))
+            if not reader.recordings():
+                return "truncated: no recording in it (only the file header)"
+            no_footer = any("footer" in str(w.message) for w in caught)
+            if no_footer:
+                return ("truncated: it ends without the footer a closed Rerun recording has "
+                        "(the writer was stopped, or the file cut short)")
+            if next(iter(reader.store().stream()), None) is None:
+                return "empty: the recording holds no data"
+        except (RuntimeError, ValueError, OSError) as exc:
+            why = str(exc).partition(": ")[2] if str(path) in str(exc) else str(exc)
+            return f"truncated or corrupt Rerun recording: {why or exc}"
+    return ""
 
 
 def main(argv: Sequence[str] | None = None) -> int:
