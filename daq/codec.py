@@ -50,6 +50,7 @@ late burst (host stall) at the frame after it; it is taken as late delivery (no 
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -182,6 +183,15 @@ def load_dbc(path: str | Path = DEFAULT_DBC) -> cantools.database.can.Database:
         raise DbcError(f"{path}: cannot load DBC: {exc}") from exc
     if not isinstance(db, cantools.database.can.Database):
         raise DbcError(f"{path}: not a CAN database")
+    for msg in db.messages:  # a value the codec would turn into NaN or a rate of 0 or inf
+        for sig in msg.signals:
+            if not (math.isfinite(sig.scale) and math.isfinite(sig.offset) and sig.scale):
+                raise DbcError(f"{path}: signal {msg.name}.{sig.name}: scale {sig.scale} and "
+                               f"offset {sig.offset} must be finite, the scale non-zero")
+        rate = _message_rate_hz(msg)
+        if rate is not None and not (math.isfinite(rate) and 0 < rate <= 1e6):
+            raise DbcError(f"{path}: message {msg.name}: sample rate {rate} Hz from its "
+                           "SampleRateHz/GenMsgCycleTime attribute is not in (0, 1e6]")
     return db
 
 

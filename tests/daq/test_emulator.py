@@ -242,9 +242,10 @@ def test_cli_emulate_json(capsys: pytest.CaptureFixture[str]) -> None:
     s = json.loads(capsys.readouterr().out)
     assert s["frames_sent"] == 2 * (0.3 * 2000 + 1) + (0.3 * 50 + 1) + 20
     assert [f["kind"] for f in s["faults"]] == ["unknown-burst"]
-    rc = emulate_cmd.main(["-i", "virtual", "-c", "x", "--rate-scale", "-1"])
-    assert rc == 1
-    assert "rigtwin emulate: error: rate_scale" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # a usage error, refused by argparse
+        emulate_cmd.main(["-i", "virtual", "-c", "x", "--rate-scale", "-1"])
+    assert exc.value.code == 2
+    assert "argument --rate-scale" in capsys.readouterr().err
 
 
 def test_plan_cache_round_trip(clean: RigEmulator, tmp_path: Path) -> None:
