@@ -97,6 +97,7 @@ KEEP: frozenset[str] = frozenset({
     "twin", "twin.errors",
     "daq", "daq.errors", "daq.bus", "daq.codec", "daq.export", "daq.mcapcopy", "daq.mcapio",
     "daq.mcapwrite", "daq.recorder", "daq.recover", "daq.schema", "daq.trigger",
+    "daq.outputs", "daq.recordloop", "daq.source",
 })
 
 #: data folders moved whole: old -> new (relative to the repo root)
@@ -139,7 +140,8 @@ TESTS: dict[str, str] = {
 }
 
 KEEP_TESTS: frozenset[str] = frozenset({
-    "tests/twin/__init__.py",
+    "tests/twin/__init__.py", "tests/twin/_roundoff.py",
+    "tests/daq/test_counters.py", "tests/daq/test_outputs.py", "tests/daq/test_readers.py",
     "tests/daq/__init__.py", "tests/daq/conftest.py", "tests/daq/feed_and_record.py",
     "tests/daq/test_bus.py", "tests/daq/test_codec.py", "tests/daq/test_end_to_end.py",
     "tests/daq/test_export.py", "tests/daq/test_info.py", "tests/daq/test_mcapcopy.py",
