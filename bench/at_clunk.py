@@ -1,6 +1,6 @@
 """Wall time and real-time factor of the at-clunk driving event (8 s simulated), per variant.
 
-For each variant of ``twin.clunk.VARIANTS``: the wall time of the whole run (rigid-body
+For each variant of ``twin.experiments.clunk.VARIANTS``: the wall time of the whole run (rigid-body
 prediction, all windowed relaxation passes of the exact solver with inputs held per 0.2 ms, input
 evaluation), best of ``--repeat`` runs after one warm-up (numba kernel load), the real-time factor
 (simulated / wall), the number of exact runs and the impacts found.
@@ -24,7 +24,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import time  # noqa: E402
 
-from twin import clunk  # noqa: E402
+from twin.experiments import clunk  # noqa: E402
 
 RADAU_T0_S, RADAU_SPAN_S = 4.45, 0.1
 

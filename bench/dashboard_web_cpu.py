@@ -2,12 +2,12 @@
 
 Figures are % of one core (process CPU time / wall time), of the rerun server process alone:
 
-* ``live proxy``: :func:`twin.webviewer.start_live_web_viewer` (``rerun --serve-web --bind
+* ``live proxy``: :func:`twin.views.webviewer.start_live_web_viewer` (``rerun --serve-web --bind
   127.0.0.1 --port G --web-viewer-port P``, the gRPC proxy + web app), idle, then while a
-  :class:`twin.dashboard.LiveDashboard` streams a 2 kHz test (twist, mV, simulated twist,
+  :class:`twin.views.dashboard.LiveDashboard` streams a 2 kHz test (twist, mV, simulated twist,
   gaps, residual in 20 ms batches; the logging process's own CPU is printed too), then idle
   again; with ``--browser`` also while headless Chromium shows the stream (Chromium excluded).
-* ``file, static``: :func:`twin.webviewer.serve_rrd` (CORS file server + web app only).
+* ``file, static``: :func:`twin.views.webviewer.serve_rrd` (CORS file server + web app only).
 * ``file via gRPC proxy``: ``rerun --serve-web --bind 127.0.0.1 FILE.rrd`` -- the option to avoid.
 
     python bench/dashboard_web_cpu.py [--seconds 10] [--browser]
@@ -28,8 +28,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from twin import webviewer
-from twin.dashboard import LiveDashboard
+from twin.views import webviewer
+from twin.views.dashboard import LiveDashboard
 
 TICK = os.sysconf("SC_CLK_TCK")
 FS_HZ = 2000
@@ -89,7 +89,7 @@ def main() -> int:
               f"{sdk[0]:.1f} % at {batch} samples per call)")
         print(f"live proxy, idle after the stream:    {percent(pid, s):5.1f} %")
         if a.browser:
-            from tests.twin._chromium import Chromium, find_chromium
+            from tests.twin.views._chromium import Chromium, find_chromium
 
             exe = find_chromium()
             if exe is None:

@@ -36,7 +36,7 @@ import can
 import numpy as np
 from can.interfaces import virtual
 
-from daq.emulator import EmulatorConfig, RigEmulator
+from emulator.rig import EmulatorConfig, RigEmulator
 from rigtwin.commands import live
 
 _TICK = os.sysconf("SC_CLK_TCK")

@@ -84,17 +84,17 @@ def child(mode: str, path: str) -> None:
                 n += 1
     elif mode == "play-old":
         from daq.mcapio import iter_raw
-        from daq.replay import to_message
+        from daq.play import to_message
 
         msgs = [to_message(f) for f in list(iter_raw(path))]
         first = time.perf_counter() - t0
         n = len(msgs)
     elif mode == "replay":
-        from twin.measured import load_measured
+        from twin.analysis.measured import load_measured
 
         n = int(load_measured(path).block("STRAIN").t_ns.size)
     elif mode == "replay-old":
-        from twin.measured import load_measured
+        from twin.analysis.measured import load_measured
 
         n = int(load_measured(path, pre_s=1e6, post_s=1e6).block("STRAIN").t_ns.size)
     wall = time.perf_counter() - t0

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import can
 
-from daq.emulator import EmulatorConfig, RigEmulator
+from daq.play import ReplayConfig, ReplayReport, replay
 from daq.recorder import Recorder, TestMetadata
-from daq.replay import ReplayConfig, ReplayReport, replay
+from emulator.rig import EmulatorConfig, RigEmulator
 
 T0 = 1_700_000_000.0
 

@@ -31,10 +31,10 @@ from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from twin.exact import ExactSolver  # noqa: E402
-from twin.experiments import build_experiment  # noqa: E402
-from twin.model import get_model  # noqa: E402
-from twin.solvers import SimulationResult, output_grid, result_from_raw, solve  # noqa: E402
+from twin.experiments.registry import build_experiment  # noqa: E402
+from twin.model.rig import get_model  # noqa: E402
+from twin.solvers.exact.solver import ExactSolver  # noqa: E402
+from twin.solvers.integrate import SimulationResult, output_grid, result_from_raw, solve  # noqa: E402
 
 DURATION_S = 3.0
 DT_S = 5e-4

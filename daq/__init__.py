@@ -1,4 +1,7 @@
-"""Data acquisition: CAN bus access, DBC decoding, triggered MCAP recording, replay, emulation."""
+"""Data acquisition: CAN bus access, DBC decoding, triggered MCAP recording, play
+(frames back on a bus). The emulator is the top-level ``emulator`` package.
+
+Imports nothing of twin, emulator or rigtwin."""
 
 from daq.errors import DaqError
 

@@ -11,10 +11,10 @@ import pytest
 @pytest.fixture(scope="session", autouse=True)
 def _rerun_analytics_off(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
     """Every rerun viewer or CLI a test starts reads a config with analytics disabled."""
-    from tests.twin._dashboard_data import rerun_analytics_off
+    from tests.twin.views._dashboard_data import rerun_analytics_off
 
     try:
-        from twin.webviewer import ViewerError, rerun_binary
+        from twin.views.webviewer import ViewerError, rerun_binary
 
         exe = rerun_binary()
     except (ImportError, ViewerError):  # no rerun: nothing to switch off

@@ -115,7 +115,7 @@ def test_memory_of_the_output_is_refused_before_allocating(
 
 def test_memory_limit_is_the_estimate_and_can_be_raised() -> None:
     from rigtwin.commands.simulate import OptionError, check_memory
-    from twin.model import get_model
+    from twin.model.rig import get_model
 
     rig = get_model("rig")  # 1 + 2 x 10 dof + 2 gaps + 3 twists = 26 float64 per sample
     check_memory(rig, 1.0, 1e-3, None, 1001 * 26 * 8 / 1e9)  # exactly at the limit: runs
@@ -148,8 +148,8 @@ def test_non_utf8_file_is_a_runtime_error_naming_it(
 
 def test_non_utf8_calibration_file_is_a_parameter_error(not_utf8: Path) -> None:
     # what `rigtwin replay --calibration` and `live --sensor-map` load
+    from twin.analysis.calibration import load_sensor_map
     from twin.errors import ParameterError
-    from twin.sensors import load_sensor_map
 
     with pytest.raises(ParameterError, match=r"latin1\.toml: not a UTF-8 text file \(byte 14"):
         load_sensor_map(not_utf8)
@@ -199,12 +199,12 @@ def test_a_bad_value_message_names_the_option_through_argparse() -> None:
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf])
 def test_config_dataclasses_refuse_non_finite_numbers(bad: float) -> None:
-    from daq.emulator import EmulatorConfig
     from daq.errors import ConfigError
-    from daq.replay import ReplayConfig
+    from daq.play import ReplayConfig
     from daq.trigger import TriggerConfig
+    from emulator.rig import EmulatorConfig
     from twin.errors import ExperimentError
-    from twin.online import OnlineConfig
+    from twin.live.online import OnlineConfig
 
     daq_cases = [
         lambda: EmulatorConfig(pre_s=bad), lambda: EmulatorConfig(post_s=bad),
@@ -220,9 +220,9 @@ def test_config_dataclasses_refuse_non_finite_numbers(bad: float) -> None:
 
 def test_solve_refuses_non_finite_options() -> None:
     from twin.errors import ExperimentError, SolverError
-    from twin.experiments import build_experiment
-    from twin.model import get_model
-    from twin.solvers import check_tolerances, output_grid
+    from twin.experiments.registry import build_experiment
+    from twin.model.rig import get_model
+    from twin.solvers.integrate import check_tolerances, output_grid
 
     for args in ((0.0, 1e-6, 1e-12), (1e-4, -1.0, 1e-12), (1e-4, 1e-6, math.nan),
                  (1e-4, 1.0, 1e-12), (math.inf, 1e-6, 1e-12)):

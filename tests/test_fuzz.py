@@ -28,16 +28,16 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from daq.codec import Codec, load_dbc
-from daq.emulator import EmulatorConfig, RigEmulator
 from daq.errors import DaqError
 from daq.recorder import Recorder, TestMetadata
 from daq.schema import DEFAULT_DBC
+from emulator.rig import EmulatorConfig, RigEmulator
 from rigtwin import cli
+from twin.analysis.calibration import load_sensor_map
 from twin.errors import TwinError
-from twin.modal import undamped_modes
-from twin.model import build_rig
-from twin.params import DEFAULT_RIG_PARAMS, load_rig_params
-from twin.sensors import load_sensor_map
+from twin.model.modal import undamped_modes
+from twin.model.paramfile import DEFAULT_RIG_PARAMS, load_rig_params
+from twin.model.rig import build_rig
 
 EXAMPLES = int(os.environ.get("RIGTWIN_FUZZ_EXAMPLES", "12"))
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=not os.environ.get(

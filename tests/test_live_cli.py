@@ -19,13 +19,13 @@ import pytest
 from can.interfaces import virtual
 
 from daq.codec import CodecEvent, DecodedSample
-from daq.emulator import EmulatorConfig, RigEmulator, sample_rate_overrides
 from daq.mcapio import iter_events, iter_samples
 from daq.recorder import Recorder, record_bus
 from daq.trigger import TriggerConfig
+from emulator.rig import EmulatorConfig, RigEmulator, sample_rate_overrides
 from rigtwin.commands import live
-from twin.online import OnlineConfig, OnlineTwin, replay_recording
-from twin.testrun import TWIST_CHANNELS
+from twin.analysis.testrun import TWIST_CHANNELS
+from twin.live.online import OnlineConfig, OnlineTwin, replay_recording
 
 SCALE = 0.25  # 1000 frames/s: room for emulator, recorder, twin and dashboard on a busy host
 
@@ -140,7 +140,7 @@ def test_live_on_the_virtual_bus_with_the_emulator(tmp_path: Path, dashboard: bo
                                                    capsys: pytest.CaptureFixture[str]) -> None:
     extra: list[str] = ["--twin-in", twin_in]
     if dashboard:
-        pytest.importorskip("twin.dashboard")
+        pytest.importorskip("twin.views.dashboard")
         monkeypatch.delenv("DISPLAY", raising=False)  # file sink only, no viewer window
         monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
         extra += ["--rrd", str(tmp_path / "live.rrd")]
@@ -181,7 +181,7 @@ def test_live_on_the_virtual_bus_with_the_emulator(tmp_path: Path, dashboard: bo
     assert lag["p99_ms"] == pytest.approx(np.percentile(sim["lag_ms"], 99))
     assert "p99" in out and "twin thread" in out
     if dashboard:
-        from tests.twin.test_dashboard import read_rrd
+        from tests.twin.views.test_dashboard import read_rrd
 
         series, _static, events = read_rrd(tmp_path / "live.rrd")
         for ch in TWIST_CHANNELS:
@@ -196,7 +196,7 @@ def test_live_rocking_test_starts_the_twin_from_the_rocked_state(
         capsys: pytest.CaptureFixture[str]) -> None:
     """Experiment III live: hand torque fitted at the hands-off, free response followed, the
     hands-on phase simulated back in time on the dashboard."""
-    pytest.importorskip("twin.dashboard")
+    pytest.importorskip("twin.views.dashboard")
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     channel = f"live-cli-rocking-{os.getpid()}"
@@ -236,7 +236,7 @@ def test_live_rocking_test_starts_the_twin_from_the_rocked_state(
     bf_t = sim["backfill_t_ns"]
     assert summary["backfilled_samples"] == bf_t.size > 1000 and bf_t[-1] < test["release_t_ns"]
     assert "rocking samples simulated back to the hands-on" in out
-    from tests.twin.test_dashboard import read_rrd
+    from tests.twin.views.test_dashboard import read_rrd
 
     series, _static, _events = read_rrd(rrd)
     for ch in TWIST_CHANNELS:
@@ -262,7 +262,7 @@ def _failing_setup() -> Any:
 
 def test_twin_process_reports_a_failed_setup() -> None:
     from twin.errors import ExperimentError
-    from twin.online_process import OnlineProcess
+    from twin.live.process import OnlineProcess
 
     proc = OnlineProcess(_failing_setup, ready_timeout_s=60)
     with pytest.raises(ExperimentError, match=r"ParameterError: sensors\.toml: key"):
@@ -276,7 +276,7 @@ def test_twin_process_sends_samples_and_events_unchanged() -> None:
     import pickle
     import queue
 
-    from twin.online_process import OnlineProcess, _unpack
+    from twin.live.process import OnlineProcess, _unpack
 
     rec = Path(__file__).resolve().parents[1] / "recordings" / "mass-release-1.mcap"
     items: list[Any] = list(itertools.islice(
@@ -301,7 +301,7 @@ def test_twin_process_sends_samples_and_events_unchanged() -> None:
 
 
 def test_a_rocking_test_recorded_too_short_is_warned_about() -> None:
-    from twin.online import ReleaseInfo
+    from twin.live.online import ReleaseInfo
 
     info = ReleaseInfo(5, 5, "release", "accel onset", 0.0, 0.0, 0.6, "status", {},
                        {"hands_on_t_s": -2.5}, "rocking")

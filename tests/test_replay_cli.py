@@ -11,9 +11,9 @@ import pytest
 
 from daq.mcapio import iter_messages, read_info, read_metadata
 from rigtwin.cli import main
-from twin.measured import load_measured
-from twin.replay import run_against_twin
-from twin.testrun import TWIST_CHANNELS
+from twin.analysis.measured import load_measured
+from twin.analysis.replay import run_against_twin
+from twin.analysis.testrun import TWIST_CHANNELS
 
 RECORDINGS = Path(__file__).resolve().parents[1] / "recordings"
 

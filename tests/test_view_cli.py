@@ -28,8 +28,8 @@ def _small_rrd(path: Path) -> Path:
 def dashboard_rrd(tmp_path_factory: pytest.TempPathFactory) -> bytes:
     """The bytes of a real dashboard .rrd as ``rigtwin replay --rrd`` writes it."""
     pytest.importorskip("rerun")
-    from tests.twin._dashboard_data import synthetic_run
-    from twin.dashboard import write_rrd
+    from tests.twin.views._dashboard_data import synthetic_run
+    from twin.views.dashboard import write_rrd
 
     path = write_rrd(tmp_path_factory.mktemp("dash") / "dash.rrd", synthetic_run())
     return path.read_bytes()

@@ -91,7 +91,7 @@ nonneg_int = int_in(0, name="nonneg_int")
 wall_seconds = float_in(0.0, MAX_WALL_S, lo_open=True, name="wall_seconds")
 seed_int = int_in(0, MAX_SEED, name="seed")
 test_id_int = int_in(0, 65535, name="test_id")  # RIG_STATUS carries it in 16 bits
-#: released mass per side, as twin.experiments accepts it
+#: released mass per side, as twin.experiments.registry accepts it
 mass_kg = float_in(0.0, 1000.0, name="mass_kg")
 #: MCAP chunk interval (record/live --chunk-interval): at most 1 s of data at risk per chunk
 chunk_seconds = float_in(0.0, 1.0, lo_open=True, name="chunk_seconds")

@@ -56,9 +56,9 @@ def _record(args: argparse.Namespace, path: Path) -> dict[str, Any]:
     """Emulator and recorder on one virtual channel; returns recorder and emulator facts."""
     import can
 
-    from daq.emulator import EmulatorConfig, RigEmulator
     from daq.recorder import Recorder, TestMetadata, record_bus
     from daq.trigger import TriggerConfig
+    from emulator.rig import EmulatorConfig, RigEmulator
 
     channel = f"rigtwin-demo-{os.getpid()}"
     # realtime: a SCHED_FIFO sender where permitted, so the emulated nodes keep their rate

@@ -46,7 +46,7 @@ RIG_STATUS=<50F>'. Faults are injected after the release; the report lists each 
 def build_parser() -> argparse.ArgumentParser:
     from daq.bus import add_bus_arguments
     from daq.outputs import add_force_argument
-    from daq.plant import EXPERIMENTS
+    from emulator.plant import EXPERIMENTS
 
     p = argparse.ArgumentParser(
         prog="rigtwin emulate",
@@ -100,7 +100,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _default_times(args: argparse.Namespace) -> None:
     """A rocking test needs its hands-on phase and some rest before it on the bus and in the
     file, or neither the replay nor the live twin can fit the hands."""
-    from daq.plant import EXPERIMENTS as TESTS
+    from emulator.plant import EXPERIMENTS as TESTS
 
     rocking_s = TESTS[args.experiment].rocking_duration_s
     if args.pre is None:
@@ -112,9 +112,9 @@ def _default_times(args: argparse.Namespace) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from daq.bus import RigBus, bus_config_from_args
-    from daq.emulator import EmulatorConfig, RigEmulator, sample_rate_overrides
     from daq.outputs import check_output
     from daq.recorder import STOP_SIGNALS
+    from emulator.rig import EmulatorConfig, RigEmulator, sample_rate_overrides
 
     if args.record is not None:  # before simulating and sending: a test is never lost to it
         check_output(args.record, force=args.force, what="recording")
@@ -180,10 +180,10 @@ def _run(args: argparse.Namespace) -> int:
 def _run_and_record(args: argparse.Namespace, bus: Any, emu: Any, stop: Any) -> Any:
     """Stream in a thread and record from a second handle on the same bus (main thread)."""
     from daq.bus import RigBus, bus_config_from_args
-    from daq.emulator import sample_rate_overrides
+    from daq.play import enter_realtime, leave_realtime
     from daq.recorder import Recorder, TestMetadata, record_bus
-    from daq.replay import enter_realtime, leave_realtime
     from daq.trigger import TriggerConfig
+    from emulator.rig import sample_rate_overrides
 
     post = args.post if args.record_post is None else args.record_post
     trigger = TriggerConfig(source="any", pre_s=args.record_pre, post_s=post, mode="single",

@@ -2,14 +2,14 @@
 
 The DAQ recorder receives the bus (main thread) and writes the MCAP file with the release trigger
 armed; every decoded sample and event is also handed to the twin (a listener), which runs in a
-child process (:class:`twin.online_process.OnlineProcess`; batches every --step-interval, at
-SCHED_FIFO where permitted) or on a thread of this one (:class:`twin.online_worker.
+child process (:class:`twin.live.process.OnlineProcess`; batches every --step-interval, at
+SCHED_FIFO where permitted) or on a thread of this one (:class:`twin.live.worker.
 OnlineWorker`): it waits for the release, starts the model from the load the rig reports, and
 logs each measured STRAIN sample with its simulated partner to the dashboard
-(:class:`twin.dashboard.LiveDashboard`, only when --rrd or --web is given; twist and gaps every
---dashboard-interval, raw mV and accelerometers every 0.1 s). At the end the lag from a frame's
-receive time to its simulated sample being sent to the Rerun stream is reported (p50/p99), with
-the CPU time of the receive and twin threads.
+(:class:`twin.views.dashboard.LiveDashboard`, only when --rrd or --web is given; twist and gaps
+every --dashboard-interval, raw mV and accelerometers every 0.1 s). At the end the lag from a
+frame's receive time to its simulated sample being sent to the Rerun stream is reported (p50/p99),
+with the CPU time of the receive and twin threads.
 """
 
 from __future__ import annotations
@@ -222,7 +222,7 @@ class _Consumer:
 
     def finish(self) -> dict[str, Any]:
         """Close the dashboard; the totals and (when kept) all samples, picklable."""
-        from twin.online import concat
+        from twin.live.online import concat
 
         if self.dashboard is not None:
             self.dashboard.close()
@@ -241,13 +241,13 @@ _TWIN_PRIORITY = 5
 
 def _setup(opts: dict[str, Any]) -> tuple[Any, _Consumer, Any, Any]:
     """Twin, dashboard and consumer (in the twin's process: a child one or this one)."""
-    from twin.exact import ExactSolver
-    from twin.model import get_model
-    from twin.online import OnlineConfig, OnlineTwin
+    from twin.live.online import OnlineConfig, OnlineTwin
+    from twin.model.rig import get_model
+    from twin.solvers.exact.solver import ExactSolver
 
     sensor_map = None
     if opts["sensor_map"] is not None:
-        from twin.sensors import load_sensor_map
+        from twin.analysis.calibration import load_sensor_map
 
         sensor_map = load_sensor_map(opts["sensor_map"])
     system = get_model("rig")
@@ -255,7 +255,7 @@ def _setup(opts: dict[str, Any]) -> tuple[Any, _Consumer, Any, Any]:
                       solver=ExactSolver(system, backend=opts["backend"]))
     dashboard: Any = None
     if opts["rrd"] is not None or opts["web"]:
-        from twin.dashboard import LiveDashboard
+        from twin.views.dashboard import LiveDashboard
 
         # flushed by the consumer (every --dashboard-interval), never on its own
         dashboard = LiveDashboard(rrd_path=opts["rrd"], web=opts["web"],
@@ -325,8 +325,8 @@ def _run(args: argparse.Namespace) -> int:
     from daq.outputs import check_output
     from daq.recorder import Recorder, TestMetadata, print_progress, record_bus
     from daq.trigger import TriggerConfig
-    from twin.online_process import OnlineProcess
-    from twin.online_worker import OnlineWorker
+    from twin.live.process import OnlineProcess
+    from twin.live.worker import OnlineWorker
 
     if args.duration is not None and not args.duration > 0:
         raise ConfigError(f"--duration must be > 0 s, got {args.duration}")

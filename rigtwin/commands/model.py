@@ -20,7 +20,7 @@ import numpy as np
 from daq.errors import DaqError
 from daq.outputs import add_force_argument, check_output
 from twin.errors import ExperimentError, TwinError
-from twin.system import System
+from twin.model.system import System
 
 CONVENTION = (
     "I theta'' + C theta' + K theta = T - sum_c a_c F_c. For each clearance, "
@@ -172,13 +172,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"rigtwin model: error: {exc}", file=sys.stderr)
             return 1
     try:
-        from twin.model import get_model
+        from twin.model.rig import get_model
 
         options = {"with_bar": False} if args.no_bar else {}
         system = get_model(args.model, args.params, **options)
         experiment = None
         if args.experiment:
-            from twin.experiments import build_experiment
+            from twin.experiments.registry import build_experiment
 
             experiment = build_experiment(args.experiment, system, **_overrides(args.set))
         elif args.set:

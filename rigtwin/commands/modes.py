@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from twin.errors import ModelError, TwinError
-from twin.system import System
+from twin.model.system import System
 
 _ALIASES = {"pawl": "parking_pawl", "fd": "final_drive"}
 _VALUES = {"+1": 1, "1": 1, "-1": -1, "0": 0, "open": 0, "closed": 1, "+": 1, "-": -1}
@@ -110,8 +110,8 @@ def _table(result_json: dict[str, object], dof_names: Sequence[str]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        from twin.modal import modal_analysis
-        from twin.model import get_model
+        from twin.model.modal import modal_analysis
+        from twin.model.rig import get_model
 
         options: dict[str, object] = {"with_bar": False} if args.no_bar else {}
         if args.gear is not None:

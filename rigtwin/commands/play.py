@@ -64,7 +64,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from daq.bus import RigBus, bus_config_from_args
-    from daq.replay import ReplayConfig, Replayer, parse_ids
+    from daq.play import ReplayConfig, Replayer, parse_ids
 
     config = ReplayConfig(
         rate=args.rate,

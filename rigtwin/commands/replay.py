@@ -21,8 +21,8 @@ import numpy as np
 
 from daq.errors import DaqError
 from daq.outputs import add_force_argument, check_output, claimed_output
+from twin.analysis.testrun import TWIST_CHANNELS, TestRun
 from twin.errors import TwinError
-from twin.testrun import TWIST_CHANNELS, TestRun
 
 EPILOG = """\
 outputs (beside the recording unless a path is given):
@@ -205,10 +205,10 @@ def _pct(x: Any) -> str:
 
 def replay_recording(args: argparse.Namespace) -> dict[str, Path]:
     """Run the twin against ``args.recording`` and write the outputs; returns what was written."""
+    from twin.analysis.calibration import load_sensor_map
+    from twin.analysis.measured import load_measured
+    from twin.analysis.replay import run_against_twin
     from twin.errors import MeasurementError
-    from twin.measured import load_measured
-    from twin.replay import run_against_twin
-    from twin.sensors import load_sensor_map
 
     rec: Path = args.recording
     force = bool(getattr(args, "force", False))
@@ -244,18 +244,18 @@ def replay_recording(args: argparse.Namespace) -> dict[str, Path]:
         out.write_text(json.dumps(summary, indent=2) + "\n")
     written["summary"] = out
     if args.save_calibration:
-        from twin.sensors import SensorMap
+        from twin.analysis.calibration import SensorMap
 
         with claim("--save-calibration") as cal:
             SensorMap.from_dict(run.calibration).save(cal)
         written["calibration"] = cal
     if "--rrd" in outs:
-        from twin.dashboard import write_rrd
+        from twin.views.dashboard import write_rrd
 
         with claim("--rrd") as rrd:
             written["rrd"] = write_rrd(rrd, run)
     if "--report" in outs:
-        from twin.report import write_report
+        from twin.views.report.sheet import write_report
 
         with claim("--report") as png:
             written["report"] = write_report(png, run)

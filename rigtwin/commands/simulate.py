@@ -27,19 +27,19 @@ from rigtwin.commands._common import (
     positive_float,
     positive_int,
 )
-from twin.clunk import VARIANTS
 from twin.errors import TwinError
-from twin.experiments import (
+from twin.experiments.clunk import VARIANTS
+from twin.experiments.registry import (
     DRIVING_EXPERIMENTS,
     EXPERIMENTS,
     build_experiment,
     run_driving_experiment,
 )
-from twin.solvers import SOLVERS, SimulationResult, n_output_samples, output_bytes, solve
+from twin.solvers.integrate import SOLVERS, SimulationResult, n_output_samples, output_bytes, solve
 
 if TYPE_CHECKING:
-    from twin.clunk import ClunkResult
-    from twin.system import System
+    from twin.experiments.clunk import ClunkResult
+    from twin.model.system import System
 
 # Derived channels reported as peak twists, by their short JSON name.
 _TWISTS = {
@@ -126,7 +126,7 @@ DEFAULT_MAX_MEMORY_GB = 4.0
 # Peak memory per byte of result by output format (measured with --dt 1e-5: the run alone grows
 # by 1x the result, writing .npz by 1.7x, .csv by 4x through its Python lists).
 _MEMORY_FACTOR = {None: 1.0, ".npz": 2.0, ".csv": 4.0}
-_CLUNK_STEP_S = 2e-4  # at-clunk's fixed hold step (twin.clunk.run's default)
+_CLUNK_STEP_S = 2e-4  # at-clunk's fixed hold step (twin.experiments.clunk.run's default)
 
 
 def check_memory(system: System, duration_s: float, dt_s: float, out: Path | None,
@@ -325,7 +325,7 @@ def _driving_text(info: dict[str, Any]) -> str:
 
 
 def _main_driving(args: argparse.Namespace) -> int:
-    from twin.clunk_report import write_clunk_report
+    from twin.views.report.clunk import write_clunk_report
 
     try:
         given = [f"--{k.replace('_', '-')}" for k in _RIG_ONLY if getattr(args, k) is not None]
@@ -336,14 +336,15 @@ def _main_driving(args: argparse.Namespace) -> int:
             raise TwinError(f"{args.experiment}: runs on model at-powertrain, not {args.model!r}")
         if args.solver != "exact":
             raise TwinError(f"{args.experiment}: runs the exact solver with held inputs; the "
-                            "continuous-input Radau reference is twin.clunk.reference_run")
+                            "continuous-input Radau reference is "
+                            "twin.experiments.clunk.reference_run")
         if args.out is not None and args.out.suffix.lower() not in EXPORTERS:
             raise TwinError(f"{args.out}: unknown output format {args.out.suffix!r}; "
                             f"use one of {', '.join(EXPORTERS)}")
         _check_outputs(args)
         opts: dict[str, Any] = {}
         if args.duration is not None:
-            from twin.model import get_model
+            from twin.model.rig import get_model
 
             opts["duration_s"] = args.duration
             check_memory(get_model("at-powertrain", params_path=args.params), args.duration,
@@ -378,7 +379,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.experiment in DRIVING_EXPERIMENTS:
         return _main_driving(args)
     try:
-        from twin.model import get_model
+        from twin.model.rig import get_model
 
         if args.variant is not None or args.report is not None:
             raise TwinError(f"{args.experiment}: --variant and --report are for at-clunk only")

@@ -98,7 +98,7 @@ def _incomplete_rrd(path: Path) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from twin.webviewer import rerun_binary, serve_rrd
+    from twin.views.webviewer import rerun_binary, serve_rrd
 
     args = _parser().parse_args(argv)
     if not args.rrd.is_file():

@@ -13,18 +13,18 @@ import cantools
 import numpy as np
 import pytest
 
-from daq.emulator import (
+from daq.mcapio import iter_events, iter_raw, iter_samples, read_info, read_test_metadata
+from daq.play import ReplayConfig, enter_realtime, leave_realtime, replay
+from daq.recorder import Recorder, RecordingSummary, TestMetadata, record_bus
+from daq.schema import DEFAULT_DBC
+from daq.trigger import TriggerConfig
+from emulator.rig import (
     FAULT_KINDS,
     EmulatorConfig,
     EmulatorReport,
     RigEmulator,
     sample_rate_overrides,
 )
-from daq.mcapio import iter_events, iter_raw, iter_samples, read_info, read_test_metadata
-from daq.recorder import Recorder, RecordingSummary, TestMetadata, record_bus
-from daq.replay import ReplayConfig, enter_realtime, leave_realtime, replay
-from daq.schema import DEFAULT_DBC
-from daq.trigger import TriggerConfig
 from rigtwin.commands import emulate as emulate_cmd
 
 DB = cantools.database.load_file(str(DEFAULT_DBC), strict=True)
@@ -226,8 +226,8 @@ def test_cli_emulate_record(tmp_path: Path) -> None:
 def test_cli_emulate_rocking_defaults_record_what_the_replay_needs(tmp_path: Path) -> None:
     """Default times of a rocking test: the stream and the file hold the whole rocking and the
     rest before the hands go on, so the replay can fit the hands (3 cycles at 1.2 Hz)."""
-    from twin.measured import load_measured
-    from twin.replay import run_against_twin
+    from twin.analysis.measured import load_measured
+    from twin.analysis.replay import run_against_twin
 
     out = tmp_path / "rocking.mcap"
     rc = emulate_cmd.main(["-i", "virtual", "-c", "e2e-rocking", "--experiment", "rocking",

@@ -18,8 +18,8 @@ from daq.recover import recover
 from daq.schema import RAW_SCHEMA, RAW_SCHEMA_NAME, RAW_TOPIC, RawFrame, signal_schema
 from daq.source import LOST_CHUNK, open_source
 from rigtwin import cli
+from twin.analysis.measured import load_measured
 from twin.errors import MeasurementError
-from twin.measured import load_measured
 
 REPO = Path(__file__).resolve().parents[2]
 SAMPLES = sorted((REPO / "recordings").glob("*.mcap"))

@@ -14,10 +14,10 @@ import dataclasses
 
 import numpy as np
 
-from twin.experiments import build_experiment
-from twin.solvers import solve
-from twin.system import System
-from twin.testrun import TWIST_CHANNELS
+from twin.analysis.testrun import TWIST_CHANNELS
+from twin.experiments.registry import build_experiment
+from twin.model.system import System
+from twin.solvers.integrate import solve
 
 #: eps (2.2e-16) times the eigenvector condition of the rig model (a few thousand, from its
 #: spread of inertias), rounded up

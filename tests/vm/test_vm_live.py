@@ -17,9 +17,9 @@ import pytest
 from tests.twin._roundoff import restart_tol
 from tests.vm.conftest import VmRun
 from tests.vm.vmcheck import read_recording
-from twin.model import get_model
-from twin.online import OnlineConfig, OnlineTwin, replay_recording
-from twin.testrun import TWIST_CHANNELS
+from twin.analysis.testrun import TWIST_CHANNELS
+from twin.live.online import OnlineConfig, OnlineTwin, replay_recording
+from twin.model.rig import get_model
 
 pytestmark = pytest.mark.vm
 
@@ -69,7 +69,7 @@ def test_live_twin_follows_every_sample_over_vcan0(vm_run: VmRun,
           f"p99 {lag['p99_ms']:.1f} ms, max {lag['max_ms']:.1f} ms over {lag['samples']} "
           f"samples; CPU {summary['cpu']}")
     if (sc.dir / "live.rrd").is_file():
-        dashboard = pytest.importorskip("tests.twin.test_dashboard")
+        dashboard = pytest.importorskip("tests.twin.views.test_dashboard")
         series, _static, _events = dashboard.read_rrd(sc.dir / "live.rrd")
         for ch in TWIST_CHANNELS:
             np.testing.assert_array_equal(series[f"/simulated/{ch}"].recorded_ns, sim_t)

@@ -32,10 +32,10 @@ sys.path.insert(0, str(REPO))  # the tree this script belongs to, not whatever i
 
 # Imported before any fork, so the children start at once.
 import daq.bus  # noqa: E402  (imported lazily by the commands; pay for it once here)
-import daq.emulator  # noqa: E402
-import daq.recorder  # noqa: E402
-import daq.replay  # noqa: E402, F401
-import twin.online_worker  # noqa: E402, F401  (rigtwin live: the twin and its thread)
+import daq.play  # noqa: E402
+import daq.recorder  # noqa: E402, F401
+import emulator.rig  # noqa: E402, F401
+import twin.live.worker  # noqa: E402, F401  (rigtwin live: the twin and its thread)
 from rigtwin.commands import emulate as emulate_cmd  # noqa: E402
 from rigtwin.commands import live as live_cmd  # noqa: E402
 from rigtwin.commands import play as play_cmd  # noqa: E402

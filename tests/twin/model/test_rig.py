@@ -1,0 +1,137 @@
+"""The 10-DOF rig model: structure, sign convention, registry."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from twin.errors import ModelError
+from twin.model.modal import modal_analysis
+from twin.model.paramfile import DEFAULT_RIG_PARAMS, RigParams, load_rig_params
+from twin.model.rig import MODELS, RIG_DOFS, build_rig, get_model
+
+
+@pytest.fixture(scope="module")
+def params() -> RigParams:
+    return load_rig_params()
+
+
+def test_structure(params: RigParams) -> None:
+    s = build_rig(params)
+    assert s.n_dof == 10 and s.dof_names == RIG_DOFS
+    assert [c.name for c in s.clearances] == ["parking_pawl", "final_drive"]
+    assert {c.name for c in s.channels} == {
+        "twist_axle_left",
+        "twist_axle_right",
+        "twist_output_shaft",
+    }
+    assert s.meta["load_dofs"] == (s.dof("hub_left"), s.dof("hub_right"))
+    for key in ("arm_length_m", "mean_load_torque_nm", "g_m_per_s2", "params_path"):
+        assert key in s.meta
+    assert s.meta["params_path"] == str(DEFAULT_RIG_PARAMS)
+    k = s.stiffness_nm_per_rad
+    np.testing.assert_allclose(k, k.T, rtol=0, atol=0)
+    assert np.linalg.eigvalsh(k).min() > -1e-9 * np.abs(k).max()
+    assert np.count_nonzero(s.inertia_kgm2 - np.diag(np.diag(s.inertia_kgm2))) == 0
+
+
+def test_clearances_carry_the_paper_values(params: RigParams) -> None:
+    s = build_rig(params)
+    pawl, fd = s.clearance("parking_pawl"), s.clearance("final_drive")
+    assert pawl.dofs == (s.dof("trans_ring_gear"), None)
+    assert abs(pawl.coefficients_m[0]) == pytest.approx(0.0605)
+    assert (pawl.stiffness_n_per_m, pawl.lash_m) == (2e8, pytest.approx(3.8e-3))
+    assert fd.dofs == (s.dof("fd_pinion"), s.dof("fd_ring"))
+    assert fd.stiffness_n_per_m == 5e8
+    r_ring = abs(fd.coefficients_m[1])
+    assert fd.lash_m == pytest.approx(math.radians(1.1) * r_ring, rel=1e-12)
+    assert r_ring / abs(fd.coefficients_m[0]) == pytest.approx(params.geometry_final_drive_ratio)
+
+
+def test_mass_load_closes_side_plus_one_and_twists_read_positive(params: RigParams) -> None:
+    s = build_rig(params)
+    sign = float(s.meta["load_torque_sign"])  # type: ignore[arg-type]
+    t = np.zeros(s.n_dof)
+    t[list(s.meta["load_dofs"])] = sign * 100.0  # type: ignore[call-overload]
+    theta = np.asarray(np.linalg.solve(s.contact_stiffness((1, 1)), t), dtype=np.float64)
+    for c in s.clearances:
+        assert c.displacement_m(theta) > 0.0, c.name
+    for ch in s.channels:
+        assert ch.evaluate(theta) > 0.0, ch.name
+    # the pawl holds both hub torques reduced by the final drive: F r = 2 * 100 N m / n_F
+    pawl = s.clearance("parking_pawl")
+    force = pawl.stiffness_n_per_m * pawl.displacement_m(theta)
+    n_f = params.geometry_final_drive_ratio
+    assert float(force) * 0.0605 == pytest.approx(200.0 / n_f, rel=1e-9)
+
+
+def test_without_bar(params: RigParams) -> None:
+    a, b = build_rig(params), build_rig(params, with_bar=False)
+    h = a.dof("hub_left")
+    assert a.inertia_kgm2[h, h] - b.inertia_kgm2[h, h] == pytest.approx(
+        params.inertia_torsion_bar_kgm2
+    )
+    assert b.meta["mean_load_torque_nm"] == 0.0
+    assert a.meta["mean_load_torque_nm"] == pytest.approx(
+        9.81
+        * (
+            params.load_electromagnet_mass_kg * params.load_arm_length_m
+            + params.load_torsion_bar_mass_kg * params.load_torsion_bar_cg_arm_m
+        )
+    )
+
+
+@pytest.mark.parametrize(
+    ("state", "n_rigid"), [((1, 1), 0), ((-1, 1), 0), ((0, 1), 1), ((1, 0), 1), ((0, 0), 2)]
+)
+def test_rigid_body_modes_per_contact_state(
+    params: RigParams, state: tuple[int, int], n_rigid: int
+) -> None:
+    r = modal_analysis(build_rig(params), state)
+    assert sum(m.rigid for m in r.modes) == n_rigid
+    assert all(m.frequency_hz == 0.0 for m in r.modes[:n_rigid])
+    assert all(m.frequency_hz > 1.0 for m in r.modes[n_rigid:])
+
+
+def test_rigid_mode_follows_the_gear_ratios(params: RigParams) -> None:
+    s = build_rig(params)
+    shape = np.array(modal_analysis(s, (0, 1)).modes[0].shape)
+    n_f = params.geometry_final_drive_ratio
+    n_eff = params.geometry_tyre_radius_m / params.geometry_flywheel_radius_m
+    expected = np.array([1, 1, 1, 1, 1 / n_f, 1 / n_f, 1 / n_f, 1 / n_f, 1 / n_f, n_eff / n_f])
+    np.testing.assert_allclose(shape, expected, rtol=1e-8)
+
+
+def test_registry(params: RigParams, tmp_path: Path) -> None:
+    assert "rig" in MODELS
+    a = get_model("rig")
+    b = build_rig(params)
+    np.testing.assert_array_equal(a.stiffness_nm_per_rad, b.stiffness_nm_per_rad)
+    np.testing.assert_array_equal(a.damping_nms_per_rad, b.damping_nms_per_rad)
+    f = tmp_path / "stiff.toml"
+    f.write_text(
+        DEFAULT_RIG_PARAMS.read_text().replace(
+            "axle_left_nm_per_rad = ", "axle_left_nm_per_rad = 2"
+        )
+    )
+    c = get_model("rig", f, with_bar=False)
+    assert c.meta["params_path"] == str(f)
+    assert c.stiffness_nm_per_rad[4, 5] < a.stiffness_nm_per_rad[4, 5]  # 2xxxxx N m/rad
+    with pytest.raises(ModelError, match="unknown model 'nope'"):
+        get_model("nope")
+    with pytest.raises(ModelError, match="unknown option"):
+        get_model("rig", colour="red")
+
+
+def test_inertial_damping_is_on_the_tyre_diagonal(params: RigParams) -> None:
+    a = build_rig(params)
+    b = build_rig(replace(params, damping_tyre_inertial_each_nms_per_rad=0.0))
+    diff = a.damping_nms_per_rad - b.damping_nms_per_rad
+    expected = np.zeros((10, 10))
+    for name in ("tyre_left", "tyre_right"):
+        expected[a.dof(name), a.dof(name)] = params.damping_tyre_inertial_each_nms_per_rad
+    np.testing.assert_allclose(diff, expected, atol=1e-12)

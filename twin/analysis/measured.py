@@ -1,0 +1,435 @@
+"""One recorded rig test as arrays: the measured side of a twin-versus-rig comparison.
+
+:func:`load_measured` reads an MCAP recording (through :mod:`daq.mcapio`) into a
+:class:`MeasuredTest`: one :class:`SignalBlock` per DBC message (sample times and signal arrays,
+sorted by time), the recorder's events, the test metadata, the masses and arm length of the test
+and the release instant.
+
+Release time. The recorder marks the release from the 50 Hz RIG_STATUS magnet falling edge, so
+its ``release``/``trigger`` event can be up to one status period (20 ms) late. The release is
+refined from the 2 kHz data (:func:`refine_release`):
+
+* bar-end accelerometers: the bar springs back the instant the magnet lets go, a step of tens of
+  m/s^2 in one sample. The first sample whose step from its predecessor exceeds a threshold
+  (a multiple of the robust noise of the sample-to-sample differences before the search window)
+  is the first one after the release; the release is put halfway between it and its
+  predecessor (the best estimate of an instant known to lie in that interval).
+* strain departure (used when no bar accelerometer is recorded or no onset is found): after a
+  load step the twist leaves its pre-release level quadratically in time (constant initial
+  acceleration), so ``sqrt(|strain - level|)`` grows linearly; a line fitted to it over the first
+  few ms after the departure, extrapolated back to zero, gives the release.
+
+Both estimates and the raw status-edge time are kept (:attr:`MeasuredTest.release_estimates_ns`,
+:attr:`MeasuredTest.release_raw_t_ns`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from daq.codec import DecodedSample
+from daq.errors import RecordingError
+from daq.mcapio import Event
+from daq.source import DataGap, data_gaps, open_source
+from twin.analysis.testrun import TEST_STATE_ROCKING
+from twin.errors import MeasurementError
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+TEST_METADATA = "rigtwin.test"
+STATUS_MESSAGE = "RIG_STATUS"
+STRAIN_MESSAGE = "STRAIN"
+ACCEL_MESSAGE = "ACCEL"
+BAR_ACCEL_SIGNALS: tuple[str, ...] = ("bar_left_m_per_s2", "bar_right_m_per_s2")
+STRAIN_SIGNAL_NAMES: tuple[str, ...] = ("axle_left_mV", "axle_right_mV", "output_shaft_mV")
+MAGNET_SIGNALS: tuple[str, ...] = ("magnet_left", "magnet_right")
+
+
+@dataclass(frozen=True)
+class SignalBlock:
+    """All samples of one DBC message, sorted by sample time.
+
+    Attributes
+    ----------
+    message : DBC message name (``STRAIN``, ``ACCEL``, ``RIG_STATUS``)
+    t_ns : (n,) int64 sample times as recorded
+    values : signal name -> (n,) float64 (NaN where a sample lacked the signal)
+    """
+
+    message: str
+    t_ns: IntArray
+    values: dict[str, FloatArray]
+
+    def signal(self, name: str) -> FloatArray:
+        """Values of one signal, shape (n,)."""
+        try:
+            return self.values[name]
+        except KeyError:
+            raise MeasurementError(
+                f"message {self.message} has no signal {name!r} "
+                f"(has: {', '.join(sorted(self.values))})"
+            ) from None
+
+
+@dataclass(frozen=True)
+class MeasuredTest:
+    """One recorded test (see module doc for the release time).
+
+    Attributes
+    ----------
+    source : recording path
+    test_id, experiment : from the test metadata (experiment guessed from RIG_STATUS if absent)
+    trigger_t_ns : the recorder's first trigger, or None
+    release_t_ns : release instant refined from the 2 kHz data
+    masses_kg : (left, right) released masses, from the last RIG_STATUS before the release
+        (fallback: metadata)
+    arm_length_m : load arm from RIG_STATUS (fallback metadata; NaN when neither has it)
+    blocks : message name -> SignalBlock
+    events : the recording's /events, in file order
+    metadata : the test metadata record (``rigtwin.test``); other records as ``record/key``
+    release_raw_t_ns : the status-edge release time the recorder marked
+    release_method : which estimate ``release_t_ns`` is (``bar accelerometer onset``,
+        ``strain departure`` or ``status edge``)
+    release_estimates_ns : every estimate that was found, by method
+    """
+
+    source: str
+    test_id: str
+    experiment: str
+    trigger_t_ns: int | None
+    release_t_ns: int
+    masses_kg: tuple[float, float]
+    arm_length_m: float
+    blocks: dict[str, SignalBlock]
+    events: tuple[Event, ...]
+    metadata: dict[str, str]
+    release_raw_t_ns: int = 0
+    release_method: str = "status edge"
+    release_estimates_ns: dict[str, int] = field(default_factory=dict)
+    #: lost data (skipped chunks, time gaps, dropped frames) overlapping the samples read
+    gaps: tuple[DataGap, ...] = ()
+
+    def block(self, message: str) -> SignalBlock:
+        try:
+            return self.blocks[message]
+        except KeyError:
+            raise MeasurementError(f"{self.source}: recording has no {message} samples") from None
+
+    def t_s(self, message: str) -> FloatArray:
+        """Seconds from the release of a message's samples, shape (n,)."""
+        return np.asarray((self.block(message).t_ns - self.release_t_ns) * 1e-9, dtype=np.float64)
+
+
+# -- reading ----------------------------------------------------------------------------------
+
+
+def _blocks(samples: Iterable[DecodedSample]) -> dict[str, SignalBlock]:
+    """Samples into per-message arrays: one column list per signal, no row dicts kept."""
+    times: dict[str, list[int]] = {}
+    cols: dict[str, dict[str, list[float]]] = {}
+    for s in samples:
+        t = times.setdefault(s.message, [])
+        c = cols.setdefault(s.message, {})
+        n = len(t)
+        t.append(s.t_ns)
+        for k, v in s.values.items():
+            col = c.get(k)
+            if col is None:
+                col = c[k] = [math.nan] * n  # a signal first seen late: NaN before
+            col.append(_num(v))
+        for col in c.values():
+            if len(col) == n:  # a sample lacking the signal
+                col.append(math.nan)
+    out: dict[str, SignalBlock] = {}
+    for msg, tl in times.items():
+        t_arr = np.asarray(tl, dtype=np.int64)
+        order = np.argsort(t_arr, kind="stable")
+        values = {name: np.asarray(col, dtype=np.float64)[order]
+                  for name, col in sorted(cols[msg].items())}
+        out[msg] = SignalBlock(msg, t_arr[order], values)
+    return out
+
+
+def _num(v: Any) -> float:
+    if v is None or isinstance(v, str):
+        return math.nan
+    return float(v)
+
+
+def _flat_metadata(records: dict[str, dict[str, str]]) -> dict[str, str]:
+    out = dict(records.get(TEST_METADATA, {}))
+    for name, rec in records.items():
+        if name != TEST_METADATA:
+            out.update({f"{name}/{k}": v for k, v in rec.items()})
+    return out
+
+
+def _magnet_edge_ns(status: SignalBlock) -> int | None:
+    """First time a magnet goes from holding (1) to released (0), or None."""
+    best: int | None = None
+    for name in MAGNET_SIGNALS:
+        v = status.values.get(name)
+        if v is None:
+            continue
+        edge = np.flatnonzero((v[:-1] > 0.5) & (v[1:] <= 0.5))
+        if edge.size:
+            t = int(status.t_ns[edge[0] + 1])
+            best = t if best is None else min(best, t)
+    return best
+
+
+def _raw_release_ns(path: Path, events: tuple[Event, ...],
+                    status: SignalBlock | None) -> tuple[int, int | None]:
+    triggers = [e.t_ns for e in events if e.kind == "trigger"]
+    trigger = triggers[0] if triggers else None
+    releases = [e.t_ns for e in events if e.kind == "release"]
+    if releases:
+        return min(releases), trigger
+    edge = _magnet_edge_ns(status) if status is not None else None
+    if edge is not None:
+        return edge, trigger
+    if trigger is not None:
+        return trigger, trigger
+    raise MeasurementError(
+        f"{path}: no release found (no 'release' or 'trigger' event and no magnet falling "
+        f"edge in {STATUS_MESSAGE})"
+    )
+
+
+def _status_before(status: SignalBlock | None, t_ns: int) -> dict[str, float]:
+    """Values of the last status sample strictly before ``t_ns`` (empty if none)."""
+    if status is None:
+        return {}
+    k = int(np.searchsorted(status.t_ns, t_ns, side="left")) - 1
+    if k < 0:
+        return {}
+    return {name: float(v[k]) for name, v in status.values.items() if np.isfinite(v[k])}
+
+
+def _meta_float(meta: dict[str, str], key: str) -> float | None:
+    try:
+        return float(meta[key])
+    except (KeyError, ValueError):
+        return None
+
+
+def _experiment(path: Path, meta: dict[str, str], status: dict[str, float],
+                masses: tuple[float, float]) -> str:
+    name = meta.get("experiment", "").strip()
+    if name:
+        return name
+    # older recordings without the metadata: what the rig status says about the test
+    if status.get("test_state") == TEST_STATE_ROCKING:
+        return "rocking"
+    if max(masses) > 0:
+        return "mass-release-2" if max(masses) >= 12.5 else "mass-release-1"
+    raise MeasurementError(f"{path}: cannot tell the experiment (no 'experiment' metadata, "
+                           "no masses and no rocking state in RIG_STATUS)")
+
+
+#: the analysis window read around the recorded release: rocking needs its pre-trigger time
+#: (6 s by default) and some rest before it; the comparison windows end 1.4 s after release
+ANALYSIS_PRE_S = 10.0
+ANALYSIS_POST_S = 10.0
+
+
+def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
+                  post_s: float = ANALYSIS_POST_S) -> MeasuredTest:
+    """Read a rig recording into a :class:`MeasuredTest`.
+
+    Only the samples from ``pre_s`` before to ``post_s`` after the recorded release are read
+    (for MCAP, only the chunks holding them), so memory follows the window, not the file.
+
+    Raises
+    ------
+    MeasurementError
+        the file cannot be read (wraps :class:`daq.errors.RecordingError`), has no STRAIN
+        samples, or no release can be found.
+    """
+    p = Path(path)
+    try:
+        with open_source(p) as src:
+            events = tuple(src.events())
+            records = src.metadata()
+            status = None
+            if not any(e.kind in ("release", "trigger") for e in events):
+                status = _blocks(src.samples([STATUS_MESSAGE])).get(STATUS_MESSAGE)
+            raw_ns, trigger_ns = _raw_release_ns(p, events, status)
+            lo, hi = raw_ns - round(pre_s * 1e9), raw_ns + round(post_s * 1e9)
+            blocks = _blocks(src.samples(start_ns=lo, end_ns=hi))
+    except RecordingError as exc:
+        raise MeasurementError(f"{p}: cannot read the recording: {exc}") from exc
+    if STRAIN_MESSAGE not in blocks or blocks[STRAIN_MESSAGE].t_ns.size < 16:
+        raise MeasurementError(f"{p}: recording has no {STRAIN_MESSAGE} samples (or fewer "
+                               "than 16); nothing to compare with the twin")
+    missing = [s for s in STRAIN_SIGNAL_NAMES if s not in blocks[STRAIN_MESSAGE].values]
+    if missing:
+        raise MeasurementError(f"{p}: {STRAIN_MESSAGE} lacks signal(s) {', '.join(missing)}")
+    t_strain = blocks[STRAIN_MESSAGE].t_ns
+    gaps = tuple(g for g in data_gaps(events)
+                 if g.overlaps(int(t_strain[0]), int(t_strain[-1]) + 1))
+    meta = _flat_metadata(records)
+    status = blocks.get(STATUS_MESSAGE)
+    st = _status_before(status, raw_ns)
+    masses = (
+        _first(st.get("mass_left_kg"), _meta_float(meta, "mass_left_kg"), 0.0),
+        _first(st.get("mass_right_kg"), _meta_float(meta, "mass_right_kg"), 0.0),
+    )
+    arm = _first(st.get("arm_length_m"), _meta_float(meta, "arm_length_m"), math.nan)
+    test_id = meta.get("test_id") or (str(int(st["test_id"])) if "test_id" in st else "")
+    experiment = _experiment(p, meta, st, masses)
+    release_ns, method, estimates = refine_release(blocks, raw_ns)
+    return MeasuredTest(
+        source=str(p), test_id=test_id, experiment=experiment, trigger_t_ns=trigger_ns,
+        release_t_ns=release_ns, masses_kg=masses, arm_length_m=arm, blocks=blocks,
+        events=events, metadata=meta, release_raw_t_ns=raw_ns, release_method=method,
+        release_estimates_ns=estimates, gaps=gaps,
+    )
+
+
+def _first(*values: float | None) -> float:
+    for v in values:
+        if v is not None and math.isfinite(v):
+            return float(v)
+    return math.nan
+
+
+# -- release refinement -----------------------------------------------------------------------
+
+#: the status edge lags the release by at most one 50 Hz period; a little margin on both sides
+SEARCH_BEFORE_S = 0.025
+SEARCH_AFTER_S = 0.0025
+BASELINE_S = 0.2
+DEPARTURE_LATE_S = 0.008
+
+
+def _robust_sigma(x: FloatArray) -> float:
+    if x.size == 0:
+        return math.nan
+    return float(1.4826 * np.median(np.abs(x - np.median(x))))
+
+
+def accel_onset_ns(block: SignalBlock, raw_ns: int, signals: Iterable[str] = BAR_ACCEL_SIGNALS,
+                   *, k_sigma: float = 12.0, min_step: float = 20.0) -> int | None:
+    """Release from the bar-accelerometer knock (see module doc), or None if none is found.
+
+    ``min_step`` is in the signal's unit (m/s^2): the knock is tens of m/s^2 in one sample,
+    far above both the noise and any rocking motion.
+    """
+    t = block.t_ns
+    lo = raw_ns - round(SEARCH_BEFORE_S * 1e9)
+    hi = raw_ns + round(SEARCH_AFTER_S * 1e9)
+    best: int | None = None
+    for name in signals:
+        v = block.values.get(name)
+        if v is None:
+            continue
+        d = np.diff(v)
+        base = (t[1:] >= lo - round(BASELINE_S * 1e9)) & (t[1:] < lo)
+        sigma = _robust_sigma(d[base & np.isfinite(d)])
+        thr = max(k_sigma * sigma if math.isfinite(sigma) else 0.0, min_step)
+        cand = np.flatnonzero((t[1:] >= lo) & (t[1:] <= hi) & (np.abs(d) > thr))
+        if cand.size:
+            k = int(cand[0]) + 1  # first sample after the release
+            est = int((t[k - 1] + t[k]) // 2)
+            best = est if best is None else min(best, est)
+    return best
+
+
+def strain_departure_ns(block: SignalBlock, raw_ns: int,
+                        signals: Iterable[str] = STRAIN_SIGNAL_NAMES, *, k_sigma: float = 8.0,
+                        fit_s: float = 0.004) -> int | None:
+    """Release back-extrapolated from the strain departure (median over channels), or None.
+
+    The pre-release level is a straight line fitted over :data:`BASELINE_S` before the search
+    window (so a slow drift is allowed); the departure is the first sample in the window from
+    which |strain - level| stays above ``k_sigma`` noise for 3 samples; ``sqrt(|dev|)`` over
+    ``fit_s`` from there is fitted with a line whose zero is the estimate.
+    """
+    t = block.t_ns
+    lo = raw_ns - round(SEARCH_BEFORE_S * 1e9)
+    hi = raw_ns + round(SEARCH_AFTER_S * 1e9)
+    # a small step needs a few ms to rise out of the noise: look for it a little longer, but
+    # its back-extrapolated start must fall inside the search window
+    hi_seen = hi + round(DEPARTURE_LATE_S * 1e9)
+    base = (t >= lo - round(BASELINE_S * 1e9)) & (t < lo)
+    if base.sum() < 20:
+        return None
+    estimates = []
+    for name in signals:
+        v = block.values.get(name)
+        if v is None:
+            continue
+        tb = (t[base] - lo) * 1e-9
+        coef = np.polyfit(tb, v[base], 1)
+        dev = v - np.polyval(coef, (t - lo) * 1e-9)
+        sigma = _robust_sigma(dev[base])
+        if not sigma > 0:
+            continue
+        above = np.abs(dev) > k_sigma * sigma
+        idx = np.flatnonzero((t >= lo) & (t <= hi_seen) & above)
+        start = next((int(i) for i in idx if i + 2 < t.size and above[i + 1] and above[i + 2]),
+                     None)
+        if start is None:
+            continue
+        sel = (t >= t[start]) & (t <= t[start] + round(fit_s * 1e9))
+        sel &= np.sign(dev) == np.sign(dev[start])
+        if sel.sum() < 3:
+            continue
+        ts = (t[sel] - t[start]) * 1e-9
+        a, b = np.polyfit(ts, np.sqrt(np.abs(dev[sel])), 1)
+        if not a > 0:
+            continue
+        t0 = -b / a  # seconds from the departure sample (negative: before it)
+        est = int(t[start]) + round(t0 * 1e9)
+        if -0.01 < t0 <= 0.0005 and lo <= est <= hi:  # a genuine quadratic onset
+            estimates.append(est)
+    if not estimates:
+        return None
+    return int(np.median(estimates))
+
+
+def refine_release(blocks: dict[str, SignalBlock],
+                   raw_ns: int) -> tuple[int, str, dict[str, int]]:
+    """Refined release time, the method that gave it and every estimate found.
+
+    The accelerometer onset is preferred (the paper's rig triggers from the bar-end
+    accelerometer); the strain departure is the fallback; the raw status edge the last resort.
+    """
+    estimates: dict[str, int] = {"status edge": raw_ns}
+    acc = blocks.get(ACCEL_MESSAGE)
+    if acc is not None:
+        e = accel_onset_ns(acc, raw_ns)
+        if e is not None:
+            estimates["bar accelerometer onset"] = e
+    strain = blocks.get(STRAIN_MESSAGE)
+    if strain is not None:
+        e = strain_departure_ns(strain, raw_ns)
+        if e is not None:
+            estimates["strain departure"] = e
+    for method in ("bar accelerometer onset", "strain departure", "status edge"):
+        if method in estimates:
+            return estimates[method], method, estimates
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def describe(m: MeasuredTest) -> dict[str, Any]:
+    """JSON-ready summary of the measured test's identity and timing."""
+    return {
+        "source": m.source, "test_id": m.test_id, "experiment": m.experiment,
+        "masses_kg": list(m.masses_kg), "arm_length_m": m.arm_length_m,
+        "release_t_ns": m.release_t_ns, "release_raw_t_ns": m.release_raw_t_ns,
+        "release_method": m.release_method,
+        "release_estimates_ns": dict(m.release_estimates_ns),
+        "samples": {k: int(b.t_ns.size) for k, b in m.blocks.items()},
+        "metadata": json.loads(json.dumps(m.metadata)),
+    }

@@ -1,0 +1,293 @@
+"""The rig's free-vibration experiments (paper section 6), registered by name.
+
+Each builder turns a :class:`~twin.model.system.System` (which must carry the rig's load metadata:
+``load_dofs``, ``arm_length_m``, ``mean_load_torque_nm``, ``g_m_per_s2`` and optionally
+``load_torque_sign``, default -1 as in the paper's torque vector) and keyword overrides into an
+:class:`ExperimentSetup`:
+
+* ``mass-release-1`` -- about 5 kg per side released: the lashes stay closed (no clunk);
+* ``mass-release-2`` -- 20 kg per side released: the pawl and final drive separate (clunk);
+* ``rocking`` -- experiment III: the driveline is rocked by hand at the torsion bars with
+  alternating piecewise-constant hub torques near the first-mode frequency, then left free;
+  double-sided impacts recede to single-sided ones;
+* ``at-clunk`` -- the driving clunk event of paper section 5 on the at-powertrain model, in the
+  parallel registry :data:`DRIVING_EXPERIMENTS` (run by :func:`run_driving_experiment`).
+
+Load torque at each hub: ``sign * (T_M + m g arm)`` before release, ``sign * T_M`` after. The
+initial state is the static equilibrium of the piecewise-linear system under the full load, found
+in the contact state that is consistent with it (the lashes taken up, cf. the paper's eq. 22-24),
+with zero velocity.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from twin.errors import ExperimentError
+from twin.model.system import System
+from twin.solvers.integrate import Inputs
+
+if TYPE_CHECKING:
+    from twin.experiments.clunk import ClunkResult
+
+FloatArray = NDArray[np.float64]
+State = tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class ExperimentSetup:
+    """Everything a solver needs for one experiment.
+
+    Attributes
+    ----------
+    torque_before_nm, torque_after_nm : (n_dof,) applied torque before t = 0 and from t = 0+
+    theta0_rad, omega0_rad_per_s : (n_dof,) initial state (static equilibrium, at rest)
+    state0 : contact state of the initial equilibrium (one entry per clearance)
+    schedule_t_s : (k,) start times of the piecewise-constant torques after release (first 0)
+    schedule_torque_nm : (k, n_dof); its last row equals torque_after_nm
+    parameters : the values used (masses, arm, T_M, ...), for reports
+    """
+
+    name: str
+    torque_before_nm: FloatArray
+    torque_after_nm: FloatArray
+    theta0_rad: FloatArray
+    omega0_rad_per_s: FloatArray
+    state0: State
+    duration_s: float
+    schedule_t_s: FloatArray
+    schedule_torque_nm: FloatArray
+    parameters: dict[str, float] = field(default_factory=dict)
+
+    def to_inputs(self) -> Inputs:
+        return Inputs(
+            self.theta0_rad, self.omega0_rad_per_s, self.schedule_t_s,
+            self.schedule_torque_nm, self.state0,
+        )
+
+
+def static_equilibrium(
+    system: System, torque_nm: FloatArray, states: Sequence[State] | None = None
+) -> tuple[FloatArray, State]:
+    """Static equilibrium of the piecewise-linear system under a constant torque.
+
+    Every contact state is tried: K_s theta = T + T_delta(s) is solved where K_s is regular and
+    the solution is kept only if it is consistent (closed clearances compressed on their own
+    flank, open ones inside their lash band). ``states`` restricts the search (e.g. to the state
+    found for a similar load); all 3**n_clearance states are tried by default.
+
+    Returns
+    -------
+    theta_rad : shape (n_dof,)
+    state : the consistent contact state
+    """
+    torque = np.asarray(torque_nm, dtype=float)
+    found: list[tuple[FloatArray, State]] = []
+    candidates = (itertools.product((1, -1, 0), repeat=len(system.clearances))
+                  if states is None else states)
+    for state in candidates:
+        k = system.contact_stiffness(state)
+        rhs = torque + system.contact_offset_torque(state)
+        sol, *_ = np.linalg.lstsq(k, rhs, rcond=None)
+        theta: FloatArray = np.asarray(sol, dtype=np.float64)
+        if float(np.linalg.norm(k @ theta - rhs)) > 1e-9 * max(float(np.linalg.norm(rhs)), 1e-12):
+            continue  # singular here and the load has no equilibrium in this state
+        if np.linalg.matrix_rank(k) < system.n_dof:
+            continue  # neutral: no unique equilibrium
+        if all(_consistent(c.displacement_m(theta), c.lash_m, s)
+               for c, s in zip(system.clearances, state, strict=True)):
+            found.append((theta, state))
+    if len(found) != 1:
+        states = [s for _, s in found]
+        raise ExperimentError(
+            f"{system.name}: the load has {len(found)} static equilibria "
+            f"(contact states {states}); cannot start at rest"
+        )
+    return found[0]
+
+
+def _consistent(x: FloatArray, lash_m: float, side: int) -> bool:
+    xv = float(x)
+    if side == 0:
+        return abs(xv) <= 0.5 * lash_m
+    return side * xv > 0.5 * lash_m
+
+
+def _meta_float(system: System, key: str, over: dict[str, Any]) -> float:
+    if key in over:
+        return float(over.pop(key))
+    if key not in system.meta:
+        raise ExperimentError(f"{system.name}: model has no {key!r} (pass it as an override)")
+    return float(system.meta[key])  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class _Load:
+    dofs: tuple[int, int]
+    sign: float
+    arm_m: float
+    mean_nm: float
+    g: float
+
+    def torque(self, n: int, m_left: float, m_right: float) -> FloatArray:
+        t = np.zeros(n)
+        t[self.dofs[0]] = self.sign * (self.mean_nm + m_left * self.g * self.arm_m)
+        t[self.dofs[1]] = self.sign * (self.mean_nm + m_right * self.g * self.arm_m)
+        return t
+
+
+def _load(system: System, over: dict[str, Any]) -> _Load:
+    dofs = system.meta.get("load_dofs")
+    if not isinstance(dofs, (tuple, list)) or len(dofs) != 2:
+        raise ExperimentError(f"{system.name}: model meta has no 'load_dofs' (left, right hub)")
+    sign = float(system.meta.get("load_torque_sign", -1.0))  # type: ignore[arg-type]
+    load = _Load(
+        (int(dofs[0]), int(dofs[1])), sign, _meta_float(system, "arm_length_m", over),
+        _meta_float(system, "mean_load_torque_nm", over), _meta_float(system, "g_m_per_s2", over),
+    )
+    finite = all(math.isfinite(v) for v in (load.arm_m, load.mean_nm, load.g))
+    if not finite or load.arm_m < 0 or load.mean_nm < 0 or load.g <= 0:
+        raise ExperimentError(f"{system.name}: arm ({load.arm_m}), mean load ({load.mean_nm}) "
+                              f"and g ({load.g}) must be finite and non-negative")
+    return load
+
+
+def _mass(over: dict[str, Any], key: str, default: float) -> float:
+    v = float(over.pop(key, default))
+    if not 0.0 <= v <= 1000.0:
+        raise ExperimentError(f"{key} = {v} kg is outside 0..1000 kg")
+    return v
+
+
+def _duration(over: dict[str, Any], default: float) -> float:
+    v = float(over.pop("duration_s", default))
+    if not (v > 0 and math.isfinite(v)):
+        raise ExperimentError(f"duration_s = {v} must be positive and finite")
+    return v
+
+
+def _mass_release(default_mass_kg: float) -> Callable[[str, System, dict[str, Any]],
+                                                     ExperimentSetup]:
+    def build(name: str, system: System, over: dict[str, Any]) -> ExperimentSetup:
+        load = _load(system, over)
+        m_l = _mass(over, "mass_left_kg", default_mass_kg)
+        m_r = _mass(over, "mass_right_kg", default_mass_kg)
+        duration = _duration(over, 3.0)
+        _no_leftovers(name, over)
+        before = load.torque(system.n_dof, m_l, m_r)
+        after = load.torque(system.n_dof, 0.0, 0.0)
+        theta0, state0 = static_equilibrium(system, before)
+        params = {"mass_left_kg": m_l, "mass_right_kg": m_r, "arm_length_m": load.arm_m,
+                  "mean_load_torque_nm": load.mean_nm, "g_m_per_s2": load.g}
+        return ExperimentSetup(
+            name, before, after, theta0, np.zeros(system.n_dof), state0, duration,
+            np.array([0.0]), after[None, :], params,
+        )
+
+    return build
+
+
+def first_mode_hz(system: System, state: State) -> float:
+    """Lowest non-zero undamped natural frequency of a contact state (Hz)."""
+    import scipy.linalg
+
+    w2 = scipy.linalg.eigh(system.contact_stiffness(state), system.inertia_kgm2,
+                           eigvals_only=True)
+    w2 = w2[w2 > 1e-9 * max(float(w2.max()), 1.0)]
+    if w2.size == 0:
+        raise ExperimentError(f"{system.name}: contact state {state} has no elastic mode")
+    return float(np.sqrt(w2.min()) / (2 * np.pi))
+
+
+def _rocking(name: str, system: System, over: dict[str, Any]) -> ExperimentSetup:
+    load = _load(system, over)
+    m_l = _mass(over, "mass_left_kg", 0.0)
+    m_r = _mass(over, "mass_right_kg", 0.0)
+    hand = float(over.pop("hand_torque_nm", 3.0 * max(load.mean_nm, 1.0)))
+    cycles = int(over.pop("rock_cycles", 3))
+    duration = _duration(over, 6.0)
+    freq = over.pop("rock_frequency_hz", None)
+    _no_leftovers(name, over)
+    if cycles < 1 or not (hand > 0 and math.isfinite(hand)):
+        raise ExperimentError(f"{name}: rock_cycles must be >= 1 and hand_torque_nm finite and "
+                              f"> 0 (got {cycles}, {hand})")
+    rest = load.torque(system.n_dof, m_l, m_r)
+    theta0, state0 = static_equilibrium(system, rest)
+    f = first_mode_hz(system, state0) if freq is None else float(freq)
+    if not (f > 0 and math.isfinite(f)):
+        raise ExperimentError(f"{name}: rock_frequency_hz must be positive and finite, got {f}")
+    half = 0.5 / f
+    push = np.zeros(system.n_dof)
+    push[list(load.dofs)] = load.sign * hand  # first push along the load, then against it
+    times = [i * half for i in range(2 * cycles + 1)]
+    rows = [rest + (push if i % 2 == 0 else -push) for i in range(2 * cycles)] + [rest]
+    params = {"mass_left_kg": m_l, "mass_right_kg": m_r, "arm_length_m": load.arm_m,
+              "mean_load_torque_nm": load.mean_nm, "g_m_per_s2": load.g,
+              "hand_torque_nm": hand, "rock_cycles": float(cycles), "rock_frequency_hz": f}
+    return ExperimentSetup(
+        name, rest, rest, theta0, np.zeros(system.n_dof), state0, duration,
+        np.array(times), np.array(rows), params,
+    )
+
+
+def _no_leftovers(name: str, over: dict[str, Any]) -> None:
+    if over:
+        raise ExperimentError(f"experiment {name!r}: unknown override(s) {', '.join(sorted(over))}")
+
+
+EXPERIMENTS: dict[str, Callable[[str, System, dict[str, Any]], ExperimentSetup]] = {
+    "mass-release-1": _mass_release(5.0),
+    "mass-release-2": _mass_release(20.0),
+    "rocking": _rocking,
+}
+
+
+def _at_clunk(variant: str = "baseline", params_path: Path | None = None,
+              **options: Any) -> ClunkResult:
+    from twin.experiments import clunk  # local: the driving event pulls in the powertrain model
+
+    return clunk.run(clunk.setup(variant, params_path), **options)
+
+
+# Driving events (paper section 5): their inputs vary with time and with the state (engine speed,
+# tyre angle), which an ExperimentSetup's piecewise-constant torque schedule cannot carry, so each
+# runs its own integration: name -> run(variant, params_path, **options) -> result.
+DRIVING_EXPERIMENTS: dict[str, Callable[..., ClunkResult]] = {
+    "at-clunk": _at_clunk,  # twin.experiments.clunk: throttle lift, brake tap and hold on the hill
+}
+
+
+def run_driving_experiment(name: str, variant: str = "baseline",
+                           params_path: Path | None = None, **options: Any) -> ClunkResult:
+    """Run a registered driving event (see DRIVING_EXPERIMENTS)."""
+    try:
+        runner = DRIVING_EXPERIMENTS[name]
+    except KeyError:
+        raise ExperimentError(
+            f"unknown driving experiment {name!r}; known: {', '.join(DRIVING_EXPERIMENTS)}"
+        ) from None
+    return runner(variant, params_path, **options)
+
+
+def build_experiment(name: str, system: System, **overrides: Any) -> ExperimentSetup:
+    """Build a registered experiment for ``system``; overrides name the parameters to change."""
+    try:
+        builder = EXPERIMENTS[name]
+    except KeyError:
+        if name in DRIVING_EXPERIMENTS:
+            raise ExperimentError(
+                f"{name!r} is a driving event with state-dependent inputs, not a "
+                "piecewise-constant setup; run it with run_driving_experiment()"
+            ) from None
+        raise ExperimentError(
+            f"unknown experiment {name!r}; known: {', '.join(EXPERIMENTS)}"
+        ) from None
+    return builder(name, system, {k: v for k, v in overrides.items() if v is not None})

@@ -1,0 +1,5 @@
+"""The model core: the System contract, torsional elements, modal analysis, parameter files and
+their validator, the rig model and the model registry (data: params/*.toml).
+
+May import: twin.errors only.
+"""

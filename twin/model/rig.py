@@ -1,0 +1,224 @@
+"""The 10-DOF torsional model of the rig in park, grounded at the parking pawl (paper fig. 17).
+
+Coordinates (index name), all rotations in rad about each part's own axis::
+
+                 pawl (clearance, 2e8 N/m at r = 60.5 mm, lash 3.8 mm)
+    ground -//-[ 0 trans_ring_gear ]--k_os--[ 1 output_shaft ]--k_pf--[ 2 propshaft_mid ]--k_pr--+
+                                                                                                |
+                                                        final drive mesh (clearance,            |
+                                                        5e8 N/m, lash 1.1 deg at the ring)      |
+                                   [ 4 fd_ring ] =============================== [ 3 fd_pinion ]
+                                  /             \\
+                          k_axle_L               k_axle_R
+                                /                 \\
+              [ 5 hub_left + bar ]               [ 7 hub_right + bar ]      <- loads -(T_M + T_L)
+                      |  k_tyre, c_tyre                  |  k_tyre, c_tyre
+              [ 6 tyre_left ]                    [ 8 tyre_right ]          <- inertial damping
+                      \\ roller contact                 / roller contact
+                       +------- [ 9 flywheel ] --------+   (stands in for the 1500 kg vehicle)
+
+The left and right locomotive wheels sit on one stiff shaft, so the flywheel set is one coordinate.
+Gear and roller contacts use the paper's non-reversing convention (eq. 14: reversal of rotation is
+irrelevant to the vibration), so every rigid-body ratio is positive.
+
+Sign convention. The hanging masses load the hubs with ``-(T_M + T_L)`` (the paper's torque
+vector), i.e. in the negative theta direction; ``System.meta["load_torque_sign"]`` is -1. The
+clearance coefficients are signed so that this load drives both contact displacements positive:
+**side +1 of ``parking_pawl`` and ``final_drive`` is the flank loaded by the masses**, side -1 the
+flank reached after a reversal (``x = -r_pawl theta_0`` and ``x = r_pinion theta_3 - r_ring
+theta_4``). The twist channels are signed to read positive under the mass load:
+``twist_output_shaft = theta_0 - theta_1``, ``twist_axle_left = theta_4 - theta_5``,
+``twist_axle_right = theta_4 - theta_7``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from twin.errors import ModelError
+from twin.model.elements import (
+    Assembler,
+    ClearanceElement,
+    Inertia,
+    InertialDamper,
+    ShaftDamper,
+    ShaftSpring,
+    gear_mesh,
+    grounded_contact,
+)
+from twin.model.paramfile import RigParams, load_rig_params
+from twin.model.system import Channel, System
+
+RIG_DOFS: tuple[str, ...] = (
+    "trans_ring_gear",
+    "output_shaft",
+    "propshaft_mid",
+    "fd_pinion",
+    "fd_ring",
+    "hub_left",
+    "tyre_left",
+    "hub_right",
+    "tyre_right",
+    "flywheel",
+)
+
+# Mode naming (twin.model.modal): the group holding most of a mode's kinetic energy names it; two
+# groups sharing it name it as a pair, in phase or anti-phase.
+RIG_MODE_GROUPS: dict[str, tuple[int, ...]] = {
+    "transmission": (0,),
+    "output shaft": (1,),
+    "propshaft": (2,),
+    "final drive pinion": (3,),
+    "final drive ring": (4,),
+    "axle left": (5,),
+    "tyre left": (6,),
+    "axle right": (7,),
+    "tyre right": (8,),
+    "shuffle": (9,),
+}
+RIG_MODE_PAIRS: dict[str, tuple[str, str]] = {
+    "axles": ("axle left", "axle right"),
+    "tyres": ("tyre left", "tyre right"),
+}
+
+
+def build_rig(params: RigParams, *, with_bar: bool = True) -> System:
+    """Assemble the grounded-at-parking-pawl rig model.
+
+    Parameters
+    ----------
+    params : the rig parameters (see ``twin/model/params/rig.toml``).
+    with_bar : carry the torsion bar + electromagnet inertia on the hubs (and their mean load).
+
+    Returns
+    -------
+    System with 10 coordinates (``RIG_DOFS``), clearances ``parking_pawl`` and ``final_drive``
+    (in that order) and channels ``twist_axle_left``, ``twist_axle_right``, ``twist_output_shaft``.
+    """
+    p = params
+    d = {name: k for k, name in enumerate(RIG_DOFS)}
+    hub_j = p.inertia_hub_kgm2 + (p.inertia_torsion_bar_kgm2 if with_bar else 0.0)
+    asm = Assembler(RIG_DOFS)
+    asm.add(
+        Inertia(d["trans_ring_gear"], p.inertia_trans_ring_gear_kgm2),
+        Inertia(d["output_shaft"], p.inertia_output_shaft_kgm2),
+        Inertia(d["propshaft_mid"], p.inertia_propshaft_mid_kgm2),
+        Inertia(d["fd_pinion"], p.inertia_fd_pinion_kgm2),
+        Inertia(d["fd_ring"], p.inertia_fd_ring_kgm2),
+        Inertia(d["hub_left"], hub_j),
+        Inertia(d["hub_right"], hub_j),
+        Inertia(d["tyre_left"], p.inertia_tyre_kgm2),
+        Inertia(d["tyre_right"], p.inertia_tyre_kgm2),
+        Inertia(d["flywheel"], p.inertia_flywheel_kgm2),
+    )
+    shafts = (
+        ("trans_ring_gear", "output_shaft", p.stiffness_output_shaft_nm_per_rad,
+         p.damping_output_shaft_nms_per_rad),
+        ("output_shaft", "propshaft_mid", p.stiffness_propshaft_front_nm_per_rad,
+         p.damping_propshaft_nms_per_rad),
+        ("propshaft_mid", "fd_pinion", p.stiffness_propshaft_rear_nm_per_rad,
+         p.damping_propshaft_nms_per_rad),
+        ("fd_ring", "hub_left", p.stiffness_axle_left_nm_per_rad, p.damping_axle_nms_per_rad),
+        ("fd_ring", "hub_right", p.stiffness_axle_right_nm_per_rad, p.damping_axle_nms_per_rad),
+        ("hub_left", "tyre_left", p.stiffness_tyre_nm_per_rad, p.damping_tyre_nms_per_rad),
+        ("hub_right", "tyre_right", p.stiffness_tyre_nm_per_rad, p.damping_tyre_nms_per_rad),
+    )  # fmt: skip
+    for a, b, k, c in shafts:
+        asm.add(ShaftSpring(d[a], d[b], k), ShaftDamper(d[a], d[b], c))
+    for tyre in ("tyre_left", "tyre_right"):
+        asm.add(
+            gear_mesh(
+                d[tyre],
+                d["flywheel"],
+                p.geometry_tyre_radius_m,
+                p.geometry_flywheel_radius_m,
+                p.stiffness_tyre_roller_n_per_m,
+                damping_ns_per_m=p.damping_tyre_roller_ns_per_m,
+            ),
+            InertialDamper(d[tyre], p.damping_tyre_inertial_each_nms_per_rad),
+        )
+    asm.add(
+        ClearanceElement(
+            "parking_pawl",
+            grounded_contact(
+                d["trans_ring_gear"],
+                p.geometry_parking_pawl_radius_m,
+                p.stiffness_parking_pawl_n_per_m,
+                sign=-1.0,
+                damping_ns_per_m=p.damping_parking_pawl_contact_ns_per_m,
+            ),
+            p.clearance_parking_pawl_lash_m,
+        ),
+        ClearanceElement(
+            "final_drive",
+            gear_mesh(
+                d["fd_pinion"],
+                d["fd_ring"],
+                p.fd_pinion_radius_m,
+                p.geometry_fd_ring_radius_m,
+                p.stiffness_final_drive_mesh_n_per_m,
+                damping_ns_per_m=p.damping_final_drive_contact_ns_per_m,
+            ),
+            p.final_drive_lash_m,
+        ),
+    )
+    channels = (
+        Channel("twist_axle_left", (d["fd_ring"], d["hub_left"]), (1.0, -1.0)),
+        Channel("twist_axle_right", (d["fd_ring"], d["hub_right"]), (1.0, -1.0)),
+        Channel("twist_output_shaft", (d["trans_ring_gear"], d["output_shaft"]), (1.0, -1.0)),
+    )
+    meta: dict[str, object] = {
+        "load_dofs": (d["hub_left"], d["hub_right"]),
+        "load_torque_sign": -1.0,
+        "arm_length_m": p.load_arm_length_m,
+        "mean_load_torque_nm": p.mean_load_torque_nm if with_bar else 0.0,
+        "g_m_per_s2": p.load_g_m_per_s2,
+        "params_path": p.source_path,
+        "with_bar": with_bar,
+        "mode_groups": dict(RIG_MODE_GROUPS),
+        "mode_pairs": dict(RIG_MODE_PAIRS),
+    }
+    return asm.build("rig", channels, meta)
+
+
+def _rig(params_path: Path | None = None, **options: Any) -> System:
+    unknown = set(options) - {"with_bar"}
+    if unknown:
+        raise ModelError(f"model 'rig': unknown option(s) {', '.join(sorted(unknown))}")
+    return build_rig(load_rig_params(params_path), with_bar=bool(options.get("with_bar", True)))
+
+
+def _lazy(module: str) -> Callable[..., System]:
+    """A factory that imports ``module`` on first use and calls its ``build(params_path, **opts)``.
+
+    The powertrain models live in their own modules; importing them only when asked keeps
+    ``import twin.model.rig`` cheap for the rig tools.
+    """
+
+    def factory(params_path: Path | None = None, **options: Any) -> System:
+        built: System = importlib.import_module(module).build(params_path, **options)
+        return built
+
+    return factory
+
+
+# Explicit registry, never discovered by scanning: name -> factory(params_path, **options).
+MODELS: dict[str, Callable[..., System]] = {
+    "rig": _rig,
+    # reduced 10-DOF AT powertrain, paper section 5
+    "at-powertrain": _lazy("twin.powertrain.reduced"),
+    # detailed 26-DOF AT powertrain, paper section 4
+    "at-detailed": _lazy("twin.powertrain.detailed"),
+}
+
+
+def get_model(name: str, params_path: Path | None = None, **options: Any) -> System:
+    """Build a registered model by name from a parameter file (default: the shipped one)."""
+    try:
+        factory = MODELS[name]
+    except KeyError:
+        raise ModelError(f"unknown model {name!r}; known: {', '.join(sorted(MODELS))}") from None
+    return factory(params_path, **options)

@@ -1,0 +1,367 @@
+"""Compiled inner loop of the exact solver (numba), the same algorithm as
+:mod:`twin.solvers.exact.solver`.
+
+The whole run (segment set-up from the per-regime linear maps, certified search for the earliest
+crossing, root refinement, output sampling and the regime switch) runs in one compiled call over
+regime tables padded to common sizes (see ``ExactSolver._tables``). Between two output samples a
+watched function is certified free of roots from its values and slopes at both ends and the bound
+``M`` on its second derivative; an uncertain interval is crossed by safe steps (the positive root
+of ``h + h' s - M s^2 / 2``), which converge to the earliest root without overshooting it.
+
+Only imported when numba is installed; :mod:`twin.solvers.exact.solver` keeps the pure-numpy path.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+OK, FULL, CHATTER, BAD_REGIME, STUCK = 0, 1, 2, 3, 4
+_TIME_TOL_S = 1e-14
+_MARCH_STEPS = 1_000_000  # per interval; far beyond any real case (steps shrink geometrically)
+_REANCHOR = 64  # output samples between direct exp evaluations of the modal factors
+
+
+@numba.njit(cache=True, fastmath=False)
+def _eval_events(
+    ne: int, nh: int, egr: np.ndarray, egi: np.ndarray, egpr: np.ndarray, egpi: np.ndarray,
+    eq: np.ndarray, eqp: np.ndarray, m2w: np.ndarray, p2abs: np.ndarray,
+    er: np.ndarray, ei: np.ndarray, tau: float, h: np.ndarray, hp: np.ndarray, m2: np.ndarray,
+    mag: np.ndarray,
+) -> None:
+    for i in range(ne):
+        s = eq[i, 0] + tau * (eq[i, 1] + tau * eq[i, 2])
+        sp = eqp[i, 0] + tau * (eqp[i, 1] + tau * eqp[i, 2])
+        sm = p2abs[i]
+        for j in range(nh):
+            s += egr[i, j] * er[j] - egi[i, j] * ei[j]
+            sp += egpr[i, j] * er[j] - egpi[i, j] * ei[j]
+            sm += m2w[i, j] * mag[j]
+        h[i] = s
+        hp[i] = sp
+        m2[i] = sm if sm > 1e-300 else 1e-300
+
+
+@numba.njit(cache=True)
+def _exp_at(nh: int, lr: np.ndarray, li: np.ndarray, tau: float, er: np.ndarray,
+            ei: np.ndarray, mag: np.ndarray) -> None:
+    """exp(lambda tau) into er + i ei, its modulus into mag."""
+    for j in range(nh):
+        a = math.exp(lr[j] * tau)
+        mag[j] = a
+        er[j] = a * math.cos(li[j] * tau)
+        ei[j] = a * math.sin(li[j] * tau)
+
+
+@numba.njit(cache=True)
+def _safe_step(ne: int, h: np.ndarray, hp: np.ndarray, m2: np.ndarray) -> float:
+    """Distance over which no watched function can reach zero: min positive root of
+    h + h' s - M s^2 / 2 (h clamped at 0)."""
+    best = math.inf
+    for i in range(ne):
+        h0 = h[i] if h[i] > 0.0 else 0.0
+        d = hp[i]
+        r = math.sqrt(d * d + 2.0 * m2[i] * h0)
+        st = 2.0 * h0 / (r - d) if d < 0.0 else (d + r) / m2[i]
+        if st < best:
+            best = st
+    return best
+
+
+@numba.njit(cache=True)
+def run_kernel(
+    lam_r: np.ndarray, lam_i: np.ndarray, nh_r: np.ndarray, psi2_r: np.ndarray,
+    psi2_i: np.ndarray, xi_map_r: np.ndarray, xi_map_i: np.ndarray, q2_map: np.ndarray,
+    evh_r: np.ndarray, evh_i: np.ndarray, evhp_r: np.ndarray, evhp_i: np.ndarray,
+    eq_map: np.ndarray, eqp_map: np.ndarray, kappa: np.ndarray, ev_m2: np.ndarray,
+    ne_r: np.ndarray, offset: np.ndarray, valid: np.ndarray, trans: np.ndarray,
+    ev_clear: np.ndarray, gmat: np.ndarray,
+    theta0: np.ndarray, omega0: np.ndarray, reg0: int, breaks: np.ndarray,
+    torques: np.ndarray, t_out: np.ndarray, dt_out: float, duration: float, max_events: int,
+    theta_out: np.ndarray, omega_out: np.ndarray, ev_t: np.ndarray, ev_fn: np.ndarray,
+    ev_reg: np.ndarray, ev_vel: np.ndarray, x_end: np.ndarray, info: np.ndarray,
+) -> int:
+    """Integrate one run; returns a status code (OK, FULL, CHATTER, BAD_REGIME, STUCK).
+
+    theta_out, omega_out (n, n_out) receive the samples; info [number of events, next unfilled
+    output sample, regime, t, safe steps taken]; x_end the final [theta; omega].
+    """
+    n = theta0.size
+    n2, n3 = 2 * n, 3 * n
+    hmax = lam_r.shape[1]
+    emax = kappa.shape[1]
+    n_out = t_out.size
+    cap = ev_t.size
+    u = np.empty(n3)
+    xr = np.empty(hmax)
+    xim = np.empty(hmax)
+    gr = np.empty((n2, hmax))
+    gi = np.empty((n2, hmax))
+    q2 = np.empty((n2, 3))
+    grt = np.empty((hmax, n2))
+    git = np.empty((hmax, n2))
+    q2t = np.empty((3, n2))
+    xo = np.empty(n2)
+    egr = np.empty((emax, hmax))
+    egi = np.empty((emax, hmax))
+    egpr = np.empty((emax, hmax))
+    egpi = np.empty((emax, hmax))
+    eq = np.empty((emax, 3))
+    eqp = np.empty((emax, 3))
+    m2w = np.empty((emax, hmax))
+    p2abs = np.empty(emax)
+    era = np.empty(hmax)
+    eia = np.empty(hmax)
+    erb = np.empty(hmax)
+    eib = np.empty(hmax)
+    zr = np.empty(hmax)
+    zi = np.empty(hmax)
+    ha = np.empty(emax)
+    hpa = np.empty(emax)
+    ma = np.empty(emax)
+    hb = np.empty(emax)
+    hpb = np.empty(emax)
+    mb = np.empty(emax)
+    hs = np.empty(emax)
+    hps = np.empty(emax)
+    ms = np.empty(emax)
+    maga = np.empty(hmax)
+    magb = np.empty(hmax)
+    mags = np.empty(hmax)
+    zm = np.empty(hmax)
+    ers = np.empty(hmax)
+    eis = np.empty(hmax)
+    theta = theta0.copy()
+    omega = omega0.copy()
+    reg = reg0
+    t = 0.0
+    k_out = 0
+    n_ev = 0
+    k_sched = 0
+    zero_len = 0
+    n_steps = 0
+    status = OK
+    while True:
+        while breaks[k_sched] <= t:
+            k_sched += 1
+        t_in_end = min(breaks[k_sched], duration)
+        if valid[reg] == 0:
+            status = BAD_REGIME
+            break
+        nh = nh_r[reg]
+        ne = ne_r[reg]
+        # Segment coefficients: linear maps of u = [theta, omega, torque].
+        for k in range(n):
+            u[k] = theta[k]
+            u[n + k] = omega[k]
+            u[n2 + k] = torques[k_sched, k] + offset[reg, k]
+        for j in range(nh):
+            sr = 0.0
+            si = 0.0
+            for k in range(n3):
+                sr += xi_map_r[reg, j, k] * u[k]
+                si += xi_map_i[reg, j, k] * u[k]
+            xr[j] = sr
+            xim[j] = si
+        for row in range(n2):
+            for j in range(nh):
+                a, b = psi2_r[reg, row, j], psi2_i[reg, row, j]
+                gr[row, j] = a * xr[j] - b * xim[j]
+                gi[row, j] = a * xim[j] + b * xr[j]
+                grt[j, row] = gr[row, j]
+                git[j, row] = gi[row, j]
+            for p in range(3):
+                s = 0.0
+                for k in range(n3):
+                    s += q2_map[reg, row * 3 + p, k] * u[k]
+                q2[row, p] = s
+                q2t[p, row] = s
+        for i in range(ne):
+            for j in range(nh):
+                a, b = evh_r[reg, i, j], evh_i[reg, i, j]
+                egr[i, j] = a * xr[j] - b * xim[j]
+                egi[i, j] = a * xim[j] + b * xr[j]
+                a, b = evhp_r[reg, i, j], evhp_i[reg, i, j]
+                egpr[i, j] = a * xr[j] - b * xim[j]
+                egpi[i, j] = a * xim[j] + b * xr[j]
+                m2w[i, j] = ev_m2[reg, i, j] * math.sqrt(xr[j] * xr[j] + xim[j] * xim[j])
+            for p in range(3):
+                s = 0.0
+                sp = 0.0
+                for k in range(n3):
+                    s += eq_map[reg, i, p, k] * u[k]
+                    sp += eqp_map[reg, i, p, k] * u[k]
+                eq[i, p] = s
+                eqp[i, p] = sp
+            eq[i, 0] += kappa[reg, i]
+            p2abs[i] = 2.0 * abs(eq[i, 2])
+        if dt_out > 0.0:
+            _exp_at(nh, lam_r[reg], lam_i[reg], dt_out, zr, zi, zm)
+        span = t_in_end - t
+        last = t_in_end >= duration
+        # Start of the segment; h is clamped at 0 (a function that just crossed sits on 0).
+        tau_a = 0.0
+        for j in range(nh):
+            era[j] = 1.0
+            eia[j] = 0.0
+            maga[j] = 1.0
+        _eval_events(ne, nh, egr, egi, egpr, egpi, eq, eqp, m2w, p2abs, era, eia, 0.0,
+                     ha, hpa, ma, maga)
+        for i in range(ne):
+            if ha[i] < 0.0:
+                ha[i] = 0.0
+        horizon = _safe_step(ne, ha, hpa, ma)
+        ev_tau = -1.0
+        ev_i = -1
+        prev_sample = -2
+        since = 0
+        while True:
+            is_sample = False
+            tau_b = span
+            if k_out < n_out:
+                tk = t_out[k_out] - t
+                if tk < span or (last and tk <= span):
+                    tau_b = tk
+                    is_sample = True
+            if is_sample and dt_out > 0.0 and prev_sample == k_out - 1 and since < _REANCHOR:
+                for j in range(nh):
+                    a = era[j] * zr[j] - eia[j] * zi[j]
+                    eib[j] = era[j] * zi[j] + eia[j] * zr[j]
+                    erb[j] = a
+                    magb[j] = maga[j] * zm[j]
+                since += 1
+            else:
+                _exp_at(nh, lam_r[reg], lam_i[reg], tau_b, erb, eib, magb)
+                since = 0
+            # No root before the horizon of the last evaluated node (its first safe step):
+            # only nodes beyond it need the watched functions.
+            if tau_b >= horizon:
+                _eval_events(ne, nh, egr, egi, egpr, egpi, eq, eqp, m2w, p2abs, erb, eib, tau_b,
+                             hb, hpb, mb, magb)
+                # Certify [tau_a, tau_b] free of roots.
+                length = tau_b - tau_a
+                ok = True
+                for i in range(ne):
+                    if not hb[i] > 0.0:
+                        ok = False
+                        break
+                    h0 = ha[i] if ha[i] > 0.0 else 0.0
+                    m = ma[i]
+                    if h0 > 0.0 and h0 + length * (hpa[i] - 0.5 * m * length) > 0.0:
+                        continue  # concave lower bound positive at both ends: no sqrt needed
+                    sl = (hpa[i] + math.sqrt(hpa[i] * hpa[i] + 2.0 * m * h0)) / m
+                    sr = (-hpb[i] + math.sqrt(hpb[i] * hpb[i] + 2.0 * m * hb[i])) / m
+                    if not sl + sr > length:
+                        ok = False
+                        break
+                if not ok:
+                    # Safe steps from tau_a; the bound is refreshed at every step (it decays).
+                    tau = tau_a
+                    for i in range(ne):
+                        hs[i] = ha[i]
+                        hps[i] = hpa[i]
+                        ms[i] = ma[i]
+                    found = False
+                    done = False
+                    for _ in range(_MARCH_STEPS):
+                        best = math.inf
+                        ib = -1
+                        for i in range(ne):
+                            h0 = hs[i] if hs[i] > 0.0 else 0.0
+                            d = hps[i]
+                            r = math.sqrt(d * d + 2.0 * ms[i] * h0)
+                            st = 2.0 * h0 / (r - d) if d < 0.0 else (d + r) / ms[i]
+                            if st < best:
+                                best = st
+                                ib = i
+                        if tau + best >= tau_b:
+                            done = True
+                            break
+                        if best <= _TIME_TOL_S:
+                            found = True
+                            ev_tau = tau + best
+                            ev_i = ib
+                            break
+                        tau += best
+                        n_steps += 1
+                        _exp_at(nh, lam_r[reg], lam_i[reg], tau, ers, eis, mags)
+                        _eval_events(ne, nh, egr, egi, egpr, egpi, eq, eqp, m2w, p2abs, ers, eis,
+                                     tau, hs, hps, ms, mags)
+                    if not (found or done):
+                        status = STUCK
+                        break
+                    if found:
+                        break
+                tau_a = tau_b
+                for i in range(ne):
+                    ha[i] = hb[i]
+                    hpa[i] = hpb[i]
+                    ma[i] = mb[i]
+                horizon = tau_a + _safe_step(ne, ha, hpa, ma)
+            if is_sample:
+                # Rows innermost (contiguous, vectorisable).
+                tb2 = tau_b * tau_b
+                for row in range(n2):
+                    xo[row] = q2t[0, row] + tau_b * q2t[1, row] + tb2 * q2t[2, row]
+                for j in range(nh):
+                    a = erb[j]
+                    b = eib[j]
+                    for row in range(n2):
+                        xo[row] += grt[j, row] * a - git[j, row] * b
+                for row in range(n):
+                    theta_out[row, k_out] = xo[row]
+                    omega_out[row, k_out] = xo[n + row]
+                prev_sample = k_out
+                k_out += 1
+            for j in range(nh):
+                era[j] = erb[j]
+                eia[j] = eib[j]
+                maga[j] = magb[j]
+            if not is_sample:
+                break
+        if status != OK:
+            break
+        tau_end = span if ev_i < 0 else ev_tau
+        _exp_at(nh, lam_r[reg], lam_i[reg], tau_end, erb, eib, magb)
+        for row in range(n2):
+            s = q2[row, 0] + tau_end * (q2[row, 1] + tau_end * q2[row, 2])
+            for j in range(nh):
+                s += gr[row, j] * erb[j] - gi[row, j] * eib[j]
+            if row < n:
+                theta[row] = s
+            else:
+                omega[row - n] = s
+        if ev_i < 0:
+            t = t_in_end
+            if t >= duration:
+                break
+            continue
+        zero_len = zero_len + 1 if ev_tau <= _TIME_TOL_S else 0
+        if zero_len > 50 or n_ev >= max_events:
+            status = CHATTER
+            break
+        if n_ev >= cap:
+            status = FULL
+            break
+        t = t + ev_tau
+        c = ev_clear[reg, ev_i]
+        v = 0.0
+        for k in range(n):
+            v += gmat[c, k] * omega[k]
+        ev_t[n_ev] = t
+        ev_fn[n_ev] = ev_i
+        ev_reg[n_ev] = reg
+        ev_vel[n_ev] = v
+        n_ev += 1
+        reg = trans[reg, ev_i]
+    for k in range(n):
+        x_end[k] = theta[k]
+        x_end[n + k] = omega[k]
+    info[0] = n_ev
+    info[1] = k_out
+    info[2] = reg
+    info[3] = t
+    info[4] = n_steps
+    return status

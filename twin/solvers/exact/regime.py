@@ -1,0 +1,227 @@
+"""Cached linear algebra of one contact regime of the exact solver (see
+:mod:`twin.solvers.exact.solver`).
+
+Per contact state: an I-orthonormal split into undamped rigid-body motions and the rest, the
+eigendecomposition of the first-order matrix of the rest (one eigenvalue of each conjugate pair
+kept with weight 2), the watched event functions, and the linear maps from a segment's start
+(theta, omega, torque) to its modal amplitudes and polynomial parts. Nothing here does I/O.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+from twin.errors import SolverError
+from twin.model.system import System
+
+FloatArray = NDArray[np.float64]
+ComplexArray = NDArray[np.complex128]
+State = tuple[int, ...]
+
+_NULL_RTOL = 1e-12  # relative size below which an eigenvalue of K (or C on null(K)) is zero
+_MAX_COND = 1e11  # eigenvector condition number beyond which a regime is called defective
+
+
+class Regime:
+    """Cached linear algebra of one contact state."""
+
+    def __init__(self, system: System, state: State) -> None:
+        n = system.n_dof
+        inertia = np.asarray(system.inertia_kgm2, dtype=float)
+        damping = np.asarray(system.damping_nms_per_rad, dtype=float)
+        stiff = system.contact_stiffness(state)
+        self.state = state
+        self.offset_torque = system.contact_offset_torque(state)
+        try:
+            w2, phi = scipy.linalg.eigh(stiff, inertia)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise SolverError(
+                f"{system.name}: inertia matrix is not positive definite ({exc})"
+            ) from exc
+        null = np.abs(w2) <= _NULL_RTOL * max(float(np.abs(w2).max()), 1.0)
+        phi0, phie = phi[:, null], phi[:, ~null]
+        rigid = np.zeros((n, 0))
+        damped_null = np.zeros((n, 0))
+        if phi0.shape[1]:
+            cn = phi0.T @ damping @ phi0
+            cs, q = scipy.linalg.eigh(0.5 * (cn + cn.T))
+            cscale = max(float(np.abs(phi.T @ damping @ phi).max()), 1e-300)
+            und = cs <= _NULL_RTOL * cscale
+            rigid, damped_null = phi0 @ q[:, und], phi0 @ q[:, ~und]
+        w = np.hstack([damped_null, phie])
+        m = w.shape[1]
+        self.rigid = rigid  # (n, r), U^T I U = 1
+        self.rigid_proj = rigid.T @ inertia  # (r, n)
+        if m:
+            kt = np.diag(np.concatenate([np.zeros(damped_null.shape[1]), w2[~null]]))
+            ct = w.T @ damping @ w
+            a = np.block([[np.zeros((m, m)), np.eye(m)], [-kt, -ct]])
+            lam, vec = scipy.linalg.eig(a)
+            cond = np.linalg.cond(vec)
+            if not np.isfinite(cond) or cond > _MAX_COND:
+                raise SolverError(
+                    f"{system.name}: contact state {state} is not diagonalisable "
+                    f"(eigenvector condition {cond:.3g}); use a reference solver (radau)"
+                )
+            if lam.real.max() > 1e-9 * max(1.0, float(np.abs(lam).max())):
+                # Growing modes would void the decaying second-derivative bounds.
+                raise SolverError(
+                    f"{system.name}: contact state {state} has growing modes (K or C not "
+                    "positive semi-definite); the exact solver needs a passive system"
+                )
+            vinv = np.linalg.inv(vec)
+            nz = damped_null.shape[1]
+            if nz:
+                # Damped rigid-body motions have an exactly zero eigenvalue; make it exact.
+                lam = lam.copy()
+                lam[np.argsort(np.abs(lam))[:nz]] = 0.0
+            keep = lam.imag >= 0.0
+            weight = np.where(lam.imag > 0.0, 2.0, 1.0)[keep]
+            self.lam = lam[keep]
+            self.zero = self.lam == 0.0
+            self.psi = (w @ vec[:m, :])[:, keep] * weight  # (n, h), theta = Re(psi @ eta)
+            self.p_theta = (vinv[:, :m] @ w.T @ inertia)[keep]  # (h, n)
+            self.p_omega = (vinv[:, m:] @ w.T @ inertia)[keep]
+            self.p_input = (vinv[:, m:] @ w.T)[keep]
+        else:
+            self.lam = np.zeros(0, dtype=complex)
+            self.zero = np.zeros(0, dtype=bool)
+            self.psi = np.zeros((n, 0), dtype=complex)
+            self.p_theta = np.zeros((0, n), dtype=complex)
+            self.p_omega = np.zeros((0, n), dtype=complex)
+            self.p_input = np.zeros((0, n), dtype=complex)
+        # Watched functions, positive while the regime holds: rows sigma*g, constants kappa.
+        rows, kappa, which, new_side = [], [], [], []
+        for ci, (c, s) in enumerate(zip(system.clearances, state, strict=True)):
+            g = c.gap_vector(n)
+            half = 0.5 * c.lash_m
+            if s != 0:  # compression s*x - lash/2 >= 0; zero force means separation
+                rows.append(s * g)
+                kappa.append(-half)
+                which.append(ci)
+                new_side.append(0)
+            else:  # distance to each flank
+                rows += [-g, g]
+                kappa += [half, half]
+                which += [ci, ci]
+                new_side += [1, -1]
+        ev_rows = np.array(rows).reshape(len(rows), n)
+        ne = len(rows)
+        self.ev_kappa = np.array(kappa, dtype=float)
+        self.ev_clearance = which
+        self.ev_new_side = new_side
+        # Stacked forms used by _Segment.
+        hm = self.lam.size
+        self.lam_re = self.lam.real
+        self.zero_f = self.zero.astype(float)
+        self.inv_lam = np.where(self.zero, 0.0, 1.0 / np.where(self.zero, 1.0, self.lam))
+        self.psi2 = np.vstack((self.psi, self.psi * self.lam))
+        self.poly_w = np.stack((-self.inv_lam, self.zero_f), axis=1)  # (h, 2)
+        p_all = np.zeros((2 * hm, 3 * n), dtype=complex)
+        p_all[:hm, :n] = self.p_theta
+        p_all[:hm, n : 2 * n] = self.p_omega
+        p_all[hm:, 2 * n :] = self.p_input
+        self.p_all = p_all
+        self.has_rigid = self.rigid.shape[1] > 0
+        rows2 = np.zeros((2 * ne, 2 * n))
+        rows2[:ne, :n] = ev_rows
+        rows2[ne:, n:] = ev_rows
+        self.ev_rows2 = rows2
+        self.ev_psi2 = rows2 @ self.psi2
+        self.ev_m2 = np.abs((ev_rows @ self.psi) * self.lam**2)
+        # Everything a segment needs is linear in (theta, omega, torque): tabulate the maps
+        # once, so that starting a segment costs a few small products.
+        eye = np.eye(3 * n)
+        cols = [_linear_parts(self, eye[:n, k], eye[n : 2 * n, k], eye[2 * n :, k])
+                for k in range(3 * n)]
+        self.xi_map = np.array([c[0] for c in cols]).T.reshape(hm, 3 * n)
+        q2s = np.array([c[1] for c in cols])  # (3n, 2n, 3)
+        self.q2_map = q2s.reshape(3 * n, -1).T.copy()  # (2n*3, 3n)
+        self.eq2_map = np.einsum("ij,kjl->ilk", rows2, q2s).reshape(2 * ne * 3, 3 * n)
+
+
+def _linear_parts(
+    reg: Regime, theta: FloatArray, omega: FloatArray, torque: FloatArray
+) -> tuple[ComplexArray, FloatArray]:
+    """Modal amplitudes xi (h,) and polynomial part q2 (2n, 3) of a segment; linear in inputs."""
+    n = theta.size
+    h = reg.lam.size
+    z = reg.p_all @ np.concatenate((theta, omega, torque))
+    eta0, beta = z[:h], z[h:]
+    xi = eta0 + beta * reg.inv_lam
+    poly = (reg.psi @ (beta[:, None] * reg.poly_w)).real  # columns: constant, linear
+    q2 = np.zeros((2 * n, 3))
+    q2[:n, :2] = poly
+    q2[n:, 0] = poly[:, 1]
+    if reg.has_rigid:
+        r = reg.rigid_proj @ np.stack((theta, omega), axis=1)  # (r, 2)
+        q2[:n, 0] += reg.rigid @ r[:, 0]
+        v = reg.rigid @ r[:, 1]
+        q2[:n, 1] += v
+        q2[n:, 0] += v
+        a2 = reg.rigid @ (reg.rigid.T @ torque)
+        q2[:n, 2] = 0.5 * a2
+        q2[n:, 1] = a2
+    return xi, q2
+
+
+def tabulate(
+    sts: list[State], regs: list[Regime | None], gap_rows: FloatArray
+) -> tuple[NDArray[Any], ...]:
+    """Regime maps of all states padded to common sizes, for the compiled loop.
+
+    ``regs[r]`` is the regime of ``sts[r]`` (None where it failed: marked invalid);
+    ``gap_rows`` (n_clearance, n_dof). The order of the returned arrays is the argument order
+    of :func:`twin.solvers.exact.kernel.run_kernel`.
+    """
+    n = gap_rows.shape[1]
+    index = {st: r for r, st in enumerate(sts)}
+    nr = len(sts)
+    hmax = max([reg.lam.size for reg in regs if reg is not None] + [1])
+    emax = max([reg.ev_kappa.size for reg in regs if reg is not None] + [1])
+    lam = np.zeros((nr, hmax), dtype=complex)
+    nh = np.zeros(nr, dtype=np.int64)
+    psi2 = np.zeros((nr, 2 * n, hmax), dtype=complex)
+    xi_map = np.zeros((nr, hmax, 3 * n), dtype=complex)
+    q2_map = np.zeros((nr, 6 * n, 3 * n))
+    evh = np.zeros((nr, emax, hmax), dtype=complex)
+    evhp = np.zeros((nr, emax, hmax), dtype=complex)
+    eq_map = np.zeros((nr, emax, 3, 3 * n))
+    eqp_map = np.zeros((nr, emax, 3, 3 * n))
+    kappa = np.zeros((nr, emax))
+    ev_m2 = np.zeros((nr, emax, hmax))
+    ne = np.zeros(nr, dtype=np.int64)
+    offset = np.zeros((nr, n))
+    valid = np.zeros(nr, dtype=np.int64)
+    trans = np.zeros((nr, emax), dtype=np.int64)
+    ev_clear = np.zeros((nr, emax), dtype=np.int64)
+    for r, reg in enumerate(regs):
+        if reg is None:
+            continue
+        h, e = reg.lam.size, reg.ev_kappa.size
+        valid[r], nh[r], ne[r] = 1, h, e
+        lam[r, :h] = reg.lam
+        psi2[r, :, :h] = reg.psi2
+        xi_map[r, :h] = reg.xi_map
+        q2_map[r] = reg.q2_map
+        evh[r, :e, :h] = reg.ev_psi2[:e]
+        evhp[r, :e, :h] = reg.ev_psi2[e:]
+        eqm = reg.eq2_map.reshape(2 * e, 3, 3 * n)
+        eq_map[r, :e], eqp_map[r, :e] = eqm[:e], eqm[e:]
+        kappa[r, :e] = reg.ev_kappa
+        ev_m2[r, :e, :h] = reg.ev_m2
+        offset[r] = reg.offset_torque
+        for i in range(e):
+            ci = reg.ev_clearance[i]
+            new = list(sts[r])
+            new[ci] = reg.ev_new_side[i]
+            trans[r, i] = index[tuple(new)]
+            ev_clear[r, i] = ci
+    return (lam.real.copy(), lam.imag.copy(), nh, psi2.real.copy(), psi2.imag.copy(),
+            xi_map.real.copy(), xi_map.imag.copy(), q2_map, evh.real.copy(),
+            evh.imag.copy(), evhp.real.copy(), evhp.imag.copy(), eq_map, eqp_map, kappa,
+            ev_m2, ne, offset, valid, trans, ev_clear, np.ascontiguousarray(gap_rows, dtype=float))

@@ -1,0 +1,270 @@
+"""Exact piecewise-linear solver: modal solution per contact regime, certified event location.
+
+In a contact regime (each clearance open or closed on one flank) the equations are linear with
+constant coefficients, and the inputs are piecewise constant, so the motion between two events is
+known in closed form. Per regime this module caches (``Regime``):
+
+* an I-orthonormal split of the coordinates into undamped rigid-body motions ``U`` (double
+  integrators, solved as polynomials) and the rest ``W`` (which may still hold damped rigid-body
+  motions with a zero eigenvalue);
+* the eigendecomposition of the first-order matrix of the ``W`` part; one eigenvalue of each
+  complex-conjugate pair is kept with weight 2, so every output is a real part of a short sum.
+
+Between two events every coordinate is ``theta(tau) = Re(G exp(lambda tau)) + P0 + P1 tau +
+P2 tau^2``. The watched event functions (contact compression while closed, distance to each flank
+while open) have the same form. On every interval between output samples a function is certified
+free of roots when a bound ``M`` on its second derivative (from the modal amplitudes) and its
+values and slopes at both ends prove it stays positive; uncertain intervals are subdivided, and a
+sign change is refined by safeguarded Newton on the exact solution. So no crossing is missed, also
+two crossings inside one output step. Nothing here does I/O.
+
+Two implementations of the run loop: with numba installed the whole loop runs compiled
+(:mod:`twin.solvers.exact.kernel`, regimes tabulated by :func:`twin.solvers.exact.regime.tabulate`;
+uncertain intervals are crossed by safe steps instead of subdivision), otherwise the numpy loop of
+:mod:`twin.solvers.exact.numpy_loop`. Both locate the same events; ``ExactSolver(system,
+backend=...)`` picks one explicitly.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from twin.errors import SolverError
+from twin.model.system import System
+from twin.solvers.exact.numpy_loop import _uniform_step, run_numpy
+from twin.solvers.exact.regime import Regime, tabulate
+
+FloatArray = NDArray[np.float64]
+State = tuple[int, ...]
+
+_PRECOMPUTE_MAX_CLEARANCES = 5  # 3**5 = 243 regimes at most
+
+
+@dataclass(frozen=True)
+class RawEvent:
+    """A regime switch found by the solver (times in s, velocity in m/s)."""
+
+    t_s: float
+    clearance: int
+    new_side: int  # side in contact after the event (0 = separation)
+    old_side: int
+    rel_velocity_m_per_s: float
+
+
+@dataclass(frozen=True)
+class RawResult:
+    """Arrays of one exact run; :mod:`twin.solvers.integrate` wraps them into a SimulationResult."""
+
+    theta_rad: FloatArray  # (n_dof, n)
+    omega_rad_per_s: FloatArray  # (n_dof, n)
+    state_t_s: FloatArray  # (k,)
+    states: NDArray[np.int64]  # (k, n_clearance)
+    events: tuple[RawEvent, ...]
+    wall_s: float
+
+
+class ExactSolver:
+    """Exact piecewise-linear solver for one System; reuse it to keep the regime cache.
+
+    Parameters
+    ----------
+    system : the assembled model. Contact damping must be zero (see :func:`check_system`).
+    backend : "auto" (compiled loop when numba is installed and the regimes are tabulated, i.e.
+        at most 5 clearances; else numpy), "numba" (error if unavailable) or "numpy".
+    """
+
+    def __init__(self, system: System, backend: str = "auto") -> None:
+        if backend not in ("auto", "numba", "numpy"):
+            raise SolverError(f"exact solver backend {backend!r}: expected auto, numba or numpy")
+        check_system(system)
+        self.system = system
+        self._cache: dict[State, Regime] = {}
+        self._failed: dict[State, SolverError] = {}
+        self._states: list[State] = []
+        if len(system.clearances) <= _PRECOMPUTE_MAX_CLEARANCES:
+            # Few states: factor all of them now, so a run pays only for integration.
+            for st in itertools.product((0, 1, -1), repeat=len(system.clearances)):
+                self._states.append(st)
+                try:
+                    self._cache[st] = Regime(system, st)
+                except SolverError as exc:
+                    self._failed[st] = exc
+        self._g = np.array([c.gap_vector(system.n_dof) for c in system.clearances]).reshape(
+            len(system.clearances), system.n_dof
+        )
+        self._kernel: Any = None
+        self._tables: tuple[NDArray[Any], ...] = ()
+        self._index = {st: r for r, st in enumerate(self._states)}
+        self.last_safe_steps = 0  # diagnostics of the compiled path: safe steps of the last run
+        self._event_capacity = 1024  # first guess of the compiled path; grows (rerun) if short
+        if backend != "numpy" and self._states:
+            kernel = _load_kernel()
+            if kernel is None and backend == "numba":
+                raise SolverError("exact solver backend 'numba': numba is not installed")
+            if kernel is not None:
+                self._kernel = kernel
+                self._tables = tabulate(
+                    self._states, [self._cache.get(st) for st in self._states], self._g
+                )
+        elif backend == "numba":
+            raise SolverError(
+                f"exact solver backend 'numba': {system.name} has more than "
+                f"{_PRECOMPUTE_MAX_CLEARANCES} clearances (regimes are not tabulated)"
+            )
+
+    @property
+    def backend(self) -> str:
+        """'numba' (compiled loop) or 'numpy' (pure Python/numpy loop)."""
+        return "numpy" if self._kernel is None else "numba"
+
+    def regime(self, state: State) -> Regime:
+        reg = self._cache.get(state)
+        if reg is None:
+            if state in self._failed:
+                raise self._failed[state]
+            reg = self._cache[state] = Regime(self.system, state)
+        return reg
+
+    def run(
+        self,
+        theta0: FloatArray,
+        omega0: FloatArray,
+        state0: State,
+        schedule_t_s: FloatArray,
+        schedule_torque_nm: FloatArray,
+        t_out: FloatArray,
+        duration_s: float,
+        max_events: int = 200_000,
+    ) -> RawResult:
+        """Integrate from t = 0 to duration_s, sampling at t_out (sorted, within [0, duration]).
+
+        schedule_torque_nm[i] (n_dof,) acts on [schedule_t_s[i], schedule_t_s[i+1]).
+        """
+        if self._kernel is not None and tuple(int(s) for s in state0) in self._index:
+            return self._run_compiled(theta0, omega0, state0, schedule_t_s, schedule_torque_nm,
+                                      t_out, duration_s, max_events)
+        return self._run_numpy(theta0, omega0, state0, schedule_t_s, schedule_torque_nm,
+                               t_out, duration_s, max_events)
+
+    def _run_compiled(
+        self,
+        theta0: FloatArray,
+        omega0: FloatArray,
+        state0: State,
+        schedule_t_s: FloatArray,
+        schedule_torque_nm: FloatArray,
+        t_out: FloatArray,
+        duration_s: float,
+        max_events: int,
+    ) -> RawResult:
+        wall0 = time.perf_counter()
+        kern = self._kernel
+        assert kern is not None
+        n = self.system.n_dof
+        t_out = np.ascontiguousarray(t_out, dtype=float)
+        dt_out = _uniform_step(t_out)
+        n_out = t_out.size
+        theta_out = np.empty((n, n_out))
+        omega_out = np.empty((n, n_out))
+        state = tuple(int(s) for s in state0)
+        reg0 = self._index[state]
+        breaks = np.array([*list(schedule_t_s[1:]), math.inf], dtype=float)
+        torques = np.ascontiguousarray(schedule_torque_nm, dtype=float)
+        cap = self._event_capacity
+        while True:
+            ev_t = np.empty(cap)
+            ev_fn = np.empty(cap, dtype=np.int64)
+            ev_reg = np.empty(cap, dtype=np.int64)
+            ev_vel = np.empty(cap)
+            x_end = np.empty(2 * n)
+            info = np.zeros(5)
+            status = kern.run_kernel(
+                *self._tables, np.array(theta0, dtype=float), np.array(omega0, dtype=float),
+                reg0, breaks, torques, t_out, dt_out, float(duration_s), int(max_events),
+                theta_out, omega_out, ev_t, ev_fn, ev_reg, ev_vel, x_end, info,
+            )
+            if status != kern.FULL:
+                break
+            cap *= 4
+        n_ev, k_out, reg_end, t_end = int(info[0]), int(info[1]), int(info[2]), float(info[3])
+        self.last_safe_steps = int(info[4])
+        if status == kern.CHATTER:
+            raise SolverError(
+                f"{self.system.name}: contact chatter at t = {t_end:.9g} s "
+                f"({n_ev} events); use a reference solver"
+            )
+        if status == kern.BAD_REGIME:
+            raise self._failed[self._states[reg_end]]
+        if status == kern.STUCK:  # never seen; the numpy path subdivides instead
+            return self._run_numpy(theta0, omega0, state0, schedule_t_s, schedule_torque_nm,
+                                   t_out, duration_s, max_events)
+        events: list[RawEvent] = []
+        states = [state]
+        trans_l, clear_l = self._tables[19].tolist(), self._tables[20].tolist()
+        sts = self._states
+        for tk, r, i, vk in zip(ev_t[:n_ev].tolist(), ev_reg[:n_ev].tolist(),
+                                ev_fn[:n_ev].tolist(), ev_vel[:n_ev].tolist(), strict=True):
+            ci = clear_l[r][i]
+            new = sts[trans_l[r][i]]
+            events.append(RawEvent(tk, ci, new[ci], sts[r][ci], vk))
+            states.append(new)
+        return _finish(theta_out, omega_out, k_out, x_end[:n], x_end[n:],
+                       np.concatenate(([0.0], ev_t[:n_ev])), states, len(state0),
+                       tuple(events), wall0)
+
+    def _run_numpy(
+        self,
+        theta0: FloatArray,
+        omega0: FloatArray,
+        state0: State,
+        schedule_t_s: FloatArray,
+        schedule_torque_nm: FloatArray,
+        t_out: FloatArray,
+        duration_s: float,
+        max_events: int,
+    ) -> RawResult:
+        wall0 = time.perf_counter()
+        r = run_numpy(self.regime, self._g, self.system.name, theta0, omega0, state0,
+                      schedule_t_s, schedule_torque_nm, t_out, duration_s, max_events)
+        return _finish(r.theta_out, r.omega_out, r.k_out, r.theta_end, r.omega_end,
+                       np.array(r.state_t), r.states, len(state0),
+                       tuple(RawEvent(*e) for e in r.events), wall0)
+
+
+def _finish(theta_out: FloatArray, omega_out: FloatArray, k_out: int, theta_end: FloatArray,
+            omega_end: FloatArray, state_t: FloatArray, states: list[State], n_clear: int,
+            events: tuple[RawEvent, ...], wall0: float) -> RawResult:
+    """Fill the samples at exactly t = duration with the end state; wrap up the run."""
+    if k_out < theta_out.shape[1]:
+        theta_out[:, k_out:] = theta_end[:, None]
+        omega_out[:, k_out:] = omega_end[:, None]
+    return RawResult(theta_out, omega_out, state_t,
+                     np.array(states, dtype=np.int64).reshape(len(states), n_clear), events,
+                     time.perf_counter() - wall0)
+
+
+def _load_kernel() -> Any:
+    """The compiled kernel module, or None when numba is not installed."""
+    try:
+        from twin.solvers.exact import kernel as exact_kernel
+    except (ImportError, OSError):  # numba missing, or its llvmlite library unloadable
+        return None
+    return exact_kernel
+
+
+def check_system(system: System) -> None:
+    """Reject what the exact solver does not model (non-zero contact damping)."""
+    for c in system.clearances:
+        if c.contact_damping_ns_per_m != 0.0:
+            raise SolverError(
+                f"{system.name}: clearance {c.name!r} has contact damping "
+                f"{c.contact_damping_ns_per_m} N s/m; the exact solver supports only 0 "
+                "(use solver radau, bdf or lsoda)"
+            )
