@@ -122,9 +122,11 @@ def main() -> int:
     # Batch of parameter variants through one solver (regime matrices reused).
     n_var = 100 if args.quick else 1000
     rng = np.random.default_rng(1)
+    load = system.load
+    assert load is not None  # the rig model
     variants = np.column_stack([
         rng.uniform(15.0, 25.0, size=(n_var, 2)),
-        float(system.meta["mean_load_torque_nm"]) * rng.uniform(0.9, 1.1, size=n_var),  # type: ignore[arg-type]
+        load.mean_load_torque_nm * rng.uniform(0.9, 1.1, size=n_var),
     ])
     t0 = time.perf_counter()
     n_imp, integ = _batch(variants)

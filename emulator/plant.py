@@ -192,10 +192,9 @@ class _Dynamics:
         self.kc = np.array([c.stiffness_n_per_m for c in system.clearances])
         self.cc = np.array([c.contact_damping_ns_per_m for c in system.clearances])
         self.half = np.array([0.5 * c.lash_m for c in system.clearances])
-        load = system.meta.get("load_dofs")
-        self.load_dofs = tuple(int(d) for d in load) if load else ()  # type: ignore[attr-defined]
-        if len(self.load_dofs) != 2:
-            raise ConfigError(f"system {system.name!r}: meta['load_dofs'] must name two hubs")
+        if system.load is None:
+            raise ConfigError(f"system {system.name!r}: no rig load (load_dofs: the two hubs)")
+        self.load_dofs = tuple(int(d) for d in system.load.dofs)
         self.tyres = _named(system, ("tyre_left", "tyre_right"), self.load_dofs)
         self.hub_torque = hub_torque
         self.load_vec = np.zeros(self.n)
@@ -333,20 +332,19 @@ class Plant:
 
     Parameters
     ----------
-    system : the (hidden) plant model; ``meta`` must hold ``load_dofs`` (two hubs),
-        ``arm_length_m`` and ``mean_load_torque_nm``.
+    system : the (hidden) plant model; its ``load`` names the two hubs, the arm
+        and the mean load (without one, defaults here and a ConfigError on simulating).
     params : friction and integration settings.
     """
 
     def __init__(self, system: System, params: PlantParams | None = None) -> None:
         self.system = system
         self.params = params or PlantParams()
-        self.arm_length_m = float(system.meta.get("arm_length_m", 0.6))  # type: ignore[arg-type]
-        self.mean_load_torque_nm = float(
-            system.meta.get("mean_load_torque_nm", 0.0)  # type: ignore[arg-type]
-        )
-        self.g_m_per_s2 = float(system.meta.get("g_m_per_s2", 9.81))  # type: ignore[arg-type]
-        self.sign = float(system.meta.get("load_torque_sign", -1.0))  # type: ignore[arg-type]
+        load = system.load
+        self.arm_length_m = load.arm_length_m if load else 0.6
+        self.mean_load_torque_nm = load.mean_load_torque_nm if load else 0.0
+        self.g_m_per_s2 = load.g_m_per_s2 if load else 9.81
+        self.sign = load.torque_sign if load else -1.0
         self.perturbation: dict[str, float] = {}
         self._cache: dict[EmulatedTest, _Trajectory] = {}
 

@@ -39,10 +39,24 @@ def _floats(a: Any) -> Any:
     return np.asarray(a, dtype=float).tolist()
 
 
+def _meta(system: System) -> dict[str, Any]:
+    """The load and provenance entries, in the order (and with the keys) the format has."""
+    meta: dict[str, Any] = {}
+    load = system.load
+    if load is not None:
+        meta.update(load_dofs=list(load.dofs), load_torque_sign=load.torque_sign,
+                    arm_length_m=load.arm_length_m, mean_load_torque_nm=load.mean_load_torque_nm,
+                    g_m_per_s2=load.g_m_per_s2)  # fmt: skip
+    elif system.vehicle is not None:
+        meta["g_m_per_s2"] = system.vehicle.g_m_per_s2
+    meta["params_path"] = system.params_path
+    if load is not None:
+        meta["with_bar"] = load.with_bar
+    return meta
+
+
 def export_dict(system: System, experiment: Any | None = None) -> dict[str, Any]:
     """The JSON document for ``system`` (and an ``ExperimentSetup`` if given)."""
-    meta_keys = ("load_dofs", "load_torque_sign", "arm_length_m", "mean_load_torque_nm",
-                 "g_m_per_s2", "with_bar", "params_path")  # fmt: skip
     doc: dict[str, Any] = {
         "model": system.name,
         "convention": CONVENTION,
@@ -69,11 +83,7 @@ def export_dict(system: System, experiment: Any | None = None) -> dict[str, Any]
             }
             for ch in system.channels
         },
-        "meta": {
-            k: (list(v) if isinstance(v, tuple) else v)
-            for k, v in system.meta.items()
-            if k in meta_keys
-        },
+        "meta": _meta(system),
     }
     if experiment is not None:
         doc["experiment"] = {

@@ -268,10 +268,6 @@ def _first(times: list[float]) -> float | None:
     return times[0] if times else None
 
 
-def _meta_float(r: ClunkResult, key: str) -> float:
-    return float(r.setup.system.meta[key])  # type: ignore[arg-type]
-
-
 def driving_summary(name: str, r: ClunkResult) -> dict[str, Any]:
     """The ``--json`` summary of a driving event."""
     sim = r.sim
@@ -286,7 +282,7 @@ def driving_summary(name: str, r: ClunkResult) -> dict[str, Any]:
         "wall_s": r.wall_s,
         "solve_wall_s": sim.solve_wall_s,
         "relaxation_passes": r.passes,
-        "turbine_drag_nms_per_rad": _meta_float(r, "turbine_drag_nms_per_rad"),
+        "turbine_drag_nms_per_rad": r.setup.system.require_vehicle().turbine_drag_nms_per_rad,
         "first_separation_t_s": {m: _first(r.separations_in(m, 0.0, np.inf)) for m in meshes},
         "impact_bursts": {
             m: [{"t_first_s": a, "t_last_s": b, "impacts": n} for a, b, n in r.bursts(m)]

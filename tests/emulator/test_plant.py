@@ -184,4 +184,4 @@ def test_bad_inputs() -> None:
         EmulatedTest("x", -1.0, 0.0)
     s = get_model("rig", with_bar=True)
     with pytest.raises(ConfigError, match="load_dofs"):
-        Plant(dataclasses.replace(s, meta={})).simulate(get_experiment("mass-release-1"), [0.0])
+        Plant(dataclasses.replace(s, load=None)).simulate(get_experiment("mass-release-1"), [0.0])

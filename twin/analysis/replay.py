@@ -181,7 +181,7 @@ def rocking_setup(source: str, system: System, over: dict[str, Any], t_s: FloatA
 
         # the response jumps once the far flank is reached, so bisect (in log) rather than
         # scale: the last-cycle peak-to-peak grows monotonically with the hand torque
-        t_m = max(float(system.meta.get("mean_load_torque_nm", 30.0)), 1.0)  # type: ignore[arg-type]
+        t_m = max(system.load.mean_load_torque_nm if system.load else 30.0, 1.0)
         lo, hi = math.log(0.05 * t_m), math.log(30.0 * t_m)
         for _ in range(ROCK_FIT_ITERATIONS):
             mid = 0.5 * (lo + hi)

@@ -174,10 +174,6 @@ def setup(
     return ClunkSetup(variant, system, ev, theta0, omega0, state0, i_eqv, acc0)
 
 
-def _meta(system: System, key: str) -> float:
-    return float(system.meta[key])  # type: ignore[arg-type]
-
-
 def initial_conditions(
     system: System, ev: drv.DrivingEvent
 ) -> tuple[FloatArray, FloatArray, tuple[int, int], float, float]:
@@ -186,13 +182,13 @@ def initial_conditions(
     psi = rigid_body_mode(system)
     j = np.diag(system.inertia_kgm2)
     i_eqv = float(np.sum(j * psi**2))
-    r = _meta(system, "tyre_radius_m")
+    v = system.require_vehicle()
+    r = v.tyre_radius_m
     w0 = ev.initial_turbine_speed_rad_per_s
     # mean engine torque: the pulsations average out over the rigid-body time scale
     t_eng0 = float(drv.engine_mean_torque_nm(w0, drv.throttle(0.0, ev.throttle), ev.engine))
     x0 = drv.hill_position(0.0, r, ev.hill)
-    t_grad0 = float(drv.gradient_torque_nm(x0, r, _meta(system, "vehicle_mass_kg"),
-                                           _meta(system, "g_m_per_s2"), ev.hill))
+    t_grad0 = float(drv.gradient_torque_nm(x0, r, v.vehicle_mass_kg, v.g_m_per_s2, ev.hill))
     acc1 = (t_eng0 - psi[-1] / psi[0] * (t_grad0 + ev.drag_torque_nm)) / i_eqv
     # The grounded sub-structure a (theta_10 = 0) deflects statically under the inertia loads of
     # the rigid acceleration; solving it with both meshes closed on the drive flank includes the
@@ -216,14 +212,15 @@ class _Inputs:
     d1: float = field(init=False)
 
     def __post_init__(self) -> None:
-        sys_ = self.s.system
-        self.n_ratio = _meta(sys_, "trans_ratio") * _meta(sys_, "fd_ratio")
-        self.d1 = _meta(sys_, "turbine_drag_nms_per_rad")
+        v = self.s.system.require_vehicle()
+        self.n_ratio = v.trans_ratio * v.fd_ratio
+        self.d1 = v.turbine_drag_nms_per_rad
 
     def parts(self, t: FloatArray, th1: FloatArray, om1: FloatArray, th10: FloatArray,
               om10: FloatArray) -> dict[str, FloatArray]:
         ev, sys_ = self.s.event, self.s.system
-        r = _meta(sys_, "tyre_radius_m")
+        v = sys_.require_vehicle()
+        r = v.tyre_radius_m
         eta = drv.throttle(t, ev.throttle)
         x = drv.hill_position(th10, r, ev.hill)
         return {
@@ -232,7 +229,7 @@ class _Inputs:
             + drv.engine_pulsation_nm(th1, ev.pulsation),
             "brake_torque_nm": drv.brake_torque(t, ev.brake),
             "gradient_torque_nm": drv.gradient_torque_nm(
-                x, r, _meta(sys_, "vehicle_mass_kg"), _meta(sys_, "g_m_per_s2"), ev.hill),
+                x, r, v.vehicle_mass_kg, v.g_m_per_s2, ev.hill),
             "position_m": x,
             "mean_turbine_speed_rad_per_s": self.n_ratio * om10,
         }
@@ -243,7 +240,7 @@ class _Inputs:
         sys_ = self.s.system
         out = np.zeros((sys_.n_dof, m))
         out[0] = parts["engine_torque_nm"] + self.d1 * parts["mean_turbine_speed_rad_per_s"]
-        for d in sys_.meta["brake_dofs"]:  # type: ignore[attr-defined]
+        for d in sys_.require_vehicle().brake_dofs:
             out[int(d)] = -0.5 * parts["brake_torque_nm"]
         out[-1] = -(parts["gradient_torque_nm"] + self.s.event.drag_torque_nm)
         return out
@@ -253,8 +250,8 @@ def _rigid_prediction(s: ClunkSetup, t: FloatArray) -> tuple[FloatArray, FloatAr
     """Turbine angle and speed at times t (n,) of the rigid powertrain (mean engine torque only)."""
     ev, sys_ = s.event, s.system
     psi = rigid_body_mode(sys_)
-    r = _meta(sys_, "tyre_radius_m")
-    m_v, g = _meta(sys_, "vehicle_mass_kg"), _meta(sys_, "g_m_per_s2")
+    v = sys_.require_vehicle()
+    r, m_v, g = v.tyre_radius_m, v.vehicle_mass_kg, v.g_m_per_s2
 
     def rhs(tt: float, y: FloatArray) -> FloatArray:
         eta = drv.throttle(tt, ev.throttle)

@@ -121,12 +121,8 @@ def _consistent(x: FloatArray, lash_m: float, side: int) -> bool:
     return side * xv > 0.5 * lash_m
 
 
-def _meta_float(system: System, key: str, over: dict[str, Any]) -> float:
-    if key in over:
-        return float(over.pop(key))
-    if key not in system.meta:
-        raise ExperimentError(f"{system.name}: model has no {key!r} (pass it as an override)")
-    return float(system.meta[key])  # type: ignore[arg-type]
+def _load_float(value: float, key: str, over: dict[str, Any]) -> float:
+    return float(over.pop(key)) if key in over else float(value)
 
 
 @dataclass(frozen=True)
@@ -145,13 +141,14 @@ class _Load:
 
 
 def _load(system: System, over: dict[str, Any]) -> _Load:
-    dofs = system.meta.get("load_dofs")
-    if not isinstance(dofs, (tuple, list)) or len(dofs) != 2:
-        raise ExperimentError(f"{system.name}: model meta has no 'load_dofs' (left, right hub)")
-    sign = float(system.meta.get("load_torque_sign", -1.0))  # type: ignore[arg-type]
+    rig = system.load
+    if rig is None:
+        raise ExperimentError(f"{system.name}: model has no rig load (load_dofs: left, right hub)")
     load = _Load(
-        (int(dofs[0]), int(dofs[1])), sign, _meta_float(system, "arm_length_m", over),
-        _meta_float(system, "mean_load_torque_nm", over), _meta_float(system, "g_m_per_s2", over),
+        (int(rig.dofs[0]), int(rig.dofs[1])), float(rig.torque_sign),
+        _load_float(rig.arm_length_m, "arm_length_m", over),
+        _load_float(rig.mean_load_torque_nm, "mean_load_torque_nm", over),
+        _load_float(rig.g_m_per_s2, "g_m_per_s2", over),
     )
     finite = all(math.isfinite(v) for v in (load.arm_m, load.mean_nm, load.g))
     if not finite or load.arm_m < 0 or load.mean_nm < 0 or load.g <= 0:

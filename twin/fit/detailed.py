@@ -142,8 +142,7 @@ class Match:
 
 def table_shape(system: System, shape: Sequence[float] | FloatArray) -> FloatArray:
     """A mode shape on the ten table-2 rows, largest entry +1, shape (10,)."""
-    full = system.meta.get("full_dof_names", system.dof_names)
-    assert isinstance(full, tuple)
+    full = system.full_dof_names
     theta = expand(system, np.asarray(shape, dtype=float))
     sub = np.array([theta[full.index(c)] for c in TABLE2_COORDINATES.values()])
     return np.asarray(sub / sub[int(np.argmax(np.abs(sub)))], dtype=float)
@@ -154,10 +153,8 @@ def energy_share(system: System, shape: FloatArray, coordinates: Sequence[str]) 
 
     A joined coordinate counts when any of its members is listed.
     """
-    full = system.meta.get("full_dof_names", system.dof_names)
-    assert isinstance(full, tuple)
-    t = system.meta.get("constraint_transform")
-    tm = np.eye(system.n_dof) if t is None else np.asarray(t)
+    full = system.full_dof_names
+    tm = np.eye(system.n_dof) if system.reduction is None else system.reduction.transform
     rows = [full.index(c) for c in coordinates]
     mask = np.any(tm[rows, :] != 0.0, axis=0)
     ke = np.diag(system.inertia_kgm2) * np.asarray(shape, dtype=float) ** 2

@@ -24,7 +24,7 @@ from typing import Protocol
 import numpy as np
 
 from twin.errors import ModelError
-from twin.model.system import Channel, Clearance, FloatArray, System
+from twin.model.system import Channel, Clearance, FloatArray, RigLoad, System, Vehicle
 
 
 class Element(Protocol):
@@ -281,7 +281,13 @@ class Assembler:
         self,
         name: str,
         channels: Iterable[Channel] = (),
-        meta: Mapping[str, object] | None = None,
+        *,
+        params_path: str = "",
+        mode_groups: Mapping[str, tuple[int, ...]] | None = None,
+        mode_pairs: Mapping[str, tuple[str, str]] | None = None,
+        load: RigLoad | None = None,
+        vehicle: Vehicle | None = None,
+        gear: int | None = None,
     ) -> System:
         """The assembled system; every coordinate must carry inertia (I positive definite)."""
         diag = np.diag(self.inertia)
@@ -296,5 +302,10 @@ class Assembler:
             stiffness_nm_per_rad=self.stiffness.copy(),
             clearances=tuple(self.clearances),
             channels=tuple(channels),
-            meta=dict(meta or {}),
+            params_path=params_path,
+            mode_groups=None if mode_groups is None else dict(mode_groups),
+            mode_pairs=dict(mode_pairs or {}),
+            load=load,
+            vehicle=vehicle,
+            gear=gear,
         )

@@ -8,9 +8,9 @@ displacement vector resembles most (modal assurance criterion, optimal assignmen
 non-proportional damping (inertial damping to ground) is handled honestly.
 
 Modes are named from where their kinetic energy sits, never by position in the list:
-``System.meta["mode_groups"]`` maps a mode name to coordinates (default: one group per coordinate);
+``System.mode_groups`` maps a mode name to coordinates (default: one group per coordinate);
 a group holding at least 60 % of the kinetic energy names the mode. Otherwise a pair from
-``System.meta["mode_pairs"]`` (e.g. ``"axles": ("axle left", "axle right")``) holding 70 % names it
+``System.mode_pairs`` (e.g. ``"axles": ("axle left", "axle right")``) holding 70 % names it
 ``"axles in phase"`` / ``"axles anti-phase"``; failing that the largest group does. Repeated names
 get roman numerals (``propshaft I``, ``propshaft II``) in frequency order; 0 Hz modes are
 ``rigid body``. A rigid-body mode has no damping ratio; it is reported as 0.
@@ -18,7 +18,7 @@ get roman numerals (``propshaft I``, ``propshaft II``) in frequency order; 0 Hz 
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -165,23 +165,19 @@ def _roman(k: int) -> str:
 
 
 # A single group must hold this share of a mode's kinetic energy to name the mode alone; a pair
-# of groups (meta "mode_pairs") that together hold _PAIR_SHARE names it as in phase / anti-phase.
+# of groups (System.mode_pairs) that together hold _PAIR_SHARE names it as in phase / anti-phase.
 _SINGLE_SHARE = 0.6
 _PAIR_SHARE = 0.7
 
 
 def _groups(system: System) -> dict[str, tuple[int, ...]]:
-    groups_meta = system.meta.get("mode_groups")
-    if isinstance(groups_meta, Mapping):
-        return {str(k): tuple(int(i) for i in v) for k, v in groups_meta.items()}
+    if system.mode_groups is not None:
+        return {str(k): tuple(int(i) for i in v) for k, v in system.mode_groups.items()}
     return {name: (k,) for k, name in enumerate(system.dof_names)}
 
 
 def _pairs(system: System) -> dict[str, tuple[str, str]]:
-    pairs_meta = system.meta.get("mode_pairs")
-    if isinstance(pairs_meta, Mapping):
-        return {str(k): (str(v[0]), str(v[1])) for k, v in pairs_meta.items()}
-    return {}
+    return {str(k): (str(v[0]), str(v[1])) for k, v in system.mode_pairs.items()}
 
 
 def _name_one(

@@ -22,7 +22,7 @@ Gear and roller contacts use the paper's non-reversing convention (eq. 14: rever
 irrelevant to the vibration), so every rigid-body ratio is positive.
 
 Sign convention. The hanging masses load the hubs with ``-(T_M + T_L)`` (the paper's torque
-vector), i.e. in the negative theta direction; ``System.meta["load_torque_sign"]`` is -1. The
+vector), i.e. in the negative theta direction; ``System.load.torque_sign`` is -1. The
 clearance coefficients are signed so that this load drives both contact displacements positive:
 **side +1 of ``parking_pawl`` and ``final_drive`` is the flank loaded by the masses**, side -1 the
 flank reached after a reversal (``x = -r_pawl theta_0`` and ``x = r_pinion theta_3 - r_ring
@@ -50,7 +50,7 @@ from twin.model.elements import (
     grounded_contact,
 )
 from twin.model.paramfile import RigParams, load_rig_params
-from twin.model.system import Channel, System
+from twin.model.system import Channel, RigLoad, System
 
 RIG_DOFS: tuple[str, ...] = (
     "trans_ring_gear",
@@ -170,18 +170,16 @@ def build_rig(params: RigParams, *, with_bar: bool = True) -> System:
         Channel("twist_axle_right", (d["fd_ring"], d["hub_right"]), (1.0, -1.0)),
         Channel("twist_output_shaft", (d["trans_ring_gear"], d["output_shaft"]), (1.0, -1.0)),
     )
-    meta: dict[str, object] = {
-        "load_dofs": (d["hub_left"], d["hub_right"]),
-        "load_torque_sign": -1.0,
-        "arm_length_m": p.load_arm_length_m,
-        "mean_load_torque_nm": p.mean_load_torque_nm if with_bar else 0.0,
-        "g_m_per_s2": p.load_g_m_per_s2,
-        "params_path": p.source_path,
-        "with_bar": with_bar,
-        "mode_groups": dict(RIG_MODE_GROUPS),
-        "mode_pairs": dict(RIG_MODE_PAIRS),
-    }
-    return asm.build("rig", channels, meta)
+    load = RigLoad(
+        dofs=(d["hub_left"], d["hub_right"]),
+        torque_sign=-1.0,
+        arm_length_m=p.load_arm_length_m,
+        mean_load_torque_nm=p.mean_load_torque_nm if with_bar else 0.0,
+        g_m_per_s2=p.load_g_m_per_s2,
+        with_bar=with_bar,
+    )
+    return asm.build("rig", channels, params_path=p.source_path, mode_groups=RIG_MODE_GROUPS,
+                     mode_pairs=RIG_MODE_PAIRS, load=load)  # fmt: skip
 
 
 def _rig(params_path: Path | None = None, **options: Any) -> System:

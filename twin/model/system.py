@@ -22,6 +22,7 @@ clipped so that it never pulls the flanks together (Modelica ElastoBacklash less
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -88,8 +89,53 @@ class Channel:
 
 
 @dataclass(frozen=True)
+class RigLoad:
+    """The rig's hanging-mass load: the hubs it acts on and the mean load of the torsion bars.
+
+    A mass m on a bar adds ``torque_sign * m * g * arm`` to its hub on top of the mean load.
+    """
+
+    dofs: tuple[int, int]  # left, right hub
+    torque_sign: float
+    arm_length_m: float
+    mean_load_torque_nm: float
+    g_m_per_s2: float
+    with_bar: bool
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """The vehicle side of a powertrain model (ratios, tyre, mass) read by the driving events."""
+
+    trans_ratio: float
+    fd_ratio: float
+    turbine_drag_nms_per_rad: float
+    tyre_radius_m: float
+    vehicle_mass_kg: float
+    g_m_per_s2: float
+    engine_dof: int
+    tyre_dof: int
+    brake_dofs: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class Reduction:
+    """How a constrained system's coordinates q map back to the full ones: ``theta = T q``."""
+
+    transform: FloatArray  # T, shape (n_full, n_reduced)
+    full_dof_names: tuple[str, ...]
+    state: str  # the constraint state's name
+
+
+@dataclass(frozen=True)
 class System:
-    """Linear part (I, C, K without clearance elements), clearances and derived channels."""
+    """Linear part (I, C, K without clearance elements), clearances and derived channels.
+
+    The typed extras: ``params_path`` the parameter file it was built from; ``mode_groups`` (mode
+    name -> coordinates, None: one group per coordinate) and ``mode_pairs`` name the modes
+    (``twin.model.modal``); ``load`` the rig's hanging masses, ``vehicle`` a powertrain's vehicle
+    side, ``gear`` the gear engaged, ``reduction`` set on a constrained system.
+    """
 
     name: str
     dof_names: tuple[str, ...]
@@ -98,7 +144,13 @@ class System:
     stiffness_nm_per_rad: FloatArray
     clearances: tuple[Clearance, ...] = ()
     channels: tuple[Channel, ...] = ()
-    meta: dict[str, object] = field(default_factory=dict)
+    params_path: str = ""
+    mode_groups: Mapping[str, tuple[int, ...]] | None = None
+    mode_pairs: Mapping[str, tuple[str, str]] = field(default_factory=dict)
+    load: RigLoad | None = None
+    vehicle: Vehicle | None = None
+    gear: int | None = None
+    reduction: Reduction | None = None
 
     def __post_init__(self) -> None:
         n = len(self.dof_names)
@@ -119,6 +171,17 @@ class System:
     @property
     def n_dof(self) -> int:
         return len(self.dof_names)
+
+    @property
+    def full_dof_names(self) -> tuple[str, ...]:
+        """The unconstrained coordinate names (``dof_names`` unless constrained)."""
+        return self.reduction.full_dof_names if self.reduction is not None else self.dof_names
+
+    def require_vehicle(self) -> Vehicle:
+        """The vehicle side; a model without one (the rig) is refused."""
+        if self.vehicle is None:
+            raise ModelError(f"{self.name}: not a powertrain model (no vehicle data)")
+        return self.vehicle
 
     def dof(self, name: str) -> int:
         """Index of a coordinate by name."""

@@ -13,13 +13,14 @@ two coordinates end up joined or grounded has no gap left and is refused.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from twin.errors import ModelError
-from twin.model.system import Channel, Clearance, FloatArray, System
+from twin.model.system import Channel, Clearance, FloatArray, Reduction, System
 
 
 @dataclass(frozen=True)
@@ -116,8 +117,10 @@ def _reduce_channel(ch: Channel, t: FloatArray) -> Channel:
     return Channel(ch.name, nz, tuple(float(g[k]) for k in nz), ch.unit)
 
 
-def _reduce_groups(groups: object, t: FloatArray) -> dict[str, tuple[int, ...]] | None:
-    if not isinstance(groups, Mapping):
+def _reduce_groups(
+    groups: Mapping[str, tuple[int, ...]] | None, t: FloatArray
+) -> dict[str, tuple[int, ...]] | None:
+    if groups is None:
         return None
     out: dict[str, tuple[int, ...]] = {}
     for name, dofs in groups.items():
@@ -130,26 +133,18 @@ def _reduce_groups(groups: object, t: FloatArray) -> dict[str, tuple[int, ...]] 
 
 
 def apply_constraints(system: System, state: ConstraintState, *, name: str | None = None) -> System:
-    """The constrained system ``T^T (I, C, K) T`` with clearances, channels and meta rewritten.
+    """The constrained system ``T^T (I, C, K) T``, clearances, channels and mode groups rewritten.
 
-    ``meta["constraint_transform"]`` holds ``T`` (shape (n_full, n_reduced)),
-    ``meta["full_dof_names"]`` the unconstrained names and ``meta["constraint_state"]`` the
+    ``reduction`` holds ``T`` (shape (n_full, n_reduced)), the unconstrained names and the
     state's name; :func:`expand` maps reduced coordinates back.
     """
     t, names = constraint_transform(system.dof_names, state.joined, state.grounded)
     if not names:
         raise ModelError(f"{system.name}: constraint state {state.name!r} grounds everything")
     n = system.n_dof
-    meta = dict(system.meta)
-    meta.update(
-        constraint_transform=t,
-        full_dof_names=system.dof_names,
-        constraint_state=state.name,
-    )
-    groups = _reduce_groups(system.meta.get("mode_groups"), t)
-    if groups is not None:
-        meta["mode_groups"] = groups
-    return System(
+    groups = _reduce_groups(system.mode_groups, t)
+    return dataclasses.replace(
+        system,
         name=name or f"{system.name} [{state.name}]",
         dof_names=names,
         inertia_kgm2=t.T @ system.inertia_kgm2 @ t,
@@ -157,7 +152,8 @@ def apply_constraints(system: System, state: ConstraintState, *, name: str | Non
         stiffness_nm_per_rad=t.T @ system.stiffness_nm_per_rad @ t,
         clearances=tuple(_reduce_clearance(c, t, n) for c in system.clearances),
         channels=tuple(_reduce_channel(ch, t) for ch in system.channels),
-        meta=meta,
+        mode_groups=system.mode_groups if groups is None else groups,
+        reduction=Reduction(t, system.dof_names, state.name),
     )
 
 
@@ -172,10 +168,9 @@ def expand(system: System, q: FloatArray) -> FloatArray:
     -------
     array, shape (n_full,) or (n_full, n); an unconstrained system returns ``q`` unchanged.
     """
-    t = system.meta.get("constraint_transform")
-    if t is None:
+    if system.reduction is None:
         return np.asarray(q, dtype=float)
-    return np.asarray(np.asarray(t) @ np.asarray(q, dtype=float), dtype=float)
+    return np.asarray(system.reduction.transform @ np.asarray(q, dtype=float), dtype=float)
 
 
 def rigid_body_modes(system: System, rtol: float = 1e-9) -> FloatArray:
@@ -193,7 +188,7 @@ def rigid_body_modes(system: System, rtol: float = 1e-9) -> FloatArray:
 def rigid_body_ratio(system: System, input_dof: str, output_dof: str) -> float:
     """Speed ratio input / output of the single rigid-body mode (e.g. a gear of table 1).
 
-    Names may be full coordinate names of a constrained system (``meta["full_dof_names"]``);
+    Names may be full coordinate names of a constrained system (``system.full_dof_names``);
     the mode is expanded to the full coordinates first.
     """
     basis = rigid_body_modes(system)
@@ -201,8 +196,7 @@ def rigid_body_ratio(system: System, input_dof: str, output_dof: str) -> float:
         raise ModelError(
             f"{system.name}: {basis.shape[1]} rigid-body modes; a ratio needs exactly one"
         )
-    full = system.meta.get("full_dof_names", system.dof_names)
-    assert isinstance(full, tuple)
+    full = system.full_dof_names
     theta = expand(system, basis[:, 0])
     try:
         i, o = full.index(input_dof), full.index(output_dof)

@@ -23,6 +23,7 @@ are positive. The model is linear (no clearances) and undamped, as in the paper'
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from pathlib import Path
 from typing import Any
@@ -196,12 +197,9 @@ def assemble(p: DetailedParams) -> System:
         Channel("twist_axle_left", (d["side_gear_left"], d["hub_left"]), (1.0, -1.0)),
         Channel("twist_axle_right", (d["side_gear_right"], d["hub_right"]), (1.0, -1.0)),
     )
-    meta: dict[str, object] = {
-        "params_path": p.source_path,
-        "mode_groups": {g: tuple(d[n] for n in names) for g, names in _GROUPS.items()},
-        "mode_pairs": dict(_PAIRS),
-    }
-    return asm.build("at-detailed", channels, meta)
+    groups = {g: tuple(d[n] for n in names) for g, names in _GROUPS.items()}
+    return asm.build("at-detailed", channels, params_path=p.source_path, mode_groups=groups,
+                     mode_pairs=_PAIRS)  # fmt: skip
 
 
 def build_detailed(
@@ -221,9 +219,8 @@ def build_detailed(
     grounded = state.grounded + (SPIDERS_GROUNDED if spiders_grounded else ())
     label = state.name + (", spiders grounded" if spiders_grounded else "")
     full = ConstraintState(label, state.joined, grounded)
-    constrained = apply_constraints(system, full, name="at-detailed")
-    constrained.meta.update(gear=gear, spiders_grounded=spiders_grounded)
-    return constrained
+    # the reduction's state name says whether the spiders are grounded
+    return dataclasses.replace(apply_constraints(system, full, name="at-detailed"), gear=gear)
 
 
 def build(params_path: Path | None = None, **options: Any) -> System:

@@ -58,7 +58,7 @@ from twin.model.paramfile import (
     section_keys,
     validated_values,
 )
-from twin.model.system import Channel, System
+from twin.model.system import Channel, System, Vehicle
 
 DEFAULT_AT_PARAMS = Path(__file__).resolve().parents[1] / "model" / "params" / "at_powertrain.toml"
 
@@ -267,22 +267,19 @@ def build_powertrain(
         Channel("twist_axle_right", (d["fd_ring"], d["hub_right"]), (1.0, -1.0)),
         Channel("twist_axle_left", (d["fd_ring"], d["hub_left"]), (1.0, -1.0)),
     )
-    meta: dict[str, object] = {
-        "gear": gear,
-        "trans_ratio": n_t,
-        "fd_ratio": p.geometry_fd_ratio,
-        "turbine_drag_nms_per_rad": d1,
-        "tyre_radius_m": p.vehicle_tyre_radius_m,
-        "vehicle_mass_kg": p.vehicle_mass_kg,
-        "g_m_per_s2": p.vehicle_g_m_per_s2,
-        "engine_dof": d["turbine"],
-        "tyre_dof": d["tyre_vehicle"],
-        "brake_dofs": (d["hub_right"], d["hub_left"]),
-        "params_path": p.source_path,
-        "mode_groups": dict(AT_MODE_GROUPS),
-        "mode_pairs": {},
-    }
-    system = asm.build("at-powertrain", channels, meta)
+    vehicle = Vehicle(
+        trans_ratio=n_t,
+        fd_ratio=p.geometry_fd_ratio,
+        turbine_drag_nms_per_rad=d1,
+        tyre_radius_m=p.vehicle_tyre_radius_m,
+        vehicle_mass_kg=p.vehicle_mass_kg,
+        g_m_per_s2=p.vehicle_g_m_per_s2,
+        engine_dof=d["turbine"],
+        tyre_dof=d["tyre_vehicle"],
+        brake_dofs=(d["hub_right"], d["hub_left"]),
+    )
+    system = asm.build("at-powertrain", channels, params_path=p.source_path,
+                       mode_groups=AT_MODE_GROUPS, vehicle=vehicle, gear=gear)  # fmt: skip
     _check_matrices(system, p.source_path)
     return system
 
@@ -298,8 +295,8 @@ def _check_matrices(system: System, source: str) -> None:
 
 def rigid_body_mode(system: System) -> np.ndarray:
     """Rigid-body eigenvector psi normalised to psi_turbine = 1 (paper 5.6), shape (n_dof,)."""
-    n_t = float(system.meta["trans_ratio"])  # type: ignore[arg-type]
-    n_f = float(system.meta["fd_ratio"])  # type: ignore[arg-type]
+    v = system.require_vehicle()
+    n_t, n_f = v.trans_ratio, v.fd_ratio
     psi = np.array([1.0, 1.0, 1.0] + [1.0 / n_t] * 3 + [1.0 / (n_t * n_f)] * 4)
     return psi
 

@@ -24,8 +24,9 @@ def test_registry_names() -> None:
 def test_load_torques_follow_masses_arm_and_mean_load(rig: System) -> None:
     s = build_experiment("mass-release-2", rig, mass_left_kg=12.0, mass_right_kg=7.0,
                          arm_length_m=0.5, mean_load_torque_nm=20.0)
-    left, right = rig.meta["load_dofs"]  # type: ignore[misc]
-    g = float(rig.meta["g_m_per_s2"])  # type: ignore[arg-type]
+    assert rig.load is not None
+    left, right = rig.load.dofs
+    g = rig.load.g_m_per_s2
     assert s.torque_before_nm[left] == pytest.approx(-(20.0 + 12.0 * g * 0.5))
     assert s.torque_before_nm[right] == pytest.approx(-(20.0 + 7.0 * g * 0.5))
     assert s.torque_after_nm[left] == pytest.approx(-20.0)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 
@@ -65,7 +66,8 @@ def test_proportional_damping_ratios(rig: System) -> None:
         rig.inertia_kgm2,
         a * rig.inertia_kgm2 + b * k,
         k,
-        meta=rig.meta,
+        mode_groups=rig.mode_groups,
+        mode_pairs=rig.mode_pairs,
     )
     for mode in modal_analysis(system, ()).modes:
         w = 2 * np.pi * mode.frequency_hz
@@ -91,8 +93,7 @@ def test_names_come_from_the_shapes(rig: System) -> None:
         k[ring, hub] = k[hub, ring] = -new
         k[hub, hub] += new - old
         k[ring, ring] += new - old
-    swapped = System("swap", rig.dof_names, rig.inertia_kgm2, rig.damping_nms_per_rad, k,
-                     rig.clearances, rig.channels, rig.meta)  # fmt: skip
+    swapped = dataclasses.replace(rig, name="swap", stiffness_nm_per_rad=k)
     rs = modal_analysis(swapped)
     assert rs.mode("axle right").frequency_hz < rs.mode("axle left").frequency_hz
 

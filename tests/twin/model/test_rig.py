@@ -29,10 +29,8 @@ def test_structure(params: RigParams) -> None:
         "twist_axle_right",
         "twist_output_shaft",
     }
-    assert s.meta["load_dofs"] == (s.dof("hub_left"), s.dof("hub_right"))
-    for key in ("arm_length_m", "mean_load_torque_nm", "g_m_per_s2", "params_path"):
-        assert key in s.meta
-    assert s.meta["params_path"] == str(DEFAULT_RIG_PARAMS)
+    assert s.load is not None and s.load.dofs == (s.dof("hub_left"), s.dof("hub_right"))
+    assert s.params_path == str(DEFAULT_RIG_PARAMS)
     k = s.stiffness_nm_per_rad
     np.testing.assert_allclose(k, k.T, rtol=0, atol=0)
     assert np.linalg.eigvalsh(k).min() > -1e-9 * np.abs(k).max()
@@ -54,9 +52,10 @@ def test_clearances_carry_the_paper_values(params: RigParams) -> None:
 
 def test_mass_load_closes_side_plus_one_and_twists_read_positive(params: RigParams) -> None:
     s = build_rig(params)
-    sign = float(s.meta["load_torque_sign"])  # type: ignore[arg-type]
+    assert s.load is not None
+    sign = s.load.torque_sign
     t = np.zeros(s.n_dof)
-    t[list(s.meta["load_dofs"])] = sign * 100.0  # type: ignore[call-overload]
+    t[list(s.load.dofs)] = sign * 100.0
     theta = np.asarray(np.linalg.solve(s.contact_stiffness((1, 1)), t), dtype=np.float64)
     for c in s.clearances:
         assert c.displacement_m(theta) > 0.0, c.name
@@ -75,8 +74,9 @@ def test_without_bar(params: RigParams) -> None:
     assert a.inertia_kgm2[h, h] - b.inertia_kgm2[h, h] == pytest.approx(
         params.inertia_torsion_bar_kgm2
     )
-    assert b.meta["mean_load_torque_nm"] == 0.0
-    assert a.meta["mean_load_torque_nm"] == pytest.approx(
+    assert a.load is not None and b.load is not None
+    assert b.load.mean_load_torque_nm == 0.0
+    assert a.load.mean_load_torque_nm == pytest.approx(
         9.81
         * (
             params.load_electromagnet_mass_kg * params.load_arm_length_m
@@ -119,7 +119,7 @@ def test_registry(params: RigParams, tmp_path: Path) -> None:
         )
     )
     c = get_model("rig", f, with_bar=False)
-    assert c.meta["params_path"] == str(f)
+    assert c.params_path == str(f)
     assert c.stiffness_nm_per_rad[4, 5] < a.stiffness_nm_per_rad[4, 5]  # 2xxxxx N m/rad
     with pytest.raises(ModelError, match="unknown model 'nope'"):
         get_model("nope")

@@ -66,7 +66,8 @@ def _full_modes(system: System) -> list[tuple[float, np.ndarray, np.ndarray]]:
     """(Hz, full shape, full kinetic energy) of each elastic mode."""
     out = []
     j = np.diag(system.inertia_kgm2)
-    t = np.asarray(system.meta["constraint_transform"])
+    assert system.reduction is not None
+    t = system.reduction.transform
     for m in modal_analysis(system, ()).modes:
         if m.rigid:
             continue
@@ -197,7 +198,7 @@ def test_every_shipped_value_carries_a_source_comment() -> None:
 
 def test_registry_and_options() -> None:
     s = get_model("at-detailed", gear=4)
-    assert s.n_dof == 22 and s.meta["gear"] == 4
+    assert s.n_dof == 22 and s.gear == 4
     assert build(None, spiders_grounded=False).n_dof == 24
     with pytest.raises(ModelError, match="gear"):
         build(None, gear=5)

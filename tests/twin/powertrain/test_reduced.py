@@ -61,7 +61,8 @@ def test_structure(with_drag: System) -> None:
     assert s.dof_names == AT_DOFS and s.n_dof == 10
     assert [c.name for c in s.clearances] == ["trans_mesh", "fd_mesh"]
     assert [c.lash_m for c in s.clearances] == [2.0e-3, 4.0e-3]
-    assert s.meta["trans_ratio"] == 1.47 and s.meta["fd_ratio"] == 3.45
+    v = s.require_vehicle()
+    assert v.trans_ratio == 1.47 and v.fd_ratio == 3.45
     k = s.contact_stiffness((1, 1))
     np.testing.assert_array_equal(k, k.T)
     eig = np.linalg.eigvalsh(k)
@@ -157,7 +158,7 @@ def test_turbine_drag_raises_first_mode_only(no_drag: System, with_drag: System)
 def test_first_mode_damping_option() -> None:
     s = get_model("at-powertrain", first_mode_damping=0.025)
     assert elastic(s)[0].damping_ratio == pytest.approx(0.025, abs=1e-5)
-    assert 0.0 < float(s.meta["turbine_drag_nms_per_rad"]) < 2.0  # type: ignore[arg-type]
+    assert 0.0 < s.require_vehicle().turbine_drag_nms_per_rad < 2.0
 
 
 @pytest.mark.parametrize(("gear", "ratio"), [(1, 2.393), (2, 1.47), (3, 1.0), (4, 0.677)])
@@ -169,7 +170,7 @@ def test_gears_table1(gear: int, ratio: float) -> None:
 
 def test_table1_ratio_option() -> None:
     s = get_model("at-powertrain", table1_ratio=True)
-    assert s.meta["trans_ratio"] == 1.480
+    assert s.require_vehicle().trans_ratio == 1.480
 
 
 def test_bad_options_and_gear() -> None:

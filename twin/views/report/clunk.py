@@ -73,7 +73,8 @@ def _pulsation(r: ClunkResult) -> np.ndarray:
 
 def _speeds(ax: Axes, r: ClunkResult) -> None:
     t, om, s = r.sim.t_s, r.sim.omega_rad_per_s, r.setup.system
-    n_t, n_f = float(s.meta["trans_ratio"]), float(s.meta["fd_ratio"])  # type: ignore[arg-type]
+    v = s.require_vehicle()
+    n_t, n_f = v.trans_ratio, v.fd_ratio
     ax.plot(t, n_t * om[s.dof("trans_driven")], lw=0.4, color="C1", alpha=0.6,
             label="transmission output x $n_T$")
     ax.plot(t, om[s.dof("turbine")], lw=0.8, color="C0", label="turbine / engine")
@@ -148,7 +149,7 @@ def write_clunk_report(path: Path | str, result: ClunkResult) -> Path:
         for ax in axes[0, :]:
             ax.set_xlabel("time (s)")
         v = result.setup.variant
-        d1 = float(result.setup.system.meta["turbine_drag_nms_per_rad"])  # type: ignore[arg-type]
+        d1 = result.setup.system.require_vehicle().turbine_drag_nms_per_rad
         n_imp = {m: len(result.impacts_in(m, 0.0, 1e9)) for m in _MESH_LABEL}
         fig.suptitle(
             f"at-clunk, variant {v.name}: {v.description}\n"
