@@ -3,10 +3,11 @@
 
 The whole run (segment set-up from the per-regime linear maps, certified search for the earliest
 crossing, root refinement, output sampling and the regime switch) runs in one compiled call over
-regime tables padded to common sizes (see ``ExactSolver._tables``). Between two output samples a
-watched function is certified free of roots from its values and slopes at both ends and the bound
-``M`` on its second derivative; an uncertain interval is crossed by safe steps (the positive root
-of ``h + h' s - M s^2 / 2``), which converge to the earliest root without overshooting it.
+regime tables padded to common sizes (:class:`twin.solvers.exact.regime.ExactTables`). Between
+two output samples a watched function is certified free of roots from its values and slopes at
+both ends and the bound ``M`` on its second derivative; an uncertain interval is crossed by safe
+steps (the positive root of ``h + h' s - M s^2 / 2``), which converge to the earliest root
+without overshooting it.
 
 Only imported when numba is installed; :mod:`twin.solvers.exact.solver` keeps the pure-numpy path.
 """
@@ -14,9 +15,13 @@ Only imported when numba is installed; :mod:`twin.solvers.exact.solver` keeps th
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
+
+if TYPE_CHECKING:
+    from twin.solvers.exact.regime import ExactTables
 
 OK, FULL, CHATTER, BAD_REGIME, STUCK = 0, 1, 2, 3, 4
 _TIME_TOL_S = 1e-14
@@ -72,12 +77,7 @@ def _safe_step(ne: int, h: np.ndarray, hp: np.ndarray, m2: np.ndarray) -> float:
 
 @numba.njit(cache=True)
 def run_kernel(
-    lam_r: np.ndarray, lam_i: np.ndarray, nh_r: np.ndarray, psi2_r: np.ndarray,
-    psi2_i: np.ndarray, xi_map_r: np.ndarray, xi_map_i: np.ndarray, q2_map: np.ndarray,
-    evh_r: np.ndarray, evh_i: np.ndarray, evhp_r: np.ndarray, evhp_i: np.ndarray,
-    eq_map: np.ndarray, eqp_map: np.ndarray, kappa: np.ndarray, ev_m2: np.ndarray,
-    ne_r: np.ndarray, offset: np.ndarray, valid: np.ndarray, trans: np.ndarray,
-    ev_clear: np.ndarray, gmat: np.ndarray,
+    tables: ExactTables,
     theta0: np.ndarray, omega0: np.ndarray, reg0: int, breaks: np.ndarray,
     torques: np.ndarray, t_out: np.ndarray, dt_out: float, duration: float, max_events: int,
     theta_out: np.ndarray, omega_out: np.ndarray, ev_t: np.ndarray, ev_fn: np.ndarray,
@@ -88,6 +88,9 @@ def run_kernel(
     theta_out, omega_out (n, n_out) receive the samples; info [number of events, next unfilled
     output sample, regime, t, safe steps taken]; x_end the final [theta; omega].
     """
+    (lam_r, lam_i, nh_r, psi2_r, psi2_i, xi_map_r, xi_map_i, q2_map, evh_r, evh_i, evhp_r,
+     evhp_i, eq_map, eqp_map, kappa, ev_m2, ne_r, offset, valid, trans, ev_clear,
+     gmat) = tables  # the fields in ExactTables's order
     n = theta0.size
     n2, n3 = 2 * n, 3 * n
     hmax = lam_r.shape[1]

@@ -9,7 +9,7 @@ kept with weight 2), the watched event functions, and the linear maps from a seg
 
 from __future__ import annotations
 
-from typing import Any
+from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -169,14 +169,44 @@ def _linear_parts(
     return xi, q2
 
 
+class ExactTables(NamedTuple):
+    """The regime maps of all states padded to common sizes: the compiled loop's input.
+
+    Per regime r (one per contact state, nr in all), h modal amplitudes of hmax, e watched
+    functions of emax; ``_r`` / ``_i`` are the real and imaginary parts of a complex table.
+    """
+
+    lam_r: FloatArray  # (nr, hmax) eigenvalues
+    lam_i: FloatArray
+    nh_r: NDArray[np.int64]  # (nr,) h of each regime
+    psi2_r: FloatArray  # (nr, 2n, hmax) [theta; omega] = Re(psi2 @ eta)
+    psi2_i: FloatArray
+    xi_map_r: FloatArray  # (nr, hmax, 3n) modal amplitudes from (theta, omega, torque)
+    xi_map_i: FloatArray
+    q2_map: FloatArray  # (nr, 6n, 3n) polynomial part from (theta, omega, torque)
+    evh_r: FloatArray  # (nr, emax, hmax) watched functions' modal rows
+    evh_i: FloatArray
+    evhp_r: FloatArray  # (nr, emax, hmax) and of their slopes
+    evhp_i: FloatArray
+    eq_map: FloatArray  # (nr, emax, 3, 3n) watched functions' polynomial part
+    eqp_map: FloatArray  # and of their slopes
+    kappa: FloatArray  # (nr, emax) watched functions' constants
+    ev_m2: FloatArray  # (nr, emax, hmax) second-derivative bound weights
+    ne_r: NDArray[np.int64]  # (nr,) e of each regime
+    offset: FloatArray  # (nr, n) lash offset torque
+    valid: NDArray[np.int64]  # (nr,) 0 where the regime failed
+    trans: NDArray[np.int64]  # (nr, emax) regime entered when a watched function crosses
+    ev_clear: NDArray[np.int64]  # (nr, emax) the clearance of a watched function
+    gmat: FloatArray  # (n_clearance, n) gap rows
+
+
 def tabulate(
     sts: list[State], regs: list[Regime | None], gap_rows: FloatArray
-) -> tuple[NDArray[Any], ...]:
+) -> ExactTables:
     """Regime maps of all states padded to common sizes, for the compiled loop.
 
     ``regs[r]`` is the regime of ``sts[r]`` (None where it failed: marked invalid);
-    ``gap_rows`` (n_clearance, n_dof). The order of the returned arrays is the argument order
-    of :func:`twin.solvers.exact.kernel.run_kernel`.
+    ``gap_rows`` (n_clearance, n_dof).
     """
     n = gap_rows.shape[1]
     index = {st: r for r, st in enumerate(sts)}
@@ -221,7 +251,13 @@ def tabulate(
             new[ci] = reg.ev_new_side[i]
             trans[r, i] = index[tuple(new)]
             ev_clear[r, i] = ci
-    return (lam.real.copy(), lam.imag.copy(), nh, psi2.real.copy(), psi2.imag.copy(),
-            xi_map.real.copy(), xi_map.imag.copy(), q2_map, evh.real.copy(),
-            evh.imag.copy(), evhp.real.copy(), evhp.imag.copy(), eq_map, eqp_map, kappa,
-            ev_m2, ne, offset, valid, trans, ev_clear, np.ascontiguousarray(gap_rows, dtype=float))
+    return ExactTables(
+        lam_r=lam.real.copy(), lam_i=lam.imag.copy(), nh_r=nh,
+        psi2_r=psi2.real.copy(), psi2_i=psi2.imag.copy(),
+        xi_map_r=xi_map.real.copy(), xi_map_i=xi_map.imag.copy(), q2_map=q2_map,
+        evh_r=evh.real.copy(), evh_i=evh.imag.copy(),
+        evhp_r=evhp.real.copy(), evhp_i=evhp.imag.copy(),
+        eq_map=eq_map, eqp_map=eqp_map, kappa=kappa, ev_m2=ev_m2, ne_r=ne, offset=offset,
+        valid=valid, trans=trans, ev_clear=ev_clear,
+        gmat=np.ascontiguousarray(gap_rows, dtype=float),
+    )

@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from twin.errors import SolverError
 from twin.model.system import System
 from twin.solvers.exact.numpy_loop import _uniform_step, run_numpy
-from twin.solvers.exact.regime import Regime, tabulate
+from twin.solvers.exact.regime import ExactTables, Regime, tabulate
 
 FloatArray = NDArray[np.float64]
 State = tuple[int, ...]
@@ -100,7 +100,7 @@ class ExactSolver:
             len(system.clearances), system.n_dof
         )
         self._kernel: Any = None
-        self._tables: tuple[NDArray[Any], ...] = ()
+        self._tables: ExactTables | None = None  # only with the compiled kernel
         self._index = {st: r for r, st in enumerate(self._states)}
         self.last_safe_steps = 0  # diagnostics of the compiled path: safe steps of the last run
         self._event_capacity = 1024  # first guess of the compiled path; grows (rerun) if short
@@ -165,8 +165,8 @@ class ExactSolver:
         max_events: int,
     ) -> RawResult:
         wall0 = time.perf_counter()
-        kern = self._kernel
-        assert kern is not None
+        kern, tables = self._kernel, self._tables
+        assert kern is not None and tables is not None
         n = self.system.n_dof
         t_out = np.ascontiguousarray(t_out, dtype=float)
         dt_out = _uniform_step(t_out)
@@ -186,7 +186,7 @@ class ExactSolver:
             x_end = np.empty(2 * n)
             info = np.zeros(5)
             status = kern.run_kernel(
-                *self._tables, np.array(theta0, dtype=float), np.array(omega0, dtype=float),
+                tables, np.array(theta0, dtype=float), np.array(omega0, dtype=float),
                 reg0, breaks, torques, t_out, dt_out, float(duration_s), int(max_events),
                 theta_out, omega_out, ev_t, ev_fn, ev_reg, ev_vel, x_end, info,
             )
@@ -207,7 +207,7 @@ class ExactSolver:
                                    t_out, duration_s, max_events)
         events: list[RawEvent] = []
         states = [state]
-        trans_l, clear_l = self._tables[19].tolist(), self._tables[20].tolist()
+        trans_l, clear_l = tables.trans.tolist(), tables.ev_clear.tolist()
         sts = self._states
         for tk, r, i, vk in zip(ev_t[:n_ev].tolist(), ev_reg[:n_ev].tolist(),
                                 ev_fn[:n_ev].tolist(), ev_vel[:n_ev].tolist(), strict=True):
