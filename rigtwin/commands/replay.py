@@ -165,32 +165,33 @@ def _print_table(run: TestRun) -> None:
     if masses:
         print(f"  masses {masses[0]:.1f} / {masses[1]:.1f} kg, arm "
               f"{setup.get('arm_length_m', float('nan')):.2f} m, model {run.model}")
-    fm = cmp.get("first_mode", {})
-    meas = fm.get("measured", {}) or {}
-    sim = fm.get("simulated", {}) or {}
-    print(f"  first mode: model {_f(fm.get('model_hz'), 3)} Hz; measured "
-          f"{_f(meas.get('mean_hz'), 3)} Hz damped, {_f(meas.get('natural_hz'), 3)} Hz natural; "
-          f"simulated {_f(sim.get('mean_hz'), 3)} Hz damped; damping measured "
-          f"{_pct(meas.get('mean_damping_ratio'))}, simulated "
-          f"{_pct(sim.get('mean_damping_ratio'))}")
+    fm = cmp.first_mode if cmp else None
+    meas = fm.measured if fm else None
+    sim = fm.simulated if fm else None
+    print(f"  first mode: model {_f(fm and fm.model_hz, 3)} Hz; measured "
+          f"{_f(meas and meas.mean_hz, 3)} Hz damped, {_f(meas and meas.natural_hz, 3)} Hz "
+          f"natural; simulated {_f(sim and sim.mean_hz, 3)} Hz damped; damping measured "
+          f"{_pct(meas and meas.mean_damping_ratio)}, simulated "
+          f"{_pct(sim and sim.mean_damping_ratio)}")
     print(f"  {'channel':<14}{'gain mV/rad':>12}{'NRMSE 1.0 s':>13}{'NRMSE 1.4 s':>13}"
           f"{'axle mode meas/sim Hz':>24}")
     gains = run.calibration.get("channels", {})
     for ch in TWIST_CHANNELS:
-        nr = cmp.get("channels", {}).get(ch, {}).get("nrmse", {})
-        ax = cmp.get("axle_mode", {}).get(ch, {})
+        fit = cmp.channels.get(ch) if cmp else None
+        nr = fit.nrmse if fit else {}
+        ax = cmp.axle_mode.get(ch) if cmp else None
         g = (gains.get(ch) or {}).get("gain_mv_per_rad")
-        axs = (f"{_f(ax.get('measured', {}).get('hz'))} / "
-               f"{_f(ax.get('simulated', {}).get('hz'))}") if ax else "n/a"
+        axs = (f"{_f(ax.measured and ax.measured.hz)} / "
+               f"{_f(ax.simulated and ax.simulated.hz)}") if ax else "n/a"
         print(f"  {ch:<14}{_f(g, 0):>12}{_f(nr.get('1.0'), 3):>13}{_f(nr.get('1.4'), 3):>13}"
               f"{axs:>24}")
-    lash = cmp.get("lash", {})
+    lash = cmp.lash if cmp else None
     for side in ("measured", "simulated"):
-        d = lash.get(side, {}) or {}
-        counts = d.get("count", {}) or {}
+        d = getattr(lash, side) if lash else None
+        counts = d.count if d else {}
         text = ", ".join(f"{k} {v}" for k, v in counts.items()) or "none"
         print(f"  lash crossings {side:<9}: {text}; first separation "
-              f"{_f(d.get('first_separation_t_s'), 3)} s")
+              f"{_f(d and d.first_separation_t_s, 3)} s")
 
 
 def _f(x: Any, nd: int = 2) -> str:

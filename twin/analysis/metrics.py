@@ -55,12 +55,23 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import scipy.signal
 from numpy.typing import NDArray
+
+from twin.analysis.comparison import (
+    AxleMode,
+    ChannelFit,
+    Comparison,
+    CycleFit,
+    DecayFit,
+    FirstMode,
+    LashComparison,
+    LashPassages,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -89,40 +100,6 @@ class CompareOptions:
     min_flat_s: float = 0.010
     merge_s: float = 0.010  # flat stretches (open intervals) closer than this are one
     side_s: float = 0.02  # flank of a crossing: mean twist over this long before/after
-
-
-@dataclass(frozen=True)
-class Comparison:
-    """The metrics of one test; :meth:`to_dict` is the JSON form (NaN as None)."""
-
-    windows_s: tuple[float, ...]
-    channels: dict[str, Any]
-    first_mode: dict[str, Any]
-    axle_mode: dict[str, Any]
-    lash: dict[str, Any]
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    def to_dict(self) -> dict[str, Any]:
-        out = {"windows_s": list(self.windows_s), "channels": self.channels,
-               "first_mode": self.first_mode, "axle_mode": self.axle_mode, "lash": self.lash,
-               **self.extra}
-        cleaned: dict[str, Any] = _clean(out)
-        return cleaned
-
-
-def _clean(v: Any) -> Any:
-    if isinstance(v, Mapping):
-        return {str(k): _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple, np.ndarray)):
-        return [_clean(x) for x in v]
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, (int, np.integer)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        f = float(v)
-        return f if math.isfinite(f) else None
-    return v
 
 
 # -- NRMSE ------------------------------------------------------------------------------------
@@ -559,13 +536,15 @@ def compare(
         axle[ch] = out
     return Comparison(
         windows_s=tuple(o.windows_s),
-        channels=channels,
-        first_mode={"model_hz": model_first_mode_hz, "signal": sig, "lowpass_hz": cut,
-                    "measured": fm_meas, "simulated": fm_sim},
-        axle_mode=axle,
-        lash={"measured": lash_meas, "simulated": lash_sim,
-              "simulated_from_signals": lash_sim_sig,
-              "rule": "pawl: output-shaft twist flat at zero; final drive: both axle twists"},
+        channels={ch: ChannelFit(c["nrmse"]) for ch, c in channels.items()},
+        first_mode=FirstMode(model_first_mode_hz, sig, cut, CycleFit.from_dict(fm_meas),
+                             CycleFit.from_dict(fm_sim)),
+        axle_mode={ch: AxleMode(a["model_hz"], DecayFit.from_dict(a["measured"]),
+                                DecayFit.from_dict(a["simulated"])) for ch, a in axle.items()},
+        lash=LashComparison(
+            LashPassages.from_dict(lash_meas), LashPassages.from_dict(lash_sim),
+            LashPassages.from_dict(lash_sim_sig),
+            "pawl: output-shaft twist flat at zero; final drive: both axle twists"),
     )
 
 

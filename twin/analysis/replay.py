@@ -366,7 +366,7 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
         t_s, rad, simulated, rest_rad=rest, model_first_mode_hz=first.frequency_hz,
         model_axle_mode_hz=axle_hz, sim_state_t_s=np.asarray(result.state_t_s) - shift,
         sim_states=result.states, clearance_names=result.clearance_names,
-    ).to_dict()
+    )
 
     events = _events(measured)
     setup_dict: dict[str, Any] = {

@@ -3,7 +3,8 @@
 :func:`twin.analysis.replay.run_against_twin` fills a :class:`TestRun` from a recording; the
 dashboard (:mod:`twin.views.dashboard`), the PNG report (:mod:`twin.views.report.sheet`), the JSON
 summary and the MCAP copy with simulated channels all read it and nothing else. It holds plain
-arrays and JSON-ready dicts so that those writers need not know how the twin was run.
+arrays, the typed metrics (:class:`twin.analysis.comparison.Comparison`) and JSON-ready dicts so
+that those writers need not know how the twin was run.
 
 Time: ``t_ns`` are the measured STRAIN sample times as recorded (integer ns, the recording's
 clock); ``t_s`` is seconds from the release instant, the model's time. Simulated arrays are on the
@@ -17,6 +18,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from twin.analysis.comparison import Comparison
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -88,7 +91,7 @@ class TestRun:
     impacts: tuple[SimImpact, ...]
     events: tuple[MarkedEvent, ...]
     calibration: dict[str, Any]  # SensorMap.to_dict(): offsets, gains, their source
-    comparison: dict[str, Any]  # Comparison.to_dict(): the metrics, JSON-ready
+    comparison: Comparison | None  # the metrics (None: not compared)
     setup: dict[str, Any] = field(default_factory=dict)  # masses, arm, T_M, model modes, solver
 
     @property
@@ -117,7 +120,7 @@ class TestRun:
             "samples": int(self.t_ns.size),
             "setup": self.setup,
             "calibration": self.calibration,
-            "comparison": self.comparison,
+            "comparison": self.comparison.to_dict() if self.comparison is not None else {},
             "simulated_impacts": [
                 {"t_s": (i.t_ns - self.release_t_ns) * 1e-9, "element": i.element,
                  "side": i.side, "rel_velocity_m_per_s": i.rel_velocity_m_per_s}

@@ -264,7 +264,7 @@ def summary_markdown(run: TestRun) -> str:
     """Markdown text of ``run.summary()``: test, set-up, calibration and the key metrics."""
     s = run.summary()
     setup: dict[str, Any] = s.get("setup") or {}
-    comp: dict[str, Any] = s.get("comparison") or {}
+    comp = run.comparison
     out = [f"# Test {s['test_id']} — {s['experiment']}", "",
            f"- source: `{s['source']}`", f"- model: `{s['model']}`",
            f"- samples: {s['samples']}"]
@@ -286,40 +286,36 @@ def summary_markdown(run: TestRun) -> str:
             if isinstance(c, dict):
                 out.append(f"| {ch} | {_fmt(c.get('offset_mv'))} | "
                            f"{_fmt(c.get('gain_mv_per_rad'))} | {c.get('source', '')} |")
-    windows = [str(w) for w in comp.get("windows_s", [])]
-    chans = comp.get("channels") or {}
-    if chans:
+    # the JSON summary's key for a window (metrics' "1.0"), as the NRMSE mappings hold it
+    windows = [f"{w:.1f}" for w in comp.windows_s] if comp else []
+    if comp and comp.channels:
         out += ["", "## NRMSE", "", "| channel | " + " | ".join(f"{w} s" for w in windows) + " |",
                 "|---|" + "---|" * len(windows)]
-        for ch, m in chans.items():
-            nr = m.get("nrmse", {})
-            out.append(f"| {ch} | " + " | ".join(_fmt(nr.get(w), ".3f") for w in windows) + " |")
-    fm = comp.get("first_mode") or {}
+        for ch, m in comp.channels.items():
+            out.append(f"| {ch} | " + " | ".join(_fmt(m.nrmse.get(w), ".3f") for w in windows)
+                       + " |")
+    fm = comp.first_mode if comp else None
     if fm:
-        out += ["", f"## First mode ({fm.get('signal', '')})", "",
-                f"- model: {_fmt(fm.get('model_hz'))} Hz"]
-        for side in ("measured", "simulated"):
-            d = fm.get(side) or {}
-            out.append(f"- {side}: {_fmt(d.get('mean_hz'))} Hz, damping ratio "
-                       f"{_fmt(d.get('mean_damping_ratio'), '.3f')}")
-    am = comp.get("axle_mode") or {}
-    if am:
+        out += ["", f"## First mode ({fm.signal})", "", f"- model: {_fmt(fm.model_hz)} Hz"]
+        for side, fit in (("measured", fm.measured), ("simulated", fm.simulated)):
+            out.append(f"- {side}: {_fmt(fit.mean_hz if fit else None)} Hz, damping ratio "
+                       f"{_fmt(fit.mean_damping_ratio if fit else None, '.3f')}")
+    if comp and comp.axle_mode:
         out += ["", "## Axle modes", "", "| channel | model (Hz) | measured (Hz, ζ) | "
                 "simulated (Hz, ζ) |", "|---|---|---|---|"]
-        for ch, d in am.items():
-            me, si = d.get("measured") or {}, d.get("simulated") or {}
-            out.append(f"| {ch} | {_fmt(d.get('model_hz'))} | {_fmt(me.get('hz'))}, "
-                       f"{_fmt(me.get('damping_ratio'), '.3f')} | {_fmt(si.get('hz'))}, "
-                       f"{_fmt(si.get('damping_ratio'), '.3f')} |")
-    lash = comp.get("lash") or {}
-    if lash:
+        for ch, d in comp.axle_mode.items():
+            me, si = d.measured, d.simulated
+            out.append(f"| {ch} | {_fmt(d.model_hz)} | {_fmt(me.hz if me else None)}, "
+                       f"{_fmt(me.damping_ratio if me else None, '.3f')} | "
+                       f"{_fmt(si.hz if si else None)}, "
+                       f"{_fmt(si.damping_ratio if si else None, '.3f')} |")
+    if comp and comp.lash:
         out += ["", "## Lash crossings", ""]
-        for side in ("measured", "simulated"):
-            d = lash.get(side) or {}
-            counts = ", ".join(f"{k} {v}" for k, v in (d.get("count") or {}).items())
+        for side, p in (("measured", comp.lash.measured), ("simulated", comp.lash.simulated)):
+            counts = ", ".join(f"{k} {v}" for k, v in (p.count if p else {}).items())
             out.append(f"- {side}: {counts or 'none'}; first separation "
-                       f"{_fmt(d.get('first_separation_t_s'), '.4f')} s; double-sided "
-                       f"{d.get('double_sided', 'n/a')}")
+                       f"{_fmt(p.first_separation_t_s if p else None, '.4f')} s; double-sided "
+                       f"{p.double_sided if p else 'n/a'}")
     imps = s.get("simulated_impacts") or []
     out += ["", f"Simulated impacts: {len(imps)}"]
     return "\n".join(out) + "\n"

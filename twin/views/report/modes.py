@@ -1,8 +1,8 @@
 """Modal panels of the PNG report: first mode per half cycle / cycle, and the metrics table.
 
-The numbers come from ``TestRun.comparison`` (twin.analysis.metrics's ``to_dict()``); nothing is
-recomputed here. Half cycles that overlap a lash passage (``half_cycle_in_lash``) are drawn
-hollow: the linear first mode exists only while the lashes are closed, so their values are not
+The numbers come from ``TestRun.comparison`` (:class:`twin.analysis.comparison.Comparison`);
+nothing is recomputed here. Half cycles that overlap a lash passage (``half_cycle_in_lash``) are
+drawn hollow: the linear first mode exists only while the lashes are closed, so their values are not
 estimates of it and are kept out of the axis range (points beyond it sit on the edge with their
 value written beside them).
 """
@@ -19,6 +19,7 @@ from matplotlib.lines import Line2D
 from matplotlib.transforms import Bbox
 from numpy.typing import NDArray
 
+from twin.analysis.comparison import Comparison, CycleFit, FirstMode, LashComparison, LashPassages
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.views.report.panels import (
     CHANNEL_TITLES,
@@ -27,7 +28,6 @@ from twin.views.report.panels import (
     FloatArray,
     flags,
     fmt,
-    get,
     grid_on,
     no_data,
     num,
@@ -40,7 +40,7 @@ _Series = tuple[FloatArray, FloatArray, NDArray[np.bool_], str]
 SIDES = {"measured": (MEASURED_COLOUR, "o", "-"), "simulated": (SIMULATED_COLOUR, "s", "--")}
 
 
-def first_mode_panels(hz_ax: Axes, zeta_ax: Axes, fm: Any) -> None:
+def first_mode_panels(hz_ax: Axes, zeta_ax: Axes, fm: FirstMode | None) -> None:
     """Figure 19: first-mode frequency per half cycle (Hz) and damping ratio per cycle (%).
 
     x is the time from release of each half cycle / cycle (measured and simulated extrema need
@@ -49,11 +49,11 @@ def first_mode_panels(hz_ax: Axes, zeta_ax: Axes, fm: Any) -> None:
     """
     hz_ax.set_label("first_mode_hz")
     zeta_ax.set_label("first_mode_damping")
-    signal = get(fm, "signal")
+    signal = fm.signal if fm else None
     sig = CHANNEL_TITLES.get(str(signal), str(signal)).lower() if signal else "signal n/a"
     hz_ax.set_title(f"First mode frequency per half cycle ({sig})", fontsize=10, loc="left")
     zeta_ax.set_title(f"First mode damping ratio per cycle ({sig})", fontsize=10, loc="left")
-    model_hz = num(get(fm, "model_hz"))
+    model_hz = num(fm.model_hz if fm else None)
     series = {side: _series(fm, side) for side in SIDES}
     by_time = all(s["hz_x_is_time"] for s in series.values() if s["hz"].size)
     free_hz: list[float] = []
@@ -65,14 +65,14 @@ def first_mode_panels(hz_ax: Axes, zeta_ax: Axes, fm: Any) -> None:
         hz, lash = s["hz"], s["hz_lash"]
         if np.isfinite(hz).any():
             x = s["hz_t"] if by_time else np.arange(1.0, hz.size + 1)
-            label = f"{side} (mean {fmt(get(fm, side, 'mean_hz'), '.3f', ' Hz')})"
+            label = f"{side} (mean {fmt(_side(fm, side).mean_hz, '.3f', ' Hz')})"
             _plot(hz_ax, x, hz, lash, colour, marker, ls, f"hz:{side}", label)
             hz_series.append((x, hz, lash, colour))
             free_hz += [v for v in hz[~lash] if math.isfinite(v)]
         zeta = s["zeta"] * 100.0
         if np.isfinite(zeta).any():
             x = s["zeta_t"] if by_time else np.arange(1.0, zeta.size + 1)
-            mean = fmt(get(fm, side, "mean_damping_ratio"), ".1f", " %", 100.0)
+            mean = fmt(_side(fm, side).mean_damping_ratio, ".1f", " %", 100.0)
             _plot(zeta_ax, x, zeta, s["zeta_lash"], colour, marker, ls, f"damping:{side}",
                   f"{side} (mean {mean})")
             zeta_series.append((x, zeta, s["zeta_lash"], colour))
@@ -104,12 +104,22 @@ def first_mode_panels(hz_ax: Axes, zeta_ax: Axes, fm: Any) -> None:
                       framealpha=0.9, columnspacing=1.2)
 
 
-def _series(fm: Any, side: str) -> dict[str, Any]:
-    hz = values(get(fm, side, "half_cycle_hz"))
-    hz_t = values(get(fm, side, "half_cycle_t_s"))
-    hz_lash = flags(get(fm, side, "half_cycle_in_lash"), hz.size)
-    zeta = values(get(fm, side, "cycle_damping_ratio"))
-    zeta_t = values(get(fm, side, "cycle_t_s"))
+def _side(fm: FirstMode | None, side: str) -> CycleFit:
+    """The measured or simulated fit; an empty one (all NaN) when missing."""
+    fit = getattr(fm, side) if fm else None
+    return fit if isinstance(fit, CycleFit) else _NO_FIT
+
+
+_NO_FIT = CycleFit((), (), (), (), (), (), math.nan, math.nan, math.nan, math.nan, (), ())
+
+
+def _series(fm: FirstMode | None, side: str) -> dict[str, Any]:
+    fit = _side(fm, side)
+    hz = values(fit.half_cycle_hz)
+    hz_t = values(fit.half_cycle_t_s)
+    hz_lash = flags(list(fit.half_cycle_in_lash), hz.size)
+    zeta = values(fit.cycle_damping_ratio)
+    zeta_t = values(fit.cycle_t_s)
     # cycle k spans half cycles k .. k+2 (its decrement compares ranges k and k+2)
     if zeta.size == hz.size - 2:
         zeta_lash = np.array([bool(hz_lash[k:k + 3].any()) for k in range(zeta.size)],
@@ -160,31 +170,34 @@ def _limits(ax: Axes, keep: list[float], series: list[_Series], spec: str) -> No
                             textcoords="offset points", fontsize=7, color=colour)
 
 
-def metrics_table(ax: Axes, comparison: Mapping[str, Any]) -> None:
+def metrics_table(ax: Axes, comparison: Comparison | None) -> None:
     """NRMSE per channel and window, axle modes, first-mode means, and the lash crossings."""
     ax.axis("off")
-    wins = [w for w in values(comparison.get("windows_s")) if not math.isnan(w)] or [1.0, 1.4]
+    wins = [w for w in values(comparison.windows_s if comparison else None)
+            if not math.isnan(w)] or [1.0, 1.4]
     keys = [_window_key(comparison, w) for w in wins]
     header = ["channel", *[f"NRMSE\n{w:.1f} s" for w in wins], "measured\nHz (ζ)",
               "simulated\nHz (ζ)", "model\nHz"]
     rows = []
     for ch in TWIST_CHANNELS:
-        nrmse = get(comparison, "channels", ch, "nrmse")
-        am = get(comparison, "axle_mode", ch)
+        nrmse = _nrmse(comparison, ch)
+        am = comparison.axle_mode.get(ch) if comparison else None
         row = [CHANNEL_TITLES.get(ch, ch).replace(" twist", "")]
-        row += [fmt(get(nrmse, k), ".1f", " %", 100.0) for k in keys]
+        row += [fmt(nrmse.get(k), ".1f", " %", 100.0) for k in keys]
         for side in ("measured", "simulated"):
-            hz = fmt(get(am, side, "hz"), ".2f")
-            z = fmt(get(am, side, "damping_ratio"), ".1f", " %", 100.0)
+            fit = getattr(am, side) if am else None
+            hz = fmt(fit.hz if fit else None, ".2f")
+            z = fmt(fit.damping_ratio if fit else None, ".1f", " %", 100.0)
             row.append("n/a" if hz == "n/a" and z == "n/a" else f"{hz} ({z})")
-        row.append(fmt(get(am, "model_hz"), ".2f"))
+        row.append(fmt(am.model_hz if am else None, ".2f"))
         rows.append(row)
-    fm = comparison.get("first_mode")
+    fm = comparison.first_mode if comparison else None
     row = ["first mode", *["" for _ in keys]]
     for side in ("measured", "simulated"):
-        row.append(f"{fmt(get(fm, side, 'mean_hz'), '.3f')} "
-                   f"({fmt(get(fm, side, 'mean_damping_ratio'), '.1f', ' %', 100.0)})")
-    row.append(fmt(get(fm, "model_hz"), ".3f"))
+        fit = _side(fm, side)
+        row.append(f"{fmt(fit.mean_hz, '.3f')} "
+                   f"({fmt(fit.mean_damping_ratio, '.1f', ' %', 100.0)})")
+    row.append(fmt(fm.model_hz if fm else None, ".3f"))
     rows.append(row)
     widths = [0.17, *[0.125 for _ in keys], 0.21, 0.21, 0.11]
     table = ax.table(cellText=rows, colLabels=header, loc="upper center", cellLoc="center",
@@ -197,15 +210,21 @@ def metrics_table(ax: Axes, comparison: Mapping[str, Any]) -> None:
             cell.set_facecolor("#e8edf5")
             cell.set_text_props(weight="bold", fontsize=8)
     ax.set_title("NRMSE (of the measured peak-to-peak) and modes", fontsize=10, loc="left")
-    ax.text(0.0, 0.37, lash_summary(comparison.get("lash")), transform=ax.transAxes,
+    ax.text(0.0, 0.37, lash_summary(comparison.lash if comparison else None),
+            transform=ax.transAxes,
             va="top", ha="left", fontsize=8.5, family="monospace", linespacing=1.45)
 
 
-def _window_key(comparison: Mapping[str, Any], w: float) -> str:
-    """The NRMSE dict key of window ``w`` ("1.0", "1.4"), found among the keys present."""
+def _nrmse(comparison: Comparison | None, ch: str) -> Mapping[str, float]:
+    fit = comparison.channels.get(ch) if comparison else None
+    return fit.nrmse if fit else {}
+
+
+def _window_key(comparison: Comparison | None, w: float) -> str:
+    """The NRMSE key of window ``w`` ("1.0", "1.4"), found among the keys present."""
     for ch in TWIST_CHANNELS:
-        nrmse = get(comparison, "channels", ch, "nrmse")
-        if isinstance(nrmse, Mapping):
+        nrmse = _nrmse(comparison, ch)
+        if nrmse:
             for k in nrmse:
                 try:
                     if abs(float(k) - w) < 1e-9:
@@ -215,37 +234,38 @@ def _window_key(comparison: Mapping[str, Any], w: float) -> str:
     return f"{w:.1f}"
 
 
-def lash_summary(lash: Any) -> str:
+def lash_summary(lash: LashComparison | None) -> str:
     """Crossing counts, first separation and sidedness, measured against simulated."""
     lines = [f"{'Lash crossings':<18}  {'measured':<14}  simulated"]
     for label, fn in (
         ("parking pawl", lambda s: _count(s, "parking_pawl")),
         ("final drive", lambda s: _count(s, "final_drive")),
         ("first separation", _first_separation),
-        ("double-sided", lambda s: _yes_no(get(s, "double_sided"))),
+        ("double-sided", lambda s: _yes_no(s.double_sided if s else None)),
     ):
-        lines.append(f"{label:<18}  {fn(get(lash, 'measured')):<14}  "
-                     f"{fn(get(lash, 'simulated'))}")
+        lines.append(f"{label:<18}  {fn(lash.measured if lash else None):<14}  "
+                     f"{fn(lash.simulated if lash else None)}")
     for side in ("measured", "simulated"):
-        pattern = get(lash, side, "pattern")
+        passages = getattr(lash, side) if lash else None
+        pattern = passages.pattern if passages else None
         if isinstance(pattern, str) and pattern:
             lines.append(f"pattern, {side:<9}  {pattern[:48]}")
     return "\n".join(lines)
 
 
-def _first_separation(side: Any) -> str:
-    t = fmt(get(side, "first_separation_t_s"), ".3f", " s")
-    if t == "n/a" and isinstance(get(side, "crossings"), list) and not get(side, "crossings"):
+def _first_separation(side: LashPassages | None) -> str:
+    t = fmt(side.first_separation_t_s if side else None, ".3f", " s")
+    if t == "n/a" and side is not None and not side.crossings:
         return "none"
     return t
 
 
-def _count(side: Any, element: str) -> str:
-    f = num(get(side, "count", element))
+def _count(side: LashPassages | None, element: str) -> str:
+    f = num(side.count.get(element) if side else None)
     if math.isnan(f):
         return "n/a"
     return "none" if f == 0 else f"{int(f)}"
 
 
-def _yes_no(v: Any) -> str:
+def _yes_no(v: bool | None) -> str:
     return "yes" if v is True else "no" if v is False else "n/a"

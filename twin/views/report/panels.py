@@ -17,6 +17,7 @@ from matplotlib.lines import Line2D
 from matplotlib.transforms import blended_transform_factory
 from numpy.typing import NDArray
 
+from twin.analysis.comparison import Crossing, LashComparison
 from twin.analysis.testrun import TestRun
 
 FloatArray = NDArray[np.float64]
@@ -97,11 +98,11 @@ def channel(d: Any, ch: str, n: int) -> FloatArray | None:
     return arr
 
 
-def crossings_of(v: Any) -> list[dict[str, Any]]:
+def crossings_of(lash: LashComparison | None) -> list[Crossing]:
     """The measured lash crossings that carry a finite time."""
-    if not isinstance(v, Sequence) or isinstance(v, str | bytes):
+    if lash is None or lash.measured is None:
         return []
-    return [dict(c) for c in v if isinstance(c, Mapping) and not math.isnan(num(c.get("t_s")))]
+    return [c for c in lash.measured.crossings if not math.isnan(num(c.t_s))]
 
 
 def no_data(ax: Axes, text: str) -> None:
@@ -112,7 +113,7 @@ def no_data(ax: Axes, text: str) -> None:
 # --- twist -----------------------------------------------------------------------------------
 
 def twist_panel(ax: Axes, run: TestRun, ch: str, t_s: FloatArray,
-                crossings: list[dict[str, Any]], *, zoom: bool = False) -> None:
+                crossings: list[Crossing], *, zoom: bool = False) -> None:
     """Measured and simulated twist of ``ch`` in mrad, residual faint behind them."""
     n = t_s.size
     meas = channel(run.measured_rad, ch, n)
@@ -140,29 +141,28 @@ def twist_panel(ax: Axes, run: TestRun, ch: str, t_s: FloatArray,
 
 
 def _crossing_marks(ax: Axes, t_s: FloatArray, meas_mrad: FloatArray,
-                    crossings: list[dict[str, Any]], ch: str) -> None:
+                    crossings: list[Crossing], ch: str) -> None:
     ok = np.isfinite(meas_mrad) & np.isfinite(t_s)
     if ok.sum() < 2:
         return
-    ts = np.array([num(c["t_s"]) for c in crossings])
+    ts = np.array([c.t_s for c in crossings])
     ys = np.interp(ts, t_s[ok], meas_mrad[ok])
     # an invisible line holds every crossing for readers of the figure; scatters draw them
     ax.plot(ts, ys, linestyle="none", marker="none", gid=f"crossings:{ch}")
     for element, colour in CLEARANCE_COLOURS.items():
         for kind, marker in (("separation", "v"), ("contact", "^")):
-            m = np.array([c.get("element") == element and c.get("kind") == kind
-                          for c in crossings])
+            m = np.array([c.element == element and c.kind == kind for c in crossings])
             if m.any():
                 ax.scatter(ts[m], ys[m], marker=marker, s=34, zorder=5, color=colour,
                            edgecolors="black", linewidths=0.5)
 
 
-def crossing_handles(crossings: list[dict[str, Any]]) -> list[Line2D]:
+def crossing_handles(crossings: list[Crossing]) -> list[Line2D]:
     """Legend entries for the measured crossing markers present."""
     handles = []
     for element, colour in CLEARANCE_COLOURS.items():
         for kind, marker in (("separation", "v"), ("contact", "^")):
-            if any(c.get("element") == element and c.get("kind") == kind for c in crossings):
+            if any(c.element == element and c.kind == kind for c in crossings):
                 handles.append(Line2D([], [], linestyle="none", marker=marker, color=colour,
                                       markeredgecolor="black", markeredgewidth=0.5,
                                       label=f"{SHORT_TITLES[element]} "
@@ -174,7 +174,7 @@ def crossing_handles(crossings: list[dict[str, Any]]) -> list[Line2D]:
 # --- clearances ------------------------------------------------------------------------------
 
 def gap_panel(ax: Axes, run: TestRun, name: str, t_s: FloatArray,
-              crossings: list[dict[str, Any]], *, zoom: bool) -> None:
+              crossings: list[Crossing], *, zoom: bool) -> None:
     """Simulated displacement x across clearance ``name`` (mm) in its shaded lash band.
 
     The contact law is k (x - s lash/2), so the clearance is open while |x| < lash/2; impacts
@@ -206,9 +206,9 @@ def gap_panel(ax: Axes, run: TestRun, name: str, t_s: FloatArray,
         ax.plot(ti, yi, linestyle="none", marker="o", markersize=4, markerfacecolor="white",
                 markeredgecolor="black", markeredgewidth=0.8, zorder=5, gid=f"impacts:{name}",
                 label=f"simulated impacts: {len(impacts)}")
-    mine = [c for c in crossings if c.get("element") == name]
+    mine = [c for c in crossings if c.element == name]
     if mine:
-        tc = np.array([num(c["t_s"]) for c in mine])
+        tc = np.array([c.t_s for c in mine])
         ax.plot(tc, np.full(tc.size, 0.93), linestyle="none", marker="|", markersize=12,
                 markeredgewidth=1.6, color="black",
                 transform=blended_transform_factory(ax.transData, ax.transAxes),

@@ -106,8 +106,8 @@ def build_figure(run: TestRun) -> Figure:
         width_ratios=[2.2, 0.95, 1.4], height_ratios=[1, 1, 1, 0.72, 0.72],
     )
     t_s = _time_s(run)
-    comparison = run.comparison if isinstance(run.comparison, Mapping) else {}
-    crossings = crossings_of(get(comparison, "lash", "measured", "crossings"))
+    comparison = run.comparison
+    crossings = crossings_of(comparison.lash if comparison else None)
 
     full_axes: list[Axes] = []
     zoom_axes: list[Axes] = []
@@ -152,7 +152,7 @@ def build_figure(run: TestRun) -> Figure:
     hz_ax = fig.add_subplot(sub[0])
     zeta_ax = fig.add_subplot(sub[1], sharex=hz_ax)
     table_ax = fig.add_subplot(sub[3])
-    first_mode_panels(hz_ax, zeta_ax, comparison.get("first_mode"))
+    first_mode_panels(hz_ax, zeta_ax, comparison.first_mode if comparison else None)
     metrics_table(table_ax, comparison)
     _title_block(fig, run)
     return fig
