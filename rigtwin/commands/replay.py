@@ -279,15 +279,19 @@ def replay_recording(args: argparse.Namespace) -> dict[str, Path]:
 
 
 def _series_row(summary: dict[str, Any]) -> str:
-    cmp = summary.get("comparison", {})
-    fm = cmp.get("first_mode", {})
-    meas = fm.get("measured", {}) or {}
-    nr = cmp.get("channels", {}).get("axle_left", {}).get("nrmse", {})
-    lash = (cmp.get("lash", {}).get("measured", {}) or {}).get("count", {}) or {}
+    from twin.analysis.comparison import Comparison
+
+    cmp = Comparison.from_dict(summary.get("comparison") or {})
+    fm = cmp.first_mode
+    meas = fm.measured if fm else None
+    left = cmp.channels.get("axle_left")
+    nr = left.nrmse if left else {}
+    passages = cmp.lash.measured if cmp.lash else None
+    lash = passages.count if passages else {}
     masses = summary.get("setup", {}).get("masses_kg") or [math.nan, math.nan]
     return (f"{summary.get('test_id', '?')!s:>6} {summary.get('experiment', '?'):<16}"
-            f"{_f(masses[0], 1):>8}{_f(masses[1], 1):>8}{_f(meas.get('mean_hz'), 3):>9}"
-            f"{_f(meas.get('natural_hz'), 3):>9}{_f(fm.get('model_hz'), 3):>8}"
+            f"{_f(masses[0], 1):>8}{_f(masses[1], 1):>8}{_f(meas and meas.mean_hz, 3):>9}"
+            f"{_f(meas and meas.natural_hz, 3):>9}{_f(fm and fm.model_hz, 3):>8}"
             f"{_f(nr.get('1.0'), 3):>8}{lash.get('parking_pawl', 0):>6}"
             f"{lash.get('final_drive', 0):>6}")
 

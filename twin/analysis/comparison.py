@@ -1,20 +1,47 @@
 """The metrics of one test as typed records (built by :func:`twin.analysis.metrics.compare`).
 
 The views and the CLI read the attributes; :meth:`Comparison.to_dict` is the JSON form of the
-summary (field order is the key order; NaN becomes null). A number that could not be estimated
-is NaN; a part that was not computed at all (a channel missing from the recording) is absent
-from its mapping, or None.
+summary (field order is the key order; NaN becomes null) and :meth:`Comparison.from_dict` reads
+it back. A number that could not be estimated is NaN; a part that was not computed (a channel
+missing from the recording) is absent from its mapping, or None. ``from_dict`` is lenient: a
+missing or non-numeric number reads as NaN, a missing list as empty, a missing part as None.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+
+def _num(v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
+        return math.nan
+    return float(v)
+
+
+def _opt_num(v: Any) -> float | None:
+    return None if v is None else _num(v)
+
+
+def _nums(v: Any) -> tuple[float, ...]:
+    if not isinstance(v, Sequence | np.ndarray) or isinstance(v, str | bytes):
+        return ()
+    return tuple(_num(x) for x in v)
+
+
+def _flags(v: Any) -> tuple[bool, ...]:
+    if not isinstance(v, Sequence) or isinstance(v, str | bytes):
+        return ()
+    return tuple(x is True or x is np.True_ for x in v)
+
+
+def _map(v: Any) -> Mapping[str, Any]:
+    return v if isinstance(v, Mapping) else {}
 
 
 @dataclass(frozen=True)
@@ -36,9 +63,21 @@ class CycleFit:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> CycleFit:
-        """From ``metrics.per_cycle``'s dict."""
-        args: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-        return cls(**args)
+        """From ``metrics.per_cycle``'s dict (or the summary's)."""
+        return cls(
+            half_cycle_t_s=_nums(d.get("half_cycle_t_s")),
+            half_cycle_hz=_nums(d.get("half_cycle_hz")),
+            half_cycle_in_lash=_flags(d.get("half_cycle_in_lash")),
+            cycle_t_s=_nums(d.get("cycle_t_s")),
+            cycle_damping_ratio=_nums(d.get("cycle_damping_ratio")),
+            cycle_in_lash=_flags(d.get("cycle_in_lash")),
+            mean_hz=_num(d.get("mean_hz")),
+            mean_hz_all=_num(d.get("mean_hz_all")),
+            mean_damping_ratio=_num(d.get("mean_damping_ratio")),
+            natural_hz=_num(d.get("natural_hz")),
+            extrema_t_s=_nums(d.get("extrema_t_s")),
+            extrema_value=_nums(d.get("extrema_value")),
+        )
 
 
 @dataclass(frozen=True)
@@ -46,10 +85,18 @@ class FirstMode:
     """The first (shuffle) mode: the model's, and measured / simulated per cycle."""
 
     model_hz: float
-    signal: str
+    signal: str  # "" when unknown
     lowpass_hz: float
     measured: CycleFit | None
     simulated: CycleFit | None
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> FirstMode:
+        sides = [CycleFit.from_dict(s) if isinstance(s, Mapping) else None
+                 for s in (d.get("measured"), d.get("simulated"))]
+        signal = d.get("signal")
+        return cls(_num(d.get("model_hz")), signal if isinstance(signal, str) else "",
+                   _num(d.get("lowpass_hz")), sides[0], sides[1])
 
 
 @dataclass(frozen=True)
@@ -65,8 +112,11 @@ class DecayFit:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> DecayFit:
         """From ``metrics.decay_fit``'s dict with ``window_s`` (and maybe ``note``) added."""
-        return cls(hz=d["hz"], damping_ratio=d["damping_ratio"], extrema=d["extrema"],
-                   note=d.get("note"), window_s=(d["window_s"][0], d["window_s"][1]))
+        win = _nums(d.get("window_s"))
+        note = d.get("note")
+        return cls(_num(d.get("hz")), _num(d.get("damping_ratio")), _num(d.get("extrema")),
+                   note if isinstance(note, str) else None,
+                   (win[0], win[1]) if len(win) == 2 else (math.nan, math.nan))
 
 
 @dataclass(frozen=True)
@@ -74,6 +124,12 @@ class AxleMode:
     model_hz: float
     measured: DecayFit | None
     simulated: DecayFit | None
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> AxleMode:
+        sides = [DecayFit.from_dict(s) if isinstance(s, Mapping) else None
+                 for s in (d.get("measured"), d.get("simulated"))]
+        return cls(_num(d.get("model_hz")), sides[0], sides[1])
 
 
 @dataclass(frozen=True)
@@ -93,7 +149,7 @@ class LashPassages:
     crossings: tuple[Crossing, ...]
     count: Mapping[str, int]  # element -> crossings
     first_separation_t_s: float | None
-    double_sided: bool
+    double_sided: bool | None
     pattern: str
     pattern_by_element: Mapping[str, str]
     swings_s: tuple[tuple[float, float, str], ...]  # (start, end, "single" | "double")
@@ -104,19 +160,28 @@ class LashPassages:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> LashPassages:
         """From ``metrics.lash_from_signals`` / ``lash_from_timeline``'s dict."""
+        crossings = d.get("crossings")
+        double = d.get("double_sided")
+        raw = d.get("count_raw")
         return cls(
-            crossings=tuple(Crossing(c["t_s"], c["element"], c["kind"], c["side"])
-                            for c in d["crossings"]),
-            count=dict(d["count"]),
-            first_separation_t_s=d["first_separation_t_s"],
-            double_sided=d["double_sided"],
-            pattern=d["pattern"],
-            pattern_by_element=dict(d["pattern_by_element"]),
-            swings_s=tuple((a, b, kind) for a, b, kind in d["swings_s"]),
-            last_double_sided_t_s=d["last_double_sided_t_s"],
-            intervals_s={e: tuple((iv[0], iv[1]) for iv in ivs)
-                         for e, ivs in d["intervals_s"].items()},
-            count_raw=dict(d["count_raw"]) if "count_raw" in d else None,
+            crossings=tuple(
+                Crossing(_num(c.get("t_s")), str(c.get("element", "")), str(c.get("kind", "")),
+                         int(c.get("side", 0)))
+                for c in (crossings if isinstance(crossings, Sequence) else ())
+                if isinstance(c, Mapping)),
+            count={str(k): int(v) for k, v in _map(d.get("count")).items()},
+            first_separation_t_s=_opt_num(d.get("first_separation_t_s")),
+            double_sided=bool(double) if isinstance(double, bool | np.bool_) else None,
+            pattern=str(d.get("pattern") or ""),
+            pattern_by_element={str(k): str(v) for k, v in
+                                _map(d.get("pattern_by_element")).items()},
+            swings_s=tuple((_num(a), _num(b), str(kind)) for a, b, kind in
+                           d.get("swings_s") or ()),
+            last_double_sided_t_s=_opt_num(d.get("last_double_sided_t_s")),
+            intervals_s={str(e): tuple((_num(iv[0]), _num(iv[1])) for iv in ivs)
+                         for e, ivs in _map(d.get("intervals_s")).items()},
+            count_raw=({str(k): int(v) for k, v in raw.items()}
+                       if isinstance(raw, Mapping) else None),
         )
 
 
@@ -124,8 +189,15 @@ class LashPassages:
 class LashComparison:
     measured: LashPassages | None
     simulated: LashPassages | None
-    simulated_from_signals: LashPassages | None = None
-    rule: str = ""
+    simulated_from_signals: LashPassages | None
+    rule: str
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> LashComparison:
+        sides = [LashPassages.from_dict(s) if isinstance(s, Mapping) else None
+                 for s in (d.get("measured"), d.get("simulated"),
+                           d.get("simulated_from_signals"))]
+        return cls(sides[0], sides[1], sides[2], str(d.get("rule") or ""))
 
 
 @dataclass(frozen=True)
@@ -147,6 +219,21 @@ class Comparison:
         out: dict[str, Any] = _json(self)
         return out
 
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Comparison:
+        """From :meth:`to_dict`'s form (a summary's ``comparison``)."""
+        fm, lash = d.get("first_mode"), d.get("lash")
+        return cls(
+            windows_s=_nums(d.get("windows_s")),
+            channels={str(ch): ChannelFit({str(k): _num(v) for k, v in
+                                           _map(_map(c).get("nrmse")).items()})
+                      for ch, c in _map(d.get("channels")).items()},
+            first_mode=FirstMode.from_dict(fm) if isinstance(fm, Mapping) else None,
+            axle_mode={str(ch): AxleMode.from_dict(a)
+                       for ch, a in _map(d.get("axle_mode")).items() if isinstance(a, Mapping)},
+            lash=LashComparison.from_dict(lash) if isinstance(lash, Mapping) else None,
+        )
+
 
 # fields left out of the JSON when None (they were optional keys of the summary's dicts)
 _OMIT_NONE = {(DecayFit, "note"), (LashPassages, "count_raw")}
@@ -158,13 +245,13 @@ def _json(v: Any) -> Any:
                 if not ((type(v), f.name) in _OMIT_NONE and getattr(v, f.name) is None)}
     if isinstance(v, Mapping):
         return {str(k): _json(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple, np.ndarray)):
+    if isinstance(v, list | tuple | np.ndarray):
         return [_json(x) for x in v]
-    if isinstance(v, (bool, np.bool_)):
+    if isinstance(v, bool | np.bool_):
         return bool(v)
-    if isinstance(v, (int, np.integer)):
+    if isinstance(v, int | np.integer):
         return int(v)
-    if isinstance(v, (float, np.floating)):
+    if isinstance(v, float | np.floating):
         f = float(v)
         return f if math.isfinite(f) else None
     return v
