@@ -41,7 +41,8 @@ def test_summary_matches_a_fresh_run(outputs: Path) -> None:
     assert summary["release_t_ns"] == run.release_t_ns
     for ch in TWIST_CHANNELS:
         nrmse = summary["comparison"]["channels"][ch]["nrmse"]["1.0"]
-        assert nrmse == pytest.approx(run.comparison["channels"][ch]["nrmse"]["1.0"], rel=1e-12)
+        assert run.comparison is not None
+        assert nrmse == pytest.approx(run.comparison.channels[ch].nrmse["1.0"], rel=1e-12)
     assert len(summary["simulated_impacts"]) == len(run.impacts) > 0
 
 

@@ -13,6 +13,7 @@ import scipy.linalg
 
 from twin.analysis import testrun
 from twin.analysis.calibration import SensorMap, nominal_sensor_map
+from twin.analysis.comparison import Comparison, LashComparison
 from twin.analysis.measured import SignalBlock, load_measured
 from twin.analysis.replay import angular_acceleration, run_against_twin, twin_setup
 from twin.analysis.testrun import TWIST_CHANNELS
@@ -82,7 +83,8 @@ def test_nrmse_matches_a_numpy_recomputation(runs: Runs, name: str) -> None:
             sel = (t >= 0) & (t <= w)
             m, s = run.measured_rad[ch][sel], run.simulated_rad[ch][sel]
             expect = np.sqrt(np.mean((m - s) ** 2)) / (m.max() - m.min())
-            got = run.comparison["channels"][ch]["nrmse"][f"{w:.1f}"]
+            assert run.comparison is not None
+            got = run.comparison.channels[ch].nrmse[f"{w:.1f}"]
             assert got == pytest.approx(expect, rel=1e-12)
 
 
@@ -144,23 +146,32 @@ def test_accelerometers_are_simulated_where_the_model_has_the_coordinate(
 # -- issue 4 acceptance -----------------------------------------------------------------------
 
 
+def _lash(run: testrun.TestRun) -> LashComparison:
+    assert run.comparison is not None and run.comparison.lash is not None
+    lash: LashComparison = run.comparison.lash
+    return lash
+
+
 def test_experiment_one_has_no_lash_crossing(runs: Runs) -> None:
-    lash = runs["mass-release-1"].comparison["lash"]
+    lash = _lash(runs["mass-release-1"])
     for side in ("measured", "simulated"):
-        assert lash[side]["count"] == {"parking_pawl": 0, "final_drive": 0}
-        assert lash[side]["first_separation_t_s"] is None
+        assert getattr(lash, side).count == {"parking_pawl": 0, "final_drive": 0}
+        assert getattr(lash, side).first_separation_t_s is None
     assert not runs["mass-release-1"].impacts
 
 
 def test_experiment_two_crosses_the_pawl_and_final_drive_lash(runs: Runs) -> None:
-    lash = runs["mass-release-2"].comparison["lash"]
+    lash = _lash(runs["mass-release-2"])
     for side in ("measured", "simulated"):
+        passages = getattr(lash, side)
         for element in ("parking_pawl", "final_drive"):
-            kinds = [c["kind"] for c in lash[side]["crossings"] if c["element"] == element]
+            kinds = [c.kind for c in passages.crossings if c.element == element]
             assert "separation" in kinds and "contact" in kinds
-        assert not lash[side]["double_sided"]  # single-sided impacts (paper fig. 21)
-    t_meas = lash["measured"]["first_separation_t_s"]
-    t_sim = lash["simulated"]["first_separation_t_s"]
+        assert not passages.double_sided  # single-sided impacts (paper fig. 21)
+    assert lash.measured is not None and lash.simulated is not None
+    t_meas = lash.measured.first_separation_t_s
+    t_sim = lash.simulated.first_separation_t_s
+    assert t_meas is not None and t_sim is not None
     assert abs(t_meas - t_sim) < 0.03
     assert {i.element for i in runs["mass-release-2"].impacts} == {"parking_pawl", "final_drive"}
 
@@ -168,10 +179,10 @@ def test_experiment_two_crosses_the_pawl_and_final_drive_lash(runs: Runs) -> Non
 def test_experiment_three_goes_from_double_to_single_sided(runs: Runs) -> None:
     run = runs["rocking"]
     for side in ("measured", "simulated"):
-        lash = run.comparison["lash"][side]
-        assert lash["double_sided"]
-        assert lash["pattern"] == "double-single"
-        kinds = [sw[2] for sw in lash["swings_s"]]
+        lash = getattr(_lash(run), side)
+        assert lash.double_sided
+        assert lash.pattern == "double-single"
+        kinds = [sw[2] for sw in lash.swings_s]
         assert kinds[0] == "double" and kinds[-1] == "single"
     rock = run.setup["rocking"]
     assert rock["hands_on_t_s"] < -1.0 and rock["rock_cycles"] >= 1
@@ -180,29 +191,36 @@ def test_experiment_three_goes_from_double_to_single_sided(runs: Runs) -> None:
 @pytest.mark.parametrize("name", NAMES)
 def test_first_mode_within_five_percent_of_the_modal_value(runs: Runs, rig: System,
                                                            name: str) -> None:
-    fm = runs[name].comparison["first_mode"]
+    comparison = runs[name].comparison
+    assert comparison is not None and comparison.first_mode is not None
+    fm = comparison.first_mode
     f_model = _first_mode_hz(rig)
-    assert fm["model_hz"] == pytest.approx(f_model, rel=1e-9)
-    meas = fm["measured"]
-    assert len(meas["half_cycle_hz"]) >= 2
-    assert abs(meas["natural_hz"] / f_model - 1) < 0.05
+    assert fm.model_hz == pytest.approx(f_model, rel=1e-9)
+    meas = fm.measured
+    assert meas is not None
+    assert len(meas.half_cycle_hz) >= 2
+    assert abs(meas.natural_hz / f_model - 1) < 0.05
     # recomputed from the reported extrema: half cycles and the natural frequency
-    te = np.array(meas["extrema_t_s"])
-    assert np.allclose(meas["half_cycle_hz"], 0.5 / np.diff(te), rtol=1e-12)
-    free = ~np.array(meas["half_cycle_in_lash"])
-    assert meas["mean_hz"] == pytest.approx(np.mean(np.array(meas["half_cycle_hz"])[free]))
+    te = np.array(meas.extrema_t_s)
+    assert np.allclose(meas.half_cycle_hz, 0.5 / np.diff(te), rtol=1e-12)
+    free = ~np.array(meas.half_cycle_in_lash)
+    assert meas.mean_hz == pytest.approx(np.mean(np.array(meas.half_cycle_hz)[free]))
     # the simulation's lash-free cycles ring at the model's damped first mode
-    sim = fm["simulated"]
+    sim = fm.simulated
+    assert sim is not None
     zeta = runs[name].setup["model_first_mode_damping_ratio"]
-    assert sim["mean_hz"] == pytest.approx(f_model * math.sqrt(1 - zeta**2), rel=0.01)
+    assert sim.mean_hz == pytest.approx(f_model * math.sqrt(1 - zeta**2), rel=0.01)
 
 
 def test_axle_modes_near_the_model(runs: Runs) -> None:
     for name in ("mass-release-1", "mass-release-2"):
-        for ch, a in runs[name].comparison["axle_mode"].items():
+        comparison = runs[name].comparison
+        assert comparison is not None
+        for ch, a in comparison.axle_mode.items():
             for side in ("measured", "simulated"):
-                assert abs(a[side]["hz"] / a["model_hz"] - 1) < 0.05, (name, ch, side)
-                assert 0.02 < a[side]["damping_ratio"] < 0.1
+                fit = getattr(a, side)
+                assert abs(fit.hz / a.model_hz - 1) < 0.05, (name, ch, side)
+                assert 0.02 < fit.damping_ratio < 0.1
 
 
 def test_a_given_sensor_map_is_used() -> None:
@@ -242,3 +260,13 @@ def test_rocking_fit_refuses_a_record_that_starts_mid_rocking() -> None:
     axle = np.where(t_s < 0, 0.01 * np.sin(2 * np.pi * 1.3 * t_s + 1.0), 0.0)
     with pytest.raises(ExperimentError, match=r"rec\.mcap: the record starts 0\.000 s before"):
         rocking_setup("rec.mcap", get_model("rig"), {}, t_s, axle, 0.0, 0.5)
+
+
+def test_comparison_json_round_trips(runs: Runs) -> None:
+    """The summary's comparison is the records' JSON form, strict JSON, and reads back."""
+    for run in runs.values():
+        assert run.comparison is not None
+        d = run.comparison.to_dict()
+        assert run.summary()["comparison"] == d
+        text = json.dumps(d, allow_nan=False)  # NaN became null
+        assert Comparison.from_dict(json.loads(text)).to_dict() == d

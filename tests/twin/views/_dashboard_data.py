@@ -11,11 +11,11 @@ import os
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from twin.analysis.comparison import Comparison
 from twin.analysis.testrun import ACCEL_SIGNALS, TWIST_CHANNELS, MarkedEvent, SimImpact, TestRun
 from twin.experiments.registry import ExperimentSetup, build_experiment
 from twin.model.rig import get_model
@@ -31,14 +31,14 @@ FloatArray = NDArray[np.float64]
 OFFSET_MV = 1.5
 
 
-def comparison() -> dict[str, Any]:
-    """Shaped like twin.analysis.metrics's to_dict (guide's issue-4 contract)."""
+def comparison() -> Comparison:
+    """Read from a dict shaped like the summary's (guide's issue-4 contract)."""
     side = {"half_cycle_t_s": [0.35, 0.7], "half_cycle_hz": [1.40, 1.43],
             "cycle_t_s": [0.7], "cycle_damping_ratio": [0.12],
             "mean_hz": 1.415, "mean_damping_ratio": 0.12}
     lash_side = {"crossings": [], "count": {"parking_pawl": 1, "final_drive": 2},
                  "first_separation_t_s": 0.251, "double_sided": False}
-    return {
+    return Comparison.from_dict({
         "windows_s": [1.0, 1.4],
         "channels": {ch: {"nrmse": {"1.0": 0.0512 + 0.01 * i, "1.4": 0.0834 + 0.01 * i}}
                      for i, ch in enumerate(TWIST_CHANNELS)},
@@ -48,7 +48,7 @@ def comparison() -> dict[str, Any]:
                            "simulated": {"hz": 17.2, "damping_ratio": 0.048},
                            "model_hz": 17.1} for ch in ("axle_left", "axle_right")},
         "lash": {"measured": lash_side, "simulated": lash_side},
-    }
+    })
 
 
 @dataclass(frozen=True)

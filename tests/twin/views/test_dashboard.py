@@ -223,11 +223,12 @@ def test_summary_text_carries_the_run_numbers(run: Run, content: Any) -> None:
     text = content[1]["/summary"]["TextDocument:text"][0][0]
     assert text == summary_markdown(run)
     assert "T-0007" in text and "left 20 kg, right 20 kg" in text
-    for ch, m in run.comparison["channels"].items():
+    assert run.comparison is not None and run.comparison.first_mode is not None
+    for ch, m in run.comparison.channels.items():
         row = next(line for line in text.splitlines() if line.startswith(f"| {ch} |")
                    and "load step" not in line)
-        assert row == f"| {ch} | {m['nrmse']['1.0']:.3f} | {m['nrmse']['1.4']:.3f} |"
-    assert f"{run.comparison['first_mode']['model_hz']:.4g} Hz" in text
+        assert row == f"| {ch} | {m.nrmse['1.0']:.3f} | {m.nrmse['1.4']:.3f} |"
+    assert f"{run.comparison.first_mode.model_hz:.4g} Hz" in text
     assert f"Simulated impacts: {len(run.impacts)}" in text
 
 
@@ -257,15 +258,16 @@ def test_recorded_test_round_trip(recorded_run: Run, tmp_path: Path) -> None:
         e.t_ns for e in run.events if e.kind in ("trigger", "release"))
     assert len(events) == len(run.events)
     text = static["/summary"]["TextDocument:text"][0][0]
-    for ch, m in run.comparison["channels"].items():
-        assert f"| {ch} | {m['nrmse']['1.0']:.3f} | {m['nrmse']['1.4']:.3f} |" in text
+    assert run.comparison is not None
+    for ch, m in run.comparison.channels.items():
+        assert f"| {ch} | {m.nrmse['1.0']:.3f} | {m.nrmse['1.4']:.3f} |" in text
     impacts = sum(len(series[f"/impacts/{c}"].values) for c in run.lash_m
                   if f"/impacts/{c}" in series)
     assert impacts == len(run.impacts) == len(run.summary()["simulated_impacts"])
 
 
 def test_summary_survives_missing_metrics(run: Run) -> None:
-    bare = replace(run, comparison={}, calibration={}, setup={})
+    bare = replace(run, comparison=None, calibration={}, setup={})
     text = summary_markdown(bare)
     assert "NRMSE" not in text and "T-0007" in text
 

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from tests.twin.views._dashboard_data import simulated_grid
 from twin.analysis import testrun
+from twin.analysis.comparison import Comparison, Crossing
 from twin.analysis.testrun import TWIST_CHANNELS, MarkedEvent
 from twin.views.report.sheet import PAGE_PX, ReportError, build_figure, write_report
 
@@ -60,6 +61,12 @@ def _comparison(lash_crossings: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def _measured_crossings(run: testrun.TestRun) -> tuple[Crossing, ...]:
+    assert run.comparison is not None and run.comparison.lash is not None
+    assert run.comparison.lash.measured is not None
+    return run.comparison.lash.measured.crossings
+
+
 @pytest.fixture(scope="module")
 def run() -> testrun.TestRun:
     return make_run()
@@ -95,7 +102,7 @@ def make_run() -> testrun.TestRun:
         accel_t_ns=t_ns, accel_measured={}, accel_simulated={}, impacts=impacts,
         events=(MarkedEvent(RELEASE_T_NS, "release"),
                 MarkedEvent(RELEASE_T_NS + 800_000_000, "gaps", "3 frames lost")),
-        calibration=calibration, comparison=_comparison(crossings),
+        calibration=calibration, comparison=Comparison.from_dict(_comparison(crossings)),
         setup={**setup.parameters, "solver": res.solver},
     )
 
@@ -180,16 +187,14 @@ def test_lash_band_is_the_dead_zone_and_impacts_sit_on_the_flanks(run: testrun.T
         np.testing.assert_allclose(_x(imp),
                                    [(i.t_ns - run.release_t_ns) * 1e-9 for i in mine])
         np.testing.assert_allclose(_y(imp), [i.side * 0.5 * lash * 1e3 for i in mine])
-    crossings = run.comparison["lash"]["measured"]["crossings"]
+    crossings = _measured_crossings(run)
     fd = _line(_axes(fig, "gap:final_drive"), "measured_crossings:final_drive")
-    np.testing.assert_allclose(_x(fd), [c["t_s"] for c in crossings
-                                                if c["element"] == "final_drive"])
+    np.testing.assert_allclose(_x(fd), [c.t_s for c in crossings if c.element == "final_drive"])
 
 
 def test_measured_crossings_marked_on_the_measured_traces(run: testrun.TestRun) -> None:
     fig = build_figure(run)
-    crossings = run.comparison["lash"]["measured"]["crossings"]
-    ts = np.array([c["t_s"] for c in crossings])
+    ts = np.array([c.t_s for c in _measured_crossings(run)])
     for ch in TWIST_CHANNELS:
         marks = _line(_axes(fig, f"twist:{ch}"), f"crossings:{ch}")
         np.testing.assert_allclose(_x(marks), ts)
@@ -199,16 +204,18 @@ def test_measured_crossings_marked_on_the_measured_traces(run: testrun.TestRun) 
 
 def test_first_mode_points_are_the_comparison_values(run: testrun.TestRun) -> None:
     fig = build_figure(run)
-    fm = run.comparison["first_mode"]
+    assert run.comparison is not None
+    fm = run.comparison.first_mode
     hz_ax = _axes(fig, "first_mode_hz")
     zeta_ax = _axes(fig, "first_mode_damping")
     for side in ("measured", "simulated"):
+        fit = getattr(fm, side)
         hz = _line(hz_ax, f"hz:{side}")
-        np.testing.assert_allclose(_x(hz), fm[side]["half_cycle_t_s"])
-        np.testing.assert_allclose(_y(hz), fm[side]["half_cycle_hz"])
+        np.testing.assert_allclose(_x(hz), fit.half_cycle_t_s)
+        np.testing.assert_allclose(_y(hz), fit.half_cycle_hz)
         z = _line(zeta_ax, f"damping:{side}")
-        np.testing.assert_allclose(_x(z), fm[side]["cycle_t_s"])
-        np.testing.assert_allclose(_y(z), np.array(fm[side]["cycle_damping_ratio"]) * 100)
+        np.testing.assert_allclose(_x(z), fit.cycle_t_s)
+        np.testing.assert_allclose(_y(z), np.array(fit.cycle_damping_ratio) * 100)
     np.testing.assert_allclose(_y(_line(hz_ax, "model_hz")), [1.439, 1.439])
 
 
@@ -244,10 +251,12 @@ def test_renders_with_missing_metrics_and_data(
     run: testrun.TestRun, tmp_path: Path, case: str
 ) -> None:
     if case == "empty":
-        bad = dataclasses.replace(run, comparison={}, calibration={}, setup={}, impacts=(),
+        bad = dataclasses.replace(run, comparison=None, calibration={}, setup={}, impacts=(),
                                   trigger_t_ns=None, lash_m={})
     elif case == "nan":
-        bad = dataclasses.replace(run, comparison=_nan_metrics(run.comparison))
+        assert run.comparison is not None
+        bad = dataclasses.replace(
+            run, comparison=Comparison.from_dict(_nan_metrics(run.comparison.to_dict())))
     elif case == "none_values":
         c = _comparison([])
         c["first_mode"] = {"model_hz": None, "signal": None,
@@ -257,13 +266,13 @@ def test_renders_with_missing_metrics_and_data(
                                   "double_sided": None}, "simulated": None}
         c["channels"] = {"axle_left": {"nrmse": {"1.0": None}}}
         c["axle_mode"] = None
-        bad = dataclasses.replace(run, comparison=c)
+        bad = dataclasses.replace(run, comparison=Comparison.from_dict(c))
     elif case == "no_samples":
         empty = np.zeros(0)
         bad = dataclasses.replace(
             run, t_ns=np.zeros(0, dtype=np.int64),
             measured_rad={ch: empty for ch in TWIST_CHANNELS},
-            simulated_rad={ch: empty for ch in TWIST_CHANNELS}, gaps_m={}, comparison={})
+            simulated_rad={ch: empty for ch in TWIST_CHANNELS}, gaps_m={}, comparison=None)
     else:
         meas = dict(run.measured_rad)
         del meas["axle_right"]
@@ -296,7 +305,7 @@ def test_half_cycles_across_a_lash_passage_are_hollow_and_off_the_range(
     m = c["first_mode"]["measured"]
     m["half_cycle_hz"] = [7.0, 1.43, 1.46, 1.41]  # the first spans a lash passage
     m["half_cycle_in_lash"] = [True, False, False, False]
-    fig = build_figure(dataclasses.replace(run, comparison=c))
+    fig = build_figure(dataclasses.replace(run, comparison=Comparison.from_dict(c)))
     hz_ax = _axes(fig, "first_mode_hz")
     np.testing.assert_allclose(_y(_line(hz_ax, "hz:measured")), m["half_cycle_hz"])
     hollow = _line(hz_ax, "hz:measured:lash")
@@ -329,7 +338,8 @@ def test_no_lash_crossing_reads_none(run: testrun.TestRun) -> None:
     for side in ("measured", "simulated"):
         c["lash"][side].update(count={"parking_pawl": 0, "final_drive": 0},
                                first_separation_t_s=None)
-    texts = _all_text(build_figure(dataclasses.replace(run, comparison=c, impacts=())))
+    texts = _all_text(build_figure(dataclasses.replace(run, comparison=Comparison.from_dict(c),
+                                                       impacts=())))
     assert "measured crossings: none" in texts and "simulated impacts: none" in texts
     lash_block = next(t for t in texts.split("\n\n") if "Lash crossings" in t)
     assert "parking pawl        none            none" in lash_block
