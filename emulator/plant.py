@@ -8,11 +8,13 @@ plus what the twin does not model: dry (Coulomb) rolling friction at the tyres, 
 over a kink of the dead-zone force law. It deliberately does not use the twin's own solvers: a
 later twin-versus-measurement comparison must not be the twin against itself.
 
-Experiments (registered in :data:`EXPERIMENTS`)
+Experiments (:data:`EXPERIMENTS`) are the twin's test plan,
+:data:`twin.experiments.definitions.RIG_TESTS`, as the emulated operator runs it:
     ``mass-release-1``  5 kg per side released at t = 0 (no clunk expected)
     ``mass-release-2``  20 kg per side released at t = 0 (clunk: lash crossings)
     ``rocking``         no masses; the bars are rocked by hand (sinusoidal torque at both hubs)
-                        for a few cycles ending at t = 0, then the driveline is free
+                        for 3 cycles ending at t = 0, then the driveline is free; the hand's
+                        torque and rate are the plant's own (:data:`ROCK_HAND_TORQUE_NM`)
 
 Time ``t_s`` is test time: 0 is the release (magnet falling edge) or, for rocking, hands off.
 Before the start of any excitation the driveline sits in static equilibrium under the full load
@@ -32,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from daq.errors import ConfigError
+from twin.experiments.definitions import RIG_TESTS, RigTest
 from twin.model.system import Impact, System
 
 FloatArray = NDArray[np.float64]
@@ -74,24 +77,25 @@ class EmulatedTest:
         return TEST_STATE_ROCKING if self.rocking_cycles else TEST_STATE_ARMED
 
 
-# Explicit registry of the emulator's experiments (names match twin.experiments.registry).
-EXPERIMENTS: dict[str, EmulatedTest] = {
-    "mass-release-1": EmulatedTest(
-        "mass-release-1", 5.0, 5.0, description="5 kg per side released: no clunk"
-    ),
-    "mass-release-2": EmulatedTest(
-        "mass-release-2", 20.0, 20.0, description="20 kg per side released: clunk"
-    ),
-    "rocking": EmulatedTest(
-        "rocking",
-        0.0,
-        0.0,
-        rocking_torque_nm=130.0,
-        rocking_frequency_hz=1.2,
-        rocking_cycles=3,
-        description="bars rocked by hand 3 cycles, then free: double- then single-sided impacts",
-    ),
-}
+# What the emulated operator's hand does instead of the test plan: it rocks smoothly (a sine,
+# where the plan has alternating pushes) at a steady 1.2 Hz (the plan: the first mode, 1.44 Hz on
+# the nominal rig) with 130 N m (the plan: 3 x T_M = 91 N m). A hidden perturbation of the plan,
+# as the plant's parameters are of the twin's: the twin's rocking fit must not be handed the truth.
+ROCK_HAND_TORQUE_NM = 130.0
+ROCK_FREQUENCY_HZ = 1.2
+
+
+def _emulated(test: RigTest) -> EmulatedTest:
+    return EmulatedTest(
+        test.name, test.mass_left_kg, test.mass_right_kg,
+        rocking_torque_nm=ROCK_HAND_TORQUE_NM if test.rocking else 0.0,
+        rocking_frequency_hz=ROCK_FREQUENCY_HZ, rocking_cycles=test.rock_cycles,
+        description=test.description,
+    )
+
+
+# The emulator's experiments: the twin's test plan (names, masses, cycles), one registry.
+EXPERIMENTS: dict[str, EmulatedTest] = {n: _emulated(t) for n, t in RIG_TESTS.items()}
 
 
 def get_experiment(name: str) -> EmulatedTest:

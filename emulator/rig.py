@@ -282,12 +282,14 @@ class RigEmulator:
         relevant = (c.experiment, c.seed, c.pre_s, c.post_s, c.faults, c.test_id, c.sensor,
                     c.plant, c.drop_frames, c.unknown_burst_frames, c.counter_jump)
         h.update(repr(relevant).encode())
+        import twin.experiments.definitions
         import twin.model.rig
 
         twin_dir = Path(twin.model.rig.__file__).parent
         here = Path(__file__)
         for f in (Path(c.dbc_path), here, here.with_name("plant.py"),
                   here.with_name("sensors.py"), here.with_name("faults.py"),
+                  Path(twin.experiments.definitions.__file__),
                   twin_dir / "rig.py", twin_dir / "elements.py",
                   twin_dir / "params" / "rig.toml"):
             with contextlib.suppress(OSError):

@@ -1,9 +1,10 @@
 """The rig's free-vibration experiments (paper section 6), registered by name.
 
-Each builder turns a :class:`~twin.model.system.System` (which must carry the rig's load metadata:
-``load_dofs``, ``arm_length_m``, ``mean_load_torque_nm``, ``g_m_per_s2`` and optionally
-``load_torque_sign``, default -1 as in the paper's torque vector) and keyword overrides into an
-:class:`ExperimentSetup`:
+The test plan (names, masses, hand rocking, durations) is
+:data:`twin.experiments.definitions.RIG_TESTS`, shared with the emulator. Each builder turns a
+:class:`~twin.model.system.System` (which must carry the rig's load metadata: ``load_dofs``,
+``arm_length_m``, ``mean_load_torque_nm``, ``g_m_per_s2`` and optionally ``load_torque_sign``,
+default -1 as in the paper's torque vector) and keyword overrides into an :class:`ExperimentSetup`:
 
 * ``mass-release-1`` -- about 5 kg per side released: the lashes stay closed (no clunk);
 * ``mass-release-2`` -- 20 kg per side released: the pawl and final drive separate (clunk);
@@ -32,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twin.errors import ExperimentError
+from twin.experiments.definitions import RIG_TESTS, RigTest
 from twin.model.system import System
 from twin.solvers.integrate import Inputs
 
@@ -174,13 +176,12 @@ def _duration(over: dict[str, Any], default: float) -> float:
     return v
 
 
-def _mass_release(default_mass_kg: float) -> Callable[[str, System, dict[str, Any]],
-                                                     ExperimentSetup]:
+def _mass_release(test: RigTest) -> Callable[[str, System, dict[str, Any]], ExperimentSetup]:
     def build(name: str, system: System, over: dict[str, Any]) -> ExperimentSetup:
         load = _load(system, over)
-        m_l = _mass(over, "mass_left_kg", default_mass_kg)
-        m_r = _mass(over, "mass_right_kg", default_mass_kg)
-        duration = _duration(over, 3.0)
+        m_l = _mass(over, "mass_left_kg", test.mass_left_kg)
+        m_r = _mass(over, "mass_right_kg", test.mass_right_kg)
+        duration = _duration(over, test.duration_s)
         _no_leftovers(name, over)
         before = load.torque(system.n_dof, m_l, m_r)
         after = load.torque(system.n_dof, 0.0, 0.0)
@@ -208,12 +209,13 @@ def first_mode_hz(system: System, state: State) -> float:
 
 
 def _rocking(name: str, system: System, over: dict[str, Any]) -> ExperimentSetup:
+    test = RIG_TESTS[name]
     load = _load(system, over)
-    m_l = _mass(over, "mass_left_kg", 0.0)
-    m_r = _mass(over, "mass_right_kg", 0.0)
-    hand = float(over.pop("hand_torque_nm", 3.0 * max(load.mean_nm, 1.0)))
-    cycles = int(over.pop("rock_cycles", 3))
-    duration = _duration(over, 6.0)
+    m_l = _mass(over, "mass_left_kg", test.mass_left_kg)
+    m_r = _mass(over, "mass_right_kg", test.mass_right_kg)
+    hand = float(over.pop("hand_torque_nm", test.hand_torque_nm(load.mean_nm)))
+    cycles = int(over.pop("rock_cycles", test.rock_cycles))
+    duration = _duration(over, test.duration_s)
     freq = over.pop("rock_frequency_hz", None)
     _no_leftovers(name, over)
     if cycles < 1 or not (hand > 0 and math.isfinite(hand)):
@@ -243,10 +245,9 @@ def _no_leftovers(name: str, over: dict[str, Any]) -> None:
         raise ExperimentError(f"experiment {name!r}: unknown override(s) {', '.join(sorted(over))}")
 
 
+# One builder per test of twin.experiments.definitions.RIG_TESTS (its defaults and order).
 EXPERIMENTS: dict[str, Callable[[str, System, dict[str, Any]], ExperimentSetup]] = {
-    "mass-release-1": _mass_release(5.0),
-    "mass-release-2": _mass_release(20.0),
-    "rocking": _rocking,
+    name: _rocking if test.rocking else _mass_release(test) for name, test in RIG_TESTS.items()
 }
 
 
