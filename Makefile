@@ -34,7 +34,7 @@ fuzz: $(STAMP)
 bench: $(STAMP)
 	$(PY) bench/twin_speed.py
 	$(PY) bench/daq_throughput.py
-	$(PY) bench/replay_timing.py
+	$(PY) bench/play_timing.py
 	$(PY) bench/live_lag.py
 	$(PY) bench/at_clunk.py
 	$(PY) bench/dashboard_web_cpu.py

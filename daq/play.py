@@ -1,4 +1,4 @@
-"""Replay an MCAP recording's raw frames onto any python-can bus with the original timing.
+"""Play an MCAP recording's raw frames onto any python-can bus with the original timing.
 
 Like ``canplayer`` and ``ros2 bag play``: ``rate`` factor, ``loop``, ``start_offset_s``,
 ``duration_s`` and an id filter. Scheduling is absolute: frame k is due at
@@ -8,7 +8,7 @@ that is already late is sent at once (a burst catches up; nothing is skipped). T
 collector is paused while playing, and ``realtime`` plays from a SCHED_FIFO thread.
 
 The timing error of every frame (actual send time − scheduled, measured just before
-``bus.send``) is summarised in the returned :class:`ReplayReport`.
+``bus.send``) is summarised in the returned :class:`PlayReport`.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from daq.source import open_source
 
 
 @dataclass(frozen=True)
-class ReplayConfig:
+class PlayConfig:
     rate: float = 1.0
     loop: bool = False
     max_loops: int | None = None  # with loop: stop after this many passes (None: until stopped)
@@ -68,7 +68,7 @@ class ReplayConfig:
 
 
 @dataclass(frozen=True)
-class ReplayReport:
+class PlayReport:
     """What was played and how well the schedule was kept (errors in seconds)."""
 
     path: str
@@ -130,7 +130,7 @@ def load_frames(path: str | Path) -> list[RawFrame]:
     return list(iter_raw(path))
 
 
-def select_frames(frames: Iterable[RawFrame], config: ReplayConfig,
+def select_frames(frames: Iterable[RawFrame], config: PlayConfig,
                   t0_ns: int | None = None) -> Iterator[RawFrame]:
     """Apply start offset, duration and id filters (times relative to ``t0_ns``, by default
     the first frame), lazily."""
@@ -183,8 +183,8 @@ class _PassEnd:
     count: int  # playable frames
 
 
-class Replayer:
-    """Plays one recording onto a bus (the bus is not owned; close() stops a running replay).
+class Player:
+    """Plays one recording onto a bus (the bus is not owned; close() stops a running play).
 
     Frames are streamed: the player decodes them one at a time into a bounded lookahead in
     the slack before each send (no reader thread: one holding the GIL while the OS preempts
@@ -200,11 +200,11 @@ class Replayer:
     """
 
     def __init__(
-        self, path: str | Path, bus: can.BusABC, config: ReplayConfig | None = None
+        self, path: str | Path, bus: can.BusABC, config: PlayConfig | None = None
     ) -> None:
         self.path = Path(path)
         self.bus = bus
-        self.config = config or ReplayConfig()
+        self.config = config or PlayConfig()
         # open once up front: a missing, corrupt or foreign file fails here, before playing
         with open_source(self.path) as src:
             self._t0, self._t_end = src.time_range_ns()
@@ -219,14 +219,14 @@ class Replayer:
         self._realtime = False
         self._first_due: float | None = None
 
-    def __enter__(self) -> Replayer:
+    def __enter__(self) -> Player:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
     def close(self) -> None:
-        """Ask a running replay to stop; safe to call twice."""
+        """Ask a running play to stop; safe to call twice."""
         self._stop.set()
 
     def stop(self) -> None:
@@ -245,7 +245,7 @@ class Replayer:
                     f"({span_s:.3f} s of frames)")
         return "the id filter and the time window select no frame"
 
-    def run(self) -> ReplayReport:
+    def run(self) -> PlayReport:
         """Play (blocking) and report the timing error."""
         cfg = self.config
         errors: list[float] = []
@@ -266,7 +266,7 @@ class Replayer:
         startup = self._first_due - wall0 if self._first_due is not None else 0.0
         wall = clock() - (self._first_due if self._first_due is not None else wall0)
         err = np.array(errors) if errors else np.zeros(1)
-        return ReplayReport(
+        return PlayReport(
             path=str(self.path),
             frames_in_file=self._n_file,
             frames_selected=end.selected,
@@ -362,7 +362,7 @@ class Replayer:
                 try:
                     send(msg)
                 except can.CanError as exc:
-                    raise BusError(f"replay of {self.path}: send of "
+                    raise BusError(f"play of {self.path}: send of "
                                    f"0x{msg.arbitration_id:X} failed: {exc}") from exc
                 sent += 1
         finally:
@@ -418,11 +418,11 @@ def leave_realtime(old: tuple[int, int]) -> None:
         os.sched_setscheduler(0, old[0], os.sched_param(old[1]))
 
 
-def replay(
-    path: str | Path, bus: can.BusABC, config: ReplayConfig | None = None
-) -> ReplayReport:
-    """Play a recording onto ``bus`` (blocking); see :class:`Replayer`."""
-    with Replayer(path, bus, config) as r:
+def play(
+    path: str | Path, bus: can.BusABC, config: PlayConfig | None = None
+) -> PlayReport:
+    """Play a recording onto ``bus`` (blocking); see :class:`Player`."""
+    with Player(path, bus, config) as r:
         return r.run()
 
 

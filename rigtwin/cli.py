@@ -20,7 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("rigtwin.commands.simulate", "simulate a registered experiment"),
     "model": ("rigtwin.commands.model", "export a model for independent checking"),
     "record": ("rigtwin.commands.record", "record CAN traffic to MCAP (optionally triggered)"),
-    "play": ("rigtwin.commands.play", "replay an MCAP recording onto a CAN bus"),
+    "play": ("rigtwin.commands.play", "play an MCAP recording onto a CAN bus"),
     "emulate": ("rigtwin.commands.emulate", "put an emulated rig test on a CAN bus"),
     "recover": ("rigtwin.commands.recover", "rebuild a truncated MCAP recording"),
     "export": ("rigtwin.commands.export", "export an MCAP recording to candump/asc/blf/csv"),

@@ -200,7 +200,7 @@ def test_a_bad_value_message_names_the_option_through_argparse() -> None:
 @pytest.mark.parametrize("bad", [math.nan, math.inf])
 def test_config_dataclasses_refuse_non_finite_numbers(bad: float) -> None:
     from daq.errors import ConfigError
-    from daq.play import ReplayConfig
+    from daq.play import PlayConfig
     from daq.trigger import TriggerConfig
     from emulator.rig import EmulatorConfig
     from twin.errors import ExperimentError
@@ -208,7 +208,7 @@ def test_config_dataclasses_refuse_non_finite_numbers(bad: float) -> None:
 
     daq_cases = [
         lambda: EmulatorConfig(pre_s=bad), lambda: EmulatorConfig(post_s=bad),
-        lambda: ReplayConfig(start_offset_s=bad), lambda: ReplayConfig(duration_s=bad),
+        lambda: PlayConfig(start_offset_s=bad), lambda: PlayConfig(duration_s=bad),
         lambda: TriggerConfig(pre_s=bad), lambda: TriggerConfig(post_s=bad),
     ]
     for make in daq_cases:

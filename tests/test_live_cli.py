@@ -25,7 +25,7 @@ from daq.trigger import TriggerConfig
 from emulator.rig import EmulatorConfig, RigEmulator, sample_rate_overrides
 from rigtwin.commands import live
 from twin.analysis.testrun import TWIST_CHANNELS
-from twin.live.online import OnlineConfig, OnlineTwin, replay_recording
+from twin.live.online import OnlineConfig, OnlineTwin, replay_online
 
 SCALE = 0.25  # 1000 frames/s: room for emulator, recorder, twin and dashboard on a busy host
 
@@ -164,7 +164,7 @@ def test_live_on_the_virtual_bus_with_the_emulator(tmp_path: Path, dashboard: bo
     assert np.isin(after, sim_t).all()
     assert summary["simulated_samples"] == sim_t.size
     # the live simulation is what the same twin computes offline from the file
-    offline = replay_recording(rec, OnlineTwin(config=OnlineConfig(
+    offline = replay_online(rec, OnlineTwin(config=OnlineConfig(
         time_scale=SCALE, duration_s=1.0)))
     assert offline.release is not None and offline.release.t_ns == test["release_t_ns"]
     common, i_live, i_off = np.intersect1d(sim_t, offline.t_ns[offline.simulated],
@@ -221,7 +221,7 @@ def test_live_rocking_test_starts_the_twin_from_the_rocked_state(
     # the same fit and simulation as the twin run over the recorded file
     twin = OnlineTwin(config=OnlineConfig(experiment="rocking", time_scale=SCALE,
                                           duration_s=1.0))
-    offline = replay_recording(tmp_path / "live.mcap", twin)
+    offline = replay_online(tmp_path / "live.mcap", twin)
     assert twin.tests[0].rocking is not None
     assert twin.tests[0].rocking["hand_torque_nm"] == pytest.approx(fit["hand_torque_nm"],
                                                                     rel=1e-3)

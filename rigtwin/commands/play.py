@@ -1,4 +1,4 @@
-"""``rigtwin play``: replay the raw frames of an MCAP recording onto a CAN bus, original timing."""
+"""``rigtwin play``: play the raw frames of an MCAP recording onto a CAN bus, original timing."""
 
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(
         prog="rigtwin play",
-        description="Replay the raw CAN frames of an MCAP recording onto a bus, like canplayer "
+        description="Play the raw CAN frames of an MCAP recording onto a bus, like canplayer "
         "and 'ros2 bag play'.",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -64,9 +64,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from daq.bus import RigBus, bus_config_from_args
-    from daq.play import ReplayConfig, Replayer, parse_ids
+    from daq.play import PlayConfig, Player, parse_ids
 
-    config = ReplayConfig(
+    config = PlayConfig(
         rate=args.rate,
         loop=args.loop,
         start_offset_s=args.start_offset,
@@ -75,7 +75,7 @@ def _run(args: argparse.Namespace) -> int:
         exclude_ids=parse_ids(args.exclude_ids) or frozenset(),
         realtime=args.realtime,
     )
-    with RigBus(bus_config_from_args(args)) as bus, Replayer(args.input, bus.bus, config) as rp:
+    with RigBus(bus_config_from_args(args)) as bus, Player(args.input, bus.bus, config) as rp:
         old = {}
         if threading.current_thread() is threading.main_thread():
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from daq.mcapio import iter_events, iter_raw, iter_samples, read_info, read_test_metadata
-from daq.play import ReplayConfig, enter_realtime, leave_realtime, replay
+from daq.play import PlayConfig, enter_realtime, leave_realtime, play
 from daq.recorder import Recorder, RecordingSummary, TestMetadata, record_bus
 from daq.schema import DEFAULT_DBC
 from daq.trigger import TriggerConfig
@@ -171,7 +171,7 @@ def test_replay_of_the_recording_reproduces_the_test(
     single: Run, replay_buses: tuple[can.BusABC, can.BusABC]
 ) -> None:
     tx, rx = replay_buses
-    report = replay(single.path, tx, ReplayConfig(realtime=True))
+    report = play(single.path, tx, PlayConfig(realtime=True))
     got = []
     while (m := rx.recv(0)) is not None:
         got.append(m)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from daq.errors import ConfigError, RecordingError
-from daq.play import ReplayConfig, Replayer, load_frames, parse_ids, replay
+from daq.play import PlayConfig, Player, load_frames, parse_ids, play
 from daq.recorder import Recorder, TestMetadata
 from daq.schema import RawFrame
 from emulator.rig import EmulatorConfig, RigEmulator
@@ -68,12 +68,12 @@ def test_replay_reproduces_every_frame_in_order_on_time(
     tx, rx = buses
     original = load_frames(recording)
     playable = [f for f in original if not f.is_error_frame]
-    report = replay(recording, tx, ReplayConfig(realtime=True))
+    report = play(recording, tx, PlayConfig(realtime=True))
     got = _drain(rx)
     # order and content exact
     assert [_key(m) for m in got] == [_key(f) for f in playable]
     assert report.frames_sent == len(playable) and report.error_frames_skipped == 1
-    # timing is measured and reported (its figures are bench/replay_timing.py's, not asserted
+    # timing is measured and reported (its figures are bench/play_timing.py's, not asserted
     # here: a loaded machine delays frames by milliseconds, which no scheduler can hide)
     assert np.isfinite([report.timing_error_p50_s, report.timing_error_p99_s,
                         report.timing_error_max_s, report.timing_error_mean_s]).all()
@@ -93,7 +93,7 @@ def test_rate_two_halves_the_duration(
     recording: Path, buses: tuple[can.BusABC, can.BusABC]
 ) -> None:
     tx, rx = buses
-    report = replay(recording, tx, ReplayConfig(rate=2.0))
+    report = play(recording, tx, PlayConfig(rate=2.0))
     got = _drain(rx)
     span = got[-1].timestamp - got[0].timestamp
     assert report.recording_span_s == pytest.approx(2.0006, abs=1e-3)
@@ -111,15 +111,15 @@ def test_start_offset_duration_and_id_filters(
     tx, rx = buses
     frames = load_frames(recording)
     t0 = frames[0].t_ns
-    cfg = ReplayConfig(start_offset_s=1.2, duration_s=0.3, include_ids=frozenset({0x110, 0x300}))
-    report = replay(recording, tx, cfg)
+    cfg = PlayConfig(start_offset_s=1.2, duration_s=0.3, include_ids=frozenset({0x110, 0x300}))
+    report = play(recording, tx, cfg)
     got = _drain(rx)
     want = [f for f in frames
             if 1.2e9 <= f.t_ns - t0 < 1.5e9 and f.arbitration_id in (0x110, 0x300)]
     assert [_key(m) for m in got] == [_key(f) for f in want]
     assert len(want) == 0.3 * 2000 + 0.3 * 50  # 2 kHz STRAIN and 50 Hz status in 0.3 s
     assert report.wall_s >= report.recording_span_s  # the window is played in real time
-    report = replay(recording, tx, ReplayConfig(start_offset_s=1.9,
+    report = play(recording, tx, PlayConfig(start_offset_s=1.9,
                                                 exclude_ids=frozenset({0x110, 0x120})))
     got = _drain(rx)
     assert {m.arbitration_id for m in got} == {0x300, 0x1ABCDE01}
@@ -127,15 +127,15 @@ def test_start_offset_duration_and_id_filters(
 
 
 @pytest.mark.parametrize("cfg, why", [
-    (ReplayConfig(start_offset_s=100.0), "start offset 100 s is past the end"),
-    (ReplayConfig(include_ids=frozenset({0x7FF})), "select no frame"),
+    (PlayConfig(start_offset_s=100.0), "start offset 100 s is past the end"),
+    (PlayConfig(include_ids=frozenset({0x7FF})), "select no frame"),
 ])
 def test_a_selection_with_nothing_to_play_is_an_error(
-    recording: Path, buses: tuple[can.BusABC, can.BusABC], cfg: ReplayConfig, why: str
+    recording: Path, buses: tuple[can.BusABC, can.BusABC], cfg: PlayConfig, why: str
 ) -> None:
     tx, rx = buses
     with pytest.raises(ConfigError, match=why) as err:
-        replay(recording, tx, cfg)
+        play(recording, tx, cfg)
     assert str(recording) in str(err.value)
     assert _drain(rx) == []
 
@@ -144,9 +144,9 @@ def test_loop_plays_twice_with_the_frame_spacing(
     recording: Path, buses: tuple[can.BusABC, can.BusABC]
 ) -> None:
     tx, rx = buses
-    cfg = ReplayConfig(duration_s=0.1, include_ids=frozenset({0x300}), loop=True, max_loops=3,
+    cfg = PlayConfig(duration_s=0.1, include_ids=frozenset({0x300}), loop=True, max_loops=3,
                        realtime=True)
-    report = replay(recording, tx, cfg)
+    report = play(recording, tx, cfg)
     got = _drain(rx)
     assert report.loops == 3 and len(got) == 3 * 5  # 5 status frames per 0.1 s
     # Absolute positions, not gaps: a delayed frame shortens the next gap, which absolute
@@ -161,7 +161,7 @@ def test_loop_plays_twice_with_the_frame_spacing(
 
 def test_stop_from_another_thread(recording: Path, buses: tuple[can.BusABC, can.BusABC]) -> None:
     tx, _ = buses
-    with Replayer(recording, tx) as player:
+    with Player(recording, tx) as player:
         threading.Timer(0.3, player.stop).start()
         report = player.run()
     assert report.stopped and 0 < report.frames_sent < len(player.frames)
@@ -177,16 +177,16 @@ def test_truncated_and_corrupt_files_name_the_file(recording: Path, tmp_path: Pa
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all" * 10)
     with pytest.raises(RecordingError, match=r"junk\.mcap"):
-        Replayer(junk, None)
+        Player(junk, None)
     with pytest.raises(RecordingError, match=r"missing\.mcap"):
         load_frames(tmp_path / "missing.mcap")
 
 
 def test_bad_options() -> None:
     with pytest.raises(ConfigError, match="rate"):
-        ReplayConfig(rate=0)
+        PlayConfig(rate=0)
     with pytest.raises(ConfigError, match="offset"):
-        ReplayConfig(start_offset_s=-1)
+        PlayConfig(start_offset_s=-1)
     with pytest.raises(ConfigError, match="bad CAN id"):
         parse_ids("110,zz")
     assert parse_ids("110, 0x120,300") == frozenset({0x110, 0x120, 0x300})

@@ -18,7 +18,7 @@ from tests.twin._roundoff import restart_tol
 from tests.vm.conftest import VmRun
 from tests.vm.vmcheck import read_recording
 from twin.analysis.testrun import TWIST_CHANNELS
-from twin.live.online import OnlineConfig, OnlineTwin, replay_recording
+from twin.live.online import OnlineConfig, OnlineTwin, replay_online
 from twin.model.rig import get_model
 
 pytestmark = pytest.mark.vm
@@ -46,7 +46,7 @@ def test_live_twin_follows_every_sample_over_vcan0(vm_run: VmRun,
     assert test["refined_by"] == "accel onset" and test["masses_kg"] == [20.0, 20.0]
     assert summary["time_scale"] == pytest.approx(sc.result["rate_scale"])
     # the VM's twin computed what the host's computes from the same recording
-    offline = replay_recording(sc.path("mcap"), OnlineTwin(config=OnlineConfig(
+    offline = replay_online(sc.path("mcap"), OnlineTwin(config=OnlineConfig(
         time_scale=summary["time_scale"], duration_s=1.0)))
     assert offline.release is not None and offline.release.t_ns == test["release_t_ns"]
     common, i_vm, i_host = np.intersect1d(sim_t, offline.t_ns[offline.simulated],

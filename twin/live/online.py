@@ -28,9 +28,9 @@ release its simulated partner.
   equals the model's loaded twist.
 
 ``time_scale`` is test seconds per recorded second (the emulator's ``rate_scale``; 1 on the rig).
-Nothing here does I/O except :func:`replay_recording`. :class:`twin.live.worker.OnlineWorker`
-runs a twin on its own thread behind a queue, so a recorder's receive thread only pays for a
-queue put.
+Nothing here does I/O except :func:`replay_online` (a recording fed through the online twin as
+if live). :class:`twin.live.worker.OnlineWorker` runs a twin on its own thread behind a queue, so
+a recorder's receive thread only pays for a queue put.
 """
 
 from __future__ import annotations
@@ -632,7 +632,7 @@ def concat(chunks: Iterable[TwinChunk]) -> TwinChunk:
     )
 
 
-def replay_recording(path: Any, twin: OnlineTwin | None = None, every: int = 64) -> TwinChunk:
+def replay_online(path: Any, twin: OnlineTwin | None = None, every: int = 64) -> TwinChunk:
     """Run an OnlineTwin over an MCAP recording's samples as if they arrived live."""
     from daq.mcapio import iter_samples
 

@@ -16,7 +16,7 @@ from daq.mcapio import iter_events, iter_samples
 from tests.twin._roundoff import impact_time_tol_s, restart_tol
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.experiments.registry import build_experiment
-from twin.live.online import OnlineConfig, OnlineTwin, TwinChunk, concat, replay_recording
+from twin.live.online import OnlineConfig, OnlineTwin, TwinChunk, concat, replay_online
 from twin.live.worker import OnlineWorker
 from twin.model.rig import get_model
 from twin.model.system import System
@@ -188,7 +188,7 @@ def test_no_onset_falls_back_to_the_candidate(system: System) -> None:
 def test_replay_of_a_sample_recording(name: str) -> None:
     path = REC / f"{name}.mcap"
     twin = OnlineTwin(config=OnlineConfig(duration_s=10.0))
-    run = replay_recording(path, twin)
+    run = replay_online(path, twin)
     trigger = next(e.t_ns for e in iter_events(path) if e.kind == "trigger")
     strain_t = np.array([s.t_ns for s in iter_samples(path, ["STRAIN"])])
     assert np.array_equal(run.t_ns, strain_t)
@@ -215,7 +215,7 @@ def test_release_matches_the_replay_of_the_whole_recording(name: str) -> None:
     measured = pytest.importorskip("twin.analysis.measured")
     path = REC / f"{name}.mcap"
     twin = OnlineTwin(config=OnlineConfig(duration_s=0.2))
-    replay_recording(path, twin)
+    replay_online(path, twin)
     assert [t.t_ns for t in twin.tests] == [measured.load_measured(path).release_t_ns]
 
 
@@ -228,7 +228,7 @@ def test_live_rocking_fits_the_hands_as_the_replay_does() -> None:
 
     path = REC / "rocking.mcap"
     twin = OnlineTwin(config=OnlineConfig(experiment="rocking", duration_s=2.0))
-    live = replay_recording(path, twin)
+    live = replay_online(path, twin)
     assert twin.errors == []
     offline = run_against_twin(load_measured(path))
     fit, ref = twin.tests[0].rocking, offline.setup["rocking"]
@@ -269,9 +269,9 @@ def test_auto_picks_the_experiment_from_the_rig_status(name: str) -> None:
     as the experiment named explicitly."""
     path = REC / f"{name}.mcap"
     auto = OnlineTwin(config=OnlineConfig(experiment="auto", duration_s=0.5))
-    run_auto = replay_recording(path, auto)
+    run_auto = replay_online(path, auto)
     named = OnlineTwin(config=OnlineConfig(experiment=name, duration_s=0.5))
-    run_named = replay_recording(path, named)
+    run_named = replay_online(path, named)
     assert auto.errors == [] and [t.experiment for t in auto.tests] == [name]
     assert (auto.tests[0].rocking is not None) == (name == "rocking")
     assert np.array_equal(run_auto.simulated, run_named.simulated)

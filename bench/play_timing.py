@@ -5,8 +5,8 @@ the frames leave depends on the machine and its load, so the figures live here. 
 mass-release test (4.05 s, 16,400 frames) is recorded without a bus (timestamps fed in), then
 played with the default scheduler and from a SCHED_FIFO thread (where permitted), at rate 1 and 2.
 
-    python bench/replay_timing.py            # every configuration once
-    python bench/replay_timing.py --repeat 3
+    python bench/play_timing.py            # every configuration once
+    python bench/play_timing.py --repeat 3
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import can
 
-from daq.play import ReplayConfig, ReplayReport, replay
+from daq.play import PlayConfig, PlayReport, play
 from daq.recorder import Recorder, TestMetadata
 from emulator.rig import EmulatorConfig, RigEmulator
 
@@ -33,12 +33,12 @@ def make_recording(path: Path) -> None:
                                      data=f.data, is_extended_id=False, channel="vcan0"))
 
 
-def play_once(path: Path, config: ReplayConfig) -> ReplayReport:
-    chan = f"bench-replay-{time.perf_counter_ns()}"
+def play_once(path: Path, config: PlayConfig) -> PlayReport:
+    chan = f"bench-play-{time.perf_counter_ns()}"
     tx = can.Bus(interface="virtual", channel=chan)
     rx = can.Bus(interface="virtual", channel=chan, receive_own_messages=False)
     try:
-        report = replay(path, tx, config)
+        report = play(path, tx, config)
         n = 0
         while rx.recv(0) is not None:
             n += 1
@@ -61,7 +61,7 @@ def main() -> None:
         for realtime in (False, True):
             for rate in (1.0, 2.0):
                 for _ in range(args.repeat):
-                    r = play_once(path, ReplayConfig(rate=rate, realtime=realtime))
+                    r = play_once(path, PlayConfig(rate=rate, realtime=realtime))
                     rows.append((realtime and r.realtime, rate, r))
     print(f"{'scheduler':<12} {'rate':>4} {'frames':>7} {'wall s':>7} {'p50 µs':>8} "
           f"{'p99 µs':>8} {'max µs':>8} {'>1 ms':>6}")
