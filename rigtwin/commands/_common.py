@@ -18,14 +18,18 @@ MAX_TRIGGER_S = 600.0  # pre/post-trigger time of the recorder (the pre-time is 
 MAX_SEED = 2**32 - 1
 
 
-def run_reporting_errors(name: str, run: Callable[[], int]) -> int:
-    """Call ``run``; a DaqError/TwinError becomes ``rigtwin NAME: error: ...`` and exit 1,
-    Ctrl-C before a command installed its own handlers becomes exit 130, never a traceback."""
+def run_reporting_errors(name: str, run: Callable[[], int], *,
+                         usage: tuple[type[Exception], ...] = (),
+                         also: tuple[type[Exception], ...] = ()) -> int:
+    """Call ``run``; a DaqError/TwinError (and any of ``also``, e.g. OSError) becomes
+    ``rigtwin NAME: error: ...`` and exit 1, one of ``usage`` (options refused together) the
+    same line and exit 2; Ctrl-C before a command installed its own handlers becomes exit 130,
+    never a traceback."""
     try:
         return run()
-    except (DaqError, TwinError) as exc:
+    except (DaqError, TwinError, *also) as exc:
         print(f"rigtwin {name}: error: {exc}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(exc, usage) else 1
     except KeyboardInterrupt:
         print(f"rigtwin {name}: interrupted", file=sys.stderr)
         return 130

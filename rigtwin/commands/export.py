@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from daq.errors import DaqError
 from daq.outputs import add_force_argument
+from rigtwin.commands._common import run_reporting_errors
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -34,12 +33,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    return run_reporting_errors("export", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
     from daq.export import export
 
-    try:
-        out, count = export(args.input, args.format, args.output, force=args.force)
-    except DaqError as exc:
-        print(f"rigtwin export: error: {exc}", file=sys.stderr)
-        return 1
+    out, count = export(args.input, args.format, args.output, force=args.force)
     print(f"exported {count} frames to {out}")
     return 0

@@ -8,7 +8,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from daq.errors import DaqError
+from rigtwin.commands._common import run_reporting_errors
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,14 +26,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    return run_reporting_errors("info", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
     from daq.mcapio import read_info
     from daq.schema import SUMMARY_METADATA, TEST_METADATA
 
-    try:
-        info = read_info(args.file)
-    except DaqError as exc:
-        print(f"rigtwin info: error: {exc}", file=sys.stderr)
-        return 1
+    info = read_info(args.file)
     if args.json:
         print(json.dumps(info.to_json(), indent=2))
         return 1 if info.damaged else 0

@@ -8,7 +8,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from twin.errors import ModelError, TwinError
+from rigtwin.commands._common import run_reporting_errors
+from twin.errors import ModelError
 from twin.model.system import System
 
 _ALIASES = {"pawl": "parking_pawl", "fd": "final_drive"}
@@ -109,21 +110,21 @@ def _table(result_json: dict[str, object], dof_names: Sequence[str]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        from twin.model.modal import modal_analysis
-        from twin.model.rig import get_model
+    return run_reporting_errors("modes", lambda: _run(args))
 
-        options: dict[str, object] = {"with_bar": False} if args.no_bar else {}
-        if args.gear is not None:
-            options["gear"] = args.gear
-        if args.spiders_free:
-            options["spiders_grounded"] = False
-        system = get_model(args.model, args.params, **options)
-        state = parse_state(system, args.state)
-        result = modal_analysis(system, state)
-    except TwinError as exc:
-        print(f"rigtwin modes: error: {exc}", file=sys.stderr)
-        return 1
+
+def _run(args: argparse.Namespace) -> int:
+    from twin.model.modal import modal_analysis
+    from twin.model.rig import get_model
+
+    options: dict[str, object] = {"with_bar": False} if args.no_bar else {}
+    if args.gear is not None:
+        options["gear"] = args.gear
+    if args.spiders_free:
+        options["spiders_grounded"] = False
+    system = get_model(args.model, args.params, **options)
+    state = parse_state(system, args.state)
+    result = modal_analysis(system, state)
     out: dict[str, object] = {
         "model": args.model,
         "contact_state": dict(zip(result.clearance_names, result.contact_state, strict=True)),

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from daq.errors import DaqError
 from daq.outputs import add_force_argument
+from rigtwin.commands._common import run_reporting_errors
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -27,12 +26,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    return run_reporting_errors("recover", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
     from daq.recover import recover
 
-    try:
-        result = recover(args.input, args.output, force=args.force)
-    except DaqError as exc:
-        print(f"rigtwin recover: error: {exc}", file=sys.stderr)
-        return 1
+    result = recover(args.input, args.output, force=args.force)
     print(result.format())
     return 0

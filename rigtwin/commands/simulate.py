@@ -26,6 +26,7 @@ from rigtwin.commands._common import (
     nonneg_float,
     positive_float,
     positive_int,
+    run_reporting_errors,
 )
 from twin.errors import TwinError
 from twin.experiments.clunk import VARIANTS
@@ -324,46 +325,42 @@ def _driving_text(info: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _main_driving(args: argparse.Namespace) -> int:
+def _run_driving(args: argparse.Namespace) -> int:
     from twin.views.report.clunk import write_clunk_report
 
-    try:
-        given = [f"--{k.replace('_', '-')}" for k in _RIG_ONLY if getattr(args, k) is not None]
-        if given:
-            raise TwinError(f"{args.experiment}: option(s) {', '.join(given)} are for the rig "
-                            "experiments only")
-        if args.model not in (None, "at-powertrain"):
-            raise TwinError(f"{args.experiment}: runs on model at-powertrain, not {args.model!r}")
-        if args.solver != "exact":
-            raise TwinError(f"{args.experiment}: runs the exact solver with held inputs; the "
-                            "continuous-input Radau reference is "
-                            "twin.experiments.clunk.reference_run")
-        if args.out is not None and args.out.suffix.lower() not in EXPORTERS:
-            raise TwinError(f"{args.out}: unknown output format {args.out.suffix!r}; "
-                            f"use one of {', '.join(EXPORTERS)}")
-        _check_outputs(args)
-        opts: dict[str, Any] = {}
-        if args.duration is not None:
-            from twin.model.rig import get_model
+    given = [f"--{k.replace('_', '-')}" for k in _RIG_ONLY if getattr(args, k) is not None]
+    if given:
+        raise TwinError(f"{args.experiment}: option(s) {', '.join(given)} are for the rig "
+                        "experiments only")
+    if args.model not in (None, "at-powertrain"):
+        raise TwinError(f"{args.experiment}: runs on model at-powertrain, not {args.model!r}")
+    if args.solver != "exact":
+        raise TwinError(f"{args.experiment}: runs the exact solver with held inputs; the "
+                        "continuous-input Radau reference is "
+                        "twin.experiments.clunk.reference_run")
+    if args.out is not None and args.out.suffix.lower() not in EXPORTERS:
+        raise TwinError(f"{args.out}: unknown output format {args.out.suffix!r}; "
+                        f"use one of {', '.join(EXPORTERS)}")
+    _check_outputs(args)
+    opts: dict[str, Any] = {}
+    if args.duration is not None:
+        from twin.model.rig import get_model
 
-            opts["duration_s"] = args.duration
-            check_memory(get_model("at-powertrain", params_path=args.params), args.duration,
-                         _CLUNK_STEP_S, args.out, args.max_memory_gb)
-        result = run_driving_experiment(args.experiment, args.variant or "baseline",
-                                        args.params, **opts)
-        info = driving_summary(args.experiment, result)
-        if args.out is not None:
-            _export(args.out, args.force,
-                    lambda p: EXPORTERS[args.out.suffix.lower()](p, result.sim))
-        if args.report is not None:
-            try:
-                with claimed_output(args.report, force=args.force, what="--report") as png:
-                    write_clunk_report(png, result)
-            except DaqError as exc:
-                raise TwinError(str(exc)) from exc
-    except TwinError as exc:
-        print(f"rigtwin simulate: error: {exc}", file=sys.stderr)
-        return 2 if isinstance(exc, OptionError) else 1
+        opts["duration_s"] = args.duration
+        check_memory(get_model("at-powertrain", params_path=args.params), args.duration,
+                     _CLUNK_STEP_S, args.out, args.max_memory_gb)
+    result = run_driving_experiment(args.experiment, args.variant or "baseline",
+                                    args.params, **opts)
+    info = driving_summary(args.experiment, result)
+    if args.out is not None:
+        _export(args.out, args.force,
+                lambda p: EXPORTERS[args.out.suffix.lower()](p, result.sim))
+    if args.report is not None:
+        try:
+            with claimed_output(args.report, force=args.force, what="--report") as png:
+                write_clunk_report(png, result)
+        except DaqError as exc:
+            raise TwinError(str(exc)) from exc
     if args.json:
         print(json.dumps(info, indent=2))
     else:
@@ -376,41 +373,41 @@ def _main_driving(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    return run_reporting_errors("simulate", lambda: _run(args), usage=(OptionError,))
+
+
+def _run(args: argparse.Namespace) -> int:
     if args.experiment in DRIVING_EXPERIMENTS:
-        return _main_driving(args)
-    try:
-        from twin.model.rig import get_model
+        return _run_driving(args)
+    from twin.model.rig import get_model
 
-        if args.variant is not None or args.report is not None:
-            raise TwinError(f"{args.experiment}: --variant and --report are for at-clunk only")
-        if args.dt is None:
-            args.dt = 5e-4
-        if args.model is None:
-            args.model = "rig"
+    if args.variant is not None or args.report is not None:
+        raise TwinError(f"{args.experiment}: --variant and --report are for at-clunk only")
+    if args.dt is None:
+        args.dt = 5e-4
+    if args.model is None:
+        args.model = "rig"
 
-        if args.out is not None and args.out.suffix.lower() not in EXPORTERS:
-            raise TwinError(
-                f"{args.out}: unknown output format {args.out.suffix!r}; "
-                f"use one of {', '.join(EXPORTERS)}"
-            )
-        _check_outputs(args)
-        system = get_model(args.model, params_path=args.params)
-        overrides = {
-            "mass_left_kg": args.mass_left, "mass_right_kg": args.mass_right,
-            "arm_length_m": args.arm, "mean_load_torque_nm": args.mean_load,
-            "duration_s": args.duration, "hand_torque_nm": args.hand_torque,
-            "rock_cycles": args.rock_cycles, "rock_frequency_hz": args.rock_frequency,
-        }
-        setup = build_experiment(args.experiment, system, **overrides)
-        check_memory(system, setup.duration_s, args.dt, args.out, args.max_memory_gb)
-        result = solve(system, setup, solver=args.solver, dt_s=args.dt,
-                       max_step_s=args.max_step, rtol=args.rtol, atol=args.atol)
-        info = summary(args.experiment, setup.duration_s, result)
-        if args.out is not None:
-            _export(args.out, args.force, lambda p: EXPORTERS[args.out.suffix.lower()](p, result))
-    except TwinError as exc:
-        print(f"rigtwin simulate: error: {exc}", file=sys.stderr)
-        return 2 if isinstance(exc, OptionError) else 1
+    if args.out is not None and args.out.suffix.lower() not in EXPORTERS:
+        raise TwinError(
+            f"{args.out}: unknown output format {args.out.suffix!r}; "
+            f"use one of {', '.join(EXPORTERS)}"
+        )
+    _check_outputs(args)
+    system = get_model(args.model, params_path=args.params)
+    overrides = {
+        "mass_left_kg": args.mass_left, "mass_right_kg": args.mass_right,
+        "arm_length_m": args.arm, "mean_load_torque_nm": args.mean_load,
+        "duration_s": args.duration, "hand_torque_nm": args.hand_torque,
+        "rock_cycles": args.rock_cycles, "rock_frequency_hz": args.rock_frequency,
+    }
+    setup = build_experiment(args.experiment, system, **overrides)
+    check_memory(system, setup.duration_s, args.dt, args.out, args.max_memory_gb)
+    result = solve(system, setup, solver=args.solver, dt_s=args.dt,
+                   max_step_s=args.max_step, rtol=args.rtol, atol=args.atol)
+    info = summary(args.experiment, setup.duration_s, result)
+    if args.out is not None:
+        _export(args.out, args.force, lambda p: EXPORTERS[args.out.suffix.lower()](p, result))
     if args.json:
         print(json.dumps(info, indent=2))
     else:

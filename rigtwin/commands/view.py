@@ -17,14 +17,14 @@ import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
-from rigtwin.commands._common import MAX_WALL_S, float_in, int_in
-from twin.errors import TwinError
+from rigtwin.commands._common import MAX_WALL_S, float_in, int_in, run_reporting_errors
+from twin.errors import ViewerError
 
 RRD_MAGIC = b"RRF2"  # the Rerun file header (rerun-sdk 0.41)
 MCAP_MAGIC = b"\x89MCAP"
 
 
-def _parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rigtwin view",
         description=(
@@ -98,16 +98,18 @@ def _incomplete_rrd(path: Path) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_reporting_errors("view", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
     from twin.views.webviewer import rerun_binary, serve_rrd
 
-    args = _parser().parse_args(argv)
     if not args.rrd.is_file():
-        print(f"rigtwin view: error: {args.rrd}: no such file", file=sys.stderr)
-        return 1
+        raise ViewerError(f"{args.rrd}: no such file")
     problem = _not_an_rrd(args.rrd)
     if problem:
-        print(f"rigtwin view: error: {args.rrd}: {problem}", file=sys.stderr)
-        return 1
+        raise ViewerError(f"{args.rrd}: {problem}")
     try:
         if not args.web and _has_display():
             import subprocess
@@ -122,9 +124,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"web viewer for {args.rrd} (127.0.0.1 only): {viewer.url}", flush=True)
             print("Ctrl-C stops it.", flush=True)
             threading.Event().wait(args.duration)
-    except TwinError as exc:
-        print(f"rigtwin view: error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # Ctrl-C is how a served viewer is meant to stop: success
         return 0
     return 0
