@@ -358,8 +358,7 @@ def _parsers() -> dict[str, argparse.ArgumentParser]:
     out = {}
     for name, (module_name, _) in cli.COMMANDS.items():
         module = importlib.import_module(module_name)
-        build = getattr(module, "build_parser", None) or module._parser
-        out[name] = build()
+        out[name] = module.build_parser()  # every command names its parser the same
     return out
 
 

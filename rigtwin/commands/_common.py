@@ -25,9 +25,10 @@ def run_reporting_errors(name: str, run: Callable[[], int], *,
     ``rigtwin NAME: error: ...`` and exit 1, one of ``usage`` (options refused together) the
     same line and exit 2; Ctrl-C before a command installed its own handlers becomes exit 130,
     never a traceback."""
+    reported: tuple[type[Exception], ...] = (DaqError, TwinError, *also)
     try:
         return run()
-    except (DaqError, TwinError, *also) as exc:
+    except reported as exc:
         print(f"rigtwin {name}: error: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, usage) else 1
     except KeyboardInterrupt:

@@ -13,7 +13,6 @@ import argparse
 import gc
 import json
 import os
-import sys
 import threading
 import time
 from collections.abc import Sequence
@@ -21,13 +20,17 @@ from pathlib import Path
 from typing import Any
 
 from daq.errors import DaqError
-from rigtwin.commands._common import MAX_EMULATED_PHASE_S, float_in, seed_int
-from twin.errors import TwinError
+from rigtwin.commands._common import (
+    MAX_EMULATED_PHASE_S,
+    float_in,
+    run_reporting_errors,
+    seed_int,
+)
 
 DEFAULT_OUT_DIR = Path("recordings")
 
 
-def _parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rigtwin demo",
         description=(
@@ -105,13 +108,11 @@ def _record(args: argparse.Namespace, path: Path) -> dict[str, Any]:
 
 def _replay(path: Path) -> dict[str, Path]:
     """Replay the recording against the twin like ``rigtwin replay REC --rrd --report``."""
-    from rigtwin.commands.replay import replay_recording
+    from rigtwin.commands.replay import replay_and_print
+    from twin.views.replay_files import ReplayRequest
 
-    ns = argparse.Namespace(recording=path, rrd=True, report=True, write_sim=None, summary=None,
-                            calibration=None, save_calibration=None, model="rig", params=None,
-                            solver="exact", json=False, quiet=False)
     print()
-    return replay_recording(ns)
+    return replay_and_print(ReplayRequest(path, rrd=True, report=True))
 
 
 def _fresh_path(out_dir: Path, stamp: str) -> Path:
@@ -134,19 +135,19 @@ _OUTPUT_SUFFIXES = (".mcap", ".summary.json", ".rrd", ".report.png")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
+    return run_reporting_errors("demo", lambda: _run(args), also=(OSError,))
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
-        try:
-            args.out_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise DaqError(f"{args.out_dir}: cannot create the output directory: "
-                           f"{exc.strerror}") from exc
-        path = _fresh_path(args.out_dir, time.strftime("%Y%m%d-%H%M%S"))
-        rec = _record(args, path)
-        written = _replay(path)
-    except (DaqError, TwinError, OSError) as exc:
-        print(f"rigtwin demo: error: {exc}", file=sys.stderr)
-        return 1
+        args.out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise DaqError(f"{args.out_dir}: cannot create the output directory: "
+                       f"{exc.strerror}") from exc
+    path = _fresh_path(args.out_dir, time.strftime("%Y%m%d-%H%M%S"))
+    rec = _record(args, path)
+    written = _replay(path)
     summary_path = written["summary"]
     summary = json.loads(summary_path.read_text())
     summary["recorder"] = rec

@@ -12,17 +12,16 @@ import argparse
 import json
 import math
 import sys
-import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from daq.errors import DaqError
-from daq.outputs import add_force_argument, check_output, claimed_output
+from daq.outputs import add_force_argument
+from rigtwin.commands._common import run_reporting_errors
 from twin.analysis.testrun import TWIST_CHANNELS, TestRun
 from twin.errors import TwinError
+from twin.views.replay_files import ReplayRequest, replay_to_files
 
 EPILOG = """\
 outputs (beside the recording unless a path is given):
@@ -40,7 +39,7 @@ examples:
 """
 
 
-def _parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rigtwin replay",
         description=(
@@ -82,82 +81,8 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _beside(rec: Path, value: Path | bool | None, suffix: str) -> Path | None:
-    if value is None:
-        return None
-    if value is True:
-        return rec.with_name(rec.stem + suffix)
-    assert isinstance(value, Path)
-    return value
-
-
-def _outputs(args: argparse.Namespace, rec: Path) -> dict[str, Path]:
-    """Every file this replay writes, by the option that names it."""
-    outs = {"summary": args.summary or rec.with_name(rec.stem + ".summary.json")}
-    for what, value, suffix in (("--rrd", args.rrd, ".rrd"),
-                                ("--report", args.report, ".report.png"),
-                                ("--write-sim", args.write_sim, ".sim.mcap")):
-        path = _beside(rec, value, suffix)
-        if path is not None:
-            outs[what] = path
-    if args.save_calibration:
-        outs["--save-calibration"] = Path(args.save_calibration)
-    return outs
-
-
-def _jsonable(x: Any) -> Any:
-    """NaN and inf become null; numpy scalars and arrays become plain Python."""
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
-def sim_channels(run: TestRun) -> list[Any]:
-    """The /twin/* channels added by ``--write-sim``: twist measured (rad) and simulated, gaps."""
-    from daq.mcapcopy import ExtraChannel
-
-    post = np.flatnonzero(np.isfinite(run.simulated_rad[TWIST_CHANNELS[0]]))
-
-    def rows(kind: str) -> Iterator[tuple[int, dict[str, Any]]]:
-        for i in post:
-            t = int(run.t_ns[i])
-            d: dict[str, Any] = {"timestamp_ns": t}
-            if kind == "gaps":
-                d.update({f"{k}_m": float(v[i]) for k, v in run.gaps_m.items()})
-            else:
-                src = run.measured_rad if kind == "measured" else run.simulated_rad
-                d.update({f"twist_{c}_rad": float(src[c][i]) for c in TWIST_CHANNELS})
-                if kind == "residual":
-                    d.update({f"twist_{c}_rad": float(run.residual_rad(c)[i])
-                              for c in TWIST_CHANNELS})
-            yield t, d
-
-    def schema(kind: str, fields: list[str], unit: str) -> dict[str, Any]:
-        props: dict[str, Any] = {"timestamp_ns": {"type": "integer",
-                                                  "description": "measured sample time, ns"}}
-        props.update({f: {"type": "number", "description": unit} for f in fields})
-        return {"title": f"rigtwin.twin.{kind}", "type": "object", "properties": props,
-                "required": ["timestamp_ns", *fields]}
-
-    twist = [f"twist_{c}_rad" for c in TWIST_CHANNELS]
-    gaps = [f"{k}_m" for k in run.gaps_m]
-    return [
-        ExtraChannel(f"/twin/{kind}", f"rigtwin.twin.{kind}", schema(kind, fields, unit),
-                     rows(kind))
-        for kind, fields, unit in (("measured", twist, "rad"), ("simulated", twist, "rad"),
-                                   ("residual", twist, "rad"), ("gaps", gaps, "m"))
-    ]
-
-
-def _print_table(run: TestRun) -> None:
+def print_comparison(run: TestRun) -> None:
+    """The measured-against-simulated table of one replay."""
     cmp = run.comparison
     setup = run.setup
     print(f"test {run.test_id} ({run.experiment}) from {run.source}")
@@ -203,78 +128,29 @@ def _pct(x: Any) -> str:
         else f"{100 * float(x):.2f} %"
 
 
-def replay_recording(args: argparse.Namespace) -> dict[str, Path]:
-    """Run the twin against ``args.recording`` and write the outputs; returns what was written."""
-    from twin.analysis.calibration import load_sensor_map
-    from twin.analysis.measured import load_measured
-    from twin.analysis.replay import run_against_twin
-    from twin.errors import MeasurementError
+def request_from_args(args: argparse.Namespace, rec: Path) -> ReplayRequest:
+    """The typed replay of one recording that the options ask for."""
+    return ReplayRequest(
+        recording=rec, rrd=args.rrd, report=args.report, write_sim=args.write_sim,
+        summary=args.summary, calibration=args.calibration,
+        save_calibration=args.save_calibration, model=args.model, params=args.params,
+        solver=args.solver, allow_gaps=args.allow_gaps, force=args.force,
+    )
 
-    rec: Path = args.recording
-    force = bool(getattr(args, "force", False))
-    outs = _outputs(args, rec)
-    inputs = [p for p in (rec, args.calibration, args.params) if p is not None]
-    for what, path in outs.items():  # all of them before the (slow) run
-        check_output(path, force=force, inputs=inputs, what=what)
-    sensor_map = load_sensor_map(args.calibration) if args.calibration else None
-    t0 = time.perf_counter()
-    measured = load_measured(rec)
-    if measured.gaps:
-        t0 = measured.release_t_ns
-        listed = "; ".join(g.format(t0) for g in measured.gaps[:3]) + \
-            (f"; and {len(measured.gaps) - 3} more" if len(measured.gaps) > 3 else "")
-        if not getattr(args, "allow_gaps", False):
-            raise MeasurementError(
-                f"{rec}: {len(measured.gaps)} gap(s) in the analysis window, the comparison "
-                f"would be wrong there: {listed} (times from the release); "
-                "--allow-gaps runs anyway and marks them")
-        if not args.quiet:
-            print(f"rigtwin replay: warning: {rec}: running across {len(measured.gaps)} "
-                  f"gap(s): {listed}", file=sys.stderr)
-    run = run_against_twin(measured, model=args.model, params_path=args.params,
-                           sensor_map=sensor_map, solver=args.solver)
-    written: dict[str, Path] = {}
-    summary = _jsonable(run.summary())
-    summary["gaps"] = [g.to_json() for g in measured.gaps]
-    summary["replay_wall_s"] = time.perf_counter() - t0
-    def claim(what: str) -> Any:
-        return claimed_output(outs[what], force=force, inputs=inputs, what=what)
 
-    with claim("summary") as out:
-        out.write_text(json.dumps(summary, indent=2) + "\n")
-    written["summary"] = out
-    if args.save_calibration:
-        from twin.analysis.calibration import SensorMap
+def replay_and_print(request: ReplayRequest, *, json_out: bool = False,
+                     quiet: bool = False) -> dict[str, Path]:
+    """Replay one recording (:func:`twin.views.replay_files.replay_to_files`) and print its
+    summary JSON (``json_out``) or comparison table (unless ``quiet``); what was written."""
+    def warn(text: str) -> None:
+        print(f"rigtwin replay: warning: {text}", file=sys.stderr)
 
-        with claim("--save-calibration") as cal:
-            SensorMap.from_dict(run.calibration).save(cal)
-        written["calibration"] = cal
-    if "--rrd" in outs:
-        from twin.views.dashboard import write_rrd
-
-        with claim("--rrd") as rrd:
-            written["rrd"] = write_rrd(rrd, run)
-    if "--report" in outs:
-        from twin.views.report.sheet import write_report
-
-        with claim("--report") as png:
-            written["report"] = write_report(png, run)
-    if "--write-sim" in outs:
-        from daq.mcapcopy import copy_with_channels
-
-        meta = {"rigtwin.twin": {
-            "model": run.model,
-            "calibration": json.dumps(_jsonable(run.calibration)),
-            "setup": json.dumps(_jsonable(run.setup)),
-            "release_t_ns": str(run.release_t_ns),
-        }}
-        with claim("--write-sim") as sim:
-            written["sim"] = copy_with_channels(rec, sim, sim_channels(run), metadata=meta)
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    elif not args.quiet:
-        _print_table(run)
-    return written
+    result = replay_to_files(request, None if quiet else warn)
+    if json_out:
+        print(json.dumps(result.summary, indent=2))
+    elif not quiet:
+        print_comparison(result.run)
+    return result.written
 
 
 def _series_row(summary: dict[str, Any]) -> str:
@@ -292,7 +168,11 @@ def _series_row(summary: dict[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
+    return run_reporting_errors("replay", lambda: _run(args), also=(OSError,))
+
+
+def _run(args: argparse.Namespace) -> int:
     recordings: list[Path] = args.recordings
     if len(recordings) > 1:
         explicit = [name for name in ("rrd", "report", "write_sim")
@@ -306,10 +186,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     failed = 0
     rows: list[str] = []
     for rec in recordings:
-        args.recording = rec
         try:
-            written = replay_recording(args)
-        except (DaqError, TwinError, OSError) as exc:
+            written = replay_and_print(request_from_args(args, rec), json_out=args.json,
+                                       quiet=args.quiet)
+        except (DaqError, TwinError, OSError) as exc:  # the next recording still runs
             print(f"rigtwin replay: error: {exc}", file=sys.stderr)
             failed += 1
             continue
