@@ -282,7 +282,7 @@ class RigEmulator:
         relevant = (c.experiment, c.seed, c.pre_s, c.post_s, c.faults, c.test_id, c.sensor,
                     c.plant, c.drop_frames, c.unknown_burst_frames, c.counter_jump)
         h.update(repr(relevant).encode())
-        import twin.experiments.definitions
+        import twin.experiments.definitions  # lazy (start-up), as twin.model.rig below
         import twin.model.rig
 
         twin_dir = Path(twin.model.rig.__file__).parent

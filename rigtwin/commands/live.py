@@ -6,10 +6,11 @@ child process (:class:`twin.live.process.OnlineProcess`; batches every --step-in
 SCHED_FIFO where permitted) or on a thread of this one (:class:`twin.live.worker.
 OnlineWorker`): it waits for the release, starts the model from the load the rig reports, and
 logs each measured STRAIN sample with its simulated partner to the dashboard
-(:class:`twin.views.dashboard.LiveDashboard`, only when --rrd or --web is given; twist and gaps
-every --dashboard-interval, raw mV and accelerometers every 0.1 s). At the end the lag from a
-frame's receive time to its simulated sample being sent to the Rerun stream is reported (p50/p99),
-with the CPU time of the receive and twin threads.
+(:class:`twin.views.dashboard.LiveDashboard` fed by :class:`twin.live.feed.DashboardFeed`, only
+when --rrd or --web is given; twist and gaps every --dashboard-interval, raw mV and
+accelerometers every 0.1 s). At the end the lag from a frame's receive time to its simulated
+sample being sent to the Rerun stream is reported (p50/p99), with the CPU time of the receive and
+twin threads.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rigtwin.commands._common import (
     chunk_seconds,
@@ -34,6 +35,9 @@ from rigtwin.commands._common import (
     wall_seconds,
 )
 from rigtwin.commands.record import ROCKING_PRE_S
+
+if TYPE_CHECKING:
+    from twin.live.feed import DashboardFeed
 
 EPILOG = """\
 examples:
@@ -128,119 +132,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run_reporting_errors("live", lambda: _run(args))
 
 
-class _Consumer:
-    """Runs on the twin thread: each TwinChunk to the dashboard; keeps totals (and arrays).
-
-    The dashboard queues what it is given; this sends the twist and gap series every
-    ``send_s`` (one batch per entity) and reports the receive stamps of the simulated samples
-    just sent, so the lag measured is the lag to the Rerun stream, not to a queue. The raw mV
-    and accelerometer series (no simulated partner; six more entities) go every ``slow_s``.
-    A chunk arriving up to ``slack_s`` early counts as due (steps come at a fixed cadence; a
-    step a hair early must not wait for the next).
-    """
-
-    def __init__(self, dashboard: Any, keep: bool, send_s: float = 0.02, slow_s: float = 0.1,
-                 slack_s: float = 0.0) -> None:
-        import numpy as np
-
-        self.dashboard = dashboard
-        self.keep = keep
-        self.send_s = send_s
-        self.slow_s = max(slow_s, send_s)
-        self.slack_s = slack_s
-        self.chunks: list[Any] = []
-        self.measured = 0
-        self.simulated = 0
-        self.impacts = 0
-        self.backfilled = 0
-        self._held: list[Any] = []
-        self._last_send = self._last_full = time.monotonic()
-        self._none = np.zeros(0, dtype=np.int64)
-
-    def _send(self, full: bool = True) -> Any:
-        import numpy as np
-
-        now = time.monotonic()
-        full = full or now - self._last_full >= self.slow_s - self.slack_s
-        self.dashboard.flush(None if full else _FAST_KINDS)
-        self._last_send = now
-        if full:
-            self._last_full = now
-        held, self._held = self._held, []
-        return np.concatenate(held) if held else self._none
-
-    def on_close(self) -> Any:
-        """Send what is held; its receive stamps."""
-        return self._none if self.dashboard is None else self._send()
-
-    def __call__(self, chunk: Any) -> Any:
-        self._log(chunk)
-        if self.dashboard is None:
-            return None
-        if chunk.simulated.any():
-            self._held.append(chunk.rx_t_ns[chunk.simulated])
-        if time.monotonic() - self._last_send >= self.send_s - self.slack_s:
-            return self._send(full=False)
-        return self._none
-
-    def _log(self, chunk: Any) -> None:
-        import numpy as np
-
-        m = chunk.simulated
-        self.measured += chunk.size
-        self.simulated += int(m.sum())
-        self.impacts += len(chunk.impacts)
-        if chunk.backfill is not None:
-            self.backfilled += chunk.backfill.size
-        if self.keep:
-            self.chunks.append(chunk)
-        dash = self.dashboard
-        if dash is None:
-            return
-        for ev in chunk.events:
-            dash.log_event(ev.t_ns, ev.kind, ev.detail)
-        if chunk.release is not None:
-            dash.log_summary(_release_text(chunk.release))
-        bf = chunk.backfill
-        if bf is not None and bf.size:  # rocking: the fitted hands-on phase, back in time
-            dash.log_simulated(bf.t_ns, bf.simulated_rad, bf.gaps_m, bf.measured_rad)
-            for imp in bf.impacts:
-                dash.log_impact(imp.t_ns, imp.element, imp.side, imp.rel_velocity_m_per_s)
-        if chunk.size:
-            ok = np.isfinite(chunk.measured_rad["axle_left"])
-            if ok.any():
-                dash.log_measured(chunk.t_ns[ok], {k: v[ok] for k, v in chunk.measured_rad.items()},
-                                  {k: v[ok] for k, v in chunk.measured_mv.items()})
-            if m.any():
-                dash.log_simulated(chunk.t_ns[m], {k: v[m] for k, v in chunk.simulated_rad.items()},
-                                   {k: v[m] for k, v in chunk.gaps_m.items()},
-                                   {k: v[m] for k, v in chunk.measured_rad.items()})
-        if chunk.accel_t_ns.size:
-            dash.log_accel(chunk.accel_t_ns, chunk.accel)
-        for imp in chunk.impacts:
-            dash.log_impact(imp.t_ns, imp.element, imp.side, imp.rel_velocity_m_per_s)
-
-    def finish(self) -> dict[str, Any]:
-        """Close the dashboard; the totals and (when kept) all samples, picklable."""
-        from twin.live.online import concat
-
-        if self.dashboard is not None:
-            self.dashboard.close()
-        return {"measured": self.measured, "simulated": self.simulated, "impacts": self.impacts,
-                "backfilled": self.backfilled, "run": concat(self.chunks) if self.keep else None}
-
-
-#: the dashboard series sent every --dashboard-interval (the others every _SLOW_S)
-_FAST_KINDS = ("measured", "simulated", "residual", "gaps")
-_SLOW_S = 0.1
 #: SCHED_FIFO priority of the twin's child process (below the emulator's sender, 10); the
 #: receive thread at SCHED_FIFO too was measured: more CPU (GIL hand-offs with the sender), no
 #: less lag
 _TWIN_PRIORITY = 5
 
 
-def _setup(opts: dict[str, Any]) -> tuple[Any, _Consumer, Any, Any]:
+def _setup(opts: dict[str, Any]) -> tuple[Any, DashboardFeed, Any, Any]:
     """Twin, dashboard and consumer (in the twin's process: a child one or this one)."""
+    from twin.live.feed import SLOW_S, DashboardFeed
     from twin.live.online import OnlineConfig, OnlineTwin
     from twin.model.rig import get_model
     from twin.solvers.exact.solver import ExactSolver
@@ -263,18 +163,9 @@ def _setup(opts: dict[str, Any]) -> tuple[Any, _Consumer, Any, Any]:
         dashboard.set_lash({c.name: c.lash_m for c in system.clearances})
         if dashboard.url and not opts["quiet"]:
             print(f"dashboard: {dashboard.url}", file=sys.stderr, flush=True)
-    consumer = _Consumer(dashboard, keep=opts["keep"], send_s=opts["send_s"], slow_s=_SLOW_S,
+    consumer = DashboardFeed(dashboard, keep=opts["keep"], send_s=opts["send_s"], slow_s=SLOW_S,
                          slack_s=opts["slack_s"])
     return twin, consumer, consumer.on_close, consumer.finish
-
-
-def _release_text(info: Any) -> str:
-    cal = ", ".join(f"{ch} {c['gain_mv_per_rad']:.0f} mV/rad" for ch, c in info.calibration.items())
-    return (f"## Live test: {info.experiment or 'mass release'}\n\n"
-            f"released at {info.t_ns / 1e9:.6f} s (epoch; {info.refined_by}, "
-            f"first seen by {info.source})  \nmasses {info.mass_left_kg:.2f} / "
-            f"{info.mass_right_kg:.2f} kg, arm {info.arm_length_m:.3f} m ({info.load_source})  \n"
-            f"gains: {cal}" + _rocking_text(info))
 
 
 def _short_rocking_records(tests: Any, pre_s: float, scale: float) -> list[str]:
@@ -291,16 +182,6 @@ def _short_rocking_records(tests: Any, pre_s: float, scale: float) -> list[str]:
                        "'rigtwin replay' needs all of it (use --experiment rocking, whose "
                        "default --pre is 6 s, or a longer --pre)")
     return out
-
-
-def _rocking_text(info: Any) -> str:
-    fit = getattr(info, "rocking", None)
-    if not fit:
-        return ""
-    return (f"  \nrocking: {fit['rock_cycles']} cycles at {fit['rock_frequency_hz']:.3f} Hz, "
-            f"hand torque fitted {fit['hand_torque_nm']:.1f} N m (sine amplitude "
-            f"{fit['hand_sine_amplitude_nm']:.1f} N m); the model was run through the rocking "
-            "to the hands-off")
 
 
 def _time_scale(args: argparse.Namespace, rates: dict[str, float], codec_rate: float | None
@@ -325,6 +206,7 @@ def _run(args: argparse.Namespace) -> int:
     from daq.outputs import check_output
     from daq.recorder import Recorder, TestMetadata, print_progress, record_bus
     from daq.trigger import TriggerConfig
+    from twin.live.feed import rocking_text, twin_side_results
     from twin.live.process import OnlineProcess
     from twin.live.worker import OnlineWorker
 
@@ -400,7 +282,7 @@ def _run(args: argparse.Namespace) -> int:
                 summary = record_bus(bus, recorder, duration_s=args.duration,
                                      progress=None if args.quiet else print_progress)
                 rx_cpu = time.thread_time() - cpu0
-            res = _finish_twin(twin_side, twin, consumer)
+            res = twin_side_results(twin_side, twin, consumer)
     finally:
         twin_side.close()
         if consumer is not None and consumer.dashboard is not None:
@@ -441,7 +323,7 @@ def _run(args: argparse.Namespace) -> int:
     for t in tests:
         print(f"twin: release at {t.t_ns} ns ({t.refined_by}, seen by {t.source}), masses "
               f"{t.mass_left_kg:.2f}/{t.mass_right_kg:.2f} kg, arm {t.arm_length_m:.3f} m"
-              + _rocking_text(t).replace("  \n", "; "))
+              + rocking_text(t).replace("  \n", "; "))
     print(f"twin: {counts['simulated']} of {counts['measured']} STRAIN samples simulated, "
           f"{counts['impacts']} impacts"
           + (f"; {counts['backfilled']} rocking samples simulated back to the hands-on"
@@ -461,23 +343,6 @@ def _run(args: argparse.Namespace) -> int:
         with claimed_output(args.summary_json, force=args.force, what="--summary-json") as js:
             js.write_text(json.dumps(report, indent=2, default=float) + "\n")
     return 0
-
-
-def _finish_twin(side: Any, twin: Any, consumer: Any) -> dict[str, Any]:
-    """The twin side's results, the same way for a child process and a thread."""
-    from daq.errors import RecordingError
-
-    if consumer is None:  # child process
-        res = side.close()
-        if res is None:
-            raise RecordingError("online twin process returned no result")
-        return {"lag": res.lag, "lag_ms": res.lag_ms, "tests": list(res.tests),
-                "errors": list(res.errors), "consumer": res.consumer,
-                "child_cpu_s": res.process_cpu_s}
-    lag = side.close()
-    return {"lag": lag, "lag_ms": side.lag_ms(), "tests": list(twin.tests),
-            "errors": side.errors + twin.errors, "consumer": consumer.finish(),
-            "child_cpu_s": 0.0}
 
 
 def _cores() -> int:

@@ -14,14 +14,16 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from daq.errors import DaqError
 from daq.outputs import add_force_argument
 from rigtwin.commands._common import run_reporting_errors
 from twin.analysis.testrun import TWIST_CHANNELS, TestRun
 from twin.errors import TwinError
-from twin.views.replay_files import ReplayRequest, replay_to_files
+
+if TYPE_CHECKING:
+    from twin.views.replay_files import ReplayRequest
 
 EPILOG = """\
 outputs (beside the recording unless a path is given):
@@ -130,6 +132,8 @@ def _pct(x: Any) -> str:
 
 def request_from_args(args: argparse.Namespace, rec: Path) -> ReplayRequest:
     """The typed replay of one recording that the options ask for."""
+    from twin.views.replay_files import ReplayRequest
+
     return ReplayRequest(
         recording=rec, rrd=args.rrd, report=args.report, write_sim=args.write_sim,
         summary=args.summary, calibration=args.calibration,
@@ -142,6 +146,8 @@ def replay_and_print(request: ReplayRequest, *, json_out: bool = False,
                      quiet: bool = False) -> dict[str, Path]:
     """Replay one recording (:func:`twin.views.replay_files.replay_to_files`) and print its
     summary JSON (``json_out``) or comparison table (unless ``quiet``); what was written."""
+    from twin.views.replay_files import replay_to_files
+
     def warn(text: str) -> None:
         print(f"rigtwin replay: warning: {text}", file=sys.stderr)
 

@@ -20,7 +20,11 @@ from typing import Any
 import numpy as np
 
 from daq.outputs import check_output, claimed_output
+from twin.analysis.calibration import SensorMap, load_sensor_map
+from twin.analysis.measured import load_measured
+from twin.analysis.replay import run_against_twin
 from twin.analysis.testrun import TWIST_CHANNELS, TestRun
+from twin.errors import MeasurementError
 
 
 @dataclass(frozen=True)
@@ -89,7 +93,7 @@ def _jsonable(x: Any) -> Any:
 
 def sim_channels(run: TestRun) -> list[Any]:
     """The /twin/* channels added by ``--write-sim``: twist measured (rad) and simulated, gaps."""
-    from daq.mcapcopy import ExtraChannel
+    from daq.mcapcopy import ExtraChannel  # lazy, as in replay_to_files
 
     post = np.flatnonzero(np.isfinite(run.simulated_rad[TWIST_CHANNELS[0]]))
 
@@ -132,11 +136,6 @@ def replay_to_files(request: ReplayRequest,
     TwinError (an output that exists or cannot be made, a gap without ``allow_gaps``, ...)
     before anything is written when it can.
     """
-    from twin.analysis.calibration import load_sensor_map
-    from twin.analysis.measured import load_measured
-    from twin.analysis.replay import run_against_twin
-    from twin.errors import MeasurementError
-
     req = request
     rec = req.recording
     force = req.force
@@ -172,23 +171,21 @@ def replay_to_files(request: ReplayRequest,
         out.write_text(json.dumps(summary, indent=2) + "\n")
     written["summary"] = out
     if req.save_calibration:
-        from twin.analysis.calibration import SensorMap
-
         with claim("--save-calibration") as cal:
             SensorMap.from_dict(run.calibration).save(cal)
         written["calibration"] = cal
     if "--rrd" in outs:
-        from twin.views.dashboard import write_rrd
+        from twin.views.dashboard import write_rrd  # lazy: Rerun only when asked for
 
         with claim("--rrd") as rrd:
             written["rrd"] = write_rrd(rrd, run)
     if "--report" in outs:
-        from twin.views.report.sheet import write_report
+        from twin.views.report.sheet import write_report  # lazy: matplotlib only when asked
 
         with claim("--report") as png:
             written["report"] = write_report(png, run)
     if "--write-sim" in outs:
-        from daq.mcapcopy import copy_with_channels
+        from daq.mcapcopy import copy_with_channels  # lazy, as the other optional outputs
 
         meta = {"rigtwin.twin": {
             "model": run.model,
