@@ -1,4 +1,9 @@
-"""rigtwin: digital twin of a driveline clunk test rig with CAN acquisition and replay."""
+"""rigtwin: digital twin of a driveline clunk test rig with CAN acquisition and replay.
+
+The command line (cli, one module per command in commands/). May import every package (twin,
+daq, emulator); no package imports it (daq.mcapwrite's version lookup is the known exception
+left, see docs/layout-plan.md).
+"""
 
 from importlib.metadata import PackageNotFoundError, version
 

@@ -2,5 +2,6 @@
 recording against the twin (replay) and the TestRun record the views draw.
 
 May import: daq (reading recordings), twin.fit, twin.experiments, twin.solvers, twin.powertrain,
-twin.model.
+twin.model (replay's use of twin.live.rocking.motion_onset is the known exception left, see
+docs/layout-plan.md).
 """
