@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the calibration used to FILE (reuse it with --calibration)")
     p.add_argument("--model", default="rig", help="registered model (default: %(default)s)")
     p.add_argument("--params", type=Path, default=None, metavar="FILE",
-                   help="model parameter file (default: the shipped calibrated one)")
+                   help="model parameter file (default: the shipped fitted one)")
     p.add_argument("--solver", default="exact",
                    help="exact (default), radau, bdf or lsoda")
     p.add_argument("--allow-gaps", action="store_true",

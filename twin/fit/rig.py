@@ -81,7 +81,7 @@ _PRIOR_WEIGHT = 1e-3
 
 
 def modal_figures(params: RigParams) -> dict[str, float]:
-    """The calibrated figures of a parameter set (keys as in ``TARGETS``)."""
+    """The fitted figures of a parameter set (keys as in ``TARGETS``)."""
     with_bar = modal_analysis(build_rig(params))
     no_bar = modal_analysis(build_rig(params, with_bar=False))
     no_drag = replace(params, damping_tyre_inertial_each_nms_per_rad=0.0)

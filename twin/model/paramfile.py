@@ -312,7 +312,7 @@ def read_toml(file: Path) -> dict[str, Any]:
 
 
 def load_rig_params(path: Path | str | None = None) -> RigParams:
-    """Read and validate a rig parameter file (default: the shipped, calibrated one)."""
+    """Read and validate a rig parameter file (default: the shipped, fitted one)."""
     file = Path(path) if path is not None else DEFAULT_RIG_PARAMS
     source = str(file)
     params = params_from_mapping(read_toml(file), source)

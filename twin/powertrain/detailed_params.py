@@ -148,7 +148,7 @@ def check_assembly(p: DetailedParams, source: str) -> None:
 
 
 def load_detailed_params(path: Path | str | None = None) -> DetailedParams:
-    """Read and validate a detailed-model parameter file (default: the shipped, calibrated one)."""
+    """Read and validate a detailed-model parameter file (default: the shipped, fitted one)."""
     file = Path(path) if path is not None else DEFAULT_DETAILED_PARAMS
     source = str(file)
     params = params_from_mapping(read_toml(file), source)

@@ -18,7 +18,7 @@ flank** and side -1 the coast flank. Channels (rad, positive under drive):
 ``twist_axle_left = theta_6 - theta_8``.
 
 Gear. Table 1 lists 2.393 / 1.480 / 1.000 / 0.677; the reduced model of section 5.1 states 1.47 for
-second gear. The reduced model is built and calibrated with 1.47 (its table 2 frequencies and the
+second gear. The reduced model is built and fitted with 1.47 (its table 2 frequencies and the
 eigenvector entries 0.68 = 1/1.47 belong to it), so ``gear=2`` uses the file's ``trans_ratio``
 (1.47) and ``table1_ratio=True`` switches to 1.480; the other gears use table 1. Only the ratio
 changes with the gear (the driven radius), not the lumped inertias.

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from twin.fit import rig as calibrate
+from twin.fit import rig as rig_fit
 from twin.model.modal import ModalResult, modal_analysis
 from twin.model.paramfile import DEFAULT_RIG_PARAMS, RigParams, load_rig_params
 from twin.model.rig import build_rig
@@ -83,9 +83,9 @@ def test_values_are_physically_plausible(params: RigParams) -> None:
     assert 0.3 <= p.inertia_hub_kgm2 <= 1.5
 
 
-def test_calibrate_report_agrees(params: RigParams) -> None:
-    assert calibrate.all_within_tolerance(params)
-    assert calibrate.main([]) == 0
+def test_fit_report_agrees(params: RigParams) -> None:
+    assert rig_fit.all_within_tolerance(params)
+    assert rig_fit.main([]) == 0
 
 
 def test_fit_recovers_targets_from_a_perturbed_start(params: RigParams, tmp_path: Path) -> None:
@@ -98,15 +98,15 @@ def test_fit_recovers_targets_from_a_perturbed_start(params: RigParams, tmp_path
         stiffness_tyre_nm_per_rad=22000.0,
         damping_tyre_nms_per_rad=60.0,
     )
-    assert not calibrate.all_within_tolerance(start)
-    fitted, _ = calibrate.fit(start)
-    assert calibrate.all_within_tolerance(fitted)
+    assert not rig_fit.all_within_tolerance(start)
+    fitted, _ = rig_fit.fit(start)
+    assert rig_fit.all_within_tolerance(fitted)
     # --write keeps the comments and the fixed values, and the file loads again
     f = tmp_path / "rig.toml"
     f.write_text(DEFAULT_RIG_PARAMS.read_text(encoding="utf-8"), encoding="utf-8")
-    calibrate.write_free_values(f, fitted)
+    rig_fit.write_free_values(f, fitted)
     reloaded = load_rig_params(f)
-    for name, _, _ in calibrate.FREE:
+    for name, _, _ in rig_fit.FREE:
         assert getattr(reloaded, name) == pytest.approx(getattr(fitted, name), rel=1e-5)
     assert reloaded.stiffness_parking_pawl_n_per_m == params.stiffness_parking_pawl_n_per_m
     assert f.read_text().count("#") == DEFAULT_RIG_PARAMS.read_text().count("#")
