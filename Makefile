@@ -18,6 +18,7 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m mypy
+	$(PY) tools/check_imports.py --strict
 
 unit: $(STAMP)
 	$(PY) -m pytest -q

@@ -75,7 +75,7 @@ def child(mode: str, path: str) -> None:
     first = None
     n = 0
     if mode == "play":
-        from daq.source import open_source
+        from daq.readers import open_source
 
         with open_source(path) as src:
             for _t, _m in src.bus_frames():

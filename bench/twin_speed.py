@@ -32,7 +32,7 @@ from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 import numpy as np  # noqa: E402
 
 from twin.experiments.registry import build_experiment  # noqa: E402
-from twin.model.rig import get_model  # noqa: E402
+from twin.powertrain.models import get_model  # noqa: E402
 from twin.solvers.exact.solver import ExactSolver  # noqa: E402
 from twin.solvers.integrate import SimulationResult, output_grid, result_from_raw, solve  # noqa: E402
 

@@ -11,6 +11,7 @@ import os
 import stat
 import threading
 import time
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import IO
 
@@ -43,11 +44,12 @@ _B = ("false", "true")
 
 
 def software_version() -> str:
+    """The installed distribution's version, as ``rigtwin.__version__`` reads it (daq imports no
+    rigtwin module)."""
     try:
-        from rigtwin import __version__
-    except ImportError:  # pragma: no cover - daq used without the CLI package
-        return "unknown"
-    return str(__version__)
+        return version("rigtwin")
+    except PackageNotFoundError:  # running from a source tree that was never installed
+        return "0.0.0+unknown"
 
 
 # an item waiting for a sink: (topic index, log_time, publish_time, payload)

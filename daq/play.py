@@ -30,8 +30,8 @@ import numpy as np
 
 from daq.errors import BusError, ConfigError
 from daq.mcapio import iter_raw
+from daq.readers import open_source
 from daq.schema import RAW_TOPIC, RawFrame
-from daq.source import open_source
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ overlapping the current position).
 Today the one implementation is :class:`daq.mcapio.McapSource` (the JSON MCAP the recorder
 writes). A later format (protobuf MCAP, or BLF/ASC/candump/MF4 through python-can's
 ``LogReader``, decoded with :class:`daq.codec.Codec`) plugs in by implementing the protocol
-and a branch in :func:`open_source`.
+and a branch in :func:`daq.readers.open_source`.
 
 Lost data is described format-neutrally by :class:`DataGap` records, built from the events by
 :func:`data_gaps`: a chunk that ``rigtwin recover`` had to skip, a time gap (the sender stalled,
@@ -79,13 +79,6 @@ class RecordingSource(Protocol):
     def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
                  tb: TracebackType | None) -> None:
         ...
-
-
-def open_source(path: str | Path) -> RecordingSource:
-    """The reader for ``path`` (only rigtwin MCAP today); errors name the file."""
-    from daq.mcapio import McapSource
-
-    return McapSource(path)
 
 
 @dataclass(frozen=True)

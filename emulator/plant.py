@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from daq.errors import ConfigError
+from twin.model.rig import build_rig, load_rig_params
 from twin.model.system import Impact, System
 
 FloatArray = NDArray[np.float64]
@@ -162,9 +163,6 @@ def hidden_rig_system(seed: int, pp: PlantParams | None = None) -> tuple[System,
 
     Returns the hidden System and the perturbation factor of every perturbed parameter.
     """
-    from twin.model.paramfile import load_rig_params
-    from twin.model.rig import build_rig
-
     pp = pp or PlantParams()
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x9A17]))
     params, factors = _perturb_params(load_rig_params(), rng, pp)

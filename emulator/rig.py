@@ -38,6 +38,7 @@ import numpy as np
 from can.interfaces.virtual import VirtualBus
 from numpy.typing import NDArray
 
+import twin.model.rig
 from daq.codec import load_dbc
 from daq.errors import BusError, ConfigError
 from daq.play import enter_realtime, leave_realtime
@@ -282,8 +283,6 @@ class RigEmulator:
         relevant = (c.experiment, c.seed, c.pre_s, c.post_s, c.faults, c.test_id, c.sensor,
                     c.plant, c.drop_frames, c.unknown_burst_frames, c.counter_jump)
         h.update(repr(relevant).encode())
-        import twin.model.rig
-
         twin_dir = Path(twin.model.rig.__file__).parent
         here = Path(__file__)
         for f in (Path(c.dbc_path), here, here.with_name("plant.py"),

@@ -115,7 +115,7 @@ def test_memory_of_the_output_is_refused_before_allocating(
 
 def test_memory_limit_is_the_estimate_and_can_be_raised() -> None:
     from rigtwin.commands.simulate import OptionError, check_memory
-    from twin.model.rig import get_model
+    from twin.powertrain.models import get_model
 
     rig = get_model("rig")  # 1 + 2 x 10 dof + 2 gaps + 3 twists = 26 float64 per sample
     check_memory(rig, 1.0, 1e-3, None, 1001 * 26 * 8 / 1e9)  # exactly at the limit: runs
@@ -221,7 +221,7 @@ def test_config_dataclasses_refuse_non_finite_numbers(bad: float) -> None:
 def test_solve_refuses_non_finite_options() -> None:
     from twin.errors import ExperimentError, SolverError
     from twin.experiments.registry import build_experiment
-    from twin.model.rig import get_model
+    from twin.powertrain.models import get_model
     from twin.solvers.integrate import check_tolerances, output_grid
 
     for args in ((0.0, 1e-6, 1e-12), (1e-4, -1.0, 1e-12), (1e-4, 1e-6, math.nan),

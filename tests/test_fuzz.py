@@ -36,8 +36,8 @@ from rigtwin import cli
 from twin.analysis.calibration import load_sensor_map
 from twin.errors import TwinError
 from twin.model.modal import undamped_modes
-from twin.model.paramfile import DEFAULT_RIG_PARAMS, load_rig_params
-from twin.model.rig import build_rig
+from twin.model.paramfile import DEFAULT_RIG_PARAMS
+from twin.model.rig import build_rig, load_rig_params
 
 EXAMPLES = int(os.environ.get("RIGTWIN_FUZZ_EXAMPLES", "12"))
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=not os.environ.get(

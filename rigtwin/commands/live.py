@@ -242,7 +242,7 @@ _TWIN_PRIORITY = 5
 def _setup(opts: dict[str, Any]) -> tuple[Any, _Consumer, Any, Any]:
     """Twin, dashboard and consumer (in the twin's process: a child one or this one)."""
     from twin.live.online import OnlineConfig, OnlineTwin
-    from twin.model.rig import get_model
+    from twin.powertrain.models import get_model
     from twin.solvers.exact.solver import ExactSolver
 
     sensor_map = None

@@ -172,7 +172,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"rigtwin model: error: {exc}", file=sys.stderr)
             return 1
     try:
-        from twin.model.rig import get_model
+        from twin.powertrain.models import get_model
 
         options = {"with_bar": False} if args.no_bar else {}
         system = get_model(args.model, args.params, **options)

@@ -111,7 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         from twin.model.modal import modal_analysis
-        from twin.model.rig import get_model
+        from twin.powertrain.models import get_model
 
         options: dict[str, object] = {"with_bar": False} if args.no_bar else {}
         if args.gear is not None:

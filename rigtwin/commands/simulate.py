@@ -344,7 +344,7 @@ def _main_driving(args: argparse.Namespace) -> int:
         _check_outputs(args)
         opts: dict[str, Any] = {}
         if args.duration is not None:
-            from twin.model.rig import get_model
+            from twin.powertrain.models import get_model
 
             opts["duration_s"] = args.duration
             check_memory(get_model("at-powertrain", params_path=args.params), args.duration,
@@ -379,7 +379,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.experiment in DRIVING_EXPERIMENTS:
         return _main_driving(args)
     try:
-        from twin.model.rig import get_model
+        from twin.powertrain.models import get_model
 
         if args.variant is not None or args.report is not None:
             raise TwinError(f"{args.experiment}: --variant and --report are for at-clunk only")

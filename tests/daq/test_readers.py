@@ -14,9 +14,10 @@ from mcap.writer import CompressionType, Writer
 
 from daq import mcapio
 from daq.errors import RecordingError
+from daq.readers import open_source
 from daq.recover import recover
 from daq.schema import RAW_SCHEMA, RAW_SCHEMA_NAME, RAW_TOPIC, RawFrame, signal_schema
-from daq.source import LOST_CHUNK, open_source
+from daq.source import LOST_CHUNK
 from rigtwin import cli
 from twin.analysis.measured import load_measured
 from twin.errors import MeasurementError

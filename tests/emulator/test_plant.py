@@ -17,7 +17,7 @@ from emulator.plant import (
     get_experiment,
     hidden_rig_system,
 )
-from twin.model.rig import get_model
+from twin.powertrain.models import get_model
 
 SEED = 11
 

@@ -19,7 +19,7 @@ from tests.vm.conftest import VmRun
 from tests.vm.vmcheck import read_recording
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.live.online import OnlineConfig, OnlineTwin, replay_recording
-from twin.model.rig import get_model
+from twin.powertrain.models import get_model
 
 pytestmark = pytest.mark.vm
 

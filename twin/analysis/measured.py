@@ -38,7 +38,8 @@ from numpy.typing import NDArray
 from daq.codec import DecodedSample
 from daq.errors import RecordingError
 from daq.mcapio import Event
-from daq.source import DataGap, data_gaps, open_source
+from daq.readers import open_source
+from daq.source import DataGap, data_gaps
 from twin.analysis.testrun import TEST_STATE_ROCKING
 from twin.errors import MeasurementError
 

@@ -1,9 +1,9 @@
 """Run the twin against a recorded test: :func:`run_against_twin` -> :class:`TestRun`.
 
-Steps: build the model (``twin.model.rig.MODELS``), the registered experiment of the recording with
-the recorded masses and load arm, simulate at the measured STRAIN (and ACCEL) sample times after
-the release, turn the bridge mV into twist with a sensor map (by default calibrated on the
-recording, :mod:`twin.analysis.calibration`), and compare (:mod:`twin.analysis.metrics`).
+Steps: build the model (``twin.powertrain.models.MODELS``), the registered experiment of the
+recording with the recorded masses and load arm, simulate at the measured STRAIN (and ACCEL) sample
+times after the release, turn the bridge mV into twist with a sensor map (by default calibrated on
+the recording, :mod:`twin.analysis.calibration`), and compare (:mod:`twin.analysis.metrics`).
 
 Time alignment. Model time 0 is the refined release of the recording
 (:attr:`MeasuredTest.release_t_ns`); a sample at ``t_ns`` is simulated at
@@ -44,13 +44,13 @@ from numpy.typing import NDArray
 from twin.analysis.calibration import SensorMap, calibrate_at_rest, calibrate_from_load_step
 from twin.analysis.measured import ACCEL_MESSAGE, STRAIN_MESSAGE, MeasuredTest, describe
 from twin.analysis.metrics import compare, extrema, lowpass
+from twin.analysis.onset import motion_onset
 from twin.analysis.testrun import ACCEL_SIGNALS, TWIST_CHANNELS, MarkedEvent, SimImpact, TestRun
 from twin.errors import ExperimentError
 from twin.experiments.registry import ExperimentSetup, build_experiment, static_equilibrium
-from twin.live.rocking import motion_onset
 from twin.model.modal import contact_damping, modal_analysis
-from twin.model.rig import get_model
 from twin.model.system import System
+from twin.powertrain.models import get_model
 from twin.solvers.exact.solver import ExactSolver
 from twin.solvers.integrate import SimulationResult, solve
 

@@ -252,7 +252,8 @@ EXPERIMENTS: dict[str, Callable[[str, System, dict[str, Any]], ExperimentSetup]]
 
 def _at_clunk(variant: str = "baseline", params_path: Path | None = None,
               **options: Any) -> ClunkResult:
-    from twin.experiments import clunk  # local: the driving event pulls in the powertrain model
+    # lazy: start-up. The driving event pulls in the powertrain model and scipy.integrate
+    from twin.experiments import clunk
 
     return clunk.run(clunk.setup(variant, params_path), **options)
 

@@ -28,12 +28,8 @@ from scipy.optimize import least_squares, linear_sum_assignment
 from twin.model.modal import undamped_modes
 from twin.model.system import FloatArray, System
 from twin.powertrain.constraints import expand
-from twin.powertrain.detailed import TABLE2_COORDINATES, build_detailed
-from twin.powertrain.detailed_params import (
-    DEFAULT_DETAILED_PARAMS,
-    DetailedParams,
-    load_detailed_params,
-)
+from twin.powertrain.detailed import TABLE2_COORDINATES, build_detailed, load_detailed_params
+from twin.powertrain.detailed_params import DEFAULT_DETAILED_PARAMS, DetailedParams
 
 # Table 2, detailed model: (mode, Hz, shape on the TABLE2_COORDINATES rows in their order).
 TABLE2_DETAILED: tuple[tuple[str, float, tuple[float, ...]], ...] = (

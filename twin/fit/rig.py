@@ -34,8 +34,8 @@ from scipy.optimize import least_squares
 
 from twin.errors import TwinError
 from twin.model.modal import ModalResult, modal_analysis
-from twin.model.paramfile import RigParams, load_rig_params
-from twin.model.rig import build_rig
+from twin.model.paramfile import RigParams
+from twin.model.rig import build_rig, load_rig_params
 
 
 @dataclass(frozen=True)

@@ -48,7 +48,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from daq.codec import CodecEvent, DecodedSample
+from daq.mcapio import iter_samples
 from daq.trigger import ReleaseDetector, TriggerConfig
+from twin.analysis.calibration import nominal_sensor_map
 from twin.analysis.testrun import (
     ACCEL_SIGNALS,
     STRAIN_SIGNALS,
@@ -60,16 +62,13 @@ from twin.analysis.testrun import (
 from twin.errors import ExperimentError, SolverError
 from twin.experiments.registry import ExperimentSetup, build_experiment
 from twin.live.rocking import Backfill, fit_rocking, history_arrays, rest_before_hands_on
-from twin.model.rig import get_model
 from twin.model.system import System
+from twin.powertrain.models import get_model
 from twin.solvers.exact.solver import ExactSolver
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 State = tuple[int, ...]
-
-#: Nominal bridge gains (mV/rad), used when twin.analysis.calibration' nominal map is not available.
-_FALLBACK_GAINS_MV_PER_RAD = {"axle_left": 1200.0, "axle_right": 1200.0, "output_shaft": 5000.0}
 
 
 @dataclass(frozen=True)
@@ -173,13 +172,8 @@ class _Test:
 
 
 def _nominal_gains() -> tuple[dict[str, float], str]:
-    """Gains of twin.analysis.calibration' nominal map when that module exists, else the fallback
-    table."""
-    try:
-        sensors = importlib.import_module("twin.analysis.calibration")
-        return gains_from_sensor_map(sensors.nominal_sensor_map()), "nominal sensor map"
-    except (ImportError, AttributeError):
-        return dict(_FALLBACK_GAINS_MV_PER_RAD), "nominal gains"
+    """Gains of twin.analysis.calibration's nominal map."""
+    return gains_from_sensor_map(nominal_sensor_map()), "nominal sensor map"
 
 
 def gains_from_sensor_map(sensor_map: Any) -> dict[str, float]:
@@ -273,7 +267,7 @@ class OnlineTwin:
     def _warm_up(self) -> None:
         """One tiny run, so the compiled kernel is loaded before the first live chunk (and the
         rocking fit's modules, ~0.3 s to import, before the first hands-off)."""
-        if self._may_rock:
+        if self._may_rock:  # lazy: start-up, for a test that may never rock (fit_rocking)
             importlib.import_module("twin.analysis.replay")
         setup = self._setup_for(*self._fallback_load())
         self.solver.run(setup.theta0_rad, setup.omega0_rad_per_s, setup.state0,
@@ -634,8 +628,6 @@ def concat(chunks: Iterable[TwinChunk]) -> TwinChunk:
 
 def replay_recording(path: Any, twin: OnlineTwin | None = None, every: int = 64) -> TwinChunk:
     """Run an OnlineTwin over an MCAP recording's samples as if they arrived live."""
-    from daq.mcapio import iter_samples
-
     twin = twin or OnlineTwin()
     return concat(twin.process(iter_samples(path, ["STRAIN", "ACCEL", "RIG_STATUS"]), every))
 

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from twin.analysis.onset import motion_onset
 from twin.analysis.testrun import TWIST_CHANNELS, SimImpact
 from twin.errors import ExperimentError, SolverError
 from twin.experiments.registry import ExperimentSetup
@@ -74,15 +75,6 @@ class RockingStart:
     backfill: Backfill
 
 
-def motion_onset(x: FloatArray, early: NDArray[np.bool_]) -> int | None:
-    """Index of the first sample of ``x`` (n,) that leaves the level of the ``early`` (n,)
-    samples (their median) by 5 % of its largest excursion; None when nothing moves. The
-    rocking onset rule of both the live twin and the replay."""
-    dev = np.abs(x - float(np.median(x[early])))
-    moving = np.flatnonzero(dev > 0.05 * float(dev.max()))
-    return int(moving[0]) if moving.size else None
-
-
 def rest_before_hands_on(t: IntArray, v: FloatArray, rel_ns: int, *, rest_min_s: float,
                          pre_mean_s: float, ns_per_s: float) -> FloatArray | str:
     """Mean mV (3,) of the rest before the rocking began, or why there is none.
@@ -123,7 +115,9 @@ def fit_rocking(t: IntArray, v: FloatArray, rel_ns: int, *, system: System,
     ``rows`` are the twist-channel rows (n_dof,) and ``gap_rows`` (n_clear, n_dof). Returns the
     start, or why the fit failed.
     """
-    from twin.analysis.replay import rocking_setup  # the replay's fit, shared; heavy imports
+    # The replay's fit, shared. Its modules (scipy) take ~0.3 s to import and only a rocking test
+    # needs them (OnlineTwin._warm_up loads them early when it may rock): lazy, for start-up.
+    from twin.analysis.replay import rocking_setup
 
     t_s = (t - rel_ns).astype(float) / ns_per_s
     axle = (v[:, 0] - offsets_mv["axle_left"]) / gains_mv_per_rad["axle_left"]

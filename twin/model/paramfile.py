@@ -4,8 +4,9 @@ The file (``twin/model/params/rig.toml``) is organised in sections; the dataclas
 ``<section>_<key>`` (``[inertia] hub_kgm2`` -> ``RigParams.inertia_hub_kgm2``). Every key is
 required, unknown keys are rejected, values must be numbers, and physical sanity is checked. After
 the field checks the model is assembled once and its stiffness matrix checked for symmetry and
-positive semi-definiteness. Every failure is a :class:`twin.errors.ParameterError` that names the
-file, the key and the problem.
+positive semi-definiteness (the loader, :func:`twin.model.rig.load_rig_params`, sits with the
+model it assembles). Every failure is a :class:`twin.errors.ParameterError` that names the file,
+the key and the problem.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from twin.errors import ParameterError, TwinError
+from twin.errors import ParameterError
 
 if TYPE_CHECKING:
     from twin.model.system import System
@@ -214,18 +215,6 @@ def params_from_mapping(data: dict[str, Any], source: str) -> RigParams:
     return p
 
 
-def check_assembly(p: RigParams, source: str) -> None:
-    """Assemble the model once; K must be symmetric positive semi-definite."""
-    from twin.model.rig import build_rig  # local: model imports this module
-
-    try:
-        system = build_rig(p)
-    except TwinError as exc:
-        raise ParameterError(f"{source}: model does not assemble: {exc}") from exc
-    check_stiffness(system.stiffness_nm_per_rad, source)
-    check_natural_frequencies(system, tuple(1 for _ in system.clearances), 0, source)
-
-
 def check_natural_frequencies(system: System, state: tuple[int, ...], n_rigid: int,
                               source: str) -> NDArray[np.float64]:
     """Undamped natural frequencies (Hz, ascending) of ``system`` in a contact state.
@@ -309,12 +298,3 @@ def read_toml(file: Path) -> dict[str, Any]:
         raise ParameterError(
             f"{source}: not valid TOML: {exc}{offending_line(text, exc)}"
         ) from exc
-
-
-def load_rig_params(path: Path | str | None = None) -> RigParams:
-    """Read and validate a rig parameter file (default: the shipped, calibrated one)."""
-    file = Path(path) if path is not None else DEFAULT_RIG_PARAMS
-    source = str(file)
-    params = params_from_mapping(read_toml(file), source)
-    check_assembly(params, source)
-    return params

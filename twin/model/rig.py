@@ -33,12 +33,10 @@ theta_4``). The twist channels are signed to read positive under the mass load:
 
 from __future__ import annotations
 
-import importlib
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from twin.errors import ModelError
+from twin.errors import ModelError, ParameterError, TwinError
 from twin.model.elements import (
     Assembler,
     ClearanceElement,
@@ -49,7 +47,14 @@ from twin.model.elements import (
     gear_mesh,
     grounded_contact,
 )
-from twin.model.paramfile import RigParams, load_rig_params
+from twin.model.paramfile import (
+    DEFAULT_RIG_PARAMS,
+    RigParams,
+    check_natural_frequencies,
+    check_stiffness,
+    params_from_mapping,
+    read_toml,
+)
 from twin.model.system import Channel, System
 
 RIG_DOFS: tuple[str, ...] = (
@@ -184,41 +189,28 @@ def build_rig(params: RigParams, *, with_bar: bool = True) -> System:
     return asm.build("rig", channels, meta)
 
 
-def _rig(params_path: Path | None = None, **options: Any) -> System:
+def check_assembly(p: RigParams, source: str) -> None:
+    """Assemble the model once; K must be symmetric positive semi-definite."""
+    try:
+        system = build_rig(p)
+    except TwinError as exc:
+        raise ParameterError(f"{source}: model does not assemble: {exc}") from exc
+    check_stiffness(system.stiffness_nm_per_rad, source)
+    check_natural_frequencies(system, tuple(1 for _ in system.clearances), 0, source)
+
+
+def load_rig_params(path: Path | str | None = None) -> RigParams:
+    """Read and validate a rig parameter file (default: the shipped, calibrated one)."""
+    file = Path(path) if path is not None else DEFAULT_RIG_PARAMS
+    source = str(file)
+    params = params_from_mapping(read_toml(file), source)
+    check_assembly(params, source)
+    return params
+
+
+def build(params_path: Path | None = None, **options: Any) -> System:
+    """Registry entry (``twin.powertrain.models.MODELS["rig"]``)."""
     unknown = set(options) - {"with_bar"}
     if unknown:
         raise ModelError(f"model 'rig': unknown option(s) {', '.join(sorted(unknown))}")
     return build_rig(load_rig_params(params_path), with_bar=bool(options.get("with_bar", True)))
-
-
-def _lazy(module: str) -> Callable[..., System]:
-    """A factory that imports ``module`` on first use and calls its ``build(params_path, **opts)``.
-
-    The powertrain models live in their own modules; importing them only when asked keeps
-    ``import twin.model.rig`` cheap for the rig tools.
-    """
-
-    def factory(params_path: Path | None = None, **options: Any) -> System:
-        built: System = importlib.import_module(module).build(params_path, **options)
-        return built
-
-    return factory
-
-
-# Explicit registry, never discovered by scanning: name -> factory(params_path, **options).
-MODELS: dict[str, Callable[..., System]] = {
-    "rig": _rig,
-    # reduced 10-DOF AT powertrain, paper section 5
-    "at-powertrain": _lazy("twin.powertrain.reduced"),
-    # detailed 26-DOF AT powertrain, paper section 4
-    "at-detailed": _lazy("twin.powertrain.detailed"),
-}
-
-
-def get_model(name: str, params_path: Path | None = None, **options: Any) -> System:
-    """Build a registered model by name from a parameter file (default: the shipped one)."""
-    try:
-        factory = MODELS[name]
-    except KeyError:
-        raise ModelError(f"unknown model {name!r}; known: {', '.join(sorted(MODELS))}") from None
-    return factory(params_path, **options)

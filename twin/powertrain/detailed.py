@@ -27,11 +27,16 @@ import itertools
 from pathlib import Path
 from typing import Any
 
-from twin.errors import ModelError
+from twin.errors import ModelError, ParameterError, TwinError
 from twin.model.elements import Assembler, Inertia, ShaftSpring
+from twin.model.paramfile import check_natural_frequencies, check_stiffness, read_toml
 from twin.model.system import Channel, System
 from twin.powertrain.constraints import ConstraintState, apply_constraints
-from twin.powertrain.detailed_params import DetailedParams, load_detailed_params
+from twin.powertrain.detailed_params import (
+    DEFAULT_DETAILED_PARAMS,
+    DetailedParams,
+    params_from_mapping,
+)
 from twin.powertrain.gearsets import FinalDriveDifferential, FlywheelShaft, RavigneauxSet
 
 DETAILED_DOFS: tuple[str, ...] = (
@@ -204,6 +209,25 @@ def assemble(p: DetailedParams) -> System:
     return asm.build("at-detailed", channels, meta)
 
 
+def check_assembly(p: DetailedParams, source: str) -> None:
+    """Assemble the unconstrained model once; K must be symmetric positive semi-definite."""
+    try:
+        system = assemble(p)
+    except TwinError as exc:
+        raise ParameterError(f"{source}: model does not assemble: {exc}") from exc
+    check_stiffness(system.stiffness_nm_per_rad, source)
+    check_natural_frequencies(system, (), 3, source)  # every clutch open: three rigid modes
+
+
+def load_detailed_params(path: Path | str | None = None) -> DetailedParams:
+    """Read and validate a detailed-model parameter file (default: the shipped, calibrated one)."""
+    file = Path(path) if path is not None else DEFAULT_DETAILED_PARAMS
+    source = str(file)
+    params = params_from_mapping(read_toml(file), source)
+    check_assembly(params, source)
+    return params
+
+
 def build_detailed(
     p: DetailedParams, *, gear: int | None = 2, spiders_grounded: bool = True
 ) -> System:
@@ -227,7 +251,7 @@ def build_detailed(
 
 
 def build(params_path: Path | None = None, **options: Any) -> System:
-    """Registry entry (``twin.model.rig.MODELS["at-detailed"]``).
+    """Registry entry (``twin.powertrain.models.MODELS["at-detailed"]``).
 
     Options: ``gear`` 1..4 (default 2) or None for every clutch open; ``spiders_grounded``
     (default True, the differential locked as in the paper's eigen-analysis).

@@ -4,8 +4,9 @@ The file (``twin/model/params/at_detailed.toml``) has the sections ``[inertia]``
 and ``[geometry]``; the dataclass field is ``<section>_<key>`` as for the rig
 (``twin.model.paramfile``). Every key is required, unknown keys are rejected, values must be finite
 positive numbers (``planet_branches_count`` a whole number), and the assembled stiffness matrix must
-be symmetric positive semi-definite. Failures are :class:`twin.errors.ParameterError` naming file,
-key and problem.
+be symmetric positive semi-definite (the loader,
+:func:`twin.powertrain.detailed.load_detailed_params`, sits with the model it assembles). Failures
+are :class:`twin.errors.ParameterError` naming file, key and problem.
 """
 
 from __future__ import annotations
@@ -15,15 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from twin.errors import ParameterError, TwinError
-from twin.model.paramfile import (
-    check_natural_frequencies,
-    check_stiffness,
-    range_problem,
-    read_toml,
-    section_keys,
-    validated_values,
-)
+from twin.errors import ParameterError
+from twin.model.paramfile import range_problem, section_keys, validated_values
 
 DEFAULT_DETAILED_PARAMS = (
     Path(__file__).resolve().parents[1] / "model" / "params" / "at_detailed.toml"
@@ -133,24 +127,3 @@ def params_from_mapping(data: dict[str, Any], source: str) -> DetailedParams:
             f"{source}: key geometry.side_gear_radius_m: side gears must fit inside the ring gear"
         )
     return p
-
-
-def check_assembly(p: DetailedParams, source: str) -> None:
-    """Assemble the unconstrained model once; K must be symmetric positive semi-definite."""
-    from twin.powertrain.detailed import assemble  # local: detailed imports this module
-
-    try:
-        system = assemble(p)
-    except TwinError as exc:
-        raise ParameterError(f"{source}: model does not assemble: {exc}") from exc
-    check_stiffness(system.stiffness_nm_per_rad, source)
-    check_natural_frequencies(system, (), 3, source)  # every clutch open: three rigid modes
-
-
-def load_detailed_params(path: Path | str | None = None) -> DetailedParams:
-    """Read and validate a detailed-model parameter file (default: the shipped, calibrated one)."""
-    file = Path(path) if path is not None else DEFAULT_DETAILED_PARAMS
-    source = str(file)
-    params = params_from_mapping(read_toml(file), source)
-    check_assembly(params, source)
-    return params

@@ -305,7 +305,7 @@ def rigid_body_mode(system: System) -> np.ndarray:
 
 
 def build(params_path: Path | None = None, **options: Any) -> System:
-    """Registry entry (``twin.model.rig.MODELS['at-powertrain']``).
+    """Registry entry (``twin.powertrain.models.MODELS['at-powertrain']``).
 
     Options: ``gear`` (1..4, default 2), ``table1_ratio`` (bool), ``turbine_drag_nms_per_rad``
     (d_1, default the file's 2 N m s/rad), ``first_mode_damping`` (a target first-mode damping
@@ -333,6 +333,8 @@ def build(params_path: Path | None = None, **options: Any) -> System:
 
 def first_mode_damping(system: System) -> float:
     """Damping ratio of the lowest elastic mode (both meshes on the drive flank)."""
+    # twin.model.modal imports scipy.linalg/optimize (~0.5 s), needed only for the
+    # first_mode_damping option: lazy, for start-up
     from twin.model.modal import modal_analysis
 
     modes = [m for m in modal_analysis(system, (1, 1)).modes if not m.rigid]

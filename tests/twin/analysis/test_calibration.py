@@ -23,8 +23,8 @@ from twin.analysis.measured import MeasuredTest, SignalBlock, load_measured
 from twin.analysis.testrun import STRAIN_SIGNALS, TWIST_CHANNELS
 from twin.errors import ExperimentError, ParameterError
 from twin.experiments.registry import build_experiment
-from twin.model.rig import get_model
 from twin.model.system import System
+from twin.powertrain.models import get_model
 
 RECORDINGS = Path(__file__).resolve().parents[3] / "recordings"
 

@@ -17,8 +17,8 @@ from twin.analysis.measured import SignalBlock, load_measured
 from twin.analysis.replay import angular_acceleration, run_against_twin, twin_setup
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.experiments.registry import build_experiment
-from twin.model.rig import get_model
 from twin.model.system import System
+from twin.powertrain.models import get_model
 from twin.solvers.integrate import solve
 
 RECORDINGS = Path(__file__).resolve().parents[3] / "recordings"
@@ -236,7 +236,7 @@ def test_rocking_fit_refuses_a_record_that_starts_mid_rocking() -> None:
     """Without the rest before the hands go on, the cycles and the hands-on are unknowable."""
     from twin.analysis.replay import rocking_setup
     from twin.errors import ExperimentError
-    from twin.model.rig import get_model
+    from twin.powertrain.models import get_model
 
     t_s = np.arange(-2.0, 0.5, 5e-4)
     axle = np.where(t_s < 0, 0.01 * np.sin(2 * np.pi * 1.3 * t_s + 1.0), 0.0)

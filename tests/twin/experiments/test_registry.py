@@ -7,8 +7,8 @@ import pytest
 
 from twin.errors import ExperimentError
 from twin.experiments.registry import EXPERIMENTS, build_experiment, static_equilibrium
-from twin.model.rig import get_model
 from twin.model.system import Clearance, System
+from twin.powertrain.models import get_model
 from twin.solvers.integrate import solve
 
 

@@ -13,8 +13,8 @@ import pytest
 
 from twin.fit import rig as calibrate
 from twin.model.modal import ModalResult, modal_analysis
-from twin.model.paramfile import DEFAULT_RIG_PARAMS, RigParams, load_rig_params
-from twin.model.rig import build_rig
+from twin.model.paramfile import DEFAULT_RIG_PARAMS, RigParams
+from twin.model.rig import build_rig, load_rig_params
 
 FREQ_RTOL = 0.02
 ZETA_ATOL = 0.015

@@ -18,8 +18,8 @@ from twin.analysis.testrun import TWIST_CHANNELS
 from twin.experiments.registry import build_experiment
 from twin.live.online import OnlineConfig, OnlineTwin, TwinChunk, concat, replay_recording
 from twin.live.worker import OnlineWorker
-from twin.model.rig import get_model
 from twin.model.system import System
+from twin.powertrain.models import get_model
 from twin.solvers.integrate import solve
 
 REC = Path(__file__).resolve().parents[3] / "recordings"

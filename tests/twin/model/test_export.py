@@ -16,7 +16,7 @@ import scipy.linalg
 
 from rigtwin.commands import model as model_cmd
 from twin.model.modal import modal_analysis
-from twin.model.rig import get_model
+from twin.powertrain.models import get_model
 
 
 def _export(tmp_path: Path, *extra: str) -> dict[str, Any]:

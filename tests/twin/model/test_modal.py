@@ -13,8 +13,8 @@ from rigtwin.commands import modes as modes_cmd
 from twin.errors import ModelError
 from twin.model.elements import Assembler, Inertia, InertialDamper, ShaftSpring
 from twin.model.modal import modal_analysis
-from twin.model.rig import get_model
 from twin.model.system import System
+from twin.powertrain.models import get_model
 
 STATES = list(itertools.product((1, 0, -1), repeat=2))
 

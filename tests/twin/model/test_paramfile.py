@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from twin.errors import ParameterError
-from twin.model.paramfile import DEFAULT_RIG_PARAMS, RigParams, file_keys, load_rig_params
+from twin.model.paramfile import DEFAULT_RIG_PARAMS, RigParams, file_keys
+from twin.model.rig import load_rig_params
 
 SHIPPED = DEFAULT_RIG_PARAMS.read_text(encoding="utf-8")
 
@@ -141,8 +142,8 @@ def test_in_range_values_whose_mode_is_above_50_khz_name_the_part(tmp_path: Path
 
 def test_shipped_models_lie_inside_the_mode_range() -> None:
     from twin.model.paramfile import MODE_RANGE_HZ, check_natural_frequencies
-    from twin.model.rig import get_model
-    from twin.powertrain.detailed_params import load_detailed_params
+    from twin.powertrain.detailed import load_detailed_params
+    from twin.powertrain.models import get_model
 
     load_detailed_params()  # checks its three rigid-body modes and the rest
     rig = get_model("rig")

@@ -11,8 +11,9 @@ import pytest
 
 from twin.errors import ModelError
 from twin.model.modal import modal_analysis
-from twin.model.paramfile import DEFAULT_RIG_PARAMS, RigParams, load_rig_params
-from twin.model.rig import MODELS, RIG_DOFS, build_rig, get_model
+from twin.model.paramfile import DEFAULT_RIG_PARAMS, RigParams
+from twin.model.rig import RIG_DOFS, build_rig, load_rig_params
+from twin.powertrain.models import MODELS, get_model
 
 
 @pytest.fixture(scope="module")

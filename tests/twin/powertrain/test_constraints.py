@@ -18,8 +18,8 @@ from twin.powertrain.constraints import (
     rigid_body_modes,
     rigid_body_ratio,
 )
-from twin.powertrain.detailed import GEAR_STATES, build_detailed
-from twin.powertrain.detailed_params import DetailedParams, load_detailed_params
+from twin.powertrain.detailed import GEAR_STATES, build_detailed, load_detailed_params
+from twin.powertrain.detailed_params import DetailedParams
 
 # Table 1 of the paper: ratio input / output per gear.
 TABLE1 = {1: 2.393, 2: 1.480, 3: 1.000, 4: 0.677}

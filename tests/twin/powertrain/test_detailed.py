@@ -11,15 +11,11 @@ import pytest
 from rigtwin.commands import modes as modes_cmd
 from twin.errors import ModelError, ParameterError
 from twin.model.modal import modal_analysis
-from twin.model.rig import get_model
 from twin.model.system import System
 from twin.powertrain.constraints import expand
-from twin.powertrain.detailed import DETAILED_DOFS, build, build_detailed
-from twin.powertrain.detailed_params import (
-    DEFAULT_DETAILED_PARAMS,
-    DetailedParams,
-    load_detailed_params,
-)
+from twin.powertrain.detailed import DETAILED_DOFS, build, build_detailed, load_detailed_params
+from twin.powertrain.detailed_params import DEFAULT_DETAILED_PARAMS, DetailedParams
+from twin.powertrain.models import get_model
 
 # Table 2 rows (the coordinate each stands for) and the detailed-model columns of the paper.
 ROWS = ("turbine", "clutch_drum", "forward_sun", "ring_gear", "upper_uj", "fd_pinion", "fd_ring",

@@ -9,8 +9,8 @@ import pytest
 
 from twin.errors import ModelError, ParameterError
 from twin.model.modal import Mode, modal_analysis
-from twin.model.rig import get_model
 from twin.model.system import System
+from twin.powertrain.models import get_model
 from twin.powertrain.reduced import (
     AT_DOFS,
     AT_MODE_GROUPS,

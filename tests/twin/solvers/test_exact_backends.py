@@ -13,7 +13,7 @@ import pytest
 
 from twin.errors import SolverError
 from twin.experiments.registry import build_experiment
-from twin.model.rig import get_model
+from twin.powertrain.models import get_model
 from twin.solvers.exact.solver import ExactSolver, RawResult
 from twin.solvers.integrate import output_grid
 

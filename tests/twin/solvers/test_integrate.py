@@ -203,7 +203,7 @@ def test_contact_damping_rejected_by_exact_and_handled_by_radau() -> None:
 def test_rig_exact_matches_radau_through_the_clunk() -> None:
     """Experiment II up to just after the clunk (first separations near 0.45-0.54 s)."""
     from twin.experiments.registry import build_experiment
-    from twin.model.rig import get_model
+    from twin.powertrain.models import get_model
 
     rig = get_model("rig")
     setup = build_experiment("mass-release-2", rig, duration_s=0.56)
@@ -246,7 +246,7 @@ def test_non_uniform_output_times_and_growing_modes() -> None:
 def test_rig_loose_radau_passes_grazing_separations() -> None:
     """At rtol 1e-6 the clunk has grazing separations; restarts must not re-find them forever."""
     from twin.experiments.registry import build_experiment
-    from twin.model.rig import get_model
+    from twin.powertrain.models import get_model
 
     rig = get_model("rig")
     setup = build_experiment("mass-release-2", rig, duration_s=0.6)

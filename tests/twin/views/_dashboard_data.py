@@ -18,8 +18,8 @@ from numpy.typing import NDArray
 
 from twin.analysis.testrun import ACCEL_SIGNALS, TWIST_CHANNELS, MarkedEvent, SimImpact, TestRun
 from twin.experiments.registry import ExperimentSetup, build_experiment
-from twin.model.rig import get_model
 from twin.model.system import System
+from twin.powertrain.models import get_model
 from twin.solvers.integrate import SimulationResult, solve
 
 FS_HZ = 2000.0

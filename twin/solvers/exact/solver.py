@@ -252,7 +252,7 @@ def _finish(theta_out: FloatArray, omega_out: FloatArray, k_out: int, theta_end:
 
 def _load_kernel() -> Any:
     """The compiled kernel module, or None when numba is not installed."""
-    try:
+    try:  # lazy: numba compiles (or loads its cache) on import, and numba may be missing
         from twin.solvers.exact import kernel as exact_kernel
     except (ImportError, OSError):  # numba missing, or its llvmlite library unloadable
         return None

@@ -19,6 +19,7 @@ from matplotlib.axes import Axes
 
 from twin.errors import TwinError
 from twin.experiments.clunk import ClunkResult
+from twin.powertrain.driving import engine_pulsation_nm
 
 _MESH_LABEL = {"trans_mesh": "transmission mesh (3-4)", "fd_mesh": "final drive mesh (6-7)"}
 _EVENT_WINDOW_S = (3.9, 5.2)
@@ -66,8 +67,6 @@ def _inputs(ax: Axes, r: ClunkResult) -> None:
 
 
 def _pulsation(r: ClunkResult) -> np.ndarray:
-    from twin.powertrain.driving import engine_pulsation_nm
-
     return engine_pulsation_nm(r.sim.theta_rad[0], r.setup.event.pulsation)
 
 
