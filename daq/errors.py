@@ -1,10 +1,12 @@
-"""Error hierarchy of the daq package: one root, a few subclasses by scenario."""
+"""Error hierarchy of the daq package: one root (a RigtwinError), a few subclasses by scenario."""
 
 from __future__ import annotations
 
+from rigtwin.errors import RigtwinError
 
-class DaqError(Exception):
-    """Root of every error raised by :mod:`daq`."""
+
+class DaqError(RigtwinError):
+    """Root of every error raised by :mod:`daq` (under the project root, RigtwinError)."""
 
 
 class DbcError(DaqError):

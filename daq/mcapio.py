@@ -463,7 +463,9 @@ def _iwalk(data: bytes, ids: set[int] | None) -> Iterator[_Msg]:
         raise _ChunkError(ChunkDamage(-1, 0, 0, _why(exc))) from exc
 
 
-class _ChunkError(Exception):
+class _ChunkError(RecordingError):
+    """A damaged chunk, caught inside this module and reported as a RecordingError naming it."""
+
     def __init__(self, damage: ChunkDamage) -> None:
         super().__init__(damage.reason)
         self.damage = damage

@@ -22,6 +22,7 @@ Metadata                ``rigtwin.test``: test id, experiment, masses, operator,
 
 from __future__ import annotations
 
+import importlib.resources
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,7 +39,20 @@ CONFIG_ATTACHMENT = "test-config.json"
 TEST_METADATA = "rigtwin.test"
 SUMMARY_METADATA = "rigtwin.summary"
 
-DEFAULT_DBC = Path(__file__).resolve().parent.parent / "dbc" / "rig.dbc"
+_SOURCE_DBC = Path(__file__).resolve().parent.parent / "dbc" / "rig.dbc"
+
+
+def _shipped_dbc() -> Path:
+    """The installed DBC (package data of ``daq.dbc``, from the top-level dbc/ folder); in a
+    source tree that was never installed (only on sys.path) the file beside ``daq/``."""
+    try:
+        path = Path(str(importlib.resources.files("daq.dbc") / "rig.dbc"))
+    except ModuleNotFoundError:
+        return _SOURCE_DBC
+    return path if path.is_file() else _SOURCE_DBC
+
+
+DEFAULT_DBC = _shipped_dbc()
 
 RAW_SCHEMA: dict[str, Any] = {
     "title": RAW_SCHEMA_NAME,

@@ -30,6 +30,9 @@ PACKAGES = ("twin", "daq", "emulator", "rigtwin")
 #: its dotted name found here. Errors roots (twin.errors, daq.errors) may be imported by anyone
 #: inside their package and by the layers that may import the package.
 MAY_IMPORT: dict[str, frozenset[str]] = {
+    # the shared error root (RigtwinError, which DaqError and TwinError subclass): a leaf that
+    # imports nothing, so every layer may import it and the CLI catches one class
+    "rigtwin.errors": frozenset(),
     "twin": frozenset(),  # twin/__init__.py, twin/errors.py
     "twin.model": frozenset({"twin"}),
     "twin.powertrain": frozenset({"twin", "twin.model"}),
@@ -50,6 +53,9 @@ MAY_IMPORT: dict[str, frozenset[str]] = {
                           "twin.solvers", "twin.experiments", "twin.fit", "twin.analysis",
                           "twin.live", "twin.views"}),
 }
+
+#: layers every layer may import (see "rigtwin.errors" above)
+SHARED = frozenset({"rigtwin.errors"})
 
 LAZY_MARKERS = ("lazy", "start-up", "startup")
 #: layers whose function-level imports are deferred for start-up time by policy: each CLI
@@ -158,7 +164,8 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             where = f"{path.relative_to(root)}:{imp.line}: {name} -> {imp.target}"
             same_package = dst_layer == src_layer
-            allowed = same_package or dst_layer in MAY_IMPORT[src_layer]
+            allowed = (same_package or dst_layer in MAY_IMPORT[src_layer]
+                       or dst_layer in SHARED)
             if not allowed:
                 upward.append(f"{where} ({src_layer} may not import {dst_layer})"
                               + (" [function-level]" if imp.in_function else ""))

@@ -1,10 +1,12 @@
-"""Error hierarchy of the twin package: one root, a few subclasses by scenario."""
+"""Error hierarchy of the twin package: one root (a RigtwinError), a few subclasses by scenario."""
 
 from __future__ import annotations
 
+from rigtwin.errors import RigtwinError
 
-class TwinError(Exception):
-    """Root of every error raised by :mod:`twin`."""
+
+class TwinError(RigtwinError):
+    """Root of every error raised by :mod:`twin` (under the project root, RigtwinError)."""
 
 
 class ParameterError(TwinError):

@@ -8,8 +8,7 @@ import math
 import sys
 from collections.abc import Callable
 
-from daq.errors import DaqError
-from twin.errors import TwinError
+from rigtwin.errors import RigtwinError
 
 # Upper bounds shared by several commands (documented in the options' help and README).
 MAX_WALL_S = 1e7  # a wait of ~115 days; beyond, threading's timeouts overflow
@@ -19,11 +18,12 @@ MAX_SEED = 2**32 - 1
 
 
 def run_reporting_errors(name: str, run: Callable[[], int]) -> int:
-    """Call ``run``; a DaqError/TwinError becomes ``rigtwin NAME: error: ...`` and exit 1,
-    Ctrl-C before a command installed its own handlers becomes exit 130, never a traceback."""
+    """Call ``run``; a RigtwinError (DaqError, TwinError) becomes ``rigtwin NAME: error: ...`` and
+    exit 1, Ctrl-C before a command installed its own handlers becomes exit 130, never a
+    traceback."""
     try:
         return run()
-    except (DaqError, TwinError) as exc:
+    except RigtwinError as exc:
         print(f"rigtwin {name}: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -41,7 +41,7 @@ from numpy.typing import ArrayLike, NDArray
 from rerun.components import MarkerShape
 
 from twin.analysis.testrun import ACCEL_SIGNALS, TWIST_CHANNELS, TestRun
-from twin.errors import TwinError
+from twin.errors import OutputError
 from twin.views import webviewer
 
 RECORDED_TIMELINE = "recorded_time"
@@ -67,8 +67,9 @@ _MARKED_EVENTS = ("trigger", "release")
 FloatArray = NDArray[np.float64]
 
 
-class DashboardError(TwinError):
-    """Bad input to the dashboard or a viewer that cannot be started."""
+class DashboardError(OutputError):
+    """Bad input to the dashboard, a recording it cannot write or a viewer that cannot be
+    started (an output error: the dashboard is an output of the twin)."""
 
 
 def _title(name: str, titles: Mapping[str, str]) -> str:

@@ -20,7 +20,8 @@ from numpy.typing import NDArray
 from tests.twin.views._dashboard_data import simulated_grid
 from twin.analysis import testrun
 from twin.analysis.testrun import TWIST_CHANNELS, MarkedEvent
-from twin.views.report.sheet import PAGE_PX, ReportError, build_figure, write_report
+from twin.errors import OutputError
+from twin.views.report.sheet import PAGE_PX, build_figure, write_report
 
 FloatArray = NDArray[np.float64]
 FS_HZ = 2000.0
@@ -285,7 +286,7 @@ def test_renders_with_missing_metrics_and_data(
 def test_unwritable_path_names_the_file(run: testrun.TestRun, tmp_path: Path) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    with pytest.raises(ReportError, match="file"):
+    with pytest.raises(OutputError, match="file"):
         write_report(blocker / "report.png", run)
 
 

@@ -64,9 +64,6 @@ EXPERIMENT_TITLES = {
 }
 
 
-ReportError = OutputError  # the name this module's callers and tests know
-
-
 def write_report(path: str | Path, run: TestRun) -> Path:
     """Draw ``run`` on one A3-landscape sheet and save it as a PNG.
 
@@ -85,7 +82,7 @@ def write_report(path: str | Path, run: TestRun) -> Path:
         out.parent.mkdir(parents=True, exist_ok=True)
         FigureCanvasAgg(fig).print_png(str(out))
     except OSError as exc:
-        raise ReportError(f"cannot write report {out}: {exc}") from exc
+        raise OutputError(f"cannot write report {out}: {exc}") from exc
     return out
 
 
