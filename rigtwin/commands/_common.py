@@ -8,8 +8,7 @@ import math
 import sys
 from collections.abc import Callable
 
-from daq.errors import DaqError
-from twin.errors import TwinError
+from rigtwin.errors import RigtwinError
 
 # Upper bounds shared by several commands (documented in the options' help and README).
 MAX_WALL_S = 1e7  # a wait of ~115 days; beyond, threading's timeouts overflow
@@ -21,11 +20,11 @@ MAX_SEED = 2**32 - 1
 def run_reporting_errors(name: str, run: Callable[[], int], *,
                          usage: tuple[type[Exception], ...] = (),
                          also: tuple[type[Exception], ...] = ()) -> int:
-    """Call ``run``; a DaqError/TwinError (and any of ``also``, e.g. OSError) becomes
+    """Call ``run``; a RigtwinError (DaqError, TwinError; and any of ``also``, e.g. OSError) becomes
     ``rigtwin NAME: error: ...`` and exit 1, one of ``usage`` (options refused together) the
     same line and exit 2; Ctrl-C before a command installed its own handlers becomes exit 130,
     never a traceback."""
-    reported: tuple[type[Exception], ...] = (DaqError, TwinError, *also)
+    reported: tuple[type[Exception], ...] = (RigtwinError, *also)
     try:
         return run()
     except reported as exc:

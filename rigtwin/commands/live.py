@@ -142,7 +142,7 @@ def _setup(opts: dict[str, Any]) -> tuple[Any, DashboardFeed, Any, Any]:
     """Twin, dashboard and consumer (in the twin's process: a child one or this one)."""
     from twin.live.feed import SLOW_S, DashboardFeed
     from twin.live.online import OnlineConfig, OnlineTwin
-    from twin.model.rig import get_model
+    from twin.powertrain.models import get_model
     from twin.solvers.exact.solver import ExactSolver
 
     sensor_map = None

@@ -101,7 +101,7 @@ def _run(args: argparse.Namespace) -> int:
         # before building anything
         check_output(args.out, force=args.force, inputs=inputs, what="--json output")
     from twin.model.export import export_dict
-    from twin.model.rig import get_model
+    from twin.powertrain.models import get_model
 
     options = {"with_bar": False} if args.no_bar else {}
     system = get_model(args.model, args.params, **options)

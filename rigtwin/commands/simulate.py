@@ -340,7 +340,7 @@ def _run_driving(args: argparse.Namespace) -> int:
     _check_outputs(args)
     opts: dict[str, Any] = {}
     if args.duration is not None:
-        from twin.model.rig import get_model
+        from twin.powertrain.models import get_model
 
         opts["duration_s"] = args.duration
         check_memory(get_model("at-powertrain", params_path=args.params), args.duration,
@@ -375,7 +375,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _run(args: argparse.Namespace) -> int:
     if args.experiment in DRIVING_EXPERIMENTS:
         return _run_driving(args)
-    from twin.model.rig import get_model
+    from twin.powertrain.models import get_model
 
     if args.variant is not None or args.report is not None:
         raise TwinError(f"{args.experiment}: --variant and --report are for at-clunk only")

@@ -9,7 +9,7 @@ from emulator.plant import ROCK_HAND_TORQUE_NM
 from twin.errors import ExperimentError
 from twin.experiments.definitions import RIG_TESTS, RigTest, rig_test
 from twin.experiments.registry import EXPERIMENTS, build_experiment
-from twin.model.rig import get_model
+from twin.powertrain.models import get_model
 
 
 def test_twin_and_emulator_run_the_same_plan() -> None:
