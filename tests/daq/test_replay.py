@@ -56,6 +56,13 @@ def _drain(rx: can.BusABC) -> list[can.Message]:
     return out
 
 
+#: A frame's timing error is measured just before ``bus.send``; the virtual bus stamps it inside
+#: the send. A preemption between the two (milliseconds on a loaded machine) shifts the stamp, not
+#: the schedule, so receive-time checks allow this much. A scheduler that ignores the recorded
+#: spacing or loses a loop boundary is off by far more (a pass boundary is 20 ms here).
+SEND_STAMP_SLACK_S = 0.01
+
+
 def _key(f: RawFrame | can.Message) -> tuple[int, bool, bytes]:
     if isinstance(f, RawFrame):
         return f.arbitration_id, f.is_extended_id, f.data
@@ -84,8 +91,8 @@ def test_replay_reproduces_every_frame_in_order_on_time(
     # (t_k - t_0) after the first, so the receiver never sees the recording compressed
     rec_rel = np.array([(f.t_ns - playable[0].t_ns) / 1e9 for f in playable])
     got_rel = np.array([m.timestamp - got[0].timestamp for m in got])
-    # got_rel[k] = rec_rel[k] + err_k - err_0 >= rec_rel[k] - err_0; 1 µs for clock rounding
-    assert np.all(got_rel >= rec_rel - report.timing_error_max_s - 1e-6)
+    # got_rel[k] = rec_rel[k] + err_k - err_0 >= rec_rel[k] - err_0
+    assert np.all(got_rel >= rec_rel - report.timing_error_max_s - SEND_STAMP_SLACK_S)
     assert report.wall_s >= rec_rel[-1]
 
 
@@ -98,7 +105,7 @@ def test_rate_two_halves_the_duration(
     span = got[-1].timestamp - got[0].timestamp
     assert report.recording_span_s == pytest.approx(2.0006, abs=1e-3)
     # never early (absolute schedule at half the recorded spacing) ...
-    assert span >= report.recording_span_s / 2 - report.timing_error_max_s - 1e-6
+    assert span >= report.recording_span_s / 2 - report.timing_error_max_s - SEND_STAMP_SLACK_S
     # ... and clearly not played at rate 1: 0.25 s of slack, thousands of times the benchmark's
     # p99 timing error, so only a wrong rate fails this
     assert span < 0.75 * report.recording_span_s
@@ -151,12 +158,11 @@ def test_loop_plays_twice_with_the_frame_spacing(
     assert report.loops == 3 and len(got) == 3 * 5  # 5 status frames per 0.1 s
     # Absolute positions, not gaps: a delayed frame shortens the next gap, which absolute
     # scheduling is meant to do. Receive time k - receive time 0 = due_k - due_0 + err_k - err_0
-    # with both errors in [0, max]: a lost or doubled pass boundary moves due_k by 20 ms. The
-    # 10 ms slack covers a preemption between the timing measurement and the send's timestamp.
+    # with both errors in [0, max]: a lost or doubled pass boundary moves due_k by 20 ms.
     t = np.array([m.timestamp for m in got])
     off = (t - t[0]) - 0.02 * np.arange(len(t))
-    assert np.all(off >= -report.timing_error_max_s - 1e-6)
-    assert np.all(off <= report.timing_error_max_s + 0.01)
+    assert np.all(off >= -report.timing_error_max_s - SEND_STAMP_SLACK_S)
+    assert np.all(off <= report.timing_error_max_s + SEND_STAMP_SLACK_S)
 
 
 def test_stop_from_another_thread(recording: Path, buses: tuple[can.BusABC, can.BusABC]) -> None:

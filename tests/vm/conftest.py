@@ -26,7 +26,18 @@ DRIVER = Path(__file__).resolve().parent / "vm_driver.py"
 # The driver exits 0; the wrapper then exits with this code, which proves that tools/vcan-vm
 # hands back the command's own exit code (and that the driver ran to its end).
 WRAPPER_EXIT = 42
-VM_TIMEOUT_S = 420.0
+# A guard against a hung VM, not a speed figure: one boot runs every scenario in about 100-400 s
+# under TCG (docs/vm-tests.md), several times that on a machine loaded with other work.
+VM_TIMEOUT_S = 1500.0
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The first VM test's setup boots the VM: give the VM tests the VM's time, not the suite's
+    per-test timeout."""
+    here = Path(__file__).resolve().parent
+    for item in items:
+        if here in Path(str(item.fspath)).resolve().parents:
+            item.add_marker(pytest.mark.timeout(VM_TIMEOUT_S + 120))
 
 
 @dataclass(frozen=True)
