@@ -345,6 +345,7 @@ def scenario_link(d: Path) -> dict[str, Any]:
     t_down = time.time_ns()
     sh("ip", "link", "set", CHANNEL, "down")
     time.sleep(1.5)
+    t_up_start = time.time_ns()
     sh("ip", "link", "set", CHANNEL, "up")
     t_up = time.time_ns()
     time.sleep(1.0)  # the recorder polls the link state while it is down
@@ -354,6 +355,7 @@ def scenario_link(d: Path) -> dict[str, Any]:
     rec.stop()
     log = dump.stop(2 * n)
     return {"frames_per_phase": n, "ids": [0x7A0, 0x7A1], "t_down_ns": t_down, "t_up_ns": t_up,
+            "t_up_start_ns": t_up_start,
             "mcap": "link.mcap", "candump_log": log.name, "record": rec.report()}
 
 
