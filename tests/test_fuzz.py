@@ -17,9 +17,10 @@ import math
 import os
 import re
 import signal
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import FrameType
+from typing import TypeVar
 
 import can
 import numpy as np
@@ -39,6 +40,7 @@ from twin.model.modal import undamped_modes
 from twin.model.paramfile import DEFAULT_RIG_PARAMS
 from twin.model.rig import build_rig, load_rig_params
 
+T = TypeVar("T")
 EXAMPLES = int(os.environ.get("RIGTWIN_FUZZ_EXAMPLES", "12"))
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=not os.environ.get(
     "RIGTWIN_FUZZ_EXAMPLES"), suppress_health_check=[HealthCheck.function_scoped_fixture,
@@ -221,18 +223,26 @@ def mutated_toml(draw: st.DrawFn, text: str) -> bytes:
     return (text[: m.start(2)] + token + text[m.end(2):]).encode()
 
 
+def _load_mutated(tmp_path_factory: pytest.TempPathFactory, data: st.DataObject,
+                  template: Path, loader: Callable[[Path], T]) -> T | None:
+    """Load a mutated copy of ``template``; None when refused with a TwinError naming it."""
+    f = tmp_path_factory.mktemp("toml") / template.name
+    f.write_bytes(data.draw(mutated_toml(template.read_text())))
+    try:
+        with no_hang(loader.__name__):
+            return loader(f)
+    except TwinError as exc:
+        assert template.name in str(exc), exc
+        return None
+
+
 @FUZZ
 @given(data=st.data())
 def test_parameter_files_load_sanely_or_name_the_problem(
     tmp_path_factory: pytest.TempPathFactory, data: st.DataObject
 ) -> None:
-    f = tmp_path_factory.mktemp("params") / "rig.toml"
-    f.write_bytes(data.draw(mutated_toml(DEFAULT_RIG_PARAMS.read_text())))
-    try:
-        with no_hang("load_rig_params"):
-            params = load_rig_params(f)
-    except TwinError as exc:
-        assert "rig.toml" in str(exc), exc
+    params = _load_mutated(tmp_path_factory, data, DEFAULT_RIG_PARAMS, load_rig_params)
+    if params is None:
         return
     # accepted: then it is a model whose modes are physical (finite, positive, in range)
     system = build_rig(params)
@@ -247,15 +257,8 @@ def test_parameter_files_load_sanely_or_name_the_problem(
 def test_calibration_files_load_or_name_the_problem(
     tmp_path_factory: pytest.TempPathFactory, data: st.DataObject
 ) -> None:
-    f = tmp_path_factory.mktemp("sensors") / "sensors.toml"
-    f.write_bytes(data.draw(mutated_toml(SENSORS_TOML.read_text())))
-    try:
-        with no_hang("load_sensor_map"):
-            m = load_sensor_map(f)
-    except TwinError as exc:
-        assert "sensors.toml" in str(exc), exc
-        return
-    for ch in m.channels.values():
+    m = _load_mutated(tmp_path_factory, data, SENSORS_TOML, load_sensor_map)
+    for ch in (m.channels.values() if m is not None else ()):
         assert math.isfinite(ch.gain_mv_per_rad) and ch.gain_mv_per_rad != 0
         assert math.isfinite(ch.offset_mv)
 

@@ -289,10 +289,15 @@ def test_live_rocking_needs_rest_before_the_hands_go_on() -> None:
     assert len(twin.errors) == 1 and "rest" in twin.errors[0] and "skipped" in twin.errors[0]
 
 
-def test_worker_thread_gives_the_same_simulation(system: System) -> None:
+def _worker_reference(system: System) -> tuple[list[DecodedSample], list[TwinChunk]]:
+    """A 20 kg release streamed for 0.8 s, and one offline pass over it (the reference)."""
     release = T0_NS + 300 * STRAIN_T_NS + 250_000
     samples = _stream(system, release_ns=release, pre_s=0.3, post_s=0.5)
-    ref_chunks = OnlineTwin(system, config=OnlineConfig(duration_s=0.6)).process(samples)
+    return samples, OnlineTwin(system, config=OnlineConfig(duration_s=0.6)).process(samples)
+
+
+def test_worker_thread_gives_the_same_simulation(system: System) -> None:
+    samples, ref_chunks = _worker_reference(system)
     ref = concat(ref_chunks)
     got: list[TwinChunk] = []
     with OnlineWorker(OnlineTwin(system, config=OnlineConfig(duration_s=0.6)), got.append,
@@ -316,9 +321,7 @@ def test_worker_thread_gives_the_same_simulation(system: System) -> None:
 
 def test_worker_run_on_the_callers_thread_gives_the_same_simulation(system: System) -> None:
     """run_batch (the twin's child process: one thread) equals one offline pass."""
-    release = T0_NS + 300 * STRAIN_T_NS + 250_000
-    samples = _stream(system, release_ns=release, pre_s=0.3, post_s=0.5)
-    ref_chunks = OnlineTwin(system, config=OnlineConfig(duration_s=0.6)).process(samples)
+    samples, ref_chunks = _worker_reference(system)
     ref = concat(ref_chunks)
     got: list[TwinChunk] = []
     worker = OnlineWorker(OnlineTwin(system, config=OnlineConfig(duration_s=0.6)), got.append,
