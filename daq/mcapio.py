@@ -423,44 +423,33 @@ def _decompress(chunk: Chunk) -> bytes:
 
 
 def _walk(data: bytes, ids: set[int] | None) -> list[_Msg]:
-    """Messages of an uncompressed chunk; a record running past the end is corruption."""
-    out: list[_Msg] = []
+    """Every message of an uncompressed chunk at once; a record running past the end is
+    corruption (RecordingError or struct.error, mapped to the chunk by the caller)."""
+    return list(_records(data, ids))
+
+
+def _iwalk(data: bytes, ids: set[int] | None) -> Iterator[_Msg]:
+    """:func:`_walk` one message at a time, so a reader never stalls for a whole chunk."""
+    try:
+        yield from _records(data, ids)
+    except (struct.error, RecordingError) as exc:
+        raise _ChunkError(ChunkDamage(-1, 0, 0, _why(exc))) from exc
+
+
+def _records(data: bytes, ids: set[int] | None) -> Iterator[_Msg]:
     rec, head = _REC_HEAD.unpack_from, _MSG_HEAD.unpack_from
     pos, end = 0, len(data)
     while pos < end:
         op, length = rec(data, pos)
         body = pos + 9
         nxt = body + length
-        if nxt > end:
-            raise RecordingError(f"record at chunk byte {pos} runs past the chunk end")
+        if nxt > end or (op == _OP_MESSAGE and length < 22):
+            raise RecordingError(f"record at chunk byte {pos} is cut short")
         if op == _OP_MESSAGE:
-            if length < 22:
-                raise RecordingError(f"message record at chunk byte {pos} too short")
             cid, _seq, log_t, pub_t = head(data, body)
             if ids is None or cid in ids:
-                out.append((cid, log_t, pub_t, data[body + 22:nxt]))
+                yield cid, log_t, pub_t, data[body + 22:nxt]
         pos = nxt
-    return out
-
-
-def _iwalk(data: bytes, ids: set[int] | None) -> Iterator[_Msg]:
-    """:func:`_walk` one message at a time, so a reader never stalls for a whole chunk."""
-    try:
-        rec, head = _REC_HEAD.unpack_from, _MSG_HEAD.unpack_from
-        pos, end = 0, len(data)
-        while pos < end:
-            op, length = rec(data, pos)
-            body = pos + 9
-            nxt = body + length
-            if nxt > end or (op == _OP_MESSAGE and length < 22):
-                raise RecordingError(f"record at chunk byte {pos} is cut short")
-            if op == _OP_MESSAGE:
-                cid, _seq, log_t, pub_t = head(data, body)
-                if ids is None or cid in ids:
-                    yield cid, log_t, pub_t, data[body + 22:nxt]
-            pos = nxt
-    except (struct.error, RecordingError) as exc:
-        raise _ChunkError(ChunkDamage(-1, 0, 0, _why(exc))) from exc
 
 
 class _ChunkError(RecordingError):

@@ -7,6 +7,7 @@ import argparse
 import math
 import sys
 from collections.abc import Callable
+from typing import TypeVar
 
 from rigtwin.errors import RigtwinError
 
@@ -42,6 +43,16 @@ def _bounds_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
     return f"in {left}{lo:g}, {hi:g}{right}"
 
 
+N = TypeVar("N", int, float)
+
+
+def _convert(kind: Callable[[str], N], text: str, expected: str) -> N:
+    try:
+        return kind(text)
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+
+
 def float_in(lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = False,
              hi_open: bool = False, name: str = "") -> Callable[[str], float]:
     """An argparse ``type=``: a finite float within the bounds (nan, inf and words refused).
@@ -53,11 +64,7 @@ def float_in(lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = Fal
         lo, hi, lo_open, hi_open)
 
     def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except (TypeError, ValueError):
-            raise argparse.ArgumentTypeError(
-                f"expected a number{where}, got {text!r}") from None
+        value = _convert(float, text, f"a number{where}")
         if not math.isfinite(value):
             raise argparse.ArgumentTypeError(f"must be a finite number{where}, got {text!r}")
         if value < lo or value > hi or (lo_open and value == lo) or (hi_open and value == hi):
@@ -73,11 +80,7 @@ def int_in(lo: int, hi: int | None = None, *, name: str = "") -> Callable[[str],
     where = f">= {lo}" if hi is None else f"in {lo}..{hi}"
 
     def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except (TypeError, ValueError):
-            raise argparse.ArgumentTypeError(
-                f"expected a whole number {where}, got {text!r}") from None
+        value = _convert(int, text, f"a whole number {where}")
         if value < lo or (hi is not None and value > hi):
             raise argparse.ArgumentTypeError(f"must be {where}, got {text!r}")
         return value

@@ -17,15 +17,17 @@ import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from twin.errors import ParameterError
+from twin.errors import ParameterError, TwinError
 
 if TYPE_CHECKING:
     from twin.model.system import System
+
+P = TypeVar("P")
 
 DEFAULT_RIG_PARAMS = Path(__file__).resolve().parent / "params" / "rig.toml"
 
@@ -257,6 +259,32 @@ def check_natural_frequencies(system: System, state: tuple[int, ...], n_rigid: i
             "keys of that part"
         )
     return f_hz
+
+
+def check_assembled(build: Callable[[], System], source: str, state: tuple[int, ...] | None,
+                    n_rigid: int) -> None:
+    """Assemble a model from its parameter file once: it must build, K must be symmetric
+    positive semi-definite and its modes physical (:func:`check_natural_frequencies` in
+    ``state``; None: every clearance closed on its loaded flank)."""
+    try:
+        system = build()
+    except TwinError as exc:
+        raise ParameterError(f"{source}: model does not assemble: {exc}") from exc
+    check_stiffness(system.stiffness_nm_per_rad, source)
+    if state is None:
+        state = tuple(1 for _ in system.clearances)
+    check_natural_frequencies(system, state, n_rigid, source)
+
+
+def load_validated(path: Path | str | None, default: Path,
+                   from_mapping: Callable[[dict[str, Any], str], P],
+                   check: Callable[[P, str], None]) -> P:
+    """Read a parameter file (``default`` when ``path`` is None), build its record, check it."""
+    file = Path(path) if path is not None else default
+    source = str(file)
+    params = from_mapping(read_toml(file), source)
+    check(params, source)
+    return params
 
 
 def check_stiffness(k: NDArray[np.float64], source: str) -> NDArray[np.float64]:

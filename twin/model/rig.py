@@ -36,7 +36,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from twin.errors import ModelError, ParameterError, TwinError
+from twin.errors import ModelError
 from twin.model.elements import (
     Assembler,
     ClearanceElement,
@@ -50,10 +50,9 @@ from twin.model.elements import (
 from twin.model.paramfile import (
     DEFAULT_RIG_PARAMS,
     RigParams,
-    check_natural_frequencies,
-    check_stiffness,
+    check_assembled,
+    load_validated,
     params_from_mapping,
-    read_toml,
 )
 from twin.model.system import Channel, RigLoad, System
 
@@ -188,22 +187,13 @@ def build_rig(params: RigParams, *, with_bar: bool = True) -> System:
 
 
 def check_assembly(p: RigParams, source: str) -> None:
-    """Assemble the model once; K must be symmetric positive semi-definite."""
-    try:
-        system = build_rig(p)
-    except TwinError as exc:
-        raise ParameterError(f"{source}: model does not assemble: {exc}") from exc
-    check_stiffness(system.stiffness_nm_per_rad, source)
-    check_natural_frequencies(system, tuple(1 for _ in system.clearances), 0, source)
+    """Assemble the model once; K must be symmetric positive semi-definite, the modes physical."""
+    check_assembled(lambda: build_rig(p), source, None, 0)
 
 
 def load_rig_params(path: Path | str | None = None) -> RigParams:
     """Read and validate a rig parameter file (default: the shipped, fitted one)."""
-    file = Path(path) if path is not None else DEFAULT_RIG_PARAMS
-    source = str(file)
-    params = params_from_mapping(read_toml(file), source)
-    check_assembly(params, source)
-    return params
+    return load_validated(path, DEFAULT_RIG_PARAMS, params_from_mapping, check_assembly)
 
 
 def build(params_path: Path | None = None, **options: Any) -> System:

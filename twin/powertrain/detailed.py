@@ -28,9 +28,9 @@ import itertools
 from pathlib import Path
 from typing import Any
 
-from twin.errors import ModelError, ParameterError, TwinError
+from twin.errors import ModelError
 from twin.model.elements import Assembler, Inertia, ShaftSpring
-from twin.model.paramfile import check_natural_frequencies, check_stiffness, read_toml
+from twin.model.paramfile import check_assembled, load_validated
 from twin.model.system import Channel, System
 from twin.powertrain.constraints import ConstraintState, apply_constraints
 from twin.powertrain.detailed_params import (
@@ -208,22 +208,13 @@ def assemble(p: DetailedParams) -> System:
 
 
 def check_assembly(p: DetailedParams, source: str) -> None:
-    """Assemble the unconstrained model once; K must be symmetric positive semi-definite."""
-    try:
-        system = assemble(p)
-    except TwinError as exc:
-        raise ParameterError(f"{source}: model does not assemble: {exc}") from exc
-    check_stiffness(system.stiffness_nm_per_rad, source)
-    check_natural_frequencies(system, (), 3, source)  # every clutch open: three rigid modes
+    """Assemble the unconstrained model once: every clutch open leaves three rigid modes."""
+    check_assembled(lambda: assemble(p), source, (), 3)
 
 
 def load_detailed_params(path: Path | str | None = None) -> DetailedParams:
     """Read and validate a detailed-model parameter file (default: the shipped, fitted one)."""
-    file = Path(path) if path is not None else DEFAULT_DETAILED_PARAMS
-    source = str(file)
-    params = params_from_mapping(read_toml(file), source)
-    check_assembly(params, source)
-    return params
+    return load_validated(path, DEFAULT_DETAILED_PARAMS, params_from_mapping, check_assembly)
 
 
 def build_detailed(
