@@ -188,7 +188,11 @@ def load_dbc(path: str | Path = DEFAULT_DBC) -> cantools.database.can.Database:
             if not (math.isfinite(sig.scale) and math.isfinite(sig.offset) and sig.scale):
                 raise DbcError(f"{path}: signal {msg.name}.{sig.name}: scale {sig.scale} and "
                                f"offset {sig.offset} must be finite, the scale non-zero")
-        rate = _message_rate_hz(msg)
+        try:
+            rate = _message_rate_hz(msg)
+        except (OverflowError, ValueError, TypeError, ZeroDivisionError) as exc:
+            raise DbcError(f"{path}: message {msg.name}: bad SampleRateHz/GenMsgCycleTime "
+                           f"attribute: {exc}") from exc
         if rate is not None and not (math.isfinite(rate) and 0 < rate <= 1e6):
             raise DbcError(f"{path}: message {msg.name}: sample rate {rate} Hz from its "
                            "SampleRateHz/GenMsgCycleTime attribute is not in (0, 1e6]")

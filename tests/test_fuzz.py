@@ -348,9 +348,10 @@ def _same_records(original: bytes, flipped: bytes) -> bool:
     """Whether the flipped chunk payload still decompresses to the original records."""
     import zstandard
 
+    # one-shot, as a reader decompresses a chunk: the whole frame must decode
     want = zstandard.ZstdDecompressor().decompressobj().decompress(original)
     try:
-        got = zstandard.ZstdDecompressor().decompressobj().decompress(flipped)
+        got = zstandard.ZstdDecompressor().decompress(flipped, max_output_size=len(want))
     except zstandard.ZstdError:
         return False
     return bool(got == want)
@@ -415,5 +416,7 @@ def test_command_line_numbers_are_finite_or_refused_naming_the_option(
     value = getattr(args, action.dest)
     values = value if isinstance(value, list | tuple) else [value]
     for v in values:
-        if isinstance(v, float | int):
+        if isinstance(v, int):
+            assert abs(v) < 2**63, (name, action.option_strings, text, v)  # fits an int64
+        elif isinstance(v, float):
             assert math.isfinite(v), (name, action.option_strings, text, v)

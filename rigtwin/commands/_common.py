@@ -92,8 +92,10 @@ def int_in(lo: int, hi: int | None = None, *, name: str = "") -> Callable[[str],
 finite_float = float_in(name="finite_float")
 positive_float = float_in(0.0, lo_open=True, name="positive_float")
 nonneg_float = float_in(0.0, name="nonneg_float")
-positive_int = int_in(1, name="positive_int")
-nonneg_int = int_in(0, name="nonneg_int")
+#: the largest count an option takes: what fits a C int, for the libraries a count reaches
+MAX_COUNT = 2**31 - 1
+positive_int = int_in(1, MAX_COUNT, name="positive_int")
+nonneg_int = int_in(0, MAX_COUNT, name="nonneg_int")
 #: a wall-clock duration (record/live/view --duration)
 wall_seconds = float_in(0.0, MAX_WALL_S, lo_open=True, name="wall_seconds")
 seed_int = int_in(0, MAX_SEED, name="seed")
