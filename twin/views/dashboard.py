@@ -35,14 +35,19 @@ from types import TracebackType
 from typing import Any, Literal
 
 import numpy as np
-import rerun as rr
-import rerun.blueprint as rrb
 from numpy.typing import ArrayLike, NDArray
-from rerun.components import MarkerShape
 
 from twin.analysis.testrun import ACCEL_SIGNALS, TWIST_CHANNELS, TestRun
 from twin.errors import OutputError
 from twin.views import webviewer
+
+try:
+    import rerun as rr
+    import rerun.blueprint as rrb
+    from rerun.components import MarkerShape
+except ImportError as exc:  # a broken or partial install: say what is missing, not a traceback
+    raise OutputError("the Rerun dashboard needs rerun-sdk 0.41 "
+                      "(pip install 'rerun-sdk==0.41.0')") from exc
 
 RECORDED_TIMELINE = "recorded_time"
 RELEASE_TIMELINE = "since_release"
