@@ -152,11 +152,15 @@ def test_emulator_to_triggered_recorder(vm_run: VmRun) -> None:
     t_trig = triggers[0]["timestamp_ns"]
     assert int(rec.summary["trigger_time_ns"]) == t_trig
     assert rec.summary["trigger_source"] == "release"
-    # the trigger is the first status frame showing the magnet released: within one status
-    # period after the emulator's release (+50 ms for TCG scheduling)
-    status_period_ns = 1e9 / r["sample_rates_hz"]["RIG_STATUS"]
-    lag_ns = t_trig - emu["release_t_ns"]
-    assert -5e6 <= lag_ns <= status_period_ns + 50e6, f"trigger {lag_ns / 1e6:.1f} ms after release"
+    # The trigger is the first status sample showing a magnet released after both held: judged
+    # on the recorded content. How long after the emulator's release that sample came depends
+    # on the TCG guest's scheduling: measured and reported, not bounded.
+    status = rec.signals["RIG_STATUS"]
+    held = [bool(x["magnet_left"] and x["magnet_right"]) for x in status]
+    first_released = next(x for x, h, prev in zip(status[1:], held[1:], held, strict=True)
+                          if prev and not h)
+    assert t_trig == first_released["timestamp_ns"]
+    print(f"trigger {(t_trig - emu['release_t_ns']) / 1e6:.1f} ms after the emulator's release")
     assert rec.events_of("release"), "release edge not recorded as an event"
     # The pre/post spans in sample time depend on how far the (TCG-slowed) emulator fell
     # behind its schedule: measured and reported. What the recorder guarantees is judged on
