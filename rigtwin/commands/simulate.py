@@ -18,7 +18,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from daq.errors import DaqError
 from daq.outputs import add_force_argument, check_output, claimed_output
 from rigtwin.commands._common import (
     float_in,
@@ -149,14 +148,11 @@ class OptionError(TwinError):
 
 
 def _check_outputs(args: argparse.Namespace) -> None:
-    """--out and --report can be created, before any simulating (raises TwinError)."""
+    """--out and --report can be created, before any simulating (raises OutputError)."""
     inputs = [args.params] if args.params is not None else []
-    try:
-        for path, what in ((args.out, "--out"), (args.report, "--report")):
-            if path is not None:
-                check_output(path, force=args.force, inputs=inputs, what=what)
-    except DaqError as exc:
-        raise TwinError(str(exc)) from exc
+    for path, what in ((args.out, "--out"), (args.report, "--report")):
+        if path is not None:
+            check_output(path, force=args.force, inputs=inputs, what=what)
 
 
 def _export(path: Path, force: bool, write: Any) -> None:
@@ -164,8 +160,6 @@ def _export(path: Path, force: bool, write: Any) -> None:
     try:
         with claimed_output(path, force=force, what="--out") as out:
             write(out)
-    except DaqError as exc:
-        raise TwinError(str(exc)) from exc
     except OSError as exc:
         raise TwinError(f"{path}: cannot write: {exc.strerror or exc}") from exc
 
@@ -352,11 +346,8 @@ def _run_driving(args: argparse.Namespace) -> int:
         _export(args.out, args.force,
                 lambda p: EXPORTERS[args.out.suffix.lower()](p, result.sim))
     if args.report is not None:
-        try:
-            with claimed_output(args.report, force=args.force, what="--report") as png:
-                write_clunk_report(png, result)
-        except DaqError as exc:
-            raise TwinError(str(exc)) from exc
+        with claimed_output(args.report, force=args.force, what="--report") as png:
+            write_clunk_report(png, result)
     if args.json:
         print(json.dumps(info, indent=2))
     else:
