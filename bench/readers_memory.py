@@ -83,10 +83,10 @@ def child(mode: str, path: str) -> None:
                     first = time.perf_counter() - t0
                 n += 1
     elif mode == "play-old":
+        from daq.export import frame_to_message
         from daq.mcapio import iter_raw
-        from daq.play import to_message
 
-        msgs = [to_message(f) for f in list(iter_raw(path))]
+        msgs = [frame_to_message(f) for f in list(iter_raw(path))]
         first = time.perf_counter() - t0
         n = len(msgs)
     elif mode == "replay":

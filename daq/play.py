@@ -149,19 +149,6 @@ def select_frames(frames: Iterable[RawFrame], config: PlayConfig,
         yield f
 
 
-def to_message(f: RawFrame) -> can.Message:
-    return can.Message(
-        arbitration_id=f.arbitration_id,
-        data=f.data,
-        is_extended_id=f.is_extended_id,
-        dlc=f.dlc if f.dlc is not None else len(f.data),
-        is_fd=f.is_fd,
-        bitrate_switch=f.bitrate_switch,
-        error_state_indicator=f.error_state_indicator,
-        is_remote_frame=f.is_remote_frame,
-    )
-
-
 #: frames decoded ahead of the schedule at most: bounds memory whatever the file's length
 LOOKAHEAD_FRAMES = 16384
 #: frames decoded before the clock starts (or until PREFILL_MAX_S has passed): the head start
