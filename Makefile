@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test lint unit vm-test bench fuzz clean
+.PHONY: demo test lint unit vm-test bench fuzz readme-figures clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -39,6 +39,10 @@ bench: $(STAMP)
 	$(PY) bench/live_lag.py
 	$(PY) bench/at_clunk.py
 	$(PY) bench/dashboard_web_cpu.py
+
+# rewrite the README's at-clunk outcome table from the runs (a test checks it)
+readme-figures: $(STAMP)
+	$(PY) tools/readme_figures.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -70,6 +70,7 @@ class Variant:
     brake: bool = True
     first_mode_damping: float | None = None  # None: the file's turbine drag (8.2 %)
     pulsation_scale: float = 1.0
+    load_scaled_pulsation: bool = True  # False: the paper's constant amplitudes
 
 
 VARIANTS: dict[str, Variant] = {
@@ -79,6 +80,9 @@ VARIANTS: dict[str, Variant] = {
                            first_mode_damping=0.025),
     "pulsation-x2": Variant("pulsation-x2", "engine pulsations doubled", pulsation_scale=2.0),
     "pulsation-x0.5": Variant("pulsation-x0.5", "engine pulsations halved", pulsation_scale=0.5),
+    "constant-pulsation": Variant("constant-pulsation",
+                                  "pulsation amplitudes fixed whatever the load (the paper's form)",
+                                  load_scaled_pulsation=False),
 }
 
 
@@ -103,7 +107,8 @@ class ClunkResult:
     Attributes
     ----------
     sim : the exact solver's result (t_s (n,), theta (10, n), gaps (2, n), impacts, events)
-    inputs : name -> (n,) on sim.t_s: throttle, engine_torque_nm, brake_torque_nm,
+    inputs : name -> (n,) on sim.t_s: throttle, engine_mean_torque_nm, engine_torque_nm,
+        brake_torque_nm,
         gradient_torque_nm, position_m, mean_turbine_speed_rad_per_s
     passes : exact runs of the relaxation; change_nm: largest change of the held torques in the
         last pass
@@ -146,7 +151,10 @@ def event_for(variant: Variant, base: drv.DrivingEvent | None = None) -> drv.Dri
     return replace(
         ev,
         brake=replace(ev.brake, enabled=variant.brake),
-        pulsation=replace(ev.pulsation, scale=variant.pulsation_scale),
+        pulsation=replace(
+            ev.pulsation, scale=variant.pulsation_scale,
+            reference_torque_nm=(ev.pulsation.reference_torque_nm
+                                 if variant.load_scaled_pulsation else None)),
     )
 
 
@@ -223,10 +231,11 @@ class _Inputs:
         r = v.tyre_radius_m
         eta = drv.throttle(t, ev.throttle)
         x = drv.hill_position(th10, r, ev.hill)
+        mean = drv.engine_mean_torque_nm(om1, eta, ev.engine)
         return {
             "throttle": eta,
-            "engine_torque_nm": drv.engine_mean_torque_nm(om1, eta, ev.engine)
-            + drv.engine_pulsation_nm(th1, ev.pulsation),
+            "engine_mean_torque_nm": mean,
+            "engine_torque_nm": mean + drv.engine_pulsation_nm(th1, ev.pulsation, mean),
             "brake_torque_nm": drv.brake_torque(t, ev.brake),
             "gradient_torque_nm": drv.gradient_torque_nm(
                 x, r, v.vehicle_mass_kg, v.g_m_per_s2, ev.hill),

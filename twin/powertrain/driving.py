@@ -97,13 +97,24 @@ class Pulsation:
 
     The paper writes the phase as ``j theta_1' t``; with the speed varying, the crank (turbine)
     angle theta_1 is the consistent argument (equal to it at constant speed). Amplitudes: gas-torque
-    orders of a 3 l six at light load, 3rd (firing) order dominant.
+    orders of a 3 l six at light load (``reference_torque_nm`` of mean torque), 3rd (firing)
+    order dominant.
+
+    The paper gives constant amplitudes. Gas-torque orders, though, grow with cylinder pressure,
+    i.e. with the mean (indicated) torque: held constant, at throttle 0.05 (about 15 N m mean)
+    they swing the engine torque to about -35 N m and the late impacts then react to them as much
+    as to the damping, against the paper's finding that pulsations do not matter. So the
+    amplitudes scale with ``max(T_m / reference_torque_nm, motored_fraction)``; the floor keeps
+    the compression pulses of a motored engine. ``reference_torque_nm = None`` gives the paper's
+    constant amplitudes.
     """
 
     orders: tuple[float, ...] = (3.0, 6.0, 9.0)  # 0.5 N, N, 1.5 N, paper 5.5
     amplitude_nm: tuple[float, ...] = (40.0, 15.0, 5.0)
     phase_rad: tuple[float, ...] = (0.0, 0.0, 0.0)
     scale: float = 1.0  # 2.0 / 0.5 for the doubled / halved study of paper 5.7
+    reference_torque_nm: float | None = 100.0  # mean torque at which amplitude_nm holds
+    motored_fraction: float = 0.1  # amplitude share left at or below zero mean torque
 
 
 @dataclass(frozen=True)
@@ -228,11 +239,26 @@ def engine_mean_torque_nm(speed_rad_per_s: ArrayLike, eta: ArrayLike,
     return np.asarray(out, dtype=float)
 
 
-def engine_pulsation_nm(theta_turbine_rad: ArrayLike, pulsation: Pulsation) -> FloatArray:
-    """sum_j s A_j sin(j theta_1 + phi_j) (N m); shape (n,) -> (n,)."""
+def pulsation_load_factor(mean_torque_nm: ArrayLike, pulsation: Pulsation) -> FloatArray:
+    """Amplitude factor for the engine's mean torque (see :class:`Pulsation`); (n,) -> (n,)."""
+    tm = np.asarray(mean_torque_nm, dtype=float)
+    if pulsation.reference_torque_nm is None:
+        return np.ones_like(tm)
+    return np.maximum(tm / pulsation.reference_torque_nm, pulsation.motored_fraction)
+
+
+def engine_pulsation_nm(theta_turbine_rad: ArrayLike, pulsation: Pulsation,
+                        mean_torque_nm: ArrayLike | None = None) -> FloatArray:
+    """sum_j s f(T_m) A_j sin(j theta_1 + phi_j) (N m); shapes (n,) -> (n,).
+
+    ``mean_torque_nm`` None: the amplitudes as given (f = 1), else scaled by
+    :func:`pulsation_load_factor` of the mean torque at each sample.
+    """
     th = np.asarray(theta_turbine_rad, dtype=float)
     out = np.zeros_like(th)
     for j, a, ph in zip(pulsation.orders, pulsation.amplitude_nm, pulsation.phase_rad,
                         strict=True):
         out = out + pulsation.scale * a * np.sin(j * th + ph)
-    return out
+    if mean_torque_nm is None:
+        return out
+    return np.asarray(out * pulsation_load_factor(mean_torque_nm, pulsation), dtype=float)

@@ -5,10 +5,13 @@ One run per variant, cached for the module (about 1 s each).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from twin.experiments import clunk
+from twin.experiments import clunk_outcome as co
 from twin.model.modal import modal_analysis
 from twin.powertrain import driving as drv
 from twin.powertrain.reduced import rigid_body_mode
@@ -65,7 +68,8 @@ def test_initial_state_accelerates_as_a_rigid_body() -> None:
     s = st.system
     th, om = st.theta0_rad, st.omega0_rad_per_s
     torque = clunk.torque_function(st)(0.0, th, om)
-    torque[0] -= float(drv.engine_pulsation_nm(th[0], st.event.pulsation))  # mean torque only
+    mean = drv.engine_mean_torque_nm(om[0], drv.throttle(0.0, st.event.throttle), st.event.engine)
+    torque[0] -= float(drv.engine_pulsation_nm(th[0], st.event.pulsation, mean))  # mean only
     force = np.zeros(s.n_dof)
     for c in s.clearances:
         x = float(c.displacement_m(th))
@@ -133,8 +137,11 @@ def test_separation_cycles_near_axle_mode(runs: dict[str, clunk.ClunkResult]) ->
         assert major[1] - major[0] == pytest.approx(period, rel=0.2)
 
 
-def test_minor_impacts_after_4_67(runs: dict[str, clunk.ClunkResult]) -> None:
-    r = runs["baseline"]
+@pytest.mark.parametrize("variant", ["low-damping", "constant-pulsation"])
+def test_minor_impacts_after_4_67(runs: dict[str, clunk.ClunkResult], variant: str) -> None:
+    # The paper's baseline has them; here only a weak shuffle damping or the paper's constant
+    # pulsation amplitudes produce them (README).
+    r = runs[variant]
     late = sum(len(r.impacts_in(m, MAIN_END_S, 4.8)) for m in MESHES)
     assert late >= 1
     for mesh in MESHES:
@@ -199,3 +206,52 @@ def test_windows_do_not_change_the_result() -> None:
     np.testing.assert_allclose(short.sim.theta_rad, whole.sim.theta_rad, rtol=1e-8, atol=1e-9)
     np.testing.assert_allclose(short.sim.gaps_m, whole.sim.gaps_m, rtol=0, atol=1e-7)
     assert short.sim.t_s.size == whole.sim.t_s.size == round(4.7 / short.step_s) + 1
+
+
+def test_constant_pulsations_drive_the_late_impacts(runs: dict[str, clunk.ClunkResult]) -> None:
+    # Why the amplitudes scale with the load: held constant, doubling them multiplies the late
+    # impacts, against the paper; scaled, the doubled and halved runs match the baseline there.
+    def late(r: clunk.ClunkResult) -> int:
+        return sum(len(r.impacts_in(m, 4.65, 4.75)) for m in MESHES)
+
+    for variant in ("pulsation-x2", "pulsation-x0.5"):
+        assert abs(late(runs[variant]) - late(runs["baseline"])) <= 2
+    assert late(runs["constant-pulsation"]) >= late(runs["baseline"]) + 1
+
+
+def test_pulsations_scale_with_mean_engine_torque() -> None:
+    p = drv.Pulsation()
+    th = np.linspace(0.0, 10.0, 201)
+    fixed = drv.engine_pulsation_nm(th, p)
+    assert p.reference_torque_nm is not None
+    at_ref = drv.engine_pulsation_nm(th, p, np.full_like(th, p.reference_torque_nm))
+    np.testing.assert_allclose(at_ref, fixed, rtol=0, atol=1e-12)
+    half = drv.engine_pulsation_nm(th, p, np.full_like(th, 0.5 * p.reference_torque_nm))
+    np.testing.assert_allclose(half, 0.5 * fixed, rtol=0, atol=1e-12)
+    motored = drv.engine_pulsation_nm(th, p, np.full_like(th, -30.0))
+    np.testing.assert_allclose(motored, p.motored_fraction * fixed, rtol=0, atol=1e-12)
+
+
+def _number(cell: str) -> float | None:
+    try:
+        return float(cell.split()[0])
+    except (IndexError, ValueError):
+        return None
+
+
+def test_readme_figures_come_from_the_runs(runs: dict[str, clunk.ClunkResult]) -> None:
+    # A rattle's count and a time to 0.01 ms can move with round-off on another CPU: a count by
+    # one impact in ten, a time by 0.05 ms; more than that means the README is stale.
+    text = (Path(__file__).resolve().parents[3] / "README.md").read_text()
+    block = text.split(co.README_BEGIN)[1].split(co.README_END)[0]
+    readme = co.parse_markdown(block)
+    fresh = co.parse_markdown(co.markdown(co.outcome(runs)))
+    assert list(readme) == list(fresh), "stale README: run python tools/readme_figures.py"
+    for name, cells in fresh.items():
+        for got, want in zip(readme[name], cells, strict=True):
+            a, b = _number(got), _number(want)
+            if a is None or b is None:
+                assert got == want, (name, got, want)
+            else:
+                tol = 0.05 if "ms" in want else max(1.0, 0.1 * abs(b))
+                assert abs(a - b) <= tol, (name, got, want)

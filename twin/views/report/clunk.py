@@ -19,7 +19,6 @@ from matplotlib.axes import Axes
 
 from twin.errors import TwinError
 from twin.experiments.clunk import ClunkResult
-from twin.powertrain.driving import engine_pulsation_nm
 
 _MESH_LABEL = {"trans_mesh": "transmission mesh (3-4)", "fd_mesh": "final drive mesh (6-7)"}
 _EVENT_WINDOW_S = (3.9, 5.2)
@@ -48,8 +47,7 @@ def _inputs(ax: Axes, r: ClunkResult) -> None:
     t, p = r.sim.t_s, r.inputs
     ax.plot(t, p["engine_torque_nm"], lw=0.3, color="C0", alpha=0.25,
             label="engine torque incl. pulsations")
-    mean = p["engine_torque_nm"] - _pulsation(r)
-    ax.plot(t, mean, lw=1.2, color="C0", label="engine mean torque $T_m$")
+    ax.plot(t, p["engine_mean_torque_nm"], lw=1.2, color="C0", label="engine mean torque $T_m$")
     ax.plot(t, 0.1 * p["brake_torque_nm"], lw=1.2, color="C3", label="brake $T_b$ / 10")
     ax.plot(t, 0.1 * p["gradient_torque_nm"], lw=1.2, color="C2",
             label="gradient $T_{grad}$ / 10 (at tyre)")
@@ -64,10 +62,6 @@ def _inputs(ax: Axes, r: ClunkResult) -> None:
     ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="lower left", ncol=2)
     ax.set_title("inputs (paper 5.5): throttle lift, brake tap and hold, hill", fontsize=9)
     _events(ax, r)
-
-
-def _pulsation(r: ClunkResult) -> np.ndarray:
-    return engine_pulsation_nm(r.sim.theta_rad[0], r.setup.event.pulsation)
 
 
 def _speeds(ax: Axes, r: ClunkResult) -> None:
