@@ -97,20 +97,22 @@ def test_bad_input_is_reported_without_a_traceback(tmp_path: Path,
 
 def test_a_series_of_recordings_gets_one_table(tmp_path: Path,
                                                capsys: pytest.CaptureFixture[str]) -> None:
-    recs = []
-    for name in ("mass-release-1", "mass-release-2"):
-        shutil.copy(RECORDINGS / f"{name}.mcap", tmp_path / f"{name}.mcap")
-        recs.append(str(tmp_path / f"{name}.mcap"))
+    # the shipped recordings, read where they are; --out-dir keeps their folder untouched
+    recs = [str(RECORDINGS / f"{name}.mcap") for name in ("mass-release-1", "mass-release-2")]
+    before = sorted(RECORDINGS.iterdir())
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap file at all")
-    assert main(["replay", *recs, str(bad)]) == 1  # one failed; the others are done
+    out_dir = tmp_path / "made" / "here"
+    # one failed; the others are done
+    assert main(["replay", *recs, str(bad), "--out-dir", str(out_dir)]) == 1
+    assert sorted(RECORDINGS.iterdir()) == before
     out, err = capsys.readouterr()
     assert "bad.mcap" in err
     rows = {line.split()[0]: line.split() for line in out.splitlines()
             if line.split() and line.split()[0] in ("101", "102")}
     assert set(rows) == {"101", "102"}
     for rec in recs:
-        summary = json.loads(Path(rec).with_name(Path(rec).stem + ".summary.json").read_text())
+        summary = json.loads((out_dir / (Path(rec).stem + ".summary.json")).read_text())
         row = rows[summary["test_id"]]
         assert float(row[2]) == summary["setup"]["masses_kg"][0]
         assert float(row[4]) == pytest.approx(

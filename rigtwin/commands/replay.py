@@ -9,6 +9,8 @@ PNG report (``--report``) and a copy of the MCAP with the simulated channels (``
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import math
 import sys
@@ -16,9 +18,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from tqdm import tqdm
+
 from daq.errors import DaqError
 from daq.outputs import add_force_argument
 from rigtwin.commands._common import run_reporting_errors
+from rigtwin.commands._progress import progress_bar
 from twin.analysis.testrun import TWIST_CHANNELS, TestRun
 from twin.errors import TwinError
 
@@ -26,7 +31,7 @@ if TYPE_CHECKING:
     from twin.views.replay_files import ReplayRequest
 
 EPILOG = """\
-outputs (beside the recording unless a path is given):
+outputs (beside the recording, or in --out-dir, unless a path is given):
   REC.summary.json   metrics, calibration and set-up (always)
   REC.rrd            --rrd: open with 'rerun REC.rrd'
   REC.report.png     --report: overlays, gaps, per-cycle frequency and damping
@@ -38,6 +43,7 @@ examples:
   rigtwin replay rec.mcap --calibration gauges.toml --write-sim out.mcap
   rigtwin replay rec.mcap --save-calibration gauges.toml   # keep the load-step gains
   rigtwin replay drops/*.mcap --report                       # a series of tests, one table
+  rigtwin replay /data/rec.mcap --rrd --out-dir .            # outputs in the current directory
 """
 
 
@@ -62,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="OUT.png", help="write the PNG report")
     p.add_argument("--write-sim", nargs="?", type=Path, const=True, default=None,
                    metavar="OUT.mcap", help="write a copy of the MCAP with simulated channels")
+    p.add_argument("-o", "--out-dir", type=Path, default=None, metavar="DIR",
+                   help="write the default-named outputs (REC.summary.json, REC.rrd, ...) to DIR "
+                        "(created if missing) instead of beside each recording")
     p.add_argument("--summary", type=Path, default=None, metavar="OUT.json",
                    help="where the JSON summary goes (default: REC.summary.json)")
     p.add_argument("--calibration", type=Path, default=None, metavar="FILE",
@@ -79,7 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "marked in the summary, report and dashboard")
     p.add_argument("--json", action="store_true", help="print the summary JSON to stdout")
     add_force_argument(p, "outputs (summary, --rrd, --report, --write-sim, --save-calibration)")
-    p.add_argument("-q", "--quiet", action="store_true", help="print only errors")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="print only errors (and no progress bar over a series)")
     return p
 
 
@@ -140,6 +150,7 @@ def request_from_args(args: argparse.Namespace, rec: Path) -> ReplayRequest:
         summary=args.summary, calibration=args.calibration,
         save_calibration=args.save_calibration, model=args.model, params=args.params,
         solver=args.solver, allow_gaps=args.allow_gaps, force=args.force,
+        out_dir=args.out_dir,
     )
 
 
@@ -178,6 +189,27 @@ def _series_row(summary: dict[str, Any]) -> str:
             f"{lash.get('final_drive', 0):>6}")
 
 
+def _replay_one(args: argparse.Namespace, rec: Path) -> dict[str, Path]:
+    """Replay one recording of the command line and print what it wrote."""
+    written = replay_and_print(request_from_args(args, rec), json_out=args.json,
+                               quiet=args.quiet)
+    if not args.quiet and not args.json:
+        for kind, path in written.items():
+            print(f"  {kind:<12}{path}")
+        if "rrd" in written:
+            print(f"open the dashboard: rerun {written['rrd']}")
+        if len(args.recordings) > 1:
+            print()
+    return written
+
+
+def _emit(text: str) -> None:
+    if text:
+        with tqdm.external_write_mode():
+            sys.stdout.write(text)
+            sys.stdout.flush()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     return run_reporting_errors("replay", lambda: _run(args), also=(OSError,))
@@ -192,27 +224,36 @@ def _run(args: argparse.Namespace) -> int:
         if explicit:
             flags = ", ".join("--" + n.replace("_", "-") for n in explicit)
             print(f"rigtwin replay: error: {flags} with a path needs a single recording "
-                  "(with several, outputs go beside each)", file=sys.stderr)
+                  "(with several, outputs go beside each or into --out-dir)", file=sys.stderr)
             return 2
+    if args.out_dir is not None:
+        try:
+            args.out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise DaqError(f"{args.out_dir}: cannot create the --out-dir directory: "
+                           f"{exc.strerror}") from exc
     failed = 0
     rows: list[str] = []
-    for rec in recordings:
-        try:
-            written = replay_and_print(request_from_args(args, rec), json_out=args.json,
-                                       quiet=args.quiet)
-        except (DaqError, TwinError, OSError) as exc:  # the next recording still runs
-            print(f"rigtwin replay: error: {exc}", file=sys.stderr)
-            failed += 1
-            continue
-        if not args.quiet and not args.json:
-            for kind, path in written.items():
-                print(f"  {kind:<12}{path}")
-            if "rrd" in written:
-                print(f"open the dashboard: rerun {written['rrd']}")
-            if len(recordings) > 1:
-                print()
-        if len(recordings) > 1:
-            rows.append(_series_row(json.loads(written["summary"].read_text())))
+    series = len(recordings) > 1
+    # a bar over a series only; one replay's text goes out above it, whole (tqdm clears and
+    # redraws the bar around it)
+    with progress_bar("replay", total=len(recordings), unit="rec",
+                      quiet=args.quiet or not series) as advance:
+        for rec in recordings:
+            text = io.StringIO()
+            try:
+                with contextlib.redirect_stdout(text):
+                    written = _replay_one(args, rec)
+            except (DaqError, TwinError, OSError) as exc:  # the next recording still runs
+                _emit(text.getvalue())
+                print(f"rigtwin replay: error: {exc}", file=sys.stderr)
+                failed += 1
+                advance(1)
+                continue
+            _emit(text.getvalue())
+            if series:
+                rows.append(_series_row(json.loads(written["summary"].read_text())))
+            advance(1)
     if rows and not args.quiet and not args.json:
         print(f"{'test':>6} {'experiment':<16}{'m_L kg':>8}{'m_R kg':>8}{'f1 meas':>9}"
               f"{'f1 nat':>9}{'model':>8}{'NRMSE':>8}{'pawl':>6}{'FD':>6}")

@@ -30,8 +30,8 @@ from twin.errors import MeasurementError
 @dataclass(frozen=True)
 class ReplayRequest:
     """One replay. An output given as True goes beside the recording (``REC.rrd``,
-    ``REC.report.png``, ``REC.sim.mcap``), None is not written; the summary always is
-    (default ``REC.summary.json``)."""
+    ``REC.report.png``, ``REC.sim.mcap``), or into ``out_dir`` when given; None is not
+    written; the summary always is (default ``REC.summary.json``)."""
 
     recording: Path
     rrd: Path | bool | None = None
@@ -45,15 +45,17 @@ class ReplayRequest:
     solver: str = "exact"
     allow_gaps: bool = False  # run across gaps in the analysis window (they are marked)
     force: bool = False  # replace existing outputs
+    out_dir: Path | None = None  # where default-named outputs go; None: beside the recording
 
     def outputs(self) -> dict[str, Path]:
         """Every file this replay writes, by the option that names it."""
         rec = self.recording
-        outs = {"summary": self.summary or rec.with_name(rec.stem + ".summary.json")}
+        base = rec.parent if self.out_dir is None else Path(self.out_dir)
+        outs = {"summary": self.summary or base / (rec.stem + ".summary.json")}
         for what, value, suffix in (("--rrd", self.rrd, ".rrd"),
                                     ("--report", self.report, ".report.png"),
                                     ("--write-sim", self.write_sim, ".sim.mcap")):
-            path = _beside(rec, value, suffix)
+            path = _default_named(base, rec, value, suffix)
             if path is not None:
                 outs[what] = path
         if self.save_calibration:
@@ -68,11 +70,12 @@ class ReplayResult:
     written: dict[str, Path]  # "summary", "calibration", "rrd", "report", "sim" -> path
 
 
-def _beside(rec: Path, value: Path | bool | None, suffix: str) -> Path | None:
+def _default_named(base: Path, rec: Path, value: Path | bool | None,
+                   suffix: str) -> Path | None:
     if value is None or value is False:
         return None
     if value is True:
-        return rec.with_name(rec.stem + suffix)
+        return base / (rec.stem + suffix)
     return value
 
 
