@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from daq.outputs import add_force_argument
+from daq.extras import require_extra
 from rigtwin.commands._common import run_reporting_errors
 
 
@@ -23,7 +24,8 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("input", type=Path, metavar="IN.mcap")
-    p.add_argument("--format", "-f", required=True, choices=sorted(EXPORT_FORMATS),
+    # mf4 offered even without its extra: choosing it then says what to install
+    p.add_argument("--format", "-f", required=True, choices=sorted({*EXPORT_FORMATS, "mf4"}),
                    help="output format")
     p.add_argument("-o", "--output", type=Path, default=None, metavar="OUT",
                    help="output file (default: IN with the format's suffix)")
@@ -37,8 +39,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from daq.export import export
+    from daq.export import EXPORT_FORMATS, export
 
+    if args.format == "mf4" and "mf4" not in EXPORT_FORMATS:
+        require_extra("asammdf", "mf4", "MF4 export")
     out, count = export(args.input, args.format, args.output, force=args.force)
     print(f"exported {count} frames to {out}")
     return 0
