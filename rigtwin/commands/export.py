@@ -6,8 +6,8 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
-from daq.outputs import add_force_argument
 from daq.extras import require_extra
+from daq.outputs import add_force_argument
 from rigtwin.commands._common import run_reporting_errors
 
 
