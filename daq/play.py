@@ -20,7 +20,7 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Collection, Generator, Iterable, Iterator
+from collections.abc import Callable, Collection, Generator, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -158,6 +158,8 @@ PREFILL_MAX_S = 0.25
 #: decode the next frame only while the next send is at least this far away (one decode
 #: takes 10-40 µs; reading in what would otherwise be the busy-wait keeps up at rate 2)
 READ_SLACK_S = 1e-4
+#: the progress callback is called at most this often (after a send, never before one)
+PROGRESS_INTERVAL_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -220,6 +222,15 @@ class Player:
         self._stop.set()
 
     @property
+    def expected_frames(self) -> int | None:
+        """Frames one play will send when known without reading the file (no filter, offset,
+        duration or loop: every frame of the summary); else None."""
+        c = self.config
+        plain = (c.include_ids is None and not c.exclude_ids and c.start_offset_s == 0
+                 and c.duration_s is None and not c.loop)
+        return self._n_file if plain and self._n_file else None
+
+    @property
     def frames(self) -> list[RawFrame]:
         """Frames of one pass after the filters (error frames included), read into memory."""
         return list(select_frames(iter_raw(self.path), self.config, self._t0))
@@ -232,8 +243,12 @@ class Player:
                     f"({span_s:.3f} s of frames)")
         return "the id filter and the time window select no frame"
 
-    def run(self) -> PlayReport:
-        """Play (blocking) and report the timing error."""
+    def run(self, progress: Callable[[int], None] | None = None) -> PlayReport:
+        """Play (blocking) and report the timing error.
+
+        ``progress`` is called with the number of frames sent since its last call, right after
+        a send, at most every ``PROGRESS_INTERVAL_S`` of wall clock, and once at the end (a
+        bar's ``update``; :attr:`expected_frames` is its total when known)."""
         cfg = self.config
         errors: list[float] = []
         clock = time.perf_counter
@@ -244,7 +259,7 @@ class Player:
         self._realtime = old_policy is not None
         wall0 = clock()
         try:
-            loops, stopped, end = self._play(errors)
+            loops, stopped, end = self._play(errors, progress)
         finally:
             if old_policy is not None:
                 leave_realtime(old_policy)
@@ -272,7 +287,8 @@ class Player:
             startup_s=startup,
         )
 
-    def _play(self, errors: list[float]) -> tuple[int, bool, _PassEnd]:
+    def _play(self, errors: list[float],
+              progress: Callable[[int], None] | None) -> tuple[int, bool, _PassEnd]:
         """The scheduler loop; appends each frame's timing error, returns (passes, stopped,
         what the first pass held)."""
         cfg = self.config
@@ -283,7 +299,8 @@ class Player:
         loops = 0
         first_pass: _PassEnd | None = None
         start: float | None = None
-        sent = 0
+        sent = told = 0  # frames sent; of them, told to the progress callback
+        next_tick = 0.0
         look: deque[tuple[can.Message, float] | _PassEnd] = deque()
         source = self._schedule()
         more = True
@@ -352,8 +369,13 @@ class Player:
                     raise BusError(f"play of {self.path}: send of "
                                    f"0x{msg.arbitration_id:X} failed: {exc}") from exc
                 sent += 1
+                if progress is not None and now >= next_tick:
+                    progress(sent - told)
+                    told, next_tick = sent, now + PROGRESS_INTERVAL_S
         finally:
             source.close()
+            if progress is not None and sent > told:
+                progress(sent - told)
 
     def _schedule(self) -> Generator[tuple[can.Message, float] | _PassEnd, None, None]:
         """(message, due offset in s) per playable frame, then a :class:`_PassEnd`, per pass;

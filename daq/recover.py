@@ -10,6 +10,7 @@ what was recovered replaces the lost one, with ``recovered = true``.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -56,11 +57,13 @@ class RecoverResult:
                 + ("" if self.truncated else "; input was complete"))
 
 
-def recover(src: str | Path, dst: str | Path, *, force: bool = False) -> RecoverResult:
+def recover(src: str | Path, dst: str | Path, *, force: bool = False,
+            progress: Callable[[int], None] | None = None) -> RecoverResult:
     """Copy every readable record of ``src`` into a complete, indexed MCAP at ``dst``.
 
     ``dst`` must not exist (unless ``force``) and is never ``src`` itself, not even through a
-    hard link (see :mod:`daq.outputs`).
+    hard link (see :mod:`daq.outputs`). ``progress`` is told the bytes of ``src`` read, chunk
+    by chunk (the file's size in all when it is read to its end).
     """
     src, dst = Path(src), Path(dst)
     check_output(dst, force=force, inputs=(src,), what="recovered recording")
@@ -75,14 +78,15 @@ def recover(src: str | Path, dst: str | Path, *, force: bool = False) -> Recover
         fout = open_exclusive(dst, force=force, what="recovered recording")
         try:
             with fout:
-                return _copy(src, fin, dst, fout)
+                return _copy(src, fin, dst, fout, progress)
         except RecordingError:
             if dst.is_file():  # nothing useful was written (never unlink a device or FIFO)
                 dst.unlink(missing_ok=True)
             raise
 
 
-def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes]) -> RecoverResult:
+def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes],
+          progress: Callable[[int], None] | None) -> RecoverResult:
     writer = Writer(fout, compression=CompressionType.ZSTD)
     writer.start(profile="rigtwin", library="rigtwin recover")
     schema_ids: dict[int, int] = {}
@@ -143,9 +147,20 @@ def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes]) -> RecoverResul
 
     lost: list[tuple[int, int, str]] = []  # (start, end, reason) of every skipped chunk
     reader = StreamReader(fin, emit_chunks=True, validate_crcs=False)
+    told = 0  # bytes of src told to progress
+
+    def tell() -> None:
+        nonlocal told
+        if progress is not None:
+            pos = fin.tell()
+            if pos > told:
+                progress(pos - told)
+                told = pos
+
     try:
         for rec in reader.records:
             if isinstance(rec, Chunk):
+                tell()
                 try:
                     inner = breakup_chunk(rec, validate_crc=True)
                 except _TAIL_ERRORS as exc:
@@ -164,6 +179,7 @@ def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes]) -> RecoverResul
         pass  # the torn tail of a crashed recording
     else:
         truncated = False
+    tell()
     if messages == 0 and not channel_ids:
         writer.finish()
         raise RecordingError(f"{src}: no complete chunk to recover")

@@ -28,6 +28,7 @@ import os
 import pickle
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -210,6 +211,12 @@ def _rates(db: Any) -> dict[str, float]:
     return out
 
 
+#: the steps of computing a plan, as :meth:`RigEmulator.plan` reports them: the plant at the
+#: strain gauges' sample times, their frames, the plant at the accelerometers', their frames and
+#: the status frames (a cached plan is all of them at once)
+PLAN_STEPS = 4
+
+
 class RigEmulator:
     """Emulated rig on a python-can bus (the bus is not owned; close() only stops streaming).
 
@@ -266,13 +273,22 @@ class RigEmulator:
     @property
     def schedule(self) -> tuple[ScheduledFrame, ...]:
         """Every frame to send, sorted by test time (faults applied)."""
+        return self.plan()
+
+    def plan(self, progress: Callable[[int], None] | None = None
+             ) -> tuple[ScheduledFrame, ...]:
+        """Compute (or load from the cache) the plan: :attr:`schedule`. ``progress`` is told
+        each of the :data:`PLAN_STEPS` steps as it is done (all at once for a cached or an
+        already computed plan)."""
         if self._schedule is None:
             cached = self._load_cached()
             if cached is None:
-                self._schedule = self._build()
+                self._schedule = self._build(progress)
                 self._store_cached()
-            else:
-                self._schedule, self._faults, self.sensor_values = cached
+                return self._schedule
+            self._schedule, self._faults, self.sensor_values = cached
+        if progress is not None:
+            progress(PLAN_STEPS)
         return self._schedule
 
     # -- plan cache (I/O at the edge; a failed read or write only costs a re-simulation) ----
@@ -328,8 +344,10 @@ class RigEmulator:
         k = np.arange(math.ceil(-c.pre_s * rate_hz - 1e-9), math.floor(c.post_s * rate_hz) + 1)
         return k, k / rate_hz
 
-    def _build(self) -> tuple[ScheduledFrame, ...]:
+    def _build(self, progress: Callable[[int], None] | None = None
+               ) -> tuple[ScheduledFrame, ...]:
         s, rng = self.config.sensor, self._rng
+        step = progress or (lambda n: None)
         rates = _rates(self.db)
         frames: list[ScheduledFrame] = []
         # -- STRAIN ------------------------------------------------------------------------
@@ -337,6 +355,7 @@ class RigEmulator:
         k, t = self._grid(rates["STRAIN"])
         delay = s.strain_delay_s * (1.0 + 0.2 * rng.uniform(-1, 1))
         out = self.plant.simulate(self.test, t - delay)
+        step(1)
         self.truth["STRAIN"] = out
         gains = np.array(s.strain_gain_mv_per_rad) * (
             1.0 + s.strain_gain_spread * rng.uniform(-1, 1, 3)
@@ -350,12 +369,14 @@ class RigEmulator:
             for nm, g, tw, o in zip(names, gains, twists, offsets, strict=True)
         }
         frames += self._frames(msg, k, t, phys, dict(zip(names, flags, strict=True)))
+        step(1)
         # -- ACCEL -------------------------------------------------------------------------
         msg = self.db.get_message_by_name("ACCEL")
         k, t = self._grid(rates["ACCEL"])
         delay = s.accel_delay_s * (1.0 + 0.2 * rng.uniform(-1, 1))
         ta = t - delay
         out = self.plant.simulate(self.test, ta)
+        step(1)
         self.truth["ACCEL"] = out
         f_res = rng.uniform(*s.accel_resonance_hz, size=3)
         zeta = s.accel_resonance_damping
@@ -392,6 +413,7 @@ class RigEmulator:
         frames += self._status_frames()
         frames.sort(key=lambda f: f.t_s)
         frames = self._inject(frames)
+        step(1)
         return tuple(frames)
 
     def _frames(

@@ -26,6 +26,7 @@ from rigtwin.commands._common import (
     run_reporting_errors,
     seed_int,
 )
+from rigtwin.commands._progress import add_quiet_argument
 
 DEFAULT_OUT_DIR = Path("recordings")
 
@@ -51,7 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
                    default=4.0, metavar="S",
                    help="post-trigger time kept, s (default: %(default)s)")
     p.add_argument("-o", "--out-dir", type=Path, default=DEFAULT_OUT_DIR,
-                   help="where the recording and results go (default: %(default)s)")
+                   help="where the recording and results go, created if missing (default: "
+                        "%(default)s, in the current directory)")
+    add_quiet_argument(p)
     return p
 
 
@@ -62,6 +65,7 @@ def _record(args: argparse.Namespace, path: Path) -> dict[str, Any]:
     from daq.recorder import Recorder, TestMetadata, record_bus
     from daq.trigger import TriggerConfig
     from emulator.rig import EmulatorConfig, RigEmulator
+    from rigtwin.commands.emulate import plan_with_progress
 
     channel = f"rigtwin-demo-{os.getpid()}"
     # realtime: a SCHED_FIFO sender where permitted, so the emulated nodes keep their rate
@@ -79,11 +83,11 @@ def _record(args: argparse.Namespace, path: Path) -> dict[str, Any]:
                             config={"emulator": {"experiment": args.experiment,
                                                  "seed": args.seed}})
         with RigEmulator(tx_bus, config) as emulator:
+            n_frames = plan_with_progress(emulator, args.quiet)  # before the clock starts
             print(f"emulating {args.experiment} (seed {args.seed}) on virtual bus {channel!r}: "
-                  f"{len(emulator.schedule)} frames over "
+                  f"{n_frames} frames over "
                   f"{config.pre_s + config.post_s:.1f} s ...", flush=True)
             stop = threading.Event()
-            _ = emulator.schedule  # simulate the plant before the clock starts
             gc.freeze()  # the plan's objects need no collecting; keeps GC pauses short
             emulator.start()
             watchdog = threading.Timer(config.pre_s + config.post_s + 10.0, stop.set)

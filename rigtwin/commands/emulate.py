@@ -10,7 +10,7 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rigtwin.commands._common import (
     MAX_EMULATED_PHASE_S,
@@ -21,6 +21,10 @@ from rigtwin.commands._common import (
     trigger_post_seconds,
     trigger_pre_seconds,
 )
+from rigtwin.commands._progress import add_quiet_argument, progress_bar
+
+if TYPE_CHECKING:
+    from emulator.rig import RigEmulator
 
 _PHASE_S = float_in(0.0, MAX_EMULATED_PHASE_S, lo_open=True)
 
@@ -88,7 +92,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true",
                    help="send from a SCHED_FIFO thread where permitted (as 'chrt -f 10')")
     p.add_argument("--json", action="store_true", help="print the ground-truth report as JSON")
+    add_quiet_argument(p)
     return p
+
+
+def plan_with_progress(emu: RigEmulator, quiet: bool) -> int:
+    """Compute the emulator's plan (the plant simulation, seconds) under a bar; its frames."""
+    from emulator.rig import PLAN_STEPS
+
+    with progress_bar("plan", total=PLAN_STEPS, unit="step", quiet=quiet) as update:
+        return len(emu.plan(progress=update))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -134,7 +147,7 @@ def _run(args: argparse.Namespace) -> int:
         emu = RigEmulator(bus.bus, config)
         with emu:
             print(f"simulating {args.experiment} (seed {args.seed}) ...", file=sys.stderr)
-            n = len(emu.schedule)
+            n = plan_with_progress(emu, args.quiet)
             wall = (args.pre + args.post) / args.rate_scale
             print(f"sending {n} frames on {bus.channel_info} over {wall:.1f} s; release at "
                   f"{args.pre / args.rate_scale:.1f} s; Ctrl-C stops", file=sys.stderr)

@@ -11,6 +11,7 @@ from pathlib import Path
 from types import FrameType
 
 from rigtwin.commands._common import float_in, nonneg_float, run_reporting_errors, wall_seconds
+from rigtwin.commands._progress import add_quiet_argument, progress_bar
 
 EPILOG = """\
 examples:
@@ -54,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="play from a SCHED_FIFO thread where permitted (as 'chrt -f 10'), so "
                         "other load cannot delay frames")
     p.add_argument("--json", action="store_true", help="print the timing report as JSON")
+    add_quiet_argument(p)
     return p
 
 
@@ -85,7 +87,10 @@ def _run(args: argparse.Namespace) -> int:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 old[sig] = signal.signal(sig, _stop)
         try:
-            report = rp.run()
+            # frames sent of the total, and the frame rate (on a terminal, see _progress)
+            with progress_bar("play", total=rp.expected_frames, unit="frame",
+                              unit_scale=True, quiet=args.quiet) as update:
+                report = rp.run(progress=update)
         finally:
             for sig, handler in old.items():
                 signal.signal(sig, handler)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from daq.outputs import add_force_argument
 from rigtwin.commands._common import run_reporting_errors
+from rigtwin.commands._progress import add_quiet_argument, progress_bar
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -21,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("output", type=Path, metavar="OUT.mcap",
                    help="rebuilt recording (must not exist, and is never IN itself)")
     add_force_argument(p, "OUT")
+    add_quiet_argument(p)
     return p
 
 
@@ -32,6 +34,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _run(args: argparse.Namespace) -> int:
     from daq.recover import recover
 
-    result = recover(args.input, args.output, force=args.force)
+    try:
+        size: int | None = args.input.stat().st_size
+    except OSError:  # recover() names the file and the problem
+        size = None
+    with progress_bar("recover", total=size, unit="B", unit_scale=True,
+                      quiet=args.quiet) as update:
+        result = recover(args.input, args.output, force=args.force, progress=update)
     print(result.format())
     return 0

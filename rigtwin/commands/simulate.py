@@ -27,6 +27,7 @@ from rigtwin.commands._common import (
     positive_int,
     run_reporting_errors,
 )
+from rigtwin.commands._progress import add_quiet_argument, progress_bar
 from twin.errors import TwinError
 from twin.experiments.clunk import VARIANTS
 from twin.experiments.registry import (
@@ -119,6 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "memory than this (default: %(default)s)")
     ap.add_argument("--json", action="store_true", help="print a JSON summary")
     add_force_argument(ap, "--out/--report files")
+    add_quiet_argument(ap)
     return ap
 
 
@@ -339,8 +341,14 @@ def _run_driving(args: argparse.Namespace) -> int:
         opts["duration_s"] = args.duration
         check_memory(get_model("at-powertrain", params_path=args.params), args.duration,
                      _CLUNK_STEP_S, args.out, args.max_memory_gb)
-    result = run_driving_experiment(args.experiment, args.variant or "baseline",
-                                    args.params, **opts)
+    from twin.powertrain.driving import DrivingEvent
+
+    duration_s = DrivingEvent().duration_s if args.duration is None else args.duration
+    # a bar over the simulated time, in hold steps (~7 s of work for the default 8 s event)
+    with progress_bar(args.experiment, total=round(duration_s / _CLUNK_STEP_S), unit="step",
+                      unit_scale=True, quiet=args.quiet) as update:
+        result = run_driving_experiment(args.experiment, args.variant or "baseline",
+                                        args.params, progress=update, **opts)
     info = driving_summary(args.experiment, result)
     if args.out is not None:
         _export(args.out, args.force,

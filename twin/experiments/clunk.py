@@ -285,12 +285,14 @@ def run(
     tol_nm: float = 1e-3,
     max_passes: int = 12,
     duration_s: float | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> ClunkResult:
     """Simulate the driving event (see module doc); outputs every ``step_s``.
 
     The relaxation runs window by window (``window_s``): each window starts from the converged
     end state of the previous one, so a rattling stretch (sensitive to the crank phase) never
-    has to converge over the whole run.
+    has to converge over the whole run. ``progress`` is told the hold steps of each window once
+    it has converged (``duration_s / step_s`` in all).
     """
     wall0 = time.perf_counter()
     st = setup(s) if isinstance(s, str) else s
@@ -345,6 +347,8 @@ def run(
                 f"window from {t0:.3f} s (held torques still change by {change:.3g} N m)"
             )
         worst = max(worst, change)
+        if progress is not None:
+            progress(m)
         pieces.append(sim)
         starts.append(t0)
         theta, omega = sim.theta_rad[:, -1].copy(), sim.omega_rad_per_s[:, -1].copy()
