@@ -103,8 +103,8 @@ def _clean_env(fresh: Path) -> dict[str, str]:
     repo's, so test_demo's entry) saves ~17 s of CPU re-simulating the plant."""
     env = {"PATH": f"{fresh / 'bin'}:/usr/bin:/bin", "HOME": str(Path.home()),
            "LANG": "C.UTF-8", "MPLBACKEND": "Agg"}
-    env.update({k: os.environ[k] for k in ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "RERUN_ANALYTICS")
-                if k in os.environ})
+    passed = ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_CACHE_HOME", "RERUN_ANALYTICS")
+    env.update({k: os.environ[k] for k in passed if k in os.environ})
     return env
 
 

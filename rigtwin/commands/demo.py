@@ -65,14 +65,14 @@ def _record(args: argparse.Namespace, path: Path) -> dict[str, Any]:
     from daq.recorder import Recorder, TestMetadata, record_bus
     from daq.trigger import TriggerConfig
     from emulator.rig import EmulatorConfig, RigEmulator
-    from rigtwin.commands.emulate import plan_with_progress
+    from rigtwin.commands.emulate import plan_cache_dir, plan_with_progress
 
     channel = f"rigtwin-demo-{os.getpid()}"
     # realtime: a SCHED_FIFO sender where permitted, so the emulated nodes keep their rate
     # while the recorder shares the interpreter; the plan cache skips re-simulating a seed.
     config = EmulatorConfig(experiment=args.experiment, seed=args.seed,
                             pre_s=args.pre + 1.0, post_s=args.post + 0.5, realtime=True,
-                            cache_dir=Path.home() / ".cache" / "rigtwin" / "emulator")
+                            cache_dir=plan_cache_dir())
     trigger = TriggerConfig(source="any", pre_s=args.pre, post_s=args.post, max_triggers=1)
     meta = TestMetadata(test_id=config.test_id, experiment=args.experiment,
                         operator="rigtwin demo", notes=f"emulator seed {args.seed}")

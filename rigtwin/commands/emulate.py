@@ -141,7 +141,7 @@ def _run(args: argparse.Namespace) -> int:
         faults=tuple(args.fault),
         test_id=args.test_id,
         realtime=args.realtime,
-        cache_dir=None if args.no_cache else _cache_dir(),
+        cache_dir=None if args.no_cache else plan_cache_dir(),
     )
     with RigBus(bus_config_from_args(args)) as bus:
         emu = RigEmulator(bus.bus, config)
@@ -230,7 +230,8 @@ def _run_and_record(args: argparse.Namespace, bus: Any, emu: Any, stop: Any) -> 
     return report
 
 
-def _cache_dir() -> Path:
+def plan_cache_dir() -> Path:
+    """Where computed emulator plans are kept: $XDG_CACHE_HOME/rigtwin/emulator."""
     import os
 
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
