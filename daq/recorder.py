@@ -168,6 +168,8 @@ class Recorder:
         trigger events it causes) and each CodecEvent; see :meth:`add_listener`.
     force : replace existing files (never one being written by another process).
     fsync : ``fdatasync`` each closed chunk, so a power cut loses at most one chunk interval.
+    start_ns : time of the ``start`` event (default: now); an import passes its first frame's.
+    extra_metadata : more ``rigtwin.test`` metadata fields (an import: the source file, hash).
 
     Every name the recorder will write is checked here, before anything is armed (directory
     writable, name free unless ``force``): a ``single``-mode trigger then holds the next
@@ -190,6 +192,8 @@ class Recorder:
         listeners: Sequence[Listener] = (),
         force: bool = False,
         fsync: bool = True,
+        start_ns: int | None = None,
+        extra_metadata: Mapping[str, str] | None = None,
     ) -> None:
         if not 0 < chunk_interval_s <= 1.0:
             raise ConfigError(f"chunk interval must be in (0, 1] s, got {chunk_interval_s}")
@@ -219,6 +223,7 @@ class Recorder:
             "sample_rates_hz": json.dumps(
                 {n: i.sample_rate_hz for n, i in self.codec.messages.items()}),
             "trigger": json.dumps(asdict(trigger)) if trigger else "",
+            **dict(extra_metadata or {}),
         }
         self._config_json = json.dumps(
             {
@@ -269,7 +274,8 @@ class Recorder:
         self.listener_errors = 0
         if self._ring is None:
             self._sink = self._open_sink(self.path)
-            self._emit(CodecEvent(time.time_ns(), "start", "recorder", "recording started"))
+            self._emit(CodecEvent(time.time_ns() if start_ns is None else start_ns, "start",
+                                  "recorder", "recording started"))
         else:
             self._claim_next()
 
