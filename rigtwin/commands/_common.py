@@ -7,6 +7,7 @@ import argparse
 import math
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar
 
 from rigtwin.errors import RigtwinError
@@ -106,3 +107,19 @@ mass_kg = float_in(0.0, 1000.0, name="mass_kg")
 chunk_seconds = float_in(0.0, 1.0, lo_open=True, name="chunk_seconds")
 trigger_pre_seconds = float_in(0.0, MAX_TRIGGER_S, name="trigger_pre_seconds")
 trigger_post_seconds = float_in(0.0, MAX_TRIGGER_S, lo_open=True, name="trigger_post_seconds")
+
+
+def add_dbc_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--dbc FILE``: the DBC decoding a python-can log's frames (default: the shipped one)."""
+    parser.add_argument("--dbc", type=Path, default=None, metavar="FILE",
+                        help="DBC decoding the frames of a CAN log (default: the shipped rig "
+                             "DBC; an MCAP recording carries its own decoded signals)")
+
+
+def add_filter_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--filter ID:MASK[,...]``: python-can's CAN id filters (``ID~MASK`` inverts)."""
+    parser.add_argument("--filter", action="append", default=None, metavar="ID:MASK",
+                        dest="can_filter",
+                        help="keep only frames with id & MASK == ID & MASK (hex, python-can "
+                             "syntax; ID~MASK keeps the others); comma-separated or repeated: "
+                             "any match keeps a frame")

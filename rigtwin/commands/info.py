@@ -1,4 +1,5 @@
-"""``rigtwin info``: summarise an MCAP recording (channels, counts, duration, drops, trigger)."""
+"""``rigtwin info``: summarise a recording (channels, counts, duration, drops, trigger): an MCAP
+file or any CAN log python-can reads (decoded on the fly with ``--dbc``)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from rigtwin.commands._common import run_reporting_errors
+from rigtwin.commands._common import add_dbc_argument, add_filter_argument, run_reporting_errors
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -17,9 +18,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Summarise a rig recording: channels and message counts, duration, dropped "
                     "frames and other counter anomalies per message, gaps, trigger time(s), "
                     "test metadata and attachments. Every chunk is CRC-checked and "
-                    "decompressed; exit 1 when one is damaged.",
+                    "decompressed; exit 1 when one is damaged. A CAN log (.asc .blf .log .csv "
+                    ".trc .db .mf4) is decoded on the fly as 'rigtwin import' would.",
     )
-    p.add_argument("file", type=Path, metavar="FILE.mcap")
+    p.add_argument("file", type=Path, metavar="FILE", help="MCAP recording or CAN log")
+    add_dbc_argument(p)
+    add_filter_argument(p)
     p.add_argument("--json", action="store_true", help="machine-readable JSON on stdout")
     return p
 
@@ -30,15 +34,18 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from daq.mcapio import read_info
+    from daq.canfilter import parse_filters
+    from daq.logsource import SOURCE_METADATA
     from daq.schema import SUMMARY_METADATA, TEST_METADATA
+    from daq.sourceinfo import recording_info
 
-    info = read_info(args.file)
+    info = recording_info(args.file, dbc=args.dbc, filters=parse_filters(args.can_filter))
+    log = info.metadata.get(SOURCE_METADATA) if info.chunk_count == 0 else None
     if args.json:
         print(json.dumps(info.to_json(), indent=2))
         return 1 if info.damaged else 0
-    print(f"file:      {info.path} ({info.file_size_bytes / 1e6:.2f} MB, "
-          f"{info.chunk_count} chunks)")
+    chunks = "" if log is not None else f", {info.chunk_count} chunks"
+    print(f"file:      {info.path} ({info.file_size_bytes / 1e6:.2f} MB{chunks})")
     print(f"duration:  {info.duration_s:.3f} s, {info.frames} raw frames, "
           f"{info.message_count} messages")
     print("channels:")
@@ -58,9 +65,13 @@ def _run(args: argparse.Namespace) -> int:
                                         "data)" if lost else ""))
     for g in lost:
         print(f"  {g.format(t0)}")
-    print(f"chunks:    {info.chunk_count} checked (CRC and decompression) in "
-          f"{info.verify_s:.3f} s: " + (f"{len(info.damaged)} DAMAGED" if info.damaged
-                                         else "all intact"))
+    if log is not None:
+        print(f"source:    {log['source_format']} log, sha256 {log['source_sha256']}, decoded "
+              f"with {log['dbc_file']}, times to {int(log['timestamp_resolution_ns']) // 1000} us")
+    else:
+        print(f"chunks:    {info.chunk_count} checked (CRC and decompression) in "
+              f"{info.verify_s:.3f} s: " + (f"{len(info.damaged)} DAMAGED" if info.damaged
+                                             else "all intact"))
     for d in info.damaged:
         rel = "" if t0 is None else f" (+{(d.start_ns - t0) / 1e9:.3f} .. " \
             f"+{(d.end_ns - t0) / 1e9:.3f} s)"
@@ -75,10 +86,12 @@ def _run(args: argparse.Namespace) -> int:
     else:
         print("trigger:   none")
     test = info.metadata.get(TEST_METADATA, {})
-    if test:
+    if test and log is None:
         print("test:      " + ", ".join(f"{k}={v}" for k, v in test.items() if v))
     summ = info.metadata.get(SUMMARY_METADATA)
-    if summ is None:
+    if log is not None:
+        pass  # a log has no summary record: everything above was computed from its frames
+    elif summ is None:
         print("summary:   missing (recording not closed?)")
     elif summ.get("recovered") == "true":
         print(f"summary:   recovered from {summ.get('recovered_from', '?')}")
