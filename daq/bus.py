@@ -1,8 +1,13 @@
 """Open any python-can interface the way python-can's own CLI does, and watch the bus health.
 
 ``-i socketcan -c vcan0 -b 1000000`` or a python-can config file (``--config FILE``, the
-``[default]`` section or ``--config-section``). ``socketcan``/``vcan0`` is the rig default,
-``virtual`` serves tests and the demo.
+``[default]`` section or ``--config-section``). Without ``-i`` (and no ``--config``) the bus comes
+from python-can's own configuration as ``python -m can.logger`` takes it: ``can.rc``, the
+``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE`` environment, ``~/.canrc``, ``can.ini``...
+(:func:`python_can_config`); only when that names no interface is ``socketcan``/``vcan0`` (the
+rig default) used. ``virtual`` serves tests and the demo. ``--filter`` (python-can's
+``can_id:can_mask``, ``~`` inverts) goes to the kernel on socketcan, else to python-can's
+software filter; an inverse filter on another interface is applied by :meth:`RigBus.recv`.
 
 On socketcan the receive path is our own ``recvmsg`` on python-can's raw socket, because
 python-can reads only the timestamp from the ancillary data: with ``SO_RXQ_OVFL`` enabled the
@@ -31,6 +36,7 @@ import can
 import can.cli
 import can.util
 
+from daq.canfilter import CanFilters, parse_filters
 from daq.errors import BusError, ConfigError
 
 DEFAULT_INTERFACE = "socketcan"
@@ -42,6 +48,7 @@ DEFAULT_RCVBUF_BYTES = 8 * 1024 * 1024
 _TIMESPEC = struct.Struct("@ll")
 _U32 = struct.Struct("@I")
 _IFF_UP = 0x1
+_CAN_INV_FILTER = 0x20000000
 _DOWN_ERRNOS = (errno.ENETDOWN, errno.ENODEV, errno.ENXIO)
 
 
@@ -57,10 +64,14 @@ class BusConfig:
     config_file: Path | None = None
     config_section: str = "default"
     extra: Mapping[str, Any] = field(default_factory=dict)
+    filters: CanFilters = field(default_factory=CanFilters)
 
     def resolve(self) -> dict[str, Any]:
-        """Merge file config (lowest), explicit options, and the rig defaults."""
+        """Merge python-can's configuration (without -i and --config) or the --config file
+        (lowest), explicit options, and the rig defaults."""
         cfg: dict[str, Any] = {}
+        if self.config_file is None and self.interface is None:
+            cfg.update(python_can_config())
         if self.config_file is not None:
             if not self.config_file.is_file():
                 raise ConfigError(f"{self.config_file}: python-can config file not found")
@@ -91,6 +102,33 @@ class BusConfig:
         return cfg
 
 
+#: where python-can looks, for the error messages
+_PYTHON_CAN_SOURCES = "can.rc, CAN_INTERFACE/CAN_CHANNEL/CAN_BITRATE, ~/.canrc, can.ini"
+
+
+def python_can_config() -> dict[str, Any]:
+    """The bus python-can's configuration names, as :func:`can.util.load_config` finds it
+    (first source wins: ``can.rc``, environment, config files), without python-can's
+    refusal of "no interface at all" (the rig default interface then applies)."""
+    merged: dict[str, Any] = {}
+    try:
+        sources = [dict(can.rc), can.util.load_environment_config(),
+                   can.util.load_file_config()]
+    except Exception as exc:  # a malformed ~/.canrc or can.ini
+        raise ConfigError(f"python-can configuration ({_PYTHON_CAN_SOURCES}): {exc}") from exc
+    for src in sources:
+        if "bustype" in src:  # python-can's legacy name
+            src.setdefault("interface", src.pop("bustype"))
+        for key, value in src.items():
+            if key not in merged and value not in (None, ""):
+                merged[key] = can.util.cast_from_string(value) if isinstance(value, str) \
+                    else value
+    if "interface" in merged and merged["interface"] not in can.VALID_INTERFACES:
+        raise ConfigError(f"python-can configuration ({_PYTHON_CAN_SOURCES}): unknown "
+                          f"interface {merged['interface']!r}")
+    return merged
+
+
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """python-can's bus options (``-i -c -b --fd --data_bitrate --bus-kwargs``) + ``--config``."""
     can.cli.add_bus_arguments(parser, group_title="bus (as python-can's CLI)")
@@ -109,6 +147,7 @@ def bus_config_from_args(ns: argparse.Namespace) -> BusConfig:
     if getattr(ns, "can_filters", None):
         extra["can_filters"] = ns.can_filters
     return BusConfig(
+        filters=parse_filters(getattr(ns, "can_filter", None)),
         interface=getattr(ns, "interface", None),
         channel=getattr(ns, "channel", None),
         bitrate=getattr(ns, "bitrate", None),
@@ -174,6 +213,7 @@ class RigBus:
         self._ovfl_reported = 0
         self._sock: socket.socket | None = None
         self._bus: can.BusABC | None = None
+        self._sw_filter: CanFilters | None = None
         self._bus = self._open()
         self._closed = False
 
@@ -183,6 +223,7 @@ class RigBus:
             bus = can.Bus(**self._kwargs)
         except (can.CanError, OSError, ValueError, ImportError) as exc:
             raise BusError(f"cannot open bus {self.channel_info}: {exc}") from exc
+        self._apply_filters(bus)
         self._sock = None
         sock = getattr(bus, "socket", None)
         if self.interface == "socketcan" and isinstance(sock, socket.socket):
@@ -196,6 +237,18 @@ class RigBus:
             except OSError:
                 self._sock = None  # kernel without SO_RXQ_OVFL: python-can's path
         return bus
+
+    def _apply_filters(self, bus: can.BusABC) -> None:
+        flt = self.config.filters
+        if not flt:
+            return
+        if self.interface == "socketcan":  # the kernel knows inverse filters (CAN_INV_FILTER)
+            bus.set_filters([{"can_id": f.can_id | (_CAN_INV_FILTER if f.inverse else 0),
+                              "can_mask": f.can_mask} for f in flt.filters])
+        elif flt.python_can() is not None:
+            bus.set_filters(flt.python_can())
+        else:
+            self._sw_filter = flt  # applied by recv()
 
     def _grow_rcvbuf(self, sock: socket.socket, size: int) -> None:
         """A large receive queue rides out scheduling hiccups (as ``candump -r``): the default
@@ -267,7 +320,11 @@ class RigBus:
         try:
             if self._sock is not None:
                 return self._recv_socketcan(self._sock, timeout)
-            return self.bus.recv(timeout)
+            msg = self.bus.recv(timeout)
+            if msg is not None and self._sw_filter is not None and \
+                    not self._sw_filter.matches(msg.arbitration_id):
+                return None  # filtered out: the caller sees an idle poll
+            return msg
         except can.CanOperationError as exc:
             if exc.error_code in _DOWN_ERRNOS:
                 self._went_down(str(exc), exc.error_code)

@@ -1,4 +1,4 @@
-"""Play an MCAP recording's raw frames onto any python-can bus with the original timing.
+"""Play a recording's raw frames (MCAP or any CAN log python-can reads) onto any python-can bus with the original timing.
 
 Like ``canplayer`` and ``ros2 bag play``: ``rate`` factor, ``loop``, ``start_offset_s``,
 ``duration_s`` and an id filter. Scheduling is absolute: frame k is due at
@@ -28,8 +28,8 @@ from typing import Any
 import can
 import numpy as np
 
+from daq.canfilter import CanFilters
 from daq.errors import BusError, ConfigError
-from daq.mcapio import iter_raw
 from daq.readers import open_source
 from daq.schema import RAW_TOPIC, RawFrame
 
@@ -43,6 +43,8 @@ class PlayConfig:
     duration_s: float | None = None
     include_ids: frozenset[int] | None = None
     exclude_ids: frozenset[int] = frozenset()
+    #: python-can style id filters (``--filter``), on top of the id lists
+    can_filter: CanFilters = CanFilters()
     #: busy-wait this long before each frame; 0.2 ms beats 1 ms on a loaded machine, where the
     #: scheduler treats a thread that never sleeps as a CPU hog and preempts it for whole slices
     spin_s: float = 2e-4
@@ -127,7 +129,8 @@ class PlayReport:
 def load_frames(path: str | Path) -> list[RawFrame]:
     """Every raw frame of a recording in file (receive) order, all in memory (tests, tools);
     the player streams instead. RecordingError names the file."""
-    return list(iter_raw(path))
+    with open_source(path) as src:
+        return list(src.frames())
 
 
 def select_frames(frames: Iterable[RawFrame], config: PlayConfig,
@@ -145,6 +148,8 @@ def select_frames(frames: Iterable[RawFrame], config: PlayConfig,
         if config.include_ids is not None and f.arbitration_id not in config.include_ids:
             continue
         if f.arbitration_id in config.exclude_ids:
+            continue
+        if config.can_filter and not config.can_filter.matches(f.arbitration_id):
             continue
         yield f
 
@@ -181,7 +186,7 @@ class Player:
 
     Parameters
     ----------
-    path : MCAP recording with a ``/can/raw`` channel.
+    path : MCAP recording with a ``/can/raw`` channel, or a CAN log (:func:`open_source`).
     bus : any python-can bus.
     config : rate, loop, offsets and filters.
     """
@@ -222,7 +227,8 @@ class Player:
     @property
     def frames(self) -> list[RawFrame]:
         """Frames of one pass after the filters (error frames included), read into memory."""
-        return list(select_frames(iter_raw(self.path), self.config, self._t0))
+        with open_source(self.path) as src:
+            return list(select_frames(src.frames(), self.config, self._t0))
 
     def _why_empty(self) -> str:
         cfg = self.config
@@ -369,10 +375,11 @@ class Player:
                 if self._t0 is not None:  # cut by time before decoding: an offset costs nothing
                     lo = self._t0 + round(cfg.start_offset_s * 1e9)
                     hi = None if cfg.duration_s is None else lo + round(cfg.duration_s * 1e9)
-                inc, exc = cfg.include_ids, cfg.exclude_ids
+                inc, exc, flt = cfg.include_ids, cfg.exclude_ids, cfg.can_filter
                 for t_ns, msg in src.bus_frames(lo, hi):
                     if (inc is not None and msg.arbitration_id not in inc) or \
-                            msg.arbitration_id in exc:
+                            msg.arbitration_id in exc or \
+                            (flt and not flt.matches(msg.arbitration_id)):
                         continue
                     selected += 1
                     if msg.is_error_frame:

@@ -10,7 +10,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
 
-from rigtwin.commands._common import float_in, nonneg_float, run_reporting_errors, wall_seconds
+from rigtwin.commands._common import (
+    add_filter_argument,
+    float_in,
+    nonneg_float,
+    run_reporting_errors,
+    wall_seconds,
+)
 
 EPILOG = """\
 examples:
@@ -18,10 +24,12 @@ examples:
   rigtwin play test.mcap -i socketcan -c can0 -b 1000000 --rate 0.5
   rigtwin play test.mcap --start-offset 1.0 --duration 2.0 --ids 110,120
   rigtwin play test.mcap -i virtual -c demo --loop --exclude-ids 300 --json
+  rigtwin play rig.blf --filter 100:700                  a CAN log; ids 100-1FF only
 
 Frames are scheduled on absolute times (frame k at start + (t_k - t_0) / rate), sleeping until
 0.2 ms before each frame and spinning the rest, so errors never accumulate. Ids are hex
-(as candump/canplayer). The report gives the timing error (actual send - scheduled) per frame as
+(as candump/canplayer); --ids 110 is --filter 110:1FFFFFFF. Without -i the bus comes from
+python-can's configuration (CAN_INTERFACE, ~/.canrc...), else socketcan vcan0. The report gives the timing error (actual send - scheduled) per frame as
 p50/p99/max. Ctrl-C stops and still prints the report.
 """
 
@@ -31,12 +39,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(
         prog="rigtwin play",
-        description="Play the raw CAN frames of an MCAP recording onto a bus, like canplayer "
-        "and 'ros2 bag play'.",
+        description="Play the raw CAN frames of a recording (MCAP or a CAN log: .asc .blf "
+        ".log .csv .trc .db .mf4) onto a bus, like canplayer and 'ros2 bag play'.",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("input", type=Path, metavar="IN.mcap", help="recording to play")
+    p.add_argument("input", type=Path, metavar="IN", help="recording or CAN log to play")
     add_bus_arguments(p)
     p.add_argument("--rate", type=float_in(1e-3, 1e3), default=1.0, metavar="F",
                    help="playback speed factor: 2 plays twice as fast (default: %(default)s)")
@@ -50,6 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="play only these ids (hex, e.g. 110,120)")
     ids.add_argument("--exclude-ids", default=None, metavar="ID,ID...",
                      help="play every id except these (hex)")
+    add_filter_argument(p)
     p.add_argument("--realtime", action="store_true",
                    help="play from a SCHED_FIFO thread where permitted (as 'chrt -f 10'), so "
                         "other load cannot delay frames")
@@ -63,7 +72,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from daq.bus import RigBus, bus_config_from_args
+    from daq.canfilter import parse_filters
     from daq.play import PlayConfig, Player, parse_ids
 
     config = PlayConfig(
@@ -74,8 +86,11 @@ def _run(args: argparse.Namespace) -> int:
         include_ids=parse_ids(args.ids),
         exclude_ids=parse_ids(args.exclude_ids) or frozenset(),
         realtime=args.realtime,
+        can_filter=parse_filters(args.can_filter),
     )
-    with RigBus(bus_config_from_args(args)) as bus, Player(args.input, bus.bus, config) as rp:
+    # the filter selects what is played, not what the (send-only) bus would receive
+    bus_config = replace(bus_config_from_args(args), filters=parse_filters(None))
+    with RigBus(bus_config) as bus, Player(args.input, bus.bus, config) as rp:
         old = {}
         if threading.current_thread() is threading.main_thread():
 

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from rigtwin.commands._common import (
+    add_filter_argument,
     chunk_seconds,
     int_in,
     mass_kg,
@@ -27,6 +28,12 @@ examples:
   rigtwin record -c vcan0 -o drop.mcap --trigger any --pre 1 --post 5 \\
       --test-id 12 --experiment drop --mass-left 10 --mass-right 10 --operator kim
   rigtwin record -c vcan0 -o slow.mcap --sample-rate STRAIN=200 --sample-rate ACCEL=200
+  CAN_INTERFACE=virtual CAN_CHANNEL=rig rigtwin record -o t.mcap --filter 100:700
+
+Without -i (and no --config) the bus comes from python-can's configuration as
+'python -m can.logger' takes it (CAN_INTERFACE/CAN_CHANNEL/CAN_BITRATE, ~/.canrc, can.ini),
+else socketcan vcan0. --filter ID:MASK keeps the frames python-can's filter passes (in the
+kernel on socketcan; ID~MASK inverts).
 
 Without --trigger everything is recorded until SIGINT/SIGTERM or --duration. With --trigger the
 recorder arms on the torsion-bar release (magnet falling edge in RIG_STATUS, 'release'), on the
@@ -55,6 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_bus_arguments(p)
+    add_filter_argument(p)
     p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.mcap",
                    help="output MCAP file")
     add_force_argument(p, "recordings (OUT and, with --trigger, OUT-NNN.mcap)")
