@@ -245,8 +245,8 @@ class RigBus:
         if self.interface == "socketcan":  # the kernel knows inverse filters (CAN_INV_FILTER)
             bus.set_filters([{"can_id": f.can_id | (_CAN_INV_FILTER if f.inverse else 0),
                               "can_mask": f.can_mask} for f in flt.filters])
-        elif flt.python_can() is not None:
-            bus.set_filters(flt.python_can())
+        elif (as_python_can := flt.python_can()) is not None:
+            bus.set_filters(as_python_can)
         else:
             self._sw_filter = flt  # applied by recv()
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
+from can.typechecking import CanFilter as PyCanFilter
+
 from daq.errors import ConfigError
 
 CAN_EFF_MASK = 0x1FFFFFFF
@@ -46,12 +48,12 @@ class CanFilters:
     def text(self) -> str:
         return ",".join(f.text() for f in self.filters)
 
-    def python_can(self) -> list[dict[str, int]] | None:
+    def python_can(self) -> list[PyCanFilter] | None:
         """As python-can ``can_filters`` for a bus, or None when one is inverse (python-can's
         software filter cannot express it: the caller filters itself)."""
         if any(f.inverse for f in self.filters):
             return None
-        return [{"can_id": f.can_id, "can_mask": f.can_mask} for f in self.filters]
+        return [PyCanFilter(can_id=f.can_id, can_mask=f.can_mask) for f in self.filters]
 
 
 def parse_filters(items: str | Iterable[str] | None) -> CanFilters:

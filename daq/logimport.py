@@ -22,7 +22,6 @@ from daq.logsource import LogSource
 from daq.outputs import check_output
 from daq.recorder import Recorder, RecordingSummary
 
-
 PROGRESS_STEP = 2048  # frames per progress callback
 
 

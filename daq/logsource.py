@@ -17,6 +17,7 @@ files python-can writes) plus µs offsets.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import heapq
 import io
@@ -312,7 +313,5 @@ class LogSource:
 
 
 def _stop(reader: Any) -> None:
-    try:
+    with contextlib.suppress(Exception):  # closing a reader that failed part-way
         reader.stop()
-    except Exception:  # pragma: no cover - closing a reader that failed part-way
-        pass

@@ -1,4 +1,5 @@
-"""Play a recording's raw frames (MCAP or any CAN log python-can reads) onto any python-can bus with the original timing.
+"""Play a recording's raw frames (MCAP or any CAN log python-can reads) onto any python-can bus
+with the original timing.
 
 Like ``canplayer`` and ``ros2 bag play``: ``rate`` factor, ``loop``, ``start_offset_s``,
 ``duration_s`` and an id filter. Scheduling is absolute: frame k is due at
@@ -21,7 +22,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Collection, Generator, Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +45,7 @@ class PlayConfig:
     include_ids: frozenset[int] | None = None
     exclude_ids: frozenset[int] = frozenset()
     #: python-can style id filters (``--filter``), on top of the id lists
-    can_filter: CanFilters = CanFilters()
+    can_filter: CanFilters = field(default_factory=CanFilters)
     #: busy-wait this long before each frame; 0.2 ms beats 1 ms on a loaded machine, where the
     #: scheduler treats a thread that never sleeps as a CPU hog and preempts it for whole slices
     spin_s: float = 2e-4

@@ -29,8 +29,9 @@ examples:
 Frames are scheduled on absolute times (frame k at start + (t_k - t_0) / rate), sleeping until
 0.2 ms before each frame and spinning the rest, so errors never accumulate. Ids are hex
 (as candump/canplayer); --ids 110 is --filter 110:1FFFFFFF. Without -i the bus comes from
-python-can's configuration (CAN_INTERFACE, ~/.canrc...), else socketcan vcan0. The report gives the timing error (actual send - scheduled) per frame as
-p50/p99/max. Ctrl-C stops and still prints the report.
+python-can's configuration (CAN_INTERFACE, ~/.canrc...), else socketcan vcan0. The report
+gives the timing error (actual send - scheduled) per frame as p50/p99/max. Ctrl-C stops and
+still prints the report.
 """
 
 
