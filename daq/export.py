@@ -9,6 +9,7 @@ the output's suffix picks one (:func:`format_for`).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +36,16 @@ def _candump(path: Path) -> Any:
     return can.CanutilsLogWriter(path, channel="can0")
 
 
+class _SqliteWriter(can.SqliteWriter):
+    """python-can 4.6's SqliteWriter drops what is still queued when stop() comes while its
+    thread writes a full batch: wait for the queue to drain first."""
+
+    def stop(self) -> None:
+        while not self.buffer.empty() and self._writer_thread.is_alive():
+            time.sleep(0.01)
+        super().stop()
+
+
 EXPORT_FORMATS: dict[str, ExportFormat] = {
     "candump": ExportFormat("candump", ".log", _candump, "candump -L log (canplayer input)"),
     "asc": ExportFormat("asc", ".asc", can.ASCWriter, "Vector ASCII log"),
@@ -42,7 +53,7 @@ EXPORT_FORMATS: dict[str, ExportFormat] = {
     "csv": ExportFormat("csv", ".csv", can.CSVWriter, "python-can CSV"),
     "trc": ExportFormat("trc", ".trc", can.TRCWriter,
                         "PEAK trace 2.1 (no remote or error frames: python-can skips them)"),
-    "db": ExportFormat("db", ".db", can.SqliteWriter, "python-can SQLite"),
+    "db": ExportFormat("db", ".db", _SqliteWriter, "python-can SQLite"),
     "signals-csv": ExportFormat("signals-csv", ".csv", None,
                                 "decoded signals, one column per signal (physical units)"),
     "parquet": ExportFormat("parquet", ".parquet", None,

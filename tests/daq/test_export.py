@@ -30,13 +30,18 @@ def recording(make_frame: MakeFrame, tmp_path: Path) -> Path:
     return path
 
 
-@pytest.mark.parametrize("fmt", sorted(EXPORT_FORMATS))
+FRAME_FORMATS = sorted(n for n, f in EXPORT_FORMATS.items() if f.factory is not None)
+
+
+@pytest.mark.parametrize("fmt", FRAME_FORMATS)
 def test_export_round_trips_through_python_can(recording: Path, tmp_path: Path,
                                                fmt: str) -> None:
     out, n = export(recording, fmt, tmp_path / f"out{EXPORT_FORMATS[fmt].suffix}")
     raw = list(mcapio.iter_raw(recording))
     assert n == len(raw) == 601
     back = list(can.LogReader(out))
+    if fmt == "trc":  # python-can's TRC writer skips remote and error frames: none here
+        assert not any(f.is_remote_frame or f.is_error_frame for f in raw)
     assert [(m.arbitration_id, bytes(m.data), m.is_extended_id) for m in back] == [
         (f.arbitration_id, f.data, f.is_extended_id) for f in raw]
     # relative timing survives (ASC stores times relative to the start)
@@ -47,7 +52,10 @@ def test_export_round_trips_through_python_can(recording: Path, tmp_path: Path,
 
 def test_export_cli_and_errors(recording: Path, tmp_path: Path,
                                capsys: pytest.CaptureFixture[str]) -> None:
-    assert export_cmd.main([str(recording), "--format", "candump"]) == 0
+    with pytest.raises(SystemExit):  # beside the input only when asked
+        export_cmd.main([str(recording), "--format", "candump"])
+    capsys.readouterr()
+    assert export_cmd.main([str(recording), "--format", "candump", "--beside"]) == 0
     default_out = recording.with_suffix(".log")
     assert default_out.exists() and "exported 601 frames" in capsys.readouterr().out
     first = default_out.read_text().splitlines()[0]
