@@ -213,3 +213,19 @@ def test_time_range_of_a_filtered_log_reads_the_file(small: Path, tmp_path: Path
         t = [f.t_ns for f in src.frames()]
         assert src.time_range_ns() == (t[0], t[-1])
         assert src.metadata()[TEST_METADATA]["dbc_file"] == "rig.dbc"
+
+
+def test_play_a_log_through_a_filter(small: Path, tmp_path: Path, vchannel: str) -> None:
+    from daq.play import PlayConfig, Player
+
+    log, _ = export(small, "blf", tmp_path / "x.blf")
+    flt = parse_filters("120:7FF")
+    want = [bytes(m.data) for m in can.LogReader(log) if m.arbitration_id == 0x120]
+    with can.Bus(interface="virtual", channel=vchannel) as tx, \
+            can.Bus(interface="virtual", channel=vchannel) as rx:
+        report = Player(log, tx, PlayConfig(rate=20.0, can_filter=flt)).run()
+        got = []
+        while (m := rx.recv(0.0)) is not None:
+            got.append(m)
+    assert report.frames_sent == len(want) == 200
+    assert [bytes(m.data) for m in got] == want and {m.arbitration_id for m in got} == {0x120}
