@@ -7,10 +7,10 @@ overlapping the current position).
 ``rigtwin play`` streams :meth:`RecordingSource.frames`; ``rigtwin replay`` reads
 :meth:`RecordingSource.samples` over the analysis window only; ``export`` and ``info`` stream.
 
-Today the one implementation is :class:`daq.mcapio.McapSource` (the JSON MCAP the recorder
-writes). A later format (protobuf MCAP, or BLF/ASC/candump/MF4 through python-can's
-``LogReader``, decoded with :class:`daq.codec.Codec`) plugs in by implementing the protocol
-and a branch in :func:`daq.readers.open_source`.
+The implementations: :class:`daq.mcapio.McapSource` (the MCAP the recorder writes) and
+:class:`daq.logsource.LogSource` (any log python-can's ``LogReader`` reads: BLF, ASC, candump,
+CSV, TRC, SQLite, MF4, decoded with :class:`daq.codec.Codec`). Another format plugs in by
+implementing the protocol and a branch in :func:`daq.readers.open_source`.
 
 Lost data is described format-neutrally by :class:`DataGap` records, built from the events by
 :func:`data_gaps`: a chunk that ``rigtwin recover`` had to skip, a time gap (the sender stalled,

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 from daq.errors import DaqError
 from daq.outputs import add_force_argument
-from rigtwin.commands._common import run_reporting_errors
+from rigtwin.commands._common import add_dbc_argument, run_reporting_errors
 from twin.analysis.testrun import TWIST_CHANNELS, TestRun
 from twin.errors import TwinError
 
@@ -38,6 +38,7 @@ examples:
   rigtwin replay rec.mcap --calibration gauges.toml --write-sim out.mcap
   rigtwin replay rec.mcap --save-calibration gauges.toml   # keep the load-step gains
   rigtwin replay drops/*.mcap --report                       # a series of tests, one table
+  rigtwin replay test.blf --dbc amps.dbc --report            # a CAN log, decoded on the fly
 """
 
 
@@ -53,9 +54,11 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("recordings", type=Path, nargs="+", metavar="REC.mcap",
-                   help="MCAP recording(s) made by 'rigtwin record' or 'rigtwin live'; with "
+    p.add_argument("recordings", type=Path, nargs="+", metavar="REC",
+                   help="MCAP recording(s) made by 'rigtwin record' or 'rigtwin live', or CAN "
+                        "logs (.blf .asc .log .csv .trc .db .mf4, decoded with --dbc); with "
                         "several, each gets its outputs beside it and a table compares them")
+    add_dbc_argument(p)
     p.add_argument("--rrd", nargs="?", type=Path, const=True, default=None, metavar="OUT.rrd",
                    help="write the Rerun recording with the dashboard blueprint")
     p.add_argument("--report", nargs="?", type=Path, const=True, default=None,
@@ -139,7 +142,7 @@ def request_from_args(args: argparse.Namespace, rec: Path) -> ReplayRequest:
         recording=rec, rrd=args.rrd, report=args.report, write_sim=args.write_sim,
         summary=args.summary, calibration=args.calibration,
         save_calibration=args.save_calibration, model=args.model, params=args.params,
-        solver=args.solver, allow_gaps=args.allow_gaps, force=args.force,
+        solver=args.solver, allow_gaps=args.allow_gaps, force=args.force, dbc=args.dbc,
     )
 
 

@@ -67,5 +67,5 @@ def test_inverse_filter_off_socketcan_is_applied_by_recv(no_config: Path, vchann
 def test_a_bad_configured_interface_is_named(no_config: Path,
                                              monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("CAN_INTERFACE", "nosuchbus")
-    with pytest.raises(ConfigError, match="CAN_INTERFACE.*'nosuchbus'"):
+    with pytest.raises(ConfigError, match=r"CAN_INTERFACE.*'nosuchbus'"):
         BusConfig().resolve()

@@ -229,3 +229,31 @@ def test_play_a_log_through_a_filter(small: Path, tmp_path: Path, vchannel: str)
             got.append(m)
     assert report.frames_sent == len(want) == 200
     assert [bytes(m.data) for m in got] == want and {m.arbitration_id for m in got} == {0x120}
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".csv"])
+def test_signal_table_holds_what_cantools_decodes(small: Path, tmp_path: Path, db: object,
+                                                  suffix: str) -> None:
+    from rigtwin.commands import export as export_cmd
+
+    out = tmp_path / f"sig{suffix}"
+    assert export_cmd.main([str(small), "-o", str(out), "--signals", "-q",
+                            "--message", "STRAIN"]) == 0
+    frames = [f for f in mcapio.iter_raw(small) if f.arbitration_id == 0x110]
+    ref = [db.decode_message(0x110, f.data) for f in frames]  # type: ignore[attr-defined]
+    if suffix == ".parquet":
+        import pyarrow.parquet as pq
+
+        table = pq.read_table(out)
+        col = table.column("STRAIN.axle_right_mV").to_pylist()
+        assert table.schema.field("STRAIN.axle_right_mV").metadata == {b"unit": b"mV"}
+        t_ns = table.column("t_ns").to_pylist()
+    else:
+        import csv
+
+        with open(out, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        col = [float(r["STRAIN.axle_right_mV"]) for r in rows]
+        t_ns = [int(r["t_ns"]) for r in rows]
+    assert col == [r["axle_right_mV"] for r in ref]
+    assert t_ns == sorted(t_ns) and len(t_ns) == 200

@@ -244,11 +244,13 @@ ANALYSIS_POST_S = 10.0
 
 
 def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
-                  post_s: float = ANALYSIS_POST_S) -> MeasuredTest:
+                  post_s: float = ANALYSIS_POST_S,
+                  dbc: str | Path | None = None) -> MeasuredTest:
     """Read a rig recording into a :class:`MeasuredTest`.
 
     Only the samples from ``pre_s`` before to ``post_s`` after the recorded release are read
     (for MCAP, only the chunks holding them), so memory follows the window, not the file.
+    A CAN log (BLF, ASC, candump...) is decoded on the fly with ``dbc`` (default: shipped).
 
     Raises
     ------
@@ -258,7 +260,7 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
     """
     p = Path(path)
     try:
-        with open_source(p) as src:
+        with open_source(p, dbc=dbc) as src:
             events = tuple(src.events())
             records = src.metadata()
             status = None

@@ -45,6 +45,7 @@ class ReplayRequest:
     solver: str = "exact"
     allow_gaps: bool = False  # run across gaps in the analysis window (they are marked)
     force: bool = False  # replace existing outputs
+    dbc: Path | None = None  # decodes a CAN log (an MCAP carries its decoded signals)
 
     def outputs(self) -> dict[str, Path]:
         """Every file this replay writes, by the option that names it."""
@@ -140,12 +141,12 @@ def replay_to_files(request: ReplayRequest,
     rec = req.recording
     force = req.force
     outs = req.outputs()
-    inputs = [p for p in (rec, req.calibration, req.params) if p is not None]
+    inputs = [p for p in (rec, req.calibration, req.params, req.dbc) if p is not None]
     for what, path in outs.items():  # all of them before the (slow) run
         check_output(path, force=force, inputs=inputs, what=what)
     sensor_map = load_sensor_map(req.calibration) if req.calibration else None
     t0 = time.perf_counter()
-    measured = load_measured(rec)
+    measured = load_measured(rec, dbc=req.dbc)
     if measured.gaps:
         release_ns = measured.release_t_ns
         listed = "; ".join(g.format(release_ns) for g in measured.gaps[:3]) + \
