@@ -32,6 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
                "run the twin against a recording: dashboard (.rrd), report, summary"),
     "live": ("rigtwin.commands.live", "record a live test and run the twin and dashboard in step"),
     "view": ("rigtwin.commands.view", "open a dashboard .rrd (native, or web on 127.0.0.1)"),
+    "completion": ("rigtwin.commands.completion", "print a shell completion script (bash, zsh)"),
 }
 
 
