@@ -197,6 +197,11 @@ def _run(args: argparse.Namespace) -> int:
             print(f"rigtwin replay: error: {flags} with a path needs a single recording "
                   "(with several, outputs go beside each)", file=sys.stderr)
             return 2
+    logs = [r for r in recordings if r.suffix.lower() != ".mcap"]
+    if args.write_sim is not None and logs:
+        print(f"rigtwin replay: error: --write-sim copies an MCAP recording, {logs[0]} is not "
+              f"one; 'rigtwin import {logs[0]}' makes it one", file=sys.stderr)
+        return 2
     failed = 0
     rows: list[str] = []
     for rec in recordings:
