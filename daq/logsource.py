@@ -18,6 +18,7 @@ files python-can writes) plus µs offsets.
 from __future__ import annotations
 
 import contextlib
+import gzip
 import hashlib
 import heapq
 import io
@@ -27,6 +28,8 @@ from pathlib import Path
 from typing import Any
 
 import can
+from can.io.generic import TextIOMessageReader
+from can.io.player import MESSAGE_READERS
 
 from daq.canfilter import CanFilters
 from daq.codec import Codec, CodecEvent, DecodedSample
@@ -133,8 +136,15 @@ class LogSource:
 
     # ----------------------------------------------------------------- reading
     def _reader(self) -> Any:
+        kwargs = dict(self.format.reader_kwargs or {})
         try:
-            return can.LogReader(self.path, **dict(self.format.reader_kwargs or {}))
+            if self.path.suffix.lower() != ".gz":
+                return can.LogReader(self.path, **kwargs)
+            # python-can's LogReader drops the reader's options for a .gz: open it here
+            reader_type = MESSAGE_READERS[self.format.suffix]
+            text = issubclass(reader_type, TextIOMessageReader)
+            gz = gzip.open(self.path, "rt" if text else "rb")  # noqa: SIM115 - reader's stop()
+            return reader_type(gz, **kwargs)  # type: ignore[arg-type]  # readers take files
         except ImportError as exc:
             raise RecordingError(f"{self.path}: reading {self.format.name} needs an optional "
                                  f"package ({exc.name or exc}); pip install 'python-can[mf4]'"

@@ -257,3 +257,40 @@ def test_signal_table_holds_what_cantools_decodes(small: Path, tmp_path: Path, d
         t_ns = [int(r["t_ns"]) for r in rows]
     assert col == [r["axle_right_mV"] for r in ref]
     assert t_ns == sorted(t_ns) and len(t_ns) == 200
+
+
+def test_reading_a_log_holds_a_bounded_part_of_it(tmp_path: Path, make_frame: MakeFrame) -> None:
+    import tracemalloc
+
+    def write(n: int) -> Path:
+        path = tmp_path / f"{n}.log"
+        w = can.CanutilsLogWriter(path, channel="can0")
+        for i in range(n):
+            w.on_message_received(make_frame("STRAIN", 1_700_000_000.0 + i * 5e-4, i))
+        w.stop()
+        return path
+
+    def peak(path: Path) -> int:
+        with LogSource(path) as src:
+            tracemalloc.start()
+            for _s in src.samples():
+                pass
+            _cur, top = tracemalloc.get_traced_memory()
+            tracemalloc.stop()
+        return top
+
+    short, long = write(1_500), write(6_000)  # 0.75 s and 3 s of 2 kHz samples
+    # the reorder heap holds REORDER_HORIZON_NS (1 s) of samples whatever the length: a log
+    # four times longer may not need much more (a full load would need four times as much)
+    assert peak(long) < 2 * peak(short)
+
+
+def test_a_gzipped_log_is_read_like_the_plain_one(small: Path, tmp_path: Path) -> None:
+    import gzip
+
+    log, _ = export(small, "asc", tmp_path / "x.asc")
+    gz = tmp_path / "x.asc.gz"
+    gz.write_bytes(gzip.compress(log.read_bytes()))
+    with LogSource(log) as plain, open_source(gz) as packed:
+        assert list(packed.frames()) == list(plain.frames())
+        assert packed.time_range_ns() == plain.time_range_ns()
