@@ -9,6 +9,7 @@ metadata names the source file, its sha256, its format and the DBC.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -66,8 +67,11 @@ def import_log(log: str | Path, out: str | Path, *, dbc: str | Path | None = Non
 
     ``progress(n)`` is called with the frames read since the last call (python-can's readers
     do not tell their file position, so there is no total). ``out`` must not exist unless
-    ``force``, and is never the log itself.
+    ``force``, and is never the log itself; a log that fails to read part-way leaves no
+    output.
     """
+    if Path(log).suffix.lower() == ".mcap":
+        raise ConfigError(f"{log}: already an MCAP recording; nothing to import")
     src = LogSource(log, dbc=dbc, channel_map=channel_map, filters=filters)
     out = Path(out)
     check_output(out, force=force, inputs=(src.path,), what="import")
@@ -78,11 +82,19 @@ def import_log(log: str | Path, out: str | Path, *, dbc: str | Path | None = Non
                        extra_metadata=meta,
                        config={"import": meta}) as rec:
         n = 0
-        for t_ns, m in src.messages():
-            rec.on_frame(_rx(m, t_ns))
-            n += 1
-            if progress is not None and n % PROGRESS_STEP == 0:
-                progress(PROGRESS_STEP)
+        try:
+            for t_ns, m in src.messages():
+                rec.on_frame(_rx(m, t_ns))
+                n += 1
+                if progress is not None and n % PROGRESS_STEP == 0:
+                    progress(PROGRESS_STEP)
+        except BaseException:
+            # a log unreadable part-way (or Ctrl-C): no half import left looking complete
+            with contextlib.suppress(Exception):
+                rec.close()
+            with contextlib.suppress(OSError):
+                out.unlink()
+            raise
         summary = rec.close()
     if progress is not None and n % PROGRESS_STEP:
         progress(n % PROGRESS_STEP)

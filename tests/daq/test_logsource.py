@@ -294,3 +294,13 @@ def test_a_gzipped_log_is_read_like_the_plain_one(small: Path, tmp_path: Path) -
     with LogSource(log) as plain, open_source(gz) as packed:
         assert list(packed.frames()) == list(plain.frames())
         assert packed.time_range_ns() == plain.time_range_ns()
+
+
+def test_a_log_broken_part_way_leaves_no_import(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.log"
+    bad.write_text("(1700000000.000000) can0 123#0011\n(17000x) can0 12G#zz\n")
+    out = tmp_path / "bad.mcap"
+    assert import_cmd.main([str(bad), "-o", str(out), "-q"]) == 1
+    assert not out.exists()
+    with pytest.raises(ConfigError, match="already an MCAP"):
+        import_log(SHIPPED, tmp_path / "x.mcap")
