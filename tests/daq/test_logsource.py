@@ -304,3 +304,44 @@ def test_a_log_broken_part_way_leaves_no_import(tmp_path: Path) -> None:
     assert not out.exists()
     with pytest.raises(ConfigError, match="already an MCAP"):
         import_log(SHIPPED, tmp_path / "x.mcap")
+
+
+FOREIGN_DBC = """VERSION ""
+
+NS_ :
+
+BS_:
+
+BU_: AMP
+
+BO_ 768 AMP_FORCE: 4 AMP
+ SG_ force_N : 0|16@1- (0.1,0) [-3276.8|3276.7] "N" Vector__XXX
+ SG_ temp_C : 16|8@1+ (0.5,-20) [-20|107.5] "degC" Vector__XXX
+
+"""
+
+
+def test_import_with_your_own_dbc(tmp_path: Path) -> None:
+    import cantools
+
+    dbc = tmp_path / "amps.dbc"
+    dbc.write_text(FOREIGN_DBC)
+    db = cantools.database.load_file(str(dbc))
+    msg = db.get_message_by_name("AMP_FORCE")
+    log = tmp_path / "amps.log"
+    w = can.CanutilsLogWriter(log, channel="can1")
+    values = [(-100.0 + 3.3 * i, 20.0 + 0.5 * (i % 40)) for i in range(300)]
+    for i, (f, t) in enumerate(values):
+        w.on_message_received(can.Message(
+            timestamp=1_700_000_000.0 + i * 0.01, arbitration_id=0x300, is_extended_id=False,
+            data=msg.encode({"force_N": f, "temp_C": t})))
+    w.stop()
+    out = tmp_path / "amps.mcap"
+    assert import_cmd.main([str(log), "-o", str(out), "--dbc", str(dbc), "-q"]) == 0
+    got = list(mcapio.iter_samples(out, ["AMP_FORCE"]))
+    ref = [db.decode_message(0x300, m.data) for m in can.LogReader(log)]
+    assert [s.values["force_N"] for s in got] == [r["force_N"] for r in ref]
+    assert [s.values["temp_C"] for s in got] == [r["temp_C"] for r in ref]
+    assert got[0].counter is None  # no counter signal: no counter checks, nothing dropped
+    assert mcapio.read_test_metadata(out)["dbc_file"] == "amps.dbc"
+    assert mcapio.read_attachments(out)["rig.dbc"].decode() == FOREIGN_DBC
