@@ -3,7 +3,8 @@
 ``-i socketcan -c vcan0 -b 1000000`` or a python-can config file (``--config FILE``, the
 ``[default]`` section or ``--config-section``). Without ``-i`` (and no ``--config``) the bus comes
 from python-can's own configuration as ``python -m can.logger`` takes it: ``can.rc``, the
-``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE`` environment, ``~/.canrc``, ``can.ini``...
+``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE`` environment, ``~/.canrc`` and the other
+files python-can reads (``can.ini`` on Windows)
 (:func:`python_can_config`); only when that names no interface is ``socketcan``/``vcan0`` (the
 rig default) used. ``virtual`` serves tests and the demo. ``--filter`` (python-can's
 ``can_id:can_mask``, ``~`` inverts) goes to the kernel on socketcan, else to python-can's
@@ -103,7 +104,7 @@ class BusConfig:
 
 
 #: where python-can looks, for the error messages
-_PYTHON_CAN_SOURCES = "can.rc, CAN_INTERFACE/CAN_CHANNEL/CAN_BITRATE, ~/.canrc, can.ini"
+_PYTHON_CAN_SOURCES = "can.rc, CAN_INTERFACE/CAN_CHANNEL/CAN_BITRATE, ~/.canrc"
 
 
 def python_can_config() -> dict[str, Any]:

@@ -31,7 +31,7 @@ examples:
   CAN_INTERFACE=virtual CAN_CHANNEL=rig rigtwin record -o t.mcap --filter 100:700
 
 Without -i (and no --config) the bus comes from python-can's configuration as
-'python -m can.logger' takes it (CAN_INTERFACE/CAN_CHANNEL/CAN_BITRATE, ~/.canrc, can.ini),
+'python -m can.logger' takes it (CAN_INTERFACE/CAN_CHANNEL/CAN_BITRATE, ~/.canrc),
 else socketcan vcan0. --filter ID:MASK keeps the frames python-can's filter passes (in the
 kernel on socketcan; ID~MASK inverts).
 
