@@ -40,16 +40,23 @@ from daq.errors import RecordingError
 from daq.mcapio import Event
 from daq.readers import open_source
 from daq.source import DataGap, data_gaps
+from twin.analysis.rigfile import (
+    ACCEL_MESSAGE,
+    STATUS_MESSAGE,
+    STRAIN_MESSAGE,
+    RigDescription,
+    shipped_rig,
+)
 from twin.analysis.testrun import TEST_STATE_ROCKING
+from twin.analysis.testsheet import TestFacts
 from twin.errors import MeasurementError
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 TEST_METADATA = "rigtwin.test"
-STATUS_MESSAGE = "RIG_STATUS"
-STRAIN_MESSAGE = "STRAIN"
-ACCEL_MESSAGE = "ACCEL"
+# STATUS_MESSAGE, STRAIN_MESSAGE, ACCEL_MESSAGE (imported above) name the canonical layout the
+# blocks are in whatever the rig's DBC (twin.analysis.rigfile); other modules import them here
 BAR_ACCEL_SIGNALS: tuple[str, ...] = ("bar_left_m_per_s2", "bar_right_m_per_s2")
 STRAIN_SIGNAL_NAMES: tuple[str, ...] = ("axle_left_mV", "axle_right_mV", "output_shaft_mV")
 MAGNET_SIGNALS: tuple[str, ...] = ("magnet_left", "magnet_right")
@@ -118,6 +125,10 @@ class MeasuredTest:
     release_estimates_ns: dict[str, int] = field(default_factory=dict)
     #: lost data (skipped chunks, time gaps, dropped frames) overlapping the samples read
     gaps: tuple[DataGap, ...] = ()
+    #: where each figure came from: ``mass_left_kg``/``mass_right_kg``/``arm_length_m``/``experiment``/``test_id``
+    #: -> RIG_STATUS, metadata, the command line, a test sheet line or "not given"; ``release``
+    #: -> the method; ``rig`` -> the rig file
+    provenance: dict[str, str] = field(default_factory=dict)
 
     def block(self, message: str) -> SignalBlock:
         try:
@@ -234,7 +245,8 @@ def _experiment(path: Path, meta: dict[str, str], status: dict[str, float],
     if max(masses) > 0:
         return "mass-release-2" if max(masses) >= 12.5 else "mass-release-1"
     raise MeasurementError(f"{path}: cannot tell the experiment (no 'experiment' metadata, "
-                           "no masses and no rocking state in RIG_STATUS)")
+                           "no masses and no rocking state in RIG_STATUS; replay takes it from --experiment "
+                           "or --sheet)")
 
 
 #: the analysis window read around the recorded release: rocking needs its pre-trigger time
@@ -244,11 +256,20 @@ ANALYSIS_POST_S = 10.0
 
 
 def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
-                  post_s: float = ANALYSIS_POST_S) -> MeasuredTest:
+                  post_s: float = ANALYSIS_POST_S, rig: RigDescription | None = None,
+                  facts: TestFacts | None = None) -> MeasuredTest:
     """Read a rig recording into a :class:`MeasuredTest`.
 
     Only the samples from ``pre_s`` before to ``post_s`` after the recorded release are read
     (for MCAP, only the chunks holding them), so memory follows the window, not the file.
+
+    ``rig`` says which recorded signal is which measurement (default: the shipped rig); the
+    blocks come out in the canonical layout (:meth:`RigDescription.canonical_blocks`).
+    ``facts`` are what the operator gives (masses, arm, experiment, test id): they win over
+    the recording. Where each figure came from is in :attr:`MeasuredTest.provenance`. With no
+    release event and no magnet edge (a rig without a status message), the release is searched
+    in the whole recording: the bar-accelerometer knock, else the strain step
+    (:func:`coarse_release_ns`), then refined as usual.
 
     Raises
     ------
@@ -257,16 +278,28 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
         samples, or no release can be found.
     """
     p = Path(path)
+    rig = rig or shipped_rig()
+    facts = facts or TestFacts()
+    searched = False
     try:
         with open_source(p) as src:
             events = tuple(src.events())
             records = src.metadata()
             status = None
             if not any(e.kind in ("release", "trigger") for e in events):
-                status = _blocks(src.samples([STATUS_MESSAGE])).get(STATUS_MESSAGE)
-            raw_ns, trigger_ns = _raw_release_ns(p, events, status)
+                status = _read(src, rig, STATUS_MESSAGE).get(STATUS_MESSAGE)
+            if _has_release(events, status):
+                raw_ns, trigger_ns = _raw_release_ns(p, events, status)
+            else:
+                if facts.experiment == "rocking":
+                    raise MeasurementError(
+                        f"{p}: no release event and no magnet edge: the hands-off of a "
+                        "rocking test cannot be found in the data")
+                raw_ns, trigger_ns = coarse_release_ns(p, _read(src, rig, ACCEL_MESSAGE),
+                                                       _read(src, rig, STRAIN_MESSAGE)), None
+                searched = True
             lo, hi = raw_ns - round(pre_s * 1e9), raw_ns + round(post_s * 1e9)
-            blocks = _blocks(src.samples(start_ns=lo, end_ns=hi))
+            blocks = rig.canonical_blocks(_blocks(src.samples(start_ns=lo, end_ns=hi)))
     except RecordingError as exc:
         raise MeasurementError(f"{p}: cannot read the recording: {exc}") from exc
     if STRAIN_MESSAGE not in blocks or blocks[STRAIN_MESSAGE].t_ns.size < 16:
@@ -281,20 +314,126 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
     meta = _flat_metadata(records)
     status = blocks.get(STATUS_MESSAGE)
     st = _status_before(status, raw_ns)
+    reports_masses = rig.has("mass_left") or rig.has("mass_right")
+    none = 0.0 if reports_masses else math.nan  # NaN: the experiment's own default
+    prov: dict[str, str] = {}
     masses = (
-        _first(st.get("mass_left_kg"), _meta_float(meta, "mass_left_kg"), 0.0),
-        _first(st.get("mass_right_kg"), _meta_float(meta, "mass_right_kg"), 0.0),
+        _given(prov, "mass_left_kg", facts.mass_left_kg, facts.source,
+               (st.get("mass_left_kg"), STATUS_MESSAGE),
+               (_meta_float(meta, "mass_left_kg"), "metadata"), none),
+        _given(prov, "mass_right_kg", facts.mass_right_kg, facts.source,
+               (st.get("mass_right_kg"), STATUS_MESSAGE),
+               (_meta_float(meta, "mass_right_kg"), "metadata"), none),
     )
-    arm = _first(st.get("arm_length_m"), _meta_float(meta, "arm_length_m"), math.nan)
-    test_id = meta.get("test_id") or (str(int(st["test_id"])) if "test_id" in st else "")
-    experiment = _experiment(p, meta, st, masses)
-    release_ns, method, estimates = refine_release(blocks, raw_ns)
+    arm = _given(prov, "arm_length_m", facts.arm_length_m, facts.source,
+                 (st.get("arm_length_m"), STATUS_MESSAGE),
+                 (_meta_float(meta, "arm_length_m"), "metadata"), math.nan)
+    if facts.test_id is not None:
+        test_id, prov["test_id"] = facts.test_id, facts.source
+    elif meta.get("test_id"):
+        test_id, prov["test_id"] = meta["test_id"], "metadata"
+    elif "test_id" in st:
+        test_id, prov["test_id"] = str(int(st["test_id"])), STATUS_MESSAGE
+    else:
+        test_id, prov["test_id"] = "", "not given"
+    if facts.experiment is not None:
+        experiment, prov["experiment"] = facts.experiment, facts.source
+    else:
+        experiment = _experiment(p, meta, st, masses)
+        prov["experiment"] = ("metadata" if meta.get("experiment", "").strip()
+                              else f"guessed from {STATUS_MESSAGE}")
+    release_ns, method, estimates = refine_release(
+        blocks, raw_ns, raw_label="coarse search" if searched else "status edge")
+    prov["release"] = method + (" (no release event or status edge: searched the whole "
+                                "recording)" if searched else "")
+    prov["rig"] = rig.origin
     return MeasuredTest(
         source=str(p), test_id=test_id, experiment=experiment, trigger_t_ns=trigger_ns,
         release_t_ns=release_ns, masses_kg=masses, arm_length_m=arm, blocks=blocks,
         events=events, metadata=meta, release_raw_t_ns=raw_ns, release_method=method,
-        release_estimates_ns=estimates, gaps=gaps,
+        release_estimates_ns=estimates, gaps=gaps, provenance=prov,
     )
+
+
+def _read(src: Any, rig: RigDescription, canonical: str) -> dict[str, SignalBlock]:
+    """Every sample of the messages feeding one canonical message, in the canonical layout."""
+    names = rig.messages(canonical)
+    if not names:
+        return {}
+    return rig.canonical_blocks(_blocks(src.samples(names)))
+
+
+def _has_release(events: tuple[Event, ...], status: SignalBlock | None) -> bool:
+    if any(e.kind in ("release", "trigger") for e in events):
+        return True
+    return status is not None and _magnet_edge_ns(status) is not None
+
+
+def _given(prov: dict[str, str], key: str, value: float | None, source: str,
+           *recorded: tuple[float | None, str] | float) -> float:
+    """The operator's value, else the first finite recorded one, else the default (last);
+    where it came from goes into ``prov[key]``."""
+    if value is not None and math.isfinite(value):
+        prov[key] = source
+        return float(value)
+    for item in recorded:
+        if isinstance(item, tuple):
+            v, where = item
+            if v is not None and math.isfinite(v):
+                prov[key] = where
+                return float(v)
+        else:
+            prov[key] = "not given (experiment default)" if math.isnan(item) else \
+                f"not given ({item:g})"
+            return float(item)
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def coarse_release_ns(path: Path, accel: dict[str, SignalBlock],
+                      strain: dict[str, SignalBlock]) -> int:
+    """Where the release is in a recording with no release mark: the first bar-accelerometer
+    step of at least half the largest (the knock dwarfs everything else of a mass-release
+    test), else the first sample where the left-axle strain leaves its starting level for
+    good (``k_sigma`` noise, 3 samples). :func:`refine_release` then searches around it.
+
+    Raises
+    ------
+    MeasurementError : neither is found.
+    """
+    acc = accel.get(ACCEL_MESSAGE)
+    if acc is not None and acc.t_ns.size > 2:
+        best: int | None = None
+        for name in BAR_ACCEL_SIGNALS:
+            v = acc.values.get(name)
+            if v is None:
+                continue
+            d = np.abs(np.diff(v))
+            d[~np.isfinite(d)] = 0.0
+            peak = float(d.max(initial=0.0))
+            if peak < 20.0:  # no knock (m/s^2 in one sample): see accel_onset_ns
+                continue
+            k = int(np.flatnonzero(d >= 0.5 * peak)[0]) + 1
+            best = int(acc.t_ns[k]) if best is None else min(best, int(acc.t_ns[k]))
+        if best is not None:
+            return best
+    blk = strain.get(STRAIN_MESSAGE)
+    if blk is not None and blk.t_ns.size > 64 and STRAIN_SIGNAL_NAMES[0] in blk.values:
+        t, v = blk.t_ns, blk.values[STRAIN_SIGNAL_NAMES[0]]
+        n0 = max(32, min(t.size // 10, int(np.searchsorted(t, t[0] + round(BASELINE_S * 1e9)))))
+        level = float(np.nanmedian(v[:n0]))
+        sigma = _robust_sigma(np.diff(v[:n0])) / math.sqrt(2.0)
+        dev = np.abs(v - level)
+        thr = max(8.0 * sigma if math.isfinite(sigma) else 0.0,
+                  0.05 * float(np.nanmax(dev[n0:], initial=0.0)))
+        above = dev > thr
+        run = above[:-2] & above[1:-1] & above[2:]
+        idx = np.flatnonzero(run[n0:])
+        if idx.size and thr > 0:
+            return int(t[n0 + int(idx[0])])
+    raise MeasurementError(
+        f"{path}: no release found: no 'release' or 'trigger' event, no magnet edge, no "
+        "bar-accelerometer knock and no strain step (map the rig's accelerometers or "
+        "status in the rig file)")
 
 
 def _first(*values: float | None) -> float:
@@ -399,14 +538,14 @@ def strain_departure_ns(block: SignalBlock, raw_ns: int,
     return int(np.median(estimates))
 
 
-def refine_release(blocks: dict[str, SignalBlock],
-                   raw_ns: int) -> tuple[int, str, dict[str, int]]:
+def refine_release(blocks: dict[str, SignalBlock], raw_ns: int, *,
+                   raw_label: str = "status edge") -> tuple[int, str, dict[str, int]]:
     """Refined release time, the method that gave it and every estimate found.
 
     The accelerometer onset is preferred (the paper's rig triggers from the bar-end
     accelerometer); the strain departure is the fallback; the raw status edge the last resort.
     """
-    estimates: dict[str, int] = {"status edge": raw_ns}
+    estimates: dict[str, int] = {raw_label: raw_ns}
     acc = blocks.get(ACCEL_MESSAGE)
     if acc is not None:
         e = accel_onset_ns(acc, raw_ns)
@@ -417,7 +556,7 @@ def refine_release(blocks: dict[str, SignalBlock],
         e = strain_departure_ns(strain, raw_ns)
         if e is not None:
             estimates["strain departure"] = e
-    for method in ("bar accelerometer onset", "strain departure", "status edge"):
+    for method in ("bar accelerometer onset", "strain departure", raw_label):
         if method in estimates:
             return estimates[method], method, estimates
     raise AssertionError("unreachable")  # pragma: no cover
@@ -431,6 +570,7 @@ def describe(m: MeasuredTest) -> dict[str, Any]:
         "release_t_ns": m.release_t_ns, "release_raw_t_ns": m.release_raw_t_ns,
         "release_method": m.release_method,
         "release_estimates_ns": dict(m.release_estimates_ns),
+        "provenance": dict(m.provenance),
         "samples": {k: int(b.t_ns.size) for k, b in m.blocks.items()},
         "metadata": json.loads(json.dumps(m.metadata)),
     }
