@@ -7,6 +7,7 @@ import argparse
 import math
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar
 
 from rigtwin.errors import RigtwinError
@@ -106,3 +107,21 @@ mass_kg = float_in(0.0, 1000.0, name="mass_kg")
 chunk_seconds = float_in(0.0, 1.0, lo_open=True, name="chunk_seconds")
 trigger_pre_seconds = float_in(0.0, MAX_TRIGGER_S, name="trigger_pre_seconds")
 trigger_post_seconds = float_in(0.0, MAX_TRIGGER_S, lo_open=True, name="trigger_post_seconds")
+
+
+def add_rig_argument(p: argparse.ArgumentParser) -> None:
+    """``--rig RIG.toml``: the rig description file (twin.analysis.rigfile); it names its DBC,
+    so it stands for ``--dbc`` too."""
+    p.add_argument("--rig", type=Path, default=None, metavar="RIG.toml",
+                   help="rig description file: its DBC and which signal is which measurement, "
+                        "gauge calibration, sample rates (default: the shipped rig)")
+
+
+def rig_dbc(rig: Path | None, dbc: Path | None = None) -> Path | None:
+    """The DBC a command decodes with: ``--dbc`` if given, else the rig file's, else None (the
+    shipped one). Loads and validates the rig file (a TwinError naming file and key)."""
+    if dbc is not None or rig is None:
+        return dbc
+    from twin.analysis.rigfile import load_rig  # lazy: only commands given --rig need twin
+
+    return load_rig(rig).dbc_path

@@ -18,12 +18,17 @@ from typing import TYPE_CHECKING, Any
 
 from daq.errors import DaqError
 from daq.outputs import add_force_argument
-from rigtwin.commands._common import run_reporting_errors
+from rigtwin.commands._common import add_rig_argument, float_in, mass_kg, run_reporting_errors
 from twin.analysis.testrun import TWIST_CHANNELS, TestRun
 from twin.errors import TwinError
 
 if TYPE_CHECKING:
+    from twin.analysis.testsheet import TestFacts
     from twin.views.replay_files import ReplayRequest
+
+
+class UsageError(TwinError):
+    """Options that do not go together (exit 2)."""
 
 EPILOG = """\
 outputs (beside the recording unless a path is given):
@@ -38,6 +43,13 @@ examples:
   rigtwin replay rec.mcap --calibration gauges.toml --write-sim out.mcap
   rigtwin replay rec.mcap --save-calibration gauges.toml   # keep the load-step gains
   rigtwin replay drops/*.mcap --report                       # a series of tests, one table
+  rigtwin replay drop.mcap --rig myrig.toml --mass-kg 20 --arm-m 0.6 --experiment mass-release-2
+  rigtwin replay drops/*.mcap --rig myrig.toml --sheet tests.csv   # a rig without status
+
+A rig without a status message: --mass-kg/--arm-m/--experiment/--test-id or a --sheet row
+(file,test_id,mass_left_kg,mass_right_kg,arm_length_m,experiment) give what the rig does not
+report (they win over the recording; the command line over the sheet); the release is found
+from the bar accelerometers or the strain step. The output says where each figure came from.
 """
 
 
@@ -68,6 +80,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="gauge calibration file (TOML/JSON); default: gains from the load step")
     p.add_argument("--save-calibration", type=Path, default=None, metavar="FILE",
                    help="write the calibration used to FILE (reuse it with --calibration)")
+    add_rig_argument(p)
+    p.add_argument("--mass-kg", type=mass_kg, nargs="+", default=None, metavar="KG",
+                   help="released mass per side (one value: both sides; two: left right)")
+    p.add_argument("--arm-m", type=float_in(0.0, 10.0, lo_open=True, name="arm_m"),
+                   default=None, metavar="M", help="load arm length")
+    p.add_argument("--experiment", default=None, metavar="NAME",
+                   help="registered experiment of the test (mass-release-1, mass-release-2, "
+                        "rocking, ...)")
+    p.add_argument("--test-id", default=None, metavar="ID", help="test id for the outputs")
+    p.add_argument("--sheet", type=Path, default=None, metavar="FILE.csv",
+                   help="test sheet with a row per recording (see below)")
     p.add_argument("--model", default="rig", help="registered model (default: %(default)s)")
     p.add_argument("--params", type=Path, default=None, metavar="FILE",
                    help="model parameter file (default: the shipped fitted one)")
@@ -90,8 +113,10 @@ def print_comparison(run: TestRun) -> None:
     print(f"test {run.test_id} ({run.experiment}) from {run.source}")
     masses = setup.get("masses_kg")
     if masses:
-        print(f"  masses {masses[0]:.1f} / {masses[1]:.1f} kg, arm "
-              f"{setup.get('arm_length_m', float('nan')):.2f} m, model {run.model}")
+        print(f"  masses {_f(masses[0], 1)} / {_f(masses[1], 1)} kg, arm "
+              f"{_f(setup.get('arm_length_m'))} m, model {run.model}")
+    for line in provenance_lines(setup.get("provenance") or {}, run.calibration):
+        print("  " + line)
     fm = cmp.first_mode if cmp else None
     meas = fm.measured if fm else None
     sim = fm.simulated if fm else None
@@ -121,6 +146,31 @@ def print_comparison(run: TestRun) -> None:
               f"{_f(d and d.first_separation_t_s, 3)} s")
 
 
+#: provenance values that are the shipped rig's own way of knowing (nothing assumed)
+_RECORDED = ("RIG_STATUS", "metadata")
+
+
+def provenance_lines(prov: dict[str, str], calibration: dict[str, Any]) -> list[str]:
+    """Where the figures came from, when anything was given, assumed or not recorded (the
+    shipped rig's recordings print nothing extra), and the calibration's source."""
+    out: list[str] = []
+    given = {k: v for k, v in prov.items()
+             if k not in ("release", "rig") and v not in _RECORDED
+             and not v.startswith("guessed")}
+    if given:
+        out.append("given/assumed: " + "; ".join(f"{k} from {v}" for k, v in given.items()))
+    rel = prov.get("release", "")
+    if "searched" in rel or (rel and not rel.startswith("bar accelerometer")):
+        out.append(f"release: {rel}")
+    info = calibration.get("info") or {}
+    if info.get("method") == "rig file" or "rig" in prov and not prov["rig"].endswith(
+            "shipped.toml"):
+        out.append(f"rig file: {prov.get('rig', '?')}")
+        dep = " (model-dependent)" if info.get("model_dependent") else ""
+        out.append(f"calibration: {calibration.get('source', '?')}{dep}")
+    return out
+
+
 def _f(x: Any, nd: int = 2) -> str:
     return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) \
         else f"{float(x):.{nd}f}"
@@ -140,7 +190,19 @@ def request_from_args(args: argparse.Namespace, rec: Path) -> ReplayRequest:
         summary=args.summary, calibration=args.calibration,
         save_calibration=args.save_calibration, model=args.model, params=args.params,
         solver=args.solver, allow_gaps=args.allow_gaps, force=args.force,
+        rig=args.rig, facts=facts_from_args(args), sheet=args.sheet,
     )
+
+
+def facts_from_args(args: argparse.Namespace) -> TestFacts:
+    """What --mass-kg/--arm-m/--experiment/--test-id say (None where not given)."""
+    from twin.analysis.testsheet import TestFacts  # lazy: as the replay itself
+
+    masses: list[float] = list(args.mass_kg or [])
+    left = masses[0] if masses else None
+    right = masses[-1] if masses else None
+    return TestFacts(source="command line", test_id=args.test_id, mass_left_kg=left,
+                     mass_right_kg=right, arm_length_m=args.arm_m, experiment=args.experiment)
 
 
 def replay_and_print(request: ReplayRequest, *, json_out: bool = False,
@@ -180,11 +242,14 @@ def _series_row(summary: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return run_reporting_errors("replay", lambda: _run(args), also=(OSError,))
+    return run_reporting_errors("replay", lambda: _run(args), also=(OSError,),
+                                usage=(UsageError,))
 
 
 def _run(args: argparse.Namespace) -> int:
     recordings: list[Path] = args.recordings
+    if args.mass_kg is not None and len(args.mass_kg) > 2:
+        raise UsageError("--mass-kg takes one value (both sides) or two (left right)")
     if len(recordings) > 1:
         explicit = [name for name in ("rrd", "report", "write_sim")
                     if isinstance(getattr(args, name), Path)]

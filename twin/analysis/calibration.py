@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twin.analysis.measured import STRAIN_MESSAGE, MeasuredTest
+from twin.analysis.rigfile import GaugeCalibration
 from twin.analysis.testrun import STRAIN_SIGNALS, TWIST_CHANNELS
 from twin.errors import ExperimentError, ParameterError
 from twin.experiments.registry import ExperimentSetup, first_mode_hz, static_equilibrium
@@ -336,8 +337,10 @@ def calibrate_from_load_step(measured: MeasuredTest, system: System, setup: Expe
         channels[ch] = ChannelCalibration(ch, sig, m_pre - gain * before[ch], gain, "load step")
         levels[ch] = {"pre_mv": m_pre, "post_mv": m_post, "model_before_rad": before[ch],
                       "model_after_rad": after[ch]}
-    info = {"method": "load step", "pre_window_s": list(pre), "post_window_s": list(post),
-            "levels": levels}
+    # the gains divide by the model's static twist step: a stiffness error of the model lands
+    # in them and hides from the comparison
+    info = {"method": "load step", "model_dependent": True, "pre_window_s": list(pre),
+            "post_window_s": list(post), "levels": levels}
     return SensorMap(channels, dict(base.accel), f"load step in {measured.source}", info)
 
 
@@ -359,3 +362,41 @@ def calibrate_at_rest(measured: MeasuredTest, system: System, setup: ExperimentS
         levels[ch] = {"post_mv": m_post, "model_after_rad": after[ch]}
     info = {"method": "rest level", "post_window_s": list(post), "levels": levels}
     return SensorMap(channels, dict(base.accel), f"{base.source} gains, rest offsets", info)
+
+
+def calibrate_with_gauges(measured: MeasuredTest, system: System, setup: ExperimentSetup,
+                          gauges: Mapping[str, GaugeCalibration],
+                          fallback: SensorMap) -> SensorMap:
+    """``fallback`` with the gauges of a rig file's known (shunt, dead-weight) calibration put
+    in: their gains as given, their offsets as given or, when absent, from the rest level at
+    the end of the recording (as :func:`calibrate_at_rest`). Channels without one keep the
+    fallback's (the load step: model-dependent)."""
+    channels = dict(fallback.channels)
+    levels: dict[str, dict[str, float]] = {}
+    rest: tuple[tuple[float, float], FloatArray, dict[str, float]] | None = None
+    block = measured.block(STRAIN_MESSAGE)
+    for ch, g in gauges.items():
+        sig = fallback.calibration(ch).signal
+        offset, src = g.offset_mv, g.source
+        if offset is None:
+            if rest is None:
+                _, post, theta_after, t = _windows(measured, system, setup)
+                rest = (post, t, _model_twists(system, theta_after))
+            post, t, after = rest
+            m_post = _mean_in(t, block.signal(sig), post, f"{measured.source}: {sig} rest level")
+            offset = m_post - g.gain_mv_per_rad * after[ch]
+            src = f"{g.source}, offset at rest"
+            levels[ch] = {"post_mv": m_post, "model_after_rad": after[ch]}
+        channels[ch] = ChannelCalibration(ch, sig, offset, g.gain_mv_per_rad, src)
+    fallback_used = [ch for ch in TWIST_CHANNELS if ch not in gauges]
+    info: dict[str, Any] = {
+        "method": "rig file", "known": {ch: g.source for ch, g in gauges.items()},
+        "model_dependent": bool(fallback_used) and bool(fallback.info.get("model_dependent")),
+        "fallback_channels": fallback_used, "levels": levels,
+    }
+    if fallback_used:
+        info["fallback"] = _jsonable(fallback.info)
+    known = ", ".join(f"{ch} {g.source}" for ch, g in gauges.items())
+    source = known + (f"; {', '.join(fallback_used)} from {fallback.source}"
+                      if fallback_used else "")
+    return SensorMap(channels, dict(fallback.accel), source, info)

@@ -41,10 +41,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from twin.analysis.calibration import SensorMap, calibrate_at_rest, calibrate_from_load_step
+from twin.analysis.calibration import (
+    SensorMap,
+    calibrate_at_rest,
+    calibrate_from_load_step,
+    calibrate_with_gauges,
+    nominal_sensor_map,
+)
 from twin.analysis.measured import ACCEL_MESSAGE, STRAIN_MESSAGE, MeasuredTest, describe
 from twin.analysis.metrics import compare, extrema, lowpass
 from twin.analysis.onset import motion_onset
+from twin.analysis.rigfile import GaugeCalibration
 from twin.analysis.testrun import ACCEL_SIGNALS, TWIST_CHANNELS, MarkedEvent, SimImpact, TestRun
 from twin.errors import ExperimentError
 from twin.experiments.registry import ExperimentSetup, build_experiment, static_equilibrium
@@ -75,11 +82,19 @@ def _overrides(measured: MeasuredTest) -> dict[str, Any]:
     return over
 
 
-def _calibrate(measured: MeasuredTest, system: System, setup: ExperimentSetup) -> SensorMap:
+def _calibrate(measured: MeasuredTest, system: System, setup: ExperimentSetup,
+               gauges: dict[str, GaugeCalibration] | None = None) -> SensorMap:
+    """A rig file's known gauge calibration where it has one; else the load step (released
+    tests) or nominal gains with rest offsets (rocking)."""
     released = not np.allclose(setup.torque_before_nm, setup.torque_after_nm)
-    if released:
-        return calibrate_from_load_step(measured, system, setup)
-    return calibrate_at_rest(measured, system, setup)
+    if gauges and len(gauges) == len(TWIST_CHANNELS):
+        fallback = nominal_sensor_map()  # nothing of it is used but the accelerometers
+    elif released:
+        fallback = calibrate_from_load_step(measured, system, setup)
+    else:
+        fallback = calibrate_at_rest(measured, system, setup)
+    return calibrate_with_gauges(measured, system, setup, gauges, fallback) if gauges \
+        else fallback
 
 
 def _twists(measured: MeasuredTest, smap: SensorMap) -> tuple[dict[str, FloatArray],
@@ -256,7 +271,8 @@ class TwinSetup:
 
 
 def twin_setup(measured: MeasuredTest, *, model: str = "rig", params_path: Path | None = None,
-               sensor_map: SensorMap | None = None) -> TwinSetup:
+               sensor_map: SensorMap | None = None,
+               gauges: dict[str, GaugeCalibration] | None = None) -> TwinSetup:
     """Model, experiment (recorded masses and arm; rocking aligned) and sensor map of a test."""
     system = get_model(model, params_path)
     over = _overrides(measured)
@@ -271,7 +287,7 @@ def twin_setup(measured: MeasuredTest, *, model: str = "rig", params_path: Path 
     shift = 0.0
     if measured.experiment == "rocking":
         prelim = build_experiment("rocking", system, **over)
-        smap = sensor_map or _calibrate(measured, system, prelim)
+        smap = sensor_map or _calibrate(measured, system, prelim, gauges)
         _, rad0 = _twists(measured, smap)
         theta_rest, _ = static_equilibrium(system, prelim.torque_after_nm)
         rest_left = float(system.channel("twist_axle_left").evaluate(theta_rest))
@@ -281,13 +297,14 @@ def twin_setup(measured: MeasuredTest, *, model: str = "rig", params_path: Path 
     else:
         setup = build_experiment(measured.experiment, system, **over,
                                  duration_s=max(t_end, 1e-3))
-        smap = sensor_map or _calibrate(measured, system, setup)
+        smap = sensor_map or _calibrate(measured, system, setup, gauges)
     return TwinSetup(system, setup, smap.with_arm(measured.arm_length_m), shift, info)
 
 
 def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
                      params_path: Path | None = None, sensor_map: SensorMap | None = None,
-                     solver: str = "exact") -> TestRun:
+                     solver: str = "exact",
+                     gauges: dict[str, GaugeCalibration] | None = None) -> TestRun:
     """Simulate the recorded test with the twin on the measured timestamps (see module doc).
 
     Parameters
@@ -297,8 +314,11 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
     sensor_map : calibration to use; default calibrated on the recording (load step, or the
         rest level for tests without one)
     solver : registered solver name
+    gauges : known (shunt, dead-weight) gauge calibrations of the rig file
+        (:attr:`twin.analysis.rigfile.RigDescription.gauges`), used unless ``sensor_map``
     """
-    ts = twin_setup(measured, model=model, params_path=params_path, sensor_map=sensor_map)
+    ts = twin_setup(measured, model=model, params_path=params_path, sensor_map=sensor_map,
+                    gauges=gauges)
     system, setup, smap, shift, setup_info = (ts.system, ts.setup, ts.sensor_map, ts.shift_s,
                                               ts.info)
     t_ns = measured.block(STRAIN_MESSAGE).t_ns
@@ -384,6 +404,7 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
                     "raw_t_ns": measured.release_raw_t_ns,
                     "estimates_ns": dict(measured.release_estimates_ns)},
         "measured": describe(measured),
+        "provenance": dict(measured.provenance),
     }
     if setup_info:
         setup_dict["rocking"] = setup_info

@@ -23,6 +23,8 @@ from daq.outputs import check_output, claimed_output
 from twin.analysis.calibration import SensorMap, load_sensor_map
 from twin.analysis.measured import load_measured
 from twin.analysis.replay import run_against_twin
+from twin.analysis.rigfile import load_rig
+from twin.analysis.testsheet import TestFacts, load_sheet
 from twin.analysis.testrun import TWIST_CHANNELS, TestRun
 from twin.errors import MeasurementError
 
@@ -45,6 +47,9 @@ class ReplayRequest:
     solver: str = "exact"
     allow_gaps: bool = False  # run across gaps in the analysis window (they are marked)
     force: bool = False  # replace existing outputs
+    rig: Path | None = None  # rig file; None: the shipped rig
+    facts: TestFacts | None = None  # masses, arm, experiment given on the command line
+    sheet: Path | None = None  # test sheet CSV with a row for the recording
 
     def outputs(self) -> dict[str, Path]:
         """Every file this replay writes, by the option that names it."""
@@ -140,12 +145,17 @@ def replay_to_files(request: ReplayRequest,
     rec = req.recording
     force = req.force
     outs = req.outputs()
-    inputs = [p for p in (rec, req.calibration, req.params) if p is not None]
+    inputs = [p for p in (rec, req.calibration, req.params, req.rig, req.sheet)
+              if p is not None]
     for what, path in outs.items():  # all of them before the (slow) run
         check_output(path, force=force, inputs=inputs, what=what)
     sensor_map = load_sensor_map(req.calibration) if req.calibration else None
     t0 = time.perf_counter()
-    measured = load_measured(rec)
+    rig = load_rig(req.rig) if req.rig else None
+    facts = req.facts or TestFacts()
+    if req.sheet is not None:  # the command line fills in over the sheet
+        facts = facts.merged(load_sheet(req.sheet, rec))
+    measured = load_measured(rec, rig=rig, facts=facts)
     if measured.gaps:
         release_ns = measured.release_t_ns
         listed = "; ".join(g.format(release_ns) for g in measured.gaps[:3]) + \
@@ -158,7 +168,8 @@ def replay_to_files(request: ReplayRequest,
         if warn is not None:
             warn(f"{rec}: running across {len(measured.gaps)} gap(s): {listed}")
     run = run_against_twin(measured, model=req.model, params_path=req.params,
-                           sensor_map=sensor_map, solver=req.solver)
+                           sensor_map=sensor_map, solver=req.solver,
+                           gauges=dict(rig.gauges) if rig is not None else None)
     written: dict[str, Path] = {}
     summary = _jsonable(run.summary())
     summary["gaps"] = [g.to_json() for g in measured.gaps]

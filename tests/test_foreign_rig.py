@@ -1,0 +1,184 @@
+"""A rig that is not ours, end to end: its own DBC (other ids, names, units and scaling, an
+extended id, no status message, no counters), a rig file mapping it, ``rigtwin replay --rig``.
+
+The foreign recording is the shipped mass-release-2 recording's decoded STRAIN and ACCEL
+samples re-encoded by cantools into the foreign DBC (strain in µV, accelerometers in g), fed
+frame by frame at the original sample times into :class:`daq.recorder.Recorder` with that DBC.
+The foreign file has no RIG_STATUS, no trigger/release event and no counters, so the replay
+must take masses, arm and test type from the command line, find the release in the data and
+still reproduce the original's release and twist figures. Tolerances: the release to one
+2 kHz sample (0.5 ms); gains, NRMSE and first-mode figures to the re-quantisation (0.5 µV on
+~10 mV levels and 0.001 g on the accelerometers: relative 1e-3).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cantools
+import numpy as np
+import pytest
+
+from daq.bus import RxMessage
+from daq.mcapio import iter_events, iter_samples, read_info
+from daq.recorder import Recorder
+from rigtwin.cli import main
+from twin.analysis.measured import load_measured
+from twin.analysis.replay import run_against_twin
+from twin.analysis.rigfile import load_rig
+from twin.analysis.testrun import TWIST_CHANNELS
+from twin.analysis.testrun import TestRun as Run
+from twin.analysis.testsheet import TestFacts
+
+REPO = Path(__file__).resolve().parents[1]
+ORIGINAL = REPO / "recordings" / "mass-release-2.mcap"
+G = 9.80665
+
+FOREIGN_DBC = """VERSION ""
+
+NS_ :
+
+BS_:
+
+BU_: AMP LOGGER
+
+BO_ 1281 GAUGES: 8 AMP
+ SG_ ch_a_uV : 0|24@1- (0.5,0) [-4194304|4194303.5] "uV" LOGGER
+ SG_ ch_b_uV : 24|24@1- (0.5,0) [-4194304|4194303.5] "uV" LOGGER
+
+BO_ 2566848528 SHAFT_TQ: 4 AMP
+ SG_ shaft_uV : 0|32@1- (0.25,0) [-536870912|536870911.75] "uV" LOGGER
+
+BO_ 1536 ACC_G: 6 AMP
+ SG_ wheel_l_g : 0|16@1- (0.001,0) [-32.768|32.767] "g" LOGGER
+ SG_ wheel_r_g : 16|16@1- (0.001,0) [-32.768|32.767] "g" LOGGER
+ SG_ nose_g : 32|16@1- (0.001,0) [-32.768|32.767] "g" LOGGER
+"""
+
+# shunt calibrations of two gauges (the output shaft left to the load step): gains and offsets
+# in mV; any values do, the twist must follow them exactly
+SHUNT = {"axle_left": (1150.0, 0.25), "axle_right": (1250.0, -0.5)}
+
+
+def foreign_rig_text(dbc: str, *, gauges: bool) -> str:
+    text = f"""name = "foreign test rig"
+dbc = "{dbc}"
+
+[signals]
+axle_left = {{ signal = "GAUGES.ch_a_uV", factor = 0.001 }}
+axle_right = {{ signal = "GAUGES.ch_b_uV", factor = 0.001 }}
+output_shaft = {{ signal = "SHAFT_TQ.shaft_uV", factor = 0.001 }}
+bar_left = {{ signal = "ACC_G.wheel_l_g", factor = {G} }}
+bar_right = {{ signal = "ACC_G.wheel_r_g", factor = {G} }}
+pinion = {{ signal = "ACC_G.nose_g", factor = {G} }}
+
+[sample_rate_hz]
+GAUGES = 2000.0
+SHAFT_TQ = 2000.0
+ACC_G = 2000.0
+"""
+    if gauges:
+        for ch, (gain, off) in SHUNT.items():
+            text += (f"\n[gauges.{ch}]\ngain_mv_per_rad = {gain}\noffset_mv = {off}\n"
+                     'source = "shunt"\n')
+    return text
+
+
+def _write_foreign(path: Path, dbc_path: Path) -> int:
+    """Re-encode the original's STRAIN/ACCEL samples into the foreign DBC and record them;
+    returns the number of frames."""
+    db = cantools.database.load_string(FOREIGN_DBC, database_format="dbc", strict=True)
+    gauges, shaft, acc = (db.get_message_by_name(n) for n in ("GAUGES", "SHAFT_TQ", "ACC_G"))
+    frames: list[tuple[int, int, bytes, bool]] = []
+    for s in iter_samples(ORIGINAL, ["STRAIN", "ACCEL"]):
+        v = s.values
+        if s.message == "STRAIN":
+            frames.append((s.t_ns, gauges.frame_id, gauges.encode(
+                {"ch_a_uV": v["axle_left_mV"] * 1e3, "ch_b_uV": v["axle_right_mV"] * 1e3}),
+                False))
+            frames.append((s.t_ns, shaft.frame_id,
+                           shaft.encode({"shaft_uV": v["output_shaft_mV"] * 1e3}), True))
+        else:
+            frames.append((s.t_ns, acc.frame_id, acc.encode(
+                {"wheel_l_g": v["bar_left_m_per_s2"] / G, "wheel_r_g": v["bar_right_m_per_s2"] / G,
+                 "nose_g": v["pinion_tangential_m_per_s2"] / G}), False))
+    frames.sort(key=lambda f: f[0])
+    with Recorder(path, dbc=dbc_path, fsync=False) as rec:
+        for t_ns, fid, data, ext in frames:
+            msg = RxMessage(timestamp=t_ns * 1e-9, arbitration_id=fid, is_extended_id=ext,
+                            data=data)
+            msg.t_ns = t_ns
+            rec.on_frame(msg)
+    return len(frames)
+
+
+@pytest.fixture(scope="module")
+def foreign(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    tmp = tmp_path_factory.mktemp("foreign")
+    (tmp / "amps.dbc").write_text(FOREIGN_DBC)
+    (tmp / "foreign.toml").write_text(foreign_rig_text("amps.dbc", gauges=False))
+    (tmp / "shunt.toml").write_text(foreign_rig_text("amps.dbc", gauges=True))
+    n = _write_foreign(tmp / "drop.mcap", tmp / "amps.dbc")
+    assert n > 10_000
+    return tmp
+
+
+@pytest.fixture(scope="module")
+def original() -> Run:
+    return run_against_twin(load_measured(ORIGINAL))
+
+
+def test_foreign_recording_has_no_status_events_or_counters(foreign: Path) -> None:
+    info = read_info(foreign / "drop.mcap")
+    assert not any("RIG_STATUS" in t or "STRAIN" in t for t in info.channels)
+    sample = next(iter_samples(foreign / "drop.mcap", ["GAUGES"]))
+    assert sample.counter is None
+    assert not [e for e in iter_events(foreign / "drop.mcap")
+                if e.kind in ("release", "trigger")]
+
+
+def test_replay_cli_on_the_foreign_rig_matches_the_original(
+        foreign: Path, original: Run, capsys: pytest.CaptureFixture[str]) -> None:
+    out = foreign / "drop.summary.json"
+    code = main(["replay", str(foreign / "drop.mcap"), "--rig", str(foreign / "foreign.toml"),
+                 "--mass-kg", "20", "--arm-m", "0.6", "--experiment", "mass-release-2",
+                 "--test-id", "F-1", "--force"])
+    printed = capsys.readouterr()
+    assert code == 0, printed.err
+    # the report says what was given and how the release was found
+    assert "from command line" in printed.out and "searched the whole recording" in printed.out
+    summary = json.loads(out.read_text())
+    assert summary["test_id"] == "F-1" and summary["experiment"] == "mass-release-2"
+    prov = summary["setup"]["provenance"]
+    assert prov["mass_left_kg"] == prov["arm_length_m"] == "command line"
+    assert prov["release"].startswith("bar accelerometer onset")
+    assert abs(summary["release_t_ns"] - original.release_t_ns) <= 500_000
+    cmp0 = original.comparison
+    assert cmp0 is not None
+    for ch in TWIST_CHANNELS:
+        gain = summary["calibration"]["channels"][ch]["gain_mv_per_rad"]
+        assert gain == pytest.approx(original.calibration["channels"][ch]["gain_mv_per_rad"],
+                                     rel=1e-3)
+        nr = summary["comparison"]["channels"][ch]["nrmse"]["1.0"]
+        assert nr == pytest.approx(cmp0.channels[ch].nrmse["1.0"], rel=1e-2, abs=1e-3)
+    fm = summary["comparison"]["first_mode"]["measured"]
+    assert cmp0.first_mode is not None and cmp0.first_mode.measured is not None
+    assert fm["mean_hz"] == pytest.approx(cmp0.first_mode.measured.mean_hz, rel=1e-3)
+
+
+def test_shunt_gauges_from_the_rig_file_set_the_twist(foreign: Path) -> None:
+    rig = load_rig(foreign / "shunt.toml")
+    facts = TestFacts(mass_left_kg=20.0, mass_right_kg=20.0, arm_length_m=0.6,
+                      experiment="mass-release-2")
+    m = load_measured(foreign / "drop.mcap", rig=rig, facts=facts)
+    run = run_against_twin(m, gauges=dict(rig.gauges))
+    cal = run.calibration["channels"]
+    for ch, (gain, off) in SHUNT.items():
+        assert cal[ch]["source"] == "shunt"
+        mv = m.block("STRAIN").signal(f"{ch}_mV")
+        np.testing.assert_allclose(run.measured_rad[ch], (mv - off) / gain, rtol=1e-12)
+    assert cal["output_shaft"]["source"] == "load step"
+    info = run.calibration["info"]
+    assert info["method"] == "rig file" and info["fallback_channels"] == ["output_shaft"]
+    assert info["model_dependent"] is True
