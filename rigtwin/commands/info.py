@@ -7,8 +7,9 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
-from rigtwin.commands._common import run_reporting_errors
+from rigtwin.commands._common import add_rig_argument, run_reporting_errors
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -21,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("file", type=Path, metavar="FILE.mcap")
     p.add_argument("--json", action="store_true", help="machine-readable JSON on stdout")
+    add_rig_argument(p)
     return p
 
 
@@ -34,8 +36,12 @@ def _run(args: argparse.Namespace) -> int:
     from daq.schema import SUMMARY_METADATA, TEST_METADATA
 
     info = read_info(args.file)
+    rig = rig_lines(args.rig, info.channels) if args.rig is not None else None
     if args.json:
-        print(json.dumps(info.to_json(), indent=2))
+        out = info.to_json()
+        if rig is not None:
+            out["rig"] = rig[1]
+        print(json.dumps(out, indent=2))
         return 1 if info.damaged else 0
     print(f"file:      {info.path} ({info.file_size_bytes / 1e6:.2f} MB, "
           f"{info.chunk_count} chunks)")
@@ -83,9 +89,32 @@ def _run(args: argparse.Namespace) -> int:
     elif summ.get("recovered") == "true":
         print(f"summary:   recovered from {summ.get('recovered_from', '?')}")
     print("attachments: " + (", ".join(info.attachments) or "none"))
+    if rig is not None:
+        print("\n".join(rig[0]))
     if info.damaged:
         print(f"rigtwin info: error: {info.path}: {len(info.damaged)} damaged chunk(s); "
               f"'rigtwin recover {info.path} OUT.mcap' keeps the rest and marks the gaps",
               file=sys.stderr)
         return 1
     return 0
+
+
+def rig_lines(path: Path, channels: dict[str, int]) -> tuple[list[str], dict[str, Any]]:
+    """Which measurement of the rig file the recording has (decoded-signal channels), as
+    lines and as JSON."""
+    from daq.schema import SIGNALS_PREFIX
+    from twin.analysis.rigfile import load_rig  # lazy: only with --rig
+
+    rig = load_rig(path)
+    lines = [f"rig:       {rig.name} ({rig.origin}, DBC {rig.dbc_path.name})"]
+    found: dict[str, Any] = {}
+    for key, ref in rig.signals.items():
+        n = channels.get(SIGNALS_PREFIX + ref.message, 0)
+        scale = f" x {ref.factor:g}" if ref.factor != 1.0 else ""
+        lines.append(f"  {key:<13} {ref.message}.{ref.signal}{scale}: "
+                     + (f"{n} samples" if n else "NOT IN THE RECORDING"))
+        found[key] = {"message": ref.message, "signal": ref.signal, "factor": ref.factor,
+                      "samples": n}
+    for ch, g in rig.gauges.items():
+        lines.append(f"  gauge {ch}: {g.gain_mv_per_rad:g} mV/rad ({g.source})")
+    return lines, {"file": rig.origin, "name": rig.name, "measurements": found}

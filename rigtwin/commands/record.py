@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from rigtwin.commands._common import (
+    add_rig_argument,
     chunk_seconds,
     int_in,
     mass_kg,
@@ -58,7 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.mcap",
                    help="output MCAP file")
     add_force_argument(p, "recordings (OUT and, with --trigger, OUT-NNN.mcap)")
-    p.add_argument("--dbc", type=Path, default=None, help="DBC file (default: dbc/rig.dbc)")
+    p.add_argument("--dbc", type=Path, default=None,
+                   help="DBC file (default: the rig file's, else dbc/rig.dbc)")
+    add_rig_argument(p)
     p.add_argument("--duration", type=wall_seconds, default=None, metavar="S",
                    help="stop after S seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--sample-rate", action="append", default=[], metavar="MSG=HZ",
@@ -114,6 +117,15 @@ def _run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise ConfigError(f"--duration must be > 0 s, got {args.duration}")
     rates = parse_sample_rates(args.sample_rate)
+    dbc = args.dbc or DEFAULT_DBC
+    rig_info: dict[str, object] = {}
+    if args.rig is not None:
+        from twin.analysis.rigfile import load_rig  # lazy: only with --rig
+
+        rig = load_rig(args.rig)
+        dbc = args.dbc or rig.dbc_path
+        rates = {**rig.sample_rates_hz, **rates}  # --sample-rate over the rig file
+        rig_info = {"rig": rig.describe()}
     trigger = None
     if args.trigger is not None:
         pre = args.pre if args.pre is not None else ROCKING_PRE_S if (
@@ -132,8 +144,9 @@ def _run(args: argparse.Namespace) -> int:
                         notes=args.notes)
     config = bus_config_from_args(args)
     with RigBus(config, rcvbuf_bytes=args.rcvbuf or None) as bus:
-        extra = {"bus": {k: str(v) for k, v in bus.config.resolve().items()}, **extra}
-        recorder = Recorder(args.output, dbc=args.dbc or DEFAULT_DBC, metadata=meta,
+        extra = {"bus": {k: str(v) for k, v in bus.config.resolve().items()}, **rig_info,
+                 **extra}
+        recorder = Recorder(args.output, dbc=dbc, metadata=meta,
                             trigger=trigger, sample_rates_hz=rates, channel=bus.channel,
                             config=extra, chunk_interval_s=args.chunk_interval,
                             force=args.force)

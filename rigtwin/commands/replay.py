@@ -154,17 +154,21 @@ def provenance_lines(prov: dict[str, str], calibration: dict[str, Any]) -> list[
     """Where the figures came from, when anything was given, assumed or not recorded (the
     shipped rig's recordings print nothing extra), and the calibration's source."""
     out: list[str] = []
-    given = {k: v for k, v in prov.items()
-             if k not in ("release", "rig") and v not in _RECORDED
-             and not v.startswith("guessed")}
+    figures = {k: v for k, v in prov.items() if k not in ("release", "rig")}
+    given = {k: v for k, v in figures.items()
+             if v not in _RECORDED and not v.startswith(("guessed", "not given"))}
     if given:
-        out.append("given/assumed: " + "; ".join(f"{k} from {v}" for k, v in given.items()))
+        out.append("given: " + "; ".join(f"{k} from {v}" for k, v in given.items()))
+    missing = [f"{k} ({v.partition('(')[2].rstrip(')') or 'none'})"
+               for k, v in figures.items() if v.startswith("not given")]
+    if missing and not prov.get("rig", "").endswith("shipped.toml"):
+        out.append("not recorded or given, assumed: " + ", ".join(missing))
     rel = prov.get("release", "")
     if "searched" in rel or (rel and not rel.startswith("bar accelerometer")):
         out.append(f"release: {rel}")
     info = calibration.get("info") or {}
-    if info.get("method") == "rig file" or "rig" in prov and not prov["rig"].endswith(
-            "shipped.toml"):
+    foreign = "rig" in prov and not prov["rig"].endswith("shipped.toml")
+    if info.get("method") == "rig file" or foreign:
         out.append(f"rig file: {prov.get('rig', '?')}")
         dep = " (model-dependent)" if info.get("model_dependent") else ""
         out.append(f"calibration: {calibration.get('source', '?')}{dep}")

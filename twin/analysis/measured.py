@@ -125,8 +125,8 @@ class MeasuredTest:
     release_estimates_ns: dict[str, int] = field(default_factory=dict)
     #: lost data (skipped chunks, time gaps, dropped frames) overlapping the samples read
     gaps: tuple[DataGap, ...] = ()
-    #: where each figure came from: ``mass_left_kg``/``mass_right_kg``/``arm_length_m``/``experiment``/``test_id``
-    #: -> RIG_STATUS, metadata, the command line, a test sheet line or "not given"; ``release``
+    #: where each figure came from: ``mass_left_kg``, ``mass_right_kg``, ``arm_length_m``,
+    #: ``experiment``, ``test_id`` -> RIG_STATUS, metadata, the command line, a test sheet line or "not given"; ``release``
     #: -> the method; ``rig`` -> the rig file
     provenance: dict[str, str] = field(default_factory=dict)
 
@@ -245,8 +245,8 @@ def _experiment(path: Path, meta: dict[str, str], status: dict[str, float],
     if max(masses) > 0:
         return "mass-release-2" if max(masses) >= 12.5 else "mass-release-1"
     raise MeasurementError(f"{path}: cannot tell the experiment (no 'experiment' metadata, "
-                           "no masses and no rocking state in RIG_STATUS; replay takes it from --experiment "
-                           "or --sheet)")
+                           "no masses and no rocking state in RIG_STATUS; replay takes it "
+                           "from --experiment or --sheet)")
 
 
 #: the analysis window read around the recorded release: rocking needs its pre-trigger time

@@ -14,7 +14,7 @@ Format (every key but ``dbc`` and the three strains optional)::
 
     [signals]                   # measurement = "MESSAGE.signal" or a table
     axle_left = "GAUGES.ch1"
-    axle_right = { signal = "GAUGES.ch2", factor = 0.001, unit = "uV" }  # canonical = factor * value
+    axle_right = { signal = "GAUGES.ch2", factor = 0.001, unit = "uV" }  # factor * value
     ...
 
     [gauges.axle_left]          # a calibration known independently of the model
@@ -291,7 +291,7 @@ def rig_from_dict(d: Mapping[str, Any], origin: str, base_dir: Path) -> RigDescr
         raise ParameterError(f"{origin}: sample_rate_hz: expected a table (MESSAGE = Hz)")
     names = {m.name for m in db.messages}
     rates: dict[str, float] = {}
-    for msg, hz in rates_d.items():
+    for msg in rates_d:
         if msg not in names:
             raise ParameterError(f"{origin}: sample_rate_hz.{msg}: no such message in {dbc}")
         rate = _finite(rates_d, msg, origin, "sample_rate_hz")

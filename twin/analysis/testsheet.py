@@ -15,6 +15,7 @@ figure wins over what the recording says, and :attr:`TestFacts.source` says wher
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 from dataclasses import dataclass
@@ -92,10 +93,8 @@ def load_sheet(path: str | Path, recording: str | Path) -> TestFacts:
         raise ParameterError(f"{p}: unknown column(s) {', '.join(unknown)} (known: "
                              f"{', '.join(SHEET_COLUMNS)})")
     names = {rec.name, str(rec)}
-    try:
+    with contextlib.suppress(ValueError):  # the recording is not below the sheet's folder
         names.add(str(rec.resolve().relative_to(p.resolve().parent)))
-    except ValueError:
-        pass
     hits = [(i, r) for i, r in enumerate(rows, start=2)
             if (r.get("file") or "").strip() in names]
     if not hits:

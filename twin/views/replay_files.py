@@ -24,8 +24,8 @@ from twin.analysis.calibration import SensorMap, load_sensor_map
 from twin.analysis.measured import load_measured
 from twin.analysis.replay import run_against_twin
 from twin.analysis.rigfile import load_rig
-from twin.analysis.testsheet import TestFacts, load_sheet
 from twin.analysis.testrun import TWIST_CHANNELS, TestRun
+from twin.analysis.testsheet import TestFacts, load_sheet
 from twin.errors import MeasurementError
 
 
