@@ -126,8 +126,8 @@ class MeasuredTest:
     #: lost data (skipped chunks, time gaps, dropped frames) overlapping the samples read
     gaps: tuple[DataGap, ...] = ()
     #: where each figure came from: ``mass_left_kg``, ``mass_right_kg``, ``arm_length_m``,
-    #: ``experiment``, ``test_id`` -> RIG_STATUS, metadata, the command line, a test sheet line or "not given"; ``release``
-    #: -> the method; ``rig`` -> the rig file
+    #: ``experiment``, ``test_id`` -> RIG_STATUS, metadata, the command line, a test sheet
+    #: line or "not given"; ``release`` -> the method; ``rig`` -> the rig file
     provenance: dict[str, str] = field(default_factory=dict)
 
     def block(self, message: str) -> SignalBlock:
