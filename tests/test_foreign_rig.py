@@ -167,6 +167,20 @@ def test_replay_cli_on_the_foreign_rig_matches_the_original(
     assert fm["mean_hz"] == pytest.approx(cmp0.first_mode.measured.mean_hz, rel=1e-3)
 
 
+def test_release_from_the_strain_step_when_no_accelerometer_is_mapped(
+        foreign: Path, original: Run) -> None:
+    text = foreign_rig_text("amps.dbc", gauges=False)
+    text = "\n".join(line for line in text.splitlines() if "ACC_G." not in line)
+    (foreign / "strains.toml").write_text(text)
+    m = load_measured(foreign / "drop.mcap", rig=load_rig(foreign / "strains.toml"),
+                      facts=TestFacts(experiment="mass-release-2"))
+    assert "ACCEL" not in m.blocks and m.release_method == "strain departure"
+    # the quadratic back-extrapolation of a load step agrees with the knock to a 2 kHz sample
+    # (as on the shipped recordings, tests/twin/analysis/test_measured.py)
+    assert abs(m.release_t_ns - original.release_t_ns) <= 500_000
+    assert m.provenance["mass_left_kg"] == "not given (experiment default)"
+
+
 def test_shunt_gauges_from_the_rig_file_set_the_twist(foreign: Path) -> None:
     rig = load_rig(foreign / "shunt.toml")
     facts = TestFacts(mass_left_kg=20.0, mass_right_kg=20.0, arm_length_m=0.6,

@@ -393,8 +393,9 @@ def coarse_release_ns(path: Path, accel: dict[str, SignalBlock],
                       strain: dict[str, SignalBlock]) -> int:
     """Where the release is in a recording with no release mark: the first bar-accelerometer
     step of at least half the largest (the knock dwarfs everything else of a mass-release
-    test), else the first sample where the left-axle strain leaves its starting level for
-    good (``k_sigma`` noise, 3 samples). :func:`refine_release` then searches around it.
+    test), else the first sample where the left-axle strain leaves its starting level by 8
+    noise sigma (at least 1 % of the step) for 3 samples: a few ms after the release even
+    for a slow first mode, inside the window :func:`refine_release` searches before it.
 
     Raises
     ------
@@ -424,7 +425,7 @@ def coarse_release_ns(path: Path, accel: dict[str, SignalBlock],
         sigma = _robust_sigma(np.diff(v[:n0])) / math.sqrt(2.0)
         dev = np.abs(v - level)
         thr = max(8.0 * sigma if math.isfinite(sigma) else 0.0,
-                  0.05 * float(np.nanmax(dev[n0:], initial=0.0)))
+                  0.01 * float(np.nanmax(dev[n0:], initial=0.0)))
         above = dev > thr
         run = above[:-2] & above[1:-1] & above[2:]
         idx = np.flatnonzero(run[n0:])
