@@ -8,9 +8,12 @@ import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from rigtwin.errors import RigtwinError
+
+if TYPE_CHECKING:
+    from twin.analysis.rigfile import RigDescription
 
 # Upper bounds shared by several commands (documented in the options' help and README).
 MAX_WALL_S = 1e7  # a wait of ~115 days; beyond, threading's timeouts overflow
@@ -125,3 +128,16 @@ def rig_dbc(rig: Path | None, dbc: Path | None = None) -> Path | None:
     from twin.analysis.rigfile import load_rig  # lazy: only commands given --rig need twin
 
     return load_rig(rig).dbc_path
+
+
+def rig_trigger_fields(rig: RigDescription | None,
+                       threshold_m_per_s2: float | None = None) -> dict[str, Any]:
+    """TriggerConfig keyword arguments naming the rig's magnet/bar-accel signals (none for
+    the shipped rig); ``accel_threshold_m_per_s2`` in the recorded signal's unit."""
+    if rig is None:
+        return {}
+    fields = rig.trigger_fields()
+    scale = float(fields.pop("accel_scale"))
+    if threshold_m_per_s2 is not None:
+        fields["accel_threshold_m_per_s2"] = threshold_m_per_s2 / abs(scale)
+    return fields

@@ -14,7 +14,9 @@ from typing import Any
 
 from rigtwin.commands._common import (
     MAX_EMULATED_PHASE_S,
+    add_rig_argument,
     float_in,
+    rig_trigger_fields,
     run_reporting_errors,
     seed_int,
     test_id_int,
@@ -82,6 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--operator", default="rigtwin emulate", metavar="NAME",
                    help="operator stored in the recording (default: %(default)s)")
     add_force_argument(r, "recordings")
+    add_rig_argument(p)  # the frames go out in the rig's DBC; --record decodes with it
     p.add_argument("--no-cache", action="store_true",
                    help="always simulate; by default computed tests are kept in "
                         "$XDG_CACHE_HOME/rigtwin/emulator (~/.cache/rigtwin/emulator)")
@@ -130,8 +133,19 @@ def _run(args: argparse.Namespace) -> int:
         realtime=args.realtime,
         cache_dir=None if args.no_cache else _cache_dir(),
     )
+    rig = None
+    if args.rig is not None:
+        from twin.analysis.rigfile import load_rig  # lazy: only with --rig
+
+        rig = load_rig(args.rig)
+    args.rig_description = rig
     with RigBus(bus_config_from_args(args)) as bus:
-        emu = RigEmulator(bus.bus, config)
+        tx: Any = bus.bus
+        if rig is not None:
+            from twin.analysis.rigframes import TranslatingBus  # lazy: only with --rig
+
+            tx = TranslatingBus(bus.bus, rig)
+        emu = RigEmulator(tx, config)
         with emu:
             print(f"simulating {args.experiment} (seed {args.seed}) ...", file=sys.stderr)
             n = len(emu.schedule)
@@ -182,22 +196,34 @@ def _run_and_record(args: argparse.Namespace, bus: Any, emu: Any, stop: Any) -> 
     from daq.bus import RigBus, bus_config_from_args
     from daq.play import enter_realtime, leave_realtime
     from daq.recorder import Recorder, TestMetadata, record_bus
+    from daq.schema import DEFAULT_DBC
     from daq.trigger import TriggerConfig
     from emulator.rig import sample_rate_overrides
 
     post = args.post if args.record_post is None else args.record_post
-    trigger = TriggerConfig(source="any", pre_s=args.record_pre, post_s=post, mode="single",
-                            max_triggers=1)
+    rig = args.rig_description
+    names = rig_trigger_fields(rig, 50.0)
+    trigger: TriggerConfig | None = TriggerConfig(
+        source="any", pre_s=args.record_pre, post_s=post, mode="single", max_triggers=1,
+        **names)
+    if rig is not None and not names:  # nothing to trigger on: the whole test is recorded
+        trigger = None
     meta = TestMetadata(test_id=args.test_id, experiment=args.experiment,
                         operator=args.operator, mass_left_kg=emu.test.mass_left_kg,
                         mass_right_kg=emu.test.mass_right_kg,
                         notes=f"emulated by rigtwin emulate, seed {args.seed}")
     rates = sample_rate_overrides(args.rate_scale) if args.rate_scale != 1.0 else None
+    dbc = DEFAULT_DBC
+    if rig is not None:  # the rig's own messages, at the emulator's rate scale
+        dbc = rig.dbc_path
+        rates = {m: hz * args.rate_scale for m, hz in rig.sample_rates_hz.items()}
     extra = {"emulator": {"experiment": args.experiment, "seed": args.seed, "pre_s": args.pre,
                           "post_s": args.post, "rate_scale": args.rate_scale,
-                          "faults": list(args.fault)}}
+                          "faults": list(args.fault)},
+             **({"rig": rig.describe()} if rig is not None else {})}
     with RigBus(bus_config_from_args(args)) as rx:
-        recorder = Recorder(args.record, metadata=meta, trigger=trigger, sample_rates_hz=rates,
+        recorder = Recorder(args.record, dbc=dbc, metadata=meta, trigger=trigger,
+                            sample_rates_hz=rates,
                             channel=rx.channel, config=extra, force=args.force)
         with recorder:
             emu.start()

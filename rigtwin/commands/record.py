@@ -6,6 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from rigtwin.commands._common import (
     add_rig_argument,
@@ -14,6 +15,7 @@ from rigtwin.commands._common import (
     mass_kg,
     positive_float,
     positive_int,
+    rig_trigger_fields,
     run_reporting_errors,
     test_id_int,
     trigger_post_seconds,
@@ -117,12 +119,14 @@ def _run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise ConfigError(f"--duration must be > 0 s, got {args.duration}")
     rates = parse_sample_rates(args.sample_rate)
-    dbc = args.dbc or DEFAULT_DBC
-    rig_info: dict[str, object] = {}
+    rig = None
     if args.rig is not None:
         from twin.analysis.rigfile import load_rig  # lazy: only with --rig
 
         rig = load_rig(args.rig)
+    dbc = args.dbc or DEFAULT_DBC
+    rig_info: dict[str, object] = {}
+    if rig is not None:
         dbc = args.dbc or rig.dbc_path
         rates = {**rig.sample_rates_hz, **rates}  # --sample-rate over the rig file
         rig_info = {"rig": rig.describe()}
@@ -130,9 +134,10 @@ def _run(args: argparse.Namespace) -> int:
     if args.trigger is not None:
         pre = args.pre if args.pre is not None else ROCKING_PRE_S if (
             args.experiment == "rocking") else 1.0
+        names: dict[str, Any] = {"accel_threshold_m_per_s2": args.accel_threshold,
+                                 **rig_trigger_fields(rig, args.accel_threshold)}
         trigger = TriggerConfig(source=args.trigger, pre_s=pre, post_s=args.post,
-                                mode=args.mode, accel_threshold_m_per_s2=args.accel_threshold,
-                                max_triggers=args.max_triggers)
+                                mode=args.mode, max_triggers=args.max_triggers, **names)
     extra: dict[str, object] = {}
     if args.test_config is not None:
         try:

@@ -167,6 +167,23 @@ class RigDescription:
                 out[name] = b
         return out
 
+    def trigger_fields(self) -> dict[str, Any]:
+        """:class:`daq.trigger.TriggerConfig` fields naming this rig's magnet and bar-accel
+        signals (each pair only when the rig maps it in one message), and ``accel_scale``:
+        m/s^2 per unit of the recorded bar-accel signal (divide the threshold by it)."""
+        out: dict[str, Any] = {"accel_scale": 1.0}
+        for keys, msg_field, sig_field in ((("magnet_left", "magnet_right"), "status_message",
+                                             "magnet_signals"),
+                                            (("bar_left", "bar_right"), "accel_message",
+                                             "accel_signals")):
+            refs = [self.signals[k] for k in keys if k in self.signals]
+            if refs and len({r.message for r in refs}) == 1:
+                out[msg_field] = refs[0].message
+                out[sig_field] = tuple(r.signal for r in refs)
+                if msg_field == "accel_message":
+                    out["accel_scale"] = refs[0].factor
+        return out
+
     def describe(self) -> dict[str, Any]:
         """JSON-ready: the file, the DBC and the mapping."""
         return {
