@@ -22,7 +22,9 @@ from typing import Any
 from daq.errors import DaqError
 from rigtwin.commands._common import (
     MAX_EMULATED_PHASE_S,
+    add_rig_argument,
     float_in,
+    rig_trigger_fields,
     run_reporting_errors,
     seed_int,
 )
@@ -52,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="post-trigger time kept, s (default: %(default)s)")
     p.add_argument("-o", "--out-dir", type=Path, default=DEFAULT_OUT_DIR,
                    help="where the recording and results go (default: %(default)s)")
+    add_rig_argument(p)  # the whole job in the rig's DBC: emulated, recorded, replayed
     return p
 
 
@@ -60,6 +63,7 @@ def _record(args: argparse.Namespace, path: Path) -> dict[str, Any]:
     import can
 
     from daq.recorder import Recorder, TestMetadata, record_bus
+    from daq.schema import DEFAULT_DBC
     from daq.trigger import TriggerConfig
     from emulator.rig import EmulatorConfig, RigEmulator
 
@@ -69,16 +73,33 @@ def _record(args: argparse.Namespace, path: Path) -> dict[str, Any]:
     config = EmulatorConfig(experiment=args.experiment, seed=args.seed,
                             pre_s=args.pre + 1.0, post_s=args.post + 0.5, realtime=True,
                             cache_dir=Path.home() / ".cache" / "rigtwin" / "emulator")
-    trigger = TriggerConfig(source="any", pre_s=args.pre, post_s=args.post, max_triggers=1)
+    rig = None
+    if args.rig is not None:
+        from twin.analysis.rigfile import load_rig  # lazy: only with --rig
+
+        rig = load_rig(args.rig)
+    names = rig_trigger_fields(rig, 50.0)
+    if rig is not None and "accel_message" not in names and "status_message" not in names:
+        raise DaqError(f"{args.rig}: the demo triggers on the release: the rig file maps "
+                       "neither magnet nor bar-accelerometer signals")
+    trigger = TriggerConfig(source="any", pre_s=args.pre, post_s=args.post, max_triggers=1,
+                            **names)
     meta = TestMetadata(test_id=config.test_id, experiment=args.experiment,
                         operator="rigtwin demo", notes=f"emulator seed {args.seed}")
     with can.Bus(interface="virtual", channel=channel, receive_own_messages=False) as rx_bus, \
             can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
                     preserve_timestamps=True) as tx_bus:
         recorder = Recorder(path, metadata=meta, trigger=trigger, channel=channel,
+                            dbc=rig.dbc_path if rig is not None else DEFAULT_DBC,
+                            sample_rates_hz=rig.sample_rates_hz if rig is not None else None,
                             config={"emulator": {"experiment": args.experiment,
                                                  "seed": args.seed}})
-        with RigEmulator(tx_bus, config) as emulator:
+        tx: Any = tx_bus
+        if rig is not None:
+            from twin.analysis.rigframes import TranslatingBus  # lazy: only with --rig
+
+            tx = TranslatingBus(tx_bus, rig)
+        with RigEmulator(tx, config) as emulator:
             print(f"emulating {args.experiment} (seed {args.seed}) on virtual bus {channel!r}: "
                   f"{len(emulator.schedule)} frames over "
                   f"{config.pre_s + config.post_s:.1f} s ...", flush=True)
@@ -106,13 +127,13 @@ def _record(args: argparse.Namespace, path: Path) -> dict[str, Any]:
     }
 
 
-def _replay(path: Path) -> dict[str, Path]:
+def _replay(path: Path, rig: Path | None = None) -> dict[str, Path]:
     """Replay the recording against the twin like ``rigtwin replay REC --rrd --report``."""
     from rigtwin.commands.replay import replay_and_print
     from twin.views.replay_files import ReplayRequest
 
     print()
-    return replay_and_print(ReplayRequest(path, rrd=True, report=True))
+    return replay_and_print(ReplayRequest(path, rrd=True, report=True, rig=rig))
 
 
 def _fresh_path(out_dir: Path, stamp: str) -> Path:
@@ -147,7 +168,7 @@ def _run(args: argparse.Namespace) -> int:
                        f"{exc.strerror}") from exc
     path = _fresh_path(args.out_dir, time.strftime("%Y%m%d-%H%M%S"))
     rec = _record(args, path)
-    written = _replay(path)
+    written = _replay(path, args.rig)
     summary_path = written["summary"]
     summary = json.loads(summary_path.read_text())
     summary["recorder"] = rec
