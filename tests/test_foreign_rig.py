@@ -21,12 +21,16 @@ import numpy as np
 import pytest
 
 from daq.bus import RxMessage
+from daq.codec import Codec, load_dbc
 from daq.mcapio import iter_events, iter_samples, read_info
+from daq.readers import open_source
 from daq.recorder import Recorder
+from daq.schema import DEFAULT_DBC
 from rigtwin.cli import main
 from twin.analysis.measured import load_measured
 from twin.analysis.replay import run_against_twin
 from twin.analysis.rigfile import load_rig
+from twin.analysis.rigframes import RigTranslator, SampleMapper
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.analysis.testrun import TestRun as Run
 from twin.analysis.testsheet import TestFacts
@@ -196,3 +200,37 @@ def test_shunt_gauges_from_the_rig_file_set_the_twist(foreign: Path) -> None:
     info = run.calibration["info"]
     assert info["method"] == "rig file" and info["fallback_channels"] == ["output_shaft"]
     assert info["model_dependent"] is True
+
+
+def test_translated_frames_decode_back_to_the_shipped_values(foreign: Path) -> None:
+    """Emulator side (shipped frames -> the rig's DBC) and live side (the rig's samples ->
+    the canonical layout) round trip against cantools' decode of the shipped frames."""
+    rig = load_rig(foreign / "foreign.toml")
+    translator, mapper, codec = RigTranslator(rig), SampleMapper(rig), Codec(rig.dbc_path)
+    shipped = load_dbc(DEFAULT_DBC)
+    want: dict[str, list[dict[str, float]]] = {"STRAIN": [], "ACCEL": []}
+    got: dict[str, list[dict[str, float]]] = {"STRAIN": [], "ACCEL": [], "RIG_STATUS": []}
+    with open_source(ORIGINAL) as src:
+        for k, (t_ns, msg) in enumerate(src.bus_frames()):
+            if k == 3000:
+                break
+            name = shipped.get_message_by_frame_id(msg.arbitration_id).name
+            if name in want:
+                want[name].append(shipped.decode_message(msg.arbitration_id, msg.data))
+            for out in translator.translate(msg):
+                sample, _ = codec.decode(out.arbitration_id, bytes(out.data), t_ns,
+                                         out.is_extended_id)
+                assert sample is not None and sample.counter is None
+                for c in mapper.map(sample):
+                    got[c.message].append(c.values)
+    assert not got["RIG_STATUS"]  # the rig has no status message: nothing sent
+    assert len(got["STRAIN"]) == len(want["STRAIN"]) > 500
+    for w, g in zip(want["STRAIN"], got["STRAIN"], strict=True):
+        for sig in ("axle_left_mV", "axle_right_mV"):
+            assert g[sig] == pytest.approx(w[sig], abs=0.5e-3 / 2 + 1e-12)  # 0.5 µV steps
+    # the output shaft comes in its own frame after the gauges' one: held, one sample old
+    for w, g in zip(want["STRAIN"][:-1], got["STRAIN"][1:], strict=True):
+        assert g["output_shaft_mV"] == pytest.approx(w["output_shaft_mV"], abs=0.25e-3 / 2 + 1e-12)
+    for w, g in zip(want["ACCEL"], got["ACCEL"], strict=True):
+        for sig in ("bar_left_m_per_s2", "pinion_tangential_m_per_s2"):
+            assert g[sig] == pytest.approx(w[sig], abs=0.001 * G / 2 + 1e-9)  # 0.001 g steps

@@ -20,15 +20,17 @@ import gc
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rigtwin.commands._common import (
+    add_rig_argument,
     chunk_seconds,
     float_in,
     int_in,
     positive_int,
+    rig_trigger_fields,
     run_reporting_errors,
     trigger_post_seconds,
     trigger_pre_seconds,
@@ -37,6 +39,7 @@ from rigtwin.commands._common import (
 from rigtwin.commands.record import ROCKING_PRE_S
 
 if TYPE_CHECKING:
+    from twin.analysis.rigfile import RigDescription
     from twin.live.feed import DashboardFeed
 
 EPILOG = """\
@@ -123,6 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "twin's samples up ~10 ms)")
     p.add_argument("--rcvbuf", type=int_in(0, 2**31 - 1), default=8 * 1024 * 1024, metavar="BYTES",
                    help="socketcan receive buffer to request (default: %(default)s)")
+    add_rig_argument(p)  # decode with the rig's DBC; the twin reads through its mapping
     p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
     return p
 
@@ -184,16 +188,35 @@ def _short_rocking_records(tests: Any, pre_s: float, scale: float) -> list[str]:
     return out
 
 
-def _time_scale(args: argparse.Namespace, rates: dict[str, float], codec_rate: float | None
-                ) -> float:
+def _listener(put: Callable[[Any], None], rig: RigDescription | None) -> Callable[[Any], None]:
+    """The twin's feed; with a rig file, its samples mapped into the canonical layout first."""
+    if rig is None or rig.is_canonical:
+        return put
+    from daq.codec import DecodedSample
+    from twin.analysis.rigframes import SampleMapper  # lazy: only with --rig
+
+    mapper = SampleMapper(rig)
+
+    def feed(item: Any) -> None:
+        if isinstance(item, DecodedSample):
+            for s in mapper.map(item):
+                put(s)
+        else:
+            put(item)
+
+    return feed
+
+
+def _time_scale(args: argparse.Namespace, rates: dict[str, float], codec_rate: float | None,
+                strain_msg: str = "STRAIN") -> float:
     from daq.errors import ConfigError
 
     if args.time_scale is not None:
         if not args.time_scale > 0:
             raise ConfigError(f"--time-scale must be > 0, got {args.time_scale}")
         return float(args.time_scale)
-    if "STRAIN" in rates and codec_rate:
-        return rates["STRAIN"] / codec_rate
+    if strain_msg in rates and codec_rate:
+        return rates[strain_msg] / codec_rate
     return 1.0
 
 
@@ -205,6 +228,7 @@ def _run(args: argparse.Namespace) -> int:
     from daq.errors import ConfigError
     from daq.outputs import check_output
     from daq.recorder import Recorder, TestMetadata, print_progress, record_bus
+    from daq.schema import DEFAULT_DBC
     from daq.trigger import TriggerConfig
     from twin.live.feed import rocking_text, twin_side_results
     from twin.live.process import OnlineProcess
@@ -220,11 +244,23 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--dashboard-interval must be in [0, 1] s, got "
                           f"{args.dashboard_interval}")
     rates = parse_sample_rates(args.sample_rate)
-    scale = _time_scale(args, rates, Codec().messages["STRAIN"].sample_rate_hz)
+    rig = None
+    strain_msg = "STRAIN"
+    if args.rig is not None:
+        from twin.analysis.rigfile import load_rig  # lazy: only with --rig
+
+        rig = load_rig(args.rig)
+        strain_msg = rig.signals["axle_left"].message
+        rates = {**rig.sample_rates_hz, **rates}
+    codec = Codec(rig.dbc_path if rig is not None else DEFAULT_DBC, sample_rates_hz=None)
+    scale = _time_scale(args, rates, codec.messages[strain_msg].sample_rate_hz or
+                        (rig.sample_rates_hz.get(strain_msg) if rig is not None else None),
+                        strain_msg)
     pre = args.pre if args.pre is not None else (
         ROCKING_PRE_S / scale if args.experiment == "rocking" else 1.0)
     trigger = TriggerConfig(source=args.trigger, pre_s=pre, post_s=args.post,
-                            mode="single", max_triggers=args.max_triggers)
+                            mode="single", max_triggers=args.max_triggers,
+                            **rig_trigger_fields(rig, 50.0))
     opts = {"config": {"experiment": args.experiment, "time_scale": scale,
                        "duration_s": args.post * scale + 0.03},
             "sensor_map": args.sensor_map, "backend": args.backend, "rrd": args.rrd,
@@ -265,7 +301,8 @@ def _run(args: argparse.Namespace) -> int:
     try:
         with RigBus(bus_config_from_args(args), rcvbuf_bytes=args.rcvbuf or None) as bus:
             recorder = Recorder(out, trigger=trigger, sample_rates_hz=rates,
-                                channel=bus.channel, listeners=[twin_side.put],
+                                dbc=codec.dbc_path,
+                                channel=bus.channel, listeners=[_listener(twin_side.put, rig)],
                                 chunk_interval_s=args.chunk_interval,
                                 metadata=TestMetadata(
                                     experiment="" if args.experiment == "auto"

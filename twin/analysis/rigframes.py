@@ -1,4 +1,8 @@
-"""The shipped rig's frames re-spoken in another rig's DBC: :class:`RigTranslator`.
+"""Frames and samples between the shipped layout and a rig's DBC, one at a time.
+
+:class:`SampleMapper` turns a rig's decoded samples into the canonical layout as they arrive
+(``rigtwin live --rig``); :class:`RigTranslator` does the reverse for frames, so the emulator
+can speak a rig's DBC.
 
 The emulator (and so ``rigtwin emulate``/``demo``) sends frames of the shipped DBC. With a rig
 file, :class:`TranslatingBus` puts each frame on the bus as the rig's DBC would carry the same
@@ -18,7 +22,7 @@ from typing import Any
 
 import can
 
-from daq.codec import load_dbc
+from daq.codec import DecodedSample, load_dbc
 from daq.schema import DEFAULT_DBC
 from twin.analysis.rigfile import MEASUREMENTS, RigDescription
 
@@ -97,3 +101,46 @@ class TranslatingBus:
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._bus, name)
+
+
+class SampleMapper:
+    """Decoded samples of a rig's DBC -> samples in the canonical layout, one at a time (the
+    streaming form of :meth:`RigDescription.canonical_blocks`, for the live twin).
+
+    A canonical message is emitted with each sample of the message feeding its first mapped
+    measurement; measurements from other messages hold their latest value (at most one of
+    their sample periods old). Samples of messages the rig does not map pass through; the
+    shipped rig maps everything onto itself, so its samples pass through unchanged.
+    """
+
+    def __init__(self, rig: RigDescription) -> None:
+        self.canonical = rig.is_canonical
+        self._latest: dict[str, dict[str, float]] = {}
+        #: source message -> canonical messages it drives
+        self._drives: dict[str, list[str]] = {}
+        #: canonical message -> [(canonical signal, source message, source signal, factor)]
+        self._fields: dict[str, list[tuple[str, str, str, float]]] = {}
+        self._used: set[str] = set()
+        for key, ref in rig.signals.items():
+            meas = MEASUREMENTS[key]
+            fields = self._fields.setdefault(meas.message, [])
+            if not fields:
+                self._drives.setdefault(ref.message, []).append(meas.message)
+            fields.append((meas.signal, ref.message, ref.signal, ref.factor))
+            self._used.add(ref.message)
+
+    def map(self, sample: DecodedSample) -> list[DecodedSample]:
+        """The canonical samples ``sample`` completes (often one; none for a secondary)."""
+        if self.canonical or sample.message not in self._used:
+            return [sample]
+        self._latest[sample.message] = sample.values
+        out: list[DecodedSample] = []
+        for canonical in self._drives.get(sample.message, ()):
+            values: dict[str, float] = {}
+            for sig, msg, src_sig, factor in self._fields[canonical]:
+                v = self._latest.get(msg, {}).get(src_sig)
+                if v is not None:
+                    values[sig] = float(v) * factor
+            out.append(DecodedSample(canonical, sample.t_ns, sample.rx_t_ns, sample.counter,
+                                     values))
+        return out
