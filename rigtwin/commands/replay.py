@@ -154,7 +154,7 @@ def provenance_lines(prov: dict[str, str], calibration: dict[str, Any]) -> list[
     """Where the figures came from, when anything was given, assumed or not recorded (the
     shipped rig's recordings print nothing extra), and the calibration's source."""
     out: list[str] = []
-    figures = {k: v for k, v in prov.items() if k not in ("release", "rig")}
+    figures = {k: v for k, v in prov.items() if k not in ("release", "rig", "timing")}
     given = {k: v for k, v in figures.items()
              if v not in _RECORDED and not v.startswith(("guessed", "not given"))}
     if given:
@@ -166,6 +166,8 @@ def provenance_lines(prov: dict[str, str], calibration: dict[str, Any]) -> list[
     rel = prov.get("release", "")
     if "searched" in rel or (rel and not rel.startswith("bar accelerometer")):
         out.append(f"release: {rel}")
+    if prov.get("timing"):
+        out.append(f"timing: {prov['timing']}")
     info = calibration.get("info") or {}
     foreign = "rig" in prov and not prov["rig"].endswith("shipped.toml")
     if info.get("method") == "rig file" or foreign:

@@ -40,6 +40,7 @@ from daq.errors import RecordingError
 from daq.mcapio import Event
 from daq.readers import open_source
 from daq.source import DataGap, data_gaps
+from twin.analysis.retime import retime_ns
 from twin.analysis.rigfile import (
     ACCEL_MESSAGE,
     STATUS_MESSAGE,
@@ -299,7 +300,9 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
                                                        _read(src, rig, STRAIN_MESSAGE)), None
                 searched = True
             lo, hi = raw_ns - round(pre_s * 1e9), raw_ns + round(post_s * 1e9)
-            blocks = rig.canonical_blocks(_blocks(src.samples(start_ns=lo, end_ns=hi)))
+            raw_blocks = _blocks(src.samples(start_ns=lo, end_ns=hi))
+            timing = _retime(raw_blocks, rig)
+            blocks = rig.canonical_blocks(raw_blocks)
     except RecordingError as exc:
         raise MeasurementError(f"{p}: cannot read the recording: {exc}") from exc
     if STRAIN_MESSAGE not in blocks or blocks[STRAIN_MESSAGE].t_ns.size < 16:
@@ -347,6 +350,8 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
     prov["release"] = method + (" (no release event or status edge: searched the whole "
                                 "recording)" if searched else "")
     prov["rig"] = rig.origin
+    if timing:
+        prov["timing"] = timing
     return MeasuredTest(
         source=str(p), test_id=test_id, experiment=experiment, trigger_t_ns=trigger_ns,
         release_t_ns=release_ns, masses_kg=masses, arm_length_m=arm, blocks=blocks,
@@ -361,6 +366,25 @@ def _read(src: Any, rig: RigDescription, canonical: str) -> dict[str, SignalBloc
     if not names:
         return {}
     return rig.canonical_blocks(_blocks(src.samples(names)))
+
+
+def _retime(blocks: dict[str, SignalBlock], rig: RigDescription) -> str:
+    """Messages with a rate in the rig file and no counter: their receive times replaced by
+    sample times (:func:`twin.analysis.retime.retime_ns`), in place; what was done, as text."""
+    notes = []
+    for name, rate in rig.sample_rates_hz.items():
+        b = blocks.get(name)
+        if b is None or b.t_ns.size < 2:
+            continue
+        counter = b.values.get("counter")
+        if counter is not None and np.isfinite(counter).any():
+            continue  # the codec timed it from its counter
+        r = retime_ns(b.t_ns, rate)
+        blocks[name] = SignalBlock(name, r.t_ns, b.values)
+        notes.append(f"{name} re-timed at {1e9 / r.period_ns:.4f} Hz from receive times "
+                     f"({r.missing} samples missing, latency up to "
+                     f"{r.max_latency_ns / 1e6:.3f} ms)")
+    return "; ".join(notes)
 
 
 def _has_release(events: tuple[Event, ...], status: SignalBlock | None) -> bool:

@@ -17,6 +17,7 @@ from twin.analysis.measured import (
     load_measured,
     refine_release,
 )
+from twin.analysis.retime import retime_ns
 from twin.analysis.rigfile import MEASUREMENTS, load_rig, shipped_rig
 from twin.analysis.testsheet import TestFacts, load_sheet
 from twin.errors import MeasurementError, ParameterError
@@ -196,3 +197,26 @@ def test_no_mark_and_no_step_is_an_error() -> None:
 def test_replay_refuses_three_masses(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["replay", "x.mcap", "--mass-kg", "1", "2", "3"]) == 2
     assert "--mass-kg takes one value" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("ppm", [0.0, 120.0, -150.0])
+def test_retime_recovers_sample_times_losses_and_a_stall(ppm: float) -> None:
+    """Receive times = sample times + a latency >= 20 µs (exponential jitter), a node clock
+    ``ppm`` off nominal, three samples lost and a 3 ms stall delivering ten frames at once:
+    the numbering must be exact and the times the true ones plus the (unobservable) constant
+    part of the latency, to the spread of the least-delayed frames."""
+    rng = np.random.default_rng(11)
+    n, period = 8000, 500_000.0 * (1 + ppm * 1e-6)
+    idx = np.arange(n)
+    t_true = (1_700_000_000_000_000_000 + np.round(idx * period)).astype(np.int64)
+    rx = t_true + 20_000 + rng.exponential(60_000, n).astype(np.int64)
+    rx[3000:3010] = t_true[3010] + 3_000_000
+    rx = np.maximum.accumulate(rx)
+    keep = np.ones(n, dtype=bool)
+    keep[[1000, 1001, 5000]] = False
+    r = retime_ns(rx[keep], 2000.0)
+    np.testing.assert_array_equal(r.index, idx[keep])
+    assert r.missing == 3
+    err = r.t_ns - t_true[keep]
+    assert err.min() >= 0 and err.max() <= 20_000 + 10_000  # constant 20 µs, spread < 10 µs
+    assert r.period_ns == pytest.approx(period, rel=5e-6)
