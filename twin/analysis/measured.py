@@ -321,18 +321,18 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
     none = 0.0 if reports_masses else math.nan  # NaN: the experiment's own default
     prov: dict[str, str] = {}
     masses = (
-        _given(prov, "mass_left_kg", facts.mass_left_kg, facts.source,
+        _given(prov, "mass_left_kg", facts.mass_left_kg, facts.source_of("mass_left_kg"),
                (st.get("mass_left_kg"), STATUS_MESSAGE),
                (_meta_float(meta, "mass_left_kg"), "metadata"), none),
-        _given(prov, "mass_right_kg", facts.mass_right_kg, facts.source,
+        _given(prov, "mass_right_kg", facts.mass_right_kg, facts.source_of("mass_right_kg"),
                (st.get("mass_right_kg"), STATUS_MESSAGE),
                (_meta_float(meta, "mass_right_kg"), "metadata"), none),
     )
-    arm = _given(prov, "arm_length_m", facts.arm_length_m, facts.source,
+    arm = _given(prov, "arm_length_m", facts.arm_length_m, facts.source_of("arm_length_m"),
                  (st.get("arm_length_m"), STATUS_MESSAGE),
                  (_meta_float(meta, "arm_length_m"), "metadata"), math.nan)
     if facts.test_id is not None:
-        test_id, prov["test_id"] = facts.test_id, facts.source
+        test_id, prov["test_id"] = facts.test_id, facts.source_of("test_id")
     elif meta.get("test_id"):
         test_id, prov["test_id"] = meta["test_id"], "metadata"
     elif "test_id" in st:
@@ -340,7 +340,7 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
     else:
         test_id, prov["test_id"] = "", "not given"
     if facts.experiment is not None:
-        experiment, prov["experiment"] = facts.experiment, facts.source
+        experiment, prov["experiment"] = facts.experiment, facts.source_of("experiment")
     else:
         experiment = _experiment(p, meta, st, masses)
         prov["experiment"] = ("metadata" if meta.get("experiment", "").strip()

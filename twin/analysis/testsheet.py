@@ -18,7 +18,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from twin.errors import ParameterError
@@ -39,6 +39,12 @@ class TestFacts:
     mass_right_kg: float | None = None
     arm_length_m: float | None = None
     experiment: str | None = None
+    #: per-figure source where it differs from ``source`` (after :meth:`merged`)
+    origins: dict[str, str] = field(default_factory=dict)
+
+    def source_of(self, name: str) -> str:
+        """Where figure ``name`` (a field name) came from."""
+        return self.origins.get(name, self.source)
 
     @property
     def empty(self) -> bool:
@@ -47,12 +53,14 @@ class TestFacts:
 
     def merged(self, other: TestFacts) -> TestFacts:
         """These facts, with the gaps filled from ``other`` (the command line over a sheet)."""
+        names = ("test_id", "mass_left_kg", "mass_right_kg", "arm_length_m", "experiment")
         pick = {k: getattr(self, k) if getattr(self, k) is not None else getattr(other, k)
-                for k in ("test_id", "mass_left_kg", "mass_right_kg", "arm_length_m",
-                          "experiment")}
+                for k in names}
+        origins = {k: self.source_of(k) if getattr(self, k) is not None else other.source_of(k)
+                   for k in names}
         src = self.source if other.empty else (other.source if self.empty
                                                else f"{self.source} and {other.source}")
-        return TestFacts(source=src, **pick)
+        return TestFacts(source=src, origins=origins, **pick)
 
 
 def _cell_float(text: str, where: str, lo: float, hi: float) -> float | None:

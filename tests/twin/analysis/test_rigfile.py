@@ -147,6 +147,8 @@ def test_sheet_row_by_recording_name(tmp_path: Path) -> None:
     m = TestFacts(mass_left_kg=1.0).merged(b)
     assert (m.mass_left_kg, m.mass_right_kg) == (1.0, 6.0)
     assert m.source == "command line and test sheet tests.csv line 3"
+    assert m.source_of("mass_left_kg") == "command line"
+    assert m.source_of("mass_right_kg") == "test sheet tests.csv line 3"
 
 
 @pytest.mark.parametrize(("text", "match"), [
