@@ -14,6 +14,8 @@ still reproduce the original's release and twist figures. Tolerances: the releas
 from __future__ import annotations
 
 import json
+import os
+import re
 from pathlib import Path
 
 import cantools
@@ -26,6 +28,7 @@ from daq.mcapio import iter_events, iter_samples, read_info
 from daq.readers import open_source
 from daq.recorder import Recorder
 from daq.schema import DEFAULT_DBC
+from emulator.rig import EmulatorConfig
 from rigtwin.cli import main
 from twin.analysis.measured import load_measured
 from twin.analysis.replay import run_against_twin
@@ -234,3 +237,63 @@ def test_translated_frames_decode_back_to_the_shipped_values(foreign: Path) -> N
     for w, g in zip(want["ACCEL"], got["ACCEL"], strict=True):
         for sig in ("bar_left_m_per_s2", "pinion_tangential_m_per_s2"):
             assert g[sig] == pytest.approx(w[sig], abs=0.001 * G / 2 + 1e-9)  # 0.001 g steps
+
+
+# ------------------------------------------------------------------ the emulator and live twin
+RENAMES = {  # the shipped DBC with other ids and names, counters and status kept
+    r"\b272\b": "1040", r"\b288\b": "1056", r"\b768\b": "1280",
+    r"\bSTRAIN\b": "GAUGES", r"\bACCEL\b": "ACC", r"\bRIG_STATUS\b": "CTRL",
+    r"\baxle_left_mV\b": "left_mV", r"\bbar_left_m_per_s2\b": "bar_l",
+    r"\bmagnet_left\b": "hold_l", r"\bmass_left_kg\b": "m_l",
+}
+
+
+def test_live_twin_runs_on_a_renamed_rig(tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """``rigtwin live --rig``: the emulator speaks the renamed DBC (TranslatingBus), the
+    recorder decodes and triggers with it, the twin reads it through the rig's mapping."""
+    from can import Bus
+
+    from rigtwin.commands import live
+    from tests.test_live_cli import SCALE, _emulate_when_listening
+    from twin.analysis.rigframes import TranslatingBus
+
+    text = DEFAULT_DBC.read_text()
+    for pat, new in RENAMES.items():
+        text = re.sub(pat, new, text)
+    (tmp_path / "renamed.dbc").write_text(text)
+    shipped = load_rig(REPO / "twin" / "analysis" / "rigs" / "shipped.toml")
+    lines = ['dbc = "renamed.dbc"', "[signals]"]
+    for key, ref in shipped.signals.items():
+        msg, sig = ref.message, ref.signal
+        for pat, new in RENAMES.items():
+            msg, sig = re.sub(pat, new, msg), re.sub(pat, new, sig)
+        lines.append(f'{key} = "{msg}.{sig}"')
+    (tmp_path / "renamed.toml").write_text("\n".join(lines) + "\n")
+    rig = load_rig(tmp_path / "renamed.toml")
+    assert not rig.is_canonical
+    channel = f"live-rig-{os.getpid()}"
+    cfg = EmulatorConfig(experiment="mass-release-2", seed=9, pre_s=0.45, post_s=0.5,
+                         rate_scale=SCALE)
+    rates = [a for m in ("GAUGES", "ACC") for a in ("--sample-rate", f"{m}={2000 * SCALE:g}")]
+    rates += ["--sample-rate", f"CTRL={50 * SCALE:g}"]
+    argv = ["-i", "virtual", "-c", channel, "-o", str(tmp_path / "live.mcap"), "--pre", "1.0",
+            "--post", "1.6", "--max-triggers", "1", "--duration", "30", "--rig",
+            str(tmp_path / "renamed.toml"), "--summary-json", str(tmp_path / "summary.json"),
+            "-q", *rates]
+    with Bus(interface="virtual", channel=channel, receive_own_messages=False,
+             preserve_timestamps=True) as tx:
+        emu = _emulate_when_listening(TranslatingBus(tx, rig), channel, cfg)  # a bus in all but name
+        try:
+            code = live.main(argv)
+        finally:
+            emu.close()
+    assert code == 0, capsys.readouterr().err
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    (test,) = summary["tests"]
+    assert test["masses_kg"] == [20.0, 20.0] and test["experiment"] == "mass-release-2"
+    assert test["refined_by"] == "accel onset"
+    info = read_info(tmp_path / "live.mcap")
+    assert "/signals/GAUGES" in info.channels and "/signals/STRAIN" not in info.channels
+    assert info.dropped_total == 0  # the translator's counters count +1 per frame
+    assert summary["simulated_samples"] > 300
