@@ -283,7 +283,7 @@ def test_live_twin_runs_on_a_renamed_rig(tmp_path: Path,
             "-q", *rates]
     with Bus(interface="virtual", channel=channel, receive_own_messages=False,
              preserve_timestamps=True) as tx:
-        emu = _emulate_when_listening(TranslatingBus(tx, rig), channel, cfg)  # a bus in all but name
+        emu = _emulate_when_listening(TranslatingBus(tx, rig), channel, cfg)
         try:
             code = live.main(argv)
         finally:
