@@ -297,3 +297,32 @@ def test_live_twin_runs_on_a_renamed_rig(tmp_path: Path,
     assert "/signals/GAUGES" in info.channels and "/signals/STRAIN" not in info.channels
     assert info.dropped_total == 0  # the translator's counters count +1 per frame
     assert summary["simulated_samples"] > 300
+
+
+@pytest.mark.parametrize(("knock_g", "fires"), [(5.5, True), (4.8, False)])
+def test_accel_trigger_threshold_is_in_the_rigs_unit(foreign: Path, knock_g: float,
+                                                     fires: bool) -> None:
+    """50 m/s^2 is 5.099 g: the recorder's accel trigger on the rig's g-signals fires on a
+    5.5 g knock and not on 4.8 g."""
+    from daq.trigger import TriggerConfig
+    from rigtwin.commands._common import rig_trigger_fields
+
+    rig = load_rig(foreign / "foreign.toml")
+    names = rig_trigger_fields(rig, 50.0)
+    assert names["accel_message"] == "ACC_G" and names["accel_signals"] == ("wheel_l_g",
+                                                                          "wheel_r_g")
+    assert names["accel_threshold_m_per_s2"] == pytest.approx(50.0 / G)
+    trigger = TriggerConfig(source="accel", pre_s=0.01, post_s=0.01, max_triggers=1, **names)
+    db = cantools.database.load_string(FOREIGN_DBC, database_format="dbc", strict=True)
+    acc = db.get_message_by_name("ACC_G")
+    t0 = 1_800_000_000_000_000_000
+    out = foreign / f"trig-{knock_g}.mcap"
+    with Recorder(out, dbc=rig.dbc_path, trigger=trigger, fsync=False, force=True) as rec:
+        for k in range(200):
+            a = knock_g if k == 100 else 0.0
+            msg = RxMessage(timestamp=0.0, arbitration_id=acc.frame_id, is_extended_id=False,
+                            data=acc.encode({"wheel_l_g": a, "wheel_r_g": 0.0, "nose_g": 0.0}))
+            msg.t_ns = t0 + k * 500_000
+            rec.on_frame(msg)
+        summary = rec.close()
+    assert bool(summary.trigger_times_ns) is fires
