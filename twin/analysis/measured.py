@@ -5,21 +5,8 @@
 sorted by time), the recorder's events, the test metadata, the masses and arm length of the test
 and the release instant.
 
-Release time. The recorder marks the release from the 50 Hz RIG_STATUS magnet falling edge, so
-its ``release``/``trigger`` event can be up to one status period (20 ms) late. The release is
-refined from the 2 kHz data (:func:`refine_release`):
-
-* bar-end accelerometers: the bar springs back the instant the magnet lets go, a step of tens of
-  m/s^2 in one sample. The first sample whose step from its predecessor exceeds a threshold
-  (a multiple of the robust noise of the sample-to-sample differences before the search window)
-  is the first one after the release; the release is put halfway between it and its
-  predecessor (the best estimate of an instant known to lie in that interval).
-* strain departure (used when no bar accelerometer is recorded or no onset is found): after a
-  load step the twist leaves its pre-release level quadratically in time (constant initial
-  acceleration), so ``sqrt(|strain - level|)`` grows linearly; a line fitted to it over the first
-  few ms after the departure, extrapolated back to zero, gives the release.
-
-Both estimates and the raw status-edge time are kept (:attr:`MeasuredTest.release_estimates_ns`,
+The release instant is refined from the 2 kHz data (:mod:`twin.analysis.release`); the
+estimates and the raw status-edge time are kept (:attr:`MeasuredTest.release_estimates_ns`,
 :attr:`MeasuredTest.release_raw_t_ns`).
 """
 
@@ -40,6 +27,13 @@ from daq.errors import RecordingError
 from daq.mcapio import Event
 from daq.readers import open_source
 from daq.source import DataGap, data_gaps
+from twin.analysis.release import (
+    STRAIN_SIGNAL_NAMES,
+    coarse_release_ns,
+    refine_release,
+)
+from twin.analysis.release import accel_onset_ns as accel_onset_ns  # re-exported
+from twin.analysis.release import strain_departure_ns as strain_departure_ns  # re-exported
 from twin.analysis.retime import retime_ns
 from twin.analysis.rigfile import (
     ACCEL_MESSAGE,
@@ -58,8 +52,6 @@ IntArray = NDArray[np.int64]
 TEST_METADATA = "rigtwin.test"
 # STATUS_MESSAGE, STRAIN_MESSAGE, ACCEL_MESSAGE (imported above) name the canonical layout the
 # blocks are in whatever the rig's DBC (twin.analysis.rigfile); other modules import them here
-BAR_ACCEL_SIGNALS: tuple[str, ...] = ("bar_left_m_per_s2", "bar_right_m_per_s2")
-STRAIN_SIGNAL_NAMES: tuple[str, ...] = ("axle_left_mV", "axle_right_mV", "output_shaft_mV")
 MAGNET_SIGNALS: tuple[str, ...] = ("magnet_left", "magnet_right")
 
 
@@ -413,178 +405,11 @@ def _given(prov: dict[str, str], key: str, value: float | None, source: str,
     raise AssertionError("unreachable")  # pragma: no cover
 
 
-def coarse_release_ns(path: Path, accel: dict[str, SignalBlock],
-                      strain: dict[str, SignalBlock]) -> int:
-    """Where the release is in a recording with no release mark: the first bar-accelerometer
-    step of at least half the largest (the knock dwarfs everything else of a mass-release
-    test), else the first sample where the left-axle strain leaves its starting level by 8
-    noise sigma (at least 1 % of the step) for 3 samples: a few ms after the release even
-    for a slow first mode, inside the window :func:`refine_release` searches before it.
-
-    Raises
-    ------
-    MeasurementError : neither is found.
-    """
-    acc = accel.get(ACCEL_MESSAGE)
-    if acc is not None and acc.t_ns.size > 2:
-        best: int | None = None
-        for name in BAR_ACCEL_SIGNALS:
-            v = acc.values.get(name)
-            if v is None:
-                continue
-            d = np.abs(np.diff(v))
-            d[~np.isfinite(d)] = 0.0
-            peak = float(d.max(initial=0.0))
-            if peak < 20.0:  # no knock (m/s^2 in one sample): see accel_onset_ns
-                continue
-            k = int(np.flatnonzero(d >= 0.5 * peak)[0]) + 1
-            best = int(acc.t_ns[k]) if best is None else min(best, int(acc.t_ns[k]))
-        if best is not None:
-            return best
-    blk = strain.get(STRAIN_MESSAGE)
-    if blk is not None and blk.t_ns.size > 64 and STRAIN_SIGNAL_NAMES[0] in blk.values:
-        t, v = blk.t_ns, blk.values[STRAIN_SIGNAL_NAMES[0]]
-        n0 = max(32, min(t.size // 10, int(np.searchsorted(t, t[0] + round(BASELINE_S * 1e9)))))
-        level = float(np.nanmedian(v[:n0]))
-        sigma = _robust_sigma(np.diff(v[:n0])) / math.sqrt(2.0)
-        dev = np.abs(v - level)
-        thr = max(8.0 * sigma if math.isfinite(sigma) else 0.0,
-                  0.01 * float(np.nanmax(dev[n0:], initial=0.0)))
-        above = dev > thr
-        run = above[:-2] & above[1:-1] & above[2:]
-        idx = np.flatnonzero(run[n0:])
-        if idx.size and thr > 0:
-            return int(t[n0 + int(idx[0])])
-    raise MeasurementError(
-        f"{path}: no release found: no 'release' or 'trigger' event, no magnet edge, no "
-        "bar-accelerometer knock and no strain step (map the rig's accelerometers or "
-        "status in the rig file)")
-
-
 def _first(*values: float | None) -> float:
     for v in values:
         if v is not None and math.isfinite(v):
             return float(v)
     return math.nan
-
-
-# -- release refinement -----------------------------------------------------------------------
-
-#: the status edge lags the release by at most one 50 Hz period; a little margin on both sides
-SEARCH_BEFORE_S = 0.025
-SEARCH_AFTER_S = 0.0025
-BASELINE_S = 0.2
-DEPARTURE_LATE_S = 0.008
-
-
-def _robust_sigma(x: FloatArray) -> float:
-    if x.size == 0:
-        return math.nan
-    return float(1.4826 * np.median(np.abs(x - np.median(x))))
-
-
-def accel_onset_ns(block: SignalBlock, raw_ns: int, signals: Iterable[str] = BAR_ACCEL_SIGNALS,
-                   *, k_sigma: float = 12.0, min_step: float = 20.0) -> int | None:
-    """Release from the bar-accelerometer knock (see module doc), or None if none is found.
-
-    ``min_step`` is in the signal's unit (m/s^2): the knock is tens of m/s^2 in one sample,
-    far above both the noise and any rocking motion.
-    """
-    t = block.t_ns
-    lo = raw_ns - round(SEARCH_BEFORE_S * 1e9)
-    hi = raw_ns + round(SEARCH_AFTER_S * 1e9)
-    best: int | None = None
-    for name in signals:
-        v = block.values.get(name)
-        if v is None:
-            continue
-        d = np.diff(v)
-        base = (t[1:] >= lo - round(BASELINE_S * 1e9)) & (t[1:] < lo)
-        sigma = _robust_sigma(d[base & np.isfinite(d)])
-        thr = max(k_sigma * sigma if math.isfinite(sigma) else 0.0, min_step)
-        cand = np.flatnonzero((t[1:] >= lo) & (t[1:] <= hi) & (np.abs(d) > thr))
-        if cand.size:
-            k = int(cand[0]) + 1  # first sample after the release
-            est = int((t[k - 1] + t[k]) // 2)
-            best = est if best is None else min(best, est)
-    return best
-
-
-def strain_departure_ns(block: SignalBlock, raw_ns: int,
-                        signals: Iterable[str] = STRAIN_SIGNAL_NAMES, *, k_sigma: float = 8.0,
-                        fit_s: float = 0.004) -> int | None:
-    """Release back-extrapolated from the strain departure (median over channels), or None.
-
-    The pre-release level is a straight line fitted over :data:`BASELINE_S` before the search
-    window (so a slow drift is allowed); the departure is the first sample in the window from
-    which |strain - level| stays above ``k_sigma`` noise for 3 samples; ``sqrt(|dev|)`` over
-    ``fit_s`` from there is fitted with a line whose zero is the estimate.
-    """
-    t = block.t_ns
-    lo = raw_ns - round(SEARCH_BEFORE_S * 1e9)
-    hi = raw_ns + round(SEARCH_AFTER_S * 1e9)
-    # a small step needs a few ms to rise out of the noise: look for it a little longer, but
-    # its back-extrapolated start must fall inside the search window
-    hi_seen = hi + round(DEPARTURE_LATE_S * 1e9)
-    base = (t >= lo - round(BASELINE_S * 1e9)) & (t < lo)
-    if base.sum() < 20:
-        return None
-    estimates = []
-    for name in signals:
-        v = block.values.get(name)
-        if v is None:
-            continue
-        tb = (t[base] - lo) * 1e-9
-        coef = np.polyfit(tb, v[base], 1)
-        dev = v - np.polyval(coef, (t - lo) * 1e-9)
-        sigma = _robust_sigma(dev[base])
-        if not sigma > 0:
-            continue
-        above = np.abs(dev) > k_sigma * sigma
-        idx = np.flatnonzero((t >= lo) & (t <= hi_seen) & above)
-        start = next((int(i) for i in idx if i + 2 < t.size and above[i + 1] and above[i + 2]),
-                     None)
-        if start is None:
-            continue
-        sel = (t >= t[start]) & (t <= t[start] + round(fit_s * 1e9))
-        sel &= np.sign(dev) == np.sign(dev[start])
-        if sel.sum() < 3:
-            continue
-        ts = (t[sel] - t[start]) * 1e-9
-        a, b = np.polyfit(ts, np.sqrt(np.abs(dev[sel])), 1)
-        if not a > 0:
-            continue
-        t0 = -b / a  # seconds from the departure sample (negative: before it)
-        est = int(t[start]) + round(t0 * 1e9)
-        if -0.01 < t0 <= 0.0005 and lo <= est <= hi:  # a genuine quadratic onset
-            estimates.append(est)
-    if not estimates:
-        return None
-    return int(np.median(estimates))
-
-
-def refine_release(blocks: dict[str, SignalBlock], raw_ns: int, *,
-                   raw_label: str = "status edge") -> tuple[int, str, dict[str, int]]:
-    """Refined release time, the method that gave it and every estimate found.
-
-    The accelerometer onset is preferred (the paper's rig triggers from the bar-end
-    accelerometer); the strain departure is the fallback; the raw status edge the last resort.
-    """
-    estimates: dict[str, int] = {raw_label: raw_ns}
-    acc = blocks.get(ACCEL_MESSAGE)
-    if acc is not None:
-        e = accel_onset_ns(acc, raw_ns)
-        if e is not None:
-            estimates["bar accelerometer onset"] = e
-    strain = blocks.get(STRAIN_MESSAGE)
-    if strain is not None:
-        e = strain_departure_ns(strain, raw_ns)
-        if e is not None:
-            estimates["strain departure"] = e
-    for method in ("bar accelerometer onset", "strain departure", raw_label):
-        if method in estimates:
-            return estimates[method], method, estimates
-    raise AssertionError("unreachable")  # pragma: no cover
 
 
 def describe(m: MeasuredTest) -> dict[str, Any]:
