@@ -7,7 +7,6 @@ Every failure to read (missing file, not MCAP, truncated, corrupt chunk) raises
 from __future__ import annotations
 
 import heapq
-import json
 import struct
 import time
 import zlib
@@ -18,24 +17,28 @@ from pathlib import Path
 from typing import IO, Any
 
 import can
+import numpy as np
 import zstandard
+from google.protobuf.message import DecodeError
 from mcap.data_stream import ReadDataStream
 from mcap.reader import SeekingReader, make_reader
 from mcap.records import Chunk, ChunkIndex
 from mcap.summary import Summary
 
+from daq import mcapv1, mcapv2
 from daq.codec import COUNTER_KINDS, DecodedSample
 from daq.codec import counter_kind as _counter_kind
 from daq.errors import RecordingError
 from daq.schema import (
-    EVENT_SCHEMA_NAME,
     EVENTS_TOPIC,
+    LOG_SCHEMA_NAME,
     RAW_SCHEMA_NAME,
     RAW_TOPIC,
     SIGNAL_SCHEMA_PREFIX,
     SIGNALS_PREFIX,
     SUMMARY_METADATA,
     TEST_METADATA,
+    Event,
     RawFrame,
 )
 from daq.source import DataGap, data_gaps
@@ -46,17 +49,13 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 _READ_ERRORS = (Exception,)
 #: magic, header, footer, magic: anything shorter cannot hold a complete MCAP
 _MIN_COMPLETE_BYTES = 8 + 17 + 29 + 8
+# what a payload that does not fit its schema raises (json, upb's DecodeError is a ValueError...)
+_PAYLOAD_ERRORS = (ValueError, KeyError, TypeError, IndexError, DecodeError)
+# the v1 decoders' markers in McapSource._decoders (module functions, not objects)
+_V1 = ("v1 raw", "v1 events", "v1 signals")
 
-
-@dataclass(frozen=True)
-class Event:
-    """One record of the ``/events`` channel."""
-
-    t_ns: int
-    kind: str
-    source: str = ""
-    detail: str = ""
-    data: dict[str, Any] = field(default_factory=dict)
+__all__ = ["Event", "McapSource", "RecordingInfo", "check_complete", "iter_events",
+           "iter_messages", "iter_raw", "iter_samples", "open_recording", "read_info"]
 
 
 def check_complete(path: str | Path) -> Path:
@@ -156,6 +155,7 @@ class McapSource:
         self._reader = reader
         self.summary: Summary = summary
         self._topics = {cid: c.topic for cid, c in summary.channels.items()}
+        self._decoders: dict[int, Any] = {}
         self.damage: list[ChunkDamage] = []  # filled by verify() and skip-mode reads
 
     def __enter__(self) -> McapSource:
@@ -169,18 +169,60 @@ class McapSource:
         self._fh.close()
 
     # ----------------------------------------------------------------- channels
-    def _check_schema(self, topic: str, expected: str, strict: bool = True) -> None:
-        """A channel of ours must carry our JSON schema, or the payloads mean something else
-        (not ``strict``: any JSON schema; the payloads are checked as they are decoded)."""
-        for c in self.summary.channels.values():
-            if c.topic != topic:
-                continue
-            schema = self.summary.schemas.get(c.schema_id)
-            name = schema.name if schema is not None else "(none)"
-            if (strict and name != expected) or c.message_encoding != "json":
-                raise RecordingError(
-                    f"{self.path}: channel {topic} has schema {name!r} ({c.message_encoding} "
-                    f"encoding), not {expected!r} (json): not a rigtwin recording")
+    def _decoder(self, cid: int) -> Any:
+        """The payload decoder of channel ``cid`` for its topic, by encoding and schema (v1
+        JSON or v2 protobuf; built once per channel). A channel of ours with another schema
+        means the payloads mean something else: RecordingError."""
+        dec = self._decoders.get(cid)
+        if dec is not None:
+            return dec
+        c = self.summary.channels[cid]
+        schema = self.summary.schemas.get(c.schema_id)
+        name = schema.name if schema is not None else "(none)"
+        enc = c.message_encoding
+        topic = c.topic
+        if topic == RAW_TOPIC:
+            expected = {"json": RAW_SCHEMA_NAME, "protobuf": RAW_SCHEMA_NAME}
+        elif topic == EVENTS_TOPIC:
+            expected = {"json": name, "protobuf": LOG_SCHEMA_NAME}  # v1: any JSON schema
+        else:
+            expected = {"json": name,
+                        "protobuf": SIGNAL_SCHEMA_PREFIX + topic[len(SIGNALS_PREFIX):]}
+        if expected.get(enc) != name or (schema is None and enc == "protobuf"):
+            raise RecordingError(
+                f"{self.path}: channel {topic} has schema {name!r} ({enc} encoding), not "
+                f"{expected.get('protobuf')!r} (protobuf) or a JSON schema: not a rigtwin "
+                "recording")
+        try:
+            if enc == "json":
+                dec = _V1[0 if topic == RAW_TOPIC else 1 if topic == EVENTS_TOPIC else 2]
+            elif topic == RAW_TOPIC:
+                dec = mcapv2.RawDecoder(schema.data)  # type: ignore[union-attr]
+            elif topic == EVENTS_TOPIC:
+                dec = mcapv2.EventDecoder(schema.data)  # type: ignore[union-attr]
+            else:
+                dec = mcapv2.SampleDecoder(topic[len(SIGNALS_PREFIX):], name,
+                                           schema.data)  # type: ignore[union-attr]
+        except _READ_ERRORS as exc:  # a FileDescriptorSet protobuf cannot build
+            raise RecordingError(f"{self.path}: channel {topic}: unusable protobuf schema "
+                                 f"{name!r}: {_why(exc)}") from exc
+        self._decoders[cid] = dec
+        return dec
+
+    def _check_schema(self, topic: str) -> None:
+        """Every channel of ``topic`` carries a schema this reader decodes."""
+        for cid, t in self._topics.items():
+            if t == topic:
+                self._decoder(cid)
+
+    @property
+    def format_version(self) -> int:
+        """2 when the raw frames (or else any channel of ours) are protobuf, else 1."""
+        encs = {c.message_encoding for c in self.summary.channels.values()
+                if c.topic == RAW_TOPIC} or {
+            c.message_encoding for c in self.summary.channels.values()
+            if c.topic == EVENTS_TOPIC or c.topic.startswith(SIGNALS_PREFIX)}
+        return 2 if "protobuf" in encs else 1
 
     def _ids(self, topics: Iterable[str]) -> set[int]:
         wanted = set(topics)
@@ -294,34 +336,27 @@ class McapSource:
     # ----------------------------------------------------------------- typed streams
     def frames(self, start_ns: int | None = None,
                end_ns: int | None = None) -> Iterator[RawFrame]:
-        self._check_schema(RAW_TOPIC, RAW_SCHEMA_NAME)
+        self._check_schema(RAW_TOPIC)
+        dec = self._decoder
         for _topic, msg in self.messages([RAW_TOPIC], start_ns, end_ns, file_order=True):
             try:
-                yield RawFrame.from_json(msg[3])
-            except (ValueError, KeyError, TypeError) as exc:
+                d = dec(msg[0])
+                yield mcapv1.frame(msg[3]) if d is _V1[0] else d.frame(msg[3])
+            except _PAYLOAD_ERRORS as exc:
                 raise RecordingError(f"{self.path}: bad raw frame on {RAW_TOPIC} at "
                                      f"{msg[1]} ns: {exc!r}") from exc
 
     def bus_frames(self, start_ns: int | None = None,
                    end_ns: int | None = None) -> Iterator[tuple[int, can.Message]]:
-        """``(t_ns, message)`` per raw frame as :meth:`frames`, built straight from the JSON:
-        half the cost of a RawFrame plus a conversion, which is what lets ``play`` decode
-        on the fly at twice real time."""
-        self._check_schema(RAW_TOPIC, RAW_SCHEMA_NAME)
-        loads, message = json.loads, can.Message
+        """``(t_ns, message)`` per raw frame as :meth:`frames`, built straight from the
+        payload (no RawFrame in between: ``play`` decodes on the fly)."""
+        self._check_schema(RAW_TOPIC)
+        dec = self._decoder
         for _topic, msg in self.messages([RAW_TOPIC], start_ns, end_ns, file_order=True):
             try:
-                d = loads(msg[3])
-                data = bytes(d["DataBytes"])
-                yield int(d["timestamp_ns"]), message(
-                    arbitration_id=int(d["ID"]), data=data,
-                    is_extended_id=bool(d.get("IDE", False)),
-                    dlc=int(d["DLC"]) if "DLC" in d else len(data),
-                    is_fd=bool(d.get("EDL", False)), bitrate_switch=bool(d.get("BRS", False)),
-                    error_state_indicator=bool(d.get("ESI", False)),
-                    is_remote_frame=bool(d.get("RTR", False)),
-                    is_error_frame=bool(d.get("ErrorFrame", False)), check=False)
-            except (ValueError, KeyError, TypeError) as exc:
+                d = dec(msg[0])
+                yield mcapv1.bus_frame(msg[3]) if d is _V1[0] else d.bus_frame(msg[3])
+            except _PAYLOAD_ERRORS as exc:
                 raise RecordingError(f"{self.path}: bad raw frame on {RAW_TOPIC} at "
                                      f"{msg[1]} ns: {exc!r}") from exc
 
@@ -334,35 +369,65 @@ class McapSource:
             wanted = set(messages)
             names = [m for m in names if m in wanted]
         for m in names:
-            self._check_schema(SIGNALS_PREFIX + m, SIGNAL_SCHEMA_PREFIX + m, strict=False)
-        skip = ("timestamp_ns", "rx_timestamp_ns")
+            self._check_schema(SIGNALS_PREFIX + m)
+        dec = self._decoder
         for topic, msg in self.messages([SIGNALS_PREFIX + m for m in names], start_ns, end_ns,
                                         file_order=file_order):
             try:
-                d = json.loads(msg[3])
-                t_ns = int(d["timestamp_ns"])
-                counter = d.get("counter", 0)
-                if counter is None:
-                    del d["counter"]  # a message without a counter signal
-                yield DecodedSample(
-                    message=topic[len(SIGNALS_PREFIX):], t_ns=t_ns,
-                    rx_t_ns=int(d.get("rx_timestamp_ns", t_ns)),
-                    counter=None if counter is None else int(counter),
-                    values={k: v for k, v in d.items() if k not in skip},
-                )
-            except (ValueError, KeyError, TypeError, AttributeError) as exc:
+                d = dec(msg[0])
+                if d is _V1[2]:
+                    yield mcapv1.sample(topic[len(SIGNALS_PREFIX):], msg[3])
+                else:
+                    yield d.sample(msg[1], msg[2], msg[3])
+            except _PAYLOAD_ERRORS as exc:
                 raise RecordingError(f"{self.path}: bad sample on {topic} at {msg[1]} "
                                      f"ns: {exc!r}") from exc
 
+    def signal_columns(self, message: str, start_ns: int | None = None,
+                       end_ns: int | None = None) -> tuple[np.ndarray, tuple[str, ...],
+                                                           np.ndarray]:
+        """All samples of one message at once: ``(t_ns, signal names, values)``, ``t_ns``
+        int64 of shape (n,), ``values`` float64 of shape (n_signals, n), by sample time.
+
+        Vectorised for v2 (numpy over the fixed layout, chunk by chunk); v1 goes through
+        :meth:`samples`. Memory: the arrays plus one chunk's payloads.
+        """
+        topic = SIGNALS_PREFIX + message
+        self._check_schema(topic)
+        cids = [cid for cid, t in self._topics.items() if t == topic]
+        decs = [self._decoder(c) for c in cids]
+        if not cids or any(d is _V1[2] for d in decs):
+            got = list(self.samples([message], start_ns, end_ns))
+            names = tuple(got[0].values) if got else ()
+            vals = np.array([[s.values.get(k, np.nan) for s in got] for k in names],
+                            dtype=float).reshape(len(names), len(got))
+            return np.array([s.t_ns for s in got], dtype=np.int64), names, vals
+        dec = decs[0]
+        times: list[np.ndarray] = []
+        cols: list[np.ndarray] = []
+        batch_t: list[int] = []
+        batch_p: list[bytes] = []
+        for _topic, msg in self.messages([topic], start_ns, end_ns):
+            batch_t.append(msg[1])
+            batch_p.append(msg[3])
+            if len(batch_p) >= 65536:
+                times.append(np.array(batch_t, dtype=np.int64))
+                cols.append(dec.columns(batch_p))
+                batch_t, batch_p = [], []
+        if batch_p or not cols:
+            times.append(np.array(batch_t, dtype=np.int64))
+            cols.append(dec.columns(batch_p))
+        return np.concatenate(times), dec.spec.signals, np.concatenate(cols, axis=1)
+
     def events(self, *, skip_damaged: bool = False) -> Iterator[Event]:
-        self._check_schema(EVENTS_TOPIC, EVENT_SCHEMA_NAME, strict=False)
+        self._check_schema(EVENTS_TOPIC)
+        dec = self._decoder
         for _topic, msg in self.messages([EVENTS_TOPIC], skip_damaged=skip_damaged,
                                          file_order=True):
             try:
-                d = json.loads(msg[3])
-                yield Event(int(d["timestamp_ns"]), str(d["kind"]), str(d.get("source", "")),
-                            str(d.get("detail", "")), dict(d.get("data") or {}))
-            except (ValueError, KeyError, TypeError, AttributeError) as exc:
+                d = dec(msg[0])
+                yield mcapv1.event(msg[3]) if d is _V1[1] else d.event(msg[3])
+            except (*_PAYLOAD_ERRORS, AttributeError) as exc:
                 raise RecordingError(f"{self.path}: bad event on {EVENTS_TOPIC} at "
                                      f"{msg[1]} ns: {exc!r}") from exc
 
@@ -563,7 +628,7 @@ def read_info(path: str | Path) -> RecordingInfo:
         counts = dict(stats.channel_message_counts) if stats else {}
         channels = {c.topic: int(counts.get(cid, 0)) for cid, c in summary.channels.items()}
         if RAW_TOPIC in channels:
-            src._check_schema(RAW_TOPIC, RAW_SCHEMA_NAME)
+            src._check_schema(RAW_TOPIC)
         metadata = src.metadata()
         try:
             attachments = tuple(a.name for a in src._reader.iter_attachments())

@@ -1,4 +1,5 @@
-"""Writing one MCAP recording file: channels in a fixed order, JSON encoders, timed chunks.
+"""Writing one MCAP recording file: channels in a fixed order, the encoders of a format
+version (:class:`Encoders`: v2 protobuf by default, v1 JSON), timed chunks.
 
 Private to :mod:`daq.recorder`, which decides what goes into which file.
 """
@@ -11,6 +12,7 @@ import os
 import stat
 import threading
 import time
+from collections.abc import Callable
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import IO
@@ -18,14 +20,19 @@ from typing import IO
 import can
 from mcap.writer import CompressionType, Writer
 
+from daq import mcapv1, mcapv2
 from daq.codec import Codec, CodecEvent, DecodedSample, counter_kind
-from daq.errors import RecordingError
+from daq.errors import ConfigError, RecordingError
+from daq.mcapv1 import Item, raw_frame_json
 from daq.schema import (
     CONFIG_ATTACHMENT,
     DBC_ATTACHMENT,
     EVENT_SCHEMA,
     EVENT_SCHEMA_NAME,
     EVENTS_TOPIC,
+    FORMAT_KEY,
+    FORMAT_VERSION,
+    LOG_SCHEMA_NAME,
     RAW_SCHEMA,
     RAW_SCHEMA_NAME,
     RAW_TOPIC,
@@ -36,11 +43,14 @@ from daq.schema import (
 )
 from daq.trigger import TriggerFire
 
+__all__ = ["EVENTS", "RAW", "SIGNALS", "Encoders", "Item", "Sink", "raw_frame_json",
+           "software_version"]
+
 PROFILE = "rigtwin"
 RAW = 0  # topic index of /can/raw in every sink
 EVENTS = 1  # topic index of /events
 SIGNALS = 2  # topic index of the first /signals/<MESSAGE>
-_B = ("false", "true")
+FORMAT_VERSIONS = (1, 2)
 
 
 def software_version() -> str:
@@ -52,74 +62,53 @@ def software_version() -> str:
         return "0.0.0+unknown"
 
 
-# an item waiting for a sink: (topic index, log_time, publish_time, payload)
-Item = tuple[int, int, int, bytes]
+class Encoders:
+    """The per-item encoders of one format version (``daq.mcapv1`` JSON or ``daq.mcapv2``
+    protobuf), and the schemas and channels that go with them; the recorder calls
+    :meth:`raw`, :meth:`sample` and :meth:`event` per item whatever the version."""
 
-
-_CHANNEL_JSON: dict[str, str] = {}
-
-
-def raw_frame_json(msg: can.Message, t_ns: int, channel: str) -> bytes:
-    """Encode a frame as ``rigtwin.CanDataFrame`` JSON; same content as ``RawFrame.to_json``.
-
-    Hand-formatted: about twice as fast as ``json.dumps`` on a dict, and this runs per frame.
-    """
-    chan = _CHANNEL_JSON.get(channel)
-    if chan is None:
-        chan = _CHANNEL_JSON[channel] = json.dumps(channel)
-    data = msg.data
-    n = len(data)
-    dlc = can.util.len2dlc(n) if msg.is_fd else (msg.dlc if msg.dlc is not None else n)
-    return (
-        f'{{"timestamp_ns":{t_ns},"BusChannel":{chan},"ID":{msg.arbitration_id},'
-        f'"IDE":{_B[msg.is_extended_id]},"DLC":{dlc},"DataLength":{n},'
-        f'"DataBytes":[{",".join(map(str, data))}],"Dir":"{"Rx" if msg.is_rx else "Tx"}",'
-        f'"EDL":{_B[msg.is_fd]},"BRS":{_B[msg.bitrate_switch]},'
-        f'"ESI":{_B[msg.error_state_indicator]},"RTR":{_B[msg.is_remote_frame]},'
-        f'"ErrorFrame":{_B[msg.is_error_frame]}}}'
-    ).encode()
-
-
-class SampleEncoder:
-    """JSON of one decoded-signal message with a %-template per DBC message.
-
-    Valid JSON as long as every value is finite, which holds for integer-coded signals; a
-    message with IEEE float signals is encoded with ``json.dumps`` instead.
-    """
-
-    def __init__(self, codec: Codec, first_topic: int) -> None:
-        self._by_name: dict[str, tuple[int, str | None, tuple[str, ...]]] = {}
-        for i, (name, info) in enumerate(codec.messages.items()):
-            sigs = tuple(s for s in info.units if s != info.counter_signal)
-            msg = codec.db.get_message_by_name(name)
-            plain = not any(s.is_float for s in msg.signals)
-            tmpl = ('{"timestamp_ns":%d,"rx_timestamp_ns":%d,"counter":%d'
-                    + "".join(f',"{s}":%r' for s in sigs) + "}") if plain else None
-            self._by_name[name] = (first_topic + i, tmpl, sigs)
-
-    def topic(self, message: str) -> int:
-        return self._by_name[message][0]
-
-    def encode(self, s: DecodedSample) -> Item:
-        topic, tmpl, sigs = self._by_name[s.message]
-        v = s.values
-        if tmpl is not None and s.counter is not None:
-            payload = (tmpl % (s.t_ns, s.rx_t_ns, s.counter, *[v[k] for k in sigs])).encode()
+    def __init__(self, codec: Codec, format_version: int = FORMAT_VERSION) -> None:
+        if format_version not in FORMAT_VERSIONS:
+            raise ConfigError(f"recording format version {format_version}: expected one "
+                                 f"of {', '.join(map(str, FORMAT_VERSIONS))}")
+        self.version = format_version
+        self.codec = codec
+        self.specs = mcapv2.codec_specs(codec)
+        if format_version == 1:
+            self.raw: Callable[[can.Message, int, str], bytes] = mcapv1.raw_frame_json
+            self.event: Callable[[CodecEvent], bytes] = mcapv1.event_json
+            self.sample: Callable[[DecodedSample], Item] = \
+                mcapv1.JsonSampleEncoder(codec, SIGNALS).encode
         else:
-            payload = json.dumps(
-                {"timestamp_ns": s.t_ns, "rx_timestamp_ns": s.rx_t_ns, "counter": s.counter,
-                 **v},
-                separators=(",", ":"),
-            ).encode()
-        return (topic, s.t_ns, s.rx_t_ns, payload)
+            self.raw = mcapv2.RawEncoder().encode
+            self.event = mcapv2.event_bytes
+            self.sample = mcapv2.SampleEncoder(self.specs, SIGNALS).encode
 
-
-def event_json(ev: CodecEvent) -> bytes:
-    return json.dumps(
-        {"timestamp_ns": ev.t_ns, "kind": ev.kind, "source": ev.source, "detail": ev.detail,
-         "data": ev.data},
-        separators=(",", ":"),
-    ).encode()
+    def register(self, w: Writer) -> list[int]:
+        """Schemas and channels in the fixed order RAW, EVENTS, SIGNALS...; their ids."""
+        if self.version == 1:
+            raw_sid = w.register_schema(RAW_SCHEMA_NAME, "jsonschema",
+                                        json.dumps(RAW_SCHEMA).encode())
+            ev_sid = w.register_schema(EVENT_SCHEMA_NAME, "jsonschema",
+                                       json.dumps(EVENT_SCHEMA).encode())
+            ids = [w.register_channel(RAW_TOPIC, "json", raw_sid),
+                   w.register_channel(EVENTS_TOPIC, "json", ev_sid)]
+            for info in self.codec.messages.values():
+                schema = signal_schema(info.name, info.units)
+                sid = w.register_schema(schema["title"], "jsonschema",
+                                        json.dumps(schema).encode())
+                ids.append(w.register_channel(signal_topic(info.name), "json", sid))
+            return ids
+        ids = [
+            w.register_channel(RAW_TOPIC, "protobuf", w.register_schema(
+                RAW_SCHEMA_NAME, "protobuf", mcapv2.raw_schema())),
+            w.register_channel(EVENTS_TOPIC, "protobuf", w.register_schema(
+                LOG_SCHEMA_NAME, "protobuf", mcapv2.log_schema())),
+        ]
+        for spec in self.specs:
+            sid = w.register_schema(spec.full_name, "protobuf", mcapv2.signal_schema(spec))
+            ids.append(w.register_channel(signal_topic(spec.message), "protobuf", sid))
+        return ids
 
 
 class _Syncer:
@@ -167,7 +156,7 @@ class Sink:
     def __init__(
         self,
         path: Path,
-        codec: Codec,
+        encoders: Encoders,
         dbc_text: str,
         test_meta: dict[str, str],
         config_json: bytes,
@@ -182,7 +171,7 @@ class Sink:
         # created by daq.outputs.open_exclusive (O_EXCL + flock); owned by the sink from here
         self._fh = fh
         try:
-            self._start(codec, dbc_text, test_meta, config_json, compression)
+            self._start(encoders, dbc_text, test_meta, config_json, compression)
         except OSError as exc:
             with contextlib.suppress(OSError):
                 self._fh.close()
@@ -202,28 +191,20 @@ class Sink:
         self.triggers: list[TriggerFire] = []
         self.closed = False
 
-    def _start(self, codec: Codec, dbc_text: str, test_meta: dict[str, str],
+    def _start(self, encoders: Encoders, dbc_text: str, test_meta: dict[str, str],
                config_json: bytes, compression: CompressionType) -> None:
         """Header, schemas and channels (fixed order), attachments, test metadata."""
         self._writer = Writer(self._fh, chunk_size=8 * 1024 * 1024, compression=compression)
         w = self._writer
         w.start(profile=PROFILE, library=f"rigtwin {software_version()}")
-        raw_sid = w.register_schema(RAW_SCHEMA_NAME, "jsonschema",
-                                    json.dumps(RAW_SCHEMA).encode())
-        ev_sid = w.register_schema(EVENT_SCHEMA_NAME, "jsonschema",
-                                   json.dumps(EVENT_SCHEMA).encode())
-        self.channel_ids = [
-            w.register_channel(RAW_TOPIC, "json", raw_sid),
-            w.register_channel(EVENTS_TOPIC, "json", ev_sid),
-        ]
-        for info in codec.messages.values():
-            schema = signal_schema(info.name, info.units)
-            sid = w.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
-            self.channel_ids.append(w.register_channel(signal_topic(info.name), "json", sid))
+        self.channel_ids = encoders.register(w)
         now = time.time_ns()
         w.add_attachment(now, now, DBC_ATTACHMENT, "text/plain", dbc_text.encode())
         w.add_attachment(now, now, CONFIG_ATTACHMENT, "application/json", config_json)
-        w.add_metadata(TEST_METADATA, test_meta)
+        meta = dict(test_meta)
+        if encoders.version != 1:  # version 1 files never said so: keep them as they were
+            meta[FORMAT_KEY] = str(encoders.version)
+        w.add_metadata(TEST_METADATA, meta)
         w.flush()
 
     def write(self, item: Item) -> None:

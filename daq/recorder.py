@@ -38,16 +38,14 @@ from daq.errors import ConfigError, OutputError, RecordingError
 from daq.mcapwrite import (
     EVENTS,
     RAW,
-    SIGNALS,
+    Encoders,
     Item,
-    SampleEncoder,
     Sink,
-    event_json,
     raw_frame_json,
     software_version,
 )
 from daq.outputs import check_output, open_exclusive
-from daq.schema import DEFAULT_DBC, EVENT_SCHEMA
+from daq.schema import DEFAULT_DBC, EVENT_SCHEMA, FORMAT_VERSION
 from daq.trigger import (
     Detection,
     PreTriggerRing,
@@ -168,6 +166,7 @@ class Recorder:
         trigger events it causes) and each CodecEvent; see :meth:`add_listener`.
     force : replace existing files (never one being written by another process).
     fsync : ``fdatasync`` each closed chunk, so a power cut loses at most one chunk interval.
+    format_version : 2 (protobuf, the default) or 1 (the old JSON, for comparisons).
 
     Every name the recorder will write is checked here, before anything is armed (directory
     writable, name free unless ``force``): a ``single``-mode trigger then holds the next
@@ -190,6 +189,7 @@ class Recorder:
         listeners: Sequence[Listener] = (),
         force: bool = False,
         fsync: bool = True,
+        format_version: int = FORMAT_VERSION,
     ) -> None:
         if not 0 < chunk_interval_s <= 1.0:
             raise ConfigError(f"chunk interval must be in (0, 1] s, got {chunk_interval_s}")
@@ -238,7 +238,8 @@ class Recorder:
             raise RecordingError(f"{self.codec.dbc_path}: {exc.strerror}") from exc
         self._chunk_ns = round(chunk_interval_s * 1e9)
         self._compression = comp
-        self._encoder = SampleEncoder(self.codec, first_topic=SIGNALS)
+        self._enc = Encoders(self.codec, format_version)
+        self._encode_raw = self._enc.raw
         self._detector = ReleaseDetector(trigger or TriggerConfig())
         self._controller = TriggerController(trigger) if trigger else None
         single = trigger is not None and trigger.mode == "single"
@@ -312,7 +313,7 @@ class Recorder:
         if fh is None:
             fh = open_exclusive(path, force=self._force, what="recording")
         try:
-            return Sink(path, self.codec, self._dbc_text, self._test_meta, self._config_json,
+            return Sink(path, self._enc, self._dbc_text, self._test_meta, self._config_json,
                         self._chunk_ns, self._compression, fh, fsync=self._fsync)
         except BaseException:
             fh.close()
@@ -437,7 +438,7 @@ class Recorder:
                 sink.note_event(ev)
 
     def _emit_to(self, sink: Sink, ev: CodecEvent) -> None:
-        sink.write((EVENTS, ev.t_ns, ev.t_ns, event_json(ev)))
+        sink.write((EVENTS, ev.t_ns, ev.t_ns, self._enc.event(ev)))
         sink.note_event(ev)
         if self._listeners:
             self._notify(ev)
@@ -445,7 +446,7 @@ class Recorder:
     def _emit(self, ev: CodecEvent) -> None:
         if self._listeners:
             self._notify(ev)
-        item: Item = (EVENTS, ev.t_ns, ev.t_ns, event_json(ev))
+        item: Item = (EVENTS, ev.t_ns, ev.t_ns, self._enc.event(ev))
         if self._backlog:
             self._backlog.append((item, ev))
         elif self._sink is not None:
@@ -500,7 +501,7 @@ class Recorder:
                 if not ctrl.finished:
                     self._claim_next()
         chan = str(msg.channel) if msg.channel else self.channel
-        self._put((RAW, t_ns, t_ns, raw_frame_json(msg, t_ns, chan)), t_ns)
+        self._put((RAW, t_ns, t_ns, self._encode_raw(msg, t_ns, chan)), t_ns)
         if msg.is_error_frame:
             self._bus_errors += 1
             self._emit(CodecEvent(t_ns, "bus_error", f"0x{msg.arbitration_id:X}",
@@ -513,7 +514,7 @@ class Recorder:
                 self._emit(ev)
             if sample is not None:
                 self._decoded += 1
-                self._put(self._encoder.encode(sample), t_ns)
+                self._put(self._enc.sample(sample), t_ns)
                 if self._listeners:
                     self._notify(sample)
                 self._on_sample(sample)

@@ -1,10 +1,22 @@
-"""MCAP layout of a rig recording: topics, JSON schemas and the raw-frame record.
+"""MCAP layout of a rig recording: topics, schemas, the raw-frame and event records.
 
 This module is the contract between the recorder (writes), replay/recover/export/info (read)
 and the twin's replay (reads decoded signals). Change it only together with all of them.
 
-Layout
-------
+Format versions
+---------------
+Version 2 (the recorder writes it; ``format_version`` = 2 in ``rigtwin.test`` metadata) has the
+same topics, attachments and metadata as version 1 below, with protobuf messages (schemas in
+:mod:`daq.proto.schemas`, each schema record a ``FileDescriptorSet``):
+``/can/raw`` ``rigtwin.CanDataFrame`` (the same ASAM fields, ``timestamp`` a
+``google.protobuf.Timestamp``, ``Dir`` an enum), ``/signals/<MESSAGE>``
+``rigtwin.signals.<MESSAGE>`` (``timestamp`` = sample time, one double per DBC signal, the
+counter signal included; the receive time is the MCAP publish_time), ``/events``
+``foxglove.Log`` (name = source, message = ``[kind] detail``, file = JSON of kind and data).
+Version 1 (JSON) is read everywhere and converted by ``rigtwin upgrade``.
+
+Version 1 layout
+----------------
 ``/can/raw``            every received frame, schema ``rigtwin.CanDataFrame`` (ASAM MDF4
                         CAN_DataFrame field names) + ``timestamp_ns``; log_time = publish_time
                         = receive time in ns.
@@ -24,7 +36,7 @@ from __future__ import annotations
 
 import importlib.resources
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +46,9 @@ SIGNALS_PREFIX = "/signals/"
 RAW_SCHEMA_NAME = "rigtwin.CanDataFrame"
 EVENT_SCHEMA_NAME = "rigtwin.Event"
 SIGNAL_SCHEMA_PREFIX = "rigtwin.signals."
+LOG_SCHEMA_NAME = "foxglove.Log"  # v2 events
+FORMAT_VERSION = 2  # what the recorder writes
+FORMAT_KEY = "format_version"  # in the rigtwin.test metadata; absent in version 1 files
 DBC_ATTACHMENT = "rig.dbc"
 CONFIG_ATTACHMENT = "test-config.json"
 TEST_METADATA = "rigtwin.test"
@@ -94,6 +109,17 @@ EVENT_SCHEMA: dict[str, Any] = {
     },
     "required": ["timestamp_ns", "kind"],
 }
+
+
+@dataclass(frozen=True)
+class Event:
+    """One record of the ``/events`` channel (either format)."""
+
+    t_ns: int
+    kind: str
+    source: str = ""
+    detail: str = ""
+    data: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
