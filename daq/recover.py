@@ -18,6 +18,7 @@ from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
+from daq import mcapv1, mcapv2
 from daq.errors import RecordingError
 from daq.mcapio import MCAP_MAGIC
 from daq.outputs import check_output, open_exclusive
@@ -25,9 +26,11 @@ from daq.schema import (
     EVENT_SCHEMA,
     EVENT_SCHEMA_NAME,
     EVENTS_TOPIC,
+    LOG_SCHEMA_NAME,
     RAW_SCHEMA_NAME,
     RAW_TOPIC,
     SUMMARY_METADATA,
+    Event,
 )
 
 # A torn or garbled record makes the mcap stream reader (and zstd/lz4 below it) raise almost
@@ -87,8 +90,12 @@ def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes]) -> RecoverResul
     writer.start(profile="rigtwin", library="rigtwin recover")
     schema_ids: dict[int, int] = {}
     schema_names: dict[int, str] = {}
+    schema_data: dict[int, bytes] = {}
+    # how the events channel is decoded and written: v1 JSON, or v2 foxglove.Log
+    ev_decode: list[mcapv2.EventDecoder | None] = []
     channel_ids: dict[int, int] = {}
     topics: dict[int, str] = {}
+    encodings: dict[int, str] = {}
     metadata: list[Metadata] = []
     messages = frames = chunks = bad = 0
     start = end = None
@@ -101,17 +108,23 @@ def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes]) -> RecoverResul
         nonlocal messages, frames, start, end
         if isinstance(rec, Schema):
             schema_names[rec.id] = rec.name
+            schema_data[rec.id] = rec.data
             if rec.id not in schema_ids:
                 schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
         elif isinstance(rec, Channel):
             if rec.topic in (RAW_TOPIC, EVENTS_TOPIC):
-                want = RAW_SCHEMA_NAME if rec.topic == RAW_TOPIC else EVENT_SCHEMA_NAME
+                v2 = rec.message_encoding == "protobuf"
+                want = RAW_SCHEMA_NAME if rec.topic == RAW_TOPIC else \
+                    LOG_SCHEMA_NAME if v2 else EVENT_SCHEMA_NAME
                 have = schema_names.get(rec.schema_id, "(none)")
-                if have != want or rec.message_encoding != "json":
+                if have != want or rec.message_encoding not in ("json", "protobuf"):
                     raise RecordingError(
                         f"{src}: channel {rec.topic} has schema {have!r} "
-                        f"({rec.message_encoding} encoding), not {want!r} (json): not a "
+                        f"({rec.message_encoding} encoding), not {want!r}: not a "
                         "rigtwin recording, nothing recovered")
+                if rec.topic == EVENTS_TOPIC and not ev_decode:
+                    ev_decode.append(mcapv2.EventDecoder(schema_data[rec.schema_id])
+                                     if v2 else None)
             if rec.id not in channel_ids:
                 if rec.schema_id != 0 and rec.schema_id not in schema_ids:
                     return  # its schema was in a lost chunk
@@ -119,6 +132,7 @@ def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes]) -> RecoverResul
                     rec.topic, rec.message_encoding,
                     schema_ids.get(rec.schema_id, 0), dict(rec.metadata))
                 topics[rec.id] = rec.topic
+                encodings[rec.id] = rec.message_encoding
         elif isinstance(rec, Message):
             cid = channel_ids.get(rec.channel_id)
             if cid is None:
@@ -131,7 +145,8 @@ def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes]) -> RecoverResul
                 start = rec.log_time if start is None else min(start, rec.log_time)
                 end = rec.log_time if end is None else max(end, rec.log_time)
             elif topic == EVENTS_TOPIC:
-                _count_event(rec.data, dropped, triggers, kinds)
+                _count_event(rec.data, ev_decode[0] if ev_decode else None, dropped,
+                             triggers, kinds)
         elif isinstance(rec, Attachment):
             writer.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type,
                                   rec.data)
@@ -170,17 +185,23 @@ def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes]) -> RecoverResul
     # the hole a skipped chunk leaves must stay visible: one gap event each (daq.source)
     ev_cid = next((cid for sid, cid in channel_ids.items() if topics[sid] == EVENTS_TOPIC),
                   None)
+    # written in the format of the file's events channel; none survived: the raw frames'
+    v1 = (ev_decode[0] is None) if ev_decode else \
+        "protobuf" not in {e for cid, e in encodings.items() if topics[cid] == RAW_TOPIC}
     if lost and ev_cid is None:
-        sid = writer.register_schema(EVENT_SCHEMA_NAME, "jsonschema",
-                                     json.dumps(EVENT_SCHEMA).encode())
-        ev_cid = writer.register_channel(EVENTS_TOPIC, "json", sid)
+        if v1:
+            sid = writer.register_schema(EVENT_SCHEMA_NAME, "jsonschema",
+                                         json.dumps(EVENT_SCHEMA).encode())
+            ev_cid = writer.register_channel(EVENTS_TOPIC, "json", sid)
+        else:
+            sid = writer.register_schema(LOG_SCHEMA_NAME, "protobuf", mcapv2.log_schema())
+            ev_cid = writer.register_channel(EVENTS_TOPIC, "protobuf", sid)
     for lo, hi, why in lost:
         detail = (f"chunk skipped by 'rigtwin recover' ({why}): data from {lo} to {hi} ns "
                   f"({(hi - lo) / 1e9:.3f} s) lost")
-        payload = json.dumps({"timestamp_ns": lo, "kind": "gap", "source": "recover",
-                              "detail": detail,
-                              "data": {"reason": "lost chunk", "start_ns": lo, "end_ns": hi}},
-                             separators=(",", ":")).encode()
+        ev = Event(lo, "gap", "recover", detail,
+                   {"reason": "lost chunk", "start_ns": lo, "end_ns": hi})
+        payload = mcapv1.event_json(ev) if v1 else mcapv2.event_bytes(ev)
         assert ev_cid is not None
         writer.add_message(ev_cid, lo, payload, lo, 0)
         kinds["gap"] = kinds.get("gap", 0) + 1
@@ -206,18 +227,16 @@ def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes]) -> RecoverResul
     return RecoverResult(dst, messages, frames, chunks, bad, truncated, start, end)
 
 
-def _count_event(data: bytes, dropped: dict[str, int], triggers: list[int],
-                 kinds: dict[str, int]) -> None:
+def _count_event(data: bytes, decoder: mcapv2.EventDecoder | None, dropped: dict[str, int],
+                 triggers: list[int], kinds: dict[str, int]) -> None:
     try:
-        d = json.loads(data)
-    except ValueError:
-        return
-    kind = str(d.get("kind", ""))
-    kinds[kind] = kinds.get(kind, 0) + 1
-    if kind == "gap":
-        lost = (d.get("data") or {}).get("dropped")
+        ev = mcapv1.event(data) if decoder is None else decoder.event(data)
+    except _TAIL_ERRORS:
+        return  # an event we cannot read is still copied; it just is not counted
+    kinds[ev.kind] = kinds.get(ev.kind, 0) + 1
+    if ev.kind == "gap":
+        lost = ev.data.get("dropped")
         if isinstance(lost, int):
-            src = str(d.get("source", ""))
-            dropped[src] = dropped.get(src, 0) + lost
-    elif kind == "trigger":
-        triggers.append(int(d["timestamp_ns"]))
+            dropped[ev.source] = dropped.get(ev.source, 0) + lost
+    elif ev.kind == "trigger":
+        triggers.append(ev.t_ns)

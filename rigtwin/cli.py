@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "recover": ("rigtwin.commands.recover", "rebuild a truncated MCAP recording"),
     "export": ("rigtwin.commands.export", "export an MCAP recording to candump/asc/blf/csv"),
     "info": ("rigtwin.commands.info", "summarise an MCAP recording"),
+    "upgrade": ("rigtwin.commands.upgrade", "convert a format 1 (JSON) recording to format 2"),
     "replay": ("rigtwin.commands.replay",
                "run the twin against a recording: dashboard (.rrd), report, summary"),
     "live": ("rigtwin.commands.live", "record a live test and run the twin and dashboard in step"),

@@ -146,7 +146,7 @@ class SignalLayout:
         r = self.struct_.unpack_from(payload)
         if r[0::2] != self.tags:
             return None
-        return r[1::2]  # type: ignore[no-any-return]
+        return r[1::2]
 
 
 # ----------------------------------------------------------------------------- events

@@ -170,7 +170,7 @@ def test_virtual_bus_recording_keeps_every_frame(
 
 def test_plain_mcap_reader_and_json_schemas(make_frame: MakeFrame, tmp_path: Path) -> None:
     path = tmp_path / "plain.mcap"
-    with Recorder(path) as rec:
+    with Recorder(path, format_version=1) as rec:  # the JSON contract of format 1
         for m in _scenario(make_frame, 1_700_000_000.0):
             rec.on_frame(m)
     seen: dict[str, int] = {}
