@@ -23,7 +23,7 @@ from mcap.writer import CompressionType, Writer
 
 from daq import mcapv1, mcapv2
 from daq.errors import RecordingError
-from daq.mcapio import _READ_ERRORS, McapSource
+from daq.mcapio import McapSource
 from daq.mcapwrite import PROFILE, software_version
 from daq.outputs import check_output, open_exclusive
 from daq.proto.schemas import SignalSpec
@@ -61,8 +61,8 @@ class UpgradeResult:
 def _specs(src: McapSource) -> dict[str, SignalSpec]:
     """Signal message types of the file: DBC order from its ``rig.dbc`` attachment when the
     DBC has the message with the same signals, else the order of the v1 JSON schema."""
-    db = None
-    with contextlib.suppress(_READ_ERRORS):
+    db: Any = None
+    with contextlib.suppress(Exception):  # no usable DBC: the schema order it is
         text = src.attachments().get(DBC_ATTACHMENT)
         if text is not None:
             db = cantools.database.load_string(text.decode(), database_format="dbc",
@@ -164,8 +164,8 @@ def _convert(rec: McapSource, w: Writer, interval_ns: int,
             elif k == 1:
                 data = mcapv2.event_bytes(mcapv1.event(payload))
             elif k == 2:
-                s = mcapv1.sample(_topic[len(SIGNALS_PREFIX):], payload)
-                data = encoders[cid].encode(s)[3]
+                sample = mcapv1.sample(_topic[len(SIGNALS_PREFIX):], payload)
+                data = encoders[cid].encode(sample)[3]
             else:
                 data = payload
         except (ValueError, KeyError, TypeError, AttributeError) as exc:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import subprocess
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -26,7 +27,6 @@ from daq.schema import FORMAT_KEY, TEST_METADATA, Event, RawFrame
 from rigtwin.cli import main as cli
 
 MakeFrame = Callable[..., can.Message]
-REPO = Path(__file__).resolve().parents[2]
 T0_NS = 1_700_000_000_000_000_000
 
 
@@ -59,7 +59,7 @@ def test_raw_frames_parse_with_the_protobuf_package() -> None:
         assert (m.BusChannel, m.ID, m.IDE, bytes(m.DataBytes), m.DataLength) == \
             ("can1", msg.arbitration_id, msg.is_extended_id, bytes(msg.data), len(msg.data))
         dlc = can.util.len2dlc(len(msg.data)) if msg.is_fd else msg.dlc
-        assert m.DLC == dlc
+        assert dlc == m.DLC
         assert (m.Dir == 1, m.EDL, m.BRS, m.ESI, m.RTR, m.ErrorFrame) == \
             (not msg.is_rx, msg.is_fd, msg.bitrate_switch, msg.error_state_indicator,
              msg.is_remote_frame, msg.is_error_frame)
@@ -244,9 +244,7 @@ def test_recover_rebuilds_both_formats_and_marks_the_lost_chunk(
 
 def test_rerun_mcap_loader_decodes_the_signals(
         recorded: tuple[Path, Path], tmp_path: Path, rerun_env: dict[str, str]) -> None:
-    rerun = REPO / ".venv" / "bin" / "rerun"
-    if not rerun.exists():
-        rerun = Path("/work/main/.venv/bin/rerun")
+    rerun = Path(sys.executable).parent / "rerun"  # the rerun-sdk CLI beside this python
     if not rerun.exists():
         pytest.skip("rerun-sdk CLI not installed")
     from rerun.chunk import RrdReader  # lazy: rerun is slow to import, only this test needs it
