@@ -592,6 +592,7 @@ class RecordingInfo:
     gaps: tuple[DataGap, ...] = ()
     damaged: tuple[ChunkDamage, ...] = ()
     verify_s: float = 0.0  # wall time of the CRC and decompression check of every chunk
+    format_version: int = 1  # 1: JSON messages, 2: protobuf (daq.schema)
 
     @property
     def duration_s(self) -> float:
@@ -615,7 +616,7 @@ class RecordingInfo:
             "gaps": [g.to_json() for g in self.gaps],
             "damaged_chunks": [{"offset": d.offset, "start_ns": d.start_ns,
                                 "end_ns": d.end_ns, "reason": d.reason} for d in self.damaged],
-            "verify_s": self.verify_s,
+            "verify_s": self.verify_s, "format_version": self.format_version,
         }
 
 
@@ -639,6 +640,7 @@ def read_info(path: str | Path) -> RecordingInfo:
         verify_s = time.perf_counter() - t0
         events = list(src.events(skip_damaged=True)) if EVENTS_TOPIC in channels else []
         start, end = src.time_range_ns(skip_damaged=True)
+        version = src.format_version
     kinds: dict[str, int] = {}
     triggers: list[int] = []
     counters: dict[str, dict[str, int]] = {k: {} for k in COUNTER_KINDS}
@@ -672,6 +674,7 @@ def read_info(path: str | Path) -> RecordingInfo:
         gaps=tuple(data_gaps(events)),
         damaged=tuple(damaged),
         verify_s=verify_s,
+        format_version=version,
     )
 
 

@@ -38,7 +38,7 @@ def _run(args: argparse.Namespace) -> int:
         print(json.dumps(info.to_json(), indent=2))
         return 1 if info.damaged else 0
     print(f"file:      {info.path} ({info.file_size_bytes / 1e6:.2f} MB, "
-          f"{info.chunk_count} chunks)")
+          f"{info.chunk_count} chunks, format {info.format_version})")
     print(f"duration:  {info.duration_s:.3f} s, {info.frames} raw frames, "
           f"{info.message_count} messages")
     print("channels:")
