@@ -7,7 +7,6 @@ Every failure to read (missing file, not MCAP, truncated, corrupt chunk) raises
 from __future__ import annotations
 
 import heapq
-import struct
 import time
 import zlib
 from collections.abc import Iterable, Iterator
@@ -18,7 +17,6 @@ from typing import IO, Any
 
 import can
 import numpy as np
-import zstandard
 from google.protobuf.message import DecodeError
 from mcap.data_stream import ReadDataStream
 from mcap.reader import SeekingReader, make_reader
@@ -29,6 +27,13 @@ from daq import mcapv1, mcapv2
 from daq.codec import COUNTER_KINDS, DecodedSample
 from daq.codec import counter_kind as _counter_kind
 from daq.errors import RecordingError
+from daq.mcapchunks import ChunkDamage, Msg
+from daq.mcapchunks import ChunkError as _ChunkError
+from daq.mcapchunks import decompress as _decompress
+from daq.mcapchunks import iwalk as _iwalk
+from daq.mcapchunks import walk as _walk
+from daq.mcapchunks import why as _why
+from daq.mcapcolumns import signal_columns
 from daq.schema import (
     EVENTS_TOPIC,
     LOG_SCHEMA_NAME,
@@ -102,23 +107,7 @@ def open_recording(path: str | Path) -> Iterator[SeekingReader]:
             raise RecordingError(f"{p}: corrupt recording: {_why(exc)}") from exc
 
 
-def _why(exc: BaseException) -> str:
-    return exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc) or \
-        type(exc).__name__
-
-
-@dataclass(frozen=True)
-class ChunkDamage:
-    """A chunk whose CRC or decompression failed: its messages are unreadable."""
-
-    offset: int
-    start_ns: int
-    end_ns: int
-    reason: str
-
-
-# a message as read: (channel id, log_time, publish_time, payload)
-_Msg = tuple[int, int, int, bytes]
+_Msg = Msg
 # (log_time, position, message): a heap entry; the position keeps file order on ties
 _Queued = tuple[int, int, "_Msg"]
 
@@ -254,6 +243,15 @@ class McapSource:
         The records are walked with ``struct`` rather than mcap's ``breakup_chunk``, which
         builds an object per record and costs ~12 µs each: too slow to stream 4 kHz of frames.
         """
+        data = self.chunk_bytes(ci)
+        try:
+            return _walk(data, ids) if not lazy else _iwalk(data, ids)
+        except _READ_ERRORS as exc:
+            raise _ChunkError(ChunkDamage(ci.chunk_start_offset, ci.message_start_time,
+                                          ci.message_end_time, _why(exc))) from exc
+
+    def chunk_bytes(self, ci: ChunkIndex) -> bytes:
+        """The records of one chunk, decompressed and CRC-checked (ChunkError if damaged)."""
         try:
             self._fh.seek(ci.chunk_start_offset + 1 + 8)  # past opcode and record length
             chunk = Chunk.read(ReadDataStream(self._fh))
@@ -261,10 +259,15 @@ class McapSource:
             if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
                 raise RecordingError(f"chunk CRC mismatch (stored {chunk.uncompressed_crc:#010x}"
                                      f", computed {zlib.crc32(data):#010x})")
-            return _walk(data, ids) if not lazy else _iwalk(data, ids)
+            return data
         except _READ_ERRORS as exc:
             raise _ChunkError(ChunkDamage(ci.chunk_start_offset, ci.message_start_time,
                                           ci.message_end_time, _why(exc))) from exc
+
+    def read_at(self, offset: int, size: int) -> bytes:
+        """``size`` bytes of the file from ``offset`` (message index records)."""
+        self._fh.seek(offset)
+        return self._fh.read(size)
 
     def _damaged(self, d: ChunkDamage) -> RecordingError:
         return RecordingError(
@@ -389,35 +392,21 @@ class McapSource:
         """All samples of one message at once: ``(t_ns, signal names, values)``, ``t_ns``
         int64 of shape (n,), ``values`` float64 of shape (n_signals, n), by sample time.
 
-        Vectorised for v2 (numpy over the fixed layout, chunk by chunk); v1 goes through
-        :meth:`samples`. Memory: the arrays plus one chunk's payloads.
+        Vectorised for v2 (:mod:`daq.mcapcolumns`, chunk by chunk); v1 goes through
+        :meth:`samples`. Memory: the arrays plus one decompressed chunk.
         """
         topic = SIGNALS_PREFIX + message
         self._check_schema(topic)
         cids = [cid for cid, t in self._topics.items() if t == topic]
         decs = [self._decoder(c) for c in cids]
-        if not cids or any(d is _V1[2] for d in decs):
+        if len(cids) != 1 or decs[0] is _V1[2]:  # v1 (or a topic on two channels)
             got = list(self.samples([message], start_ns, end_ns))
             names = tuple(got[0].values) if got else ()
             vals = np.array([[s.values.get(k, np.nan) for s in got] for k in names],
                             dtype=float).reshape(len(names), len(got))
             return np.array([s.t_ns for s in got], dtype=np.int64), names, vals
-        dec = decs[0]
-        times: list[np.ndarray] = []
-        cols: list[np.ndarray] = []
-        batch_t: list[int] = []
-        batch_p: list[bytes] = []
-        for _topic, msg in self.messages([topic], start_ns, end_ns):
-            batch_t.append(msg[1])
-            batch_p.append(msg[3])
-            if len(batch_p) >= 65536:
-                times.append(np.array(batch_t, dtype=np.int64))
-                cols.append(dec.columns(batch_p))
-                batch_t, batch_p = [], []
-        if batch_p or not cols:
-            times.append(np.array(batch_t, dtype=np.int64))
-            cols.append(dec.columns(batch_p))
-        return np.concatenate(times), dec.spec.signals, np.concatenate(cols, axis=1)
+        t, vals = signal_columns(self, cids[0], decs[0], start_ns, end_ns)
+        return t, decs[0].spec.signals, vals
 
     def events(self, *, skip_damaged: bool = False) -> Iterator[Event]:
         self._check_schema(EVENTS_TOPIC)
@@ -468,61 +457,6 @@ class McapSource:
                 t = min(times) if first else max(times)
                 best = t if best is None or (t < best if first else t > best) else best
         return best
-
-
-_REC_HEAD = struct.Struct("<BQ")  # opcode, record length
-_MSG_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-_OP_MESSAGE = 0x05
-
-
-def _decompress(chunk: Chunk) -> bytes:
-    if chunk.compression == "zstd":
-        return bytes(zstandard.decompress(chunk.data, chunk.uncompressed_size))
-    if chunk.compression == "lz4":
-        import lz4.frame  # type: ignore[import-untyped, unused-ignore]
-
-        return bytes(lz4.frame.decompress(chunk.data))
-    if chunk.compression == "":
-        return bytes(chunk.data)
-    raise RecordingError(f"unsupported chunk compression {chunk.compression!r}")
-
-
-def _walk(data: bytes, ids: set[int] | None) -> list[_Msg]:
-    """Every message of an uncompressed chunk at once; a record running past the end is
-    corruption (RecordingError or struct.error, mapped to the chunk by the caller)."""
-    return list(_records(data, ids))
-
-
-def _iwalk(data: bytes, ids: set[int] | None) -> Iterator[_Msg]:
-    """:func:`_walk` one message at a time, so a reader never stalls for a whole chunk."""
-    try:
-        yield from _records(data, ids)
-    except (struct.error, RecordingError) as exc:
-        raise _ChunkError(ChunkDamage(-1, 0, 0, _why(exc))) from exc
-
-
-def _records(data: bytes, ids: set[int] | None) -> Iterator[_Msg]:
-    rec, head = _REC_HEAD.unpack_from, _MSG_HEAD.unpack_from
-    pos, end = 0, len(data)
-    while pos < end:
-        op, length = rec(data, pos)
-        body = pos + 9
-        nxt = body + length
-        if nxt > end or (op == _OP_MESSAGE and length < 22):
-            raise RecordingError(f"record at chunk byte {pos} is cut short")
-        if op == _OP_MESSAGE:
-            cid, _seq, log_t, pub_t = head(data, body)
-            if ids is None or cid in ids:
-                yield cid, log_t, pub_t, data[body + 22:nxt]
-        pos = nxt
-
-
-class _ChunkError(RecordingError):
-    """A damaged chunk, caught inside this module and reported as a RecordingError naming it."""
-
-    def __init__(self, damage: ChunkDamage) -> None:
-        super().__init__(damage.reason)
-        self.damage = damage
 
 
 def iter_messages(

@@ -155,7 +155,7 @@ class SampleDecoder:
         size = self.layout.size
         if payloads and all(len(p) >= size for p in payloads):
             flat = b"".join([p[:size] for p in payloads])
-            rec = np.frombuffer(flat, dtype=_layout_dtype(self.layout))
+            rec = np.frombuffer(flat, dtype=layout_dtype(self.layout))
             tags = np.array(self.layout.tags)
             got = np.stack([rec[f"t{i}"] for i in range(len(tags))]) if len(tags) else \
                 np.zeros((0, len(payloads)))
@@ -168,7 +168,8 @@ class SampleDecoder:
         return out
 
 
-def _layout_dtype(layout: SignalLayout) -> np.dtype[Any]:
+def layout_dtype(layout: SignalLayout) -> np.dtype[Any]:
+    """numpy record of the fixed prefix: ``t0, v0, t1, v1, ...`` (tag, double)."""
     fields: list[tuple[str, str]] = []
     for i, t in enumerate(layout.tags):
         fields += [(f"t{i}", "u1" if t < 0x100 else "<u2"), (f"v{i}", "<f8")]

@@ -1,0 +1,112 @@
+"""Decoded signals of one message as numpy columns, straight from the chunks (format 2).
+
+The per-message path (:meth:`daq.mcapio.McapSource.samples`) builds a Python object per
+sample. Here each chunk is decompressed once and the MCAP message index of the channel (log
+time and offset of every message, 16 bytes each) is read with ``np.frombuffer``; the doubles
+sit at a fixed offset in every payload the recorder wrote (:class:`daq.proto.wire.
+SignalLayout`), so one fancy-indexing gather per chunk reads all samples, and the tag bytes
+are checked in the same pass. A chunk without a message index, or with a payload of another
+layout, takes the per-message path for that chunk.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from mcap.records import ChunkIndex
+
+from daq.mcapchunks import ChunkError
+from daq.mcapv2 import SampleDecoder, layout_dtype
+
+if TYPE_CHECKING:
+    from daq.mcapio import McapSource
+
+_MSG_PREFIX = 1 + 8 + 2 + 4 + 8 + 8  # opcode, length, channel id, sequence, log and publish
+_INDEX_ENTRY = np.dtype([("t", "<u8"), ("o", "<u8")])
+
+
+def signal_columns(src: McapSource, cid: int, dec: SampleDecoder, start_ns: int | None,
+                   end_ns: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """``(t_ns, values)`` of channel ``cid``: int64 (n,) and float64 (n_signals, n), by time."""
+    layout = dec.layout
+    dtype = layout_dtype(layout)
+    tags = np.array(layout.tags)
+    n_sig = len(layout.tags)
+    times: list[np.ndarray] = []
+    cols: list[np.ndarray] = []
+    for ci in src._chunks({cid}, start_ns, end_ns):
+        try:
+            got = _from_index(src, ci, cid, dtype, tags, start_ns, end_ns)
+        except ChunkError as exc:
+            raise src._damaged(exc.damage) from exc
+        if got is None:  # no index or another layout: one message at a time
+            t_list: list[int] = []
+            v_list: list[tuple[float, ...]] = []
+            for m in src._read_chunk(ci, {cid}):
+                if (start_ns is None or m[1] >= start_ns) and (end_ns is None or m[1] < end_ns):
+                    t_list.append(m[1])
+                    v_list.append(dec.values(m[3]))
+            got = (np.array(t_list, dtype=np.int64),
+                   np.array(v_list, dtype=float).reshape(len(v_list), n_sig).T)
+        times.append(got[0])
+        cols.append(got[1])
+    if not times:
+        return np.zeros(0, dtype=np.int64), np.zeros((n_sig, 0))
+    t = np.concatenate(times)
+    v = np.concatenate(cols, axis=1)
+    if t.size > 1 and bool((np.diff(t) < 0).any()):  # chunks or messages out of time order
+        order = np.argsort(t, kind="stable")
+        t, v = t[order], v[:, order]
+    return t, v
+
+
+def _from_index(src: McapSource, ci: ChunkIndex, cid: int, dtype: np.dtype[Any],
+                tags: np.ndarray, start_ns: int | None,
+                end_ns: int | None) -> tuple[np.ndarray, np.ndarray] | None:
+    off = ci.message_index_offsets.get(cid)
+    if off is None:
+        return None if not ci.message_index_offsets else (
+            np.zeros(0, dtype=np.int64), np.zeros((len(tags), 0)))
+    head = src.read_at(off, 1 + 8 + 2 + 4)
+    if len(head) < 15 or head[0] != 0x07 or int.from_bytes(head[9:11], "little") != cid:
+        return None
+    n_bytes = int.from_bytes(head[11:15], "little")
+    raw = src.read_at(off + 15, n_bytes)
+    if len(raw) != n_bytes or n_bytes % 16:
+        return None
+    idx = np.frombuffer(raw, dtype=_INDEX_ENTRY)
+    keep = np.ones(len(idx), dtype=bool)
+    if start_ns is not None:
+        keep &= idx["t"] >= np.uint64(max(start_ns, 0))
+    if end_ns is not None:
+        keep &= idx["t"] < np.uint64(max(end_ns, 0))
+    idx = idx[keep]
+    data = np.frombuffer(src.chunk_bytes(ci), dtype=np.uint8)
+    size = dtype.itemsize
+    rec_at = idx["o"].astype(np.int64)
+    if rec_at.size and int(rec_at.max()) + _MSG_PREFIX + size > data.size:
+        return None
+    # every indexed record is a message of this channel long enough for the layout
+    if rec_at.size:
+        if not bool((data[rec_at] == 0x05).all()):
+            return None
+        lengths = _u64(data, rec_at + 1)
+        chans = data[rec_at + 9].astype(np.int64) | (data[rec_at + 10].astype(np.int64) << 8)
+        if not bool((chans == cid).all()) or bool((lengths < 22 + size).any()):
+            return None
+    gathered = data[(rec_at + _MSG_PREFIX)[:, None] + np.arange(size)]
+    rows = np.ascontiguousarray(gathered).view(dtype).reshape(len(rec_at))
+    n_sig = len(tags)
+    if n_sig and rows.size:
+        got = np.stack([rows[f"t{i}"] for i in range(n_sig)])
+        if not bool((got == tags[:, None]).all()):
+            return None
+    vals = np.stack([rows[f"v{i}"] for i in range(n_sig)]) if n_sig else \
+        np.zeros((0, rows.size))
+    return idx["t"].astype(np.int64), vals.astype(float, copy=False)
+
+
+def _u64(data: np.ndarray, at: np.ndarray) -> np.ndarray:
+    b = data[at[:, None] + np.arange(8)]
+    return np.ascontiguousarray(b).view("<u8").reshape(len(at))
