@@ -140,6 +140,7 @@ def _convert(rec: McapSource, w: Writer, interval_ns: int,
         elif c.message_encoding == "json" and c.topic[len(SIGNALS_PREFIX):] in specs:
             spec = specs[c.topic[len(SIGNALS_PREFIX):]]
             sid = w.register_schema(spec.full_name, "protobuf", mcapv2.signal_schema(spec))
+            meta = {**meta, **mcapv2.units_metadata(spec)}
             out_ids[cid], kind[cid] = w.register_channel(c.topic, "protobuf", sid, meta), 2
             encoders[cid] = mcapv2.SampleEncoder([spec], 0)
         else:

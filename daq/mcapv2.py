@@ -9,6 +9,7 @@ sample, or numpy over many in :meth:`SampleDecoder.columns`).
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from typing import Any
 
@@ -65,6 +66,12 @@ def codec_specs(codec: Codec) -> list[SignalSpec]:
     """One signal message type per DBC message, every signal (the counter too) in DBC order."""
     return [SignalSpec(i.name, tuple(i.units), tuple(i.units.values()))
             for i in codec.messages.values()]
+
+
+def units_metadata(spec: SignalSpec) -> dict[str, str]:
+    """Channel metadata of a signal channel: ``units`` = JSON {signal: unit} (protobuf
+    descriptors have no place for units; viewers show channel metadata)."""
+    return {"units": json.dumps(dict(zip(spec.signals, spec.units, strict=True)))}
 
 
 def event_bytes(ev: CodecEvent | Event) -> bytes:

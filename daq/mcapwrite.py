@@ -107,7 +107,8 @@ class Encoders:
         ]
         for spec in self.specs:
             sid = w.register_schema(spec.full_name, "protobuf", mcapv2.signal_schema(spec))
-            ids.append(w.register_channel(signal_topic(spec.message), "protobuf", sid))
+            ids.append(w.register_channel(signal_topic(spec.message), "protobuf", sid,
+                                          mcapv2.units_metadata(spec)))
         return ids
 
 

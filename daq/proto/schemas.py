@@ -11,15 +11,17 @@ from 2 in DBC order (the DBC travels with the file as an attachment and in the s
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory, timestamp_pb2
 
-RAW_SCHEMA_NAME = "rigtwin.CanDataFrame"
-LOG_SCHEMA_NAME = "foxglove.Log"
-SIGNAL_PACKAGE = "rigtwin.signals"
+from daq.schema import LOG_SCHEMA_NAME, RAW_SCHEMA_NAME, SIGNAL_SCHEMA_PREFIX
+
+__all__ = ["LOG_SCHEMA_NAME", "RAW_SCHEMA_NAME", "SIGNAL_PACKAGE", "SignalSpec", "descriptor_set",
+           "log_file", "message_class", "raw_file", "signal_file", "spec_from_descriptor"]
+
+SIGNAL_PACKAGE = SIGNAL_SCHEMA_PREFIX.rstrip(".")
 
 _F = descriptor_pb2.FieldDescriptorProto
 _TS = ".google.protobuf.Timestamp"
@@ -59,11 +61,10 @@ class SignalSpec:
 
 
 def _field(msg: descriptor_pb2.DescriptorProto, name: str, number: int, ftype: int,
-           type_name: str = "", comment: str = "") -> None:
+           type_name: str = "") -> None:
     f = msg.field.add(name=name, number=number, type=ftype, label=_F.LABEL_OPTIONAL)
     if type_name:
         f.type_name = type_name
-    del comment
 
 
 def _ts_dep(fdp: descriptor_pb2.FileDescriptorProto) -> None:
@@ -145,8 +146,3 @@ def spec_from_descriptor(schema_name: str, fds_bytes: bytes) -> SignalSpec:
                     key=lambda f: f.number)
     return SignalSpec(schema_name.rsplit(".", 1)[-1], tuple(f.name for f in fields),
                       ("",) * len(fields))
-
-
-def signal_specs(messages: Sequence[tuple[str, dict[str, str]]]) -> list[SignalSpec]:
-    """One spec per ``(message name, {signal: unit})`` in DBC order."""
-    return [SignalSpec(name, tuple(units), tuple(units.values())) for name, units in messages]

@@ -4,6 +4,7 @@ formats, and Rerun's MCAP loader decoding the signals."""
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -163,6 +164,8 @@ def test_recorder_output_decodes_with_mcap_protobuf(recorded: tuple[Path, Path])
                 assert fields == ["timestamp", "output_shaft_mV", "axle_left_mV",
                                   "axle_right_mV", "counter", "overload_output_shaft",
                                   "overload_axle_left", "overload_axle_right"]
+                units = json.loads(channel.metadata["units"])
+                assert units["axle_left_mV"] == "mV" and units["counter"] == ""
     assert counts["/signals/STRAIN"] == 598 and counts["/signals/ACCEL"] == 600
     assert counts["/can/raw"] == 598 + 600 + 15 + 2
     with mcapio.McapSource(v2) as src:
