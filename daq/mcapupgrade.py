@@ -1,7 +1,8 @@
 """Convert a version 1 (JSON) recording to version 2 (protobuf): :func:`upgrade`.
 
-Streams: one pass over the chunks in file order, one chunk in memory at a time, chunks of
-the copy closed every ``chunk_interval_s`` of log time as the recorder does. Raw frames,
+Streams: one pass over the chunks in file order, one chunk in memory at a time; each chunk
+of the source becomes one chunk of the copy (same time spans: what recover and the readers'
+windows see does not change). Raw frames,
 decoded samples and events are re-encoded (same log and publish times, same sequence
 numbers); any other channel (e.g. the twin's ``/twin/*`` JSON added by ``rigtwin replay``),
 the attachments and the metadata are copied as they are; ``rigtwin.test`` gains
@@ -91,7 +92,6 @@ def _specs(src: McapSource) -> dict[str, SignalSpec]:
 
 
 def upgrade(src: str | Path, dst: str | Path, *, force: bool = False,
-            chunk_interval_s: float = 0.5,
             progress: Callable[[int], None] | None = None) -> UpgradeResult:
     """Write ``dst``, the version 2 copy of the version 1 recording ``src``.
 
@@ -107,9 +107,9 @@ def upgrade(src: str | Path, dst: str | Path, *, force: bool = False,
         fh = open_exclusive(dst_p, force=force, what="upgraded recording")
         try:
             with fh:
-                counts = _convert(rec, Writer(fh, chunk_size=8 * 1024 * 1024,
-                                              compression=CompressionType.ZSTD),
-                                  round(chunk_interval_s * 1e9), progress)
+                # chunks as in the source (flushed per source chunk), never split by size
+                counts = _convert(rec, Writer(fh, chunk_size=1 << 62,
+                                              compression=CompressionType.ZSTD), progress)
         except BaseException:
             if dst_p.is_file():
                 dst_p.unlink(missing_ok=True)
@@ -118,7 +118,7 @@ def upgrade(src: str | Path, dst: str | Path, *, force: bool = False,
                          dst_p.stat().st_size)
 
 
-def _convert(rec: McapSource, w: Writer, interval_ns: int,
+def _convert(rec: McapSource, w: Writer,
              progress: Callable[[int], None] | None) -> tuple[int, int, int, int]:
     header = rec._reader.get_header()
     w.start(profile=header.profile or PROFILE, library=f"rigtwin {software_version()} upgrade")
@@ -152,37 +152,41 @@ def _convert(rec: McapSource, w: Writer, interval_ns: int,
         w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
     n = [0, 0, 0, 0]
     seqs: dict[int, int] = {}
-    next_flush: int | None = None
     done = 0
-    for _topic, (cid, log_ns, pub_ns, payload) in rec.messages(file_order=True):
-        k = kind.get(cid)
-        if k is None:
-            continue
+    topics = {cid: c.topic for cid, c in summary.channels.items()}
+    # chunk for chunk in file order: the copy keeps the recorder's time-bounded chunks
+    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
         try:
-            if k == 0:
-                f = mcapv1.frame(payload)
-                data = raw_enc.encode(_message(f), f.t_ns, f.channel)
-            elif k == 1:
-                data = mcapv2.event_bytes(mcapv1.event(payload))
-            elif k == 2:
-                sample = mcapv1.sample(_topic[len(SIGNALS_PREFIX):], payload)
-                data = encoders[cid].encode(sample)[3]
-            else:
-                data = payload
-        except (ValueError, KeyError, TypeError, AttributeError) as exc:
-            raise RecordingError(f"{rec.path}: cannot convert the message on {_topic} at "
-                                 f"{log_ns} ns: {exc!r}") from exc
-        seq = seqs[cid] = seqs.get(cid, 0) + 1
-        w.add_message(out_ids[cid], log_ns, data, pub_ns, seq & 0xFFFFFFFF)
-        n[k] += 1
-        done += 1
-        if next_flush is None:
-            next_flush = log_ns + interval_ns
-        elif log_ns >= next_flush:  # time-bounded chunks, as the recorder writes them
-            w.flush()
-            next_flush = log_ns + interval_ns
-        if progress is not None and done % 4096 == 0:
-            progress(4096)
+            records = rec._read_chunk(ci)
+        except RecordingError as exc:
+            raise RecordingError(f"{rec.path}: corrupt chunk at byte {ci.chunk_start_offset}"
+                                 f": {exc}; 'rigtwin recover' it first") from exc
+        for cid, log_ns, pub_ns, payload in records:
+            k = kind.get(cid)
+            if k is None:
+                continue
+            topic = topics[cid]
+            try:
+                if k == 0:
+                    f = mcapv1.frame(payload)
+                    data = raw_enc.encode(_message(f), f.t_ns, f.channel)
+                elif k == 1:
+                    data = mcapv2.event_bytes(mcapv1.event(payload))
+                elif k == 2:
+                    sample = mcapv1.sample(topic[len(SIGNALS_PREFIX):], payload)
+                    data = encoders[cid].encode(sample)[3]
+                else:
+                    data = payload
+            except (ValueError, KeyError, TypeError, AttributeError) as exc:
+                raise RecordingError(f"{rec.path}: cannot convert the message on {topic} at "
+                                     f"{log_ns} ns: {exc!r}") from exc
+            seq = seqs[cid] = seqs.get(cid, 0) + 1
+            w.add_message(out_ids[cid], log_ns, data, pub_ns, seq & 0xFFFFFFFF)
+            n[k] += 1
+            done += 1
+            if progress is not None and done % 4096 == 0:
+                progress(4096)
+        w.flush()
     for m in rec._reader.iter_metadata():
         meta = dict(m.metadata)
         if m.name == TEST_METADATA:

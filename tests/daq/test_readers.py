@@ -6,11 +6,13 @@ from __future__ import annotations
 import json
 import tracemalloc
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
+from mcap_protobuf.decoder import DecoderFactory
 
 from daq import mcapio
 from daq.errors import RecordingError
@@ -27,15 +29,28 @@ SAMPLES = sorted((REPO / "recordings").glob("*.mcap"))
 
 
 def _full_load(path: Path) -> tuple[list[RawFrame], dict[str, list[tuple[int, dict[str, float]]]]]:
-    """The reference: mcap's own reader, every message in file order, all in memory."""
+    """The reference: mcap's own reader (protobuf decoded by mcap-protobuf-support, format 1
+    by json), every message in file order, all in memory."""
     frames = []
     samples: dict[str, list[tuple[int, dict[str, float]]]] = {}
+    decoders: dict[int, Any] = {}
     with open(path, "rb") as fh:
-        for _s, ch, msg in make_reader(fh).iter_messages(log_time_order=False):
+        for schema, ch, msg in make_reader(fh).iter_messages(log_time_order=False):
+            if ch.message_encoding == "protobuf":
+                if ch.id not in decoders:
+                    decoders[ch.id] = DecoderFactory().decoder_for("protobuf", schema)
+                m = decoders[ch.id](msg.data)
+                d = {f.name: getattr(m, f.name) for f in m.DESCRIPTOR.fields}
+                ts = d.pop("timestamp")
+                d["timestamp_ns"] = ts.seconds * 10**9 + ts.nanos
             if ch.topic == RAW_TOPIC:
-                frames.append(RawFrame.from_json(msg.data))
+                frames.append(RawFrame.from_json(msg.data) if ch.message_encoding == "json" else
+                              RawFrame(d["timestamp_ns"], d["ID"], bytes(d["DataBytes"]),
+                                       d["IDE"], d["BusChannel"], d["DLC"], d["Dir"] == 0,
+                                       d["EDL"], d["BRS"], d["ESI"], d["RTR"], d["ErrorFrame"]))
             elif ch.topic.startswith("/signals/"):
-                d = json.loads(msg.data)
+                if ch.message_encoding == "json":
+                    d = json.loads(msg.data)
                 samples.setdefault(ch.topic[9:], []).append((d.pop("timestamp_ns"), d))
     return frames, samples
 
