@@ -6,7 +6,7 @@ written through :class:`daq.recorder.Recorder` (no real time: timestamps come fr
 in each format, and the same frames through python-can's ``BLFWriter``. Then each file is
 read: raw frames (``McapSource.frames`` / ``can.BLFReader``), decoded samples
 (``McapSource.samples``, a Python object per sample) and, for format 2, the vectorised
-``McapSource.signal_columns`` (numpy per message).
+``McapSource.signal_table`` (numpy arrays per message).
 
     python bench/format.py               # 60 s of recording
     python bench/format.py --seconds 10  # shorter
@@ -116,13 +116,14 @@ def main() -> None:
                 fr, _ = _cpu(lambda src=src: sum(1 for _ in src.frames()))
                 sa, count = _cpu(lambda src=src: sum(len(s.values) for s in src.samples()))
                 co, vals = _cpu(lambda src=src: sum(
-                    src.signal_columns(m)[2].size for m in ("STRAIN", "ACCEL", "RIG_STATUS")))
+                    v[2].size for v in src.signal_table().values()))
             info_s, _ = _cpu(lambda p=p: read_info(p))
             rate = float(vals) / co / 1e6  # type: ignore[arg-type]
             print(f"{name:<9} {size / 1e6:7.2f} {size / blf:6.2f} {write_us[name]:15.1f} "
                   f"{fr:9.2f} {sa:10.2f} {co:10.2f} {rate:12.2f} {info_s:7.2f}")
-        print(f"\n(samples: {count} signal values in all; 'columns' = signal_columns of each "
-              "message; v1 columns go through samples())")
+        print(f"\n(samples: {count} signal values in all; 'columns' = McapSource.signal_table"
+              "(), numpy arrays of every message, whose values/s are the M samples/s; v1 goes "
+              "through samples())")
         if args.profile:
             prof = cProfile.Profile()
             with McapSource(files["MCAP v2"]) as src:

@@ -26,44 +26,59 @@ _MSG_PREFIX = 1 + 8 + 2 + 4 + 8 + 8  # opcode, length, channel id, sequence, log
 _INDEX_ENTRY = np.dtype([("t", "<u8"), ("o", "<u8")])
 
 
-def signal_columns(src: McapSource, cid: int, dec: SampleDecoder, start_ns: int | None,
-                   end_ns: int | None) -> tuple[np.ndarray, np.ndarray]:
-    """``(t_ns, values)`` of channel ``cid``: int64 (n,) and float64 (n_signals, n), by time."""
-    layout = dec.layout
-    dtype = layout_dtype(layout)
-    tags = np.array(layout.tags)
-    n_sig = len(layout.tags)
-    times: list[np.ndarray] = []
-    cols: list[np.ndarray] = []
-    for ci in src._chunks({cid}, start_ns, end_ns):
+Columns = tuple[np.ndarray, np.ndarray]  # t_ns int64 (n,), values float64 (n_signals, n)
+
+
+def signal_columns(src: McapSource, channels: dict[int, SampleDecoder],
+                   start_ns: int | None, end_ns: int | None) -> dict[int, Columns]:
+    """``{channel id: (t_ns, values)}`` of the given channels, by time; every chunk is
+    decompressed once for all of them."""
+    times: dict[int, list[np.ndarray]] = {c: [] for c in channels}
+    cols: dict[int, list[np.ndarray]] = {c: [] for c in channels}
+    layouts = {c: (layout_dtype(d.layout), np.array(d.layout.tags)) for c, d in channels.items()}
+    for ci in src._chunks(set(channels), start_ns, end_ns):
         try:
-            got = _from_index(src, ci, cid, dtype, tags, start_ns, end_ns)
+            data = np.frombuffer(src.chunk_bytes(ci), dtype=np.uint8)
         except ChunkError as exc:
             raise src._damaged(exc.damage) from exc
-        if got is None:  # no index or another layout: one message at a time
-            t_list: list[int] = []
-            v_list: list[tuple[float, ...]] = []
-            for m in src._read_chunk(ci, {cid}):
-                if (start_ns is None or m[1] >= start_ns) and (end_ns is None or m[1] < end_ns):
-                    t_list.append(m[1])
-                    v_list.append(dec.values(m[3]))
-            got = (np.array(t_list, dtype=np.int64),
-                   np.array(v_list, dtype=float).reshape(len(v_list), n_sig).T)
-        times.append(got[0])
-        cols.append(got[1])
-    if not times:
-        return np.zeros(0, dtype=np.int64), np.zeros((n_sig, 0))
-    t = np.concatenate(times)
-    v = np.concatenate(cols, axis=1)
-    if t.size > 1 and bool((np.diff(t) < 0).any()):  # chunks or messages out of time order
-        order = np.argsort(t, kind="stable")
-        t, v = t[order], v[:, order]
-    return t, v
+        for cid, dec in channels.items():
+            dtype, tags = layouts[cid]
+            got = _from_index(src, ci, cid, data, dtype, tags, start_ns, end_ns)
+            if got is None:  # no index or another layout: one message at a time
+                got = _one_by_one(src, ci, cid, dec, start_ns, end_ns)
+            times[cid].append(got[0])
+            cols[cid].append(got[1])
+    out: dict[int, Columns] = {}
+    for cid, dec in channels.items():
+        n_sig = len(dec.layout.tags)
+        if not times[cid]:
+            out[cid] = (np.zeros(0, dtype=np.int64), np.zeros((n_sig, 0)))
+            continue
+        t = np.concatenate(times[cid])
+        v = np.concatenate(cols[cid], axis=1)
+        if t.size > 1 and bool((np.diff(t) < 0).any()):  # chunks or messages out of order
+            order = np.argsort(t, kind="stable")
+            t, v = t[order], v[:, order]
+        out[cid] = (t, v)
+    return out
 
 
-def _from_index(src: McapSource, ci: ChunkIndex, cid: int, dtype: np.dtype[Any],
-                tags: np.ndarray, start_ns: int | None,
-                end_ns: int | None) -> tuple[np.ndarray, np.ndarray] | None:
+def _one_by_one(src: McapSource, ci: ChunkIndex, cid: int, dec: SampleDecoder,
+                start_ns: int | None, end_ns: int | None) -> Columns:
+    t_list: list[int] = []
+    v_list: list[tuple[float, ...]] = []
+    for m in src._read_chunk(ci, {cid}):
+        if (start_ns is None or m[1] >= start_ns) and (end_ns is None or m[1] < end_ns):
+            t_list.append(m[1])
+            v_list.append(dec.values(m[3]))
+    n_sig = len(dec.layout.tags)
+    return (np.array(t_list, dtype=np.int64),
+            np.array(v_list, dtype=float).reshape(len(v_list), n_sig).T)
+
+
+def _from_index(src: McapSource, ci: ChunkIndex, cid: int, data: np.ndarray,
+                dtype: np.dtype[Any], tags: np.ndarray, start_ns: int | None,
+                end_ns: int | None) -> Columns | None:
     off = ci.message_index_offsets.get(cid)
     if off is None:
         return None if not ci.message_index_offsets else (
@@ -82,7 +97,6 @@ def _from_index(src: McapSource, ci: ChunkIndex, cid: int, dtype: np.dtype[Any],
     if end_ns is not None:
         keep &= idx["t"] < np.uint64(max(end_ns, 0))
     idx = idx[keep]
-    data = np.frombuffer(src.chunk_bytes(ci), dtype=np.uint8)
     size = dtype.itemsize
     rec_at = idx["o"].astype(np.int64)
     if rec_at.size and int(rec_at.max()) + _MSG_PREFIX + size > data.size:

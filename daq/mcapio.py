@@ -390,23 +390,37 @@ class McapSource:
                        end_ns: int | None = None) -> tuple[np.ndarray, tuple[str, ...],
                                                            np.ndarray]:
         """All samples of one message at once: ``(t_ns, signal names, values)``, ``t_ns``
-        int64 of shape (n,), ``values`` float64 of shape (n_signals, n), by sample time.
+        int64 of shape (n,), ``values`` float64 of shape (n_signals, n), by sample time."""
+        return self.signal_table([message], start_ns, end_ns)[message]
 
-        Vectorised for v2 (:mod:`daq.mcapcolumns`, chunk by chunk); v1 goes through
-        :meth:`samples`. Memory: the arrays plus one decompressed chunk.
+    def signal_table(self, messages: Iterable[str] | None = None, start_ns: int | None = None,
+                     end_ns: int | None = None
+                     ) -> dict[str, tuple[np.ndarray, tuple[str, ...], np.ndarray]]:
+        """:meth:`signal_columns` of several messages (all when None) in one pass.
+
+        Vectorised for format 2 (:mod:`daq.mcapcolumns`: each chunk decompressed once, one
+        numpy gather per message); format 1 goes through :meth:`samples`. Memory: the
+        arrays plus one decompressed chunk.
         """
-        topic = SIGNALS_PREFIX + message
-        self._check_schema(topic)
-        cids = [cid for cid, t in self._topics.items() if t == topic]
-        decs = [self._decoder(c) for c in cids]
-        if len(cids) != 1 or decs[0] is _V1[2]:  # v1 (or a topic on two channels)
-            got = list(self.samples([message], start_ns, end_ns))
-            names = tuple(got[0].values) if got else ()
-            vals = np.array([[s.values.get(k, np.nan) for s in got] for k in names],
-                            dtype=float).reshape(len(names), len(got))
-            return np.array([s.t_ns for s in got], dtype=np.int64), names, vals
-        t, vals = signal_columns(self, cids[0], decs[0], start_ns, end_ns)
-        return t, decs[0].spec.signals, vals
+        names = self.signal_messages() if messages is None else list(messages)
+        out: dict[str, tuple[np.ndarray, tuple[str, ...], np.ndarray]] = {}
+        fast: dict[int, mcapv2.SampleDecoder] = {}
+        for m in names:
+            topic = SIGNALS_PREFIX + m
+            self._check_schema(topic)
+            cids = [cid for cid, t in self._topics.items() if t == topic]
+            dec = self._decoder(cids[0]) if len(cids) == 1 else None
+            if isinstance(dec, mcapv2.SampleDecoder):
+                fast[cids[0]] = dec
+                continue
+            got = list(self.samples([m], start_ns, end_ns))  # v1, or a topic on two channels
+            keys = tuple(got[0].values) if got else ()
+            vals = np.array([[s.values.get(k, np.nan) for s in got] for k in keys],
+                            dtype=float).reshape(len(keys), len(got))
+            out[m] = (np.array([s.t_ns for s in got], dtype=np.int64), keys, vals)
+        for cid, (t, v) in signal_columns(self, fast, start_ns, end_ns).items():
+            out[fast[cid].message] = (t, fast[cid].spec.signals, v)
+        return {m: out[m] for m in names if m in out}
 
     def events(self, *, skip_damaged: bool = False) -> Iterator[Event]:
         self._check_schema(EVENTS_TOPIC)

@@ -190,6 +190,13 @@ def test_both_formats_read_back_the_same(recorded: tuple[Path, Path]) -> None:
     assert np.array_equal(t, [s.t_ns for s in ref])
     for k, name in enumerate(names):
         assert np.array_equal(vals[k], [s.values[name] for s in ref])
+    with mcapio.McapSource(v1) as s1, mcapio.McapSource(v2) as s2:
+        t1, t2 = s1.signal_table(), s2.signal_table()  # v1: through samples()
+    assert set(t1) == set(t2) == {"STRAIN", "ACCEL", "RIG_STATUS"}
+    for m, (tt, nn, vv) in t2.items():
+        assert np.array_equal(tt, t1[m][0]) and set(nn) == set(t1[m][1])
+        for k, name in enumerate(nn):
+            assert np.array_equal(vv[k], t1[m][2][t1[m][1].index(name)])
 
 
 def test_upgrade_keeps_frames_samples_events_and_refuses_overwrite(
