@@ -28,6 +28,7 @@ import can
 import cantools
 
 from daq.codec import Codec
+from daq.proto.wire import RawEncoder
 from daq.recorder import Recorder, raw_frame_json, record_bus
 from daq.schema import DEFAULT_DBC
 
@@ -184,6 +185,12 @@ def per_frame_costs(n: int = 20000) -> list[tuple[str, float]]:
         for m in frames:
             raw_frame_json(m, int(m.timestamp * 1e9), "vcan0")
 
+    raw_pb = RawEncoder().encode
+
+    def raw_proto() -> None:
+        for m in frames:
+            raw_pb(m, int(m.timestamp * 1e9), "vcan0")
+
     with tempfile.TemporaryDirectory() as tmp:
         rec = Recorder(Path(tmp) / "cost.mcap", sample_rates_hz=rates)
 
@@ -193,8 +200,9 @@ def per_frame_costs(n: int = 20000) -> list[tuple[str, float]]:
 
         clock("cantools Message.decode", cantools_only)
         clock("codec.decode (cantools + counters + timing)", codec_only)
-        clock("raw frame JSON", raw_json)
-        clock("Recorder.on_frame (decode + 2 JSON + 2 MCAP writes)", full)
+        clock("raw frame JSON (format 1)", raw_json)
+        clock("raw frame protobuf (format 2, what is written)", raw_proto)
+        clock("Recorder.on_frame (decode + 2 encodings + 2 MCAP writes)", full)
         rec.close()
     return out
 
