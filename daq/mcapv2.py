@@ -17,6 +17,7 @@ import can
 import numpy as np
 
 from daq.codec import Codec, CodecEvent, DecodedSample
+from daq.errors import DbcError
 from daq.proto.schemas import (
     LOG_SCHEMA_NAME,
     RAW_SCHEMA_NAME,
@@ -64,6 +65,10 @@ def signal_schema(spec: SignalSpec) -> bytes:
 
 def codec_specs(codec: Codec) -> list[SignalSpec]:
     """One signal message type per DBC message, every signal (the counter too) in DBC order."""
+    for i in codec.messages.values():
+        if "timestamp" in i.units:
+            raise DbcError(f"{codec.dbc_path}: message {i.name} has a signal named 'timestamp',"
+                           " the field recording format 2 keeps for the sample time; rename it")
     return [SignalSpec(i.name, tuple(i.units), tuple(i.units.values()))
             for i in codec.messages.values()]
 
