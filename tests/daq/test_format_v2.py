@@ -20,6 +20,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from daq import mcapio, mcapv2
 from daq.errors import RecordingError
+from daq.mcapcopy import ExtraChannel, copy_with_channels
 from daq.mcapupgrade import upgrade
 from daq.proto import schemas, wire
 from daq.recorder import Recorder
@@ -218,6 +219,14 @@ def test_upgrade_keeps_frames_samples_events_and_refuses_overwrite(
     assert cli(["upgrade", str(v1), str(out), "-q"]) == 1  # exists: refused, untouched
     assert "up.mcap" in capsys.readouterr().err and out.read_bytes() == before
     assert cli(["upgrade", str(v1), str(out), "-q", "--force"]) == 0
+    # a replay's --write-sim copy: its JSON /twin/* channel is carried over unchanged
+    sim = copy_with_channels(v1, tmp_path / "v1.sim.mcap", [ExtraChannel(
+        "/twin/x", "twin.X", {"type": "object"}, [(T0_NS + k, {"k": k}) for k in range(5)])])
+    assert upgrade(sim, tmp_path / "sim2.mcap").copied == 5
+    assert list(mcapio.iter_messages(tmp_path / "sim2.mcap", ["/twin/x"])) == \
+        list(mcapio.iter_messages(sim, ["/twin/x"]))
+    with mcapio.McapSource(tmp_path / "sim2.mcap") as src:
+        assert src.format_version == 2 and len(list(src.samples(["STRAIN"]))) == 598
     with pytest.raises(RecordingError, match=r"v2\.mcap: already format version 2"):
         upgrade(v2, tmp_path / "again.mcap")
     assert not (tmp_path / "again.mcap").exists()
