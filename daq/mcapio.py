@@ -7,11 +7,9 @@ Every failure to read (missing file, not MCAP, truncated, corrupt chunk) raises
 from __future__ import annotations
 
 import heapq
-import time
 import zlib
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
@@ -24,7 +22,7 @@ from mcap.records import Chunk, ChunkIndex
 from mcap.summary import Summary
 
 from daq import mcapv1, mcapv2
-from daq.codec import COUNTER_KINDS, DecodedSample
+from daq.codec import DecodedSample
 from daq.codec import counter_kind as _counter_kind
 from daq.errors import RecordingError
 from daq.mcapchunks import ChunkDamage, Msg
@@ -46,7 +44,6 @@ from daq.schema import (
     Event,
     RawFrame,
 )
-from daq.source import DataGap, data_gaps
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 # A garbled file makes the mcap reader (and zstd/lz4 below it) raise almost anything:
@@ -59,8 +56,8 @@ _PAYLOAD_ERRORS = (ValueError, KeyError, TypeError, IndexError, DecodeError)
 # the v1 decoders' markers in McapSource._decoders (module functions, not objects)
 _V1 = ("v1 raw", "v1 events", "v1 signals")
 
-__all__ = ["Event", "McapSource", "RecordingInfo", "check_complete", "iter_events",
-           "iter_messages", "iter_raw", "iter_samples", "open_recording", "read_info"]
+__all__ = ["Event", "McapSource", "check_complete", "iter_events", "iter_messages", "iter_raw",
+           "iter_samples", "open_recording"]
 
 
 def check_complete(path: str | Path) -> Path:
@@ -518,117 +515,20 @@ def counter_kind(ev: Event) -> str | None:
     return _counter_kind(ev.kind, ev.data)
 
 
-@dataclass(frozen=True)
-class RecordingInfo:
-    """What ``rigtwin info`` prints."""
-
-    path: Path
-    file_size_bytes: int
-    channels: dict[str, int]
-    message_count: int
-    chunk_count: int
-    start_ns: int | None
-    end_ns: int | None
-    frames: int
-    dropped: dict[str, int]
-    event_counts: dict[str, int]
-    trigger_times_ns: tuple[int, ...]
-    metadata: dict[str, dict[str, str]]
-    attachments: tuple[str, ...]
-    #: kind (COUNTER_KINDS) -> message -> count; "dropped" counts frames, the others events
-    counters: dict[str, dict[str, int]] = field(default_factory=dict)
-    gaps: tuple[DataGap, ...] = ()
-    damaged: tuple[ChunkDamage, ...] = ()
-    verify_s: float = 0.0  # wall time of the CRC and decompression check of every chunk
-    format_version: int = 1  # 1: JSON messages, 2: protobuf (daq.schema)
-
-    @property
-    def duration_s(self) -> float:
-        if self.start_ns is None or self.end_ns is None:
-            return 0.0
-        return (self.end_ns - self.start_ns) / 1e9
-
-    @property
-    def dropped_total(self) -> int:
-        return sum(self.dropped.values())
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "path": str(self.path), "file_size_bytes": self.file_size_bytes,
-            "channels": self.channels, "message_count": self.message_count,
-            "chunk_count": self.chunk_count, "start_ns": self.start_ns, "end_ns": self.end_ns,
-            "duration_s": self.duration_s, "frames": self.frames, "dropped": self.dropped,
-            "dropped_total": self.dropped_total, "event_counts": self.event_counts,
-            "trigger_times_ns": list(self.trigger_times_ns), "metadata": self.metadata,
-            "attachments": list(self.attachments), "counters": self.counters,
-            "gaps": [g.to_json() for g in self.gaps],
-            "damaged_chunks": [{"offset": d.offset, "start_ns": d.start_ns,
-                                "end_ns": d.end_ns, "reason": d.reason} for d in self.damaged],
-            "verify_s": self.verify_s, "format_version": self.format_version,
-        }
-
-
-def read_info(path: str | Path) -> RecordingInfo:
-    """Channels and counts from the summary; every chunk checked; drops, gaps, triggers from
-    the events (those in damaged chunks are lost and the damage is listed instead)."""
-    with McapSource(path) as src:
-        summary = src.summary
-        stats = summary.statistics
-        counts = dict(stats.channel_message_counts) if stats else {}
-        channels = {c.topic: int(counts.get(cid, 0)) for cid, c in summary.channels.items()}
-        if RAW_TOPIC in channels:
-            src._check_schema(RAW_TOPIC)
-        metadata = src.metadata()
-        try:
-            attachments = tuple(a.name for a in src._reader.iter_attachments())
-        except _READ_ERRORS as exc:
-            raise RecordingError(f"{src.path}: corrupt attachment index: {_why(exc)}") from exc
-        t0 = time.perf_counter()
-        damaged = src.verify()
-        verify_s = time.perf_counter() - t0
-        events = list(src.events(skip_damaged=True)) if EVENTS_TOPIC in channels else []
-        start, end = src.time_range_ns(skip_damaged=True)
-        version = src.format_version
-    kinds: dict[str, int] = {}
-    triggers: list[int] = []
-    counters: dict[str, dict[str, int]] = {k: {} for k in COUNTER_KINDS}
-    for ev in events:
-        kinds[ev.kind] = kinds.get(ev.kind, 0) + 1
-        ck = counter_kind(ev)
-        if ck is not None:
-            n = int(ev.data.get("dropped", 0)) if ck == "dropped" else 1
-            counters[ck][ev.source] = counters[ck].get(ev.source, 0) + n
-            if ck == "time_gaps" and int(ev.data.get("dropped", 0)) > 0:
-                dr = counters["dropped"]
-                dr[ev.source] = dr.get(ev.source, 0) + int(ev.data["dropped"])
-        elif ev.kind == "trigger":
-            triggers.append(ev.t_ns)
-    p = Path(path)
-    return RecordingInfo(
-        path=p,
-        file_size_bytes=p.stat().st_size,
-        channels=channels,
-        message_count=int(stats.message_count) if stats else sum(channels.values()),
-        chunk_count=int(stats.chunk_count) if stats else len(summary.chunk_indexes),
-        start_ns=start,
-        end_ns=end,
-        frames=channels.get(RAW_TOPIC, 0),
-        dropped=dict(counters["dropped"]),
-        event_counts=kinds,
-        trigger_times_ns=tuple(triggers),
-        metadata=metadata,
-        attachments=attachments,
-        counters={k: v for k, v in counters.items() if v},
-        gaps=tuple(data_gaps(events)),
-        damaged=tuple(damaged),
-        verify_s=verify_s,
-        format_version=version,
-    )
-
-
 def read_test_metadata(path: str | Path) -> dict[str, str]:
     return read_metadata(path).get(TEST_METADATA, {})
 
 
 def read_summary_metadata(path: str | Path) -> dict[str, str]:
     return read_metadata(path).get(SUMMARY_METADATA, {})
+
+
+
+def __getattr__(name: str) -> Any:
+    """``RecordingInfo`` and ``read_info`` live in :mod:`daq.mcapinfo` (kept apart for size;
+    it imports this module, so it is imported on first use here, not at the top)."""
+    if name in ("RecordingInfo", "read_info"):
+        from daq import mcapinfo  # lazy: mcapinfo imports this module (no import cycle)
+
+        return getattr(mcapinfo, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
