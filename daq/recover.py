@@ -122,7 +122,8 @@ def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes]) -> RecoverResul
                         f"{src}: channel {rec.topic} has schema {have!r} "
                         f"({rec.message_encoding} encoding), not {want!r}: not a "
                         "rigtwin recording, nothing recovered")
-                if rec.topic == EVENTS_TOPIC and not ev_decode:
+                if rec.topic == EVENTS_TOPIC and not ev_decode and \
+                        (not v2 or rec.schema_id in schema_data):
                     ev_decode.append(mcapv2.EventDecoder(schema_data[rec.schema_id])
                                      if v2 else None)
             if rec.id not in channel_ids:
