@@ -7,38 +7,43 @@ Every failure to read (missing file, not MCAP, truncated, corrupt chunk) raises
 from __future__ import annotations
 
 import heapq
-import json
-import struct
-import time
 import zlib
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
 import can
-import zstandard
+import numpy as np
+from google.protobuf.message import DecodeError
 from mcap.data_stream import ReadDataStream
 from mcap.reader import SeekingReader, make_reader
 from mcap.records import Chunk, ChunkIndex
 from mcap.summary import Summary
 
-from daq.codec import COUNTER_KINDS, DecodedSample
+from daq import mcapv1, mcapv2
+from daq.codec import DecodedSample
 from daq.codec import counter_kind as _counter_kind
 from daq.errors import RecordingError
+from daq.mcapchunks import ChunkDamage, Msg
+from daq.mcapchunks import ChunkError as _ChunkError
+from daq.mcapchunks import decompress as _decompress
+from daq.mcapchunks import iwalk as _iwalk
+from daq.mcapchunks import walk as _walk
+from daq.mcapchunks import why as _why
+from daq.mcapcolumns import signal_columns
 from daq.schema import (
-    EVENT_SCHEMA_NAME,
     EVENTS_TOPIC,
+    LOG_SCHEMA_NAME,
     RAW_SCHEMA_NAME,
     RAW_TOPIC,
     SIGNAL_SCHEMA_PREFIX,
     SIGNALS_PREFIX,
     SUMMARY_METADATA,
     TEST_METADATA,
+    Event,
     RawFrame,
 )
-from daq.source import DataGap, data_gaps
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 # A garbled file makes the mcap reader (and zstd/lz4 below it) raise almost anything:
@@ -46,17 +51,13 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 _READ_ERRORS = (Exception,)
 #: magic, header, footer, magic: anything shorter cannot hold a complete MCAP
 _MIN_COMPLETE_BYTES = 8 + 17 + 29 + 8
+# what a payload that does not fit its schema raises (json, upb's DecodeError is a ValueError...)
+_PAYLOAD_ERRORS = (ValueError, KeyError, TypeError, IndexError, DecodeError)
+# the v1 decoders' markers in McapSource._decoders (module functions, not objects)
+_V1 = ("v1 raw", "v1 events", "v1 signals")
 
-
-@dataclass(frozen=True)
-class Event:
-    """One record of the ``/events`` channel."""
-
-    t_ns: int
-    kind: str
-    source: str = ""
-    detail: str = ""
-    data: dict[str, Any] = field(default_factory=dict)
+__all__ = ["Event", "McapSource", "check_complete", "iter_events", "iter_messages", "iter_raw",
+           "iter_samples", "open_recording"]
 
 
 def check_complete(path: str | Path) -> Path:
@@ -103,23 +104,7 @@ def open_recording(path: str | Path) -> Iterator[SeekingReader]:
             raise RecordingError(f"{p}: corrupt recording: {_why(exc)}") from exc
 
 
-def _why(exc: BaseException) -> str:
-    return exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc) or \
-        type(exc).__name__
-
-
-@dataclass(frozen=True)
-class ChunkDamage:
-    """A chunk whose CRC or decompression failed: its messages are unreadable."""
-
-    offset: int
-    start_ns: int
-    end_ns: int
-    reason: str
-
-
-# a message as read: (channel id, log_time, publish_time, payload)
-_Msg = tuple[int, int, int, bytes]
+_Msg = Msg
 # (log_time, position, message): a heap entry; the position keeps file order on ties
 _Queued = tuple[int, int, "_Msg"]
 
@@ -156,6 +141,7 @@ class McapSource:
         self._reader = reader
         self.summary: Summary = summary
         self._topics = {cid: c.topic for cid, c in summary.channels.items()}
+        self._decoders: dict[int, Any] = {}
         self.damage: list[ChunkDamage] = []  # filled by verify() and skip-mode reads
 
     def __enter__(self) -> McapSource:
@@ -169,18 +155,60 @@ class McapSource:
         self._fh.close()
 
     # ----------------------------------------------------------------- channels
-    def _check_schema(self, topic: str, expected: str, strict: bool = True) -> None:
-        """A channel of ours must carry our JSON schema, or the payloads mean something else
-        (not ``strict``: any JSON schema; the payloads are checked as they are decoded)."""
-        for c in self.summary.channels.values():
-            if c.topic != topic:
-                continue
-            schema = self.summary.schemas.get(c.schema_id)
-            name = schema.name if schema is not None else "(none)"
-            if (strict and name != expected) or c.message_encoding != "json":
-                raise RecordingError(
-                    f"{self.path}: channel {topic} has schema {name!r} ({c.message_encoding} "
-                    f"encoding), not {expected!r} (json): not a rigtwin recording")
+    def _decoder(self, cid: int) -> Any:
+        """The payload decoder of channel ``cid`` for its topic, by encoding and schema (v1
+        JSON or v2 protobuf; built once per channel). A channel of ours with another schema
+        means the payloads mean something else: RecordingError."""
+        dec = self._decoders.get(cid)
+        if dec is not None:
+            return dec
+        c = self.summary.channels[cid]
+        schema = self.summary.schemas.get(c.schema_id)
+        name = schema.name if schema is not None else "(none)"
+        enc = c.message_encoding
+        topic = c.topic
+        if topic == RAW_TOPIC:
+            expected = {"json": RAW_SCHEMA_NAME, "protobuf": RAW_SCHEMA_NAME}
+        elif topic == EVENTS_TOPIC:
+            expected = {"json": name, "protobuf": LOG_SCHEMA_NAME}  # v1: any JSON schema
+        else:
+            expected = {"json": name,
+                        "protobuf": SIGNAL_SCHEMA_PREFIX + topic[len(SIGNALS_PREFIX):]}
+        if expected.get(enc) != name or (schema is None and enc == "protobuf"):
+            raise RecordingError(
+                f"{self.path}: channel {topic} has schema {name!r} ({enc} encoding), not "
+                f"{expected.get('protobuf')!r} (protobuf) or a JSON schema: not a rigtwin "
+                "recording")
+        try:
+            if enc == "json":
+                dec = _V1[0 if topic == RAW_TOPIC else 1 if topic == EVENTS_TOPIC else 2]
+            elif topic == RAW_TOPIC:
+                dec = mcapv2.RawDecoder(schema.data)  # type: ignore[union-attr]
+            elif topic == EVENTS_TOPIC:
+                dec = mcapv2.EventDecoder(schema.data)  # type: ignore[union-attr]
+            else:
+                dec = mcapv2.SampleDecoder(topic[len(SIGNALS_PREFIX):], name,
+                                           schema.data)  # type: ignore[union-attr]
+        except _READ_ERRORS as exc:  # a FileDescriptorSet protobuf cannot build
+            raise RecordingError(f"{self.path}: channel {topic}: unusable protobuf schema "
+                                 f"{name!r}: {_why(exc)}") from exc
+        self._decoders[cid] = dec
+        return dec
+
+    def _check_schema(self, topic: str) -> None:
+        """Every channel of ``topic`` carries a schema this reader decodes."""
+        for cid, t in self._topics.items():
+            if t == topic:
+                self._decoder(cid)
+
+    @property
+    def format_version(self) -> int:
+        """2 when the raw frames (or else any channel of ours) are protobuf, else 1."""
+        encs = {c.message_encoding for c in self.summary.channels.values()
+                if c.topic == RAW_TOPIC} or {
+            c.message_encoding for c in self.summary.channels.values()
+            if c.topic == EVENTS_TOPIC or c.topic.startswith(SIGNALS_PREFIX)}
+        return 2 if "protobuf" in encs else 1
 
     def _ids(self, topics: Iterable[str]) -> set[int]:
         wanted = set(topics)
@@ -212,6 +240,15 @@ class McapSource:
         The records are walked with ``struct`` rather than mcap's ``breakup_chunk``, which
         builds an object per record and costs ~12 µs each: too slow to stream 4 kHz of frames.
         """
+        data = self.chunk_bytes(ci)
+        try:
+            return _walk(data, ids) if not lazy else _iwalk(data, ids)
+        except _READ_ERRORS as exc:
+            raise _ChunkError(ChunkDamage(ci.chunk_start_offset, ci.message_start_time,
+                                          ci.message_end_time, _why(exc))) from exc
+
+    def chunk_bytes(self, ci: ChunkIndex) -> bytes:
+        """The records of one chunk, decompressed and CRC-checked (ChunkError if damaged)."""
         try:
             self._fh.seek(ci.chunk_start_offset + 1 + 8)  # past opcode and record length
             chunk = Chunk.read(ReadDataStream(self._fh))
@@ -219,10 +256,15 @@ class McapSource:
             if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
                 raise RecordingError(f"chunk CRC mismatch (stored {chunk.uncompressed_crc:#010x}"
                                      f", computed {zlib.crc32(data):#010x})")
-            return _walk(data, ids) if not lazy else _iwalk(data, ids)
+            return data
         except _READ_ERRORS as exc:
             raise _ChunkError(ChunkDamage(ci.chunk_start_offset, ci.message_start_time,
                                           ci.message_end_time, _why(exc))) from exc
+
+    def read_at(self, offset: int, size: int) -> bytes:
+        """``size`` bytes of the file from ``offset`` (message index records)."""
+        self._fh.seek(offset)
+        return self._fh.read(size)
 
     def _damaged(self, d: ChunkDamage) -> RecordingError:
         return RecordingError(
@@ -294,34 +336,27 @@ class McapSource:
     # ----------------------------------------------------------------- typed streams
     def frames(self, start_ns: int | None = None,
                end_ns: int | None = None) -> Iterator[RawFrame]:
-        self._check_schema(RAW_TOPIC, RAW_SCHEMA_NAME)
+        self._check_schema(RAW_TOPIC)
+        dec = self._decoder
         for _topic, msg in self.messages([RAW_TOPIC], start_ns, end_ns, file_order=True):
             try:
-                yield RawFrame.from_json(msg[3])
-            except (ValueError, KeyError, TypeError) as exc:
+                d = dec(msg[0])
+                yield mcapv1.frame(msg[3]) if d is _V1[0] else d.frame(msg[3])
+            except _PAYLOAD_ERRORS as exc:
                 raise RecordingError(f"{self.path}: bad raw frame on {RAW_TOPIC} at "
                                      f"{msg[1]} ns: {exc!r}") from exc
 
     def bus_frames(self, start_ns: int | None = None,
                    end_ns: int | None = None) -> Iterator[tuple[int, can.Message]]:
-        """``(t_ns, message)`` per raw frame as :meth:`frames`, built straight from the JSON:
-        half the cost of a RawFrame plus a conversion, which is what lets ``play`` decode
-        on the fly at twice real time."""
-        self._check_schema(RAW_TOPIC, RAW_SCHEMA_NAME)
-        loads, message = json.loads, can.Message
+        """``(t_ns, message)`` per raw frame as :meth:`frames`, built straight from the
+        payload (no RawFrame in between: ``play`` decodes on the fly)."""
+        self._check_schema(RAW_TOPIC)
+        dec = self._decoder
         for _topic, msg in self.messages([RAW_TOPIC], start_ns, end_ns, file_order=True):
             try:
-                d = loads(msg[3])
-                data = bytes(d["DataBytes"])
-                yield int(d["timestamp_ns"]), message(
-                    arbitration_id=int(d["ID"]), data=data,
-                    is_extended_id=bool(d.get("IDE", False)),
-                    dlc=int(d["DLC"]) if "DLC" in d else len(data),
-                    is_fd=bool(d.get("EDL", False)), bitrate_switch=bool(d.get("BRS", False)),
-                    error_state_indicator=bool(d.get("ESI", False)),
-                    is_remote_frame=bool(d.get("RTR", False)),
-                    is_error_frame=bool(d.get("ErrorFrame", False)), check=False)
-            except (ValueError, KeyError, TypeError) as exc:
+                d = dec(msg[0])
+                yield mcapv1.bus_frame(msg[3]) if d is _V1[0] else d.bus_frame(msg[3])
+            except _PAYLOAD_ERRORS as exc:
                 raise RecordingError(f"{self.path}: bad raw frame on {RAW_TOPIC} at "
                                      f"{msg[1]} ns: {exc!r}") from exc
 
@@ -334,35 +369,65 @@ class McapSource:
             wanted = set(messages)
             names = [m for m in names if m in wanted]
         for m in names:
-            self._check_schema(SIGNALS_PREFIX + m, SIGNAL_SCHEMA_PREFIX + m, strict=False)
-        skip = ("timestamp_ns", "rx_timestamp_ns")
+            self._check_schema(SIGNALS_PREFIX + m)
+        dec = self._decoder
         for topic, msg in self.messages([SIGNALS_PREFIX + m for m in names], start_ns, end_ns,
                                         file_order=file_order):
             try:
-                d = json.loads(msg[3])
-                t_ns = int(d["timestamp_ns"])
-                counter = d.get("counter", 0)
-                if counter is None:
-                    del d["counter"]  # a message without a counter signal
-                yield DecodedSample(
-                    message=topic[len(SIGNALS_PREFIX):], t_ns=t_ns,
-                    rx_t_ns=int(d.get("rx_timestamp_ns", t_ns)),
-                    counter=None if counter is None else int(counter),
-                    values={k: v for k, v in d.items() if k not in skip},
-                )
-            except (ValueError, KeyError, TypeError, AttributeError) as exc:
+                d = dec(msg[0])
+                if d is _V1[2]:
+                    yield mcapv1.sample(topic[len(SIGNALS_PREFIX):], msg[3])
+                else:
+                    yield d.sample(msg[1], msg[2], msg[3])
+            except _PAYLOAD_ERRORS as exc:
                 raise RecordingError(f"{self.path}: bad sample on {topic} at {msg[1]} "
                                      f"ns: {exc!r}") from exc
 
+    def signal_columns(self, message: str, start_ns: int | None = None,
+                       end_ns: int | None = None) -> tuple[np.ndarray, tuple[str, ...],
+                                                           np.ndarray]:
+        """All samples of one message at once: ``(t_ns, signal names, values)``, ``t_ns``
+        int64 of shape (n,), ``values`` float64 of shape (n_signals, n), by sample time."""
+        return self.signal_table([message], start_ns, end_ns)[message]
+
+    def signal_table(self, messages: Iterable[str] | None = None, start_ns: int | None = None,
+                     end_ns: int | None = None
+                     ) -> dict[str, tuple[np.ndarray, tuple[str, ...], np.ndarray]]:
+        """:meth:`signal_columns` of several messages (all when None) in one pass.
+
+        Vectorised for format 2 (:mod:`daq.mcapcolumns`: each chunk decompressed once, one
+        numpy gather per message); format 1 goes through :meth:`samples`. Memory: the
+        arrays plus one decompressed chunk.
+        """
+        names = self.signal_messages() if messages is None else list(messages)
+        out: dict[str, tuple[np.ndarray, tuple[str, ...], np.ndarray]] = {}
+        fast: dict[int, mcapv2.SampleDecoder] = {}
+        for m in names:
+            topic = SIGNALS_PREFIX + m
+            self._check_schema(topic)
+            cids = [cid for cid, t in self._topics.items() if t == topic]
+            dec = self._decoder(cids[0]) if len(cids) == 1 else None
+            if isinstance(dec, mcapv2.SampleDecoder):
+                fast[cids[0]] = dec
+                continue
+            got = list(self.samples([m], start_ns, end_ns))  # v1, or a topic on two channels
+            keys = tuple(got[0].values) if got else ()
+            vals = np.array([[s.values.get(k, np.nan) for s in got] for k in keys],
+                            dtype=float).reshape(len(keys), len(got))
+            out[m] = (np.array([s.t_ns for s in got], dtype=np.int64), keys, vals)
+        for cid, (t, v) in signal_columns(self, fast, start_ns, end_ns).items():
+            out[fast[cid].message] = (t, fast[cid].spec.signals, v)
+        return {m: out[m] for m in names if m in out}
+
     def events(self, *, skip_damaged: bool = False) -> Iterator[Event]:
-        self._check_schema(EVENTS_TOPIC, EVENT_SCHEMA_NAME, strict=False)
+        self._check_schema(EVENTS_TOPIC)
+        dec = self._decoder
         for _topic, msg in self.messages([EVENTS_TOPIC], skip_damaged=skip_damaged,
                                          file_order=True):
             try:
-                d = json.loads(msg[3])
-                yield Event(int(d["timestamp_ns"]), str(d["kind"]), str(d.get("source", "")),
-                            str(d.get("detail", "")), dict(d.get("data") or {}))
-            except (ValueError, KeyError, TypeError, AttributeError) as exc:
+                d = dec(msg[0])
+                yield mcapv1.event(msg[3]) if d is _V1[1] else d.event(msg[3])
+            except (*_PAYLOAD_ERRORS, AttributeError) as exc:
                 raise RecordingError(f"{self.path}: bad event on {EVENTS_TOPIC} at "
                                      f"{msg[1]} ns: {exc!r}") from exc
 
@@ -403,61 +468,6 @@ class McapSource:
                 t = min(times) if first else max(times)
                 best = t if best is None or (t < best if first else t > best) else best
         return best
-
-
-_REC_HEAD = struct.Struct("<BQ")  # opcode, record length
-_MSG_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-_OP_MESSAGE = 0x05
-
-
-def _decompress(chunk: Chunk) -> bytes:
-    if chunk.compression == "zstd":
-        return bytes(zstandard.decompress(chunk.data, chunk.uncompressed_size))
-    if chunk.compression == "lz4":
-        import lz4.frame  # type: ignore[import-untyped, unused-ignore]
-
-        return bytes(lz4.frame.decompress(chunk.data))
-    if chunk.compression == "":
-        return bytes(chunk.data)
-    raise RecordingError(f"unsupported chunk compression {chunk.compression!r}")
-
-
-def _walk(data: bytes, ids: set[int] | None) -> list[_Msg]:
-    """Every message of an uncompressed chunk at once; a record running past the end is
-    corruption (RecordingError or struct.error, mapped to the chunk by the caller)."""
-    return list(_records(data, ids))
-
-
-def _iwalk(data: bytes, ids: set[int] | None) -> Iterator[_Msg]:
-    """:func:`_walk` one message at a time, so a reader never stalls for a whole chunk."""
-    try:
-        yield from _records(data, ids)
-    except (struct.error, RecordingError) as exc:
-        raise _ChunkError(ChunkDamage(-1, 0, 0, _why(exc))) from exc
-
-
-def _records(data: bytes, ids: set[int] | None) -> Iterator[_Msg]:
-    rec, head = _REC_HEAD.unpack_from, _MSG_HEAD.unpack_from
-    pos, end = 0, len(data)
-    while pos < end:
-        op, length = rec(data, pos)
-        body = pos + 9
-        nxt = body + length
-        if nxt > end or (op == _OP_MESSAGE and length < 22):
-            raise RecordingError(f"record at chunk byte {pos} is cut short")
-        if op == _OP_MESSAGE:
-            cid, _seq, log_t, pub_t = head(data, body)
-            if ids is None or cid in ids:
-                yield cid, log_t, pub_t, data[body + 22:nxt]
-        pos = nxt
-
-
-class _ChunkError(RecordingError):
-    """A damaged chunk, caught inside this module and reported as a RecordingError naming it."""
-
-    def __init__(self, damage: ChunkDamage) -> None:
-        super().__init__(damage.reason)
-        self.damage = damage
 
 
 def iter_messages(
@@ -505,114 +515,20 @@ def counter_kind(ev: Event) -> str | None:
     return _counter_kind(ev.kind, ev.data)
 
 
-@dataclass(frozen=True)
-class RecordingInfo:
-    """What ``rigtwin info`` prints."""
-
-    path: Path
-    file_size_bytes: int
-    channels: dict[str, int]
-    message_count: int
-    chunk_count: int
-    start_ns: int | None
-    end_ns: int | None
-    frames: int
-    dropped: dict[str, int]
-    event_counts: dict[str, int]
-    trigger_times_ns: tuple[int, ...]
-    metadata: dict[str, dict[str, str]]
-    attachments: tuple[str, ...]
-    #: kind (COUNTER_KINDS) -> message -> count; "dropped" counts frames, the others events
-    counters: dict[str, dict[str, int]] = field(default_factory=dict)
-    gaps: tuple[DataGap, ...] = ()
-    damaged: tuple[ChunkDamage, ...] = ()
-    verify_s: float = 0.0  # wall time of the CRC and decompression check of every chunk
-
-    @property
-    def duration_s(self) -> float:
-        if self.start_ns is None or self.end_ns is None:
-            return 0.0
-        return (self.end_ns - self.start_ns) / 1e9
-
-    @property
-    def dropped_total(self) -> int:
-        return sum(self.dropped.values())
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "path": str(self.path), "file_size_bytes": self.file_size_bytes,
-            "channels": self.channels, "message_count": self.message_count,
-            "chunk_count": self.chunk_count, "start_ns": self.start_ns, "end_ns": self.end_ns,
-            "duration_s": self.duration_s, "frames": self.frames, "dropped": self.dropped,
-            "dropped_total": self.dropped_total, "event_counts": self.event_counts,
-            "trigger_times_ns": list(self.trigger_times_ns), "metadata": self.metadata,
-            "attachments": list(self.attachments), "counters": self.counters,
-            "gaps": [g.to_json() for g in self.gaps],
-            "damaged_chunks": [{"offset": d.offset, "start_ns": d.start_ns,
-                                "end_ns": d.end_ns, "reason": d.reason} for d in self.damaged],
-            "verify_s": self.verify_s,
-        }
-
-
-def read_info(path: str | Path) -> RecordingInfo:
-    """Channels and counts from the summary; every chunk checked; drops, gaps, triggers from
-    the events (those in damaged chunks are lost and the damage is listed instead)."""
-    with McapSource(path) as src:
-        summary = src.summary
-        stats = summary.statistics
-        counts = dict(stats.channel_message_counts) if stats else {}
-        channels = {c.topic: int(counts.get(cid, 0)) for cid, c in summary.channels.items()}
-        if RAW_TOPIC in channels:
-            src._check_schema(RAW_TOPIC, RAW_SCHEMA_NAME)
-        metadata = src.metadata()
-        try:
-            attachments = tuple(a.name for a in src._reader.iter_attachments())
-        except _READ_ERRORS as exc:
-            raise RecordingError(f"{src.path}: corrupt attachment index: {_why(exc)}") from exc
-        t0 = time.perf_counter()
-        damaged = src.verify()
-        verify_s = time.perf_counter() - t0
-        events = list(src.events(skip_damaged=True)) if EVENTS_TOPIC in channels else []
-        start, end = src.time_range_ns(skip_damaged=True)
-    kinds: dict[str, int] = {}
-    triggers: list[int] = []
-    counters: dict[str, dict[str, int]] = {k: {} for k in COUNTER_KINDS}
-    for ev in events:
-        kinds[ev.kind] = kinds.get(ev.kind, 0) + 1
-        ck = counter_kind(ev)
-        if ck is not None:
-            n = int(ev.data.get("dropped", 0)) if ck == "dropped" else 1
-            counters[ck][ev.source] = counters[ck].get(ev.source, 0) + n
-            if ck == "time_gaps" and int(ev.data.get("dropped", 0)) > 0:
-                dr = counters["dropped"]
-                dr[ev.source] = dr.get(ev.source, 0) + int(ev.data["dropped"])
-        elif ev.kind == "trigger":
-            triggers.append(ev.t_ns)
-    p = Path(path)
-    return RecordingInfo(
-        path=p,
-        file_size_bytes=p.stat().st_size,
-        channels=channels,
-        message_count=int(stats.message_count) if stats else sum(channels.values()),
-        chunk_count=int(stats.chunk_count) if stats else len(summary.chunk_indexes),
-        start_ns=start,
-        end_ns=end,
-        frames=channels.get(RAW_TOPIC, 0),
-        dropped=dict(counters["dropped"]),
-        event_counts=kinds,
-        trigger_times_ns=tuple(triggers),
-        metadata=metadata,
-        attachments=attachments,
-        counters={k: v for k, v in counters.items() if v},
-        gaps=tuple(data_gaps(events)),
-        damaged=tuple(damaged),
-        verify_s=verify_s,
-    )
-
-
 def read_test_metadata(path: str | Path) -> dict[str, str]:
     return read_metadata(path).get(TEST_METADATA, {})
 
 
 def read_summary_metadata(path: str | Path) -> dict[str, str]:
     return read_metadata(path).get(SUMMARY_METADATA, {})
+
+
+
+def __getattr__(name: str) -> Any:
+    """``RecordingInfo`` and ``read_info`` live in :mod:`daq.mcapinfo` (kept apart for size;
+    it imports this module, so it is imported on first use here, not at the top)."""
+    if name in ("RecordingInfo", "read_info"):
+        from daq import mcapinfo  # lazy: mcapinfo imports this module (no import cycle)
+
+        return getattr(mcapinfo, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

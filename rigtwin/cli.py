@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "import": ("rigtwin.commands.importlog",
                "import CAN logs (asc, blf, candump, csv, trc, db, mf4) to MCAP"),
     "info": ("rigtwin.commands.info", "summarise a recording (MCAP or CAN log)"),
+    "upgrade": ("rigtwin.commands.upgrade", "convert a format 1 (JSON) recording to format 2"),
     "replay": ("rigtwin.commands.replay",
                "run the twin against a recording: dashboard (.rrd), report, summary"),
     "live": ("rigtwin.commands.live", "record a live test and run the twin and dashboard in step"),

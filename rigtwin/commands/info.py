@@ -57,7 +57,8 @@ def _run(args: argparse.Namespace) -> int:
             out["rig"] = rig[1]
         print(json.dumps(out, indent=2))
         return 1 if info.damaged else 0
-    chunks = "" if log is not None else f", {info.chunk_count} chunks"
+    chunks = ("" if log is not None
+              else f", {info.chunk_count} chunks, format {info.format_version}")
     print(f"file:      {info.path} ({info.file_size_bytes / 1e6:.2f} MB{chunks})")
     print(f"duration:  {info.duration_s:.3f} s, {info.frames} raw frames, "
           f"{info.message_count} messages")

@@ -149,7 +149,7 @@ def test_recover_and_export_never_write_over_their_input(tmp_path: Path) -> None
     assert mcapio.read_info(out).frames > 0
     csv = tmp_path / "a.csv"
     csv.write_text("keep")
-    assert main(["export", str(a), "-f", "csv"]) == 1 and csv.read_text() == "keep"
+    assert main(["export", str(a), "-f", "csv", "--beside"]) == 1 and csv.read_text() == "keep"
     hard = tmp_path / "hard.csv"
     os.link(a, hard)
     assert main(["export", str(a), "-f", "csv", "-o", str(hard), "--force"]) == 1
