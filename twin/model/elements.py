@@ -24,7 +24,15 @@ from typing import Protocol
 import numpy as np
 
 from twin.errors import ModelError
-from twin.model.system import Channel, Clearance, FloatArray, RigLoad, System, Vehicle
+from twin.model.system import (
+    Channel,
+    Clearance,
+    FloatArray,
+    Friction,
+    RigLoad,
+    System,
+    Vehicle,
+)
 
 
 class Element(Protocol):
@@ -219,6 +227,33 @@ class ClearanceElement:
         )
 
 
+@dataclass(frozen=True)
+class FrictionElement:
+    """Coulomb friction with stiction on ``theta_i - theta_j`` (``j=None``: to ground), N m.
+
+    Contributes nothing to the linear matrices; becomes a :class:`twin.model.system.Friction`.
+    Zero torque (friction off) adds no element at all, so the model is the viscous one.
+    """
+
+    name: str
+    i: int
+    j: int | None
+    torque_nm: float
+    stiction_torque_nm: float
+
+    def stamp(self, asm: Assembler) -> None:
+        if not (np.isfinite(self.stiction_torque_nm)
+                and 0.0 <= self.torque_nm <= self.stiction_torque_nm):
+            raise ModelError(
+                f"friction {self.name!r}: need 0 <= torque ({self.torque_nm!r} N m) <= "
+                f"stiction ({self.stiction_torque_nm!r} N m), finite"
+            )
+        if self.stiction_torque_nm == 0.0:
+            return
+        asm.add_friction(Friction(self.name, (self.i, self.j), self.torque_nm,
+                                  self.stiction_torque_nm))
+
+
 @dataclass
 class Assembler:
     """Accumulates elements into I, C, K by coordinate number and builds a System."""
@@ -228,6 +263,7 @@ class Assembler:
     damping: FloatArray = field(init=False)
     stiffness: FloatArray = field(init=False)
     clearances: list[Clearance] = field(default_factory=list, init=False)
+    frictions: list[Friction] = field(default_factory=list, init=False)
 
     def __post_init__(self) -> None:
         n = len(self.dof_names)
@@ -272,6 +308,16 @@ class Assembler:
             raise ModelError(f"duplicate clearance name {clearance.name!r}")
         self.clearances.append(clearance)
 
+    def add_friction(self, friction: Friction) -> None:
+        for d in friction.dofs:
+            if d is not None:
+                self._check(d)
+        if friction.dofs[0] == friction.dofs[1]:
+            raise ModelError(f"friction {friction.name!r}: both ends on one coordinate")
+        if any(f.name == friction.name for f in self.frictions):
+            raise ModelError(f"duplicate friction name {friction.name!r}")
+        self.frictions.append(friction)
+
     def add(self, *elements: Element) -> Assembler:
         for e in elements:
             e.stamp(self)
@@ -302,6 +348,7 @@ class Assembler:
             stiffness_nm_per_rad=self.stiffness.copy(),
             clearances=tuple(self.clearances),
             channels=tuple(channels),
+            frictions=tuple(self.frictions),
             params_path=params_path,
             mode_groups=None if mode_groups is None else dict(mode_groups),
             mode_pairs=dict(mode_pairs or {}),

@@ -18,6 +18,10 @@ to ground) and the contact force is a dead zone of width ``lash_m``::
 
 An optional contact damping ``c_contact`` adds ``c_contact * x'`` only while in contact; the sum is
 clipped so that it never pulls the flanks together (Modelica ElastoBacklash lesson).
+
+Dry friction elements (:class:`Friction`) act on ``v_f = theta_i' - theta_j'`` (``j`` None: to
+ground) with a torque ``-F sign(v_f)`` while sliding; at ``v_f = 0`` the element sticks (the two
+coordinates move together) as long as the torque needed to hold it stays within ``F_s`` (stiction).
 """
 
 from __future__ import annotations
@@ -69,6 +73,30 @@ class Clearance:
         if j is not None:
             g[j] += self.coefficients_m[1]
         return g
+
+
+@dataclass(frozen=True)
+class Friction:
+    """Coulomb friction with stiction on ``theta_i - theta_j`` (``j`` None: to ground).
+
+    Sliding (``v = omega_i - omega_j != 0``) it applies ``-torque_nm * sign(v)`` to ``i`` and the
+    reaction to ``j``; stuck (``v = 0``) it holds as long as the torque needed stays within
+    ``stiction_torque_nm`` (>= ``torque_nm``).
+    """
+
+    name: str
+    dofs: tuple[int, int | None]
+    torque_nm: float
+    stiction_torque_nm: float
+
+    def row(self, n_dof: int) -> FloatArray:
+        """Row vector c with v = c @ omega, shape (n_dof,)."""
+        c = np.zeros(n_dof)
+        i, j = self.dofs
+        c[i] += 1.0
+        if j is not None:
+            c[j] -= 1.0
+        return c
 
 
 @dataclass(frozen=True)
@@ -144,6 +172,7 @@ class System:
     stiffness_nm_per_rad: FloatArray
     clearances: tuple[Clearance, ...] = ()
     channels: tuple[Channel, ...] = ()
+    frictions: tuple[Friction, ...] = ()
     params_path: str = ""
     mode_groups: Mapping[str, tuple[int, ...]] | None = None
     mode_pairs: Mapping[str, tuple[str, str]] = field(default_factory=dict)
@@ -167,6 +196,16 @@ class System:
             for d in c.dofs:
                 if d is not None and not 0 <= d < n:
                     raise ModelError(f"{self.name}: clearance {c.name!r} names dof {d} of {n}")
+        for f in self.frictions:
+            if not all(d is None or 0 <= d < n for d in f.dofs) or f.dofs[0] == f.dofs[1]:
+                raise ModelError(f"{self.name}: friction {f.name!r} names dofs {f.dofs} of {n}")
+            if not (0.0 <= f.torque_nm <= f.stiction_torque_nm
+                    and 0.0 < f.stiction_torque_nm < np.inf):
+                raise ModelError(
+                    f"{self.name}: friction {f.name!r} needs 0 <= torque_nm "
+                    f"({f.torque_nm}) <= stiction_torque_nm ({f.stiction_torque_nm}), "
+                    "stiction positive and finite"
+                )
 
     @property
     def n_dof(self) -> int:

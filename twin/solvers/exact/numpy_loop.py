@@ -44,6 +44,8 @@ class NumpyRun:
     state_t: list[float]
     states: list[State]
     events: list[tuple[float, int, int, int, float]]
+    friction_t: list[float]
+    friction_states: list[State]
 
 
 class _Segment:
@@ -304,12 +306,19 @@ def run_numpy(
     t_out: FloatArray,
     duration_s: float,
     max_events: int,
+    n_clear: int | None = None,
+    stiction_nm: list[float] | None = None,
 ) -> NumpyRun:
     """The event loop in numpy: integrate from t = 0 to duration_s, sampling at t_out.
 
-    ``regime(state)`` gives the (cached) regime of a contact state, ``g`` (n_clearance, n_dof)
-    the gap vectors; ``name`` goes into error messages.
+    ``regime(state)`` gives the (cached) regime of a regime state, ``g`` (n_clearance, n_dof)
+    the gap vectors; ``name`` goes into error messages. With friction elements the state holds
+    ``n_clear`` clearance entries, then one per friction element, whose holding limits are
+    ``stiction_nm``; their stick/slip switches go into ``friction_t`` / ``friction_states``,
+    not into the contact events.
     """
+    nc = len(state0) if n_clear is None else n_clear
+    limits = stiction_nm or []
     n = g.shape[1]
     dt_out = _uniform_step(t_out)
     n_out = t_out.size
@@ -322,7 +331,9 @@ def run_numpy(
     k_out = 0  # next output sample to fill
     events: list[tuple[float, int, int, int, float]] = []
     state_t = [0.0]
-    states = [state]
+    states = [state[:nc]]
+    friction_t: list[float] = []
+    friction_states: list[State] = []
     breaks = [*list(schedule_t_s[1:]), math.inf]
     k_sched = 0
     zero_len = 0
@@ -330,6 +341,13 @@ def run_numpy(
         while breaks[k_sched] <= t:
             k_sched += 1
         t_in_end = min(breaks[k_sched], duration_s)
+        if limits:
+            settled = _settle(regime, state, nc, limits, theta, omega,
+                              schedule_torque_nm[k_sched])
+            if settled != state or not friction_t:
+                state = settled
+                friction_t.append(t)
+                friction_states.append(state[nc:])
         reg = regime(state)
         seg = _Segment(reg, theta, omega, schedule_torque_nm[k_sched] + reg.offset_torque)
         span = t_in_end - t
@@ -413,8 +431,55 @@ def run_numpy(
         new = list(state)
         old_side = new[ci]
         new[ci] = reg.ev_new_side[i_ev]
+        if ci >= nc:  # a friction element: stuck or sliding from now on
+            if new[ci] == 0:  # sliding element at rest: sticks, or reverses beyond stiction
+                new[ci] = _stick_or_slip(regime, tuple(new), ci, nc, limits[ci - nc], theta,
+                                         omega, schedule_torque_nm[k_sched])
+            state = tuple(new)
+            friction_t.append(t)
+            friction_states.append(state[nc:])
+            continue
         state = tuple(new)
         events.append((t, ci, new[ci], old_side, float(g[ci] @ omega)))
         state_t.append(t)
-        states.append(state)
-    return NumpyRun(theta_out, omega_out, k_out, theta, omega, state_t, states, events)
+        states.append(state[:nc])
+    return NumpyRun(theta_out, omega_out, k_out, theta, omega, state_t, states, events,
+                    friction_t, friction_states)
+
+
+def _holding(regime: Callable[[State], Regime], state: State, ei: int, nc: int,
+             theta: FloatArray, omega: FloatArray, torque: FloatArray) -> float:
+    """Torque stuck friction element ``ei`` (state 0 in ``state``) needs to stay stuck."""
+    reg = regime(state)
+    k = sum(1 for s in state[nc:ei] if s == 0)
+    return float(reg.holding_torque(theta, omega, torque + reg.offset_torque)[k])
+
+
+def _stick_or_slip(regime: Callable[[State], Regime], candidate: State, ei: int, nc: int,
+                   limit: float, theta: FloatArray, omega: FloatArray,
+                   torque: FloatArray) -> int:
+    """0 when element ``ei`` can stick (|holding torque| <= limit), else the sliding direction
+    (against the holding torque it would need)."""
+    lam = _holding(regime, candidate, ei, nc, theta, omega, torque)
+    return 0 if abs(lam) <= limit else (-1 if lam > 0.0 else 1)
+
+
+def _settle(regime: Callable[[State], Regime], state: State, nc: int, limits: list[float],
+            theta: FloatArray, omega: FloatArray, torque: FloatArray) -> State:
+    """Release stuck friction elements whose holding torque exceeds the limit at a segment
+    start (a torque step, the initial state): the one furthest beyond its limit first."""
+    for _ in range(len(limits) + 1):
+        worst, side, over = -1, 0, 0.0
+        for ei in range(nc, len(state)):
+            if state[ei] != 0:
+                continue
+            lam = _holding(regime, state, ei, nc, theta, omega, torque)
+            excess = abs(lam) - limits[ei - nc]
+            if excess > over:
+                worst, side, over = ei, (-1 if lam > 0.0 else 1), excess
+        if worst < 0:
+            return state
+        new = list(state)
+        new[worst] = side
+        state = tuple(new)
+    return state

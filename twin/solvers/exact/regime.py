@@ -16,7 +16,7 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from twin.errors import SolverError
-from twin.model.system import System
+from twin.model.system import Friction, System
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -26,113 +26,119 @@ _NULL_RTOL = 1e-12  # relative size below which an eigenvalue of K (or C on null
 _MAX_COND = 1e11  # eigenvector condition number beyond which a regime is called defective
 
 
+def stiction_limit(f: Friction) -> float:
+    """The holding limit the exact solver uses: F_s, but at least F (1 + 1e-6).
+
+    With F_s = F a released element would start with zero acceleration (no sign to follow);
+    one part in a million of margin gives it one without any visible effect.
+    """
+    return max(f.stiction_torque_nm, f.torque_nm * (1.0 + 1e-6))
+
+
 class Regime:
-    """Cached linear algebra of one contact state."""
+    """Cached linear algebra of one regime: contact state of each clearance, then the state of
+    each friction element (+1/-1 sliding in that direction, 0 stuck).
+
+    A stuck friction element is a constraint ``c @ theta = const``: the regime's modal solution
+    lives in the reduced coordinates ``q`` with ``theta = B q + P theta_start`` (B an orthonormal
+    basis of the unconstrained directions, P the projector on the held ones); every map below is
+    lifted back to the full coordinates, so the event loops see one form for all regimes.
+    """
 
     def __init__(self, system: System, state: State) -> None:
         n = system.n_dof
+        nc = len(system.clearances)
+        cstate, fstate = state[:nc], state[nc:]
+        if len(fstate) != len(system.frictions):
+            raise SolverError(f"{system.name}: regime {state} has the wrong length")
         inertia = np.asarray(system.inertia_kgm2, dtype=float)
-        damping = np.asarray(system.damping_nms_per_rad, dtype=float)
-        stiff = system.contact_stiffness(state)
+        damping = np.array(system.damping_nms_per_rad, dtype=float, copy=True)
+        for c, s in zip(system.clearances, cstate, strict=True):
+            if s != 0 and c.contact_damping_ns_per_m != 0.0:
+                g = c.gap_vector(n)
+                damping += c.contact_damping_ns_per_m * np.outer(g, g)
+        stiff = system.contact_stiffness(cstate)
         self.state = state
-        self.offset_torque = system.contact_offset_torque(state)
-        try:
-            w2, phi = scipy.linalg.eigh(stiff, inertia)
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            raise SolverError(
-                f"{system.name}: inertia matrix is not positive definite ({exc})"
-            ) from exc
-        null = np.abs(w2) <= _NULL_RTOL * max(float(np.abs(w2).max()), 1.0)
-        phi0, phie = phi[:, null], phi[:, ~null]
-        rigid = np.zeros((n, 0))
-        damped_null = np.zeros((n, 0))
-        if phi0.shape[1]:
-            cn = phi0.T @ damping @ phi0
-            cs, q = scipy.linalg.eigh(0.5 * (cn + cn.T))
-            cscale = max(float(np.abs(phi.T @ damping @ phi).max()), 1e-300)
-            und = cs <= _NULL_RTOL * cscale
-            rigid, damped_null = phi0 @ q[:, und], phi0 @ q[:, ~und]
-        w = np.hstack([damped_null, phie])
-        m = w.shape[1]
-        self.rigid = rigid  # (n, r), U^T I U = 1
-        self.rigid_proj = rigid.T @ inertia  # (r, n)
-        if m:
-            kt = np.diag(np.concatenate([np.zeros(damped_null.shape[1]), w2[~null]]))
-            ct = w.T @ damping @ w
-            a = np.block([[np.zeros((m, m)), np.eye(m)], [-kt, -ct]])
-            lam, vec = scipy.linalg.eig(a)
-            cond = np.linalg.cond(vec)
-            if not np.isfinite(cond) or cond > _MAX_COND:
-                raise SolverError(
-                    f"{system.name}: contact state {state} is not diagonalisable "
-                    f"(eigenvector condition {cond:.3g}); use a reference solver (radau)"
-                )
-            if lam.real.max() > 1e-9 * max(1.0, float(np.abs(lam).max())):
-                # Growing modes would void the decaying second-derivative bounds.
-                raise SolverError(
-                    f"{system.name}: contact state {state} has growing modes (K or C not "
-                    "positive semi-definite); the exact solver needs a passive system"
-                )
-            vinv = np.linalg.inv(vec)
-            nz = damped_null.shape[1]
-            if nz:
-                # Damped rigid-body motions have an exactly zero eigenvalue; make it exact.
-                lam = lam.copy()
-                lam[np.argsort(np.abs(lam))[:nz]] = 0.0
-            keep = lam.imag >= 0.0
-            weight = np.where(lam.imag > 0.0, 2.0, 1.0)[keep]
-            self.lam = lam[keep]
-            self.zero = self.lam == 0.0
-            self.psi = (w @ vec[:m, :])[:, keep] * weight  # (n, h), theta = Re(psi @ eta)
-            self.p_theta = (vinv[:, :m] @ w.T @ inertia)[keep]  # (h, n)
-            self.p_omega = (vinv[:, m:] @ w.T @ inertia)[keep]
-            self.p_input = (vinv[:, m:] @ w.T)[keep]
+        offset = system.contact_offset_torque(cstate)
+        rows_f = [f.row(n) for f in system.frictions]
+        for f, s, c_f in zip(system.frictions, fstate, rows_f, strict=True):
+            if s != 0:  # sliding: a constant torque against the direction of motion
+                offset = offset - s * f.torque_nm * c_f
+        self.offset_torque = offset
+        held = [c_f for c_f, s in zip(rows_f, fstate, strict=True) if s == 0]
+        self.basis: FloatArray | None = None
+        self.stiff_full = stiff
+        self.damping_full = damping
+        if held:
+            cm = np.array(held)
+            basis = scipy.linalg.null_space(cm)
+            self.basis = basis
+            self.held_proj = np.eye(n) - basis @ basis.T
+            inertia_r = basis.T @ inertia @ basis
+            damping_r = basis.T @ damping @ basis
+            stiff_r = basis.T @ stiff @ basis
         else:
-            self.lam = np.zeros(0, dtype=complex)
-            self.zero = np.zeros(0, dtype=bool)
-            self.psi = np.zeros((n, 0), dtype=complex)
-            self.p_theta = np.zeros((0, n), dtype=complex)
-            self.p_omega = np.zeros((0, n), dtype=complex)
-            self.p_input = np.zeros((0, n), dtype=complex)
-        # Watched functions, positive while the regime holds: rows sigma*g, constants kappa.
-        rows, kappa, which, new_side = [], [], [], []
-        for ci, (c, s) in enumerate(zip(system.clearances, state, strict=True)):
+            inertia_r, damping_r, stiff_r = inertia, damping, stiff
+        _modal_core(self, system.name, state, inertia_r, damping_r, stiff_r)
+        psi_full = self.psi_r if self.basis is None else self.basis @ self.psi_r
+        # Watched functions, positive while the regime holds: rows on [theta; omega] (2n),
+        # constants kappa, and a row on the segment's torque (friction's holding torque).
+        rows, trows, kappa, which, new_side = [], [], [], [], []
+        zero_n = np.zeros(n)
+        for ci, (c, s) in enumerate(zip(system.clearances, cstate, strict=True)):
             g = c.gap_vector(n)
             half = 0.5 * c.lash_m
-            if s != 0:  # compression s*x - lash/2 >= 0; zero force means separation
-                rows.append(s * g)
+            if s != 0:  # contact force k (s x - lash/2) + c s x' >= 0; zero force is separation
+                rows.append(np.concatenate((s * g, (c.contact_damping_ns_per_m
+                                                    / c.stiffness_n_per_m) * s * g)))
+                trows.append(zero_n)
                 kappa.append(-half)
                 which.append(ci)
                 new_side.append(0)
             else:  # distance to each flank
-                rows += [-g, g]
+                rows += [np.concatenate((-g, zero_n)), np.concatenate((g, zero_n))]
+                trows += [zero_n, zero_n]
                 kappa += [half, half]
                 which += [ci, ci]
                 new_side += [1, -1]
-        ev_rows = np.array(rows).reshape(len(rows), n)
+        if held:
+            # Holding torques lambda = L (T - C omega - K theta) of the stuck elements, with
+            # L = -(H M^-1 H^T)^-1 H M^-1 (Lagrange multipliers of the constraints H omega = 0).
+            minv_h = np.linalg.solve(inertia, np.array(held).T)  # (n, k)
+            lmat = -np.linalg.solve(np.array(held) @ minv_h, minv_h.T)  # (k, n)
+        k_held = 0
+        for fi, (f, s, c_f) in enumerate(zip(system.frictions, fstate, rows_f, strict=True)):
+            ei = nc + fi
+            if s != 0:  # sliding while s * v >= 0; at v = 0 the loop decides stick or reverse
+                rows.append(np.concatenate((zero_n, s * c_f)))
+                trows.append(zero_n)
+                kappa.append(0.0)
+                which.append(ei)
+                new_side.append(0)
+            else:  # stuck while -F_s <= lambda <= F_s; beyond, slides against lambda
+                lam_row = lmat[k_held]
+                k_held += 1
+                lam_state = np.concatenate((-lam_row @ stiff, -lam_row @ damping))
+                for sign, side in ((1.0, -1), (-1.0, 1)):  # F_s - lambda, F_s + lambda
+                    rows.append(-sign * lam_state)
+                    trows.append(-sign * lam_row)
+                    kappa.append(stiction_limit(f))
+                    which.append(ei)
+                    new_side.append(side)
+        if held:
+            self.hold_rows = np.array([lmat[k] for k in range(len(held))])
+        ev_rows = np.array(rows).reshape(len(rows), 2 * n)
         ne = len(rows)
         self.ev_kappa = np.array(kappa, dtype=float)
-        self.ev_clearance = which
+        self.ev_clearance = which  # element index: clearances, then frictions
         self.ev_new_side = new_side
         # Stacked forms used by _Segment.
         hm = self.lam.size
         self.lam_re = self.lam.real
-        self.zero_f = self.zero.astype(float)
-        self.inv_lam = np.where(self.zero, 0.0, 1.0 / np.where(self.zero, 1.0, self.lam))
-        self.psi2 = np.vstack((self.psi, self.psi * self.lam))
-        self.poly_w = np.stack((-self.inv_lam, self.zero_f), axis=1)  # (h, 2)
-        p_all = np.zeros((2 * hm, 3 * n), dtype=complex)
-        p_all[:hm, :n] = self.p_theta
-        p_all[:hm, n : 2 * n] = self.p_omega
-        p_all[hm:, 2 * n :] = self.p_input
-        self.p_all = p_all
-        self.has_rigid = self.rigid.shape[1] > 0
-        rows2 = np.zeros((2 * ne, 2 * n))
-        rows2[:ne, :n] = ev_rows
-        rows2[ne:, n:] = ev_rows
-        self.ev_rows2 = rows2
-        self.ev_psi2 = rows2 @ self.psi2
-        self.ev_m2 = np.abs((ev_rows @ self.psi) * self.lam**2)
+        self.psi2 = np.vstack((psi_full, psi_full * self.lam))
+        ev_psi = ev_rows @ self.psi2  # (e, h) modal rows of h; h' has them times lambda
+        self.ev_psi2 = np.vstack((ev_psi, ev_psi * self.lam))
+        self.ev_m2 = np.abs(ev_psi * self.lam**2)
         # Everything a segment needs is linear in (theta, omega, torque): tabulate the maps
         # once, so that starting a segment costs a few small products.
         eye = np.eye(3 * n)
@@ -141,32 +147,131 @@ class Regime:
         self.xi_map = np.array([c[0] for c in cols]).T.reshape(hm, 3 * n)
         q2s = np.array([c[1] for c in cols])  # (3n, 2n, 3)
         self.q2_map = q2s.reshape(3 * n, -1).T.copy()  # (2n*3, 3n)
-        self.eq2_map = np.einsum("ij,kjl->ilk", rows2, q2s).reshape(2 * ne * 3, 3 * n)
+        hq = np.einsum("ij,kjl->ilk", ev_rows, q2s)  # (e, 3, 3n): h's polynomial
+        hq[:, 0, 2 * n :] += np.array(trows).reshape(ne, n)
+        hpq = np.zeros_like(hq)  # h' = derivative of h's polynomial
+        hpq[:, 0] = hq[:, 1]
+        hpq[:, 1] = 2.0 * hq[:, 2]
+        self.eq2_map = np.concatenate((hq, hpq)).reshape(2 * ne * 3, 3 * n)
+
+    def holding_torque(self, theta: FloatArray, omega: FloatArray,
+                       torque: FloatArray) -> FloatArray:
+        """Torques the stuck friction elements need, shape (n_held,) (torque incl. offsets)."""
+        if self.basis is None:
+            return np.zeros(0)
+        out: FloatArray = self.hold_rows @ (torque - self.damping_full @ omega
+                                            - self.stiff_full @ theta)
+        return out
+
+
+def _modal_core(reg: Regime, name: str, state: State, inertia: FloatArray,
+                damping: FloatArray, stiff: FloatArray) -> None:
+    """Modal split of (I, C, K) in the regime's own coordinates into ``reg``'s ``_r`` fields."""
+    n = inertia.shape[0]
+    try:
+        w2, phi = scipy.linalg.eigh(stiff, inertia)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise SolverError(f"{name}: inertia matrix is not positive definite ({exc})") from exc
+    null = np.abs(w2) <= _NULL_RTOL * max(float(np.abs(w2).max(initial=0.0)), 1.0)
+    phi0, phie = phi[:, null], phi[:, ~null]
+    rigid = np.zeros((n, 0))
+    damped_null = np.zeros((n, 0))
+    if phi0.shape[1]:
+        cn = phi0.T @ damping @ phi0
+        cs, q = scipy.linalg.eigh(0.5 * (cn + cn.T))
+        cscale = max(float(np.abs(phi.T @ damping @ phi).max(initial=0.0)), 1e-300)
+        und = cs <= _NULL_RTOL * cscale
+        rigid, damped_null = phi0 @ q[:, und], phi0 @ q[:, ~und]
+    w = np.hstack([damped_null, phie])
+    m = w.shape[1]
+    reg.rigid = rigid  # (n_r, r), U^T I U = 1
+    reg.rigid_proj = rigid.T @ inertia  # (r, n_r)
+    if m:
+        kt = np.diag(np.concatenate([np.zeros(damped_null.shape[1]), w2[~null]]))
+        ct = w.T @ damping @ w
+        a = np.block([[np.zeros((m, m)), np.eye(m)], [-kt, -ct]])
+        lam, vec = scipy.linalg.eig(a)
+        cond = np.linalg.cond(vec)
+        if not np.isfinite(cond) or cond > _MAX_COND:
+            raise SolverError(
+                f"{name}: contact state {state} is not diagonalisable "
+                f"(eigenvector condition {cond:.3g}); use a reference solver (radau)"
+            )
+        if lam.real.max() > 1e-9 * max(1.0, float(np.abs(lam).max())):
+            # Growing modes would void the decaying second-derivative bounds.
+            raise SolverError(
+                f"{name}: contact state {state} has growing modes (K or C not "
+                "positive semi-definite); the exact solver needs a passive system"
+            )
+        vinv = np.linalg.inv(vec)
+        nz = damped_null.shape[1]
+        if nz:
+            # Damped rigid-body motions have an exactly zero eigenvalue; make it exact.
+            lam = lam.copy()
+            lam[np.argsort(np.abs(lam))[:nz]] = 0.0
+        keep = lam.imag >= 0.0
+        weight = np.where(lam.imag > 0.0, 2.0, 1.0)[keep]
+        reg.lam = lam[keep]
+        reg.zero = reg.lam == 0.0
+        reg.psi_r = (w @ vec[:m, :])[:, keep] * weight  # (n_r, h), q = Re(psi_r @ eta)
+        p_theta = (vinv[:, :m] @ w.T @ inertia)[keep]  # (h, n_r)
+        p_omega = (vinv[:, m:] @ w.T @ inertia)[keep]
+        p_input = (vinv[:, m:] @ w.T)[keep]
+    else:
+        reg.lam = np.zeros(0, dtype=complex)
+        reg.zero = np.zeros(0, dtype=bool)
+        reg.psi_r = np.zeros((n, 0), dtype=complex)
+        p_theta = p_omega = p_input = np.zeros((0, n), dtype=complex)
+    hm = reg.lam.size
+    reg.inv_lam = np.where(reg.zero, 0.0, 1.0 / np.where(reg.zero, 1.0, reg.lam))
+    reg.poly_w = np.stack((-reg.inv_lam, reg.zero.astype(float)), axis=1)  # (h, 2)
+    p_all = np.zeros((2 * hm, 3 * n), dtype=complex)
+    p_all[:hm, :n] = p_theta
+    p_all[:hm, n : 2 * n] = p_omega
+    p_all[hm:, 2 * n :] = p_input
+    reg.p_all = p_all
+    reg.has_rigid = rigid.shape[1] > 0
 
 
 def _linear_parts(
     reg: Regime, theta: FloatArray, omega: FloatArray, torque: FloatArray
 ) -> tuple[ComplexArray, FloatArray]:
-    """Modal amplitudes xi (h,) and polynomial part q2 (2n, 3) of a segment; linear in inputs."""
+    """Modal amplitudes xi (h,) and polynomial part q2 (2n, 3) of a segment; linear in inputs.
+
+    With stuck friction elements the inputs are reduced first (the held part of theta is a
+    constant that loads the free coordinates through K) and the polynomial lifted back.
+    """
     n = theta.size
+    basis = reg.basis
+    if basis is not None:
+        held = reg.held_proj @ theta
+        theta, omega = basis.T @ theta, basis.T @ omega
+        torque = basis.T @ (torque - reg.stiff_full @ held)
+    nr = theta.size
     h = reg.lam.size
     z = reg.p_all @ np.concatenate((theta, omega, torque))
     eta0, beta = z[:h], z[h:]
     xi = eta0 + beta * reg.inv_lam
-    poly = (reg.psi @ (beta[:, None] * reg.poly_w)).real  # columns: constant, linear
-    q2 = np.zeros((2 * n, 3))
-    q2[:n, :2] = poly
-    q2[n:, 0] = poly[:, 1]
+    poly = (reg.psi_r @ (beta[:, None] * reg.poly_w)).real  # columns: constant, linear
+    q2 = np.zeros((2 * nr, 3))
+    q2[:nr, :2] = poly
+    q2[nr:, 0] = poly[:, 1]
     if reg.has_rigid:
         r = reg.rigid_proj @ np.stack((theta, omega), axis=1)  # (r, 2)
-        q2[:n, 0] += reg.rigid @ r[:, 0]
+        q2[:nr, 0] += reg.rigid @ r[:, 0]
         v = reg.rigid @ r[:, 1]
-        q2[:n, 1] += v
-        q2[n:, 0] += v
+        q2[:nr, 1] += v
+        q2[nr:, 0] += v
         a2 = reg.rigid @ (reg.rigid.T @ torque)
-        q2[:n, 2] = 0.5 * a2
-        q2[n:, 1] = a2
-    return xi, q2
+        q2[:nr, 2] = 0.5 * a2
+        q2[nr:, 1] = a2
+    if basis is None:
+        return xi, q2
+    full = np.zeros((2 * n, 3))
+    full[:n] = basis @ q2[:nr]
+    full[n:] = basis @ q2[nr:]
+    full[:n, 0] += held
+    return xi, full
 
 
 class ExactTables(NamedTuple):

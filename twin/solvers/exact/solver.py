@@ -30,7 +30,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from twin.errors import SolverError
 from twin.model.system import System
 from twin.solvers.exact.numpy_loop import _uniform_step, run_numpy
-from twin.solvers.exact.regime import ExactTables, Regime, tabulate
+from twin.solvers.exact.regime import ExactTables, Regime, stiction_limit, tabulate
 
 FloatArray = NDArray[np.float64]
 State = tuple[int, ...]
@@ -60,7 +60,12 @@ class RawEvent:
 
 @dataclass(frozen=True)
 class RawResult:
-    """Arrays of one exact run; :mod:`twin.solvers.integrate` wraps them into a SimulationResult."""
+    """Arrays of one exact run; :mod:`twin.solvers.integrate` wraps them into a SimulationResult.
+
+    ``friction_t_s`` (m,) and ``friction_states`` (m, n_friction) are the friction elements'
+    timeline (+1/-1 sliding, 0 stuck from that time on); empty without friction elements or
+    from a solver that regularises friction.
+    """
 
     theta_rad: FloatArray  # (n_dof, n)
     omega_rad_per_s: FloatArray  # (n_dof, n)
@@ -68,6 +73,9 @@ class RawResult:
     states: NDArray[np.int64]  # (k, n_clearance)
     events: tuple[RawEvent, ...]
     wall_s: float
+    friction_t_s: FloatArray = field(default_factory=lambda: np.zeros(0))
+    friction_states: NDArray[np.int64] = field(
+        default_factory=lambda: np.zeros((0, 0), dtype=np.int64))
 
 
 class ExactSolver:
@@ -75,20 +83,25 @@ class ExactSolver:
 
     Parameters
     ----------
-    system : the assembled model. Contact damping must be zero (see :func:`check_system`).
+    system : the assembled model (clearances with or without contact damping, friction
+        elements).
     backend : "auto" (compiled loop when numba is installed and the regimes are tabulated, i.e.
-        at most 5 clearances; else numpy), "numba" (error if unavailable) or "numpy".
+        at most 5 clearances and no friction elements; else numpy), "numba" (error if
+        unavailable) or "numpy". Friction's stick/slip decisions run in the numpy loop only.
+
+    A regime is the contact state of every clearance followed by the state of every friction
+    element (+1/-1 sliding, 0 stuck); ``run`` takes and reports the clearances' part.
     """
 
     def __init__(self, system: System, backend: str = "auto") -> None:
         if backend not in ("auto", "numba", "numpy"):
             raise SolverError(f"exact solver backend {backend!r}: expected auto, numba or numpy")
-        check_system(system)
         self.system = system
         self._cache: dict[State, Regime] = {}
         self._failed: dict[State, SolverError] = {}
         self._states: list[State] = []
-        if len(system.clearances) <= _PRECOMPUTE_MAX_CLEARANCES:
+        self._n_clear = len(system.clearances)
+        if len(system.clearances) <= _PRECOMPUTE_MAX_CLEARANCES and not system.frictions:
             # Few states: factor all of them now, so a run pays only for integration.
             for st in itertools.product((0, 1, -1), repeat=len(system.clearances)):
                 self._states.append(st)
@@ -116,7 +129,8 @@ class ExactSolver:
         elif backend == "numba":
             raise SolverError(
                 f"exact solver backend 'numba': {system.name} has more than "
-                f"{_PRECOMPUTE_MAX_CLEARANCES} clearances (regimes are not tabulated)"
+                f"{_PRECOMPUTE_MAX_CLEARANCES} clearances or friction elements (regimes are not "
+                "tabulated; use backend numpy)"
             )
 
     @property
@@ -231,11 +245,22 @@ class ExactSolver:
         max_events: int,
     ) -> RawResult:
         wall0 = time.perf_counter()
-        r = run_numpy(self.regime, self._g, self.system.name, theta0, omega0, state0,
-                      schedule_t_s, schedule_torque_nm, t_out, duration_s, max_events)
-        return _finish(r.theta_out, r.omega_out, r.k_out, r.theta_end, r.omega_end,
-                       np.array(r.state_t), r.states, len(state0),
-                       tuple(RawEvent(*e) for e in r.events), wall0)
+        n = self.system.n_dof
+        fric = self.system.frictions
+        state = tuple(int(s) for s in state0)
+        if len(state) == self._n_clear and fric:  # sliding where moving, else stuck (settled)
+            state += tuple(int(np.sign(f.row(n) @ omega0)) for f in fric)
+        r = run_numpy(self.regime, self._g, self.system.name, theta0, omega0, state,
+                      schedule_t_s, schedule_torque_nm, t_out, duration_s, max_events,
+                      self._n_clear, [stiction_limit(f) for f in fric])
+        raw = _finish(r.theta_out, r.omega_out, r.k_out, r.theta_end, r.omega_end,
+                      np.array(r.state_t), r.states, self._n_clear,
+                      tuple(RawEvent(*e) for e in r.events), wall0)
+        if not fric:
+            return raw
+        return replace(raw, friction_t_s=np.array(r.friction_t),
+                       friction_states=np.array(r.friction_states, dtype=np.int64).reshape(
+                           len(r.friction_t), len(fric)))
 
 
 def _finish(theta_out: FloatArray, omega_out: FloatArray, k_out: int, theta_end: FloatArray,
@@ -257,14 +282,3 @@ def _load_kernel() -> Any:
     except (ImportError, OSError):  # numba missing, or its llvmlite library unloadable
         return None
     return exact_kernel
-
-
-def check_system(system: System) -> None:
-    """Reject what the exact solver does not model (non-zero contact damping)."""
-    for c in system.clearances:
-        if c.contact_damping_ns_per_m != 0.0:
-            raise SolverError(
-                f"{system.name}: clearance {c.name!r} has contact damping "
-                f"{c.contact_damping_ns_per_m} N s/m; the exact solver supports only 0 "
-                "(use solver radau, bdf or lsoda)"
-            )
