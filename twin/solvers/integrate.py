@@ -96,6 +96,9 @@ class SimulationResult:
     channels : name -> (n,) derived outputs (axle and output-shaft twists, rad)
     solve_wall_s : wall time of the integration itself; model assembly, the exact solver's
         one-off regime factorisation and interpreter start-up are excluded
+    friction_names : the system's friction elements
+    friction_t_s, friction_states : (m,), (m, n_friction) their timeline from the exact solver
+        (+1/-1 sliding, 0 stuck from that time on); empty from the scipy solvers (regularised)
     """
 
     solver: str
@@ -111,6 +114,15 @@ class SimulationResult:
     events: tuple[ContactEvent, ...]
     channels: dict[str, FloatArray] = field(default_factory=dict)
     solve_wall_s: float = 0.0
+    friction_names: tuple[str, ...] = ()
+    friction_t_s: FloatArray = field(default_factory=lambda: np.zeros(0))
+    friction_states: NDArray[np.int64] = field(
+        default_factory=lambda: np.zeros((0, 0), dtype=np.int64))
+
+    def impacts_above(self, v_min_m_per_s: float) -> tuple[Impact, ...]:
+        """Impacts closing faster than ``v_min_m_per_s`` (m/s at the contact radius): the ones
+        that count as clunks, not the mm/s re-contacts of a settling contact."""
+        return tuple(i for i in self.impacts if abs(i.rel_velocity_m_per_s) > v_min_m_per_s)
 
     def gap(self, name: str) -> FloatArray:
         try:
@@ -128,6 +140,7 @@ class SolveOptions:
     max_step_s: float = 1e-4
     rtol: float = 1e-6
     atol: float = 1e-12
+    friction_band_rad_per_s: float = 1e-4
 
 
 _HYSTERESIS = 1e-9  # of the lash; far below any solver tolerance, far above rounding
@@ -170,6 +183,7 @@ def solve(
     rtol: float = 1e-6,
     atol: float = 1e-12,
     exact_solver: ExactSolver | None = None,
+    friction_band_rad_per_s: float = 1e-4,
 ) -> SimulationResult:
     """Simulate ``system`` from ``inputs`` with a registered solver.
 
@@ -182,6 +196,8 @@ def solve(
     max_step_s, rtol, atol : for the scipy solvers
     exact_solver : an ExactSolver already built for ``system`` (solver "exact" only), to reuse
         its regime factorisation over many short runs
+    friction_band_rad_per_s : velocity scale of the scipy solvers' regularised friction law
+        (:class:`_FrictionLaw`); the exact solver switches stick/slip exactly
     """
     if solver not in SOLVERS:
         raise SolverError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
@@ -205,7 +221,9 @@ def solve(
             raise SolverError("t_eval_s must be a non-empty sorted 1-d array of finite times")
         if t_eval[0] < 0 or t_eval[-1] > duration_s:
             raise SolverError(f"t_eval_s must lie within [0, {duration_s}]")
-    opts = SolveOptions(duration_s, t_eval, max_step_s, rtol, atol)
+    if not 0.0 < friction_band_rad_per_s < np.inf:
+        raise SolverError(f"friction_band_rad_per_s = {friction_band_rad_per_s} must be positive")
+    opts = SolveOptions(duration_s, t_eval, max_step_s, rtol, atol, friction_band_rad_per_s)
     if exact_solver is not None:
         if solver != "exact" or exact_solver.system is not system:
             raise SolverError("exact_solver is only for solver 'exact' on its own system")
@@ -279,6 +297,9 @@ def result_from_raw(system: System, solver: str, t: FloatArray, raw: RawResult) 
         events=events,
         channels=channels,
         solve_wall_s=raw.wall_s,
+        friction_names=tuple(f.name for f in system.frictions),
+        friction_t_s=raw.friction_t_s,
+        friction_states=raw.friction_states,
     )
 
 
@@ -347,6 +368,41 @@ class _Contact:
         return out
 
 
+class _FrictionLaw:
+    """Regularised Coulomb law with stiction for the scipy solvers (the exact solver's reference).
+
+    Torque ``-(F + (F_s - F) exp(-(v / (10 v_b))^2)) tanh(v / v_b)`` on ``v = c @ omega``: a steep
+    viscous band of width ``v_b`` instead of sticking (a held element creeps at about
+    ``v_b atanh(T / F_s)``), and a stiction bump that fades out by ``~30 v_b``.
+    """
+
+    def __init__(self, system: System, band_rad_per_s: float) -> None:
+        n = system.n_dof
+        fr = system.frictions
+        self.rows = np.array([f.row(n) for f in fr]).reshape(len(fr), n)
+        self.kinetic = np.array([f.torque_nm for f in fr])
+        self.extra = np.array([f.stiction_torque_nm - f.torque_nm for f in fr])
+        self.band = band_rad_per_s
+
+    def torque(self, omega: FloatArray) -> FloatArray:
+        """Generalised friction torque, shape (n_dof,)."""
+        v = self.rows @ omega
+        mag = self.kinetic + self.extra * np.exp(-((v / (10.0 * self.band)) ** 2))
+        out: FloatArray = -(mag * np.tanh(v / self.band)) @ self.rows
+        return out
+
+    def damping(self, omega: FloatArray) -> FloatArray:
+        """d(-torque)/d omega, shape (n_dof, n_dof): the friction's part of the Jacobian."""
+        v = self.rows @ omega
+        s = 10.0 * self.band
+        bump = np.exp(-((v / s) ** 2))
+        th = np.tanh(v / self.band)
+        slope = ((self.kinetic + self.extra * bump) * (1.0 - th * th) / self.band
+                 - self.extra * bump * 2.0 * v / (s * s) * th)
+        out: FloatArray = self.rows.T @ (slope[:, None] * self.rows)
+        return out
+
+
 def _scipy_hook(method: str) -> SolverHook:
     def hook(system: System, inp: Inputs, opts: SolveOptions) -> tuple[RawResult, str]:
         return _solve_scipy(system, inp, opts, method), method.lower()
@@ -360,6 +416,7 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
     damp = np.asarray(system.damping_nms_per_rad, dtype=float)
     stiff = np.asarray(system.stiffness_nm_per_rad, dtype=float)
     contact = _Contact(system)
+    friction = _FrictionLaw(system, opts.friction_band_rad_per_s) if system.frictions else None
     t_out = opts.t_eval_s
     theta_out = np.empty((n, t_out.size))
     omega_out = np.empty((n, t_out.size))
@@ -389,6 +446,8 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
             th, om = yy[:n], yy[n:]
             f = contact.force(th, om, zone_arr)
             tq = torque if fn is None else torque + fn(tt, th, om)
+            if friction is not None:
+                tq = tq + friction.torque(om)
             acc = minv @ (tq - damp @ om - stiff @ th - contact.g.T @ f)
             return np.concatenate([om, acc])
 
@@ -410,7 +469,10 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
         kw: dict[str, object] = {}
         if method != "RK45":
             jmat = jac_cache[key]
-            kw["jac"] = lambda _t, _y, jmat=jmat: jmat  # LSODA needs a callable
+            if friction is None:
+                kw["jac"] = lambda _t, _y, jmat=jmat: jmat  # LSODA needs a callable
+            else:
+                kw["jac"] = _friction_jac(jmat, minv, friction)
         te = t_out[sel]
         extra = te.size == 0 or te[-1] != t_end
         if extra:
@@ -463,6 +525,19 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
         tuple(events),
         wall,
     )
+
+
+def _friction_jac(jmat: FloatArray, minv: FloatArray,
+                  friction: _FrictionLaw) -> Callable[[float, FloatArray], FloatArray]:
+    """Jacobian of a zone plus the regularised friction's (velocity-dependent) damping."""
+    n = minv.shape[0]
+
+    def jac(_t: float, yy: FloatArray) -> FloatArray:
+        out = jmat.copy()
+        out[n:, n:] -= minv @ friction.damping(yy[n:])
+        return out
+
+    return jac
 
 
 def _events(

@@ -1,0 +1,120 @@
+"""Dry friction with stiction in the exact solver, against closed forms.
+
+Every reference below is derived in the test: a mass on a spring with Coulomb friction moves on
+half cosines about +-F/k, each turning point 2 F/k closer to the origin (4 F/k per cycle), at the
+undamped frequency, and stops at the first turning point inside the stiction band |x| <= F_s/k.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from twin.errors import ModelError, SolverError
+from twin.model.system import Friction, System
+from twin.solvers.exact.solver import ExactSolver
+from twin.solvers.integrate import Inputs, solve
+
+
+def _osc(m: float, k: float, f: float, fs: float) -> System:
+    return System("osc", ("x",), np.array([[m]]), np.zeros((1, 1)), np.array([[k]]),
+                  frictions=(Friction("rollers", (0, None), f, fs),))
+
+
+def _coulomb_closed_form(t: np.ndarray, x0: float, m: float, k: float, f: float,
+                         fs: float) -> tuple[np.ndarray, list[float], list[float]]:
+    """x(t) of the oscillator released at rest from x0; turning times and positions."""
+    w = math.sqrt(k / m)
+    half = math.pi / w
+    x = np.empty_like(t)
+    t0, xn = 0.0, x0
+    turns_t, turns_x = [0.0], [x0]
+    while True:
+        if abs(xn) * k <= fs:  # held: the spring force is within stiction
+            x[t >= t0] = xn
+            return x, turns_t, turns_x
+        xc = math.copysign(f / k, xn)  # friction opposes the motion towards the origin
+        sel = (t >= t0) & (t < t0 + half)
+        x[sel] = xc + (xn - xc) * np.cos(w * (t[sel] - t0))
+        t0, xn = t0 + half, 2.0 * xc - xn
+        turns_t.append(t0)
+        turns_x.append(xn)
+
+
+@pytest.mark.parametrize("fs_ratio", [1.0, 1.5])
+def test_coulomb_oscillator_decays_linearly_and_stops_in_the_band(fs_ratio: float) -> None:
+    m, k, f, x0 = 2.0, 800.0, 3.0, 0.102
+    fs = fs_ratio * f
+    sysm = _osc(m, k, f, fs)
+    inp = Inputs(np.array([x0]), np.array([0.0]), np.array([0.0]), np.zeros((1, 1)))
+    res = solve(sysm, inp, duration_s=2.5, dt_s=1e-3)
+    ref, turns_t, turns_x = _coulomb_closed_form(res.t_s, x0, m, k, f, fs)
+    assert np.abs(res.theta_rad[0] - ref).max() < 1e-9 * x0
+    # Amplitude drops 4 F/k per cycle (until the last half cycle, which starts inside 2 F/k);
+    # the half period is the undamped one; the solver turns at those instants.
+    amp = np.abs(turns_x)
+    assert np.allclose(amp[:-3] - amp[2:-1], 4.0 * f / k, rtol=1e-12)
+    assert np.allclose(np.diff(turns_t), math.pi * math.sqrt(m / k), rtol=1e-12)
+    assert abs(turns_x[-1]) * k <= fs
+    assert res.friction_t_s[1:] == pytest.approx(turns_t[1:], abs=1e-9)
+    # x0 is chosen so that the last rest lies between F/k and F_s/k: stiction stops it one
+    # half cycle earlier than pure Coulomb friction would.
+    assert (len(turns_x) == 14) == (fs_ratio > 1.0)
+    # The solver's stick/slip timeline: sliding down first, stuck for good at the last turn.
+    assert res.friction_names == ("rollers",)
+    assert list(res.friction_states[:, 0]) == [
+        -1 if i % 2 == 0 else 1 for i in range(len(turns_x) - 1)] + [0]
+    assert np.all(res.omega_rad_per_s[0][res.t_s > turns_t[-1] + 1e-9] == 0.0)
+
+
+def test_stuck_until_the_torque_exceeds_stiction_then_slips_and_sticks_again() -> None:
+    m, k, f, fs = 1.5, 400.0, 2.0, 3.0
+    t1, tq1, tq2 = 0.2, 2.9, 6.5  # 2.9 N m is held; 6.5 N m breaks it loose at t1
+    sysm = _osc(m, k, f, fs)
+    inp = Inputs(np.zeros(1), np.zeros(1), np.array([0.0, 0.1, t1]),
+                 np.array([[0.0], [tq1], [tq2]]))
+    res = solve(sysm, inp, duration_s=1.0, dt_s=1e-3)
+    x = res.theta_rad[0]
+    assert np.all(x[res.t_s < t1] == 0.0)
+    # Sliding: m x'' = T - F - k x from rest, a half cosine about (T - F)/k.
+    w = math.sqrt(k / m)
+    tend = t1 + math.pi / w
+    sel = (res.t_s >= t1) & (res.t_s < tend)
+    ref = (tq2 - f) / k * (1.0 - np.cos(w * (res.t_s[sel] - t1)))
+    assert np.abs(x[sel] - ref).max() < 1e-12
+    # At rest the spring and the torque need |k x - T| = |T - 2F| = 2.5 <= F_s: held there.
+    x_end = 2.0 * (tq2 - f) / k
+    assert np.abs(x[res.t_s > tend + 1e-9] - x_end).max() < 1e-12
+    assert list(res.friction_states[:, 0]) == [0, 1, 0]
+    assert res.friction_t_s[1:] == pytest.approx([t1, tend], abs=1e-9)
+
+
+def test_friction_between_two_coordinates_locks_them_together() -> None:
+    m1, m2, f, fs, tq, v0 = 0.8, 1.7, 1.2, 1.6, 0.5, 3.0
+    sysm = System("pair", ("a", "b"), np.diag([m1, m2]), np.zeros((2, 2)), np.zeros((2, 2)),
+                  frictions=(Friction("clutch", (0, 1), f, fs),))
+    inp = Inputs(np.zeros(2), np.array([v0, 0.0]), np.array([0.0]), np.array([[tq, 0.0]]))
+    res = solve(sysm, inp, duration_s=3.0, dt_s=1e-3)
+    a1, a2 = (tq - f) / m1, f / m2  # while a slides ahead of b
+    t_lock = v0 / (a2 - a1)
+    v_lock = a2 * t_lock
+    t = res.t_s
+    before = t < t_lock
+    assert np.abs(res.omega_rad_per_s[0, before] - (v0 + a1 * t[before])).max() < 1e-12
+    assert np.abs(res.omega_rad_per_s[1, before] - a2 * t[before]).max() < 1e-12
+    # Locked, the pair accelerates as one: b needs m2 tq / (m1 + m2) = 0.34 N m <= F_s.
+    after = t > t_lock
+    a = tq / (m1 + m2)
+    vref = v_lock + a * (t[after] - t_lock)
+    assert np.abs(res.omega_rad_per_s[:, after] - vref).max() < 1e-10
+    assert np.ptp(res.theta_rad[0, after] - res.theta_rad[1, after]) < 1e-12
+    assert res.friction_t_s[-1] == pytest.approx(t_lock, abs=1e-9)
+
+
+def test_friction_model_errors_name_the_element() -> None:
+    with pytest.raises(ModelError, match="rollers"):
+        _osc(1.0, 1.0, 2.0, 1.0)  # stiction below the sliding torque
+    with pytest.raises(SolverError, match="numpy"):
+        ExactSolver(_osc(1.0, 1.0, 1.0, 1.0), backend="numba")
