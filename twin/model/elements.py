@@ -205,6 +205,7 @@ class ClearanceElement:
     name: str
     contact: LinearContact
     lash_m: float
+    counts_impacts: bool = True
 
     def stamp(self, asm: Assembler) -> None:
         if not (np.isfinite(self.lash_m) and self.lash_m >= 0.0):
@@ -223,6 +224,7 @@ class ClearanceElement:
                 stiffness_n_per_m=self.contact.stiffness_n_per_m,
                 lash_m=self.lash_m,
                 contact_damping_ns_per_m=self.contact.damping_ns_per_m,
+                counts_impacts=self.counts_impacts,
             )
         )
 

@@ -54,6 +54,49 @@ MODE_RANGE_HZ = (0.01, 5e4)
 
 
 @dataclass(frozen=True)
+class FrictionSpec:
+    """``[[friction]]``: Coulomb friction with stiction on a coordinate (to ground, or relative
+    to ``relative_to``); torques in N m, stiction >= torque. Zero torque and stiction: off."""
+
+    name: str
+    coordinate: str
+    relative_to: str | None
+    torque_nm: float
+    stiction_torque_nm: float
+
+
+@dataclass(frozen=True)
+class ExtraClearanceSpec:
+    """``[[extra_clearance]]``: a dead zone of ``lash_deg`` (total) in series with a named shaft
+    (axle splines, propeller-shaft joints)."""
+
+    name: str
+    shaft: str
+    lash_deg: float
+
+
+@dataclass(frozen=True)
+class StiffeningSpec:
+    """``[tyre_stiffening]``: beyond a twist of +-``breakpoint_rad`` each tyre is stiffer by
+    ``extra_stiffness_nm_per_rad`` (piecewise-linear stiffening)."""
+
+    breakpoint_rad: float
+    extra_stiffness_nm_per_rad: float
+
+
+@dataclass(frozen=True)
+class RigOptions:
+    """The optional physics of a rig parameter file; all absent by default (viscous model)."""
+
+    frictions: tuple[FrictionSpec, ...] = ()
+    extra_clearances: tuple[ExtraClearanceSpec, ...] = ()
+    tyre_stiffening: StiffeningSpec | None = None
+
+
+OPTION_SECTIONS = ("friction", "extra_clearance", "tyre_stiffening")
+
+
+@dataclass(frozen=True)
 class RigParams:
     """Every number of the grounded-at-parking-pawl rig model (SI unless the name says deg)."""
 
@@ -103,6 +146,8 @@ class RigParams:
     load_g_m_per_s2: float
     # where the numbers came from (not a file key)
     source_path: str = ""
+    # optional sections (friction, extra clearances, stiffening tyre)
+    options: RigOptions = RigOptions()
 
     @property
     def final_drive_lash_m(self) -> float:
@@ -126,7 +171,7 @@ def section_keys(cls: type, sections: tuple[str, ...]) -> dict[str, tuple[str, .
     """Required keys per section of a parameter dataclass whose fields are ``<section>_<key>``."""
     out: dict[str, list[str]] = {s: [] for s in sections}
     for f in fields(cls):
-        if f.name != "source_path":
+        if f.name not in ("source_path", "options"):
             section, key = f.name.split("_", 1)
             out[section].append(key)
     return {s: tuple(k) for s, k in out.items()}
@@ -200,10 +245,99 @@ def _rig_problem(section: str, key: str, value: float) -> str | None:
     return _check_value(section, key, value) or range_problem(key, value)
 
 
+def _table_value(table: dict[str, Any], where: str, key: str, source: str,
+                 kind: type, default: Any = None) -> Any:
+    """A required (``default`` None) or optional number or name of an option table."""
+    if key not in table:
+        if default is not None:
+            return default
+        raise ParameterError(f"{source}: missing key {where}.{key}")
+    raw = table[key]
+    if kind is float:
+        if isinstance(raw, bool) or not isinstance(raw, int | float) or not math.isfinite(raw):
+            raise ParameterError(f"{source}: key {where}.{key} must be a finite number, got "
+                                 f"{raw!r}")
+        return float(raw)
+    if not isinstance(raw, str) or not raw:
+        raise ParameterError(f"{source}: key {where}.{key} must be a name, got {raw!r}")
+    return raw
+
+
+def _check_table_keys(table: Any, where: str, allowed: tuple[str, ...], source: str) -> None:
+    if not isinstance(table, dict):
+        raise ParameterError(f"{source}: {where} must be a table")
+    for key in table:
+        if key not in allowed:
+            raise ParameterError(f"{source}: unknown key {where}.{key}")
+
+
+def options_from_mapping(data: dict[str, Any], source: str) -> RigOptions:
+    """The optional sections ``[[friction]]``, ``[[extra_clearance]]``, ``[tyre_stiffening]``.
+
+    Each is validated here (keys, types, signs: ParameterError naming the key); coordinate and
+    shaft names are checked when the model is assembled.
+    """
+    frictions = []
+    raw_f = data.get("friction", [])
+    if not isinstance(raw_f, list):
+        raise ParameterError(f"{source}: [friction] must be an array of tables ([[friction]])")
+    for k, table in enumerate(raw_f):
+        where = f"friction[{k}]"
+        _check_table_keys(table, where, ("name", "coordinate", "relative_to", "torque_nm",
+                                         "stiction_torque_nm"), source)
+        coordinate = _table_value(table, where, "coordinate", source, str)
+        torque = _table_value(table, where, "torque_nm", source, float)
+        stiction = _table_value(table, where, "stiction_torque_nm", source, float, torque)
+        if not 0.0 <= torque <= stiction:
+            raise ParameterError(
+                f"{source}: key {where}.stiction_torque_nm = {stiction!r}: need 0 <= torque_nm "
+                f"({torque!r}) <= stiction_torque_nm"
+            )
+        name = _table_value(table, where, "name", source, str, f"friction_{coordinate}")
+        relative = (_table_value(table, where, "relative_to", source, str)
+                    if "relative_to" in table else None)
+        frictions.append(FrictionSpec(name, coordinate, relative, torque, stiction))
+    extras = []
+    raw_c = data.get("extra_clearance", [])
+    if not isinstance(raw_c, list):
+        raise ParameterError(
+            f"{source}: [extra_clearance] must be an array of tables ([[extra_clearance]])")
+    for k, table in enumerate(raw_c):
+        where = f"extra_clearance[{k}]"
+        _check_table_keys(table, where, ("name", "shaft", "lash_deg"), source)
+        shaft = _table_value(table, where, "shaft", source, str)
+        lash = _table_value(table, where, "lash_deg", source, float)
+        if not 0.0 < lash <= 10.0:
+            raise ParameterError(f"{source}: key {where}.lash_deg = {lash!r}: lash must be in "
+                                 "(0, 10] deg")
+        name = _table_value(table, where, "name", source, str, f"{shaft}_lash")
+        extras.append(ExtraClearanceSpec(name, shaft, lash))
+    stiff = None
+    if "tyre_stiffening" in data:
+        table = data["tyre_stiffening"]
+        where = "tyre_stiffening"
+        _check_table_keys(table, where, ("breakpoint_rad", "extra_stiffness_nm_per_rad"),
+                          source)
+        bp = _table_value(table, where, "breakpoint_rad", source, float)
+        extra = _table_value(table, where, "extra_stiffness_nm_per_rad", source, float)
+        if not 0.0 < bp <= 0.5:
+            raise ParameterError(f"{source}: key {where}.breakpoint_rad = {bp!r}: must be in "
+                                 "(0, 0.5] rad")
+        problem = "must be positive" if not extra > 0.0 else range_problem(
+            "extra_stiffness_nm_per_rad", extra)
+        if problem:
+            raise ParameterError(
+                f"{source}: key {where}.extra_stiffness_nm_per_rad = {extra!r}: {problem}")
+        stiff = StiffeningSpec(bp, extra)
+    return RigOptions(tuple(frictions), tuple(extras), stiff)
+
+
 def params_from_mapping(data: dict[str, Any], source: str) -> RigParams:
     """Validate a parsed TOML document and build :class:`RigParams` (no assembly check)."""
-    values = validated_values(data, source, file_keys(), _rig_problem)
-    p = RigParams(**values, source_path=source)
+    options = options_from_mapping(data, source)
+    core = {k: v for k, v in data.items() if k not in OPTION_SECTIONS}
+    values = validated_values(core, source, file_keys(), _rig_problem)
+    p = RigParams(**values, source_path=source, options=options)
     ring_rad = p.clearance_parking_pawl_lash_m / p.geometry_parking_pawl_radius_m
     if ring_rad > 0.5:
         raise ParameterError(

@@ -33,6 +33,7 @@ theta_4``). The twist channels are signed to read positive under the mass load:
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +41,10 @@ from twin.errors import ModelError
 from twin.model.elements import (
     Assembler,
     ClearanceElement,
+    Element,
+    FrictionElement,
     Inertia,
+    LinearContact,
     InertialDamper,
     ShaftDamper,
     ShaftSpring,
@@ -101,6 +105,10 @@ def build_rig(params: RigParams, *, with_bar: bool = True) -> System:
     -------
     System with 10 coordinates (``RIG_DOFS``), clearances ``parking_pawl`` and ``final_drive``
     (in that order) and channels ``twist_axle_left``, ``twist_axle_right``, ``twist_output_shaft``.
+    The parameter file's optional sections (``params.options``) add, after those two, a
+    clearance per ``[[extra_clearance]]`` (the named shaft's spring gets a dead zone; x in rad at
+    a 1 m reference radius), ``tyre_stiffening_left/right`` (stiffness kinks, not impacts) and
+    the ``[[friction]]`` elements.
     """
     p = params
     d = {name: k for k, name in enumerate(RIG_DOFS)}
@@ -118,20 +126,57 @@ def build_rig(params: RigParams, *, with_bar: bool = True) -> System:
         Inertia(d["tyre_right"], p.inertia_tyre_kgm2),
         Inertia(d["flywheel"], p.inertia_flywheel_kgm2),
     )
-    shafts = (
-        ("trans_ring_gear", "output_shaft", p.stiffness_output_shaft_nm_per_rad,
-         p.damping_output_shaft_nms_per_rad),
-        ("output_shaft", "propshaft_mid", p.stiffness_propshaft_front_nm_per_rad,
-         p.damping_propshaft_nms_per_rad),
-        ("propshaft_mid", "fd_pinion", p.stiffness_propshaft_rear_nm_per_rad,
-         p.damping_propshaft_nms_per_rad),
-        ("fd_ring", "hub_left", p.stiffness_axle_left_nm_per_rad, p.damping_axle_nms_per_rad),
-        ("fd_ring", "hub_right", p.stiffness_axle_right_nm_per_rad, p.damping_axle_nms_per_rad),
-        ("hub_left", "tyre_left", p.stiffness_tyre_nm_per_rad, p.damping_tyre_nms_per_rad),
-        ("hub_right", "tyre_right", p.stiffness_tyre_nm_per_rad, p.damping_tyre_nms_per_rad),
-    )  # fmt: skip
-    for a, b, k, c in shafts:
-        asm.add(ShaftSpring(d[a], d[b], k), ShaftDamper(d[a], d[b], c))
+    shafts = {
+        "output_shaft": ("trans_ring_gear", "output_shaft", p.stiffness_output_shaft_nm_per_rad,
+                         p.damping_output_shaft_nms_per_rad),
+        "propshaft_front": ("output_shaft", "propshaft_mid",
+                            p.stiffness_propshaft_front_nm_per_rad,
+                            p.damping_propshaft_nms_per_rad),
+        "propshaft_rear": ("propshaft_mid", "fd_pinion", p.stiffness_propshaft_rear_nm_per_rad,
+                           p.damping_propshaft_nms_per_rad),
+        "axle_left": ("fd_ring", "hub_left", p.stiffness_axle_left_nm_per_rad,
+                      p.damping_axle_nms_per_rad),
+        "axle_right": ("fd_ring", "hub_right", p.stiffness_axle_right_nm_per_rad,
+                       p.damping_axle_nms_per_rad),
+        "tyre_left": ("hub_left", "tyre_left", p.stiffness_tyre_nm_per_rad,
+                      p.damping_tyre_nms_per_rad),
+        "tyre_right": ("hub_right", "tyre_right", p.stiffness_tyre_nm_per_rad,
+                       p.damping_tyre_nms_per_rad),
+    }  # fmt: skip
+    opts = p.options
+    lashed = {}
+    later: list[Element] = []  # after the pawl and the final drive, which keep indices 0, 1
+    for k_spec, spec in enumerate(opts.extra_clearances):
+        if spec.shaft not in shafts or spec.shaft in lashed:
+            why = "already has a clearance" if spec.shaft in lashed else (
+                f"is not one of {', '.join(shafts)}")
+            raise ModelError(f"extra_clearance[{k_spec}].shaft {spec.shaft!r} {why}")
+        lashed[spec.shaft] = spec
+    for shaft, (a, b, k, c) in shafts.items():
+        asm.add(ShaftDamper(d[a], d[b], c))
+        spec = lashed.get(shaft)
+        if spec is None:
+            asm.add(ShaftSpring(d[a], d[b], k))
+        else:  # spline lash in series with the shaft: a dead-zone spring (x in rad at 1 m)
+            later.append(ClearanceElement(
+                spec.name, LinearContact((d[a], d[b]), (1.0, -1.0), k),
+                math.radians(spec.lash_deg)))
+    if opts.tyre_stiffening is not None:
+        st = opts.tyre_stiffening
+        for side in ("left", "right"):
+            a, b = shafts[f"tyre_{side}"][:2]
+            later.append(ClearanceElement(
+                f"tyre_stiffening_{side}",
+                LinearContact((d[a], d[b]), (1.0, -1.0), st.extra_stiffness_nm_per_rad),
+                2.0 * st.breakpoint_rad, counts_impacts=False))
+    for k_spec, fr in enumerate(opts.frictions):
+        for key, coord in (("coordinate", fr.coordinate), ("relative_to", fr.relative_to)):
+            if coord is not None and coord not in d:
+                raise ModelError(f"friction[{k_spec}].{key} {coord!r} is not a coordinate of "
+                                 f"the rig ({', '.join(RIG_DOFS)})")
+        later.append(FrictionElement(fr.name, d[fr.coordinate],
+                                None if fr.relative_to is None else d[fr.relative_to],
+                                fr.torque_nm, fr.stiction_torque_nm))
     for tyre in ("tyre_left", "tyre_right"):
         asm.add(
             gear_mesh(
@@ -168,6 +213,7 @@ def build_rig(params: RigParams, *, with_bar: bool = True) -> System:
             ),
             p.final_drive_lash_m,
         ),
+        *later,
     )
     channels = (
         Channel("twist_axle_left", (d["fd_ring"], d["hub_left"]), (1.0, -1.0)),

@@ -47,6 +47,7 @@ class Clearance:
     stiffness_n_per_m: float
     lash_m: float
     contact_damping_ns_per_m: float = 0.0
+    counts_impacts: bool = True  # False: a stiffness kink (stiffening tyre), not a clunk
 
     def displacement_m(self, theta_rad: FloatArray) -> FloatArray:
         """Relative displacement x at the contact radius.

@@ -277,10 +277,11 @@ def result_from_raw(system: System, solver: str, t: FloatArray, raw: RawResult) 
         len(names), system.n_dof
     )
     events = tuple(_event(names, e) for e in raw.events)
+    kinks = {c.name for c in system.clearances if not c.counts_impacts}
     impacts = tuple(
         Impact(e.t_s, e.element, e.side, e.rel_velocity_m_per_s)
         for e in events
-        if e.kind == "impact"
+        if e.kind == "impact" and e.element not in kinks
     )
     channels = {c.name: c.evaluate(raw.theta_rad) for c in system.channels}
     return SimulationResult(

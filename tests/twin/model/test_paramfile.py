@@ -42,7 +42,7 @@ def test_shipped_file_loads_and_is_frozen() -> None:
 def test_every_key_has_units_and_a_source_comment() -> None:
     lines = [ln for ln in SHIPPED.splitlines() if re.match(r"^\w+\s*=", ln)]
     n_keys = sum(len(v) for v in file_keys().values())
-    assert len(lines) == n_keys == len(dataclasses.fields(RigParams)) - 1
+    assert len(lines) == n_keys == len(dataclasses.fields(RigParams)) - 2  # source, options
     for ln in lines:
         assert "#" in ln and len(ln.split("#", 1)[1].strip()) > 10, ln
         key = ln.split("=")[0].strip()
