@@ -118,3 +118,30 @@ def test_friction_model_errors_name_the_element() -> None:
         _osc(1.0, 1.0, 2.0, 1.0)  # stiction below the sliding torque
     with pytest.raises(SolverError, match="numpy"):
         ExactSolver(_osc(1.0, 1.0, 1.0, 1.0), backend="numba")
+
+
+def test_rig_with_tyre_friction_exact_matches_radau_with_the_regularised_law() -> None:
+    """Experiment I with Coulomb friction on both tyres: slips at the release, sticks again.
+
+    The reference's tanh law of width v_b lets a held tyre creep and rounds each reversal; over a
+    run of T seconds that moves a coordinate by less than v_b T (the creep bound).
+    """
+    from twin.experiments.registry import build_experiment
+    from twin.model.paramfile import DEFAULT_RIG_PARAMS, params_from_mapping, read_toml
+    from twin.model.rig import build_rig
+
+    data = read_toml(DEFAULT_RIG_PARAMS)
+    data["friction"] = [{"coordinate": f"tyre_{s}", "torque_nm": 4.0} for s in ("left", "right")]
+    rig = build_rig(params_from_mapping(data, "test"))
+    band, dur = 1e-4, 0.4
+    setup = build_experiment("mass-release-1", rig, duration_s=dur)
+    a = solve(rig, setup, dt_s=5e-4)
+    b = solve(rig, setup, solver="radau", dt_s=5e-4, max_step_s=1e-3, rtol=1e-7, atol=1e-12,
+              friction_band_rad_per_s=band)
+    states = a.friction_states
+    assert states[0].tolist() == [0, 0] and {1} <= set(states[:, 0].tolist())
+    assert states[-1].tolist() == [0, 0]  # both tyres held again before 0.4 s
+    assert np.abs(a.theta_rad - b.theta_rad).max() < band * dur
+    for name in ("twist_axle_left", "twist_axle_right", "twist_output_shaft"):
+        peak = np.abs(b.channels[name]).max()
+        assert np.abs(a.channels[name] - b.channels[name]).max() < 1e-2 * peak

@@ -178,12 +178,11 @@ def test_other_reference_solvers_agree(name: str) -> None:
     assert np.abs(a.theta_rad - b.theta_rad).max() < 1e-6
 
 
-def test_contact_damping_rejected_by_exact_and_handled_by_radau() -> None:
+@pytest.mark.parametrize("solver", ["exact", "radau"])
+def test_contact_damping_never_pulls(solver: str) -> None:
     j, kc, c, v0 = 0.5, 2e5, 60.0, 0.4
     sysm = _one_dof(j, 0.0, clearances=(_stop(0.02, kc, damping=c),))
-    with pytest.raises(SolverError, match="contact damping"):
-        solve(sysm, _inputs(0.0, v0), duration_s=0.1)
-    res = solve(sysm, _inputs(0.0, v0), solver="radau", duration_s=0.1, dt_s=1e-4, rtol=1e-9,
+    res = solve(sysm, _inputs(0.0, v0), solver=solver, duration_s=0.1, dt_s=1e-4, rtol=1e-9,
                 atol=1e-13)
     # The damper dissipates but never pulls: the body leaves slower than it came, while in
     # contact it only decelerates, and where k (x - lash/2) + c x' < 0 the clipped force is
@@ -198,6 +197,38 @@ def test_contact_damping_rejected_by_exact_and_handled_by_radau() -> None:
     pulling = (kc * (x[idx] - 0.01) + c * om[idx]) < 0.0
     assert pulling.sum() >= 2
     assert np.ptp(om[idx][pulling]) < 1e-7
+    # The closed form of the contact phase: a damped oscillator about x = lash/2 entered at v0,
+    # left when the force k d + c d' reaches zero (the exact solver's separation event).
+    wn, zeta = math.sqrt(kc / j), c / (2.0 * math.sqrt(kc * j))
+    wd = wn * math.sqrt(1.0 - zeta**2)
+    t_in = 0.01 / v0
+    tau = np.linspace(0.0, math.pi / wd, 200001)
+    d = v0 / wd * np.exp(-zeta * wn * tau) * np.sin(wd * tau)
+    dd = np.gradient(d, tau)
+    k_sep = int(np.flatnonzero(kc * d + c * dd < 0.0)[0])
+    v_out = dd[k_sep]
+    assert after[0] == pytest.approx(v_out, rel=1e-3)
+    if solver == "exact":
+        sep = [e for e in res.events if e.kind == "separation" and e.t_s < 0.06]
+        assert len([i for i in res.impacts if i.t_s < 0.06]) == 1 and len(sep) == 1
+        assert sep[0].t_s == pytest.approx(t_in + tau[k_sep], abs=1e-5)
+
+
+def test_contact_damping_exact_matches_radau_on_a_damped_dead_zone() -> None:
+    """A spring-mass in a damped dead zone rings through many impacts; both solvers agree."""
+    j, k, kc, c = 0.5, 40.0, 2e5, 30.0
+    sysm = _one_dof(j, k, clearances=(
+        Clearance("zone", (0, None), (1.0, 0.0), kc, 0.02, contact_damping_ns_per_m=c),))
+    inp = _inputs(0.0, 0.9)
+    a = solve(sysm, inp, duration_s=0.25, dt_s=1e-3)
+    b = solve(sysm, inp, solver="radau", duration_s=0.25, dt_s=1e-3, rtol=1e-9, atol=1e-13)
+    assert len(a.impacts) >= 4
+    assert [(i.side, round(i.t_s, 5)) for i in a.impacts] == [
+        (i.side, round(i.t_s, 5)) for i in b.impacts]
+    assert np.abs(a.theta_rad - b.theta_rad).max() < 1e-7
+    # impacts_above drops the slow ones only
+    v = sorted(abs(i.rel_velocity_m_per_s) for i in a.impacts)
+    assert len(a.impacts_above(0.5 * (v[0] + v[1]))) == len(v) - 1
 
 
 def test_rig_exact_matches_radau_through_the_clunk() -> None:

@@ -48,7 +48,10 @@ class Regime:
     def __init__(self, system: System, state: State) -> None:
         n = system.n_dof
         nc = len(system.clearances)
-        cstate, fstate = state[:nc], state[nc:]
+        lifted, fstate = state[:nc], state[nc:]
+        # +-2: lifted off flank +-1 by contact damping (force clipped at zero) while x is still
+        # beyond the flank; the dynamics are the open ones.
+        cstate = tuple(s if abs(s) == 1 else 0 for s in lifted)
         if len(fstate) != len(system.frictions):
             raise SolverError(f"{system.name}: regime {state} has the wrong length")
         inertia = np.asarray(system.inertia_kgm2, dtype=float)
@@ -85,16 +88,25 @@ class Regime:
         # constants kappa, and a row on the segment's torque (friction's holding torque).
         rows, trows, kappa, which, new_side = [], [], [], [], []
         zero_n = np.zeros(n)
-        for ci, (c, s) in enumerate(zip(system.clearances, cstate, strict=True)):
+        for ci, (c, s) in enumerate(zip(system.clearances, lifted, strict=True)):
             g = c.gap_vector(n)
             half = 0.5 * c.lash_m
-            if s != 0:  # contact force k (s x - lash/2) + c s x' >= 0; zero force is separation
-                rows.append(np.concatenate((s * g, (c.contact_damping_ns_per_m
-                                                    / c.stiffness_n_per_m) * s * g)))
+            ratio = c.contact_damping_ns_per_m / c.stiffness_n_per_m
+            side = 1 if s > 0 else -1
+            force_row = np.concatenate((side * g, ratio * side * g))  # force / k, less kappa
+            if abs(s) == 1:  # contact force k (s x - lash/2) + c s x' >= 0; zero: separation
+                rows.append(force_row)
                 trows.append(zero_n)
                 kappa.append(-half)
                 which.append(ci)
-                new_side.append(0)
+                new_side.append(2 * s if ratio > 0.0 else 0)
+            elif abs(s) == 2:  # lifted: re-contact when the force turns positive, open when
+                # x passes back inside the flank
+                rows += [-force_row, np.concatenate((side * g, zero_n))]
+                trows += [zero_n, zero_n]
+                kappa += [half, -half]
+                which += [ci, ci]
+                new_side += [side, 0]
             else:  # distance to each flank
                 rows += [np.concatenate((-g, zero_n)), np.concatenate((g, zero_n))]
                 trows += [zero_n, zero_n]

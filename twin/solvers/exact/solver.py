@@ -103,7 +103,9 @@ class ExactSolver:
         self._n_clear = len(system.clearances)
         if len(system.clearances) <= _PRECOMPUTE_MAX_CLEARANCES and not system.frictions:
             # Few states: factor all of them now, so a run pays only for integration.
-            for st in itertools.product((0, 1, -1), repeat=len(system.clearances)):
+            sides = [(0, 1, -1, 2, -2) if c.contact_damping_ns_per_m > 0.0 else (0, 1, -1)
+                     for c in system.clearances]
+            for st in itertools.product(*sides):
                 self._states.append(st)
                 try:
                     self._cache[st] = Regime(system, st)
@@ -266,10 +268,23 @@ class ExactSolver:
 def _finish(theta_out: FloatArray, omega_out: FloatArray, k_out: int, theta_end: FloatArray,
             omega_end: FloatArray, state_t: FloatArray, states: list[State], n_clear: int,
             events: tuple[RawEvent, ...], wall0: float) -> RawResult:
-    """Fill the samples at exactly t = duration with the end state; wrap up the run."""
+    """Fill the samples at exactly t = duration with the end state; wrap up the run.
+
+    Lifted states (+-2, contact damping) are reported as open: closed -> lifted is the
+    separation, lifted -> closed an impact, lifted -> open no event at all.
+    """
     if k_out < theta_out.shape[1]:
         theta_out[:, k_out:] = theta_end[:, None]
         omega_out[:, k_out:] = omega_end[:, None]
+    if any(abs(e.new_side) == 2 for e in events):
+        keep = [abs(e.old_side) != 2 or e.new_side != 0 for e in events]
+        events = tuple(
+            RawEvent(e.t_s, e.clearance, 0 if abs(e.new_side) == 2 else e.new_side,
+                     0 if abs(e.old_side) == 2 else e.old_side, e.rel_velocity_m_per_s)
+            for e, k in zip(events, keep, strict=True) if k)
+        state_t = np.concatenate((state_t[:1], state_t[1:][np.array(keep, dtype=bool)]))
+        states = [tuple(0 if abs(s) == 2 else s for s in st)
+                  for st, k in zip(states, [True, *keep], strict=True) if k]
     return RawResult(theta_out, omega_out, state_t,
                      np.array(states, dtype=np.int64).reshape(len(states), n_clear), events,
                      time.perf_counter() - wall0)
