@@ -139,8 +139,9 @@ def test_rig_with_tyre_friction_exact_matches_radau_with_the_regularised_law() -
     b = solve(rig, setup, solver="radau", dt_s=5e-4, max_step_s=1e-3, rtol=1e-7, atol=1e-12,
               friction_band_rad_per_s=band)
     states = a.friction_states
-    assert states[0].tolist() == [0, 0] and {1} <= set(states[:, 0].tolist())
-    assert states[-1].tolist() == [0, 0]  # both tyres held again before 0.4 s
+    # held at rest, slipping forward at the release, held again, then slipping back
+    assert states[0].tolist() == [0, 0]
+    assert {0, 1, -1} == set(states[:, 0].tolist()) == set(states[:, 1].tolist())
     assert np.abs(a.theta_rad - b.theta_rad).max() < band * dur
     for name in ("twist_axle_left", "twist_axle_right", "twist_output_shaft"):
         peak = np.abs(b.channels[name]).max()
