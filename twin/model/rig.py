@@ -44,8 +44,8 @@ from twin.model.elements import (
     Element,
     FrictionElement,
     Inertia,
-    LinearContact,
     InertialDamper,
+    LinearContact,
     ShaftDamper,
     ShaftSpring,
     gear_mesh,
@@ -154,13 +154,13 @@ def build_rig(params: RigParams, *, with_bar: bool = True) -> System:
         lashed[spec.shaft] = spec
     for shaft, (a, b, k, c) in shafts.items():
         asm.add(ShaftDamper(d[a], d[b], c))
-        spec = lashed.get(shaft)
-        if spec is None:
+        lash = lashed.get(shaft)
+        if lash is None:
             asm.add(ShaftSpring(d[a], d[b], k))
         else:  # spline lash in series with the shaft: a dead-zone spring (x in rad at 1 m)
             later.append(ClearanceElement(
-                spec.name, LinearContact((d[a], d[b]), (1.0, -1.0), k),
-                math.radians(spec.lash_deg)))
+                lash.name, LinearContact((d[a], d[b]), (1.0, -1.0), k),
+                math.radians(lash.lash_deg)))
     if opts.tyre_stiffening is not None:
         st = opts.tyre_stiffening
         for side in ("left", "right"):

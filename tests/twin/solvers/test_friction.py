@@ -13,6 +13,9 @@ import numpy as np
 import pytest
 
 from twin.errors import ModelError, SolverError
+from twin.experiments.registry import build_experiment
+from twin.model.paramfile import DEFAULT_RIG_PARAMS, params_from_mapping, read_toml
+from twin.model.rig import build_rig
 from twin.model.system import Friction, System
 from twin.solvers.exact.solver import ExactSolver
 from twin.solvers.integrate import Inputs, solve
@@ -126,10 +129,6 @@ def test_rig_with_tyre_friction_exact_matches_radau_with_the_regularised_law() -
     The reference's tanh law of width v_b lets a held tyre creep and rounds each reversal; over a
     run of T seconds that moves a coordinate by less than v_b T (the creep bound).
     """
-    from twin.experiments.registry import build_experiment
-    from twin.model.paramfile import DEFAULT_RIG_PARAMS, params_from_mapping, read_toml
-    from twin.model.rig import build_rig
-
     data = read_toml(DEFAULT_RIG_PARAMS)
     data["friction"] = [{"coordinate": f"tyre_{s}", "torque_nm": 4.0} for s in ("left", "right")]
     rig = build_rig(params_from_mapping(data, "test"))

@@ -45,6 +45,20 @@ class Regime:
     lifted back to the full coordinates, so the event loops see one form for all regimes.
     """
 
+    # the modal split (set by _modal_core, in the regime's own coordinates)
+    lam: ComplexArray  # (h,) eigenvalues, one of each conjugate pair
+    zero: NDArray[np.bool_]
+    psi_r: ComplexArray  # (n_r, h)
+    rigid: FloatArray  # (n_r, r)
+    rigid_proj: FloatArray  # (r, n_r)
+    inv_lam: ComplexArray
+    poly_w: ComplexArray
+    p_all: ComplexArray
+    has_rigid: bool
+    # stuck friction elements (set when some are held)
+    held_proj: FloatArray
+    hold_rows: FloatArray
+
     def __init__(self, system: System, state: State) -> None:
         n = system.n_dof
         nc = len(system.clearances)
