@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from twin.errors import ParameterError
-from twin.model.paramfile import DEFAULT_RIG_PARAMS, RigParams, file_keys
+from twin.model.paramfile import DEFAULT_RIG_PARAMS, RigOptions, RigParams, file_keys
 from twin.model.rig import load_rig_params
 
 SHIPPED = DEFAULT_RIG_PARAMS.read_text(encoding="utf-8")
@@ -169,3 +169,66 @@ def test_non_utf8_file(tmp_path: Path) -> None:
     f = tmp_path / "rig.toml"
     f.write_bytes(SHIPPED.encode("utf-8") + b"\n# \xff\n")
     assert "not a UTF-8 text file" in _error(f) and str(f) in _error(f)
+
+
+_OPTIONS = """
+[[friction]]
+coordinate = "tyre_left"
+torque_nm = 2.0
+stiction_torque_nm = 2.5
+
+[[friction]]
+name = "clutch"
+coordinate = "hub_right"
+relative_to = "tyre_right"
+torque_nm = 1.0
+
+[[extra_clearance]]
+shaft = "axle_left"
+lash_deg = 0.3
+
+[tyre_stiffening]
+breakpoint_rad = 0.004
+extra_stiffness_nm_per_rad = 16000.0
+"""
+
+
+def _with_options(tmp_path: Path, text: str) -> Path:
+    f = tmp_path / "rig_options.toml"
+    f.write_text(SHIPPED + text, encoding="utf-8")
+    return f
+
+
+def test_optional_sections_are_off_by_default_and_load_when_declared(tmp_path: Path) -> None:
+    assert load_rig_params().options == RigOptions()
+    o = load_rig_params(_with_options(tmp_path, _OPTIONS)).options
+    assert [(f.name, f.coordinate, f.relative_to, f.torque_nm, f.stiction_torque_nm)
+            for f in o.frictions] == [("friction_tyre_left", "tyre_left", None, 2.0, 2.5),
+                                      ("clutch", "hub_right", "tyre_right", 1.0, 1.0)]
+    assert [(c.name, c.shaft, c.lash_deg) for c in o.extra_clearances] == [
+        ("axle_left_lash", "axle_left", 0.3)]
+    assert o.tyre_stiffening is not None and o.tyre_stiffening.breakpoint_rad == 0.004
+
+
+@pytest.mark.parametrize(("edit", "key", "problem"), [
+    (("torque_nm = 2.0", "torque_nm = 3.0"), "friction[0].stiction_torque_nm", "<="),
+    (("torque_nm = 2.0", "torque_nm = true"), "friction[0].torque_nm", "number"),
+    (('coordinate = "tyre_left"', 'coordinate = "tyre_lfet"'), "friction[0].coordinate",
+     "not a coordinate"),
+    (('relative_to = "tyre_right"', 'relative_to = "tyre_rihgt"'), "friction[1].relative_to",
+     "not a coordinate"),
+    (("lash_deg = 0.3", "lash_deg = -0.3"), "extra_clearance[0].lash_deg", "lash"),
+    (('shaft = "axle_left"', 'shaft = "axel_left"'), "extra_clearance[0].shaft", "not one of"),
+    (("breakpoint_rad = 0.004", "breakpoint_rad = 0.0"), "tyre_stiffening.breakpoint_rad",
+     "(0, 0.5]"),
+    (("extra_stiffness_nm_per_rad = 16000.0", "extra_stiffness_nm_per_rad = 1e30"),
+     "tyre_stiffening.extra_stiffness_nm_per_rad", "physical range"),
+    (("lash_deg = 0.3", "lash_deg = 0.3\nspline = 1"), "extra_clearance[0].spline", "unknown"),
+])
+def test_bad_optional_sections_name_the_key(tmp_path: Path, edit: tuple[str, str], key: str,
+                                            problem: str) -> None:
+    old, new = edit
+    assert old in _OPTIONS
+    f = _with_options(tmp_path, _OPTIONS.replace(old, new, 1))
+    msg = _error(f)
+    assert str(f) in msg and key in msg and problem in msg, msg
