@@ -11,9 +11,19 @@ import pytest
 
 from twin.errors import ModelError
 from twin.model.modal import modal_analysis
-from twin.model.paramfile import DEFAULT_RIG_PARAMS, RigParams
+from twin.model.paramfile import (
+    DEFAULT_RIG_PARAMS,
+    ExtraClearanceSpec,
+    FrictionSpec,
+    RigOptions,
+    RigParams,
+    StiffeningSpec,
+)
 from twin.model.rig import RIG_DOFS, build_rig, load_rig_params
+from twin.model.system import System
+from twin.experiments.registry import build_experiment
 from twin.powertrain.models import MODELS, get_model
+from twin.solvers.integrate import solve
 
 
 @pytest.fixture(scope="module")
@@ -136,3 +146,53 @@ def test_inertial_damping_is_on_the_tyre_diagonal(params: RigParams) -> None:
     for name in ("tyre_left", "tyre_right"):
         expected[a.dof(name), a.dof(name)] = params.damping_tyre_inertial_each_nms_per_rad
     np.testing.assert_allclose(diff, expected, atol=1e-12)
+
+
+def _with_options(params: RigParams, **options: object) -> System:
+    return build_rig(replace(params, options=RigOptions(**options)))  # type: ignore[arg-type]
+
+
+def test_extra_clearance_turns_the_shaft_into_a_dead_zone_spring(params: RigParams) -> None:
+    base = build_rig(params)
+    s = _with_options(params, extra_clearances=(ExtraClearanceSpec("spline", "axle_left", 0.4),))
+    assert [c.name for c in s.clearances] == ["parking_pawl", "final_drive", "spline"]
+    spline = s.clearance("spline")
+    assert spline.lash_m == pytest.approx(math.radians(0.4))
+    # Open, the axle spring is gone; closed on either flank, K is the viscous model's again.
+    ring, hub = s.dof("fd_ring"), s.dof("hub_left")
+    k_axle = params.stiffness_axle_left_nm_per_rad
+    assert base.stiffness_nm_per_rad[ring, hub] - s.stiffness_nm_per_rad[ring, hub] == -k_axle
+    for side in (1, -1):
+        np.testing.assert_allclose(s.contact_stiffness((1, 1, side)),
+                                   base.contact_stiffness((1, 1)), rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(s.damping_nms_per_rad, base.damping_nms_per_rad)
+
+
+def test_stiffening_tyre_kinks_are_not_impacts(params: RigParams) -> None:
+    bp, extra = 2e-4, 8000.0
+    s = _with_options(params, tyre_stiffening=StiffeningSpec(bp, extra))
+    kinks = [c for c in s.clearances if not c.counts_impacts]
+    assert [c.name for c in kinks] == ["tyre_stiffening_left", "tyre_stiffening_right"]
+    hub, tyre = s.dof("hub_left"), s.dof("tyre_left")
+    k2 = s.contact_stiffness((1, 1, 1, 0)) - s.contact_stiffness((1, 1, 0, 0))
+    assert [k2[hub, hub], k2[tyre, tyre], -k2[hub, tyre]] == pytest.approx([extra] * 3,
+                                                                         rel=1e-12)
+    assert kinks[0].lash_m == 2.0 * bp
+    res = solve(s, build_experiment("mass-release-2", s, duration_s=0.5), dt_s=5e-4)
+    kinked = {e.element for e in res.events if e.kind == "impact"}
+    assert {"tyre_stiffening_left", "tyre_stiffening_right"} <= kinked
+    assert res.impacts
+    assert {i.element for i in res.impacts} <= {"parking_pawl", "final_drive"}
+
+
+def test_friction_elements_from_the_options(params: RigParams) -> None:
+    s = _with_options(params, frictions=(
+        FrictionSpec("rollers", "tyre_left", None, 2.0, 2.5),
+        FrictionSpec("bearing", "flywheel", "tyre_right", 1.0, 1.0),
+        FrictionSpec("off", "tyre_right", None, 0.0, 0.0),
+    ))
+    assert [(f.name, f.dofs, f.torque_nm, f.stiction_torque_nm) for f in s.frictions] == [
+        ("rollers", (s.dof("tyre_left"), None), 2.0, 2.5),
+        ("bearing", (s.dof("flywheel"), s.dof("tyre_right")), 1.0, 1.0),
+    ]
+    np.testing.assert_array_equal(s.stiffness_nm_per_rad, build_rig(params).stiffness_nm_per_rad)
