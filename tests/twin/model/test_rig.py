@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from twin.errors import ModelError
+from twin.experiments.registry import build_experiment
 from twin.model.modal import modal_analysis
 from twin.model.paramfile import (
     DEFAULT_RIG_PARAMS,
@@ -21,7 +22,6 @@ from twin.model.paramfile import (
 )
 from twin.model.rig import RIG_DOFS, build_rig, load_rig_params
 from twin.model.system import System
-from twin.experiments.registry import build_experiment
 from twin.powertrain.models import MODELS, get_model
 from twin.solvers.integrate import solve
 
