@@ -12,11 +12,12 @@ import math
 import numpy as np
 import pytest
 
+from twin.analysis.cycles import simulated_cycles
 from twin.errors import ModelError, SolverError
 from twin.experiments.registry import build_experiment
 from twin.model.paramfile import DEFAULT_RIG_PARAMS, params_from_mapping, read_toml
 from twin.model.rig import build_rig
-from twin.model.system import Friction, System
+from twin.model.system import Channel, Friction, System
 from twin.solvers.exact.solver import ExactSolver
 from twin.solvers.integrate import Inputs, solve
 
@@ -145,3 +146,31 @@ def test_rig_with_tyre_friction_exact_matches_radau_with_the_regularised_law() -
     for name in ("twist_axle_left", "twist_axle_right", "twist_output_shaft"):
         peak = np.abs(b.channels[name]).max()
         assert np.abs(a.channels[name] - b.channels[name]).max() < 1e-2 * peak
+
+
+def test_per_cycle_damping_rises_with_coulomb_friction_as_the_closed_form_says() -> None:
+    """Figure 19 for the twin: per-cycle damping ratios of a simulated response.
+
+    With Coulomb friction the half-cycle ranges fall linearly, R_k = 2 x0 - (2k + 1) 2F/k, so
+    the damping ratio of cycle k, from delta = ln(R_k / R_{k+2}), rises cycle by cycle; the
+    frequency stays the undamped one.
+    """
+    m, k, f, x0 = 2.0, 800.0, 3.0, 0.102
+    sysm = System("osc", ("x",), np.array([[m]]), np.zeros((1, 1)), np.array([[k]]),
+                  channels=(Channel("x", (0,), (1.0,)),),
+                  frictions=(Friction("rollers", (0, None), f, 1.5 * f),))
+    inp = Inputs(np.array([x0]), np.array([0.0]), np.array([0.0]), np.zeros((1, 1)))
+    res = solve(sysm, inp, duration_s=2.5, dt_s=2e-4)
+    fit = simulated_cycles(res, "x", system=sysm)
+    step = 2.0 * f / k
+    ranges = [2.0 * x0 - (2 * j + 1) * step for j in range(13)]
+    # the release at t = 0 is no extremum of the record: its first range is R_1
+    delta = [math.log(ranges[j + 1] / ranges[j + 3])
+             for j in range(len(fit.cycle_damping_ratio))]
+    zeta = [d / math.sqrt(4 * math.pi**2 + d**2) for d in delta]
+    assert len(zeta) >= 8
+    # extrema are located by a parabola through samples: about (w dt)^2 relative
+    assert fit.cycle_damping_ratio == pytest.approx(zeta, rel=1e-3)
+    assert all(np.diff(fit.cycle_damping_ratio) > 0.0)
+    assert fit.half_cycle_hz[:8] == pytest.approx([math.sqrt(k / m) / (2 * math.pi)] * 8,
+                                                  rel=1e-4)
