@@ -24,6 +24,12 @@ CONVENTION = (
     "vectors are T before t = 0 and from t = 0+; schedule rows apply from schedule_t_s on."
 )
 
+FRICTION_CONVENTION = (
+    "Each friction element acts on v = omega_i - omega_j (j null = ground): sliding, it adds "
+    "-torque_nm * sign(v) to dof i and the opposite to dof j; at v = 0 it holds (v stays 0) while "
+    "the torque needed stays within stiction_torque_nm, and slides against it beyond."
+)
+
 
 def _floats(a: Any) -> Any:
     return np.asarray(a, dtype=float).tolist()
@@ -76,6 +82,13 @@ def export_dict(system: System, experiment: Any | None = None) -> dict[str, Any]
         },
         "meta": _meta(system),
     }
+    if system.frictions:  # only then, so that viscous models export as before
+        doc["friction_convention"] = FRICTION_CONVENTION
+        doc["frictions"] = [
+            {"name": f.name, "dofs": [f.dofs[0], f.dofs[1]], "torque_nm": float(f.torque_nm),
+             "stiction_torque_nm": float(f.stiction_torque_nm)}
+            for f in system.frictions
+        ]
     if experiment is not None:
         doc["experiment"] = {
             "name": experiment.name,

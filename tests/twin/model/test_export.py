@@ -7,6 +7,7 @@ issue documents (x = a_i theta_i + a_j theta_j, dead-zone force, torques -a F).
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,10 @@ import pytest
 import scipy.linalg
 
 from rigtwin.commands import model as model_cmd
+from twin.model.export import export_dict
 from twin.model.modal import modal_analysis
+from twin.model.paramfile import FrictionSpec, RigOptions
+from twin.model.rig import build_rig, load_rig_params
 from twin.powertrain.models import get_model
 
 
@@ -146,3 +150,13 @@ def test_experiment_overrides(tmp_path: Path, capsys: pytest.CaptureFixture[str]
         == 1
     )
     assert "NAME=NUMBER" in capsys.readouterr().err and not out.exists()
+
+
+def test_frictions_exported_only_when_declared() -> None:
+    p = load_rig_params()
+    assert "frictions" not in export_dict(build_rig(p))
+    fr = RigOptions(frictions=(FrictionSpec("rollers", "tyre_left", "flywheel", 2.0, 2.5),))
+    doc = export_dict(build_rig(replace(p, options=fr)))
+    assert doc["frictions"] == [{"name": "rollers", "dofs": [6, 9], "torque_nm": 2.0,
+                                 "stiction_torque_nm": 2.5}]
+    assert "stiction_torque_nm" in doc["friction_convention"]
