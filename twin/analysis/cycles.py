@@ -18,7 +18,7 @@ from twin.solvers.integrate import SimulationResult
 
 def simulated_cycles(result: SimulationResult, channel: str, *, system: System | None = None,
                      t_release_s: float = 0.0, lowpass_hz: float | None = None,
-                     opts: CompareOptions = CompareOptions()) -> CycleFit:
+                     opts: CompareOptions | None = None) -> CycleFit:
     """Half-cycle frequencies and per-cycle damping ratios of ``result.channels[channel]``.
 
     Parameters
@@ -28,7 +28,9 @@ def simulated_cycles(result: SimulationResult, channel: str, *, system: System |
         e.g. a stiffening tyre) are not taken for lash passages
     t_release_s : the release instant; cycles are counted from there
     lowpass_hz : zero-phase low-pass cut-off applied first (None: the raw channel)
+    opts : the comparison's options (floor fraction, lash merging); None: the defaults
     """
+    opts = CompareOptions() if opts is None else opts
     t = result.t_s - t_release_s
     kinks = {c.name for c in system.clearances if not c.counts_impacts} if system else set()
     keep = [k for k, name in enumerate(result.clearance_names) if name not in kinks]
