@@ -13,6 +13,7 @@ import pytest
 
 from twin.errors import SolverError
 from twin.model.system import Clearance, System
+from twin.solvers.exact.solver import ExactSolver
 from twin.solvers.integrate import SOLVERS, Inputs, solve
 
 
@@ -226,6 +227,10 @@ def test_contact_damping_exact_matches_radau_on_a_damped_dead_zone() -> None:
     assert [(i.side, round(i.t_s, 5)) for i in a.impacts] == [
         (i.side, round(i.t_s, 5)) for i in b.impacts]
     assert np.abs(a.theta_rad - b.theta_rad).max() < 1e-7
+    c_np = solve(sysm, inp, duration_s=0.25, dt_s=1e-3,
+                 exact_solver=ExactSolver(sysm, backend="numpy"))
+    assert [e.t_s for e in c_np.events] == pytest.approx([e.t_s for e in a.events], abs=1e-12)
+    assert np.abs(c_np.theta_rad - a.theta_rad).max() < 1e-12
     # impacts_above drops the slow ones only
     v = sorted(abs(i.rel_velocity_m_per_s) for i in a.impacts)
     assert len(a.impacts_above(0.5 * (v[0] + v[1]))) == len(v) - 1

@@ -18,6 +18,15 @@ values and slopes at both ends prove it stays positive; uncertain intervals are 
 sign change is refined by safeguarded Newton on the exact solution. So no crossing is missed, also
 two crossings inside one output step. Nothing here does I/O.
 
+Regimes also carry the optional physics: a closed clearance with contact damping separates
+where its force reaches zero (a linear function of the state) into a *lifted* state (+-2: open
+dynamics while x is still beyond the flank; re-contact when the force turns positive again, open
+once x passes the flank); a friction element is sliding (+-1: a constant torque of the regime,
+watched for its velocity reaching zero) or stuck (0: a constraint, the regime solved in reduced
+coordinates, watched for its holding torque reaching +-F_s). At a velocity zero the numpy loop
+decides stick or reverse from the holding torque the stuck regime would need; at a torque step it
+releases stuck elements whose limit is exceeded.
+
 Two implementations of the run loop: with numba installed the whole loop runs compiled
 (:mod:`twin.solvers.exact.kernel`, regimes tabulated by :func:`twin.solvers.exact.regime.tabulate`;
 uncertain intervals are crossed by safe steps instead of subdivision), otherwise the numpy loop of
