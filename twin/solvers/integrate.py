@@ -32,6 +32,7 @@ from scipy.integrate import solve_ivp
 from twin.errors import SolverError
 from twin.model.system import Impact, System
 from twin.solvers.exact.solver import ExactSolver, RawEvent, RawResult
+from twin.solvers.friction_law import FrictionLaw, friction_jacobian
 
 FloatArray = NDArray[np.float64]
 State = tuple[int, ...]
@@ -197,7 +198,7 @@ def solve(
     exact_solver : an ExactSolver already built for ``system`` (solver "exact" only), to reuse
         its regime factorisation over many short runs
     friction_band_rad_per_s : velocity scale of the scipy solvers' regularised friction law
-        (:class:`_FrictionLaw`); the exact solver switches stick/slip exactly
+        (:class:`twin.solvers.friction_law.FrictionLaw`); the exact solver switches stick/slip exactly
     """
     if solver not in SOLVERS:
         raise SolverError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
@@ -369,41 +370,6 @@ class _Contact:
         return out
 
 
-class _FrictionLaw:
-    """Regularised Coulomb law with stiction for the scipy solvers (the exact solver's reference).
-
-    Torque ``-(F + (F_s - F) exp(-(v / (10 v_b))^2)) tanh(v / v_b)`` on ``v = c @ omega``: a steep
-    viscous band of width ``v_b`` instead of sticking (a held element creeps at about
-    ``v_b atanh(T / F_s)``), and a stiction bump that fades out by ``~30 v_b``.
-    """
-
-    def __init__(self, system: System, band_rad_per_s: float) -> None:
-        n = system.n_dof
-        fr = system.frictions
-        self.rows = np.array([f.row(n) for f in fr]).reshape(len(fr), n)
-        self.kinetic = np.array([f.torque_nm for f in fr])
-        self.extra = np.array([f.stiction_torque_nm - f.torque_nm for f in fr])
-        self.band = band_rad_per_s
-
-    def torque(self, omega: FloatArray) -> FloatArray:
-        """Generalised friction torque, shape (n_dof,)."""
-        v = self.rows @ omega
-        mag = self.kinetic + self.extra * np.exp(-((v / (10.0 * self.band)) ** 2))
-        out: FloatArray = -(mag * np.tanh(v / self.band)) @ self.rows
-        return out
-
-    def damping(self, omega: FloatArray) -> FloatArray:
-        """d(-torque)/d omega, shape (n_dof, n_dof): the friction's part of the Jacobian."""
-        v = self.rows @ omega
-        s = 10.0 * self.band
-        bump = np.exp(-((v / s) ** 2))
-        th = np.tanh(v / self.band)
-        slope = ((self.kinetic + self.extra * bump) * (1.0 - th * th) / self.band
-                 - self.extra * bump * 2.0 * v / (s * s) * th)
-        out: FloatArray = self.rows.T @ (slope[:, None] * self.rows)
-        return out
-
-
 def _scipy_hook(method: str) -> SolverHook:
     def hook(system: System, inp: Inputs, opts: SolveOptions) -> tuple[RawResult, str]:
         return _solve_scipy(system, inp, opts, method), method.lower()
@@ -417,7 +383,7 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
     damp = np.asarray(system.damping_nms_per_rad, dtype=float)
     stiff = np.asarray(system.stiffness_nm_per_rad, dtype=float)
     contact = _Contact(system)
-    friction = _FrictionLaw(system, opts.friction_band_rad_per_s) if system.frictions else None
+    friction = FrictionLaw(system, opts.friction_band_rad_per_s) if system.frictions else None
     t_out = opts.t_eval_s
     theta_out = np.empty((n, t_out.size))
     omega_out = np.empty((n, t_out.size))
@@ -473,7 +439,7 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
             if friction is None:
                 kw["jac"] = lambda _t, _y, jmat=jmat: jmat  # LSODA needs a callable
             else:
-                kw["jac"] = _friction_jac(jmat, minv, friction)
+                kw["jac"] = friction_jacobian(jmat, minv, friction)
         te = t_out[sel]
         extra = te.size == 0 or te[-1] != t_end
         if extra:
@@ -526,19 +492,6 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
         tuple(events),
         wall,
     )
-
-
-def _friction_jac(jmat: FloatArray, minv: FloatArray,
-                  friction: _FrictionLaw) -> Callable[[float, FloatArray], FloatArray]:
-    """Jacobian of a zone plus the regularised friction's (velocity-dependent) damping."""
-    n = minv.shape[0]
-
-    def jac(_t: float, yy: FloatArray) -> FloatArray:
-        out = jmat.copy()
-        out[n:, n:] -= minv @ friction.damping(yy[n:])
-        return out
-
-    return jac
 
 
 def _events(
