@@ -288,7 +288,9 @@ def options_from_mapping(data: dict[str, Any], source: str) -> RigOptions:
         coordinate = _table_value(table, where, "coordinate", source, str)
         torque = _table_value(table, where, "torque_nm", source, float)
         stiction = _table_value(table, where, "stiction_torque_nm", source, float, torque)
-        if not 0.0 <= torque <= stiction:
+        if torque < 0.0:
+            raise ParameterError(f"{source}: key {where}.torque_nm = {torque!r}: must be >= 0")
+        if not torque <= stiction:
             raise ParameterError(
                 f"{source}: key {where}.stiction_torque_nm = {stiction!r}: need 0 <= torque_nm "
                 f"({torque!r}) <= stiction_torque_nm"

@@ -213,6 +213,7 @@ def test_optional_sections_are_off_by_default_and_load_when_declared(tmp_path: P
 @pytest.mark.parametrize(("edit", "key", "problem"), [
     (("torque_nm = 2.0", "torque_nm = 3.0"), "friction[0].stiction_torque_nm", "<="),
     (("torque_nm = 2.0", "torque_nm = true"), "friction[0].torque_nm", "number"),
+    (("torque_nm = 2.0", "torque_nm = -2.0"), "friction[0].torque_nm", ">= 0"),
     (('coordinate = "tyre_left"', 'coordinate = "tyre_lfet"'), "friction[0].coordinate",
      "not a coordinate"),
     (('relative_to = "tyre_right"', 'relative_to = "tyre_rihgt"'), "friction[1].relative_to",
