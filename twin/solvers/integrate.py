@@ -32,6 +32,7 @@ from scipy.integrate import solve_ivp
 from twin.errors import SolverError
 from twin.model.system import Impact, System
 from twin.solvers.exact.solver import ExactSolver, RawEvent, RawResult
+from twin.solvers.friction_law import FrictionLaw, friction_jacobian
 
 FloatArray = NDArray[np.float64]
 State = tuple[int, ...]
@@ -96,6 +97,9 @@ class SimulationResult:
     channels : name -> (n,) derived outputs (axle and output-shaft twists, rad)
     solve_wall_s : wall time of the integration itself; model assembly, the exact solver's
         one-off regime factorisation and interpreter start-up are excluded
+    friction_names : the system's friction elements
+    friction_t_s, friction_states : (m,), (m, n_friction) their timeline from the exact solver
+        (+1/-1 sliding, 0 stuck from that time on); empty from the scipy solvers (regularised)
     """
 
     solver: str
@@ -111,6 +115,15 @@ class SimulationResult:
     events: tuple[ContactEvent, ...]
     channels: dict[str, FloatArray] = field(default_factory=dict)
     solve_wall_s: float = 0.0
+    friction_names: tuple[str, ...] = ()
+    friction_t_s: FloatArray = field(default_factory=lambda: np.zeros(0))
+    friction_states: NDArray[np.int64] = field(
+        default_factory=lambda: np.zeros((0, 0), dtype=np.int64))
+
+    def impacts_above(self, v_min_m_per_s: float) -> tuple[Impact, ...]:
+        """Impacts closing faster than ``v_min_m_per_s`` (m/s at the contact radius): the ones
+        that count as clunks, not the mm/s re-contacts of a settling contact."""
+        return tuple(i for i in self.impacts if abs(i.rel_velocity_m_per_s) > v_min_m_per_s)
 
     def gap(self, name: str) -> FloatArray:
         try:
@@ -128,6 +141,7 @@ class SolveOptions:
     max_step_s: float = 1e-4
     rtol: float = 1e-6
     atol: float = 1e-12
+    friction_band_rad_per_s: float = 1e-4
 
 
 _HYSTERESIS = 1e-9  # of the lash; far below any solver tolerance, far above rounding
@@ -170,6 +184,7 @@ def solve(
     rtol: float = 1e-6,
     atol: float = 1e-12,
     exact_solver: ExactSolver | None = None,
+    friction_band_rad_per_s: float = 1e-4,
 ) -> SimulationResult:
     """Simulate ``system`` from ``inputs`` with a registered solver.
 
@@ -182,6 +197,8 @@ def solve(
     max_step_s, rtol, atol : for the scipy solvers
     exact_solver : an ExactSolver already built for ``system`` (solver "exact" only), to reuse
         its regime factorisation over many short runs
+    friction_band_rad_per_s : velocity scale of the scipy solvers' regularised friction law
+        (:class:`twin.solvers.friction_law.FrictionLaw`); the exact solver switches stick/slip exactly
     """
     if solver not in SOLVERS:
         raise SolverError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
@@ -205,7 +222,9 @@ def solve(
             raise SolverError("t_eval_s must be a non-empty sorted 1-d array of finite times")
         if t_eval[0] < 0 or t_eval[-1] > duration_s:
             raise SolverError(f"t_eval_s must lie within [0, {duration_s}]")
-    opts = SolveOptions(duration_s, t_eval, max_step_s, rtol, atol)
+    if not 0.0 < friction_band_rad_per_s < np.inf:
+        raise SolverError(f"friction_band_rad_per_s = {friction_band_rad_per_s} must be positive")
+    opts = SolveOptions(duration_s, t_eval, max_step_s, rtol, atol, friction_band_rad_per_s)
     if exact_solver is not None:
         if solver != "exact" or exact_solver.system is not system:
             raise SolverError("exact_solver is only for solver 'exact' on its own system")
@@ -259,10 +278,11 @@ def result_from_raw(system: System, solver: str, t: FloatArray, raw: RawResult) 
         len(names), system.n_dof
     )
     events = tuple(_event(names, e) for e in raw.events)
+    kinks = {c.name for c in system.clearances if not c.counts_impacts}
     impacts = tuple(
         Impact(e.t_s, e.element, e.side, e.rel_velocity_m_per_s)
         for e in events
-        if e.kind == "impact"
+        if e.kind == "impact" and e.element not in kinks
     )
     channels = {c.name: c.evaluate(raw.theta_rad) for c in system.channels}
     return SimulationResult(
@@ -279,6 +299,9 @@ def result_from_raw(system: System, solver: str, t: FloatArray, raw: RawResult) 
         events=events,
         channels=channels,
         solve_wall_s=raw.wall_s,
+        friction_names=tuple(f.name for f in system.frictions),
+        friction_t_s=raw.friction_t_s,
+        friction_states=raw.friction_states,
     )
 
 
@@ -360,6 +383,7 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
     damp = np.asarray(system.damping_nms_per_rad, dtype=float)
     stiff = np.asarray(system.stiffness_nm_per_rad, dtype=float)
     contact = _Contact(system)
+    friction = FrictionLaw(system, opts.friction_band_rad_per_s) if system.frictions else None
     t_out = opts.t_eval_s
     theta_out = np.empty((n, t_out.size))
     omega_out = np.empty((n, t_out.size))
@@ -389,6 +413,8 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
             th, om = yy[:n], yy[n:]
             f = contact.force(th, om, zone_arr)
             tq = torque if fn is None else torque + fn(tt, th, om)
+            if friction is not None:
+                tq = tq + friction.torque(om)
             acc = minv @ (tq - damp @ om - stiff @ th - contact.g.T @ f)
             return np.concatenate([om, acc])
 
@@ -410,7 +436,10 @@ def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -
         kw: dict[str, object] = {}
         if method != "RK45":
             jmat = jac_cache[key]
-            kw["jac"] = lambda _t, _y, jmat=jmat: jmat  # LSODA needs a callable
+            if friction is None:
+                kw["jac"] = lambda _t, _y, jmat=jmat: jmat  # LSODA needs a callable
+            else:
+                kw["jac"] = friction_jacobian(jmat, minv, friction)
         te = t_out[sel]
         extra = te.size == 0 or te[-1] != t_end
         if extra:
