@@ -171,6 +171,9 @@ def summary(experiment: str, duration_s: float, result: SimulationResult) -> dic
         "solver": result.solver,
         "duration_s": duration_s,
         "solve_wall_s": result.solve_wall_s,
+        # one-off costs, not in solve_wall_s: numba kernel load, regime factorisation
+        "kernel_load_s": result.kernel_load_s,
+        "factorisation_s": result.factorisation_s,
         "impacts": [
             {"t_s": float(i.t_s), "element": i.element, "side": int(i.side),
              "rel_velocity_m_per_s": float(i.rel_velocity_m_per_s)}

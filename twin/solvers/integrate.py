@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -31,6 +31,7 @@ from scipy.integrate import solve_ivp
 
 from twin.errors import SolverError
 from twin.model.system import Impact, System
+from twin.solvers import cache
 from twin.solvers.exact.solver import ExactSolver, RawEvent, RawResult
 
 FloatArray = NDArray[np.float64]
@@ -96,6 +97,9 @@ class SimulationResult:
     channels : name -> (n,) derived outputs (axle and output-shaft twists, rad)
     solve_wall_s : wall time of the integration itself; model assembly, the exact solver's
         one-off regime factorisation and interpreter start-up are excluded
+    kernel_load_s, factorisation_s : the exact solver's one-off costs paid by this call (loading
+        the compiled kernel, first call in a process; factoring the regimes, on a cache miss of
+        :mod:`twin.solvers.cache`); 0 when nothing was paid
     """
 
     solver: str
@@ -111,6 +115,8 @@ class SimulationResult:
     events: tuple[ContactEvent, ...]
     channels: dict[str, FloatArray] = field(default_factory=dict)
     solve_wall_s: float = 0.0
+    kernel_load_s: float = 0.0
+    factorisation_s: float = 0.0
 
     def gap(self, name: str) -> FloatArray:
         try:
@@ -180,8 +186,9 @@ def solve(
     dt_s : output step (ignored when t_eval_s is given)
     t_eval_s : explicit output times, shape (n,), sorted, within [0, duration_s]
     max_step_s, rtol, atol : for the scipy solvers
-    exact_solver : an ExactSolver already built for ``system`` (solver "exact" only), to reuse
-        its regime factorisation over many short runs
+    exact_solver : an ExactSolver already built for ``system`` (solver "exact" only); without
+        one, solver "exact" takes it from the bounded cache of :mod:`twin.solvers.cache`, so
+        repeated calls on the same model and parameters pay for the integration only
     """
     if solver not in SOLVERS:
         raise SolverError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
@@ -210,6 +217,12 @@ def solve(
         if solver != "exact" or exact_solver.system is not system:
             raise SolverError("exact_solver is only for solver 'exact' on its own system")
         raw, name = _run_exact(exact_solver, inp, opts), "exact"
+    elif solver == "exact":
+        exact, timing = cache.cached_solver(system)
+        raw = _run_exact(exact, inp, opts)
+        return replace(result_from_raw(system, "exact", t_eval, raw),
+                       kernel_load_s=timing.kernel_load_s,
+                       factorisation_s=timing.factorisation_s)
     else:
         raw, name = SOLVERS[solver](system, inp, opts)
     return result_from_raw(system, name, t_eval, raw)
@@ -292,7 +305,7 @@ def _event(names: tuple[str, ...], e: RawEvent) -> ContactEvent:
 
 
 def _solve_exact(system: System, inp: Inputs, opts: SolveOptions) -> tuple[RawResult, str]:
-    return _run_exact(ExactSolver(system), inp, opts), "exact"
+    return _run_exact(cache.cached_solver(system)[0], inp, opts), "exact"
 
 
 def _run_exact(solver: ExactSolver, inp: Inputs, opts: SolveOptions) -> RawResult:
