@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("rigtwin.commands.demo", "the main job: emulated test recorded over CAN, replayed"),
     "modes": ("rigtwin.commands.modes", "modal analysis of a model in a contact state"),
     "simulate": ("rigtwin.commands.simulate", "simulate a registered experiment"),
+    "sweep": ("rigtwin.commands.sweep", "clunk maps: an experiment over parameter grids"),
     "model": ("rigtwin.commands.model", "export a model for independent checking"),
     "record": ("rigtwin.commands.record", "record CAN traffic to MCAP (optionally triggered)"),
     "play": ("rigtwin.commands.play", "play an MCAP recording onto a CAN bus"),

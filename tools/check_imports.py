@@ -40,6 +40,8 @@ MAY_IMPORT: dict[str, frozenset[str]] = {
     "twin.experiments": frozenset({"twin", "twin.model", "twin.powertrain", "twin.solvers"}),
     "twin.fit": frozenset({"twin", "twin.model", "twin.powertrain", "twin.solvers",
                            "twin.experiments"}),
+    "twin.sweep": frozenset({"twin", "twin.model", "twin.powertrain", "twin.solvers",
+                             "twin.experiments"}),
     "daq": frozenset(),
     "emulator": frozenset({"daq", "twin", "twin.model", "twin.powertrain", "twin.solvers",
                            "twin.experiments"}),
@@ -51,7 +53,7 @@ MAY_IMPORT: dict[str, frozenset[str]] = {
                              "twin.experiments", "twin.fit", "twin.analysis", "twin.live"}),
     "rigtwin": frozenset({"daq", "emulator", "twin", "twin.model", "twin.powertrain",
                           "twin.solvers", "twin.experiments", "twin.fit", "twin.analysis",
-                          "twin.live", "twin.views"}),
+                          "twin.live", "twin.views", "twin.sweep"}),
 }
 
 #: layers every layer may import (see "rigtwin.errors" above)

@@ -16,6 +16,7 @@ so ``solve_wall_s`` of the first run in a process is the integration alone.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import time
@@ -136,11 +137,10 @@ def _warm(solver: exact_solver.ExactSolver) -> float:
     n = solver.system.n_dof
     state = tuple(0 for _ in solver.system.clearances)
     t0 = time.perf_counter()
-    try:
+    # That regime may be singular for a model: the kernel is loaded all the same.
+    with contextlib.suppress(SolverError):
         solver.run(np.zeros(n), np.zeros(n), state, np.array([0.0]), np.zeros((1, n)),
                    np.array([0.0]), 1e-6)
-    except SolverError:
-        pass  # that regime may be singular for this model; the kernel is loaded all the same
     return time.perf_counter() - t0
 
 

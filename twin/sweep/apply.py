@@ -60,7 +60,8 @@ def _matrix(field_name: str) -> ScaleFn:
         if target is not None:
             raise SweepError(f"{field_name} scale takes no target (got .{target})")
         m = np.asarray(getattr(system, field_name), dtype=float) * s
-        return dataclasses.replace(system, **{field_name: m})
+        changed: dict[str, Any] = {field_name: m}
+        return dataclasses.replace(system, **changed)
 
     return scale
 

@@ -19,12 +19,14 @@ import math
 import os
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from twin.errors import RigtwinError
 from twin.experiments.registry import DRIVING_EXPERIMENTS, build_experiment, run_driving_experiment
 from twin.model.system import System
+from twin.solvers import cache
 from twin.solvers.integrate import Inputs, solve
 from twin.sweep.apply import ModelSource, apply_scales, split
 from twin.sweep.metrics import (
@@ -53,7 +55,7 @@ class SweepConfig:
     metrics: tuple[str, ...] = tuple(METRICS)
     threshold_m_per_s: float = 0.01
     clunk_clearance: str | None = None
-    bracket: Bracket = Bracket()
+    bracket: Bracket = field(default_factory=Bracket)
 
     @property
     def driving(self) -> bool:
@@ -112,7 +114,8 @@ def _run_case(cfg: SweepConfig, src: ModelSource, values: dict[str, float]) -> t
         if scales:
             raise SweepError(f"{cfg.experiment}: scales ({', '.join(scales)}) are for the rig "
                              "experiments; sweep the parameter-file keys instead")
-        path = src.write_params(keys) if keys else src.params_path
+        path = src.write_params(keys) if keys else (
+            None if src.params_path is None else Path(src.params_path))
         res = run_driving_experiment(cfg.experiment, "baseline", path, **exp)
         sim = res.sim
         system = res.setup.system
@@ -133,10 +136,19 @@ def _run_case(cfg: SweepConfig, src: ModelSource, values: dict[str, float]) -> t
     return tuple(row)
 
 
-def _clunk_mass(cfg: SweepConfig, system: System, exp: dict[str, Any], ctx: MetricContext) -> float:
+_CLUNK_MEMO: dict[tuple[object, ...], float] = {}  # per process: the threshold ignores the mass
+_CLUNK_MEMO_MAX = 4096
+
+
+def _clunk_mass(cfg: SweepConfig, system: System, exp: dict[str, Any], ctx: MetricContext
+                ) -> float:
     """Bisection over the mass on both bars, the case's other values held."""
     name = clunk_clearance(system, ctx.clunk_clearance)
     others = {k: v for k, v in exp.items() if k not in ("mass_left_kg", "mass_right_kg")}
+    key = (cache.system_key(system), cfg.experiment, cfg.dt_s, cfg.bracket, name,
+           tuple(sorted(others.items())))
+    if key in _CLUNK_MEMO:
+        return _CLUNK_MEMO[key]
 
     def separates(m: float) -> bool:
         setup = build_experiment(cfg.experiment, system, mass_left_kg=m, mass_right_kg=m,
@@ -144,7 +156,10 @@ def _clunk_mass(cfg: SweepConfig, system: System, exp: dict[str, Any], ctx: Metr
         return separated(solve(system, setup, dt_s=cfg.dt_s), name)
 
     found = bisect_threshold(separates, cfg.bracket)
-    return NAN if found is None else found.mass_kg
+    if len(_CLUNK_MEMO) >= _CLUNK_MEMO_MAX:
+        _CLUNK_MEMO.clear()
+    _CLUNK_MEMO[key] = NAN if found is None else found.mass_kg
+    return _CLUNK_MEMO[key]
 
 
 def clunk_mass_kg(cfg: SweepConfig, values: dict[str, float] | None = None) -> float:

@@ -55,8 +55,11 @@ class Case:
         return dict(self.values)
 
 
-def parse_range(text: str) -> ParamRange:
-    """``name=lo:hi:n``, ``name=v1,v2,...`` or ``name=v`` (SweepError naming the problem)."""
+def parse_range(text: str, bounds: bool = False) -> ParamRange:
+    """``name=lo:hi:n``, ``name=v1,v2,...`` or ``name=v`` (SweepError naming the problem).
+
+    ``bounds`` (Latin-hypercube sampling): ``name=lo:hi`` is accepted and only lo, hi matter.
+    """
     name, sep, rhs = text.partition("=")
     name = name.strip()
     if not sep or not name or not rhs.strip():
@@ -64,6 +67,11 @@ def parse_range(text: str) -> ParamRange:
     try:
         if ":" in rhs:
             parts = rhs.split(":")
+            if bounds and len(parts) in (2, 3):
+                lo, hi = float(parts[0]), float(parts[1])
+                if not lo < hi:
+                    raise ValueError("sampling bounds need lo < hi")
+                parts = [parts[0], parts[1], "2"]
             if len(parts) != 3:
                 raise ValueError("expected lo:hi:n")
             lo, hi, n = float(parts[0]), float(parts[1]), int(parts[2])
