@@ -153,7 +153,12 @@ class ModelSource:
         sig = tuple(sorted(keys.items()))
         found = self._built.get(sig)
         if found is None:
-            found = get_model(self.model, params_path=self.write_params(keys))
+            path = self.write_params(keys)
+            try:
+                found = get_model(self.model, params_path=path)
+            except TwinError as exc:  # name the user's file, not the private copy
+                text = str(exc).replace(str(path), f"{self.file_path()} with the swept values")
+                raise SweepError(text) from exc
             if len(self._built) >= self._keep:
                 self._built.pop(next(iter(self._built)))
             self._built[sig] = found

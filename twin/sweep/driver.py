@@ -7,7 +7,14 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from twin.sweep.runner import ChunkTask, SweepConfig, columns, default_chunk_size, run_tasks
+from twin.sweep.runner import (
+    ChunkTask,
+    SweepConfig,
+    check_case,
+    columns,
+    default_chunk_size,
+    run_tasks,
+)
 from twin.sweep.spec import Case, chunks
 from twin.sweep.table import TableWriter, done_cases
 
@@ -30,6 +37,8 @@ def run_sweep(config: SweepConfig, cases: Sequence[Case], out: Path, *, workers:
     """
     t0 = time.perf_counter()
     metric_cols = columns(config)
+    if cases:
+        check_case(config, cases[0].as_dict())
     params = [name for name, _ in cases[0].values] if cases else []
     header = ("case", *params, *metric_cols, "error")
     done = done_cases(out, header, cases) if resume and out.exists() else set()

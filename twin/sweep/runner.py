@@ -88,6 +88,21 @@ def columns(config: SweepConfig) -> tuple[str, ...]:
         return metric_columns(src.base, config.metrics)
 
 
+def check_case(config: SweepConfig, values: dict[str, float]) -> None:
+    """Build one case's model and experiment without running it, so an unknown parameter name
+    or a refused value stops the sweep before it starts (SweepError naming it)."""
+    scales, keys, exp = split(values)
+    if config.driving:
+        return  # the driving event checks its options when it runs
+    try:
+        with ModelSource(_model(config), config.params_path) as src:
+            build_experiment(config.experiment, apply_scales(src.system(keys), scales), **exp)
+    except SweepError:
+        raise
+    except RigtwinError as exc:
+        raise SweepError(f"case {values}: {exc}") from exc
+
+
 def _model(config: SweepConfig) -> str:
     return "at-powertrain" if config.driving else config.model
 
