@@ -75,6 +75,8 @@ def parse_range(text: str, bounds: bool = False) -> ParamRange:
             if len(parts) != 3:
                 raise ValueError("expected lo:hi:n")
             lo, hi, n = float(parts[0]), float(parts[1]), int(parts[2])
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                raise ValueError("values must be finite")
             if n < 1 or (n == 1 and lo != hi):
                 raise ValueError("n must be >= 2 (or 1 with lo == hi)")
             values = tuple(float(v) for v in np.linspace(lo, hi, n))
