@@ -16,13 +16,18 @@ def test_json_summary_fields(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["mass-release-2", "--duration", "0.6", "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert set(info) == {"experiment", "solver", "duration_s", "solve_wall_s", "impacts",
-                         "peak_twist_rad"}
+                         "peak_twist_rad", "kernel_load_s", "factorisation_s"}
     assert info["experiment"] == "mass-release-2"
     assert info["solver"] == "exact"
     assert info["duration_s"] == 0.6
     assert 0.0 < info["solve_wall_s"] < 60.0
     assert set(info["peak_twist_rad"]) == {"axle_left", "axle_right", "output_shaft"}
     assert all(v > 0 for v in info["peak_twist_rad"].values())
+    # a second run in the process takes the factored model from the cache: no one-off costs
+    assert main(["mass-release-2", "--duration", "0.6", "--json"]) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["factorisation_s"] == 0.0 and again["kernel_load_s"] == 0.0
+    assert again["impacts"] == info["impacts"]
     assert info["impacts"]
     times = [i["t_s"] for i in info["impacts"]]
     assert times == sorted(times) and all(0.0 < t <= 0.6 for t in times)

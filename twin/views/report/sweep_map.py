@@ -52,14 +52,14 @@ def _threshold_2d(ax: Axes, t: Mapping[str, NDArray[Any]], xp: str, yp: str) -> 
     if "clunk_mass_kg" in t and xp in MASS_PARAMS:
         uy = np.unique(y)
         m = np.array([np.nanmedian(t["clunk_mass_kg"][y == v]) for v in uy])
-        ax.plot(m, uy, "w--", lw=2, label="clunk threshold (bisection)")
+        ax.plot(m, uy, "r--", lw=2, label="clunk threshold (bisection)")
         return
     if "clunk" in t:
         g = _grid(x, y, t["clunk"])
         if g is not None and np.nanmin(g[2]) < 0.5 < np.nanmax(g[2]):
-            cs = ax.contour(g[0], g[1], g[2], levels=[0.5], colors="w", linewidths=2,
-                            linestyles="--")
-            cs.set_label("clunk threshold")
+            ax.contour(g[0], g[1], g[2], levels=[0.5], colors="r", linewidths=2,
+                       linestyles="--")
+            ax.plot([], [], "r--", lw=2, label="clunk threshold")  # legend entry of the contour
 
 
 def _marks(ax: Axes, marks: Sequence[Mark], two_d: bool) -> None:
