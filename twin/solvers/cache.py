@@ -20,6 +20,7 @@ import contextlib
 import dataclasses
 import hashlib
 import time
+import weakref
 from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -38,6 +39,7 @@ _METADATA_FIELDS = frozenset({
     "reduction",
 })
 DEFAULT_MAXSIZE = 32
+_KEY_MEMO = 256
 
 
 @dataclass(frozen=True)
@@ -64,13 +66,30 @@ class _State:
         self.hits = 0
         self.misses = 0
         self.kernel_warm = False
+        # (id, backend) -> (weak reference, key): the object is checked, so a reused id misses
+        self.keys: dict[tuple[int, str], tuple[weakref.ref[System], bytes]] = {}
 
 
 _STATE = _State()
 
 
 def system_key(system: System, backend: str = "auto") -> bytes:
-    """Digest of what the exact solver reads from ``system`` (see the module doc)."""
+    """Digest of what the exact solver reads from ``system`` (see the module doc).
+
+    Remembered per System object (Systems are frozen: a model is rebuilt, never edited), so a
+    loop over one model hashes it once.
+    """
+    memo = _STATE.keys.get((id(system), backend))
+    if memo is not None and memo[0]() is system:
+        return memo[1]
+    key = _digest(system, backend)
+    if len(_STATE.keys) >= _KEY_MEMO:
+        _STATE.keys.clear()
+    _STATE.keys[(id(system), backend)] = (weakref.ref(system), key)
+    return key
+
+
+def _digest(system: System, backend: str) -> bytes:
     h = hashlib.blake2b(digest_size=20)
     h.update(backend.encode())
     for f in dataclasses.fields(system):

@@ -73,10 +73,11 @@ def _peak_twist(r: SimulationResult, ctx: MetricContext) -> tuple[float, ...]:
     return tuple(float(np.abs(r.channels[c.name]).max()) for c in ctx.system.channels)
 
 
-def torque_at(inputs: Inputs, t_s: FloatArray) -> FloatArray:
-    """The scheduled torque at each time, shape (n_dof, n)."""
+def torque_at(inputs: Inputs, t_s: FloatArray, weights: FloatArray) -> FloatArray:
+    """``weights @ T(t)``: the scheduled torque seen through a row vector, shape (n,)."""
     k = np.searchsorted(inputs.schedule_t_s, t_s, side="right") - 1
-    out: FloatArray = np.asarray(inputs.schedule_torque_nm, dtype=float)[np.maximum(k, 0)].T
+    rows = np.asarray(inputs.schedule_torque_nm, dtype=float) @ weights
+    out: FloatArray = rows[np.maximum(k, 0)]
     return out
 
 
@@ -101,13 +102,16 @@ def _pinion_accel(r: SimulationResult, ctx: MetricContext) -> tuple[float, ...]:
         om = r.omega_rad_per_s[s.dof(ctx.pinion_dof)]
         return (float(np.abs(np.gradient(om, r.t_s)).max()) if om.size > 1 else NAN,)
     # From the equations of motion on the output grid (a finite difference would smear the
-    # impact spikes); the contact law is the memoryless one of twin.model.system.
+    # impact spikes); the contact law is the memoryless one of twin.model.system. Only the
+    # pinion's row of inv(M) is needed (M symmetric: solve for the unit vector).
+    e = np.zeros(s.n_dof)
+    e[s.dof(ctx.pinion_dof)] = 1.0
+    w: FloatArray = np.asarray(np.linalg.solve(s.inertia_kgm2, e), dtype=np.float64)
     g = np.array([c.gap_vector(s.n_dof) for c in s.clearances]).reshape(len(s.clearances),
                                                                         s.n_dof)
-    rhs = (torque_at(ctx.inputs, r.t_s) - s.damping_nms_per_rad @ r.omega_rad_per_s
-           - s.stiffness_nm_per_rad @ r.theta_rad - g.T @ contact_forces(s, r))
-    acc = np.linalg.solve(s.inertia_kgm2, rhs)
-    return (float(np.abs(acc[s.dof(ctx.pinion_dof)]).max()),)
+    acc = (torque_at(ctx.inputs, r.t_s, w) - (w @ s.damping_nms_per_rad) @ r.omega_rad_per_s
+           - (w @ s.stiffness_nm_per_rad) @ r.theta_rad - (g @ w) @ contact_forces(s, r))
+    return (float(np.abs(acc).max()),)
 
 
 def _contact_energy(r: SimulationResult, ctx: MetricContext) -> tuple[float, ...]:

@@ -1,0 +1,107 @@
+"""Sweep speed, side by side in one run: repeated solve() vs the raw integration, a batch of
+experiment II variants on local processes, and the same batch through a Dask LocalCluster.
+
+* ``solve()`` of experiment II (3 s, 0.5 ms output grid) repeated on one model: the factorisation
+  comes from the cache (twin.solvers.cache), so a call costs the integration plus wrapping the
+  result; against ``ExactSolver.run`` alone (best of ``--repeat``; target: within 1.5x);
+* ``--cases`` Latin-hypercube variants of experiment II (mass 15-25 kg per side, mean load T_M
+  +-10 %) through :func:`twin.sweep.driver.run_sweep` on ``--workers`` local processes, default
+  metrics, into a Parquet table (target for 10,000 on 2 cores: <= 10 s);
+* the same cases through a ``distributed.LocalCluster`` with as many worker processes, started
+  here (cluster start-up reported apart); the two tables are compared.
+
+BLAS threads are pinned to 1. Usage: ``python bench/sweep.py [--cases 10000] [--workers 2]``.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from twin.experiments.registry import build_experiment  # noqa: E402
+from twin.powertrain.models import get_model  # noqa: E402
+from twin.solvers import cache  # noqa: E402
+from twin.solvers.integrate import output_grid, solve  # noqa: E402
+from twin.sweep.driver import run_sweep  # noqa: E402
+from twin.sweep.runner import SweepConfig  # noqa: E402
+from twin.sweep.spec import build_cases, parse_range  # noqa: E402
+from twin.sweep.table import read_table  # noqa: E402
+
+DURATION_S = 3.0
+DT_S = 5e-4
+
+
+def _repeated_solve(repeat: int) -> None:
+    system = get_model("rig")
+    setup = build_experiment("mass-release-2", system, duration_s=DURATION_S)
+    first = solve(system, setup, dt_s=DT_S)  # pays the kernel load and factorisation
+    calls, raws = [], []
+    exact, _ = cache.cached_solver(system)
+    inp = setup.to_inputs()
+    assert inp.state0 is not None
+    t = output_grid(DURATION_S, DT_S)
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        solve(system, setup, dt_s=DT_S)
+        calls.append(time.perf_counter() - t0)
+        raws.append(exact.run(inp.theta0_rad, inp.omega0_rad_per_s, inp.state0,
+                              inp.schedule_t_s, inp.schedule_torque_nm, t, DURATION_S).wall_s)
+    c, r = min(calls), min(raws)
+    print(f"repeated solve(), experiment II {DURATION_S:g} s on a {DT_S * 1e3:g} ms grid, best "
+          f"of {repeat}: {c * 1e3:.2f} ms per call vs {r * 1e3:.2f} ms raw integration = "
+          f"{c / r:.2f}x (target <= 1.5x); one-off: kernel load {first.kernel_load_s:.2f} s, "
+          f"factorisation {first.factorisation_s * 1e3:.1f} ms")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", type=int, default=10_000, help="variants (default 10000)")
+    ap.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
+    ap.add_argument("--repeat", type=int, default=20, help="solve() repeats (best of)")
+    ap.add_argument("--no-dask", action="store_true", help="skip the LocalCluster run")
+    args = ap.parse_args()
+
+    _repeated_solve(args.repeat)
+    ranges = [parse_range("mass_kg=15:25", bounds=True),
+              parse_range("mean_load_torque_nm=27.37:33.45", bounds=True)]
+    cases = build_cases(ranges, "lhs", args.cases, seed=1)
+    config = SweepConfig("mass-release-2", dt_s=DT_S)
+    with tempfile.TemporaryDirectory() as tmp:
+        local = Path(tmp) / "local.parquet"
+        s = run_sweep(config, cases, local, workers=args.workers)
+        print(f"sweep, {args.workers} local processes: {s.ran} variants of experiment II in "
+              f"{s.wall_s:.2f} s ({s.ran / s.wall_s:.0f} cases/s, incl. process start-up; "
+              f"target for 10,000 on 2 cores <= 10 s), {s.failed} failed")
+        if args.no_dask:
+            return 0
+        try:  # lazy: optional extra
+            import distributed
+        except ImportError:
+            print("dask: distributed not installed, skipped")
+            return 0
+        t0 = time.perf_counter()
+        with distributed.LocalCluster(n_workers=args.workers, threads_per_worker=1,
+                                      processes=True, dashboard_address=None) as cluster:
+            up = time.perf_counter() - t0
+            remote = Path(tmp) / "dask.parquet"
+            d = run_sweep(config, cases, remote, dask=cluster.scheduler_address)
+        same = all(np.array_equal(a, b) for a, b in
+                   zip(read_table(local).values(), read_table(remote).values(), strict=True))
+        print(f"sweep, Dask LocalCluster of {args.workers} worker processes: {d.ran} variants "
+              f"in {d.wall_s:.2f} s ({d.ran / d.wall_s:.0f} cases/s; cluster start-up "
+              f"{up:.1f} s not included): {d.wall_s / s.wall_s:.2f}x the local processes' "
+              f"time; tables identical: {same}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
