@@ -39,6 +39,7 @@ bench: $(STAMP)
 	$(PY) bench/live_lag.py
 	$(PY) bench/at_clunk.py
 	$(PY) bench/dashboard_web_cpu.py
+	$(PY) bench/sweep.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
