@@ -139,7 +139,7 @@ def _run(args: argparse.Namespace) -> int:
         summary = run_sweep(config, cases, args.out, workers=workers, dask=args.dask,
                             chunk_size=args.chunk_size, resume=args.resume, progress=update)
     if args.plot is not None:
-        params = [r.name for r in ranges][:2]
+        params = [r.name for r in ranges if len(r.values) > 1][:2] or [ranges[0].name]
         marks = _paper_marks(args.experiment, params)
         write_sweep_map(args.plot, read_table(args.out), params, args.plot_metric, marks,
                         f"{args.experiment}: {args.plot_metric} ({len(cases)} cases)")
