@@ -93,6 +93,9 @@ def check_case(config: SweepConfig, values: dict[str, float]) -> None:
     or a refused value stops the sweep before it starts (SweepError naming it)."""
     scales, keys, exp = split(values)
     if config.driving:
+        if scales:
+            raise SweepError(f"{config.experiment}: scales ({', '.join(scales)}) are for the "
+                             "rig experiments; sweep the parameter-file keys instead")
         return  # the driving event checks its options when it runs
     try:
         with ModelSource(_model(config), config.params_path) as src:

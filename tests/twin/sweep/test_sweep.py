@@ -162,3 +162,13 @@ def test_resuming_another_sweeps_table_is_refused(tmp_path: Path) -> None:
     with pytest.raises(SweepError, match="mass_kg"):
         run_sweep(CONFIG, _cases(("mass_kg=8,10", "duration_s=0.2")), out, resume=True)
     assert out.read_bytes() == (tmp_path / "keep.csv").read_bytes()
+
+
+def test_the_driving_event_sweeps_its_options_and_refuses_scales(tmp_path: Path) -> None:
+    cfg = SweepConfig("at-clunk", metrics=("impacts", "peak_twist"))
+    out = tmp_path / "drive.csv"
+    run_sweep(cfg, _cases(("duration_s=0.2",)), out)
+    t = read_table(out)
+    assert t["error"][0] == "" and np.isfinite(t["peak_twist_axle_left_rad"][0])
+    with pytest.raises(SweepError, match="scales"):
+        run_sweep(cfg, _cases(("lash_scale=2", "duration_s=0.2")), tmp_path / "no.csv")
