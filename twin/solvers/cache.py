@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
+import threading
 import time
 import weakref
 from collections import OrderedDict
@@ -66,6 +67,7 @@ class _State:
         self.hits = 0
         self.misses = 0
         self.kernel_warm = False
+        self.lock = threading.Lock()
         # (id, backend) -> (weak reference, key): the object is checked, so a reused id misses
         self.keys: dict[tuple[int, str], tuple[weakref.ref[System], bytes]] = {}
 
@@ -127,12 +129,13 @@ def cached_solver(
     """The exact solver of ``system`` from the cache, built (and cached) on a miss."""
     key = system_key(system, backend)
     st = _STATE
-    found = st.entries.get(key)
-    if found is not None:
-        st.entries.move_to_end(key)
-        st.hits += 1
-        return found, SetupTiming(0.0, 0.0, True)
-    st.misses += 1
+    with st.lock:  # solve() may run on several threads (the live twin, dashboards)
+        found = st.entries.get(key)
+        if found is not None:
+            st.entries.move_to_end(key)
+            st.hits += 1
+            return found, SetupTiming(0.0, 0.0, True)
+        st.misses += 1
     kernel_s = 0.0
     if not st.kernel_warm and backend != "numpy":
         t0 = time.perf_counter()
@@ -144,10 +147,11 @@ def cached_solver(
     if not st.kernel_warm and solver.backend == "numba":
         kernel_s += _warm(solver)
         st.kernel_warm = True
-    if st.maxsize > 0:
-        st.entries[key] = solver
-        while len(st.entries) > st.maxsize:
-            st.entries.popitem(last=False)
+    with st.lock:
+        if st.maxsize > 0:
+            st.entries[key] = solver
+            while len(st.entries) > st.maxsize:
+                st.entries.popitem(last=False)
     return solver, SetupTiming(kernel_s, factor_s, False)
 
 
