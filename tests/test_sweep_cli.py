@@ -39,6 +39,8 @@ def test_sweep_writes_the_table_and_the_map(tmp_path: Path,
     (["--grid", "mass_kg=1,2", "--metrics", "nope"], "unknown metric"),
     (["--grid", "mass_kg=1,2", "--method", "lhs"], "--samples"),
     (["--grid", "nope_kg=1,2"], "nope_kg"),
+    (["--grid", "mass_kg=1,2", "--metrics", "impacts", "--plot", "m.png", "--plot-metric",
+      "clunk"], "--plot-metric"),
 ])
 def test_bad_options_are_one_line_usage_errors(tmp_path: Path, argv: list[str], what: str,
                                                capsys: pytest.CaptureFixture[str]) -> None:

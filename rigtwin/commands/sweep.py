@@ -31,7 +31,7 @@ from twin.experiments.registry import DRIVING_EXPERIMENTS, EXPERIMENTS
 from twin.sweep.apply import ALIASES, SCALES, kind_of
 from twin.sweep.driver import run_sweep
 from twin.sweep.metrics import CLUNK_MASS, DEFAULT_METRICS, METRICS
-from twin.sweep.runner import SweepConfig
+from twin.sweep.runner import SweepConfig, columns
 from twin.sweep.spec import METHODS, SweepError, build_cases, parse_range
 from twin.sweep.table import FORMATS, read_table, table_format
 from twin.views.report.sweep_map import MASS_PARAMS, Mark, write_sweep_map
@@ -92,8 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", type=Path, required=True, help="table: .parquet or .csv")
     ap.add_argument("--plot", type=Path, default=None, metavar="MAP.png",
                     help="PNG map: heat map over the first two parameters, lines over one")
-    ap.add_argument("--plot-metric", default="impacts", metavar="COLUMN",
-                    help="table column drawn by --plot (default: impacts)")
+    ap.add_argument("--plot-metric", default=None, metavar="COLUMN",
+                    help="table column drawn by --plot (default: impacts, else the first "
+                         "metric column)")
     where = ap.add_mutually_exclusive_group()
     where.add_argument("--workers", type=positive_int, default=None,
                        help="local worker processes (default: the number of cores)")
@@ -134,6 +135,11 @@ def _run(args: argparse.Namespace) -> int:
     config = SweepConfig(args.experiment, args.model,
                          None if args.params is None else str(args.params), args.dt, metrics,
                          args.threshold, args.clunk_clearance)
+    metric_cols = columns(config)  # refuses unknown metrics before anything runs
+    plot_metric = args.plot_metric or ("impacts" if "impacts" in metric_cols else metric_cols[0])
+    if args.plot is not None and plot_metric not in metric_cols:
+        raise OptionError(f"--plot-metric {plot_metric!r}: not a column of this sweep; "
+                          f"choose from {', '.join(metric_cols)}")
     workers = args.workers or os.cpu_count() or 1
     with progress_bar("sweep", total=len(cases), unit="case", quiet=args.quiet) as update:
         summary = run_sweep(config, cases, args.out, workers=workers, dask=args.dask,
@@ -141,8 +147,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.plot is not None:
         params = [r.name for r in ranges if len(r.values) > 1][:2] or [ranges[0].name]
         marks = _paper_marks(args.experiment, params)
-        write_sweep_map(args.plot, read_table(args.out), params, args.plot_metric, marks,
-                        f"{args.experiment}: {args.plot_metric} ({len(cases)} cases)")
+        write_sweep_map(args.plot, read_table(args.out), params, plot_metric, marks,
+                        f"{args.experiment}: {plot_metric} ({len(cases)} cases)")
     info = {"cases": summary.cases, "skipped": summary.skipped, "ran": summary.ran,
             "failed": summary.failed, "wall_s": summary.wall_s,
             "cases_per_s": summary.ran / summary.wall_s if summary.wall_s > 0 else None,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -172,3 +173,11 @@ def test_the_driving_event_sweeps_its_options_and_refuses_scales(tmp_path: Path)
     assert t["error"][0] == "" and np.isfinite(t["peak_twist_axle_left_rad"][0])
     with pytest.raises(SweepError, match="scales"):
         run_sweep(cfg, _cases(("lash_scale=2", "duration_s=0.2")), tmp_path / "no.csv")
+
+
+def test_dask_without_the_extra_is_a_one_line_error(tmp_path: Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import fails as if not installed
+    with pytest.raises(SweepError, match="optional extra 'dask'"):
+        run_sweep(CONFIG, _cases(("mass_kg=8", "duration_s=0.2")), tmp_path / "d.csv",
+                  dask="tcp://127.0.0.1:1")
