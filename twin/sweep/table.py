@@ -13,6 +13,7 @@ own cases (a table of another sweep is refused) and reports them as done.
 from __future__ import annotations
 
 import csv
+import io
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -60,10 +61,11 @@ def read_table(path: Path) -> dict[str, NDArray[Any]]:
 
 def _read_csv(path: Path) -> dict[str, NDArray[Any]]:
     try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
-    except OSError as exc:
-        raise SweepError(f"{path}: cannot read: {exc.strerror}") from exc
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SweepError(f"{path}: cannot read the table: {exc}") from exc
+    # A row is complete once its line ends: a kill mid-row leaves a last line without one.
+    rows = list(csv.reader(io.StringIO(text[: text.rfind("\n") + 1])))
     if not rows:
         raise SweepError(f"{path}: empty table")
     head, body = rows[0], [r for r in rows[1:] if len(r) == len(rows[0])]
