@@ -39,6 +39,7 @@ bench: $(STAMP)
 	$(PY) bench/live_lag.py
 	$(PY) bench/at_clunk.py
 	$(PY) bench/dashboard_web_cpu.py
+	$(PY) bench/sweep.py
 
 # rewrite the README's at-clunk outcome table from the runs (a test checks it)
 readme-figures: $(STAMP)
