@@ -1,6 +1,6 @@
 """Rig emulator: puts a realistic mass-release (or rocking) test on any python-can bus in real time.
 
-The test is computed offline first (:class:`emulator.plant.Plant`, hidden perturbed parameters),
+The test is computed offline first (:class:`emulator.plant.Plant`, a rig of its own, seeded),
 then passed through a sensor model and packed into DBC frames; :meth:`RigEmulator.run` streams the
 frame schedule with absolute-time scheduling (``perf_counter``; sleep only, so a recorder thread
 in the same process keeps the GIL) and returns the ground truth: every frame as sent, the
@@ -12,9 +12,10 @@ accelerometer resonance (1.2-1.8 kHz, lightly damped) rung by the magnet release
 impact. The resonance is sampled without an anti-alias filter, as the paper's clipped pinion
 accelerometer was.
 
-Timeline (test time ``t_s``): frames from ``-pre_s`` to ``post_s``; the release is at 0 and falls
-on a RIG_STATUS tick, so the magnet falling edge and the bar-end accelerometer spike mark it to
-within one sample. With ``rate_scale`` < 1 the whole test runs slower on the wire (each frame
+Timeline (test time ``t_s``): frames from ``-pre_s`` to ``post_s``; the RIG_STATUS magnet edge is
+at 0 (on a status tick) and the masses drop at ``SensorParams.status_lead_s`` (default 0, so the
+edge and the bar-end accelerometer spike mark the release to within one sample); the hidden
+truth (:meth:`RigEmulator.ground_truth`) says where. With ``rate_scale`` < 1 the whole test runs slower on the wire (each frame
 still carries the next counter and the sample of its real sample time); the recorder then needs
 ``--sample-rate MSG=HZ`` as given by :func:`sample_rate_overrides`.
 """
@@ -39,7 +40,6 @@ from can.interfaces.virtual import VirtualBus
 from numpy.typing import NDArray
 
 import twin.experiments.definitions
-import twin.model.rig
 from daq.codec import load_dbc
 from daq.errors import BusError, ConfigError
 from daq.play import enter_realtime, leave_realtime
@@ -60,6 +60,7 @@ from emulator.plant import (
     get_experiment,
 )
 from emulator.sensors import SensorParams, damped_ring, pack_frames, quantise
+from emulator.truth import EmulatorTruth, GaugeTruth, plant_truth
 
 FloatArray = NDArray[np.float64]
 
@@ -68,6 +69,7 @@ __all__ = [
     "UNKNOWN_IDS",
     "EmulatorConfig",
     "EmulatorReport",
+    "EmulatorTruth",
     "InjectedFault",
     "RigEmulator",
     "ScheduledFrame",
@@ -191,7 +193,7 @@ class EmulatorReport:
 
 @lru_cache(maxsize=8)
 def _hidden_plant(seed: int, params: PlantParams) -> Plant:
-    """One plant per seed, so repeated tests reuse the (slow) offline simulation."""
+    """One plant per seed, so repeated tests reuse the offline simulation."""
     return Plant.hidden(seed, params)
 
 
@@ -218,7 +220,7 @@ class RigEmulator:
     bus : any python-can bus (``virtual`` for tests, socketcan vcan0 on the rig); ``None`` to
         only compute the plan (:attr:`schedule`, :attr:`sensor_values`).
     config : experiment, seed, timing and faults.
-    plant : override the hidden plant (default: seeded perturbation of the twin's rig model).
+    plant : override the hidden plant (default: rig number ``config.seed``, 0 the nominal rig).
     """
 
     def __init__(
@@ -242,6 +244,8 @@ class RigEmulator:
         self._faults: tuple[InjectedFault, ...] = ()
         self.sensor_values: dict[str, dict[str, FloatArray]] = {}
         self.truth: dict[str, PlantOutput] = {}
+        self._gauges: tuple[GaugeTruth, ...] = ()
+        self._accel_delay_s = self.config.sensor.accel_delay_s
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._report: EmulatorReport | None = None
@@ -272,7 +276,8 @@ class RigEmulator:
                 self._schedule = self._build()
                 self._store_cached()
             else:
-                self._schedule, self._faults, self.sensor_values = cached
+                (self._schedule, self._faults, self.sensor_values, self._gauges,
+                 self._accel_delay_s) = cached
         return self._schedule
 
     # -- plan cache (I/O at the edge; a failed read or write only costs a re-simulation) ----
@@ -284,13 +289,11 @@ class RigEmulator:
         relevant = (c.experiment, c.seed, c.pre_s, c.post_s, c.faults, c.test_id, c.sensor,
                     c.plant, c.drop_frames, c.unknown_burst_frames, c.counter_jump)
         h.update(repr(relevant).encode())
-        twin_dir = Path(twin.model.rig.__file__).parent
         here = Path(__file__)
+        physics = sorted(here.with_name("physics").glob("*.py"))
         for f in (Path(c.dbc_path), here, here.with_name("plant.py"),
-                  here.with_name("sensors.py"), here.with_name("faults.py"),
-                  Path(twin.experiments.definitions.__file__),
-                  twin_dir / "rig.py", twin_dir / "elements.py",
-                  twin_dir / "params" / "rig.toml"):
+                  here.with_name("sensors.py"), here.with_name("faults.py"), *physics,
+                  Path(twin.experiments.definitions.__file__)):
             with contextlib.suppress(OSError):
                 h.update(f.read_bytes())
         return Path(c.cache_dir) / f"plan-{c.experiment}-{c.seed}-{h.hexdigest()[:16]}.pickle"
@@ -313,7 +316,8 @@ class RigEmulator:
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(f".{os.getpid()}.tmp")
             with open(tmp, "wb") as fh:
-                pickle.dump((self._schedule, self._faults, self.sensor_values), fh)
+                pickle.dump((self._schedule, self._faults, self.sensor_values, self._gauges,
+                             self._accel_delay_s), fh)
             os.replace(tmp, path)
         except OSError:
             pass
@@ -333,18 +337,26 @@ class RigEmulator:
         rates = _rates(self.db)
         frames: list[ScheduledFrame] = []
         # -- STRAIN ------------------------------------------------------------------------
+        # plant time = test time - the drop instant (the status edge is test time 0)
+        drop = s.status_lead_s
         msg = self.db.get_message_by_name("STRAIN")
         k, t = self._grid(rates["STRAIN"])
         delay = s.strain_delay_s * (1.0 + 0.2 * rng.uniform(-1, 1))
-        out = self.plant.simulate(self.test, t - delay)
+        out = self.plant.simulate(self.test, t - delay - drop)
         self.truth["STRAIN"] = out
-        gains = np.array(s.strain_gain_mv_per_rad) * (
-            1.0 + s.strain_gain_spread * rng.uniform(-1, 1, 3)
-        )
+        spread = 1.0 + s.strain_gain_spread * rng.uniform(-1, 1, 3)
+        if self.config.seed == 0:  # the nominal rig has the datasheet gains
+            spread = np.ones(3)
+        gains = np.array(s.strain_gain_mv_per_rad) * spread * np.array(s.bridge_sign)
         offsets = s.strain_offset_mv * rng.standard_normal(3)
         twists = (out.twist_output_shaft_rad, out.twist_axle_left_rad, out.twist_axle_right_rad)
         names = ("output_shaft_mV", "axle_left_mV", "axle_right_mV")
         flags = ("overload_output_shaft", "overload_axle_left", "overload_axle_right")
+        self._gauges = tuple(
+            GaugeTruth(ch, nm, float(g), float(o), s.strain_noise_mv, float(delay))
+            for ch, nm, g, o in zip(("output_shaft", "axle_left", "axle_right"), names, gains,
+                                    offsets, strict=True)
+        )  # fmt: skip
         phys = {
             nm: g * tw + o + s.strain_noise_mv * rng.standard_normal(len(t))
             for nm, g, tw, o in zip(names, gains, twists, offsets, strict=True)
@@ -354,14 +366,15 @@ class RigEmulator:
         msg = self.db.get_message_by_name("ACCEL")
         k, t = self._grid(rates["ACCEL"])
         delay = s.accel_delay_s * (1.0 + 0.2 * rng.uniform(-1, 1))
-        ta = t - delay
+        self._accel_delay_s = float(delay)
+        ta = t - delay - drop  # plant time of each accelerometer sample
         out = self.plant.simulate(self.test, ta)
         self.truth["ACCEL"] = out
         f_res = rng.uniform(*s.accel_resonance_hz, size=3)
         zeta = s.accel_resonance_damping
         ring = [np.zeros(len(t)) for _ in range(3)]
         # the bar springs back when the magnet lets go: a broadband knock in the direction of
-        # the acceleration step (load removed), plus some ringing of the accelerometer
+        # the acceleration step (load removed, against the masses' pull), plus some ringing
         knock = -self.plant.sign * s.release_shock_m_per_s2
         after = ta > 0
         for ch in (0, 1):
@@ -457,6 +470,29 @@ class RigEmulator:
         )  # fmt: skip
         self._faults = tuple(faults)
         return frames
+
+    def ground_truth(self, report: EmulatorReport | None = None) -> EmulatorTruth:
+        """The hidden truth of this test (plan computed if needed); with the run's ``report``
+        also the epoch times of the status edge and of the true drop."""
+        _ = self.schedule
+        c = self.config
+        lead = c.sensor.status_lead_s
+        release_ns = drop_ns = None
+        if report is not None:
+            release_ns = report.release_t_ns
+            drop_ns = release_ns + round(lead / c.rate_scale * 1e9)
+        return EmulatorTruth(
+            experiment=c.experiment,
+            seed=c.seed,
+            plant=plant_truth(self.plant, self.test, c.post_s),
+            gauges=self._gauges,
+            accel_noise_m_per_s2=c.sensor.accel_noise_m_per_s2,
+            accel_delay_s=self._accel_delay_s,
+            status_edge_t_s=0.0,
+            drop_t_s=lead,
+            release_t_ns=release_ns,
+            drop_t_ns=drop_ns,
+        )
 
     # -- streaming ------------------------------------------------------------------------
     def run(self) -> EmulatorReport:

@@ -22,7 +22,9 @@ class SensorParams:
     """Nominal sensor chain; per-channel values are drawn around these from the seed."""
 
     strain_gain_mv_per_rad: tuple[float, float, float] = (5000.0, 1200.0, 1200.0)  # os, L, R
-    strain_gain_spread: float = 0.03
+    strain_gain_spread: float = 0.03  # seed 0: the nominal gains; other seeds +- this
+    #: +1 / -1 per gauge: a bridge wired the other way reads negative under load (issue 14)
+    bridge_sign: tuple[float, float, float] = (1.0, 1.0, 1.0)
     strain_offset_mv: float = 0.3  # std of the bridge offset
     strain_noise_mv: float = 0.004
     strain_delay_s: float = 150e-6
@@ -34,6 +36,18 @@ class SensorParams:
     release_shock_decay_s: float = 1.5e-3
     impact_ring_pinion_per_m_per_s: float = 3000.0  # ringing amplitude per closing speed
     impact_ring_bar_per_m_per_s: float = 100.0
+    #: the RIG_STATUS magnet edge comes this long before the masses actually drop (the
+    #: controller reports the switch-off, the magnets' flux takes time to decay); < 0: after
+    status_lead_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if any(s not in (1.0, -1.0) for s in self.bridge_sign):
+            raise ConfigError(f"sensor: bridge_sign must be +1 or -1 each, got {self.bridge_sign}")
+        if not (math.isfinite(self.status_lead_s) and abs(self.status_lead_s) <= 0.05):
+            raise ConfigError(f"sensor: status_lead_s must be within +-50 ms, got "
+                              f"{self.status_lead_s}")
+        if not (math.isfinite(self.accel_noise_m_per_s2) and self.accel_noise_m_per_s2 >= 0):
+            raise ConfigError("sensor: accel_noise_m_per_s2 must be >= 0")
 
 
 
