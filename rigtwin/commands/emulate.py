@@ -32,10 +32,12 @@ examples:
   rigtwin emulate --experiment mass-release-1 --seed 7 --pre 1 --post 3
   rigtwin emulate -i virtual -c demo --experiment rocking --json
   rigtwin emulate --rate-scale 0.1 --fault drop --fault counter-jump   (slow VM)
+  rigtwin emulate --bridge-sign -1 --status-lead-ms 3 --accel-noise 0.15 --prop-joint-lash 1.5 \
+      --truth-json truth.json     (a "foreign" rig; truth.json holds every hidden value)
 
-The test is simulated first (a hidden, seeded perturbation of the twin's rig model plus tyre
-friction, sensor gains/offsets/noise/quantisation/delay and an accelerometer resonance), then
-streamed in real time: RIG_STATUS at 50 Hz, STRAIN and ACCEL at 2 kHz with rolling counters. The
+The test is simulated first (the emulator's own rig, not the twin: splines with lash, stiffening
+tyres, stick-slip friction at the rollers; --seed N picks rig N, 0 the nominal one; then sensor
+gains/offsets/noise/quantisation/delay and an accelerometer resonance), then streamed in real time: RIG_STATUS at 50 Hz, STRAIN and ACCEL at 2 kHz with rolling counters. The
 magnets release at --pre seconds. With --rate-scale F every message is sent F times as often as
 its DBC rate (counters still +1 per frame, samples at the real sample times): record it with
 'rigtwin record --sample-rate STRAIN=<2000F> --sample-rate ACCEL=<2000F> --sample-rate
@@ -81,12 +83,27 @@ def build_parser() -> argparse.ArgumentParser:
                    help="post-trigger time of the recording (default: --post)")
     r.add_argument("--operator", default="rigtwin emulate", metavar="NAME",
                    help="operator stored in the recording (default: %(default)s)")
-    add_force_argument(r, "recordings")
+    add_force_argument(r, "recordings and truth files")
     p.add_argument("--no-cache", action="store_true",
                    help="always simulate; by default computed tests are kept in "
                         "$XDG_CACHE_HOME/rigtwin/emulator (~/.cache/rigtwin/emulator)")
     p.add_argument("--realtime", action="store_true",
                    help="send from a SCHED_FIFO thread where permitted (as 'chrt -f 10')")
+    h = p.add_argument_group("the rig and its sensors (hidden from the twin)")
+    h.add_argument("--bridge-sign", type=int, choices=(1, -1), default=1,
+                   help="-1: every strain bridge wired the other way (negative under load)")
+    h.add_argument("--status-lead-ms", type=float_in(-50.0, 50.0), default=0.0, metavar="MS",
+                   help="the RIG_STATUS magnet edge comes MS before the masses drop "
+                        "(default: %(default)s)")
+    h.add_argument("--accel-noise", type=float_in(0.0, 100.0), default=None, metavar="M/S2",
+                   help="accelerometer noise, rms (default: 0.3)")
+    h.add_argument("--prop-joint-lash", type=float_in(0.0, 10.0), default=None, metavar="DEG",
+                   help="lash in the propeller-shaft joint (default: the rig's own, none)")
+    h.add_argument("--friction-scale", type=float_in(0.0, 100.0), default=1.0, metavar="F",
+                   help="scale the roller friction and stiction (default: %(default)s)")
+    h.add_argument("--truth-json", type=Path, default=None, metavar="FILE",
+                   help="write the hidden truth (every rig and sensor value, the true drop "
+                        "instant) as JSON; refused if FILE exists unless --force")
     p.add_argument("--json", action="store_true", help="print the ground-truth report as JSON")
     return p
 
@@ -114,10 +131,13 @@ def _run(args: argparse.Namespace) -> int:
     from daq.bus import RigBus, bus_config_from_args
     from daq.outputs import check_output
     from daq.recorder import STOP_SIGNALS
+    from emulator.plant import PlantParams
     from emulator.rig import EmulatorConfig, RigEmulator, sample_rate_overrides
 
     if args.record is not None:  # before simulating and sending: a test is never lost to it
         check_output(args.record, force=args.force, what="recording")
+    if args.truth_json is not None:
+        check_output(args.truth_json, force=args.force, what="truth file")
 
     config = EmulatorConfig(
         experiment=args.experiment,
@@ -129,6 +149,9 @@ def _run(args: argparse.Namespace) -> int:
         test_id=args.test_id,
         realtime=args.realtime,
         cache_dir=None if args.no_cache else _cache_dir(),
+        sensor=_sensor(args),
+        plant=PlantParams(prop_joint_lash_deg=args.prop_joint_lash,
+                          friction_scale=args.friction_scale),
     )
     with RigBus(bus_config_from_args(args)) as bus:
         emu = RigEmulator(bus.bus, config)
@@ -158,6 +181,8 @@ def _run(args: argparse.Namespace) -> int:
             finally:
                 for sig, handler in old.items():
                     signal.signal(sig, handler)
+    if args.truth_json is not None:
+        _write_truth(args.truth_json, emu.ground_truth(report).to_dict(), args.force)
     if args.json:
         print(json.dumps(report.summary(), indent=2))
     else:
@@ -215,6 +240,27 @@ def _run_and_record(args: argparse.Namespace, bus: Any, emu: Any, stop: Any) -> 
         report = emu.wait(timeout=wall + 10)
     print(summary.format(), file=sys.stderr)
     return report
+
+
+def _sensor(args: argparse.Namespace) -> Any:
+    import dataclasses
+
+    from emulator.sensors import SensorParams
+
+    s = SensorParams()
+    changes: dict[str, Any] = {"bridge_sign": (float(args.bridge_sign),) * 3,
+                               "status_lead_s": args.status_lead_ms * 1e-3}
+    if args.accel_noise is not None:
+        changes["accel_noise_m_per_s2"] = args.accel_noise
+    return dataclasses.replace(s, **changes)
+
+
+def _write_truth(path: Path, truth: dict[str, Any], force: bool) -> None:
+    from daq.outputs import open_exclusive
+
+    with open_exclusive(path, force=force, what="truth file") as fh:
+        fh.write((json.dumps(truth, indent=2) + "\n").encode())
+    print(f"wrote the hidden truth to {path}", file=sys.stderr)
 
 
 def _cache_dir() -> Path:
