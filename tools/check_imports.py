@@ -41,8 +41,8 @@ MAY_IMPORT: dict[str, frozenset[str]] = {
     "twin.fit": frozenset({"twin", "twin.model", "twin.powertrain", "twin.solvers",
                            "twin.experiments"}),
     "daq": frozenset(),
-    "emulator": frozenset({"daq", "twin", "twin.model", "twin.powertrain", "twin.solvers",
-                           "twin.experiments"}),
+    # the emulator's plant is not the twin: only the test plan (twin.experiments.definitions)
+    "emulator": frozenset({"daq", "twin", "twin.experiments"}),
     "twin.analysis": frozenset({"daq", "twin", "twin.model", "twin.powertrain", "twin.solvers",
                                 "twin.experiments", "twin.fit"}),
     "twin.live": frozenset({"daq", "twin", "twin.model", "twin.powertrain", "twin.solvers",

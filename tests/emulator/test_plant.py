@@ -1,180 +1,188 @@
-"""The emulator's plant: statics, the first mode, clunk only for the heavy masses, rocking."""
+"""The emulator's own plant: closed forms of the integrator, the rig's statics and modes, the
+paper's observations (friction stops 5 kg within 3 cycles, 20 kg re-enters the lash), seeded
+rigs, and independence from the twin's code."""
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.optimize import curve_fit
 
 from daq.errors import ConfigError
-from emulator.plant import (
-    EmulatedTest,
-    Plant,
-    PlantOutput,
-    PlantParams,
-    get_experiment,
-    hidden_rig_system,
-)
-from twin.powertrain.models import get_model
+from emulator.physics.driveline import Driveline, DryFriction, Spring, Terms
+from emulator.physics.rig import DEG, SPREAD, RigPhysics, build_driveline, varied
+from emulator.physics.stepper import Phase, Stepper
+from emulator.plant import EmulatedTest, Plant, PlantOutput, PlantParams, get_experiment
+from emulator.truth import plant_truth
 
-SEED = 11
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
 def plant() -> Plant:
-    return Plant.hidden(SEED)
-
-
-@pytest.fixture(scope="module")
-def frictionless() -> Plant:
-    return Plant.hidden(SEED, PlantParams(tyre_friction_nm=0.0))
+    return Plant.hidden(0)
 
 
 @pytest.fixture(scope="module")
 def release1(plant: Plant) -> PlantOutput:
-    return plant.simulate(get_experiment("mass-release-1"), np.arange(-0.2, 3.0, 1e-3))
-
-
-@pytest.fixture(scope="module")
-def release1_linear(frictionless: Plant) -> PlantOutput:
-    return frictionless.simulate(get_experiment("mass-release-1"), np.arange(-0.2, 3.0, 1e-3))
+    return plant.simulate(get_experiment("mass-release-1"), np.arange(-0.1, 3.0, 1e-3))
 
 
 @pytest.fixture(scope="module")
 def release2(plant: Plant) -> PlantOutput:
-    return plant.simulate(get_experiment("mass-release-2"), np.arange(-0.2, 2.0, 5e-4))
+    return plant.simulate(get_experiment("mass-release-2"), np.arange(-0.1, 2.5, 5e-4))
 
 
-def _shaft_stiffness(plant: Plant, channel: str) -> float:
-    ch = plant.system.channel(channel)
-    i, j = ch.dofs
-    return float(-plant.system.stiffness_nm_per_rad[i, j])
+# -- the integrator against closed forms (1-DOF networks) ---------------------------------------
+def _one_dof(k: float, j: float, friction: float = 0.0, stiction: float = 0.0) -> Driveline:
+    fr = (DryFriction("f", 0, friction, stiction),) if stiction else ()
+    return Driveline(("x",), (j,), springs=(Spring("k", Terms(((0, 1.0),)), k),), friction=fr)
 
 
-def test_static_twist_is_load_over_stiffness(plant: Plant, release1: PlantOutput) -> None:
-    """Before the release the axles carry the hub loads and the output shaft their sum / n_F.
+def _run(dl: Driveline, x0: float, t_end: float, regime: tuple[int, ...]) -> tuple:
+    z0 = np.array([x0, 0.0, 0.0, 1.0, 1.0])
+    st = Stepper(dl)
+    traj = st.run([Phase(0.0, t_end, 0.0)], z0, regime)
+    return st, traj
 
-    The two tyres drive one flywheel set, so unequal axles close a small torque loop through it:
-    each axle alone carries its hub load only to a fraction of a per cent, their sum exactly."""
-    test = get_experiment("mass-release-1")
-    hub_torque = plant.mean_load_torque_nm + test.mass_left_kg * 9.81 * plant.arm_length_m
+
+def test_one_dof_oscillates_at_its_closed_form_frequency() -> None:
+    k, j, x0 = 4.0e4, 0.5, 1e-3
+    st, traj = _run(_one_dof(k, j), x0, 0.2, ())
+    t = np.linspace(0.0, 0.2, 777)  # off the step grid: exercises the dense output
+    z, acc = st.sample(traj, t)
+    w = math.sqrt(k / j)
+    np.testing.assert_allclose(z[0], x0 * np.cos(w * t), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(acc[0], -w * w * x0 * np.cos(w * t), rtol=0, atol=1e-12 * w * w)
+
+
+def test_coulomb_friction_decays_4F_over_k_per_cycle_and_stops_in_the_band() -> None:
+    """Kinetic = static friction F on a 1-DOF oscillator: each half cycle lasts pi/w and the
+    turning points fall by 2F/k; it stops at the first turning point inside |x| <= F/k."""
+    k, j, f, x0 = 1.0e4, 2.0, 3.0, 2.35e-3
+    band = f / k
+    st, traj = _run(_one_dof(k, j, f, f), x0, 1.0, (0,))
+    w = math.sqrt(k / j)
+    n_half = math.ceil((x0 - band) / (2 * band))  # half cycles until inside the band
+    turns = np.arange(1, n_half + 1) * math.pi / w
+    z, _ = st.sample(traj, turns)
+    expected = (-1.0) ** np.arange(1, n_half + 1) * (x0 - 2 * band * np.arange(1, n_half + 1))
+    np.testing.assert_allclose(z[0], expected, rtol=0, atol=1e-9 * x0)
+    assert abs(expected[-1]) <= band < abs(expected[-2])
+    stops = [e for e in traj.events if e.after == 0]
+    assert stops[-1].t_s == pytest.approx(turns[-1], abs=2 * st.q_s)
+    late, _ = st.sample(traj, np.array([turns[-1] + 0.01, 0.99]))
+    np.testing.assert_allclose(late[0], expected[-1], rtol=0, atol=1e-12)  # stuck for good
+    assert late[1].tolist() == [0.0, 0.0]
+
+
+def test_stiction_holds_what_kinetic_friction_would_not() -> None:
+    """Released at rest with k x0 between the kinetic and the static limit: it never moves."""
+    k, j = 1.0e4, 2.0
+    st, traj = _run(_one_dof(k, j, 1.0, 3.0), 2.5e-4, 0.2, (0,))  # k x0 = 2.5 N m
+    z, _ = st.sample(traj, np.linspace(0, 0.2, 50))
+    assert np.ptp(z[0]) == 0.0 and traj.events == []
+
+
+# -- the rig ---------------------------------------------------------------------------------
+def test_static_twists_are_load_over_stiffness(plant: Plant, release1: PlantOutput) -> None:
+    """Before the drop each axle carries its hub torque, the ring both, the pinion (and the
+    output shaft, propshaft and pawl) that over the final drive ratio; the tyres carry nothing."""
+    p = plant.physics
+    t_h = p.mean_load_torque_nm + 5.0 * 9.81 * p.arm_length_m
     before = release1.t_s < 0
-    axle_torques = [
-        _shaft_stiffness(plant, ch) * twist[before]
-        for ch, twist in (("twist_axle_left", release1.twist_axle_left_rad),
-                          ("twist_axle_right", release1.twist_axle_right_rad))
-    ]  # fmt: skip
-    for torque in axle_torques:
-        np.testing.assert_allclose(torque, hub_torque, rtol=5e-3)
-    np.testing.assert_allclose(axle_torques[0] + axle_torques[1], 2 * hub_torque, rtol=1e-9)
-    fd = plant.system.clearance("final_drive")
-    ratio = abs(fd.coefficients_m[1] / fd.coefficients_m[0])  # r_ring / r_pinion
-    expected_os = 2 * hub_torque / ratio / _shaft_stiffness(plant, "twist_output_shaft")
-    np.testing.assert_allclose(release1.twist_output_shaft_rad[before], expected_os, rtol=1e-9)
+    np.testing.assert_allclose(release1.twist_axle_left_rad[before],
+                               t_h / p.axle_left_nm_per_rad, rtol=1e-9)
+    np.testing.assert_allclose(release1.twist_axle_right_rad[before],
+                               t_h / p.axle_right_nm_per_rad, rtol=1e-9)
+    pinion_torque = 2 * t_h / p.final_drive_ratio
+    np.testing.assert_allclose(release1.twist_output_shaft_rad[before],
+                               pinion_torque / p.output_shaft_nm_per_rad, rtol=1e-9)
+    gaps = dict(zip(plant.clearance_names, release1.gaps_m[:, 0], strict=True))
+    pawl = p.pawl_lash_m / 2 + pinion_torque / p.pawl_radius_m / p.pawl_n_per_m
+    assert gaps["parking_pawl"] == pytest.approx(pawl, rel=1e-9)
+    mesh = (p.ring_radius_m * p.mesh_lash_deg * DEG / 2
+            + 2 * t_h / p.ring_radius_m / p.mesh_n_per_m)  # fmt: skip
+    assert gaps["final_drive"] == pytest.approx(mesh, rel=1e-9)
+    spline = (p.spline_lash_deg * DEG / 2 + t_h / p.spline_nm_per_rad) * 0.015  # at r 15 mm
+    assert gaps["spline_left"] == pytest.approx(spline, rel=1e-9)
+    d = plant.driveline
+    theta = release1.theta_rad[:, 0]
+    assert theta[d.dof("roller_left")] == pytest.approx(theta[d.dof("hub_left")], rel=1e-12)
 
 
-def test_equilibrium_is_held_by_the_integrator(plant: Plant) -> None:
-    """Releasing nothing: the integrated driveline must stay exactly where the statics put it."""
-    out = plant.simulate(EmulatedTest("nothing", 0.0, 0.0), np.linspace(0.0, 0.5, 501))
-    assert np.ptp(out.theta_rad, axis=1).max() < 1e-9
-    assert np.abs(out.bar_left_accel_m_per_s2).max() < 1e-4
+def test_nothing_released_stays_put(plant: Plant) -> None:
+    out = plant.simulate(EmulatedTest("nothing", 0.0, 0.0), np.linspace(0.0, 0.5, 201))
+    assert np.ptp(out.theta_rad, axis=1).max() < 1e-12
+    assert np.abs(out.bar_left_accel_m_per_s2).max() < 1e-6
 
 
-def test_release_oscillates_at_the_first_mode(frictionless: Plant,
-                                              release1_linear: PlantOutput) -> None:
-    """Without friction (and no clunk at 5 kg) the response after the axle modes have died out is
-    the damped first mode of the hidden System, found from its state-space eigenvalues."""
-    s = frictionless.system
-    n = s.n_dof
-    k = s.contact_stiffness((1, 1))
-    minv = np.linalg.inv(s.inertia_kgm2)
-    a = np.block([[np.zeros((n, n)), np.eye(n)], [-minv @ k, -minv @ s.damping_nms_per_rad]])
-    lam = np.linalg.eigvals(a)
-    lam = lam[lam.imag > 1e-3]
-    first = lam[np.argmin(np.abs(lam))]
-    f_d, sigma = first.imag / (2 * np.pi), -first.real
-    assert 1.2 < f_d < 1.7  # the rig's shuffle mode (paper: 1.44 Hz)
-
-    t = release1_linear.t_s
-    sel = t > 0.6
-    tw = release1_linear.twist_axle_left_rad[sel]
-    eq = frictionless.mean_load_torque_nm / _shaft_stiffness(frictionless, "twist_axle_left")
-
-    def model(tt: np.ndarray, amp: float, dec: float, f: float, ph: float) -> np.ndarray:
-        return eq + amp * np.exp(-dec * (tt - 0.6)) * np.cos(2 * np.pi * f * tt + ph)
-
-    x = tw - eq
-    crossings = t[sel][np.nonzero(np.diff(np.sign(x)))[0]]
-    f0 = 0.5 / np.mean(np.diff(crossings))  # start the fit from the zero crossings, not f_d
-    p, _ = curve_fit(model, t[sel], tw, p0=(np.abs(x).max(), 1.0, f0, 0.0), maxfev=20000)
-    assert abs(p[2]) == pytest.approx(f_d, rel=0.02)
-    assert p[1] == pytest.approx(sigma, rel=0.15)
+def test_nominal_rig_has_the_papers_modes(plant: Plant) -> None:
+    f = plant.modes_hz
+    assert f[0] == pytest.approx(1.44, abs=0.005)  # shuffle (paper 6.1)
+    assert f[2] == pytest.approx(17.1, abs=0.05) and f[3] == pytest.approx(17.6, abs=0.1)
+    bare = build_driveline(plant.physics, with_bar=False)  # paper: about 32-33 Hz
+    assert 25.0 < bare.natural_frequencies_hz()[2] < 40.0
 
 
-def test_dry_friction_stops_the_motion_sooner(
-    release1: PlantOutput, release1_linear: PlantOutput
-) -> None:
-    late = release1.t_s > 2.0
-    with_friction = np.ptp(release1.twist_axle_left_rad[late])
-    without = np.ptp(release1_linear.twist_axle_left_rad[late])
-    assert with_friction < 0.7 * without
+def test_friction_stops_5kg_within_the_third_cycle(plant: Plant, release1: PlantOutput) -> None:
+    truth = plant_truth(plant, get_experiment("mass-release-1"), 3.0)
+    period = 1.0 / plant.first_mode_hz()
+    assert truth.impacts == 0  # no clunk at 5 kg
+    assert truth.motion_stop_t_s is not None
+    assert 2 * period < truth.motion_stop_t_s <= 3 * period
+    late = release1.t_s > truth.motion_stop_t_s + 0.5  # the axle modes have rung out
+    assert np.ptp(release1.twist_axle_left_rad[late]) < 1e-6
+    early = (release1.t_s > 0) & (release1.t_s < period)
+    assert np.ptp(release1.twist_axle_left_rad[early]) > 1e-3
 
 
-def test_no_clunk_at_5kg(plant: Plant, release1: PlantOutput) -> None:
-    assert release1.impacts == ()
-    for c, x in zip(plant.system.clearances, release1.gaps_m, strict=True):
-        assert np.all(np.abs(x) > c.lash_m / 2), c.name  # flanks stay in contact
+def test_20kg_clunks_and_reenters_the_lash_on_the_second_cycle(plant: Plant,
+                                                               release2: PlantOutput) -> None:
+    period = 1.0 / plant.first_mode_hz()
+    imps = release2.impacts
+    assert {i.element for i in imps} >= {"parking_pawl", "final_drive", "spline_left"}
+    assert all(i.t_s > 0 and i.side == 1 for i in imps)  # single-sided
+    second = [i for i in imps if period < i.t_s < 2 * period]
+    assert {i.element for i in second} >= {"parking_pawl", "final_drive"}
+    # every impact sits on the lash boundary it was found at (to one time quantum)
+    at = plant.simulate(get_experiment("mass-release-2"), [i.t_s for i in imps[:20]])
+    for k, imp in enumerate(imps[:20]):
+        c = plant.driveline.clearances[plant.clearance_names.index(imp.element)]
+        x = at.gaps_m[plant.clearance_names.index(imp.element), k]
+        q = plant.params.step_s / 2**plant.params.depth
+        assert x == pytest.approx(c.half * c.terms.to_m, abs=2 * q * imp.rel_velocity_m_per_s)
+        assert imp.rel_velocity_m_per_s > 0
+    # the tyres stiffen at this load
+    _, traj = plant.trajectory(get_experiment("mass-release-2"), 2.5)
+    assert any(e.element.startswith("tyre_") for e in traj.events)
 
 
-def test_clunk_at_20kg(plant: Plant, release2: PlantOutput) -> None:
-    names = {i.element for i in release2.impacts}
-    assert names == {"parking_pawl", "final_drive"}
-    assert all(i.t_s > 0 for i in release2.impacts)
-    assert {i.side for i in release2.impacts} == {1}  # single-sided: back on the loaded flank
-    for c, x in zip(plant.system.clearances, release2.gaps_m, strict=True):
-        assert np.any(np.abs(x) < c.lash_m / 2), c.name  # teeth separate
-    # every impact sits exactly on the lash boundary it was detected at
-    at = plant.simulate(get_experiment("mass-release-2"), [i.t_s for i in release2.impacts])
-    for k, imp in enumerate(release2.impacts):
-        c = plant.system.clearance(imp.element)
-        x = at.gaps_m[plant.system.clearances.index(c), k]
-        assert x == pytest.approx(imp.side * c.lash_m / 2, rel=1e-6)
-        assert np.sign(imp.rel_velocity_m_per_s) == imp.side  # closing, not opening
+def test_prop_joint_lash_adds_a_clearance() -> None:
+    p = Plant.hidden(0, PlantParams(prop_joint_lash_deg=1.5))
+    assert "prop_joint" in p.clearance_names
+    assert "prop_joint" not in Plant.hidden(0).clearance_names
+    c = p.driveline.element("prop_joint")
+    assert c.lash == pytest.approx(1.5 * DEG)  # type: ignore[union-attr]
 
 
-def test_rocking_double_sided_then_single_sided(plant: Plant) -> None:
-    test = get_experiment("rocking")
-    out = plant.simulate(test, np.arange(-test.rocking_duration_s, 1.0, 1e-3))
-    during = {(i.element, i.side) for i in out.impacts if i.t_s < 0}
-    after = {(i.element, i.side) for i in out.impacts if i.t_s > 0.3}
-    assert {("final_drive", 1), ("final_drive", -1)} <= during
-    assert after and {side for _, side in after} == {1}
-
-
-def test_accelerations_are_the_derivative_of_the_speeds(plant: Plant,
-                                                        release2: PlantOutput) -> None:
-    hub = plant.system.dof("hub_left")
-    t = release2.t_s
-    num = np.gradient(release2.omega_rad_per_s[hub], t) * plant.arm_length_m
-    sel = (t > 0.01) & (t < 0.25)  # smooth stretch before the first impact
-    np.testing.assert_allclose(release2.bar_left_accel_m_per_s2[sel], num[sel],
-                               atol=0.02 * np.abs(num[sel]).max())
-    assert release2.magnet_left[t < 0].all() and not release2.magnet_left[t >= 0].any()
-
-
-def test_hidden_parameters_are_seeded_and_close_to_nominal() -> None:
-    a, fa = hidden_rig_system(1)
-    b, fb = hidden_rig_system(1)
-    c, fc = hidden_rig_system(2)
-    assert fa == fb and fa != fc
-    np.testing.assert_array_equal(a.stiffness_nm_per_rad, b.stiffness_nm_per_rad)
-    assert not np.allclose(a.stiffness_nm_per_rad, c.stiffness_nm_per_rad)
-    assert all(0.7 < f < 1.3 for f in fa.values()) and any(abs(f - 1) > 0.01 for f in fa.values())
-    nominal = Plant(get_model("rig", with_bar=True)).first_mode_hz()
-    assert Plant(a).first_mode_hz() == pytest.approx(nominal, rel=0.1)
-    assert Plant(a).first_mode_hz() != pytest.approx(nominal, rel=1e-6)
+def test_seeded_rigs() -> None:
+    assert varied(0) == RigPhysics()
+    a, b, c = varied(1), varied(1), varied(2)
+    assert a == b and a != c
+    base = RigPhysics()
+    for f in dataclasses.fields(base):
+        sigma = next((s for key, s in SPREAD.items() if key in f.name), 0.0)
+        ratio = getattr(a, f.name) / getattr(base, f.name) if getattr(base, f.name) else 1.0
+        assert abs(ratio - 1.0) <= 2.5 * sigma + 1e-12, f.name
+    assert a.roller_kgm2 == base.roller_kgm2  # the vehicle mass is the rig's setting
+    assert Plant(a).first_mode_hz() == pytest.approx(1.44, rel=0.15)
+    assert Plant(a).first_mode_hz() != pytest.approx(1.44, rel=1e-4)
 
 
 def test_bad_inputs() -> None:
@@ -182,6 +190,30 @@ def test_bad_inputs() -> None:
         get_experiment("mass-release-9")
     with pytest.raises(ConfigError):
         EmulatedTest("x", -1.0, 0.0)
-    s = get_model("rig", with_bar=True)
-    with pytest.raises(ConfigError, match="load_dofs"):
-        Plant(dataclasses.replace(s, load=None)).simulate(get_experiment("mass-release-1"), [0.0])
+    with pytest.raises(ConfigError, match="roller_stiction_nm"):
+        RigPhysics(roller_friction_nm=2.0, roller_stiction_nm=1.0)
+    with pytest.raises(ConfigError, match="friction_scale"):
+        PlantParams(friction_scale=-1.0)
+    with pytest.raises(ConfigError, match="kinetic"):
+        _one_dof(1.0, 1.0, 2.0, 1.0)
+
+
+def test_the_plant_imports_nothing_of_the_twins_model() -> None:
+    """Importing the whole emulator loads no twin module but the test plan (and its error
+    root); the static import graph says the same (tools/check_imports.py machinery)."""
+    code = ("import sys, emulator.rig, emulator.plant, emulator.truth, emulator.physics.rig;"
+            "print(sorted(m for m in sys.modules if m == 'twin' or m.startswith('twin.')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=ROOT).stdout
+    assert eval(out) == ["twin", "twin.errors", "twin.experiments",
+                         "twin.experiments.definitions"]
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import check_imports  # type: ignore[import-not-found]  # lazy: a tool, not a package
+    finally:
+        sys.path.pop(0)
+    modules = check_imports.project_modules(ROOT)
+    targets = {i.target for name, path in modules.items() if name.startswith("emulator")
+               for i in check_imports.scan(path, ROOT, set(modules))}
+    twin_targets = {t for t in targets if t.split(".")[0] == "twin"}
+    assert twin_targets == {"twin.experiments.definitions"}, twin_targets
