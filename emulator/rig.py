@@ -15,7 +15,8 @@ accelerometer was.
 Timeline (test time ``t_s``): frames from ``-pre_s`` to ``post_s``; the RIG_STATUS magnet edge is
 at 0 (on a status tick) and the masses drop at ``SensorParams.status_lead_s`` (default 0, so the
 edge and the bar-end accelerometer spike mark the release to within one sample); the hidden
-truth (:meth:`RigEmulator.ground_truth`) says where. With ``rate_scale`` < 1 the whole test runs slower on the wire (each frame
+truth (:meth:`RigEmulator.ground_truth`) says where. With ``rate_scale`` < 1 the whole test runs
+slower on the wire (each frame
 still carries the next counter and the sample of its real sample time); the recorder then needs
 ``--sample-rate MSG=HZ`` as given by :func:`sample_rate_overrides`.
 """

@@ -91,7 +91,7 @@ def plant_truth(plant: Plant, test: EmulatedTest, t_end_s: float) -> PlantTruth:
     """Derived figures of ``plant`` for ``test`` simulated to ``t_end_s`` (plant time)."""
     p = plant.physics
     dl = plant.driveline
-    stepper, traj = plant.trajectory(test, t_end_s)
+    _, traj = plant.trajectory(test, t_end_s)
     names = ("output_shaft", "axle_left", "axle_right")
 
     def twists(theta: np.ndarray) -> dict[str, float]:

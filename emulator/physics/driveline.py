@@ -83,7 +83,8 @@ class StiffeningSpring:
     def force(self, x: FloatArray | float) -> FloatArray | float:
         k0, k1, d = self.stiffness, self.stiffness * self.ratio, self.knee
         ax = np.abs(x)
-        return np.sign(x) * np.where(ax <= d, k0 * ax, k0 * d + k1 * (ax - d))  # type: ignore
+        out: FloatArray = np.sign(x) * np.where(ax <= d, k0 * ax, k0 * d + k1 * (ax - d))
+        return out
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,9 @@ class DryFriction:
     dof: int
     kinetic_nm: float
     static_nm: float
+
+
+Element = Spring | Clearance | StiffeningSpring
 
 
 @dataclass(frozen=True)
@@ -114,7 +118,7 @@ class Driveline:
         n = len(self.dof_names)
         if len(self.inertia_kgm2) != n or not all(j > 0 for j in self.inertia_kgm2):
             raise ConfigError("driveline: one positive inertia per coordinate")
-        for e in (*self.springs, *self.clearances, *self.stiffening):
+        for e in self.elements:
             if not all(0 <= d < n for d, _ in e.terms.pairs):
                 raise ConfigError(f"driveline element {e.name!r}: coordinate out of range")
             if not e.stiffness >= 0:
@@ -142,8 +146,13 @@ class Driveline:
         except ValueError:
             raise ConfigError(f"driveline: no coordinate {name!r}") from None
 
-    def element(self, name: str) -> Spring | Clearance | StiffeningSpring:
-        for e in (*self.springs, *self.clearances, *self.stiffening):
+    @property
+    def elements(self) -> tuple[Element, ...]:
+        out: tuple[Element, ...] = (*self.springs, *self.clearances, *self.stiffening)
+        return out
+
+    def element(self, name: str) -> Element:
+        for e in self.elements:
             if e.name == name:
                 return e
         raise ConfigError(f"driveline: no element {name!r}")
@@ -171,20 +180,21 @@ class Driveline:
                 k += c.stiffness * np.outer(g, g)
                 b += side * c.stiffness * c.half * g  # f = k (x - side * half)
         segs = regime[nc: nc + len(self.stiffening)]
-        for s, seg in zip(self.stiffening, segs, strict=True):
-            g = self.g(s.terms)
-            k1 = s.stiffness * (s.ratio if seg else 1.0)
+        for st, seg in zip(self.stiffening, segs, strict=True):
+            g = self.g(st.terms)
+            k1 = st.stiffness * (st.ratio if seg else 1.0)
             k += k1 * np.outer(g, g)
             # f = k1 x + seg (k0 - k1) knee on the outer segments
-            b -= seg * (s.stiffness - k1) * s.knee * g
+            b -= seg * (st.stiffness - k1) * st.knee * g
         return k, b
 
     def damping_matrix(self, regime: Regime) -> FloatArray:
         n = self.n_dof
         c = np.zeros((n, n))
-        for s in (*self.springs, *self.stiffening):
-            g = self.g(s.terms)
-            c += s.damping * np.outer(g, g)
+        damped: tuple[Spring | StiffeningSpring, ...] = (*self.springs, *self.stiffening)
+        for e in damped:
+            g = self.g(e.terms)
+            c += e.damping * np.outer(g, g)
         for cl, side in zip(self.clearances, regime[: len(self.clearances)], strict=True):
             if side:
                 g = self.g(cl.terms)

@@ -4,9 +4,9 @@
 Structure (grounded at the parking pawl; angles positive in the direction the masses pull)::
 
     ground =pawl= [0 trans_ring] -k_os- [1 os_flange] =joint= [2 prop_tube] -k_pr- [3 pinion]
-                                                                                     || mesh
-    [9 roller_L] ~tyre~ [7 hub_L] -k_axle_L- [5 axle_in_L] =spline= [4 diff] =spline= [6 axle_in_R]
-                                                                      -k_axle_R- [8 hub_R] ~tyre~ [10 roller_R]
+                                                                                   || mesh
+    [9 roller_L] ~tyre~ [7 hub_L] -k_axle_L- [5 axle_in_L] =spline= [4 diff]
+    [10 roller_R] ~tyre~ [8 hub_R] -k_axle_R- [6 axle_in_R] =spline= [4 diff]
 
 ``=`` clearances (the propshaft joint only when it has lash), ``~`` stiffening tyres, the rollers
 (one per side, each half of the vehicle's inertia at the tyre radius) with stick-slip friction.

@@ -37,9 +37,11 @@ examples:
 
 The test is simulated first (the emulator's own rig, not the twin: splines with lash, stiffening
 tyres, stick-slip friction at the rollers; --seed N picks rig N, 0 the nominal one; then sensor
-gains/offsets/noise/quantisation/delay and an accelerometer resonance), then streamed in real time: RIG_STATUS at 50 Hz, STRAIN and ACCEL at 2 kHz with rolling counters. The
-magnets release at --pre seconds. With --rate-scale F every message is sent F times as often as
-its DBC rate (counters still +1 per frame, samples at the real sample times): record it with
+gains/offsets/noise/quantisation/delay and an accelerometer resonance), then streamed in real
+time: RIG_STATUS at 50 Hz, STRAIN and ACCEL at 2 kHz with rolling counters. The magnets release
+at --pre seconds (the masses drop --status-lead-ms later). With --rate-scale F every message
+is sent F times as often as its DBC rate (counters still +1 per frame, samples at the real
+sample times): record it with
 'rigtwin record --sample-rate STRAIN=<2000F> --sample-rate ACCEL=<2000F> --sample-rate
 RIG_STATUS=<50F>'. Faults are injected after the release; the report lists each one.
 """
