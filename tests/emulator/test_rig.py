@@ -23,6 +23,9 @@ from emulator.rig import (
     ScheduledFrame,
     sample_rate_overrides,
 )
+from emulator.physics.rig import RigPhysics
+from emulator.plant import PlantParams
+from emulator.sensors import SensorParams
 from rigtwin.commands import emulate as emulate_cmd
 
 SEED = 5
@@ -261,3 +264,66 @@ def test_plan_cache_round_trip(clean: RigEmulator, tmp_path: Path) -> None:
     entry.write_bytes(b"damaged")
     third = RigEmulator(None, cfg)
     assert third.schedule == first.schedule  # re-simulated, not crashed
+
+
+# -- a "foreign" rig (issue 14 fixture): the hidden truth matches what is emitted ------------------
+@pytest.fixture(scope="module")
+def foreign() -> RigEmulator:
+    sensor = dataclasses.replace(SensorParams(), bridge_sign=(-1.0, -1.0, -1.0),
+                                 status_lead_s=3e-3, accel_noise_m_per_s2=0.15)
+    cfg = EmulatorConfig("mass-release-2", seed=3, pre_s=0.3, post_s=1.0, sensor=sensor,
+                         plant=PlantParams(prop_joint_lash_deg=1.5))
+    emu = RigEmulator(None, cfg)
+    _ = emu.schedule
+    return emu
+
+
+@pytest.mark.parametrize("which", ["clean", "foreign"])
+def test_truth_gauges_are_what_the_bridges_emit(which: str, request: pytest.FixtureRequest) -> None:
+    emu: RigEmulator = request.getfixturevalue(which)
+    truth = emu.ground_truth()
+    out = emu.truth["STRAIN"]
+    vals = emu.sensor_values["STRAIN"]
+    for twist, g in zip((out.twist_output_shaft_rad, out.twist_axle_left_rad,
+                         out.twist_axle_right_rad), truth.gauges, strict=True):
+        gain, offset = np.polyfit(twist, vals[g.signal], 1)
+        # noise 0.004 mV over ~2 mrad of twist and thousands of samples: far below 0.1 %
+        assert gain == pytest.approx(g.gain_mv_per_rad, rel=1e-3)
+        assert offset == pytest.approx(g.offset_mv, abs=0.01)
+        assert np.sign(g.gain_mv_per_rad) == emu.config.sensor.bridge_sign[0]
+    if which == "foreign":
+        assert truth.plant.lash_deg["prop_joint"] == pytest.approx(1.5)
+        assert all(g.gain_mv_per_rad < 0 for g in truth.gauges)
+        assert truth.plant.seed == 3 and truth.plant.physics != RigPhysics()
+
+
+def test_status_edge_leads_the_true_drop(foreign: RigEmulator) -> None:
+    truth = foreign.ground_truth()
+    assert truth.drop_t_s == pytest.approx(3e-3) and truth.status_edge_t_s == 0.0
+    status = foreign.sensor_values["RIG_STATUS"]
+    edge = status["t_s"][np.nonzero(np.diff(status["magnet_left"]))[0][0] + 1]
+    assert edge == 0.0
+    acc = foreign.sensor_values["ACCEL"]
+    t, a = acc["t_s"], acc["bar_left_m_per_s2"]
+    onset = truth.drop_t_s + truth.accel_delay_s  # the first sample that sees the drop
+    quiet = t < onset
+    assert np.abs(a[quiet]).max() < 6 * truth.accel_noise_m_per_s2 + 0.05
+    first = np.nonzero(t >= onset)[0][0]
+    assert abs(a[first]) > 50.0 and t[first] - onset < 1 / 2000.0
+
+
+def test_cli_writes_the_truth_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "truth.json"
+    args = ["-i", "virtual", "-c", "cli-truth", "--experiment", "mass-release-1", "--seed",
+            str(SEED), "--pre", "0.1", "--post", "0.2", "--bridge-sign", "-1",
+            "--status-lead-ms", "2.5", "--truth-json", str(path)]
+    assert emulate_cmd.main(args) == 0
+    d = json.loads(path.read_text())
+    assert d["format"] == "rigtwin-emulator-truth/1" and d["seed"] == SEED
+    assert d["drop_t_s"] == pytest.approx(2.5e-3)
+    assert d["drop_t_ns"] - d["release_t_ns"] == 2_500_000
+    assert all(g["gain_mv_per_rad"] < 0 for g in d["gauges"])
+    assert d["plant"]["physics"]["roller_friction_nm"] > 0
+    capsys.readouterr()
+    assert emulate_cmd.main(args) == 1  # never overwritten without --force
+    assert "truth.json" in capsys.readouterr().err
