@@ -15,6 +15,8 @@ import pytest
 
 from daq.errors import ConfigError
 from daq.schema import DEFAULT_DBC
+from emulator.fixtures import foreign_rig
+from emulator.physics.rig import RigPhysics
 from emulator.rig import (
     FAULT_KINDS,
     UNKNOWN_IDS,
@@ -23,9 +25,6 @@ from emulator.rig import (
     ScheduledFrame,
     sample_rate_overrides,
 )
-from emulator.physics.rig import RigPhysics
-from emulator.plant import PlantParams
-from emulator.sensors import SensorParams
 from rigtwin.commands import emulate as emulate_cmd
 
 SEED = 5
@@ -269,11 +268,7 @@ def test_plan_cache_round_trip(clean: RigEmulator, tmp_path: Path) -> None:
 # -- a "foreign" rig (issue 14 fixture): the hidden truth matches what is emitted ------------------
 @pytest.fixture(scope="module")
 def foreign() -> RigEmulator:
-    sensor = dataclasses.replace(SensorParams(), bridge_sign=(-1.0, -1.0, -1.0),
-                                 status_lead_s=3e-3, accel_noise_m_per_s2=0.15)
-    cfg = EmulatorConfig("mass-release-2", seed=3, pre_s=0.3, post_s=1.0, sensor=sensor,
-                         plant=PlantParams(prop_joint_lash_deg=1.5))
-    emu = RigEmulator(None, cfg)
+    emu = RigEmulator(None, foreign_rig(pre_s=0.3, post_s=1.0))
     _ = emu.schedule
     return emu
 
@@ -299,7 +294,7 @@ def test_truth_gauges_are_what_the_bridges_emit(which: str, request: pytest.Fixt
 
 def test_status_edge_leads_the_true_drop(foreign: RigEmulator) -> None:
     truth = foreign.ground_truth()
-    assert truth.drop_t_s == pytest.approx(3e-3) and truth.status_edge_t_s == 0.0
+    assert truth.drop_t_s == pytest.approx(2.9e-3) and truth.status_edge_t_s == 0.0
     status = foreign.sensor_values["RIG_STATUS"]
     edge = status["t_s"][np.nonzero(np.diff(status["magnet_left"]))[0][0] + 1]
     assert edge == 0.0
