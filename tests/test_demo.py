@@ -36,9 +36,14 @@ def test_demo_records_a_triggered_test_and_writes_the_dashboard_and_report(
     assert summary["setup"]["masses_kg"] == [20.0, 20.0]
     first = summary["comparison"]["first_mode"]
     assert first["model_hz"] == pytest.approx(1.44, rel=0.02)
-    # The hidden plant is a perturbed rig (seeded, up to 2.5 sigma per parameter) with friction:
-    # close to the model, not equal; seed 7 sits about 6 % low, so 5 % would be too tight here.
-    assert first["measured"]["mean_hz"] == pytest.approx(first["model_hz"], rel=0.08)
+    # The emulator's own rig (seed 7) re-enters the lash on every cycle at 20 kg: the per-cycle
+    # analysis must then flag its cycles, not report a first mode; where it reports one, it is
+    # close to the model's (a seeded rig, up to 2.5 sigma per parameter, with friction).
+    measured = first["measured"]
+    if measured["mean_hz"] is None:
+        assert measured["cycle_in_lash"] and all(measured["cycle_in_lash"])
+    else:
+        assert measured["mean_hz"] == pytest.approx(first["model_hz"], rel=0.08)
     assert {i["element"] for i in summary["simulated_impacts"]} == {"parking_pawl", "final_drive"}
     counts = summary["comparison"]["lash"]["measured"]["count"]
     assert counts["parking_pawl"] > 0 and counts["final_drive"] > 0
