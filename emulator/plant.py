@@ -85,9 +85,9 @@ class EmulatedTest:
 
 # What the emulated operator's hand does instead of the test plan: it rocks smoothly (a sine,
 # where the plan has alternating pushes) at a steady 1.2 Hz (the plan: the first mode, 1.44 Hz on
-# the nominal rig) with 130 N m (the plan: 3 x T_M = 91 N m). A hidden perturbation of the plan,
+# the nominal rig) with 75 N m (the plan: 3 x T_M = 91 N m). A hidden perturbation of the plan,
 # as the plant is not the twin: the twin's rocking fit must not be handed the truth.
-ROCK_HAND_TORQUE_NM = 130.0
+ROCK_HAND_TORQUE_NM = 75.0
 ROCK_FREQUENCY_HZ = 1.2
 
 

@@ -78,12 +78,13 @@ class RigPhysics:
     # -- damping
     shaft_nms_per_rad: float = 1.0  # paper 6.2: small viscous damping in the shafts
     tyre_nms_per_rad: float = 22.0  # paper 6.2: gives the axle modes about 5 %
-    roller_nms_per_rad: float = 15.0  # typical: roller bearings, ~1.5 % on the first mode
+    roller_nms_per_rad: float = 60.0  # tuned: bearings + drag, ~4.6 % on the first mode (small
+    # amplitudes: the friction adds the rest; hand rocking recedes to single-sided in ~3 s)
     contact_damping_ratio: float = 0.1  # of each contact's critical damping (never pulls)
     # -- dry friction at each roller (rolling resistance + bearings; paper 6.2: the damping
     # rises per cycle and a 5 kg release is motionless by the end of the 3rd cycle)
-    roller_friction_nm: float = 1.35  # tuned: 5 kg motionless within 3 cycles (paper 6.2)
-    roller_stiction_nm: float = 1.75  # typical: static about 1.3 x kinetic
+    roller_friction_nm: float = 1.0  # tuned: 5 kg motionless within 3 cycles (paper 6.2)
+    roller_stiction_nm: float = 1.3  # typical: static about 1.3 x kinetic
     # -- load (the status message reports the arm; the masses come from the test plan)
     arm_length_m: float = 0.60  # typical: magnets 0.6 m from the hub axis
     magnet_mass_kg: float = 3.0  # typical: pair of holding magnets + plate, per side

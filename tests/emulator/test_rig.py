@@ -131,8 +131,10 @@ def test_impacts_ring_the_pinion_accelerometer(clean: RigEmulator) -> None:
     vals = clean.sensor_values["ACCEL"]
     t = vals["t_s"]
     first = min(i.t_s for i in out.impacts)
+    # ring amplitude = 3000 s^-1 x closing speed: 1 cm/s rings at 30 m/s^2, 100 x the noise
+    strong = min(i.t_s for i in out.impacts if abs(i.rel_velocity_m_per_s) > 0.01)
     quiet = (t > 0.01) & (t < first - 0.005)
-    after = (t > first) & (t < first + 0.01)
+    after = (t > strong) & (t < strong + 0.01)
     resid = vals["pinion_tangential_m_per_s2"] - out.pinion_tangential_accel_m_per_s2
     assert np.abs(resid[after]).max() > 10 * resid[quiet].std()
 
