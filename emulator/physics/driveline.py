@@ -203,12 +203,12 @@ class Driveline:
             c[d, d] += cd
         return c
 
-    def regime_matrix(self, regime: Regime, phase: int, hub_torque_nm: float,
+    def regime_matrix(self, regime: Regime, hub_torque_nm: float,
                       hand: tuple[float, float]) -> FloatArray:
         """Affine system ``z' = A z`` of the state z = (theta, omega, sin, cos, 1) in a regime.
 
-        ``phase`` only keys the cache (the forcing differs between phases); ``hand`` is the
-        rocking torque amplitude at the load coordinates and its angular frequency (0, 0: none).
+        ``hand`` is the rocking torque amplitude at the load coordinates and its angular
+        frequency (0, 0: none).
         Stuck friction coordinates have zero rows (they keep angle and zero speed).
         """
         n = self.n_dof

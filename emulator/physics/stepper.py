@@ -114,7 +114,7 @@ class Stepper:
         idx = self._key.get(key)
         if idx is None:
             ph = self._phases[phase]
-            a = self.dl.regime_matrix(regime, phase, ph.hub_torque_nm,
+            a = self.dl.regime_matrix(regime, ph.hub_torque_nm,
                                       (ph.hand_amp_nm, ph.hand_rad_per_s))
             idx = len(self.matrices)
             self.matrices.append(a)
@@ -122,12 +122,6 @@ class Stepper:
             self._hold[idx] = self.dl.holding_torque_rows(regime, ph.hub_torque_nm,
                                                           ph.hand_amp_nm)
         return idx
-
-    def regime_of(self, idx: int) -> Regime:
-        for (_, r), i in self._key.items():
-            if i == idx:
-                return r
-        raise KeyError(idx)
 
     def phi(self, idx: int, quanta: int) -> FloatArray:
         """``[expm(A d); Q expm(A d)]`` for a dyadic block d = quanta * q (cached): one product
