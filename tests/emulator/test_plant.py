@@ -217,3 +217,37 @@ def test_the_plant_imports_nothing_of_the_twins_model() -> None:
                for i in check_imports.scan(path, ROOT, set(modules))}
     twin_targets = {t for t in targets if t.split(".")[0] == "twin"}
     assert twin_targets == {"twin.experiments.definitions"}, twin_targets
+
+
+def test_rig_release_matches_a_tight_radau_reference() -> None:
+    """5 kg without friction: every lash stays closed and the tyres below their knee, so the rig
+    is linear; over the first 60 ms (the axle modes and the start of the shuffle) the exact
+    stepper must agree with scipy's Radau at rtol 1e-9 (the kHz contact modes make Radau slow)."""
+    from scipy.integrate import solve_ivp  # lazy: only this test needs scipy.integrate
+
+    plant = Plant.hidden(0, PlantParams(friction_scale=0.0))
+    test = get_experiment("mass-release-1")
+    t = np.linspace(0.0, 0.06, 121)
+    out = plant.simulate(test, t)
+    dl = plant.driveline
+    n = dl.n_dof
+    regime = dl.contact_regime()
+    k, b = dl.stiffness_and_offset(regime)
+    c = dl.damping_matrix(regime)
+    load = np.zeros(n)
+    load[list(dl.load_dofs)] = plant.mean_load_torque_nm
+    minv = 1.0 / np.asarray(dl.inertia_kgm2)
+
+    def rhs(_: float, y: np.ndarray) -> np.ndarray:
+        return np.concatenate((y[n:], minv * (b + load - k @ y[:n] - c @ y[n:])))
+
+    jac = np.block([[np.zeros((n, n)), np.eye(n)], [-minv[:, None] * k, -minv[:, None] * c]])
+    y0 = np.concatenate((dl.equilibrium(plant.static_load_nm(test)), np.zeros(n)))
+    ref = solve_ivp(rhs, (0.0, 0.06), y0, method="Radau", t_eval=t, rtol=1e-9,
+                    atol=1e-12, jac=jac)
+    assert ref.success
+    g = dl.g(dl.element("axle_left").terms)
+    scale = np.ptp(out.twist_axle_left_rad)
+    np.testing.assert_allclose(out.twist_axle_left_rad, g @ ref.y[:n], rtol=0, atol=1e-6 * scale)
+    assert all(np.all(np.abs(x) > cl.half * cl.terms.to_m)
+               for x, cl in zip(out.gaps_m, dl.clearances, strict=True))  # stayed linear
