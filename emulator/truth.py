@@ -49,6 +49,9 @@ class PlantTruth:
     roller_friction_nm: float  # Coulomb torque per roller
     roller_stiction_nm: float
     impacts: int  # impacts in the simulated span
+    #: per clearance, every stretch (open_t_s, close_t_s) its flanks were apart (plant time;
+    #: close None: still open at the end): the flat stretches of the strain
+    open_intervals_s: dict[str, tuple[tuple[float, float | None], ...]]
     first_impact_t_s: float | None  # plant time (0 = the drop)
     motion_stop_t_s: float | None  # the last roller to stick for good (None: still moving)
 
@@ -107,6 +110,15 @@ def plant_truth(plant: Plant, test: EmulatedTest, t_end_s: float) -> PlantTruth:
     stop = None
     if stuck and (not last_slide or max(e.t_s for e in stuck) > max(e.t_s for e in last_slide)):
         stop = max(e.t_s for e in stuck)
+    opened: dict[str, list[tuple[float, float | None]]] = {c.name: [] for c in dl.clearances}
+    for e in traj.events:
+        if e.element not in opened:
+            continue
+        if e.before != 0 and e.after == 0:
+            opened[e.element].append((e.t_s, None))
+        elif e.before == 0 and e.after != 0 and opened[e.element]:
+            t_open, _ = opened[e.element][-1]
+            opened[e.element][-1] = (t_open, e.t_s)
     return PlantTruth(
         seed=plant.seed,
         physics=p,
@@ -124,6 +136,7 @@ def plant_truth(plant: Plant, test: EmulatedTest, t_end_s: float) -> PlantTruth:
         roller_friction_nm=p.roller_friction_nm,
         roller_stiction_nm=p.roller_stiction_nm,
         impacts=len(traj.impacts),
+        open_intervals_s={k: tuple(v) for k, v in opened.items()},
         first_impact_t_s=min((i.t_s for i in traj.impacts), default=None),
         motion_stop_t_s=stop,
     )

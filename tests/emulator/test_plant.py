@@ -158,6 +158,15 @@ def test_20kg_clunks_and_reenters_the_lash_on_the_second_cycle(plant: Plant,
         q = plant.params.step_s / 2**plant.params.depth
         assert x == pytest.approx(c.half * c.terms.to_m, abs=2 * q * imp.rel_velocity_m_per_s)
         assert imp.rel_velocity_m_per_s > 0
+    # the truth's open stretches: flanks apart inside, in contact just outside
+    truth = plant_truth(plant, get_experiment("mass-release-2"), 2.5)
+    pawl = plant.driveline.clearances[plant.clearance_names.index("parking_pawl")]
+    spans = [(a, b) for a, b in truth.open_intervals_s["parking_pawl"] if b is not None]
+    assert any(period < a < 2 * period for a, _ in spans)
+    mids = [0.5 * (a + b) for a, b in spans]
+    gap = plant.simulate(get_experiment("mass-release-2"), mids).gaps_m[
+        plant.clearance_names.index("parking_pawl")]
+    assert np.all(np.abs(gap) < pawl.half * pawl.terms.to_m)
     # the tyres stiffen at this load
     _, traj = plant.trajectory(get_experiment("mass-release-2"), 2.5)
     assert any(e.element.startswith("tyre_") for e in traj.events)
