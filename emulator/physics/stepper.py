@@ -106,6 +106,7 @@ class Stepper:
         self._phi: dict[tuple[int, int], FloatArray] = {}
         self._phi_state: dict[int, list[FloatArray]] = {}
         self._hold: dict[int, FloatArray] = {}
+        self._checks: dict[int, tuple[FloatArray, int, int]] = {}
         self._phases: list[Phase] = []
 
     # -- regime tables --------------------------------------------------------------------
@@ -121,7 +122,57 @@ class Stepper:
             self._key[key] = idx
             self._hold[idx] = self.dl.holding_torque_rows(regime, ph.hub_torque_nm,
                                                           ph.hand_amp_nm)
+            self._checks[idx] = self._check_rows(regime, self._hold[idx])
         return idx
+
+    def _check_rows(self, regime: Regime, hold: FloatArray) -> tuple[FloatArray, int, int]:
+        """Affine rows R (m, n_state) whose signs say the regime still holds: the first ``na``
+        must all be >= 0, then ``nb`` pairs (b1 rows, then b2 rows) need one of each pair >= 0.
+        A fast test only: where it fails, :meth:`_wanted` decides (equalities, exact logic)."""
+        n, ns = self._n, self.dl.n_state
+        a_rows: list[FloatArray] = []
+        b1: list[FloatArray] = []
+        b2: list[FloatArray] = []
+
+        def row(g: FloatArray | None = None, gd: FloatArray | None = None,
+                const: float = 0.0) -> FloatArray:
+            r = np.zeros(ns)
+            if g is not None:
+                r[:n] = g
+            if gd is not None:
+                r[n: 2 * n] = gd
+            r[-1] = const
+            return r
+
+        nc, nsp = self._nc, self._ns
+        for i, (k, c, h) in enumerate(self._cl):
+            g = self._gx[i]
+            side = regime[i]
+            if side == 1:  # x - h >= 0 and k (x - h) + c xd >= 0
+                a_rows += [row(g, None, -h), row(k * g, c * g, -k * h)]
+            elif side == -1:  # -x - h >= 0 and -(k (x + h) + c xd) >= 0
+                a_rows += [row(-g, None, -h), row(-k * g, -c * g, -k * h)]
+            else:  # (h - x >= 0 or -f+ >= 0) and (x + h >= 0 or f- >= 0)
+                b1 += [row(-g, None, h), row(g, None, h)]
+                b2 += [row(-k * g, -c * g, k * h), row(k * g, c * g, k * h)]
+        for i, knee in enumerate(self._knee):
+            g = self._gs[i]
+            seg = regime[nc + i]
+            if seg == 0:
+                a_rows += [row(-g, None, knee), row(g, None, knee)]
+            else:
+                a_rows.append(row(seg * g, None, -knee))
+        for i, st in enumerate(regime[nc + nsp:]):
+            if st:
+                w = np.zeros(n)
+                w[self.dl.friction[i].dof] = st
+                a_rows.append(row(None, w))
+            else:  # |hold| <= F_s
+                fs = self._fs[i]
+                a_rows += [-hold[i] + row(const=fs), hold[i] + row(const=fs)]
+        rows = a_rows + b1 + b2
+        mat = np.array(rows).reshape(len(rows), ns)
+        return mat, len(a_rows), len(b1)
 
     def phi(self, idx: int, quanta: int) -> FloatArray:
         """``[expm(A d); Q expm(A d)]`` for a dyadic block d = quanta * q (cached): one product
@@ -139,7 +190,7 @@ class Stepper:
                     base.append(base[-1] @ base[-1])
                 self._phi_state[idx] = base
             e = base[quanta.bit_length() - 1]
-            m = np.vstack((e, self._q @ e))
+            m = np.vstack((e, self._q @ e, self._checks[idx][0] @ e))
             self._phi[key] = m
         return m
 
@@ -207,6 +258,7 @@ class Stepper:
         self._phi.clear()
         self._phi_state.clear()
         self._hold.clear()
+        self._checks.clear()
         ts: list[float] = []
         zs: list[FloatArray] = []
         keys: list[int] = []
@@ -235,10 +287,19 @@ class Stepper:
                 zs.append(z)
                 keys.append(idx)
                 nz = self.dl.n_state
+                nq = nz + len(self._q)
+                _, na, nb = self._checks[idx]
                 while True:
                     zy = self.phi(idx, size) @ z
                     z_try = zy[:nz]
-                    wanted = self._wanted(z_try, regime, idx, zy[nz:].tolist())
+                    v = zy[nq:].tolist()  # Python floats: cheaper than numpy reductions
+                    ok = min(v[:na], default=0.0) >= 0.0 and all(
+                        x >= 0.0 or y >= 0.0 for x, y in zip(v[na: na + nb], v[na + nb:],
+                                                             strict=True))
+                    if ok:
+                        wanted = regime
+                        break
+                    wanted = self._wanted(z_try, regime, idx, zy[nz:nq].tolist())
                     if wanted == regime:
                         break
                     if size == 1:
