@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--experiment", choices=sorted(EXPERIMENTS), default="mass-release-2",
                    help="test to emulate (default: %(default)s)")
     p.add_argument("--seed", type=seed_int, default=0,
-                   help="seed of the hidden plant perturbation and the sensor model "
+                   help="rig number (0: the nominal rig; others a seeded spread) and sensor seed "
                         "(default: %(default)s)")
     p.add_argument("--pre", type=float_in(0.0, MAX_EMULATED_PHASE_S), default=None, metavar="S",
                    help="hold time before the release (default: 2 s; rocking: the rocking "
