@@ -1,4 +1,5 @@
-"""Play an MCAP recording's raw frames onto any python-can bus with the original timing.
+"""Play a recording's raw frames (MCAP or any CAN log python-can reads) onto any python-can bus
+with the original timing.
 
 Like ``canplayer`` and ``ros2 bag play``: ``rate`` factor, ``loop``, ``start_offset_s``,
 ``duration_s`` and an id filter. Scheduling is absolute: frame k is due at
@@ -20,16 +21,16 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Collection, Generator, Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Collection, Generator, Iterable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import can
 import numpy as np
 
+from daq.canfilter import CanFilters
 from daq.errors import BusError, ConfigError
-from daq.mcapio import iter_raw
 from daq.readers import open_source
 from daq.schema import RAW_TOPIC, RawFrame
 
@@ -43,6 +44,8 @@ class PlayConfig:
     duration_s: float | None = None
     include_ids: frozenset[int] | None = None
     exclude_ids: frozenset[int] = frozenset()
+    #: python-can style id filters (``--filter``), on top of the id lists
+    can_filter: CanFilters = field(default_factory=CanFilters)
     #: busy-wait this long before each frame; 0.2 ms beats 1 ms on a loaded machine, where the
     #: scheduler treats a thread that never sleeps as a CPU hog and preempts it for whole slices
     spin_s: float = 2e-4
@@ -127,7 +130,8 @@ class PlayReport:
 def load_frames(path: str | Path) -> list[RawFrame]:
     """Every raw frame of a recording in file (receive) order, all in memory (tests, tools);
     the player streams instead. RecordingError names the file."""
-    return list(iter_raw(path))
+    with open_source(path) as src:
+        return list(src.frames())
 
 
 def select_frames(frames: Iterable[RawFrame], config: PlayConfig,
@@ -146,6 +150,8 @@ def select_frames(frames: Iterable[RawFrame], config: PlayConfig,
             continue
         if f.arbitration_id in config.exclude_ids:
             continue
+        if config.can_filter and not config.can_filter.matches(f.arbitration_id):
+            continue
         yield f
 
 
@@ -158,6 +164,8 @@ PREFILL_MAX_S = 0.25
 #: decode the next frame only while the next send is at least this far away (one decode
 #: takes 10-40 µs; reading in what would otherwise be the busy-wait keeps up at rate 2)
 READ_SLACK_S = 1e-4
+#: the progress callback is called at most this often (after a send, never before one)
+PROGRESS_INTERVAL_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -181,7 +189,7 @@ class Player:
 
     Parameters
     ----------
-    path : MCAP recording with a ``/can/raw`` channel.
+    path : MCAP recording with a ``/can/raw`` channel, or a CAN log (:func:`open_source`).
     bus : any python-can bus.
     config : rate, loop, offsets and filters.
     """
@@ -220,9 +228,19 @@ class Player:
         self._stop.set()
 
     @property
+    def expected_frames(self) -> int | None:
+        """Frames one play will send when known without reading the file (no filter, offset,
+        duration or loop: every frame of the summary); else None."""
+        c = self.config
+        plain = (c.include_ids is None and not c.exclude_ids and c.start_offset_s == 0
+                 and c.duration_s is None and not c.loop)
+        return self._n_file if plain and self._n_file else None
+
+    @property
     def frames(self) -> list[RawFrame]:
         """Frames of one pass after the filters (error frames included), read into memory."""
-        return list(select_frames(iter_raw(self.path), self.config, self._t0))
+        with open_source(self.path) as src:
+            return list(select_frames(src.frames(), self.config, self._t0))
 
     def _why_empty(self) -> str:
         cfg = self.config
@@ -232,8 +250,12 @@ class Player:
                     f"({span_s:.3f} s of frames)")
         return "the id filter and the time window select no frame"
 
-    def run(self) -> PlayReport:
-        """Play (blocking) and report the timing error."""
+    def run(self, progress: Callable[[int], None] | None = None) -> PlayReport:
+        """Play (blocking) and report the timing error.
+
+        ``progress`` is called with the number of frames sent since its last call, right after
+        a send, at most every ``PROGRESS_INTERVAL_S`` of wall clock, and once at the end (a
+        bar's ``update``; :attr:`expected_frames` is its total when known)."""
         cfg = self.config
         errors: list[float] = []
         clock = time.perf_counter
@@ -244,7 +266,7 @@ class Player:
         self._realtime = old_policy is not None
         wall0 = clock()
         try:
-            loops, stopped, end = self._play(errors)
+            loops, stopped, end = self._play(errors, progress)
         finally:
             if old_policy is not None:
                 leave_realtime(old_policy)
@@ -272,7 +294,8 @@ class Player:
             startup_s=startup,
         )
 
-    def _play(self, errors: list[float]) -> tuple[int, bool, _PassEnd]:
+    def _play(self, errors: list[float],
+              progress: Callable[[int], None] | None) -> tuple[int, bool, _PassEnd]:
         """The scheduler loop; appends each frame's timing error, returns (passes, stopped,
         what the first pass held)."""
         cfg = self.config
@@ -283,7 +306,8 @@ class Player:
         loops = 0
         first_pass: _PassEnd | None = None
         start: float | None = None
-        sent = 0
+        sent = told = 0  # frames sent; of them, told to the progress callback
+        next_tick = 0.0
         look: deque[tuple[can.Message, float] | _PassEnd] = deque()
         source = self._schedule()
         more = True
@@ -352,8 +376,13 @@ class Player:
                     raise BusError(f"play of {self.path}: send of "
                                    f"0x{msg.arbitration_id:X} failed: {exc}") from exc
                 sent += 1
+                if progress is not None and now >= next_tick:
+                    progress(sent - told)
+                    told, next_tick = sent, now + PROGRESS_INTERVAL_S
         finally:
             source.close()
+            if progress is not None and sent > told:
+                progress(sent - told)
 
     def _schedule(self) -> Generator[tuple[can.Message, float] | _PassEnd, None, None]:
         """(message, due offset in s) per playable frame, then a :class:`_PassEnd`, per pass;
@@ -369,10 +398,11 @@ class Player:
                 if self._t0 is not None:  # cut by time before decoding: an offset costs nothing
                     lo = self._t0 + round(cfg.start_offset_s * 1e9)
                     hi = None if cfg.duration_s is None else lo + round(cfg.duration_s * 1e9)
-                inc, exc = cfg.include_ids, cfg.exclude_ids
+                inc, exc, flt = cfg.include_ids, cfg.exclude_ids, cfg.can_filter
                 for t_ns, msg in src.bus_frames(lo, hi):
                     if (inc is not None and msg.arbitration_id not in inc) or \
-                            msg.arbitration_id in exc:
+                            msg.arbitration_id in exc or \
+                            (flt and not flt.matches(msg.arbitration_id)):
                         continue
                     selected += 1
                     if msg.is_error_frame:

@@ -20,15 +20,19 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("rigtwin.commands.simulate", "simulate a registered experiment"),
     "model": ("rigtwin.commands.model", "export a model for independent checking"),
     "record": ("rigtwin.commands.record", "record CAN traffic to MCAP (optionally triggered)"),
-    "play": ("rigtwin.commands.play", "play an MCAP recording onto a CAN bus"),
+    "play": ("rigtwin.commands.play", "play a recording (MCAP or CAN log) onto a CAN bus"),
     "emulate": ("rigtwin.commands.emulate", "put an emulated rig test on a CAN bus"),
     "recover": ("rigtwin.commands.recover", "rebuild a truncated MCAP recording"),
-    "export": ("rigtwin.commands.export", "export an MCAP recording to candump/asc/blf/csv"),
-    "info": ("rigtwin.commands.info", "summarise an MCAP recording"),
+    "export": ("rigtwin.commands.export",
+               "export a recording's frames (candump/asc/blf/csv/trc/db) or signals (csv/parquet)"),
+    "import": ("rigtwin.commands.importlog",
+               "import CAN logs (asc, blf, candump, csv, trc, db, mf4) to MCAP"),
+    "info": ("rigtwin.commands.info", "summarise a recording (MCAP or CAN log)"),
     "replay": ("rigtwin.commands.replay",
                "run the twin against a recording: dashboard (.rrd), report, summary"),
     "live": ("rigtwin.commands.live", "record a live test and run the twin and dashboard in step"),
     "view": ("rigtwin.commands.view", "open a dashboard .rrd (native, or web on 127.0.0.1)"),
+    "completion": ("rigtwin.commands.completion", "print a bash/zsh/tcsh completion script"),
 }
 
 

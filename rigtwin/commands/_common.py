@@ -7,9 +7,13 @@ import argparse
 import math
 import sys
 from collections.abc import Callable
-from typing import TypeVar
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from rigtwin.errors import RigtwinError
+
+if TYPE_CHECKING:
+    from twin.analysis.rigfile import RigDescription
 
 # Upper bounds shared by several commands (documented in the options' help and README).
 MAX_WALL_S = 1e7  # a wait of ~115 days; beyond, threading's timeouts overflow
@@ -106,3 +110,48 @@ mass_kg = float_in(0.0, 1000.0, name="mass_kg")
 chunk_seconds = float_in(0.0, 1.0, lo_open=True, name="chunk_seconds")
 trigger_pre_seconds = float_in(0.0, MAX_TRIGGER_S, name="trigger_pre_seconds")
 trigger_post_seconds = float_in(0.0, MAX_TRIGGER_S, lo_open=True, name="trigger_post_seconds")
+
+
+def add_dbc_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--dbc FILE``: the DBC decoding a python-can log's frames (default: the shipped one)."""
+    parser.add_argument("--dbc", type=Path, default=None, metavar="FILE",
+                        help="DBC decoding the frames of a CAN log (default: the shipped rig "
+                             "DBC; an MCAP recording carries its own decoded signals)")
+
+
+def add_filter_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--filter ID:MASK[,...]``: python-can's CAN id filters (``ID~MASK`` inverts)."""
+    parser.add_argument("--filter", action="append", default=None, metavar="ID:MASK",
+                        dest="can_filter",
+                        help="keep only frames with id & MASK == ID & MASK (hex, python-can "
+                             "syntax; ID~MASK keeps the others); comma-separated or repeated: "
+                             "any match keeps a frame")
+def add_rig_argument(p: argparse.ArgumentParser) -> None:
+    """``--rig RIG.toml``: the rig description file (twin.analysis.rigfile); it names its DBC,
+    so it stands for ``--dbc`` too."""
+    p.add_argument("--rig", type=Path, default=None, metavar="RIG.toml",
+                   help="rig description file: its DBC and which signal is which measurement, "
+                        "gauge calibration, sample rates (default: the shipped rig)")
+
+
+def rig_dbc(rig: Path | None, dbc: Path | None = None) -> Path | None:
+    """The DBC a command decodes with: ``--dbc`` if given, else the rig file's, else None (the
+    shipped one). Loads and validates the rig file (a TwinError naming file and key)."""
+    if dbc is not None or rig is None:
+        return dbc
+    from twin.analysis.rigfile import load_rig  # lazy: only commands given --rig need twin
+
+    return load_rig(rig).dbc_path
+
+
+def rig_trigger_fields(rig: RigDescription | None,
+                       threshold_m_per_s2: float | None = None) -> dict[str, Any]:
+    """TriggerConfig keyword arguments naming the rig's magnet/bar-accel signals (none for
+    the shipped rig); ``accel_threshold_m_per_s2`` in the recorded signal's unit."""
+    if rig is None:
+        return {}
+    fields = rig.trigger_fields()
+    scale = float(fields.pop("accel_scale"))
+    if threshold_m_per_s2 is not None:
+        fields["accel_threshold_m_per_s2"] = threshold_m_per_s2 / abs(scale)
+    return fields

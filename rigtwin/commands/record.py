@@ -6,13 +6,17 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from rigtwin.commands._common import (
+    add_filter_argument,
+    add_rig_argument,
     chunk_seconds,
     int_in,
     mass_kg,
     positive_float,
     positive_int,
+    rig_trigger_fields,
     run_reporting_errors,
     test_id_int,
     trigger_post_seconds,
@@ -27,6 +31,12 @@ examples:
   rigtwin record -c vcan0 -o drop.mcap --trigger any --pre 1 --post 5 \\
       --test-id 12 --experiment drop --mass-left 10 --mass-right 10 --operator kim
   rigtwin record -c vcan0 -o slow.mcap --sample-rate STRAIN=200 --sample-rate ACCEL=200
+  CAN_INTERFACE=virtual CAN_CHANNEL=rig rigtwin record -o t.mcap --filter 100:700
+
+Without -i (and no --config) the bus comes from python-can's configuration as
+'python -m can.logger' takes it (CAN_INTERFACE/CAN_CHANNEL/CAN_BITRATE, ~/.canrc),
+else socketcan vcan0. --filter ID:MASK keeps the frames python-can's filter passes (in the
+kernel on socketcan; ID~MASK inverts).
 
 Without --trigger everything is recorded until SIGINT/SIGTERM or --duration. With --trigger the
 recorder arms on the torsion-bar release (magnet falling edge in RIG_STATUS, 'release'), on the
@@ -55,10 +65,13 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_bus_arguments(p)
+    add_filter_argument(p)
     p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.mcap",
                    help="output MCAP file")
     add_force_argument(p, "recordings (OUT and, with --trigger, OUT-NNN.mcap)")
-    p.add_argument("--dbc", type=Path, default=None, help="DBC file (default: dbc/rig.dbc)")
+    p.add_argument("--dbc", type=Path, default=None,
+                   help="DBC file (default: the rig file's, else dbc/rig.dbc)")
+    add_rig_argument(p)
     p.add_argument("--duration", type=wall_seconds, default=None, metavar="S",
                    help="stop after S seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--sample-rate", action="append", default=[], metavar="MSG=HZ",
@@ -114,13 +127,25 @@ def _run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise ConfigError(f"--duration must be > 0 s, got {args.duration}")
     rates = parse_sample_rates(args.sample_rate)
+    rig = None
+    if args.rig is not None:
+        from twin.analysis.rigfile import load_rig  # lazy: only with --rig
+
+        rig = load_rig(args.rig)
+    dbc = args.dbc or DEFAULT_DBC
+    rig_info: dict[str, object] = {}
+    if rig is not None:
+        dbc = args.dbc or rig.dbc_path
+        rates = {**rig.sample_rates_hz, **rates}  # --sample-rate over the rig file
+        rig_info = {"rig": rig.describe()}
     trigger = None
     if args.trigger is not None:
         pre = args.pre if args.pre is not None else ROCKING_PRE_S if (
             args.experiment == "rocking") else 1.0
+        names: dict[str, Any] = {"accel_threshold_m_per_s2": args.accel_threshold,
+                                 **rig_trigger_fields(rig, args.accel_threshold)}
         trigger = TriggerConfig(source=args.trigger, pre_s=pre, post_s=args.post,
-                                mode=args.mode, accel_threshold_m_per_s2=args.accel_threshold,
-                                max_triggers=args.max_triggers)
+                                mode=args.mode, max_triggers=args.max_triggers, **names)
     extra: dict[str, object] = {}
     if args.test_config is not None:
         try:
@@ -132,8 +157,9 @@ def _run(args: argparse.Namespace) -> int:
                         notes=args.notes)
     config = bus_config_from_args(args)
     with RigBus(config, rcvbuf_bytes=args.rcvbuf or None) as bus:
-        extra = {"bus": {k: str(v) for k, v in bus.config.resolve().items()}, **extra}
-        recorder = Recorder(args.output, dbc=args.dbc or DEFAULT_DBC, metadata=meta,
+        extra = {"bus": {k: str(v) for k, v in bus.config.resolve().items()}, **rig_info,
+                 **extra}
+        recorder = Recorder(args.output, dbc=dbc, metadata=meta,
                             trigger=trigger, sample_rates_hz=rates, channel=bus.channel,
                             config=extra, chunk_interval_s=args.chunk_interval,
                             force=args.force)

@@ -9,6 +9,8 @@ PNG report (``--report``) and a copy of the MCAP with the simulated channels (``
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import math
 import sys
@@ -16,17 +18,31 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from tqdm import tqdm
+
 from daq.errors import DaqError
 from daq.outputs import add_force_argument
-from rigtwin.commands._common import run_reporting_errors
+from rigtwin.commands._common import (
+    add_dbc_argument,
+    add_rig_argument,
+    float_in,
+    mass_kg,
+    run_reporting_errors,
+)
+from rigtwin.commands._progress import progress_bar
 from twin.analysis.testrun import TWIST_CHANNELS, TestRun
 from twin.errors import TwinError
 
 if TYPE_CHECKING:
+    from twin.analysis.testsheet import TestFacts
     from twin.views.replay_files import ReplayRequest
 
+
+class UsageError(TwinError):
+    """Options that do not go together (exit 2)."""
+
 EPILOG = """\
-outputs (beside the recording unless a path is given):
+outputs (beside the recording, or in --out-dir, unless a path is given):
   REC.summary.json   metrics, calibration and set-up (always)
   REC.rrd            --rrd: open with 'rerun REC.rrd'
   REC.report.png     --report: overlays, gaps, per-cycle frequency and damping
@@ -38,6 +54,15 @@ examples:
   rigtwin replay rec.mcap --calibration gauges.toml --write-sim out.mcap
   rigtwin replay rec.mcap --save-calibration gauges.toml   # keep the load-step gains
   rigtwin replay drops/*.mcap --report                       # a series of tests, one table
+  rigtwin replay /data/rec.mcap --rrd --out-dir .            # outputs in the current directory
+  rigtwin replay test.blf --dbc amps.dbc --report            # a CAN log, decoded on the fly
+  rigtwin replay drop.mcap --rig myrig.toml --mass-kg 20 --arm-m 0.6 --experiment mass-release-2
+  rigtwin replay drops/*.mcap --rig myrig.toml --sheet tests.csv   # a rig without status
+
+A rig without a status message: --mass-kg/--arm-m/--experiment/--test-id or a --sheet row
+(file,test_id,mass_left_kg,mass_right_kg,arm_length_m,experiment) give what the rig does not
+report (they win over the recording; the command line over the sheet); the release is found
+from the bar accelerometers or the strain step. The output says where each figure came from.
 """
 
 
@@ -53,21 +78,37 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("recordings", type=Path, nargs="+", metavar="REC.mcap",
-                   help="MCAP recording(s) made by 'rigtwin record' or 'rigtwin live'; with "
+    p.add_argument("recordings", type=Path, nargs="+", metavar="REC",
+                   help="MCAP recording(s) made by 'rigtwin record' or 'rigtwin live', or CAN "
+                        "logs (.blf .asc .log .csv .trc .db .mf4, decoded with --dbc); with "
                         "several, each gets its outputs beside it and a table compares them")
+    add_dbc_argument(p)
     p.add_argument("--rrd", nargs="?", type=Path, const=True, default=None, metavar="OUT.rrd",
                    help="write the Rerun recording with the dashboard blueprint")
     p.add_argument("--report", nargs="?", type=Path, const=True, default=None,
                    metavar="OUT.png", help="write the PNG report")
     p.add_argument("--write-sim", nargs="?", type=Path, const=True, default=None,
                    metavar="OUT.mcap", help="write a copy of the MCAP with simulated channels")
+    p.add_argument("-o", "--out-dir", type=Path, default=None, metavar="DIR",
+                   help="write the default-named outputs (REC.summary.json, REC.rrd, ...) to DIR "
+                        "(created if missing) instead of beside each recording")
     p.add_argument("--summary", type=Path, default=None, metavar="OUT.json",
                    help="where the JSON summary goes (default: REC.summary.json)")
     p.add_argument("--calibration", type=Path, default=None, metavar="FILE",
                    help="gauge calibration file (TOML/JSON); default: gains from the load step")
     p.add_argument("--save-calibration", type=Path, default=None, metavar="FILE",
                    help="write the calibration used to FILE (reuse it with --calibration)")
+    add_rig_argument(p)
+    p.add_argument("--mass-kg", type=mass_kg, nargs="+", default=None, metavar="KG",
+                   help="released mass per side (one value: both sides; two: left right)")
+    p.add_argument("--arm-m", type=float_in(0.0, 10.0, lo_open=True, name="arm_m"),
+                   default=None, metavar="M", help="load arm length")
+    p.add_argument("--experiment", default=None, metavar="NAME",
+                   help="registered experiment of the test (mass-release-1, mass-release-2, "
+                        "rocking, ...)")
+    p.add_argument("--test-id", default=None, metavar="ID", help="test id for the outputs")
+    p.add_argument("--sheet", type=Path, default=None, metavar="FILE.csv",
+                   help="test sheet with a row per recording (see below)")
     p.add_argument("--model", default="rig", help="registered model (default: %(default)s)")
     p.add_argument("--params", type=Path, default=None, metavar="FILE",
                    help="model parameter file (default: the shipped fitted one)")
@@ -79,7 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "marked in the summary, report and dashboard")
     p.add_argument("--json", action="store_true", help="print the summary JSON to stdout")
     add_force_argument(p, "outputs (summary, --rrd, --report, --write-sim, --save-calibration)")
-    p.add_argument("-q", "--quiet", action="store_true", help="print only errors")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="print only errors (and no progress bar over a series)")
     return p
 
 
@@ -90,8 +132,10 @@ def print_comparison(run: TestRun) -> None:
     print(f"test {run.test_id} ({run.experiment}) from {run.source}")
     masses = setup.get("masses_kg")
     if masses:
-        print(f"  masses {masses[0]:.1f} / {masses[1]:.1f} kg, arm "
-              f"{setup.get('arm_length_m', float('nan')):.2f} m, model {run.model}")
+        print(f"  masses {_f(masses[0], 1)} / {_f(masses[1], 1)} kg, arm "
+              f"{_f(setup.get('arm_length_m'))} m, model {run.model}")
+    for line in provenance_lines(setup.get("provenance") or {}, run.calibration):
+        print("  " + line)
     fm = cmp.first_mode if cmp else None
     meas = fm.measured if fm else None
     sim = fm.simulated if fm else None
@@ -121,6 +165,37 @@ def print_comparison(run: TestRun) -> None:
               f"{_f(d and d.first_separation_t_s, 3)} s")
 
 
+#: provenance values that are the shipped rig's own way of knowing (nothing assumed)
+_RECORDED = ("RIG_STATUS", "metadata")
+
+
+def provenance_lines(prov: dict[str, str], calibration: dict[str, Any]) -> list[str]:
+    """Where the figures came from, when anything was given, assumed or not recorded (the
+    shipped rig's recordings print nothing extra), and the calibration's source."""
+    out: list[str] = []
+    figures = {k: v for k, v in prov.items() if k not in ("release", "rig", "timing")}
+    given = {k: v for k, v in figures.items()
+             if v not in _RECORDED and not v.startswith(("guessed", "not given"))}
+    if given:
+        out.append("given: " + "; ".join(f"{k} from {v}" for k, v in given.items()))
+    missing = [f"{k} ({v.partition('(')[2].rstrip(')') or 'none'})"
+               for k, v in figures.items() if v.startswith("not given")]
+    if missing and not prov.get("rig", "").endswith("shipped.toml"):
+        out.append("not recorded or given, assumed: " + ", ".join(missing))
+    rel = prov.get("release", "")
+    if "searched" in rel or (rel and not rel.startswith("bar accelerometer")):
+        out.append(f"release: {rel}")
+    if prov.get("timing"):
+        out.append(f"timing: {prov['timing']}")
+    info = calibration.get("info") or {}
+    foreign = "rig" in prov and not prov["rig"].endswith("shipped.toml")
+    if info.get("method") == "rig file" or foreign:
+        out.append(f"rig file: {prov.get('rig', '?')}")
+        dep = " (model-dependent)" if info.get("model_dependent") else ""
+        out.append(f"calibration: {calibration.get('source', '?')}{dep}")
+    return out
+
+
 def _f(x: Any, nd: int = 2) -> str:
     return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) \
         else f"{float(x):.{nd}f}"
@@ -139,8 +214,20 @@ def request_from_args(args: argparse.Namespace, rec: Path) -> ReplayRequest:
         recording=rec, rrd=args.rrd, report=args.report, write_sim=args.write_sim,
         summary=args.summary, calibration=args.calibration,
         save_calibration=args.save_calibration, model=args.model, params=args.params,
-        solver=args.solver, allow_gaps=args.allow_gaps, force=args.force,
+        solver=args.solver, allow_gaps=args.allow_gaps, force=args.force, dbc=args.dbc,
+        out_dir=args.out_dir, rig=args.rig, facts=facts_from_args(args), sheet=args.sheet,
     )
+
+
+def facts_from_args(args: argparse.Namespace) -> TestFacts:
+    """What --mass-kg/--arm-m/--experiment/--test-id say (None where not given)."""
+    from twin.analysis.testsheet import TestFacts  # lazy: as the replay itself
+
+    masses: list[float] = list(args.mass_kg or [])
+    left = masses[0] if masses else None
+    right = masses[-1] if masses else None
+    return TestFacts(source="command line", test_id=args.test_id, mass_left_kg=left,
+                     mass_right_kg=right, arm_length_m=args.arm_m, experiment=args.experiment)
 
 
 def replay_and_print(request: ReplayRequest, *, json_out: bool = False,
@@ -178,13 +265,37 @@ def _series_row(summary: dict[str, Any]) -> str:
             f"{lash.get('final_drive', 0):>6}")
 
 
+def _replay_one(args: argparse.Namespace, rec: Path) -> dict[str, Path]:
+    """Replay one recording of the command line and print what it wrote."""
+    written = replay_and_print(request_from_args(args, rec), json_out=args.json,
+                               quiet=args.quiet)
+    if not args.quiet and not args.json:
+        for kind, path in written.items():
+            print(f"  {kind:<12}{path}")
+        if "rrd" in written:
+            print(f"open the dashboard: rerun {written['rrd']}")
+        if len(args.recordings) > 1:
+            print()
+    return written
+
+
+def _emit(text: str) -> None:
+    if text:
+        with tqdm.external_write_mode():
+            sys.stdout.write(text)
+            sys.stdout.flush()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return run_reporting_errors("replay", lambda: _run(args), also=(OSError,))
+    return run_reporting_errors("replay", lambda: _run(args), also=(OSError,),
+                                usage=(UsageError,))
 
 
 def _run(args: argparse.Namespace) -> int:
     recordings: list[Path] = args.recordings
+    if args.mass_kg is not None and len(args.mass_kg) > 2:
+        raise UsageError("--mass-kg takes one value (both sides) or two (left right)")
     if len(recordings) > 1:
         explicit = [name for name in ("rrd", "report", "write_sim")
                     if isinstance(getattr(args, name), Path)]
@@ -192,27 +303,41 @@ def _run(args: argparse.Namespace) -> int:
         if explicit:
             flags = ", ".join("--" + n.replace("_", "-") for n in explicit)
             print(f"rigtwin replay: error: {flags} with a path needs a single recording "
-                  "(with several, outputs go beside each)", file=sys.stderr)
+                  "(with several, outputs go beside each or into --out-dir)", file=sys.stderr)
             return 2
+    if args.out_dir is not None:
+        try:
+            args.out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise DaqError(f"{args.out_dir}: cannot create the --out-dir directory: "
+                           f"{exc.strerror}") from exc
+    logs = [r for r in recordings if r.suffix.lower() != ".mcap"]
+    if args.write_sim is not None and logs:
+        print(f"rigtwin replay: error: --write-sim copies an MCAP recording, {logs[0]} is not "
+              f"one; 'rigtwin import {logs[0]}' makes it one", file=sys.stderr)
+        return 2
     failed = 0
     rows: list[str] = []
-    for rec in recordings:
-        try:
-            written = replay_and_print(request_from_args(args, rec), json_out=args.json,
-                                       quiet=args.quiet)
-        except (DaqError, TwinError, OSError) as exc:  # the next recording still runs
-            print(f"rigtwin replay: error: {exc}", file=sys.stderr)
-            failed += 1
-            continue
-        if not args.quiet and not args.json:
-            for kind, path in written.items():
-                print(f"  {kind:<12}{path}")
-            if "rrd" in written:
-                print(f"open the dashboard: rerun {written['rrd']}")
-            if len(recordings) > 1:
-                print()
-        if len(recordings) > 1:
-            rows.append(_series_row(json.loads(written["summary"].read_text())))
+    series = len(recordings) > 1
+    # a bar over a series only; one replay's text goes out above it, whole (tqdm clears and
+    # redraws the bar around it)
+    with progress_bar("replay", total=len(recordings), unit="rec",
+                      quiet=args.quiet or not series) as advance:
+        for rec in recordings:
+            text = io.StringIO()
+            try:
+                with contextlib.redirect_stdout(text):
+                    written = _replay_one(args, rec)
+            except (DaqError, TwinError, OSError) as exc:  # the next recording still runs
+                _emit(text.getvalue())
+                print(f"rigtwin replay: error: {exc}", file=sys.stderr)
+                failed += 1
+                advance(1)
+                continue
+            _emit(text.getvalue())
+            if series:
+                rows.append(_series_row(json.loads(written["summary"].read_text())))
+            advance(1)
     if rows and not args.quiet and not args.json:
         print(f"{'test':>6} {'experiment':<16}{'m_L kg':>8}{'m_R kg':>8}{'f1 meas':>9}"
               f"{'f1 nat':>9}{'model':>8}{'NRMSE':>8}{'pawl':>6}{'FD':>6}")

@@ -5,21 +5,8 @@
 sorted by time), the recorder's events, the test metadata, the masses and arm length of the test
 and the release instant.
 
-Release time. The recorder marks the release from the 50 Hz RIG_STATUS magnet falling edge, so
-its ``release``/``trigger`` event can be up to one status period (20 ms) late. The release is
-refined from the 2 kHz data (:func:`refine_release`):
-
-* bar-end accelerometers: the bar springs back the instant the magnet lets go, a step of tens of
-  m/s^2 in one sample. The first sample whose step from its predecessor exceeds a threshold
-  (a multiple of the robust noise of the sample-to-sample differences before the search window)
-  is the first one after the release; the release is put halfway between it and its
-  predecessor (the best estimate of an instant known to lie in that interval).
-* strain departure (used when no bar accelerometer is recorded or no onset is found): after a
-  load step the twist leaves its pre-release level quadratically in time (constant initial
-  acceleration), so ``sqrt(|strain - level|)`` grows linearly; a line fitted to it over the first
-  few ms after the departure, extrapolated back to zero, gives the release.
-
-Both estimates and the raw status-edge time are kept (:attr:`MeasuredTest.release_estimates_ns`,
+The release instant is refined from the 2 kHz data (:mod:`twin.analysis.release`); the
+estimates and the raw status-edge time are kept (:attr:`MeasuredTest.release_estimates_ns`,
 :attr:`MeasuredTest.release_raw_t_ns`).
 """
 
@@ -40,18 +27,31 @@ from daq.errors import RecordingError
 from daq.mcapio import Event
 from daq.readers import open_source
 from daq.source import DataGap, data_gaps
+from twin.analysis.release import (
+    STRAIN_SIGNAL_NAMES,
+    coarse_release_ns,
+    refine_release,
+)
+from twin.analysis.release import accel_onset_ns as accel_onset_ns  # re-exported
+from twin.analysis.release import strain_departure_ns as strain_departure_ns  # re-exported
+from twin.analysis.retime import retime_ns
+from twin.analysis.rigfile import (
+    ACCEL_MESSAGE,
+    STATUS_MESSAGE,
+    STRAIN_MESSAGE,
+    RigDescription,
+    shipped_rig,
+)
 from twin.analysis.testrun import TEST_STATE_ROCKING
+from twin.analysis.testsheet import TestFacts
 from twin.errors import MeasurementError
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 TEST_METADATA = "rigtwin.test"
-STATUS_MESSAGE = "RIG_STATUS"
-STRAIN_MESSAGE = "STRAIN"
-ACCEL_MESSAGE = "ACCEL"
-BAR_ACCEL_SIGNALS: tuple[str, ...] = ("bar_left_m_per_s2", "bar_right_m_per_s2")
-STRAIN_SIGNAL_NAMES: tuple[str, ...] = ("axle_left_mV", "axle_right_mV", "output_shaft_mV")
+# STATUS_MESSAGE, STRAIN_MESSAGE, ACCEL_MESSAGE (imported above) name the canonical layout the
+# blocks are in whatever the rig's DBC (twin.analysis.rigfile); other modules import them here
 MAGNET_SIGNALS: tuple[str, ...] = ("magnet_left", "magnet_right")
 
 
@@ -118,6 +118,10 @@ class MeasuredTest:
     release_estimates_ns: dict[str, int] = field(default_factory=dict)
     #: lost data (skipped chunks, time gaps, dropped frames) overlapping the samples read
     gaps: tuple[DataGap, ...] = ()
+    #: where each figure came from: ``mass_left_kg``, ``mass_right_kg``, ``arm_length_m``,
+    #: ``experiment``, ``test_id`` -> RIG_STATUS, metadata, the command line, a test sheet
+    #: line or "not given"; ``release`` -> the method; ``rig`` -> the rig file
+    provenance: dict[str, str] = field(default_factory=dict)
 
     def block(self, message: str) -> SignalBlock:
         try:
@@ -234,7 +238,8 @@ def _experiment(path: Path, meta: dict[str, str], status: dict[str, float],
     if max(masses) > 0:
         return "mass-release-2" if max(masses) >= 12.5 else "mass-release-1"
     raise MeasurementError(f"{path}: cannot tell the experiment (no 'experiment' metadata, "
-                           "no masses and no rocking state in RIG_STATUS)")
+                           "no masses and no rocking state in RIG_STATUS; replay takes it "
+                           "from --experiment or --sheet)")
 
 
 #: the analysis window read around the recorded release: rocking needs its pre-trigger time
@@ -244,11 +249,23 @@ ANALYSIS_POST_S = 10.0
 
 
 def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
-                  post_s: float = ANALYSIS_POST_S) -> MeasuredTest:
+                  post_s: float = ANALYSIS_POST_S, rig: RigDescription | None = None,
+                  facts: TestFacts | None = None,
+                  dbc: str | Path | None = None) -> MeasuredTest:
     """Read a rig recording into a :class:`MeasuredTest`.
 
     Only the samples from ``pre_s`` before to ``post_s`` after the recorded release are read
     (for MCAP, only the chunks holding them), so memory follows the window, not the file.
+    A CAN log (BLF, ASC, candump...) is decoded on the fly with ``dbc`` (default: the rig
+    file's DBC, else the shipped one).
+
+    ``rig`` says which recorded signal is which measurement (default: the shipped rig); the
+    blocks come out in the canonical layout (:meth:`RigDescription.canonical_blocks`).
+    ``facts`` are what the operator gives (masses, arm, experiment, test id): they win over
+    the recording. Where each figure came from is in :attr:`MeasuredTest.provenance`. With no
+    release event and no magnet edge (a rig without a status message), the release is searched
+    in the whole recording: the bar-accelerometer knock, else the strain step
+    (:func:`coarse_release_ns`), then refined as usual.
 
     Raises
     ------
@@ -257,16 +274,30 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
         samples, or no release can be found.
     """
     p = Path(path)
+    rig = rig or shipped_rig()
+    facts = facts or TestFacts()
+    searched = False
     try:
-        with open_source(p) as src:
+        with open_source(p, dbc=dbc if dbc is not None else rig.dbc_path) as src:
             events = tuple(src.events())
             records = src.metadata()
             status = None
             if not any(e.kind in ("release", "trigger") for e in events):
-                status = _blocks(src.samples([STATUS_MESSAGE])).get(STATUS_MESSAGE)
-            raw_ns, trigger_ns = _raw_release_ns(p, events, status)
+                status = _read(src, rig, STATUS_MESSAGE).get(STATUS_MESSAGE)
+            if _has_release(events, status):
+                raw_ns, trigger_ns = _raw_release_ns(p, events, status)
+            else:
+                if facts.experiment == "rocking":
+                    raise MeasurementError(
+                        f"{p}: no release event and no magnet edge: the hands-off of a "
+                        "rocking test cannot be found in the data")
+                raw_ns, trigger_ns = coarse_release_ns(p, _read(src, rig, ACCEL_MESSAGE),
+                                                       _read(src, rig, STRAIN_MESSAGE)), None
+                searched = True
             lo, hi = raw_ns - round(pre_s * 1e9), raw_ns + round(post_s * 1e9)
-            blocks = _blocks(src.samples(start_ns=lo, end_ns=hi))
+            raw_blocks = _blocks(src.samples(start_ns=lo, end_ns=hi))
+            timing = _retime(raw_blocks, rig)
+            blocks = rig.canonical_blocks(raw_blocks)
     except RecordingError as exc:
         raise MeasurementError(f"{p}: cannot read the recording: {exc}") from exc
     if STRAIN_MESSAGE not in blocks or blocks[STRAIN_MESSAGE].t_ns.size < 16:
@@ -281,20 +312,100 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
     meta = _flat_metadata(records)
     status = blocks.get(STATUS_MESSAGE)
     st = _status_before(status, raw_ns)
+    reports_masses = rig.has("mass_left") or rig.has("mass_right")
+    none = 0.0 if reports_masses else math.nan  # NaN: the experiment's own default
+    prov: dict[str, str] = {}
     masses = (
-        _first(st.get("mass_left_kg"), _meta_float(meta, "mass_left_kg"), 0.0),
-        _first(st.get("mass_right_kg"), _meta_float(meta, "mass_right_kg"), 0.0),
+        _given(prov, "mass_left_kg", facts.mass_left_kg, facts.source_of("mass_left_kg"),
+               (st.get("mass_left_kg"), STATUS_MESSAGE),
+               (_meta_float(meta, "mass_left_kg"), "metadata"), none),
+        _given(prov, "mass_right_kg", facts.mass_right_kg, facts.source_of("mass_right_kg"),
+               (st.get("mass_right_kg"), STATUS_MESSAGE),
+               (_meta_float(meta, "mass_right_kg"), "metadata"), none),
     )
-    arm = _first(st.get("arm_length_m"), _meta_float(meta, "arm_length_m"), math.nan)
-    test_id = meta.get("test_id") or (str(int(st["test_id"])) if "test_id" in st else "")
-    experiment = _experiment(p, meta, st, masses)
-    release_ns, method, estimates = refine_release(blocks, raw_ns)
+    arm = _given(prov, "arm_length_m", facts.arm_length_m, facts.source_of("arm_length_m"),
+                 (st.get("arm_length_m"), STATUS_MESSAGE),
+                 (_meta_float(meta, "arm_length_m"), "metadata"), math.nan)
+    if facts.test_id is not None:
+        test_id, prov["test_id"] = facts.test_id, facts.source_of("test_id")
+    elif meta.get("test_id"):
+        test_id, prov["test_id"] = meta["test_id"], "metadata"
+    elif "test_id" in st:
+        test_id, prov["test_id"] = str(int(st["test_id"])), STATUS_MESSAGE
+    else:
+        test_id, prov["test_id"] = "", "not given"
+    if facts.experiment is not None:
+        experiment, prov["experiment"] = facts.experiment, facts.source_of("experiment")
+    else:
+        experiment = _experiment(p, meta, st, masses)
+        prov["experiment"] = ("metadata" if meta.get("experiment", "").strip()
+                              else f"guessed from {STATUS_MESSAGE}")
+    release_ns, method, estimates = refine_release(
+        blocks, raw_ns, raw_label="coarse search" if searched else "status edge")
+    prov["release"] = method + (" (no release event or status edge: searched the whole "
+                                "recording)" if searched else "")
+    prov["rig"] = rig.origin
+    if timing:
+        prov["timing"] = timing
     return MeasuredTest(
         source=str(p), test_id=test_id, experiment=experiment, trigger_t_ns=trigger_ns,
         release_t_ns=release_ns, masses_kg=masses, arm_length_m=arm, blocks=blocks,
         events=events, metadata=meta, release_raw_t_ns=raw_ns, release_method=method,
-        release_estimates_ns=estimates, gaps=gaps,
+        release_estimates_ns=estimates, gaps=gaps, provenance=prov,
     )
+
+
+def _read(src: Any, rig: RigDescription, canonical: str) -> dict[str, SignalBlock]:
+    """Every sample of the messages feeding one canonical message, in the canonical layout."""
+    names = rig.messages(canonical)
+    if not names:
+        return {}
+    return rig.canonical_blocks(_blocks(src.samples(names)))
+
+
+def _retime(blocks: dict[str, SignalBlock], rig: RigDescription) -> str:
+    """Messages with a rate in the rig file and no counter: their receive times replaced by
+    sample times (:func:`twin.analysis.retime.retime_ns`), in place; what was done, as text."""
+    notes = []
+    for name, rate in rig.sample_rates_hz.items():
+        b = blocks.get(name)
+        if b is None or b.t_ns.size < 2:
+            continue
+        counter = b.values.get("counter")
+        if counter is not None and np.isfinite(counter).any():
+            continue  # the codec timed it from its counter
+        r = retime_ns(b.t_ns, rate)
+        blocks[name] = SignalBlock(name, r.t_ns, b.values)
+        notes.append(f"{name} re-timed at {1e9 / r.period_ns:.4f} Hz from receive times "
+                     f"({r.missing} samples missing, latency up to "
+                     f"{r.max_latency_ns / 1e6:.3f} ms)")
+    return "; ".join(notes)
+
+
+def _has_release(events: tuple[Event, ...], status: SignalBlock | None) -> bool:
+    if any(e.kind in ("release", "trigger") for e in events):
+        return True
+    return status is not None and _magnet_edge_ns(status) is not None
+
+
+def _given(prov: dict[str, str], key: str, value: float | None, source: str,
+           *recorded: tuple[float | None, str] | float) -> float:
+    """The operator's value, else the first finite recorded one, else the default (last);
+    where it came from goes into ``prov[key]``."""
+    if value is not None and math.isfinite(value):
+        prov[key] = source
+        return float(value)
+    for item in recorded:
+        if isinstance(item, tuple):
+            v, where = item
+            if v is not None and math.isfinite(v):
+                prov[key] = where
+                return float(v)
+        else:
+            prov[key] = "not given (experiment default)" if math.isnan(item) else \
+                f"not given ({item:g})"
+            return float(item)
+    raise AssertionError("unreachable")  # pragma: no cover
 
 
 def _first(*values: float | None) -> float:
@@ -302,125 +413,6 @@ def _first(*values: float | None) -> float:
         if v is not None and math.isfinite(v):
             return float(v)
     return math.nan
-
-
-# -- release refinement -----------------------------------------------------------------------
-
-#: the status edge lags the release by at most one 50 Hz period; a little margin on both sides
-SEARCH_BEFORE_S = 0.025
-SEARCH_AFTER_S = 0.0025
-BASELINE_S = 0.2
-DEPARTURE_LATE_S = 0.008
-
-
-def _robust_sigma(x: FloatArray) -> float:
-    if x.size == 0:
-        return math.nan
-    return float(1.4826 * np.median(np.abs(x - np.median(x))))
-
-
-def accel_onset_ns(block: SignalBlock, raw_ns: int, signals: Iterable[str] = BAR_ACCEL_SIGNALS,
-                   *, k_sigma: float = 12.0, min_step: float = 20.0) -> int | None:
-    """Release from the bar-accelerometer knock (see module doc), or None if none is found.
-
-    ``min_step`` is in the signal's unit (m/s^2): the knock is tens of m/s^2 in one sample,
-    far above both the noise and any rocking motion.
-    """
-    t = block.t_ns
-    lo = raw_ns - round(SEARCH_BEFORE_S * 1e9)
-    hi = raw_ns + round(SEARCH_AFTER_S * 1e9)
-    best: int | None = None
-    for name in signals:
-        v = block.values.get(name)
-        if v is None:
-            continue
-        d = np.diff(v)
-        base = (t[1:] >= lo - round(BASELINE_S * 1e9)) & (t[1:] < lo)
-        sigma = _robust_sigma(d[base & np.isfinite(d)])
-        thr = max(k_sigma * sigma if math.isfinite(sigma) else 0.0, min_step)
-        cand = np.flatnonzero((t[1:] >= lo) & (t[1:] <= hi) & (np.abs(d) > thr))
-        if cand.size:
-            k = int(cand[0]) + 1  # first sample after the release
-            est = int((t[k - 1] + t[k]) // 2)
-            best = est if best is None else min(best, est)
-    return best
-
-
-def strain_departure_ns(block: SignalBlock, raw_ns: int,
-                        signals: Iterable[str] = STRAIN_SIGNAL_NAMES, *, k_sigma: float = 8.0,
-                        fit_s: float = 0.004) -> int | None:
-    """Release back-extrapolated from the strain departure (median over channels), or None.
-
-    The pre-release level is a straight line fitted over :data:`BASELINE_S` before the search
-    window (so a slow drift is allowed); the departure is the first sample in the window from
-    which |strain - level| stays above ``k_sigma`` noise for 3 samples; ``sqrt(|dev|)`` over
-    ``fit_s`` from there is fitted with a line whose zero is the estimate.
-    """
-    t = block.t_ns
-    lo = raw_ns - round(SEARCH_BEFORE_S * 1e9)
-    hi = raw_ns + round(SEARCH_AFTER_S * 1e9)
-    # a small step needs a few ms to rise out of the noise: look for it a little longer, but
-    # its back-extrapolated start must fall inside the search window
-    hi_seen = hi + round(DEPARTURE_LATE_S * 1e9)
-    base = (t >= lo - round(BASELINE_S * 1e9)) & (t < lo)
-    if base.sum() < 20:
-        return None
-    estimates = []
-    for name in signals:
-        v = block.values.get(name)
-        if v is None:
-            continue
-        tb = (t[base] - lo) * 1e-9
-        coef = np.polyfit(tb, v[base], 1)
-        dev = v - np.polyval(coef, (t - lo) * 1e-9)
-        sigma = _robust_sigma(dev[base])
-        if not sigma > 0:
-            continue
-        above = np.abs(dev) > k_sigma * sigma
-        idx = np.flatnonzero((t >= lo) & (t <= hi_seen) & above)
-        start = next((int(i) for i in idx if i + 2 < t.size and above[i + 1] and above[i + 2]),
-                     None)
-        if start is None:
-            continue
-        sel = (t >= t[start]) & (t <= t[start] + round(fit_s * 1e9))
-        sel &= np.sign(dev) == np.sign(dev[start])
-        if sel.sum() < 3:
-            continue
-        ts = (t[sel] - t[start]) * 1e-9
-        a, b = np.polyfit(ts, np.sqrt(np.abs(dev[sel])), 1)
-        if not a > 0:
-            continue
-        t0 = -b / a  # seconds from the departure sample (negative: before it)
-        est = int(t[start]) + round(t0 * 1e9)
-        if -0.01 < t0 <= 0.0005 and lo <= est <= hi:  # a genuine quadratic onset
-            estimates.append(est)
-    if not estimates:
-        return None
-    return int(np.median(estimates))
-
-
-def refine_release(blocks: dict[str, SignalBlock],
-                   raw_ns: int) -> tuple[int, str, dict[str, int]]:
-    """Refined release time, the method that gave it and every estimate found.
-
-    The accelerometer onset is preferred (the paper's rig triggers from the bar-end
-    accelerometer); the strain departure is the fallback; the raw status edge the last resort.
-    """
-    estimates: dict[str, int] = {"status edge": raw_ns}
-    acc = blocks.get(ACCEL_MESSAGE)
-    if acc is not None:
-        e = accel_onset_ns(acc, raw_ns)
-        if e is not None:
-            estimates["bar accelerometer onset"] = e
-    strain = blocks.get(STRAIN_MESSAGE)
-    if strain is not None:
-        e = strain_departure_ns(strain, raw_ns)
-        if e is not None:
-            estimates["strain departure"] = e
-    for method in ("bar accelerometer onset", "strain departure", "status edge"):
-        if method in estimates:
-            return estimates[method], method, estimates
-    raise AssertionError("unreachable")  # pragma: no cover
 
 
 def describe(m: MeasuredTest) -> dict[str, Any]:
@@ -431,6 +423,7 @@ def describe(m: MeasuredTest) -> dict[str, Any]:
         "release_t_ns": m.release_t_ns, "release_raw_t_ns": m.release_raw_t_ns,
         "release_method": m.release_method,
         "release_estimates_ns": dict(m.release_estimates_ns),
+        "provenance": dict(m.provenance),
         "samples": {k: int(b.t_ns.size) for k, b in m.blocks.items()},
         "metadata": json.loads(json.dumps(m.metadata)),
     }

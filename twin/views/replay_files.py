@@ -23,15 +23,17 @@ from daq.outputs import check_output, claimed_output
 from twin.analysis.calibration import SensorMap, load_sensor_map
 from twin.analysis.measured import load_measured
 from twin.analysis.replay import run_against_twin
+from twin.analysis.rigfile import load_rig
 from twin.analysis.testrun import TWIST_CHANNELS, TestRun
+from twin.analysis.testsheet import TestFacts, load_sheet
 from twin.errors import MeasurementError
 
 
 @dataclass(frozen=True)
 class ReplayRequest:
     """One replay. An output given as True goes beside the recording (``REC.rrd``,
-    ``REC.report.png``, ``REC.sim.mcap``), None is not written; the summary always is
-    (default ``REC.summary.json``)."""
+    ``REC.report.png``, ``REC.sim.mcap``), or into ``out_dir`` when given; None is not
+    written; the summary always is (default ``REC.summary.json``)."""
 
     recording: Path
     rrd: Path | bool | None = None
@@ -45,15 +47,21 @@ class ReplayRequest:
     solver: str = "exact"
     allow_gaps: bool = False  # run across gaps in the analysis window (they are marked)
     force: bool = False  # replace existing outputs
+    out_dir: Path | None = None  # where default-named outputs go; None: beside the recording
+    dbc: Path | None = None  # decodes a CAN log (an MCAP carries its decoded signals)
+    rig: Path | None = None  # rig file; None: the shipped rig
+    facts: TestFacts | None = None  # masses, arm, experiment given on the command line
+    sheet: Path | None = None  # test sheet CSV with a row for the recording
 
     def outputs(self) -> dict[str, Path]:
         """Every file this replay writes, by the option that names it."""
         rec = self.recording
-        outs = {"summary": self.summary or rec.with_name(rec.stem + ".summary.json")}
+        base = rec.parent if self.out_dir is None else Path(self.out_dir)
+        outs = {"summary": self.summary or base / (rec.stem + ".summary.json")}
         for what, value, suffix in (("--rrd", self.rrd, ".rrd"),
                                     ("--report", self.report, ".report.png"),
                                     ("--write-sim", self.write_sim, ".sim.mcap")):
-            path = _beside(rec, value, suffix)
+            path = _default_named(base, rec, value, suffix)
             if path is not None:
                 outs[what] = path
         if self.save_calibration:
@@ -68,11 +76,12 @@ class ReplayResult:
     written: dict[str, Path]  # "summary", "calibration", "rrd", "report", "sim" -> path
 
 
-def _beside(rec: Path, value: Path | bool | None, suffix: str) -> Path | None:
+def _default_named(base: Path, rec: Path, value: Path | bool | None,
+                   suffix: str) -> Path | None:
     if value is None or value is False:
         return None
     if value is True:
-        return rec.with_name(rec.stem + suffix)
+        return base / (rec.stem + suffix)
     return value
 
 
@@ -140,12 +149,17 @@ def replay_to_files(request: ReplayRequest,
     rec = req.recording
     force = req.force
     outs = req.outputs()
-    inputs = [p for p in (rec, req.calibration, req.params) if p is not None]
+    inputs = [p for p in (rec, req.calibration, req.params, req.dbc, req.rig, req.sheet)
+              if p is not None]
     for what, path in outs.items():  # all of them before the (slow) run
         check_output(path, force=force, inputs=inputs, what=what)
     sensor_map = load_sensor_map(req.calibration) if req.calibration else None
     t0 = time.perf_counter()
-    measured = load_measured(rec)
+    rig = load_rig(req.rig) if req.rig else None
+    facts = req.facts or TestFacts()
+    if req.sheet is not None:  # the command line fills in over the sheet
+        facts = facts.merged(load_sheet(req.sheet, rec))
+    measured = load_measured(rec, rig=rig, facts=facts, dbc=req.dbc)
     if measured.gaps:
         release_ns = measured.release_t_ns
         listed = "; ".join(g.format(release_ns) for g in measured.gaps[:3]) + \
@@ -158,7 +172,8 @@ def replay_to_files(request: ReplayRequest,
         if warn is not None:
             warn(f"{rec}: running across {len(measured.gaps)} gap(s): {listed}")
     run = run_against_twin(measured, model=req.model, params_path=req.params,
-                           sensor_map=sensor_map, solver=req.solver)
+                           sensor_map=sensor_map, solver=req.solver,
+                           gauges=dict(rig.gauges) if rig is not None else None)
     written: dict[str, Path] = {}
     summary = _jsonable(run.summary())
     summary["gaps"] = [g.to_json() for g in measured.gaps]
