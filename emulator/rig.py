@@ -1,6 +1,6 @@
 """Rig emulator: puts a realistic mass-release (or rocking) test on any python-can bus in real time.
 
-The test is computed offline first (:class:`emulator.plant.Plant`, hidden perturbed parameters),
+The test is computed offline first (:class:`emulator.plant.Plant`, a rig of its own, seeded),
 then passed through a sensor model and packed into DBC frames; :meth:`RigEmulator.run` streams the
 frame schedule with absolute-time scheduling (``perf_counter``; sleep only, so a recorder thread
 in the same process keeps the GIL) and returns the ground truth: every frame as sent, the
@@ -12,9 +12,11 @@ accelerometer resonance (1.2-1.8 kHz, lightly damped) rung by the magnet release
 impact. The resonance is sampled without an anti-alias filter, as the paper's clipped pinion
 accelerometer was.
 
-Timeline (test time ``t_s``): frames from ``-pre_s`` to ``post_s``; the release is at 0 and falls
-on a RIG_STATUS tick, so the magnet falling edge and the bar-end accelerometer spike mark it to
-within one sample. With ``rate_scale`` < 1 the whole test runs slower on the wire (each frame
+Timeline (test time ``t_s``): frames from ``-pre_s`` to ``post_s``; the RIG_STATUS magnet edge is
+at 0 (on a status tick) and the masses drop at ``SensorParams.status_lead_s`` (default 0, so the
+edge and the bar-end accelerometer spike mark the release to within one sample); the hidden
+truth (:meth:`RigEmulator.ground_truth`) says where. With ``rate_scale`` < 1 the whole test runs
+slower on the wire (each frame
 still carries the next counter and the sample of its real sample time); the recorder then needs
 ``--sample-rate MSG=HZ`` as given by :func:`sample_rate_overrides`.
 """
@@ -29,7 +31,6 @@ import pickle
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -40,11 +41,11 @@ from can.interfaces.virtual import VirtualBus
 from numpy.typing import NDArray
 
 import twin.experiments.definitions
-import twin.model.rig
 from daq.codec import load_dbc
 from daq.errors import BusError, ConfigError
 from daq.play import enter_realtime, leave_realtime
 from daq.schema import DEFAULT_DBC
+from emulator.config import EmulatorConfig, EmulatorReport, SentFrame
 from emulator.faults import (
     FAULT_KINDS,
     UNKNOWN_IDS,
@@ -61,6 +62,7 @@ from emulator.plant import (
     get_experiment,
 )
 from emulator.sensors import SensorParams, damped_ring, pack_frames, quantise
+from emulator.truth import EmulatorTruth, GaugeTruth, plant_truth
 
 FloatArray = NDArray[np.float64]
 
@@ -69,6 +71,7 @@ __all__ = [
     "UNKNOWN_IDS",
     "EmulatorConfig",
     "EmulatorReport",
+    "EmulatorTruth",
     "InjectedFault",
     "RigEmulator",
     "ScheduledFrame",
@@ -78,121 +81,9 @@ __all__ = [
 ]  # fmt: skip
 
 
-@dataclass(frozen=True)
-class EmulatorConfig:
-    experiment: str = "mass-release-2"
-    seed: int = 0
-    pre_s: float = 2.0
-    post_s: float = 5.0
-    rate_scale: float = 1.0
-    faults: tuple[str, ...] = ()
-    test_id: int = 1
-    dbc_path: Path = DEFAULT_DBC
-    sensor: SensorParams = field(default_factory=SensorParams)
-    plant: PlantParams = field(default_factory=PlantParams)
-    channel: str = ""
-    drop_frames: int = 5
-    unknown_burst_frames: int = 20
-    counter_jump: int = 17
-    #: keep computed plans here (keyed by everything they depend on, code included), so a slow
-    #: machine (the QEMU test VM) reuses what the host simulated; None: no cache
-    cache_dir: Path | None = None
-    #: stream from a SCHED_FIFO thread where permitted (the sender mostly sleeps, so this costs
-    #: little CPU), so other load on the machine delays frames less
-    realtime: bool = False
-
-    def __post_init__(self) -> None:
-        for name in ("pre_s", "post_s", "rate_scale"):
-            if not math.isfinite(getattr(self, name)):
-                raise ConfigError(f"{name} must be a finite number, got {getattr(self, name)}")
-        if not self.rate_scale > 0:
-            raise ConfigError(f"rate_scale must be > 0, got {self.rate_scale}")
-        if self.pre_s < 0 or self.post_s <= 0:
-            raise ConfigError(f"pre_s must be >= 0 and post_s > 0 (got {self.pre_s}, "
-                              f"{self.post_s})")
-        for f in self.faults:
-            if f not in FAULT_KINDS:
-                raise ConfigError(f"unknown fault {f!r}; known: {', '.join(FAULT_KINDS)}")
-        if not 0 <= self.test_id <= 65535:
-            raise ConfigError(f"test_id must be 0..65535, got {self.test_id}")
-        get_experiment(self.experiment)
-
-
-@dataclass(frozen=True)
-class SentFrame:
-    frame: ScheduledFrame
-    t_ns: int  # epoch ns just before bus.send
-    error_s: float  # actual - scheduled send time
-
-
-@dataclass(frozen=True)
-class EmulatorReport:
-    config: EmulatorConfig
-    start_t_ns: int  # scheduled epoch time of the first frame
-    release_t_ns: int  # epoch time of test time 0 (magnet falling edge)
-    end_t_ns: int
-    frames: tuple[SentFrame, ...]
-    faults: tuple[InjectedFault, ...]
-    send_error_p50_s: float
-    send_error_p99_s: float
-    send_error_max_s: float
-    completed: bool
-    realtime: bool = False
-
-    @property
-    def stalled(self) -> bool:
-        """Some frame left more than half a counter wrap late: a receiver may then (rightly)
-        count lost wraps, so this run is no ground truth for drop counting."""
-        wrap_s = 256 / (2000.0 * self.config.rate_scale)
-        return self.send_error_max_s > 0.5 * wrap_s
-
-    @property
-    def frames_by_id(self) -> dict[int, int]:
-        out: dict[int, int] = {}
-        for f in self.frames:
-            out[f.frame.arbitration_id] = out.get(f.frame.arbitration_id, 0) + 1
-        return out
-
-    def expected_dropped(self) -> dict[str, int]:
-        out: dict[str, int] = {}
-        for f in self.faults:
-            if f.expected_dropped:
-                out[f.message] = out.get(f.message, 0) + f.expected_dropped
-        return out
-
-    def expected_resets(self) -> dict[str, int]:
-        out: dict[str, int] = {}
-        for f in self.faults:
-            if f.expected_resets:
-                out[f.message] = out.get(f.message, 0) + f.expected_resets
-        return out
-
-    def summary(self) -> dict[str, Any]:
-        return {
-            "experiment": self.config.experiment,
-            "seed": self.config.seed,
-            "test_id": self.config.test_id,
-            "rate_scale": self.config.rate_scale,
-            "frames_sent": len(self.frames),
-            "frames_by_id": {f"0x{k:03X}": v for k, v in sorted(self.frames_by_id.items())},
-            "release_t_ns": self.release_t_ns,
-            "duration_s": (self.end_t_ns - self.start_t_ns) / 1e9,
-            "send_error_s": {"p50": self.send_error_p50_s, "p99": self.send_error_p99_s,
-                             "max": self.send_error_max_s},
-            "faults": [dict(kind=f.kind, t_s=f.t_s, message=f.message, frames=f.frames,
-                            expected_dropped=f.expected_dropped,
-                            expected_unknown=f.expected_unknown,
-                            expected_bad_length=f.expected_bad_length,
-                            expected_resets=f.expected_resets, detail=f.detail)
-                       for f in self.faults],
-            "completed": self.completed,
-            "stalled": self.stalled,
-        }  # fmt: skip
-
-
 @lru_cache(maxsize=8)
 def _hidden_plant(seed: int, params: PlantParams) -> Plant:
-    """One plant per seed, so repeated tests reuse the (slow) offline simulation."""
+    """One plant per seed, so repeated tests reuse the offline simulation."""
     return Plant.hidden(seed, params)
 
 
@@ -225,7 +116,7 @@ class RigEmulator:
     bus : any python-can bus (``virtual`` for tests, socketcan vcan0 on the rig); ``None`` to
         only compute the plan (:attr:`schedule`, :attr:`sensor_values`).
     config : experiment, seed, timing and faults.
-    plant : override the hidden plant (default: seeded perturbation of the twin's rig model).
+    plant : override the hidden plant (default: rig number ``config.seed``, 0 the nominal rig).
     """
 
     def __init__(
@@ -249,6 +140,8 @@ class RigEmulator:
         self._faults: tuple[InjectedFault, ...] = ()
         self.sensor_values: dict[str, dict[str, FloatArray]] = {}
         self.truth: dict[str, PlantOutput] = {}
+        self._gauges: tuple[GaugeTruth, ...] = ()
+        self._accel_delay_s = self.config.sensor.accel_delay_s
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._report: EmulatorReport | None = None
@@ -286,7 +179,8 @@ class RigEmulator:
                 self._schedule = self._build(progress)
                 self._store_cached()
                 return self._schedule
-            self._schedule, self._faults, self.sensor_values = cached
+            (self._schedule, self._faults, self.sensor_values, self._gauges,
+             self._accel_delay_s) = cached
         if progress is not None:
             progress(PLAN_STEPS)
         return self._schedule
@@ -300,13 +194,12 @@ class RigEmulator:
         relevant = (c.experiment, c.seed, c.pre_s, c.post_s, c.faults, c.test_id, c.sensor,
                     c.plant, c.drop_frames, c.unknown_burst_frames, c.counter_jump)
         h.update(repr(relevant).encode())
-        twin_dir = Path(twin.model.rig.__file__).parent
         here = Path(__file__)
+        physics = sorted(here.with_name("physics").glob("*.py"))
         for f in (Path(c.dbc_path), here, here.with_name("plant.py"),
                   here.with_name("sensors.py"), here.with_name("faults.py"),
-                  Path(twin.experiments.definitions.__file__),
-                  twin_dir / "rig.py", twin_dir / "elements.py",
-                  twin_dir / "params" / "rig.toml"):
+                  here.with_name("config.py"), *physics,
+                  Path(twin.experiments.definitions.__file__)):
             with contextlib.suppress(OSError):
                 h.update(f.read_bytes())
         return Path(c.cache_dir) / f"plan-{c.experiment}-{c.seed}-{h.hexdigest()[:16]}.pickle"
@@ -329,7 +222,8 @@ class RigEmulator:
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(f".{os.getpid()}.tmp")
             with open(tmp, "wb") as fh:
-                pickle.dump((self._schedule, self._faults, self.sensor_values), fh)
+                pickle.dump((self._schedule, self._faults, self.sensor_values, self._gauges,
+                             self._accel_delay_s), fh)
             os.replace(tmp, path)
         except OSError:
             pass
@@ -351,19 +245,27 @@ class RigEmulator:
         rates = _rates(self.db)
         frames: list[ScheduledFrame] = []
         # -- STRAIN ------------------------------------------------------------------------
+        # plant time = test time - the drop instant (the status edge is test time 0)
+        drop = s.status_lead_s
         msg = self.db.get_message_by_name("STRAIN")
         k, t = self._grid(rates["STRAIN"])
         delay = s.strain_delay_s * (1.0 + 0.2 * rng.uniform(-1, 1))
-        out = self.plant.simulate(self.test, t - delay)
+        out = self.plant.simulate(self.test, t - delay - drop)
         step(1)
         self.truth["STRAIN"] = out
-        gains = np.array(s.strain_gain_mv_per_rad) * (
-            1.0 + s.strain_gain_spread * rng.uniform(-1, 1, 3)
-        )
+        spread = 1.0 + s.strain_gain_spread * rng.uniform(-1, 1, 3)
+        if self.config.seed == 0:  # the nominal rig has the datasheet gains
+            spread = np.ones(3)
+        gains = np.array(s.strain_gain_mv_per_rad) * spread * np.array(s.bridge_sign)
         offsets = s.strain_offset_mv * rng.standard_normal(3)
         twists = (out.twist_output_shaft_rad, out.twist_axle_left_rad, out.twist_axle_right_rad)
         names = ("output_shaft_mV", "axle_left_mV", "axle_right_mV")
         flags = ("overload_output_shaft", "overload_axle_left", "overload_axle_right")
+        self._gauges = tuple(
+            GaugeTruth(ch, nm, float(g), float(o), s.strain_noise_mv, float(delay))
+            for ch, nm, g, o in zip(("output_shaft", "axle_left", "axle_right"), names, gains,
+                                    offsets, strict=True)
+        )  # fmt: skip
         phys = {
             nm: g * tw + o + s.strain_noise_mv * rng.standard_normal(len(t))
             for nm, g, tw, o in zip(names, gains, twists, offsets, strict=True)
@@ -374,7 +276,8 @@ class RigEmulator:
         msg = self.db.get_message_by_name("ACCEL")
         k, t = self._grid(rates["ACCEL"])
         delay = s.accel_delay_s * (1.0 + 0.2 * rng.uniform(-1, 1))
-        ta = t - delay
+        self._accel_delay_s = float(delay)
+        ta = t - delay - drop  # plant time of each accelerometer sample
         out = self.plant.simulate(self.test, ta)
         step(1)
         self.truth["ACCEL"] = out
@@ -382,7 +285,7 @@ class RigEmulator:
         zeta = s.accel_resonance_damping
         ring = [np.zeros(len(t)) for _ in range(3)]
         # the bar springs back when the magnet lets go: a broadband knock in the direction of
-        # the acceleration step (load removed), plus some ringing of the accelerometer
+        # the acceleration step (load removed, against the masses' pull), plus some ringing
         knock = -self.plant.sign * s.release_shock_m_per_s2
         after = ta > 0
         for ch in (0, 1):
@@ -479,6 +382,29 @@ class RigEmulator:
         )  # fmt: skip
         self._faults = tuple(faults)
         return frames
+
+    def ground_truth(self, report: EmulatorReport | None = None) -> EmulatorTruth:
+        """The hidden truth of this test (plan computed if needed); with the run's ``report``
+        also the epoch times of the status edge and of the true drop."""
+        _ = self.schedule
+        c = self.config
+        lead = c.sensor.status_lead_s
+        release_ns = drop_ns = None
+        if report is not None:
+            release_ns = report.release_t_ns
+            drop_ns = release_ns + round(lead / c.rate_scale * 1e9)
+        return EmulatorTruth(
+            experiment=c.experiment,
+            seed=c.seed,
+            plant=plant_truth(self.plant, self.test, c.post_s),
+            gauges=self._gauges,
+            accel_noise_m_per_s2=c.sensor.accel_noise_m_per_s2,
+            accel_delay_s=self._accel_delay_s,
+            status_edge_t_s=0.0,
+            drop_t_s=lead,
+            release_t_ns=release_ns,
+            drop_t_ns=drop_ns,
+        )
 
     # -- streaming ------------------------------------------------------------------------
     def run(self) -> EmulatorReport:
