@@ -82,7 +82,7 @@ def _reference(model: dict[str, Any], t_eval: np.ndarray) -> np.ndarray:
 
     y0 = np.concatenate([exp["theta0_rad"], exp["omega0_rad_per_s"]])
     sol = solve_ivp(rhs, (0.0, float(t_eval[-1])), y0, method="Radau", t_eval=t_eval,
-                    rtol=1e-9, atol=1e-13, max_step=1e-4, jac=jac)
+                    rtol=1e-8, atol=1e-12, max_step=1e-4, jac=jac)
     assert sol.success, sol.message
     return np.asarray(sol.y[:n])
 
