@@ -20,10 +20,14 @@ from typing import TYPE_CHECKING
 import numba
 import numpy as np
 
+from twin.solvers.exact.regime import FrictionTables
+
 if TYPE_CHECKING:
     from twin.solvers.exact.regime import ExactTables
 
-OK, FULL, CHATTER, BAD_REGIME, STUCK = 0, 1, 2, 3, 4
+OK, FULL, CHATTER, BAD_REGIME, STUCK, NEED = 0, 1, 2, 3, 4, 5
+INFO_SIZE = 9
+_VALID, _FAILED = 1, 0  # ExactTables.valid (anything else: not built yet)
 _TIME_TOL_S = 1e-14
 _MARCH_STEPS = 1_000_000  # per interval; far beyond any real case (steps shrink geometrically)
 _REANCHOR = 64  # output samples between direct exp evaluations of the modal factors
@@ -76,6 +80,18 @@ def _safe_step(ne: int, h: np.ndarray, hp: np.ndarray, m2: np.ndarray) -> float:
 
 
 @numba.njit(cache=True)
+def _holding(ft: FrictionTables, r: int, f: int, theta: np.ndarray, omega: np.ndarray,
+             torque: np.ndarray) -> float:
+    """Torque stuck friction element f needs in regime r (torque: the schedule's)."""
+    n = theta.size
+    s = ft.hold_off[r, f]
+    for k in range(n):
+        s += (ft.hold_map[r, f, k] * theta[k] + ft.hold_map[r, f, n + k] * omega[k]
+              + ft.hold_map[r, f, 2 * n + k] * torque[k])
+    return s
+
+
+@numba.njit(cache=True)
 def run_kernel(
     tables: ExactTables,
     theta0: np.ndarray, omega0: np.ndarray, reg0: int, breaks: np.ndarray,
@@ -83,10 +99,39 @@ def run_kernel(
     theta_out: np.ndarray, omega_out: np.ndarray, ev_t: np.ndarray, ev_fn: np.ndarray,
     ev_reg: np.ndarray, ev_vel: np.ndarray, x_end: np.ndarray, info: np.ndarray,
 ) -> int:
-    """Integrate one run; returns a status code (OK, FULL, CHATTER, BAD_REGIME, STUCK).
+    """:func:`run_loop` without friction elements (info: the first 5 entries)."""
+    nr = tables.valid.size
+    n = theta0.size
+    ft = FrictionTables(np.zeros((nr, 0, 3 * n)), np.zeros((nr, 0)),
+                        np.zeros((nr, 0, 3), dtype=np.int64), np.zeros((nr, 0), dtype=np.int64),
+                        np.zeros(0))
+    full = np.zeros(INFO_SIZE)
+    status = run_loop(tables, ft, theta0, omega0, reg0, breaks, torques, t_out, dt_out,
+                      duration, max_events, theta_out, omega_out, ev_t, ev_fn, ev_reg, ev_vel,
+                      np.empty(1), np.empty(1, dtype=np.int64), x_end, full)
+    for k in range(5):
+        info[k] = full[k]
+    return status
 
-    theta_out, omega_out (n, n_out) receive the samples; info [number of events, next unfilled
-    output sample, regime, t, safe steps taken]; x_end the final [theta; omega].
+
+@numba.njit(cache=True)
+def run_loop(
+    tables: ExactTables, ft: FrictionTables,
+    theta0: np.ndarray, omega0: np.ndarray, reg0: int, breaks: np.ndarray,
+    torques: np.ndarray, t_out: np.ndarray, dt_out: float, duration: float, max_events: int,
+    theta_out: np.ndarray, omega_out: np.ndarray, ev_t: np.ndarray, ev_fn: np.ndarray,
+    ev_reg: np.ndarray, ev_vel: np.ndarray, fr_t: np.ndarray, fr_reg: np.ndarray,
+    x_end: np.ndarray, info: np.ndarray,
+) -> int:
+    """Integrate one run, or resume one; returns OK, FULL, CHATTER, BAD_REGIME, STUCK or NEED.
+
+    theta_out, omega_out (n, n_out) receive the samples; ev_* the contact events, fr_t / fr_reg
+    the friction elements' timeline (time, regime entered); x_end the final [theta; omega].
+    info (INFO_SIZE,) holds the loop state in and out: [number of events, next unfilled output
+    sample, regime, t, safe steps taken, timeline entries, zero-length segments, pending
+    stick-or-slip element + 1, regime at fault]. NEED: regime info[8] is UNBUILT; the run
+    stopped at the top of a segment, and build it, then call again with theta0, omega0 = x_end,
+    reg0 = info[2] and the same info to resume. BAD_REGIME: regime info[8] failed.
     """
     (lam_r, lam_i, nh_r, psi2_r, psi2_i, xi_map_r, xi_map_i, q2_map, evh_r, evh_i, evhp_r,
      evhp_i, eq_map, eqp_map, kappa, ev_m2, ne_r, offset, valid, trans, ev_clear,
@@ -136,22 +181,79 @@ def run_kernel(
     zm = np.empty(hmax)
     ers = np.empty(hmax)
     eis = np.empty(hmax)
+    nc = gmat.shape[0]
+    nf = ft.limit.size
+    fcap = fr_t.size
     theta = theta0.copy()
     omega = omega0.copy()
     reg = reg0
-    t = 0.0
-    k_out = 0
-    n_ev = 0
+    n_ev = int(info[0])
+    k_out = int(info[1])
+    t = info[3]
+    n_steps = int(info[4])
+    n_fr = int(info[5])
+    zero_len = int(info[6])
+    pending = int(info[7]) - 1
     k_sched = 0
-    zero_len = 0
-    n_steps = 0
     status = OK
+    at_fault = -1
     while True:
         while breaks[k_sched] <= t:
             k_sched += 1
         t_in_end = min(breaks[k_sched], duration)
-        if valid[reg] == 0:
-            status = BAD_REGIME
+        if nf > 0:
+            # The numpy loop's friction decisions, in its order: stick or reverse at a
+            # velocity zero, then release stuck elements beyond their limit (the worst first).
+            tq = torques[k_sched]
+            if pending >= 0:
+                if valid[reg] != _VALID:
+                    at_fault = reg
+                    status = NEED if valid[reg] != _FAILED else BAD_REGIME
+                    break
+                lam = _holding(ft, reg, pending, theta, omega, tq)
+                if abs(lam) > ft.limit[pending]:
+                    reg = ft.fswap[reg, pending, 0 if lam > 0.0 else 2]
+                pending = -1
+                if n_fr >= fcap:
+                    status = FULL
+                    break
+                fr_t[n_fr] = t
+                fr_reg[n_fr] = reg
+                n_fr += 1
+            top = reg
+            for _ in range(nf + 1):
+                if valid[reg] != _VALID:
+                    at_fault = reg
+                    status = NEED if valid[reg] != _FAILED else BAD_REGIME
+                    break
+                worst = -1
+                side = 0
+                over = 0.0
+                for f in range(nf):
+                    if ft.fside[reg, f] != 0:
+                        continue
+                    lam = _holding(ft, reg, f, theta, omega, tq)
+                    excess = abs(lam) - ft.limit[f]
+                    if excess > over:
+                        worst = f
+                        side = -1 if lam > 0.0 else 1
+                        over = excess
+                if worst < 0:
+                    break
+                reg = ft.fswap[reg, worst, side + 1]
+            if status != OK:
+                reg = top  # resumed from the top of the segment: the release is redone
+                break
+            if reg != top or n_fr == 0:
+                if n_fr >= fcap:
+                    status = FULL
+                    break
+                fr_t[n_fr] = t
+                fr_reg[n_fr] = reg
+                n_fr += 1
+        if valid[reg] != _VALID:
+            at_fault = reg
+            status = NEED if valid[reg] != _FAILED else BAD_REGIME
             break
         nh = nh_r[reg]
         ne = ne_r[reg]
@@ -345,11 +447,23 @@ def run_kernel(
         if zero_len > 50 or n_ev >= max_events:
             status = CHATTER
             break
+        t = t + ev_tau
+        c = ev_clear[reg, ev_i]
+        if c >= nc:  # a friction element: stuck, or sliding from now on
+            reg = trans[reg, ev_i]
+            if ft.fside[reg, c - nc] == 0:
+                pending = c - nc  # at rest: stick or reverse, decided at the segment's top
+                continue
+            if n_fr >= fcap:
+                status = FULL
+                break
+            fr_t[n_fr] = t
+            fr_reg[n_fr] = reg
+            n_fr += 1
+            continue
         if n_ev >= cap:
             status = FULL
             break
-        t = t + ev_tau
-        c = ev_clear[reg, ev_i]
         v = 0.0
         for k in range(n):
             v += gmat[c, k] * omega[k]
@@ -367,4 +481,8 @@ def run_kernel(
     info[2] = reg
     info[3] = t
     info[4] = n_steps
+    info[5] = n_fr
+    info[6] = zero_len
+    info[7] = pending + 1
+    info[8] = reg if at_fault < 0 else at_fault
     return status

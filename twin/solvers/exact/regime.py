@@ -324,11 +324,112 @@ class ExactTables(NamedTuple):
     kappa: FloatArray  # (nr, emax) watched functions' constants
     ev_m2: FloatArray  # (nr, emax, hmax) second-derivative bound weights
     ne_r: NDArray[np.int64]  # (nr,) e of each regime
-    offset: FloatArray  # (nr, n) lash offset torque
-    valid: NDArray[np.int64]  # (nr,) 0 where the regime failed
+    offset: FloatArray  # (nr, n) lash offset and sliding friction torque
+    valid: NDArray[np.int64]  # (nr,) VALID, FAILED or UNBUILT
     trans: NDArray[np.int64]  # (nr, emax) regime entered when a watched function crosses
-    ev_clear: NDArray[np.int64]  # (nr, emax) the clearance of a watched function
+    ev_clear: NDArray[np.int64]  # (nr, emax) its element (clearances, then frictions)
     gmat: FloatArray  # (n_clearance, n) gap rows
+
+
+class FrictionTables(NamedTuple):
+    """The friction elements' part of the compiled loop's input (nf elements, nr regimes).
+
+    ``hold_map`` / ``hold_off``: the holding torque of stuck element f in regime r is
+    ``hold_map[r, f] @ [theta, omega, torque] + hold_off[r, f]`` (zero where f slides).
+    """
+
+    hold_map: FloatArray  # (nr, nf, 3n)
+    hold_off: FloatArray  # (nr, nf)
+    fswap: NDArray[np.int64]  # (nr, nf, 3) regime with element f set to side s (index s + 1)
+    fside: NDArray[np.int64]  # (nr, nf) side of each element: +1/-1 sliding, 0 stuck
+    limit: FloatArray  # (nf,) holding limits (stiction_limit)
+
+
+#: ExactTables.valid: the regime is tabulated / failed / not built yet (the compiled loop
+#: returns to Python to have it built)
+VALID, FAILED, UNBUILT = 1, 0, 2
+
+
+def allocate_tables(sts: list[State], n: int, hmax: int, emax: int,
+                    n_clear: int, limits: list[float]) -> tuple[ExactTables, FrictionTables]:
+    """Zeroed tables for the regimes ``sts`` (all UNBUILT), to be filled by
+    :func:`fill_regime`; ``hmax`` / ``emax`` bound every regime's modal and event counts."""
+    nr, nf = len(sts), len(limits)
+    index = {st: r for r, st in enumerate(sts)}
+    tables = ExactTables(
+        lam_r=np.zeros((nr, hmax)), lam_i=np.zeros((nr, hmax)),
+        nh_r=np.zeros(nr, dtype=np.int64),
+        psi2_r=np.zeros((nr, 2 * n, hmax)), psi2_i=np.zeros((nr, 2 * n, hmax)),
+        xi_map_r=np.zeros((nr, hmax, 3 * n)), xi_map_i=np.zeros((nr, hmax, 3 * n)),
+        q2_map=np.zeros((nr, 6 * n, 3 * n)),
+        evh_r=np.zeros((nr, emax, hmax)), evh_i=np.zeros((nr, emax, hmax)),
+        evhp_r=np.zeros((nr, emax, hmax)), evhp_i=np.zeros((nr, emax, hmax)),
+        eq_map=np.zeros((nr, emax, 3, 3 * n)), eqp_map=np.zeros((nr, emax, 3, 3 * n)),
+        kappa=np.zeros((nr, emax)), ev_m2=np.zeros((nr, emax, hmax)),
+        ne_r=np.zeros(nr, dtype=np.int64), offset=np.zeros((nr, n)),
+        valid=np.full(nr, UNBUILT, dtype=np.int64),
+        trans=np.zeros((nr, emax), dtype=np.int64),
+        ev_clear=np.zeros((nr, emax), dtype=np.int64),
+        gmat=np.zeros((n_clear, n)),
+    )
+    fswap = np.zeros((nr, nf, 3), dtype=np.int64)
+    fside = np.zeros((nr, nf), dtype=np.int64)
+    for r, st in enumerate(sts):
+        for f in range(nf):
+            fside[r, f] = st[n_clear + f]
+            for s in (-1, 0, 1):
+                new = list(st)
+                new[n_clear + f] = s
+                fswap[r, f, s + 1] = index[tuple(new)]
+    ftables = FrictionTables(hold_map=np.zeros((nr, nf, 3 * n)), hold_off=np.zeros((nr, nf)),
+                             fswap=fswap, fside=fside, limit=np.array(limits, dtype=float))
+    return tables, ftables
+
+
+def no_friction_tables(nr: int, n: int) -> FrictionTables:
+    """Friction tables of a model without friction elements (nr regimes, n coordinates)."""
+    return FrictionTables(np.zeros((nr, 0, 3 * n)), np.zeros((nr, 0)),
+                          np.zeros((nr, 0, 3), dtype=np.int64), np.zeros((nr, 0), dtype=np.int64),
+                          np.zeros(0))
+
+
+def fill_regime(tables: ExactTables, ftables: FrictionTables, r: int, reg: Regime | None,
+                sts: list[State], index: dict[State, int]) -> None:
+    """Write regime ``reg`` of ``sts[r]`` into slot r of the tables (None: mark it FAILED)."""
+    if reg is None:
+        tables.valid[r] = FAILED
+        return
+    h, e = reg.lam.size, reg.ev_kappa.size
+    n = reg.offset_torque.size
+    tables.nh_r[r], tables.ne_r[r] = h, e
+    tables.lam_r[r, :h], tables.lam_i[r, :h] = reg.lam.real, reg.lam.imag
+    tables.psi2_r[r, :, :h], tables.psi2_i[r, :, :h] = reg.psi2.real, reg.psi2.imag
+    tables.xi_map_r[r, :h], tables.xi_map_i[r, :h] = reg.xi_map.real, reg.xi_map.imag
+    tables.q2_map[r] = reg.q2_map
+    tables.evh_r[r, :e, :h], tables.evh_i[r, :e, :h] = reg.ev_psi2[:e].real, reg.ev_psi2[:e].imag
+    tables.evhp_r[r, :e, :h] = reg.ev_psi2[e:].real
+    tables.evhp_i[r, :e, :h] = reg.ev_psi2[e:].imag
+    eqm = reg.eq2_map.reshape(2 * e, 3, 3 * n)
+    tables.eq_map[r, :e], tables.eqp_map[r, :e] = eqm[:e], eqm[e:]
+    tables.kappa[r, :e] = reg.ev_kappa
+    tables.ev_m2[r, :e, :h] = reg.ev_m2
+    tables.offset[r] = reg.offset_torque
+    for i in range(e):
+        ci = reg.ev_clearance[i]
+        new = list(sts[r])
+        new[ci] = reg.ev_new_side[i]
+        tables.trans[r, i] = index[tuple(new)]
+        tables.ev_clear[r, i] = ci
+    if reg.basis is not None:
+        # lambda = L (T + offset - C omega - K theta), one row of L per stuck element in order
+        held = [f for f in range(ftables.fside.shape[1]) if ftables.fside[r, f] == 0]
+        for k, f in enumerate(held):
+            row = reg.hold_rows[k]
+            ftables.hold_map[r, f, :n] = -row @ reg.stiff_full
+            ftables.hold_map[r, f, n : 2 * n] = -row @ reg.damping_full
+            ftables.hold_map[r, f, 2 * n :] = row
+            ftables.hold_off[r, f] = row @ reg.offset_torque
+    tables.valid[r] = VALID
 
 
 def tabulate(
@@ -337,58 +438,14 @@ def tabulate(
     """Regime maps of all states padded to common sizes, for the compiled loop.
 
     ``regs[r]`` is the regime of ``sts[r]`` (None where it failed: marked invalid);
-    ``gap_rows`` (n_clearance, n_dof).
+    ``gap_rows`` (n_clearance, n_dof). No friction elements (see :func:`allocate_tables`).
     """
     n = gap_rows.shape[1]
     index = {st: r for r, st in enumerate(sts)}
-    nr = len(sts)
     hmax = max([reg.lam.size for reg in regs if reg is not None] + [1])
     emax = max([reg.ev_kappa.size for reg in regs if reg is not None] + [1])
-    lam = np.zeros((nr, hmax), dtype=complex)
-    nh = np.zeros(nr, dtype=np.int64)
-    psi2 = np.zeros((nr, 2 * n, hmax), dtype=complex)
-    xi_map = np.zeros((nr, hmax, 3 * n), dtype=complex)
-    q2_map = np.zeros((nr, 6 * n, 3 * n))
-    evh = np.zeros((nr, emax, hmax), dtype=complex)
-    evhp = np.zeros((nr, emax, hmax), dtype=complex)
-    eq_map = np.zeros((nr, emax, 3, 3 * n))
-    eqp_map = np.zeros((nr, emax, 3, 3 * n))
-    kappa = np.zeros((nr, emax))
-    ev_m2 = np.zeros((nr, emax, hmax))
-    ne = np.zeros(nr, dtype=np.int64)
-    offset = np.zeros((nr, n))
-    valid = np.zeros(nr, dtype=np.int64)
-    trans = np.zeros((nr, emax), dtype=np.int64)
-    ev_clear = np.zeros((nr, emax), dtype=np.int64)
+    tables, ftables = allocate_tables(sts, n, hmax, emax, gap_rows.shape[0], [])
+    tables.gmat[:] = gap_rows
     for r, reg in enumerate(regs):
-        if reg is None:
-            continue
-        h, e = reg.lam.size, reg.ev_kappa.size
-        valid[r], nh[r], ne[r] = 1, h, e
-        lam[r, :h] = reg.lam
-        psi2[r, :, :h] = reg.psi2
-        xi_map[r, :h] = reg.xi_map
-        q2_map[r] = reg.q2_map
-        evh[r, :e, :h] = reg.ev_psi2[:e]
-        evhp[r, :e, :h] = reg.ev_psi2[e:]
-        eqm = reg.eq2_map.reshape(2 * e, 3, 3 * n)
-        eq_map[r, :e], eqp_map[r, :e] = eqm[:e], eqm[e:]
-        kappa[r, :e] = reg.ev_kappa
-        ev_m2[r, :e, :h] = reg.ev_m2
-        offset[r] = reg.offset_torque
-        for i in range(e):
-            ci = reg.ev_clearance[i]
-            new = list(sts[r])
-            new[ci] = reg.ev_new_side[i]
-            trans[r, i] = index[tuple(new)]
-            ev_clear[r, i] = ci
-    return ExactTables(
-        lam_r=lam.real.copy(), lam_i=lam.imag.copy(), nh_r=nh,
-        psi2_r=psi2.real.copy(), psi2_i=psi2.imag.copy(),
-        xi_map_r=xi_map.real.copy(), xi_map_i=xi_map.imag.copy(), q2_map=q2_map,
-        evh_r=evh.real.copy(), evh_i=evh.imag.copy(),
-        evhp_r=evhp.real.copy(), evhp_i=evhp.imag.copy(),
-        eq_map=eq_map, eqp_map=eqp_map, kappa=kappa, ev_m2=ev_m2, ne_r=ne, offset=offset,
-        valid=valid, trans=trans, ev_clear=ev_clear,
-        gmat=np.ascontiguousarray(gap_rows, dtype=float),
-    )
+        fill_regime(tables, ftables, r, reg, sts, index)
+    return tables

@@ -48,12 +48,24 @@ from numpy.typing import NDArray
 from twin.errors import SolverError
 from twin.model.system import System
 from twin.solvers.exact.numpy_loop import _uniform_step, run_numpy
-from twin.solvers.exact.regime import ExactTables, Regime, stiction_limit, tabulate
+from twin.solvers.exact.regime import (
+    ExactTables,
+    FrictionTables,
+    Regime,
+    allocate_tables,
+    fill_regime,
+    no_friction_tables,
+    stiction_limit,
+    tabulate,
+)
 
 FloatArray = NDArray[np.float64]
 State = tuple[int, ...]
 
 _PRECOMPUTE_MAX_CLEARANCES = 5  # 3**5 = 243 regimes at most
+# With friction elements the compiled loop's tables hold every state but are filled as the run
+# enters them (few are visited); this bounds their memory (~40 kB per regime on the rig).
+_LAZY_MAX_REGIMES = 729
 
 
 @dataclass(frozen=True)
@@ -110,12 +122,19 @@ class ExactSolver:
         self._failed: dict[State, SolverError] = {}
         self._states: list[State] = []
         self._n_clear = len(system.clearances)
-        if len(system.clearances) <= _PRECOMPUTE_MAX_CLEARANCES and not system.frictions:
+        sides = [(0, 1, -1, 2, -2) if c.contact_damping_ns_per_m > 0.0 else (0, 1, -1)
+                 for c in system.clearances]
+        lazy = bool(system.frictions)
+        if lazy:
+            sides += [(0, 1, -1)] * len(system.frictions)
+        n_states = math.prod(len(s) for s in sides)
+        tabled = (n_states <= _LAZY_MAX_REGIMES if lazy
+                  else len(system.clearances) <= _PRECOMPUTE_MAX_CLEARANCES)
+        if tabled:
+            self._states = list(itertools.product(*sides))
+        if tabled and not lazy:
             # Few states: factor all of them now, so a run pays only for integration.
-            sides = [(0, 1, -1, 2, -2) if c.contact_damping_ns_per_m > 0.0 else (0, 1, -1)
-                     for c in system.clearances]
-            for st in itertools.product(*sides):
-                self._states.append(st)
+            for st in self._states:
                 try:
                     self._cache[st] = Regime(system, st)
                 except SolverError as exc:
@@ -125,6 +144,7 @@ class ExactSolver:
         )
         self._kernel: Any = None
         self._tables: ExactTables | None = None  # only with the compiled kernel
+        self._ftables: FrictionTables | None = None
         self._index = {st: r for r, st in enumerate(self._states)}
         self.last_safe_steps = 0  # diagnostics of the compiled path: safe steps of the last run
         self._event_capacity = 1024  # first guess of the compiled path; grows (rerun) if short
@@ -134,14 +154,21 @@ class ExactSolver:
                 raise SolverError("exact solver backend 'numba': numba is not installed")
             if kernel is not None:
                 self._kernel = kernel
-                self._tables = tabulate(
-                    self._states, [self._cache.get(st) for st in self._states], self._g
-                )
+                n = system.n_dof
+                limits = [stiction_limit(f) for f in system.frictions]
+                if lazy:  # regimes are built (and tabulated) when a run first needs them
+                    self._tables, self._ftables = allocate_tables(
+                        self._states, n, 2 * n, 2 * len(sides), len(system.clearances), limits)
+                    self._tables.gmat[:] = self._g
+                else:
+                    self._tables = tabulate(
+                        self._states, [self._cache.get(st) for st in self._states], self._g)
+                    self._ftables = no_friction_tables(len(self._states), n)
         elif backend == "numba":
             raise SolverError(
                 f"exact solver backend 'numba': {system.name} has more than "
-                f"{_PRECOMPUTE_MAX_CLEARANCES} clearances or friction elements (regimes are not "
-                "tabulated; use backend numpy)"
+                f"{_PRECOMPUTE_MAX_CLEARANCES} clearances, or friction elements and more than "
+                f"{_LAZY_MAX_REGIMES} regimes (regimes are not tabulated; use backend numpy)"
             )
 
     @property
@@ -172,17 +199,27 @@ class ExactSolver:
 
         schedule_torque_nm[i] (n_dof,) acts on [schedule_t_s[i], schedule_t_s[i+1]).
         """
-        if self._kernel is not None and tuple(int(s) for s in state0) in self._index:
-            return self._run_compiled(theta0, omega0, state0, schedule_t_s, schedule_torque_nm,
+        state = self._full_state(state0, omega0)
+        if self._kernel is not None and state in self._index:
+            return self._run_compiled(theta0, omega0, state, schedule_t_s, schedule_torque_nm,
                                       t_out, duration_s, max_events)
-        return self._run_numpy(theta0, omega0, state0, schedule_t_s, schedule_torque_nm,
+        return self._run_numpy(theta0, omega0, state, schedule_t_s, schedule_torque_nm,
                                t_out, duration_s, max_events)
+
+    def _full_state(self, state0: State, omega0: FloatArray) -> State:
+        """state0 with the friction elements' part: given, or sliding where moving, else stuck
+        (the run then releases what the load breaks loose)."""
+        n = self.system.n_dof
+        state = tuple(int(s) for s in state0)
+        if len(state) == self._n_clear and self.system.frictions:
+            state += tuple(int(np.sign(f.row(n) @ omega0)) for f in self.system.frictions)
+        return state
 
     def _run_compiled(
         self,
         theta0: FloatArray,
         omega0: FloatArray,
-        state0: State,
+        state: State,
         schedule_t_s: FloatArray,
         schedule_torque_nm: FloatArray,
         t_out: FloatArray,
@@ -190,35 +227,46 @@ class ExactSolver:
         max_events: int,
     ) -> RawResult:
         wall0 = time.perf_counter()
-        kern, tables = self._kernel, self._tables
-        assert kern is not None and tables is not None
-        n = self.system.n_dof
+        kern, tables, ftables = self._kernel, self._tables, self._ftables
+        assert kern is not None and tables is not None and ftables is not None
+        n, nc = self.system.n_dof, self._n_clear
         t_out = np.ascontiguousarray(t_out, dtype=float)
         dt_out = _uniform_step(t_out)
         n_out = t_out.size
         theta_out = np.empty((n, n_out))
         omega_out = np.empty((n, n_out))
-        state = tuple(int(s) for s in state0)
-        reg0 = self._index[state]
         breaks = np.array([*list(schedule_t_s[1:]), math.inf], dtype=float)
         torques = np.ascontiguousarray(schedule_torque_nm, dtype=float)
         cap = self._event_capacity
-        while True:
+        fcap = cap if self.system.frictions else 1
+        x_end = np.empty(2 * n)
+        while True:  # a run; again with larger buffers when they were too short
             ev_t = np.empty(cap)
             ev_fn = np.empty(cap, dtype=np.int64)
             ev_reg = np.empty(cap, dtype=np.int64)
             ev_vel = np.empty(cap)
-            x_end = np.empty(2 * n)
-            info = np.zeros(5)
-            status = kern.run_kernel(
-                tables, np.array(theta0, dtype=float), np.array(omega0, dtype=float),
-                reg0, breaks, torques, t_out, dt_out, float(duration_s), int(max_events),
-                theta_out, omega_out, ev_t, ev_fn, ev_reg, ev_vel, x_end, info,
-            )
+            fr_t = np.empty(fcap)
+            fr_reg = np.empty(fcap, dtype=np.int64)
+            info = np.zeros(kern.INFO_SIZE)
+            th, om, reg = np.array(theta0, dtype=float), np.array(omega0, dtype=float), \
+                self._index[state]
+            while True:  # resumed after building a regime the run entered
+                status = kern.run_loop(
+                    tables, ftables, th, om, reg, breaks, torques, t_out, dt_out,
+                    float(duration_s), int(max_events), theta_out, omega_out, ev_t, ev_fn,
+                    ev_reg, ev_vel, fr_t, fr_reg, x_end, info,
+                )
+                if status != kern.NEED:
+                    break
+                need = int(info[8])
+                fill_regime(tables, ftables, need, self.regime(self._states[need]),
+                            self._states, self._index)
+                th, om, reg = x_end[:n].copy(), x_end[n:].copy(), int(info[2])
             if status != kern.FULL:
                 break
             cap *= 4
-        n_ev, k_out, reg_end, t_end = int(info[0]), int(info[1]), int(info[2]), float(info[3])
+            fcap *= 4
+        n_ev, k_out, t_end = int(info[0]), int(info[1]), float(info[3])
         self.last_safe_steps = int(info[4])
         if status == kern.CHATTER:
             raise SolverError(
@@ -226,12 +274,12 @@ class ExactSolver:
                 f"({n_ev} events); use a reference solver"
             )
         if status == kern.BAD_REGIME:
-            raise self._failed[self._states[reg_end]]
+            raise self._failed[self._states[int(info[8])]]
         if status == kern.STUCK:  # never seen; the numpy path subdivides instead
-            return self._run_numpy(theta0, omega0, state0, schedule_t_s, schedule_torque_nm,
+            return self._run_numpy(theta0, omega0, state, schedule_t_s, schedule_torque_nm,
                                    t_out, duration_s, max_events)
         events: list[RawEvent] = []
-        states = [state]
+        states = [state[:nc]]
         trans_l, clear_l = tables.trans.tolist(), tables.ev_clear.tolist()
         sts = self._states
         for tk, r, i, vk in zip(ev_t[:n_ev].tolist(), ev_reg[:n_ev].tolist(),
@@ -239,10 +287,16 @@ class ExactSolver:
             ci = clear_l[r][i]
             new = sts[trans_l[r][i]]
             events.append(RawEvent(tk, ci, new[ci], sts[r][ci], vk))
-            states.append(new)
-        return _finish(theta_out, omega_out, k_out, x_end[:n], x_end[n:],
-                       np.concatenate(([0.0], ev_t[:n_ev])), states, len(state0),
-                       tuple(events), wall0)
+            states.append(new[:nc])
+        raw = _finish(theta_out, omega_out, k_out, x_end[:n], x_end[n:],
+                      np.concatenate(([0.0], ev_t[:n_ev])), states, nc, tuple(events), wall0)
+        nf = len(self.system.frictions)
+        if not nf:
+            return raw
+        n_fr = int(info[5])
+        return replace(raw, friction_t_s=fr_t[:n_fr].copy(),
+                       friction_states=np.array([sts[r][nc:] for r in fr_reg[:n_fr].tolist()],
+                                                dtype=np.int64).reshape(n_fr, nf))
 
     def _run_numpy(
         self,
@@ -256,11 +310,8 @@ class ExactSolver:
         max_events: int,
     ) -> RawResult:
         wall0 = time.perf_counter()
-        n = self.system.n_dof
         fric = self.system.frictions
-        state = tuple(int(s) for s in state0)
-        if len(state) == self._n_clear and fric:  # sliding where moving, else stuck (settled)
-            state += tuple(int(np.sign(f.row(n) @ omega0)) for f in fric)
+        state = self._full_state(state0, omega0)
         r = run_numpy(self.regime, self._g, self.system.name, theta0, omega0, state,
                       schedule_t_s, schedule_torque_nm, t_out, duration_s, max_events,
                       self._n_clear, [stiction_limit(f) for f in fric])
