@@ -2,14 +2,15 @@
 
 Experiment I (5 kg per side) with Coulomb friction on both tyres (``--torque`` N m each, stiction
 equal to it, so the regularised tanh law converges to the same model as its band narrows). Prints
-the exact solver's wall time (numpy loop: friction's stick/slip decisions are not in the compiled
-kernel), its stick/slip switches, and for each band width the Radau wall time and the largest
-twist deviation relative to the twist's peak; the deviation should shrink about in proportion to
-the band. Then the per-cycle damping ratio of the left axle twist (figure 19) with friction in
+the exact solver's wall time per solve for both of its loops (numpy and compiled numba), on a
+new solver (its regimes built during the run, as when every solve has other parameters, e.g.
+identification) and on a reused one (regimes cached), best of ``--repeat``; its stick/slip
+switches; and for each band width the Radau wall time and the largest twist deviation relative to
+the twist's peak; the deviation should shrink about in proportion to the band. Then the per-cycle damping ratio of the left axle twist (figure 19) with friction in
 place of most of the inertial damping: rising cycle by cycle with friction, flat without. One
 core.
 
-Usage: ``python bench/friction.py [--duration 0.7] [--torque 4] [--bands 1e-4,3e-5]``
+Usage: ``python bench/friction.py [--duration 0.7] [--torque 4] [--bands 1e-4,3e-5] [--repeat 5]``
 """
 
 from __future__ import annotations
@@ -28,9 +29,26 @@ from twin.analysis.cycles import simulated_cycles  # noqa: E402
 from twin.experiments.registry import build_experiment  # noqa: E402
 from twin.model.paramfile import DEFAULT_RIG_PARAMS, params_from_mapping, read_toml  # noqa: E402
 from twin.model.rig import build_rig  # noqa: E402
+from twin.model.system import System  # noqa: E402
+from twin.solvers.exact.solver import ExactSolver  # noqa: E402
 from twin.solvers.integrate import solve  # noqa: E402
 
 CHANNELS = ("twist_axle_left", "twist_axle_right", "twist_output_shaft")
+
+
+def _time_per_solve(rig: System, setup: object, backend: str, repeat: int) -> tuple[float, float]:
+    """Best wall times (s) of one solve on a new ExactSolver and on a reused one."""
+    solve(rig, setup, dt_s=5e-4, exact_solver=ExactSolver(rig, backend))  # loads the kernel
+    fresh, reused = [], []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        ex = ExactSolver(rig, backend)
+        solve(rig, setup, dt_s=5e-4, exact_solver=ex)
+        fresh.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        solve(rig, setup, dt_s=5e-4, exact_solver=ex)
+        reused.append(time.perf_counter() - t0)
+    return min(fresh), min(reused)
 
 
 def main() -> None:
@@ -38,18 +56,20 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=0.7)
     ap.add_argument("--torque", type=float, default=4.0, help="friction torque per tyre, N m")
     ap.add_argument("--bands", default="1e-4,3e-5", help="regularisation widths, rad/s")
+    ap.add_argument("--repeat", type=int, default=5, help="timed solves per loop (best of)")
     args = ap.parse_args()
     data = read_toml(DEFAULT_RIG_PARAMS)
     data["friction"] = [{"coordinate": f"tyre_{s}", "torque_nm": args.torque}
                         for s in ("left", "right")]
     rig = build_rig(params_from_mapping(data, "bench"))
     setup = build_experiment("mass-release-1", rig, duration_s=args.duration)
-    t0 = time.perf_counter()
     a = solve(rig, setup, dt_s=5e-4)
-    wall = time.perf_counter() - t0
-    print(f"experiment I, {args.duration} s, tyre friction {args.torque} N m each")
-    print(f"exact (numpy loop): {wall * 1e3:.1f} ms incl. regimes, "
+    print(f"experiment I, {args.duration} s, tyre friction {args.torque} N m each, "
           f"{len(a.friction_t_s) - 1} stick/slip switches")
+    for backend in ("numpy", "numba"):
+        fresh, reused = _time_per_solve(rig, setup, backend, args.repeat)
+        print(f"exact, {backend} loop: {fresh * 1e3:.1f} ms per solve on a new solver "
+              f"(regimes built), {reused * 1e3:.2f} ms reusing it")
     for band in (float(b) for b in args.bands.split(",")):
         t0 = time.perf_counter()
         b = solve(rig, setup, solver="radau", dt_s=5e-4, max_step_s=1e-3, rtol=1e-8,

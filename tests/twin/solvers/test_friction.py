@@ -3,6 +3,7 @@
 Every reference below is derived in the test: a mass on a spring with Coulomb friction moves on
 half cosines about +-F/k, each turning point 2 F/k closer to the origin (4 F/k per cycle), at the
 undamped frequency, and stops at the first turning point inside the stiction band |x| <= F_s/k.
+The closed-form cases run on both loops of the exact solver (numpy and compiled).
 """
 
 from __future__ import annotations
@@ -13,13 +14,20 @@ import numpy as np
 import pytest
 
 from twin.analysis.cycles import simulated_cycles
-from twin.errors import ModelError, SolverError
+from twin.errors import ModelError
 from twin.experiments.registry import build_experiment
 from twin.model.paramfile import DEFAULT_RIG_PARAMS, params_from_mapping, read_toml
 from twin.model.rig import build_rig
 from twin.model.system import Channel, Friction, System
 from twin.solvers.exact.solver import ExactSolver
 from twin.solvers.integrate import Inputs, solve
+
+
+@pytest.fixture(params=["numpy", "numba"])
+def backend(request: pytest.FixtureRequest) -> str:
+    if request.param == "numba":
+        pytest.importorskip("numba", exc_type=ImportError)
+    return str(request.param)
 
 
 def _osc(m: float, k: float, f: float, fs: float) -> System:
@@ -48,12 +56,14 @@ def _coulomb_closed_form(t: np.ndarray, x0: float, m: float, k: float, f: float,
 
 
 @pytest.mark.parametrize("fs_ratio", [1.0, 1.5])
-def test_coulomb_oscillator_decays_linearly_and_stops_in_the_band(fs_ratio: float) -> None:
+def test_coulomb_oscillator_decays_linearly_and_stops_in_the_band(fs_ratio: float,
+                                                                  backend: str) -> None:
     m, k, f, x0 = 2.0, 800.0, 3.0, 0.102
     fs = fs_ratio * f
     sysm = _osc(m, k, f, fs)
     inp = Inputs(np.array([x0]), np.array([0.0]), np.array([0.0]), np.zeros((1, 1)))
-    res = solve(sysm, inp, duration_s=2.5, dt_s=1e-3)
+    res = solve(sysm, inp, duration_s=2.5, dt_s=1e-3,
+                exact_solver=ExactSolver(sysm, backend=backend))
     ref, turns_t, turns_x = _coulomb_closed_form(res.t_s, x0, m, k, f, fs)
     assert np.abs(res.theta_rad[0] - ref).max() < 1e-9 * x0
     # Amplitude drops 4 F/k per cycle (until the last half cycle, which starts inside 2 F/k);
@@ -73,13 +83,16 @@ def test_coulomb_oscillator_decays_linearly_and_stops_in_the_band(fs_ratio: floa
     assert np.all(res.omega_rad_per_s[0][res.t_s > turns_t[-1] + 1e-9] == 0.0)
 
 
-def test_stuck_until_the_torque_exceeds_stiction_then_slips_and_sticks_again() -> None:
+def test_stuck_until_the_torque_exceeds_stiction_then_slips_and_sticks_again(
+    backend: str,
+) -> None:
     m, k, f, fs = 1.5, 400.0, 2.0, 3.0
     t1, tq1, tq2 = 0.2, 2.9, 6.5  # 2.9 N m is held; 6.5 N m breaks it loose at t1
     sysm = _osc(m, k, f, fs)
     inp = Inputs(np.zeros(1), np.zeros(1), np.array([0.0, 0.1, t1]),
                  np.array([[0.0], [tq1], [tq2]]))
-    res = solve(sysm, inp, duration_s=1.0, dt_s=1e-3)
+    res = solve(sysm, inp, duration_s=1.0, dt_s=1e-3,
+                exact_solver=ExactSolver(sysm, backend=backend))
     x = res.theta_rad[0]
     assert np.all(x[res.t_s < t1] == 0.0)
     # Sliding: m x'' = T - F - k x from rest, a half cosine about (T - F)/k.
@@ -95,12 +108,13 @@ def test_stuck_until_the_torque_exceeds_stiction_then_slips_and_sticks_again() -
     assert res.friction_t_s[1:] == pytest.approx([t1, tend], abs=1e-9)
 
 
-def test_friction_between_two_coordinates_locks_them_together() -> None:
+def test_friction_between_two_coordinates_locks_them_together(backend: str) -> None:
     m1, m2, f, fs, tq, v0 = 0.8, 1.7, 1.2, 1.6, 0.5, 3.0
     sysm = System("pair", ("a", "b"), np.diag([m1, m2]), np.zeros((2, 2)), np.zeros((2, 2)),
                   frictions=(Friction("clutch", (0, 1), f, fs),))
     inp = Inputs(np.zeros(2), np.array([v0, 0.0]), np.array([0.0]), np.array([[tq, 0.0]]))
-    res = solve(sysm, inp, duration_s=3.0, dt_s=1e-3)
+    res = solve(sysm, inp, duration_s=3.0, dt_s=1e-3,
+                exact_solver=ExactSolver(sysm, backend=backend))
     a1, a2 = (tq - f) / m1, f / m2  # while a slides ahead of b
     t_lock = v0 / (a2 - a1)
     v_lock = a2 * t_lock
@@ -120,8 +134,6 @@ def test_friction_between_two_coordinates_locks_them_together() -> None:
 def test_friction_model_errors_name_the_element() -> None:
     with pytest.raises(ModelError, match="rollers"):
         _osc(1.0, 1.0, 2.0, 1.0)  # stiction below the sliding torque
-    with pytest.raises(SolverError, match="numpy"):
-        ExactSolver(_osc(1.0, 1.0, 1.0, 1.0), backend="numba")
 
 
 def test_rig_with_tyre_friction_exact_matches_radau_with_the_regularised_law() -> None:
