@@ -167,13 +167,11 @@ class Regime:
         self.ev_m2 = np.abs(ev_psi * self.lam**2)
         # Everything a segment needs is linear in (theta, omega, torque): tabulate the maps
         # once, so that starting a segment costs a few small products.
-        eye = np.eye(3 * n)
-        cols = [_linear_parts(self, eye[:n, k], eye[n : 2 * n, k], eye[2 * n :, k])
-                for k in range(3 * n)]
-        self.xi_map = np.array([c[0] for c in cols]).T.reshape(hm, 3 * n)
-        q2s = np.array([c[1] for c in cols])  # (3n, 2n, 3)
-        self.q2_map = q2s.reshape(3 * n, -1).T.copy()  # (2n*3, 3n)
-        hq = np.einsum("ij,kjl->ilk", ev_rows, q2s)  # (e, 3, 3n): h's polynomial
+        eye = np.eye(3 * n)  # all 3n unit inputs at once
+        xi_map, q2s = _linear_parts(self, eye[:n], eye[n : 2 * n], eye[2 * n :])
+        self.xi_map = xi_map.reshape(hm, 3 * n)
+        self.q2_map = q2s.reshape(6 * n, 3 * n)  # (2n*3, 3n), q2s is (2n, 3, 3n)
+        hq = np.einsum("ij,jlk->ilk", ev_rows, q2s)  # (e, 3, 3n): h's polynomial
         hq[:, 0, 2 * n :] += np.array(trows).reshape(ne, n)
         hpq = np.zeros_like(hq)  # h' = derivative of h's polynomial
         hpq[:, 0] = hq[:, 1]
@@ -262,30 +260,33 @@ def _modal_core(reg: Regime, name: str, state: State, inertia: FloatArray,
 def _linear_parts(
     reg: Regime, theta: FloatArray, omega: FloatArray, torque: FloatArray
 ) -> tuple[ComplexArray, FloatArray]:
-    """Modal amplitudes xi (h,) and polynomial part q2 (2n, 3) of a segment; linear in inputs.
+    """Modal amplitudes xi (h, k) and polynomial parts q2 (2n, 3, k) of k segments whose
+    inputs are the columns of theta, omega, torque (each (n, k)); linear in the inputs.
 
     With stuck friction elements the inputs are reduced first (the held part of theta is a
     constant that loads the free coordinates through K) and the polynomial lifted back.
     """
-    n = theta.size
+    n, k = theta.shape
     basis = reg.basis
+    held = np.zeros((n, k))
     if basis is not None:
         held = reg.held_proj @ theta
         theta, omega = basis.T @ theta, basis.T @ omega
         torque = basis.T @ (torque - reg.stiff_full @ held)
-    nr = theta.size
+    nr = theta.shape[0]
     h = reg.lam.size
-    z = reg.p_all @ np.concatenate((theta, omega, torque))
+    z = reg.p_all @ np.concatenate((theta, omega, torque))  # (2h, k)
     eta0, beta = z[:h], z[h:]
-    xi = eta0 + beta * reg.inv_lam
-    poly = (reg.psi_r @ (beta[:, None] * reg.poly_w)).real  # columns: constant, linear
-    q2 = np.zeros((2 * nr, 3))
+    xi = eta0 + beta * reg.inv_lam[:, None]
+    # columns: constant, linear; poly[:, c] = Re(psi_r @ (beta * poly_w[:, c]))
+    poly = np.stack([(reg.psi_r @ (beta * reg.poly_w[:, c, None])).real for c in range(2)],
+                    axis=1)  # (nr, 2, k)
+    q2 = np.zeros((2 * nr, 3, k))
     q2[:nr, :2] = poly
     q2[nr:, 0] = poly[:, 1]
     if reg.has_rigid:
-        r = reg.rigid_proj @ np.stack((theta, omega), axis=1)  # (r, 2)
-        q2[:nr, 0] += reg.rigid @ r[:, 0]
-        v = reg.rigid @ r[:, 1]
+        q2[:nr, 0] += reg.rigid @ (reg.rigid_proj @ theta)
+        v = reg.rigid @ (reg.rigid_proj @ omega)
         q2[:nr, 1] += v
         q2[nr:, 0] += v
         a2 = reg.rigid @ (reg.rigid.T @ torque)
@@ -293,9 +294,9 @@ def _linear_parts(
         q2[nr:, 1] = a2
     if basis is None:
         return xi, q2
-    full = np.zeros((2 * n, 3))
-    full[:n] = basis @ q2[:nr]
-    full[n:] = basis @ q2[nr:]
+    full = np.zeros((2 * n, 3, k))
+    full[:n] = np.einsum("ab,bck->ack", basis, q2[:nr])
+    full[n:] = np.einsum("ab,bck->ack", basis, q2[nr:])
     full[:n, 0] += held
     return xi, full
 
