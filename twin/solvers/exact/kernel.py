@@ -9,6 +9,12 @@ both ends and the bound ``M`` on its second derivative; an uncertain interval is
 steps (the positive root of ``h + h' s - M s^2 / 2``), which converge to the earliest root
 without overshooting it.
 
+Friction elements (:class:`twin.solvers.exact.regime.FrictionTables`) follow the numpy loop's
+decisions in its order: a sliding element at rest sticks if its holding torque is within the
+limit, else reverses; at each segment start stuck elements beyond their limit are released. A
+regime not built yet stops the run at the top of its segment (status NEED) with the loop state
+in ``info``, so that Python can build it and resume exactly where it stopped.
+
 Only imported when numba is installed; :mod:`twin.solvers.exact.solver` keeps the pure-numpy path.
 """
 

@@ -23,13 +23,15 @@ where its force reaches zero (a linear function of the state) into a *lifted* st
 dynamics while x is still beyond the flank; re-contact when the force turns positive again, open
 once x passes the flank); a friction element is sliding (+-1: a constant torque of the regime,
 watched for its velocity reaching zero) or stuck (0: a constraint, the regime solved in reduced
-coordinates, watched for its holding torque reaching +-F_s). At a velocity zero the numpy loop
-decides stick or reverse from the holding torque the stuck regime would need; at a torque step it
-releases stuck elements whose limit is exceeded.
+coordinates, watched for its holding torque reaching +-F_s). At a velocity zero both loops decide
+stick or reverse from the holding torque the stuck regime would need; at every segment start they
+release stuck elements whose limit is exceeded (the worst first).
 
 Two implementations of the run loop: with numba installed the whole loop runs compiled
 (:mod:`twin.solvers.exact.kernel`, regimes tabulated by :func:`twin.solvers.exact.regime.tabulate`;
-uncertain intervals are crossed by safe steps instead of subdivision), otherwise the numpy loop of
+uncertain intervals are crossed by safe steps instead of subdivision; with friction elements the
+tables are allocated for every state and filled as a run first enters a regime, the kernel
+returning to Python to have it built), otherwise the numpy loop of
 :mod:`twin.solvers.exact.numpy_loop`. Both locate the same events; ``ExactSolver(system,
 backend=...)`` picks one explicitly.
 """
@@ -107,8 +109,8 @@ class ExactSolver:
     system : the assembled model (clearances with or without contact damping, friction
         elements).
     backend : "auto" (compiled loop when numba is installed and the regimes are tabulated, i.e.
-        at most 5 clearances and no friction elements; else numpy), "numba" (error if
-        unavailable) or "numpy". Friction's stick/slip decisions run in the numpy loop only.
+        at most 5 clearances without friction elements, at most 729 regimes with them; else
+        numpy), "numba" (error if unavailable) or "numpy".
 
     A regime is the contact state of every clearance followed by the state of every friction
     element (+1/-1 sliding, 0 stuck); ``run`` takes and reports the clearances' part.
