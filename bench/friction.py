@@ -6,9 +6,9 @@ the exact solver's wall time per solve for both of its loops (numpy and compiled
 new solver (its regimes built during the run, as when every solve has other parameters, e.g.
 identification) and on a reused one (regimes cached), best of ``--repeat``; its stick/slip
 switches; and for each band width the Radau wall time and the largest twist deviation relative to
-the twist's peak; the deviation should shrink about in proportion to the band. Then the per-cycle damping ratio of the left axle twist (figure 19) with friction in
-place of most of the inertial damping: rising cycle by cycle with friction, flat without. One
-core.
+the twist's peak; the deviation should shrink about in proportion to the band. Then the
+per-cycle damping ratio of the left axle twist (figure 19) with friction in place of most of the
+inertial damping: rising cycle by cycle with friction, flat without. One core.
 
 Usage: ``python bench/friction.py [--duration 0.7] [--torque 4] [--bands 1e-4,3e-5] [--repeat 5]``
 """
