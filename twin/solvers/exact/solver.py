@@ -66,8 +66,17 @@ State = tuple[int, ...]
 
 _PRECOMPUTE_MAX_CLEARANCES = 5  # 3**5 = 243 regimes at most
 # With friction elements the compiled loop's tables hold every state but are filled as the run
-# enters them (few are visited); this bounds their memory (~40 kB per regime on the rig).
+# enters them (few are visited); these bound their number and memory (~48 kB per regime on the
+# 10-DOF rig, ~35 MB for 729).
 _LAZY_MAX_REGIMES = 729
+_LAZY_MAX_BYTES = 64 * 2**20
+
+
+def _table_bytes(n_states: int, n: int, emax: int) -> int:
+    """About the memory of allocate_tables's float arrays for n_states regimes (hmax = 2n)."""
+    h = 2 * n
+    per = 2 * h + 4 * n * h + 6 * n * h + 18 * n * n + 4 * emax * h + 18 * emax * n + 4 * emax + n
+    return 8 * per * n_states
 
 
 @dataclass(frozen=True)
@@ -130,8 +139,9 @@ class ExactSolver:
         if lazy:
             sides += [(0, 1, -1)] * len(system.frictions)
         n_states = math.prod(len(s) for s in sides)
-        tabled = (n_states <= _LAZY_MAX_REGIMES if lazy
-                  else len(system.clearances) <= _PRECOMPUTE_MAX_CLEARANCES)
+        tabled = (n_states <= _LAZY_MAX_REGIMES
+                  and _table_bytes(n_states, system.n_dof, 2 * len(sides)) <= _LAZY_MAX_BYTES
+                  if lazy else len(system.clearances) <= _PRECOMPUTE_MAX_CLEARANCES)
         if tabled:
             self._states = list(itertools.product(*sides))
         if tabled and not lazy:
@@ -170,7 +180,8 @@ class ExactSolver:
             raise SolverError(
                 f"exact solver backend 'numba': {system.name} has more than "
                 f"{_PRECOMPUTE_MAX_CLEARANCES} clearances, or friction elements and more than "
-                f"{_LAZY_MAX_REGIMES} regimes (regimes are not tabulated; use backend numpy)"
+                f"{_LAZY_MAX_REGIMES} regimes or {_LAZY_MAX_BYTES >> 20} MB of regime tables "
+                "(regimes are not tabulated; use backend numpy)"
             )
 
     @property
