@@ -130,7 +130,7 @@ def friction_runs() -> dict[str, tuple[ExactSolver, RawResult, RawResult]]:
 
 
 def _assert_same_with_friction(system: System, a: RawResult, b: RawResult,
-                               duration_s: float) -> None:
+                               experiment: str) -> None:
     # Same decisions in the same order; both locate each root to 1e-14 s on the same closed
     # form, so the instants differ by the round-off of the state (far below 1 ns).
     np.testing.assert_array_equal(a.friction_states, b.friction_states)
@@ -140,8 +140,13 @@ def _assert_same_with_friction(system: System, a: RawResult, b: RawResult,
         assert (ea.clearance, ea.new_side, ea.old_side) == (eb.clearance, eb.new_side, eb.old_side)
         assert abs(ea.t_s - eb.t_s) < 1e-9
     np.testing.assert_array_equal(a.states, b.states)
-    # Every contact event and stick/slip switch restarts the closed form.
-    tol = restart_tol(system, duration_s, len(a.events) + len(a.friction_t_s))
+    # Every contact event and stick/slip switch restarts the closed form; the amplification is
+    # measured on this experiment's own masses.
+    duration_s = FRICTION_RUNS[experiment]
+    p = build_experiment(experiment, system, duration_s=duration_s).parameters
+    assert p["mass_left_kg"] == p["mass_right_kg"]
+    tol = restart_tol(system, duration_s, len(a.events) + len(a.friction_t_s),
+                      mass_kg=p["mass_left_kg"], arm_length_m=p["arm_length_m"])
     assert rel_err(a.theta_rad, b.theta_rad) <= tol
 
 
@@ -154,7 +159,7 @@ def test_compiled_loop_matches_numpy_loop_with_tyre_friction_in_experiment_one(
     assert {0, 1, -1} == set(b.friction_states[:, 0].tolist()) == set(
         b.friction_states[:, 1].tolist())
     assert len(b.friction_t_s) > 8
-    _assert_same_with_friction(fast.system, a, b, FRICTION_RUNS["mass-release-1"])
+    _assert_same_with_friction(fast.system, a, b, "mass-release-1")
 
 
 def test_compiled_loop_matches_numpy_loop_with_friction_and_impacts(
@@ -162,7 +167,7 @@ def test_compiled_loop_matches_numpy_loop_with_friction_and_impacts(
 ) -> None:
     fast, a, b = friction_runs["mass-release-2"]
     assert len(b.events) > 10 and len(b.friction_t_s) > 2  # clunk and stick/slip interleaved
-    _assert_same_with_friction(fast.system, a, b, FRICTION_RUNS["mass-release-2"])
+    _assert_same_with_friction(fast.system, a, b, "mass-release-2")
 
 
 def test_compiled_loop_builds_only_the_regimes_it_enters(
@@ -187,7 +192,7 @@ def test_compiled_loop_grows_its_friction_buffer(
     dur = FRICTION_RUNS["mass-release-1"]
     a = _run(small, output_grid(dur, 5e-4), dur, "mass-release-1")
     assert len(b.friction_t_s) > 3
-    _assert_same_with_friction(fast.system, a, b, dur)
+    _assert_same_with_friction(fast.system, a, b, "mass-release-1")
 
 
 def test_auto_backend_compiles_friction_models_unless_they_have_too_many_regimes() -> None:
