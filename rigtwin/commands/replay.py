@@ -134,7 +134,8 @@ def print_comparison(run: TestRun) -> None:
     if masses:
         print(f"  masses {_f(masses[0], 1)} / {_f(masses[1], 1)} kg, arm "
               f"{_f(setup.get('arm_length_m'))} m, model {run.model}")
-    for line in provenance_lines(setup.get("provenance") or {}, run.calibration):
+    for line in provenance_lines(setup.get("provenance") or {}, run.calibration,
+                                 setup.get("release")):
         print("  " + line)
     fm = cmp.first_mode if cmp else None
     meas = fm.measured if fm else None
@@ -169,9 +170,11 @@ def print_comparison(run: TestRun) -> None:
 _RECORDED = ("RIG_STATUS", "metadata")
 
 
-def provenance_lines(prov: dict[str, str], calibration: dict[str, Any]) -> list[str]:
+def provenance_lines(prov: dict[str, str], calibration: dict[str, Any],
+                     release: dict[str, Any] | None = None) -> list[str]:
     """Where the figures came from, when anything was given, assumed or not recorded (the
-    shipped rig's recordings print nothing extra), and the calibration's source."""
+    shipped rig's recordings print nothing extra); always the release's method with its
+    uncertainty and the calibration's source (flagged when model-dependent)."""
     out: list[str] = []
     figures = {k: v for k, v in prov.items() if k not in ("release", "rig", "timing")}
     given = {k: v for k, v in figures.items()
@@ -183,16 +186,18 @@ def provenance_lines(prov: dict[str, str], calibration: dict[str, Any]) -> list[
     if missing and not prov.get("rig", "").endswith("shipped.toml"):
         out.append("not recorded or given, assumed: " + ", ".join(missing))
     rel = prov.get("release", "")
-    if "searched" in rel or (rel and not rel.startswith("bar accelerometer")):
-        out.append(f"release: {rel}")
+    if rel:
+        unc = (release or {}).get("uncertainty_ms")
+        out.append(f"release: {rel}" + (f" (±{unc:.2f} ms)" if unc is not None else ""))
     if prov.get("timing"):
         out.append(f"timing: {prov['timing']}")
     info = calibration.get("info") or {}
     foreign = "rig" in prov and not prov["rig"].endswith("shipped.toml")
     if info.get("method") == "rig file" or foreign:
         out.append(f"rig file: {prov.get('rig', '?')}")
-        dep = " (model-dependent)" if info.get("model_dependent") else ""
-        out.append(f"calibration: {calibration.get('source', '?')}{dep}")
+    dep = " (MODEL-DEPENDENT: gains divide by the twin's own static twist)" \
+        if info.get("model_dependent") else ""
+    out.append(f"calibration: {calibration.get('source', '?')}{dep}")
     return out
 
 

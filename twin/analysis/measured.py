@@ -30,8 +30,9 @@ from daq.source import DataGap, data_gaps
 from twin.analysis.release import (
     STRAIN_SIGNAL_NAMES,
     coarse_release_ns,
-    refine_release,
+    estimate_release,
 )
+from twin.analysis.release import refine_release as refine_release  # re-exported
 from twin.analysis.release import accel_onset_ns as accel_onset_ns  # re-exported
 from twin.analysis.release import strain_departure_ns as strain_departure_ns  # re-exported
 from twin.analysis.retime import retime_ns
@@ -101,6 +102,8 @@ class MeasuredTest:
     release_method : which estimate ``release_t_ns`` is (``bar accelerometer onset``,
         ``strain departure`` or ``status edge``)
     release_estimates_ns : every estimate that was found, by method
+    release_uncertainty_ns : half-width of the interval the release lies in
+        (:class:`twin.analysis.release.ReleaseEstimate`)
     """
 
     source: str
@@ -116,6 +119,7 @@ class MeasuredTest:
     release_raw_t_ns: int = 0
     release_method: str = "status edge"
     release_estimates_ns: dict[str, int] = field(default_factory=dict)
+    release_uncertainty_ns: int = 0
     #: lost data (skipped chunks, time gaps, dropped frames) overlapping the samples read
     gaps: tuple[DataGap, ...] = ()
     #: where each figure came from: ``mass_left_kg``, ``mass_right_kg``, ``arm_length_m``,
@@ -340,8 +344,9 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
         experiment = _experiment(p, meta, st, masses)
         prov["experiment"] = ("metadata" if meta.get("experiment", "").strip()
                               else f"guessed from {STATUS_MESSAGE}")
-    release_ns, method, estimates = refine_release(
-        blocks, raw_ns, raw_label="coarse search" if searched else "status edge")
+    rel = estimate_release(blocks, raw_ns,
+                           raw_label="coarse search" if searched else "status edge")
+    release_ns, method, estimates = rel.t_ns, rel.method, rel.estimates_ns
     prov["release"] = method + (" (no release event or status edge: searched the whole "
                                 "recording)" if searched else "")
     prov["rig"] = rig.origin
@@ -351,7 +356,8 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
         source=str(p), test_id=test_id, experiment=experiment, trigger_t_ns=trigger_ns,
         release_t_ns=release_ns, masses_kg=masses, arm_length_m=arm, blocks=blocks,
         events=events, metadata=meta, release_raw_t_ns=raw_ns, release_method=method,
-        release_estimates_ns=estimates, gaps=gaps, provenance=prov,
+        release_estimates_ns=estimates, release_uncertainty_ns=rel.uncertainty_ns, gaps=gaps,
+        provenance=prov,
     )
 
 
@@ -423,6 +429,7 @@ def describe(m: MeasuredTest) -> dict[str, Any]:
         "release_t_ns": m.release_t_ns, "release_raw_t_ns": m.release_raw_t_ns,
         "release_method": m.release_method,
         "release_estimates_ns": dict(m.release_estimates_ns),
+        "release_uncertainty_ms": m.release_uncertainty_ns / 1e6,
         "provenance": dict(m.provenance),
         "samples": {k: int(b.t_ns.size) for k, b in m.blocks.items()},
         "metadata": json.loads(json.dumps(m.metadata)),

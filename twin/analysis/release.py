@@ -7,14 +7,16 @@ refined from the 2 kHz data (:func:`refine_release`):
 * bar-end accelerometers: the bar springs back the instant the magnet lets go, a step of tens of
   m/s^2 in one sample. The first sample whose step from its predecessor exceeds a threshold
   (a multiple of the robust noise of the sample-to-sample differences before the search window)
-  is the first one after the release; the release is put halfway between it and its
+  and that stays beyond it for a minimum run is the first one after the release; the release is put halfway between it and its
   predecessor (the best estimate of an instant known to lie in that interval).
 * strain departure (used when no bar accelerometer is recorded or no onset is found): after a
   load step the twist leaves its pre-release level quadratically in time (constant initial
   acceleration), so ``sqrt(|strain - level|)`` grows linearly; a line fitted to it over the first
   few ms after the departure, extrapolated back to zero, gives the release.
 
-Both estimates and the raw status-edge time are kept (``MeasuredTest.release_estimates_ns``,
+The accelerometer onset wins whenever one is seen, whatever the status edge says (a foreign
+rig's edge may lead or lag the drop); :class:`ReleaseEstimate` says which method gave the
+release and how sure it is. Both estimates and the raw status-edge time are kept (``MeasuredTest.release_estimates_ns``,
 ``release_raw_t_ns`` of :mod:`twin.analysis.measured`).
 
 Without any mark (no release event, no magnet edge: a rig without a status message)
@@ -28,13 +30,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from twin.analysis.rigfile import ACCEL_MESSAGE, STRAIN_MESSAGE
+from twin.analysis.rigfile import ACCEL_MESSAGE, STATUS_MESSAGE, STRAIN_MESSAGE
 from twin.errors import MeasurementError
 
 if TYPE_CHECKING:
@@ -49,7 +52,8 @@ STRAIN_SIGNAL_NAMES: tuple[str, ...] = ("axle_left_mV", "axle_right_mV", "output
 
 #: the status edge lags the release by at most one 50 Hz period; a little margin on both sides
 SEARCH_BEFORE_S = 0.025
-SEARCH_AFTER_S = 0.0025
+#: a foreign rig's status edge may also lead the drop by several ms (issue 14: 2.9 ms)
+SEARCH_AFTER_S = 0.02
 BASELINE_S = 0.2
 DEPARTURE_LATE_S = 0.008
 
@@ -60,37 +64,61 @@ def _robust_sigma(x: FloatArray) -> float:
     return float(1.4826 * np.median(np.abs(x - np.median(x))))
 
 
-def accel_onset_ns(block: SignalBlock, raw_ns: int, signals: Iterable[str] = BAR_ACCEL_SIGNALS,
-                   *, k_sigma: float = 12.0, min_step: float = 20.0) -> int | None:
-    """Release from the bar-accelerometer knock (see module doc), or None if none is found.
+def accel_onsets_ns(block: SignalBlock, raw_ns: int, signals: Iterable[str] = BAR_ACCEL_SIGNALS,
+                    *, k_sigma: float = 12.0, min_step: float = 20.0, min_run: int = 2
+                    ) -> dict[str, int]:
+    """Per-channel release from the bar-accelerometer knock (see module doc), by signal name.
 
-    ``min_step`` is in the signal's unit (m/s^2): the knock is tens of m/s^2 in one sample,
-    far above both the noise and any rocking motion.
+    The threshold is noise-aware: ``k_sigma`` robust sigmas of the sample-to-sample steps in
+    the :data:`BASELINE_S` before the search window, at least ``min_step`` (signal unit,
+    m/s^2: the knock is tens of m/s^2 in one sample, far above both the noise and any rocking
+    motion). A candidate step counts only if the signal then stays beyond the threshold from
+    its pre-step value for ``min_run`` samples: one corrupted sample or a noise spike does not
+    make a release.
     """
     t = block.t_ns
     lo = raw_ns - round(SEARCH_BEFORE_S * 1e9)
     hi = raw_ns + round(SEARCH_AFTER_S * 1e9)
-    best: int | None = None
+    out: dict[str, int] = {}
     for name in signals:
         v = block.values.get(name)
-        if v is None:
+        if v is None or v.size < min_run + 2:
             continue
         d = np.diff(v)
         base = (t[1:] >= lo - round(BASELINE_S * 1e9)) & (t[1:] < lo)
         sigma = _robust_sigma(d[base & np.isfinite(d)])
         thr = max(k_sigma * sigma if math.isfinite(sigma) else 0.0, min_step)
         cand = np.flatnonzero((t[1:] >= lo) & (t[1:] <= hi) & (np.abs(d) > thr))
-        if cand.size:
-            k = int(cand[0]) + 1  # first sample after the release
-            est = int((t[k - 1] + t[k]) // 2)
-            best = est if best is None else min(best, est)
-    return best
+        for c in cand:
+            k = int(c) + 1  # first sample after the release
+            run = v[k:k + min_run] - v[k - 1]
+            if run.size == min_run and bool(np.all(np.abs(run) > thr)):
+                out[name] = int((t[k - 1] + t[k]) // 2)
+                break
+    return out
+
+
+def accel_onset_ns(block: SignalBlock, raw_ns: int, signals: Iterable[str] = BAR_ACCEL_SIGNALS,
+                   *, k_sigma: float = 12.0, min_step: float = 20.0) -> int | None:
+    """Release from the bar-accelerometer knock: the earliest channel's onset
+    (:func:`accel_onsets_ns`), or None if no channel shows one."""
+    found = accel_onsets_ns(block, raw_ns, signals, k_sigma=k_sigma, min_step=min_step)
+    return min(found.values()) if found else None
 
 
 def strain_departure_ns(block: SignalBlock, raw_ns: int,
                         signals: Iterable[str] = STRAIN_SIGNAL_NAMES, *, k_sigma: float = 8.0,
                         fit_s: float = 0.004) -> int | None:
-    """Release back-extrapolated from the strain departure (median over channels), or None.
+    """Release back-extrapolated from the strain departure (median over channels), or None
+    (see :func:`strain_departures_ns`)."""
+    found = strain_departures_ns(block, raw_ns, signals, k_sigma=k_sigma, fit_s=fit_s)
+    return int(np.median(found)) if found else None
+
+
+def strain_departures_ns(block: SignalBlock, raw_ns: int,
+                         signals: Iterable[str] = STRAIN_SIGNAL_NAMES, *, k_sigma: float = 8.0,
+                         fit_s: float = 0.004) -> list[int]:
+    """Per-channel releases back-extrapolated from the strain departure.
 
     The pre-release level is a straight line fitted over :data:`BASELINE_S` before the search
     window (so a slow drift is allowed); the departure is the first sample in the window from
@@ -104,9 +132,9 @@ def strain_departure_ns(block: SignalBlock, raw_ns: int,
     # its back-extrapolated start must fall inside the search window
     hi_seen = hi + round(DEPARTURE_LATE_S * 1e9)
     base = (t >= lo - round(BASELINE_S * 1e9)) & (t < lo)
+    estimates: list[int] = []
     if base.sum() < 20:
-        return None
-    estimates = []
+        return estimates
     for name in signals:
         v = block.values.get(name)
         if v is None:
@@ -135,33 +163,80 @@ def strain_departure_ns(block: SignalBlock, raw_ns: int,
         est = int(t[start]) + round(t0 * 1e9)
         if -0.01 < t0 <= 0.0005 and lo <= est <= hi:  # a genuine quadratic onset
             estimates.append(est)
-    if not estimates:
-        return None
-    return int(np.median(estimates))
+    return estimates
 
 
-def refine_release(blocks: dict[str, SignalBlock], raw_ns: int, *,
-                   raw_label: str = "status edge") -> tuple[int, str, dict[str, int]]:
-    """Refined release time, the method that gave it and every estimate found.
+@dataclass(frozen=True)
+class ReleaseEstimate:
+    """The release instant a recording gives, how it was found and how sure it is.
 
-    The accelerometer onset is preferred (the paper's rig triggers from the bar-end
-    accelerometer); the strain departure is the fallback; the raw status edge the last resort.
+    Attributes
+    ----------
+    t_ns : the release (recorded time)
+    method : ``bar accelerometer onset``, ``strain departure`` or the raw mark's label
+    estimates_ns : every estimate found, by method (the raw mark included)
+    uncertainty_ns : half-width of the interval the release lies in: half a sample interval
+        (the onset is known only to fall between two samples) plus half the spread of the
+        channels' estimates for the accelerometer and strain methods; one status period for
+        a status edge (the 50 Hz message can be that far off)
+    """
+
+    t_ns: int
+    method: str
+    estimates_ns: dict[str, int]
+    uncertainty_ns: int
+
+
+def _median_dt_ns(block: SignalBlock | None, default_ns: int) -> int:
+    if block is None or block.t_ns.size < 2:
+        return default_ns
+    return int(np.median(np.diff(block.t_ns)))
+
+
+def estimate_release(blocks: dict[str, SignalBlock], raw_ns: int, *,
+                     raw_label: str = "status edge") -> ReleaseEstimate:
+    """Refined release time, its method, every estimate found and the uncertainty.
+
+    The accelerometer onset wins whenever a bar accelerometer shows one (the paper's rig
+    triggers from the bar-end accelerometer); the strain departure is the fallback when none
+    does; the raw status edge the last resort.
     """
     estimates: dict[str, int] = {raw_label: raw_ns}
     acc = blocks.get(ACCEL_MESSAGE)
     if acc is not None:
-        e = accel_onset_ns(acc, raw_ns)
-        if e is not None:
-            estimates["bar accelerometer onset"] = e
+        onsets = accel_onsets_ns(acc, raw_ns)
+        if onsets:
+            ns = sorted(onsets.values())
+            estimates["bar accelerometer onset"] = ns[0]
+            half = _median_dt_ns(acc, 500_000) // 2
+            return ReleaseEstimate(ns[0], "bar accelerometer onset", _with_strain(
+                estimates, blocks, raw_ns), half + (ns[-1] - ns[0]) // 2)
     strain = blocks.get(STRAIN_MESSAGE)
     if strain is not None:
-        e = strain_departure_ns(strain, raw_ns)
-        if e is not None:
-            estimates["strain departure"] = e
-    for method in ("bar accelerometer onset", "strain departure", raw_label):
-        if method in estimates:
-            return estimates[method], method, estimates
-    raise AssertionError("unreachable")  # pragma: no cover
+        found = strain_departures_ns(strain, raw_ns)
+        if found:
+            est = int(np.median(found))
+            estimates["strain departure"] = est
+            half = _median_dt_ns(strain, 500_000) // 2
+            return ReleaseEstimate(est, "strain departure", estimates,
+                                   half + (max(found) - min(found)) // 2)
+    period = _median_dt_ns(blocks.get(STATUS_MESSAGE), 20_000_000)
+    return ReleaseEstimate(raw_ns, raw_label, estimates, period)
+
+
+def _with_strain(estimates: dict[str, int], blocks: dict[str, SignalBlock],
+                 raw_ns: int) -> dict[str, int]:
+    """The strain departure too, for the record (it is not used when the onset is seen)."""
+    strain = blocks.get(STRAIN_MESSAGE)
+    e = strain_departure_ns(strain, raw_ns) if strain is not None else None
+    return estimates if e is None else {**estimates, "strain departure": e}
+
+
+def refine_release(blocks: dict[str, SignalBlock], raw_ns: int, *,
+                   raw_label: str = "status edge") -> tuple[int, str, dict[str, int]]:
+    """:func:`estimate_release` as (time, method, estimates)."""
+    r = estimate_release(blocks, raw_ns, raw_label=raw_label)
+    return r.t_ns, r.method, r.estimates_ns
 
 
 def coarse_release_ns(path: Path, accel: dict[str, SignalBlock],

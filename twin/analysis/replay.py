@@ -402,7 +402,8 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
         "run_wall_s": wall, "sim_start_t_s": -shift,
         "release": {"method": measured.release_method,
                     "raw_t_ns": measured.release_raw_t_ns,
-                    "estimates_ns": dict(measured.release_estimates_ns)},
+                    "estimates_ns": dict(measured.release_estimates_ns),
+                    "uncertainty_ms": measured.release_uncertainty_ns / 1e6},
         "measured": describe(measured),
         "provenance": dict(measured.provenance),
     }
@@ -427,7 +428,8 @@ def _events(measured: MeasuredTest) -> tuple[MarkedEvent, ...]:
     out.append(MarkedEvent(measured.release_raw_t_ns, "release_raw",
                            "release as marked by the 50 Hz status edge"))
     out.append(MarkedEvent(measured.release_t_ns, "release",
-                           f"release refined ({measured.release_method})"))
+                           f"release refined ({measured.release_method}, "
+                           f"±{measured.release_uncertainty_ns / 1e6:.2f} ms)"))
     for e in measured.events:
         if e.kind == "gap":
             detail = e.detail if e.detail.startswith(e.source) else f"{e.source}: {e.detail}"
