@@ -60,6 +60,17 @@ class CycleFit:
     natural_hz: float
     extrema_t_s: tuple[float, ...]
     extrema_value: tuple[float, ...]
+    #: half cycles that are no swing of the mode (a wiggle inside a lash stretch, or outside
+    #: the band about the model's mode): excluded from the means like the lash ones
+    half_cycle_excluded: tuple[bool, ...] = ()
+    #: why ``mean_hz`` / ``mean_damping_ratio`` are not a result (empty: valid); a flagged
+    #: figure is physically impossible or has no lash-free cycle behind it
+    invalid_reasons: tuple[str, ...] = ()
+
+    @property
+    def valid(self) -> bool:
+        """The means are a result (no reason against them)."""
+        return not self.invalid_reasons
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> CycleFit:
@@ -77,6 +88,8 @@ class CycleFit:
             natural_hz=_num(d.get("natural_hz")),
             extrema_t_s=_nums(d.get("extrema_t_s")),
             extrema_value=_nums(d.get("extrema_value")),
+            half_cycle_excluded=_flags(d.get("half_cycle_excluded")),
+            invalid_reasons=tuple(str(r) for r in d.get("invalid_reasons") or ()),
         )
 
 

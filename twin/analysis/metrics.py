@@ -215,9 +215,18 @@ def extrema(t_s: FloatArray, x: FloatArray, t_min: float = -math.inf,
     return np.array(times), np.array(values)
 
 
+#: a half cycle whose range is below this fraction of a neighbour's is no swing of the mode
+#: but a wiggle inside a lash stretch (issue 14: read as 4 Hz "cycles"); a decaying mode
+#: loses far less per half cycle (exp(-pi zeta): 0.64 at 14 %)
+FLAT_HALF_CYCLE_FRACTION = 0.2
+#: a first mode outside this band about the model's is not the same mode (flagged invalid)
+MODE_BAND: tuple[float, float] = (0.5, 2.0)
+
+
 def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
               t_min: float = 0.0, floor_fraction: float = 0.005,
-              lash_intervals: Sequence[tuple[float, float]] = ()) -> dict[str, Any]:
+              lash_intervals: Sequence[tuple[float, float]] = (),
+              model_hz: float | None = None) -> dict[str, Any]:
     """First-mode frequency per half cycle and damping ratio per cycle (see module doc).
 
     Parameters
@@ -225,6 +234,14 @@ def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
     t_s, x : (n,) time (s from the release) and signal
     lowpass_hz : cut-off of the zero-phase low-pass applied first (None: no filter)
     lash_intervals : (start, end) of lash passages; half cycles overlapping them are flagged
+    model_hz : the model's first mode; a mean outside :data:`MODE_BAND` times it is flagged
+
+    Half cycles overlapping a lash passage, whose range is below
+    :data:`FLAT_HALF_CYCLE_FRACTION` of a neighbour's (a wiggle inside a flat lash stretch) or
+    whose frequency is outside :data:`MODE_BAND` times ``model_hz`` (``half_cycle_excluded``)
+    are their own segments: left out of the means, as are the cycles whose ranges they give.
+    ``invalid_reasons`` says why the means are no result: no half cycle left, no lash-free
+    cycle, a negative damping ratio in a lash-free cycle.
 
     Returns
     -------
@@ -232,7 +249,7 @@ def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
     cycle_damping_ratio, cycle_in_lash, mean_hz (damped, lash-free half cycles), mean_hz_all,
     mean_damping_ratio (lash-free cycles), natural_hz (``mean_hz / sqrt(1 - zeta^2)``, the
     undamped frequency to set against a modal value; ``mean_hz`` when no lash-free cycle gives
-    a damping ratio), extrema_t_s, extrema_value
+    a damping ratio), extrema_t_s, extrema_value, half_cycle_excluded, invalid_reasons
     """
     y = lowpass(t_s, x, lowpass_hz) if lowpass_hz else _filled(x)
     after = (t_s >= t_min) & np.isfinite(x)
@@ -243,6 +260,11 @@ def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
     in_lash = np.array([any(a < te[k + 1] and b > te[k] for a, b in lash_intervals)
                         for k in range(max(te.size - 1, 0))], dtype=bool)
     ranges = np.abs(np.diff(ve))
+    nb = np.maximum(np.concatenate(([0.0], ranges[:-1])), np.concatenate((ranges[1:], [0.0])))
+    flat = ranges < FLAT_HALF_CYCLE_FRACTION * nb
+    if model_hz is not None and math.isfinite(model_hz) and model_hz > 0:
+        flat |= (half_hz < MODE_BAND[0] * model_hz) | (half_hz > MODE_BAND[1] * model_hz)
+    out = in_lash | flat  # their own segments, not the linear mode
     cyc_t: list[float] = []
     cyc_z: list[float] = []
     cyc_lash: list[bool] = []
@@ -250,13 +272,23 @@ def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
         delta = math.log(ranges[k] / ranges[k + 2])
         cyc_z.append(delta / math.sqrt(4 * math.pi**2 + delta**2))
         cyc_t.append(float(np.mean(te[k:k + 4])))
-        cyc_lash.append(bool(in_lash[k] or in_lash[k + 2]))
-    free = half_hz[~in_lash]
+        cyc_lash.append(bool(out[k] or out[k + 2]))
+    free = half_hz[~out]
     z_free = np.array([z for z, lash in zip(cyc_z, cyc_lash, strict=True) if not lash])
     mean_hz = float(np.mean(free)) if free.size else math.nan
     mean_z = float(np.mean(z_free)) if z_free.size else math.nan
     natural = (mean_hz / math.sqrt(1 - mean_z**2) if math.isfinite(mean_z) and 0 <= mean_z < 1
                else mean_hz)
+    reasons: list[str] = []
+    if not free.size:
+        off = int(np.count_nonzero(flat))
+        reasons.append("no lash-free half cycle in the mode's band: every swing passes "
+                       f"through a lash or is off the model's mode ({off} of {half_hz.size} "
+                       f"outside {MODE_BAND[0]:g}-{MODE_BAND[1]:g}x the model or flat)")
+    if z_free.size and bool(np.any(z_free < 0)):
+        reasons.append(f"negative damping ratio {float(z_free.min()):.2f} in a lash-free cycle")
+    elif free.size and not z_free.size:
+        reasons.append("no lash-free cycle for the damping ratio")
     return {
         "half_cycle_t_s": half_t.tolist(),
         "half_cycle_hz": half_hz.tolist(),
@@ -270,6 +302,8 @@ def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
         "natural_hz": natural,
         "extrema_t_s": te.tolist(),
         "extrema_value": ve.tolist(),
+        "half_cycle_excluded": flat.tolist(),
+        "invalid_reasons": reasons,
     }
 
 
@@ -512,10 +546,10 @@ def compare(
     cut = o.first_mode_lowpass_factor * model_first_mode_hz
     fm_meas = per_cycle(t, measured_rad[sig], lowpass_hz=cut, t_min=0.0,
                         floor_fraction=o.floor_fraction,
-                        lash_intervals=_all_intervals(lash_meas))
+                        lash_intervals=_all_intervals(lash_meas), model_hz=model_first_mode_hz)
     fm_sim = per_cycle(t, simulated_rad[sig], lowpass_hz=cut, t_min=0.0,
                        floor_fraction=o.floor_fraction,
-                       lash_intervals=_all_intervals(lash_sim))
+                       lash_intervals=_all_intervals(lash_sim), model_hz=model_first_mode_hz)
     axle: dict[str, Any] = {}
     for ch, f_model in model_axle_mode_hz.items():
         if ch not in measured_rad or ch not in simulated_rad:
