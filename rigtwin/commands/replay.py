@@ -167,6 +167,10 @@ def print_comparison(run: TestRun) -> None:
         text = ", ".join(f"{k} {v}" for k, v in counts.items()) or "none"
         print(f"  lash crossings {side:<9}: {text}; first separation "
               f"{_f(d and d.first_separation_t_s, 3)} s")
+        flat = "; ".join(f"{k} " + ", ".join(f"{1e3 * x:.0f}" for x in v)
+                         for k, v in (d.durations_s if d else {}).items() if v)
+        if flat:
+            print(f"    flat stretches (ms): {flat}")
 
 
 #: provenance values that are the shipped rig's own way of knowing (nothing assumed)

@@ -169,6 +169,8 @@ class LashPassages:
     last_double_sided_t_s: float | None
     intervals_s: Mapping[str, tuple[tuple[float, float], ...]]
     count_raw: Mapping[str, int] | None = None  # the solver timeline's every crossing
+    #: element -> length of each flat (in-lash) stretch, s: they carry the lash size
+    durations_s: Mapping[str, tuple[float, ...]] = dataclasses.field(default_factory=dict)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> LashPassages:
@@ -195,6 +197,9 @@ class LashPassages:
                          for e, ivs in _map(d.get("intervals_s")).items()},
             count_raw=({str(k): int(v) for k, v in raw.items()}
                        if isinstance(raw, Mapping) else None),
+            durations_s={str(e): _nums(v) for e, v in _map(d.get("durations_s")).items()} or {
+                str(e): tuple(_num(iv[1]) - _num(iv[0]) for iv in ivs)
+                for e, ivs in _map(d.get("intervals_s")).items()},
         )
 
 

@@ -38,8 +38,10 @@ Lash passages (the paper's experiment III)
     median-filtered twist stays below ``zero_fraction`` of the channel's rest twist under the
     mean load (both axles for the final drive) is one passage: a ``separation`` at its start
     from the flank the twist came from (sign before it: +1 = the loaded flank) and a
-    ``contact`` at its end on the flank it goes to. Stretches closer than ``merge_s`` are one
-    (a bounce). Passages of the two clearances that overlap in time form one swing of the
+    ``contact`` at its end on the flank it goes to. Stretches closer than ``merge_s``, or with
+    the twist between them never beyond ``HYSTERESIS`` times the band, are one (a bounce, or
+    noise at the band's edge): each counted crossing is a real one. ``durations_s`` are the
+    flat stretches' lengths per element (they carry the lash size). Passages of the two clearances that overlap in time form one swing of the
     driveline; ``pattern`` lists the swings' kinds in order, runs collapsed (e.g.
     ``double-single``: double-sided impacts receding to single-sided ones).
     Note the strains cannot tell the pawl from the final drive when both (or only the final
@@ -83,6 +85,8 @@ LASH_SIGNALS: dict[str, tuple[str, ...]] = {
 AXLE_MODES: dict[str, str] = {"axle_left": "axle left", "axle_right": "axle right"}
 #: an axle-mode fit counts only inside this part of the (0.5x-2x) pass band
 AXLE_BAND_INNER: tuple[float, float] = (0.65, 1.6)
+#: a lash passage ends for good only when the twist leaves the near-zero band by this factor
+HYSTERESIS = 2.0
 
 
 @dataclass(frozen=True)
@@ -349,9 +353,17 @@ def flat_stretches(t_s: FloatArray, signals: Sequence[FloatArray], rest: Sequenc
         xf = scipy.signal.medfilt(_filled(x), width)
         near &= np.abs(xf) < zero_fraction * abs(r)
     runs = _runs(near)
+    # hysteresis: two stretches are separate passages only if the twist between them leaves
+    # the band by a clear margin (HYSTERESIS x the band on some signal), else it is a bounce
+    # or noise at the band's edge and they are one
+    out_far = np.zeros(t_s.size, dtype=bool)
+    for x, r in zip(signals, rest, strict=True):
+        xf = scipy.signal.medfilt(_filled(x), width)
+        out_far |= np.abs(xf) > HYSTERESIS * zero_fraction * abs(r)
     merged: list[tuple[int, int]] = []
     for a, b in runs:
-        if merged and t_s[a] - t_s[merged[-1][1] - 1] <= merge_s:
+        if merged and (t_s[a] - t_s[merged[-1][1] - 1] <= merge_s
+                       or not out_far[merged[-1][1]:a].any()):
             merged[-1] = (merged[-1][0], b)
         else:
             merged.append((a, b))
@@ -486,6 +498,7 @@ def _lash_summary(crossings: list[dict[str, Any]],
                      for sw in swings],
         "last_double_sided_t_s": max((float(sw[0]) for sw in swings if sw[2]), default=None),
         "intervals_s": {e: [list(iv) for iv in ivs] for e, ivs in intervals.items()},
+        "durations_s": {e: [float(b - a) for a, b in ivs] for e, ivs in intervals.items()},
     }
 
 
