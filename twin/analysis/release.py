@@ -73,7 +73,7 @@ def accel_onsets_ns(block: SignalBlock, raw_ns: int, signals: Iterable[str] = BA
     the :data:`BASELINE_S` before the search window, at least ``min_step`` (signal unit,
     m/s^2: the knock is tens of m/s^2 in one sample, far above both the noise and any rocking
     motion). A candidate step counts only if the signal then stays beyond the threshold from
-    its pre-step value for ``min_run`` samples: one corrupted sample or a noise spike does not
+    its level before the step (median of 4 samples) for ``min_run`` samples: one corrupted sample or a noise spike does not
     make a release.
     """
     t = block.t_ns
@@ -91,7 +91,9 @@ def accel_onsets_ns(block: SignalBlock, raw_ns: int, signals: Iterable[str] = BA
         cand = np.flatnonzero((t[1:] >= lo) & (t[1:] <= hi) & (np.abs(d) > thr))
         for c in cand:
             k = int(c) + 1  # first sample after the release
-            run = v[k:k + min_run] - v[k - 1]
+            # against the median of the samples before the step: the fall back from a
+            # one-sample spike is a step too, but not away from the level before the spike
+            run = v[k:k + min_run] - np.median(v[max(0, k - 4):k])
             if run.size == min_run and bool(np.all(np.abs(run) > thr)):
                 out[name] = int((t[k - 1] + t[k]) // 2)
                 break
