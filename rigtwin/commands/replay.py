@@ -145,8 +145,8 @@ def print_comparison(run: TestRun) -> None:
           f"natural; simulated {_f(sim and sim.mean_hz, 3)} Hz damped; damping measured "
           f"{_pct(meas and meas.mean_damping_ratio)}, simulated "
           f"{_pct(sim and sim.mean_damping_ratio)}")
-    for side, fit in (("measured", meas), ("simulated", sim)):
-        for reason in (fit.invalid_reasons if fit else ()):
+    for side, cyc in (("measured", meas), ("simulated", sim)):
+        for reason in (cyc.invalid_reasons if cyc else ()):
             print(f"  INVALID first mode ({side}): {reason}")
     print(f"  {'channel':<14}{'gain mV/rad':>12}{'NRMSE 1.0 s':>13}{'NRMSE 1.4 s':>13}"
           f"{'axle mode meas/sim Hz':>24}")

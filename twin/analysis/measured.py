@@ -32,8 +32,8 @@ from twin.analysis.release import (
     coarse_release_ns,
     estimate_release,
 )
-from twin.analysis.release import refine_release as refine_release  # re-exported
 from twin.analysis.release import accel_onset_ns as accel_onset_ns  # re-exported
+from twin.analysis.release import refine_release as refine_release  # re-exported
 from twin.analysis.release import strain_departure_ns as strain_departure_ns  # re-exported
 from twin.analysis.retime import retime_ns
 from twin.analysis.rigfile import (

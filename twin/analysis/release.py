@@ -7,8 +7,8 @@ refined from the 2 kHz data (:func:`refine_release`):
 * bar-end accelerometers: the bar springs back the instant the magnet lets go, a step of tens of
   m/s^2 in one sample. The first sample whose step from its predecessor exceeds a threshold
   (a multiple of the robust noise of the sample-to-sample differences before the search window)
-  and that stays beyond it for a minimum run is the first one after the release; the release is put halfway between it and its
-  predecessor (the best estimate of an instant known to lie in that interval).
+  and that stays beyond it for a minimum run is the first one after the release; the release
+  is put halfway between it and its predecessor (the best estimate of an instant known to lie in that interval).
 * strain departure (used when no bar accelerometer is recorded or no onset is found): after a
   load step the twist leaves its pre-release level quadratically in time (constant initial
   acceleration), so ``sqrt(|strain - level|)`` grows linearly; a line fitted to it over the first
@@ -16,8 +16,8 @@ refined from the 2 kHz data (:func:`refine_release`):
 
 The accelerometer onset wins whenever one is seen, whatever the status edge says (a foreign
 rig's edge may lead or lag the drop); :class:`ReleaseEstimate` says which method gave the
-release and how sure it is. Both estimates and the raw status-edge time are kept (``MeasuredTest.release_estimates_ns``,
-``release_raw_t_ns`` of :mod:`twin.analysis.measured`).
+release and how sure it is. Both estimates and the raw status-edge time are kept
+(``MeasuredTest.release_estimates_ns``, ``release_raw_t_ns`` of :mod:`twin.analysis.measured`).
 
 Without any mark (no release event, no magnet edge: a rig without a status message)
 :func:`coarse_release_ns` finds the release in the whole recording first, and the same
@@ -73,8 +73,8 @@ def accel_onsets_ns(block: SignalBlock, raw_ns: int, signals: Iterable[str] = BA
     the :data:`BASELINE_S` before the search window, at least ``min_step`` (signal unit,
     m/s^2: the knock is tens of m/s^2 in one sample, far above both the noise and any rocking
     motion). A candidate step counts only if the signal then stays beyond the threshold from
-    its level before the step (median of 4 samples) for ``min_run`` samples: one corrupted sample or a noise spike does not
-    make a release.
+    its level before the step (median of 4 samples) for ``min_run`` samples: one corrupted
+    sample or a noise spike does not make a release.
     """
     t = block.t_ns
     lo = raw_ns - round(SEARCH_BEFORE_S * 1e9)

@@ -279,12 +279,20 @@ def summary_markdown(run: TestRun) -> str:
         out.append(f"- masses: left {_fmt(masses[0])} kg, right {_fmt(masses[-1])} kg")
     release = setup.get("release")
     if isinstance(release, dict) and release.get("method"):
-        out.append(f"- release instant: {release['method']}")
+        unc = release.get("uncertainty_ms")
+        out.append(f"- release instant: {release['method']}"
+                   + (f" (±{_fmt(unc, '.2f')} ms)" if unc is not None else ""))
     for key in ("arm_length_m", "mean_load_torque_nm", "solver"):
         if key in setup:
             out.append(f"- {key}: {_fmt(setup[key])}")
     cal = s.get("calibration") or {}
     cal_rows = cal.get("channels", cal) if isinstance(cal, dict) else {}
+    info = cal.get("info") if isinstance(cal, dict) else None
+    if isinstance(cal, dict) and cal.get("source"):
+        dep = isinstance(info, dict) and info.get("model_dependent")
+        out.append(f"- calibration: {cal['source']}"
+                   + (" — **model-dependent** (load-step gains divide by the twin's own "
+                      "static twist)" if dep else ""))
     if isinstance(cal_rows, dict) and cal_rows:
         out += ["", "## Calibration", "", "| channel | offset (mV) | gain (mV/rad) | source |",
                 "|---|---|---|---|"]
@@ -304,6 +312,9 @@ def summary_markdown(run: TestRun) -> str:
     if fm:
         out += ["", f"## First mode ({fm.signal})", "", f"- model: {_fmt(fm.model_hz)} Hz"]
         for side, fit in (("measured", fm.measured), ("simulated", fm.simulated)):
+            if fit and fit.invalid_reasons:  # flagged, never a plain result
+                out.append(f"- {side}: **INVALID**: " + "; ".join(fit.invalid_reasons))
+                continue
             out.append(f"- {side}: {_fmt(fit.mean_hz if fit else None)} Hz, damping ratio "
                        f"{_fmt(fit.mean_damping_ratio if fit else None, '.3f')}")
     if comp and comp.axle_mode:
@@ -322,6 +333,10 @@ def summary_markdown(run: TestRun) -> str:
             out.append(f"- {side}: {counts or 'none'}; first separation "
                        f"{_fmt(p.first_separation_t_s if p else None, '.4f')} s; double-sided "
                        f"{p.double_sided if p else 'n/a'}")
+            if p and any(p.durations_s.values()):
+                out.append(f"  - {side} flat stretches (ms): " + "; ".join(
+                    f"{k} " + ", ".join(f"{1e3 * d:.0f}" for d in v)
+                    for k, v in p.durations_s.items() if v))
     imps = s.get("simulated_impacts") or []
     out += ["", f"Simulated impacts: {len(imps)}"]
     return "\n".join(out) + "\n"

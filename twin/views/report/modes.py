@@ -10,6 +10,7 @@ value written beside them).
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Mapping
 from typing import Any
 
@@ -65,7 +66,8 @@ def first_mode_panels(hz_ax: Axes, zeta_ax: Axes, fm: FirstMode | None) -> None:
         hz, lash = s["hz"], s["hz_lash"]
         if np.isfinite(hz).any():
             x = s["hz_t"] if by_time else np.arange(1.0, hz.size + 1)
-            label = f"{side} (mean {fmt(_side(fm, side).mean_hz, '.3f', ' Hz')})"
+            label = (f"{side} (INVALID)" if _side(fm, side).invalid_reasons else
+                     f"{side} (mean {fmt(_side(fm, side).mean_hz, '.3f', ' Hz')})")
             _plot(hz_ax, x, hz, lash, colour, marker, ls, f"hz:{side}", label)
             hz_series.append((x, hz, lash, colour))
             free_hz += [v for v in hz[~lash] if math.isfinite(v)]
@@ -117,7 +119,9 @@ def _series(fm: FirstMode | None, side: str) -> dict[str, Any]:
     fit = _side(fm, side)
     hz = values(fit.half_cycle_hz)
     hz_t = values(fit.half_cycle_t_s)
-    hz_lash = flags(list(fit.half_cycle_in_lash), hz.size)
+    # lash passages and excluded half cycles (flat wiggles, off the mode's band) drawn hollow
+    hz_lash = flags(list(fit.half_cycle_in_lash), hz.size) | flags(
+        list(fit.half_cycle_excluded), hz.size)
     zeta = values(fit.cycle_damping_ratio)
     zeta_t = values(fit.cycle_t_s)
     # cycle k spans half cycles k .. k+2 (its decrement compares ranges k and k+2)
@@ -195,7 +199,8 @@ def metrics_table(ax: Axes, comparison: Comparison | None) -> None:
     row = ["first mode", *["" for _ in keys]]
     for side in ("measured", "simulated"):
         fit = _side(fm, side)
-        row.append(f"{fmt(fit.mean_hz, '.3f')} "
+        row.append("INVALID (see note)" if fit.invalid_reasons else
+                   f"{fmt(fit.mean_hz, '.3f')} "
                    f"({fmt(fit.mean_damping_ratio, '.1f', ' %', 100.0)})")
     row.append(fmt(fm.model_hz if fm else None, ".3f"))
     rows.append(row)
@@ -213,6 +218,11 @@ def metrics_table(ax: Axes, comparison: Comparison | None) -> None:
     ax.text(0.0, 0.37, lash_summary(comparison.lash if comparison else None),
             transform=ax.transAxes,
             va="top", ha="left", fontsize=8.5, family="monospace", linespacing=1.45)
+    flags = [f"first mode {side} INVALID: {r}" for side in ("measured", "simulated")
+             for r in _side(fm, side).invalid_reasons]
+    if flags:  # a flagged figure is never shown as a plain result
+        ax.text(0.0, -0.02, "\n".join(textwrap.fill(f, 95) for f in flags),
+                transform=ax.transAxes, va="top", ha="left", fontsize=7, color="#b00020")
 
 
 def _nrmse(comparison: Comparison | None, ch: str) -> Mapping[str, float]:

@@ -197,6 +197,9 @@ def _title_block(fig: Figure, run: TestRun) -> None:
     trig = ("n/a" if run.trigger_t_ns is None
             else f"{(run.trigger_t_ns - run.release_t_ns) * 1e-6:+.1f} ms")
     release = get(setup, "release", "method")
+    unc = get(setup, "release", "uncertainty_ms")
+    if release and isinstance(unc, int | float):
+        release = f"{release} (±{unc:.2f} ms)"
     modes = get(setup, "model_modes_hz")
     left = [
         f"masses L / R: {masses}    arm: {arm}    mean load T_M: {tm}",
@@ -246,6 +249,9 @@ def _calibration_text(cal: Any) -> str:
     src = cal.get("source") if isinstance(cal, Mapping) else None
     lines = ["Calibration, strain bridge -> twist",
              f"  sensor map: {_short(str(src), 72) if src else 'n/a'}"]
+    info = cal.get("info") if isinstance(cal, Mapping) else None
+    if isinstance(info, Mapping) and info.get("model_dependent"):
+        lines.append("  MODEL-DEPENDENT: load-step gains divide by the twin's static twist")
     if not entries:
         return "\n".join([*lines, "  n/a: no calibration recorded"])
     lines.append(f"  {'channel':<13}{'signal':<17}{'gain mV/rad':>12}{'offset mV':>11}  source")
