@@ -42,8 +42,9 @@ Lash passages (the paper's experiment III)
     the twist between them never beyond ``HYSTERESIS`` times the band, are one (a bounce, or
     noise at the band's edge): each counted crossing is a real one. ``durations_s`` are the
     flat stretches' lengths per element (they carry the lash size). Passages of the two
-    clearances that overlap in time form one swing of the driveline; ``pattern`` lists the swings' kinds in order, runs collapsed (e.g.
-    ``double-single``: double-sided impacts receding to single-sided ones).
+    clearances that overlap in time form one swing of the driveline; ``pattern`` lists the
+    swings' kinds in order, runs collapsed (e.g. ``double-single``: double-sided impacts
+    receding to single-sided ones).
     Note the strains cannot tell the pawl from the final drive when both (or only the final
     drive) are open: the output shaft then reads zero too; this follows the rule above. The
     simulated side is the solver's contact timeline with open intervals closer than

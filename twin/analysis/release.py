@@ -8,7 +8,8 @@ refined from the 2 kHz data (:func:`refine_release`):
   m/s^2 in one sample. The first sample whose step from its predecessor exceeds a threshold
   (a multiple of the robust noise of the sample-to-sample differences before the search window)
   and that stays beyond it for a minimum run is the first one after the release; the release
-  is put halfway between it and its predecessor (the best estimate of an instant known to lie in that interval).
+  is put halfway between it and its predecessor (the best estimate of an instant known to lie
+  in that interval).
 * strain departure (used when no bar accelerometer is recorded or no onset is found): after a
   load step the twist leaves its pre-release level quadratically in time (constant initial
   acceleration), so ``sqrt(|strain - level|)`` grows linearly; a line fitted to it over the first
