@@ -76,7 +76,8 @@ def first_mode_panels(hz_ax: Axes, zeta_ax: Axes, fm: FirstMode | None) -> None:
             x = s["zeta_t"] if by_time else np.arange(1.0, zeta.size + 1)
             mean = fmt(_side(fm, side).mean_damping_ratio, ".1f", " %", 100.0)
             _plot(zeta_ax, x, zeta, s["zeta_lash"], colour, marker, ls, f"damping:{side}",
-                  f"{side} (mean {mean})")
+                  f"{side} (INVALID)" if _side(fm, side).invalid_reasons
+                  else f"{side} (mean {mean})")
             zeta_series.append((x, zeta, s["zeta_lash"], colour))
             free_zeta += [v for v in zeta[~s["zeta_lash"]] if math.isfinite(v)]
     if not math.isnan(model_hz):
@@ -86,6 +87,12 @@ def first_mode_panels(hz_ax: Axes, zeta_ax: Axes, fm: FirstMode | None) -> None:
                       label=f"model modal {model_hz:.3f} Hz")
         free_hz += [0.93 * model_hz, 1.07 * model_hz]
     _limits(hz_ax, free_hz, hz_series, ".2f")
+    flags = [f"{side} INVALID: {r}" for side in SIDES for r in _side(fm, side).invalid_reasons]
+    if flags:  # a flagged figure is never shown as a plain result: say why, on the panel
+        hz_ax.text(0.01, 0.97, "\n".join(textwrap.fill(f, 80) for f in flags),
+                   transform=hz_ax.transAxes, va="top", ha="left", fontsize=6.5,
+                   color="#b00020", gid="first_mode_invalid",
+                   bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "none"})
     _limits(zeta_ax, free_zeta, zeta_series, ".0f")
     lashed = any(s["hz_lash"].any() or s["zeta_lash"].any() for s in series.values())
     xlab = "time from release (s)" if by_time else "half cycle / cycle"
@@ -199,7 +206,7 @@ def metrics_table(ax: Axes, comparison: Comparison | None) -> None:
     row = ["first mode", *["" for _ in keys]]
     for side in ("measured", "simulated"):
         fit = _side(fm, side)
-        row.append("INVALID (see note)" if fit.invalid_reasons else
+        row.append("INVALID" if fit.invalid_reasons else
                    f"{fmt(fit.mean_hz, '.3f')} "
                    f"({fmt(fit.mean_damping_ratio, '.1f', ' %', 100.0)})")
     row.append(fmt(fm.model_hz if fm else None, ".3f"))
@@ -218,11 +225,7 @@ def metrics_table(ax: Axes, comparison: Comparison | None) -> None:
     ax.text(0.0, 0.37, lash_summary(comparison.lash if comparison else None),
             transform=ax.transAxes,
             va="top", ha="left", fontsize=8.5, family="monospace", linespacing=1.45)
-    flags = [f"first mode {side} INVALID: {r}" for side in ("measured", "simulated")
-             for r in _side(fm, side).invalid_reasons]
-    if flags:  # a flagged figure is never shown as a plain result
-        ax.text(0.0, -0.02, "\n".join(textwrap.fill(f, 95) for f in flags),
-                transform=ax.transAxes, va="top", ha="left", fontsize=7, color="#b00020")
+
 
 
 def _nrmse(comparison: Comparison | None, ch: str) -> Mapping[str, float]:
