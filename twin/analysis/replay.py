@@ -164,12 +164,11 @@ def rocking_setup(source: str, system: System, over: dict[str, Any], t_s: FloatA
             f"moves; the hand fit needs the whole rocking and {ROCK_REST_MIN_S:g} s of rest "
             "before it (record rocking tests with a longer pre-trigger time, e.g. "
             "'rigtwin record --experiment rocking', whose default is 6 s)")
-    cycles = _rocking_cycles(tp[tp >= t_on], xp[tp >= t_on])
-    if cycles >= 1:
-        f = cycles / -t_on  # the hands act from the onset of motion to the release
-    else:
-        f = _dominant_hz(tp[tp >= t_on], xp[tp >= t_on])
-        cycles = max(1, round(-t_on * f))
+    # whole cycles of the dominant frequency between onset and release: counting big humps
+    # misses the first, small one of a rocking whose amplitude grows (and clipped peaks)
+    f_dom = _dominant_hz(tp[tp >= t_on], xp[tp >= t_on])
+    cycles = max(1, round(-t_on * f_dom))
+    f = cycles / -t_on  # the hands act from the onset of motion to the release
     duration = cycles / f
     last = (tp >= -1.0 / f)
     p2p_meas = float(np.ptp(xp[last]))

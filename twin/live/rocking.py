@@ -92,9 +92,15 @@ def rest_before_hands_on(t: IntArray, v: FloatArray, rel_ns: int, *, rest_min_s:
            "hands went on in the live history (start the twin before the rocking); test skipped")
     if t.size < 20 or int(t[0]) > rel_ns - need:
         return why
-    k = motion_onset(v[:, 0], t < t[0] + need)
+    early = t < t[0] + need
+    k = motion_onset(v[:, 0], early)
     onset = int(t[k]) if k is not None else rel_ns
-    hi = onset - round(0.01 * ns_per_s)
+    # a hand pushes smoothly: the twist has crept away from the rest well before the onset
+    # rule's 5 %, so the rest ends where it first leaves the early level by 1 % of the
+    # rocking's range (the stillness test below allows 2 %)
+    dev = np.abs(v[:, 0] - float(np.median(v[early, 0])))
+    moved = np.flatnonzero((dev > 0.01 * float(np.ptp(v[:, 0]))) & (t < onset))
+    hi = min(onset, int(t[moved[0]]) if moved.size else onset) - round(0.01 * ns_per_s)
     lo = max(int(t[0]), hi - round(pre_mean_s * ns_per_s))
     win = (t >= lo) & (t < hi)
     if (hi - int(t[0]) < need or not win.any()
