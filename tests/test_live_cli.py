@@ -192,9 +192,10 @@ def test_live_on_the_virtual_bus_with_the_emulator(tmp_path: Path, dashboard: bo
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "emulator's own rig (branch plant): its rocking clunks clip the axle gauges and the live "
-    "twin reports 'no 0.1 s of rest before the hands went on'; with a 130 N m hand the fit "
-    "finds 3 cycles at 1.37 Hz, not 1.2: the rocking onset/hump rules need issue 14's work"))
+    "emulator's own rig: the rest and the cycle count are found now (3 cycles at 1.21 Hz), but "
+    "its rocking clips the axle gauges at +-32.8 mV, so the free response's NRMSE is 0.17 on "
+    "the left axle: needs clipped samples masked and the state fitted from the free response "
+    "(issue 12 section 5)"))
 def test_live_rocking_test_starts_the_twin_from_the_rocked_state(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         capsys: pytest.CaptureFixture[str]) -> None:
