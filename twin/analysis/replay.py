@@ -16,9 +16,11 @@ instant is marked (the recorder's "release"); the hand torque is not measured. S
 
 * the twin's hands-off is put on the recorded release: model time ``D = rock_cycles /
   rock_frequency_hz`` is recorded time 0, and the simulation is shown from ``-D`` on;
-* hands-on is where the measured axle twist first leaves its rest level (5 % of the largest
-  excursion), the number of cycles is the number of big loaded-side humps (maxima above half
-  the largest) before the release, and the frequency is cycles over that span;
+* hands-on is where the measured axle twist first leaves its rest level (1 % of the largest
+  excursion, :data:`twin.analysis.onset.ONSET_FRACTION`), the number of cycles is the whole
+  number of periods of the dominant frequency (a least-squares periodogram) in that span
+  before the release, and the frequency is cycles over that span (counting big humps missed
+  the small first one of a rocking whose amplitude grows, and clipped peaks);
 * a hand does not push in square waves: the schedule is replaced by a sine of the same
   fundamental (``4/pi`` of the square wave's amplitude), held piecewise constant over
   :data:`SINE_STEPS` steps per cycle as the exact solver requires (:data:`HAND_PROFILE`);
@@ -49,7 +51,7 @@ from twin.analysis.calibration import (
     nominal_sensor_map,
 )
 from twin.analysis.measured import ACCEL_MESSAGE, STRAIN_MESSAGE, MeasuredTest, describe
-from twin.analysis.metrics import compare, extrema, lowpass
+from twin.analysis.metrics import compare
 from twin.analysis.onset import motion_onset
 from twin.analysis.rigfile import GaugeCalibration
 from twin.analysis.testrun import ACCEL_SIGNALS, TWIST_CHANNELS, MarkedEvent, SimImpact, TestRun
@@ -108,17 +110,6 @@ def _twists(measured: MeasuredTest, smap: SensorMap) -> tuple[dict[str, FloatArr
 # -- rocking alignment ------------------------------------------------------------------------
 
 ROCK_BAND_HZ = (0.3, 5.0)
-
-
-def _rocking_cycles(t_s: FloatArray, x: FloatArray) -> int:
-    """Number of rocking cycles: the big humps on the loaded side (maxima above half the
-    largest; lash flat stretches and the axle ripple make small extrema between them).
-    Shapes (n,)."""
-    te, ve = extrema(t_s, lowpass(t_s, x, 4.0))
-    if te.size < 2:
-        return 0
-    is_max = np.r_[ve[:-1] > ve[1:], ve[-1] > ve[-2]]
-    return int(np.sum(is_max & (ve > 0.5 * float(np.max(x)))))
 
 
 def _dominant_hz(t_s: FloatArray, x: FloatArray) -> float:

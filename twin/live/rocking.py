@@ -83,9 +83,10 @@ def rest_before_hands_on(t: IntArray, v: FloatArray, rel_ns: int, *, rest_min_s:
     (:func:`history_arrays`).
 
     The motion onset is where the left axle first leaves the level of the oldest
-    ``rest_min_s`` by 5 % of its largest excursion. The rest window is the last ``pre_mean_s``
-    before it (10 ms margin); it must last ``rest_min_s`` and be still (peak-to-peak under 2 %
-    of the rocking's), or the twin joined mid-rocking.
+    ``rest_min_s`` (:func:`twin.analysis.onset.motion_onset`). The rest window is the last
+    ``pre_mean_s`` before it, or before the twist first creeps away by 1 % of the rocking's
+    range if that is earlier (10 ms margin); it must last ``rest_min_s`` and be still
+    (peak-to-peak under 2 % of the rocking's), or the twin joined mid-rocking.
     """
     need = round(rest_min_s * ns_per_s)
     why = (f"rocking test released at {rel_ns} ns: no {rest_min_s:g} s of rest before the "
@@ -95,9 +96,9 @@ def rest_before_hands_on(t: IntArray, v: FloatArray, rel_ns: int, *, rest_min_s:
     early = t < t[0] + need
     k = motion_onset(v[:, 0], early)
     onset = int(t[k]) if k is not None else rel_ns
-    # a hand pushes smoothly: the twist has crept away from the rest well before the onset
-    # rule's 5 %, so the rest ends where it first leaves the early level by 1 % of the
-    # rocking's range (the stillness test below allows 2 %)
+    # a hand pushes smoothly: the twist creeps away from the rest before the onset rule
+    # fires, so the rest ends where it first leaves the early level by 1 % of the rocking's
+    # range (the stillness test below allows 2 %)
     dev = np.abs(v[:, 0] - float(np.median(v[early, 0])))
     moved = np.flatnonzero((dev > 0.01 * float(np.ptp(v[:, 0]))) & (t < onset))
     hi = min(onset, int(t[moved[0]]) if moved.size else onset) - round(0.01 * ns_per_s)
