@@ -18,7 +18,7 @@ import pytest
 
 from daq.recorder import Recorder, TestMetadata
 from emulator.fixtures import foreign_rig
-from emulator.rig import RigEmulator
+from emulator.rig import EmulatorConfig, RigEmulator
 from emulator.truth import EmulatorTruth
 from rigtwin.commands.replay import provenance_lines
 from twin.analysis.comparison import CycleFit
@@ -29,6 +29,7 @@ from twin.analysis.replay import run_against_twin
 from twin.analysis.rigfile import GaugeCalibration
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.analysis.testrun import TestRun as Run
+from twin.live.online import OnlineConfig, OnlineTwin, replay_online
 
 T0_S = 1_700_000_000  # epoch of the emulator's t = 0 (the status edge) in the recording
 PERIOD_NS = 500_000  # 2 kHz
@@ -228,3 +229,24 @@ def test_noise_at_the_band_edge_makes_one_passage() -> None:
 def test_every_twist_channel_is_in_the_run(known: Run) -> None:
     assert set(TWIST_CHANNELS) <= set(known.measured_rad)
     assert Path(known.source).name == "foreign.mcap"
+
+
+# -- 6. rocking on the emulator's own rig (hands push smoothly, gauges clip) --------------------
+def test_rocking_on_the_emulators_rig_finds_the_rest_and_the_cycles(
+        tmp_path: Path) -> None:
+    emu = RigEmulator(None, EmulatorConfig(experiment="rocking", seed=4, pre_s=2.8, post_s=0.6))
+    path = tmp_path / "rocking.mcap"
+    with Recorder(path, metadata=TestMetadata(test_id=3, experiment="rocking"),
+                  fsync=False) as rec:
+        for f in emu.schedule:
+            rec.on_frame(can.Message(timestamp=T0_S + f.t_s, arbitration_id=f.arbitration_id,
+                                     data=f.data, is_extended_id=False, channel="vcan0"))
+    twin = OnlineTwin(config=OnlineConfig(experiment="rocking", duration_s=0.5))
+    replay_online(path, twin)
+    assert twin.errors == []  # the rest before the smooth hands-on is found
+    (test,) = twin.tests
+    fit = test.rocking
+    assert fit is not None
+    # the emulator's hands: its cycle count and frequency (the growing first hump counts)
+    assert fit["rock_cycles"] == emu.test.rocking_cycles == 3
+    assert fit["rock_frequency_hz"] == pytest.approx(emu.test.rocking_frequency_hz, rel=0.03)
