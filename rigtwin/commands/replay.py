@@ -134,7 +134,8 @@ def print_comparison(run: TestRun) -> None:
     if masses:
         print(f"  masses {_f(masses[0], 1)} / {_f(masses[1], 1)} kg, arm "
               f"{_f(setup.get('arm_length_m'))} m, model {run.model}")
-    for line in provenance_lines(setup.get("provenance") or {}, run.calibration):
+    for line in provenance_lines(setup.get("provenance") or {}, run.calibration,
+                                 setup.get("release")):
         print("  " + line)
     fm = cmp.first_mode if cmp else None
     meas = fm.measured if fm else None
@@ -144,6 +145,9 @@ def print_comparison(run: TestRun) -> None:
           f"natural; simulated {_f(sim and sim.mean_hz, 3)} Hz damped; damping measured "
           f"{_pct(meas and meas.mean_damping_ratio)}, simulated "
           f"{_pct(sim and sim.mean_damping_ratio)}")
+    for side, cyc in (("measured", meas), ("simulated", sim)):
+        for reason in (cyc.invalid_reasons if cyc else ()):
+            print(f"  INVALID first mode ({side}): {reason}")
     print(f"  {'channel':<14}{'gain mV/rad':>12}{'NRMSE 1.0 s':>13}{'NRMSE 1.4 s':>13}"
           f"{'axle mode meas/sim Hz':>24}")
     gains = run.calibration.get("channels", {})
@@ -163,15 +167,21 @@ def print_comparison(run: TestRun) -> None:
         text = ", ".join(f"{k} {v}" for k, v in counts.items()) or "none"
         print(f"  lash crossings {side:<9}: {text}; first separation "
               f"{_f(d and d.first_separation_t_s, 3)} s")
+        flat = "; ".join(f"{k} " + ", ".join(f"{1e3 * x:.0f}" for x in v)
+                         for k, v in (d.durations_s if d else {}).items() if v)
+        if flat:
+            print(f"    flat stretches (ms): {flat}")
 
 
 #: provenance values that are the shipped rig's own way of knowing (nothing assumed)
 _RECORDED = ("RIG_STATUS", "metadata")
 
 
-def provenance_lines(prov: dict[str, str], calibration: dict[str, Any]) -> list[str]:
+def provenance_lines(prov: dict[str, str], calibration: dict[str, Any],
+                     release: dict[str, Any] | None = None) -> list[str]:
     """Where the figures came from, when anything was given, assumed or not recorded (the
-    shipped rig's recordings print nothing extra), and the calibration's source."""
+    shipped rig's recordings print nothing extra); always the release's method with its
+    uncertainty and the calibration's source (flagged when model-dependent)."""
     out: list[str] = []
     figures = {k: v for k, v in prov.items() if k not in ("release", "rig", "timing")}
     given = {k: v for k, v in figures.items()
@@ -183,16 +193,18 @@ def provenance_lines(prov: dict[str, str], calibration: dict[str, Any]) -> list[
     if missing and not prov.get("rig", "").endswith("shipped.toml"):
         out.append("not recorded or given, assumed: " + ", ".join(missing))
     rel = prov.get("release", "")
-    if "searched" in rel or (rel and not rel.startswith("bar accelerometer")):
-        out.append(f"release: {rel}")
+    if rel:
+        unc = (release or {}).get("uncertainty_ms")
+        out.append(f"release: {rel}" + (f" (±{unc:.2f} ms)" if unc is not None else ""))
     if prov.get("timing"):
         out.append(f"timing: {prov['timing']}")
     info = calibration.get("info") or {}
     foreign = "rig" in prov and not prov["rig"].endswith("shipped.toml")
     if info.get("method") == "rig file" or foreign:
         out.append(f"rig file: {prov.get('rig', '?')}")
-        dep = " (model-dependent)" if info.get("model_dependent") else ""
-        out.append(f"calibration: {calibration.get('source', '?')}{dep}")
+    dep = " (MODEL-DEPENDENT: gains divide by the twin's own static twist)" \
+        if info.get("model_dependent") else ""
+    out.append(f"calibration: {calibration.get('source', '?')}{dep}")
     return out
 
 

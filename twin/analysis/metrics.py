@@ -38,10 +38,13 @@ Lash passages (the paper's experiment III)
     median-filtered twist stays below ``zero_fraction`` of the channel's rest twist under the
     mean load (both axles for the final drive) is one passage: a ``separation`` at its start
     from the flank the twist came from (sign before it: +1 = the loaded flank) and a
-    ``contact`` at its end on the flank it goes to. Stretches closer than ``merge_s`` are one
-    (a bounce). Passages of the two clearances that overlap in time form one swing of the
-    driveline; ``pattern`` lists the swings' kinds in order, runs collapsed (e.g.
-    ``double-single``: double-sided impacts receding to single-sided ones).
+    ``contact`` at its end on the flank it goes to. Stretches closer than ``merge_s``, or with
+    the twist between them never beyond ``HYSTERESIS`` times the band, are one (a bounce, or
+    noise at the band's edge): each counted crossing is a real one. ``durations_s`` are the
+    flat stretches' lengths per element (they carry the lash size). Passages of the two
+    clearances that overlap in time form one swing of the driveline; ``pattern`` lists the
+    swings' kinds in order, runs collapsed (e.g. ``double-single``: double-sided impacts
+    receding to single-sided ones).
     Note the strains cannot tell the pawl from the final drive when both (or only the final
     drive) are open: the output shaft then reads zero too; this follows the rule above. The
     simulated side is the solver's contact timeline with open intervals closer than
@@ -72,6 +75,7 @@ from twin.analysis.comparison import (
     LashComparison,
     LashPassages,
 )
+from twin.analysis.signals import _filled, _fs, bandpass, extrema, lowpass
 
 FloatArray = NDArray[np.float64]
 
@@ -83,6 +87,8 @@ LASH_SIGNALS: dict[str, tuple[str, ...]] = {
 AXLE_MODES: dict[str, str] = {"axle_left": "axle left", "axle_right": "axle right"}
 #: an axle-mode fit counts only inside this part of the (0.5x-2x) pass band
 AXLE_BAND_INNER: tuple[float, float] = (0.65, 1.6)
+#: a lash passage ends for good only when the twist leaves the near-zero band by this factor
+HYSTERESIS = 2.0
 
 
 @dataclass(frozen=True)
@@ -124,100 +130,18 @@ def nrmse(t_s: FloatArray, measured: FloatArray, simulated: FloatArray, window_s
 # -- extrema and per-cycle analysis -----------------------------------------------------------
 
 
-def _fs(t_s: FloatArray) -> float:
-    dt = float(np.median(np.diff(t_s)))
-    if not dt > 0:
-        raise ValueError("time base must increase")
-    return 1.0 / dt
-
-
-def _filled(x: FloatArray) -> FloatArray:
-    """NaNs before the first finite sample set to it (a simulation starting at the release
-    holds its initial state before), later NaNs linearly interpolated; shape (n,)."""
-    x = np.asarray(x, dtype=float)
-    ok = np.isfinite(x)
-    if not ok.any():
-        return np.zeros_like(x)
-    idx = np.arange(x.size)
-    return np.asarray(np.interp(idx, idx[ok], x[ok]), dtype=np.float64)
-
-
-def lowpass(t_s: FloatArray, x: FloatArray, cutoff_hz: float, order: int = 4) -> FloatArray:
-    """Zero-phase Butterworth low-pass (second-order sections), shape (n,) -> (n,)."""
-    fs = _fs(t_s)
-    sos = scipy.signal.butter(order, cutoff_hz, "lowpass", fs=fs, output="sos")
-    return np.asarray(scipy.signal.sosfiltfilt(sos, _filled(x)), dtype=np.float64)
-
-
-def bandpass(t_s: FloatArray, x: FloatArray, lo_hz: float, hi_hz: float,
-             order: int = 3) -> FloatArray:
-    """Zero-phase Butterworth band-pass, shape (n,) -> (n,)."""
-    fs = _fs(t_s)
-    sos = scipy.signal.butter(order, [lo_hz, hi_hz], "bandpass", fs=fs, output="sos")
-    return np.asarray(scipy.signal.sosfiltfilt(sos, _filled(x)), dtype=np.float64)
-
-
-def extrema(t_s: FloatArray, x: FloatArray, t_min: float = -math.inf,
-            t_max: float = math.inf, hysteresis: float = 0.0) -> tuple[FloatArray, FloatArray]:
-    """Alternating extrema of x in [t_min, t_max], sub-sample refined.
-
-    Zig-zag search: a maximum counts once the signal has fallen more than ``hysteresis``
-    below it (a minimum once it has risen that much above it), so wiggles smaller than that
-    (noise, a flat lash stretch) make no extrema; the window's first sample is never one. Each
-    is refined by the parabola through its sample and the two neighbours.
-
-    Returns times (k,) and values (k,), maxima and minima alternating.
-    """
-    idx = np.flatnonzero((t_s >= t_min) & (t_s <= t_max) & np.isfinite(x))
-    if idx.size < 3:
-        return np.zeros(0), np.zeros(0)
-    xs = x[idx]
-    h = max(float(hysteresis), 0.0)
-    found: list[int] = []
-    trend = 0
-    hi = lo = cand = 0
-    for k in range(1, xs.size):
-        v = xs[k]
-        if trend == 0:  # no direction yet: the first move larger than h sets it
-            hi = k if v > xs[hi] else hi
-            lo = k if v < xs[lo] else lo
-            if xs[hi] - v > h:
-                trend, cand = -1, k
-                if hi > 0:
-                    found.append(hi)
-            elif v - xs[lo] > h:
-                trend, cand = 1, k
-                if lo > 0:
-                    found.append(lo)
-        elif trend == 1:
-            if v >= xs[cand]:
-                cand = k
-            elif xs[cand] - v > h:
-                found.append(cand)
-                trend, cand = -1, k
-        elif v <= xs[cand]:
-            cand = k
-        elif v - xs[cand] > h:
-            found.append(cand)
-            trend, cand = 1, k
-    times: list[float] = []
-    values: list[float] = []
-    for k in found:
-        i = int(idx[k])
-        if not 0 < i < x.size - 1:
-            continue
-        y0, y1, y2 = x[i - 1], x[i], x[i + 1]
-        den = y0 - 2 * y1 + y2
-        u = float(np.clip(0.5 * (y0 - y2) / den, -1.0, 1.0)) if den != 0 else 0.0
-        dt = t_s[i + 1] - t_s[i] if u > 0 else t_s[i] - t_s[i - 1]
-        times.append(float(t_s[i] + u * dt))
-        values.append(float(y1 - 0.25 * (y0 - y2) * u))
-    return np.array(times), np.array(values)
+#: a half cycle whose range is below this fraction of a neighbour's is no swing of the mode
+#: but a wiggle inside a lash stretch (issue 14: read as 4 Hz "cycles"); a decaying mode
+#: loses far less per half cycle (exp(-pi zeta): 0.64 at 14 %)
+FLAT_HALF_CYCLE_FRACTION = 0.2
+#: a first mode outside this band about the model's is not the same mode (flagged invalid)
+MODE_BAND: tuple[float, float] = (0.5, 2.0)
 
 
 def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
               t_min: float = 0.0, floor_fraction: float = 0.005,
-              lash_intervals: Sequence[tuple[float, float]] = ()) -> dict[str, Any]:
+              lash_intervals: Sequence[tuple[float, float]] = (),
+              model_hz: float | None = None) -> dict[str, Any]:
     """First-mode frequency per half cycle and damping ratio per cycle (see module doc).
 
     Parameters
@@ -225,6 +149,14 @@ def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
     t_s, x : (n,) time (s from the release) and signal
     lowpass_hz : cut-off of the zero-phase low-pass applied first (None: no filter)
     lash_intervals : (start, end) of lash passages; half cycles overlapping them are flagged
+    model_hz : the model's first mode; a mean outside :data:`MODE_BAND` times it is flagged
+
+    Half cycles overlapping a lash passage, whose range is below
+    :data:`FLAT_HALF_CYCLE_FRACTION` of a neighbour's (a wiggle inside a flat lash stretch) or
+    whose frequency is outside :data:`MODE_BAND` times ``model_hz`` (``half_cycle_excluded``)
+    are their own segments: left out of the means, as are the cycles whose ranges they give.
+    ``invalid_reasons`` says why the means are no result: no half cycle left, no lash-free
+    cycle, a negative damping ratio in a lash-free cycle.
 
     Returns
     -------
@@ -232,7 +164,7 @@ def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
     cycle_damping_ratio, cycle_in_lash, mean_hz (damped, lash-free half cycles), mean_hz_all,
     mean_damping_ratio (lash-free cycles), natural_hz (``mean_hz / sqrt(1 - zeta^2)``, the
     undamped frequency to set against a modal value; ``mean_hz`` when no lash-free cycle gives
-    a damping ratio), extrema_t_s, extrema_value
+    a damping ratio), extrema_t_s, extrema_value, half_cycle_excluded, invalid_reasons
     """
     y = lowpass(t_s, x, lowpass_hz) if lowpass_hz else _filled(x)
     after = (t_s >= t_min) & np.isfinite(x)
@@ -243,6 +175,11 @@ def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
     in_lash = np.array([any(a < te[k + 1] and b > te[k] for a, b in lash_intervals)
                         for k in range(max(te.size - 1, 0))], dtype=bool)
     ranges = np.abs(np.diff(ve))
+    nb = np.maximum(np.concatenate(([0.0], ranges[:-1])), np.concatenate((ranges[1:], [0.0])))
+    flat = ranges < FLAT_HALF_CYCLE_FRACTION * nb
+    if model_hz is not None and math.isfinite(model_hz) and model_hz > 0:
+        flat |= (half_hz < MODE_BAND[0] * model_hz) | (half_hz > MODE_BAND[1] * model_hz)
+    out = in_lash | flat  # their own segments, not the linear mode
     cyc_t: list[float] = []
     cyc_z: list[float] = []
     cyc_lash: list[bool] = []
@@ -250,13 +187,23 @@ def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
         delta = math.log(ranges[k] / ranges[k + 2])
         cyc_z.append(delta / math.sqrt(4 * math.pi**2 + delta**2))
         cyc_t.append(float(np.mean(te[k:k + 4])))
-        cyc_lash.append(bool(in_lash[k] or in_lash[k + 2]))
-    free = half_hz[~in_lash]
+        cyc_lash.append(bool(out[k] or out[k + 2]))
+    free = half_hz[~out]
     z_free = np.array([z for z, lash in zip(cyc_z, cyc_lash, strict=True) if not lash])
     mean_hz = float(np.mean(free)) if free.size else math.nan
     mean_z = float(np.mean(z_free)) if z_free.size else math.nan
     natural = (mean_hz / math.sqrt(1 - mean_z**2) if math.isfinite(mean_z) and 0 <= mean_z < 1
                else mean_hz)
+    reasons: list[str] = []
+    if not free.size:
+        off = int(np.count_nonzero(flat))
+        reasons.append("no lash-free half cycle in the mode's band: every swing passes "
+                       f"through a lash or is off the model's mode ({off} of {half_hz.size} "
+                       f"outside {MODE_BAND[0]:g}-{MODE_BAND[1]:g}x the model or flat)")
+    if z_free.size and bool(np.any(z_free < 0)):
+        reasons.append(f"negative damping ratio {float(z_free.min()):.2f} in a lash-free cycle")
+    elif free.size and not z_free.size:
+        reasons.append("no lash-free cycle for the damping ratio")
     return {
         "half_cycle_t_s": half_t.tolist(),
         "half_cycle_hz": half_hz.tolist(),
@@ -270,6 +217,8 @@ def per_cycle(t_s: FloatArray, x: FloatArray, *, lowpass_hz: float | None,
         "natural_hz": natural,
         "extrema_t_s": te.tolist(),
         "extrema_value": ve.tolist(),
+        "half_cycle_excluded": flat.tolist(),
+        "invalid_reasons": reasons,
     }
 
 
@@ -315,9 +264,17 @@ def flat_stretches(t_s: FloatArray, signals: Sequence[FloatArray], rest: Sequenc
         xf = scipy.signal.medfilt(_filled(x), width)
         near &= np.abs(xf) < zero_fraction * abs(r)
     runs = _runs(near)
+    # hysteresis: two stretches are separate passages only if the twist between them leaves
+    # the band by a clear margin (HYSTERESIS x the band on some signal), else it is a bounce
+    # or noise at the band's edge and they are one
+    out_far = np.zeros(t_s.size, dtype=bool)
+    for x, r in zip(signals, rest, strict=True):
+        xf = scipy.signal.medfilt(_filled(x), width)
+        out_far |= np.abs(xf) > HYSTERESIS * zero_fraction * abs(r)
     merged: list[tuple[int, int]] = []
     for a, b in runs:
-        if merged and t_s[a] - t_s[merged[-1][1] - 1] <= merge_s:
+        if merged and (t_s[a] - t_s[merged[-1][1] - 1] <= merge_s
+                       or not out_far[merged[-1][1]:a].any()):
             merged[-1] = (merged[-1][0], b)
         else:
             merged.append((a, b))
@@ -452,6 +409,7 @@ def _lash_summary(crossings: list[dict[str, Any]],
                      for sw in swings],
         "last_double_sided_t_s": max((float(sw[0]) for sw in swings if sw[2]), default=None),
         "intervals_s": {e: [list(iv) for iv in ivs] for e, ivs in intervals.items()},
+        "durations_s": {e: [float(b - a) for a, b in ivs] for e, ivs in intervals.items()},
     }
 
 
@@ -512,10 +470,10 @@ def compare(
     cut = o.first_mode_lowpass_factor * model_first_mode_hz
     fm_meas = per_cycle(t, measured_rad[sig], lowpass_hz=cut, t_min=0.0,
                         floor_fraction=o.floor_fraction,
-                        lash_intervals=_all_intervals(lash_meas))
+                        lash_intervals=_all_intervals(lash_meas), model_hz=model_first_mode_hz)
     fm_sim = per_cycle(t, simulated_rad[sig], lowpass_hz=cut, t_min=0.0,
                        floor_fraction=o.floor_fraction,
-                       lash_intervals=_all_intervals(lash_sim))
+                       lash_intervals=_all_intervals(lash_sim), model_hz=model_first_mode_hz)
     axle: dict[str, Any] = {}
     for ch, f_model in model_axle_mode_hz.items():
         if ch not in measured_rad or ch not in simulated_rad:

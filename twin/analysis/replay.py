@@ -16,9 +16,11 @@ instant is marked (the recorder's "release"); the hand torque is not measured. S
 
 * the twin's hands-off is put on the recorded release: model time ``D = rock_cycles /
   rock_frequency_hz`` is recorded time 0, and the simulation is shown from ``-D`` on;
-* hands-on is where the measured axle twist first leaves its rest level (5 % of the largest
-  excursion), the number of cycles is the number of big loaded-side humps (maxima above half
-  the largest) before the release, and the frequency is cycles over that span;
+* hands-on is where the measured axle twist first leaves its rest level (1 % of the largest
+  excursion, :data:`twin.analysis.onset.ONSET_FRACTION`), the number of cycles is the whole
+  number of periods of the dominant frequency (a least-squares periodogram) in that span
+  before the release, and the frequency is cycles over that span (counting big humps missed
+  the small first one of a rocking whose amplitude grows, and clipped peaks);
 * a hand does not push in square waves: the schedule is replaced by a sine of the same
   fundamental (``4/pi`` of the square wave's amplitude), held piecewise constant over
   :data:`SINE_STEPS` steps per cycle as the exact solver requires (:data:`HAND_PROFILE`);
@@ -49,7 +51,7 @@ from twin.analysis.calibration import (
     nominal_sensor_map,
 )
 from twin.analysis.measured import ACCEL_MESSAGE, STRAIN_MESSAGE, MeasuredTest, describe
-from twin.analysis.metrics import compare, extrema, lowpass
+from twin.analysis.metrics import compare
 from twin.analysis.onset import motion_onset
 from twin.analysis.rigfile import GaugeCalibration
 from twin.analysis.testrun import ACCEL_SIGNALS, TWIST_CHANNELS, MarkedEvent, SimImpact, TestRun
@@ -110,17 +112,6 @@ def _twists(measured: MeasuredTest, smap: SensorMap) -> tuple[dict[str, FloatArr
 ROCK_BAND_HZ = (0.3, 5.0)
 
 
-def _rocking_cycles(t_s: FloatArray, x: FloatArray) -> int:
-    """Number of rocking cycles: the big humps on the loaded side (maxima above half the
-    largest; lash flat stretches and the axle ripple make small extrema between them).
-    Shapes (n,)."""
-    te, ve = extrema(t_s, lowpass(t_s, x, 4.0))
-    if te.size < 2:
-        return 0
-    is_max = np.r_[ve[:-1] > ve[1:], ve[-1] > ve[-2]]
-    return int(np.sum(is_max & (ve > 0.5 * float(np.max(x)))))
-
-
 def _dominant_hz(t_s: FloatArray, x: FloatArray) -> float:
     """Frequency of the sinusoid (plus constant) that best fits x, searched over ROCK_BAND_HZ.
 
@@ -164,12 +155,11 @@ def rocking_setup(source: str, system: System, over: dict[str, Any], t_s: FloatA
             f"moves; the hand fit needs the whole rocking and {ROCK_REST_MIN_S:g} s of rest "
             "before it (record rocking tests with a longer pre-trigger time, e.g. "
             "'rigtwin record --experiment rocking', whose default is 6 s)")
-    cycles = _rocking_cycles(tp[tp >= t_on], xp[tp >= t_on])
-    if cycles >= 1:
-        f = cycles / -t_on  # the hands act from the onset of motion to the release
-    else:
-        f = _dominant_hz(tp[tp >= t_on], xp[tp >= t_on])
-        cycles = max(1, round(-t_on * f))
+    # whole cycles of the dominant frequency between onset and release: counting big humps
+    # misses the first, small one of a rocking whose amplitude grows (and clipped peaks)
+    f_dom = _dominant_hz(tp[tp >= t_on], xp[tp >= t_on])
+    cycles = max(1, round(-t_on * f_dom))
+    f = cycles / -t_on  # the hands act from the onset of motion to the release
     duration = cycles / f
     last = (tp >= -1.0 / f)
     p2p_meas = float(np.ptp(xp[last]))
@@ -402,7 +392,8 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
         "run_wall_s": wall, "sim_start_t_s": -shift,
         "release": {"method": measured.release_method,
                     "raw_t_ns": measured.release_raw_t_ns,
-                    "estimates_ns": dict(measured.release_estimates_ns)},
+                    "estimates_ns": dict(measured.release_estimates_ns),
+                    "uncertainty_ms": measured.release_uncertainty_ns / 1e6},
         "measured": describe(measured),
         "provenance": dict(measured.provenance),
     }
@@ -427,7 +418,8 @@ def _events(measured: MeasuredTest) -> tuple[MarkedEvent, ...]:
     out.append(MarkedEvent(measured.release_raw_t_ns, "release_raw",
                            "release as marked by the 50 Hz status edge"))
     out.append(MarkedEvent(measured.release_t_ns, "release",
-                           f"release refined ({measured.release_method})"))
+                           f"release refined ({measured.release_method}, "
+                           f"±{measured.release_uncertainty_ns / 1e6:.2f} ms)"))
     for e in measured.events:
         if e.kind == "gap":
             detail = e.detail if e.detail.startswith(e.source) else f"{e.source}: {e.detail}"
