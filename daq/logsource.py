@@ -36,6 +36,7 @@ from daq.codec import Codec, CodecEvent, DecodedSample
 from daq.errors import RecordingError
 from daq.mcapio import Event
 from daq.schema import DEFAULT_DBC, TEST_METADATA, RawFrame
+from daq.source import SignalColumns, sample_table
 from daq.trigger import ReleaseDetector, TriggerConfig
 
 #: metadata record of a log source (and of an imported file): where the frames came from
@@ -261,6 +262,11 @@ class LogSource:
                 yield pop(heap)[2]
         while heap:
             yield pop(heap)[2]
+
+    def signal_table(self, messages: Iterable[str] | None = None, start_ns: int | None = None,
+                     end_ns: int | None = None) -> dict[str, SignalColumns]:
+        """:meth:`samples` as columns (:func:`daq.source.sample_table`)."""
+        return sample_table(self.samples(messages, start_ns, end_ns))
 
     def events(self) -> Iterator[Event]:
         for _t, item in self._decoded():

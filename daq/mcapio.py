@@ -44,6 +44,7 @@ from daq.schema import (
     Event,
     RawFrame,
 )
+from daq.source import sample_table
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 # A garbled file makes the mcap reader (and zstd/lz4 below it) raise almost anything:
@@ -410,11 +411,9 @@ class McapSource:
             if isinstance(dec, mcapv2.SampleDecoder):
                 fast[cids[0]] = dec
                 continue
-            got = list(self.samples([m], start_ns, end_ns))  # v1, or a topic on two channels
-            keys = tuple(got[0].values) if got else ()
-            vals = np.array([[s.values.get(k, np.nan) for s in got] for k in keys],
-                            dtype=float).reshape(len(keys), len(got))
-            out[m] = (np.array([s.t_ns for s in got], dtype=np.int64), keys, vals)
+            # v1, or a topic on two channels: one object per sample
+            out[m] = sample_table(self.samples([m], start_ns, end_ns)).get(
+                m, (np.zeros(0, dtype=np.int64), (), np.zeros((0, 0))))
         for cid, (t, v) in signal_columns(self, fast, start_ns, end_ns).items():
             out[fast[cid].message] = (t, fast[cid].spec.signals, v)
         return {m: out[m] for m in names if m in out}

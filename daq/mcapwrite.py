@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import IO
 
 import can
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from daq import mcapv1, mcapv2
 from daq.codec import Codec, CodecEvent, DecodedSample, counter_kind
@@ -51,6 +51,11 @@ RAW = 0  # topic index of /can/raw in every sink
 EVENTS = 1  # topic index of /events
 SIGNALS = 2  # topic index of the first /signals/<MESSAGE>
 FORMAT_VERSIONS = (1, 2)
+#: no per-message index records: they were 42 % of a format-2 file, and a chunk is read
+#: whole anyway (the readers scan its records, daq.mcapcolumns); the chunk index (time range
+#: and offset of every chunk), statistics and metadata/attachment indexes stay, so `info`
+#: and seeking by time work as before
+INDEX_TYPES = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
 
 
 def software_version() -> str:
@@ -179,7 +184,6 @@ class Sink:
             raise RecordingError(f"{path}: cannot write recording: {exc.strerror}") from exc
         regular = stat.S_ISREG(os.fstat(fh.fileno()).st_mode)
         self._syncer = _Syncer(fh.fileno(), path) if fsync and regular else None
-        self._seq = [0] * len(self.channel_ids)
         self._interval = chunk_interval_ns
         self._next_flush = time.monotonic_ns() + chunk_interval_ns
         self.counts = [0] * len(self.channel_ids)
@@ -195,7 +199,8 @@ class Sink:
     def _start(self, encoders: Encoders, dbc_text: str, test_meta: dict[str, str],
                config_json: bytes, compression: CompressionType) -> None:
         """Header, schemas and channels (fixed order), attachments, test metadata."""
-        self._writer = Writer(self._fh, chunk_size=8 * 1024 * 1024, compression=compression)
+        self._writer = Writer(self._fh, chunk_size=8 * 1024 * 1024, compression=compression,
+                              index_types=INDEX_TYPES)
         w = self._writer
         w.start(profile=PROFILE, library=f"rigtwin {software_version()}")
         self.channel_ids = encoders.register(w)
@@ -210,8 +215,9 @@ class Sink:
 
     def write(self, item: Item) -> None:
         topic, log_ns, pub_ns, payload = item
-        seq = self._seq[topic] = self._seq[topic] + 1
-        self._writer.add_message(self.channel_ids[topic], log_ns, payload, pub_ns, seq)
+        # sequence 0 ("not assigned" in the MCAP spec): no reader uses it, and a running
+        # number per message costs ~10 % of the compressed file
+        self._writer.add_message(self.channel_ids[topic], log_ns, payload, pub_ns, 0)
         self.counts[topic] += 1
         if topic == RAW:
             if self.first_ns is None:

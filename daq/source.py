@@ -5,7 +5,9 @@ received and its decoded samples in sample-time order, as iterators, optionally 
 time window, holding only a bounded part of the file in memory (for MCAP: the chunks
 overlapping the current position).
 ``rigtwin play`` streams :meth:`RecordingSource.frames`; ``rigtwin replay`` reads
-:meth:`RecordingSource.samples` over the analysis window only; ``export`` and ``info`` stream.
+:meth:`RecordingSource.signal_table` (numpy columns per message: vectorised straight from the
+chunks for format 2, built from :meth:`~RecordingSource.samples` by :func:`sample_table` for
+logs and format 1) over the analysis window only; ``export`` and ``info`` stream.
 
 The implementations: :class:`daq.mcapio.McapSource` (the MCAP the recorder writes) and
 :class:`daq.logsource.LogSource` (any log python-can's ``LogReader`` reads: BLF, ASC, candump,
@@ -19,11 +21,14 @@ frames carry on later than their counters say) and frames dropped on the way (co
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
 
 if TYPE_CHECKING:
     import can
@@ -31,6 +36,9 @@ if TYPE_CHECKING:
     from daq.codec import DecodedSample
     from daq.mcapio import Event
     from daq.schema import RawFrame
+
+#: one message's samples as columns: t_ns int64 (n,), signal names, values float64 (n_sig, n)
+SignalColumns = tuple[np.ndarray, tuple[str, ...], np.ndarray]
 
 #: kinds of :class:`DataGap`
 LOST_CHUNK = "lost chunk"
@@ -57,6 +65,13 @@ class RecordingSource(Protocol):
     def samples(self, messages: Iterable[str] | None = None, start_ns: int | None = None,
                 end_ns: int | None = None) -> Iterator[DecodedSample]:
         """Decoded samples (of the given messages, all when None) by sample time."""
+        ...
+
+    def signal_table(self, messages: Iterable[str] | None = None, start_ns: int | None = None,
+                     end_ns: int | None = None) -> dict[str, SignalColumns]:
+        """The samples of :meth:`samples` as columns: message -> ``(t_ns, signal names,
+        values)``, ``t_ns`` int64 (n,) by sample time, ``values`` float64 (n_signals, n), NaN
+        where a sample lacks a signal (or holds no number)."""
         ...
 
     def events(self) -> Iterator[Event]:
@@ -130,3 +145,33 @@ def data_gaps(events: Iterable[Event]) -> list[DataGap]:
             lo = lo if isinstance(lo, int) else ev.t_ns
             out.append(DataGap(lo, ev.t_ns, DROPPED, ev.source, ev.detail, int(d["dropped"])))
     return sorted(out, key=lambda g: g.start_ns)
+
+
+def sample_table(samples: Iterable[DecodedSample]) -> dict[str, SignalColumns]:
+    """:meth:`RecordingSource.signal_table` from a stream of samples (the per-sample path of
+    logs and format 1): signals in first-seen order, rows sorted by time (stable)."""
+    times: dict[str, list[int]] = {}
+    cols: dict[str, dict[str, list[float]]] = {}
+    nan = math.nan
+    for s in samples:
+        t = times.setdefault(s.message, [])
+        c = cols.setdefault(s.message, {})
+        n = len(t)
+        t.append(s.t_ns)
+        for k, v in s.values.items():
+            col = c.get(k)
+            if col is None:
+                col = c[k] = [nan] * n  # a signal first seen late: NaN before
+            col.append(nan if v is None or isinstance(v, str) else float(v))
+        for col in c.values():
+            if len(col) == n:  # a sample lacking the signal
+                col.append(nan)
+    out: dict[str, SignalColumns] = {}
+    for msg, tl in times.items():
+        t_arr = np.asarray(tl, dtype=np.int64)
+        order = np.argsort(t_arr, kind="stable")
+        names = tuple(cols[msg])
+        vals = np.array([cols[msg][k] for k in names], dtype=np.float64).reshape(
+            len(names), len(tl))
+        out[msg] = (t_arr[order], names, vals[:, order])
+    return out

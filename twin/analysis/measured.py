@@ -26,7 +26,7 @@ from daq.codec import DecodedSample
 from daq.errors import RecordingError
 from daq.mcapio import Event
 from daq.readers import open_source
-from daq.source import DataGap, data_gaps
+from daq.source import DataGap, SignalColumns, data_gaps, sample_table
 from twin.analysis.release import (
     STRAIN_SIGNAL_NAMES,
     coarse_release_ns,
@@ -138,29 +138,17 @@ class MeasuredTest:
 
 
 def _blocks(samples: Iterable[DecodedSample]) -> dict[str, SignalBlock]:
-    """Samples into per-message arrays: one column list per signal, no row dicts kept."""
-    times: dict[str, list[int]] = {}
-    cols: dict[str, dict[str, list[float]]] = {}
-    for s in samples:
-        t = times.setdefault(s.message, [])
-        c = cols.setdefault(s.message, {})
-        n = len(t)
-        t.append(s.t_ns)
-        for k, v in s.values.items():
-            col = c.get(k)
-            if col is None:
-                col = c[k] = [math.nan] * n  # a signal first seen late: NaN before
-            col.append(_num(v))
-        for col in c.values():
-            if len(col) == n:  # a sample lacking the signal
-                col.append(math.nan)
+    """Samples into per-message arrays (the per-sample path, :func:`daq.source.sample_table`)."""
+    return _table_blocks(sample_table(samples))
+
+
+def _table_blocks(table: dict[str, SignalColumns]) -> dict[str, SignalBlock]:
+    """A source's :meth:`~daq.source.RecordingSource.signal_table` as blocks, signals by name."""
     out: dict[str, SignalBlock] = {}
-    for msg, tl in times.items():
-        t_arr = np.asarray(tl, dtype=np.int64)
-        order = np.argsort(t_arr, kind="stable")
-        values = {name: np.asarray(col, dtype=np.float64)[order]
-                  for name, col in sorted(cols[msg].items())}
-        out[msg] = SignalBlock(msg, t_arr[order], values)
+    for msg, (t_ns, names, vals) in table.items():
+        values = {name: np.asarray(vals[i], dtype=np.float64)
+                  for i, name in sorted(enumerate(names), key=lambda x: x[1])}
+        out[msg] = SignalBlock(msg, np.asarray(t_ns, dtype=np.int64), values)
     return out
 
 
@@ -295,7 +283,8 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
                                                        _read(src, rig, STRAIN_MESSAGE)), None
                 searched = True
             lo, hi = raw_ns - round(pre_s * 1e9), raw_ns + round(post_s * 1e9)
-            raw_blocks = _blocks(src.samples(start_ns=lo, end_ns=hi))
+            # numpy columns per message (vectorised for format 2), not an object per sample
+            raw_blocks = _table_blocks(src.signal_table(start_ns=lo, end_ns=hi))
             timing = _retime(raw_blocks, rig)
             blocks = rig.canonical_blocks(raw_blocks)
     except RecordingError as exc:
@@ -360,7 +349,7 @@ def _read(src: Any, rig: RigDescription, canonical: str) -> dict[str, SignalBloc
     names = rig.messages(canonical)
     if not names:
         return {}
-    return rig.canonical_blocks(_blocks(src.samples(names)))
+    return rig.canonical_blocks(_table_blocks(src.signal_table(names)))
 
 
 def _retime(blocks: dict[str, SignalBlock], rig: RigDescription) -> str:
