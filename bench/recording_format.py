@@ -1,0 +1,227 @@
+"""Issue 11's figures in one run: format 2 (protobuf MCAP) beside BLF and MF4.
+
+One emulated rig test (``mass-release-2``, 20 s before and 40 s after the release: 60 s at
+the full rig rate, 243k frames, computed by the emulator without real time) is written
+through :class:`daq.recorder.Recorder` (raw + decoded, format 2), through python-can's
+``BLFWriter``, and as MF4 by asammdf. Then:
+
+- file size of each, and the ratio to BLF;
+- recorder CPU per frame (``on_frame``, one core, no bus), scaled to 9,000 frames/s
+  (``bench/daq_throughput.py`` measures it on a live virtual bus);
+- ``rigtwin replay`` of the MCAP and of the BLF in a subprocess: CPU seconds and peak RSS;
+- decoded-signal read speed: ``McapSource.signal_table`` (values/s over every signal of
+  every message) against asammdf's ``extract_bus_logging`` + reading every signal of the MF4;
+- ``rigtwin info`` (``read_info``, which CRC-checks every chunk) of the 60 s file and of a
+  long one: ``--long-minutes`` of the generated stream of :mod:`bench.format` (default 60,
+  2 with ``--quick``), written through the Recorder, with a magnet release every 30 s.
+
+The MF4 side: asammdf must NOT be installed in the project venv (python-can imports it on
+every ``import can`` when present: +0.3 s per process). Install it apart::
+
+    pip install --target /work/mf4libs asammdf
+
+and the MF4 steps run in a subprocess with ``PYTHONPATH=/work/mf4libs`` (``--mf4-libs DIR``;
+skipped with a note when the directory is missing).
+
+    python bench/recording_format.py            # the full table (60 s test + 60 min long file)
+    python bench/recording_format.py --quick    # 2 min long file, no BLF replay
+
+CPU figures are ``process_time`` (this process) or the children's rusage (subprocesses),
+one core each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import cantools
+
+from daq.mcapinfo import read_info
+from daq.mcapio import McapSource
+from daq.recorder import Recorder
+from daq.schema import DEFAULT_DBC
+from emulator.config import EmulatorConfig
+from emulator.rig import RigEmulator
+
+REPO = Path(__file__).resolve().parents[1]
+T0_NS = 1_800_000_000_000_000_000
+RATES = {"STRAIN": 2000.0, "ACCEL": 2000.0, "RIG_STATUS": 50.0}
+FULL_BUS_FPS = 9000
+
+# run in a subprocess with asammdf on the path: write the BLF's frames as MF4, then decode
+_MF4_SCRIPT = r"""
+import json, sys, time
+import can
+from asammdf import MDF
+blf, mf4, dbc = sys.argv[1:4]
+with can.MF4Writer(mf4) as w:
+    for m in can.BLFReader(blf):
+        w.on_message_received(m)
+t0 = time.process_time()
+mdf = MDF(mf4)
+dec = mdf.extract_bus_logging({"CAN": [(dbc, 0)]})
+n = 0
+for name in list(dec.channels_db):
+    if name in ("time", "t"):
+        continue
+    for gi, ci in dec.channels_db[name]:
+        n += dec.get(name, group=gi, index=ci).samples.size
+s = time.process_time() - t0
+import os
+print(json.dumps({"bytes": os.path.getsize(mf4), "values": n, "read_s": s}))
+"""
+
+
+def test_frames(pre_s: float, post_s: float) -> list[can.Message]:
+    """An emulated mass-release test as received frames (exact wire times from T0_NS)."""
+    em = RigEmulator(None, EmulatorConfig(pre_s=pre_s, post_s=post_s))
+    return [can.Message(timestamp=(T0_NS + round((f.t_s + pre_s) * 1e9)) / 1e9,
+                        arbitration_id=f.arbitration_id, data=f.data, is_extended_id=False,
+                        channel="can0") for f in em.schedule]
+
+
+def record(frames: Iterator[can.Message] | list[can.Message], path: Path) -> tuple[int, float]:
+    """Frames through the Recorder (format 2); (frames, CPU seconds of on_frame)."""
+    n, cpu = 0, 0.0
+    with Recorder(path, fsync=False, sample_rates_hz=RATES) as rec:
+        t0 = time.process_time()
+        for m in frames:
+            rec.on_frame(m)
+            n += 1
+        cpu = time.process_time() - t0
+    return n, cpu
+
+
+def long_stream(minutes: float, test_s: float = 30.0) -> Iterator[can.Message]:
+    """bench/format.py's generated rig stream with RIG_STATUS's magnets released once per
+    ``test_s`` (120 tests in 60 min)."""
+    sys.path.insert(0, str(REPO / "bench"))
+    from format import rig_stream  # lazy: a bench script beside this one
+
+    db = cantools.database.load_file(str(DEFAULT_DBC))
+    status = db.get_message_by_name("RIG_STATUS")
+    for m in rig_stream(minutes * 60):
+        if m.arbitration_id == status.frame_id:
+            v = status.decode(m.data, decode_choices=False)
+            t = (m.timestamp * 1e9 - T0_NS) / 1e9
+            held = int((t % test_s) < test_s / 3)  # held for a third, then released
+            v["magnet_left"] = v["magnet_right"] = held
+            v["test_id"] = int(t // test_s) + 1
+            m.data = bytearray(status.encode(v))
+        yield m
+
+
+def timed_child(cmd: list[str], env: dict[str, str] | None = None
+                ) -> tuple[float, float, str, int]:
+    """CPU, peak RSS (MB), stdout and exit code of one subprocess, from its own rusage."""
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
+                         text=True)
+    assert p.stdout is not None and p.stderr is not None
+    _pid, status, ru = os.wait4(p.pid, 0)
+    out, err = p.stdout.read(), p.stderr.read()
+    code = os.waitstatus_to_exitcode(status)
+    if code:
+        print(f"  ! {' '.join(cmd[2:5])}... exited {code}: {err.strip()[-300:]}")
+    return ru.ru_utime + ru.ru_stime, ru.ru_maxrss / 1024, out, code
+
+
+def replay(rec: Path, out: Path) -> tuple[float, float, int]:
+    out.mkdir(exist_ok=True)
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    cpu, rss, _out, code = timed_child(
+        [sys.executable, "-m", "rigtwin.cli", "replay", str(rec), "--out-dir", str(out),
+         "--force"], env)
+    return cpu, rss, code
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="2 min long file, no BLF replay")
+    ap.add_argument("--long-minutes", type=float, default=None,
+                    help="length of the long recording (default 60, --quick 2; 0: none)")
+    ap.add_argument("--mf4-libs", type=Path, default=Path("/work/mf4libs"),
+                    help="directory with asammdf installed (pip install --target DIR)")
+    args = ap.parse_args()
+    minutes = args.long_minutes if args.long_minutes is not None else (2 if args.quick else 60)
+    rows: list[tuple[str, str, str, str]] = []  # what, format 2, BLF / MF4, target
+
+    frames = test_frames(20.0, 40.0)
+    n = len(frames)
+    print(f"test recording: {n} frames, 60 s ({n / 60:.0f} frames/s)")
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        v2, blf, mf4 = d / "test.mcap", d / "test.blf", d / "test.mf4"
+        _n, rec_cpu = record(frames, v2)
+        t0 = time.process_time()
+        with can.BLFWriter(str(blf)) as w:
+            for m in frames:
+                w.on_message_received(m)
+        blf_cpu = time.process_time() - t0
+        del frames
+        mf4_res: dict[str, float] | None = None
+        if (args.mf4_libs / "asammdf").is_dir():
+            env = dict(os.environ, PYTHONPATH=f"{args.mf4_libs}")
+            _c, _r, out, code = timed_child(
+                [sys.executable, "-c", _MF4_SCRIPT, str(blf), str(mf4), str(DEFAULT_DBC)], env)
+            mf4_res = json.loads(out) if code == 0 and out.strip() else None
+        mf4_note = "(no asammdf: --mf4-libs)" if mf4_res is None else ""
+        size, bsize = v2.stat().st_size, blf.stat().st_size
+        msize = f"{mf4_res['bytes'] / 1e6:.2f} MB" if mf4_res else mf4_note
+        rows.append(("file size, 60 s raw + decoded", f"{size / 1e6:.2f} MB = "
+                     f"{size / bsize:.2f}x BLF", f"BLF {bsize / 1e6:.2f} MB, MF4 {msize}",
+                     "<= 2x BLF"))
+        us = rec_cpu / n * 1e6
+        rows.append(("recorder CPU at 9,000 frames/s", f"{us * FULL_BUS_FPS / 1e4:.1f} % "
+                     f"({us:.1f} µs/frame)", f"BLFWriter {blf_cpu / n * 1e6:.1f} µs/frame "
+                     "(raw only)", "<= 15 %"))
+        cpu, rss, code = replay(v2, d / "out2")
+        bl = "skipped (--quick)"
+        if not args.quick:
+            bcpu, brss, bcode = replay(blf, d / "outb")
+            bl = f"BLF {bcpu:.2f} s, {brss:.0f} MB" + ("" if bcode == 0 else " (failed)")
+        rows.append(("rigtwin replay, 60 s", f"{cpu:.2f} s, {rss:.0f} MB" +
+                     ("" if code == 0 else " (failed)"), bl, "<= 1.5 s, <= 200 MB"))
+        with McapSource(v2) as src:
+            t0 = time.process_time()
+            vals = sum(v[2].size for v in src.signal_table().values())
+            col_s = time.process_time() - t0
+        mf = (f"asammdf {mf4_res['values'] / mf4_res['read_s'] / 1e6:.2f} M/s "
+              f"({mf4_res['values']} values, {mf4_res['read_s']:.2f} s)") if mf4_res else mf4_note
+        rows.append(("decoded-signal read speed", f"{vals / col_s / 1e6:.2f} M/s ({vals} values"
+                     f", {col_s:.2f} s)", mf, ">= 5 M samples/s"))
+        t0 = time.process_time()
+        read_info(v2)
+        rows.append(("rigtwin info, 60 s", f"{time.process_time() - t0:.2f} s", "", ""))
+        if minutes > 0:
+            long = d / "long.mcap"
+            ln, lcpu = record(long_stream(minutes), long)
+            t0 = time.process_time()
+            info = read_info(long)
+            info_s = time.process_time() - t0
+            rows.append((f"rigtwin info, {minutes:g} min", f"{info_s:.2f} s "
+                         f"({long.stat().st_size / 1e6:.0f} MB, {info.chunk_count} chunks)",
+                         f"recorded {ln} frames in {lcpu:.0f} s CPU", "<= 2 s (60 min)"))
+            cpu, rss, code = replay(long, d / "outl")
+            rows.append((f"rigtwin replay, {minutes:g} min, {minutes * 2:g} tests",
+                         f"{cpu:.2f} s, {rss:.0f} MB" + ("" if code == 0 else " (failed)"),
+                         "analyses the first release only (see docs/daq.md)",
+                         "<= 90 s, <= 300 MB (60 min)"))
+    w = [max(len(r[i]) for r in rows) for i in range(4)]
+    heads = ("what", "format 2", "BLF / MF4", "target")
+    w = [max(a, len(b)) for a, b in zip(w, heads, strict=True)]
+    print("  ".join(h.ljust(x) for h, x in zip(heads, w, strict=True)))
+    for r in rows:
+        print("  ".join(c.ljust(x) for c, x in zip(r, w, strict=True)))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,127 @@
+"""The format-2 file layout of issue 11's size work: no message index records, sequence 0,
+and the column reader scanning chunk records, checked against mcap-protobuf-support's own
+decoder; files with message indexes (written before) read the same; ``sample_table``."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.records import Message, MessageIndex
+from mcap.stream_reader import StreamReader
+from mcap.writer import Writer
+from mcap_protobuf.decoder import DecoderFactory
+
+from daq import mcapio
+from daq.codec import DecodedSample
+from daq.recorder import Recorder
+from daq.source import sample_table
+
+MakeFrame = Callable[..., can.Message]
+
+
+@pytest.fixture(scope="module")
+def v2(tmp_path_factory: pytest.TempPathFactory, make_frame: MakeFrame) -> Path:
+    """1 s of STRAIN and ACCEL at 2 kHz and RIG_STATUS at 50 Hz, in chunks of 0.15 s."""
+    path = tmp_path_factory.mktemp("layout") / "v2.mcap"
+    t0 = 1_700_000_000.0
+    with Recorder(path, fsync=False, chunk_interval_s=0.5) as rec:
+        for i in range(2000):
+            t = t0 + i * 0.0005
+            rec.on_frame(make_frame("STRAIN", t, i, axle_left_mV=0.001 * (i % 97) - 0.04))
+            rec.on_frame(make_frame("ACCEL", t + 0.0001, i, bar_left_m_per_s2=0.05 * (i % 13)))
+            if i % 40 == 0:
+                rec.on_frame(make_frame("RIG_STATUS", t + 0.0002, i // 40))
+            if i % 300 == 299 and rec._sink is not None:
+                rec._sink._next_flush = 0  # chunks close by wall time: end this one now
+    return path
+
+
+def _reference(path: Path, topic: str, lo: int, hi: int) -> tuple[list[int], dict[str, list]]:
+    """Log times and fields of ``topic`` in [lo, hi) by mcap-protobuf-support's decoder."""
+    t: list[int] = []
+    vals: dict[str, list[float]] = {}
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _s, _c, msg, dec in reader.iter_decoded_messages(topics=[topic]):
+            if lo <= msg.log_time < hi:
+                t.append(msg.log_time)
+                for f in dec.DESCRIPTOR.fields:
+                    if f.name != "timestamp":
+                        vals.setdefault(f.name, []).append(getattr(dec, f.name))
+    return t, vals
+
+
+def test_no_message_indexes_sequence_zero_chunk_index_kept(v2: Path) -> None:
+    with open(v2, "rb") as fh:
+        records = list(StreamReader(fh).records)
+    assert not any(isinstance(r, MessageIndex) for r in records)
+    msgs = [r for r in records if isinstance(r, Message)]
+    assert len(msgs) > 8000 and all(m.sequence == 0 for m in msgs)
+    with mcapio.McapSource(v2) as src:
+        assert len(src.summary.chunk_indexes) >= 5
+        assert all(not ci.message_index_offsets for ci in src.summary.chunk_indexes)
+    info = mcapio.read_info(v2)
+    assert info.frames == 2000 + 2000 + 50 and not info.damaged
+
+
+def test_columns_by_chunk_scan_match_the_protobuf_decoder(v2: Path) -> None:
+    with mcapio.McapSource(v2) as src:
+        t_all, _n, _v = src.signal_columns("STRAIN")
+        lo, hi = int(t_all[123]), int(t_all[1789])  # a window inside the file
+        table = src.signal_table(["STRAIN", "ACCEL", "RIG_STATUS"], lo, hi)
+    for message, (t, names, vals) in table.items():
+        ref_t, ref = _reference(v2, f"/signals/{message}", lo, hi)
+        assert t.tolist() == ref_t and len(ref_t) > 0
+        assert set(names) == set(ref)
+        for k, name in enumerate(names):
+            assert np.array_equal(vals[k], np.asarray(ref[name], dtype=float)), name
+    assert table["STRAIN"][0].size == 1789 - 123
+
+
+def test_a_file_with_message_indexes_reads_the_same(v2: Path, tmp_path: Path) -> None:
+    """Files recorded before (message indexes present) take the index path: same columns."""
+    indexed = tmp_path / "indexed.mcap"
+    with open(v2, "rb") as fin, open(indexed, "wb") as fout:
+        reader = make_reader(fin)
+        summary = reader.get_summary()
+        assert summary is not None
+        w = Writer(fout)  # the mcap default: every index type
+        w.start(profile="rigtwin", library="test")
+        sids = {sid: w.register_schema(s.name, s.encoding, s.data)
+                for sid, s in summary.schemas.items()}
+        cids = {cid: w.register_channel(c.topic, c.message_encoding, sids[c.schema_id],
+                                        dict(c.metadata))
+                for cid, c in summary.channels.items()}
+        for i, (_s, c, m) in enumerate(reader.iter_messages(log_time_order=False)):
+            w.add_message(cids[c.id], m.log_time, m.data, m.publish_time, m.sequence)
+            if i % 1500 == 1499:
+                w._Writer__finalize_chunk()  # type: ignore[attr-defined]  # several chunks
+        w.finish()
+    with mcapio.McapSource(v2) as a, mcapio.McapSource(indexed) as b:
+        assert all(ci.message_index_offsets for ci in b.summary.chunk_indexes)
+        assert len(b.summary.chunk_indexes) > 3
+        lo = int(a.signal_columns("ACCEL")[0][321])
+        ta, tb = a.signal_table(start_ns=lo), b.signal_table(start_ns=lo)
+    assert set(ta) == set(tb) == {"STRAIN", "ACCEL", "RIG_STATUS"}
+    for m in ta:
+        assert np.array_equal(ta[m][0], tb[m][0]) and ta[m][1] == tb[m][1]
+        assert np.array_equal(ta[m][2], tb[m][2])
+
+
+def test_sample_table_nan_for_missing_and_sorted_by_time() -> None:
+    s = [DecodedSample("A", 30, 31, None, {"x": 1.0}),
+         DecodedSample("A", 10, 11, None, {"x": 2.0, "y": 5}),
+         DecodedSample("B", 20, 21, None, {"z": None}),  # type: ignore[dict-item]
+         DecodedSample("A", 20, 21, None, {"y": "text"})]  # type: ignore[dict-item]
+    table = sample_table(s)
+    t, names, vals = table["A"]
+    assert t.tolist() == [10, 20, 30] and names == ("x", "y")
+    assert vals[0, 0] == 2.0 and math.isnan(vals[0, 1]) and vals[0, 2] == 1.0
+    assert vals[1, 0] == 5.0 and math.isnan(vals[1, 1]) and math.isnan(vals[1, 2])
+    assert table["B"][1] == ("z",) and math.isnan(table["B"][2][0, 0])
