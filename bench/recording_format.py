@@ -41,6 +41,7 @@ import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import can
 import cantools
@@ -108,10 +109,11 @@ def long_stream(minutes: float, test_s: float = 30.0) -> Iterator[can.Message]:
     from format import rig_stream  # lazy: a bench script beside this one
 
     db = cantools.database.load_file(str(DEFAULT_DBC))
+    assert isinstance(db, cantools.database.can.Database)
     status = db.get_message_by_name("RIG_STATUS")
     for m in rig_stream(minutes * 60):
         if m.arbitration_id == status.frame_id:
-            v = status.decode(m.data, decode_choices=False)
+            v: dict[str, Any] = dict(status.decode(bytes(m.data), decode_choices=False))  # type: ignore[arg-type]
             t = (m.timestamp * 1e9 - T0_NS) / 1e9
             held = int((t % test_s) < test_s / 3)  # held for a third, then released
             v["magnet_left"] = v["magnet_right"] = held
@@ -215,12 +217,10 @@ def main() -> None:
                          f"{cpu:.2f} s, {rss:.0f} MB" + ("" if code == 0 else " (failed)"),
                          "analyses the first release only (see docs/daq.md)",
                          "<= 90 s, <= 300 MB (60 min)"))
-    w = [max(len(r[i]) for r in rows) for i in range(4)]
     heads = ("what", "format 2", "BLF / MF4", "target")
-    w = [max(a, len(b)) for a, b in zip(w, heads, strict=True)]
-    print("  ".join(h.ljust(x) for h, x in zip(heads, w, strict=True)))
-    for r in rows:
-        print("  ".join(c.ljust(x) for c, x in zip(r, w, strict=True)))
+    widths = [max(len(r[i]) for r in [heads, *rows]) for i in range(4)]
+    for r in [heads, *rows]:
+        print("  ".join(c.ljust(x) for c, x in zip(r, widths, strict=True)))
 
 
 if __name__ == "__main__":

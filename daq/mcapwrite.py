@@ -51,11 +51,11 @@ RAW = 0  # topic index of /can/raw in every sink
 EVENTS = 1  # topic index of /events
 SIGNALS = 2  # topic index of the first /signals/<MESSAGE>
 FORMAT_VERSIONS = (1, 2)
-#: no per-message index records: they were 42 % of a format-2 file, and a chunk is read
-#: whole anyway (the readers scan its records, daq.mcapcolumns); the chunk index (time range
-#: and offset of every chunk), statistics and metadata/attachment indexes stay, so `info`
-#: and seeking by time work as before
-INDEX_TYPES = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
+#: every index, message indexes too, though they are ~40 % of a format-2 file (16 bytes per
+#: message, uncompressed by the MCAP spec): Foxglove's indexed reader refuses a chunk that has
+#: messages but no message index (@mcap/core ChunkCursor), and it takes the indexed path
+#: whenever there is a chunk index. Our readers need neither (daq.mcapcolumns scans chunks).
+INDEX_TYPES = IndexType.ALL
 
 
 def software_version() -> str:

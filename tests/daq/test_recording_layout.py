@@ -1,6 +1,6 @@
-"""The format-2 file layout of issue 11's size work: no message index records, sequence 0,
-and the column reader scanning chunk records, checked against mcap-protobuf-support's own
-decoder; files with message indexes (written before) read the same; ``sample_table``."""
+"""The format-2 file layout of issue 11's size work: sequence 0, message indexes kept (Foxglove
+needs them); the column reader (through the index, or scanning the chunk records of a file
+without message indexes) against mcap-protobuf-support's own decoder; ``sample_table``."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.records import Message, MessageIndex
 from mcap.stream_reader import StreamReader
-from mcap.writer import Writer
+from mcap.writer import IndexType, Writer
 from mcap_protobuf.decoder import DecoderFactory
 
 from daq import mcapio
@@ -57,15 +57,16 @@ def _reference(path: Path, topic: str, lo: int, hi: int) -> tuple[list[int], dic
     return t, vals
 
 
-def test_no_message_indexes_sequence_zero_chunk_index_kept(v2: Path) -> None:
+def test_sequence_zero_and_every_chunk_message_indexed(v2: Path) -> None:
     with open(v2, "rb") as fh:
         records = list(StreamReader(fh).records)
-    assert not any(isinstance(r, MessageIndex) for r in records)
     msgs = [r for r in records if isinstance(r, Message)]
     assert len(msgs) > 8000 and all(m.sequence == 0 for m in msgs)
+    indexed = sum(len(r.records) for r in records if isinstance(r, MessageIndex))
+    assert indexed == len(msgs)
     with mcapio.McapSource(v2) as src:
         assert len(src.summary.chunk_indexes) >= 5
-        assert all(not ci.message_index_offsets for ci in src.summary.chunk_indexes)
+        assert all(ci.message_index_offsets for ci in src.summary.chunk_indexes)
     info = mcapio.read_info(v2)
     assert info.frames == 2000 + 2000 + 50 and not info.damaged
 
@@ -84,14 +85,14 @@ def test_columns_by_chunk_scan_match_the_protobuf_decoder(v2: Path) -> None:
     assert table["STRAIN"][0].size == 1789 - 123
 
 
-def test_a_file_with_message_indexes_reads_the_same(v2: Path, tmp_path: Path) -> None:
-    """Files recorded before (message indexes present) take the index path: same columns."""
-    indexed = tmp_path / "indexed.mcap"
-    with open(v2, "rb") as fin, open(indexed, "wb") as fout:
+def test_a_file_without_message_indexes_reads_the_same(v2: Path, tmp_path: Path) -> None:
+    """Another writer's file without message indexes: the chunk records are scanned."""
+    bare = tmp_path / "unindexed.mcap"
+    with open(v2, "rb") as fin, open(bare, "wb") as fout:
         reader = make_reader(fin)
         summary = reader.get_summary()
         assert summary is not None
-        w = Writer(fout)  # the mcap default: every index type
+        w = Writer(fout, index_types=IndexType.CHUNK)
         w.start(profile="rigtwin", library="test")
         sids = {sid: w.register_schema(s.name, s.encoding, s.data)
                 for sid, s in summary.schemas.items()}
@@ -103,15 +104,15 @@ def test_a_file_with_message_indexes_reads_the_same(v2: Path, tmp_path: Path) ->
             if i % 1500 == 1499:
                 w._Writer__finalize_chunk()  # type: ignore[attr-defined]  # several chunks
         w.finish()
-    with mcapio.McapSource(v2) as a, mcapio.McapSource(indexed) as b:
-        assert all(ci.message_index_offsets for ci in b.summary.chunk_indexes)
+    with mcapio.McapSource(v2) as a, mcapio.McapSource(bare) as b:
+        assert not any(ci.message_index_offsets for ci in b.summary.chunk_indexes)
         assert len(b.summary.chunk_indexes) > 3
         lo = int(a.signal_columns("ACCEL")[0][321])
         ta, tb = a.signal_table(start_ns=lo), b.signal_table(start_ns=lo)
     assert set(ta) == set(tb) == {"STRAIN", "ACCEL", "RIG_STATUS"}
-    for m in ta:
-        assert np.array_equal(ta[m][0], tb[m][0]) and ta[m][1] == tb[m][1]
-        assert np.array_equal(ta[m][2], tb[m][2])
+    for name in ta:
+        assert np.array_equal(ta[name][0], tb[name][0]) and ta[name][1] == tb[name][1]
+        assert np.array_equal(ta[name][2], tb[name][2])
 
 
 def test_sample_table_nan_for_missing_and_sorted_by_time() -> None:
