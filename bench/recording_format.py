@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -71,11 +72,12 @@ t0 = time.process_time()
 mdf = MDF(mf4)
 dec = mdf.extract_bus_logging({"CAN": [(dbc, 0)]})
 n = 0
-for name in list(dec.channels_db):
-    if name in ("time", "t"):
-        continue
-    for gi, ci in dec.channels_db[name]:
-        n += dec.get(name, group=gi, index=ci).samples.size
+# every decoded signal once: channels_db lists each under several names; masters are time
+for gi, group in enumerate(dec.groups):
+    master = dec.masters_db.get(gi)
+    for ci, ch in enumerate(group.channels):
+        if ci != master:
+            n += dec.get(group=gi, index=ci, raw=True).samples.size
 s = time.process_time() - t0
 import os
 print(json.dumps({"bytes": os.path.getsize(mf4), "values": n, "read_s": s}))
@@ -122,18 +124,39 @@ def long_stream(minutes: float, test_s: float = 30.0) -> Iterator[can.Message]:
         yield m
 
 
+# peak RSS from the child itself: VmHWM of its own address space. (wait4's ru_maxrss is not
+# usable: Linux carries the forking parent's high-water mark into the child at exec.)
+_HWM = ("import atexit, sys\n"
+        "def _hwm():\n"
+        "    for line in open('/proc/self/status'):\n"
+        "        if line.startswith('VmHWM:'):\n"
+        "            print('@@' + line.split()[1], file=sys.stderr)\n"
+        "atexit.register(_hwm)\n")
+_RUN_MODULE = _HWM + ("import runpy\nsys.argv = sys.argv[1:]\n"
+                      "runpy.run_module(sys.argv[0], run_name='__main__', alter_sys=True)\n")
+
+
 def timed_child(cmd: list[str], env: dict[str, str] | None = None
                 ) -> tuple[float, float, str, int]:
-    """CPU, peak RSS (MB), stdout and exit code of one subprocess, from its own rusage."""
+    """CPU seconds (its rusage), peak RSS in MB (its VmHWM), stdout and exit code of
+    ``python -c CODE ARGS`` or ``python -m MODULE ARGS`` run in a subprocess."""
+    if cmd[1] == "-m":
+        cmd = [cmd[0], "-c", _RUN_MODULE, *cmd[2:]]
+    else:
+        cmd = [cmd[0], "-c", _HWM + cmd[2], *cmd[3:]]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
                          text=True)
-    assert p.stdout is not None and p.stderr is not None
-    _pid, status, ru = os.wait4(p.pid, 0)
-    out, err = p.stdout.read(), p.stderr.read()
-    code = os.waitstatus_to_exitcode(status)
-    if code:
-        print(f"  ! {' '.join(cmd[2:5])}... exited {code}: {err.strip()[-300:]}")
-    return ru.ru_utime + ru.ru_stime, ru.ru_maxrss / 1024, out, code
+    out, err = p.communicate()  # pipes drained while it runs
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = ru.ru_utime + ru.ru_stime - timed_child.cpu_so_far  # type: ignore[attr-defined]
+    timed_child.cpu_so_far += cpu  # type: ignore[attr-defined]
+    hwm = [line for line in err.splitlines() if line.startswith("@@")]
+    if p.returncode:
+        print(f"  ! {' '.join(cmd[3:6])}... exited {p.returncode}: {err.strip()[-300:]}")
+    return cpu, int(hwm[-1][2:]) / 1024 if hwm else float("nan"), out, p.returncode
+
+
+timed_child.cpu_so_far = 0.0  # type: ignore[attr-defined]
 
 
 def replay(rec: Path, out: Path) -> tuple[float, float, int]:
