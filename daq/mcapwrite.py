@@ -10,14 +10,16 @@ import contextlib
 import json
 import os
 import stat
+import struct
 import threading
 import time
 from collections.abc import Callable
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import can
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, IndexType, Writer
 
 from daq import mcapv1, mcapv2
@@ -117,6 +119,55 @@ class Encoders:
         return ids
 
 
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish
+
+
+class FastWriter(Writer):
+    """mcap's :class:`Writer` whose :meth:`add_message` packs the message record with one
+    ``struct`` call: the stock one builds a ``Message`` object and writes it field by field
+    through ``RecordBuilder`` (~40 % of ``Recorder.on_frame``). The bookkeeping (statistics,
+    chunk time range, message index) is the stock method's, on the same private objects, so
+    the file is byte-identical (tests/daq/test_recording_layout.py); the mcap version is
+    pinned in pyproject.toml for that reason."""
+
+    def __init__(self, output: IO[bytes], **kw: Any) -> None:
+        super().__init__(output, **kw)
+        own = vars(self)
+        self._stats: Any = own["_Writer__statistics"]
+        self._chunk: Any = own["_Writer__chunk_builder"]
+        self._chunk_bytes: int = own["_Writer__chunk_size"]
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        cb = self._chunk
+        if cb is None:  # pragma: no cover - the recorder always chunks
+            super().add_message(channel_id, log_time, data, publish_time, sequence)
+            return
+        st = self._stats
+        if st.message_count == 0 or log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        if cb.num_messages == 0 or log_time < cb.message_start_time:
+            cb.message_start_time = log_time
+        if log_time > cb.message_end_time:
+            cb.message_end_time = log_time
+        index = cb.message_indices.get(channel_id)
+        if index is None:
+            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id,
+                                                                  records=[])
+        buf = cb.record_writer._buffer
+        index.records.append((log_time, buf.tell()))
+        cb.num_messages += 1
+        buf.write(_MESSAGE_RECORD.pack(0x05, 22 + len(data), channel_id, sequence, log_time,
+                                       publish_time))
+        buf.write(data)
+        if buf.tell() > self._chunk_bytes:
+            self._Writer__finalize_chunk()  # type: ignore[attr-defined]
+
+
 class _Syncer:
     """``fdatasync`` of a file on a thread of its own, so a slow disk never holds up the
     receive thread (which would let chunks grow and a kill -9 lose more); the error of a
@@ -199,8 +250,8 @@ class Sink:
     def _start(self, encoders: Encoders, dbc_text: str, test_meta: dict[str, str],
                config_json: bytes, compression: CompressionType) -> None:
         """Header, schemas and channels (fixed order), attachments, test metadata."""
-        self._writer = Writer(self._fh, chunk_size=8 * 1024 * 1024, compression=compression,
-                              index_types=INDEX_TYPES)
+        self._writer = FastWriter(self._fh, chunk_size=8 * 1024 * 1024, compression=compression,
+                                  index_types=INDEX_TYPES)
         w = self._writer
         w.start(profile=PROFILE, library=f"rigtwin {software_version()}")
         self.channel_ids = encoders.register(w)

@@ -4,6 +4,7 @@ without message indexes) against mcap-protobuf-support's own decoder; ``sample_t
 
 from __future__ import annotations
 
+import io
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -19,6 +20,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from daq import mcapio
 from daq.codec import DecodedSample
+from daq.mcapwrite import FastWriter
 from daq.recorder import Recorder
 from daq.source import sample_table
 
@@ -126,3 +128,31 @@ def test_sample_table_nan_for_missing_and_sorted_by_time() -> None:
     assert vals[0, 0] == 2.0 and math.isnan(vals[0, 1]) and vals[0, 2] == 1.0
     assert vals[1, 0] == 5.0 and math.isnan(vals[1, 1]) and math.isnan(vals[1, 2])
     assert table["B"][1] == ("z",) and math.isnan(table["B"][2][0, 0])
+
+
+def test_fast_writer_is_byte_identical_to_mcaps_writer(v2: Path) -> None:
+    """The recorder's FastWriter against the stock mcap Writer on the same messages (several
+    channels, times out of order, chunks closed by size, sequence numbers other than 0)."""
+    with open(v2, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None
+        msgs = [(c.id, m.log_time, m.data, m.publish_time)
+                for _s, c, m in reader.iter_messages(log_time_order=False)]
+    msgs[10], msgs[11] = msgs[11], msgs[10]  # a late message: min/max bookkeeping
+    outs = []
+    for cls in (Writer, FastWriter):
+        buf = io.BytesIO()
+        w = cls(buf, chunk_size=64 * 1024)
+        w.start(profile="rigtwin", library="test")
+        for cid, c in sorted(summary.channels.items()):
+            s = summary.schemas[c.schema_id]
+            sid = w.register_schema(s.name, s.encoding, s.data)
+            assert w.register_channel(c.topic, c.message_encoding, sid, dict(c.metadata)) == cid
+        for i, (cid, log_t, data, pub_t) in enumerate(msgs):
+            w.add_message(cid, log_t, data, pub_t, i % 7)
+        w.finish()
+        outs.append(buf.getvalue())
+    stats = make_reader(io.BytesIO(outs[0])).get_summary().statistics  # type: ignore[union-attr]
+    assert stats is not None and stats.chunk_count > 3 and stats.message_count == len(msgs)
+    assert outs[1] == outs[0]
