@@ -152,12 +152,6 @@ def _table_blocks(table: dict[str, SignalColumns]) -> dict[str, SignalBlock]:
     return out
 
 
-def _num(v: Any) -> float:
-    if v is None or isinstance(v, str):
-        return math.nan
-    return float(v)
-
-
 def _flat_metadata(records: dict[str, dict[str, str]]) -> dict[str, str]:
     out = dict(records.get(TEST_METADATA, {}))
     for name, rec in records.items():
