@@ -10,15 +10,17 @@ import contextlib
 import json
 import os
 import stat
+import struct
 import threading
 import time
 from collections.abc import Callable
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import can
-from mcap.writer import CompressionType, Writer
+from mcap.records import MessageIndex
+from mcap.writer import CompressionType, IndexType, Writer
 
 from daq import mcapv1, mcapv2
 from daq.codec import Codec, CodecEvent, DecodedSample, counter_kind
@@ -51,6 +53,11 @@ RAW = 0  # topic index of /can/raw in every sink
 EVENTS = 1  # topic index of /events
 SIGNALS = 2  # topic index of the first /signals/<MESSAGE>
 FORMAT_VERSIONS = (1, 2)
+#: every index, message indexes too, though they are ~40 % of a format-2 file (16 bytes per
+#: message, uncompressed by the MCAP spec): Foxglove's indexed reader refuses a chunk that has
+#: messages but no message index (@mcap/core ChunkCursor), and it takes the indexed path
+#: whenever there is a chunk index. Our readers need neither (daq.mcapcolumns scans chunks).
+INDEX_TYPES = IndexType.ALL
 
 
 def software_version() -> str:
@@ -110,6 +117,55 @@ class Encoders:
             ids.append(w.register_channel(signal_topic(spec.message), "protobuf", sid,
                                           mcapv2.units_metadata(spec)))
         return ids
+
+
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish
+
+
+class FastWriter(Writer):
+    """mcap's :class:`Writer` whose :meth:`add_message` packs the message record with one
+    ``struct`` call: the stock one builds a ``Message`` object and writes it field by field
+    through ``RecordBuilder`` (~40 % of ``Recorder.on_frame``). The bookkeeping (statistics,
+    chunk time range, message index) is the stock method's, on the same private objects, so
+    the file is byte-identical (tests/daq/test_recording_layout.py); the mcap version is
+    pinned in pyproject.toml for that reason."""
+
+    def __init__(self, output: IO[bytes], **kw: Any) -> None:
+        super().__init__(output, **kw)
+        own = vars(self)
+        self._stats: Any = own["_Writer__statistics"]
+        self._chunk: Any = own["_Writer__chunk_builder"]
+        self._chunk_bytes: int = own["_Writer__chunk_size"]
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        cb = self._chunk
+        if cb is None:  # pragma: no cover - the recorder always chunks
+            super().add_message(channel_id, log_time, data, publish_time, sequence)
+            return
+        st = self._stats
+        if st.message_count == 0 or log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        if cb.num_messages == 0 or log_time < cb.message_start_time:
+            cb.message_start_time = log_time
+        if log_time > cb.message_end_time:
+            cb.message_end_time = log_time
+        index = cb.message_indices.get(channel_id)
+        if index is None:
+            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id,
+                                                                  records=[])
+        buf = cb.record_writer._buffer
+        index.records.append((log_time, buf.tell()))
+        cb.num_messages += 1
+        buf.write(_MESSAGE_RECORD.pack(0x05, 22 + len(data), channel_id, sequence, log_time,
+                                       publish_time))
+        buf.write(data)
+        if buf.tell() > self._chunk_bytes:
+            self._Writer__finalize_chunk()  # type: ignore[attr-defined]
 
 
 class _Syncer:
@@ -179,7 +235,6 @@ class Sink:
             raise RecordingError(f"{path}: cannot write recording: {exc.strerror}") from exc
         regular = stat.S_ISREG(os.fstat(fh.fileno()).st_mode)
         self._syncer = _Syncer(fh.fileno(), path) if fsync and regular else None
-        self._seq = [0] * len(self.channel_ids)
         self._interval = chunk_interval_ns
         self._next_flush = time.monotonic_ns() + chunk_interval_ns
         self.counts = [0] * len(self.channel_ids)
@@ -195,7 +250,8 @@ class Sink:
     def _start(self, encoders: Encoders, dbc_text: str, test_meta: dict[str, str],
                config_json: bytes, compression: CompressionType) -> None:
         """Header, schemas and channels (fixed order), attachments, test metadata."""
-        self._writer = Writer(self._fh, chunk_size=8 * 1024 * 1024, compression=compression)
+        self._writer = FastWriter(self._fh, chunk_size=8 * 1024 * 1024, compression=compression,
+                                  index_types=INDEX_TYPES)
         w = self._writer
         w.start(profile=PROFILE, library=f"rigtwin {software_version()}")
         self.channel_ids = encoders.register(w)
@@ -210,8 +266,9 @@ class Sink:
 
     def write(self, item: Item) -> None:
         topic, log_ns, pub_ns, payload = item
-        seq = self._seq[topic] = self._seq[topic] + 1
-        self._writer.add_message(self.channel_ids[topic], log_ns, payload, pub_ns, seq)
+        # sequence 0 ("not assigned" in the MCAP spec): no reader uses it, and a running
+        # number per message costs ~10 % of the compressed file
+        self._writer.add_message(self.channel_ids[topic], log_ns, payload, pub_ns, 0)
         self.counts[topic] += 1
         if topic == RAW:
             if self.first_ns is None:
