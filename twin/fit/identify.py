@@ -1,0 +1,431 @@
+"""Identify rig parameters from recorded tests: :func:`identify` -> :class:`IdentifyResult`.
+
+The cost. For every recording (mass-release tests; rocking is not supported) and twist channel,
+the bridge output ``m(t)`` (mV) over the window (default 0-4 s after the release, plus 0.2 s of
+the static level before it) is compared with ``G * theta_sim(t)``: the twin's twist from the
+exact solver (:func:`twin.solvers.integrate.solve`, the default backend) on a coarse grid (every
+sample nearer than ``grid_dt_s``; the solver is exact at any sample, so this loses only data).
+The bridge offset of each recording and channel is eliminated (the mean of the difference: the
+static level), the residual divided by ``G`` times the measured peak-to-peak twist so every
+channel weighs as in an NRMSE. The gain ``G`` is a free parameter (group ``gains``, one per
+channel shared by all recordings); otherwise the rig file's known gauge gain or the load-step
+gain with the current model (model-dependent, as replay's calibration).
+
+The fit. ``scipy.optimize.least_squares`` (trf) in scaled coordinates: log(value) for the
+positive parameters, within bounds. The Jacobian is by forward differences (one solve per model
+parameter and recording; gain columns reuse the cached simulation). Friction makes the cost
+non-convex (a stuck twin has no gradient in the torque), so the friction torque is first
+scanned over several starts (:data:`FRICTION_STARTS`) and the best taken. Standard errors from
+``(J^T J)^-1 s^2`` with ``s^2 = SSR / (n - p)``: the residuals are correlated in time (colored
+noise and model error), so they are lower bounds. Parameters with ``|corr| > 0.95`` are named
+in ``warnings``; a group no recording informs (:data:`twin.fit.params.INFORMED_BY`, e.g.
+lashes from experiment I only) is refused (held at its start value, with a warning).
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+
+from twin.analysis.calibration import SensorMap
+from twin.analysis.measured import STRAIN_MESSAGE, MeasuredTest
+from twin.analysis.metrics import per_cycle
+from twin.analysis.replay import twin_setup
+from twin.analysis.rigfile import GaugeCalibration
+from twin.analysis.testrun import TWIST_CHANNELS
+from twin.errors import TwinError
+from twin.fit.params import (
+    FRICTION_KEY,
+    INFORMED_BY,
+    FreeParameter,
+    IdentifyError,
+    expand,
+    file_value,
+    group_of,
+    with_values,
+    write_params,
+)
+from twin.model.paramfile import read_toml
+from twin.solvers.integrate import solve
+
+FloatArray = NDArray[np.float64]
+
+PRE_S = 0.2  # static level before the release in the cost (offsets, mean load)
+FRICTION_STARTS = (0.25, 0.5, 1.0, 2.0, 4.0)  # multiples of the start torque scanned first
+CORR_LIMIT = 0.95
+FD_STEP = 1e-3  # forward-difference step in the scaled coordinate (0.1 % of a log value)
+REPORT_WINDOWS_S = ((0.0, 1.0), (1.0, 4.0), (0.0, 4.0))
+CYCLE_LOWPASS_HZ = 5.0  # the first mode (1.4 Hz) without the 17 Hz axle ripple
+DEFAULT_BOUNDS = (0.2, 5.0)  # multiples of the start value
+
+
+@dataclass(frozen=True)
+class FittedValue:
+    name: str
+    group: str
+    start: float
+    value: float
+    se: float  # standard error (from the Jacobian; a lower bound, see the module doc)
+    informed_by: tuple[str, ...]  # the recordings whose experiment informs it
+
+
+@dataclass(frozen=True)
+class ChannelFit:
+    recording: str
+    channel: str
+    window_s: tuple[float, float]
+    before: float  # NRMSE with the start parameters
+    after: float  # NRMSE with the identified parameters
+    held_out: bool = False
+
+
+@dataclass(frozen=True)
+class CycleCompare:
+    """Per-cycle first-mode figures on the left axle: measured and simulated."""
+
+    recording: str
+    measured_hz: float
+    simulated_hz: float
+    measured_damping: tuple[float, ...]  # cycles 1-3
+    simulated_damping: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class IdentifyResult:
+    values: tuple[FittedValue, ...]
+    correlation: FloatArray  # (p, p)
+    nrmse: tuple[ChannelFit, ...]
+    cycles: tuple[CycleCompare, ...]
+    warnings: tuple[str, ...]
+    refused: tuple[str, ...]
+    recordings: tuple[str, ...]
+    held_out: tuple[str, ...]
+    cost_before: float
+    cost_after: float
+    n_solves: int
+    solve_wall_s: float
+    wall_s: float
+    document: dict[str, Any] = field(repr=False, default_factory=dict)  # the identified file
+
+    def value(self, name: str) -> FittedValue:
+        return next(v for v in self.values if v.name == name)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "values": [{"name": v.name, "group": v.group, "start": v.start, "value": v.value,
+                        "se": v.se, "informed_by": list(v.informed_by)} for v in self.values],
+            "correlation": self.correlation.tolist(),
+            "nrmse": [{"recording": c.recording, "channel": c.channel,
+                       "window_s": list(c.window_s), "before": c.before, "after": c.after,
+                       "held_out": c.held_out} for c in self.nrmse],
+            "cycles": [{"recording": c.recording, "measured_hz": c.measured_hz,
+                        "simulated_hz": c.simulated_hz,
+                        "measured_damping": list(c.measured_damping),
+                        "simulated_damping": list(c.simulated_damping)} for c in self.cycles],
+            "warnings": list(self.warnings), "refused": list(self.refused),
+            "recordings": list(self.recordings), "held_out": list(self.held_out),
+            "cost_before": self.cost_before, "cost_after": self.cost_after,
+            "n_solves": self.n_solves, "solve_wall_s": self.solve_wall_s, "wall_s": self.wall_s,
+        }
+
+
+@dataclass(frozen=True)
+class _Data:
+    """One recording on the cost's grid: time (s from the release) and bridge mV per channel."""
+
+    measured: MeasuredTest
+    t_s: FloatArray  # (n,)
+    mv: dict[str, FloatArray]  # channel -> (n,)
+    in_window: NDArray[np.bool_]  # (n,) after the release (the NRMSE samples)
+
+
+def _data(measured: MeasuredTest, window_s: tuple[float, float], grid_dt_s: float,
+          sensor_map: SensorMap) -> _Data:
+    if measured.experiment == "rocking":
+        raise IdentifyError(f"{measured.source}: rocking tests are not supported by identify "
+                            "(their hand torque is not measured); use mass-release tests")
+    t = measured.t_s(STRAIN_MESSAGE)
+    lo = window_s[0] - PRE_S if window_s[0] <= 0 else window_s[0]
+    sel = np.flatnonzero((t >= lo) & (t <= window_s[1]))
+    if sel.size < 50 or t[sel[-1]] < window_s[1] - 0.05:
+        raise IdentifyError(f"{measured.source}: the recording does not cover the window "
+                            f"{window_s[0]:g}-{window_s[1]:g} s after the release (--window)")
+    dt = float(np.median(np.diff(t[sel])))
+    sel = sel[::max(1, round(grid_dt_s / dt))]
+    block = measured.block(STRAIN_MESSAGE)
+    mv = {ch: np.asarray(block.signal(sensor_map.calibration(ch).signal)[sel], dtype=float)
+          for ch in TWIST_CHANNELS}
+    ok = np.all([np.isfinite(v) for v in mv.values()], axis=0)
+    ts = t[sel][ok]
+    return _Data(measured, ts, {ch: v[ok] for ch, v in mv.items()}, ts >= max(window_s[0], 0.0))
+
+
+class _Model:
+    """Simulations of the recordings for a set of model values (cached), in a temporary dir."""
+
+    def __init__(self, doc: dict[str, Any], data: Sequence[_Data], window_s: tuple[float, float],
+                 gauges: dict[str, GaugeCalibration] | None) -> None:
+        self.doc, self.data, self.window_s, self.gauges = doc, data, window_s, gauges
+        self._tmp = tempfile.TemporaryDirectory(prefix="rigtwin-identify-")
+        self._cache: dict[tuple[tuple[str, float], ...],
+                          list[tuple[dict[str, FloatArray], dict[str, float]]]] = {}
+        self.n_solves = 0
+        self.solve_wall_s = 0.0
+
+    def close(self) -> None:
+        self._tmp.cleanup()
+
+    def run(self, values: dict[str, float], data: Sequence[_Data] | None = None,
+            doc: dict[str, Any] | None = None
+            ) -> list[tuple[dict[str, FloatArray], dict[str, float]]]:
+        """Per recording: simulated twist per channel (n,) and its calibrated gain (mV/rad)."""
+        data = self.data if data is None else data
+        key = tuple(sorted((k, v) for k, v in values.items() if not k.startswith("gain.")))
+        if data is self.data and doc is None and key in self._cache:
+            return self._cache[key]
+        path = Path(self._tmp.name) / f"p{len(self._cache)}.toml"
+        write_params(path, with_values(self.doc if doc is None else doc, values))
+        out = []
+        for d in data:
+            try:
+                ts = twin_setup(d.measured, params_path=path, gauges=self.gauges)
+            except TwinError as exc:
+                raise IdentifyError(f"{d.measured.source}: the twin with {dict(key)}: {exc}"
+                                    ) from exc
+            t_eval = np.clip(d.t_s, 0.0, self.window_s[1])
+            w0 = time.perf_counter()
+            res = solve(ts.system, ts.setup, t_eval_s=t_eval, duration_s=self.window_s[1])
+            self.solve_wall_s += time.perf_counter() - w0
+            self.n_solves += 1
+            twist = {ch: np.asarray(res.channels["twist_" + ch], dtype=float)
+                     for ch in TWIST_CHANNELS}
+            gains = {ch: ts.sensor_map.calibration(ch).gain_mv_per_rad for ch in TWIST_CHANNELS}
+            out.append((twist, gains))
+        if data is self.data and doc is None:
+            self._cache[key] = out
+        return out
+
+
+def _scale(d: _Data, ch: str, gain: float) -> float:
+    p2p = float(np.ptp(d.mv[ch][d.in_window])) / abs(gain)
+    return abs(gain) * p2p if p2p > 0 else 1.0
+
+
+def _residuals(data: Sequence[_Data], sims: list[tuple[dict[str, FloatArray], dict[str, float]]],
+               values: dict[str, float]) -> FloatArray:
+    parts = []
+    for d, (twist, cal) in zip(data, sims, strict=True):
+        for ch in TWIST_CHANNELS:
+            g = values.get("gain." + ch, cal[ch])
+            diff = d.mv[ch] - g * twist[ch]
+            parts.append((diff - diff.mean()) / _scale(d, ch, cal[ch]))
+    return np.concatenate(parts)
+
+
+def _nrmse(d: _Data, twist: dict[str, FloatArray], gains: dict[str, float],
+           window_s: tuple[float, float]) -> dict[str, float]:
+    out = {}
+    for ch in TWIST_CHANNELS:
+        g = gains[ch]
+        diff = d.mv[ch] - g * twist[ch]
+        meas = (d.mv[ch] - diff.mean()) / g  # calibrated twist (offset from the static level)
+        sel = (d.t_s >= window_s[0]) & (d.t_s <= window_s[1])
+        p2p = float(np.ptp(meas[sel])) if sel.sum() > 1 else 0.0
+        out[ch] = (float(np.sqrt(np.mean((meas[sel] - twist[ch][sel]) ** 2)) / p2p)
+                   if p2p > 0 else math.nan)
+    return out
+
+
+def _cycles(d: _Data, twist: dict[str, FloatArray], gain: float) -> CycleCompare:
+    diff = d.mv["axle_left"] - gain * twist["axle_left"]
+    meas = (d.mv["axle_left"] - diff.mean()) / gain
+    sel = d.in_window
+    m = per_cycle(d.t_s[sel], meas[sel], lowpass_hz=CYCLE_LOWPASS_HZ)
+    s = per_cycle(d.t_s[sel], twist["axle_left"][sel], lowpass_hz=CYCLE_LOWPASS_HZ)
+    return CycleCompare(d.measured.source, float(m["mean_hz"]), float(s["mean_hz"]),
+                        tuple(m["cycle_damping_ratio"][:3]), tuple(s["cycle_damping_ratio"][:3]))
+
+
+def free_parameters(names: Sequence[str], doc: dict[str, Any], source: str,
+                    gains0: dict[str, float]) -> list[FreeParameter]:
+    out = []
+    for name in expand(list(names)):
+        if name.startswith("gain."):
+            ch = name.split(".", 1)[1]
+            if ch not in TWIST_CHANNELS:
+                raise IdentifyError(f"--free {name}: no twist channel {ch!r}")
+            g = gains0[ch]
+            out.append(FreeParameter(name, "gains", g, min(0.5 * g, 2 * g), max(0.5 * g, 2 * g),
+                                     log=g > 0))
+            continue
+        v = file_value(doc, name, source)
+        if name == FRICTION_KEY:
+            v = v if v > 0 else 1.0
+            out.append(FreeParameter(name, group_of(name), v, 1e-3, 100.0))
+        elif v > 0:
+            out.append(FreeParameter(name, group_of(name), v, v * DEFAULT_BOUNDS[0],
+                                     v * DEFAULT_BOUNDS[1]))
+        else:
+            raise IdentifyError(f"--free {name}: start value {v} in {source} is not positive")
+    return out
+
+
+def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Sequence[str], *,
+             window_s: tuple[float, float] = (0.0, 4.0), hold_out: Sequence[MeasuredTest] = (),
+             gauges: dict[str, GaugeCalibration] | None = None, grid_dt_s: float = 0.002,
+             max_nfev: int = 30, progress: Callable[[int], None] | None = None
+             ) -> IdentifyResult:
+    """Fit ``free`` parameters (groups or names, :data:`twin.fit.params.GROUPS`) of the rig
+    parameter file ``start_params`` to ``recordings`` (see the module doc).
+
+    ``progress`` is called with 1 per solve. Raises :class:`IdentifyError`.
+    """
+    wall0 = time.perf_counter()
+    if not recordings:
+        raise IdentifyError("no recordings to identify from")
+    if not 0 <= window_s[0] < window_s[1]:
+        raise IdentifyError(f"--window {window_s[0]:g}:{window_s[1]:g}: need 0 <= start < end")
+    doc = read_toml(start_params)
+    data, held = [], []
+    gains0: dict[str, list[float]] = {ch: [] for ch in TWIST_CHANNELS}
+    for group, recs in ((data, recordings), (held, hold_out)):
+        for m in recs:
+            ts = twin_setup(m, params_path=start_params, gauges=gauges)
+            group.append(_data(m, window_s, grid_dt_s, ts.sensor_map))
+            if group is data:
+                for ch in TWIST_CHANNELS:
+                    gains0[ch].append(ts.sensor_map.calibration(ch).gain_mv_per_rad)
+    experiments = {d.measured.experiment for d in data}
+    params = free_parameters(free, doc, str(start_params),
+                             {ch: float(np.mean(v)) for ch, v in gains0.items()})
+    warnings: list[str] = []
+    refused: list[str] = []
+    for p in list(params):
+        exps, why = INFORMED_BY.get(p.group, ((), ""))
+        if exps and not experiments & set(exps):
+            refused.append(p.name)
+            params.remove(p)
+            warnings.append(f"{p.name}: refused (held at {p.start:g}): no recording of "
+                            f"{' or '.join(exps)} ({why})")
+    if not params:
+        raise IdentifyError("--free: nothing left to fit (" + "; ".join(warnings) + ")")
+    model = _Model(doc, data, window_s, gauges)
+    calls = [0]
+
+    def values_of(u: FloatArray) -> dict[str, float]:
+        return {p.name: p.from_u(float(x)) for p, x in zip(params, u, strict=True)}
+
+    def fun(u: FloatArray) -> FloatArray:
+        before = model.n_solves
+        v = values_of(u)
+        r = _residuals(data, model.run(v), v)
+        if progress is not None and model.n_solves > before:
+            progress(model.n_solves - before)
+        calls[0] += 1
+        return r
+
+    def jac(u: FloatArray) -> FloatArray:
+        r0 = fun(u)
+        cols = []
+        for k in range(u.size):
+            du = np.array(u, dtype=float)
+            h = FD_STEP if du[k] + FD_STEP <= hi[k] else -FD_STEP
+            du[k] += h
+            cols.append((fun(du) - r0) / h)
+        return np.column_stack(cols)
+
+    try:
+        u0 = np.array([p.to_u(p.start) for p in params])
+        lo = np.array([p.to_u(p.lower) for p in params])
+        hi = np.array([p.to_u(p.upper) for p in params])
+        r_start = fun(u0)
+        cost_before = float(0.5 * r_start @ r_start)
+        k_fr = next((k for k, p in enumerate(params) if p.name == FRICTION_KEY), None)
+        if k_fr is not None:  # non-convex in the friction torque: scan the starts
+            best = (cost_before, u0)
+            for f in FRICTION_STARTS:
+                u = u0.copy()
+                u[k_fr] = np.clip(params[k_fr].to_u(params[k_fr].start * f), lo[k_fr], hi[k_fr])
+                r = fun(u)
+                if 0.5 * r @ r < best[0]:
+                    best = (float(0.5 * r @ r), u)
+            u0 = best[1]
+        sol = least_squares(fun, u0, jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0,
+                            max_nfev=max_nfev, xtol=1e-6, ftol=1e-8)
+        u_hat = np.asarray(sol.x, dtype=float)
+        r_hat = fun(u_hat)
+        jm = jac(u_hat)
+        n, p_n = r_hat.size, u_hat.size
+        s2 = float(r_hat @ r_hat) / max(n - p_n, 1)
+        cov = np.linalg.pinv(jm.T @ jm) * s2
+        sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            corr = cov / np.outer(sd, sd)
+        corr = np.where(np.isfinite(corr), corr, 0.0)
+        for i in range(p_n):
+            for j in range(i + 1, p_n):
+                if abs(corr[i, j]) > CORR_LIMIT:
+                    warnings.append(f"{params[i].name} and {params[j].name}: correlation "
+                                    f"{corr[i, j]:+.3f}; the data cannot separate them")
+        v_hat = values_of(u_hat)
+        for k, p in enumerate(params):
+            if not lo[k] + 1e-6 < u_hat[k] < hi[k] - 1e-6:
+                warnings.append(f"{p.name} = {v_hat[p.name]:.6g} is at its bound "
+                                f"[{p.lower:.4g}, {p.upper:.4g}]")
+        names = [d.measured.source for d in data]
+        fitted = tuple(
+            FittedValue(p.name, p.group, p.start, v_hat[p.name],
+                        (v_hat[p.name] * sd[k]) if p.log else float(sd[k]),
+                        tuple(n_ for n_, d in zip(names, data, strict=True)
+                              if d.measured.experiment in INFORMED_BY.get(p.group, ((), ""))[0]))
+            for k, p in enumerate(params))
+        start_v = values_of(np.array([p.to_u(p.start) for p in params]))
+        fits: list[ChannelFit] = []
+        cycles: list[CycleCompare] = []
+        for group, is_held in ((data, False), (held, True)):
+            if not group:
+                continue
+            sims0 = model.run(start_v, group, doc) if is_held else model.run(start_v)
+            sims1 = model.run(v_hat, group, doc) if is_held else model.run(v_hat)
+            for d, (tw0, cal0), (tw1, cal1) in zip(group, sims0, sims1, strict=True):
+                g0 = cal0
+                g1 = {ch: v_hat.get("gain." + ch, cal1[ch]) for ch in TWIST_CHANNELS}
+                for w in ((0.0, 2.0),) + REPORT_WINDOWS_S if is_held else REPORT_WINDOWS_S:
+                    b, a = _nrmse(d, tw0, g0, w), _nrmse(d, tw1, g1, w)
+                    fits += [ChannelFit(d.measured.source, ch, w, b[ch], a[ch], is_held)
+                             for ch in TWIST_CHANNELS]
+                cycles.append(_cycles(d, tw1, g1["axle_left"]))
+    finally:
+        model.close()
+    return IdentifyResult(
+        values=fitted, correlation=corr, nrmse=tuple(fits), cycles=tuple(cycles),
+        warnings=tuple(warnings), refused=tuple(refused), recordings=tuple(names),
+        held_out=tuple(d.measured.source for d in held), cost_before=cost_before,
+        cost_after=float(0.5 * r_hat @ r_hat), n_solves=model.n_solves,
+        solve_wall_s=model.solve_wall_s, wall_s=time.perf_counter() - wall0,
+        document=with_values(doc, v_hat))
+
+
+def identified_header(result: IdentifyResult, start: str) -> str:
+    """TOML comment lines: what was identified, from what, with standard errors."""
+    lines = [f"# Identified by 'rigtwin identify' from {', '.join(result.recordings)}",
+             f"# (start: {start}; exact solver, {result.n_solves} solves).",
+             "# name = value +- standard error (start value; recordings that inform it):"]
+    for v in result.values:
+        lines.append(f"#   {v.name} = {v.value:.6g} +- {v.se:.3g} (start {v.start:.6g}; "
+                     f"{', '.join(v.informed_by) or 'none'})")
+    gains = [v for v in result.values if v.group == "gains"]
+    if gains:
+        lines.append("# gauge gains are not model parameters: give them to replay in a rig file "
+                     "[gauges] table")
+    lines += [f"# warning: {w}" for w in result.warnings]
+    return "\n".join(lines) + "\n\n"

@@ -1,0 +1,162 @@
+"""Free parameters of an identification and how their values become a parameter file.
+
+A free parameter is a dotted key of the rig parameter file (``stiffness.axle_left_nm_per_rad``,
+the naming of :mod:`twin.sweep.apply`), ``friction.torque_nm`` (the Coulomb torque of the
+file's first ``[[friction]]`` element, the others scaled alike; one on the flywheel is added
+when the file has none) or ``gain.<channel>`` (a strain gauge's gain, mV/rad: not a model
+parameter, applied to the simulated twist). Groups name sets of them (:data:`GROUPS`).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from twin.errors import TwinError
+from twin.sweep.apply import dump_toml
+
+
+class IdentifyError(TwinError):
+    """An identification that cannot be set up or run (names the option or parameter)."""
+
+
+# group -> the parameters it frees (see the module doc for the naming)
+GROUPS: dict[str, tuple[str, ...]] = {
+    "friction": ("friction.torque_nm",),
+    "damping": ("damping.tyre_nms_per_rad", "damping.tyre_inertial_each_nms_per_rad"),
+    "lash": ("clearance.parking_pawl_lash_m", "clearance.final_drive_lash_deg"),
+    "stiffness": ("stiffness.axle_left_nm_per_rad", "stiffness.axle_right_nm_per_rad",
+                  "stiffness.tyre_nm_per_rad"),
+    "T_M": ("load.electromagnet_mass_kg",),
+    "gains": ("gain.output_shaft", "gain.axle_left", "gain.axle_right"),
+}
+
+# group -> experiments whose recordings carry information on it, and why (stated in results)
+INFORMED_BY: dict[str, tuple[tuple[str, ...], str]] = {
+    "friction": (("mass-release-1", "mass-release-2"),
+                 "the linear (not exponential) decay of the first mode and where it stops"),
+    "damping": (("mass-release-1", "mass-release-2"), "the decay of the first and axle modes"),
+    "stiffness": (("mass-release-1", "mass-release-2"),
+                  "the first and axle mode frequencies (the static twist only with known gains)"),
+    "lash": (("mass-release-2",),
+             "the flat stretches of lash crossings: experiment I never leaves the flank"),
+    "T_M": (("mass-release-1", "mass-release-2"), "the static twist level after the release"),
+    "gains": (("mass-release-1", "mass-release-2"),
+              "the load step (static twist) against the stiffness seen in the frequencies"),
+}
+
+FRICTION_KEY = "friction.torque_nm"
+DEFAULT_FRICTION = {"coordinate": "flywheel", "torque_nm": 1.0, "stiction_torque_nm": 1.3}
+STICTION_RATIO = 1.3  # stiction / Coulomb kept from the start file (this when it has none)
+ARRAY_SECTIONS = ("friction", "extra_clearance")
+
+
+@dataclass(frozen=True)
+class FreeParameter:
+    """One fitted value: name, group, start and bounds; ``log``: fitted as log(value)."""
+
+    name: str
+    group: str
+    start: float
+    lower: float
+    upper: float
+    log: bool = True
+
+    @property
+    def is_gain(self) -> bool:
+        return self.name.startswith("gain.")
+
+    def to_u(self, value: float) -> float:
+        return math.log(value) if self.log else value
+
+    def from_u(self, u: float) -> float:
+        return math.exp(u) if self.log else u
+
+
+def group_of(name: str) -> str:
+    for g, names in GROUPS.items():
+        if name in names:
+            return g
+    return name.split(".", 1)[0]
+
+
+def expand(free: list[str]) -> list[str]:
+    """Group names and single parameter names -> parameter names (order kept, no repeats)."""
+    out: list[str] = []
+    for item in free:
+        names = GROUPS.get(item)
+        if names is None:
+            if "." not in item:
+                raise IdentifyError(f"--free {item!r}: not a group ({', '.join(GROUPS)}) nor a "
+                                    "dotted parameter-file key")
+            names = (item,)
+        out += [n for n in names if n not in out]
+    return out
+
+
+def file_value(doc: dict[str, Any], name: str, source: str) -> float:
+    """The start value of a model parameter in a parameter-file document."""
+    if name == FRICTION_KEY:
+        fr = doc.get("friction") or [DEFAULT_FRICTION]
+        return float(fr[0]["torque_nm"])
+    *path, key = name.split(".")
+    table: Any = doc
+    for part in path:
+        table = table.get(part) if isinstance(table, dict) else None
+    if not isinstance(table, dict) or key not in table:
+        raise IdentifyError(f"--free {name}: not a key of the parameter file {source}")
+    return float(table[key])
+
+
+def with_values(doc: dict[str, Any], values: dict[str, float]) -> dict[str, Any]:
+    """A copy of a parameter-file document with the model parameters of ``values`` set."""
+    out = copy.deepcopy(doc)
+    for name, v in values.items():
+        if name.startswith("gain."):
+            continue
+        if name == FRICTION_KEY:
+            frs = out.get("friction") or [dict(DEFAULT_FRICTION)]
+            base = float(frs[0]["torque_nm"]) or 1.0
+            new = []
+            for fr in frs:
+                f = dict(fr)
+                ratio = (float(f.get("stiction_torque_nm", f["torque_nm"])) / float(f["torque_nm"])
+                         if float(f["torque_nm"]) > 0 else STICTION_RATIO)
+                f["torque_nm"] = float(f["torque_nm"]) * v / base
+                f["stiction_torque_nm"] = f["torque_nm"] * ratio
+                new.append(f)
+            out["friction"] = new
+            continue
+        *path, key = name.split(".")
+        table: Any = out
+        for part in path:
+            table = table[part]
+        table[key] = float(v)
+    return out
+
+
+def without_friction(doc: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(doc)
+    out.pop("friction", None)
+    return out
+
+
+def dump_params(doc: dict[str, Any], header: str = "") -> str:
+    """TOML text of a rig parameter document, arrays of tables (``[[friction]]``) included."""
+    plain = {k: v for k, v in doc.items() if k not in ARRAY_SECTIONS}
+    text = header + dump_toml(plain)
+    for sec in ARRAY_SECTIONS:
+        for item in doc.get(sec, ()):
+            text += f"\n[[{sec}]]\n" + dump_toml(item)
+    return text
+
+
+def write_params(path: Path, doc: dict[str, Any], header: str = "") -> Path:
+    try:
+        path.write_text(dump_params(doc, header), encoding="utf-8")
+    except OSError as exc:
+        raise IdentifyError(f"{path}: cannot write the parameter file: {exc.strerror}") from exc
+    return path
