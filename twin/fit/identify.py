@@ -100,6 +100,18 @@ class CycleCompare:
 
 
 @dataclass(frozen=True)
+class Trace:
+    """Calibrated measured twist and the twin's before/after on the cost grid, per channel."""
+
+    recording: str
+    held_out: bool
+    t_s: FloatArray  # (n,) from the release
+    measured_rad: dict[str, FloatArray]  # channel -> (n,)
+    before_rad: dict[str, FloatArray]
+    after_rad: dict[str, FloatArray]
+
+
+@dataclass(frozen=True)
 class IdentifyResult:
     values: tuple[FittedValue, ...]
     correlation: FloatArray  # (p, p)
@@ -115,6 +127,7 @@ class IdentifyResult:
     solve_wall_s: float
     wall_s: float
     document: dict[str, Any] = field(repr=False, default_factory=dict)  # the identified file
+    traces: tuple[Trace, ...] = field(repr=False, default=())
 
     def value(self, name: str) -> FittedValue:
         return next(v for v in self.values if v.name == name)
@@ -242,6 +255,15 @@ def _nrmse(d: _Data, twist: dict[str, FloatArray], gains: dict[str, float],
         p2p = float(np.ptp(meas[sel])) if sel.sum() > 1 else 0.0
         out[ch] = (float(np.sqrt(np.mean((meas[sel] - twist[ch][sel]) ** 2)) / p2p)
                    if p2p > 0 else math.nan)
+    return out
+
+
+def _calibrated(d: _Data, twist: dict[str, FloatArray], gains: dict[str, float]
+                ) -> dict[str, FloatArray]:
+    out = {}
+    for ch in TWIST_CHANNELS:
+        diff = d.mv[ch] - gains[ch] * twist[ch]
+        out[ch] = (d.mv[ch] - diff.mean()) / gains[ch]
     return out
 
 
@@ -384,13 +406,14 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
         names = [d.measured.source for d in data]
         fitted = tuple(
             FittedValue(p.name, p.group, p.start, v_hat[p.name],
-                        (v_hat[p.name] * sd[k]) if p.log else float(sd[k]),
+                        float(v_hat[p.name] * sd[k]) if p.log else float(sd[k]),
                         tuple(n_ for n_, d in zip(names, data, strict=True)
                               if d.measured.experiment in INFORMED_BY.get(p.group, ((), ""))[0]))
             for k, p in enumerate(params))
         start_v = values_of(np.array([p.to_u(p.start) for p in params]))
         fits: list[ChannelFit] = []
         cycles: list[CycleCompare] = []
+        traces: list[Trace] = []
         for group, is_held in ((data, False), (held, True)):
             if not group:
                 continue
@@ -404,6 +427,8 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
                     fits += [ChannelFit(d.measured.source, ch, w, b[ch], a[ch], is_held)
                              for ch in TWIST_CHANNELS]
                 cycles.append(_cycles(d, tw1, g1["axle_left"]))
+                traces.append(Trace(d.measured.source, is_held, d.t_s,
+                                    _calibrated(d, tw1, g1), tw0, tw1))
     finally:
         model.close()
     return IdentifyResult(
@@ -412,7 +437,7 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
         held_out=tuple(d.measured.source for d in held), cost_before=cost_before,
         cost_after=float(0.5 * r_hat @ r_hat), n_solves=model.n_solves,
         solve_wall_s=model.solve_wall_s, wall_s=time.perf_counter() - wall0,
-        document=with_values(doc, v_hat))
+        document=with_values(doc, v_hat), traces=tuple(traces))
 
 
 def identified_header(result: IdentifyResult, start: str) -> str:
