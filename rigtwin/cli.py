@@ -32,6 +32,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "upgrade": ("rigtwin.commands.upgrade", "convert a format 1 (JSON) recording to format 2"),
     "replay": ("rigtwin.commands.replay",
                "run the twin against a recording: dashboard (.rrd), report, summary"),
+    "identify": ("rigtwin.commands.identify",
+                 "fit rig parameters (friction, damping, lash...) to recorded tests"),
     "live": ("rigtwin.commands.live", "record a live test and run the twin and dashboard in step"),
     "view": ("rigtwin.commands.view", "open a dashboard .rrd (native, or web on 127.0.0.1)"),
     "completion": ("rigtwin.commands.completion", "print a bash/zsh/tcsh completion script"),
