@@ -47,13 +47,17 @@ MAY_IMPORT: dict[str, frozenset[str]] = {
     "emulator": frozenset({"daq", "twin", "twin.experiments"}),
     "twin.analysis": frozenset({"daq", "twin", "twin.model", "twin.powertrain", "twin.solvers",
                                 "twin.experiments", "twin.fit"}),
+    # identification: fits the twin (fit, sweep's file naming) to recordings (analysis)
+    "twin.identify": frozenset({"daq", "twin", "twin.model", "twin.powertrain", "twin.solvers",
+                                "twin.experiments", "twin.fit", "twin.analysis", "twin.sweep"}),
     "twin.live": frozenset({"daq", "twin", "twin.model", "twin.powertrain", "twin.solvers",
                             "twin.experiments", "twin.fit", "twin.analysis"}),
     "twin.views": frozenset({"daq", "twin", "twin.model", "twin.powertrain", "twin.solvers",
-                             "twin.experiments", "twin.fit", "twin.analysis", "twin.live"}),
+                             "twin.experiments", "twin.fit", "twin.analysis", "twin.live",
+                             "twin.identify"}),
     "rigtwin": frozenset({"daq", "emulator", "twin", "twin.model", "twin.powertrain",
                           "twin.solvers", "twin.experiments", "twin.fit", "twin.analysis",
-                          "twin.live", "twin.views", "twin.sweep"}),
+                          "twin.live", "twin.views", "twin.sweep", "twin.identify"}),
 }
 
 #: layers every layer may import (see "rigtwin.errors" above)

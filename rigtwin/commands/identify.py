@@ -14,9 +14,9 @@ from rigtwin.commands._common import add_rig_argument, run_reporting_errors
 from rigtwin.commands._progress import add_quiet_argument, progress_bar
 from twin.analysis.measured import load_measured
 from twin.analysis.rigfile import load_rig
-from twin.fit.identify import IdentifyResult, identified_header, identify
 from twin.errors import TwinError
-from twin.fit.params import GROUPS, IdentifyError, write_params
+from twin.identify.fit import IdentifyResult, identified_header, identify
+from twin.identify.params import GROUPS, IdentifyError, write_params
 from twin.model.paramfile import DEFAULT_RIG_PARAMS
 from twin.powertrain.models import get_model
 
@@ -85,10 +85,10 @@ def print_result(res: IdentifyResult) -> None:
         rows = [c for c in res.nrmse if c.recording == rec]
         tag = " (held out)" if rows[0].held_out else ""
         print(f"  {rec}{tag}")
-        for w in dict.fromkeys(c.window_s for c in rows):
+        for win in dict.fromkeys(c.window_s for c in rows):
             cells = "  ".join(f"{c.channel} {c.before:.3f}->{c.after:.3f}"
-                              for c in rows if c.window_s == w)
-            print(f"    {w[0]:g}-{w[1]:g} s: {cells}")
+                              for c in rows if c.window_s == win)
+            print(f"    {win[0]:g}-{win[1]:g} s: {cells}")
     for c in res.cycles:
         md = ", ".join(f"{z:.3f}" for z in c.measured_damping) or "-"
         sd = ", ".join(f"{z:.3f}" for z in c.simulated_damping) or "-"

@@ -8,11 +8,11 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from twin.analysis.testrun import TWIST_CHANNELS  # noqa: E402
-from twin.errors import OutputError  # noqa: E402
-from twin.fit.identify import IdentifyResult  # noqa: E402
+from twin.analysis.testrun import TWIST_CHANNELS
+from twin.errors import OutputError
+from twin.identify.fit import IdentifyResult
 
 
 def write_identify_report(result: IdentifyResult, path: Path) -> Path:

@@ -18,7 +18,7 @@ non-convex (a stuck twin has no gradient in the torque), so the friction torque 
 scanned over several starts (:data:`FRICTION_STARTS`) and the best taken. Standard errors from
 ``(J^T J)^-1 s^2`` with ``s^2 = SSR / (n - p)``: the residuals are correlated in time (colored
 noise and model error), so they are lower bounds. Parameters with ``|corr| > 0.95`` are named
-in ``warnings``; a group no recording informs (:data:`twin.fit.params.INFORMED_BY`, e.g.
+in ``warnings``; a group no recording informs (:data:`twin.identify.params.INFORMED_BY`, e.g.
 lashes from experiment I only) is refused (held at its start value, with a warning).
 """
 
@@ -43,7 +43,7 @@ from twin.analysis.replay import twin_setup
 from twin.analysis.rigfile import GaugeCalibration
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.errors import TwinError
-from twin.fit.params import (
+from twin.identify.params import (
     FRICTION_KEY,
     INFORMED_BY,
     FreeParameter,
@@ -306,7 +306,7 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
              gauges: dict[str, GaugeCalibration] | None = None, grid_dt_s: float = 0.002,
              max_nfev: int = 30, progress: Callable[[int], None] | None = None
              ) -> IdentifyResult:
-    """Fit ``free`` parameters (groups or names, :data:`twin.fit.params.GROUPS`) of the rig
+    """Fit ``free`` parameters (groups or names, :data:`twin.identify.params.GROUPS`) of the rig
     parameter file ``start_params`` to ``recordings`` (see the module doc).
 
     ``progress`` is called with 1 per solve. Raises :class:`IdentifyError`.
@@ -317,7 +317,8 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
     if not 0 <= window_s[0] < window_s[1]:
         raise IdentifyError(f"--window {window_s[0]:g}:{window_s[1]:g}: need 0 <= start < end")
     doc = read_toml(start_params)
-    data, held = [], []
+    data: list[_Data] = []
+    held: list[_Data] = []
     gains0: dict[str, list[float]] = {ch: [] for ch in TWIST_CHANNELS}
     for group, recs in ((data, recordings), (held, hold_out)):
         for m in recs:
@@ -422,7 +423,7 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
             for d, (tw0, cal0), (tw1, cal1) in zip(group, sims0, sims1, strict=True):
                 g0 = cal0
                 g1 = {ch: v_hat.get("gain." + ch, cal1[ch]) for ch in TWIST_CHANNELS}
-                for w in ((0.0, 2.0),) + REPORT_WINDOWS_S if is_held else REPORT_WINDOWS_S:
+                for w in ((0.0, 2.0), *REPORT_WINDOWS_S) if is_held else REPORT_WINDOWS_S:
                     b, a = _nrmse(d, tw0, g0, w), _nrmse(d, tw1, g1, w)
                     fits += [ChannelFit(d.measured.source, ch, w, b[ch], a[ch], is_held)
                              for ch in TWIST_CHANNELS]

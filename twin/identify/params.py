@@ -123,8 +123,9 @@ def with_values(doc: dict[str, Any], values: dict[str, float]) -> dict[str, Any]
             new = []
             for fr in frs:
                 f = dict(fr)
-                ratio = (float(f.get("stiction_torque_nm", f["torque_nm"])) / float(f["torque_nm"])
-                         if float(f["torque_nm"]) > 0 else STICTION_RATIO)
+                t_nm = float(f["torque_nm"])
+                ratio = (float(f.get("stiction_torque_nm") or t_nm) / t_nm if t_nm > 0
+                         else STICTION_RATIO)
                 f["torque_nm"] = float(f["torque_nm"]) * v / base
                 f["stiction_torque_nm"] = f["torque_nm"] * ratio
                 new.append(f)
