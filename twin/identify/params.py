@@ -30,6 +30,7 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "lash": ("clearance.parking_pawl_lash_m", "clearance.final_drive_lash_deg"),
     "stiffness": ("stiffness.axle_left_nm_per_rad", "stiffness.axle_right_nm_per_rad",
                   "stiffness.tyre_nm_per_rad"),
+    "inertia": ("inertia.hub_kgm2",),
     "T_M": ("load.electromagnet_mass_kg",),
     "gains": ("gain.output_shaft", "gain.axle_left", "gain.axle_right"),
 }
@@ -43,6 +44,8 @@ INFORMED_BY: dict[str, tuple[tuple[str, ...], str]] = {
                   "the first and axle mode frequencies (the static twist only with known gains)"),
     "lash": (("mass-release-2",),
              "the flat stretches of lash crossings: experiment I never leaves the flank"),
+    "inertia": (("mass-release-1", "mass-release-2"),
+                "the axle mode frequencies against the stiffness: needs known gauge gains"),
     "T_M": (("mass-release-1", "mass-release-2"), "the static twist level after the release"),
     "gains": (("mass-release-1", "mass-release-2"),
               "the load step (static twist) against the stiffness seen in the frequencies"),
