@@ -132,8 +132,8 @@ def main() -> None:
     c = identify([m2], a_file, ["lash", "friction", "damping"], gauges=known)
     print("\nC. experiment II from A's file, lashes + friction + damping: " + timing(c))
     pawl_true = math.radians(p1["lash_deg"]["parking_pawl"]) * ph1["pawl_radius_m"]
-    print(f"  pawl lash (m at the pawl) {rel(c.value('clearance.parking_pawl_lash_m').value,
-                                               pawl_true)}  [<= 5 %]")
+    pawl = c.value("clearance.parking_pawl_lash_m").value
+    print(f"  pawl lash (m at the pawl) {rel(pawl, pawl_true)}  [<= 5 %]")
     print(f"  final-drive lash (deg at the ring) "
           f"{rel(c.value('clearance.final_drive_lash_deg').value, p1['lash_at_ring_deg'])}"
           "  [<= 5 %]")

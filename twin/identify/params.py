@@ -46,7 +46,8 @@ INFORMED_BY: dict[str, tuple[tuple[str, ...], str]] = {
              "the flat stretches of lash crossings: experiment I never leaves the flank"),
     "inertia": (("mass-release-1", "mass-release-2"),
                 "the axle mode frequencies against the stiffness: needs known gauge gains"),
-    "T_M": (("mass-release-1", "mass-release-2"), "the static twist level after the release"),
+    "T_M": (("mass-release-2",), "whether and where the release crosses the lash (the static "
+            "level alone goes into the gauge offsets, which are fitted)"),
     "gains": (("mass-release-1", "mass-release-2"),
               "the load step (static twist) against the stiffness seen in the frequencies"),
 }

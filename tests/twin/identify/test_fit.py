@@ -1,0 +1,159 @@
+"""Identification on an emulated experiment I with known truth (the emulator's own 11-DOF plant,
+not the twin): a short window and two free values keep it cheap; the full targets are in
+bench/identify.py. The friction truth is the plant's Coulomb torque at each roller; the twin's
+flywheel friction acts on the hubs as ``F_fly * r_tyre / r_fly`` shared by the two sides."""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from daq.schema import DEFAULT_DBC
+from rigtwin.cli import main
+from twin.analysis.measured import load_measured
+from twin.analysis.replay import run_against_twin
+from twin.analysis.rigfile import SHIPPED_RIG_PATH, load_rig
+from twin.identify.fit import IdentifyResult, identified_header, identify
+from twin.identify.params import (
+    FRICTION_KEY,
+    IdentifyError,
+    dump_params,
+    expand,
+    with_values,
+    write_params,
+)
+from twin.model.paramfile import DEFAULT_RIG_PARAMS, params_from_mapping, read_toml
+from twin.powertrain.models import get_model
+
+# what bench/identify.py case A frees; over 1.8 s: the first mode's two cycles and its stop
+FREE = ["friction", "damping", "stiffness", "inertia"]
+WINDOW = (0.0, 1.8)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    d = tmp_path_factory.mktemp("identify")
+    rec, truth = d / "exp1.mcap", d / "exp1.truth.json"
+    rc = main(["emulate", "-i", "virtual", "-c", f"idt{id(d)}", "--experiment",
+               "mass-release-1", "--pre", "0.5", "--post", "1.8", "--record", str(rec),
+               "--truth-json", str(truth), "-q"])
+    assert rc == 0
+    return rec, json.loads(truth.read_text())
+
+
+def known_gauges_rig(truth: dict[str, Any], path: Path) -> Path:
+    """The shipped rig file with the truth's gains as a shunt calibration (as a user gives)."""
+    text = SHIPPED_RIG_PATH.read_text().replace('dbc = "shipped"',
+                                                 f'dbc = "{DEFAULT_DBC}"')
+    for g in truth["gauges"]:
+        text += (f'\n[gauges.{g["channel"]}]\ngain_mv_per_rad = {g["gain_mv_per_rad"]!r}\n'
+                 'source = "shunt"\n')
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def fitted(recorded: tuple[Path, dict[str, Any]]) -> IdentifyResult:
+    rig = load_rig(known_gauges_rig(recorded[1], recorded[0].with_suffix(".rig.toml")))
+    return identify([load_measured(recorded[0], rig=rig)], DEFAULT_RIG_PARAMS, FREE,
+                    window_s=WINDOW, gauges=dict(rig.gauges))
+
+
+def test_friction_torque_within_ten_percent_of_the_plants(
+        fitted: IdentifyResult, recorded: tuple[Path, dict[str, Any]]) -> None:
+    geo = read_toml(DEFAULT_RIG_PARAMS)["geometry"]
+    per_side = (fitted.value(FRICTION_KEY).value * geo["tyre_radius_m"]
+                / geo["flywheel_radius_m"] / 2)
+    assert per_side == pytest.approx(recorded[1]["plant"]["roller_friction_nm"], rel=0.10)
+
+
+def test_fit_improves_every_channel_and_window(fitted: IdentifyResult) -> None:
+    assert fitted.cost_after < fitted.cost_before
+    for c in fitted.nrmse:
+        if c.window_s[1] <= WINDOW[1]:
+            assert c.after < c.before, c
+
+
+def test_standard_errors_and_correlation_are_consistent(fitted: IdentifyResult) -> None:
+    corr = fitted.correlation
+    assert corr.shape == (len(fitted.values),) * 2
+    np.testing.assert_allclose(np.diag(corr), 1.0, rtol=1e-9)
+    np.testing.assert_allclose(corr, corr.T, atol=1e-10)
+    for v in fitted.values:
+        assert 0 < v.se < 0.5 * v.value and v.informed_by == fitted.recordings
+    # every |corr| > 0.95 is named in the warnings, and only those
+    names = [v.name for v in fitted.values]
+    pairs = {(names[i], names[j]) for i in range(len(names)) for j in range(i + 1, len(names))
+             if abs(corr[i, j]) > 0.95}
+    assert {(w.split(" and ")[0], w.split(" and ")[1].split(":")[0])
+            for w in fitted.warnings if "correlation" in w} == pairs
+
+
+def test_written_file_loads_and_replays_closer(
+        fitted: IdentifyResult, recorded: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
+    out = write_params(tmp_path / "id.toml", fitted.document,
+                       identified_header(fitted, str(DEFAULT_RIG_PARAMS)))
+    system = get_model("rig", out)  # the validating loader replay/live --params use
+    (fr,) = system.frictions
+    assert fr.dofs == (system.dof("flywheel"), None)
+    assert fr.torque_nm == pytest.approx(fitted.value(FRICTION_KEY).value)
+    assert f"{FRICTION_KEY} = {fitted.value(FRICTION_KEY).value:.6g}" in out.read_text()
+    m = load_measured(recorded[0])
+    before = run_against_twin(m).comparison.channels
+    after = run_against_twin(m, params_path=out).comparison.channels
+    for ch in before:
+        assert after[ch].nrmse["1.4"] < before[ch].nrmse["1.4"]
+
+
+def test_lash_is_refused_without_experiment_two(recorded: tuple[Path, dict[str, Any]]) -> None:
+    with pytest.raises(IdentifyError, match=r"clearance.parking_pawl_lash_m: refused.*"
+                                            r"mass-release-2"):
+        identify([load_measured(recorded[0])], DEFAULT_RIG_PARAMS, ["lash"], window_s=WINDOW)
+
+
+def test_free_names_expand_and_unknown_ones_are_refused() -> None:
+    assert expand(["friction", "friction.torque_nm", "lash"]) == [
+        "friction.torque_nm", "clearance.parking_pawl_lash_m", "clearance.final_drive_lash_deg"]
+    with pytest.raises(IdentifyError, match="'frction'"):
+        expand(["frction"])
+
+
+def test_friction_values_keep_the_stiction_ratio_and_the_file_validates() -> None:
+    doc = read_toml(DEFAULT_RIG_PARAMS)
+    new = with_values(doc, {FRICTION_KEY: 2.0, "stiffness.axle_left_nm_per_rad": 12000.0})
+    assert new["friction"] == [{"coordinate": "flywheel", "torque_nm": 2.0,
+                                "stiction_torque_nm": pytest.approx(2.6)}]
+    assert "friction" not in doc  # the start document is not changed
+    again = with_values(new, {FRICTION_KEY: 1.0})
+    assert again["friction"][0]["stiction_torque_nm"] == pytest.approx(1.3)
+    params = params_from_mapping(tomllib.loads(dump_params(new)), "test")
+    assert params.stiffness_axle_left_nm_per_rad == 12000.0
+    assert params.options.frictions[0].torque_nm == 2.0
+    assert math.isclose(params.options.frictions[0].stiction_torque_nm, 2.6)
+
+
+def test_cli_writes_json_and_refuses_to_overwrite(
+        recorded: tuple[Path, dict[str, Any]], tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "cli.toml"
+    argv = ["identify", str(recorded[0]), "--free", "friction", "--window", "0:1",
+            "--out", str(out), "--json", "-q"]
+    assert main(argv) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert [v["name"] for v in res["values"]] == [FRICTION_KEY] and res["n_solves"] > 2
+    get_model("rig", out)
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "already exists" in err and str(out) in err
+    assert main(["identify", str(recorded[0]), "--free", "nope", "--out",
+                 str(tmp_path / "x.toml")]) == 1
+    assert "'nope'" in capsys.readouterr().err
+    assert main(["identify", str(recorded[0]), "--window", "4:1", "--out",
+                 str(tmp_path / "y.toml")]) == 2
+    assert "--window" in capsys.readouterr().err
