@@ -16,7 +16,7 @@ from twin.analysis.measured import load_measured
 from twin.analysis.rigfile import load_rig
 from twin.errors import TwinError
 from twin.identify.fit import IdentifyResult, identified_header, identify
-from twin.identify.params import GROUPS, IdentifyError, write_params
+from twin.identify.params import GROUPS, IdentifyError, expand, write_params
 from twin.model.paramfile import DEFAULT_RIG_PARAMS
 from twin.powertrain.models import get_model
 
@@ -101,11 +101,12 @@ def _run(args: argparse.Namespace) -> int:
     check_output(args.out, force=args.force, inputs=inputs, what="--out")
     if args.report is not None:
         check_output(args.report, force=args.force, inputs=inputs, what="--report")
+    free = [f.strip() for f in args.free.split(",") if f.strip()]
+    expand(free)  # unknown names fail before any loading
     rig = load_rig(args.rig) if args.rig else None
     start = args.params or DEFAULT_RIG_PARAMS
     recs = [load_measured(r, rig=rig) for r in args.recordings]
     held = [load_measured(r, rig=rig) for r in args.hold_out]
-    free = [f.strip() for f in args.free.split(",") if f.strip()]
     with progress_bar("identify", unit="solve", quiet=args.quiet) as update:
         res = identify(recs, Path(start), free, window_s=args.window, hold_out=held,
                        gauges=dict(rig.gauges) if rig is not None else None, progress=update)
