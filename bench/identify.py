@@ -34,9 +34,10 @@ import math  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
+from daq.schema import DEFAULT_DBC  # noqa: E402
 from rigtwin.commands import emulate as emulate_cmd  # noqa: E402
 from twin.analysis.measured import load_measured  # noqa: E402
-from twin.analysis.rigfile import load_rig  # noqa: E402
+from twin.analysis.rigfile import SHIPPED_RIG_PATH, load_rig  # noqa: E402
 from twin.identify.fit import IdentifyResult, identified_header, identify  # noqa: E402
 from twin.identify.params import write_params  # noqa: E402
 from twin.model.paramfile import DEFAULT_RIG_PARAMS, read_toml  # noqa: E402
@@ -75,22 +76,13 @@ def main() -> None:
     args = ap.parse_args()
     args.dir.mkdir(parents=True, exist_ok=True)
     r1, t1 = recording(args.dir, "mass-release-1", args.seed)
-    r2, t2 = recording(args.dir, "mass-release-2", args.seed)
+    r2, _ = recording(args.dir, "mass-release-2", args.seed)
     p1, ph1 = t1["plant"], t1["plant"]["physics"]
     rig_path = args.dir / "known-gauges.toml"
-    gauges = "\n".join(f'[gauges.{g["channel"]}]\ngain_mv_per_rad = {g["gain_mv_per_rad"]!r}\n'
-                       'source = "shunt"\n' for g in t1["gauges"])
-    rig_path.write_text('name = "emulated rig, shunt-calibrated"\ndbc = "shipped"\n\n[signals]\n'
-                        + "\n".join(f'{k} = "STRAIN.{k}_mV"' for k in
-                                    ("axle_left", "axle_right", "output_shaft"))
-                        + '\nbar_left = "ACCEL.bar_left_m_per_s2"\n'
-                        'bar_right = "ACCEL.bar_right_m_per_s2"\n'
-                        'pinion = "ACCEL.pinion_tangential_m_per_s2"\n'
-                        + "".join(f'{k} = "RIG_STATUS.{k}"\n' for k in
-                                  ("magnet_left", "magnet_right", "test_state", "test_id"))
-                        + 'mass_left = "RIG_STATUS.mass_left_kg"\n'
-                        'mass_right = "RIG_STATUS.mass_right_kg"\n'
-                        'arm = "RIG_STATUS.arm_length_m"\n\n' + gauges)
+    text = SHIPPED_RIG_PATH.read_text().replace('dbc = "shipped"', f'dbc = "{DEFAULT_DBC}"')
+    rig_path.write_text(text + "".join(
+        f'\n[gauges.{g["channel"]}]\ngain_mv_per_rad = {g["gain_mv_per_rad"]!r}\n'
+        'source = "shunt"\n' for g in t1["gauges"]))
     rig = load_rig(rig_path)
     m1, m2 = load_measured(r1, rig=rig), load_measured(r2, rig=rig)
     known = dict(rig.gauges)

@@ -62,6 +62,7 @@ FloatArray = NDArray[np.float64]
 PRE_S = 0.2  # static level before the release in the cost (offsets, mean load)
 FRICTION_STARTS = (0.25, 0.5, 1.0, 2.0, 4.0)  # multiples of the start torque scanned first
 CORR_LIMIT = 0.95
+NO_INFORMATION = 1e-9  # a Jacobian column this small against the largest: no information
 FD_STEP = 1e-3  # forward-difference step in the scaled coordinate (0.1 % of a log value)
 REPORT_WINDOWS_S = ((0.0, 1.0), (1.0, 4.0), (0.0, 4.0))
 CYCLE_LOWPASS_HZ = 5.0  # the first mode (1.4 Hz) without the 17 Hz axle ripple
@@ -389,11 +390,21 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
         jm = jac(u_hat)
         n, p_n = r_hat.size, u_hat.size
         s2 = float(r_hat @ r_hat) / max(n - p_n, 1)
-        cov = np.linalg.pinv(jm.T @ jm) * s2
-        sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        norms = np.linalg.norm(jm, axis=0)
+        blind = norms <= NO_INFORMATION * max(float(norms.max()), 1e-300)
+        for k in np.flatnonzero(blind):  # the cost does not move with it: no information
+            warnings.append(f"{params[k].name}: the recordings carry no information on it "
+                            "(the twin's response does not change with it); held at "
+                            f"{params[k].from_u(float(u_hat[k])):.6g}")
+        cov = np.full((p_n, p_n), np.nan)
+        keep = np.flatnonzero(~blind)
+        jk = jm[:, keep]
+        cov[np.ix_(keep, keep)] = np.linalg.pinv(jk.T @ jk) * s2
+        sd = np.sqrt(np.clip(np.nan_to_num(np.diag(cov), nan=np.inf), 0.0, None))
         with np.errstate(invalid="ignore", divide="ignore"):
             corr = cov / np.outer(sd, sd)
         corr = np.where(np.isfinite(corr), corr, 0.0)
+        np.fill_diagonal(corr, 1.0)
         for i in range(p_n):
             for j in range(i + 1, p_n):
                 if abs(corr[i, j]) > CORR_LIMIT:
