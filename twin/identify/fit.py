@@ -392,10 +392,10 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
         s2 = float(r_hat @ r_hat) / max(n - p_n, 1)
         norms = np.linalg.norm(jm, axis=0)
         blind = norms <= NO_INFORMATION * max(float(norms.max()), 1e-300)
-        for k in np.flatnonzero(blind):  # the cost does not move with it: no information
-            warnings.append(f"{params[k].name}: the recordings carry no information on it "
-                            "(the twin's response does not change with it); held at "
-                            f"{params[k].from_u(float(u_hat[k])):.6g}")
+        for kb in np.flatnonzero(blind):  # the cost does not move with it: no information
+            warnings.append(f"{params[kb].name}: the recordings carry no information on it "
+                            "(the twin's response does not change with it); left at "
+                            f"{params[kb].from_u(float(u_hat[kb])):.6g}, no standard error")
         cov = np.full((p_n, p_n), np.nan)
         keep = np.flatnonzero(~blind)
         jk = jm[:, keep]
