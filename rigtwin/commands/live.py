@@ -101,6 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=("auto", "numba", "numpy"), default="auto",
                    help="exact solver loop: compiled when numba is there (auto), or numpy "
                         "(no compile step; for slow emulated machines) (default: %(default)s)")
+    p.add_argument("--params", type=Path, default=None, metavar="FILE",
+                   help="rig parameter file of the twin, e.g. from 'rigtwin identify' "
+                        "(default: the shipped rig.toml)")
     p.add_argument("--sensor-map", type=Path, default=None, metavar="FILE",
                    help="sensor calibration (TOML/JSON; default: the nominal map)")
     p.add_argument("--step-interval", type=float_in(1e-4, 10.0), default=0.01, metavar="S",
@@ -154,7 +157,7 @@ def _setup(opts: dict[str, Any]) -> tuple[Any, DashboardFeed, Any, Any]:
         from twin.analysis.calibration import load_sensor_map
 
         sensor_map = load_sensor_map(opts["sensor_map"])
-    system = get_model("rig")
+    system = get_model("rig", opts.get("params"))
     twin = OnlineTwin(system, config=OnlineConfig(**opts["config"]), sensor_map=sensor_map,
                       solver=ExactSolver(system, backend=opts["backend"]))
     dashboard: Any = None
@@ -263,7 +266,8 @@ def _run(args: argparse.Namespace) -> int:
                             **rig_trigger_fields(rig, 50.0))
     opts = {"config": {"experiment": args.experiment, "time_scale": scale,
                        "duration_s": args.post * scale + 0.03},
-            "sensor_map": args.sensor_map, "backend": args.backend, "rrd": args.rrd,
+            "sensor_map": args.sensor_map, "params": args.params, "backend": args.backend,
+            "rrd": args.rrd,
             "web": args.web, "quiet": args.quiet, "keep": args.sim_out is not None,
             "send_s": args.dashboard_interval, "slack_s": args.step_interval / 2}
     out = args.output
