@@ -124,11 +124,14 @@ def main() -> None:
     c = identify([m2], a_file, ["lash", "friction", "damping"], gauges=known)
     print("\nC. experiment II from A's file, lashes + friction + damping: " + timing(c))
     pawl_true = math.radians(p1["lash_deg"]["parking_pawl"]) * ph1["pawl_radius_m"]
-    pawl = c.value("clearance.parking_pawl_lash_m").value
-    print(f"  pawl lash (m at the pawl) {rel(pawl, pawl_true)}  [<= 5 %]")
-    print(f"  final-drive lash (deg at the ring) "
-          f"{rel(c.value('clearance.final_drive_lash_deg').value, p1['lash_at_ring_deg'])}"
-          "  [<= 5 %]")
+    fitted = {v.name: v.value for v in c.values}
+    for name, truth, what in (("clearance.parking_pawl_lash_m", pawl_true, "m at the pawl"),
+                              ("clearance.final_drive_lash_deg", p1["lash_at_ring_deg"],
+                               "deg at the ring")):
+        if name in fitted:
+            print(f"  {name} ({what}) {rel(fitted[name], truth)}  [<= 5 %]")
+        else:
+            print(f"  {name} ({what}): refused; truth {truth:.5g}  [<= 5 %]")
     print(f"  NRMSE 0-4 s: {nrmse_line(c, (0.0, 4.0), False)}")
     for w in c.warnings:
         print(f"  warning: {w}")

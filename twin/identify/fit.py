@@ -64,6 +64,8 @@ FRICTION_STARTS = (0.25, 0.5, 1.0, 2.0, 4.0)  # multiples of the start torque sc
 CORR_LIMIT = 0.95
 NO_INFORMATION = 1e-9  # a Jacobian column this small against the largest: no information
 FD_STEP = 1e-3  # forward-difference step in the scaled coordinate (0.1 % of a log value)
+LASH_CLEARANCE = {"clearance.parking_pawl_lash_m": "parking_pawl",
+                  "clearance.final_drive_lash_deg": "final_drive"}
 REPORT_WINDOWS_S = ((0.0, 1.0), (1.0, 4.0), (0.0, 4.0))
 CYCLE_LOWPASS_HZ = 5.0  # the first mode (1.4 Hz) without the 17 Hz axle ripple
 DEFAULT_BOUNDS = (0.2, 5.0)  # multiples of the start value
@@ -194,6 +196,7 @@ class _Model:
                           list[tuple[dict[str, FloatArray], dict[str, float]]]] = {}
         self.n_solves = 0
         self.solve_wall_s = 0.0
+        self.far_flank: set[str] = set()  # clearances whose far flank a run has reached
 
     def close(self) -> None:
         self._tmp.cleanup()
@@ -220,6 +223,10 @@ class _Model:
             res = solve(ts.system, ts.setup, t_eval_s=t_eval, duration_s=self.window_s[1])
             self.solve_wall_s += time.perf_counter() - w0
             self.n_solves += 1
+            st = np.asarray(res.states)
+            for c, name in enumerate(res.clearance_names):
+                if st.size and np.any(st[:, c] == -ts.setup.state0[c]):
+                    self.far_flank.add(name)
             twist = {ch: np.asarray(res.channels["twist_" + ch], dtype=float)
                      for ch in TWIST_CHANNELS}
             gains = {ch: ts.sensor_map.calibration(ch).gain_mv_per_rad for ch in TWIST_CHANNELS}
@@ -343,6 +350,19 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
     if not params:
         raise IdentifyError("--free: nothing left to fit (" + "; ".join(warnings) + ")")
     model = _Model(doc, data, window_s, gauges)
+    model.run({p.name: p.start for p in params})
+    for p in list(params):  # a lash enters the twist only once the far flank is reached
+        clearance = LASH_CLEARANCE.get(p.name)
+        if clearance is not None and clearance not in model.far_flank:
+            refused.append(p.name)
+            params.remove(p)
+            warnings.append(f"{p.name}: refused (held at {p.start:g}): with the start values "
+                            f"the twin never reaches the far flank of {clearance} in these "
+                            "tests, so its lash size does not change the twist (a test that "
+                            "crosses it is needed)")
+    if not params:
+        model.close()
+        raise IdentifyError("--free: nothing left to fit (" + "; ".join(warnings) + ")")
     calls = [0]
 
     def values_of(u: FloatArray) -> dict[str, float]:

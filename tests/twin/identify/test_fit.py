@@ -157,3 +157,15 @@ def test_cli_writes_json_and_refuses_to_overwrite(
     assert main(["identify", str(recorded[0]), "--window", "4:1", "--out",
                  str(tmp_path / "y.toml")]) == 2
     assert "--window" in capsys.readouterr().err
+
+
+def test_lash_is_refused_where_the_twin_never_reaches_the_far_flank(tmp_path: Path) -> None:
+    """Experiment II (20 kg): the twin with the shipped values leaves the flanks and comes back
+    to the same ones, so the lash sizes cannot change the twist: refused, named."""
+    rec = tmp_path / "exp2.mcap"
+    assert main(["emulate", "-i", "virtual", "-c", f"idt2{id(rec)}", "--experiment",
+                 "mass-release-2", "--pre", "0.5", "--post", "1.6", "--record", str(rec),
+                 "-q"]) == 0
+    with pytest.raises(IdentifyError, match=r"parking_pawl_lash_m: refused.*far flank of "
+                                            r"parking_pawl.*final_drive_lash_deg: refused"):
+        identify([load_measured(rec)], DEFAULT_RIG_PARAMS, ["lash"], window_s=(0.0, 1.0))
