@@ -16,6 +16,7 @@ import pytest
 
 from daq.schema import DEFAULT_DBC
 from rigtwin.cli import main
+from rigtwin.commands import live
 from twin.analysis.measured import load_measured
 from twin.analysis.replay import run_against_twin
 from twin.analysis.rigfile import SHIPPED_RIG_PATH, load_rig
@@ -169,3 +170,14 @@ def test_lash_is_refused_where_the_twin_never_reaches_the_far_flank(tmp_path: Pa
     with pytest.raises(IdentifyError, match=r"parking_pawl_lash_m: refused.*far flank of "
                                             r"parking_pawl.*final_drive_lash_deg: refused"):
         identify([load_measured(rec)], DEFAULT_RIG_PARAMS, ["lash"], window_s=(0.0, 1.0))
+
+
+def test_live_twin_takes_the_identified_file(fitted: IdentifyResult, tmp_path: Path) -> None:
+    out = write_params(tmp_path / "live.toml", fitted.document)
+    opts = {"config": {"experiment": "mass-release-1"}, "sensor_map": None, "params": out,
+            "backend": "auto", "rrd": None, "web": False, "quiet": True, "keep": False,
+            "send_s": 0.1, "slack_s": 0.005}
+    twin, _, _, _ = live._setup(opts)
+    (fr,) = twin.system.frictions
+    assert fr.torque_nm == pytest.approx(fitted.value(FRICTION_KEY).value)
+    assert twin.system.params_path == str(out)
