@@ -454,7 +454,11 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
             for d, (tw0, cal0), (tw1, cal1) in zip(group, sims0, sims1, strict=True):
                 g0 = cal0
                 g1 = {ch: v_hat.get("gain." + ch, cal1[ch]) for ch in TWIST_CHANNELS}
-                for w in ((0.0, 2.0), *REPORT_WINDOWS_S) if is_held else REPORT_WINDOWS_S:
+                wins = ((0.0, 2.0), *REPORT_WINDOWS_S) if is_held else REPORT_WINDOWS_S
+                # the report windows within the fit window (0-4 s: 0-1, 1-4, 0-4)
+                clipped = dict.fromkeys((a, min(b, window_s[1])) for a, b in wins
+                                        if a < window_s[1])
+                for w in clipped:
                     b, a = _nrmse(d, tw0, g0, w), _nrmse(d, tw1, g1, w)
                     fits += [ChannelFit(d.measured.source, ch, w, b[ch], a[ch], is_held)
                              for ch in TWIST_CHANNELS]
