@@ -186,7 +186,8 @@ def _data(measured: MeasuredTest, window_s: tuple[float, float], grid_dt_s: floa
 
 
 class _Model:
-    """Simulations of the recordings for a set of model values (cached), in a temporary dir."""
+    """Simulations of the recordings for a set of model values (cached); a context manager
+    owning the temporary directory of the parameter files it writes."""
 
     def __init__(self, doc: dict[str, Any], data: Sequence[_Data], window_s: tuple[float, float],
                  gauges: dict[str, GaugeCalibration] | None) -> None:
@@ -198,7 +199,14 @@ class _Model:
         self.solve_wall_s = 0.0
         self.far_flank: set[str] = set()  # clearances whose far flank a run has reached
 
+    def __enter__(self) -> _Model:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def close(self) -> None:
+        """Remove the temporary parameter files; safe twice."""
         self._tmp.cleanup()
 
     def run(self, values: dict[str, float], data: Sequence[_Data] | None = None,
@@ -363,7 +371,6 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
     if not params:
         model.close()
         raise IdentifyError("--free: nothing left to fit (" + "; ".join(warnings) + ")")
-    calls = [0]
 
     def values_of(u: FloatArray) -> dict[str, float]:
         return {p.name: p.from_u(float(x)) for p, x in zip(params, u, strict=True)}
@@ -374,7 +381,6 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
         r = _residuals(data, model.run(v), v)
         if progress is not None and model.n_solves > before:
             progress(model.n_solves - before)
-        calls[0] += 1
         return r
 
     def jac(u: FloatArray) -> FloatArray:
