@@ -3,8 +3,10 @@
 The cost. For every recording (mass-release tests; rocking is not supported) and twist channel,
 the bridge output ``m(t)`` (mV) over the window (default 0-4 s after the release, plus 0.2 s of
 the static level before it) is compared with ``G * theta_sim(t)``: the twin's twist from the
-exact solver (:func:`twin.solvers.integrate.solve`, the default backend) on a coarse grid (every
-sample nearer than ``grid_dt_s``; the solver is exact at any sample, so this loses only data).
+exact solver (:func:`twin.solvers.integrate.solve`, the default backend) on a coarse grid (one
+recorded sample per ``grid_dt_s``, default 5 ms: 12 per axle-mode cycle; the solver is exact at
+any sample, so this loses only data: on the bench the identified values agree with a 2 ms grid to
+0.1 % at a third of the time per solve). The reported NRMSE are on the same grid.
 The bridge offset of each recording and channel is eliminated (the mean of the difference: the
 static level), the residual divided by ``G`` times the measured peak-to-peak twist so every
 channel weighs as in an NRMSE. The gain ``G`` is a free parameter (group ``gains``, one per
@@ -319,7 +321,7 @@ def free_parameters(names: Sequence[str], doc: dict[str, Any], source: str,
 
 def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Sequence[str], *,
              window_s: tuple[float, float] = (0.0, 4.0), hold_out: Sequence[MeasuredTest] = (),
-             gauges: dict[str, GaugeCalibration] | None = None, grid_dt_s: float = 0.002,
+             gauges: dict[str, GaugeCalibration] | None = None, grid_dt_s: float = 0.005,
              max_nfev: int = 30, progress: Callable[[int], None] | None = None
              ) -> IdentifyResult:
     """Fit ``free`` parameters (groups or names, :data:`twin.identify.params.GROUPS`) of the rig
