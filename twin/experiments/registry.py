@@ -77,7 +77,8 @@ class ExperimentSetup:
 
 
 def static_equilibrium(
-    system: System, torque_nm: FloatArray, states: Sequence[State] | None = None
+    system: System, torque_nm: FloatArray, states: Sequence[State] | None = None,
+    hint: State | None = None,
 ) -> tuple[FloatArray, State]:
     """Static equilibrium of the piecewise-linear system under a constant torque.
 
@@ -86,27 +87,28 @@ def static_equilibrium(
     flank, open ones inside their lash band). ``states`` restricts the search (e.g. to the state
     found for a similar load); all 3**n_clearance states are tried by default.
 
+    ``hint`` (e.g. the state of the previous case of a sweep) is tried alone first: when it is
+    consistent with a regular K_s it is the only equilibrium, because the potential energy (K
+    symmetric positive semi-definite, contact springs >= 0) is convex and strictly convex
+    around that point; otherwise the full search runs. Same answer, one solve instead of 3**n.
+
     Returns
     -------
     theta_rad : shape (n_dof,)
     state : the consistent contact state
     """
     torque = np.asarray(torque_nm, dtype=float)
+    if hint is not None and len(hint) == len(system.clearances) and _convex(system):
+        hinted = _equilibrium_in(system, torque, tuple(hint))
+        if hinted is not None:
+            return hinted, tuple(hint)
     found: list[tuple[FloatArray, State]] = []
     candidates = (itertools.product((1, -1, 0), repeat=len(system.clearances))
                   if states is None else states)
     for state in candidates:
-        k = system.contact_stiffness(state)
-        rhs = torque + system.contact_offset_torque(state)
-        sol, *_ = np.linalg.lstsq(k, rhs, rcond=None)
-        theta: FloatArray = np.asarray(sol, dtype=np.float64)
-        if float(np.linalg.norm(k @ theta - rhs)) > 1e-9 * max(float(np.linalg.norm(rhs)), 1e-12):
-            continue  # singular here and the load has no equilibrium in this state
-        if np.linalg.matrix_rank(k) < system.n_dof:
-            continue  # neutral: no unique equilibrium
-        if all(_consistent(c.displacement_m(theta), c.lash_m, s)
-               for c, s in zip(system.clearances, state, strict=True)):
-            found.append((theta, state))
+        theta = _equilibrium_in(system, torque, tuple(state))
+        if theta is not None:
+            found.append((theta, tuple(state)))
     if len(found) != 1:
         states = [s for _, s in found]
         raise ExperimentError(
@@ -114,6 +116,32 @@ def static_equilibrium(
             f"(contact states {states}); cannot start at rest"
         )
     return found[0]
+
+
+def _equilibrium_in(system: System, torque: FloatArray, state: State) -> FloatArray | None:
+    """The unique equilibrium of one contact state if it is consistent with it, else None."""
+    k = system.contact_stiffness(state)
+    rhs = torque + system.contact_offset_torque(state)
+    sol, *_ = np.linalg.lstsq(k, rhs, rcond=None)
+    theta: FloatArray = np.asarray(sol, dtype=np.float64)
+    if float(np.linalg.norm(k @ theta - rhs)) > 1e-9 * max(float(np.linalg.norm(rhs)), 1e-12):
+        return None  # singular here and the load has no equilibrium in this state
+    if np.linalg.matrix_rank(k) < system.n_dof:
+        return None  # neutral: no unique equilibrium
+    if all(_consistent(c.displacement_m(theta), c.lash_m, s)
+           for c, s in zip(system.clearances, state, strict=True)):
+        return theta
+    return None
+
+
+def _convex(system: System) -> bool:
+    """Whether the potential energy is convex (the premise of ``hint``)."""
+    k = np.asarray(system.stiffness_nm_per_rad, dtype=float)
+    if not np.allclose(k, k.T, rtol=1e-12, atol=0.0):
+        return False
+    w = np.linalg.eigvalsh(k)
+    return (bool(w.min() >= -1e-9 * max(float(np.abs(w).max()), 1e-300))
+            and all(c.stiffness_n_per_m >= 0.0 for c in system.clearances))
 
 
 def _consistent(x: FloatArray, lash_m: float, side: int) -> bool:
@@ -173,8 +201,12 @@ def _duration(over: dict[str, Any], default: float) -> float:
     return v
 
 
-def _mass_release(test: RigTest) -> Callable[[str, System, dict[str, Any]], ExperimentSetup]:
-    def build(name: str, system: System, over: dict[str, Any]) -> ExperimentSetup:
+Builder = Callable[[str, System, dict[str, Any], State | None], ExperimentSetup]
+
+
+def _mass_release(test: RigTest) -> Builder:
+    def build(name: str, system: System, over: dict[str, Any], hint: State | None
+              ) -> ExperimentSetup:
         load = _load(system, over)
         m_l = _mass(over, "mass_left_kg", test.mass_left_kg)
         m_r = _mass(over, "mass_right_kg", test.mass_right_kg)
@@ -182,7 +214,7 @@ def _mass_release(test: RigTest) -> Callable[[str, System, dict[str, Any]], Expe
         _no_leftovers(name, over)
         before = load.torque(system.n_dof, m_l, m_r)
         after = load.torque(system.n_dof, 0.0, 0.0)
-        theta0, state0 = static_equilibrium(system, before)
+        theta0, state0 = static_equilibrium(system, before, hint=hint)
         params = {"mass_left_kg": m_l, "mass_right_kg": m_r, "arm_length_m": load.arm_m,
                   "mean_load_torque_nm": load.mean_nm, "g_m_per_s2": load.g}
         return ExperimentSetup(
@@ -205,7 +237,8 @@ def first_mode_hz(system: System, state: State) -> float:
     return float(np.sqrt(w2.min()) / (2 * np.pi))
 
 
-def _rocking(name: str, system: System, over: dict[str, Any]) -> ExperimentSetup:
+def _rocking(name: str, system: System, over: dict[str, Any], hint: State | None
+             ) -> ExperimentSetup:
     test = RIG_TESTS[name]
     load = _load(system, over)
     m_l = _mass(over, "mass_left_kg", test.mass_left_kg)
@@ -219,7 +252,7 @@ def _rocking(name: str, system: System, over: dict[str, Any]) -> ExperimentSetup
         raise ExperimentError(f"{name}: rock_cycles must be >= 1 and hand_torque_nm finite and "
                               f"> 0 (got {cycles}, {hand})")
     rest = load.torque(system.n_dof, m_l, m_r)
-    theta0, state0 = static_equilibrium(system, rest)
+    theta0, state0 = static_equilibrium(system, rest, hint=hint)
     f = first_mode_hz(system, state0) if freq is None else float(freq)
     if not (f > 0 and math.isfinite(f)):
         raise ExperimentError(f"{name}: rock_frequency_hz must be positive and finite, got {f}")
@@ -243,7 +276,7 @@ def _no_leftovers(name: str, over: dict[str, Any]) -> None:
 
 
 # One builder per test of twin.experiments.definitions.RIG_TESTS (its defaults and order).
-EXPERIMENTS: dict[str, Callable[[str, System, dict[str, Any]], ExperimentSetup]] = {
+EXPERIMENTS: dict[str, Builder] = {
     name: _rocking if test.rocking else _mass_release(test) for name, test in RIG_TESTS.items()
 }
 
@@ -276,8 +309,13 @@ def run_driving_experiment(name: str, variant: str = "baseline",
     return runner(variant, params_path, **options)
 
 
-def build_experiment(name: str, system: System, **overrides: Any) -> ExperimentSetup:
-    """Build a registered experiment for ``system``; overrides name the parameters to change."""
+def build_experiment(name: str, system: System, *, equilibrium_hint: State | None = None,
+                     **overrides: Any) -> ExperimentSetup:
+    """Build a registered experiment for ``system``; overrides name the parameters to change.
+
+    ``equilibrium_hint``: a contact state to try first for the initial equilibrium (see
+    :func:`static_equilibrium`; a sweep passes its previous case's state).
+    """
     try:
         builder = EXPERIMENTS[name]
     except KeyError:
@@ -289,4 +327,5 @@ def build_experiment(name: str, system: System, **overrides: Any) -> ExperimentS
         raise ExperimentError(
             f"unknown experiment {name!r}; known: {', '.join(EXPERIMENTS)}"
         ) from None
-    return builder(name, system, {k: v for k, v in overrides.items() if v is not None})
+    return builder(name, system, {k: v for k, v in overrides.items() if v is not None},
+                   equilibrium_hint)
