@@ -309,13 +309,15 @@ def run_driving_experiment(name: str, variant: str = "baseline",
     return runner(variant, params_path, **options)
 
 
-def build_experiment(name: str, system: System, *, equilibrium_hint: State | None = None,
-                     **overrides: Any) -> ExperimentSetup:
-    """Build a registered experiment for ``system``; overrides name the parameters to change.
+def build_experiment(name: str, system: System, **overrides: Any) -> ExperimentSetup:
+    """Build a registered experiment for ``system``; overrides name the parameters to change."""
+    return build_experiment_hinted(name, system, None, **overrides)
 
-    ``equilibrium_hint``: a contact state to try first for the initial equilibrium (see
-    :func:`static_equilibrium`; a sweep passes its previous case's state).
-    """
+
+def build_experiment_hinted(name: str, system: System, equilibrium_hint: State | None,
+                            **overrides: Any) -> ExperimentSetup:
+    """:func:`build_experiment` trying the contact state ``equilibrium_hint`` first for the
+    initial equilibrium (see :func:`static_equilibrium`; a sweep passes its previous case's)."""
     try:
         builder = EXPERIMENTS[name]
     except KeyError:

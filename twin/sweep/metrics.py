@@ -94,13 +94,15 @@ def contact_forces(system: System, r: SimulationResult) -> FloatArray:
     return f
 
 
-def _pinion_accel(r: SimulationResult, ctx: MetricContext) -> tuple[float, ...]:
+def pinion_acceleration(r: SimulationResult, ctx: MetricContext) -> FloatArray | None:
+    """Angular acceleration of the pinion at the output samples (rad/s2), shape (n,); None
+    when the model has no pinion coordinate."""
     s = ctx.system
     if ctx.pinion_dof not in s.dof_names:
-        return (NAN,)
+        return None
     if ctx.inputs is None:  # no torque schedule: central differences of the sampled speed
         om = r.omega_rad_per_s[s.dof(ctx.pinion_dof)]
-        return (float(np.abs(np.gradient(om, r.t_s)).max()) if om.size > 1 else NAN,)
+        return np.gradient(om, r.t_s) if om.size > 1 else None
     # From the equations of motion on the output grid (a finite difference would smear the
     # impact spikes); the contact law is the memoryless one of twin.model.system. Only the
     # pinion's row of inv(M) is needed (M symmetric: solve for the unit vector).
@@ -109,9 +111,16 @@ def _pinion_accel(r: SimulationResult, ctx: MetricContext) -> tuple[float, ...]:
     w: FloatArray = np.asarray(np.linalg.solve(s.inertia_kgm2, e), dtype=np.float64)
     g = np.array([c.gap_vector(s.n_dof) for c in s.clearances]).reshape(len(s.clearances),
                                                                         s.n_dof)
-    acc = (torque_at(ctx.inputs, r.t_s, w) - (w @ s.damping_nms_per_rad) @ r.omega_rad_per_s
-           - (w @ s.stiffness_nm_per_rad) @ r.theta_rad - (g @ w) @ contact_forces(s, r))
-    return (float(np.abs(acc).max()),)
+    acc: FloatArray = (torque_at(ctx.inputs, r.t_s, w)
+                       - (w @ s.damping_nms_per_rad) @ r.omega_rad_per_s
+                       - (w @ s.stiffness_nm_per_rad) @ r.theta_rad
+                       - (g @ w) @ contact_forces(s, r))
+    return acc
+
+
+def _pinion_accel(r: SimulationResult, ctx: MetricContext) -> tuple[float, ...]:
+    acc = pinion_acceleration(r, ctx)
+    return (NAN,) if acc is None else (float(np.abs(acc).max()),)
 
 
 def _contact_energy(r: SimulationResult, ctx: MetricContext) -> tuple[float, ...]:

@@ -24,7 +24,12 @@ from pathlib import Path
 from typing import Any
 
 from twin.errors import RigtwinError
-from twin.experiments.registry import DRIVING_EXPERIMENTS, build_experiment, run_driving_experiment
+from twin.experiments.registry import (
+    DRIVING_EXPERIMENTS,
+    build_experiment,
+    build_experiment_hinted,
+    run_driving_experiment,
+)
 from twin.model.system import System
 from twin.solvers import cache
 from twin.solvers.integrate import Inputs, solve
@@ -38,10 +43,12 @@ from twin.sweep.metrics import (
     metric_columns,
     separated,
 )
+from twin.sweep.sampling import run_case
 from twin.sweep.spec import Case, SweepError
 from twin.sweep.threshold import Bracket, bisect_threshold
 
 NAN = float("nan")
+State = tuple[int, ...]
 
 
 @dataclass(frozen=True)
@@ -56,6 +63,8 @@ class SweepConfig:
     threshold_m_per_s: float = 0.01
     clunk_clearance: str | None = None
     bracket: Bracket = field(default_factory=Bracket)
+    # Integrate on this grid and refine the peaks on dt_s (twin.sweep.sampling); None: dt_s.
+    coarse_dt_s: float | None = 0.01
 
     @property
     def driving(self) -> bool:
@@ -116,9 +125,10 @@ def run_chunk(task: ChunkTask) -> list[CaseResult]:
     out = []
     with ModelSource(_model(cfg), cfg.params_path) as src:
         n_cols = len(metric_columns(src.base, cfg.metrics))
+        hint: list[State | None] = [None]  # the previous case's equilibrium state
         for case in task.cases:
             try:
-                row = _run_case(cfg, src, case.as_dict())
+                row = _run_case(cfg, src, case.as_dict(), hint)
                 err = ""
             except (RigtwinError, ArithmeticError, ValueError) as exc:
                 row, err = (NAN,) * n_cols, f"{type(exc).__name__}: {exc}"
@@ -126,7 +136,8 @@ def run_chunk(task: ChunkTask) -> list[CaseResult]:
     return out
 
 
-def _run_case(cfg: SweepConfig, src: ModelSource, values: dict[str, float]) -> tuple[float, ...]:
+def _run_case(cfg: SweepConfig, src: ModelSource, values: dict[str, float],
+              hint: list[State | None]) -> tuple[float, ...]:
     scales, keys, exp = split(values)
     if cfg.driving:
         if scales:
@@ -140,11 +151,13 @@ def _run_case(cfg: SweepConfig, src: ModelSource, values: dict[str, float]) -> t
         inputs: Inputs | None = None  # state-dependent torques: no schedule to evaluate
     else:
         system = apply_scales(src.system(keys), scales)
-        setup = build_experiment(cfg.experiment, system, **exp)
-        sim = solve(system, setup, dt_s=cfg.dt_s)
+        setup = build_experiment_hinted(cfg.experiment, system, hint[0], **exp)
+        hint[0] = setup.state0
         inputs = setup.to_inputs()
     ctx = MetricContext(system, inputs, cfg.threshold_m_per_s,
                         clunk_clearance=cfg.clunk_clearance)
+    if not cfg.driving:
+        sim = run_case(system, setup, cfg.dt_s, cfg.coarse_dt_s, ctx)
     row: list[float] = []
     for name in cfg.metrics:
         if name == CLUNK_MASS:
@@ -171,7 +184,8 @@ def _clunk_mass(cfg: SweepConfig, system: System, exp: dict[str, Any], ctx: Metr
     def separates(m: float) -> bool:
         setup = build_experiment(cfg.experiment, system, mass_left_kg=m, mass_right_kg=m,
                                  **others)
-        return separated(solve(system, setup, dt_s=cfg.dt_s), name)
+        # Events only: they do not depend on the output grid, so the coarse one will do.
+        return separated(solve(system, setup, dt_s=max(cfg.dt_s, cfg.coarse_dt_s or 0.0)), name)
 
     found = bisect_threshold(separates, cfg.bracket)
     if len(_CLUNK_MEMO) >= _CLUNK_MEMO_MAX:
