@@ -63,8 +63,10 @@ class SweepConfig:
     threshold_m_per_s: float = 0.01
     clunk_clearance: str | None = None
     bracket: Bracket = field(default_factory=Bracket)
-    # Integrate on this grid and refine the peaks on dt_s (twin.sweep.sampling); None: dt_s.
+    # Find the events on this grid and read the peaks in windows on the peak_dt_s grid
+    # (twin.sweep.sampling); None: one run on the dt_s grid, the peaks read on it.
     coarse_dt_s: float | None = 0.01
+    peak_dt_s: float = 2e-5
 
     @property
     def driving(self) -> bool:
@@ -157,7 +159,7 @@ def _run_case(cfg: SweepConfig, src: ModelSource, values: dict[str, float],
     ctx = MetricContext(system, inputs, cfg.threshold_m_per_s,
                         clunk_clearance=cfg.clunk_clearance)
     if not cfg.driving:
-        sim = run_case(system, setup, cfg.dt_s, cfg.coarse_dt_s, ctx)
+        sim = run_case(system, setup, cfg.dt_s, cfg.coarse_dt_s, ctx, cfg.peak_dt_s)
     row: list[float] = []
     for name in cfg.metrics:
         if name == CLUNK_MASS:

@@ -31,7 +31,12 @@ from twin.experiments.registry import ExperimentSetup
 from twin.model.system import System
 from twin.solvers import cache
 from twin.solvers.exact.solver import ExactSolver, RawResult
-from twin.solvers.integrate import SimulationResult, output_grid, result_from_raw, solve
+from twin.solvers.integrate import (
+    SimulationResult,
+    output_grid,
+    result_from_raw,
+    solve,
+)
 from twin.sweep.metrics import MetricContext, pinion_acceleration
 
 FloatArray = NDArray[np.float64]
@@ -44,10 +49,15 @@ def coarse_applies(system: System, solver: ExactSolver) -> bool:
 
 
 def run_case(system: System, setup: ExperimentSetup, dt_s: float, coarse_dt_s: float | None,
-             ctx: MetricContext, n_impact_windows: int = 2) -> SimulationResult:
-    """The case's result for the sweep metrics (fine grid ``dt_s``; see the module doc).
+             ctx: MetricContext, peak_dt_s: float | None = None, n_impact_windows: int = 4
+             ) -> SimulationResult:
+    """The case's result for the sweep metrics (see the module doc).
 
-    ``coarse_dt_s`` None (or not above ``dt_s``): a plain :func:`solve` on the fine grid.
+    ``dt_s`` : output grid of a plain run (``coarse_dt_s`` None or not above it: a plain
+        :func:`solve` on ``dt_s``)
+    ``coarse_dt_s`` : grid of the run that finds the events (a multiple of ``dt_s``)
+    ``peak_dt_s`` : grid of the windows (default ``dt_s``)
+    ``n_impact_windows`` : hardest impacts per clearance whose contact phase is refined
     """
     if coarse_dt_s is None or coarse_dt_s <= dt_s:
         return solve(system, setup, dt_s=dt_s)
@@ -65,46 +75,78 @@ def run_case(system: System, setup: ExperimentSetup, dt_s: float, coarse_dt_s: f
     coarse_t = fine[idx]
     raw = solver.run(inp.theta0_rad, inp.omega0_rad_per_s, inp.state0, inp.schedule_t_s,
                      inp.schedule_torque_nm, coarse_t, duration)
-    coarse = result_from_raw(system, "exact", coarse_t, raw)
-    windows = _windows(system, coarse, ctx, n_impact_windows)
+    spans = _spans(system, _bare(system, coarse_t, raw), raw, ctx, n_impact_windows,
+                   dt_s if peak_dt_s is None else peak_dt_s, duration)
     th, om, ts = [raw.theta_rad], [raw.omega_rad_per_s], [coarse_t]
-    for a, b in windows:
+    gap = float(coarse_t[1] - coarse_t[0]) if coarse_t.size > 1 else 0.0
+    for t_win in _runs(spans, gap, duration):
+        a = int(np.searchsorted(coarse_t, t_win[0], side="right")) - 1  # restart sample
         t_a = float(coarse_t[a])
-        k = np.searchsorted(raw.state_t_s, t_a, side="right") - 1
-        state = tuple(int(s) for s in raw.states[max(int(k), 0)])
-        sched = np.searchsorted(inp.schedule_t_s, t_a, side="right") - 1
+        k = int(np.searchsorted(raw.state_t_s, t_a, side="right")) - 1
+        state = tuple(int(s) for s in raw.states[max(k, 0)])
+        sched = int(np.searchsorted(inp.schedule_t_s, t_a, side="right")) - 1
         st = np.maximum(inp.schedule_t_s[sched:] - t_a, 0.0)
-        tq = inp.schedule_torque_nm[sched:]
-        t_win = fine[idx[a]:idx[b] + 1]
-        w = solver.run(raw.theta_rad[:, a], raw.omega_rad_per_s[:, a], state, st, tq,
-                       t_win - t_a, float(coarse_t[b]) - t_a)
+        w = solver.run(raw.theta_rad[:, a], raw.omega_rad_per_s[:, a], state, st,
+                       inp.schedule_torque_nm[sched:], np.maximum(t_win - t_a, 0.0),
+                       float(t_win[-1]) - t_a)
         th.append(w.theta_rad)
         om.append(w.omega_rad_per_s)
         ts.append(t_win)
-    t_all = np.concatenate(ts)
-    t_u, first = np.unique(t_all, return_index=True)  # coarse samples win over window copies
+    t_u, first = np.unique(np.concatenate(ts), return_index=True)  # coarse samples first
     merged = RawResult(np.concatenate(th, axis=1)[:, first], np.concatenate(om, axis=1)[:, first],
                        raw.state_t_s, raw.states, raw.events, raw.wall_s)
     return result_from_raw(system, "exact", t_u, merged)
 
 
-def _windows(system: System, r: SimulationResult, ctx: MetricContext, n_impacts: int
-             ) -> list[tuple[int, int]]:
-    """Merged ranges [a, b] of coarse sample indices to refine on the fine grid."""
-    last = r.t_s.size - 1
-    centres = [int(np.argmax(np.abs(r.channels[c.name]))) for c in system.channels]
+def _bare(system: System, t: FloatArray, raw: RawResult) -> SimulationResult:
+    """The samples of a run without its events (what the window choice reads)."""
+    g = np.array([c.gap_vector(system.n_dof) for c in system.clearances]).reshape(
+        len(system.clearances), system.n_dof)
+    return SimulationResult(
+        "exact", t, raw.theta_rad, raw.omega_rad_per_s, system.dof_names,
+        tuple(c.name for c in system.clearances), g @ raw.theta_rad, raw.state_t_s, raw.states,
+        (), (), {c.name: c.evaluate(raw.theta_rad) for c in system.channels})
+
+
+Span = tuple[float, float, float]  # from, to (s), sample step (s)
+
+
+def _spans(system: System, r: SimulationResult, raw: RawResult, ctx: MetricContext,
+           n_impacts: int, peak_dt_s: float, duration_s: float) -> list[Span]:
+    """Where to sample on the peak grid: the coarse intervals either side of each coarse
+    maximum and the contact phase after the hardest impacts of each clearance."""
+    t = r.t_s
+    last = t.size - 1
+    centres = {int(np.argmax(np.abs(r.channels[c.name]))) for c in system.channels}
     acc = pinion_acceleration(r, ctx)
     if acc is not None and acc.size:
-        centres.append(int(np.argmax(np.abs(acc))))
-    spans = [(max(k - 1, 0), min(k + 1, last)) for k in centres]
-    hardest = sorted(r.impacts, key=lambda i: -abs(i.rel_velocity_m_per_s))[:n_impacts]
-    for imp in hardest:
-        k = int(np.searchsorted(r.t_s, imp.t_s, side="right")) - 1
-        spans.append((max(k, 0), min(k + 2, last)))
-    merged: list[tuple[int, int]] = []
-    for a, b in sorted(s for s in spans if s[1] > s[0]):
-        if merged and a <= merged[-1][1]:
-            merged[-1] = (merged[-1][0], max(merged[-1][1], b))
+        centres.add(int(np.argmax(np.abs(acc))))
+    spans = [(float(t[max(k - 1, 0)]), float(t[min(k + 1, last)]), peak_dt_s) for k in centres]
+    step = float(t[1] - t[0]) if t.size > 1 else duration_s
+    for c in range(len(system.clearances)):
+        own = [e for e in raw.events if e.clearance == c]
+        hits = sorted((i for i, e in enumerate(own) if e.new_side != 0),
+                      key=lambda i: -abs(own[i].rel_velocity_m_per_s))[:n_impacts]
+        for i in hits:  # the contact phase: up to the clearance's next event, at most a step
+            end = own[i + 1].t_s if i + 1 < len(own) else duration_s
+            spans.append((own[i].t_s, min(end, own[i].t_s + step, duration_s), peak_dt_s))
+    return sorted(spans)
+
+
+def _runs(spans: list[Span], gap_s: float, duration_s: float) -> list[FloatArray]:
+    """Sample times of each restarted run: spans closer than ``gap_s`` share one run (one
+    kernel call integrating through the gap costs less than a call of its own)."""
+    groups: list[list[Span]] = []
+    for sp in spans:
+        if groups and sp[0] <= max(g[1] for g in groups[-1]) + gap_s:
+            groups[-1].append(sp)
         else:
-            merged.append((a, b))
-    return merged
+            groups.append([sp])
+    out = []
+    for grp in groups:
+        times = [np.arange(np.ceil(a / h - 1e-9), np.floor(b / h + 1e-9) + 1) * h
+                 for a, b, h in grp]
+        t = np.unique(np.minimum(np.maximum(np.concatenate(times), 0.0), duration_s))
+        if t.size:
+            out.append(t)
+    return out
