@@ -159,7 +159,8 @@ def _run_case(cfg: SweepConfig, src: ModelSource, values: dict[str, float],
     ctx = MetricContext(system, inputs, cfg.threshold_m_per_s,
                         clunk_clearance=cfg.clunk_clearance)
     if not cfg.driving:
-        sim = run_case(system, setup, cfg.dt_s, cfg.coarse_dt_s, ctx, cfg.peak_dt_s)
+        sim = run_case(system, setup, cfg.dt_s, cfg.coarse_dt_s, ctx, cfg.peak_dt_s,
+                       metrics=cfg.metrics)
     row: list[float] = []
     for name in cfg.metrics:
         if name == CLUNK_MASS:

@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 from twin.experiments.registry import ExperimentSetup
 from twin.model.system import System
 from twin.solvers import cache
+from twin.solvers.exact.samples import sample_run
 from twin.solvers.exact.solver import ExactSolver, RawResult
 from twin.solvers.integrate import (
     SimulationResult,
@@ -49,7 +50,8 @@ def coarse_applies(system: System, solver: ExactSolver) -> bool:
 
 
 def run_case(system: System, setup: ExperimentSetup, dt_s: float, coarse_dt_s: float | None,
-             ctx: MetricContext, peak_dt_s: float | None = None, n_impact_windows: int = 4
+             ctx: MetricContext, peak_dt_s: float | None = None, n_impact_windows: int = 4,
+             metrics: tuple[str, ...] = ("peak_twist", "peak_pinion_acceleration")
              ) -> SimulationResult:
     """The case's result for the sweep metrics (see the module doc).
 
@@ -58,6 +60,8 @@ def run_case(system: System, setup: ExperimentSetup, dt_s: float, coarse_dt_s: f
     ``coarse_dt_s`` : grid of the run that finds the events (a multiple of ``dt_s``)
     ``peak_dt_s`` : grid of the windows (default ``dt_s``)
     ``n_impact_windows`` : hardest impacts per clearance whose contact phase is refined
+    ``metrics`` : the metrics to be read; windows only for the peaks among them (none for the
+        event metrics alone)
     """
     if coarse_dt_s is None or coarse_dt_s <= dt_s:
         return solve(system, setup, dt_s=dt_s)
@@ -75,22 +79,28 @@ def run_case(system: System, setup: ExperimentSetup, dt_s: float, coarse_dt_s: f
     coarse_t = fine[idx]
     raw = solver.run(inp.theta0_rad, inp.omega0_rad_per_s, inp.state0, inp.schedule_t_s,
                      inp.schedule_torque_nm, coarse_t, duration)
-    spans = _spans(system, _bare(system, coarse_t, raw), raw, ctx, n_impact_windows,
-                   dt_s if peak_dt_s is None else peak_dt_s, duration)
+    peak = dt_s if peak_dt_s is None else peak_dt_s
+    twist, pinion = "peak_twist" in metrics, "peak_pinion_acceleration" in metrics
+    spans = (_spans(system, _bare(system, coarse_t, raw), raw, ctx, n_impact_windows, peak,
+                    duration, twist, pinion) if twist or pinion else [])
     th, om, ts = [raw.theta_rad], [raw.omega_rad_per_s], [coarse_t]
-    gap = float(coarse_t[1] - coarse_t[0]) if coarse_t.size > 1 else 0.0
-    for t_win in _runs(spans, gap, duration):
+    for t_win in _runs(spans, 0.0, duration):
         a = int(np.searchsorted(coarse_t, t_win[0], side="right")) - 1  # restart sample
         t_a = float(coarse_t[a])
         k = int(np.searchsorted(raw.state_t_s, t_a, side="right")) - 1
         state = tuple(int(s) for s in raw.states[max(k, 0)])
         sched = int(np.searchsorted(inp.schedule_t_s, t_a, side="right")) - 1
         st = np.maximum(inp.schedule_t_s[sched:] - t_a, 0.0)
-        w = solver.run(raw.theta_rad[:, a], raw.omega_rad_per_s[:, a], state, st,
-                       inp.schedule_torque_nm[sched:], np.maximum(t_win - t_a, 0.0),
-                       float(t_win[-1]) - t_a)
-        th.append(w.theta_rad)
-        om.append(w.omega_rad_per_s)
+        t_rel = np.maximum(t_win - t_a, 0.0)
+        args = (raw.theta_rad[:, a], raw.omega_rad_per_s[:, a], state, st,
+                inp.schedule_torque_nm[sched:])
+        got = sample_run(solver, *args, t_rel, peak if t_rel.size > 1 else 0.0,
+                         float(t_rel[-1]))
+        if got is None:
+            w = solver.run(*args, t_rel, float(t_rel[-1]))
+            got = (w.theta_rad, w.omega_rad_per_s)
+        th.append(got[0])
+        om.append(got[1])
         ts.append(t_win)
     t_u, first = np.unique(np.concatenate(ts), return_index=True)  # coarse samples first
     merged = RawResult(np.concatenate(th, axis=1)[:, first], np.concatenate(om, axis=1)[:, first],
@@ -112,18 +122,20 @@ Span = tuple[float, float, float]  # from, to (s), sample step (s)
 
 
 def _spans(system: System, r: SimulationResult, raw: RawResult, ctx: MetricContext,
-           n_impacts: int, peak_dt_s: float, duration_s: float) -> list[Span]:
+           n_impacts: int, peak_dt_s: float, duration_s: float, twist: bool, pinion: bool
+           ) -> list[Span]:
     """Where to sample on the peak grid: the coarse intervals either side of each coarse
     maximum and the contact phase after the hardest impacts of each clearance."""
     t = r.t_s
     last = t.size - 1
-    centres = {int(np.argmax(np.abs(r.channels[c.name]))) for c in system.channels}
-    acc = pinion_acceleration(r, ctx)
+    centres = ({int(np.argmax(np.abs(r.channels[c.name]))) for c in system.channels}
+               if twist else set())
+    acc = pinion_acceleration(r, ctx) if pinion else None
     if acc is not None and acc.size:
         centres.add(int(np.argmax(np.abs(acc))))
     spans = [(float(t[max(k - 1, 0)]), float(t[min(k + 1, last)]), peak_dt_s) for k in centres]
     step = float(t[1] - t[0]) if t.size > 1 else duration_s
-    for c in range(len(system.clearances)):
+    for c in range(len(system.clearances) if pinion else 0):  # spikes of the acceleration
         own = [e for e in raw.events if e.clearance == c]
         hits = sorted((i for i, e in enumerate(own) if e.new_side != 0),
                       key=lambda i: -abs(own[i].rel_velocity_m_per_s))[:n_impacts]
@@ -134,19 +146,19 @@ def _spans(system: System, r: SimulationResult, raw: RawResult, ctx: MetricConte
 
 
 def _runs(spans: list[Span], gap_s: float, duration_s: float) -> list[FloatArray]:
-    """Sample times of each restarted run: spans closer than ``gap_s`` share one run (one
-    kernel call integrating through the gap costs less than a call of its own)."""
-    groups: list[list[Span]] = []
-    for sp in spans:
-        if groups and sp[0] <= max(g[1] for g in groups[-1]) + gap_s:
-            groups[-1].append(sp)
+    """Sample times of each restarted run: spans closer than ``gap_s`` share one run, sampled
+    uniformly from its first to its last time (one kernel call integrating through the gap
+    costs less than a call of its own, and a uniform grid is sampled by recursion, not exp)."""
+    groups: list[Span] = []
+    for a, b, h in spans:
+        if groups and a <= groups[-1][1] + gap_s and h == groups[-1][2]:
+            groups[-1] = (groups[-1][0], max(groups[-1][1], b), h)
         else:
-            groups.append([sp])
+            groups.append((a, b, h))
     out = []
-    for grp in groups:
-        times = [np.arange(np.ceil(a / h - 1e-9), np.floor(b / h + 1e-9) + 1) * h
-                 for a, b, h in grp]
-        t = np.unique(np.minimum(np.maximum(np.concatenate(times), 0.0), duration_s))
+    for a, b, h in groups:
+        t = np.arange(np.ceil(a / h - 1e-9), np.floor(b / h + 1e-9) + 1) * h
+        t = np.minimum(np.maximum(t, 0.0), duration_s)
         if t.size:
             out.append(t)
     return out
