@@ -1,0 +1,119 @@
+"""The sweep's fast path: coarse event grid with fine peak windows, and the equilibrium hint."""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any
+
+import numpy as np
+import pytest
+
+from twin.experiments.registry import build_experiment, build_experiment_hinted, static_equilibrium
+from twin.model.system import System
+from twin.powertrain.models import get_model
+from twin.solvers.integrate import SimulationResult, solve
+from twin.sweep.apply import apply_scales
+from twin.sweep.metrics import METRICS, MetricContext
+from twin.sweep.sampling import run_case
+
+PEAK_DT_S = 2e-5
+COARSE_DT_S = 0.01
+EVENTS = ("impacts", "peak_closing_speed", "first_separation")
+PEAKS = ("peak_twist", "peak_pinion_acceleration")
+# (mass per side kg, lash scale, mean load N m): no clunk, the threshold region, a hard clunk
+CASES = ((8.0, 1.0, 30.4), (15.0, 1.0, 30.4), (27.0, 1.4, 37.0))
+
+
+def _metrics(r: SimulationResult, ctx: MetricContext) -> dict[str, np.ndarray]:
+    return {n: np.array(METRICS[n].compute(r, ctx)) for n in (*EVENTS, *PEAKS)}
+
+
+@pytest.fixture(scope="module", params=CASES, ids=lambda c: f"{c[0]:g}kg-lash{c[1]:g}")
+def runs(request: pytest.FixtureRequest) -> dict[str, Any]:
+    m, lash, load = request.param
+    system = apply_scales(get_model("rig"), {"lash_scale": lash})
+    setup = build_experiment("mass-release-2", system, mass_left_kg=m, mass_right_kg=m,
+                             mean_load_torque_nm=load, duration_s=1.0)
+    ctx = MetricContext(system, setup.to_inputs())
+    return {
+        "ctx": ctx,
+        "ref": solve(system, setup, dt_s=PEAK_DT_S),  # the fine-grid reference
+        "other": solve(system, setup, dt_s=2.5e-4),  # another grid: round-off spread of events
+        "fast": run_case(system, setup, 5e-4, COARSE_DT_S, ctx, PEAK_DT_S),
+        "events_only": run_case(system, setup, 5e-4, COARSE_DT_S, ctx, PEAK_DT_S,
+                                metrics=EVENTS),
+    }
+
+
+def _event_spread(a: SimulationResult, b: SimulationResult) -> float:
+    assert [(e.element, e.kind) for e in a.events] == [(e.element, e.kind) for e in b.events]
+    return max((abs(x.t_s - y.t_s) for x, y in zip(a.events, b.events, strict=True)),
+               default=0.0)
+
+
+def test_the_coarse_grid_finds_the_fine_grids_events(runs: dict[str, Any]) -> None:
+    ref, fast = runs["ref"], runs["fast"]
+    # Events do not depend on the grid except through where the root search starts (round-off,
+    # amplified by grazing re-contacts): the coarse grid may differ from the reference by no more
+    # than another fine grid does, with a margin of 10 and a floor of 1e-12 s.
+    bound = 10 * _event_spread(ref, runs["other"]) + 1e-12
+    assert _event_spread(ref, fast) <= bound
+    assert _event_spread(ref, runs["events_only"]) <= bound
+    want, got = _metrics(ref, runs["ctx"]), _metrics(fast, runs["ctx"])
+    assert got["impacts"] == want["impacts"]
+    np.testing.assert_array_equal(np.isnan(got["first_separation"]),
+                                  np.isnan(want["first_separation"]))
+    np.testing.assert_allclose(got["first_separation"], want["first_separation"], atol=bound,
+                               rtol=0)
+    # a closing speed moves by its impact's time shift times the relative acceleration; 1e-4
+    # relative covers shifts up to ~1e-8 s at the rig's contact frequencies (~1e4 rad/s)
+    np.testing.assert_allclose(got["peak_closing_speed"], want["peak_closing_speed"], rtol=1e-4)
+
+
+def test_the_refined_peaks_are_the_fine_grids_peaks(runs: dict[str, Any]) -> None:
+    want, got = _metrics(runs["ref"], runs["ctx"]), _metrics(runs["fast"], runs["ctx"])
+    # The windows are samples of the same 20 us grid restarted from exact states: the twists
+    # (smooth) agree to the restarts' round-off, the acceleration (contact spikes) to the
+    # time shift of the impacts as above.
+    np.testing.assert_allclose(got["peak_twist"], want["peak_twist"], rtol=1e-9)
+    np.testing.assert_allclose(got["peak_pinion_acceleration"],
+                               want["peak_pinion_acceleration"], rtol=1e-4)
+    # the fast result holds far fewer samples than the reference
+    assert runs["fast"].t_s.size < runs["ref"].t_s.size / 4
+
+
+def test_event_metrics_alone_integrate_on_the_coarse_grid_only(runs: dict[str, Any]) -> None:
+    r = runs["events_only"]
+    assert np.allclose(np.diff(r.t_s), COARSE_DT_S)
+    want, got = _metrics(runs["ref"], runs["ctx"]), _metrics(r, runs["ctx"])
+    assert got["impacts"] == want["impacts"]
+
+
+def _torques(system: System) -> list[np.ndarray]:
+    load = system.load
+    assert load is not None
+    out = []
+    for m in (0.0, 5.0, 20.0, 60.0):
+        t = np.zeros(system.n_dof)
+        t[list(load.dofs)] = load.torque_sign * (load.mean_load_torque_nm
+                                                 + m * load.g_m_per_s2 * load.arm_length_m)
+        out += [t, -t]
+    return out
+
+
+def test_a_hinted_equilibrium_is_the_full_searchs_for_every_hint() -> None:
+    system = get_model("rig")
+    for torque in _torques(system):
+        theta, state = static_equilibrium(system, torque)
+        for hint in itertools.product((1, -1, 0), repeat=len(system.clearances)):
+            th, st = static_equilibrium(system, torque, hint=hint)
+            assert st == state
+            np.testing.assert_allclose(th, theta, rtol=1e-12, atol=1e-15)
+
+
+def test_a_hinted_build_is_the_plain_build() -> None:
+    system = get_model("rig")
+    plain = build_experiment("mass-release-2", system, mass_left_kg=12.0)
+    hinted = build_experiment_hinted("mass-release-2", system, (0, 0), mass_left_kg=12.0)
+    assert hinted.state0 == plain.state0
+    np.testing.assert_allclose(hinted.theta0_rad, plain.theta0_rad, rtol=1e-12, atol=1e-15)
