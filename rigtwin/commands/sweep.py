@@ -88,7 +88,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--model", default="rig", help="registered model (default: rig)")
     ap.add_argument("--params", type=Path, default=None, help="parameter file (default: shipped)")
     ap.add_argument("--dt", type=positive_float, default=5e-4, metavar="S",
-                    help="output step in s (default: 0.0005)")
+                    help="output step in s of a fine-grid run (default: 0.0005)")
+    ap.add_argument("--event-dt", type=nonneg_float, default=0.01, metavar="S",
+                    help="find the events on this coarse grid and read the peaks in windows on "
+                         "a 20 us grid (default: 0.01; 0: one run on the --dt grid)")
     ap.add_argument("--out", type=Path, required=True, help="table: .parquet or .csv")
     ap.add_argument("--plot", type=Path, default=None, metavar="MAP.png",
                     help="PNG map: heat map over the first two parameters, lines over one")
@@ -134,7 +137,8 @@ def _run(args: argparse.Namespace) -> int:
     cases = build_cases(ranges, args.method, args.samples, args.seed)
     config = SweepConfig(args.experiment, args.model,
                          None if args.params is None else str(args.params), args.dt, metrics,
-                         args.threshold, args.clunk_clearance)
+                         args.threshold, args.clunk_clearance,
+                         coarse_dt_s=args.event_dt or None)
     metric_cols = columns(config)  # refuses unknown metrics before anything runs
     plot_metric = args.plot_metric or ("impacts" if "impacts" in metric_cols else metric_cols[0])
     if args.plot is not None and plot_metric not in metric_cols:
