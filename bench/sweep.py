@@ -6,7 +6,8 @@ experiment II variants on local processes, and the same batch through a Dask Loc
   result; against ``ExactSolver.run`` alone (best of ``--repeat``; target: within 1.5x);
 * ``--cases`` Latin-hypercube variants of experiment II (mass 15-25 kg per side, mean load T_M
   +-10 %) through :func:`twin.sweep.driver.run_sweep` on ``--workers`` local processes, default
-  metrics, into a Parquet table (target for 10,000 on 2 cores: <= 10 s);
+  metrics, into a Parquet table (target for 10,000 on 2 cores: <= 10 s); before it, the CPU per
+  case in one process on the 0.5 ms grid against the coarse event grid with peak windows;
 * the same cases through a ``distributed.LocalCluster`` with as many worker processes, started
   here (cluster start-up reported apart); the two tables are compared.
 
@@ -32,8 +33,8 @@ from twin.powertrain.models import get_model  # noqa: E402
 from twin.solvers import cache  # noqa: E402
 from twin.solvers.integrate import output_grid, solve  # noqa: E402
 from twin.sweep.driver import run_sweep  # noqa: E402
-from twin.sweep.runner import SweepConfig  # noqa: E402
-from twin.sweep.spec import build_cases, parse_range  # noqa: E402
+from twin.sweep.runner import ChunkTask, SweepConfig, run_chunk  # noqa: E402
+from twin.sweep.spec import Case, build_cases, parse_range  # noqa: E402
 from twin.sweep.table import read_table  # noqa: E402
 
 DURATION_S = 3.0
@@ -62,6 +63,27 @@ def _repeated_solve(repeat: int) -> None:
           f"factorisation {first.factorisation_s * 1e3:.1f} ms")
 
 
+def _per_case(cases: list[Case]) -> None:
+    """CPU per case in this process: one run on the 0.5 ms grid vs the coarse event grid with
+    20 us peak windows (twin.sweep.sampling), all metrics and the event metrics alone."""
+    events = ("impacts", "peak_closing_speed", "first_separation")
+    configs = {
+        "0.5 ms grid, all metrics": SweepConfig("mass-release-2", dt_s=DT_S, coarse_dt_s=None),
+        "coarse grid + peak windows, all metrics": SweepConfig("mass-release-2", dt_s=DT_S),
+        "coarse grid, event metrics": SweepConfig("mass-release-2", dt_s=DT_S, metrics=events),
+    }
+    for cfg in configs.values():
+        run_chunk(ChunkTask(cfg, tuple(cases[:3])))  # warm the solver cache and the kernel
+    best = dict.fromkeys(configs, float("inf"))
+    for _ in range(3):  # interleaved, best of 3: the machine may be shared
+        for name, cfg in configs.items():
+            t0 = time.process_time()
+            run_chunk(ChunkTask(cfg, tuple(cases)))
+            best[name] = min(best[name], (time.process_time() - t0) / len(cases))
+    print(f"CPU per case, one process, {len(cases)} cases, best of 3: " + "; ".join(
+        f"{name} {v * 1e3:.2f} ms" for name, v in best.items()))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=10_000, help="variants (default 10000)")
@@ -74,6 +96,7 @@ def main() -> int:
     ranges = [parse_range("mass_kg=15:25", bounds=True),
               parse_range("mean_load_torque_nm=27.37:33.45", bounds=True)]
     cases = build_cases(ranges, "lhs", args.cases, seed=1)
+    _per_case(cases[:200])
     config = SweepConfig("mass-release-2", dt_s=DT_S)
     with tempfile.TemporaryDirectory() as tmp:
         local = Path(tmp) / "local.parquet"
