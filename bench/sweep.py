@@ -22,6 +22,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import resource  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -63,6 +64,11 @@ def _repeated_solve(repeat: int) -> None:
           f"factorisation {first.factorisation_s * 1e3:.1f} ms")
 
 
+def _children_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def _per_case(cases: list[Case]) -> None:
     """CPU per case in this process: one run on the 0.5 ms grid vs the coarse event grid with
     20 us peak windows (twin.sweep.sampling), all metrics and the event metrics alone."""
@@ -100,10 +106,13 @@ def main() -> int:
     config = SweepConfig("mass-release-2", dt_s=DT_S)
     with tempfile.TemporaryDirectory() as tmp:
         local = Path(tmp) / "local.parquet"
+        c0 = _children_cpu_s()
         s = run_sweep(config, cases, local, workers=args.workers)
+        cpu = _children_cpu_s() - c0  # the pool's workers, reaped at its shutdown
         print(f"sweep, {args.workers} local processes: {s.ran} variants of experiment II in "
               f"{s.wall_s:.2f} s ({s.ran / s.wall_s:.0f} cases/s, incl. process start-up; "
-              f"target for 10,000 on 2 cores <= 10 s), {s.failed} failed")
+              f"target for 10,000 on 2 cores <= 10 s), {s.failed} failed; worker CPU "
+              f"{cpu:.1f} s = {cpu / max(s.ran, 1) * 1e3:.2f} ms per case incl. start-up")
         if args.no_dask:
             return 0
         try:  # lazy: optional extra
