@@ -39,12 +39,16 @@ def sample_run(solver: ExactSolver, theta0: FloatArray, omega0: FloatArray, stat
     x_end = np.empty(2 * n)
     info = np.zeros(5)
     breaks = np.append(schedule_t_s[1:], math.inf)
-    status = kern.run_kernel(
-        tables, np.asarray(theta0, dtype=float), np.asarray(omega0, dtype=float), reg0, breaks,
-        np.ascontiguousarray(schedule_torque_nm, dtype=float), np.ascontiguousarray(t_out),
-        float(dt_out_s), float(duration_s), _EVENT_CAPACITY, theta_out, omega_out,
-        np.empty(_EVENT_CAPACITY), np.empty(_EVENT_CAPACITY, dtype=np.int64),
-        np.empty(_EVENT_CAPACITY, dtype=np.int64), np.empty(_EVENT_CAPACITY), x_end, info)
+    try:
+        status = kern.run_kernel(
+            tables, np.asarray(theta0, dtype=float), np.asarray(omega0, dtype=float), reg0,
+            breaks, np.ascontiguousarray(schedule_torque_nm, dtype=float),
+            np.ascontiguousarray(t_out), float(dt_out_s), float(duration_s), _EVENT_CAPACITY,
+            theta_out, omega_out, np.empty(_EVENT_CAPACITY),
+            np.empty(_EVENT_CAPACITY, dtype=np.int64), np.empty(_EVENT_CAPACITY, dtype=np.int64),
+            np.empty(_EVENT_CAPACITY), x_end, info)
+    except TypeError:  # the kernel's signature moved on: the public (slower) path still works
+        return None
     if status != kern.OK:
         return None
     k_out = int(info[1])
