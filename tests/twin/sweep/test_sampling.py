@@ -11,6 +11,8 @@ import pytest
 from twin.experiments.registry import build_experiment, build_experiment_hinted, static_equilibrium
 from twin.model.system import System
 from twin.powertrain.models import get_model
+from twin.solvers import cache
+from twin.solvers.exact.samples import sample_run
 from twin.solvers.integrate import SimulationResult, solve
 from twin.sweep.apply import apply_scales
 from twin.sweep.metrics import METRICS, MetricContext
@@ -117,3 +119,19 @@ def test_a_hinted_build_is_the_plain_build() -> None:
     hinted = build_experiment_hinted("mass-release-2", system, (0, 0), mass_left_kg=12.0)
     assert hinted.state0 == plain.state0
     np.testing.assert_allclose(hinted.theta0_rad, plain.theta0_rad, rtol=1e-12, atol=1e-15)
+
+
+def test_a_kernel_only_run_samples_what_the_solver_samples() -> None:
+    system = get_model("rig")
+    setup = build_experiment("mass-release-2", system, duration_s=0.05)
+    solver, _ = cache.cached_solver(system)
+    inp = setup.to_inputs()
+    assert inp.state0 is not None
+    t = np.arange(0, 2501) * 2e-5
+    args = (inp.theta0_rad, inp.omega0_rad_per_s, inp.state0, inp.schedule_t_s,
+            inp.schedule_torque_nm)
+    got = sample_run(solver, *args, t, 2e-5, 0.05)
+    want = solver.run(*args, t, 0.05)
+    assert got is not None
+    np.testing.assert_array_equal(got[0], want.theta_rad)  # the same kernel call, bit for bit
+    np.testing.assert_array_equal(got[1], want.omega_rad_per_s)
