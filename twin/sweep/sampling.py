@@ -1,20 +1,24 @@
-"""A sweep case's run on a coarse output grid, refined on the fine grid where the peaks are.
+"""A sweep case's run on a coarse output grid, refined on a fine peak grid where the peaks are.
 
 The event metrics (impacts, closing speeds, separations) come from the exact solver's event
 list, which does not depend on the output grid: every crossing is located by certified root
-finding between whatever samples are asked for. Only the peak metrics (peak twist per channel,
-peak pinion acceleration) read the samples. So a case integrates once on a coarse grid (every
-``m``-th time of the fine grid ``0, dt, 2 dt, ...``), then re-integrates only short windows of
-the fine grid, each restarted from the exact state at a coarse sample:
+finding between whatever samples are asked for (only where the search starts differs, so the
+events agree to round-off, amplified by grazing re-contacts as between any two grids). Only the
+peak metrics (peak twist per channel, peak pinion acceleration) read the samples. So a case
+integrates once on a coarse grid (times of the fine grid ``0, dt, 2 dt, ...``), then re-runs
+short windows on the peak grid ``k * peak_dt`` (20 us in a sweep), each restarted from the
+exact state at the coarse sample before it (:func:`twin.solvers.exact.samples.sample_run`):
 
-* around the coarse-grid maximum of each peak quantity (the coarse samples either side), and
-* after each of the ``n_impact_windows`` hardest impacts (the coarse interval holding it and the
-  next one): the acceleration spike of a short contact can fall between coarse samples.
+* the coarse intervals either side of the coarse maximum of each requested peak quantity, and
+* for the pinion acceleration, the contact phase after each of the ``n_impact_windows``
+  hardest impacts per clearance (to the clearance's next event, at most one coarse step): the
+  spike of a sub-millisecond contact falls between coarse samples.
 
-The returned :class:`~twin.solvers.integrate.SimulationResult` holds the coarse samples and the
-windows' fine samples (all of them times of the fine grid), and the coarse run's events. A peak
-read from it is the fine-grid peak whenever the fine-grid maximum lies in a window, and can only
-be smaller otherwise (a maximum over a subset of the same samples, up to the restarts' round-off).
+The returned :class:`~twin.solvers.integrate.SimulationResult` holds the coarse and the window
+samples and the coarse run's events. A peak read from it is the peak-grid peak whenever that
+maximum lies in a window, and can only be smaller otherwise (a maximum over a subset of the same
+sample times, up to the restarts' round-off); ``tests/twin/sweep/test_sampling.py`` checks it
+against a whole run on the peak grid.
 
 Used only where that reasoning holds: the compiled exact kernel, no friction elements (their
 stick/slip state is not part of a restart) and no contact damping (a lifted contact is reported
