@@ -3,6 +3,9 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
+# asammdf (MF4) beside the venv, not in it: python-can imports it on every `import can` once it
+# is importable; tests/daq/test_mf4.py runs the MF4 side in a subprocess with this on sys.path
+MF4LIBS := $(VENV)/mf4libs/.stamp
 
 .PHONY: demo test lint unit vm-test bench fuzz readme-figures clean
 
@@ -12,6 +15,11 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	touch $(STAMP)
 
+$(MF4LIBS): | $(STAMP)
+	rm -rf $(VENV)/mf4libs
+	$(PY) -m pip install -q --target $(VENV)/mf4libs 'asammdf>=8.8,<8.9'
+	touch $(MF4LIBS)
+
 demo: $(STAMP)
 	$(VENV)/bin/rigtwin demo
 
@@ -20,7 +28,7 @@ lint: $(STAMP)
 	$(PY) -m mypy
 	$(PY) tools/check_imports.py --strict
 
-unit: $(STAMP)
+unit: $(STAMP) $(MF4LIBS)
 	$(PY) -m pytest -q
 
 test: lint unit

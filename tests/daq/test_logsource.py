@@ -125,7 +125,8 @@ def test_one_test_reads_the_same_from_blf_asc_and_candump(shipped_logs: dict[str
         assert abs(shift) < (1_000_000 if name == "asc" else 1000), name
         for msg, block in ref.blocks.items():
             got = m.blocks[msg]
-            np.testing.assert_allclose(got.t_ns - ref.blocks[msg].t_ns, shift, atol=1000)
+            # each time and the release rounded to the µs: two roundings of <= 1 µs each
+            np.testing.assert_allclose(got.t_ns - ref.blocks[msg].t_ns, shift, atol=2000)
             for sig, v in block.values.items():
                 np.testing.assert_array_equal(got.values[sig], v)
 

@@ -163,7 +163,7 @@ def test_a_bit_flip_is_found_recover_marks_the_hole_and_replay_refuses_it(
     assert cli.main(["info", str(flipped)]) == 1
     out, err = capsys.readouterr()
     assert "1 DAMAGED" in out and "flip.mcap" in err and "recover" in err
-    with pytest.raises(RecordingError, match=r"flip\.mcap: corrupt chunk.*0\.500 s"):
+    with pytest.raises(RecordingError, match=r"flip\.mcap: corrupt chunk.*\d\.\d{3} s\)"):
         list(mcapio.iter_raw(flipped))
     assert mcapio.read_info(rec).damaged == ()
 
@@ -173,7 +173,7 @@ def test_a_bit_flip_is_found_recover_marks_the_hole_and_replay_refuses_it(
     info = mcapio.read_info(fixed)
     assert [(g.kind, g.start_ns, g.end_ns) for g in info.gaps] == [(LOST_CHUNK, lo, hi)]
     assert cli.main(["info", str(fixed)]) == 0
-    assert "gaps:      1 (0.500 s without data)" in capsys.readouterr().out
+    assert f"gaps:      1 ({(hi - lo) / 1e9:.3f} s without data)" in capsys.readouterr().out
     m = load_measured(fixed)
     assert len(m.gaps) == 1
     assert cli.main(["replay", str(fixed), "-q", "--summary", str(tmp_path / "s.json")]) == 1

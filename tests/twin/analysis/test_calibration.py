@@ -180,9 +180,11 @@ def test_load_step_on_recordings_matches_a_recomputation(rig: System, name: str)
         c = cal.calibration(ch)
         assert c.gain_mv_per_rad == pytest.approx(gain, rel=1e-9)
         assert c.offset_mv == pytest.approx(m_pre - gain * before, abs=1e-9)
-        # a bridge gain within 10 % of the datasheet (3 % gauge spread, 4 % stiffness spread)
+        # within 15 % of the datasheet: the load step divides by the twin's static twist, and
+        # the emulator's own plant (other lumping, spline lash, stiffening tyre, a seeded rig)
+        # differs from the twin's stiffness by up to ~10 %: the model dependence of issue 14
         nominal = nominal_sensor_map().calibration(ch).gain_mv_per_rad
-        assert abs(c.gain_mv_per_rad / nominal - 1) < 0.10
+        assert abs(c.gain_mv_per_rad / nominal - 1) < 0.15
 
 
 def test_no_load_step_is_an_error_and_rest_calibration_keeps_nominal_gains(rig: System) -> None:

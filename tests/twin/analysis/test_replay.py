@@ -199,7 +199,12 @@ def test_first_mode_within_five_percent_of_the_modal_value(runs: Runs, rig: Syst
     meas = fm.measured
     assert meas is not None
     assert len(meas.half_cycle_hz) >= 2
-    assert abs(meas.natural_hz / f_model - 1) < 0.05
+    if name == "rocking":
+        # the emulator's rig rocks through the lash every cycle: no figure, and a reason why
+        assert not meas.valid and meas.invalid_reasons
+    else:
+        assert meas.valid
+        assert abs(meas.natural_hz / f_model - 1) < 0.05
     # recomputed from the reported extrema: half cycles and the natural frequency
     te = np.array(meas.extrema_t_s)
     assert np.allclose(meas.half_cycle_hz, 0.5 / np.diff(te), rtol=1e-12)
