@@ -15,7 +15,13 @@ from typing import Any
 import cantools
 import pytest
 
-from daq.schema import CONFIG_ATTACHMENT, DBC_ATTACHMENT, DEFAULT_DBC, TEST_METADATA
+from daq.schema import (
+    CONFIG_ATTACHMENT,
+    DBC_ATTACHMENT,
+    DEFAULT_DBC,
+    LOG_SCHEMA_NAME,
+    TEST_METADATA,
+)
 from tests.vm.conftest import VmRun
 from tests.vm.vmcheck import Frame, Recording, parse_candump, percentile, read_recording
 
@@ -46,13 +52,14 @@ def _assert_same_frames(got: list[Frame], want: list[Frame]) -> None:
 
 
 def _assert_finished_file(rec: Recording) -> None:
-    """Written completely: summary metadata, DBC and config attachments, JSON schemas."""
+    """Written completely: summary metadata, DBC and config attachments, format 2 schemas."""
     assert rec.summary, f"{rec.path}: no rigtwin.summary metadata"
     assert TEST_METADATA in rec.metadata
     assert rec.attachments[DBC_ATTACHMENT] == DEFAULT_DBC.read_bytes()
     json.loads(rec.attachments[CONFIG_ATTACHMENT])
     assert rec.schemas["/can/raw"] == "rigtwin.CanDataFrame"
-    assert rec.schemas["/events"] == "rigtwin.Event"
+    assert rec.metadata[TEST_METADATA]["format_version"] == "2"
+    assert rec.schemas["/events"] == LOG_SCHEMA_NAME  # foxglove.Log
 
 
 # ------------------------------------------------------------------------- (a) record

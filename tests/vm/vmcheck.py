@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
 from daq.schema import EVENTS_TOPIC, RAW_TOPIC, SIGNALS_PREFIX, SUMMARY_METADATA
 
@@ -82,15 +83,47 @@ class Recording:
         return self.metadata.get(SUMMARY_METADATA, {})
 
 
+def _ns(ts: Any) -> int:
+    return int(ts.seconds) * 10**9 + int(ts.nanos)
+
+
+def _protobuf_payload(topic: str, m: Any, publish_time_ns: int) -> dict[str, Any]:
+    """A format 2 (protobuf) message in the shape of its format 1 JSON: the checks below read
+    both. Decoded by mcap-protobuf-support from the file's own schema, not by our reader."""
+    d = {f.name: getattr(m, f.name) for f in m.DESCRIPTOR.fields if f.name != "timestamp"}
+    t_ns = _ns(m.timestamp)
+    if topic == EVENTS_TOPIC:  # foxglove.Log: name = source, file = {"kind", "data"} as JSON
+        extra = json.loads(m.file) if m.file else {}
+        detail = m.message.split("] ", 1)[1] if "] " in m.message else m.message
+        return {"timestamp_ns": t_ns, "kind": extra.get("kind"), "source": m.name, "detail": detail,
+                "data": extra.get("data", {})}
+    if topic == RAW_TOPIC:
+        d["DataBytes"] = list(bytes(d["DataBytes"]))
+        d["Dir"] = "Tx" if d.get("Dir") == 1 else "Rx"
+        d["timestamp_ns"] = t_ns
+        return d
+    d["timestamp_ns"] = t_ns  # the sample time; the receive time is the publish time
+    d["rx_timestamp_ns"] = publish_time_ns
+    return d
+
+
 def read_recording(path: Path) -> Recording:
-    """Read a finished MCAP file with the seeking reader (needs a valid summary section)."""
+    """Read a finished MCAP file with the seeking reader (needs a valid summary section);
+    format 1 (JSON) or 2 (protobuf)."""
     rec = Recording(path)
+    decoders: dict[int, Any] = {}
     with open(path, "rb") as f:
         reader = make_reader(f)
         for schema, channel, message in reader.iter_messages(log_time_order=False):
             if schema is not None:
                 rec.schemas[channel.topic] = schema.name
-            payload = json.loads(message.data)
+            if channel.message_encoding == "protobuf":
+                if channel.id not in decoders:
+                    decoders[channel.id] = DecoderFactory().decoder_for("protobuf", schema)
+                payload = _protobuf_payload(channel.topic, decoders[channel.id](message.data),
+                                            message.publish_time)
+            else:
+                payload = json.loads(message.data)
             if channel.topic == RAW_TOPIC:
                 rec.raw_json.append(payload)
                 rec.raw_log_time_ns.append(message.log_time)
