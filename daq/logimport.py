@@ -62,13 +62,15 @@ def parse_channel_map(items: list[str] | None) -> dict[str, str]:
 def import_log(log: str | Path, out: str | Path, *, dbc: str | Path | None = None,
                channel_map: Mapping[str, str] | None = None,
                filters: CanFilters | None = None, force: bool = False,
-               progress: Callable[[int], None] | None = None) -> ImportResult:
+               progress: Callable[[int], None] | None = None,
+               sample_rates_hz: Mapping[str, float] | None = None) -> ImportResult:
     """Write the frames of ``log`` (those ``filters`` pass) to the MCAP ``out``.
 
     ``progress(n)`` is called with the frames read since the last call (python-can's readers
     do not tell their file position, so there is no total). ``out`` must not exist unless
     ``force``, and is never the log itself; a log that fails to read part-way leaves no
-    output.
+    output. ``sample_rates_hz`` overrides the DBC's node rate per message (a rig file's
+    ``[sample_rate_hz]`` for messages without a counter).
     """
     if Path(log).suffix.lower() == ".mcap":
         raise ConfigError(f"{log}: already an MCAP recording; nothing to import")
@@ -78,6 +80,7 @@ def import_log(log: str | Path, out: str | Path, *, dbc: str | Path | None = Non
     meta = src.source_metadata()
     first = next(src.messages(), None)
     with src, Recorder(out, dbc=src.dbc, force=force, fsync=False,
+                       sample_rates_hz=sample_rates_hz,
                        start_ns=None if first is None else first[0],
                        extra_metadata=meta,
                        config={"import": meta}) as rec:

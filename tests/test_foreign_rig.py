@@ -326,3 +326,25 @@ def test_accel_trigger_threshold_is_in_the_rigs_unit(foreign: Path, knock_g: flo
             rec.on_frame(msg)
         summary = rec.close()
     assert bool(summary.trigger_times_ns) is fires
+
+
+def test_a_blf_of_the_foreign_rig_imports_and_exports_with_its_rig_file(
+        foreign: Path, tmp_path: Path) -> None:
+    rig = foreign / "foreign.toml"
+    blf = tmp_path / "drop.blf"
+    assert main(["export", str(foreign / "drop.mcap"), "-o", str(blf)]) == 0
+    # a CAN log decodes with the rig file's DBC: the same signals as the recording made live
+    csv = tmp_path / "gauges.csv"
+    assert main(["export", str(blf), "-o", str(csv), "--signals", "--message", "GAUGES",
+                 "--rig", str(rig)]) == 0
+    header = csv.read_text().splitlines()[0].split(",")
+    assert {"GAUGES.ch_a_uV", "GAUGES.ch_b_uV"} <= set(header)
+    imported = tmp_path / "drop.mcap"
+    assert main(["import", str(blf), "-o", str(imported), "--rig", str(rig), "-q"]) == 0
+    facts = TestFacts(experiment="mass-release-2")
+    direct = load_measured(foreign / "drop.mcap", rig=load_rig(rig), facts=facts)
+    via_log = load_measured(imported, rig=load_rig(rig), facts=facts)
+    assert abs(via_log.release_t_ns - direct.release_t_ns) <= 2000  # the BLF's µs, twice
+    for msg, block in direct.blocks.items():
+        for sig, v in block.values.items():
+            np.testing.assert_array_equal(via_log.blocks[msg].values[sig], v)

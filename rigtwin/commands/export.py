@@ -9,7 +9,13 @@ from pathlib import Path
 
 from daq.extras import require_extra
 from daq.outputs import add_force_argument
-from rigtwin.commands._common import add_dbc_argument, add_filter_argument, run_reporting_errors
+from rigtwin.commands._common import (
+    add_dbc_argument,
+    add_filter_argument,
+    add_rig_argument,
+    rig_dbc,
+    run_reporting_errors,
+)
 from rigtwin.commands._progress import add_quiet_argument, progress_bar
 
 EXAMPLES = """
@@ -49,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--message", action="append", default=None, metavar="NAME",
                    help="signal export: only this DBC message (repeat for more)")
     add_dbc_argument(p)
+    add_rig_argument(p)
     add_filter_argument(p)
     add_force_argument(p, "OUT")
     add_quiet_argument(p)
@@ -82,7 +89,8 @@ def _run(args: argparse.Namespace) -> int:
     what = "sample" if spec.factory is None else "frame"
     with progress_bar(f"export {args.input.name}", unit=what, quiet=args.quiet,
                       unit_scale=True) as update:
-        out, count = export(args.input, spec.name, args.output, force=args.force, dbc=args.dbc,
+        out, count = export(args.input, spec.name, args.output, force=args.force,
+                            dbc=rig_dbc(args.rig, args.dbc),
                             filters=parse_filters(args.can_filter), messages=args.message,
                             progress=update)
     print(f"exported {count} {what}s to {out}")

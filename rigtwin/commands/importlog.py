@@ -7,7 +7,13 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from daq.outputs import add_force_argument
-from rigtwin.commands._common import add_dbc_argument, add_filter_argument, run_reporting_errors
+from rigtwin.commands._common import (
+    add_dbc_argument,
+    add_filter_argument,
+    add_rig_argument,
+    rig_dbc,
+    run_reporting_errors,
+)
 from rigtwin.commands._progress import add_quiet_argument, progress_bar
 
 EPILOG = """\
@@ -39,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     out.add_argument("--out-dir", type=Path, default=None, metavar="DIR",
                      help="write each LOG's .mcap into DIR (default: beside the log)")
     add_dbc_argument(p)
+    add_rig_argument(p)
     p.add_argument("--channel-map", action="append", default=None, metavar="LOG=NAME",
                    help="store frames of log channel LOG (e.g. 0 for ASC/BLF channel 1, can1) "
                         "as channel NAME; comma-separated or repeated")
@@ -64,6 +71,12 @@ def _run(args: argparse.Namespace) -> int:
 
     filters = parse_filters(args.can_filter)
     cmap = parse_channel_map(args.channel_map)
+    dbc = rig_dbc(args.rig, args.dbc)
+    rates = None
+    if args.rig is not None:
+        from twin.analysis.rigfile import load_rig  # lazy: only commands given --rig need twin
+
+        rates = dict(load_rig(args.rig).sample_rates_hz) or None
     outs = [args.output or default_output(log, args.out_dir) for log in args.logs]
     if len(set(outs)) != len(outs):
         dup = next(o for o in outs if outs.count(o) > 1)
@@ -74,8 +87,8 @@ def _run(args: argparse.Namespace) -> int:
     for log, out in zip(args.logs, outs, strict=True):
         with progress_bar(f"import {log.name}", unit="frame", quiet=args.quiet,
                           unit_scale=True) as update:
-            res = import_log(log, out, dbc=args.dbc, channel_map=cmap, filters=filters,
-                             force=args.force, progress=update)
+            res = import_log(log, out, dbc=dbc, channel_map=cmap, filters=filters,
+                             force=args.force, progress=update, sample_rates_hz=rates)
         s = res.summary
         print(f"imported {s.frames} frames ({s.decoded} decoded, {s.dropped_total} dropped, "
               f"{s.unknown_frames} unknown ids) over {s.duration_s:.3f} s from {log} to "
