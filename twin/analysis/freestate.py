@@ -1,0 +1,135 @@
+"""The twin's state at an instant, fitted to the measured free response after it.
+
+A rocking test recorded the paper's way starts at the hands-off: nothing before it tells where
+the driveline was. And where the hands-on phase is recorded, a hand torque fitted on it gives the
+state at the hands-off only as well as the twin reproduces the rocking. So the state at the
+hands-off is fitted directly: the coordinates and velocities, moved along the twin's lowest modes
+(of the contact state the guess is in), that make the simulated free response overlay the measured
+twist channels over a short window after it (scipy ``least_squares``, each residual one exact run
+of the piecewise-linear model, so lash crossings inside the window are exact).
+
+No I/O.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import eigh
+from scipy.optimize import least_squares
+
+from twin.errors import ExperimentError
+from twin.model.system import System
+from twin.solvers.exact.solver import ExactSolver
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+FREE_WINDOW_S = 0.4  # a half period of the first (shuffle) mode: amplitude and phase both seen
+FREE_MODES = 4  # the modes fitted: the two shuffle modes and the two axle modes
+FREE_MAX_HZ = 60.0  # above this the gauges see nothing that survives the window
+
+
+@dataclass(frozen=True)
+class FreeStart:
+    """A fitted state (model time of the window's start), how well it fits, and the modes used.
+
+    ``theta_rad``, ``omega_rad_per_s`` (n_dof,); ``nrmse`` per channel over the window (RMS of
+    the residual over the measured peak-to-peak there).
+    """
+
+    theta_rad: FloatArray
+    omega_rad_per_s: FloatArray
+    state: tuple[int, ...]
+    nrmse: dict[str, float]
+    window_s: float
+    modes_hz: tuple[float, ...]
+    solves: int
+
+
+def contact_state(system: System, theta_rad: FloatArray) -> tuple[int, ...]:
+    """The contact state of the clearances at a configuration (the registry's convention:
+    closed on a flank beyond half the lash, else open)."""
+    out = []
+    for c in system.clearances:
+        x = float(c.displacement_m(theta_rad))
+        out.append(0 if abs(x) <= 0.5 * c.lash_m else int(np.sign(x)))
+    return tuple(out)
+
+
+def _modes(system: System, state: tuple[int, ...], n_modes: int) -> tuple[FloatArray, FloatArray]:
+    """Mass-normalised mode shapes (n_dof, k) and frequencies (k,) Hz, lowest first."""
+    k = system.contact_stiffness(state)
+    lam, phi = eigh(k, system.inertia_kgm2)
+    hz = np.sqrt(np.clip(lam, 0.0, None)) / (2 * np.pi)
+    keep = np.flatnonzero(hz <= FREE_MAX_HZ)[:n_modes]
+    return phi[:, keep], hz[keep]
+
+
+def fit_free_state(system: System, solver: ExactSolver, torque_nm: FloatArray,
+                   rows: Mapping[str, FloatArray], t_s: FloatArray,
+                   measured_rad: Mapping[str, FloatArray], valid: Mapping[str, BoolArray],
+                   theta_guess: FloatArray, omega_guess: FloatArray, *,
+                   window_s: float = FREE_WINDOW_S, n_modes: int = FREE_MODES,
+                   source: str = "test") -> FreeStart:
+    """Fit the state at ``t_s = 0`` to the measured channels over ``[0, window_s]``.
+
+    Parameters
+    ----------
+    torque_nm : (n_dof,) the constant torque after the instant (the mean load)
+    rows : channel -> (n_dof,) row giving the channel's twist from theta
+    t_s : (n,) sample times from the instant; measured_rad / valid : channel -> (n,) twist and
+        the samples to use (not clipped, finite)
+    theta_guess, omega_guess : (n_dof,) the start of the search (e.g. the rest, or the state a
+        fitted hand torque gives)
+    source : names the test in errors
+    """
+    win = (t_s >= 0.0) & (t_s <= window_s)
+    chans = [ch for ch in rows if ch in measured_rad]
+    use = {ch: win & valid[ch] & np.isfinite(measured_rad[ch]) for ch in chans}
+    if sum(int(u.sum()) for u in use.values()) < 50:
+        raise ExperimentError(f"{source}: fewer than 50 usable twist samples in the "
+                              f"{window_s:g} s after the hands-off; cannot fit the free response")
+    t_win = t_s[win]
+    pos = {ch: np.flatnonzero(use[ch][win]) for ch in chans}
+    scale = {ch: max(float(np.ptp(measured_rad[ch][use[ch]])), 1e-9) for ch in chans}
+    row_mat = np.array([rows[ch] for ch in chans])
+    sched_t = np.zeros(1)
+    sched_q = np.asarray(torque_nm, dtype=float)[None, :]
+    duration = float(t_win[-1])
+    phi, hz = _modes(system, contact_state(system, theta_guess), n_modes)
+    k = phi.shape[1]
+    w = 2 * np.pi * np.maximum(hz, 0.5)
+    solves = 0
+
+    def start(x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        # velocities scaled by the mode's frequency so both halves are amplitudes in q units
+        return theta_guess + phi @ x[:k], omega_guess + phi @ (w * x[k:])
+
+    def residual(x: FloatArray) -> FloatArray:
+        nonlocal solves
+        th0, om0 = start(x)
+        raw = solver.run(th0, om0, contact_state(system, th0), sched_t, sched_q, t_win,
+                         duration)
+        solves += 1
+        y = row_mat @ raw.theta_rad
+        return np.concatenate([(y[i, pos[ch]] - measured_rad[ch][use[ch]]) / scale[ch]
+                               for i, ch in enumerate(chans)])
+
+    # amplitude scale of a mode: the measured twist range over the channels' modal rows
+    gain = np.abs(row_mat @ phi).max(axis=0)
+    x_scale = max(scale.values()) / np.maximum(np.r_[gain, gain], 1e-12)
+    res = least_squares(residual, np.zeros(2 * k), x_scale=x_scale, method="trf",
+                        diff_step=1e-4, max_nfev=60)
+    th0, om0 = start(res.x)
+    r = residual(res.x)
+    nrmse, i0 = {}, 0
+    for ch in chans:
+        n = pos[ch].size
+        nrmse[ch] = float(np.sqrt(np.mean(r[i0:i0 + n] ** 2))) if n else float("nan")
+        i0 += n
+    return FreeStart(th0, om0, contact_state(system, th0), nrmse, window_s,
+                     tuple(float(h) for h in hz), solves)
