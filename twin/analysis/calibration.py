@@ -328,7 +328,7 @@ def calibrate_from_load_step(measured: MeasuredTest, system: System, setup: Expe
             raise ExperimentError(f"{measured.source}: experiment {setup.name!r} releases no "
                                   f"load on {ch} (model twist step {step_rad:.3g} rad)")
         sig = STRAIN_SIGNALS[ch]
-        v = block.signal(sig)
+        v = block.unclipped(sig)
         m_pre = _mean_in(t, v, pre, f"{measured.source}: {sig} pre-release level")
         m_post = _mean_in(t, v, post, f"{measured.source}: {sig} post-release level")
         gain = (m_pre - m_post) / step_rad
@@ -355,7 +355,7 @@ def calibrate_at_rest(measured: MeasuredTest, system: System, setup: ExperimentS
     levels: dict[str, dict[str, float]] = {}
     for ch in TWIST_CHANNELS:
         cal = base.calibration(ch)
-        v = block.signal(cal.signal)
+        v = block.unclipped(cal.signal)
         m_post = _mean_in(t, v, post, f"{measured.source}: {cal.signal} rest level")
         channels[ch] = replace(cal, offset_mv=m_post - cal.gain_mv_per_rad * after[ch],
                                source=f"gain {cal.source}, offset at rest")
@@ -383,7 +383,7 @@ def calibrate_with_gauges(measured: MeasuredTest, system: System, setup: Experim
                 _, post, theta_after, t = _windows(measured, system, setup)
                 rest = (post, t, _model_twists(system, theta_after))
             post, t, after = rest
-            m_post = _mean_in(t, block.signal(sig), post, f"{measured.source}: {sig} rest level")
+            m_post = _mean_in(t, block.unclipped(sig), post, f"{measured.source}: {sig} rest level")
             offset = m_post - g.gain_mv_per_rad * after[ch]
             src = f"{g.source}, offset at rest"
             levels[ch] = {"post_mv": m_post, "model_after_rad": after[ch]}

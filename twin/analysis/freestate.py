@@ -29,7 +29,7 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 FREE_WINDOW_S = 0.4  # a half period of the first (shuffle) mode: amplitude and phase both seen
-FREE_MODES = 4  # the modes fitted: the two shuffle modes and the two axle modes
+FREE_MODES = 4  # the lowest modes: shuffle and axles (the rest state has 3 below 60 Hz)
 FREE_MAX_HZ = 60.0  # above this the gauges see nothing that survives the window
 
 
@@ -122,8 +122,17 @@ def fit_free_state(system: System, solver: ExactSolver, torque_nm: FloatArray,
     # amplitude scale of a mode: the measured twist range over the channels' modal rows
     gain = np.abs(row_mat @ phi).max(axis=0)
     x_scale = max(scale.values()) / np.maximum(np.r_[gain, gain], 1e-12)
-    res = least_squares(residual, np.zeros(2 * k), x_scale=x_scale, method="trf",
-                        diff_step=1e-4, max_nfev=60)
+    # the start: the guess, and the linear least-squares answer of the guess's contact state
+    # (the response to a small step in each modal coordinate is linear while no lash is
+    # crossed); the nonlinear fit runs from both and keeps the better
+    r0 = residual(np.zeros(2 * k))
+    eps = 1e-6 * x_scale
+    basis = np.column_stack([(residual(eps[j] * np.eye(2 * k)[j]) - r0) / eps[j]
+                             for j in range(2 * k)])
+    x_lin, *_ = np.linalg.lstsq(basis, -r0, rcond=None)
+    res = min((least_squares(residual, x0, x_scale=x_scale, method="trf", diff_step=1e-4,
+                             max_nfev=40) for x0 in (np.zeros(2 * k), x_lin)),
+              key=lambda r: float(r.cost))
     th0, om0 = start(res.x)
     r = residual(res.x)
     nrmse, i0 = {}, 0

@@ -15,15 +15,15 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from daq.codec import DecodedSample
-from daq.errors import RecordingError
+from daq.codec import DecodedSample, load_dbc
+from daq.errors import DaqError, RecordingError
 from daq.mcapio import Event
 from daq.readers import open_source
 from daq.source import DataGap, SignalColumns, data_gaps, sample_table
@@ -38,6 +38,7 @@ from twin.analysis.release import strain_departure_ns as strain_departure_ns  # 
 from twin.analysis.retime import retime_ns
 from twin.analysis.rigfile import (
     ACCEL_MESSAGE,
+    MEASUREMENTS,
     STATUS_MESSAGE,
     STRAIN_MESSAGE,
     RigDescription,
@@ -70,6 +71,22 @@ class SignalBlock:
     message: str
     t_ns: IntArray
     values: dict[str, FloatArray]
+    #: signal -> (lowest, highest) value its DBC raw range can carry; a sample there is clipped
+    limits: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+    def clipped(self, name: str) -> NDArray[np.bool_]:
+        """(n,) True where the signal sits at the end of its DBC raw range (the amplifier or
+        the 16-bit field saturated): the true value is beyond it, unknown."""
+        v = self.signal(name)
+        lim = self.limits.get(name)
+        if lim is None:
+            return np.zeros(v.shape, dtype=bool)
+        return np.asarray((v <= lim[0]) | (v >= lim[1]), dtype=bool)
+
+    def unclipped(self, name: str) -> FloatArray:
+        """The signal with its clipped samples NaN (what calibration, fits and NRMSE use)."""
+        v = self.signal(name)
+        return np.where(self.clipped(name), np.nan, v) if name in self.limits else v
 
     def signal(self, name: str) -> FloatArray:
         """Values of one signal, shape (n,)."""
@@ -285,6 +302,7 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
             raw_blocks = _table_blocks(src.signal_table(start_ns=lo, end_ns=hi))
             timing = _retime(raw_blocks, rig)
             blocks = rig.canonical_blocks(raw_blocks)
+            limits = strain_limits(rig, dbc)
     except RecordingError as exc:
         raise MeasurementError(f"{p}: cannot read the recording: {exc}") from exc
     if STRAIN_MESSAGE not in blocks or blocks[STRAIN_MESSAGE].t_ns.size < 16:
@@ -293,6 +311,7 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
     missing = [s for s in STRAIN_SIGNAL_NAMES if s not in blocks[STRAIN_MESSAGE].values]
     if missing:
         raise MeasurementError(f"{p}: {STRAIN_MESSAGE} lacks signal(s) {', '.join(missing)}")
+    blocks[STRAIN_MESSAGE] = replace(blocks[STRAIN_MESSAGE], limits=limits)
     t_strain = blocks[STRAIN_MESSAGE].t_ns
     gaps = tuple(g for g in data_gaps(events)
                  if g.overlaps(int(t_strain[0]), int(t_strain[-1]) + 1))
@@ -342,6 +361,33 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
         release_estimates_ns=estimates, release_uncertainty_ns=rel.uncertainty_ns, gaps=gaps,
         provenance=prov,
     )
+
+
+def strain_limits(rig: RigDescription, dbc: str | Path | None = None
+                  ) -> dict[str, tuple[float, float]]:
+    """Canonical STRAIN signal -> (lowest, highest) value its DBC signal can encode, in the
+    canonical unit (``factor`` applied), half a raw step inside the ends so a saturated sample
+    compares as clipped whatever the float rounding. Signals the DBC does not have, or a DBC
+    that cannot be read here, give no limits (nothing is marked clipped)."""
+    try:
+        db = load_dbc(dbc if dbc is not None else rig.dbc_path)
+    except (DaqError, OSError, ValueError):
+        return {}
+    out: dict[str, tuple[float, float]] = {}
+    for key, ref in rig.signals.items():
+        if MEASUREMENTS[key].message != STRAIN_MESSAGE:
+            continue
+        try:
+            sig = db.get_message_by_name(ref.message).get_signal_by_name(ref.signal)
+        except KeyError:
+            continue
+        half = 2 ** (sig.length - 1)
+        raw = (-half, half - 1) if sig.is_signed else (0, 2 * half - 1)
+        scale, offset = float(sig.scale), float(sig.offset)
+        ends = sorted(ref.factor * (r * scale + offset) for r in raw)
+        step = 0.5 * abs(ref.factor * scale)
+        out[MEASUREMENTS[key].signal] = (ends[0] + step, ends[1] - step)
+    return out
 
 
 def _read(src: Any, rig: RigDescription, canonical: str) -> dict[str, SignalBlock]:

@@ -50,6 +50,7 @@ from twin.analysis.calibration import (
     calibrate_with_gauges,
     nominal_sensor_map,
 )
+from twin.analysis.freestate import fit_free_state
 from twin.analysis.measured import ACCEL_MESSAGE, STRAIN_MESSAGE, MeasuredTest, describe
 from twin.analysis.metrics import compare
 from twin.analysis.onset import motion_onset
@@ -107,6 +108,18 @@ def _twists(measured: MeasuredTest, smap: SensorMap) -> tuple[dict[str, FloatArr
     return mv, rad
 
 
+def clipped_masks(measured: MeasuredTest, smap: SensorMap) -> dict[str, NDArray[np.bool_]]:
+    """Channel -> (n,) True where the gauge's STRAIN sample is clipped (at its DBC raw range's
+    end): left out of calibration, fits and NRMSE, counted in ``setup["clipped_samples"]``."""
+    block = measured.block(STRAIN_MESSAGE)
+    return {ch: block.clipped(smap.calibration(ch).signal) for ch in TWIST_CHANNELS}
+
+
+def _masked(rad: dict[str, FloatArray], clip: dict[str, NDArray[np.bool_]]
+            ) -> dict[str, FloatArray]:
+    return {ch: np.where(clip[ch], np.nan, v) if clip[ch].any() else v for ch, v in rad.items()}
+
+
 # -- rocking alignment ------------------------------------------------------------------------
 
 ROCK_BAND_HZ = (0.3, 5.0)
@@ -141,6 +154,8 @@ def rocking_setup(source: str, system: System, over: dict[str, Any], t_s: FloatA
     ``rest_rad`` the model's left-axle twist at rest under the mean load; ``source`` names the
     test in errors. Returns the setup (model time 0 is hands-on) and the fit's estimates.
     """
+    ok = np.isfinite(axle_rad)  # clipped samples are NaN: the fit leaves them out
+    t_s, axle_rad = t_s[ok], axle_rad[ok]
     pre = t_s < 0
     if pre.sum() < 200:
         raise ExperimentError(f"{source}: rocking needs at least 0.1 s of recording "
@@ -175,6 +190,8 @@ def rocking_setup(source: str, system: System, over: dict[str, Any], t_s: FloatA
     if hand is None:
         ch = system.channel("twist_axle_left")
         tt = np.linspace(duration - 1.0 / f, duration, 400)
+        if not ok.all():  # clipped peaks: the model is read where the gauge was not clipped
+            tt = np.unique(tp[last] + duration)
         exact = exact_solver if exact_solver is not None else ExactSolver(system)
 
         def p2p(amp: float) -> float:
@@ -197,8 +214,34 @@ def rocking_setup(source: str, system: System, over: dict[str, Any], t_s: FloatA
             "hand_sine_amplitude_nm": (4.0 / math.pi) * hand if HAND_PROFILE == "sine" else None,
             "hands_on_t_s": -duration, "motion_onset_t_s": t_on,
             "last_cycle_p2p_axle_left_rad": p2p_meas,
-            "alignment": "twin hands-off on the recorded release"}
+            "alignment": "twin hands-off on the recorded release", "start": "hands"}
     return make(hand, total), info
+
+
+def free_rocking_setup(source: str, system: System, rest: ExperimentSetup, t_s: FloatArray,
+                       rad: dict[str, FloatArray], t_end: float
+                       ) -> tuple[ExperimentSetup, dict[str, Any]]:
+    """A rocking test from its hands-off on: the state there fitted to the measured free
+    response (:func:`twin.analysis.freestate.fit_free_state`, from the rest under the mean
+    load), then the mean load alone. Model time 0 is the hands-off; ``rad`` holds NaN at
+    clipped samples, which the fit leaves out."""
+    solver = ExactSolver(system)
+    n = system.n_dof
+    rows = {ch: system.channel("twist_" + ch).evaluate(np.eye(n)) for ch in TWIST_CHANNELS}
+    theta_rest, _ = static_equilibrium(system, rest.torque_after_nm)
+    valid = {ch: np.isfinite(v) for ch, v in rad.items()}
+    fs = fit_free_state(system, solver, rest.torque_after_nm, rows, t_s, rad, valid,
+                        theta_rest, np.zeros(n), source=source)
+    q = rest.torque_after_nm
+    setup = replace(rest, name="rocking", torque_before_nm=q, theta0_rad=fs.theta_rad,
+                    omega0_rad_per_s=fs.omega_rad_per_s, state0=fs.state,
+                    duration_s=max(t_end, 1e-3), schedule_t_s=np.zeros(1),
+                    schedule_torque_nm=q[None, :].copy())
+    info = {"start": "free response", "free_window_s": fs.window_s,
+            "free_window_nrmse": fs.nrmse, "free_modes_hz": list(fs.modes_hz),
+            "free_solves": fs.solves,
+            "alignment": "twin state fitted at the recorded release (hands-off)"}
+    return setup, info
 
 
 def _sine_hands(setup: ExperimentSetup, system: System, f: float,
@@ -262,8 +305,17 @@ class TwinSetup:
 
 def twin_setup(measured: MeasuredTest, *, model: str = "rig", params_path: Path | None = None,
                sensor_map: SensorMap | None = None,
-               gauges: dict[str, GaugeCalibration] | None = None) -> TwinSetup:
-    """Model, experiment (recorded masses and arm; rocking aligned) and sensor map of a test."""
+               gauges: dict[str, GaugeCalibration] | None = None,
+               rocking_start: str = "auto") -> TwinSetup:
+    """Model, experiment (recorded masses and arm; rocking aligned) and sensor map of a test.
+
+    ``rocking_start``: ``"hands"`` fits the hand torque on the recorded rocking (needs the rest
+    before the hands-on), ``"free"`` fits the state at the hands-off to the free response after
+    it (:func:`free_rocking_setup`, a test recorded the paper's way), ``"auto"`` the first where
+    the recording allows it, else the second.
+    """
+    if rocking_start not in ("auto", "hands", "free"):
+        raise ExperimentError(f"rocking_start {rocking_start!r}: must be auto, hands or free")
     system = get_model(model, params_path)
     over = _overrides(measured)
     t_s = measured.t_s(STRAIN_MESSAGE)
@@ -279,11 +331,22 @@ def twin_setup(measured: MeasuredTest, *, model: str = "rig", params_path: Path 
         prelim = build_experiment("rocking", system, **over)
         smap = sensor_map or _calibrate(measured, system, prelim, gauges)
         _, rad0 = _twists(measured, smap)
+        rad0 = _masked(rad0, clipped_masks(measured, smap))
         theta_rest, _ = static_equilibrium(system, prelim.torque_after_nm)
         rest_left = float(system.channel("twist_axle_left").evaluate(theta_rest))
-        setup, info = rocking_setup(measured.source, system, dict(over), t_s,
-                                    rad0["axle_left"], rest_left, t_end)
-        shift = float(info["rock_cycles"]) / float(info["rock_frequency_hz"])
+        why = ""
+        if rocking_start != "free":
+            try:
+                setup, info = rocking_setup(measured.source, system, dict(over), t_s,
+                                            rad0["axle_left"], rest_left, t_end)
+                shift = float(info["rock_cycles"]) / float(info["rock_frequency_hz"])
+            except ExperimentError as exc:
+                if rocking_start == "hands":
+                    raise
+                why = str(exc)
+        if rocking_start == "free" or why:
+            setup, info = free_rocking_setup(measured.source, system, prelim, t_s, rad0, t_end)
+            info["why"] = why or "asked for (rocking_start='free')"
     else:
         setup = build_experiment(measured.experiment, system, **over,
                                  duration_s=max(t_end, 1e-3))
@@ -294,7 +357,8 @@ def twin_setup(measured: MeasuredTest, *, model: str = "rig", params_path: Path 
 def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
                      params_path: Path | None = None, sensor_map: SensorMap | None = None,
                      solver: str = "exact",
-                     gauges: dict[str, GaugeCalibration] | None = None) -> TestRun:
+                     gauges: dict[str, GaugeCalibration] | None = None,
+                     rocking_start: str = "auto") -> TestRun:
     """Simulate the recorded test with the twin on the measured timestamps (see module doc).
 
     Parameters
@@ -306,9 +370,10 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
     solver : registered solver name
     gauges : known (shunt, dead-weight) gauge calibrations of the rig file
         (:attr:`twin.analysis.rigfile.RigDescription.gauges`), used unless ``sensor_map``
+    rocking_start : how a rocking test's model starts (:func:`twin_setup`)
     """
     ts = twin_setup(measured, model=model, params_path=params_path, sensor_map=sensor_map,
-                    gauges=gauges)
+                    gauges=gauges, rocking_start=rocking_start)
     system, setup, smap, shift, setup_info = (ts.system, ts.setup, ts.sensor_map, ts.shift_s,
                                               ts.info)
     t_ns = measured.block(STRAIN_MESSAGE).t_ns
@@ -330,6 +395,7 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
     pos_strain = np.clip(pos_strain, 0, t_all.size - 1)
 
     mv, rad = _twists(measured, smap)
+    clip = clipped_masks(measured, smap)
     n = t_s.size
     simulated: dict[str, FloatArray] = {}
     for ch in TWIST_CHANNELS:
@@ -373,7 +439,7 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
         except Exception:  # a model without named axle modes
             continue
     comparison = compare(
-        t_s, rad, simulated, rest_rad=rest, model_first_mode_hz=first.frequency_hz,
+        t_s, _masked(rad, clip), simulated, rest_rad=rest, model_first_mode_hz=first.frequency_hz,
         model_axle_mode_hz=axle_hz, sim_state_t_s=np.asarray(result.state_t_s) - shift,
         sim_states=result.states, clearance_names=result.clearance_names,
     )
@@ -395,6 +461,7 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
                     "estimates_ns": dict(measured.release_estimates_ns),
                     "uncertainty_ms": measured.release_uncertainty_ns / 1e6},
         "measured": describe(measured),
+        "clipped_samples": {ch: int(c.sum()) for ch, c in clip.items()},
         "provenance": dict(measured.provenance),
     }
     if setup_info:
