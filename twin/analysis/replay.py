@@ -155,6 +155,7 @@ def rocking_setup(source: str, system: System, over: dict[str, Any], t_s: FloatA
     test in errors. Returns the setup (model time 0 is hands-on) and the fit's estimates.
     """
     ok = np.isfinite(axle_rad)  # clipped samples are NaN: the fit leaves them out
+    t_all = t_s
     t_s, axle_rad = t_s[ok], axle_rad[ok]
     pre = t_s < 0
     if pre.sum() < 200:
@@ -190,7 +191,8 @@ def rocking_setup(source: str, system: System, over: dict[str, Any], t_s: FloatA
     if hand is None:
         ch = system.channel("twist_axle_left")
         tt = np.linspace(duration - 1.0 / f, duration, 400)
-        if not ok.all():  # clipped peaks: the model is read where the gauge was not clipped
+        if not ok[(t_all >= -1.0 / f) & (t_all < 0)].all():
+            # clipped peaks: the model is read where the gauge was not clipped
             tt = np.unique(tp[last] + duration)
         exact = exact_solver if exact_solver is not None else ExactSolver(system)
 

@@ -14,8 +14,10 @@ import scipy.linalg
 from twin.analysis import testrun
 from twin.analysis.calibration import SensorMap, nominal_sensor_map
 from twin.analysis.comparison import Comparison, LashComparison
-from twin.analysis.measured import SignalBlock, load_measured
+from twin.analysis.measured import SignalBlock, load_measured, strain_limits
+from twin.analysis.metrics import nrmse as testrun_nrmse
 from twin.analysis.replay import angular_acceleration, run_against_twin, twin_setup
+from twin.analysis.rigfile import shipped_rig
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.experiments.registry import build_experiment
 from twin.model.system import System
@@ -275,3 +277,75 @@ def test_comparison_json_round_trips(runs: Runs) -> None:
         assert run.summary()["comparison"] == d
         text = json.dumps(d, allow_nan=False)  # NaN became null
         assert Comparison.from_dict(json.loads(text)).to_dict() == d
+
+
+# -- issue 12 section 5: clipped samples, rocking recorded from the hands-off ----------------
+
+
+@pytest.fixture(scope="module")
+def from_hands_off() -> testrun.TestRun:
+    """The shipped rocking test cut to start at the hands-off (the paper's way)."""
+    return run_against_twin(load_measured(RECORDINGS / "rocking.mcap", pre_s=0.02))
+
+
+def test_strain_limits_are_the_dbc_raw_range() -> None:
+    # shipped DBC: 16-bit signed at 0.001 mV, so -32.768 .. 32.767 mV, half a step inside
+    lim = strain_limits(shipped_rig())
+    assert set(lim) == {"axle_left_mV", "axle_right_mV", "output_shaft_mV"}
+    for lo, hi in lim.values():
+        assert lo == pytest.approx(-32.768 + 0.0005) and hi == pytest.approx(32.767 - 0.0005)
+
+
+def test_rocking_recorded_from_the_hands_off_replays(from_hands_off: testrun.TestRun,
+                                                     runs: Runs) -> None:
+    """No rocking and no rest before the hands-off in the record: the replay fits the state
+    there to the free response instead of refusing the test."""
+    cut = from_hands_off
+    info = cut.setup["rocking"]
+    assert info["start"] == "free response" and "before the hands let go" in info["why"]
+    assert cut.setup["sim_start_t_s"] == 0.0
+    t = (cut.t_ns - cut.release_t_ns) * 1e-9
+    assert np.isfinite(cut.simulated_rad["axle_left"][t >= 0]).all()
+    assert np.isnan(cut.simulated_rad["axle_left"][t < 0]).all()
+    # the emulator's plant has two low (hub) modes, the twin one at rest: neither start
+    # follows the measured free response closely (NRMSE ~0.2-0.3 over 1 s, note); the fitted
+    # state does as well as the hand torque fitted on the whole recorded rocking, within 0.05
+    for ch in TWIST_CHANNELS:
+        free = cut.comparison.channels[ch].nrmse["1.0"]
+        hands = runs["rocking"].comparison.channels[ch].nrmse["1.0"]
+        assert free < hands + 0.05, (ch, free, hands)
+
+
+def test_clipped_samples_are_left_out_of_the_nrmse(from_hands_off: testrun.TestRun) -> None:
+    """Samples put at the raw range's ends after the free-fit window are counted and dropped:
+    the NRMSE is the unclipped run's over the other samples (the calibration's end rest and
+    the fit window are unchanged, so the simulation is the same)."""
+    base = from_hands_off
+    measured = load_measured(RECORDINGS / "rocking.mcap", pre_s=0.02)
+    block = measured.blocks["STRAIN"]
+    t_s = measured.t_s("STRAIN")
+    hit = np.flatnonzero((t_s > 0.5) & (t_s < 0.95))[::7]
+    values = dict(block.values)
+    v = values["axle_left_mV"].copy()
+    v[hit[::2]] = 32.767
+    v[hit[1::2]] = -32.768
+    values["axle_left_mV"] = v
+    blocks = dict(measured.blocks, STRAIN=dataclasses.replace(block, values=values))
+    clipped = run_against_twin(dataclasses.replace(measured, blocks=blocks))
+    assert clipped.setup["clipped_samples"] == {"axle_left": hit.size, "axle_right": 0,
+                                                "output_shaft": 0}
+    assert base.setup["clipped_samples"] == dict.fromkeys(TWIST_CHANNELS, 0)
+    np.testing.assert_array_equal(clipped.simulated_rad["axle_left"],
+                                  base.simulated_rad["axle_left"])
+    t = (base.t_ns - base.release_t_ns) * 1e-9
+    meas = base.measured_rad["axle_left"].copy()
+    meas[hit] = np.nan
+    expect = testrun_nrmse(t, meas, base.simulated_rad["axle_left"], 1.0)
+    got = clipped.comparison.channels["axle_left"].nrmse["1.0"]
+    assert got == pytest.approx(expect, rel=1e-12)
+    # unmasked, the 1 in 14 samples put ~27 mrad off (clipped mV over the 1200 mV/rad gain)
+    # against a ~8 mrad RMS error raise the RMS by sqrt(1 + (27/8)**2 / 14) ~ 1.4
+    win = (t >= 0) & (t <= 1.0)
+    err = clipped.measured_rad["axle_left"][win] - base.simulated_rad["axle_left"][win]
+    kept = np.isfinite(meas[win])
+    assert np.sqrt(np.mean(err ** 2)) > 1.2 * np.sqrt(np.mean(err[kept] ** 2))
