@@ -192,10 +192,12 @@ def test_live_on_the_virtual_bus_with_the_emulator(tmp_path: Path, dashboard: bo
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "emulator's own rig: the rest and the cycle count are found now (3 cycles at 1.21 Hz), but "
-    "its rocking clips the axle gauges at +-32.8 mV, so the free response's NRMSE is 0.17 on "
-    "the left axle: needs clipped samples masked and the state fitted from the free response "
-    "(issue 12 section 5)"))
+    "emulator's own rig: the rest and the cycle count are found (3 cycles at 1.21 Hz) and "
+    "clipped samples are masked now, but the twin has one mode below 10 Hz at rest (1.44 Hz) "
+    "where the plant has two (1.41, 1.53 Hz, truth JSON), so left and right axles drift out "
+    "of phase in the measurement and no start state makes the twin follow: even the state "
+    "fitted to the free response (twin.analysis.freestate) leaves NRMSE ~0.2-0.3 over 1 s; "
+    "needs the parameters identified on rocking (issue 12 section 2)"))
 def test_live_rocking_test_starts_the_twin_from_the_rocked_state(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         capsys: pytest.CaptureFixture[str]) -> None:

@@ -15,6 +15,7 @@ No I/O; errors come back as a message for the caller's error list.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -22,7 +23,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from twin.analysis.measured import strain_limits
 from twin.analysis.onset import motion_onset
+from twin.analysis.rigfile import shipped_rig
 from twin.analysis.testrun import TWIST_CHANNELS, SimImpact
 from twin.errors import ExperimentError, SolverError
 from twin.experiments.registry import ExperimentSetup
@@ -73,6 +76,12 @@ class RockingStart:
     state: tuple[int, ...]
     shift_s: float  # model time at the hands-off
     backfill: Backfill
+
+
+@functools.cache
+def axle_clip_mv() -> tuple[float, float]:
+    """The left-axle gauge's clip levels (mV) in the shipped DBC, the live twin's layout."""
+    return strain_limits(shipped_rig()).get("axle_left_mV", (-np.inf, np.inf))
 
 
 def rest_before_hands_on(t: IntArray, v: FloatArray, rel_ns: int, *, rest_min_s: float,
@@ -128,6 +137,8 @@ def fit_rocking(t: IntArray, v: FloatArray, rel_ns: int, *, system: System,
 
     t_s = (t - rel_ns).astype(float) / ns_per_s
     axle = (v[:, 0] - offsets_mv["axle_left"]) / gains_mv_per_rad["axle_left"]
+    lo, hi = axle_clip_mv()  # clipped samples: left out of the hand fit, as in the replay
+    axle = np.where((v[:, 0] <= lo) | (v[:, 0] >= hi), np.nan, axle)
     rest_rad = float(rows["axle_left"] @ rest.theta0_rad)
     m_l, m_r, arm = load
     over = {"mass_left_kg": m_l, "mass_right_kg": m_r, "arm_length_m": arm}
