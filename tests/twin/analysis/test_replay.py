@@ -15,7 +15,7 @@ from twin.analysis import testrun
 from twin.analysis.calibration import SensorMap, nominal_sensor_map
 from twin.analysis.comparison import Comparison, LashComparison
 from twin.analysis.measured import SignalBlock, load_measured, strain_limits
-from twin.analysis.metrics import nrmse as testrun_nrmse
+from twin.analysis.metrics import nrmse as nrmse_of
 from twin.analysis.replay import angular_acceleration, run_against_twin, twin_setup
 from twin.analysis.rigfile import shipped_rig
 from twin.analysis.testrun import TWIST_CHANNELS
@@ -340,7 +340,7 @@ def test_clipped_samples_are_left_out_of_the_nrmse(from_hands_off: testrun.TestR
     t = (base.t_ns - base.release_t_ns) * 1e-9
     meas = base.measured_rad["axle_left"].copy()
     meas[hit] = np.nan
-    expect = testrun_nrmse(t, meas, base.simulated_rad["axle_left"], 1.0)
+    expect = nrmse_of(t, meas, base.simulated_rad["axle_left"], 1.0)
     got = clipped.comparison.channels["axle_left"].nrmse["1.0"]
     assert got == pytest.approx(expect, rel=1e-12)
     # unmasked, the 1 in 14 samples put ~27 mrad off (clipped mV over the 1200 mV/rad gain)
