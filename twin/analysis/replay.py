@@ -29,7 +29,15 @@ instant is marked (the recorder's "release"); the hand torque is not measured. S
   jumps once the far flank is reached, so a proportional update does not converge).
 
 The estimates and the fitted torque are in ``TestRun.setup["rocking"]``; the NRMSE windows
-still start at the release.
+still start at the release. A rocking test recorded from the hands-off on (no rest and no
+rocking before it) starts instead from the state fitted to its free response
+(:func:`free_rocking_setup`, ``setup["rocking"]["start"] == "free response"``, model time 0 at
+the release).
+
+Clipped samples (a gauge at the end of its DBC raw range,
+:meth:`twin.analysis.measured.SignalBlock.clipped`) are NaN for the calibration, the fits and
+the NRMSE (``TestRun.measured_rad`` keeps them as recorded); ``setup["clipped_samples"]`` counts
+them per channel.
 """
 
 from __future__ import annotations
