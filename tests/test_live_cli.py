@@ -196,7 +196,8 @@ def test_live_on_the_virtual_bus_with_the_emulator(tmp_path: Path, dashboard: bo
     "clipped samples are masked now, but the twin has one mode below 10 Hz at rest (1.44 Hz) "
     "where the plant has two (1.41, 1.53 Hz, truth JSON), so left and right axles drift out "
     "of phase in the measurement and no start state makes the twin follow: even the state "
-    "fitted to the free response (twin.analysis.freestate) leaves NRMSE ~0.2-0.3 over 1 s; "
+    "fitted to the free response (twin.analysis.freestate) leaves NRMSE 0.12-0.16 over 1 s "
+    "on the shipped test (this one: 0.158 on the left axle from the hands, masked); "
     "needs the parameters identified on rocking (issue 12 section 2)"))
 def test_live_rocking_test_starts_the_twin_from_the_rocked_state(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch,

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,6 +32,7 @@ BoolArray = NDArray[np.bool_]
 FREE_WINDOW_S = 0.4  # a half period of the first (shuffle) mode: amplitude and phase both seen
 FREE_MODES = 4  # the lowest modes: shuffle and axles (the rest state has 3 below 60 Hz)
 FREE_MAX_HZ = 60.0  # above this the gauges see nothing that survives the window
+CONTINUATION = (0.125, 0.25, 0.5, 1.0)  # fractions of the window the fit grows through
 
 
 @dataclass(frozen=True)
@@ -109,14 +111,16 @@ def fit_free_state(system: System, solver: ExactSolver, torque_nm: FloatArray,
         # velocities scaled by the mode's frequency so both halves are amplitudes in q units
         return theta_guess + phi @ x[:k], omega_guess + phi @ (w * x[k:])
 
-    def residual(x: FloatArray) -> FloatArray:
+    def residual(x: FloatArray, t_max: float = duration) -> FloatArray:
         nonlocal solves
         th0, om0 = start(x)
-        raw = solver.run(th0, om0, contact_state(system, th0), sched_t, sched_q, t_win,
-                         duration)
+        n_t = int(np.searchsorted(t_win, t_max, side="right"))
+        raw = solver.run(th0, om0, contact_state(system, th0), sched_t, sched_q, t_win[:n_t],
+                         float(t_win[n_t - 1]))
         solves += 1
         y = row_mat @ raw.theta_rad
-        return np.concatenate([(y[i, pos[ch]] - measured_rad[ch][use[ch]]) / scale[ch]
+        return np.concatenate([(y[i, pos[ch][pos[ch] < n_t]]
+                                - measured_rad[ch][use[ch]][pos[ch] < n_t]) / scale[ch]
                                for i, ch in enumerate(chans)])
 
     # amplitude scale of a mode: the measured twist range over the channels' modal rows
@@ -130,11 +134,25 @@ def fit_free_state(system: System, solver: ExactSolver, torque_nm: FloatArray,
     basis = np.column_stack([(residual(eps[j] * np.eye(2 * k)[j]) - r0) / eps[j]
                              for j in range(2 * k)])
     x_lin, *_ = np.linalg.lstsq(basis, -r0, rcond=None)
-    res = min((least_squares(residual, x0, x_scale=x_scale, method="trf", diff_step=1e-4,
-                             max_nfev=40) for x0 in (np.zeros(2 * k), x_lin)),
-              key=lambda r: float(r.cost))
-    th0, om0 = start(res.x)
-    r = residual(res.x)
+    # solved in units of x_scale: scipy's finite-difference step is relative to max(1, |u|),
+    # so u must be O(1) for the step to be a small fraction of a mode's amplitude. Lash
+    # crossings make the cost non-convex: from the linear answer the window is grown in steps
+    # (each fit starting from the last), which follows the minimum the short, nearly linear
+    # start picks out; the plain fit from the guess over the whole window is the other start
+    def fit(u0: FloatArray, t_max: float) -> Any:
+        return least_squares(lambda u: residual(u * x_scale, t_max), u0, method="trf",
+                             diff_step=1e-4, max_nfev=60)
+
+    grown = None
+    u = x_lin / x_scale
+    for frac in CONTINUATION:
+        grown = fit(u, frac * duration)
+        u = grown.x
+    plain = fit(np.zeros(2 * k), duration)
+    res = min((plain, grown), key=lambda r: float(r.cost))
+    x_best = res.x * x_scale
+    th0, om0 = start(x_best)
+    r = residual(x_best)
     nrmse, i0 = {}, 0
     for ch in chans:
         n = pos[ch].size

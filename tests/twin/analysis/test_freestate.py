@@ -23,11 +23,12 @@ def test_free_state_fit_recovers_a_response_the_model_can_make() -> None:
     rest, st = static_equilibrium(system, q)
     rows = {ch: system.channel("twist_" + ch).evaluate(np.eye(n)) for ch in TWIST_CHANNELS}
     # the truth in the span the fit searches (the rest state's modes below 60 Hz, computed
-    # here with scipy), a swing of a few mrad of axle twist as the shipped rocking test's
+    # here with scipy), a swing of ~1 cm of axle twist: through the pawl and final-drive
+    # lashes hundreds of times in the second (contact events), so the fit is non-linear
     lam, phi = scipy.linalg.eigh(system.contact_stiffness(st), system.inertia_kgm2)
     low = np.sqrt(np.clip(lam, 0, None)) / (2 * np.pi) <= 60.0
     phi, w = phi[:, low], np.sqrt(np.clip(lam[low], 0, None))
-    amp = 3e-3 / np.abs(rows["axle_left"] @ phi)
+    amp = 1.2e-2 / np.abs(rows["axle_left"] @ phi)
     rng = np.random.default_rng(5)
     theta0 = rest + phi @ (amp * rng.uniform(-1, 1, phi.shape[1]))
     omega0 = phi @ (w * amp * rng.uniform(-1, 1, phi.shape[1]))
@@ -39,7 +40,11 @@ def test_free_state_fit_recovers_a_response_the_model_can_make() -> None:
     fs = fit_free_state(system, solver, q, rows, t, meas, valid, rest, np.zeros(n))
     got = solver.run(fs.theta_rad, fs.omega_rad_per_s, fs.state, np.zeros(1), q[None, :], t,
                      1.0)
+    assert sum(1 for _ in truth.events) > 100
+    # the exact model reproduces its own response: what is left is the solver's event
+    # location (1e-12 s) and the least-squares tolerance (1e-8 in cost), amplified through
+    # the contact events of the second after the window
     for ch in TWIST_CHANNELS:
-        assert fs.nrmse[ch] < 0.02, (ch, fs.nrmse)
-        assert nrmse(t, meas[ch], rows[ch] @ got.theta_rad, 1.0) < 0.05, ch
+        assert fs.nrmse[ch] < 1e-6, (ch, fs.nrmse)
+        assert nrmse(t, meas[ch], rows[ch] @ got.theta_rad, 1.0) < 1e-4, ch
     assert st == contact_state(system, rest)

@@ -308,12 +308,13 @@ def test_rocking_recorded_from_the_hands_off_replays(from_hands_off: testrun.Tes
     assert np.isfinite(cut.simulated_rad["axle_left"][t >= 0]).all()
     assert np.isnan(cut.simulated_rad["axle_left"][t < 0]).all()
     # the emulator's plant has two low (hub) modes, the twin one at rest: neither start
-    # follows the measured free response closely (NRMSE ~0.2-0.3 over 1 s, note); the fitted
-    # state does as well as the hand torque fitted on the whole recorded rocking, within 0.05
+    # follows the measured free response as closely as a released test (README: ~0.14 against
+    # ~0.25); the state fitted to the free response follows it better than the state the hand
+    # torque fitted on the whole recorded rocking gives
     for ch in TWIST_CHANNELS:
         free = cut.comparison.channels[ch].nrmse["1.0"]
         hands = runs["rocking"].comparison.channels[ch].nrmse["1.0"]
-        assert free < hands + 0.05, (ch, free, hands)
+        assert free < hands, (ch, free, hands)
 
 
 def test_clipped_samples_are_left_out_of_the_nrmse(from_hands_off: testrun.TestRun) -> None:

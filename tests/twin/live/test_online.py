@@ -223,7 +223,8 @@ def test_release_matches_the_replay_of_the_whole_recording(name: str) -> None:
     "the emulator's own rig: the shipped rocking test does not clip (max 24 mV), but the twin "
     "has one mode below 10 Hz at rest (1.44 Hz) where the plant has two (1.41, 1.53 Hz), so "
     "the free response misses the measured one whatever the start: NRMSE 0.28/0.21/0.24 over "
-    "1 s from the fitted hands, 0.28/0.23/0.26 from the state fitted to the free response, "
+    "1 s from the fitted hands, 0.14/0.16/0.12 from the state fitted to the free response "
+    "(replay of the file cut at the hands-off), "
     "against the 0.07 this test holds; needs identified parameters (issue 12 section 2)"))
 def test_live_rocking_fits_the_hands_as_the_replay_does() -> None:
     """Experiment III live: the hand torque is fitted on the history at the hands-off and the
