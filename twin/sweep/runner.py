@@ -43,7 +43,7 @@ from twin.sweep.metrics import (
     metric_columns,
     separated,
 )
-from twin.sweep.sampling import run_case
+from twin.sweep.sampling import kernel_metrics, run_case
 from twin.sweep.spec import Case, SweepError
 from twin.sweep.threshold import Bracket, bisect_threshold
 
@@ -158,13 +158,18 @@ def _run_case(cfg: SweepConfig, src: ModelSource, values: dict[str, float],
         inputs = setup.to_inputs()
     ctx = MetricContext(system, inputs, cfg.threshold_m_per_s,
                         clunk_clearance=cfg.clunk_clearance)
-    if not cfg.driving:
+    fast = None if cfg.driving else kernel_metrics(
+        system, setup, cfg.dt_s, cfg.coarse_dt_s, ctx,
+        tuple(m for m in cfg.metrics if m != CLUNK_MASS))
+    if fast is None and not cfg.driving:
         sim = run_case(system, setup, cfg.dt_s, cfg.coarse_dt_s, ctx, cfg.peak_dt_s,
                        metrics=cfg.metrics)
     row: list[float] = []
     for name in cfg.metrics:
         if name == CLUNK_MASS:
             row.append(_clunk_mass(cfg, system, exp, ctx))
+        elif fast is not None:
+            row += fast[name]
         else:
             row += METRICS[name].compute(sim, ctx)
     return tuple(row)

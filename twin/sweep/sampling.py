@@ -23,7 +23,15 @@ against a whole run on the peak grid.
 Used only where that reasoning holds: the compiled exact kernel, no friction elements (their
 stick/slip state is not part of a restart) and no contact damping (a lifted contact is reported
 as open, and the contact energy is a trapezoid over the samples). Otherwise the case runs on the
-fine grid as before. Nothing here does I/O.
+fine grid as before.
+
+Where it applies, :func:`kernel_metrics` goes further: one compiled call
+(:func:`twin.solvers.exact.samples.peak_run`) returns the coarse run's events as arrays and the
+exact peaks of the twist channels and the pinion acceleration (linear outputs of the state and
+its derivative, maximised per segment from the closed form), so no window, no sample and no
+Python event record is made; the metrics are computed from those arrays. Its peaks are the
+continuous maxima: never below a grid's, above it by at most the grid's curvature error.
+Nothing here does I/O.
 """
 
 from __future__ import annotations
@@ -34,7 +42,8 @@ from numpy.typing import NDArray
 from twin.experiments.registry import ExperimentSetup
 from twin.model.system import System
 from twin.solvers import cache
-from twin.solvers.exact.samples import sample_run
+from twin.solvers.exact.numpy_loop import _uniform_step
+from twin.solvers.exact.samples import peak_run, sample_run
 from twin.solvers.exact.solver import ExactSolver, RawResult
 from twin.solvers.integrate import (
     SimulationResult,
@@ -42,7 +51,7 @@ from twin.solvers.integrate import (
     result_from_raw,
     solve,
 )
-from twin.sweep.metrics import MetricContext, pinion_acceleration
+from twin.sweep.metrics import MetricContext, clunk_clearance, pinion_acceleration
 
 FloatArray = NDArray[np.float64]
 
@@ -75,12 +84,7 @@ def run_case(system: System, setup: ExperimentSetup, dt_s: float, coarse_dt_s: f
     inp = setup.to_inputs()
     assert inp.state0 is not None
     duration = setup.duration_s
-    fine = output_grid(duration, dt_s)
-    m = max(1, round(coarse_dt_s / dt_s))
-    idx = np.arange(0, fine.size, m)
-    if idx[-1] != fine.size - 1:
-        idx = np.append(idx, fine.size - 1)
-    coarse_t = fine[idx]
+    coarse_t = _coarse_grid(duration, dt_s, coarse_dt_s)
     raw = solver.run(inp.theta0_rad, inp.omega0_rad_per_s, inp.state0, inp.schedule_t_s,
                      inp.schedule_torque_nm, coarse_t, duration)
     peak = dt_s if peak_dt_s is None else peak_dt_s
@@ -110,6 +114,66 @@ def run_case(system: System, setup: ExperimentSetup, dt_s: float, coarse_dt_s: f
     merged = RawResult(np.concatenate(th, axis=1)[:, first], np.concatenate(om, axis=1)[:, first],
                        raw.state_t_s, raw.states, raw.events, raw.wall_s)
     return result_from_raw(system, "exact", t_u, merged)
+
+
+def _coarse_grid(duration_s: float, dt_s: float, coarse_dt_s: float) -> FloatArray:
+    """Every m-th time of the fine grid and its last one (m = coarse_dt_s / dt_s)."""
+    fine = output_grid(duration_s, dt_s)
+    m = max(1, round(coarse_dt_s / dt_s))
+    idx = np.arange(0, fine.size, m)
+    if idx[-1] != fine.size - 1:
+        idx = np.append(idx, fine.size - 1)
+    out: FloatArray = fine[idx]
+    return out
+
+
+# Metrics kernel_metrics computes from the kernel's arrays (contact_energy: exactly 0 where it
+# applies, as there is no contact damping); the others need the SimulationResult.
+KERNEL_METRICS = ("impacts", "peak_closing_speed", "first_separation", "peak_twist",
+                  "peak_pinion_acceleration", "contact_energy")
+
+
+def kernel_metrics(system: System, setup: ExperimentSetup, dt_s: float,
+                   coarse_dt_s: float | None, ctx: MetricContext, metrics: tuple[str, ...]
+                   ) -> dict[str, tuple[float, ...]] | None:
+    """The values of ``metrics`` (all in :data:`KERNEL_METRICS`) from one compiled call (module
+    doc), keyed by metric name; None where that path does not apply (the caller then uses
+    :func:`run_case`)."""
+    if coarse_dt_s is None or coarse_dt_s <= dt_s or not set(metrics) <= set(KERNEL_METRICS):
+        return None
+    solver, _ = cache.cached_solver(system)
+    if not coarse_applies(system, solver):
+        return None
+    inp = setup.to_inputs()
+    assert inp.state0 is not None
+    n = system.n_dof
+    out_c = np.zeros((len(system.channels) + 1, 2 * n))
+    out_d = np.zeros_like(out_c)
+    for k, ch in enumerate(system.channels):
+        np.add.at(out_c[k], list(ch.dofs), ch.coefficients)
+    pinion = ctx.pinion_dof in system.dof_names
+    if pinion:  # its acceleration: the time derivative of its speed
+        out_d[-1, n + system.dof(ctx.pinion_dof)] = 1.0
+    t = _coarse_grid(setup.duration_s, dt_s, coarse_dt_s)
+    got = peak_run(solver, inp.theta0_rad, inp.omega0_rad_per_s, inp.state0, inp.schedule_t_s,
+                   inp.schedule_torque_nm, t, _uniform_step(t), setup.duration_s, out_c, out_d)
+    if got is None:
+        return None
+    counts = np.array([c.counts_impacts for c in system.clearances], dtype=bool)
+    hit = (got.event_new_side != 0) & counts[got.event_clearance]
+    speed = np.abs(got.event_rel_velocity_m_per_s[hit])
+    names = [c.name for c in system.clearances]
+    clunk = names.index(clunk_clearance(system, ctx.clunk_clearance))
+    sep = got.event_t_s[(got.event_new_side == 0) & (got.event_clearance == clunk)]
+    values = {
+        "impacts": (float(np.count_nonzero(speed >= ctx.threshold_m_per_s)),),
+        "peak_closing_speed": (float(speed.max()) if speed.size else 0.0,),
+        "first_separation": (1.0, float(sep[0])) if sep.size else (0.0, float("nan")),
+        "peak_twist": tuple(float(p) for p in got.peaks[:-1]),
+        "peak_pinion_acceleration": (float(got.peaks[-1]) if pinion else float("nan"),),
+        "contact_energy": (0.0,),
+    }
+    return {m: values[m] for m in metrics}
 
 
 def _bare(system: System, t: FloatArray, raw: RawResult) -> SimulationResult:

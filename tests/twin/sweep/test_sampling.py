@@ -15,8 +15,8 @@ from twin.solvers import cache
 from twin.solvers.exact.samples import sample_run
 from twin.solvers.integrate import SimulationResult, solve
 from twin.sweep.apply import apply_scales
-from twin.sweep.metrics import METRICS, MetricContext
-from twin.sweep.sampling import run_case
+from twin.sweep.metrics import METRICS, MetricContext, pinion_acceleration
+from twin.sweep.sampling import kernel_metrics, run_case
 
 PEAK_DT_S = 2e-5
 COARSE_DT_S = 0.01
@@ -44,6 +44,7 @@ def runs(request: pytest.FixtureRequest) -> dict[str, Any]:
         "fast": run_case(system, setup, 5e-4, COARSE_DT_S, ctx, PEAK_DT_S),
         "events_only": run_case(system, setup, 5e-4, COARSE_DT_S, ctx, PEAK_DT_S,
                                 metrics=EVENTS),
+        "kernel": kernel_metrics(system, setup, 5e-4, COARSE_DT_S, ctx, (*EVENTS, *PEAKS)),
     }
 
 
@@ -135,3 +136,37 @@ def test_a_kernel_only_run_samples_what_the_solver_samples() -> None:
     assert got is not None
     np.testing.assert_array_equal(got[0], want.theta_rad)  # the same kernel call, bit for bit
     np.testing.assert_array_equal(got[1], want.omega_rad_per_s)
+
+
+def test_the_kernel_modes_event_metrics_are_the_coarse_runs(runs: dict[str, Any]) -> None:
+    got = runs["kernel"]
+    assert got is not None
+    # the same kernel call on the same coarse grid as run_case's: the same events, bit for bit
+    want = _metrics(runs["fast"], runs["ctx"])
+    for name in EVENTS:
+        np.testing.assert_array_equal(np.array(got[name]), want[name])
+
+
+def _curvature_gap(y: np.ndarray) -> float:
+    """How far a grid's maximum of |y| may lie below the continuous one: max|y''| dt^2 / 8,
+    y'' dt^2 read as the samples' second difference (x1.5: that underestimates it by at most
+    (w dt)^2 / 12 at w dt <= 1)."""
+    return 1.5 * float(np.abs(np.diff(y, 2)).max()) / 8.0
+
+
+def test_the_kernel_modes_peaks_are_the_continuous_peaks(runs: dict[str, Any]) -> None:
+    """The closed-form peaks are never below the fine grid's maxima (up to round-off, and for
+    the acceleration spikes the impacts' time shifts bounded as above) and above them by at
+    most the fine grid's curvature gap."""
+    got, ref, ctx = runs["kernel"], runs["ref"], runs["ctx"]
+    assert got is not None
+    want = _metrics(ref, ctx)
+    for k, ch in enumerate(ctx.system.channels):
+        y = ref.channels[ch.name]
+        assert got["peak_twist"][k] >= want["peak_twist"][k] * (1 - 1e-9)
+        assert got["peak_twist"][k] <= want["peak_twist"][k] * (1 + 1e-9) + _curvature_gap(y)
+    acc = pinion_acceleration(ref, ctx)
+    assert acc is not None
+    peak = want["peak_pinion_acceleration"][0]
+    assert got["peak_pinion_acceleration"][0] >= peak * (1 - 1e-4)
+    assert got["peak_pinion_acceleration"][0] <= peak * (1 + 1e-4) + _curvature_gap(acc)
