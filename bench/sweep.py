@@ -75,7 +75,9 @@ def _per_case(cases: list[Case]) -> None:
     events = ("impacts", "peak_closing_speed", "first_separation")
     configs = {
         "0.5 ms grid, all metrics": SweepConfig("mass-release-2", dt_s=DT_S, coarse_dt_s=None),
-        "coarse grid + peak windows, all metrics": SweepConfig("mass-release-2", dt_s=DT_S),
+        "coarse grid + peak windows, all metrics": SweepConfig("mass-release-2", dt_s=DT_S,
+                                                              kernel_peaks=False),
+        "kernel peaks mode, all metrics": SweepConfig("mass-release-2", dt_s=DT_S),
         "coarse grid, event metrics": SweepConfig("mass-release-2", dt_s=DT_S, metrics=events),
     }
     for cfg in configs.values():

@@ -162,9 +162,8 @@ METRICS: dict[str, Metric] = {
     "peak_twist": Metric(_twist_columns, _peak_twist, "peak |twist| per derived channel (rad)"),
     "peak_pinion_acceleration": Metric(_fixed("peak_pinion_acceleration_rad_per_s2"),
                                        _pinion_accel,
-                                       "peak |angular acceleration| of the pinion at the "
-                                       "samples (rad/s2; a sweep reads it on its 20 us peak "
-                                       "windows)"),
+                                       "peak |angular acceleration| of the pinion (rad/s2; "
+                                       "in a sweep the exact peak of the closed form)"),
     "contact_energy": Metric(_fixed("contact_energy_j"), _contact_energy,
                              "energy dissipated by contact damping (J; 0 without it)"),
 }

@@ -67,6 +67,9 @@ class SweepConfig:
     # (twin.sweep.sampling); None: one run on the dt_s grid, the peaks read on it.
     coarse_dt_s: float | None = 0.01
     peak_dt_s: float = 2e-5
+    # Where it applies, compute the metrics in the compiled kernel's peaks mode
+    # (twin.sweep.sampling.kernel_metrics: exact peaks, no windows); False: the windows above.
+    kernel_peaks: bool = True
 
     @property
     def driving(self) -> bool:
@@ -158,7 +161,7 @@ def _run_case(cfg: SweepConfig, src: ModelSource, values: dict[str, float],
         inputs = setup.to_inputs()
     ctx = MetricContext(system, inputs, cfg.threshold_m_per_s,
                         clunk_clearance=cfg.clunk_clearance)
-    fast = None if cfg.driving else kernel_metrics(
+    fast = None if cfg.driving or not cfg.kernel_peaks else kernel_metrics(
         system, setup, cfg.dt_s, cfg.coarse_dt_s, ctx,
         tuple(m for m in cfg.metrics if m != CLUNK_MASS))
     if fast is None and not cfg.driving:

@@ -147,12 +147,15 @@ def kernel_metrics(system: System, setup: ExperimentSetup, dt_s: float,
     inp = setup.to_inputs()
     assert inp.state0 is not None
     n = system.n_dof
-    out_c = np.zeros((len(system.channels) + 1, 2 * n))
+    # the requested peaks' output rows: twist channels, then the pinion acceleration (the time
+    # derivative of its speed)
+    twist = system.channels if "peak_twist" in metrics else ()
+    pinion = ctx.pinion_dof in system.dof_names and "peak_pinion_acceleration" in metrics
+    out_c = np.zeros((len(twist) + pinion, 2 * n))
     out_d = np.zeros_like(out_c)
-    for k, ch in enumerate(system.channels):
+    for k, ch in enumerate(twist):
         np.add.at(out_c[k], list(ch.dofs), ch.coefficients)
-    pinion = ctx.pinion_dof in system.dof_names
-    if pinion:  # its acceleration: the time derivative of its speed
+    if pinion:
         out_d[-1, n + system.dof(ctx.pinion_dof)] = 1.0
     t = _coarse_grid(setup.duration_s, dt_s, coarse_dt_s)
     got = peak_run(solver, inp.theta0_rad, inp.omega0_rad_per_s, inp.state0, inp.schedule_t_s,
@@ -169,7 +172,7 @@ def kernel_metrics(system: System, setup: ExperimentSetup, dt_s: float,
         "impacts": (float(np.count_nonzero(speed >= ctx.threshold_m_per_s)),),
         "peak_closing_speed": (float(speed.max()) if speed.size else 0.0,),
         "first_separation": (1.0, float(sep[0])) if sep.size else (0.0, float("nan")),
-        "peak_twist": tuple(float(p) for p in got.peaks[:-1]),
+        "peak_twist": tuple(float(p) for p in got.peaks[:len(twist)]),
         "peak_pinion_acceleration": (float(got.peaks[-1]) if pinion else float("nan"),),
         "contact_energy": (0.0,),
     }

@@ -100,14 +100,7 @@ def peak_run(solver: ExactSolver, theta0: FloatArray, omega0: FloatArray, state0
     m = int(info[0])
     fn, reg = ev_fn[:m], ev_reg[:m]
     clear = tables.ev_clear[reg, fn]
-    new_side = _sides(solver)[tables.trans[reg, fn], clear]
+    sides = np.array(solver._states, dtype=np.int64).reshape(len(solver._states), -1)
+    new_side = sides[tables.trans[reg, fn], clear]
     return PeakRun(ev_t[:m].copy(), clear, new_side, ev_vel[:m].copy(), peaks)
 
-
-def _sides(solver: ExactSolver) -> NDArray[np.int64]:
-    """Contact side of each clearance in each tabulated regime, shape (n_regimes, n_clear)."""
-    got = getattr(solver, "_peak_sides", None)
-    if got is None:
-        got = np.array(solver._states, dtype=np.int64).reshape(len(solver._states), -1)
-        solver._peak_sides = got  # type: ignore[attr-defined]
-    return got  # type: ignore[no-any-return]
