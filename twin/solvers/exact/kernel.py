@@ -496,7 +496,7 @@ def run_loop(
 
 # --- peaks mode: the sweep's metrics without samples or Python event records ----------------
 
-_PEAK_STEP_RAD = 0.5  # sub-sampling step of a peak search, in radians of its dominant mode
+_PEAK_STEP_RAD = 1.0  # sub-sampling step of a peak search, in radians of its dominant mode
 _PEAK_MAX_SAMPLES = 4096  # per output and segment
 _NEWTON_ITERS = 40
 
@@ -540,11 +540,26 @@ def _segment_peak(nh: int, lam: np.ndarray, amp: np.ndarray, p0: float, p1: floa
         zs[j] = np.exp(lam[j] * h)
     y_a, yp_a, _ = _peak_eval(nh, lam, amp, p0, p1, p2, 0.0)
     best = max(best, abs(y_a))
+    pb = abs(p0) + abs(p1) * span + abs(p2) * span * span
+    skip = False
     for j in range(nh):  # e[j] = amp_j exp(lam_j tau): by recursion, re-anchored
         e[j] = amp[j]
     for i in range(1, m + 1):
         tau_b = i * h
-        if i % _REANCHOR == 0 or i == m:
+        if (i - 1) % _REANCHOR == 0:
+            # A block of samples whose bound (the modes decayed to its start) cannot beat
+            # best is skipped: its end is re-anchored directly.
+            bound = pb
+            for j in range(nh):
+                lr = lam[j].real
+                bound += abs(amp[j]) * math.exp(max(lr * (tau_b - h), lr * span))
+            skip = bound <= best
+        if skip:
+            if i % _REANCHOR != 0 and i != m:
+                continue
+            for j in range(nh):
+                e[j] = amp[j] * np.exp(lam[j] * tau_b)
+        elif i % _REANCHOR == 0 or i == m:
             for j in range(nh):
                 e[j] = amp[j] * np.exp(lam[j] * tau_b)
         else:
@@ -556,7 +571,7 @@ def _segment_peak(nh: int, lam: np.ndarray, amp: np.ndarray, p0: float, p1: floa
             y_b += e[j].real
             yp_b += (e[j] * lam[j]).real
         best = max(best, abs(y_b))
-        if yp_a * yp_b < 0.0 and max(abs(y_a), abs(y_b)) + curv * h * h / 8.0 > best:
+        if not skip and yp_a * yp_b < 0.0 and max(abs(y_a), abs(y_b)) + curv * h * h / 8.0 > best:
             lo, hi = tau_b - h, tau_b
             g_lo = yp_a
             tau = lo - yp_a * h / (yp_b - yp_a)  # secant start
