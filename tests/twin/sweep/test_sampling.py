@@ -16,7 +16,9 @@ from twin.solvers.exact.samples import sample_run
 from twin.solvers.integrate import SimulationResult, solve
 from twin.sweep.apply import apply_scales
 from twin.sweep.metrics import METRICS, MetricContext, pinion_acceleration
+from twin.sweep.runner import ChunkTask, SweepConfig, columns, run_chunk
 from twin.sweep.sampling import kernel_metrics, run_case
+from twin.sweep.spec import Case
 
 PEAK_DT_S = 2e-5
 COARSE_DT_S = 0.01
@@ -170,3 +172,25 @@ def test_the_kernel_modes_peaks_are_the_continuous_peaks(runs: dict[str, Any]) -
     peak = want["peak_pinion_acceleration"][0]
     assert got["peak_pinion_acceleration"][0] >= peak * (1 - 1e-4)
     assert got["peak_pinion_acceleration"][0] <= peak * (1 + 1e-4) + _curvature_gap(acc)
+
+
+def test_a_sweep_row_from_the_kernel_mode_has_the_windowed_rows_columns() -> None:
+    cases = (Case(0, (("mass_kg", 15.0),)), Case(1, (("mass_kg", 27.0),)))
+    fast_cfg = SweepConfig("mass-release-2")
+    slow_cfg = SweepConfig("mass-release-2", kernel_peaks=False)
+    assert columns(fast_cfg) == columns(slow_cfg)
+    cols = columns(fast_cfg)
+    for fast, slow in zip(run_chunk(ChunkTask(fast_cfg, cases)),
+                          run_chunk(ChunkTask(slow_cfg, cases)), strict=True):
+        assert fast.error == slow.error == ""
+        got, want = dict(zip(cols, fast.metrics, strict=True)), dict(
+            zip(cols, slow.metrics, strict=True))
+        for name in ("impacts", "peak_closing_speed_m_per_s", "clunk", "first_separation_t_s",
+                     "contact_energy_j"):
+            np.testing.assert_array_equal(got[name], want[name])  # the same coarse-grid events
+        # peaks: a 20 us grid's maxima lie below the continuous peak, by at most (w dt)^2 / 8
+        # of it at the contact frequency w ~ 1e4 rad/s (0.5 %; x10 margin)
+        for name in cols:
+            if name.startswith("peak_") and name != "peak_closing_speed_m_per_s":
+                assert got[name] >= want[name] * (1 - 1e-4)
+                assert got[name] <= want[name] * 1.05
