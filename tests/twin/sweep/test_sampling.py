@@ -15,8 +15,10 @@ from twin.solvers import cache
 from twin.solvers.exact.samples import sample_run
 from twin.solvers.integrate import SimulationResult, solve
 from twin.sweep.apply import apply_scales
-from twin.sweep.metrics import METRICS, MetricContext
-from twin.sweep.sampling import run_case
+from twin.sweep.metrics import METRICS, MetricContext, pinion_acceleration
+from twin.sweep.runner import ChunkTask, SweepConfig, columns, run_chunk
+from twin.sweep.sampling import kernel_metrics, run_case
+from twin.sweep.spec import Case
 
 PEAK_DT_S = 2e-5
 COARSE_DT_S = 0.01
@@ -44,6 +46,7 @@ def runs(request: pytest.FixtureRequest) -> dict[str, Any]:
         "fast": run_case(system, setup, 5e-4, COARSE_DT_S, ctx, PEAK_DT_S),
         "events_only": run_case(system, setup, 5e-4, COARSE_DT_S, ctx, PEAK_DT_S,
                                 metrics=EVENTS),
+        "kernel": kernel_metrics(system, setup, 5e-4, COARSE_DT_S, ctx, (*EVENTS, *PEAKS)),
     }
 
 
@@ -135,3 +138,59 @@ def test_a_kernel_only_run_samples_what_the_solver_samples() -> None:
     assert got is not None
     np.testing.assert_array_equal(got[0], want.theta_rad)  # the same kernel call, bit for bit
     np.testing.assert_array_equal(got[1], want.omega_rad_per_s)
+
+
+def test_the_kernel_modes_event_metrics_are_the_coarse_runs(runs: dict[str, Any]) -> None:
+    got = runs["kernel"]
+    assert got is not None
+    # the same kernel call on the same coarse grid as run_case's: the same events, bit for bit
+    want = _metrics(runs["fast"], runs["ctx"])
+    for name in EVENTS:
+        np.testing.assert_array_equal(np.array(got[name]), want[name])
+
+
+def _curvature_gap(y: np.ndarray) -> float:
+    """How far a grid's maximum of |y| may lie below the continuous one: max|y''| dt^2 / 8,
+    y'' dt^2 read as the samples' second difference (x1.5: that underestimates it by at most
+    (w dt)^2 / 12 at w dt <= 1)."""
+    return 1.5 * float(np.abs(np.diff(y, 2)).max()) / 8.0
+
+
+def test_the_kernel_modes_peaks_are_the_continuous_peaks(runs: dict[str, Any]) -> None:
+    """The closed-form peaks are never below the fine grid's maxima (up to round-off, and for
+    the acceleration spikes the impacts' time shifts bounded as above) and above them by at
+    most the fine grid's curvature gap."""
+    got, ref, ctx = runs["kernel"], runs["ref"], runs["ctx"]
+    assert got is not None
+    want = _metrics(ref, ctx)
+    for k, ch in enumerate(ctx.system.channels):
+        y = ref.channels[ch.name]
+        assert got["peak_twist"][k] >= want["peak_twist"][k] * (1 - 1e-9)
+        assert got["peak_twist"][k] <= want["peak_twist"][k] * (1 + 1e-9) + _curvature_gap(y)
+    acc = pinion_acceleration(ref, ctx)
+    assert acc is not None
+    peak = want["peak_pinion_acceleration"][0]
+    assert got["peak_pinion_acceleration"][0] >= peak * (1 - 1e-4)
+    assert got["peak_pinion_acceleration"][0] <= peak * (1 + 1e-4) + _curvature_gap(acc)
+
+
+def test_a_sweep_row_from_the_kernel_mode_has_the_windowed_rows_columns() -> None:
+    cases = (Case(0, (("mass_kg", 15.0),)), Case(1, (("mass_kg", 27.0),)))
+    fast_cfg = SweepConfig("mass-release-2")
+    slow_cfg = SweepConfig("mass-release-2", kernel_peaks=False)
+    assert columns(fast_cfg) == columns(slow_cfg)
+    cols = columns(fast_cfg)
+    for fast, slow in zip(run_chunk(ChunkTask(fast_cfg, cases)),
+                          run_chunk(ChunkTask(slow_cfg, cases)), strict=True):
+        assert fast.error == slow.error == ""
+        got, want = dict(zip(cols, fast.metrics, strict=True)), dict(
+            zip(cols, slow.metrics, strict=True))
+        for name in ("impacts", "peak_closing_speed_m_per_s", "clunk", "first_separation_t_s",
+                     "contact_energy_j"):
+            np.testing.assert_array_equal(got[name], want[name])  # the same coarse-grid events
+        # peaks: a 20 us grid's maxima lie below the continuous peak, by at most (w dt)^2 / 8
+        # of it at the contact frequency w ~ 1e4 rad/s (0.5 %; x10 margin)
+        for name in cols:
+            if name.startswith("peak_") and name != "peak_closing_speed_m_per_s":
+                assert got[name] >= want[name] * (1 - 1e-4)
+                assert got[name] <= want[name] * 1.05
