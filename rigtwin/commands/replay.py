@@ -34,6 +34,7 @@ from twin.analysis.testrun import TWIST_CHANNELS, TestRun
 from twin.errors import TwinError
 
 if TYPE_CHECKING:
+    from twin.analysis.measured import TestWindow
     from twin.analysis.testsheet import TestFacts
     from twin.views.replay_files import ReplayRequest
 
@@ -218,8 +219,9 @@ def _pct(x: Any) -> str:
         else f"{100 * float(x):.2f} %"
 
 
-def request_from_args(args: argparse.Namespace, rec: Path) -> ReplayRequest:
-    """The typed replay of one recording that the options ask for."""
+def request_from_args(args: argparse.Namespace, rec: Path,
+                      test: TestWindow | None = None) -> ReplayRequest:
+    """The typed replay of one recording (or one of its tests) that the options ask for."""
     from twin.views.replay_files import ReplayRequest
 
     return ReplayRequest(
@@ -228,6 +230,7 @@ def request_from_args(args: argparse.Namespace, rec: Path) -> ReplayRequest:
         save_calibration=args.save_calibration, model=args.model, params=args.params,
         solver=args.solver, allow_gaps=args.allow_gaps, force=args.force, dbc=args.dbc,
         out_dir=args.out_dir, rig=args.rig, facts=facts_from_args(args), sheet=args.sheet,
+        test=test,
     )
 
 
@@ -277,18 +280,30 @@ def _series_row(summary: dict[str, Any]) -> str:
             f"{lash.get('final_drive', 0):>6}")
 
 
-def _replay_one(args: argparse.Namespace, rec: Path) -> dict[str, Path]:
-    """Replay one recording of the command line and print what it wrote."""
-    written = replay_and_print(request_from_args(args, rec), json_out=args.json,
+def _replay_one(args: argparse.Namespace, rec: Path, test: TestWindow | None,
+                series: bool) -> dict[str, Path]:
+    """Replay one recording of the command line (or one of its tests) and print what it
+    wrote."""
+    written = replay_and_print(request_from_args(args, rec, test), json_out=args.json,
                                quiet=args.quiet)
     if not args.quiet and not args.json:
         for kind, path in written.items():
             print(f"  {kind:<12}{path}")
         if "rrd" in written:
             print(f"open the dashboard: rerun {written['rrd']}")
-        if len(args.recordings) > 1:
+        if series:
             print()
     return written
+
+
+def _tests(args: argparse.Namespace, rec: Path) -> list[TestWindow | None]:
+    """The tests of one recording: each marked release when it holds more than one
+    (:func:`twin.analysis.measured.find_tests`), else the recording as one test (None)."""
+    from twin.analysis.measured import find_tests  # lazy: as the replay itself
+    from twin.analysis.rigfile import load_rig
+
+    tests = find_tests(rec, rig=load_rig(args.rig) if args.rig else None, dbc=args.dbc)
+    return list(tests) if len(tests) > 1 else [None]
 
 
 def _emit(text: str) -> None:
@@ -304,19 +319,39 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 usage=(UsageError,))
 
 
+def _explicit_paths(args: argparse.Namespace) -> bool:
+    """Output paths given that a series cannot use (said on stderr), or False."""
+    explicit = [name for name in ("rrd", "report", "write_sim")
+                if isinstance(getattr(args, name), Path)]
+    explicit += [name for name in ("summary", "save_calibration") if getattr(args, name)]
+    if explicit:
+        flags = ", ".join("--" + n.replace("_", "-") for n in explicit)
+        print(f"rigtwin replay: error: {flags} with a path needs a single test (with "
+              "several, outputs go beside each recording or into --out-dir)", file=sys.stderr)
+    return bool(explicit)
+
+
 def _run(args: argparse.Namespace) -> int:
     recordings: list[Path] = args.recordings
     if args.mass_kg is not None and len(args.mass_kg) > 2:
         raise UsageError("--mass-kg takes one value (both sides) or two (left right)")
-    if len(recordings) > 1:
-        explicit = [name for name in ("rrd", "report", "write_sim")
-                    if isinstance(getattr(args, name), Path)]
-        explicit += [name for name in ("summary", "save_calibration") if getattr(args, name)]
-        if explicit:
-            flags = ", ".join("--" + n.replace("_", "-") for n in explicit)
-            print(f"rigtwin replay: error: {flags} with a path needs a single recording "
-                  "(with several, outputs go beside each or into --out-dir)", file=sys.stderr)
-            return 2
+    if len(recordings) > 1 and _explicit_paths(args):
+        return 2
+    failed = 0
+    jobs: list[tuple[Path, TestWindow | None]] = []
+    for rec in recordings:  # a recording with several releases is several tests
+        try:
+            jobs += [(rec, t) for t in _tests(args, rec)]
+        except (DaqError, TwinError, OSError) as exc:
+            print(f"rigtwin replay: error: {exc}", file=sys.stderr)
+            failed += 1
+    if len(jobs) > 1 and _explicit_paths(args):
+        return 2
+    many = sorted({rec for rec, t in jobs if t is not None})
+    if args.write_sim is not None and many:
+        print(f"rigtwin replay: error: --write-sim copies the whole recording, and {many[0]} "
+              "holds several tests (one copy each would repeat it)", file=sys.stderr)
+        return 2
     if args.out_dir is not None:
         try:
             args.out_dir.mkdir(parents=True, exist_ok=True)
@@ -328,21 +363,21 @@ def _run(args: argparse.Namespace) -> int:
         print(f"rigtwin replay: error: --write-sim copies an MCAP recording, {logs[0]} is not "
               f"one; 'rigtwin import {logs[0]}' makes it one", file=sys.stderr)
         return 2
-    failed = 0
     rows: list[str] = []
-    series = len(recordings) > 1
+    series = len(jobs) > 1
     # a bar over a series only; one replay's text goes out above it, whole (tqdm clears and
     # redraws the bar around it)
-    with progress_bar("replay", total=len(recordings), unit="rec",
+    with progress_bar("replay", total=len(jobs), unit="test",
                       quiet=args.quiet or not series) as advance:
-        for rec in recordings:
+        for rec, test in jobs:
             text = io.StringIO()
             try:
                 with contextlib.redirect_stdout(text):
-                    written = _replay_one(args, rec)
-            except (DaqError, TwinError, OSError) as exc:  # the next recording still runs
+                    written = _replay_one(args, rec, test, series)
+            except (DaqError, TwinError, OSError) as exc:  # the next test still runs
                 _emit(text.getvalue())
-                print(f"rigtwin replay: error: {exc}", file=sys.stderr)
+                where = f" (test {test.index} of {rec})" if test is not None else ""
+                print(f"rigtwin replay: error: {exc}{where}", file=sys.stderr)
                 failed += 1
                 advance(1)
                 continue

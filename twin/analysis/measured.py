@@ -164,18 +164,22 @@ def _flat_metadata(records: dict[str, dict[str, str]]) -> dict[str, str]:
     return out
 
 
-def _magnet_edge_ns(status: SignalBlock) -> int | None:
-    """First time a magnet goes from holding (1) to released (0), or None."""
-    best: int | None = None
+def _magnet_edges_ns(status: SignalBlock) -> list[int]:
+    """Every time a magnet goes from holding (1) to released (0), sorted."""
+    out: list[int] = []
     for name in MAGNET_SIGNALS:
         v = status.values.get(name)
         if v is None:
             continue
         edge = np.flatnonzero((v[:-1] > 0.5) & (v[1:] <= 0.5))
-        if edge.size:
-            t = int(status.t_ns[edge[0] + 1])
-            best = t if best is None else min(best, t)
-    return best
+        out.extend(int(t) for t in status.t_ns[edge + 1])
+    return sorted(out)
+
+
+def _magnet_edge_ns(status: SignalBlock) -> int | None:
+    """First time a magnet goes from holding (1) to released (0), or None."""
+    edges = _magnet_edges_ns(status)
+    return edges[0] if edges else None
 
 
 def _raw_release_ns(path: Path, events: tuple[Event, ...],
@@ -237,7 +241,8 @@ ANALYSIS_POST_S = 10.0
 def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
                   post_s: float = ANALYSIS_POST_S, rig: RigDescription | None = None,
                   facts: TestFacts | None = None,
-                  dbc: str | Path | None = None) -> MeasuredTest:
+                  dbc: str | Path | None = None,
+                  release_ns: int | None = None) -> MeasuredTest:
     """Read a rig recording into a :class:`MeasuredTest`.
 
     Only the samples from ``pre_s`` before to ``post_s`` after the recorded release are read
@@ -252,6 +257,10 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
     release event and no magnet edge (a rig without a status message), the release is searched
     in the whole recording: the bar-accelerometer knock, else the strain step
     (:func:`coarse_release_ns`), then refined as usual.
+
+    ``release_ns`` picks one test of a recording holding several (:func:`find_tests`): its
+    recorded release instant, instead of the first one; the test id then comes from the last
+    RIG_STATUS before it ahead of the file's metadata (which names one test for the file).
 
     Raises
     ------
@@ -268,9 +277,15 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
             events = tuple(src.events())
             records = src.metadata()
             status = None
-            if not any(e.kind in ("release", "trigger") for e in events):
+            if release_ns is not None:
+                raw_ns, searched = int(release_ns), False
+                triggers = [e.t_ns for e in events if e.kind == "trigger" and e.t_ns <= raw_ns]
+                trigger_ns = triggers[-1] if triggers else None
+            elif not any(e.kind in ("release", "trigger") for e in events):
                 status = _read(src, rig, STATUS_MESSAGE).get(STATUS_MESSAGE)
-            if _has_release(events, status):
+            if release_ns is not None:
+                pass
+            elif _has_release(events, status):
                 raw_ns, trigger_ns = _raw_release_ns(p, events, status)
             else:
                 if facts.experiment == "rocking":
@@ -315,6 +330,8 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
                  (_meta_float(meta, "arm_length_m"), "metadata"), math.nan)
     if facts.test_id is not None:
         test_id, prov["test_id"] = facts.test_id, facts.source_of("test_id")
+    elif release_ns is not None and "test_id" in st:  # one of many: the file's id is not its
+        test_id, prov["test_id"] = str(int(st["test_id"])), STATUS_MESSAGE
     elif meta.get("test_id"):
         test_id, prov["test_id"] = meta["test_id"], "metadata"
     elif "test_id" in st:
@@ -342,6 +359,57 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
         release_estimates_ns=estimates, release_uncertainty_ns=rel.uncertainty_ns, gaps=gaps,
         provenance=prov,
     )
+
+
+#: recorded releases closer than this are one test (both magnets, a bouncing contact)
+SAME_RELEASE_S = 1.0
+
+
+@dataclass(frozen=True)
+class TestWindow:
+    """One test of a recording that holds several (:func:`find_tests`).
+
+    Attributes
+    ----------
+    index : 1-based, in time order
+    release_ns : the recorded release (``load_measured(..., release_ns=)``)
+    pre_s, post_s : the window read around it, clipped half-way to the neighbouring releases
+    """
+
+    index: int
+    release_ns: int
+    pre_s: float
+    post_s: float
+
+
+def find_tests(path: str | Path, *, rig: RigDescription | None = None,
+               dbc: str | Path | None = None, pre_s: float = ANALYSIS_PRE_S,
+               post_s: float = ANALYSIS_POST_S) -> tuple[TestWindow, ...]:
+    """Every test of a recording (a day of continuous rig logging holds many): each recorded
+    ``release`` event, else each magnet falling edge in the status message; releases within
+    :data:`SAME_RELEASE_S` of the first of a group are one test. Reads the events and the
+    status message only. Empty when the recording marks no release (:func:`load_measured`
+    then searches the data for the one test)."""
+    p = Path(path)
+    rig = rig or shipped_rig()
+    try:
+        with open_source(p, dbc=dbc if dbc is not None else rig.dbc_path) as src:
+            times = sorted(e.t_ns for e in src.events() if e.kind == "release")
+            if not times:
+                status = _read(src, rig, STATUS_MESSAGE).get(STATUS_MESSAGE)
+                times = _magnet_edges_ns(status) if status is not None else []
+    except RecordingError as exc:
+        raise MeasurementError(f"{p}: cannot read the recording: {exc}") from exc
+    releases: list[int] = []
+    for t in times:
+        if not releases or t - releases[-1] >= SAME_RELEASE_S * 1e9:
+            releases.append(t)
+    out = []
+    for k, r in enumerate(releases):
+        pre = pre_s if k == 0 else min(pre_s, (r - releases[k - 1]) / 2e9)
+        post = post_s if k == len(releases) - 1 else min(post_s, (releases[k + 1] - r) / 2e9)
+        out.append(TestWindow(k + 1, r, pre, post))
+    return tuple(out)
 
 
 def _read(src: Any, rig: RigDescription, canonical: str) -> dict[str, SignalBlock]:

@@ -21,7 +21,7 @@ import numpy as np
 
 from daq.outputs import check_output, claimed_output
 from twin.analysis.calibration import SensorMap, load_sensor_map
-from twin.analysis.measured import load_measured
+from twin.analysis.measured import TestWindow, load_measured
 from twin.analysis.replay import run_against_twin
 from twin.analysis.rigfile import load_rig
 from twin.analysis.testrun import TWIST_CHANNELS, TestRun
@@ -52,16 +52,25 @@ class ReplayRequest:
     rig: Path | None = None  # rig file; None: the shipped rig
     facts: TestFacts | None = None  # masses, arm, experiment given on the command line
     sheet: Path | None = None  # test sheet CSV with a row for the recording
+    #: one test of a recording holding several (twin.analysis.measured.find_tests): its
+    #: outputs are named ``REC.<index, 3 digits>.summary.json`` etc.
+    test: TestWindow | None = None
+
+    @property
+    def stem(self) -> str:
+        """What the default-named outputs start with: ``REC`` or ``REC.007``."""
+        rec = self.recording
+        return rec.stem if self.test is None else f"{rec.stem}.{self.test.index:03d}"
 
     def outputs(self) -> dict[str, Path]:
         """Every file this replay writes, by the option that names it."""
         rec = self.recording
         base = rec.parent if self.out_dir is None else Path(self.out_dir)
-        outs = {"summary": self.summary or base / (rec.stem + ".summary.json")}
+        outs = {"summary": self.summary or base / (self.stem + ".summary.json")}
         for what, value, suffix in (("--rrd", self.rrd, ".rrd"),
                                     ("--report", self.report, ".report.png"),
                                     ("--write-sim", self.write_sim, ".sim.mcap")):
-            path = _default_named(base, rec, value, suffix)
+            path = _default_named(base, self.stem, value, suffix)
             if path is not None:
                 outs[what] = path
         if self.save_calibration:
@@ -76,12 +85,12 @@ class ReplayResult:
     written: dict[str, Path]  # "summary", "calibration", "rrd", "report", "sim" -> path
 
 
-def _default_named(base: Path, rec: Path, value: Path | bool | None,
+def _default_named(base: Path, stem: str, value: Path | bool | None,
                    suffix: str) -> Path | None:
     if value is None or value is False:
         return None
     if value is True:
-        return base / (rec.stem + suffix)
+        return base / (stem + suffix)
     return value
 
 
@@ -159,7 +168,12 @@ def replay_to_files(request: ReplayRequest,
     facts = req.facts or TestFacts()
     if req.sheet is not None:  # the command line fills in over the sheet
         facts = facts.merged(load_sheet(req.sheet, rec))
-    measured = load_measured(rec, rig=rig, facts=facts, dbc=req.dbc)
+    if req.test is None:
+        measured = load_measured(rec, rig=rig, facts=facts, dbc=req.dbc)
+    else:
+        t = req.test
+        measured = load_measured(rec, rig=rig, facts=facts, dbc=req.dbc, pre_s=t.pre_s,
+                                 post_s=t.post_s, release_ns=t.release_ns)
     if measured.gaps:
         release_ns = measured.release_t_ns
         listed = "; ".join(g.format(release_ns) for g in measured.gaps[:3]) + \
@@ -177,6 +191,8 @@ def replay_to_files(request: ReplayRequest,
     written: dict[str, Path] = {}
     summary = _jsonable(run.summary())
     summary["gaps"] = [g.to_json() for g in measured.gaps]
+    if req.test is not None:
+        summary["test_index"] = req.test.index  # which of the recording's tests, from 1
     summary["replay_wall_s"] = time.perf_counter() - t0
 
     def claim(what: str) -> Any:
