@@ -41,6 +41,7 @@ class RecordingInfo:
     gaps: tuple[DataGap, ...] = ()
     damaged: tuple[ChunkDamage, ...] = ()
     verify_s: float = 0.0  # wall time of the CRC and decompression check of every chunk
+    verified: bool = True  # every chunk checked (False: only those read for the events)
     format_version: int = 1  # 1: JSON messages, 2: protobuf (daq.schema)
 
     @property
@@ -65,13 +66,19 @@ class RecordingInfo:
             "gaps": [g.to_json() for g in self.gaps],
             "damaged_chunks": [{"offset": d.offset, "start_ns": d.start_ns,
                                 "end_ns": d.end_ns, "reason": d.reason} for d in self.damaged],
-            "verify_s": self.verify_s, "format_version": self.format_version,
+            "verify_s": self.verify_s, "verified": self.verified,
+            "format_version": self.format_version,
         }
 
 
-def read_info(path: str | Path) -> RecordingInfo:
-    """Channels and counts from the summary; every chunk checked; drops, gaps, triggers from
-    the events (those in damaged chunks are lost and the damage is listed instead)."""
+def read_info(path: str | Path, *, verify: bool = True) -> RecordingInfo:
+    """Channels and counts from the summary; drops, gaps, triggers from the events (those in
+    damaged chunks are lost and the damage is listed instead).
+
+    ``verify`` CRC-checks and decompresses every chunk (seconds per hour of recording);
+    without it only the chunks holding events and the first and last ones are read (and
+    checked): ``damaged`` lists what those reads found, ``verified`` is False.
+    """
     with McapSource(path) as src:
         summary = src.summary
         stats = summary.statistics
@@ -85,11 +92,14 @@ def read_info(path: str | Path) -> RecordingInfo:
         except _READ_ERRORS as exc:
             raise RecordingError(f"{src.path}: corrupt attachment index: {_why(exc)}") from exc
         t0 = time.perf_counter()
-        damaged = src.verify()
+        damaged = src.verify() if verify else []
         verify_s = time.perf_counter() - t0
         events = list(src.events(skip_damaged=True)) if EVENTS_TOPIC in channels else []
         start, end = src.time_range_ns(skip_damaged=True)
         version = src.format_version
+        if not verify:  # what the reads above found (each chunk read is CRC-checked)
+            seen: dict[int, ChunkDamage] = {d.offset: d for d in src.damage}
+            damaged = sorted(seen.values(), key=lambda d: d.offset)
     kinds: dict[str, int] = {}
     triggers: list[int] = []
     counters: dict[str, dict[str, int]] = {k: {} for k in COUNTER_KINDS}
@@ -123,5 +133,6 @@ def read_info(path: str | Path) -> RecordingInfo:
         gaps=tuple(data_gaps(events)),
         damaged=tuple(damaged),
         verify_s=verify_s,
+        verified=verify,
         format_version=version,
     )

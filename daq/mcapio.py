@@ -462,6 +462,7 @@ class McapSource:
             except _ChunkError as exc:
                 if not skip_damaged:
                     raise self._damaged(exc.damage) from exc
+                self.damage.append(exc.damage)
                 continue
             if times:
                 t = min(times) if first else max(times)

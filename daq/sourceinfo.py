@@ -20,13 +20,14 @@ from daq.source import RecordingSource, data_gaps
 
 
 def recording_info(path: str | Path, *, dbc: str | Path | None = None,
-                   filters: CanFilters | None = None) -> RecordingInfo:
-    """The summary of ``path``, whatever its format (``dbc``/``filters``: logs only)."""
+                   filters: CanFilters | None = None, verify: bool = True) -> RecordingInfo:
+    """The summary of ``path``, whatever its format (``dbc``/``filters``: logs only;
+    ``verify``: MCAP only, :func:`daq.mcapio.read_info`)."""
     p = Path(path)
     with open_source(p, dbc=dbc, filters=filters) as src:
         if not isinstance(src, McapSource):
             return source_info(src)
-    return read_info(p)  # MCAP: its own summary section, every chunk checked
+    return read_info(p, verify=verify)  # MCAP: its own summary section
 
 
 def source_info(src: RecordingSource) -> RecordingInfo:

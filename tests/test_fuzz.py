@@ -335,7 +335,7 @@ def test_a_flipped_bit_in_any_chunk_is_reported_with_its_time_span(
     buf[pos] ^= 1 << data.draw(st.integers(0, 7))
     bad = tmp_path_factory.mktemp("flip") / "flipped.mcap"
     bad.write_bytes(bytes(buf))
-    rc, text = run_cli(["info", str(bad)])
+    rc, text = run_cli(["info", "--verify", str(bad)])
     if _same_records(recording.read_bytes()[a:b], bytes(buf[a:b])):
         # some bits of a zstd stream are unused: the flip changed no record, the file is intact
         assert rc == 0 and "all intact" in text, text

@@ -24,13 +24,17 @@ def build_parser() -> argparse.ArgumentParser:
         prog="rigtwin info",
         description="Summarise a rig recording: channels and message counts, duration, dropped "
                     "frames and other counter anomalies per message, gaps, trigger time(s), "
-                    "test metadata and attachments. Every chunk is CRC-checked and "
-                    "decompressed; exit 1 when one is damaged. A CAN log (.asc .blf .log .csv "
-                    ".trc .db .mf4) is decoded on the fly as 'rigtwin import' would.",
+                    "test metadata and attachments, from the MCAP summary section and the "
+                    "chunks holding events (each read chunk is CRC-checked); --verify checks "
+                    "every chunk. Exit 1 when a damaged chunk is found. A CAN log (.asc .blf "
+                    ".log .csv .trc .db .mf4) is decoded on the fly as 'rigtwin import' would.",
     )
     p.add_argument("file", type=Path, metavar="FILE", help="MCAP recording or CAN log")
     add_dbc_argument(p)
     add_filter_argument(p)
+    p.add_argument("--verify", action="store_true",
+                   help="CRC-check and decompress every chunk (about 5 s per hour of "
+                        "recording; default: only the chunks read for the summary)")
     p.add_argument("--json", action="store_true", help="machine-readable JSON on stdout")
     add_rig_argument(p)
     return p
@@ -48,7 +52,7 @@ def _run(args: argparse.Namespace) -> int:
     from daq.sourceinfo import recording_info
 
     info = recording_info(args.file, dbc=rig_dbc(args.rig, args.dbc),
-                          filters=parse_filters(args.can_filter))
+                          filters=parse_filters(args.can_filter), verify=args.verify)
     log = info.metadata.get(SOURCE_METADATA) if info.chunk_count == 0 else None
     rig = rig_lines(args.rig, info.channels) if args.rig is not None else None
     if args.json:
@@ -83,9 +87,13 @@ def _run(args: argparse.Namespace) -> int:
         print(f"source:    {log['source_format']} log, sha256 {log['source_sha256']}, decoded "
               f"with {log['dbc_file']}, times to {int(log['timestamp_resolution_ns']) // 1000} us")
     else:
-        print(f"chunks:    {info.chunk_count} checked (CRC and decompression) in "
-              f"{info.verify_s:.3f} s: " + (f"{len(info.damaged)} DAMAGED" if info.damaged
-                                             else "all intact"))
+        state = f"{len(info.damaged)} DAMAGED" if info.damaged else "all intact"
+        if info.verified:
+            print(f"chunks:    {info.chunk_count} checked (CRC and decompression) in "
+                  f"{info.verify_s:.3f} s: {state}")
+        else:
+            print(f"chunks:    {info.chunk_count}, those read checked: "
+                  + (state if info.damaged else "intact") + " (--verify checks every one)")
     for d in info.damaged:
         rel = "" if t0 is None else f" (+{(d.start_ns - t0) / 1e9:.3f} .. " \
             f"+{(d.end_ns - t0) / 1e9:.3f} s)"

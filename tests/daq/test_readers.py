@@ -160,7 +160,9 @@ def test_a_bit_flip_is_found_recover_marks_the_hole_and_replay_refuses_it(
     lo, hi = _flip_chunk(rec, flipped, 2)
     info = mcapio.read_info(flipped)
     assert [(d.start_ns, d.end_ns) for d in info.damaged] == [(lo, hi)]
-    assert cli.main(["info", str(flipped)]) == 1
+    assert cli.main(["info", str(flipped)]) == 0  # that chunk holds no event: not read
+    assert "--verify checks every one" in capsys.readouterr().out
+    assert cli.main(["info", "--verify", str(flipped)]) == 1
     out, err = capsys.readouterr()
     assert "1 DAMAGED" in out and "flip.mcap" in err and "recover" in err
     with pytest.raises(RecordingError, match=r"flip\.mcap: corrupt chunk.*\d\.\d{3} s\)"):
@@ -226,3 +228,15 @@ def test_foreign_and_empty_files_give_one_line_errors(
 def test_measured_window_error_names_the_file(tmp_path: Path) -> None:
     with pytest.raises(MeasurementError, match=r"foreign\.mcap"):
         load_measured(_foreign(tmp_path / "foreign.mcap"))
+
+
+def test_info_without_verify_reports_a_damaged_chunk_it_reads(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The first chunk is always read (the recording's start time): damage there is found
+    without --verify, and the JSON says the file was not checked whole."""
+    flipped = tmp_path / "flip0.mcap"
+    lo, hi = _flip_chunk(REPO / "recordings" / "mass-release-2.mcap", flipped, 0)
+    info = mcapio.read_info(flipped, verify=False)
+    assert not info.verified and [(d.start_ns, d.end_ns) for d in info.damaged] == [(lo, hi)]
+    assert cli.main(["info", str(flipped)]) == 1
+    assert "1 DAMAGED" in capsys.readouterr().out
