@@ -11,9 +11,10 @@ through :class:`daq.recorder.Recorder` (raw + decoded, format 2), through python
 - ``rigtwin replay`` of the MCAP and of the BLF in a subprocess: CPU seconds and peak RSS;
 - decoded-signal read speed: ``McapSource.signal_table`` (values/s over every signal of
   every message) against asammdf's ``extract_bus_logging`` + reading every signal of the MF4;
-- ``rigtwin info`` (``read_info``, which CRC-checks every chunk) of the 60 s file and of a
-  long one: ``--long-minutes`` of the generated stream of :mod:`bench.format` (default 60,
-  2 with ``--quick``), written through the Recorder, with a magnet release every 30 s.
+- ``rigtwin info`` (``read_info``; ``--verify`` CRC-checks every chunk) of the 60 s file and
+  of a long one: ``--long-minutes`` of the generated stream of :mod:`bench.format` (default
+  60, 2 with ``--quick``), written through the Recorder, with a magnet release every 30 s;
+  ``rigtwin replay`` of the long one replays every test (one summary each).
 
 The MF4 side: asammdf must NOT be installed in the project venv (python-can imports it on
 every ``import can`` when present: +0.3 s per process). Install it apart::
@@ -168,6 +169,13 @@ def replay(rec: Path, out: Path) -> tuple[float, float, int]:
     return cpu, rss, code
 
 
+def info_child(rec: Path, *, verify: bool) -> tuple[float, float, str, int]:
+    """``rigtwin info`` (``--verify``: every chunk checked) in a subprocess, imports included."""
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return timed_child([sys.executable, "-m", "rigtwin.cli", "info", str(rec),
+                        *(["--verify"] if verify else [])], env)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="2 min long file, no BLF replay")
@@ -224,22 +232,28 @@ def main() -> None:
         rows.append(("decoded-signal read speed", f"{vals / col_s / 1e6:.2f} M/s ({vals} values"
                      f", {col_s:.2f} s)", mf, ">= 5 M samples/s"))
         t0 = time.process_time()
-        read_info(v2)
-        rows.append(("rigtwin info, 60 s", f"{time.process_time() - t0:.2f} s", "", ""))
+        read_info(v2, verify=False)
+        t1 = time.process_time()
+        read_info(v2, verify=True)
+        rows.append(("rigtwin info (read_info), 60 s", f"{t1 - t0:.2f} s",
+                     f"--verify {time.process_time() - t1:.2f} s", ""))
         if minutes > 0:
             long = d / "long.mcap"
             ln, lcpu = record(long_stream(minutes), long)
-            t0 = time.process_time()
-            info = read_info(long)
-            info_s = time.process_time() - t0
-            rows.append((f"rigtwin info, {minutes:g} min", f"{info_s:.2f} s "
-                         f"({long.stat().st_size / 1e6:.0f} MB, {info.chunk_count} chunks)",
-                         f"recorded {ln} frames in {lcpu:.0f} s CPU", "<= 2 s (60 min)"))
-            cpu, rss, code = replay(long, d / "outl")
+            icpu, irss, _o, icode = info_child(long, verify=False)
+            vcpu, _r, _o, _c = info_child(long, verify=True)
+            info = read_info(long, verify=False)
+            rows.append((f"rigtwin info, {minutes:g} min", f"{icpu:.2f} s, {irss:.0f} MB "
+                         f"({long.stat().st_size / 1e6:.0f} MB, {info.chunk_count} chunks)"
+                         + ("" if icode == 0 else " (failed)"),
+                         f"--verify {vcpu:.2f} s; recorded {ln} frames in {lcpu:.0f} s CPU",
+                         "<= 2 s (60 min)"))
+            out = d / "outl"
+            cpu, rss, code = replay(long, out)
+            done = len(list(out.glob("long.*.summary.json")))
             rows.append((f"rigtwin replay, {minutes:g} min, {minutes * 2:g} tests",
                          f"{cpu:.2f} s, {rss:.0f} MB" + ("" if code == 0 else " (failed)"),
-                         "analyses the first release only (see docs/daq.md)",
-                         "<= 90 s, <= 300 MB (60 min)"))
+                         f"{done} test summaries written", "<= 90 s, <= 300 MB (60 min)"))
     heads = ("what", "format 2", "BLF / MF4", "target")
     widths = [max(len(r[i]) for r in [heads, *rows]) for i in range(4)]
     for r in [heads, *rows]:
