@@ -242,7 +242,8 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
                   post_s: float = ANALYSIS_POST_S, rig: RigDescription | None = None,
                   facts: TestFacts | None = None,
                   dbc: str | Path | None = None,
-                  release_ns: int | None = None) -> MeasuredTest:
+                  release_ns: int | None = None,
+                  events: tuple[Event, ...] | None = None) -> MeasuredTest:
     """Read a rig recording into a :class:`MeasuredTest`.
 
     Only the samples from ``pre_s`` before to ``post_s`` after the recorded release are read
@@ -261,6 +262,8 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
     ``release_ns`` picks one test of a recording holding several (:func:`find_tests`): its
     recorded release instant, instead of the first one; the test id then comes from the last
     RIG_STATUS before it ahead of the file's metadata (which names one test for the file).
+    ``events`` are the recording's events when the caller has read them already
+    (:attr:`TestWindow.events`): a long recording's events are then read once, not per test.
 
     Raises
     ------
@@ -274,7 +277,7 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
     searched = False
     try:
         with open_source(p, dbc=dbc if dbc is not None else rig.dbc_path) as src:
-            events = tuple(src.events())
+            events = tuple(src.events()) if events is None else events
             records = src.metadata()
             status = None
             if release_ns is not None:
@@ -374,12 +377,14 @@ class TestWindow:
     index : 1-based, in time order
     release_ns : the recorded release (``load_measured(..., release_ns=)``)
     pre_s, post_s : the window read around it, clipped half-way to the neighbouring releases
+    events : every event of the recording (one tuple shared by its tests, read once)
     """
 
     index: int
     release_ns: int
     pre_s: float
     post_s: float
+    events: tuple[Event, ...] = field(default=(), repr=False, compare=False)
 
 
 def find_tests(path: str | Path, *, rig: RigDescription | None = None,
@@ -394,7 +399,8 @@ def find_tests(path: str | Path, *, rig: RigDescription | None = None,
     rig = rig or shipped_rig()
     try:
         with open_source(p, dbc=dbc if dbc is not None else rig.dbc_path) as src:
-            times = sorted(e.t_ns for e in src.events() if e.kind == "release")
+            events = tuple(src.events())
+            times = sorted(e.t_ns for e in events if e.kind == "release")
             if not times:
                 status = _read(src, rig, STATUS_MESSAGE).get(STATUS_MESSAGE)
                 times = _magnet_edges_ns(status) if status is not None else []
@@ -408,7 +414,7 @@ def find_tests(path: str | Path, *, rig: RigDescription | None = None,
     for k, r in enumerate(releases):
         pre = pre_s if k == 0 else min(pre_s, (r - releases[k - 1]) / 2e9)
         post = post_s if k == len(releases) - 1 else min(post_s, (releases[k + 1] - r) / 2e9)
-        out.append(TestWindow(k + 1, r, pre, post))
+        out.append(TestWindow(k + 1, r, pre, post, events))
     return tuple(out)
 
 

@@ -173,7 +173,7 @@ def replay_to_files(request: ReplayRequest,
     else:
         t = req.test
         measured = load_measured(rec, rig=rig, facts=facts, dbc=req.dbc, pre_s=t.pre_s,
-                                 post_s=t.post_s, release_ns=t.release_ns)
+                                 post_s=t.post_s, release_ns=t.release_ns, events=t.events)
     if measured.gaps:
         release_ns = measured.release_t_ns
         listed = "; ".join(g.format(release_ns) for g in measured.gaps[:3]) + \
