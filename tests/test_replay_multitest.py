@@ -35,28 +35,38 @@ def _release_ns(k: int) -> int:
 
 
 @pytest.fixture(scope="module")
-def day(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def frames() -> list[can.Message]:
     db = cantools.database.load_file(str(DEFAULT_DBC))
     assert isinstance(db, cantools.database.can.Database)
     counters: dict[int, int] = {}
-    path = tmp_path_factory.mktemp("multitest") / "day.mcap"
+    out: list[can.Message] = []
+    for k, (name, test_id) in enumerate(TESTS):
+        em = RigEmulator(None, EmulatorConfig(name, seed=k, pre_s=PRE_S, post_s=POST_S,
+                                              test_id=test_id))
+        for f in em.schedule:
+            if f.t_s >= POST_S:  # the next test's first frame takes this instant
+                continue
+            msg = db.get_message_by_frame_id(f.arbitration_id)
+            v = dict(msg.decode(f.data, decode_choices=False))
+            n = counters.get(f.arbitration_id, int(v["counter"]))  # type: ignore[arg-type]
+            v["counter"] = n % 256
+            counters[f.arbitration_id] = n + 1
+            t_ns = T0_NS + round((k * LEN_S + PRE_S + f.t_s) * 1e9)
+            out.append(can.Message(timestamp=t_ns / 1e9, arbitration_id=f.arbitration_id,
+                                   data=msg.encode(v), is_extended_id=False, channel="can0"))
+    return out
+
+
+def _record(path: Path, frames: list[can.Message]) -> Path:
     with Recorder(path, fsync=False, sample_rates_hz=RATES) as rec:
-        for k, (name, test_id) in enumerate(TESTS):
-            em = RigEmulator(None, EmulatorConfig(name, seed=k, pre_s=PRE_S, post_s=POST_S,
-                                                  test_id=test_id))
-            for f in em.schedule:
-                if f.t_s >= POST_S:  # the next test's first frame takes this instant
-                    continue
-                msg = db.get_message_by_frame_id(f.arbitration_id)
-                v = dict(msg.decode(f.data, decode_choices=False))
-                n = counters.get(f.arbitration_id, int(v["counter"]))  # type: ignore[arg-type]
-                v["counter"] = n % 256
-                counters[f.arbitration_id] = n + 1
-                t_ns = T0_NS + round((k * LEN_S + PRE_S + f.t_s) * 1e9)
-                rec.on_frame(can.Message(timestamp=t_ns / 1e9, arbitration_id=f.arbitration_id,
-                                         data=msg.encode(v), is_extended_id=False,
-                                         channel="can0"))
+        for m in frames:
+            rec.on_frame(m)
     return path
+
+
+@pytest.fixture(scope="module")
+def day(tmp_path_factory: pytest.TempPathFactory, frames: list[can.Message]) -> Path:
+    return _record(tmp_path_factory.mktemp("multitest") / "day.mcap", frames)
 
 
 def test_every_release_is_one_test_with_its_own_window(day: Path) -> None:
@@ -101,3 +111,18 @@ def test_output_paths_and_write_sim_need_a_single_test(day: Path, tmp_path: Path
     assert main(["replay", str(day), "--summary", str(tmp_path / "s.json"), "-q"]) == 2
     assert main(["replay", str(day), "--write-sim", "--out-dir", str(tmp_path), "-q"]) == 2
     assert not list(tmp_path.iterdir())
+
+
+def test_without_status_every_knock_is_one_test(
+        tmp_path: Path, frames: list[can.Message]) -> None:
+    """A rig without a status message: no release events, no magnet edges; each test is
+    found from its bar-accelerometer knock, close enough for the refinement's search window
+    (25 ms before to 20 ms after the estimate, twin.analysis.release)."""
+    status_id = cantools.database.load_file(str(DEFAULT_DBC)).get_message_by_name(
+        "RIG_STATUS").frame_id  # type: ignore[union-attr]
+    rec = _record(tmp_path / "nostatus.mcap",
+                  [m for m in frames if m.arbitration_id != status_id])
+    tests = find_tests(rec)
+    assert len(tests) == len(TESTS)
+    for k, t in enumerate(tests):
+        assert -20e6 <= t.release_ns - _release_ns(k) <= 25e6

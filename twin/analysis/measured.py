@@ -28,9 +28,11 @@ from daq.mcapio import Event
 from daq.readers import open_source
 from daq.source import DataGap, SignalColumns, data_gaps, sample_table
 from twin.analysis.release import (
+    KNOCK_GROUP_S,
     STRAIN_SIGNAL_NAMES,
     coarse_release_ns,
     estimate_release,
+    knock_times_ns,
 )
 from twin.analysis.release import accel_onset_ns as accel_onset_ns  # re-exported
 from twin.analysis.release import refine_release as refine_release  # re-exported
@@ -391,10 +393,11 @@ def find_tests(path: str | Path, *, rig: RigDescription | None = None,
                dbc: str | Path | None = None, pre_s: float = ANALYSIS_PRE_S,
                post_s: float = ANALYSIS_POST_S) -> tuple[TestWindow, ...]:
     """Every test of a recording (a day of continuous rig logging holds many): each recorded
-    ``release`` event, else each magnet falling edge in the status message; releases within
-    :data:`SAME_RELEASE_S` of the first of a group are one test. Reads the events and the
-    status message only. Empty when the recording marks no release (:func:`load_measured`
-    then searches the data for the one test)."""
+    ``release`` event, else each magnet falling edge in the status message, else each
+    bar-accelerometer knock (:func:`twin.analysis.release.knock_times_ns`, a rig without
+    status); releases within :data:`SAME_RELEASE_S` of the first of a group are one test.
+    Reads the events, then the status or accelerometer messages only. Empty when none is
+    found (:func:`load_measured` then searches the data for the one test)."""
     p = Path(path)
     rig = rig or shipped_rig()
     try:
@@ -404,6 +407,8 @@ def find_tests(path: str | Path, *, rig: RigDescription | None = None,
             if not times:
                 status = _read(src, rig, STATUS_MESSAGE).get(STATUS_MESSAGE)
                 times = _magnet_edges_ns(status) if status is not None else []
+            if not times:
+                times = _knocks_ns(src, rig)
     except RecordingError as exc:
         raise MeasurementError(f"{p}: cannot read the recording: {exc}") from exc
     releases: list[int] = []
@@ -416,6 +421,31 @@ def find_tests(path: str | Path, *, rig: RigDescription | None = None,
         post = post_s if k == len(releases) - 1 else min(post_s, (releases[k + 1] - r) / 2e9)
         out.append(TestWindow(k + 1, r, pre, post, events))
     return tuple(out)
+
+
+#: the bar accelerometers are searched for knocks this much at a time (bounded memory)
+KNOCK_SLICE_S = 60.0
+
+
+def _knocks_ns(src: Any, rig: RigDescription) -> list[int]:
+    """Every release knock of the bar accelerometers (:func:`knock_times_ns`), read slice by
+    slice; slices overlap by a knock group so that no test is cut in two or counted twice."""
+    names = rig.messages(ACCEL_MESSAGE)
+    first, last = src.time_range_ns()
+    if not names or first is None or last is None:
+        return []
+    step, over = round(KNOCK_SLICE_S * 1e9), round(KNOCK_GROUP_S * 1e9)
+    out: list[int] = []
+    lo = first
+    while lo <= last:
+        table = src.signal_table(names, start_ns=max(first, lo - over), end_ns=lo + step)
+        block = rig.canonical_blocks(_table_blocks(table)).get(ACCEL_MESSAGE)
+        if block is not None:
+            # a knock found in the overlap belongs to the slice before; one after it is new
+            out += [t for t in knock_times_ns(block)
+                    if t >= lo and (not out or t - out[-1] >= over)]
+        lo += step
+    return out
 
 
 def _read(src: Any, rig: RigDescription, canonical: str) -> dict[str, SignalBlock]:

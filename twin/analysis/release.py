@@ -242,6 +242,41 @@ def refine_release(blocks: dict[str, SignalBlock], raw_ns: int, *,
     return r.t_ns, r.method, r.estimates_ns
 
 
+#: a bar-accelerometer step (m/s^2 in one sample) below this is no knock (coarse_release_ns)
+KNOCK_MIN_STEP = 20.0
+#: a test's own lash impacts and ringing follow its knock within this; tests are further apart
+KNOCK_GROUP_S = 3.0
+
+
+def knock_times_ns(block: SignalBlock, signals: Iterable[str] = BAR_ACCEL_SIGNALS,
+                   group_s: float = KNOCK_GROUP_S) -> list[int]:
+    """Every release knock in a bar-accelerometer block holding many tests: steps of at least
+    :data:`KNOCK_MIN_STEP` start a test, whose steps within ``group_s`` are its own (impacts,
+    ringing); each test's knock is its first step of at least half its largest, as
+    :func:`coarse_release_ns` takes for one test. Sorted sample times."""
+    t = block.t_ns
+    steps = np.zeros(max(t.size - 1, 0))
+    for name in signals:
+        v = block.values.get(name)
+        if v is not None and v.size > 1:
+            d = np.abs(np.diff(v))
+            d[~np.isfinite(d)] = 0.0
+            steps = np.maximum(steps, d)
+    cand = np.flatnonzero(steps >= KNOCK_MIN_STEP)
+    out: list[int] = []
+    k = 0
+    group_ns = round(group_s * 1e9)
+    while k < cand.size:
+        t0 = t[cand[k] + 1]
+        end = int(np.searchsorted(t[cand + 1], t0 + group_ns, side="left"))
+        members = cand[k:end]
+        peak = float(steps[members].max())
+        first = members[np.flatnonzero(steps[members] >= 0.5 * peak)[0]]
+        out.append(int(t[first + 1]))
+        k = end
+    return out
+
+
 def coarse_release_ns(path: Path, accel: dict[str, SignalBlock],
                       strain: dict[str, SignalBlock]) -> int:
     """Where the release is in a recording with no release mark: the first bar-accelerometer
@@ -264,7 +299,7 @@ def coarse_release_ns(path: Path, accel: dict[str, SignalBlock],
             d = np.abs(np.diff(v))
             d[~np.isfinite(d)] = 0.0
             peak = float(d.max(initial=0.0))
-            if peak < 20.0:  # no knock (m/s^2 in one sample): see accel_onset_ns
+            if peak < KNOCK_MIN_STEP:  # no knock: see accel_onset_ns
                 continue
             k = int(np.flatnonzero(d >= 0.5 * peak)[0]) + 1
             best = int(acc.t_ns[k]) if best is None else min(best, int(acc.t_ns[k]))
