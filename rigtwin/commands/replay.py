@@ -326,8 +326,9 @@ def _explicit_paths(args: argparse.Namespace) -> bool:
     explicit += [name for name in ("summary", "save_calibration") if getattr(args, name)]
     if explicit:
         flags = ", ".join("--" + n.replace("_", "-") for n in explicit)
-        print(f"rigtwin replay: error: {flags} with a path needs a single test (with "
-              "several, outputs go beside each recording or into --out-dir)", file=sys.stderr)
+        print(f"rigtwin replay: error: {flags} with a path needs a single recording of a single "
+              "test (with several, outputs go beside each recording or into --out-dir)",
+              file=sys.stderr)
     return bool(explicit)
 
 
