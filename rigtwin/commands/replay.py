@@ -49,12 +49,16 @@ outputs (beside the recording, or in --out-dir, unless a path is given):
   REC.report.png     --report: overlays, gaps, per-cycle frequency and damping
   REC.sim.mcap       --write-sim: the recording plus /twin/* channels (Foxglove plots them)
 An existing output is refused (before the run) unless --force; an input never is written over.
+A recording holding several tests (several release events or magnet falling edges, or without
+status several accelerometer knocks: a day of logging) replays each in its own window:
+REC.001.summary.json, REC.002.summary.json, ... (index in time order; 'test_index' inside).
 
 examples:
   rigtwin replay recordings/mass-release-2.mcap --rrd --report
   rigtwin replay rec.mcap --calibration gauges.toml --write-sim out.mcap
   rigtwin replay rec.mcap --save-calibration gauges.toml   # keep the load-step gains
   rigtwin replay drops/*.mcap --report                       # a series of tests, one table
+  rigtwin replay day.mcap --out-dir results/                 # every test of a day's logging
   rigtwin replay /data/rec.mcap --rrd --out-dir .            # outputs in the current directory
   rigtwin replay test.blf --dbc amps.dbc --report            # a CAN log, decoded on the fly
   rigtwin replay drop.mcap --rig myrig.toml --mass-kg 20 --arm-m 0.6 --experiment mass-release-2

@@ -246,14 +246,17 @@ def refine_release(blocks: dict[str, SignalBlock], raw_ns: int, *,
 KNOCK_MIN_STEP = 20.0
 #: a test's own lash impacts and ringing follow its knock within this; tests are further apart
 KNOCK_GROUP_S = 3.0
+#: ... and after it, as long as its steps come less than this apart (a bar rings on)
+KNOCK_QUIET_S = 1.0
 
 
 def knock_times_ns(block: SignalBlock, signals: Iterable[str] = BAR_ACCEL_SIGNALS,
                    group_s: float = KNOCK_GROUP_S) -> list[int]:
     """Every release knock in a bar-accelerometer block holding many tests: steps of at least
-    :data:`KNOCK_MIN_STEP` start a test, whose steps within ``group_s`` are its own (impacts,
-    ringing); each test's knock is its first step of at least half its largest, as
-    :func:`coarse_release_ns` takes for one test. Sorted sample times."""
+    :data:`KNOCK_MIN_STEP` start a test, whose steps within ``group_s`` of its start, or less
+    than :data:`KNOCK_QUIET_S` after the one before, are its own (impacts, ringing); each
+    test's knock is its first step of at least half its largest, as :func:`coarse_release_ns`
+    takes for one test. Sorted sample times."""
     t = block.t_ns
     steps = np.zeros(max(t.size - 1, 0))
     for name in signals:
@@ -263,17 +266,20 @@ def knock_times_ns(block: SignalBlock, signals: Iterable[str] = BAR_ACCEL_SIGNAL
             d[~np.isfinite(d)] = 0.0
             steps = np.maximum(steps, d)
     cand = np.flatnonzero(steps >= KNOCK_MIN_STEP)
+    t_c = t[cand + 1]
+    group_ns, quiet_ns = round(group_s * 1e9), round(KNOCK_QUIET_S * 1e9)
+    starts = [0]
+    for i in range(1, cand.size):  # a release comes from rest: ringing steps chain on
+        if t_c[i] - t_c[starts[-1]] >= group_ns and t_c[i] - t_c[i - 1] >= quiet_ns:
+            starts.append(i)
     out: list[int] = []
-    k = 0
-    group_ns = round(group_s * 1e9)
-    while k < cand.size:
-        t0 = t[cand[k] + 1]
-        end = int(np.searchsorted(t[cand + 1], t0 + group_ns, side="left"))
-        members = cand[k:end]
+    for a, b in zip(starts, [*starts[1:], cand.size], strict=True):
+        if a >= cand.size:
+            break
+        members = cand[a:b]
         peak = float(steps[members].max())
         first = members[np.flatnonzero(steps[members] >= 0.5 * peak)[0]]
         out.append(int(t[first + 1]))
-        k = end
     return out
 
 
