@@ -394,21 +394,23 @@ def find_tests(path: str | Path, *, rig: RigDescription | None = None,
                post_s: float = ANALYSIS_POST_S) -> tuple[TestWindow, ...]:
     """Every test of a recording (a day of continuous rig logging holds many): each recorded
     ``release`` event, else each magnet falling edge in the status message, else each
-    bar-accelerometer knock (:func:`twin.analysis.release.knock_times_ns`, a rig without
-    status); releases within :data:`SAME_RELEASE_S` of the first of a group are one test.
-    Reads the events, then the status or accelerometer messages only. Empty when none is
-    found (:func:`load_measured` then searches the data for the one test)."""
+    bar-accelerometer knock when there is no status message and no trigger event
+    (:func:`twin.analysis.release.knock_times_ns`, a rig without status); releases within
+    :data:`SAME_RELEASE_S` of the first of a group are one test. Reads the events, then the
+    status or accelerometer messages only. Empty when none is found (:func:`load_measured`
+    then searches the data for the one test)."""
     p = Path(path)
     rig = rig or shipped_rig()
     try:
         with open_source(p, dbc=dbc if dbc is not None else rig.dbc_path) as src:
             events = tuple(src.events())
             times = sorted(e.t_ns for e in events if e.kind == "release")
+            status = None
             if not times:
                 status = _read(src, rig, STATUS_MESSAGE).get(STATUS_MESSAGE)
                 times = _magnet_edges_ns(status) if status is not None else []
-            if not times:
-                times = _knocks_ns(src, rig)
+            if not times and status is None and not any(e.kind == "trigger" for e in events):
+                times = _knocks_ns(src, rig)  # a rig without status (a rocking test has one)
     except RecordingError as exc:
         raise MeasurementError(f"{p}: cannot read the recording: {exc}") from exc
     releases: list[int] = []
