@@ -409,7 +409,8 @@ def find_tests(path: str | Path, *, rig: RigDescription | None = None,
             if not times:
                 status = _read(src, rig, STATUS_MESSAGE).get(STATUS_MESSAGE)
                 times = _magnet_edges_ns(status) if status is not None else []
-            if not times and status is None and not any(e.kind == "trigger" for e in events):
+            no_status = status is None or status.t_ns.size == 0
+            if not times and no_status and not any(e.kind == "trigger" for e in events):
                 times = _knocks_ns(src, rig)  # a rig without status (a rocking test has one)
     except RecordingError as exc:
         raise MeasurementError(f"{p}: cannot read the recording: {exc}") from exc
