@@ -28,9 +28,11 @@ from daq.mcapio import Event
 from daq.readers import open_source
 from daq.source import DataGap, SignalColumns, data_gaps, sample_table
 from twin.analysis.release import (
+    KNOCK_GROUP_S,
     STRAIN_SIGNAL_NAMES,
     coarse_release_ns,
     estimate_release,
+    knock_times_ns,
 )
 from twin.analysis.release import accel_onset_ns as accel_onset_ns  # re-exported
 from twin.analysis.release import refine_release as refine_release  # re-exported
@@ -181,18 +183,22 @@ def _flat_metadata(records: dict[str, dict[str, str]]) -> dict[str, str]:
     return out
 
 
-def _magnet_edge_ns(status: SignalBlock) -> int | None:
-    """First time a magnet goes from holding (1) to released (0), or None."""
-    best: int | None = None
+def _magnet_edges_ns(status: SignalBlock) -> list[int]:
+    """Every time a magnet goes from holding (1) to released (0), sorted."""
+    out: list[int] = []
     for name in MAGNET_SIGNALS:
         v = status.values.get(name)
         if v is None:
             continue
         edge = np.flatnonzero((v[:-1] > 0.5) & (v[1:] <= 0.5))
-        if edge.size:
-            t = int(status.t_ns[edge[0] + 1])
-            best = t if best is None else min(best, t)
-    return best
+        out.extend(int(t) for t in status.t_ns[edge + 1])
+    return sorted(out)
+
+
+def _magnet_edge_ns(status: SignalBlock) -> int | None:
+    """First time a magnet goes from holding (1) to released (0), or None."""
+    edges = _magnet_edges_ns(status)
+    return edges[0] if edges else None
 
 
 def _raw_release_ns(path: Path, events: tuple[Event, ...],
@@ -254,7 +260,9 @@ ANALYSIS_POST_S = 10.0
 def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
                   post_s: float = ANALYSIS_POST_S, rig: RigDescription | None = None,
                   facts: TestFacts | None = None,
-                  dbc: str | Path | None = None) -> MeasuredTest:
+                  dbc: str | Path | None = None,
+                  release_ns: int | None = None,
+                  events: tuple[Event, ...] | None = None) -> MeasuredTest:
     """Read a rig recording into a :class:`MeasuredTest`.
 
     Only the samples from ``pre_s`` before to ``post_s`` after the recorded release are read
@@ -270,6 +278,12 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
     in the whole recording: the bar-accelerometer knock, else the strain step
     (:func:`coarse_release_ns`), then refined as usual.
 
+    ``release_ns`` picks one test of a recording holding several (:func:`find_tests`): its
+    recorded release instant, instead of the first one; the test id then comes from the last
+    RIG_STATUS before it ahead of the file's metadata (which names one test for the file).
+    ``events`` are the recording's events when the caller has read them already
+    (:attr:`TestWindow.events`): a long recording's events are then read once, not per test.
+
     Raises
     ------
     MeasurementError
@@ -282,12 +296,18 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
     searched = False
     try:
         with open_source(p, dbc=dbc if dbc is not None else rig.dbc_path) as src:
-            events = tuple(src.events())
+            events = tuple(src.events()) if events is None else events
             records = src.metadata()
             status = None
-            if not any(e.kind in ("release", "trigger") for e in events):
+            if release_ns is not None:
+                raw_ns, searched = int(release_ns), False
+                triggers = [e.t_ns for e in events if e.kind == "trigger" and e.t_ns <= raw_ns]
+                trigger_ns = triggers[-1] if triggers else None
+            elif not any(e.kind in ("release", "trigger") for e in events):
                 status = _read(src, rig, STATUS_MESSAGE).get(STATUS_MESSAGE)
-            if _has_release(events, status):
+            if release_ns is not None:
+                pass
+            elif _has_release(events, status):
                 raw_ns, trigger_ns = _raw_release_ns(p, events, status)
             else:
                 if facts.experiment == "rocking":
@@ -334,6 +354,8 @@ def load_measured(path: str | Path, *, pre_s: float = ANALYSIS_PRE_S,
                  (_meta_float(meta, "arm_length_m"), "metadata"), math.nan)
     if facts.test_id is not None:
         test_id, prov["test_id"] = facts.test_id, facts.source_of("test_id")
+    elif release_ns is not None and "test_id" in st:  # one of many: the file's id is not its
+        test_id, prov["test_id"] = str(int(st["test_id"])), STATUS_MESSAGE
     elif meta.get("test_id"):
         test_id, prov["test_id"] = meta["test_id"], "metadata"
     elif "test_id" in st:
@@ -387,6 +409,91 @@ def strain_limits(rig: RigDescription, dbc: str | Path | None = None
         ends = sorted(ref.factor * (r * scale + offset) for r in raw)
         step = 0.5 * abs(ref.factor * scale)
         out[MEASUREMENTS[key].signal] = (ends[0] + step, ends[1] - step)
+    return out
+
+
+#: recorded releases closer than this are one test (both magnets, a bouncing contact)
+SAME_RELEASE_S = 1.0
+
+
+@dataclass(frozen=True)
+class TestWindow:
+    """One test of a recording that holds several (:func:`find_tests`).
+
+    Attributes
+    ----------
+    index : 1-based, in time order
+    release_ns : the recorded release (``load_measured(..., release_ns=)``)
+    pre_s, post_s : the window read around it, clipped half-way to the neighbouring releases
+    events : every event of the recording (one tuple shared by its tests, read once)
+    """
+
+    index: int
+    release_ns: int
+    pre_s: float
+    post_s: float
+    events: tuple[Event, ...] = field(default=(), repr=False, compare=False)
+
+
+def find_tests(path: str | Path, *, rig: RigDescription | None = None,
+               dbc: str | Path | None = None, pre_s: float = ANALYSIS_PRE_S,
+               post_s: float = ANALYSIS_POST_S) -> tuple[TestWindow, ...]:
+    """Every test of a recording (a day of continuous rig logging holds many): each recorded
+    ``release`` event, else each magnet falling edge in the status message, else each
+    bar-accelerometer knock when there is no status message and no trigger event
+    (:func:`twin.analysis.release.knock_times_ns`, a rig without status); releases within
+    :data:`SAME_RELEASE_S` of the first of a group are one test. Reads the events, then the
+    status or accelerometer messages only. Empty when none is found (:func:`load_measured`
+    then searches the data for the one test)."""
+    p = Path(path)
+    rig = rig or shipped_rig()
+    try:
+        with open_source(p, dbc=dbc if dbc is not None else rig.dbc_path) as src:
+            events = tuple(src.events())
+            times = sorted(e.t_ns for e in events if e.kind == "release")
+            status = None
+            if not times:
+                status = _read(src, rig, STATUS_MESSAGE).get(STATUS_MESSAGE)
+                times = _magnet_edges_ns(status) if status is not None else []
+            no_status = status is None or status.t_ns.size == 0
+            if not times and no_status and not any(e.kind == "trigger" for e in events):
+                times = _knocks_ns(src, rig)  # a rig without status (a rocking test has one)
+    except RecordingError as exc:
+        raise MeasurementError(f"{p}: cannot read the recording: {exc}") from exc
+    releases: list[int] = []
+    for t in times:
+        if not releases or t - releases[-1] >= SAME_RELEASE_S * 1e9:
+            releases.append(t)
+    out = []
+    for k, r in enumerate(releases):
+        pre = pre_s if k == 0 else min(pre_s, (r - releases[k - 1]) / 2e9)
+        post = post_s if k == len(releases) - 1 else min(post_s, (releases[k + 1] - r) / 2e9)
+        out.append(TestWindow(k + 1, r, pre, post, events))
+    return tuple(out)
+
+
+#: the bar accelerometers are searched for knocks this much at a time (bounded memory)
+KNOCK_SLICE_S = 60.0
+
+
+def _knocks_ns(src: Any, rig: RigDescription) -> list[int]:
+    """Every release knock of the bar accelerometers (:func:`knock_times_ns`), read slice by
+    slice; slices overlap by a knock group so that no test is cut in two or counted twice."""
+    names = rig.messages(ACCEL_MESSAGE)
+    first, last = src.time_range_ns()
+    if not names or first is None or last is None:
+        return []
+    step, over = round(KNOCK_SLICE_S * 1e9), round(KNOCK_GROUP_S * 1e9)
+    out: list[int] = []
+    lo = first
+    while lo <= last:
+        table = src.signal_table(names, start_ns=max(first, lo - over), end_ns=lo + step)
+        block = rig.canonical_blocks(_table_blocks(table)).get(ACCEL_MESSAGE)
+        if block is not None:
+            # a knock found in the overlap belongs to the slice before; one after it is new
+            out += [t for t in knock_times_ns(block)
+                    if t >= lo and (not out or t - out[-1] >= over)]
+        lo += step
     return out
 
 
