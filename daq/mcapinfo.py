@@ -6,6 +6,7 @@ Re-exported by :mod:`daq.mcapio`, where callers find it.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,7 +15,7 @@ from daq.codec import COUNTER_KINDS
 from daq.errors import RecordingError
 from daq.mcapchunks import ChunkDamage
 from daq.mcapchunks import why as _why
-from daq.mcapio import _READ_ERRORS, McapSource, counter_kind
+from daq.mcapio import _READ_ERRORS, Event, McapSource, counter_kind
 from daq.schema import EVENTS_TOPIC, RAW_TOPIC
 from daq.source import DataGap, data_gaps
 
@@ -71,6 +72,27 @@ class RecordingInfo:
         }
 
 
+def tally_events(events: Iterable[Event]) -> tuple[dict[str, int], dict[str, dict[str, int]],
+                                                   list[int]]:
+    """Events counted by kind; counter anomalies per kind and message (dropped frames by number,
+    a time gap's dropped frames added to them); trigger times in order."""
+    kinds: dict[str, int] = {}
+    triggers: list[int] = []
+    counters: dict[str, dict[str, int]] = {k: {} for k in COUNTER_KINDS}
+    for ev in events:
+        kinds[ev.kind] = kinds.get(ev.kind, 0) + 1
+        ck = counter_kind(ev)
+        if ck is not None:
+            n = int(ev.data.get("dropped", 0)) if ck == "dropped" else 1
+            counters[ck][ev.source] = counters[ck].get(ev.source, 0) + n
+            if ck == "time_gaps" and int(ev.data.get("dropped", 0)) > 0:
+                dr = counters["dropped"]
+                dr[ev.source] = dr.get(ev.source, 0) + int(ev.data["dropped"])
+        elif ev.kind == "trigger":
+            triggers.append(ev.t_ns)
+    return kinds, counters, triggers
+
+
 def read_info(path: str | Path, *, verify: bool = True) -> RecordingInfo:
     """Channels and counts from the summary; drops, gaps, triggers from the events (those in
     damaged chunks are lost and the damage is listed instead).
@@ -100,20 +122,7 @@ def read_info(path: str | Path, *, verify: bool = True) -> RecordingInfo:
         if not verify:  # what the reads above found (each chunk read is CRC-checked)
             seen: dict[int, ChunkDamage] = {d.offset: d for d in src.damage}
             damaged = sorted(seen.values(), key=lambda d: d.offset)
-    kinds: dict[str, int] = {}
-    triggers: list[int] = []
-    counters: dict[str, dict[str, int]] = {k: {} for k in COUNTER_KINDS}
-    for ev in events:
-        kinds[ev.kind] = kinds.get(ev.kind, 0) + 1
-        ck = counter_kind(ev)
-        if ck is not None:
-            n = int(ev.data.get("dropped", 0)) if ck == "dropped" else 1
-            counters[ck][ev.source] = counters[ck].get(ev.source, 0) + n
-            if ck == "time_gaps" and int(ev.data.get("dropped", 0)) > 0:
-                dr = counters["dropped"]
-                dr[ev.source] = dr.get(ev.source, 0) + int(ev.data["dropped"])
-        elif ev.kind == "trigger":
-            triggers.append(ev.t_ns)
+    kinds, counters, triggers = tally_events(events)
     p = Path(path)
     return RecordingInfo(
         path=p,

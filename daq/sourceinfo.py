@@ -11,9 +11,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from daq.canfilter import CanFilters
-from daq.codec import COUNTER_KINDS
 from daq.errors import RecordingError
-from daq.mcapio import McapSource, RecordingInfo, counter_kind, read_info
+from daq.mcapinfo import tally_events
+from daq.mcapio import McapSource, RecordingInfo, read_info
 from daq.readers import open_source
 from daq.schema import EVENTS_TOPIC, RAW_TOPIC, SIGNALS_PREFIX
 from daq.source import RecordingSource, data_gaps
@@ -39,17 +39,7 @@ def source_info(src: RecordingSource) -> RecordingInfo:
     for s in src.samples():
         per_message[s.message] = per_message.get(s.message, 0) + 1
     events = list(src.events())
-    kinds: dict[str, int] = {}
-    counters: dict[str, dict[str, int]] = {k: {} for k in COUNTER_KINDS}
-    for ev in events:
-        kinds[ev.kind] = kinds.get(ev.kind, 0) + 1
-        ck = counter_kind(ev)
-        if ck is not None:
-            n = int(ev.data.get("dropped", 0)) if ck == "dropped" else 1
-            counters[ck][ev.source] = counters[ck].get(ev.source, 0) + n
-            if ck == "time_gaps" and int(ev.data.get("dropped", 0)) > 0:
-                dr = counters["dropped"]
-                dr[ev.source] = dr.get(ev.source, 0) + int(ev.data["dropped"])
+    kinds, counters, triggers = tally_events(events)
     channels = {RAW_TOPIC: frames, EVENTS_TOPIC: len(events),
                 **{SIGNALS_PREFIX + m: n for m, n in sorted(per_message.items())}}
     start, end = src.time_range_ns()
@@ -61,7 +51,7 @@ def source_info(src: RecordingSource) -> RecordingInfo:
         path=src.path, file_size_bytes=size, channels=channels,
         message_count=sum(channels.values()), chunk_count=0, start_ns=start, end_ns=end,
         frames=frames, dropped=dict(counters["dropped"]), event_counts=kinds,
-        trigger_times_ns=tuple(e.t_ns for e in events if e.kind == "trigger"),
+        trigger_times_ns=tuple(triggers),
         metadata=src.metadata(), attachments=(),
         counters={k: v for k, v in counters.items() if v},
         gaps=tuple(data_gaps(events)),
