@@ -32,7 +32,6 @@ Gains and offsets apply to the canonical value (mV for strains): a gauge read in
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +45,7 @@ from daq.errors import DbcError
 from daq.schema import DEFAULT_DBC
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.errors import ParameterError
+from twin.model.paramfile import read_toml
 
 FloatArray = NDArray[np.float64]
 
@@ -321,19 +321,7 @@ def rig_from_dict(d: Mapping[str, Any], origin: str, base_dir: Path) -> RigDescr
 def load_rig(path: str | Path) -> RigDescription:
     """Read and validate a rig file; errors name the file and the key."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ParameterError(f"{p}: no such rig file") from None
-    except OSError as exc:
-        raise ParameterError(f"{p}: cannot read the rig file: {exc.strerror}") from exc
-    except UnicodeDecodeError as exc:
-        raise ParameterError(f"{p}: not a UTF-8 text file (byte {exc.start})") from exc
-    try:
-        d = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{p}: not valid TOML: {exc}") from exc
-    return rig_from_dict(d, str(p), p.parent)
+    return rig_from_dict(read_toml(p, "rig file"), str(p), p.parent)
 
 
 def shipped_rig() -> RigDescription:
