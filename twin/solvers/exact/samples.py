@@ -4,8 +4,9 @@
 records and allocates its buffers per call (~0.1 ms), which dominates a run of a few
 milliseconds such as a sweep's refinement window (:mod:`twin.sweep.sampling`). This calls the
 same kernel (:func:`twin.solvers.exact.kernel.run_kernel`, same arguments as
-``ExactSolver._run_compiled``) and returns the sampled state only. It must follow that call if
-the kernel's signature changes. Nothing here does I/O.
+``ExactSolver._run_compiled``) and returns the sampled state only; it follows that call when
+the kernel's signature changes (tests/twin/sweep/test_sampling.py compares the two runs).
+Nothing here does I/O.
 """
 
 from __future__ import annotations
@@ -40,16 +41,13 @@ def sample_run(solver: ExactSolver, theta0: FloatArray, omega0: FloatArray, stat
     x_end = np.empty(2 * n)
     info = np.zeros(5)
     breaks = np.append(schedule_t_s[1:], math.inf)
-    try:
-        status = kern.run_kernel(
-            tables, np.asarray(theta0, dtype=float), np.asarray(omega0, dtype=float), reg0,
-            breaks, np.ascontiguousarray(schedule_torque_nm, dtype=float),
-            np.ascontiguousarray(t_out), float(dt_out_s), float(duration_s), _EVENT_CAPACITY,
-            theta_out, omega_out, np.empty(_EVENT_CAPACITY),
-            np.empty(_EVENT_CAPACITY, dtype=np.int64), np.empty(_EVENT_CAPACITY, dtype=np.int64),
-            np.empty(_EVENT_CAPACITY), x_end, info)
-    except TypeError:  # the kernel's signature moved on: the public (slower) path still works
-        return None
+    status = kern.run_kernel(
+        tables, np.asarray(theta0, dtype=float), np.asarray(omega0, dtype=float), reg0,
+        breaks, np.ascontiguousarray(schedule_torque_nm, dtype=float),
+        np.ascontiguousarray(t_out), float(dt_out_s), float(duration_s), _EVENT_CAPACITY,
+        theta_out, omega_out, np.empty(_EVENT_CAPACITY),
+        np.empty(_EVENT_CAPACITY, dtype=np.int64), np.empty(_EVENT_CAPACITY, dtype=np.int64),
+        np.empty(_EVENT_CAPACITY), x_end, info)
     if status != kern.OK:
         return None
     k_out = int(info[1])
