@@ -35,6 +35,10 @@ def find_chromium() -> str | None:
     return shutil.which("chromium")
 
 
+#: longest wait for one DevTools reply before the test gives up (a hang guard)
+REPLY_GUARD_S = 120.0
+
+
 class WebSocket:
     """Just enough of a websocket client for the DevTools protocol."""
 
@@ -126,7 +130,9 @@ class Chromium:
         self._events: list[str] = []
         try:
             port = self._devtools_port(profile_dir / "DevToolsActivePort", timeout_s)
-            self._ws = WebSocket(self._page_ws_url(port, timeout_s))
+            # each DevTools reply waits on the page's work (the viewer's wasm): a hang guard,
+            # not a figure; at load 10 on 2 cores a reply took more than the old 10 s
+            self._ws = WebSocket(self._page_ws_url(port, timeout_s), timeout_s=REPLY_GUARD_S)
             self.call("Page.enable")
             self.call("Runtime.enable")
             self.call("Emulation.setDeviceMetricsOverride",
