@@ -25,7 +25,10 @@ from mcap.writer import CompressionType, IndexType, Writer
 from daq import mcapv1, mcapv2
 from daq.codec import Codec, CodecEvent, DecodedSample, counter_kind
 from daq.errors import ConfigError, RecordingError
+from daq.mcapbatch import BATCH_INTERVAL_NS, Batcher
 from daq.mcapv1 import Item, raw_frame_json
+from daq.proto.batch import raw_batch_file, sample_batch_file
+from daq.proto.schemas import SignalSpec, descriptor_set
 from daq.schema import (
     CONFIG_ATTACHMENT,
     DBC_ATTACHMENT,
@@ -34,10 +37,14 @@ from daq.schema import (
     EVENTS_TOPIC,
     FORMAT_KEY,
     FORMAT_VERSION,
+    LAYOUT_KEY,
+    LAYOUTS,
     LOG_SCHEMA_NAME,
+    RAW_BATCH_SCHEMA_NAME,
     RAW_SCHEMA,
     RAW_SCHEMA_NAME,
     RAW_TOPIC,
+    SIGNAL_BATCH_SCHEMA_PREFIX,
     SUMMARY_METADATA,
     TEST_METADATA,
     signal_schema,
@@ -74,18 +81,32 @@ class Encoders:
     protobuf), and the schemas and channels that go with them; the recorder calls
     :meth:`raw`, :meth:`sample` and :meth:`event` per item whatever the version."""
 
-    def __init__(self, codec: Codec, format_version: int = FORMAT_VERSION) -> None:
+    def __init__(self, codec: Codec, format_version: int = FORMAT_VERSION,
+                 layout: str = LAYOUTS[0]) -> None:
         if format_version not in FORMAT_VERSIONS:
             raise ConfigError(f"recording format version {format_version}: expected one "
                                  f"of {', '.join(map(str, FORMAT_VERSIONS))}")
+        if layout not in LAYOUTS or (format_version == 1 and layout != LAYOUTS[0]):
+            raise ConfigError(f"recording layout {layout!r}: expected "
+                              f"{' or '.join(LAYOUTS)} (batched needs format 2)")
         self.version = format_version
+        self.layout = layout
+        self.batched = layout == "batched"
         self.codec = codec
         self.specs = mcapv2.codec_specs(codec)
-        if format_version == 1:
-            self.raw: Callable[[can.Message, int, str], bytes] = mcapv1.raw_frame_json
-            self.event: Callable[[CodecEvent], bytes] = mcapv1.event_json
-            self.sample: Callable[[DecodedSample], Item] = \
-                mcapv1.JsonSampleEncoder(codec, SIGNALS).encode
+        self.raw: Callable[[can.Message, int, str], Any]
+        self.event: Callable[[CodecEvent], bytes]
+        self.sample: Callable[[DecodedSample], Item]
+        if self.batched:
+            # the sink's Batcher encodes a whole window at once: the items carry the
+            # message and the sample themselves, not bytes
+            self.raw = _frame_ref
+            self.event = mcapv2.event_bytes
+            self.sample = _SampleRef(self.specs).item
+        elif format_version == 1:
+            self.raw = mcapv1.raw_frame_json
+            self.event = mcapv1.event_json
+            self.sample = mcapv1.JsonSampleEncoder(codec, SIGNALS).encode
         else:
             self.raw = mcapv2.RawEncoder().encode
             self.event = mcapv2.event_bytes
@@ -106,17 +127,41 @@ class Encoders:
                                         json.dumps(schema).encode())
                 ids.append(w.register_channel(signal_topic(info.name), "json", sid))
             return ids
+        if self.batched:
+            raw_sid = w.register_schema(RAW_BATCH_SCHEMA_NAME, "protobuf",
+                                        descriptor_set(raw_batch_file()))
+        else:
+            raw_sid = w.register_schema(RAW_SCHEMA_NAME, "protobuf", mcapv2.raw_schema())
         ids = [
-            w.register_channel(RAW_TOPIC, "protobuf", w.register_schema(
-                RAW_SCHEMA_NAME, "protobuf", mcapv2.raw_schema())),
+            w.register_channel(RAW_TOPIC, "protobuf", raw_sid),
             w.register_channel(EVENTS_TOPIC, "protobuf", w.register_schema(
                 LOG_SCHEMA_NAME, "protobuf", mcapv2.log_schema())),
         ]
         for spec in self.specs:
-            sid = w.register_schema(spec.full_name, "protobuf", mcapv2.signal_schema(spec))
+            if self.batched:
+                sid = w.register_schema(SIGNAL_BATCH_SCHEMA_PREFIX + spec.message, "protobuf",
+                                        descriptor_set(sample_batch_file(spec)))
+            else:
+                sid = w.register_schema(spec.full_name, "protobuf",
+                                        mcapv2.signal_schema(spec))
             ids.append(w.register_channel(signal_topic(spec.message), "protobuf", sid,
                                           mcapv2.units_metadata(spec)))
         return ids
+
+
+def _frame_ref(msg: can.Message, t_ns: int, channel: str) -> Any:
+    """The batched layout's raw 'payload': the frame itself, encoded with its window."""
+    return (msg, channel)
+
+
+class _SampleRef:
+    """The batched layout's sample item: the sample itself, encoded with its window."""
+
+    def __init__(self, specs: list[SignalSpec]) -> None:
+        self._topics = {spec.message: SIGNALS + i for i, spec in enumerate(specs)}
+
+    def item(self, s: DecodedSample) -> Item:
+        return (self._topics[s.message], s.t_ns, s.rx_t_ns, s)  # type: ignore[return-value]
 
 
 _MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish
@@ -222,8 +267,11 @@ class Sink:
         fh: IO[bytes],
         *,
         fsync: bool = True,
+        batch_interval_ns: int = BATCH_INTERVAL_NS,
     ) -> None:
         self.path = path
+        self._batcher: Batcher | None = None
+        self._batch_ns = batch_interval_ns
         self.channel_ids: list[int] = []
         # created by daq.outputs.open_exclusive (O_EXCL + flock); owned by the sink from here
         self._fh = fh
@@ -255,20 +303,35 @@ class Sink:
         w = self._writer
         w.start(profile=PROFILE, library=f"rigtwin {software_version()}")
         self.channel_ids = encoders.register(w)
+        if encoders.batched:
+            ids = self.channel_ids
+            add = w.add_message
+            self._batcher = Batcher(
+                encoders.specs, RAW, SIGNALS,
+                lambda topic, log_ns, data, pub_ns: add(ids[topic], log_ns, data, pub_ns, 0),
+                self._batch_ns)
         now = time.time_ns()
         w.add_attachment(now, now, DBC_ATTACHMENT, "text/plain", dbc_text.encode())
         w.add_attachment(now, now, CONFIG_ATTACHMENT, "application/json", config_json)
         meta = dict(test_meta)
         if encoders.version != 1:  # version 1 files never said so: keep them as they were
             meta[FORMAT_KEY] = str(encoders.version)
+            meta[LAYOUT_KEY] = encoders.layout
         w.add_metadata(TEST_METADATA, meta)
         w.flush()
 
     def write(self, item: Item) -> None:
         topic, log_ns, pub_ns, payload = item
-        # sequence 0 ("not assigned" in the MCAP spec): no reader uses it, and a running
-        # number per message costs ~10 % of the compressed file
-        self._writer.add_message(self.channel_ids[topic], log_ns, payload, pub_ns, 0)
+        batcher = self._batcher
+        if batcher is not None and topic != EVENTS:
+            if topic == RAW:
+                batcher.add_frame(payload[0], log_ns, payload[1])
+            else:
+                batcher.add_sample(topic, payload)
+        else:
+            # sequence 0 ("not assigned" in the MCAP spec): no reader uses it, and a running
+            # number per message costs ~10 % of the compressed file
+            self._writer.add_message(self.channel_ids[topic], log_ns, payload, pub_ns, 0)
         self.counts[topic] += 1
         if topic == RAW:
             if self.first_ns is None:
@@ -290,6 +353,8 @@ class Sink:
         now = time.monotonic_ns()
         if now >= self._next_flush:
             try:
+                if self._batcher is not None:  # the chunk holds whole windows
+                    self._batcher.flush()
                 self._writer.flush()
                 if self._syncer is not None:
                     # to the disk, not just the page cache: a power cut then loses at most
@@ -307,6 +372,8 @@ class Sink:
         try:
             if self._syncer is not None:
                 self._syncer.close()
+            if self._batcher is not None:
+                self._batcher.flush()
             self._writer.add_metadata(SUMMARY_METADATA, summary)
             self._writer.finish()
             if self._syncer is not None:

@@ -45,7 +45,7 @@ from daq.mcapwrite import (
     software_version,
 )
 from daq.outputs import check_output, open_exclusive
-from daq.schema import DEFAULT_DBC, EVENT_SCHEMA, FORMAT_VERSION
+from daq.schema import DEFAULT_DBC, DEFAULT_LAYOUT, EVENT_SCHEMA, FORMAT_VERSION
 from daq.trigger import (
     Detection,
     PreTriggerRing,
@@ -169,6 +169,9 @@ class Recorder:
     start_ns : time of the ``start`` event (default: now); an import passes its first frame's.
     extra_metadata : more ``rigtwin.test`` metadata fields (an import: the source file, hash).
     format_version : 2 (protobuf, the default) or 1 (the old JSON, for comparisons).
+    layout : format 2's ``per-sample`` (one MCAP message per frame and per sample, the
+        default) or ``batched`` (one per ~10 ms window and topic: smaller, cheaper to write;
+        :mod:`daq.proto.batch`).
 
     Every name the recorder will write is checked here, before anything is armed (directory
     writable, name free unless ``force``): a ``single``-mode trigger then holds the next
@@ -194,6 +197,7 @@ class Recorder:
         start_ns: int | None = None,
         extra_metadata: Mapping[str, str] | None = None,
         format_version: int = FORMAT_VERSION,
+        layout: str = DEFAULT_LAYOUT,
     ) -> None:
         if not 0 < chunk_interval_s <= 1.0:
             raise ConfigError(f"chunk interval must be in (0, 1] s, got {chunk_interval_s}")
@@ -243,7 +247,7 @@ class Recorder:
             raise RecordingError(f"{self.codec.dbc_path}: {exc.strerror}") from exc
         self._chunk_ns = round(chunk_interval_s * 1e9)
         self._compression = comp
-        self._enc = Encoders(self.codec, format_version)
+        self._enc = Encoders(self.codec, format_version, layout)
         self._encode_raw = self._enc.raw
         self._detector = ReleaseDetector(trigger or TriggerConfig())
         self._controller = TriggerController(trigger) if trigger else None

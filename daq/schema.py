@@ -13,6 +13,10 @@ same topics, attachments and metadata as version 1 below, with protobuf messages
 ``rigtwin.signals.<MESSAGE>`` (``timestamp`` = sample time, one double per DBC signal, the
 counter signal included; the receive time is the MCAP publish_time), ``/events``
 ``foxglove.Log`` (name = source, message = ``[kind] detail``, file = JSON of kind and data).
+Format 2 has two layouts (``layout`` in ``rigtwin.test``; absent = ``per-sample``): the above,
+one MCAP message per frame and per sample, and ``batched`` (:mod:`daq.proto.batch`): the same
+topics with one message per ~10 ms window, ``rigtwin.CanDataFrameBatch`` (parallel arrays of
+the ASAM fields) and ``rigtwin.signalbatch.<MESSAGE>`` (a time array, one array per signal).
 Version 1 (JSON) is read everywhere and converted by ``rigtwin upgrade``.
 
 Version 1 layout
@@ -47,6 +51,11 @@ RAW_SCHEMA_NAME = "rigtwin.CanDataFrame"
 EVENT_SCHEMA_NAME = "rigtwin.Event"
 SIGNAL_SCHEMA_PREFIX = "rigtwin.signals."
 LOG_SCHEMA_NAME = "foxglove.Log"  # v2 events
+RAW_BATCH_SCHEMA_NAME = "rigtwin.CanDataFrameBatch"  # v2, batched layout (daq.proto.batch)
+SIGNAL_BATCH_SCHEMA_PREFIX = "rigtwin.signalbatch."
+LAYOUT_KEY = "layout"  # in the rigtwin.test metadata of format 2 files: one of LAYOUTS
+LAYOUTS = ("per-sample", "batched")
+DEFAULT_LAYOUT = "per-sample"
 FORMAT_VERSION = 2  # what the recorder writes
 FORMAT_KEY = "format_version"  # in the rigtwin.test metadata; absent in version 1 files
 DBC_ATTACHMENT = "rig.dbc"
