@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -59,6 +59,7 @@ from typing import Any
 import cantools
 import cantools.database
 
+from daq.batchcodec import counter_reader
 from daq.errors import ConfigError, DbcError
 from daq.schema import DEFAULT_DBC
 
@@ -133,6 +134,8 @@ class _Track:
     time_gaps: int = 0
     #: a step back not yet judged: (counter, rx_t_ns), resolved by the next frame
     pending: tuple[int, int] | None = None
+    #: set by Codec.decode_lazily: reads only the counter (the values come later, batched)
+    lazy: Any = None
 
 
 @dataclass(frozen=True)
@@ -264,8 +267,18 @@ class Codec:
         self._last_note: dict[tuple[str, int], int] = {}
 
     # ----------------------------------------------------------------- hot path
+    def decode_lazily(self, names: Iterable[str]) -> None:
+        """``decode(..., values=False)`` of these messages reads only the counter signal
+        (no cantools): for a recorder that decodes the values of many frames at once
+        (:mod:`daq.batchcodec`). Messages it cannot read that way are decoded fully."""
+        wanted = set(names)
+        for msg, track in self._by_key.values():
+            if msg.name in wanted:
+                track.lazy = counter_reader(msg, track.info.counter_signal)
+
     def decode(
-        self, frame_id: int, data: bytes, rx_t_ns: int, is_extended: bool = False
+        self, frame_id: int, data: bytes, rx_t_ns: int, is_extended: bool = False,
+        values: bool = True,
     ) -> tuple[DecodedSample | None, tuple[CodecEvent, ...]]:
         """Decode one frame.
 
@@ -285,7 +298,8 @@ class Codec:
             return None, _one(self._note("bad_length", frame_id, rx_t_ns, len(data),
                                          self._bad_len, track.info))
         try:
-            values = msg.decode(data, decode_choices=False)
+            values = msg.decode(data, decode_choices=False) if values or track.lazy is None \
+                else track.lazy(data)
         except Exception:  # cantools DecodeError for a payload the DBC cannot represent
             self._bad_len[frame_id] = self._bad_len.get(frame_id, 0) + 1
             return None, _one(self._note("bad_length", frame_id, rx_t_ns, len(data),

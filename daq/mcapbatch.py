@@ -12,13 +12,14 @@ Private to :mod:`daq.mcapwrite`.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from operator import itemgetter
 from typing import Any
 
 import can
 import numpy as np
 
+from daq.batchcodec import MessageDecoder
 from daq.codec import DecodedSample
 from daq.proto.batch import encode_raw_batch, encode_sample_batch
 from daq.proto.schemas import SignalSpec
@@ -33,18 +34,19 @@ _Add = Callable[[int, int, bytes, int], None]
 
 
 class _Frames:
-    """The raw frames of the open window (one bus channel)."""
+    """The raw frames of the open window (one bus channel), as received."""
 
-    __slots__ = ("channel", "dlc", "data", "flags", "ids", "t_ns")
+    __slots__ = ("channel", "msgs", "t_ns")
 
     def __init__(self, channel: str) -> None:
         self.channel = channel
         self.t_ns: list[int] = []
-        self.ids: list[int] = []
-        self.dlc: list[int] = []
-        self.data: list[bytes] = []
-        # rare flags, kept as (frame index, name): most frames have none
-        self.flags: list[tuple[int, str]] = []
+        self.msgs: list[can.Message] = []
+
+
+_FLAG_ATTRS = (("IDE", "is_extended_id"), ("EDL", "is_fd"), ("BRS", "bitrate_switch"),
+               ("ESI", "error_state_indicator"), ("RTR", "is_remote_frame"),
+               ("ErrorFrame", "is_error_frame"))
 
 
 class Batcher:
@@ -54,8 +56,12 @@ class Batcher:
     """
 
     def __init__(self, specs: Sequence[SignalSpec], raw_topic: int, first_signal_topic: int,
-                 add: _Add, interval_ns: int = BATCH_INTERVAL_NS) -> None:
+                 add: _Add, interval_ns: int = BATCH_INTERVAL_NS,
+                 decoders: Mapping[str, MessageDecoder | None] | None = None) -> None:
         self._raw_topic = raw_topic
+        # per topic: decode the window's payloads at once (daq.batchcodec), else the values
+        self._decoders = {first_signal_topic + i: (decoders or {}).get(s.message)
+                          for i, s in enumerate(specs)}
         self._add = add
         self._interval = interval_ns
         self._getters: dict[int, Callable[[dict[str, float]], Any]] = {}
@@ -78,37 +84,26 @@ class Batcher:
 
     def add_frame(self, msg: can.Message, t_ns: int, channel: str) -> None:
         fr = self._frames
-        if fr is not None and (t_ns >= self._end_ns or t_ns < self._start_ns
-                               or channel != fr.channel):
-            self.flush()
-            fr = None
-        if fr is None:
+        if fr is None or t_ns >= self._end_ns or t_ns < self._start_ns or \
+                channel != fr.channel:
+            if fr is not None:
+                self.flush()
             if not self._samples:
                 self._open(t_ns)
             fr = self._frames = _Frames(channel)
-        k = len(fr.t_ns)
         fr.t_ns.append(t_ns)
-        fr.ids.append(msg.arbitration_id)
-        data = bytes(msg.data)
-        fr.data.append(data)
-        fr.dlc.append(can.util.len2dlc(len(data)) if msg.is_fd else
-                      (msg.dlc if msg.dlc is not None else len(data)))
-        if msg.is_extended_id or not msg.is_rx or msg.is_fd or msg.bitrate_switch or \
-                msg.error_state_indicator or msg.is_remote_frame or msg.is_error_frame:
-            for name, on in (("IDE", msg.is_extended_id), ("Tx", not msg.is_rx),
-                             ("EDL", msg.is_fd), ("BRS", msg.bitrate_switch),
-                             ("ESI", msg.error_state_indicator), ("RTR", msg.is_remote_frame),
-                             ("ErrorFrame", msg.is_error_frame)):
-                if on:
-                    fr.flags.append((k, name))
+        fr.msgs.append(msg)
 
-    def add_sample(self, topic: int, sample: DecodedSample) -> None:
+    def add_sample(self, topic: int, sample: DecodedSample, data: bytes | None = None) -> None:
+        """A decoded sample and its frame's payload (``data``: the values are decoded from
+        it at the flush, and ``sample.values`` may hold only the counter; None: they are
+        taken from ``sample.values``)."""
         rows = self._samples.get(topic)
         if rows is None:
             if self._frames is None and not self._samples:
                 self._open(sample.rx_t_ns)
             rows = self._samples[topic] = []
-        rows.append((sample.t_ns, sample.rx_t_ns, self._getters[topic](sample.values)))
+        rows.append((sample.t_ns, sample.rx_t_ns, sample, data))
 
     def flush(self) -> None:
         """Write the open window's batches (raw frames first) and start a new window."""
@@ -116,16 +111,29 @@ class Batcher:
         samples, self._samples = self._samples, {}
         pub = self._start_ns
         if fr is not None and fr.t_ns:
-            flags: dict[str, list[bool]] = {}
-            for k, name in fr.flags:
-                flags.setdefault(name, [False] * len(fr.t_ns))[k] = True
-            t0, payload = encode_raw_batch(fr.t_ns, fr.ids, fr.dlc, fr.data, flags, fr.channel)
+            msgs = fr.msgs
+            data = [bytes(m.data) for m in msgs]
+            flags = {name: got for name, attr in _FLAG_ATTRS
+                     if any(got := [getattr(m, attr) for m in msgs])}
+            if not all(rx := [m.is_rx for m in msgs]):
+                flags["Tx"] = [not r for r in rx]
+            dlc = [m.dlc for m in msgs] if "EDL" not in flags else \
+                [can.util.len2dlc(len(d)) if m.is_fd else m.dlc for m, d in zip(msgs, data,
+                                                                                 strict=True)]
+            t0, payload = encode_raw_batch(fr.t_ns, [m.arbitration_id for m in msgs], dlc,
+                                           data, flags, fr.channel)
             self._add(self._raw_topic, t0, payload, pub)
         origin = self.origin_ns or 0
         for topic, rows in samples.items():
             t = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
             rx = np.fromiter((r[1] for r in rows), dtype=np.int64, count=len(rows))
-            vals = np.array([r[2] for r in rows], dtype=np.float64).reshape(len(rows), -1).T
+            dec = self._decoders.get(topic)
+            if dec is not None and all(r[3] is not None for r in rows):
+                vals = dec.decode_bytes([r[3] for r in rows])
+            else:
+                get = self._getters[topic]
+                vals = np.array([get(r[2].values) for r in rows],
+                                dtype=np.float64).reshape(len(rows), -1).T
             t0, payload = encode_sample_batch(t, rx, vals, origin)
             self._add(topic, t0, payload, pub)
 

@@ -25,6 +25,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from daq import mcapv1, mcapv2
 from daq.codec import Codec, CodecEvent, DecodedSample, counter_kind
 from daq.errors import ConfigError, RecordingError
+from daq.batchcodec import message_decoder
 from daq.mcapbatch import BATCH_INTERVAL_NS, Batcher
 from daq.mcapv1 import Item, raw_frame_json
 from daq.proto.batch import raw_batch_file, sample_batch_file
@@ -94,15 +95,21 @@ class Encoders:
         self.batched = layout == "batched"
         self.codec = codec
         self.specs = mcapv2.codec_specs(codec)
+        #: vectorised decoders of the batched layout (None: cantools per frame)
+        self.decoders = {m.name: message_decoder(m) for m in codec.db.messages} \
+            if layout == "batched" else {}
         self.raw: Callable[[can.Message, int, str], Any]
         self.event: Callable[[CodecEvent], bytes]
         self.sample: Callable[[DecodedSample], Item]
+        self.sample_with_data: Callable[[DecodedSample, bytes], Item] | None = None
         if self.batched:
             # the sink's Batcher encodes a whole window at once: the items carry the
             # message and the sample themselves, not bytes
             self.raw = _frame_ref
             self.event = mcapv2.event_bytes
-            self.sample = _SampleRef(self.specs).item
+            ref = _SampleRef(self.specs)
+            self.sample = ref.item
+            self.sample_with_data = ref.with_data
         elif format_version == 1:
             self.raw = mcapv1.raw_frame_json
             self.event = mcapv1.event_json
@@ -162,6 +169,10 @@ class _SampleRef:
 
     def item(self, s: DecodedSample) -> Item:
         return (self._topics[s.message], s.t_ns, s.rx_t_ns, s)  # type: ignore[return-value]
+
+    def with_data(self, s: DecodedSample, data: bytes) -> Item:
+        """The sample and its frame's payload: the values are decoded per window from it."""
+        return (self._topics[s.message], s.t_ns, s.rx_t_ns, (s, data))  # type: ignore
 
 
 _MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish
@@ -309,7 +320,7 @@ class Sink:
             self._batcher = Batcher(
                 encoders.specs, RAW, SIGNALS,
                 lambda topic, log_ns, data, pub_ns: add(ids[topic], log_ns, data, pub_ns, 0),
-                self._batch_ns)
+                self._batch_ns, encoders.decoders)
         now = time.time_ns()
         w.add_attachment(now, now, DBC_ATTACHMENT, "text/plain", dbc_text.encode())
         w.add_attachment(now, now, CONFIG_ATTACHMENT, "application/json", config_json)
@@ -326,6 +337,8 @@ class Sink:
         if batcher is not None and topic != EVENTS:
             if topic == RAW:
                 batcher.add_frame(payload[0], log_ns, payload[1])
+            elif isinstance(payload, tuple):
+                batcher.add_sample(topic, payload[0], payload[1])
             else:
                 batcher.add_sample(topic, payload)
         else:

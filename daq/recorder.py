@@ -249,6 +249,14 @@ class Recorder:
         self._compression = comp
         self._enc = Encoders(self.codec, format_version, layout)
         self._encode_raw = self._enc.raw
+        self._with_data = self._enc.sample_with_data
+        if self._with_data is not None:
+            # batched: values are decoded per window (daq.batchcodec), so at receive time
+            # only the counter is read, except where the receive path itself needs values
+            # (the release detector's status message, an accel trigger; any listener)
+            cfg = trigger or TriggerConfig()
+            watched = {cfg.status_message} | ({cfg.accel_message} if trigger else set())
+            self.codec.decode_lazily(n for n in self.codec.messages if n not in watched)
         self._detector = ReleaseDetector(trigger or TriggerConfig())
         self._controller = TriggerController(trigger) if trigger else None
         single = trigger is not None and trigger.mode == "single"
@@ -518,13 +526,17 @@ class Recorder:
                                   "error frame", {"id": msg.arbitration_id,
                                                   "data": list(msg.data)}))
         elif not msg.is_remote_frame:
-            sample, events = self.codec.decode(msg.arbitration_id, bytes(msg.data), t_ns,
-                                               msg.is_extended_id)
+            data = bytes(msg.data)
+            with_data = self._with_data
+            sample, events = self.codec.decode(msg.arbitration_id, data, t_ns,
+                                               msg.is_extended_id,
+                                               with_data is None or bool(self._listeners))
             for ev in events:
                 self._emit(ev)
             if sample is not None:
                 self._decoded += 1
-                self._put(self._enc.sample(sample), t_ns)
+                self._put(self._enc.sample(sample) if with_data is None
+                          else with_data(sample, data), t_ns)
                 if self._listeners:
                     self._notify(sample)
                 self._on_sample(sample)
