@@ -20,7 +20,7 @@ import numpy as np
 from mcap.records import ChunkIndex
 
 from daq.mcapchunks import ChunkError
-from daq.mcapv2 import SampleDecoder, layout_dtype
+from daq.mcapv2 import SampleBatchDecoder, SampleDecoder, layout_dtype
 
 if TYPE_CHECKING:
     from daq.mcapio import McapSource
@@ -68,6 +68,37 @@ def signal_columns(src: McapSource, channels: dict[int, SampleDecoder],
             order = np.argsort(t, kind="stable")
             t, v = t[order], v[:, order]
         out[cid] = (t, v)
+    return out
+
+
+def batch_columns(src: McapSource, channels: dict[int, SampleBatchDecoder],
+                  start_ns: int | None, end_ns: int | None) -> dict[int, Columns]:
+    """:func:`signal_columns` of batched channels: each batch message is a time array and
+    one packed array per signal already, so this is a concatenation."""
+    times: dict[int, list[np.ndarray]] = {c: [] for c in channels}
+    cols: dict[int, list[np.ndarray]] = {c: [] for c in channels}
+    topics = [src._topics[c] for c in channels]
+    if channels:
+        for _topic, m in src.messages(topics, src._widen(topics, start_ns), end_ns,
+                                      file_order=True):
+            b = channels[m[0]].batch(m[3])
+            times[m[0]].append(b.t_ns)
+            cols[m[0]].append(b.values)
+    out: dict[int, Columns] = {}
+    for cid, dec in channels.items():
+        if not times[cid]:
+            out[cid] = (np.zeros(0, dtype=np.int64), np.zeros((len(dec.spec.signals), 0)))
+            continue
+        t = np.concatenate(times[cid])
+        v = np.concatenate(cols[cid], axis=1)
+        keep = np.ones(t.size, dtype=bool)
+        if start_ns is not None:
+            keep &= t >= start_ns
+        if end_ns is not None:
+            keep &= t < end_ns
+        t, v = t[keep], v[:, keep]
+        order = np.argsort(t, kind="stable")
+        out[cid] = (t[order], v[:, order])
     return out
 
 

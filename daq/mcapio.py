@@ -6,6 +6,7 @@ Every failure to read (missing file, not MCAP, truncated, corrupt chunk) raises
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import zlib
 from collections.abc import Iterable, Iterator
@@ -31,12 +32,15 @@ from daq.mcapchunks import decompress as _decompress
 from daq.mcapchunks import iwalk as _iwalk
 from daq.mcapchunks import walk as _walk
 from daq.mcapchunks import why as _why
-from daq.mcapcolumns import signal_columns
+from daq.mcapcolumns import batch_columns, signal_columns
 from daq.schema import (
     EVENTS_TOPIC,
     LOG_SCHEMA_NAME,
+    LAYOUT_KEY,
+    RAW_BATCH_SCHEMA_NAME,
     RAW_SCHEMA_NAME,
     RAW_TOPIC,
+    SIGNAL_BATCH_SCHEMA_PREFIX,
     SIGNAL_SCHEMA_PREFIX,
     SIGNALS_PREFIX,
     SUMMARY_METADATA,
@@ -56,6 +60,10 @@ _MIN_COMPLETE_BYTES = 8 + 17 + 29 + 8
 _PAYLOAD_ERRORS = (ValueError, KeyError, TypeError, IndexError, DecodeError)
 # the v1 decoders' markers in McapSource._decoders (module functions, not objects)
 _V1 = ("v1 raw", "v1 events", "v1 signals")
+_BATCHED = (mcapv2.RawBatchDecoder, mcapv2.SampleBatchDecoder)
+#: the longest time span of the items of one batch message that a reader allows for (the
+#: recorder's windows are ~10 ms of receive time; sample times lag that by the latency)
+BATCH_SPAN_NS = 2_000_000_000
 
 __all__ = ["Event", "McapSource", "check_complete", "iter_events", "iter_messages", "iter_raw",
            "iter_samples", "open_recording"]
@@ -168,14 +176,18 @@ class McapSource:
         name = schema.name if schema is not None else "(none)"
         enc = c.message_encoding
         topic = c.topic
+        batched = False
         if topic == RAW_TOPIC:
             expected = {"json": RAW_SCHEMA_NAME, "protobuf": RAW_SCHEMA_NAME}
+            batched = name == RAW_BATCH_SCHEMA_NAME and enc == "protobuf"
         elif topic == EVENTS_TOPIC:
             expected = {"json": name, "protobuf": LOG_SCHEMA_NAME}  # v1: any JSON schema
         else:
             expected = {"json": name,
                         "protobuf": SIGNAL_SCHEMA_PREFIX + topic[len(SIGNALS_PREFIX):]}
-        if expected.get(enc) != name or (schema is None and enc == "protobuf"):
+            batched = enc == "protobuf" and \
+                name == SIGNAL_BATCH_SCHEMA_PREFIX + topic[len(SIGNALS_PREFIX):]
+        if not batched and (expected.get(enc) != name or (schema is None and enc == "protobuf")):
             raise RecordingError(
                 f"{self.path}: channel {topic} has schema {name!r} ({enc} encoding), not "
                 f"{expected.get('protobuf')!r} (protobuf) or a JSON schema: not a rigtwin "
@@ -183,6 +195,11 @@ class McapSource:
         try:
             if enc == "json":
                 dec = _V1[0 if topic == RAW_TOPIC else 1 if topic == EVENTS_TOPIC else 2]
+            elif batched and topic == RAW_TOPIC:
+                dec = mcapv2.RawBatchDecoder(schema.data)  # type: ignore[union-attr]
+            elif batched:
+                dec = mcapv2.SampleBatchDecoder(topic[len(SIGNALS_PREFIX):], name,
+                                                schema.data)  # type: ignore[union-attr]
             elif topic == RAW_TOPIC:
                 dec = mcapv2.RawDecoder(schema.data)  # type: ignore[union-attr]
             elif topic == EVENTS_TOPIC:
@@ -210,6 +227,26 @@ class McapSource:
             c.message_encoding for c in self.summary.channels.values()
             if c.topic == EVENTS_TOPIC or c.topic.startswith(SIGNALS_PREFIX)}
         return 2 if "protobuf" in encs else 1
+
+    @property
+    def layout(self) -> str:
+        """``batched`` when any channel of ours has a batch schema, else ``per-sample``."""
+        for cid, t in self._topics.items():
+            if t == RAW_TOPIC or t.startswith(SIGNALS_PREFIX):
+                with contextlib.suppress(RecordingError):
+                    if isinstance(self._decoder(cid), _BATCHED):
+                        return "batched"
+        return "per-sample"
+
+    def _widen(self, topics: Iterable[str], start_ns: int | None) -> int | None:
+        """The log-time start to read from for items at ``start_ns``: a batch message's log
+        time is its earliest item, so a batch reaching into the window may start earlier."""
+        if start_ns is None:
+            return None
+        ids = self._ids(topics)
+        if any(isinstance(self._decoder(c), _BATCHED) for c in ids):
+            return start_ns - BATCH_SPAN_NS
+        return start_ns
 
     def _ids(self, topics: Iterable[str]) -> set[int]:
         wanted = set(topics)
@@ -337,26 +374,32 @@ class McapSource:
     # ----------------------------------------------------------------- typed streams
     def frames(self, start_ns: int | None = None,
                end_ns: int | None = None) -> Iterator[RawFrame]:
-        self._check_schema(RAW_TOPIC)
-        dec = self._decoder
-        for _topic, msg in self.messages([RAW_TOPIC], start_ns, end_ns, file_order=True):
-            try:
-                d = dec(msg[0])
-                yield mcapv1.frame(msg[3]) if d is _V1[0] else d.frame(msg[3])
-            except _PAYLOAD_ERRORS as exc:
-                raise RecordingError(f"{self.path}: bad raw frame on {RAW_TOPIC} at "
-                                     f"{msg[1]} ns: {exc!r}") from exc
+        yield from self._raw(start_ns, end_ns, False)
 
     def bus_frames(self, start_ns: int | None = None,
                    end_ns: int | None = None) -> Iterator[tuple[int, can.Message]]:
         """``(t_ns, message)`` per raw frame as :meth:`frames`, built straight from the
         payload (no RawFrame in between: ``play`` decodes on the fly)."""
+        yield from self._raw(start_ns, end_ns, True)  # type: ignore[misc]
+
+    def _raw(self, start_ns: int | None, end_ns: int | None,
+             bus: bool) -> Iterator[RawFrame | tuple[int, can.Message]]:
+        """Raw frames in receive order; a batch is expanded into its frames."""
         self._check_schema(RAW_TOPIC)
         dec = self._decoder
-        for _topic, msg in self.messages([RAW_TOPIC], start_ns, end_ns, file_order=True):
+        lo = self._widen([RAW_TOPIC], start_ns)
+        for _topic, msg in self.messages([RAW_TOPIC], lo, end_ns, file_order=True):
             try:
                 d = dec(msg[0])
-                yield mcapv1.bus_frame(msg[3]) if d is _V1[0] else d.bus_frame(msg[3])
+                if isinstance(d, mcapv2.RawBatchDecoder):
+                    for f in (d.bus_frames(msg[3]) if bus else d.frames(msg[3])):
+                        t = f[0] if isinstance(f, tuple) else f.t_ns
+                        if (start_ns is None or t >= start_ns) and (end_ns is None or t < end_ns):
+                            yield f
+                elif bus:
+                    yield mcapv1.bus_frame(msg[3]) if d is _V1[0] else d.bus_frame(msg[3])
+                else:
+                    yield mcapv1.frame(msg[3]) if d is _V1[0] else d.frame(msg[3])
             except _PAYLOAD_ERRORS as exc:
                 raise RecordingError(f"{self.path}: bad raw frame on {RAW_TOPIC} at "
                                      f"{msg[1]} ns: {exc!r}") from exc
@@ -372,17 +415,41 @@ class McapSource:
         for m in names:
             self._check_schema(SIGNALS_PREFIX + m)
         dec = self._decoder
-        for topic, msg in self.messages([SIGNALS_PREFIX + m for m in names], start_ns, end_ns,
+        topics = [SIGNALS_PREFIX + m for m in names]
+        # batches are expanded through a heap: a sample is handed out once no later message
+        # can hold an earlier one (log time = a batch's earliest sample; file order: the
+        # publish time = its window's first receive time, the key then the receive time)
+        heap: list[tuple[int, int, DecodedSample]] = []
+        pos = 0
+        pop, push = heapq.heappop, heapq.heappush
+        for topic, msg in self.messages(topics, self._widen(topics, start_ns), end_ns,
                                         file_order=file_order):
+            bound = msg[2] if file_order else msg[1]
+            while heap and heap[0][0] < bound:
+                yield pop(heap)[2]
             try:
                 d = dec(msg[0])
+                if isinstance(d, mcapv2.SampleBatchDecoder):
+                    for s in d.samples(msg[3]):
+                        if (start_ns is None or s.t_ns >= start_ns) and \
+                                (end_ns is None or s.t_ns < end_ns):
+                            pos += 1
+                            push(heap, (s.rx_t_ns if file_order else s.t_ns, pos, s))
+                    continue
                 if d is _V1[2]:
-                    yield mcapv1.sample(topic[len(SIGNALS_PREFIX):], msg[3])
+                    one = mcapv1.sample(topic[len(SIGNALS_PREFIX):], msg[3])
                 else:
-                    yield d.sample(msg[1], msg[2], msg[3])
+                    one = d.sample(msg[1], msg[2], msg[3])
             except _PAYLOAD_ERRORS as exc:
                 raise RecordingError(f"{self.path}: bad sample on {topic} at {msg[1]} "
                                      f"ns: {exc!r}") from exc
+            if start_ns is not None and one.t_ns < start_ns:
+                continue  # read from earlier for a batched channel of the same file
+            while heap and heap[0][0] <= bound:
+                yield pop(heap)[2]
+            yield one
+        while heap:
+            yield pop(heap)[2]
 
     def signal_columns(self, message: str, start_ns: int | None = None,
                        end_ns: int | None = None) -> tuple[np.ndarray, tuple[str, ...],
@@ -403,6 +470,7 @@ class McapSource:
         names = self.signal_messages() if messages is None else list(messages)
         out: dict[str, tuple[np.ndarray, tuple[str, ...], np.ndarray]] = {}
         fast: dict[int, mcapv2.SampleDecoder] = {}
+        batched: dict[int, mcapv2.SampleBatchDecoder] = {}
         for m in names:
             topic = SIGNALS_PREFIX + m
             self._check_schema(topic)
@@ -411,11 +479,16 @@ class McapSource:
             if isinstance(dec, mcapv2.SampleDecoder):
                 fast[cids[0]] = dec
                 continue
+            if isinstance(dec, mcapv2.SampleBatchDecoder):
+                batched[cids[0]] = dec
+                continue
             # v1, or a topic on two channels: one object per sample
             out[m] = sample_table(self.samples([m], start_ns, end_ns)).get(
                 m, (np.zeros(0, dtype=np.int64), (), np.zeros((0, 0))))
         for cid, (t, v) in signal_columns(self, fast, start_ns, end_ns).items():
             out[fast[cid].message] = (t, fast[cid].spec.signals, v)
+        for cid, (t, v) in batch_columns(self, batched, start_ns, end_ns).items():
+            out[batched[cid].message] = (t, batched[cid].spec.signals, v)
         return {m: out[m] for m in names if m in out}
 
     def events(self, *, skip_damaged: bool = False) -> Iterator[Event]:
@@ -458,7 +531,13 @@ class McapSource:
             if best is not None and (bound > best if first else bound < best):
                 break
             try:
-                times = [r[1] for r in self._read_chunk(ci, ids)]
+                times = []
+                for r in self._read_chunk(ci, ids):
+                    d = self._decoder(r[0])
+                    if isinstance(d, mcapv2.RawBatchDecoder):  # the batch's own times
+                        times += d.times(r[3]).tolist()
+                    else:
+                        times.append(r[1])
             except _ChunkError as exc:
                 if not skip_damaged:
                     raise self._damaged(exc.damage) from exc

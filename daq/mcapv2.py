@@ -18,6 +18,13 @@ import numpy as np
 
 from daq.codec import Codec, CodecEvent, DecodedSample
 from daq.errors import DbcError
+from daq.proto.batch import (
+    RawBatch,
+    SampleBatch,
+    decode_raw_batch,
+    decode_sample_batch,
+    signal_fields,
+)
 from daq.proto.schemas import (
     LOG_SCHEMA_NAME,
     RAW_SCHEMA_NAME,
@@ -30,14 +37,16 @@ from daq.proto.schemas import (
     spec_from_descriptor,
 )
 from daq.proto.wire import RawEncoder, SignalLayout, encode_event, event_from_fields
-from daq.schema import Event, RawFrame
+from daq.schema import RAW_BATCH_SCHEMA_NAME, Event, RawFrame
 
 __all__ = [
     "LOG_SCHEMA_NAME",
     "RAW_SCHEMA_NAME",
     "EventDecoder",
+    "RawBatchDecoder",
     "RawDecoder",
     "RawEncoder",
+    "SampleBatchDecoder",
     "SampleDecoder",
     "SampleEncoder",
     "codec_specs",
@@ -186,3 +195,60 @@ def layout_dtype(layout: SignalLayout) -> np.dtype[Any]:
     for i, t in enumerate(layout.tags):
         fields += [(f"t{i}", "u1" if t < 0x100 else "<u2"), (f"v{i}", "<f8")]
     return np.dtype(fields)
+
+
+# ----------------------------------------------------------------------------- batched layout
+class RawBatchDecoder:
+    """``rigtwin.CanDataFrameBatch`` payloads (the batched layout): many frames each."""
+
+    def __init__(self, schema_data: bytes) -> None:
+        message_class(RAW_BATCH_SCHEMA_NAME, schema_data)  # a schema protobuf can build
+
+    def times(self, payload: bytes) -> np.ndarray:
+        return decode_raw_batch(payload).t_ns
+
+    def frames(self, payload: bytes) -> list[RawFrame]:
+        b = decode_raw_batch(payload)
+        return [RawFrame(t, i, d, ide, b.channel, dlc, not tx, fd, brs, esi, rtr, err)
+                for t, i, d, dlc, ide, tx, fd, brs, esi, rtr, err in _rows(b)]
+
+    def bus_frames(self, payload: bytes) -> list[tuple[int, can.Message]]:
+        return [(t, can.Message(arbitration_id=i, data=d, is_extended_id=ide, dlc=dlc,
+                                is_fd=fd, bitrate_switch=brs, error_state_indicator=esi,
+                                is_remote_frame=rtr, is_error_frame=err, is_rx=not tx,
+                                check=False))
+                for t, i, d, dlc, ide, tx, fd, brs, esi, rtr, err in _rows(decode_raw_batch(
+                    payload))]
+
+
+def _rows(b: RawBatch) -> zip[tuple[Any, ...]]:
+    ends = np.cumsum(b.lengths).tolist()
+    data = b.data
+    chunks = [data[e - n:e] for e, n in zip(ends, b.lengths.tolist(), strict=True)]
+    f = b.flags
+    return zip(b.t_ns.tolist(), b.ids.tolist(), chunks, b.dlc.tolist(), f["IDE"].tolist(),
+               f["Tx"].tolist(), f["EDL"].tolist(), f["BRS"].tolist(), f["ESI"].tolist(),
+               f["RTR"].tolist(), f["ErrorFrame"].tolist(), strict=True)
+
+
+class SampleBatchDecoder:
+    """``rigtwin.signalbatch.<MESSAGE>`` payloads (the batched layout): many samples each."""
+
+    def __init__(self, message: str, schema_name: str, schema_data: bytes) -> None:
+        self.message = message
+        self.spec, self.numbers = signal_fields(schema_name, schema_data)
+        self.counter_index = self.spec.signals.index("counter") \
+            if "counter" in self.spec.signals else None
+
+    def batch(self, payload: bytes) -> SampleBatch:
+        return decode_sample_batch(payload, self.numbers)
+
+    def samples(self, payload: bytes) -> list[DecodedSample]:
+        b = self.batch(payload)
+        ci = self.counter_index
+        names = self.spec.signals
+        msg = self.message
+        return [DecodedSample(msg, t, rx, None if ci is None else int(v[ci]),
+                              dict(zip(names, v, strict=True)))
+                for t, rx, v in zip(b.t_ns.tolist(), b.rx_t_ns.tolist(),
+                                    b.values.T.tolist(), strict=True)]
