@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -112,7 +112,7 @@ class MessageDecoder:
                              f"(n, {self.length})")
         if self._all_float and not self._wide_signed:
             raw = (self._words(data, False)[None, :] >> self._shift) & self._mask
-            val = raw.astype(np.float64)
+            val: np.ndarray = raw.astype(np.float64)
             neg = (raw & self._sign) != 0
             if neg.any():  # two's complement: exact in float64 (both below 2**53 here)
                 val = np.where(neg, val - self._wrap, val)
@@ -178,7 +178,7 @@ def counter_reader(msg: Any, counter: str | None) -> Callable[[bytes], dict[str,
     if counter is None:
         return lambda data: {}
     f = dec.field(counter)
-    order = "big" if f.big_endian else "little"
+    order: Literal["big", "little"] = "big" if f.big_endian else "little"
     plain = f.scale == 1 and f.offset == 0
 
     def read(data: bytes) -> dict[str, Any]:

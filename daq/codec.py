@@ -268,7 +268,7 @@ class Codec:
 
     # ----------------------------------------------------------------- hot path
     def decode_lazily(self, names: Iterable[str]) -> None:
-        """``decode(..., values=False)`` of these messages reads only the counter signal
+        """``decode(..., full=False)`` of these messages reads only the counter signal
         (no cantools): for a recorder that decodes the values of many frames at once
         (:mod:`daq.batchcodec`). Messages it cannot read that way are decoded fully."""
         wanted = set(names)
@@ -278,7 +278,7 @@ class Codec:
 
     def decode(
         self, frame_id: int, data: bytes, rx_t_ns: int, is_extended: bool = False,
-        values: bool = True,
+        full: bool = True,
     ) -> tuple[DecodedSample | None, tuple[CodecEvent, ...]]:
         """Decode one frame.
 
@@ -298,7 +298,7 @@ class Codec:
             return None, _one(self._note("bad_length", frame_id, rx_t_ns, len(data),
                                          self._bad_len, track.info))
         try:
-            values = msg.decode(data, decode_choices=False) if values or track.lazy is None \
+            values = msg.decode(data, decode_choices=False) if full or track.lazy is None \
                 else track.lazy(data)
         except Exception:  # cantools DecodeError for a payload the DBC cannot represent
             self._bad_len[frame_id] = self._bad_len.get(frame_id, 0) + 1

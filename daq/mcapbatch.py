@@ -49,6 +49,10 @@ _FLAG_ATTRS = (("IDE", "is_extended_id"), ("EDL", "is_fd"), ("BRS", "bitrate_swi
                ("ErrorFrame", "is_error_frame"))
 
 
+def _one_getter(names: tuple[str, ...]) -> Callable[[dict[str, float]], Any]:
+    return lambda v: tuple(v[k] for k in names)
+
+
 class Batcher:
     """Collects one window of frames and samples; :meth:`flush` writes it.
 
@@ -66,12 +70,11 @@ class Batcher:
         self._interval = interval_ns
         self._getters: dict[int, Callable[[dict[str, float]], Any]] = {}
         for i, s in enumerate(specs):
-            names = s.signals
             # itemgetter of one name returns a scalar, not a 1-tuple
-            self._getters[first_signal_topic + i] = itemgetter(*names) if len(names) > 1 \
-                else (lambda v, n=names: tuple(v[k] for k in n))
+            self._getters[first_signal_topic + i] = itemgetter(*s.signals) \
+                if len(s.signals) > 1 else _one_getter(s.signals)
         self._frames: _Frames | None = None
-        self._samples: dict[int, list[tuple[int, int, Any]]] = {}
+        self._samples: dict[int, list[tuple[int, int, DecodedSample, bytes | None]]] = {}
         self._start_ns = 0
         self._end_ns = 0
         self.origin_ns: int | None = None  # the file's first whole second
@@ -113,7 +116,7 @@ class Batcher:
         if fr is not None and fr.t_ns:
             msgs = fr.msgs
             data = [bytes(m.data) for m in msgs]
-            flags = {name: got for name, attr in _FLAG_ATTRS
+            flags: dict[str, Sequence[bool]] = {name: got for name, attr in _FLAG_ATTRS
                      if any(got := [getattr(m, attr) for m in msgs])}
             if not all(rx := [m.is_rx for m in msgs]):
                 flags["Tx"] = [not r for r in rx]
@@ -125,16 +128,17 @@ class Batcher:
             self._add(self._raw_topic, t0, payload, pub)
         origin = self.origin_ns or 0
         for topic, rows in samples.items():
-            t = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
-            rx = np.fromiter((r[1] for r in rows), dtype=np.int64, count=len(rows))
+            t_ns = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
+            rx_ns = np.fromiter((r[1] for r in rows), dtype=np.int64, count=len(rows))
             dec = self._decoders.get(topic)
-            if dec is not None and all(r[3] is not None for r in rows):
-                vals = dec.decode_bytes([r[3] for r in rows])
+            payloads = [r[3] for r in rows]
+            if dec is not None and all(p is not None for p in payloads):
+                vals = dec.decode_bytes(payloads)  # type: ignore[arg-type]
             else:
                 get = self._getters[topic]
                 vals = np.array([get(r[2].values) for r in rows],
                                 dtype=np.float64).reshape(len(rows), -1).T
-            t0, payload = encode_sample_batch(t, rx, vals, origin)
+            t0, payload = encode_sample_batch(t_ns, rx_ns, vals, origin)
             self._add(topic, t0, payload, pub)
 
     @property

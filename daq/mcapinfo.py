@@ -16,7 +16,7 @@ from daq.errors import RecordingError
 from daq.mcapchunks import ChunkDamage
 from daq.mcapchunks import why as _why
 from daq.mcapio import _READ_ERRORS, Event, McapSource, counter_kind
-from daq.schema import EVENTS_TOPIC, RAW_TOPIC
+from daq.schema import EVENTS_TOPIC, RAW_TOPIC, SUMMARY_METADATA
 from daq.source import DataGap, data_gaps
 
 
@@ -44,6 +44,7 @@ class RecordingInfo:
     verify_s: float = 0.0  # wall time of the CRC and decompression check of every chunk
     verified: bool = True  # every chunk checked (False: only those read for the events)
     format_version: int = 1  # 1: JSON messages, 2: protobuf (daq.schema)
+    layout: str = "per-sample"  # format 2: per-sample or batched (channel counts: batches)
 
     @property
     def duration_s(self) -> float:
@@ -68,7 +69,7 @@ class RecordingInfo:
             "damaged_chunks": [{"offset": d.offset, "start_ns": d.start_ns,
                                 "end_ns": d.end_ns, "reason": d.reason} for d in self.damaged],
             "verify_s": self.verify_s, "verified": self.verified,
-            "format_version": self.format_version,
+            "format_version": self.format_version, "layout": self.layout,
         }
 
 
@@ -119,6 +120,11 @@ def read_info(path: str | Path, *, verify: bool = True) -> RecordingInfo:
         events = list(src.events(skip_damaged=True)) if EVENTS_TOPIC in channels else []
         start, end = src.time_range_ns(skip_damaged=True)
         version = src.format_version
+        layout = src.layout
+        frames = channels.get(RAW_TOPIC, 0)
+        if layout == "batched":  # the channel counts are batches: the recorder's count
+            told = metadata.get(SUMMARY_METADATA, {}).get("frames", "")
+            frames = int(told) if told.isdigit() else sum(1 for _ in src.frames())
         if not verify:  # what the reads above found (each chunk read is CRC-checked)
             seen: dict[int, ChunkDamage] = {d.offset: d for d in src.damage}
             damaged = sorted(seen.values(), key=lambda d: d.offset)
@@ -132,7 +138,7 @@ def read_info(path: str | Path, *, verify: bool = True) -> RecordingInfo:
         chunk_count=int(stats.chunk_count) if stats else len(summary.chunk_indexes),
         start_ns=start,
         end_ns=end,
-        frames=channels.get(RAW_TOPIC, 0),
+        frames=frames,
         dropped=dict(counters["dropped"]),
         event_counts=kinds,
         trigger_times_ns=tuple(triggers),
@@ -144,4 +150,5 @@ def read_info(path: str | Path, *, verify: bool = True) -> RecordingInfo:
         verify_s=verify_s,
         verified=verify,
         format_version=version,
+        layout=layout,
     )

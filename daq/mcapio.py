@@ -36,7 +36,6 @@ from daq.mcapcolumns import batch_columns, signal_columns
 from daq.schema import (
     EVENTS_TOPIC,
     LOG_SCHEMA_NAME,
-    LAYOUT_KEY,
     RAW_BATCH_SCHEMA_NAME,
     RAW_SCHEMA_NAME,
     RAW_TOPIC,
@@ -374,7 +373,7 @@ class McapSource:
     # ----------------------------------------------------------------- typed streams
     def frames(self, start_ns: int | None = None,
                end_ns: int | None = None) -> Iterator[RawFrame]:
-        yield from self._raw(start_ns, end_ns, False)
+        yield from self._raw(start_ns, end_ns, False)  # type: ignore[misc]
 
     def bus_frames(self, start_ns: int | None = None,
                    end_ns: int | None = None) -> Iterator[tuple[int, can.Message]]:

@@ -23,9 +23,9 @@ from mcap.records import MessageIndex
 from mcap.writer import CompressionType, IndexType, Writer
 
 from daq import mcapv1, mcapv2
+from daq.batchcodec import message_decoder
 from daq.codec import Codec, CodecEvent, DecodedSample, counter_kind
 from daq.errors import ConfigError, RecordingError
-from daq.batchcodec import message_decoder
 from daq.mcapbatch import BATCH_INTERVAL_NS, Batcher
 from daq.mcapv1 import Item, raw_frame_json
 from daq.proto.batch import raw_batch_file, sample_batch_file
@@ -336,11 +336,11 @@ class Sink:
         batcher = self._batcher
         if batcher is not None and topic != EVENTS:
             if topic == RAW:
-                batcher.add_frame(payload[0], log_ns, payload[1])
+                batcher.add_frame(payload[0], log_ns, payload[1])  # type: ignore[arg-type]
             elif isinstance(payload, tuple):
                 batcher.add_sample(topic, payload[0], payload[1])
             else:
-                batcher.add_sample(topic, payload)
+                batcher.add_sample(topic, payload)  # type: ignore[arg-type]
         else:
             # sequence 0 ("not assigned" in the MCAP spec): no reader uses it, and a running
             # number per message costs ~10 % of the compressed file

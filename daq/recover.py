@@ -23,11 +23,13 @@ from daq import mcapv1, mcapv2
 from daq.errors import RecordingError
 from daq.mcapio import MCAP_MAGIC
 from daq.outputs import check_output, open_exclusive
+from daq.proto.batch import decode_raw_batch
 from daq.schema import (
     EVENT_SCHEMA,
     EVENT_SCHEMA_NAME,
     EVENTS_TOPIC,
     LOG_SCHEMA_NAME,
+    RAW_BATCH_SCHEMA_NAME,
     RAW_SCHEMA_NAME,
     RAW_TOPIC,
     SUMMARY_METADATA,
@@ -107,6 +109,7 @@ def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes],
     triggers: list[int] = []
     kinds: dict[str, int] = {}
     truncated = True
+    batched_raw: set[int] = set()  # source channel ids of batched raw frames
 
     def on_record(rec: object) -> None:
         nonlocal messages, frames, start, end
@@ -121,7 +124,9 @@ def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes],
                 want = RAW_SCHEMA_NAME if rec.topic == RAW_TOPIC else \
                     LOG_SCHEMA_NAME if v2 else EVENT_SCHEMA_NAME
                 have = schema_names.get(rec.schema_id, "(none)")
-                if have != want or rec.message_encoding not in ("json", "protobuf"):
+                if v2 and rec.topic == RAW_TOPIC and have == RAW_BATCH_SCHEMA_NAME:
+                    batched_raw.add(rec.id)  # the batched layout: frames counted per batch
+                elif have != want or rec.message_encoding not in ("json", "protobuf"):
                     raise RecordingError(
                         f"{src}: channel {rec.topic} has schema {have!r} "
                         f"({rec.message_encoding} encoding), not {want!r}: not a "
@@ -145,7 +150,17 @@ def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes],
             writer.add_message(cid, rec.log_time, rec.data, rec.publish_time, rec.sequence)
             messages += 1
             topic = topics[rec.channel_id]
-            if topic == RAW_TOPIC:
+            if topic == RAW_TOPIC and rec.channel_id in batched_raw:
+                try:
+                    t = decode_raw_batch(rec.data).t_ns
+                except _TAIL_ERRORS:
+                    return  # copied; not counted
+                if t.size:
+                    frames += int(t.size)
+                    lo, hi = int(t.min()), int(t.max())
+                    start = lo if start is None else min(start, lo)
+                    end = hi if end is None else max(end, hi)
+            elif topic == RAW_TOPIC:
                 frames += 1
                 start = rec.log_time if start is None else min(start, rec.log_time)
                 end = rec.log_time if end is None else max(end, rec.log_time)

@@ -22,7 +22,7 @@ Field numbers are part of the format: never renumber.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,7 +31,7 @@ from google.protobuf import descriptor_pb2
 
 from daq.proto.schemas import SignalSpec, _field, _ts_dep, message_class
 from daq.proto.wire import TimestampEncoder, tag, varint
-from daq.schema import RAW_BATCH_SCHEMA_NAME, SIGNAL_BATCH_SCHEMA_PREFIX
+from daq.schema import SIGNAL_BATCH_SCHEMA_PREFIX
 
 __all__ = ["RAW_BATCH_FIELDS", "SIGNAL_FIRST_FIELD", "RawBatch", "SampleBatch",
            "decode_raw_batch", "decode_sample_batch", "encode_raw_batch",
@@ -272,7 +272,7 @@ class RawBatch:
 
 
 def encode_raw_batch(t_ns: Sequence[int], ids: Sequence[int], dlc: Sequence[int],
-                     data: Sequence[bytes], flags: dict[str, Sequence[bool]],
+                     data: Sequence[bytes], flags: Mapping[str, Sequence[bool]],
                      channel: str) -> tuple[int, bytes]:
     """``(earliest time, bytes)`` of one ``rigtwin.CanDataFrameBatch``; ``flags`` maps the
     names of :data:`_FLAGS` and ``Tx`` (for Dir) to one bool per frame (missing: all false)."""

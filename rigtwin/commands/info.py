@@ -62,7 +62,8 @@ def _run(args: argparse.Namespace) -> int:
         print(json.dumps(out, indent=2))
         return 1 if info.damaged else 0
     chunks = ("" if log is not None
-              else f", {info.chunk_count} chunks, format {info.format_version}")
+              else f", {info.chunk_count} chunks, format {info.format_version}"
+              + (f" {info.layout}" if info.layout != "per-sample" else ""))
     print(f"file:      {info.path} ({info.file_size_bytes / 1e6:.2f} MB{chunks})")
     print(f"duration:  {info.duration_s:.3f} s, {info.frames} raw frames, "
           f"{info.message_count} messages")
