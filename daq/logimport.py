@@ -22,6 +22,7 @@ from daq.errors import ConfigError
 from daq.logsource import LogSource
 from daq.outputs import check_output
 from daq.recorder import Recorder, RecordingSummary
+from daq.schema import DEFAULT_LAYOUT
 
 PROGRESS_STEP = 2048  # frames per progress callback
 
@@ -63,7 +64,8 @@ def import_log(log: str | Path, out: str | Path, *, dbc: str | Path | None = Non
                channel_map: Mapping[str, str] | None = None,
                filters: CanFilters | None = None, force: bool = False,
                progress: Callable[[int], None] | None = None,
-               sample_rates_hz: Mapping[str, float] | None = None) -> ImportResult:
+               sample_rates_hz: Mapping[str, float] | None = None,
+               layout: str = DEFAULT_LAYOUT) -> ImportResult:
     """Write the frames of ``log`` (those ``filters`` pass) to the MCAP ``out``.
 
     ``progress(n)`` is called with the frames read since the last call (python-can's readers
@@ -80,7 +82,7 @@ def import_log(log: str | Path, out: str | Path, *, dbc: str | Path | None = Non
     meta = src.source_metadata()
     first = next(src.messages(), None)
     with src, Recorder(out, dbc=src.dbc, force=force, fsync=False,
-                       sample_rates_hz=sample_rates_hz,
+                       sample_rates_hz=sample_rates_hz, layout=layout,
                        start_ns=None if first is None else first[0],
                        extra_metadata=meta,
                        config={"import": meta}) as rec:

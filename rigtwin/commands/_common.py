@@ -126,6 +126,17 @@ def add_filter_argument(parser: argparse.ArgumentParser | argparse._ArgumentGrou
                         help="keep only frames with id & MASK == ID & MASK (hex, python-can "
                              "syntax; ID~MASK keeps the others); comma-separated or repeated: "
                              "any match keeps a frame")
+def add_layout_argument(p: argparse.ArgumentParser | argparse._ArgumentGroup,
+                        default: str | None = "per-sample") -> None:
+    """``--layout per-sample|batched``: the recording layout of format 2 (README)."""
+    p.add_argument("--layout", choices=("per-sample", "batched"), default=default,
+                   help="format 2 layout: per-sample (one MCAP message per frame and per "
+                        "sample; viewers plot it directly) or batched (one per ~10 ms and "
+                        "topic: ~3.5x smaller, cheaper to record)"
+                        + (f"; default {default}" if default else
+                           "; default: the other layout of a format 2 input, else per-sample"))
+
+
 def add_rig_argument(p: argparse.ArgumentParser) -> None:
     """``--rig RIG.toml``: the rig description file (twin.analysis.rigfile); it names its DBC,
     so it stands for ``--dbc`` too."""

@@ -22,6 +22,7 @@ from typing import Any
 from daq.errors import DaqError
 from rigtwin.commands._common import (
     MAX_EMULATED_PHASE_S,
+    add_layout_argument,
     add_rig_argument,
     float_in,
     rig_trigger_fields,
@@ -45,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--experiment", default="mass-release-2",
                    choices=("mass-release-1", "mass-release-2"),
                    help="emulated experiment (default: %(default)s)")
+    add_layout_argument(p)
     p.add_argument("--seed", type=seed_int, default=7,
                    help="emulator seed (default: %(default)s)")
     p.add_argument("--pre", type=float_in(0.0, MAX_EMULATED_PHASE_S - 1.0), default=1.0,
@@ -96,6 +98,7 @@ def _record(args: argparse.Namespace, path: Path) -> dict[str, Any]:
         recorder = Recorder(path, metadata=meta, trigger=trigger, channel=channel,
                             dbc=rig.dbc_path if rig is not None else DEFAULT_DBC,
                             sample_rates_hz=rig.sample_rates_hz if rig is not None else None,
+                            layout=args.layout,
                             config={"emulator": {"experiment": args.experiment,
                                                  "seed": args.seed}})
         tx: Any = tx_bus

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 from rigtwin.commands._common import (
     MAX_EMULATED_PHASE_S,
+    add_layout_argument,
     add_rig_argument,
     float_in,
     rig_trigger_fields,
@@ -91,6 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="post-trigger time of the recording (default: --post)")
     r.add_argument("--operator", default="rigtwin emulate", metavar="NAME",
                    help="operator stored in the recording (default: %(default)s)")
+    add_layout_argument(r)
     add_force_argument(r, "recordings and truth files")
     add_rig_argument(p)  # the frames go out in the rig's DBC; --record decodes with it
     p.add_argument("--no-cache", action="store_true",
@@ -264,7 +266,8 @@ def _run_and_record(args: argparse.Namespace, bus: Any, emu: Any, stop: Any) -> 
     with RigBus(bus_config_from_args(args)) as rx:
         recorder = Recorder(args.record, dbc=dbc, metadata=meta, trigger=trigger,
                             sample_rates_hz=rates,
-                            channel=rx.channel, config=extra, force=args.force)
+                            channel=rx.channel, config=extra, force=args.force,
+                            layout=args.layout)
         with recorder:
             emu.start()
             wall = (args.pre + args.post) / args.rate_scale + 1.0

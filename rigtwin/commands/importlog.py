@@ -10,6 +10,7 @@ from daq.outputs import add_force_argument
 from rigtwin.commands._common import (
     add_dbc_argument,
     add_filter_argument,
+    add_layout_argument,
     add_rig_argument,
     rig_dbc,
     run_reporting_errors,
@@ -46,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="write each LOG's .mcap into DIR (default: beside the log)")
     add_dbc_argument(p)
     add_rig_argument(p)
+    add_layout_argument(p)
     p.add_argument("--channel-map", action="append", default=None, metavar="LOG=NAME",
                    help="store frames of log channel LOG (e.g. 0 for ASC/BLF channel 1, can1) "
                         "as channel NAME; comma-separated or repeated")
@@ -88,7 +90,8 @@ def _run(args: argparse.Namespace) -> int:
         with progress_bar(f"import {log.name}", unit="frame", quiet=args.quiet,
                           unit_scale=True) as update:
             res = import_log(log, out, dbc=dbc, channel_map=cmap, filters=filters,
-                             force=args.force, progress=update, sample_rates_hz=rates)
+                             force=args.force, progress=update, sample_rates_hz=rates,
+                             layout=args.layout)
         s = res.summary
         print(f"imported {s.frames} frames ({s.decoded} decoded, {s.dropped_total} dropped, "
               f"{s.unknown_frames} unknown ids) over {s.duration_s:.3f} s from {log} to "

@@ -10,6 +10,7 @@ from typing import Any
 
 from rigtwin.commands._common import (
     add_filter_argument,
+    add_layout_argument,
     add_rig_argument,
     chunk_seconds,
     int_in,
@@ -81,6 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: %(default)s; 0 keeps the kernel default)")
     p.add_argument("--chunk-interval", type=chunk_seconds, default=0.5, metavar="S",
                    help="longest time an MCAP chunk stays open, <= 1 s (default: %(default)s)")
+    add_layout_argument(p)
     t = p.add_argument_group("trigger (like a Vector logging block)")
     t.add_argument("--trigger", choices=("release", "accel", "any"), default=None,
                    help="arm on the mass release; omitted: record everything")
@@ -162,7 +164,7 @@ def _run(args: argparse.Namespace) -> int:
         recorder = Recorder(args.output, dbc=dbc, metadata=meta,
                             trigger=trigger, sample_rates_hz=rates, channel=bus.channel,
                             config=extra, chunk_interval_s=args.chunk_interval,
-                            force=args.force)
+                            force=args.force, layout=args.layout)
         with recorder:
             if not args.quiet:
                 arm = f", trigger {args.trigger} ({args.mode})" if trigger else ""

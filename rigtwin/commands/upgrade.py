@@ -1,13 +1,15 @@
-"""``rigtwin upgrade``: convert a format 1 (JSON) recording to format 2 (protobuf)."""
+"""``rigtwin upgrade``: convert a format 1 (JSON) recording to format 2 (protobuf), or a
+format 2 recording to its other layout (``--layout per-sample|batched``)."""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 from collections.abc import Sequence
 from pathlib import Path
 
 from daq.outputs import add_force_argument
-from rigtwin.commands._common import run_reporting_errors
+from rigtwin.commands._common import add_layout_argument, run_reporting_errors
 from rigtwin.commands._progress import add_quiet_argument, progress_bar
 
 
@@ -15,12 +17,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rigtwin upgrade",
         description="Convert a recording of format 1 (JSON messages) to format 2 (protobuf, "
-                    "what 'rigtwin record' writes now): the same frames, samples, events, "
-                    "attachments and metadata, streamed in one pass.",
+                    "what 'rigtwin record' writes now), or a format 2 recording to the other "
+                    "layout: the same frames, samples, events, attachments and metadata, "
+                    "streamed in one pass.",
     )
-    p.add_argument("input", type=Path, metavar="OLD.mcap", help="format 1 recording")
+    p.add_argument("input", type=Path, metavar="OLD.mcap", help="format 1 or 2 recording")
     p.add_argument("output", type=Path, metavar="NEW.mcap",
                    help="format 2 copy (must not exist, and is never OLD itself)")
+    add_layout_argument(p, default=None)
     add_force_argument(p, "NEW")
     add_quiet_argument(p)
     return p
@@ -33,13 +37,33 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from daq.mcapio import McapSource
+    from daq.mcaplayout import relayout
     from daq.mcapupgrade import upgrade
+    from daq.outputs import check_output
 
     with McapSource(args.input) as src:
         stats = src.summary.statistics
         total = int(stats.message_count) if stats else None
+        version, layout = src.format_version, src.layout
+    want = args.layout or ("batched" if version == 2 and layout == "per-sample"
+                           else "per-sample")
+    check_output(args.output, force=args.force, inputs=(args.input,),
+                 what="upgraded recording")
     with progress_bar("upgrade", total=total, unit="msg", unit_scale=True,
                       quiet=args.quiet) as update:
-        result = upgrade(args.input, args.output, force=args.force, progress=update)
-    print(result.format())
+        if version == 2:
+            print(relayout(args.input, args.output, want, force=args.force,
+                           progress=update).format())
+            return 0
+        if want == "per-sample":
+            print(upgrade(args.input, args.output, force=args.force, progress=update).format())
+            return 0
+        # format 1 to batched: through a per-sample copy beside the output
+        tmp = args.output.with_name(args.output.name + ".per-sample.part")
+        try:
+            print(upgrade(args.input, tmp, force=True, progress=update).format())
+            print(relayout(tmp, args.output, want, force=args.force).format())
+        finally:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
     return 0

@@ -31,14 +31,15 @@ def _index(counter: int, axle_left_mV: float) -> int:
     return round(axle_left_mV * 1000) * 256 + counter
 
 
-@pytest.mark.parametrize("attempt", range(3))
+@pytest.mark.parametrize(("attempt", "layout"), [
+    (0, "per-sample"), (1, "per-sample"), (2, "per-sample"), (0, "batched"), (1, "batched")])
 def test_kill_9_then_recover_keeps_everything_older_than_1s(
-    tmp_path: Path, vchannel: str, attempt: int
+    tmp_path: Path, vchannel: str, attempt: int, layout: str
 ) -> None:
     out = tmp_path / "crash.mcap"
     proc = subprocess.Popen(
         [sys.executable, str(HELPER), vchannel, str(RATE_HZ), "--", "-o", str(out),
-         "--sample-rate", f"STRAIN={RATE_HZ}", "-q"],
+         "--sample-rate", f"STRAIN={RATE_HZ}", "--layout", layout, "-q"],
         cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 30
@@ -70,11 +71,15 @@ def test_kill_9_then_recover_keeps_everything_older_than_1s(
     assert [s.counter for s in samples] == [i % 256 for i in idx]
     meta = mcapio.read_summary_metadata(fixed)
     assert meta["recovered"] == "true" and int(meta["frames"]) == len(raw)
-    assert mcapio.read_test_metadata(fixed)["software_version"]
+    test_meta = mcapio.read_test_metadata(fixed)
+    assert test_meta["software_version"] and test_meta["layout"] == layout
+    with mcapio.McapSource(fixed) as src:
+        assert src.layout == layout
 
 
-def _recording(make_frame: MakeFrame, path: Path, n: int = 3000) -> Path:
-    with Recorder(path, chunk_interval_s=0.1) as rec:
+def _recording(make_frame: MakeFrame, path: Path, n: int = 3000,
+               layout: str = "per-sample") -> Path:
+    with Recorder(path, chunk_interval_s=0.1, layout=layout) as rec:
         t0 = time.monotonic()
         for i in range(n):
             rec.on_frame(make_frame("STRAIN", 1_700_000_000 + i / 2000, i))
@@ -118,9 +123,10 @@ def test_corrupt_and_foreign_files_give_clear_errors(make_frame: MakeFrame,
         mcapio.read_info(empty)
 
 
+@pytest.mark.parametrize("layout", ["per-sample", "batched"])
 def test_recover_skips_a_corrupt_chunk_and_keeps_the_rest(make_frame: MakeFrame,
-                                                           tmp_path: Path) -> None:
-    good = _recording(make_frame, tmp_path / "good.mcap")
+                                                           tmp_path: Path, layout: str) -> None:
+    good = _recording(make_frame, tmp_path / "good.mcap", layout=layout)
     n_all = sum(1 for _ in mcapio.iter_raw(good))
     data = bytearray(good.read_bytes())
     info = mcapio.read_info(good)
