@@ -17,7 +17,7 @@ from daq.proto.wire import varint
 from daq.schema import DEFAULT_DBC
 
 FOREIGN_DBC = Path(__file__).with_name("data") / "foreign.dbc"
-DBCS = sorted(DEFAULT_DBC.parent.glob("*.dbc")) + [FOREIGN_DBC]
+DBCS = [*sorted((Path(__file__).parents[2] / "dbc").glob("*.dbc")), FOREIGN_DBC]
 MESSAGES = [(p.name, m) for p in DBCS
             for m in cantools.database.load_file(str(p), strict=True).messages]
 #: what the numpy decoder leaves to cantools: a multiplexed message, a float signal, and a
