@@ -1,12 +1,14 @@
-"""Issue 11's figures in one run: format 2 (protobuf MCAP) beside BLF and MF4.
+"""Issue 11's figures in one run: format 2 (protobuf MCAP) in both layouts, per-sample and
+batched, side by side, beside BLF and MF4.
 
 One emulated rig test (``mass-release-2``, 20 s before and 40 s after the release: 60 s at
 the full rig rate, 243k frames, computed by the emulator without real time) is written
-through :class:`daq.recorder.Recorder` (raw + decoded, format 2), through python-can's
+through :class:`daq.recorder.Recorder` (raw + decoded, format 2, each layout), through python-can's
 ``BLFWriter``, and as MF4 by asammdf. Then:
 
 - file size of each, and the ratio to BLF;
-- recorder CPU per frame (``on_frame``, one core, no bus), scaled to 9,000 frames/s
+- recorder CPU per frame (``on_frame``, one core, no bus; best of ``--repeat`` runs of
+  each layout, interleaved), scaled to 9,000 frames/s
   (``bench/daq_throughput.py`` measures it on a live virtual bus);
 - ``rigtwin replay`` of the MCAP and of the BLF in a subprocess: CPU seconds and peak RSS;
 - decoded-signal read speed: ``McapSource.signal_table`` (values/s over every signal of
@@ -93,10 +95,11 @@ def test_frames(pre_s: float, post_s: float) -> list[can.Message]:
                         channel="can0") for f in em.schedule]
 
 
-def record(frames: Iterator[can.Message] | list[can.Message], path: Path) -> tuple[int, float]:
-    """Frames through the Recorder (format 2); (frames, CPU seconds of on_frame)."""
+def record(frames: Iterator[can.Message] | list[can.Message], path: Path,
+           layout: str = "per-sample") -> tuple[int, float]:
+    """Frames through the Recorder (format 2, ``layout``); (frames, CPU s of on_frame)."""
     n, cpu = 0, 0.0
-    with Recorder(path, fsync=False, sample_rates_hz=RATES) as rec:
+    with Recorder(path, fsync=False, sample_rates_hz=RATES, layout=layout) as rec:
         t0 = time.process_time()
         for m in frames:
             rec.on_frame(m)
@@ -176,24 +179,37 @@ def info_child(rec: Path, *, verify: bool) -> tuple[float, float, str, int]:
                         *(["--verify"] if verify else [])], env)
 
 
+LAYOUTS = ("per-sample", "batched")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="2 min long file, no BLF replay")
     ap.add_argument("--long-minutes", type=float, default=None,
                     help="length of the long recording (default 60, --quick 2; 0: none)")
+    ap.add_argument("--repeat", type=int, default=2,
+                    help="recorder CPU: best of this many runs per layout (interleaved)")
     ap.add_argument("--mf4-libs", type=Path, default=Path("/work/mf4libs"),
                     help="directory with asammdf installed (pip install --target DIR)")
     args = ap.parse_args()
     minutes = args.long_minutes if args.long_minutes is not None else (2 if args.quick else 60)
-    rows: list[tuple[str, str, str, str]] = []  # what, format 2, BLF / MF4, target
+    rows: list[tuple[str, ...]] = []  # what, per-sample, batched, BLF / MF4, target
 
     frames = test_frames(20.0, 40.0)
     n = len(frames)
     print(f"test recording: {n} frames, 60 s ({n / 60:.0f} frames/s)")
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        v2, blf, mf4 = d / "test.mcap", d / "test.blf", d / "test.mf4"
-        _n, rec_cpu = record(frames, v2)
+        recs = {lay: d / f"test-{lay}.mcap" for lay in LAYOUTS}
+        blf, mf4 = d / "test.blf", d / "test.mf4"
+        cpu_by: dict[str, float] = {}
+        for k in range(max(1, args.repeat)):  # interleaved: both see the same machine load
+            for lay in LAYOUTS:
+                path = recs[lay] if k == 0 else d / f"again-{lay}-{k}.mcap"
+                _n, c = record(frames, path, lay)
+                cpu_by[lay] = min(c, cpu_by.get(lay, c))
+                if k:
+                    path.unlink()
         t0 = time.process_time()
         with can.BLFWriter(str(blf)) as w:
             for m in frames:
@@ -207,55 +223,73 @@ def main() -> None:
                 [sys.executable, "-c", _MF4_SCRIPT, str(blf), str(mf4), str(DEFAULT_DBC)], env)
             mf4_res = json.loads(out) if code == 0 and out.strip() else None
         mf4_note = "(no asammdf: --mf4-libs)" if mf4_res is None else ""
-        size, bsize = v2.stat().st_size, blf.stat().st_size
+        bsize = blf.stat().st_size
         msize = f"{mf4_res['bytes'] / 1e6:.2f} MB" if mf4_res else mf4_note
-        rows.append(("file size, 60 s raw + decoded", f"{size / 1e6:.2f} MB = "
-                     f"{size / bsize:.2f}x BLF", f"BLF {bsize / 1e6:.2f} MB, MF4 {msize}",
-                     "<= 2x BLF"))
-        us = rec_cpu / n * 1e6
-        rows.append(("recorder CPU at 9,000 frames/s", f"{us * FULL_BUS_FPS / 1e4:.1f} % "
-                     f"({us:.1f} µs/frame)", f"BLFWriter {blf_cpu / n * 1e6:.1f} µs/frame "
-                     "(raw only)", "<= 15 %"))
-        cpu, rss, code = replay(v2, d / "out2")
+        rows.append(("file size, 60 s raw + decoded",
+                     *(f"{recs[lay].stat().st_size / 1e6:.2f} MB = "
+                       f"{recs[lay].stat().st_size / bsize:.2f}x BLF" for lay in LAYOUTS),
+                     f"BLF {bsize / 1e6:.2f} MB, MF4 {msize}", "<= 2x BLF"))
+        us = {lay: cpu_by[lay] / n * 1e6 for lay in LAYOUTS}
+        rows.append(("recorder CPU at 9,000 frames/s",
+                     *(f"{us[lay] * FULL_BUS_FPS / 1e4:.1f} % ({us[lay]:.1f} µs/frame)"
+                       for lay in LAYOUTS),
+                     f"BLFWriter {blf_cpu / n * 1e6:.1f} µs/frame (raw only)", "<= 15 %"))
+        got = [replay(recs[lay], d / f"out-{lay}") for lay in LAYOUTS]
         bl = "skipped (--quick)"
         if not args.quick:
             bcpu, brss, bcode = replay(blf, d / "outb")
             bl = f"BLF {bcpu:.2f} s, {brss:.0f} MB" + ("" if bcode == 0 else " (failed)")
-        rows.append(("rigtwin replay, 60 s", f"{cpu:.2f} s, {rss:.0f} MB" +
-                     ("" if code == 0 else " (failed)"), bl, "<= 1.5 s, <= 200 MB"))
-        with McapSource(v2) as src:
-            t0 = time.process_time()
-            vals = sum(v[2].size for v in src.signal_table().values())
-            col_s = time.process_time() - t0
+        rows.append(("rigtwin replay, 60 s", *(f"{c:.2f} s, {r:.0f} MB" +
+                                               ("" if code == 0 else " (failed)")
+                                               for c, r, code in got),
+                     bl, "<= 1.5 s, <= 200 MB"))
+        speed = []
+        for lay in LAYOUTS:
+            with McapSource(recs[lay]) as src:
+                t0 = time.process_time()
+                vals = sum(v[2].size for v in src.signal_table().values())
+                col_s = time.process_time() - t0
+            speed.append(f"{vals / col_s / 1e6:.2f} M/s ({vals} values, {col_s:.2f} s)")
         mf = (f"asammdf {mf4_res['values'] / mf4_res['read_s'] / 1e6:.2f} M/s "
               f"({mf4_res['values']} values, {mf4_res['read_s']:.2f} s)") if mf4_res else mf4_note
-        rows.append(("decoded-signal read speed", f"{vals / col_s / 1e6:.2f} M/s ({vals} values"
-                     f", {col_s:.2f} s)", mf, ">= 5 M samples/s"))
-        t0 = time.process_time()
-        read_info(v2, verify=False)
-        t1 = time.process_time()
-        read_info(v2, verify=True)
-        rows.append(("rigtwin info (read_info), 60 s", f"{t1 - t0:.2f} s",
-                     f"--verify {time.process_time() - t1:.2f} s", ""))
+        rows.append(("decoded-signal read speed", *speed, mf, ">= 5 M samples/s"))
+        frame_speed = []
+        for lay in LAYOUTS:
+            with McapSource(recs[lay]) as src:
+                t0 = time.process_time()
+                nf = sum(1 for _ in src.bus_frames())
+                frame_speed.append(f"{nf / (time.process_time() - t0) / 1e3:.0f} k frames/s")
+        rows.append(("raw frames read (play's bus_frames)", *frame_speed, "", ""))
+        info_s = []
+        for lay in LAYOUTS:
+            t0 = time.process_time()
+            read_info(recs[lay], verify=False)
+            t1 = time.process_time()
+            read_info(recs[lay], verify=True)
+            info_s.append(f"{t1 - t0:.2f} s, --verify {time.process_time() - t1:.2f} s")
+        rows.append(("rigtwin info (read_info), 60 s", *info_s, "", ""))
         if minutes > 0:
-            long = d / "long.mcap"
-            ln, lcpu = record(long_stream(minutes), long)
-            icpu, irss, _o, icode = info_child(long, verify=False)
-            vcpu, _r, _o, _c = info_child(long, verify=True)
-            info = read_info(long, verify=False)
-            rows.append((f"rigtwin info, {minutes:g} min", f"{icpu:.2f} s, {irss:.0f} MB "
-                         f"({long.stat().st_size / 1e6:.0f} MB, {info.chunk_count} chunks)"
-                         + ("" if icode == 0 else " (failed)"),
-                         f"--verify {vcpu:.2f} s; recorded {ln} frames in {lcpu:.0f} s CPU",
-                         "<= 2 s (60 min)"))
-            out = d / "outl"
-            cpu, rss, code = replay(long, out)
-            done = len(list(out.glob("long.*.summary.json")))
-            rows.append((f"rigtwin replay, {minutes:g} min, {minutes * 2:g} tests",
-                         f"{cpu:.2f} s, {rss:.0f} MB" + ("" if code == 0 else " (failed)"),
-                         f"{done} test summaries written", "<= 90 s, <= 300 MB (60 min)"))
-    heads = ("what", "format 2", "BLF / MF4", "target")
-    widths = [max(len(r[i]) for r in [heads, *rows]) for i in range(4)]
+            longs = {lay: d / f"long-{lay}.mcap" for lay in LAYOUTS}
+            cols_i, cols_r = [], []
+            for lay, long in longs.items():
+                ln, _lcpu = record(long_stream(minutes), long, lay)
+                icpu, irss, _o, icode = info_child(long, verify=False)
+                vcpu, _r, _o, _c = info_child(long, verify=True)
+                info = read_info(long, verify=False)
+                cols_i.append(f"{icpu:.2f} s, {irss:.0f} MB ({long.stat().st_size / 1e6:.0f} "
+                              f"MB, {info.chunk_count} chunks; --verify {vcpu:.2f} s)"
+                              + ("" if icode == 0 else " (failed)"))
+                out = d / f"outl-{lay}"
+                cpu, rss, code = replay(long, out)
+                done = len(list(out.glob(f"{long.stem}.*.summary.json")))
+                cols_r.append(f"{cpu:.2f} s, {rss:.0f} MB, {done} summaries"
+                              + ("" if code == 0 else " (failed)"))
+            rows.append((f"rigtwin info, {minutes:g} min", *cols_i,
+                         f"recorded {ln} frames", "<= 2 s (60 min)"))
+            rows.append((f"rigtwin replay, {minutes:g} min, {minutes * 2:g} tests", *cols_r, "",
+                         "<= 90 s, <= 300 MB (60 min)"))
+    heads = ("what", *LAYOUTS, "BLF / MF4", "target")
+    widths = [max(len(r[i]) for r in [heads, *rows]) for i in range(len(heads))]
     for r in [heads, *rows]:
         print("  ".join(c.ljust(x) for c, x in zip(r, widths, strict=True)))
 
