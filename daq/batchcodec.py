@@ -179,11 +179,12 @@ def counter_reader(msg: Any, counter: str | None) -> Callable[[bytes], dict[str,
         return lambda data: {}
     f = dec.field(counter)
     order: Literal["big", "little"] = "big" if f.big_endian else "little"
-    plain = f.scale == 1 and f.offset == 0
+    shift, mask, from_bytes = f.shift, f.mask, int.from_bytes
+    if f.scale == 1 and f.offset == 0 and not f.signed:  # the usual rolling counter
+        return lambda data: {counter: (from_bytes(data, order) >> shift) & mask}
 
     def read(data: bytes) -> dict[str, Any]:
-        word = int.from_bytes(data, order)
-        raw = f.scalar(word, word)
-        return {counter: raw if plain else raw * f.scale + f.offset}
+        word = from_bytes(data, order)
+        return {counter: f.scalar(word, word) * f.scale + f.offset}
 
     return read
