@@ -67,7 +67,7 @@ def _run(args: argparse.Namespace) -> int:
     print(f"file:      {info.path} ({info.file_size_bytes / 1e6:.2f} MB{chunks})")
     print(f"duration:  {info.duration_s:.3f} s, {info.frames} raw frames, "
           f"{info.message_count} messages")
-    print("channels:")
+    print("channels:" + (" (MCAP messages: one per batch)" if info.layout == "batched" else ""))
     width = max((len(t) for t in info.channels), default=0)
     for topic, count in sorted(info.channels.items()):
         print(f"  {topic:<{width}}  {count}")
