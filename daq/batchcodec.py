@@ -111,13 +111,9 @@ class MessageDecoder:
             raise ValueError(f"{self.name}: frames of shape {data.shape}, expected "
                              f"(n, {self.length})")
         if self._all_float and not self._wide_signed:
-            raw = (self._words(data, False)[None, :] >> self._shift) & self._mask
-            val: np.ndarray = raw.astype(np.float64)
-            neg = (raw & self._sign) != 0
-            if neg.any():  # two's complement: exact in float64 (both below 2**53 here)
-                val = np.where(neg, val - self._wrap, val)
-            return val * self._scale + self._offset
+            return self._decode_words(self._words(data, False))
         le = self._words(data, False) if self._little else None
+
         be = self._words(data, True) if self._big else None
         out = np.empty((len(self.fields), data.shape[0]))
         for i, f in enumerate(self.fields):
@@ -140,10 +136,23 @@ class MessageDecoder:
                 out[i] = val.astype(np.float64) * f.scale + f.offset
         return out
 
+    def _decode_words(self, words: np.ndarray) -> np.ndarray:
+        """The common case (little-endian fields, float64-exact) on frames as uint64."""
+        raw = (words[None, :] >> self._shift) & self._mask
+        val: np.ndarray = raw.astype(np.float64)
+        neg = (raw & self._sign) != 0
+        if neg.any():  # two's complement: exact in float64 (both below 2**53 here)
+            val = np.where(neg, val - self._wrap, val)
+        return val * self._scale + self._offset
+
     def decode_bytes(self, payloads: Sequence[bytes]) -> np.ndarray:
         """:meth:`decode` of a list of payloads (each ``length`` bytes)."""
-        flat = np.frombuffer(b"".join(payloads), dtype=np.uint8)
-        return self.decode(flat.reshape(len(payloads), self.length))
+        flat = b"".join(payloads)
+        if self.length == 8 and self._all_float and not self._wide_signed and \
+                len(flat) == 8 * len(payloads):  # the rig's frames: no copy, no padding
+            return self._decode_words(np.frombuffer(flat, dtype="<u8"))
+        arr = np.frombuffer(flat, dtype=np.uint8)
+        return self.decode(arr.reshape(len(payloads), self.length))
 
     def field(self, name: str) -> BitField:
         return self.fields[self.signals.index(name)]

@@ -115,16 +115,21 @@ class Batcher:
         pub = self._start_ns
         if fr is not None and fr.t_ns:
             msgs = fr.msgs
-            data = [bytes(m.data) for m in msgs]
-            flags: dict[str, Sequence[bool]] = {name: got for name, attr in _FLAG_ATTRS
-                     if any(got := [getattr(m, attr) for m in msgs])}
-            if not all(rx := [m.is_rx for m in msgs]):
-                flags["Tx"] = [not r for r in rx]
+            lengths = [len(m.data) for m in msgs]
+            flags: dict[str, Sequence[bool]] = {}
+            # one pass for the rare flags; most windows have none
+            if any(m.is_extended_id or m.is_fd or m.is_remote_frame or m.is_error_frame or
+                   m.bitrate_switch or m.error_state_indicator or not m.is_rx for m in msgs):
+                flags = {name: got for name, attr in _FLAG_ATTRS
+                         if any(got := [getattr(m, attr) for m in msgs])}
+                if not all(rx := [m.is_rx for m in msgs]):
+                    flags["Tx"] = [not r for r in rx]
             dlc = [m.dlc for m in msgs] if "EDL" not in flags else \
-                [can.util.len2dlc(len(d)) if m.is_fd else m.dlc for m, d in zip(msgs, data,
-                                                                                 strict=True)]
+                [can.util.len2dlc(n) if m.is_fd else m.dlc for m, n in zip(msgs, lengths,
+                                                                            strict=True)]
             t0, payload = encode_raw_batch(fr.t_ns, [m.arbitration_id for m in msgs], dlc,
-                                           data, flags, fr.channel)
+                                           lengths, b"".join([m.data for m in msgs]), flags,
+                                           fr.channel)
             self._add(self._raw_topic, t0, payload, pub)
         origin = self.origin_ns or 0
         for topic, rows in samples.items():

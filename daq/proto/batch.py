@@ -170,13 +170,21 @@ def unpack_varints(body: bytes | memoryview) -> np.ndarray:
     return out
 
 
+_LEN_TAGS = [tag(n, 2) for n in range(64)]  # length-delimited field tags, by number
+_TS_ENC = TimestampEncoder()  # caches the seconds field: batches of a second share it
+
+
 def _packed(number: int, body: bytes) -> bytes:
-    return tag(number, 2) + varint(len(body)) + body if body else b""
+    n = len(body)
+    if not n:
+        return b""
+    t = _LEN_TAGS[number] if number < 64 else tag(number, 2)
+    return t + (bytes((n,)) if n < 0x80 else varint(n)) + body
 
 
 def _timestamp(number: int, t_ns: int) -> bytes:
-    body = TimestampEncoder().body(t_ns)
-    return tag(number, 2) + varint(len(body)) + body
+    body = _TS_ENC.body(t_ns)
+    return _LEN_TAGS[number] + bytes((len(body),)) + body
 
 
 # ----------------------------------------------------------------------------- wire reading
@@ -272,10 +280,11 @@ class RawBatch:
 
 
 def encode_raw_batch(t_ns: Sequence[int], ids: Sequence[int], dlc: Sequence[int],
-                     data: Sequence[bytes], flags: Mapping[str, Sequence[bool]],
+                     lengths: Sequence[int], blob: bytes, flags: Mapping[str, Sequence[bool]],
                      channel: str) -> tuple[int, bytes]:
-    """``(earliest time, bytes)`` of one ``rigtwin.CanDataFrameBatch``; ``flags`` maps the
-    names of :data:`_FLAGS` and ``Tx`` (for Dir) to one bool per frame (missing: all false)."""
+    """``(earliest time, bytes)`` of one ``rigtwin.CanDataFrameBatch``: frame ``k`` has
+    ``lengths[k]`` bytes of ``blob`` (the data of all, concatenated); ``flags`` maps the names
+    of :data:`_FLAGS` and ``Tx`` (for Dir) to one bool per frame (missing: all false)."""
     t0 = min(t_ns)
     offsets = np.asarray(t_ns, dtype=np.int64) - t0
     if offsets.size and int(offsets.max()) >= 1 << 32:
@@ -287,13 +296,14 @@ def encode_raw_batch(t_ns: Sequence[int], ids: Sequence[int], dlc: Sequence[int]
     out += [_packed(3, offsets.astype("<u4").tobytes()),
             _packed(4, small_varints(ids)),
             _packed(6, small_varints(dlc)),
-            _packed(7, small_varints([len(d) for d in data]))]
+            _packed(7, small_varints(lengths))]
     for name in (*_FLAGS, "Tx"):
         f = flags.get(name)
         if f is not None and any(f):
             body = np.asarray(f, dtype=np.uint8).tobytes()  # a bool varint is one byte
             out.append(_packed(_NUM["Dir" if name == "Tx" else name], body))
-    blob = b"".join(data)
+    if len(blob) != sum(lengths):
+        raise ValueError(f"raw frame batch: {len(blob)} data bytes, lengths say {sum(lengths)}")
     if blob:
         out.append(tag(DATA_FIELD, 2) + varint(len(blob)) + blob)
     return t0, b"".join(out)
@@ -340,8 +350,10 @@ def encode_sample_batch(t_ns: np.ndarray, rx_t_ns: np.ndarray, values: np.ndarra
     t_s = (t - origin_ns).astype(np.float64) / 1e9
     out = [_timestamp(1, t0), _packed(2, t_s.astype("<f8").tobytes()), _timestamp(3, origin_ns),
            _packed(4, (np.asarray(rx_t_ns, dtype=np.int64) - t).astype("<i8").tobytes())]
-    for i, row in enumerate(np.asarray(values, dtype="<f8")):
-        out.append(_packed(SIGNAL_FIRST_FIELD + i, row.tobytes()))
+    vals = np.ascontiguousarray(values, dtype="<f8")
+    flat, step = vals.tobytes(), 8 * vals.shape[1]  # one copy, then a slice per signal
+    for i in range(vals.shape[0]):
+        out.append(_packed(SIGNAL_FIRST_FIELD + i, flat[i * step:(i + 1) * step]))
     return t0, b"".join(out)
 
 

@@ -81,7 +81,8 @@ def test_batches_parse_with_the_protobuf_package() -> None:
     raw_cls = RAW_CLS
     t = [1_700_000_000_999_999_999, 1_700_000_001_000_000_000, 1_700_000_001_000_000_007]
     data = [b"\x01\x02", b"", bytes(range(12))]
-    t0, payload = batch.encode_raw_batch(t, [0x110, 0x1ABCDEF0, 0x7FF], [2, 0, 9], data,
+    t0, payload = batch.encode_raw_batch(t, [0x110, 0x1ABCDEF0, 0x7FF], [2, 0, 9],
+                                         [len(x) for x in data], b"".join(data),
                                          {"IDE": [False, True, False], "EDL": [0, 0, 1],
                                           "Tx": [0, 1, 0]}, "can1")
     m = raw_cls.FromString(payload)
