@@ -120,6 +120,7 @@ class MessageDecoder:
             word = be if f.big_endian else le
             assert word is not None
             raw = (word >> np.uint64(f.shift)) & np.uint64(f.mask)
+            val: np.ndarray
             if f.signed:
                 val = raw.astype(np.int64)
                 if f.length < 64:

@@ -25,7 +25,7 @@ import re
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
@@ -45,6 +45,7 @@ from daq.mcapwrite import (
     software_version,
 )
 from daq.outputs import check_output, open_exclusive
+from daq.recordsummary import RecordingSummary, TestMetadata
 from daq.schema import DEFAULT_DBC, DEFAULT_LAYOUT, EVENT_SCHEMA, FORMAT_VERSION
 from daq.trigger import (
     Detection,
@@ -72,82 +73,6 @@ __all__ = [
 ]
 
 
-@dataclass(frozen=True)
-class TestMetadata:
-    """Who/what the test is; written to the ``rigtwin.test`` metadata record."""
-
-    __test__ = False  # not a pytest test class
-
-    test_id: int | None = None
-    experiment: str = ""
-    operator: str = ""
-    mass_left_kg: float | None = None
-    mass_right_kg: float | None = None
-    notes: str = ""
-
-    def to_strings(self) -> dict[str, str]:
-        return {k: "" if v is None else str(v) for k, v in asdict(self).items()}
-
-
-@dataclass(frozen=True)
-class RecordingSummary:
-    """What a recording session produced."""
-
-    paths: tuple[Path, ...]
-    frames: int
-    frames_written: int
-    decoded: int
-    dropped: dict[str, int]
-    unknown_frames: int
-    bad_length_frames: int
-    bus_errors: int
-    rx_overflows: int | None
-    bus_down_count: int
-    trigger_times_ns: tuple[int, ...]
-    start_ns: int | None
-    end_ns: int | None
-    file_size_bytes: int
-    #: frames still queued at the stop and written before closing
-    stop_drained_frames: int = 0
-    #: counter anomaly kind (daq.codec.COUNTER_KINDS) -> message -> count, non-zero only;
-    #: "dropped" counts frames, the others events
-    counters: dict[str, dict[str, int]] = field(default_factory=dict)
-
-    @property
-    def dropped_total(self) -> int:
-        return sum(self.dropped.values())
-
-    @property
-    def duration_s(self) -> float:
-        if self.start_ns is None or self.end_ns is None:
-            return 0.0
-        return (self.end_ns - self.start_ns) / 1e9
-
-    def format(self) -> str:
-        files = ", ".join(str(p) for p in self.paths) or "(no file: trigger never fired)"
-        drops = ", ".join(f"{k} {v}" for k, v in self.dropped.items() if v) or "none"
-        ovf = "not available" if self.rx_overflows is None else str(self.rx_overflows)
-        lines = [
-            f"recorded {self.frames} frames ({self.frames_written} written, "
-            f"{self.decoded} decoded) over {self.duration_s:.3f} s",
-            f"dropped frames: {self.dropped_total} ({drops}); unknown ids: {self.unknown_frames}; "
-            f"bad lengths: {self.bad_length_frames}; bus errors: {self.bus_errors}; "
-            f"rx overflows: {ovf}; bus down: {self.bus_down_count}x",
-        ]
-        others = [(k, v) for k, v in self.counters.items() if k != "dropped"]
-        if others:
-            lines.append("counters: " + "; ".join(
-                f"{k.replace('_', ' ')} " + ", ".join(f"{m} {n}" for m, n in sorted(v.items()))
-                for k, v in others))
-        if self.trigger_times_ns:
-            lines.append("trigger at " + ", ".join(
-                f"{t / 1e9:.6f} s" for t in self.trigger_times_ns))
-        if self.stop_drained_frames:
-            lines.append(f"at the stop: {self.stop_drained_frames} queued frames written")
-        lines.append(f"file: {files} ({self.file_size_bytes / 1e6:.2f} MB)")
-        return "\n".join(lines)
-
-
 class Recorder:
     """Record frames to MCAP; a context manager whose ``close()`` is safe twice.
 
@@ -172,6 +97,7 @@ class Recorder:
     layout : format 2's ``per-sample`` (one MCAP message per frame and per sample, the
         default) or ``batched`` (one per ~10 ms window and topic: smaller, cheaper to write;
         :mod:`daq.proto.batch`).
+    batch_interval_s : the batched layout's window (receive time), at most the chunk interval.
 
     Every name the recorder will write is checked here, before anything is armed (directory
     writable, name free unless ``force``): a ``single``-mode trigger then holds the next
@@ -198,9 +124,14 @@ class Recorder:
         extra_metadata: Mapping[str, str] | None = None,
         format_version: int = FORMAT_VERSION,
         layout: str = DEFAULT_LAYOUT,
+        batch_interval_s: float = 0.01,
     ) -> None:
         if not 0 < chunk_interval_s <= 1.0:
             raise ConfigError(f"chunk interval must be in (0, 1] s, got {chunk_interval_s}")
+        if not 0 < batch_interval_s <= chunk_interval_s:
+            raise ConfigError(f"batch interval must be in (0, {chunk_interval_s}] s (the chunk "
+                              f"interval), got {batch_interval_s}")
+        self._batch_ns = round(batch_interval_s * 1e9)
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}.get(compression)
         if comp is None:
@@ -332,7 +263,8 @@ class Recorder:
             fh = open_exclusive(path, force=self._force, what="recording")
         try:
             return Sink(path, self._enc, self._dbc_text, self._test_meta, self._config_json,
-                        self._chunk_ns, self._compression, fh, fsync=self._fsync)
+                        self._chunk_ns, self._compression, fh, fsync=self._fsync,
+                        batch_interval_ns=self._batch_ns)
         except BaseException:
             fh.close()
             raise
