@@ -132,7 +132,9 @@ class Batcher:
                                            fr.channel)
             self._add(self._raw_topic, t0, payload, pub)
         origin = self.origin_ns or 0
-        for topic, rows in samples.items():
+        # topic order, not first arrival: samples of two messages received at the same ns
+        # (never on one real bus) come back in the same order wherever the window was cut
+        for topic, rows in sorted(samples.items()):
             t_ns = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
             rx_ns = np.fromiter((r[1] for r in rows), dtype=np.int64, count=len(rows))
             dec = self._decoders.get(topic)

@@ -21,6 +21,7 @@ from mcap.records import ChunkIndex
 
 from daq.mcapchunks import ChunkError
 from daq.mcapv2 import SampleBatchDecoder, SampleDecoder, layout_dtype
+from daq.proto.batch import span_ts_ns, spans
 
 if TYPE_CHECKING:
     from daq.mcapio import McapSource
@@ -73,32 +74,68 @@ def signal_columns(src: McapSource, channels: dict[int, SampleDecoder],
 
 def batch_columns(src: McapSource, channels: dict[int, SampleBatchDecoder],
                   start_ns: int | None, end_ns: int | None) -> dict[int, Columns]:
-    """:func:`signal_columns` of batched channels: each batch message is a time array and
-    one packed array per signal already, so this is a concatenation."""
-    times: dict[int, list[np.ndarray]] = {c: [] for c in channels}
-    cols: dict[int, list[np.ndarray]] = {c: [] for c in channels}
+    """:func:`signal_columns` of batched channels. Each batch already holds a time array and
+    one packed array per signal: their byte ranges are found with one tight loop per message
+    (:func:`daq.proto.batch.spans`), joined per field and read with one ``np.frombuffer``
+    each at the end. A batch of another shape is decoded on its own."""
     topics = [src._topics[c] for c in channels]
+    t_parts: dict[int, list[bytes]] = {c: [] for c in channels}
+    v_parts: dict[int, list[list[bytes]]] = {c: [[] for _ in d.numbers]
+                                             for c, d in channels.items()}
+    origins: dict[int, list[tuple[int, int]]] = {c: [] for c in channels}  # (origin, n)
+    other: dict[int, list[Columns]] = {c: [] for c in channels}
+    origin_of: dict[bytes, int] = {}
     if channels:
         for _topic, m in src.messages(topics, src._widen(topics, start_ns), end_ns,
                                       file_order=True):
-            b = channels[m[0]].batch(m[3])
-            times[m[0]].append(b.t_ns)
-            cols[m[0]].append(b.values)
+            cid, payload = m[0], m[3]
+            dec = channels[cid]
+            sp = spans(payload)
+            ts = sp.get(2) if sp is not None else None
+            if sp is None or ts is None or ts[1] % 8 or 4 not in sp or \
+                    sp[4][1] != ts[1] or any(sp.get(k, (0, -1))[1] != ts[1] for k in dec.numbers):
+                b = dec.batch(payload)
+                other[cid].append((b.t_ns, b.values))
+                continue
+            o = sp.get(3)
+            key = payload[o[0]:o[0] + o[1]] if o is not None else b""
+            origin = origin_of.get(key)
+            if origin is None:
+                origin = origin_of[key] = span_ts_ns(payload, o)
+            origins[cid].append((origin, ts[1] // 8))
+            t_parts[cid].append(payload[ts[0]:ts[0] + ts[1]])
+            for parts, k in zip(v_parts[cid], dec.numbers, strict=True):
+                at, n = sp[k]
+                parts.append(payload[at:at + n])
     out: dict[int, Columns] = {}
     for cid, dec in channels.items():
-        if not times[cid]:
-            out[cid] = (np.zeros(0, dtype=np.int64), np.zeros((len(dec.spec.signals), 0)))
-            continue
-        t = np.concatenate(times[cid])
-        v = np.concatenate(cols[cid], axis=1)
+        n_sig = len(dec.numbers)
+        ts_list = [np.zeros(0, dtype=np.int64)]
+        vs_list = [np.zeros((n_sig, 0))]
+        if origins[cid]:
+            o_arr = np.array(origins[cid], dtype=np.int64)
+            t_s = np.frombuffer(b"".join(t_parts[cid]), dtype="<f8")
+            ts_list.append(np.repeat(o_arr[:, 0], o_arr[:, 1]) +
+                           np.rint(t_s * 1e9).astype(np.int64))
+            vs_list.append(np.stack([np.frombuffer(b"".join(p), dtype="<f8")
+                                     for p in v_parts[cid]]) if n_sig else
+                           np.zeros((0, t_s.size)))
+        for t_o, v_o in other[cid]:
+            ts_list.append(t_o)
+            vs_list.append(v_o)
+        t = np.concatenate(ts_list)
+        v = np.concatenate(vs_list, axis=1).astype(float, copy=False)
         keep = np.ones(t.size, dtype=bool)
         if start_ns is not None:
             keep &= t >= start_ns
         if end_ns is not None:
             keep &= t < end_ns
-        t, v = t[keep], v[:, keep]
-        order = np.argsort(t, kind="stable")
-        out[cid] = (t[order], v[:, order])
+        if not bool(keep.all()):
+            t, v = t[keep], v[:, keep]
+        if t.size > 1 and bool((np.diff(t) < 0).any()):
+            order = np.argsort(t, kind="stable")
+            t, v = t[order], v[:, order]
+        out[cid] = (t, v)
     return out
 
 

@@ -418,14 +418,15 @@ class McapSource:
         # batches are expanded through a heap: a sample is handed out once no later message
         # can hold an earlier one (log time = a batch's earliest sample; file order: the
         # publish time = its window's first receive time, the key then the receive time)
-        heap: list[tuple[int, int, DecodedSample]] = []
+        # ties (two messages at the same ns) by channel, i.e. DBC order, then position
+        heap: list[tuple[int, int, int, DecodedSample]] = []
         pos = 0
         pop, push = heapq.heappop, heapq.heappush
         for topic, msg in self.messages(topics, self._widen(topics, start_ns), end_ns,
                                         file_order=file_order):
             bound = msg[2] if file_order else msg[1]
             while heap and heap[0][0] < bound:
-                yield pop(heap)[2]
+                yield pop(heap)[3]
             try:
                 d = dec(msg[0])
                 if isinstance(d, mcapv2.SampleBatchDecoder):
@@ -433,7 +434,7 @@ class McapSource:
                         if (start_ns is None or s.t_ns >= start_ns) and \
                                 (end_ns is None or s.t_ns < end_ns):
                             pos += 1
-                            push(heap, (s.rx_t_ns if file_order else s.t_ns, pos, s))
+                            push(heap, (s.rx_t_ns if file_order else s.t_ns, msg[0], pos, s))
                     continue
                 if d is _V1[2]:
                     one = mcapv1.sample(topic[len(SIGNALS_PREFIX):], msg[3])
@@ -445,10 +446,10 @@ class McapSource:
             if start_ns is not None and one.t_ns < start_ns:
                 continue  # read from earlier for a batched channel of the same file
             while heap and heap[0][0] <= bound:
-                yield pop(heap)[2]
+                yield pop(heap)[3]
             yield one
         while heap:
-            yield pop(heap)[2]
+            yield pop(heap)[3]
 
     def signal_columns(self, message: str, start_ns: int | None = None,
                        end_ns: int | None = None) -> tuple[np.ndarray, tuple[str, ...],

@@ -228,6 +228,54 @@ def split_fields(payload: bytes) -> dict[int, list[tuple[int, Any]]]:
     return out
 
 
+def spans(payload: bytes) -> dict[int, tuple[int, int]] | None:
+    """``{field number: (offset, length)}`` of a message made of length-delimited fields
+    only, each once (what the batched writer emits): one tight loop, no objects. None for
+    anything else (a varint or fixed field, a repeat): :func:`split_fields` then."""
+    out: dict[int, tuple[int, int]] = {}
+    pos, end = 0, len(payload)
+    while pos < end:
+        key = payload[pos]
+        pos += 1
+        if key & 0x80:  # field number >= 16: a two-byte tag
+            if pos >= end:
+                return None
+            b = payload[pos]
+            pos += 1
+            if b & 0x80:
+                return None
+            key = (key & 0x7F) | (b << 7)
+        if key & 7 != 2:
+            return None
+        n = shift = 0
+        while True:
+            if pos >= end:
+                return None
+            b = payload[pos]
+            pos += 1
+            n |= (b & 0x7F) << shift
+            if b < 0x80:
+                break
+            shift += 7
+        number = key >> 3
+        if number in out or pos + n > end:
+            return None
+        out[number] = (pos, n)
+        pos += n
+    return out
+
+
+def span_ts_ns(payload: bytes, span: tuple[int, int] | None) -> int:
+    """The ns of a Timestamp field at ``span`` (see :func:`spans`)."""
+    if span is None:
+        return 0
+    sub = split_fields(payload[span[0]:span[0] + span[1]])
+    sec = sub.get(1, [(0, 0)])[-1][1]
+    if sec >= 1 << 63:
+        sec -= 1 << 64
+    return int(sec) * _NS + int(sub.get(2, [(0, 0)])[-1][1])
+
+
 def _uints(fields: dict[int, list[tuple[int, Any]]], number: int) -> np.ndarray:
     parts = []
     for wt, val in fields.get(number, ()):
