@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from mcap.records import ChunkIndex
 
+from daq.errors import RecordingError
 from daq.mcapchunks import ChunkError
 from daq.mcapv2 import SampleBatchDecoder, SampleDecoder, layout_dtype
 from daq.proto.batch import span_ts_ns, spans
@@ -94,7 +95,11 @@ def batch_columns(src: McapSource, channels: dict[int, SampleBatchDecoder],
             ts = sp.get(2) if sp is not None else None
             if sp is None or ts is None or ts[1] % 8 or 4 not in sp or \
                     sp[4][1] != ts[1] or any(sp.get(k, (0, -1))[1] != ts[1] for k in dec.numbers):
-                b = dec.batch(payload)
+                try:
+                    b = dec.batch(payload)
+                except (ValueError, IndexError, KeyError) as exc:
+                    raise RecordingError(f"{src.path}: bad signal batch on {src._topics[cid]} "
+                                         f"at {m[1]} ns: {exc}") from exc
                 other[cid].append((b.t_ns, b.values))
                 continue
             o = sp.get(3)

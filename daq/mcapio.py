@@ -535,7 +535,11 @@ class McapSource:
                 for r in self._read_chunk(ci, ids):
                     d = self._decoder(r[0])
                     if isinstance(d, mcapv2.RawBatchDecoder):  # the batch's own times
-                        times += d.times(r[3]).tolist()
+                        try:
+                            times += d.times(r[3]).tolist()
+                        except _PAYLOAD_ERRORS as exc:
+                            raise RecordingError(f"{self.path}: bad raw frame batch at {r[1]} "
+                                                 f"ns: {exc}") from exc
                     else:
                         times.append(r[1])
             except _ChunkError as exc:

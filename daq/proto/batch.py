@@ -418,9 +418,7 @@ def decode_sample_batch(payload: bytes, numbers: Sequence[int]) -> SampleBatch:
     vals = np.empty((len(numbers), n))
     for i, num in enumerate(numbers):
         row = _doubles(fields, num)
-        if row.size == 0 and n:
-            row = np.zeros(n)  # proto3: an absent array is empty; ours are never empty
-        if row.size != n:
+        if row.size != n:  # an absent array is an empty one (proto3): a cut message
             raise ValueError(f"signal batch: field {num} has {row.size} values for {n} times")
         vals[i] = row
     return SampleBatch(t, rx + t, vals)

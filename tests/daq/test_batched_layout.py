@@ -192,6 +192,40 @@ def test_rerun_reads_batches_and_a_lens_plots_them_per_sample(
     assert np.array(values)[order].tolist() == v[names.index("axle_left_mV")].tolist()
 
 
+def test_a_cut_batch_is_an_error_naming_the_file(pair: tuple[Path, Path],
+                                                 tmp_path: Path) -> None:
+    """Batches cut short (another writer's bug) fail every reader with the file's name,
+    never a traceback, and never read as zeros."""
+    from mcap.writer import Writer  # lazy: only this test writes MCAP by hand
+
+    with open(pair[1], "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None
+        msgs = [(c.topic, m.log_time, m.publish_time, m.data)
+                for _s, c, m in reader.iter_messages(topics=["/can/raw", "/signals/STRAIN"])]
+    for cut in (0.3, 0.7, 0.97):
+        bad = tmp_path / f"cut{cut}.mcap"
+        with open(bad, "wb") as fh:
+            w = Writer(fh)
+            w.start(profile="rigtwin", library="test")
+            ids = {}
+            for c in summary.channels.values():
+                if c.topic in ("/can/raw", "/signals/STRAIN"):
+                    s = summary.schemas[c.schema_id]
+                    sid = w.register_schema(s.name, s.encoding, s.data)
+                    ids[c.topic] = w.register_channel(c.topic, "protobuf", sid, c.metadata)
+            for topic, log, pub, data in msgs[:40]:
+                w.add_message(ids[topic], log, data[:int(len(data) * cut)], pub)
+            w.finish()
+        src = mcapio.McapSource(bad)
+        for read in (lambda: list(src.frames()), lambda: list(src.samples()),
+                     lambda: src.signal_table(), lambda: src.time_range_ns()):
+            with pytest.raises(RecordingError, match=rf"cut{cut}\.mcap"):
+                read()
+        src.close()
+
+
 def test_relayout_both_ways_keeps_everything(pair: tuple[Path, Path], tmp_path: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
     ps, b = pair
