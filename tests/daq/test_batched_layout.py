@@ -218,12 +218,13 @@ def test_a_cut_batch_is_an_error_naming_the_file(pair: tuple[Path, Path],
             for topic, log, pub, data in msgs[:40]:
                 w.add_message(ids[topic], log, data[:int(len(data) * cut)], pub)
             w.finish()
-        src = mcapio.McapSource(bad)
-        for read in (lambda: list(src.frames()), lambda: list(src.samples()),
-                     lambda: src.signal_table(), lambda: src.time_range_ns()):
-            with pytest.raises(RecordingError, match=rf"cut{cut}\.mcap"):
-                read()
-        src.close()
+        with mcapio.McapSource(bad) as src:
+            reads: list[Callable[[], object]] = [
+                lambda s=src: list(s.frames()), lambda s=src: list(s.samples()),
+                lambda s=src: s.signal_table(), lambda s=src: s.time_range_ns()]
+            for read in reads:
+                with pytest.raises(RecordingError, match=rf"cut{cut}\.mcap"):
+                    read()
 
 
 def test_relayout_both_ways_keeps_everything(pair: tuple[Path, Path], tmp_path: Path,
