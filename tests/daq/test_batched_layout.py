@@ -121,6 +121,15 @@ def test_both_layouts_read_back_the_same(pair: tuple[Path, Path]) -> None:
     assert mcapio.read_test_metadata(pair[1])["layout"] == "batched"
 
 
+def test_export_writes_the_same_files_from_both_layouts(pair: tuple[Path, Path],
+                                                        tmp_path: Path) -> None:
+    for fmt in ("candump", "csv"):
+        outs = [tmp_path / f"{p.stem}.{fmt}" for p in pair]
+        for p, out in zip(pair, outs, strict=True):
+            assert cli(["export", "-f", fmt, str(p), "-o", str(out)]) == 0
+        assert outs[0].read_bytes() == outs[1].read_bytes() and outs[0].stat().st_size > 1000
+
+
 def test_batched_file_decodes_with_mcap_protobuf(pair: tuple[Path, Path]) -> None:
     """Foxglove's path: the schema records alone decode every batch into arrays."""
     ids: list[int] = []
