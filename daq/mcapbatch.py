@@ -26,8 +26,12 @@ from daq.proto.schemas import SignalSpec
 
 __all__ = ["BATCH_INTERVAL_NS", "Batcher"]
 
-#: the default batch window: 10 ms, ~90 frames at the full rig rate
-BATCH_INTERVAL_NS = 10_000_000
+#: the default batch window: 50 ms, ~200 frames at the rig's rate (450 on a full bus). Most
+#: of a window's cost is per message (numpy calls, one record), so the window sets the
+#: recorder CPU and the read speed: bench/recording_format.py measured 10 / 20 / 50 ms at
+#: 16.8 / 15.2 / 12.1 % of a core at 9,000 frames/s and 6.7 / 9.6 / 13.2 M values/s read.
+#: A crash loses the open window with the open chunk (0.5 s): 50 ms adds little to that.
+BATCH_INTERVAL_NS = 50_000_000
 
 # add_message(topic index, log_time, payload, publish_time)
 _Add = Callable[[int, int, bytes, int], None]

@@ -61,7 +61,7 @@ _PAYLOAD_ERRORS = (ValueError, KeyError, TypeError, IndexError, DecodeError)
 _V1 = ("v1 raw", "v1 events", "v1 signals")
 _BATCHED = (mcapv2.RawBatchDecoder, mcapv2.SampleBatchDecoder)
 #: the longest time span of the items of one batch message that a reader allows for (the
-#: recorder's windows are ~10 ms of receive time; sample times lag that by the latency)
+#: recorder's windows are 50 ms of receive time; sample times lag that by the latency)
 BATCH_SPAN_NS = 2_000_000_000
 
 __all__ = ["Event", "McapSource", "check_complete", "iter_events", "iter_messages", "iter_raw",

@@ -35,6 +35,7 @@ from mcap.writer import CompressionType
 
 from daq.codec import Codec, CodecEvent, DecodedSample
 from daq.errors import ConfigError, OutputError, RecordingError
+from daq.mcapbatch import BATCH_INTERVAL_NS
 from daq.mcapwrite import (
     EVENTS,
     RAW,
@@ -95,7 +96,7 @@ class Recorder:
     extra_metadata : more ``rigtwin.test`` metadata fields (an import: the source file, hash).
     format_version : 2 (protobuf, the default) or 1 (the old JSON, for comparisons).
     layout : format 2's ``per-sample`` (one MCAP message per frame and per sample, the
-        default) or ``batched`` (one per ~10 ms window and topic: smaller, cheaper to write;
+        default) or ``batched`` (one per 50 ms window and topic: smaller, cheaper to write;
         :mod:`daq.proto.batch`).
     batch_interval_s : the batched layout's window (receive time), at most the chunk interval.
 
@@ -124,7 +125,7 @@ class Recorder:
         extra_metadata: Mapping[str, str] | None = None,
         format_version: int = FORMAT_VERSION,
         layout: str = DEFAULT_LAYOUT,
-        batch_interval_s: float = 0.01,
+        batch_interval_s: float = BATCH_INTERVAL_NS / 1e9,
     ) -> None:
         if not 0 < chunk_interval_s <= 1.0:
             raise ConfigError(f"chunk interval must be in (0, 1] s, got {chunk_interval_s}")

@@ -15,7 +15,7 @@ counter signal included; the receive time is the MCAP publish_time), ``/events``
 ``foxglove.Log`` (name = source, message = ``[kind] detail``, file = JSON of kind and data).
 Format 2 has two layouts (``layout`` in ``rigtwin.test``; absent = ``per-sample``): the above,
 one MCAP message per frame and per sample, and ``batched`` (:mod:`daq.proto.batch`): the same
-topics with one message per ~10 ms window, ``rigtwin.CanDataFrameBatch`` (parallel arrays of
+topics with one message per 50 ms window, ``rigtwin.CanDataFrameBatch`` (parallel arrays of
 the ASAM fields) and ``rigtwin.signalbatch.<MESSAGE>`` (a time array, one array per signal).
 Version 1 (JSON) is read everywhere and converted by ``rigtwin upgrade``.
 

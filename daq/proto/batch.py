@@ -2,11 +2,12 @@
 packed arrays (schemas, numpy wire encoding and decoding).
 
 ``rigtwin.CanDataFrameBatch`` (``/can/raw``) holds the ASAM CAN_DataFrame fields of every
-frame received in one batch window (~10 ms), in receive order; ``rigtwin.signalbatch.<MESSAGE>``
-(``/signals/<MESSAGE>``) holds the samples of one DBC message decoded in that window: a time
-array and one packed ``double`` array per signal. Per message: a tag and a length per array
-instead of per value, and one MCAP record and message index entry (16 + 31 bytes) per batch
-instead of per frame, which is what makes the layout small and cheap to write.
+frame received in one batch window (50 ms by default), in receive order;
+``rigtwin.signalbatch.<MESSAGE>`` (``/signals/<MESSAGE>``) holds the samples of one DBC
+message decoded in that window: a time array and one packed ``double`` array per signal.
+Per message: a tag and a length per array instead of per value, and one MCAP record and
+message index entry (16 + 31 bytes) per batch instead of per frame, which is what makes the
+layout small and cheap to write.
 
 Times: ``timestamp`` is the batch's earliest time. Raw frames carry exact receive times as
 ``t_offset_ns`` from it. A signal batch carries ``t_s``, seconds since ``origin`` (the file's

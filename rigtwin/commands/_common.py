@@ -131,8 +131,8 @@ def add_layout_argument(p: argparse.ArgumentParser | argparse._ArgumentGroup,
     """``--layout per-sample|batched``: the recording layout of format 2 (README)."""
     p.add_argument("--layout", choices=("per-sample", "batched"), default=default,
                    help="format 2 layout: per-sample (one MCAP message per frame and per "
-                        "sample; viewers plot it directly) or batched (one per ~10 ms and "
-                        "topic: ~3.5x smaller, cheaper to record)"
+                        "sample; viewers plot it directly) or batched (one per 50 ms and "
+                        "topic: ~4x smaller, cheaper to record)"
                         + (f"; default {default}" if default else
                            "; default: the other layout of a format 2 input, else per-sample"))
 
