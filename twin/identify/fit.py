@@ -26,11 +26,12 @@ lashes from experiment I only) is refused (held at its start value, with a warni
 
 from __future__ import annotations
 
+import itertools
 import math
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +57,13 @@ from twin.identify.params import (
     with_values,
     write_params,
 )
+from twin.identify.results import (
+    ChannelFit,
+    CycleCompare,
+    FittedValue,
+    IdentifyResult,
+    Trace,
+)
 from twin.model.paramfile import read_toml
 from twin.solvers.integrate import solve
 
@@ -63,6 +71,11 @@ FloatArray = NDArray[np.float64]
 
 PRE_S = 0.2  # static level before the release in the cost (offsets, mean load)
 FRICTION_STARTS = (0.25, 0.5, 1.0, 2.0, 4.0)  # multiples of the start torque scanned first
+# scanned with the friction: multiples of the first mode's viscous damping (the friction takes
+# over a share of it; the shipped file's value is the viscous-only fit)
+DAMPING_STARTS = (1.0, 0.5, 0.25)
+FIRST_MODE_DAMPING = "damping.tyre_inertial_each_nms_per_rad"
+LASH_STARTS = (0.6, 0.8, 1.0, 1.25, 1.6)  # multiples of each lash scanned once it matters
 CORR_LIMIT = 0.95
 NO_INFORMATION = 1e-9  # a Jacobian column this small against the largest: no information
 FD_STEP = 1e-3  # forward-difference step in the scaled coordinate (0.1 % of a log value)
@@ -71,89 +84,6 @@ LASH_CLEARANCE = {"clearance.parking_pawl_lash_m": "parking_pawl",
 REPORT_WINDOWS_S = ((0.0, 1.0), (1.0, 4.0), (0.0, 4.0))
 CYCLE_LOWPASS_HZ = 5.0  # the first mode (1.4 Hz) without the 17 Hz axle ripple
 DEFAULT_BOUNDS = (0.2, 5.0)  # multiples of the start value
-
-
-@dataclass(frozen=True)
-class FittedValue:
-    name: str
-    group: str
-    start: float
-    value: float
-    se: float  # standard error (from the Jacobian; a lower bound, see the module doc)
-    informed_by: tuple[str, ...]  # the recordings whose experiment informs it
-
-
-@dataclass(frozen=True)
-class ChannelFit:
-    recording: str
-    channel: str
-    window_s: tuple[float, float]
-    before: float  # NRMSE with the start parameters
-    after: float  # NRMSE with the identified parameters
-    held_out: bool = False
-
-
-@dataclass(frozen=True)
-class CycleCompare:
-    """Per-cycle first-mode figures on the left axle: measured and simulated."""
-
-    recording: str
-    measured_hz: float
-    simulated_hz: float
-    measured_damping: tuple[float, ...]  # cycles 1-3
-    simulated_damping: tuple[float, ...]
-
-
-@dataclass(frozen=True)
-class Trace:
-    """Calibrated measured twist and the twin's before/after on the cost grid, per channel."""
-
-    recording: str
-    held_out: bool
-    t_s: FloatArray  # (n,) from the release
-    measured_rad: dict[str, FloatArray]  # channel -> (n,)
-    before_rad: dict[str, FloatArray]
-    after_rad: dict[str, FloatArray]
-
-
-@dataclass(frozen=True)
-class IdentifyResult:
-    values: tuple[FittedValue, ...]
-    correlation: FloatArray  # (p, p)
-    nrmse: tuple[ChannelFit, ...]
-    cycles: tuple[CycleCompare, ...]
-    warnings: tuple[str, ...]
-    refused: tuple[str, ...]
-    recordings: tuple[str, ...]
-    held_out: tuple[str, ...]
-    cost_before: float
-    cost_after: float
-    n_solves: int
-    solve_wall_s: float
-    wall_s: float
-    document: dict[str, Any] = field(repr=False, default_factory=dict)  # the identified file
-    traces: tuple[Trace, ...] = field(repr=False, default=())
-
-    def value(self, name: str) -> FittedValue:
-        return next(v for v in self.values if v.name == name)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "values": [{"name": v.name, "group": v.group, "start": v.start, "value": v.value,
-                        "se": v.se, "informed_by": list(v.informed_by)} for v in self.values],
-            "correlation": self.correlation.tolist(),
-            "nrmse": [{"recording": c.recording, "channel": c.channel,
-                       "window_s": list(c.window_s), "before": c.before, "after": c.after,
-                       "held_out": c.held_out} for c in self.nrmse],
-            "cycles": [{"recording": c.recording, "measured_hz": c.measured_hz,
-                        "simulated_hz": c.simulated_hz,
-                        "measured_damping": list(c.measured_damping),
-                        "simulated_damping": list(c.simulated_damping)} for c in self.cycles],
-            "warnings": list(self.warnings), "refused": list(self.refused),
-            "recordings": list(self.recordings), "held_out": list(self.held_out),
-            "cost_before": self.cost_before, "cost_after": self.cost_after,
-            "n_solves": self.n_solves, "solve_wall_s": self.solve_wall_s, "wall_s": self.wall_s,
-        }
 
 
 @dataclass(frozen=True)
@@ -192,14 +122,17 @@ class _Model:
     owning the temporary directory of the parameter files it writes."""
 
     def __init__(self, doc: dict[str, Any], data: Sequence[_Data], window_s: tuple[float, float],
-                 gauges: dict[str, GaugeCalibration] | None) -> None:
+                 gauges: dict[str, GaugeCalibration] | None,
+                 progress: Callable[[int], None] | None = None) -> None:
         self.doc, self.data, self.window_s, self.gauges = doc, data, window_s, gauges
+        self.progress = progress
         self._tmp = tempfile.TemporaryDirectory(prefix="rigtwin-identify-")
         self._cache: dict[tuple[tuple[str, float], ...],
                           list[tuple[dict[str, FloatArray], dict[str, float]]]] = {}
+        # per cached run: the clearances whose far flank it reaches in some recording
+        self._far: dict[tuple[tuple[str, float], ...], set[str]] = {}
         self.n_solves = 0
         self.solve_wall_s = 0.0
-        self.far_flank: set[str] = set()  # clearances whose far flank a run has reached
 
     def __enter__(self) -> _Model:
         return self
@@ -222,6 +155,7 @@ class _Model:
         path = Path(self._tmp.name) / f"p{len(self._cache)}.toml"
         write_params(path, with_values(self.doc if doc is None else doc, values))
         out = []
+        far: set[str] = set()
         for d in data:
             try:
                 ts = twin_setup(d.measured, params_path=path, gauges=self.gauges)
@@ -233,17 +167,112 @@ class _Model:
             res = solve(ts.system, ts.setup, t_eval_s=t_eval, duration_s=self.window_s[1])
             self.solve_wall_s += time.perf_counter() - w0
             self.n_solves += 1
+            if self.progress is not None:
+                self.progress(1)
             st = np.asarray(res.states)
             for c, name in enumerate(res.clearance_names):
                 if st.size and np.any(st[:, c] == -ts.setup.state0[c]):
-                    self.far_flank.add(name)
+                    far.add(name)
             twist = {ch: np.asarray(res.channels["twist_" + ch], dtype=float)
                      for ch in TWIST_CHANNELS}
             gains = {ch: ts.sensor_map.calibration(ch).gain_mv_per_rad for ch in TWIST_CHANNELS}
             out.append((twist, gains))
         if data is self.data and doc is None:
             self._cache[key] = out
+            self._far[key] = far
         return out
+
+    def far_flanks(self, values: dict[str, float]) -> set[str]:
+        """The clearances whose far flank the twin with ``values`` reaches in some recording."""
+        self.run(values)
+        return self._far[tuple(sorted((k, v) for k, v in values.items()
+                                      if not k.startswith("gain.")))]
+
+
+def _fd_jacobian(fun: Callable[[FloatArray], FloatArray], u: FloatArray, hi: FloatArray
+                 ) -> FloatArray:
+    """Forward differences (backward at the upper bound) of ``fun`` in the scaled coordinates."""
+    r0 = fun(u)
+    cols = []
+    for k in range(u.size):
+        du = np.array(u, dtype=float)
+        h = FD_STEP if du[k] + FD_STEP <= hi[k] else -FD_STEP
+        du[k] += h
+        cols.append((fun(du) - r0) / h)
+    return np.column_stack(cols)
+
+
+def _fit_subset(fun: Callable[[FloatArray], FloatArray], u: FloatArray, idx: Sequence[int],
+                lo: FloatArray, hi: FloatArray, max_nfev: int) -> FloatArray:
+    """``least_squares`` on the coordinates ``idx`` of ``u``, the others held."""
+    if not idx:
+        return u
+    ix = np.asarray(idx)
+
+    def sub(us: FloatArray) -> FloatArray:
+        w = np.array(u, dtype=float)
+        w[ix] = us
+        return fun(w)
+
+    sol = least_squares(sub, u[ix], jac=lambda us: _fd_jacobian(sub, us, hi[ix]),
+                        bounds=(lo[ix], hi[ix]), method="trf", x_scale=1.0, max_nfev=max_nfev,
+                        xtol=1e-6, ftol=1e-8)
+    out = np.array(u, dtype=float)
+    out[ix] = sol.x
+    return out
+
+
+def _best_start(fun: Callable[[FloatArray], FloatArray], u: FloatArray,
+                grid: Sequence[dict[int, float]], lo: FloatArray, hi: FloatArray) -> FloatArray:
+    """The lowest-cost point of ``grid`` (coordinate -> offset in the scaled coordinate from
+    ``u``, clipped to the bounds), ``u`` itself included."""
+    best, best_cost = u, float(0.5 * fun(u) @ fun(u))
+    for offsets in grid:
+        w = np.array(u, dtype=float)
+        for k, du in offsets.items():
+            w[k] = np.clip(u[k] + du, lo[k], hi[k])
+        r = fun(w)
+        if 0.5 * r @ r < best_cost:
+            best, best_cost = w, float(0.5 * r @ r)
+    return best
+
+
+def _staged_fit(fun: Callable[[FloatArray], FloatArray], model: _Model,
+                params: Sequence[FreeParameter], u0: FloatArray, lo: FloatArray, hi: FloatArray,
+                max_nfev: int) -> tuple[FloatArray, set[str], list[str]]:
+    """The fit in stages (see the module doc): the scanned friction and damping start, every
+    value but the lashes, then the lashes the twin now reaches the far flank of (scanned, then
+    all together). Returns the scaled values, the lash parameters fitted and the refusals."""
+    lash = [k for k, p in enumerate(params) if p.name in LASH_CLEARANCE]
+    base = [k for k in range(len(params)) if k not in lash]
+    u = np.array(u0, dtype=float)
+    k_fr = next((k for k, p in enumerate(params) if p.name == FRICTION_KEY), None)
+    if k_fr is not None:  # non-convex in the friction torque: scan it with the viscous damping
+        damp = [k for k in base if params[k].name == FIRST_MODE_DAMPING]
+        grid = [{k_fr: math.log(f), **{k: math.log(c) for k in damp}}
+                for f in FRICTION_STARTS for c in (DAMPING_STARTS if damp else (1.0,))]
+        u = _best_start(fun, u, grid, lo, hi)
+    u = _fit_subset(fun, u, base, lo, hi, max_nfev)
+    if not lash:
+        return u, set(), []
+    far = model.far_flanks({p.name: p.from_u(float(x)) for p, x in zip(params, u, strict=True)})
+    kept, warnings = [], []
+    for k in lash:
+        clearance = LASH_CLEARANCE[params[k].name]
+        if clearance in far:
+            kept.append(k)
+            continue
+        stage = "the start values" if not base else "the values fitted without the lashes"
+        warnings.append(f"{params[k].name}: refused (held at {params[k].start:g}): with "
+                        f"{stage} the twin never reaches the far flank of {clearance} in these "
+                        "tests, so its lash size does not change the twist (a test that "
+                        "crosses it is needed)")
+    if kept:  # the cost is piecewise smooth in a lash (a kink where a crossing appears): scan
+        grid = [dict(zip(kept, (math.log(f) for f in combo), strict=True))
+                for combo in itertools.product(LASH_STARTS, repeat=len(kept))]
+        u = _best_start(fun, u, grid, lo, hi)
+        u = _fit_subset(fun, u, base + kept, lo, hi, max_nfev)
+    return u, {params[k].name for k in kept}, warnings
 
 
 def _scale(d: _Data, ch: str, gain: float) -> float:
@@ -359,63 +388,42 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
                             f"{' or '.join(exps)} ({why})")
     if not params:
         raise IdentifyError("--free: nothing left to fit (" + "; ".join(warnings) + ")")
-    model = _Model(doc, data, window_s, gauges)
-    model.run({p.name: p.start for p in params})
-    for p in list(params):  # a lash enters the twist only once the far flank is reached
-        clearance = LASH_CLEARANCE.get(p.name)
-        if clearance is not None and clearance not in model.far_flank:
-            refused.append(p.name)
-            params.remove(p)
-            warnings.append(f"{p.name}: refused (held at {p.start:g}): with the start values "
-                            f"the twin never reaches the far flank of {clearance} in these "
-                            "tests, so its lash size does not change the twist (a test that "
-                            "crosses it is needed)")
-    if not params:
-        model.close()
-        raise IdentifyError("--free: nothing left to fit (" + "; ".join(warnings) + ")")
+    model = _Model(doc, data, window_s, gauges, progress)
+    lo_all = np.array([p.to_u(p.lower) for p in params])
+    hi_all = np.array([p.to_u(p.upper) for p in params])
 
-    def values_of(u: FloatArray) -> dict[str, float]:
-        return {p.name: p.from_u(float(x)) for p, x in zip(params, u, strict=True)}
+    def values_of(ps: Sequence[FreeParameter], u: FloatArray) -> dict[str, float]:
+        return {p.name: p.from_u(float(x)) for p, x in zip(ps, u, strict=True)}
+
+    all_params = list(params)
 
     def fun(u: FloatArray) -> FloatArray:
-        before = model.n_solves
-        v = values_of(u)
-        r = _residuals(data, model.run(v), v)
-        if progress is not None and model.n_solves > before:
-            progress(model.n_solves - before)
-        return r
-
-    def jac(u: FloatArray) -> FloatArray:
-        r0 = fun(u)
-        cols = []
-        for k in range(u.size):
-            du = np.array(u, dtype=float)
-            h = FD_STEP if du[k] + FD_STEP <= hi[k] else -FD_STEP
-            du[k] += h
-            cols.append((fun(du) - r0) / h)
-        return np.column_stack(cols)
+        v = values_of(all_params, u)
+        return _residuals(data, model.run(v), v)
 
     try:
         u0 = np.array([p.to_u(p.start) for p in params])
-        lo = np.array([p.to_u(p.lower) for p in params])
-        hi = np.array([p.to_u(p.upper) for p in params])
         r_start = fun(u0)
         cost_before = float(0.5 * r_start @ r_start)
-        k_fr = next((k for k, p in enumerate(params) if p.name == FRICTION_KEY), None)
-        if k_fr is not None:  # non-convex in the friction torque: scan the starts
-            best = (cost_before, u0)
-            for f in FRICTION_STARTS:
-                u = u0.copy()
-                u[k_fr] = np.clip(params[k_fr].to_u(params[k_fr].start * f), lo[k_fr], hi[k_fr])
-                r = fun(u)
-                if 0.5 * r @ r < best[0]:
-                    best = (float(0.5 * r @ r), u)
-            u0 = best[1]
-        sol = least_squares(fun, u0, jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0,
-                            max_nfev=max_nfev, xtol=1e-6, ftol=1e-8)
-        u_hat = np.asarray(sol.x, dtype=float)
-        r_hat = fun(u_hat)
-        jm = jac(u_hat)
+        u, kept_lashes, lash_warnings = _staged_fit(fun, model, all_params, u0, lo_all, hi_all,
+                                                     max_nfev)
+        warnings += lash_warnings
+        keep = [k for k, p in enumerate(all_params)
+                if p.name not in LASH_CLEARANCE or p.name in kept_lashes]
+        refused += [p.name for p in all_params if p.name in LASH_CLEARANCE
+                    and p.name not in kept_lashes]
+        if not keep:
+            raise IdentifyError("--free: nothing left to fit (" + "; ".join(warnings) + ")")
+        params = [all_params[k] for k in keep]
+        lo, hi = lo_all[keep], hi_all[keep]
+        u_hat = np.asarray(u[keep], dtype=float)
+
+        def fun_kept(uk: FloatArray) -> FloatArray:
+            v = values_of(params, uk)
+            return _residuals(data, model.run(v), v)
+
+        r_hat = fun_kept(u_hat)
+        jm = _fd_jacobian(fun_kept, u_hat, hi)
         n, p_n = r_hat.size, u_hat.size
         s2 = float(r_hat @ r_hat) / max(n - p_n, 1)
         norms = np.linalg.norm(jm, axis=0)
@@ -425,9 +433,9 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
                             "(the twin's response does not change with it); left at "
                             f"{params[kb].from_u(float(u_hat[kb])):.6g}, no standard error")
         cov = np.full((p_n, p_n), np.nan)
-        keep = np.flatnonzero(~blind)
-        jk = jm[:, keep]
-        cov[np.ix_(keep, keep)] = np.linalg.pinv(jk.T @ jk) * s2
+        informed = np.flatnonzero(~blind)
+        jk = jm[:, informed]
+        cov[np.ix_(informed, informed)] = np.linalg.pinv(jk.T @ jk) * s2
         sd = np.sqrt(np.clip(np.nan_to_num(np.diag(cov), nan=np.inf), 0.0, None))
         with np.errstate(invalid="ignore", divide="ignore"):
             corr = cov / np.outer(sd, sd)
@@ -438,7 +446,7 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
                 if abs(corr[i, j]) > CORR_LIMIT:
                     warnings.append(f"{params[i].name} and {params[j].name}: correlation "
                                     f"{corr[i, j]:+.3f}; the data cannot separate them")
-        v_hat = values_of(u_hat)
+        v_hat = values_of(params, u_hat)
         for k, p in enumerate(params):
             if not lo[k] + 1e-6 < u_hat[k] < hi[k] - 1e-6:
                 warnings.append(f"{p.name} = {v_hat[p.name]:.6g} is at its bound "
@@ -450,7 +458,7 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
                         tuple(n_ for n_, d in zip(names, data, strict=True)
                               if d.measured.experiment in INFORMED_BY.get(p.group, ((), ""))[0]))
             for k, p in enumerate(params))
-        start_v = values_of(np.array([p.to_u(p.start) for p in params]))
+        start_v = values_of(params, np.array([p.to_u(p.start) for p in params]))
         fits: list[ChannelFit] = []
         cycles: list[CycleCompare] = []
         traces: list[Trace] = []

@@ -30,7 +30,7 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "lash": ("clearance.parking_pawl_lash_m", "clearance.final_drive_lash_deg"),
     "stiffness": ("stiffness.axle_left_nm_per_rad", "stiffness.axle_right_nm_per_rad",
                   "stiffness.tyre_nm_per_rad"),
-    "inertia": ("inertia.hub_kgm2",),
+    "inertia": ("inertia.hub_left_kgm2", "inertia.hub_right_kgm2"),
     "T_M": ("load.electromagnet_mass_kg",),
     "gains": ("gain.output_shaft", "gain.axle_left", "gain.axle_right"),
 }
@@ -56,6 +56,9 @@ FRICTION_KEY = "friction.torque_nm"
 DEFAULT_FRICTION = {"coordinate": "flywheel", "torque_nm": 1.0, "stiction_torque_nm": 1.3}
 STICTION_RATIO = 1.3  # stiction / Coulomb kept from the start file (this when it has none)
 ARRAY_SECTIONS = ("friction", "extra_clearance")
+# optional keys (twin.model.paramfile.OPTIONAL_KEYS) -> the shared key giving their start value
+FALLBACK = {"inertia.hub_left_kgm2": "inertia.hub_kgm2",
+            "inertia.hub_right_kgm2": "inertia.hub_kgm2"}
 
 
 @dataclass(frozen=True)
@@ -101,15 +104,25 @@ def expand(free: list[str]) -> list[str]:
     return out
 
 
+def default_frictions(doc: dict[str, Any]) -> list[dict[str, Any]]:
+    """The friction a document without ``[[friction]]`` is fitted with: on the flywheel, or on
+    each flywheel half when the file splits the set (``stiffness.flywheel_shaft_nm_per_rad``)."""
+    if "flywheel_shaft_nm_per_rad" not in doc.get("stiffness", {}):
+        return [dict(DEFAULT_FRICTION)]
+    return [dict(DEFAULT_FRICTION), {**DEFAULT_FRICTION, "coordinate": "flywheel_right"}]
+
+
 def file_value(doc: dict[str, Any], name: str, source: str) -> float:
     """The start value of a model parameter in a parameter-file document."""
     if name == FRICTION_KEY:
-        fr = doc.get("friction") or [DEFAULT_FRICTION]
+        fr = doc.get("friction") or default_frictions(doc)
         return float(fr[0]["torque_nm"])
     *path, key = name.split(".")
     table: Any = doc
     for part in path:
         table = table.get(part) if isinstance(table, dict) else None
+    if isinstance(table, dict) and key not in table and name in FALLBACK:
+        return file_value(doc, FALLBACK[name], source)
     if not isinstance(table, dict) or key not in table:
         raise IdentifyError(f"--free {name}: not a key of the parameter file {source}")
     return float(table[key])
@@ -122,7 +135,7 @@ def with_values(doc: dict[str, Any], values: dict[str, float]) -> dict[str, Any]
         if name.startswith("gain."):
             continue
         if name == FRICTION_KEY:
-            frs = out.get("friction") or [dict(DEFAULT_FRICTION)]
+            frs = out.get("friction") or default_frictions(out)
             base = float(frs[0]["torque_nm"]) or 1.0
             new = []
             for fr in frs:

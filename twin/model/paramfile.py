@@ -2,9 +2,10 @@
 
 The file (``twin/model/params/rig.toml``) is organised in sections; the dataclass field is
 ``<section>_<key>`` (``[inertia] hub_kgm2`` -> ``RigParams.inertia_hub_kgm2``). Every key is
-required, unknown keys are rejected, values must be numbers, and physical sanity is checked. After
-the field checks the model is assembled once and its stiffness matrix checked for symmetry and
-positive semi-definiteness (the loader, :func:`twin.model.rig.load_rig_params`, sits with the
+required but those of :data:`OPTIONAL_KEYS` (per-side hub inertias, a flywheel shaft), unknown
+keys are rejected, values must be numbers, and physical sanity is checked. After the field checks
+the model is assembled once and its stiffness matrix checked for symmetry and positive
+semi-definiteness (the loader, :func:`twin.model.rig.load_rig_params`, sits with the
 model it assembles). Every failure is a :class:`twin.errors.ParameterError` that names the file,
 the key and the problem.
 """
@@ -94,6 +95,9 @@ class RigOptions:
 
 
 OPTION_SECTIONS = ("friction", "extra_clearance", "tyre_stiffening")
+# Optional keys of the core sections (default: the value of the shared key they refine).
+OPTIONAL_KEYS: dict[str, tuple[str, ...]] = {"inertia": ("hub_left_kgm2", "hub_right_kgm2"),
+                                             "stiffness": ("flywheel_shaft_nm_per_rad",)}
 
 
 @dataclass(frozen=True)
@@ -148,6 +152,16 @@ class RigParams:
     source_path: str = ""
     # optional sections (friction, extra clearances, stiffening tyre)
     options: RigOptions = RigOptions()
+    # optional keys: one side's hub inertia where the sides differ (None: inertia_hub_kgm2)
+    inertia_hub_left_kgm2: float | None = None
+    inertia_hub_right_kgm2: float | None = None
+    # optional key: the shaft between the left and right flywheels; None: one rigid flywheel set
+    stiffness_flywheel_shaft_nm_per_rad: float | None = None
+
+    def hub_kgm2(self, side: str) -> float:
+        """The hub inertia of ``side`` ("left"/"right"): its own key, else the shared one."""
+        own = self.inertia_hub_left_kgm2 if side == "left" else self.inertia_hub_right_kgm2
+        return self.inertia_hub_kgm2 if own is None else own
 
     @property
     def final_drive_lash_m(self) -> float:
@@ -171,7 +185,7 @@ def section_keys(cls: type, sections: tuple[str, ...]) -> dict[str, tuple[str, .
     """Required keys per section of a parameter dataclass whose fields are ``<section>_<key>``."""
     out: dict[str, list[str]] = {s: [] for s in sections}
     for f in fields(cls):
-        if f.name not in ("source_path", "options"):
+        if f.name not in ("source_path", "options") and f.default is not None:
             section, key = f.name.split("_", 1)
             out[section].append(key)
     return {s: tuple(k) for s, k in out.items()}
@@ -180,12 +194,15 @@ def section_keys(cls: type, sections: tuple[str, ...]) -> dict[str, tuple[str, .
 def validated_values(
     data: dict[str, Any], source: str, expected: dict[str, tuple[str, ...]],
     check: Callable[[str, str, float], str | None],
+    optional: dict[str, tuple[str, ...]] | None = None,
 ) -> dict[str, float]:
-    """``{"<section>_<key>": value}`` from a parsed TOML document, every key required.
+    """``{"<section>_<key>": value}`` from a parsed TOML document, every key required but those
+    of ``optional`` (section -> keys; absent ones are not in the result).
 
     Unknown or missing sections and keys, non-numbers and values ``check(section, key, value)``
     objects to raise ParameterError naming ``source`` and the key.
     """
+    optional = optional or {}
     for section in data:
         if section not in expected:
             raise ParameterError(f"{source}: unknown section [{section}]")
@@ -194,10 +211,11 @@ def validated_values(
         table = data.get(section)
         if not isinstance(table, dict):
             raise ParameterError(f"{source}: missing section [{section}]")
+        extra = optional.get(section, ())
         for key in table:
-            if key not in keys:
+            if key not in keys and key not in extra:
                 raise ParameterError(f"{source}: unknown key {section}.{key}")
-        for key in keys:
+        for key in keys + tuple(k for k in extra if k in table):
             if key not in table:
                 raise ParameterError(f"{source}: missing key {section}.{key}")
             raw = table[key]
@@ -338,7 +356,7 @@ def params_from_mapping(data: dict[str, Any], source: str) -> RigParams:
     """Validate a parsed TOML document and build :class:`RigParams` (no assembly check)."""
     options = options_from_mapping(data, source)
     core = {k: v for k, v in data.items() if k not in OPTION_SECTIONS}
-    values = validated_values(core, source, file_keys(), _rig_problem)
+    values = validated_values(core, source, file_keys(), _rig_problem, OPTIONAL_KEYS)
     p = RigParams(**values, source_path=source, options=options)
     ring_rad = p.clearance_parking_pawl_lash_m / p.geometry_parking_pawl_radius_m
     if ring_rad > 0.5:

@@ -18,6 +18,9 @@ Coordinates (index name), all rotations in rad about each part's own axis::
                        +------- [ 9 flywheel ] --------+   (stands in for the 1500 kg vehicle)
 
 The left and right locomotive wheels sit on one stiff shaft, so the flywheel set is one coordinate.
+With ``stiffness.flywheel_shaft_nm_per_rad`` in the file the set is split: ``flywheel`` carries
+the left tyre, a coordinate ``flywheel_right`` (index 10) the right one, each with half the
+inertia, joined by that shaft (a soft one: rollers that turn independently, two first modes).
 Gear and roller contacts use the paper's non-reversing convention (eq. 14: reversal of rotation is
 irrelevant to the vibration), so every rigid-body ratio is positive.
 
@@ -87,6 +90,7 @@ RIG_MODE_GROUPS: dict[str, tuple[int, ...]] = {
     "tyre right": (8,),
     "shuffle": (9,),
 }
+SPLIT_FLYWHEEL_DOF = "flywheel_right"
 RIG_MODE_PAIRS: dict[str, tuple[str, str]] = {
     "axles": ("axle left", "axle right"),
     "tyres": ("tyre left", "tyre right"),
@@ -103,29 +107,36 @@ def build_rig(params: RigParams, *, with_bar: bool = True) -> System:
 
     Returns
     -------
-    System with 10 coordinates (``RIG_DOFS``), clearances ``parking_pawl`` and ``final_drive``
-    (in that order) and channels ``twist_axle_left``, ``twist_axle_right``, ``twist_output_shaft``.
+    System with 10 coordinates (``RIG_DOFS``; 11 with a flywheel shaft, see the module doc),
+    clearances ``parking_pawl`` and ``final_drive`` (in that order) and channels
+    ``twist_axle_left``, ``twist_axle_right``, ``twist_output_shaft``.
     The parameter file's optional sections (``params.options``) add, after those two, a
     clearance per ``[[extra_clearance]]`` (the named shaft's spring gets a dead zone; x in rad at
     a 1 m reference radius), ``tyre_stiffening_left/right`` (stiffness kinks, not impacts) and
     the ``[[friction]]`` elements.
     """
     p = params
-    d = {name: k for k, name in enumerate(RIG_DOFS)}
-    hub_j = p.inertia_hub_kgm2 + (p.inertia_torsion_bar_kgm2 if with_bar else 0.0)
-    asm = Assembler(RIG_DOFS)
+    k_fly = p.stiffness_flywheel_shaft_nm_per_rad
+    dofs = RIG_DOFS if k_fly is None else (*RIG_DOFS, SPLIT_FLYWHEEL_DOF)
+    d = {name: k for k, name in enumerate(dofs)}
+    fly_right = "flywheel" if k_fly is None else SPLIT_FLYWHEEL_DOF
+    fly_j = p.inertia_flywheel_kgm2 if k_fly is None else 0.5 * p.inertia_flywheel_kgm2
+    bar_j = p.inertia_torsion_bar_kgm2 if with_bar else 0.0
+    asm = Assembler(dofs)
     asm.add(
         Inertia(d["trans_ring_gear"], p.inertia_trans_ring_gear_kgm2),
         Inertia(d["output_shaft"], p.inertia_output_shaft_kgm2),
         Inertia(d["propshaft_mid"], p.inertia_propshaft_mid_kgm2),
         Inertia(d["fd_pinion"], p.inertia_fd_pinion_kgm2),
         Inertia(d["fd_ring"], p.inertia_fd_ring_kgm2),
-        Inertia(d["hub_left"], hub_j),
-        Inertia(d["hub_right"], hub_j),
+        Inertia(d["hub_left"], p.hub_kgm2("left") + bar_j),
+        Inertia(d["hub_right"], p.hub_kgm2("right") + bar_j),
         Inertia(d["tyre_left"], p.inertia_tyre_kgm2),
         Inertia(d["tyre_right"], p.inertia_tyre_kgm2),
-        Inertia(d["flywheel"], p.inertia_flywheel_kgm2),
+        Inertia(d["flywheel"], fly_j),
     )
+    if k_fly is not None:
+        asm.add(Inertia(d[fly_right], fly_j), ShaftSpring(d["flywheel"], d[fly_right], k_fly))
     shafts = {
         "output_shaft": ("trans_ring_gear", "output_shaft", p.stiffness_output_shaft_nm_per_rad,
                          p.damping_output_shaft_nms_per_rad),
@@ -173,15 +184,15 @@ def build_rig(params: RigParams, *, with_bar: bool = True) -> System:
         for key, coord in (("coordinate", fr.coordinate), ("relative_to", fr.relative_to)):
             if coord is not None and coord not in d:
                 raise ModelError(f"friction[{k_spec}].{key} {coord!r} is not a coordinate of "
-                                 f"the rig ({', '.join(RIG_DOFS)})")
+                                 f"the rig ({', '.join(dofs)})")
         later.append(FrictionElement(fr.name, d[fr.coordinate],
                                 None if fr.relative_to is None else d[fr.relative_to],
                                 fr.torque_nm, fr.stiction_torque_nm))
-    for tyre in ("tyre_left", "tyre_right"):
+    for tyre, fly in (("tyre_left", "flywheel"), ("tyre_right", fly_right)):
         asm.add(
             gear_mesh(
                 d[tyre],
-                d["flywheel"],
+                d[fly],
                 p.geometry_tyre_radius_m,
                 p.geometry_flywheel_radius_m,
                 p.stiffness_tyre_roller_n_per_m,
@@ -228,7 +239,9 @@ def build_rig(params: RigParams, *, with_bar: bool = True) -> System:
         g_m_per_s2=p.load_g_m_per_s2,
         with_bar=with_bar,
     )
-    return asm.build("rig", channels, params_path=p.source_path, mode_groups=RIG_MODE_GROUPS,
+    groups = RIG_MODE_GROUPS if k_fly is None else {**RIG_MODE_GROUPS,
+                                                    "shuffle": (d["flywheel"], d[fly_right])}
+    return asm.build("rig", channels, params_path=p.source_path, mode_groups=groups,
                      mode_pairs=RIG_MODE_PAIRS, load=load)  # fmt: skip
 
 

@@ -9,7 +9,13 @@ from pathlib import Path
 import pytest
 
 from twin.errors import ParameterError
-from twin.model.paramfile import DEFAULT_RIG_PARAMS, RigOptions, RigParams, file_keys
+from twin.model.paramfile import (
+    DEFAULT_RIG_PARAMS,
+    OPTIONAL_KEYS,
+    RigOptions,
+    RigParams,
+    file_keys,
+)
 from twin.model.rig import load_rig_params
 
 SHIPPED = DEFAULT_RIG_PARAMS.read_text(encoding="utf-8")
@@ -42,7 +48,8 @@ def test_shipped_file_loads_and_is_frozen() -> None:
 def test_every_key_has_units_and_a_source_comment() -> None:
     lines = [ln for ln in SHIPPED.splitlines() if re.match(r"^\w+\s*=", ln)]
     n_keys = sum(len(v) for v in file_keys().values())
-    assert len(lines) == n_keys == len(dataclasses.fields(RigParams)) - 2  # source, options
+    n_optional = sum(len(v) for v in OPTIONAL_KEYS.values())
+    assert len(lines) == n_keys == len(dataclasses.fields(RigParams)) - 2 - n_optional
     for ln in lines:
         assert "#" in ln and len(ln.split("#", 1)[1].strip()) > 10, ln
         key = ln.split("=")[0].strip()

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from twin.errors import ModelError
+from twin.errors import ModelError, ParameterError
 from twin.experiments.registry import build_experiment
 from twin.model.modal import modal_analysis
 from twin.model.paramfile import (
@@ -19,6 +19,7 @@ from twin.model.paramfile import (
     RigOptions,
     RigParams,
     StiffeningSpec,
+    check_natural_frequencies,
 )
 from twin.model.rig import RIG_DOFS, build_rig, load_rig_params
 from twin.model.system import System
@@ -196,3 +197,44 @@ def test_friction_elements_from_the_options(params: RigParams) -> None:
         ("bearing", (s.dof("flywheel"), s.dof("tyre_right")), 1.0, 1.0),
     ]
     np.testing.assert_array_equal(s.stiffness_nm_per_rad, build_rig(params).stiffness_nm_per_rad)
+
+
+def test_per_side_hub_inertias_change_only_their_hub(params: RigParams, tmp_path: Path) -> None:
+    base = build_rig(params).inertia_kgm2
+    s = build_rig(replace(params, inertia_hub_right_kgm2=0.9))
+    diff = np.flatnonzero(np.diag(s.inertia_kgm2) != np.diag(base))
+    assert diff.tolist() == [s.dof("hub_right")]
+    assert s.inertia_kgm2[diff[0], diff[0]] == 0.9 + params.inertia_torsion_bar_kgm2
+    text = DEFAULT_RIG_PARAMS.read_text().replace(
+        "[stiffness]", "hub_left_kgm2 = 0.5  # test: the left hub alone\n\n[stiffness]")
+    (f := tmp_path / "sides.toml").write_text(text)
+    p = load_rig_params(f)
+    assert (p.hub_kgm2("left"), p.hub_kgm2("right")) == (0.5, params.inertia_hub_kgm2)
+    with pytest.raises(ParameterError, match=r"inertia.hub_left_kgm2 = -0.5.*positive"):
+        (f2 := tmp_path / "neg.toml").write_text(text.replace("= 0.5", "= -0.5"))
+        load_rig_params(f2)
+
+
+def test_flywheel_shaft_splits_the_set_and_a_stiff_one_is_the_rigid_set(
+        params: RigParams) -> None:
+    rigid = build_rig(params)
+    k_shaft = 1e12
+    split = build_rig(replace(params, stiffness_flywheel_shaft_nm_per_rad=k_shaft))
+    assert split.dof_names == (*RIG_DOFS, "flywheel_right")
+    fl, fr, tr = split.dof("flywheel"), split.dof("flywheel_right"), split.dof("tyre_right")
+    k = split.stiffness_nm_per_rad
+    assert k[tr, fl] == 0.0 and k[tr, fr] != 0.0 and k[fl, fr] == -k_shaft
+    m = np.diag(split.inertia_kgm2)
+    assert m[fl] == m[fr] == 0.5 * params.inertia_flywheel_kgm2
+    state = (1, 1)
+    f_rigid = check_natural_frequencies(rigid, state, 0, "rigid")
+    f_split = check_natural_frequencies(split, state, 0, "split")
+    # a shaft 5e5 times stiffer than a roller contact: the rigid set's modes, plus the halves
+    # against each other at sqrt(k (1/J1 + 1/J2)) = sqrt(4 k / J)
+    np.testing.assert_allclose(f_split[:10], f_rigid, rtol=1e-3)
+    j_fly = params.inertia_flywheel_kgm2
+    assert f_split[10] == pytest.approx(math.sqrt(4 * k_shaft / j_fly) / (2 * math.pi), rel=1e-3)
+    soft = build_rig(replace(params, stiffness_flywheel_shaft_nm_per_rad=1.0))
+    f_soft = check_natural_frequencies(soft, state, 0, "soft")
+    # independent rollers: each side has its own first mode (the axles differ), both near 1.4 Hz
+    assert 1.0 < f_soft[0] < f_soft[1] < 2.0 < f_soft[2]
