@@ -28,10 +28,8 @@ from __future__ import annotations
 
 import itertools
 import math
-import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -39,13 +37,11 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
-from twin.analysis.calibration import SensorMap
-from twin.analysis.measured import STRAIN_MESSAGE, MeasuredTest
+from twin.analysis.measured import MeasuredTest
 from twin.analysis.metrics import per_cycle
 from twin.analysis.replay import twin_setup
 from twin.analysis.rigfile import GaugeCalibration
 from twin.analysis.testrun import TWIST_CHANNELS
-from twin.errors import TwinError
 from twin.identify.params import (
     FRICTION_KEY,
     INFORMED_BY,
@@ -55,7 +51,6 @@ from twin.identify.params import (
     file_value,
     group_of,
     with_values,
-    write_params,
 )
 from twin.identify.results import (
     ChannelFit,
@@ -64,18 +59,18 @@ from twin.identify.results import (
     IdentifyResult,
     Trace,
 )
+from twin.identify.simulate import FitData, Sim, Simulations, fit_data
 from twin.model.paramfile import read_toml
-from twin.solvers.integrate import solve
 
 FloatArray = NDArray[np.float64]
 
-PRE_S = 0.2  # static level before the release in the cost (offsets, mean load)
 FRICTION_STARTS = (0.25, 0.5, 1.0, 2.0, 4.0)  # multiples of the start torque scanned first
 # scanned with the friction: multiples of the first mode's viscous damping (the friction takes
 # over a share of it; the shipped file's value is the viscous-only fit)
 DAMPING_STARTS = (1.0, 0.5, 0.25)
 FIRST_MODE_DAMPING = "damping.tyre_inertial_each_nms_per_rad"
 LASH_STARTS = (0.6, 0.8, 1.0, 1.25, 1.6)  # multiples of each lash scanned once it matters
+ACCEL_WEIGHT = 1.0  # the bar accelerometers against a bridge channel when gains are free
 CORR_LIMIT = 0.95
 NO_INFORMATION = 1e-9  # a Jacobian column this small against the largest: no information
 FD_STEP = 1e-3  # forward-difference step in the scaled coordinate (0.1 % of a log value)
@@ -84,109 +79,6 @@ LASH_CLEARANCE = {"clearance.parking_pawl_lash_m": "parking_pawl",
 REPORT_WINDOWS_S = ((0.0, 1.0), (1.0, 4.0), (0.0, 4.0))
 CYCLE_LOWPASS_HZ = 5.0  # the first mode (1.4 Hz) without the 17 Hz axle ripple
 DEFAULT_BOUNDS = (0.2, 5.0)  # multiples of the start value
-
-
-@dataclass(frozen=True)
-class _Data:
-    """One recording on the cost's grid: time (s from the release) and bridge mV per channel."""
-
-    measured: MeasuredTest
-    t_s: FloatArray  # (n,)
-    mv: dict[str, FloatArray]  # channel -> (n,)
-    in_window: NDArray[np.bool_]  # (n,) after the release (the NRMSE samples)
-
-
-def _data(measured: MeasuredTest, window_s: tuple[float, float], grid_dt_s: float,
-          sensor_map: SensorMap) -> _Data:
-    if measured.experiment == "rocking":
-        raise IdentifyError(f"{measured.source}: rocking tests are not supported by identify "
-                            "(their hand torque is not measured); use mass-release tests")
-    t = measured.t_s(STRAIN_MESSAGE)
-    lo = window_s[0] - PRE_S if window_s[0] <= 0 else window_s[0]
-    sel = np.flatnonzero((t >= lo) & (t <= window_s[1]))
-    if sel.size < 50 or t[sel[-1]] < window_s[1] - 0.05:
-        raise IdentifyError(f"{measured.source}: the recording does not cover the window "
-                            f"{window_s[0]:g}-{window_s[1]:g} s after the release (--window)")
-    dt = float(np.median(np.diff(t[sel])))
-    sel = sel[::max(1, round(grid_dt_s / dt))]
-    block = measured.block(STRAIN_MESSAGE)
-    mv = {ch: np.asarray(block.signal(sensor_map.calibration(ch).signal)[sel], dtype=float)
-          for ch in TWIST_CHANNELS}
-    ok = np.all([np.isfinite(v) for v in mv.values()], axis=0)
-    ts = t[sel][ok]
-    return _Data(measured, ts, {ch: v[ok] for ch, v in mv.items()}, ts >= max(window_s[0], 0.0))
-
-
-class _Model:
-    """Simulations of the recordings for a set of model values (cached); a context manager
-    owning the temporary directory of the parameter files it writes."""
-
-    def __init__(self, doc: dict[str, Any], data: Sequence[_Data], window_s: tuple[float, float],
-                 gauges: dict[str, GaugeCalibration] | None,
-                 progress: Callable[[int], None] | None = None) -> None:
-        self.doc, self.data, self.window_s, self.gauges = doc, data, window_s, gauges
-        self.progress = progress
-        self._tmp = tempfile.TemporaryDirectory(prefix="rigtwin-identify-")
-        self._cache: dict[tuple[tuple[str, float], ...],
-                          list[tuple[dict[str, FloatArray], dict[str, float]]]] = {}
-        # per cached run: the clearances whose far flank it reaches in some recording
-        self._far: dict[tuple[tuple[str, float], ...], set[str]] = {}
-        self.n_solves = 0
-        self.solve_wall_s = 0.0
-
-    def __enter__(self) -> _Model:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def close(self) -> None:
-        """Remove the temporary parameter files; safe twice."""
-        self._tmp.cleanup()
-
-    def run(self, values: dict[str, float], data: Sequence[_Data] | None = None,
-            doc: dict[str, Any] | None = None
-            ) -> list[tuple[dict[str, FloatArray], dict[str, float]]]:
-        """Per recording: simulated twist per channel (n,) and its calibrated gain (mV/rad)."""
-        data = self.data if data is None else data
-        key = tuple(sorted((k, v) for k, v in values.items() if not k.startswith("gain.")))
-        if data is self.data and doc is None and key in self._cache:
-            return self._cache[key]
-        path = Path(self._tmp.name) / f"p{len(self._cache)}.toml"
-        write_params(path, with_values(self.doc if doc is None else doc, values))
-        out = []
-        far: set[str] = set()
-        for d in data:
-            try:
-                ts = twin_setup(d.measured, params_path=path, gauges=self.gauges)
-            except TwinError as exc:
-                raise IdentifyError(f"{d.measured.source}: the twin with {dict(key)}: {exc}"
-                                    ) from exc
-            t_eval = np.clip(d.t_s, 0.0, self.window_s[1])
-            w0 = time.perf_counter()
-            res = solve(ts.system, ts.setup, t_eval_s=t_eval, duration_s=self.window_s[1])
-            self.solve_wall_s += time.perf_counter() - w0
-            self.n_solves += 1
-            if self.progress is not None:
-                self.progress(1)
-            st = np.asarray(res.states)
-            for c, name in enumerate(res.clearance_names):
-                if st.size and np.any(st[:, c] == -ts.setup.state0[c]):
-                    far.add(name)
-            twist = {ch: np.asarray(res.channels["twist_" + ch], dtype=float)
-                     for ch in TWIST_CHANNELS}
-            gains = {ch: ts.sensor_map.calibration(ch).gain_mv_per_rad for ch in TWIST_CHANNELS}
-            out.append((twist, gains))
-        if data is self.data and doc is None:
-            self._cache[key] = out
-            self._far[key] = far
-        return out
-
-    def far_flanks(self, values: dict[str, float]) -> set[str]:
-        """The clearances whose far flank the twin with ``values`` reaches in some recording."""
-        self.run(values)
-        return self._far[tuple(sorted((k, v) for k, v in values.items()
-                                      if not k.startswith("gain.")))]
 
 
 def _fd_jacobian(fun: Callable[[FloatArray], FloatArray], u: FloatArray, hi: FloatArray
@@ -237,7 +129,7 @@ def _best_start(fun: Callable[[FloatArray], FloatArray], u: FloatArray,
     return best
 
 
-def _staged_fit(fun: Callable[[FloatArray], FloatArray], model: _Model,
+def _staged_fit(fun: Callable[[FloatArray], FloatArray], model: Simulations,
                 params: Sequence[FreeParameter], u0: FloatArray, lo: FloatArray, hi: FloatArray,
                 max_nfev: int) -> tuple[FloatArray, set[str], list[str]]:
     """The fit in stages (see the module doc): the scanned friction and damping start, every
@@ -275,23 +167,29 @@ def _staged_fit(fun: Callable[[FloatArray], FloatArray], model: _Model,
     return u, {params[k].name for k in kept}, warnings
 
 
-def _scale(d: _Data, ch: str, gain: float) -> float:
+def _scale(d: FitData, ch: str, gain: float) -> float:
     p2p = float(np.ptp(d.mv[ch][d.in_window])) / abs(gain)
     return abs(gain) * p2p if p2p > 0 else 1.0
 
 
-def _residuals(data: Sequence[_Data], sims: list[tuple[dict[str, FloatArray], dict[str, float]]],
-               values: dict[str, float]) -> FloatArray:
+def _residuals(data: Sequence[FitData], sims: list[Sim], values: dict[str, float],
+               accel_weight: float = 0.0) -> FloatArray:
     parts = []
     for d, (twist, cal) in zip(data, sims, strict=True):
         for ch in TWIST_CHANNELS:
             g = values.get("gain." + ch, cal[ch])
             diff = d.mv[ch] - g * twist[ch]
             parts.append((diff - diff.mean()) / _scale(d, ch, cal[ch]))
+        if accel_weight > 0:  # absolute units: no gain; offsets eliminated as for the bridges
+            for sig, meas in d.accel.items():
+                m = meas[d.accel_ok]
+                diff = m - twist[sig][d.accel_ok]
+                p2p = float(np.ptp(m)) if m.size > 1 else 0.0
+                parts.append(accel_weight * (diff - diff.mean()) / (p2p if p2p > 0 else 1.0))
     return np.concatenate(parts)
 
 
-def _nrmse(d: _Data, twist: dict[str, FloatArray], gains: dict[str, float],
+def _nrmse(d: FitData, twist: dict[str, FloatArray], gains: dict[str, float],
            window_s: tuple[float, float]) -> dict[str, float]:
     out = {}
     for ch in TWIST_CHANNELS:
@@ -305,7 +203,7 @@ def _nrmse(d: _Data, twist: dict[str, FloatArray], gains: dict[str, float],
     return out
 
 
-def _calibrated(d: _Data, twist: dict[str, FloatArray], gains: dict[str, float]
+def _calibrated(d: FitData, twist: dict[str, FloatArray], gains: dict[str, float]
                 ) -> dict[str, FloatArray]:
     out = {}
     for ch in TWIST_CHANNELS:
@@ -314,7 +212,7 @@ def _calibrated(d: _Data, twist: dict[str, FloatArray], gains: dict[str, float]
     return out
 
 
-def _cycles(d: _Data, twist: dict[str, FloatArray], gain: float) -> CycleCompare:
+def _cycles(d: FitData, twist: dict[str, FloatArray], gain: float) -> CycleCompare:
     diff = d.mv["axle_left"] - gain * twist["axle_left"]
     meas = (d.mv["axle_left"] - diff.mean()) / gain
     sel = d.in_window
@@ -351,11 +249,13 @@ def free_parameters(names: Sequence[str], doc: dict[str, Any], source: str,
 def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Sequence[str], *,
              window_s: tuple[float, float] = (0.0, 4.0), hold_out: Sequence[MeasuredTest] = (),
              gauges: dict[str, GaugeCalibration] | None = None, grid_dt_s: float = 0.005,
-             max_nfev: int = 30, progress: Callable[[int], None] | None = None
-             ) -> IdentifyResult:
+             max_nfev: int = 30, progress: Callable[[int], None] | None = None,
+             accel_weight: float | None = None) -> IdentifyResult:
     """Fit ``free`` parameters (groups or names, :data:`twin.identify.params.GROUPS`) of the rig
     parameter file ``start_params`` to ``recordings`` (see the module doc).
 
+    ``accel_weight``: weight of the bar accelerometers in the cost against a bridge channel's
+    (0: not used; None: :data:`ACCEL_WEIGHT` when gauge gains are free, else 0).
     ``progress`` is called with 1 per solve. Raises :class:`IdentifyError`.
     """
     wall0 = time.perf_counter()
@@ -363,14 +263,20 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
         raise IdentifyError("no recordings to identify from")
     if not 0 <= window_s[0] < window_s[1]:
         raise IdentifyError(f"--window {window_s[0]:g}:{window_s[1]:g}: need 0 <= start < end")
+    if accel_weight is None:
+        gains_free = any(n.startswith("gain.") for n in expand(list(free)))
+        accel_weight = ACCEL_WEIGHT if gains_free else 0.0
+    if not (math.isfinite(accel_weight) and accel_weight >= 0):
+        raise IdentifyError(f"--accel-weight {accel_weight:g}: must be >= 0")
     doc = read_toml(start_params)
-    data: list[_Data] = []
-    held: list[_Data] = []
+    data: list[FitData] = []
+    held: list[FitData] = []
     gains0: dict[str, list[float]] = {ch: [] for ch in TWIST_CHANNELS}
     for group, recs in ((data, recordings), (held, hold_out)):
         for m in recs:
             ts = twin_setup(m, params_path=start_params, gauges=gauges)
-            group.append(_data(m, window_s, grid_dt_s, ts.sensor_map))
+            group.append(fit_data(m, window_s, grid_dt_s, ts.sensor_map,
+                                  with_accel=group is data and accel_weight > 0))
             if group is data:
                 for ch in TWIST_CHANNELS:
                     gains0[ch].append(ts.sensor_map.calibration(ch).gain_mv_per_rad)
@@ -388,7 +294,7 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
                             f"{' or '.join(exps)} ({why})")
     if not params:
         raise IdentifyError("--free: nothing left to fit (" + "; ".join(warnings) + ")")
-    model = _Model(doc, data, window_s, gauges, progress)
+    model = Simulations(doc, data, window_s, gauges, progress)
     lo_all = np.array([p.to_u(p.lower) for p in params])
     hi_all = np.array([p.to_u(p.upper) for p in params])
 
@@ -399,7 +305,7 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
 
     def fun(u: FloatArray) -> FloatArray:
         v = values_of(all_params, u)
-        return _residuals(data, model.run(v), v)
+        return _residuals(data, model.run(v), v, accel_weight)
 
     try:
         u0 = np.array([p.to_u(p.start) for p in params])
@@ -420,7 +326,7 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
 
         def fun_kept(uk: FloatArray) -> FloatArray:
             v = values_of(params, uk)
-            return _residuals(data, model.run(v), v)
+            return _residuals(data, model.run(v), v, accel_weight)
 
         r_hat = fun_kept(u_hat)
         jm = _fd_jacobian(fun_kept, u_hat, hi)
