@@ -61,6 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fit window in s after the release (default: 0:4)")
     p.add_argument("--hold-out", type=Path, nargs="+", default=[], metavar="REC",
                    help="recordings not fitted, only predicted (NRMSE over 0-2 s and more)")
+    p.add_argument("--accel-weight", type=float, default=0.0, metavar="W",
+                   help="weight of each bar accelerometer (absolute m/s^2, low-passed) in the "
+                   "cost against a bridge channel's; 0: not used (default)")
     p.add_argument("--out", type=Path, required=True, metavar="OUT.toml",
                    help="identified parameter file")
     p.add_argument("--report", type=Path, default=None, metavar="FIT.png",
@@ -109,7 +112,8 @@ def _run(args: argparse.Namespace) -> int:
     held = [load_measured(r, rig=rig) for r in args.hold_out]
     with progress_bar("identify", unit="solve", quiet=args.quiet) as update:
         res = identify(recs, Path(start), free, window_s=args.window, hold_out=held,
-                       gauges=dict(rig.gauges) if rig is not None else None, progress=update)
+                       gauges=dict(rig.gauges) if rig is not None else None, progress=update,
+                       accel_weight=args.accel_weight)
     write_params(args.out, res.document, identified_header(res, str(start)))
     try:  # the normal validating loader: what replay/live --params will do
         get_model("rig", args.out)

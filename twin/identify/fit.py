@@ -70,7 +70,6 @@ FRICTION_STARTS = (0.25, 0.5, 1.0, 2.0, 4.0)  # multiples of the start torque sc
 DAMPING_STARTS = (1.0, 0.5, 0.25)
 FIRST_MODE_DAMPING = "damping.tyre_inertial_each_nms_per_rad"
 LASH_STARTS = (0.6, 0.8, 1.0, 1.25, 1.6)  # multiples of each lash scanned once it matters
-ACCEL_WEIGHT = 1.0  # the bar accelerometers against a bridge channel when gains are free
 CORR_LIMIT = 0.95
 NO_INFORMATION = 1e-9  # a Jacobian column this small against the largest: no information
 FD_STEP = 1e-3  # forward-difference step in the scaled coordinate (0.1 % of a log value)
@@ -250,12 +249,12 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
              window_s: tuple[float, float] = (0.0, 4.0), hold_out: Sequence[MeasuredTest] = (),
              gauges: dict[str, GaugeCalibration] | None = None, grid_dt_s: float = 0.005,
              max_nfev: int = 30, progress: Callable[[int], None] | None = None,
-             accel_weight: float | None = None) -> IdentifyResult:
+             accel_weight: float = 0.0) -> IdentifyResult:
     """Fit ``free`` parameters (groups or names, :data:`twin.identify.params.GROUPS`) of the rig
     parameter file ``start_params`` to ``recordings`` (see the module doc).
 
-    ``accel_weight``: weight of the bar accelerometers in the cost against a bridge channel's
-    (0: not used; None: :data:`ACCEL_WEIGHT` when gauge gains are free, else 0).
+    ``accel_weight``: weight of each bar accelerometer in the cost against a bridge channel's
+    (0: not used; see :mod:`twin.identify.simulate`).
     ``progress`` is called with 1 per solve. Raises :class:`IdentifyError`.
     """
     wall0 = time.perf_counter()
@@ -263,9 +262,6 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
         raise IdentifyError("no recordings to identify from")
     if not 0 <= window_s[0] < window_s[1]:
         raise IdentifyError(f"--window {window_s[0]:g}:{window_s[1]:g}: need 0 <= start < end")
-    if accel_weight is None:
-        gains_free = any(n.startswith("gain.") for n in expand(list(free)))
-        accel_weight = ACCEL_WEIGHT if gains_free else 0.0
     if not (math.isfinite(accel_weight) and accel_weight >= 0):
         raise IdentifyError(f"--accel-weight {accel_weight:g}: must be >= 0")
     doc = read_toml(start_params)

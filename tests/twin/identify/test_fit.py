@@ -66,6 +66,44 @@ def fitted(recorded: tuple[Path, dict[str, Any]]) -> IdentifyResult:
                     window_s=WINDOW, gauges=dict(rig.gauges))
 
 
+def independent_rollers(path: Path) -> Path:
+    """The shipped parameters with the flywheel set split by a soft shaft (the emulator's plant
+    has one roller per side)."""
+    path.write_text(DEFAULT_RIG_PARAMS.read_text().replace(
+        "[damping]", "flywheel_shaft_nm_per_rad = 10.0\n\n[damping]"))
+    return path
+
+
+@pytest.fixture(scope="module")
+def fitted_split(recorded: tuple[Path, dict[str, Any]]) -> IdentifyResult:
+    rig = load_rig(known_gauges_rig(recorded[1], recorded[0].with_suffix(".rig.toml")))
+    start = independent_rollers(recorded[0].with_suffix(".split.toml"))
+    return identify([load_measured(recorded[0], rig=rig)], start,
+                    ["friction", "damping", "stiffness", "inertia.hub_kgm2"], window_s=WINDOW,
+                    gauges=dict(rig.gauges))
+
+
+def test_independent_rollers_recover_both_axles_alike(
+        fitted_split: IdentifyResult, fitted: IdentifyResult,
+        recorded: tuple[Path, dict[str, Any]]) -> None:
+    """With one flywheel half per side the twin has the plant's two first modes: both axle
+    stiffnesses come out within 3 % of the gauged axles (the rigid set is off on the right),
+    the friction per side within 10 % (each half's torque acts on its own hub, no sharing)."""
+    phys = recorded[1]["plant"]["physics"]
+    geo = read_toml(DEFAULT_RIG_PARAMS)["geometry"]
+    per_side = (fitted_split.value(FRICTION_KEY).value * geo["tyre_radius_m"]
+                / geo["flywheel_radius_m"])
+    assert per_side == pytest.approx(recorded[1]["plant"]["roller_friction_nm"], rel=0.10)
+    ratio = {side: fitted_split.value(f"stiffness.axle_{side}_nm_per_rad").value
+             / phys[f"axle_{side}_nm_per_rad"] for side in ("left", "right")}
+    assert all(abs(r - 1) < 0.03 for r in ratio.values()), ratio
+    assert abs(ratio["left"] - ratio["right"]) < 0.01, ratio  # no left/right compromise
+    assert fitted_split.cost_after < fitted.cost_after  # the same data, a structure closer to it
+    (fr_left, fr_right) = get_model("rig", write_params(
+        recorded[0].with_suffix(".split-id.toml"), fitted_split.document)).frictions
+    assert fr_left.torque_nm == fr_right.torque_nm == fitted_split.value(FRICTION_KEY).value
+
+
 def test_friction_torque_within_ten_percent_of_the_plants(
         fitted: IdentifyResult, recorded: tuple[Path, dict[str, Any]]) -> None:
     geo = read_toml(DEFAULT_RIG_PARAMS)["geometry"]
@@ -160,16 +198,34 @@ def test_cli_writes_json_and_refuses_to_overwrite(
     assert "--window" in capsys.readouterr().err
 
 
-def test_lash_is_refused_where_the_twin_never_reaches_the_far_flank(tmp_path: Path) -> None:
-    """Experiment II (20 kg): the twin with the shipped values leaves the flanks and comes back
-    to the same ones, so the lash sizes cannot change the twist: refused, named."""
-    rec = tmp_path / "exp2.mcap"
+@pytest.fixture(scope="module")
+def recorded_exp2(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    rec = tmp_path_factory.mktemp("identify2") / "exp2.mcap"
     assert main(["emulate", "-i", "virtual", "-c", f"idt2{id(rec)}", "--experiment",
                  "mass-release-2", "--pre", "0.5", "--post", "1.6", "--record", str(rec),
                  "-q"]) == 0
+    return rec
+
+
+def test_lash_is_refused_where_the_twin_never_reaches_the_far_flank(recorded_exp2: Path) -> None:
+    """Experiment II (20 kg): the twin with the shipped values leaves the flanks and comes back
+    to the same ones, so the lash sizes cannot change the twist: refused, named."""
     with pytest.raises(IdentifyError, match=r"parking_pawl_lash_m: refused.*far flank of "
                                             r"parking_pawl.*final_drive_lash_deg: refused"):
-        identify([load_measured(rec)], DEFAULT_RIG_PARAMS, ["lash"], window_s=(0.0, 1.0))
+        identify([load_measured(recorded_exp2)], DEFAULT_RIG_PARAMS, ["lash"],
+                 window_s=(0.0, 1.0))
+
+
+def test_staged_fit_decides_on_the_lashes_with_the_fitted_values(recorded_exp2: Path) -> None:
+    """With friction free too, the lashes are judged after the friction fit (stage 1): the
+    plant's 20 kg release is single-sided (it never reaches a far flank, so its own lash sizes
+    do not change its twist), the fitted twin neither: both refused, the friction fitted."""
+    res = identify([load_measured(recorded_exp2)], DEFAULT_RIG_PARAMS, ["lash", "friction"],
+                   window_s=(0.0, 1.0))
+    assert [v.name for v in res.values] == [FRICTION_KEY]
+    assert set(res.refused) == {"clearance.parking_pawl_lash_m", "clearance.final_drive_lash_deg"}
+    assert sum("with the values fitted without the lashes" in w for w in res.warnings) == 2
+    assert res.cost_after < res.cost_before
 
 
 def test_live_twin_takes_the_identified_file(fitted: IdentifyResult, tmp_path: Path) -> None:
