@@ -5,18 +5,23 @@ Makes (or reuses, ``--dir``) an experiment I and an experiment II recording of e
 6 s each), then:
 
 A. experiment I, friction + damping + stiffness + hub inertia, gauge gains known (a rig file
-   with the truth's gains as a shunt calibration): friction, axle stiffness against the truth,
-   NRMSE 0-4 s, per-cycle damping, solves and time; hold-out prediction of experiment II;
-B. the same without the friction element (viscous only): NRMSE, to set against A;
-C. experiment II from A's file, lashes (+ friction, damping) free: pawl and final-drive lash;
-D. experiment I with the gauge gains free (shipped rig, load-step start) with the stiffnesses:
-   gains against the truth, their correlation.
+   with the truth's gains as a shunt calibration), the twin's flywheel set split in two by a soft
+   shaft (``stiffness.flywheel_shaft_nm_per_rad``: one roller per side, as the plant): friction,
+   axle stiffness against the truth, NRMSE 0-4 s, per-cycle damping, solves and time; hold-out
+   prediction of experiment II. A0: the same with the shipped rigid flywheel set; A1: A0 with
+   separate left/right hub inertias (group ``inertia``);
+B. A without the friction element (viscous only): NRMSE, to set against A;
+C. experiment II from A's file, lashes (+ friction, damping) free (the staged fit), and the
+   plant's own sensitivity to its lashes (re-run with each 30 % larger);
+D. experiment I with the gauge gains free (load-step start) with stiffness and hub inertia,
+   without and with the bar accelerometers in the cost: gains against the truth.
 
 Comparing with the truth (the plant's structure differs: 11 DOF, spline lash, stiffening tyre,
 friction at each roller): friction as the hub-side torque of the twin's flywheel friction per
-side (``F_fly * r_tyre / r_fly / 2``) against the roller friction; axle stiffness as the series
-stiffness of axle and spline; pawl lash in m at the pawl radius; final-drive lash against the
-truth's ``lash_at_ring_deg`` (mesh + mean spline lash seen at the ring). One core.
+side (``F_fly * r_tyre / r_fly``; halved for the rigid set, which shares one torque between the
+sides) against the roller friction; axle stiffness against the gauged axle and against axle and
+spline in series; pawl lash in m at the pawl radius; final-drive lash against the truth's
+``lash_at_ring_deg`` (mesh + mean spline lash seen at the ring). One core.
 
 Usage: ``python bench/identify.py [--seed 1] [--dir /tmp/rigtwin-identify-bench]``
 """
@@ -69,6 +74,46 @@ def timing(res: IdentifyResult) -> str:
             f"each, {res.wall_s:.1f} s in all")
 
 
+def independent_rollers(path: Path) -> Path:
+    """The shipped parameters with the flywheel set split by a soft shaft (0.06 Hz)."""
+    path.write_text(DEFAULT_RIG_PARAMS.read_text().replace(
+        "[damping]", "flywheel_shaft_nm_per_rad = 10.0\n\n[damping]"))
+    return path
+
+
+def plant_lash_sensitivity(experiment: str, seed: int) -> str:
+    """The plant's own twist change (max over time / peak-to-peak) with each lash 30 % larger,
+    and its impacts by flank."""
+    import dataclasses  # lazy: bench-only
+    from collections import Counter  # lazy: bench-only
+
+    import numpy as np  # lazy: bench-only
+
+    from emulator.plant import EmulatedTest, Plant  # lazy: bench-only
+
+    test = EmulatedTest(experiment, 20.0, 20.0)
+    base = Plant.hidden(seed)
+    t = np.linspace(0.0, 4.0, 2001)
+
+    def twists(plant: Plant) -> Any:
+        st, traj = plant.trajectory(test, 4.0)
+        z, _ = st.sample(traj, t)
+        dl, n = plant.driveline, len(plant.driveline.dof_names)
+        gs = [dl.g(dl.element(e).terms) for e in ("output_shaft", "axle_left", "axle_right")]
+        return np.array([[g @ zz[:n] for g in gs] for zz in z])
+
+    _, traj = base.trajectory(test, 4.0)
+    sides = Counter(("far" if i.side < 0 else "loaded") for i in traj.impacts)
+    w0 = twists(base)
+    out = [f"plant impacts by flank: {dict(sides)}"]
+    for name in ("pawl_lash_m", "mesh_lash_deg", "spline_lash_deg"):
+        p = dataclasses.replace(base.physics, **{name: getattr(base.physics, name) * 1.3})
+        w = twists(Plant(p, base.params, seed))
+        out.append(f"{name} x1.3 changes the plant's twist by "
+                   f"{float((np.abs(w - w0).max(0) / np.ptp(w0, 0)).max()):.1e} of peak-to-peak")
+    return "; ".join(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=1)
@@ -90,39 +135,64 @@ def main() -> None:
     r_tyre, r_fly = doc["geometry"]["tyre_radius_m"], doc["geometry"]["flywheel_radius_m"]
     spline = ph1["spline_nm_per_rad"]
 
+    split = independent_rollers(args.dir / "independent-rollers.toml")
+    phys_k = {side: ph1[f"axle_{side}_nm_per_rad"] for side in ("left", "right")}
+
+    def axles(res: IdentifyResult) -> None:
+        for side, k_true in phys_k.items():
+            k = res.value(f"stiffness.axle_{side}_nm_per_rad").value
+            k_series = 1 / (1 / k_true + 1 / spline)
+            print(f"  axle {side} stiffness {rel(k, k_true)} gauged axle; "
+                  f"{100 * (k / k_series - 1):+.1f} % against axle + spline in series  [<= 3 %]")
+
+    def friction_per_side(res: IdentifyResult, shared: bool) -> None:
+        f_side = res.value("friction.torque_nm").value * r_tyre / r_fly / (2 if shared else 1)
+        print(f"  friction per side (hub side) {rel(f_side, p1['roller_friction_nm'])}  [<= 10 %]")
+
     print(f"emulated rig seed {args.seed}: {r1.name}, {r2.name}")
-    a = identify([m1], DEFAULT_RIG_PARAMS, ["friction", "damping", "stiffness", "inertia"],
+    a = identify([m1], split, ["friction", "damping", "stiffness", "inertia.hub_kgm2"],
                  hold_out=[m2], gauges=known)
-    print("\nA. experiment I, friction+damping+stiffness+hub inertia, gauge gains known: "
-          + timing(a))
-    f_side = a.value("friction.torque_nm").value * r_tyre / r_fly / 2
-    print(f"  friction per side (hub side) {rel(f_side, p1['roller_friction_nm'])}  [<= 10 %]")
-    for side in ("left", "right"):
-        k = a.value(f"stiffness.axle_{side}_nm_per_rad").value
-        k_true = 1 / (1 / ph1[f"axle_{side}_nm_per_rad"] + 1 / spline)
-        print(f"  axle {side} stiffness (axle + spline in series) {rel(k, k_true)}  [<= 3 %]")
+    print("\nA. experiment I, friction+damping+stiffness+hub inertia, gauge gains known, one "
+          "flywheel half per side: " + timing(a) + "  [<= 10 s]")
+    friction_per_side(a, shared=False)
+    axles(a)
     for w in a.warnings:
         print(f"  warning: {w}")
     print(f"  NRMSE 0-4 s: {nrmse_line(a, (0.0, 4.0), False)}  [<= 0.03]")
     print(f"  NRMSE 0-1 s: {nrmse_line(a, (0.0, 1.0), False)}")
     print(f"  NRMSE 1-4 s: {nrmse_line(a, (1.0, 4.0), False)}")
     print(f"  hold-out {r2.name} NRMSE 0-2 s: {nrmse_line(a, (0.0, 2.0), True)}  [<= 0.05]")
-    for c in a.cycles:
-        print(f"  {Path(c.recording).name}: damping per cycle measured "
-              f"{[round(z, 3) for z in c.measured_damping]}, twin "
-              f"{[round(z, 3) for z in c.simulated_damping]} [within 0.03]; first mode "
-              f"{c.measured_hz:.3f} / {c.simulated_hz:.3f} Hz")
+    for cyc in a.cycles:
+        print(f"  {Path(cyc.recording).name}: damping per cycle measured "
+              f"{[round(z, 3) for z in cyc.measured_damping]}, twin "
+              f"{[round(z, 3) for z in cyc.simulated_damping]} [within 0.03]; first mode "
+              f"{cyc.measured_hz:.3f} / {cyc.simulated_hz:.3f} Hz")
     a_file = args.dir / "A.toml"
-    write_params(a_file, a.document, identified_header(a, str(DEFAULT_RIG_PARAMS)))
+    write_params(a_file, a.document, identified_header(a, str(split)))
 
-    b = identify([m1], DEFAULT_RIG_PARAMS, ["damping", "stiffness", "inertia"], gauges=known)
-    print("\nB. the same without friction (viscous only): " + timing(b))
+    for tag, free, what in (("A0", ["friction", "damping", "stiffness", "inertia.hub_kgm2"],
+                             "shipped rigid flywheel set, one hub inertia"),
+                            ("A1", ["friction", "damping", "stiffness", "inertia"],
+                             "rigid set, left and right hub inertias free")):
+        a0 = identify([m1], DEFAULT_RIG_PARAMS, free, hold_out=[m2], gauges=known)
+        print(f"\n{tag}. as A, {what}: " + timing(a0) + f"; cost {a0.cost_after:.4g} "
+              f"against {a.cost_after:.4g} in A")
+        friction_per_side(a0, shared=True)
+        axles(a0)
+        for v in a0.values:
+            if v.group == "inertia":
+                print(f"  {v.name} = {v.value:.4g} (the plant's hubs are equal)")
+        print(f"  NRMSE 0-4 s: {nrmse_line(a0, (0.0, 4.0), False)}; hold-out 0-2 s: "
+              f"{nrmse_line(a0, (0.0, 2.0), True)}")
+
+    b = identify([m1], split, ["damping", "stiffness", "inertia.hub_kgm2"], gauges=known)
+    print("\nB. A without friction (viscous only): " + timing(b))
     print(f"  NRMSE 0-4 s: {nrmse_line(b, (0.0, 4.0), False)}")
     print(f"  NRMSE 1-4 s: {nrmse_line(b, (1.0, 4.0), False)}")
     print(f"  cost {b.cost_after:.4g} against {a.cost_after:.4g} with friction")
 
     c = identify([m2], a_file, ["lash", "friction", "damping"], gauges=known)
-    print("\nC. experiment II from A's file, lashes + friction + damping: " + timing(c))
+    print("\nC. experiment II from A's file, lashes + friction + damping (staged): " + timing(c))
     pawl_true = math.radians(p1["lash_deg"]["parking_pawl"]) * ph1["pawl_radius_m"]
     fitted = {v.name: v.value for v in c.values}
     for name, truth, what in (("clearance.parking_pawl_lash_m", pawl_true, "m at the pawl"),
@@ -135,19 +205,27 @@ def main() -> None:
     print(f"  NRMSE 0-4 s: {nrmse_line(c, (0.0, 4.0), False)}")
     for w in c.warnings:
         print(f"  warning: {w}")
+    print("  " + plant_lash_sensitivity("mass-release-2", args.seed))
 
-    d = identify([load_measured(r1)], DEFAULT_RIG_PARAMS,
-                 ["friction", "damping", "stiffness", "gains"])
-    print("\nD. experiment I, gauge gains free with the stiffnesses (load-step start): "
-          + timing(d))
-    for g in t1["gauges"]:
-        v = d.value(f"gain.{g['channel']}").value
-        print(f"  gain {g['channel']} {rel(v, g['gain_mv_per_rad'])}  [<= 2 %]")
-    names = [v.name for v in d.values]
-    for i, n in enumerate(names):
-        for j in range(i + 1, len(names)):
-            if abs(d.correlation[i, j]) > 0.5:
-                print(f"  corr({n}, {names[j]}) = {d.correlation[i, j]:+.3f}")
+    k_os = read_toml(split)["stiffness"]["output_shaft_nm_per_rad"]
+    for weight in (0.0, 1.0):
+        d = identify([load_measured(r1)], split, ["friction", "damping", "stiffness",
+                                                  "inertia.hub_kgm2", "gains"],
+                     accel_weight=weight)
+        print(f"\nD. experiment I, gauge gains free with stiffness and hub inertia (load-step "
+              f"start), bar accelerometers weight {weight:g}: " + timing(d))
+        for g in t1["gauges"]:
+            gv = d.value(f"gain.{g['channel']}").value
+            print(f"  gain {g['channel']} {rel(gv, g['gain_mv_per_rad'])}  [<= 2 %]")
+        g_os = next(g["gain_mv_per_rad"] for g in t1["gauges"] if g["channel"] == "output_shaft")
+        tie = d.value("gain.output_shaft").value / g_os * ph1["output_shaft_nm_per_rad"] / k_os
+        print(f"  output shaft: the twin's k_os is held at {k_os:g}, the plant's is "
+              f"{ph1['output_shaft_nm_per_rad']:.5g}; gain/true x k_plant/k_twin = {tie:.4f}")
+        names = [v.name for v in d.values]
+        for i, n in enumerate(names):
+            for j in range(i + 1, len(names)):
+                if abs(d.correlation[i, j]) > 0.9:
+                    print(f"  corr({n}, {names[j]}) = {d.correlation[i, j]:+.3f}")
 
 
 if __name__ == "__main__":

@@ -69,6 +69,7 @@ FRICTION_STARTS = (0.25, 0.5, 1.0, 2.0, 4.0)  # multiples of the start torque sc
 # over a share of it; the shipped file's value is the viscous-only fit)
 DAMPING_STARTS = (1.0, 0.5, 0.25)
 FIRST_MODE_DAMPING = "damping.tyre_inertial_each_nms_per_rad"
+DISSIPATION_NFEV = 6  # evaluations of each brief friction + damping fit from a scanned start
 LASH_STARTS = (0.6, 0.8, 1.0, 1.25, 1.6)  # multiples of each lash scanned once it matters
 CORR_LIMIT = 0.95
 NO_INFORMATION = 1e-9  # a Jacobian column this small against the largest: no information
@@ -140,9 +141,17 @@ def _staged_fit(fun: Callable[[FloatArray], FloatArray], model: Simulations,
     k_fr = next((k for k, p in enumerate(params) if p.name == FRICTION_KEY), None)
     if k_fr is not None:  # non-convex in the friction torque: scan it with the viscous damping
         damp = [k for k in base if params[k].name == FIRST_MODE_DAMPING]
-        grid = [{k_fr: math.log(f), **{k: math.log(c) for k in damp}}
-                for f in FRICTION_STARTS for c in (DAMPING_STARTS if damp else (1.0,))]
-        u = _best_start(fun, u, grid, lo, hi)
+        # the start cost does not rank the basins well: the best friction start per damping
+        # multiple, each fitted briefly with the dissipation alone, the lowest cost goes on
+        dissipation = [k for k in base if k == k_fr or params[k].group == "damping"]
+        tried = []
+        for c in (DAMPING_STARTS if damp else (1.0,)):
+            grid = [{k_fr: math.log(f), **{k: math.log(c) for k in damp}}
+                    for f in FRICTION_STARTS]
+            w = _fit_subset(fun, _best_start(fun, u, grid, lo, hi), dissipation, lo, hi,
+                            DISSIPATION_NFEV)
+            tried.append((float(0.5 * fun(w) @ fun(w)), w))
+        u = min(tried, key=lambda cw: cw[0])[1]
     u = _fit_subset(fun, u, base, lo, hi, max_nfev)
     if not lash:
         return u, set(), []
