@@ -24,8 +24,9 @@ EPILOG = f"""\
 free parameter groups: {', '.join(f'{g} ({", ".join(n)})' for g, n in GROUPS.items())};
 or any dotted parameter-file key (e.g. stiffness.output_shaft_nm_per_rad).
 Which test informs what: friction, damping and stiffness from experiment I (mass-release-1);
-lashes need experiment II (mass-release-2, refused otherwise); the mean load and the gauge
-offsets from the static levels; gains together with the stiffnesses (correlation reported).
+lashes need a test that reaches the far flank (refused otherwise, also when experiment II's
+clunk is single-sided); the mean load and the gauge offsets from the static levels; gains
+together with the stiffnesses (correlation reported).
 
 examples:
   rigtwin identify drop1.mcap --free friction,damping,stiffness --out rig-identified.toml

@@ -15,13 +15,25 @@ gain with the current model (model-dependent, as replay's calibration).
 
 The fit. ``scipy.optimize.least_squares`` (trf) in scaled coordinates: log(value) for the
 positive parameters, within bounds. The Jacobian is by forward differences (one solve per model
-parameter and recording; gain columns reuse the cached simulation). Friction makes the cost
-non-convex (a stuck twin has no gradient in the torque), so the friction torque is first
-scanned over several starts (:data:`FRICTION_STARTS`) and the best taken. Standard errors from
-``(J^T J)^-1 s^2`` with ``s^2 = SSR / (n - p)``: the residuals are correlated in time (colored
-noise and model error), so they are lower bounds. Parameters with ``|corr| > 0.95`` are named
-in ``warnings``; a group no recording informs (:data:`twin.identify.params.INFORMED_BY`, e.g.
-lashes from experiment I only) is refused (held at its start value, with a warning).
+parameter and recording; gain columns reuse the cached simulation). It runs in stages:
+
+1. Friction makes the cost non-convex (a stuck twin has no gradient in the torque) and trades
+   against the first mode's viscous damping (the shipped value is a viscous-only fit): for each
+   damping multiple (:data:`DAMPING_STARTS`) the best friction start (:data:`FRICTION_STARTS`)
+   is fitted briefly on friction and damping alone; the lowest cost goes on.
+2. Every free value but the lashes.
+3. A lash enters the twist only once the twin reaches the clearance's far flank (the flank
+   position is its reference otherwise): with the stage-2 values each lash whose far flank is
+   reached is kept, the others refused. The kept ones are scanned (:data:`LASH_STARTS`: the
+   cost is piecewise smooth in a lash, kinked where a crossing appears), then everything is
+   fitted together.
+
+Standard errors from ``(J^T J)^-1 s^2`` with ``s^2 = SSR / (n - p)``: the residuals are
+correlated in time (colored noise and model error), so they are lower bounds. Parameters with
+``|corr| > 0.95`` are named in ``warnings``; a group no recording informs
+(:data:`twin.identify.params.INFORMED_BY`, e.g. lashes from experiment I only) is refused (held
+at its start value, with a warning). With ``accel_weight`` the bar accelerometers join the cost
+(absolute units, see :mod:`twin.identify.simulate`).
 """
 
 from __future__ import annotations

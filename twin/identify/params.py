@@ -43,7 +43,8 @@ INFORMED_BY: dict[str, tuple[tuple[str, ...], str]] = {
     "stiffness": (("mass-release-1", "mass-release-2"),
                   "the first and axle mode frequencies (the static twist only with known gains)"),
     "lash": (("mass-release-2",),
-             "the flat stretches of lash crossings: experiment I never leaves the flank"),
+             "a test reaching the far flank: experiment I never leaves the flank, and a "
+             "single-sided clunk comes back to the flank it left"),
     "inertia": (("mass-release-1", "mass-release-2"),
                 "the axle mode frequencies against the stiffness: needs known gauge gains"),
     "T_M": (("mass-release-2",), "whether and where the release crosses the lash (the static "
