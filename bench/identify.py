@@ -221,6 +221,11 @@ def main() -> None:
         tie = d.value("gain.output_shaft").value / g_os * ph1["output_shaft_nm_per_rad"] / k_os
         print(f"  output shaft: the twin's k_os is held at {k_os:g}, the plant's is "
               f"{ph1['output_shaft_nm_per_rad']:.5g}; gain/true x k_plant/k_twin = {tie:.4f}")
+        for g in t1["gauges"][1:]:  # what the load step fixes: gain / stiffness
+            side = g["channel"].split("_")[1]
+            ratio = (d.value(f"gain.{g['channel']}").value / g["gain_mv_per_rad"]
+                     * phys_k[side] / d.value(f"stiffness.axle_{side}_nm_per_rad").value)
+            print(f"  axle {side}: gain/true x k_gauged_axle/k_twin = {ratio:.4f}")
         names = [v.name for v in d.values]
         for i, n in enumerate(names):
             for j in range(i + 1, len(names)):

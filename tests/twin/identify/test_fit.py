@@ -18,7 +18,7 @@ from daq.schema import DEFAULT_DBC
 from rigtwin.cli import main
 from rigtwin.commands import live
 from twin.analysis.measured import load_measured
-from twin.analysis.replay import run_against_twin
+from twin.analysis.replay import run_against_twin, twin_setup
 from twin.analysis.rigfile import SHIPPED_RIG_PATH, load_rig
 from twin.identify.fit import IdentifyResult, identified_header, identify
 from twin.identify.params import (
@@ -29,6 +29,7 @@ from twin.identify.params import (
     with_values,
     write_params,
 )
+from twin.identify.simulate import BAR_ACCELS, Simulations, fit_data
 from twin.model.paramfile import DEFAULT_RIG_PARAMS, params_from_mapping, read_toml
 from twin.powertrain.models import get_model
 
@@ -237,3 +238,25 @@ def test_live_twin_takes_the_identified_file(fitted: IdentifyResult, tmp_path: P
     (fr,) = twin.system.frictions
     assert fr.torque_nm == pytest.approx(fitted.value(FRICTION_KEY).value)
     assert twin.system.params_path == str(out)
+
+
+def test_bar_accelerations_on_the_grid_follow_the_plants(
+        fitted_split: IdentifyResult, recorded: tuple[Path, dict[str, Any]]) -> None:
+    """The accelerometer term: recorded bar accelerations (the plant's hub acceleration at the
+    arm plus its mounting resonance and noise) low-passed onto the cost grid against the twin's
+    with the identified values. Over the axle-mode ringing (0.02-0.3 s, 5-13 m/s^2 peak to peak)
+    they agree to a few per cent; a wrong sign, arm or filter phase would be off by order 1."""
+    rig = load_rig(recorded[0].with_suffix(".rig.toml"))
+    m = load_measured(recorded[0], rig=rig)
+    doc = fitted_split.document
+    start = write_params(recorded[0].with_suffix(".acc.toml"), doc)
+    ts = twin_setup(m, params_path=start, gauges=dict(rig.gauges))
+    d = fit_data(m, WINDOW, 0.005, ts.sensor_map, with_accel=True)
+    assert set(d.accel) == set(BAR_ACCELS)
+    with Simulations(doc, [d], WINDOW, dict(rig.gauges)) as sims:
+        ((sim, _),) = sims.run({})
+    w = d.accel_ok & (d.t_s <= 0.3)
+    for sig in BAR_ACCELS:
+        meas, twin = d.accel[sig][w], sim[sig][w]
+        assert np.ptp(meas) > 3.0
+        assert np.sqrt(np.mean((meas - twin) ** 2)) / np.ptp(meas) < 0.1, sig
