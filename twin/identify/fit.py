@@ -81,7 +81,7 @@ FRICTION_STARTS = (0.25, 0.5, 1.0, 2.0, 4.0)  # multiples of the start torque sc
 # over a share of it; the shipped file's value is the viscous-only fit)
 DAMPING_STARTS = (1.0, 0.5, 0.25)
 FIRST_MODE_DAMPING = "damping.tyre_inertial_each_nms_per_rad"
-DISSIPATION_NFEV = 6  # evaluations of each brief friction + damping fit from a scanned start
+DISSIPATION_NFEV = 4  # evaluations of each brief friction + damping fit from a scanned start
 LASH_STARTS = (0.6, 0.8, 1.0, 1.25, 1.6)  # multiples of each lash scanned once it matters
 CORR_LIMIT = 0.95
 NO_INFORMATION = 1e-9  # a Jacobian column this small against the largest: no information
