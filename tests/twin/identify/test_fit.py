@@ -260,3 +260,25 @@ def test_bar_accelerations_on_the_grid_follow_the_plants(
         meas, twin = d.accel[sig][w], sim[sig][w]
         assert np.ptp(meas) > 3.0
         assert np.sqrt(np.mean((meas - twin) ** 2)) / np.ptp(meas) < 0.1, sig
+
+
+def test_free_gains_are_fixed_only_over_their_stiffness(
+        recorded: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
+    """Gains free (load-step start, no rig file): the load step fixes gain / stiffness of each
+    gauged section (the released torque is known), not the gain alone. The output shaft's
+    stiffness is held at the twin's value, so its gain comes out scaled by k_twin / k_plant."""
+    truth = recorded[1]
+    phys = truth["plant"]["physics"]
+    start = independent_rollers(tmp_path / "split.toml")
+    res = identify([load_measured(recorded[0])], start,
+                   ["friction", "damping", "stiffness", "gains"], window_s=WINDOW)
+    k_os = read_toml(DEFAULT_RIG_PARAMS)["stiffness"]["output_shaft_nm_per_rad"]
+    k_twin = {"output_shaft": k_os, **{ch: res.value(f"stiffness.{ch}_nm_per_rad").value
+                                       for ch in ("axle_left", "axle_right")}}
+    for g in truth["gauges"]:
+        ch = g["channel"]
+        ratio = (res.value(f"gain.{ch}").value / g["gain_mv_per_rad"]
+                 * phys[f"{ch}_nm_per_rad"] / k_twin[ch])
+        # the step is ~1e3 times the bridge noise: 1 % leaves room for the structure's share
+        # while a gain traded against stiffness (5-7 % here) fails
+        assert ratio == pytest.approx(1.0, abs=0.01), ch
