@@ -9,7 +9,7 @@ A. experiment I, friction + damping + stiffness + hub inertia, gauge gains known
    shaft (``stiffness.flywheel_shaft_nm_per_rad``: one roller per side, as the plant): friction,
    axle stiffness against the truth, NRMSE 0-4 s, per-cycle damping, solves and time; hold-out
    prediction of experiment II. A0: the same with the shipped rigid flywheel set; A1: A0 with
-   separate left/right hub inertias (group ``inertia``);
+   separate left/right hub inertias (group ``inertia``); A2: A with them;
 B. A without the friction element (viscous only): NRMSE, to set against A;
 C. experiment II from A's file, lashes (+ friction, damping) free (the staged fit), and the
    plant's own sensitivity to its lashes (re-run with each 30 % larger);
@@ -170,11 +170,14 @@ def main() -> None:
     a_file = args.dir / "A.toml"
     write_params(a_file, a.document, identified_header(a, str(split)))
 
-    for tag, free, what in (("A0", ["friction", "damping", "stiffness", "inertia.hub_kgm2"],
-                             "shipped rigid flywheel set, one hub inertia"),
-                            ("A1", ["friction", "damping", "stiffness", "inertia"],
-                             "rigid set, left and right hub inertias free")):
-        a0 = identify([m1], DEFAULT_RIG_PARAMS, free, hold_out=[m2], gauges=known)
+    for tag, start, free, what in (
+            ("A0", DEFAULT_RIG_PARAMS, ["friction", "damping", "stiffness", "inertia.hub_kgm2"],
+             "shipped rigid flywheel set, one hub inertia"),
+            ("A1", DEFAULT_RIG_PARAMS, ["friction", "damping", "stiffness", "inertia"],
+             "rigid set, left and right hub inertias free"),
+            ("A2", split, ["friction", "damping", "stiffness", "inertia"],
+             "split set, left and right hub inertias free")):
+        a0 = identify([m1], start, free, hold_out=[m2], gauges=known)
         print(f"\n{tag}. as A, {what}: " + timing(a0) + f"; cost {a0.cost_after:.4g} "
               f"against {a.cost_after:.4g} in A")
         friction_per_side(a0, shared=True)
