@@ -144,6 +144,8 @@ def main() -> None:
             k_series = 1 / (1 / k_true + 1 / spline)
             print(f"  axle {side} stiffness {rel(k, k_true)} gauged axle; "
                   f"{100 * (k / k_series - 1):+.1f} % against axle + spline in series  [<= 3 %]")
+        k_os = res.value("stiffness.output_shaft_nm_per_rad").value
+        print(f"  output shaft stiffness {rel(k_os, ph1['output_shaft_nm_per_rad'])}")
 
     def friction_per_side(res: IdentifyResult, shared: bool) -> None:
         f_side = res.value("friction.torque_nm").value * r_tyre / r_fly / (2 if shared else 1)
@@ -210,7 +212,6 @@ def main() -> None:
         print(f"  warning: {w}")
     print("  " + plant_lash_sensitivity("mass-release-2", args.seed))
 
-    k_os = read_toml(split)["stiffness"]["output_shaft_nm_per_rad"]
     for weight in (0.0, 1.0):
         d = identify([load_measured(r1)], split, ["friction", "damping", "stiffness",
                                                   "inertia.hub_kgm2", "gains"],
@@ -220,15 +221,13 @@ def main() -> None:
         for g in t1["gauges"]:
             gv = d.value(f"gain.{g['channel']}").value
             print(f"  gain {g['channel']} {rel(gv, g['gain_mv_per_rad'])}  [<= 2 %]")
-        g_os = next(g["gain_mv_per_rad"] for g in t1["gauges"] if g["channel"] == "output_shaft")
-        tie = d.value("gain.output_shaft").value / g_os * ph1["output_shaft_nm_per_rad"] / k_os
-        print(f"  output shaft: the twin's k_os is held at {k_os:g}, the plant's is "
-              f"{ph1['output_shaft_nm_per_rad']:.5g}; gain/true x k_plant/k_twin = {tie:.4f}")
-        for g in t1["gauges"][1:]:  # what the load step fixes: gain / stiffness
-            side = g["channel"].split("_")[1]
-            ratio = (d.value(f"gain.{g['channel']}").value / g["gain_mv_per_rad"]
-                     * phys_k[side] / d.value(f"stiffness.axle_{side}_nm_per_rad").value)
-            print(f"  axle {side}: gain/true x k_gauged_axle/k_twin = {ratio:.4f}")
+        for g in t1["gauges"]:  # what the load step fixes: gain / stiffness
+            ch = g["channel"]
+            k = d.value(f"stiffness.{ch}_nm_per_rad").value
+            ratio = (d.value(f"gain.{ch}").value / g["gain_mv_per_rad"]
+                     * ph1[f"{ch}_nm_per_rad"] / k)
+            print(f"  {ch}: stiffness {rel(k, ph1[f'{ch}_nm_per_rad'])}; gain/true x "
+                  f"k_plant/k_twin = {ratio:.4f}")
         names = [v.name for v in d.values]
         for i, n in enumerate(names):
             for j in range(i + 1, len(names)):

@@ -29,7 +29,7 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "damping": ("damping.tyre_nms_per_rad", "damping.tyre_inertial_each_nms_per_rad"),
     "lash": ("clearance.parking_pawl_lash_m", "clearance.final_drive_lash_deg"),
     "stiffness": ("stiffness.axle_left_nm_per_rad", "stiffness.axle_right_nm_per_rad",
-                  "stiffness.tyre_nm_per_rad"),
+                  "stiffness.tyre_nm_per_rad", "stiffness.output_shaft_nm_per_rad"),
     "inertia": ("inertia.hub_left_kgm2", "inertia.hub_right_kgm2"),
     "T_M": ("load.electromagnet_mass_kg",),
     "gains": ("gain.output_shaft", "gain.axle_left", "gain.axle_right"),

@@ -20,6 +20,7 @@ from rigtwin.commands import live
 from twin.analysis.measured import load_measured
 from twin.analysis.replay import run_against_twin, twin_setup
 from twin.analysis.rigfile import SHIPPED_RIG_PATH, load_rig
+from twin.analysis.testrun import TWIST_CHANNELS
 from twin.identify.fit import IdentifyResult, identified_header, identify
 from twin.identify.params import (
     FRICTION_KEY,
@@ -265,16 +266,14 @@ def test_bar_accelerations_on_the_grid_follow_the_plants(
 def test_free_gains_are_fixed_only_over_their_stiffness(
         recorded: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
     """Gains free (load-step start, no rig file): the load step fixes gain / stiffness of each
-    gauged section (the released torque is known), not the gain alone. The output shaft's
-    stiffness is held at the twin's value, so its gain comes out scaled by k_twin / k_plant."""
+    gauged section (the released torque is known), not the gain alone: each gain comes out
+    scaled by k_twin / k_plant."""
     truth = recorded[1]
     phys = truth["plant"]["physics"]
     start = independent_rollers(tmp_path / "split.toml")
     res = identify([load_measured(recorded[0])], start,
                    ["friction", "damping", "stiffness", "gains"], window_s=WINDOW)
-    k_os = read_toml(DEFAULT_RIG_PARAMS)["stiffness"]["output_shaft_nm_per_rad"]
-    k_twin = {"output_shaft": k_os, **{ch: res.value(f"stiffness.{ch}_nm_per_rad").value
-                                       for ch in ("axle_left", "axle_right")}}
+    k_twin = {ch: res.value(f"stiffness.{ch}_nm_per_rad").value for ch in TWIST_CHANNELS}
     for g in truth["gauges"]:
         ch = g["channel"]
         ratio = (res.value(f"gain.{ch}").value / g["gain_mv_per_rad"]
