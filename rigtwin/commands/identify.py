@@ -45,6 +45,16 @@ def _window(text: str) -> tuple[float, float]:
     return a, b
 
 
+def _weight(text: str) -> float:
+    try:
+        w = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number >= 0") from None
+    if not (math.isfinite(w) and w >= 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: need a finite weight >= 0")
+    return w
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rigtwin identify", description="Fit rig parameters to recorded tests (scipy "
@@ -62,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fit window in s after the release (default: 0:4)")
     p.add_argument("--hold-out", type=Path, nargs="+", default=[], metavar="REC",
                    help="recordings not fitted, only predicted (NRMSE over 0-2 s and more)")
-    p.add_argument("--accel-weight", type=float, default=0.0, metavar="W",
+    p.add_argument("--accel-weight", type=_weight, default=0.0, metavar="W",
                    help="weight of each bar accelerometer (absolute m/s^2, low-passed) in the "
                    "cost against a bridge channel's; 0: not used (default)")
     p.add_argument("--out", type=Path, required=True, metavar="OUT.toml",

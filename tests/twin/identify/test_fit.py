@@ -198,6 +198,9 @@ def test_cli_writes_json_and_refuses_to_overwrite(
     assert main(["identify", str(recorded[0]), "--window", "4:1", "--out",
                  str(tmp_path / "y.toml")]) == 2
     assert "--window" in capsys.readouterr().err
+    assert main(["identify", str(recorded[0]), "--accel-weight", "-1", "--out",
+                 str(tmp_path / "z.toml")]) == 2
+    assert "--accel-weight" in capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")
