@@ -30,12 +30,13 @@ release its simulated partner.
 ``time_scale`` is test seconds per recorded second (the emulator's ``rate_scale``; 1 on the rig).
 Nothing here does I/O except :func:`replay_online` (a recording fed through the online twin as
 if live). :class:`twin.live.worker.OnlineWorker` runs a twin on its own thread behind a queue, so
-a recorder's receive thread only pays for a queue put.
+a recorder's receive thread only pays for a queue put. The records (:class:`OnlineConfig`,
+:class:`ReleaseInfo`, :class:`TwinChunk`, :func:`concat`) are :mod:`twin.live.records`, the
+gains, channel rows and schedule shift :mod:`twin.live.maps`; both are importable from here too.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import importlib
 import itertools
 import math
@@ -50,7 +51,6 @@ from numpy.typing import NDArray
 from daq.codec import CodecEvent, DecodedSample
 from daq.mcapio import iter_samples
 from daq.trigger import ReleaseDetector, TriggerConfig
-from twin.analysis.calibration import nominal_sensor_map
 from twin.analysis.testrun import (
     ACCEL_SIGNALS,
     STRAIN_SIGNALS,
@@ -59,100 +59,22 @@ from twin.analysis.testrun import (
     MarkedEvent,
     SimImpact,
 )
-from twin.errors import ExperimentError, SolverError
+from twin.errors import SolverError
 from twin.experiments.registry import ExperimentSetup, build_experiment
+from twin.live.maps import channel_row, nominal_gains, shifted_schedule
+from twin.live.maps import gains_from_sensor_map as gains_from_sensor_map  # re-exported
+from twin.live.records import FloatArray as FloatArray  # re-exported
+from twin.live.records import IntArray as IntArray  # re-exported
+from twin.live.records import OnlineConfig as OnlineConfig  # re-exported
+from twin.live.records import ReleaseInfo as ReleaseInfo  # re-exported
+from twin.live.records import TwinChunk as TwinChunk  # re-exported
+from twin.live.records import concat as concat  # re-exported
 from twin.live.rocking import Backfill, fit_rocking, history_arrays, rest_before_hands_on
 from twin.model.system import System
 from twin.powertrain.models import get_model
 from twin.solvers.exact.solver import ExactSolver
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 State = tuple[int, ...]
-
-
-@dataclass(frozen=True)
-class OnlineConfig:
-    """How the twin follows a test.
-
-    Times are test seconds (the model's clock); recorded times are divided by ``time_scale``.
-    """
-
-    #: the registered experiment whose load law starts the model, or "auto": rocking when the
-    #: last RIG_STATUS before the release says so, else a mass release of the reported masses
-    experiment: str = "mass-release-2"
-    duration_s: float = 5.0  # simulated time after the release, then the twin re-arms
-    time_scale: float = 1.0  # test seconds per recorded second (emulator rate_scale)
-    pre_mean_s: float = 0.2  # pre-release window whose mean is the zero offset
-    ring_s: float = 0.6  # pre-release history kept (>= pre_mean_s + onset_search_s)
-    onset_search_s: float = 0.025  # how far before a candidate the onset may lie (status: 20 ms)
-    onset_after_s: float = 0.005  # accelerometer data awaited after a candidate
-    onset_sigma: float = 10.0
-    onset_floor_m_per_s2: float = 5.0
-    accel_threshold_m_per_s2: float = 50.0
-    rocking_history_s: float = 12.0  # rocking: history kept for the rest level and the fit
-    rocking_rest_min_s: float = 0.1  # rocking: least rest before the hands go on
-    mass_left_kg: float | None = None  # used only when no status message came before release
-    mass_right_kg: float | None = None
-    arm_length_m: float | None = None
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, float) and not math.isfinite(value):
-                raise ExperimentError(f"online twin: {f.name} must be finite, got {value}")
-        for name in ("duration_s", "time_scale", "pre_mean_s", "onset_after_s", "onset_sigma",
-                     "rocking_history_s", "rocking_rest_min_s"):
-            if not getattr(self, name) > 0:
-                raise ExperimentError(f"online twin: {name} must be > 0, got {getattr(self, name)}")
-        if self.ring_s < self.pre_mean_s + self.onset_search_s:
-            raise ExperimentError("online twin: ring_s must cover pre_mean_s + onset_search_s")
-
-
-@dataclass(frozen=True)
-class ReleaseInfo:
-    """How a test was started: refined release time, its evidence, load and calibration."""
-
-    t_ns: int
-    candidate_t_ns: int
-    source: str  # what fired first: "accel", "release", "event:trigger", ...
-    refined_by: str  # "accel onset" or "candidate" (no onset found)
-    mass_left_kg: float
-    mass_right_kg: float
-    arm_length_m: float
-    load_source: str  # "status" or "config"
-    calibration: dict[str, dict[str, Any]]
-    rocking: dict[str, Any] | None = None  # rocking: the hand-torque fit (twin.analysis.replay)
-    experiment: str = ""  # the experiment the model ran (config, or chosen by "auto")
-
-
-@dataclass(frozen=True)
-class TwinChunk:
-    """What one step produced.
-
-    Shapes: ``t_ns``, ``rx_t_ns``, ``simulated`` and every array of ``measured_mv``,
-    ``measured_rad``, ``simulated_rad`` and ``gaps_m`` (k,); ``accel_t_ns`` and the arrays of
-    ``accel`` (m,). ``simulated`` marks the samples with a simulated partner (NaN elsewhere);
-    ``measured_rad`` is NaN while no offset is known (no status message yet).
-    """
-
-    t_ns: IntArray
-    rx_t_ns: IntArray
-    measured_mv: dict[str, FloatArray]
-    measured_rad: dict[str, FloatArray]
-    simulated: NDArray[np.bool_]
-    simulated_rad: dict[str, FloatArray]
-    gaps_m: dict[str, FloatArray]
-    impacts: tuple[SimImpact, ...]
-    accel_t_ns: IntArray
-    accel: dict[str, FloatArray]
-    events: tuple[MarkedEvent, ...]
-    release: ReleaseInfo | None  # set in the chunk where a test starts
-    backfill: Backfill | None = None  # rocking: simulated hands-on phase, with the release
-
-    @property
-    def size(self) -> int:
-        return int(self.t_ns.size)
 
 
 @dataclass
@@ -169,46 +91,6 @@ class _Test:
     t_s: float = 0.0  # model time reached
     shift_s: float = 0.0  # model time at the release (rocking: the hands-on span)
     impacts: list[SimImpact] = field(default_factory=list)
-
-
-def _nominal_gains() -> tuple[dict[str, float], str]:
-    """Gains of twin.analysis.calibration's nominal map."""
-    return gains_from_sensor_map(nominal_sensor_map()), "nominal sensor map"
-
-
-def gains_from_sensor_map(sensor_map: Any) -> dict[str, float]:
-    """Gain (mV/rad) of each twist channel of an object with ``to_rad(channel, mv)``."""
-    out = {}
-    for ch in TWIST_CHANNELS:
-        r = np.asarray(sensor_map.to_rad(ch, np.array([0.0, 1.0])), dtype=float)
-        slope = float(r[1] - r[0])
-        if not math.isfinite(slope) or slope == 0.0:
-            raise ExperimentError(f"sensor map: channel {ch!r} has no finite, non-zero gain")
-        out[ch] = 1.0 / slope
-    return out
-
-
-def _channel_row(system: System, name: str) -> FloatArray:
-    ch = system.channel(name)
-    g = np.zeros(system.n_dof)
-    for d, c in zip(ch.dofs, ch.coefficients, strict=True):
-        g[d] += c
-    return g
-
-
-def shifted_schedule(setup: ExperimentSetup, t0_s: float, span_s: float
-                     ) -> tuple[FloatArray, FloatArray]:
-    """The setup's torque schedule seen from ``t0_s`` over ``span_s`` (times from 0).
-
-    Returns (times (j,), torques (j, n_dof)): the torque acting at t0_s, then every later
-    change before t0_s + span_s.
-    """
-    ts = setup.schedule_t_s
-    k0 = int(np.searchsorted(ts, t0_s, side="right")) - 1
-    later = np.flatnonzero((ts > t0_s) & (ts < t0_s + span_s))
-    idx = np.concatenate(([max(k0, 0)], later)).astype(int)
-    times = np.concatenate(([0.0], ts[later] - t0_s))
-    return times, setup.schedule_torque_nm[idx]
 
 
 class OnlineTwin:
@@ -229,11 +111,11 @@ class OnlineTwin:
         self.system = system if system is not None else get_model("rig")
         self.config = cfg = config or OnlineConfig()
         if sensor_map is None:
-            self._gains, self._gain_source = _nominal_gains()
+            self._gains, self._gain_source = nominal_gains()
         else:
             self._gains, self._gain_source = gains_from_sensor_map(sensor_map), "sensor map"
         self.solver = solver if solver is not None else ExactSolver(self.system)
-        self._rows = {ch: _channel_row(self.system, "twist_" + ch) for ch in TWIST_CHANNELS}
+        self._rows = {ch: channel_row(self.system, "twist_" + ch) for ch in TWIST_CHANNELS}
         n = self.system.n_dof
         self._g = np.array([c.gap_vector(n) for c in self.system.clearances]).reshape(-1, n)
         self._clearances = tuple(c.name for c in self.system.clearances)
@@ -599,31 +481,6 @@ class OnlineTwin:
             self._start(*self._candidate)
             out.append(self.step())
         return out
-
-
-def _cat(parts: list[Any], dtype: Any) -> Any:
-    return np.concatenate([np.asarray(p, dtype=dtype) for p in parts]) if parts else \
-        np.zeros(0, dtype=dtype)
-
-
-def concat(chunks: Iterable[TwinChunk]) -> TwinChunk:
-    """One chunk holding all of ``chunks`` in order (release: the first one set)."""
-    cs = list(chunks)
-    clearances = list(cs[0].gaps_m) if cs else []
-    return TwinChunk(
-        _cat([c.t_ns for c in cs], np.int64), _cat([c.rx_t_ns for c in cs], np.int64),
-        {ch: _cat([c.measured_mv[ch] for c in cs], float) for ch in TWIST_CHANNELS},
-        {ch: _cat([c.measured_rad[ch] for c in cs], float) for ch in TWIST_CHANNELS},
-        _cat([c.simulated for c in cs], bool),
-        {ch: _cat([c.simulated_rad[ch] for c in cs], float) for ch in TWIST_CHANNELS},
-        {g: _cat([c.gaps_m[g] for c in cs], float) for g in clearances},
-        tuple(i for c in cs for i in c.impacts),
-        _cat([c.accel_t_ns for c in cs], np.int64),
-        {s: _cat([c.accel[s] for c in cs], float) for s in ACCEL_SIGNALS},
-        tuple(e for c in cs for e in c.events),
-        next((c.release for c in cs if c.release is not None), None),
-        next((c.backfill for c in cs if c.backfill is not None), None),
-    )
 
 
 def replay_online(path: Any, twin: OnlineTwin | None = None, every: int = 64) -> TwinChunk:
