@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -42,6 +42,14 @@ def _flags(v: Any) -> tuple[bool, ...]:
 
 def _map(v: Any) -> Mapping[str, Any]:
     return v if isinstance(v, Mapping) else {}
+
+
+_Part = TypeVar("_Part")
+
+
+def _part(read: Callable[[Mapping[str, Any]], _Part], v: Any) -> _Part | None:
+    """``read(v)`` for a mapping, None for anything else (a part that was not computed)."""
+    return read(v) if isinstance(v, Mapping) else None
 
 
 @dataclass(frozen=True)
@@ -105,11 +113,10 @@ class FirstMode:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> FirstMode:
-        sides = [CycleFit.from_dict(s) if isinstance(s, Mapping) else None
-                 for s in (d.get("measured"), d.get("simulated"))]
         signal = d.get("signal")
         return cls(_num(d.get("model_hz")), signal if isinstance(signal, str) else "",
-                   _num(d.get("lowpass_hz")), sides[0], sides[1])
+                   _num(d.get("lowpass_hz")), _part(CycleFit.from_dict, d.get("measured")),
+                   _part(CycleFit.from_dict, d.get("simulated")))
 
 
 @dataclass(frozen=True)
@@ -140,9 +147,8 @@ class AxleMode:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> AxleMode:
-        sides = [DecayFit.from_dict(s) if isinstance(s, Mapping) else None
-                 for s in (d.get("measured"), d.get("simulated"))]
-        return cls(_num(d.get("model_hz")), sides[0], sides[1])
+        return cls(_num(d.get("model_hz")), _part(DecayFit.from_dict, d.get("measured")),
+                   _part(DecayFit.from_dict, d.get("simulated")))
 
 
 @dataclass(frozen=True)
@@ -212,10 +218,10 @@ class LashComparison:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> LashComparison:
-        sides = [LashPassages.from_dict(s) if isinstance(s, Mapping) else None
-                 for s in (d.get("measured"), d.get("simulated"),
-                           d.get("simulated_from_signals"))]
-        return cls(sides[0], sides[1], sides[2], str(d.get("rule") or ""))
+        return cls(_part(LashPassages.from_dict, d.get("measured")),
+                   _part(LashPassages.from_dict, d.get("simulated")),
+                   _part(LashPassages.from_dict, d.get("simulated_from_signals")),
+                   str(d.get("rule") or ""))
 
 
 @dataclass(frozen=True)
@@ -240,16 +246,15 @@ class Comparison:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Comparison:
         """From :meth:`to_dict`'s form (a summary's ``comparison``)."""
-        fm, lash = d.get("first_mode"), d.get("lash")
         return cls(
             windows_s=_nums(d.get("windows_s")),
             channels={str(ch): ChannelFit({str(k): _num(v) for k, v in
                                            _map(_map(c).get("nrmse")).items()})
                       for ch, c in _map(d.get("channels")).items()},
-            first_mode=FirstMode.from_dict(fm) if isinstance(fm, Mapping) else None,
+            first_mode=_part(FirstMode.from_dict, d.get("first_mode")),
             axle_mode={str(ch): AxleMode.from_dict(a)
                        for ch, a in _map(d.get("axle_mode")).items() if isinstance(a, Mapping)},
-            lash=LashComparison.from_dict(lash) if isinstance(lash, Mapping) else None,
+            lash=_part(LashComparison.from_dict, d.get("lash")),
         )
 
 
