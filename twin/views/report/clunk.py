@@ -17,8 +17,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 
-from twin.errors import TwinError
 from twin.experiments.clunk import ClunkResult
+from twin.views.report.png import save_png
 
 _MESH_LABEL = {"trans_mesh": "transmission mesh (3-4)", "fd_mesh": "final drive mesh (6-7)"}
 _EVENT_WINDOW_S = (3.9, 5.2)
@@ -151,10 +151,7 @@ def write_clunk_report(path: Path | str, result: ClunkResult) -> Path:
             f"{result.sim.t_s[-1]:.0f} s simulated in {result.wall_s:.2f} s",
             fontsize=11,
         )
-        try:
-            fig.savefig(out, dpi=110)
-        except OSError as exc:
-            raise TwinError(f"{out}: cannot write report: {exc.strerror or exc}") from exc
+        save_png(fig, out, dpi=110, what="report")
     finally:
         plt.close(fig)
     return out

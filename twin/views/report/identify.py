@@ -11,8 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from twin.analysis.testrun import TWIST_CHANNELS
-from twin.errors import OutputError
 from twin.identify.fit import IdentifyResult
+from twin.views.report.png import save_png
 
 
 def write_identify_report(result: IdentifyResult, path: Path) -> Path:
@@ -35,9 +35,7 @@ def write_identify_report(result: IdentifyResult, path: Path) -> Path:
     axes[0][0].legend(fontsize=8)
     fig.tight_layout()
     try:
-        fig.savefig(path, dpi=90)
-    except OSError as exc:
-        raise OutputError(f"{path}: cannot write the report: {exc.strerror}") from exc
+        save_png(fig, path, dpi=90)
     finally:
         plt.close(fig)
     return path

@@ -23,6 +23,7 @@ from matplotlib.axes import Axes
 from numpy.typing import NDArray
 
 from twin.errors import TwinError
+from twin.views.report.png import save_png
 
 MASS_PARAMS = ("mass_kg", "mass_left_kg", "mass_right_kg")
 
@@ -98,10 +99,7 @@ def write_sweep_map(path: Path | str, table: Mapping[str, NDArray[Any]], params:
         if handles:
             ax.legend(loc="lower right", fontsize=8)
         ax.set_title(title, fontsize=10)
-        try:
-            fig.savefig(out, dpi=110)
-        except OSError as exc:
-            raise TwinError(f"{out}: cannot write the map: {exc.strerror or exc}") from exc
+        save_png(fig, out, dpi=110, what="the map")
     finally:
         plt.close(fig)
     return out
