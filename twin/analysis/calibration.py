@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -42,6 +41,7 @@ from twin.analysis.rigfile import GaugeCalibration
 from twin.analysis.testrun import STRAIN_SIGNALS, TWIST_CHANNELS
 from twin.errors import ExperimentError, ParameterError
 from twin.experiments.registry import ExperimentSetup, first_mode_hz, static_equilibrium
+from twin.model.paramfile import read_text, read_toml
 from twin.model.system import System
 
 FloatArray = NDArray[np.float64]
@@ -243,21 +243,15 @@ def _to_toml(d: Mapping[str, Any], prefix: str = "") -> str:
 def load_sensor_map(path: str | Path) -> SensorMap:
     """Read a sensor map from TOML or JSON (by suffix); errors name the file and the key."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ParameterError(f"{p}: no such sensor map file") from None
-    except OSError as exc:
-        raise ParameterError(f"{p}: cannot read: {exc.strerror}") from exc
-    except UnicodeDecodeError as exc:
-        raise ParameterError(
-            f"{p}: not a UTF-8 text file (byte {exc.start}: {exc.reason})"
-        ) from exc
-    try:
-        d = json.loads(text) if p.suffix.lower() == ".json" else tomllib.loads(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ParameterError(f"{p}: not valid {'JSON' if p.suffix == '.json' else 'TOML'}: "
-                             f"{exc}") from exc
+    if not p.exists():  # the usual mistake, said plainly
+        raise ParameterError(f"{p}: no such sensor map file")
+    if p.suffix.lower() == ".json":
+        try:
+            d = json.loads(read_text(p, "sensor map file"))
+        except json.JSONDecodeError as exc:
+            raise ParameterError(f"{p}: not valid JSON: {exc}") from exc
+    else:
+        d = read_toml(p, "sensor map file")
     m = SensorMap.from_dict(d, origin=str(p))
     if "source" not in d:
         m = replace(m, source=str(p))

@@ -445,18 +445,24 @@ def offending_line(text: str, exc: tomllib.TOMLDecodeError) -> str:
     return f"; line {m.group(1)}: {lines[int(m.group(1)) - 1].strip()!r}"
 
 
+def read_text(file: Path, what: str = "parameter file") -> str:
+    """The UTF-8 text of ``file`` (a parameter file, or the ``what`` the messages name); an
+    unreadable or non-UTF-8 file raises ParameterError naming the file and the problem."""
+    try:
+        return file.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ParameterError(f"{file}: cannot read {what}: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ParameterError(
+            f"{file}: not a UTF-8 text file (byte {exc.start}: {exc.reason})"
+        ) from exc
+
+
 def read_toml(file: Path, what: str = "parameter file") -> dict[str, Any]:
     """A TOML document (a parameter file, or the ``what`` the messages name, e.g. a rig file);
     unreadable or invalid files raise ParameterError naming the file and the problem."""
     source = str(file)
-    try:
-        text = file.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ParameterError(f"{source}: cannot read {what}: {exc.strerror}") from exc
-    except UnicodeDecodeError as exc:
-        raise ParameterError(
-            f"{source}: not a UTF-8 text file (byte {exc.start}: {exc.reason})"
-        ) from exc
+    text = read_text(file, what)
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -115,6 +115,13 @@ def test_missing_gain_missing_channel_syntax_and_missing_file(tmp_path: Path) ->
         load_sensor_map(p)
     with pytest.raises(ParameterError, match=r"absent\.toml: no such sensor map file"):
         load_sensor_map(tmp_path / "absent.toml")
+    p = _bad(tmp_path, '{"channels": ', ".json")
+    with pytest.raises(ParameterError, match=r"bad\.json: not valid JSON"):
+        load_sensor_map(p)
+    p = tmp_path / "latin1.toml"
+    p.write_bytes(b'source = "caf\xe9"\n')
+    with pytest.raises(ParameterError, match=r"latin1\.toml: not a UTF-8 text file \(byte 13"):
+        load_sensor_map(p)
 
 
 # -- calibration ------------------------------------------------------------------------------
