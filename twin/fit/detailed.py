@@ -30,6 +30,7 @@ from twin.model.system import FloatArray, System
 from twin.powertrain.constraints import expand
 from twin.powertrain.detailed import TABLE2_COORDINATES, build_detailed, load_detailed_params
 from twin.powertrain.detailed_params import DEFAULT_DETAILED_PARAMS, DetailedParams
+from twin.powertrain.gearsets import RAVIGNEAUX_COORDINATES
 
 # Table 2, detailed model: (mode, Hz, shape on the TABLE2_COORDINATES rows in their order).
 TABLE2_DETAILED: tuple[tuple[str, float, tuple[float, ...]], ...] = (
@@ -46,18 +47,7 @@ TABLE2_DETAILED: tuple[tuple[str, float, tuple[float, ...]], ...] = (
     ("transmission III", 2503.0, (0.00, -0.01, 1.00, -0.50, 0.13, -0.01, 0.00, 0.0, 0.0, 0.0)),
 )  # fmt: skip
 
-_TRANSMISSION = (
-    "clutch_drum",
-    "c1_hub",
-    "c24_hub",
-    "c3_drum",
-    "forward_sun",
-    "short_pinion",
-    "long_pinion",
-    "rear_sun",
-    "carrier",
-    "ring_gear",
-)
+_TRANSMISSION = ("clutch_drum", "c1_hub", "c24_hub", "c3_drum", *RAVIGNEAUX_COORDINATES)
 _PROPSHAFT = ("upper_uj", "propshaft_1", "propshaft_2", "propshaft_3", "propshaft_4", "fd_pinion")
 # Where each table-2 mode keeps most (>= CHARACTER_SHARE) of its kinetic energy: the paper's
 # names say which part vibrates; the ten printed rows alone cannot tell a propshaft mode from

@@ -24,13 +24,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from twin.analysis.comparison import Crossing
 from twin.analysis.testrun import TWIST_CHANNELS, TestRun
 from twin.errors import OutputError
 from twin.views.report.modes import first_mode_panels, metrics_table
@@ -56,6 +57,14 @@ PAGE_PX: tuple[int, int] = (2475, 1752)
 ZOOM_S: tuple[float, float] = (-0.05, 0.6)
 #: Time shown before the simulation starts (the static pre-load; a longer lead-in is dead).
 LEAD_IN_S = 0.25
+
+
+class _Panel(Protocol):
+    """twist_panel and gap_panel: one time-series panel of a named channel or clearance."""
+
+    def __call__(self, ax: Axes, run: TestRun, name: str, t_s: FloatArray,
+                 crossings: list[Crossing], /, *, zoom: bool) -> None: ...
+
 
 EXPERIMENT_TITLES = {
     "mass-release-1": "Experiment I: mass release, no clunk",
@@ -108,22 +117,17 @@ def build_figure(run: TestRun) -> Figure:
 
     full_axes: list[Axes] = []
     zoom_axes: list[Axes] = []
-    for row, ch in enumerate(TWIST_CHANNELS):
+    # one row per twist channel, then per clearance: the full test left, its first 0.6 s right
+    rows: list[tuple[_Panel, str, str, str]] = [
+        (twist_panel, ch, f"twist:{ch}", f"zoom:{ch}") for ch in TWIST_CHANNELS]
+    rows += [(gap_panel, name, f"gap:{name}", f"zoomgap:{name}") for name in CLEARANCES]
+    for row, (panel, name, label, zoom_label) in enumerate(rows):
         ax = fig.add_subplot(grid[row, 0], sharex=full_axes[0] if full_axes else None)
         zx = fig.add_subplot(grid[row, 1], sharex=zoom_axes[0] if zoom_axes else None)
-        ax.set_label(f"twist:{ch}")
-        zx.set_label(f"zoom:{ch}")
+        ax.set_label(label)
+        zx.set_label(zoom_label)
         for a, zoom in ((ax, False), (zx, True)):
-            twist_panel(a, run, ch, t_s, crossings, zoom=zoom)
-        full_axes.append(ax)
-        zoom_axes.append(zx)
-    for name in CLEARANCES:
-        ax = fig.add_subplot(grid[len(full_axes), 0], sharex=full_axes[0])
-        zx = fig.add_subplot(grid[len(zoom_axes), 1], sharex=zoom_axes[0])
-        ax.set_label(f"gap:{name}")
-        zx.set_label(f"zoomgap:{name}")
-        for a, zoom in ((ax, False), (zx, True)):
-            gap_panel(a, run, name, t_s, crossings, zoom=zoom)
+            panel(a, run, name, t_s, crossings, zoom=zoom)
         full_axes.append(ax)
         zoom_axes.append(zx)
 
