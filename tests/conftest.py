@@ -3,9 +3,22 @@
 from __future__ import annotations
 
 import subprocess
+import time
 from collections.abc import Iterator
 
+import can
 import pytest
+
+
+@pytest.fixture()
+def bus_pair() -> Iterator[tuple[can.BusABC, can.BusABC]]:
+    """Two python-can virtual buses on a channel of their own: (tx, rx)."""
+    chan = f"pair-{time.perf_counter_ns()}"
+    tx = can.Bus(interface="virtual", channel=chan)
+    rx = can.Bus(interface="virtual", channel=chan)
+    yield tx, rx
+    tx.shutdown()
+    rx.shutdown()
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -3,8 +3,6 @@ faults counted; then the recording replayed reproduces the emulator's frames."""
 
 from __future__ import annotations
 
-import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -158,19 +156,10 @@ def test_single_trigger_keeps_the_pre_and_post_time(single: Run) -> None:
     assert (single.report.release_t_ns - first_sent.t_ns) / 1e9 >= 0.3 - 2 * SAMPLE_S
 
 
-@pytest.fixture()
-def replay_buses() -> Iterator[tuple[can.BusABC, can.BusABC]]:
-    chan = f"e2e-replay-{time.perf_counter_ns()}"
-    tx, rx = _bus(chan), _bus(chan)
-    yield tx, rx
-    tx.shutdown()
-    rx.shutdown()
-
-
 def test_replay_of_the_recording_reproduces_the_test(
-    single: Run, replay_buses: tuple[can.BusABC, can.BusABC]
+    single: Run, bus_pair: tuple[can.BusABC, can.BusABC]
 ) -> None:
-    tx, rx = replay_buses
+    tx, rx = bus_pair
     report = play(single.path, tx, PlayConfig(realtime=True))
     got = []
     while (m := rx.recv(0)) is not None:

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import threading
-import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -39,16 +37,6 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-@pytest.fixture()
-def buses() -> Iterator[tuple[can.BusABC, can.BusABC]]:
-    chan = f"replay-{time.perf_counter_ns()}"
-    tx = can.Bus(interface="virtual", channel=chan)
-    rx = can.Bus(interface="virtual", channel=chan)
-    yield tx, rx
-    tx.shutdown()
-    rx.shutdown()
-
-
 def _drain(rx: can.BusABC) -> list[can.Message]:
     out = []
     while (m := rx.recv(0)) is not None:
@@ -70,9 +58,9 @@ def _key(f: RawFrame | can.Message) -> tuple[int, bool, bytes]:
 
 
 def test_replay_reproduces_every_frame_in_order_on_time(
-    recording: Path, buses: tuple[can.BusABC, can.BusABC]
+    recording: Path, bus_pair: tuple[can.BusABC, can.BusABC]
 ) -> None:
-    tx, rx = buses
+    tx, rx = bus_pair
     original = load_frames(recording)
     playable = [f for f in original if not f.is_error_frame]
     report = play(recording, tx, PlayConfig(realtime=True))
@@ -97,9 +85,9 @@ def test_replay_reproduces_every_frame_in_order_on_time(
 
 
 def test_rate_two_halves_the_duration(
-    recording: Path, buses: tuple[can.BusABC, can.BusABC]
+    recording: Path, bus_pair: tuple[can.BusABC, can.BusABC]
 ) -> None:
-    tx, rx = buses
+    tx, rx = bus_pair
     report = play(recording, tx, PlayConfig(rate=2.0))
     got = _drain(rx)
     span = got[-1].timestamp - got[0].timestamp
@@ -113,9 +101,9 @@ def test_rate_two_halves_the_duration(
 
 
 def test_start_offset_duration_and_id_filters(
-    recording: Path, buses: tuple[can.BusABC, can.BusABC]
+    recording: Path, bus_pair: tuple[can.BusABC, can.BusABC]
 ) -> None:
-    tx, rx = buses
+    tx, rx = bus_pair
     frames = load_frames(recording)
     t0 = frames[0].t_ns
     cfg = PlayConfig(start_offset_s=1.2, duration_s=0.3, include_ids=frozenset({0x110, 0x300}))
@@ -138,9 +126,9 @@ def test_start_offset_duration_and_id_filters(
     (PlayConfig(include_ids=frozenset({0x7FF})), "select no frame"),
 ])
 def test_a_selection_with_nothing_to_play_is_an_error(
-    recording: Path, buses: tuple[can.BusABC, can.BusABC], cfg: PlayConfig, why: str
+    recording: Path, bus_pair: tuple[can.BusABC, can.BusABC], cfg: PlayConfig, why: str
 ) -> None:
-    tx, rx = buses
+    tx, rx = bus_pair
     with pytest.raises(ConfigError, match=why) as err:
         play(recording, tx, cfg)
     assert str(recording) in str(err.value)
@@ -148,9 +136,9 @@ def test_a_selection_with_nothing_to_play_is_an_error(
 
 
 def test_loop_plays_twice_with_the_frame_spacing(
-    recording: Path, buses: tuple[can.BusABC, can.BusABC]
+    recording: Path, bus_pair: tuple[can.BusABC, can.BusABC]
 ) -> None:
-    tx, rx = buses
+    tx, rx = bus_pair
     cfg = PlayConfig(duration_s=0.1, include_ids=frozenset({0x300}), loop=True, max_loops=3,
                        realtime=True)
     report = play(recording, tx, cfg)
@@ -165,8 +153,8 @@ def test_loop_plays_twice_with_the_frame_spacing(
     assert np.all(off <= report.timing_error_max_s + SEND_STAMP_SLACK_S)
 
 
-def test_stop_from_another_thread(recording: Path, buses: tuple[can.BusABC, can.BusABC]) -> None:
-    tx, _ = buses
+def test_stop_from_another_thread(recording: Path, bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
+    tx, _ = bus_pair
     with Player(recording, tx) as player:
         threading.Timer(0.3, player.stop).start()
         report = player.run()

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -46,16 +45,6 @@ def faulty() -> RigEmulator:
     emu = RigEmulator(None, cfg)
     _ = emu.schedule
     return emu
-
-
-@pytest.fixture()
-def bus_pair() -> Iterator[tuple[can.BusABC, can.BusABC]]:
-    chan = f"emu-{time.perf_counter_ns()}"
-    tx = can.Bus(interface="virtual", channel=chan)
-    rx = can.Bus(interface="virtual", channel=chan)
-    yield tx, rx
-    tx.shutdown()
-    rx.shutdown()
 
 
 def _of(emu: RigEmulator, msg: str) -> list[ScheduledFrame]:
