@@ -7,15 +7,12 @@ import math
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from twin.analysis.calibration import nominal_sensor_map
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.errors import ExperimentError
 from twin.experiments.registry import ExperimentSetup
-from twin.model.system import System
-
-FloatArray = NDArray[np.float64]
+from twin.model.system import FloatArray, System
 
 
 def nominal_gains() -> tuple[dict[str, float], str]:
@@ -35,8 +32,8 @@ def gains_from_sensor_map(sensor_map: Any) -> dict[str, float]:
     return out
 
 
-
 def channel_row(system: System, name: str) -> FloatArray:
+    """The row g (n_dof,) with ``g @ theta`` = channel ``name`` of ``system``."""
     ch = system.channel(name)
     g = np.zeros(system.n_dof)
     for d, c in zip(ch.dofs, ch.coefficients, strict=True):
