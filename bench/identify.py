@@ -77,7 +77,7 @@ def timing(res: IdentifyResult) -> str:
 def independent_rollers(path: Path) -> Path:
     """The shipped parameters with the flywheel set split by a soft shaft (0.06 Hz)."""
     path.write_text(DEFAULT_RIG_PARAMS.read_text().replace(
-        "[damping]", "flywheel_shaft_nm_per_rad = 10.0\n\n[damping]"))
+        "[damping]", "flywheel_shaft_nm_per_rad = 10.0\n\n[damping]", 1))
     return path
 
 

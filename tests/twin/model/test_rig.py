@@ -206,7 +206,7 @@ def test_per_side_hub_inertias_change_only_their_hub(params: RigParams, tmp_path
     assert diff.tolist() == [s.dof("hub_right")]
     assert s.inertia_kgm2[diff[0], diff[0]] == 0.9 + params.inertia_torsion_bar_kgm2
     text = DEFAULT_RIG_PARAMS.read_text().replace(
-        "[stiffness]", "hub_left_kgm2 = 0.5  # test: the left hub alone\n\n[stiffness]")
+        "[stiffness]", "hub_left_kgm2 = 0.5  # test: the left hub alone\n\n[stiffness]", 1)
     (f := tmp_path / "sides.toml").write_text(text)
     p = load_rig_params(f)
     assert (p.hub_kgm2("left"), p.hub_kgm2("right")) == (0.5, params.inertia_hub_kgm2)
