@@ -24,8 +24,9 @@ EPILOG = f"""\
 free parameter groups: {', '.join(f'{g} ({", ".join(n)})' for g, n in GROUPS.items())};
 or any dotted parameter-file key (e.g. stiffness.output_shaft_nm_per_rad).
 Which test informs what: friction, damping and stiffness from experiment I (mass-release-1);
-lashes need experiment II (mass-release-2, refused otherwise); the mean load and the gauge
-offsets from the static levels; gains together with the stiffnesses (correlation reported).
+lashes need a test that reaches the far flank (refused otherwise, also when experiment II's
+clunk is single-sided); the mean load and the gauge offsets from the static levels; gains
+together with the stiffnesses (correlation reported).
 
 examples:
   rigtwin identify drop1.mcap --free friction,damping,stiffness --out rig-identified.toml
@@ -42,6 +43,16 @@ def _window(text: str) -> tuple[float, float]:
     if not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b):
         raise argparse.ArgumentTypeError(f"{text!r}: need 0 <= START < END")
     return a, b
+
+
+def _weight(text: str) -> float:
+    try:
+        w = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number >= 0") from None
+    if not (math.isfinite(w) and w >= 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: need a finite weight >= 0")
+    return w
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -61,6 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fit window in s after the release (default: 0:4)")
     p.add_argument("--hold-out", type=Path, nargs="+", default=[], metavar="REC",
                    help="recordings not fitted, only predicted (NRMSE over 0-2 s and more)")
+    p.add_argument("--accel-weight", type=_weight, default=0.0, metavar="W",
+                   help="weight of each bar accelerometer (absolute m/s^2, low-passed) in the "
+                   "cost against a bridge channel's; 0: not used (default)")
     p.add_argument("--out", type=Path, required=True, metavar="OUT.toml",
                    help="identified parameter file")
     p.add_argument("--report", type=Path, default=None, metavar="FIT.png",
@@ -109,7 +123,8 @@ def _run(args: argparse.Namespace) -> int:
     held = [load_measured(r, rig=rig) for r in args.hold_out]
     with progress_bar("identify", unit="solve", quiet=args.quiet) as update:
         res = identify(recs, Path(start), free, window_s=args.window, hold_out=held,
-                       gauges=dict(rig.gauges) if rig is not None else None, progress=update)
+                       gauges=dict(rig.gauges) if rig is not None else None, progress=update,
+                       accel_weight=args.accel_weight)
     write_params(args.out, res.document, identified_header(res, str(start)))
     try:  # the normal validating loader: what replay/live --params will do
         get_model("rig", args.out)

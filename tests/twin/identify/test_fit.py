@@ -18,8 +18,9 @@ from daq.schema import DEFAULT_DBC
 from rigtwin.cli import main
 from rigtwin.commands import live
 from twin.analysis.measured import load_measured
-from twin.analysis.replay import run_against_twin
+from twin.analysis.replay import run_against_twin, twin_setup
 from twin.analysis.rigfile import SHIPPED_RIG_PATH, load_rig
+from twin.analysis.testrun import TWIST_CHANNELS
 from twin.identify.fit import IdentifyResult, identified_header, identify
 from twin.identify.params import (
     FRICTION_KEY,
@@ -29,6 +30,7 @@ from twin.identify.params import (
     with_values,
     write_params,
 )
+from twin.identify.simulate import BAR_ACCELS, Simulations, fit_data
 from twin.model.paramfile import DEFAULT_RIG_PARAMS, params_from_mapping, read_toml
 from twin.powertrain.models import get_model
 
@@ -64,6 +66,44 @@ def fitted(recorded: tuple[Path, dict[str, Any]]) -> IdentifyResult:
     rig = load_rig(known_gauges_rig(recorded[1], recorded[0].with_suffix(".rig.toml")))
     return identify([load_measured(recorded[0], rig=rig)], DEFAULT_RIG_PARAMS, FREE,
                     window_s=WINDOW, gauges=dict(rig.gauges))
+
+
+def independent_rollers(path: Path) -> Path:
+    """The shipped parameters with the flywheel set split by a soft shaft (the emulator's plant
+    has one roller per side)."""
+    path.write_text(DEFAULT_RIG_PARAMS.read_text().replace(
+        "[damping]", "flywheel_shaft_nm_per_rad = 10.0\n\n[damping]", 1))
+    return path
+
+
+@pytest.fixture(scope="module")
+def fitted_split(recorded: tuple[Path, dict[str, Any]]) -> IdentifyResult:
+    rig = load_rig(known_gauges_rig(recorded[1], recorded[0].with_suffix(".rig.toml")))
+    start = independent_rollers(recorded[0].with_suffix(".split.toml"))
+    return identify([load_measured(recorded[0], rig=rig)], start,
+                    ["friction", "damping", "stiffness", "inertia.hub_kgm2"], window_s=WINDOW,
+                    gauges=dict(rig.gauges))
+
+
+def test_independent_rollers_recover_both_axles_alike(
+        fitted_split: IdentifyResult, fitted: IdentifyResult,
+        recorded: tuple[Path, dict[str, Any]]) -> None:
+    """With one flywheel half per side the twin has the plant's two first modes: both axle
+    stiffnesses come out within 3 % of the gauged axles (the rigid set is off on the right),
+    the friction per side within 10 % (each half's torque acts on its own hub, no sharing)."""
+    phys = recorded[1]["plant"]["physics"]
+    geo = read_toml(DEFAULT_RIG_PARAMS)["geometry"]
+    per_side = (fitted_split.value(FRICTION_KEY).value * geo["tyre_radius_m"]
+                / geo["flywheel_radius_m"])
+    assert per_side == pytest.approx(recorded[1]["plant"]["roller_friction_nm"], rel=0.10)
+    ratio = {side: fitted_split.value(f"stiffness.axle_{side}_nm_per_rad").value
+             / phys[f"axle_{side}_nm_per_rad"] for side in ("left", "right")}
+    assert all(abs(r - 1) < 0.03 for r in ratio.values()), ratio
+    assert abs(ratio["left"] - ratio["right"]) < 0.01, ratio  # no left/right compromise
+    assert fitted_split.cost_after < fitted.cost_after  # the same data, a structure closer to it
+    (fr_left, fr_right) = get_model("rig", write_params(
+        recorded[0].with_suffix(".split-id.toml"), fitted_split.document)).frictions
+    assert fr_left.torque_nm == fr_right.torque_nm == fitted_split.value(FRICTION_KEY).value
 
 
 def test_friction_torque_within_ten_percent_of_the_plants(
@@ -158,18 +198,39 @@ def test_cli_writes_json_and_refuses_to_overwrite(
     assert main(["identify", str(recorded[0]), "--window", "4:1", "--out",
                  str(tmp_path / "y.toml")]) == 2
     assert "--window" in capsys.readouterr().err
+    assert main(["identify", str(recorded[0]), "--accel-weight", "-1", "--out",
+                 str(tmp_path / "z.toml")]) == 2
+    assert "--accel-weight" in capsys.readouterr().err
 
 
-def test_lash_is_refused_where_the_twin_never_reaches_the_far_flank(tmp_path: Path) -> None:
-    """Experiment II (20 kg): the twin with the shipped values leaves the flanks and comes back
-    to the same ones, so the lash sizes cannot change the twist: refused, named."""
-    rec = tmp_path / "exp2.mcap"
+@pytest.fixture(scope="module")
+def recorded_exp2(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    rec = tmp_path_factory.mktemp("identify2") / "exp2.mcap"
     assert main(["emulate", "-i", "virtual", "-c", f"idt2{id(rec)}", "--experiment",
                  "mass-release-2", "--pre", "0.5", "--post", "1.6", "--record", str(rec),
                  "-q"]) == 0
+    return rec
+
+
+def test_lash_is_refused_where_the_twin_never_reaches_the_far_flank(recorded_exp2: Path) -> None:
+    """Experiment II (20 kg): the twin with the shipped values leaves the flanks and comes back
+    to the same ones, so the lash sizes cannot change the twist: refused, named."""
     with pytest.raises(IdentifyError, match=r"parking_pawl_lash_m: refused.*far flank of "
                                             r"parking_pawl.*final_drive_lash_deg: refused"):
-        identify([load_measured(rec)], DEFAULT_RIG_PARAMS, ["lash"], window_s=(0.0, 1.0))
+        identify([load_measured(recorded_exp2)], DEFAULT_RIG_PARAMS, ["lash"],
+                 window_s=(0.0, 1.0))
+
+
+def test_staged_fit_decides_on_the_lashes_with_the_fitted_values(recorded_exp2: Path) -> None:
+    """With friction free too, the lashes are judged after the friction fit (stage 1): the
+    plant's 20 kg release is single-sided (it never reaches a far flank, so its own lash sizes
+    do not change its twist), the fitted twin neither: both refused, the friction fitted."""
+    res = identify([load_measured(recorded_exp2)], DEFAULT_RIG_PARAMS, ["lash", "friction"],
+                   window_s=(0.0, 1.0))
+    assert [v.name for v in res.values] == [FRICTION_KEY]
+    assert set(res.refused) == {"clearance.parking_pawl_lash_m", "clearance.final_drive_lash_deg"}
+    assert sum("with the values fitted without the lashes" in w for w in res.warnings) == 2
+    assert res.cost_after < res.cost_before
 
 
 def test_live_twin_takes_the_identified_file(fitted: IdentifyResult, tmp_path: Path) -> None:
@@ -181,3 +242,45 @@ def test_live_twin_takes_the_identified_file(fitted: IdentifyResult, tmp_path: P
     (fr,) = twin.system.frictions
     assert fr.torque_nm == pytest.approx(fitted.value(FRICTION_KEY).value)
     assert twin.system.params_path == str(out)
+
+
+def test_bar_accelerations_on_the_grid_follow_the_plants(
+        fitted_split: IdentifyResult, recorded: tuple[Path, dict[str, Any]]) -> None:
+    """The accelerometer term: recorded bar accelerations (the plant's hub acceleration at the
+    arm plus its mounting resonance and noise) low-passed onto the cost grid against the twin's
+    with the identified values. Over the axle-mode ringing (0.02-0.3 s, 5-13 m/s^2 peak to peak)
+    they agree to a few per cent; a wrong sign, arm or filter phase would be off by order 1."""
+    rig = load_rig(recorded[0].with_suffix(".rig.toml"))
+    m = load_measured(recorded[0], rig=rig)
+    doc = fitted_split.document
+    start = write_params(recorded[0].with_suffix(".acc.toml"), doc)
+    ts = twin_setup(m, params_path=start, gauges=dict(rig.gauges))
+    d = fit_data(m, WINDOW, 0.005, ts.sensor_map, with_accel=True)
+    assert set(d.accel) == set(BAR_ACCELS)
+    with Simulations(doc, [d], WINDOW, dict(rig.gauges)) as sims:
+        ((sim, _),) = sims.run({})
+    w = d.accel_ok & (d.t_s <= 0.3)
+    for sig in BAR_ACCELS:
+        meas, twin = d.accel[sig][w], sim[sig][w]
+        assert np.ptp(meas) > 3.0
+        assert np.sqrt(np.mean((meas - twin) ** 2)) / np.ptp(meas) < 0.1, sig
+
+
+def test_free_gains_are_fixed_only_over_their_stiffness(
+        recorded: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
+    """Gains free (load-step start, no rig file): the load step fixes gain / stiffness of each
+    gauged section (the released torque is known), not the gain alone: each gain comes out
+    scaled by k_twin / k_plant."""
+    truth = recorded[1]
+    phys = truth["plant"]["physics"]
+    start = independent_rollers(tmp_path / "split.toml")
+    res = identify([load_measured(recorded[0])], start,
+                   ["friction", "damping", "stiffness", "gains"], window_s=WINDOW)
+    k_twin = {ch: res.value(f"stiffness.{ch}_nm_per_rad").value for ch in TWIST_CHANNELS}
+    for g in truth["gauges"]:
+        ch = g["channel"]
+        ratio = (res.value(f"gain.{ch}").value / g["gain_mv_per_rad"]
+                 * phys[f"{ch}_nm_per_rad"] / k_twin[ch])
+        # the step is ~1e3 times the bridge noise: 1 % leaves room for the structure's share
+        # while a gain traded against stiffness (5-7 % here) fails
+        assert ratio == pytest.approx(1.0, abs=0.01), ch
