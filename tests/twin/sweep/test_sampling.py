@@ -13,7 +13,8 @@ from twin.model.system import System
 from twin.powertrain.models import get_model
 from twin.solvers import cache
 from twin.solvers.exact.samples import sample_run
-from twin.solvers.integrate import SimulationResult, solve
+from twin.solvers.exact.solver import ExactSolver
+from twin.solvers.integrate import SimulationResult, result_from_raw, solve
 from twin.sweep.apply import apply_scales
 from twin.sweep.metrics import METRICS, MetricContext, pinion_acceleration
 from twin.sweep.runner import ChunkTask, SweepConfig, columns, run_chunk
@@ -194,3 +195,36 @@ def test_a_sweep_row_from_the_kernel_mode_has_the_windowed_rows_columns() -> Non
             if name.startswith("peak_") and name != "peak_closing_speed_m_per_s":
                 assert got[name] >= want[name] * (1 - 1e-4)
                 assert got[name] <= want[name] * 1.05
+
+
+def test_the_kernel_modes_peaks_hold_over_a_long_run_against_the_numpy_loop() -> None:
+    """A 3 s case of the bench's sweep (its case 154) for which the former replay of the segments
+    after the run read a pinion acceleration three times the true peak at t = 0.75 s: the peaks,
+    now found from the run's own segment coefficients, against the independent numpy loop
+    sampled densely inside every segment between its events (200 samples each)."""
+    system = get_model("rig")
+    m, load = 16.276639626149912, 29.089904769310312
+    setup = build_experiment("mass-release-2", system, mass_left_kg=m, mass_right_kg=m,
+                             mean_load_torque_nm=load, duration_s=3.0)
+    inp = setup.to_inputs()
+    ctx = MetricContext(system, inp)
+    got = kernel_metrics(system, setup, 5e-4, COARSE_DT_S, ctx, PEAKS)
+    assert got is not None
+    ref = ExactSolver(system, backend="numpy")
+    args = (inp.theta0_rad, inp.omega0_rad_per_s, inp.state0, inp.schedule_t_s,
+            inp.schedule_torque_nm)
+    edges = [0.0, *(e.t_s for e in ref.run(*args, np.array([0.0, 3.0]), 3.0).events), 3.0]
+    segments = [np.linspace(a, b, 200) for a, b in itertools.pairwise(edges)]
+    t = np.unique(np.concatenate(segments))
+    dense = result_from_raw(system, "exact", t, ref.run(*args, t, 3.0))
+    acc = pinion_acceleration(dense, ctx)
+    assert acc is not None
+    outputs = [dense.channels[ch.name] for ch in system.channels] + [acc]
+    peaks = [*got["peak_twist"], *got["peak_pinion_acceleration"]]
+    for y, peak in zip(outputs, peaks, strict=True):
+        # the curvature gap of each segment's uniform samples (as _curvature_gap), the largest
+        gap = max(_curvature_gap(y[(t >= a) & (t <= b)]) for a, b in itertools.pairwise(edges)
+                  if np.count_nonzero((t >= a) & (t <= b)) > 2)
+        want = float(np.abs(y).max())
+        assert peak >= want * (1 - 1e-6)
+        assert peak <= want * (1 + 1e-6) + gap

@@ -15,17 +15,25 @@ limit, else reverses; at each segment start stuck elements beyond their limit ar
 regime not built yet stops the run at the top of its segment (status NEED) with the loop state
 in ``info``, so that Python can build it and resume exactly where it stopped.
 
+Peaks mode (:func:`run_peaks`, a sweep's metrics): at the end of every segment the loop hands
+that segment's closed-form coefficients to :func:`twin.solvers.exact.peaks.output_peaks`, which
+raises the running maxima of a few linear outputs; no sample or event record is needed for them.
+
 Only imported when numba is installed; :mod:`twin.solvers.exact.solver` keeps the pure-numpy path.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numba
 import numpy as np
 
+from twin.solvers.exact import peaks as _peaks_module
+from twin.solvers.exact.peaks import output_peaks
 from twin.solvers.exact.regime import FrictionTables
 
 if TYPE_CHECKING:
@@ -114,7 +122,8 @@ def run_kernel(
     full = np.zeros(INFO_SIZE)
     status = run_loop(tables, ft, theta0, omega0, reg0, breaks, torques, t_out, dt_out,
                       duration, max_events, theta_out, omega_out, ev_t, ev_fn, ev_reg, ev_vel,
-                      np.empty(1), np.empty(1, dtype=np.int64), x_end, full)
+                      np.empty(1), np.empty(1, dtype=np.int64), x_end, full,
+                      np.zeros((0, 2 * n)), np.zeros((0, 2 * n)), np.zeros(0))
     for k in range(5):
         info[k] = full[k]
     return status
@@ -127,7 +136,8 @@ def run_loop(
     torques: np.ndarray, t_out: np.ndarray, dt_out: float, duration: float, max_events: int,
     theta_out: np.ndarray, omega_out: np.ndarray, ev_t: np.ndarray, ev_fn: np.ndarray,
     ev_reg: np.ndarray, ev_vel: np.ndarray, fr_t: np.ndarray, fr_reg: np.ndarray,
-    x_end: np.ndarray, info: np.ndarray,
+    x_end: np.ndarray, info: np.ndarray, out_c: np.ndarray, out_d: np.ndarray,
+    peaks: np.ndarray,
 ) -> int:
     """Integrate one run, or resume one; returns OK, FULL, CHATTER, BAD_REGIME, STUCK or NEED.
 
@@ -138,6 +148,8 @@ def run_loop(
     stick-or-slip element + 1, regime at fault]. NEED: regime info[8] is UNBUILT; the run
     stopped at the top of a segment, and build it, then call again with theta0, omega0 = x_end,
     reg0 = info[2] and the same info to resume. BAD_REGIME: regime info[8] failed.
+    out_c, out_d (k, 2n), peaks (k,): peaks mode (k = 0: off); each segment raises peaks[k] to
+    the maximum |out_c[k] @ x + out_d[k] @ dx/dt| over it (:func:`peaks.output_peaks`).
     """
     (lam_r, lam_i, nh_r, psi2_r, psi2_i, xi_map_r, xi_map_i, q2_map, evh_r, evh_i, evhp_r,
      evhp_i, eq_map, eqp_map, kappa, ev_m2, ne_r, offset, valid, trans, ev_clear,
@@ -187,6 +199,11 @@ def run_loop(
     zm = np.empty(hmax)
     ers = np.empty(hmax)
     eis = np.empty(hmax)
+    nk = out_c.shape[0]
+    lam_c = np.empty(hmax, dtype=np.complex128)
+    amp_c = np.empty(hmax, dtype=np.complex128)
+    zs_c = np.empty(hmax, dtype=np.complex128)
+    es_c = np.empty(hmax, dtype=np.complex128)
     nc = gmat.shape[0]
     nf = ft.limit.size
     fcap = fr_t.size
@@ -435,6 +452,9 @@ def run_loop(
         if status != OK:
             break
         tau_end = span if ev_i < 0 else ev_tau
+        if nk > 0:
+            output_peaks(out_c, out_d, nh, lam_r[reg], lam_i[reg], gr, gi, q2, tau_end, peaks,
+                         lam_c, amp_c, zs_c, es_c)
         _exp_at(nh, lam_r[reg], lam_i[reg], tau_end, erb, eib, magb)
         for row in range(n2):
             s = q2[row, 0] + tau_end * (q2[row, 1] + tau_end * q2[row, 2])
@@ -494,107 +514,6 @@ def run_loop(
     return status
 
 
-# --- peaks mode: the sweep's metrics without samples or Python event records ----------------
-
-_PEAK_STEP_RAD = 1.0  # sub-sampling step of a peak search, in radians of its dominant mode
-_PEAK_MAX_SAMPLES = 4096  # per output and segment
-_NEWTON_ITERS = 40
-
-
-@numba.njit(cache=True)
-def _peak_eval(nh: int, lam: np.ndarray, amp: np.ndarray, p0: float, p1: float, p2: float,
-               tau: float) -> tuple[float, float, float]:
-    """y, y', y'' at tau of y = Re(sum amp exp(lam tau)) + p0 + p1 tau + p2 tau^2."""
-    y = p0 + tau * (p1 + tau * p2)
-    yp = p1 + 2.0 * tau * p2
-    ypp = 2.0 * p2
-    for j in range(nh):
-        z = amp[j] * np.exp(lam[j] * tau)
-        y += z.real
-        z = z * lam[j]
-        yp += z.real
-        ypp += (z * lam[j]).real
-    return y, yp, ypp
-
-
-@numba.njit(cache=True)
-def _segment_peak(nh: int, lam: np.ndarray, amp: np.ndarray, p0: float, p1: float, p2: float,
-                  span: float, best: float, zs: np.ndarray, e: np.ndarray) -> float:
-    """max(best, max |y| on [0, span]): the output sub-sampled with a step of _PEAK_STEP_RAD of
-    its curvature-weighted frequency, every sign change of y' refined by Newton (bisection
-    safeguard) to the extremum; skipped when a bound on |y| cannot beat ``best``."""
-    bound = abs(p0) + abs(p1) * span + abs(p2) * span * span
-    curv = 2.0 * abs(p2)
-    for j in range(nh):
-        a = abs(amp[j]) * max(1.0, math.exp(lam[j].real * span))
-        bound += a
-        curv += a * abs(lam[j]) ** 2
-    if bound <= best:
-        return best
-    m = 1
-    if curv > 0.0 and bound > 0.0:
-        m = int(min(_PEAK_MAX_SAMPLES, math.ceil(span * math.sqrt(curv / bound) / _PEAK_STEP_RAD)))
-        m = max(m, 1)
-    h = span / m
-    for j in range(nh):
-        zs[j] = np.exp(lam[j] * h)
-    y_a, yp_a, _ = _peak_eval(nh, lam, amp, p0, p1, p2, 0.0)
-    best = max(best, abs(y_a))
-    pb = abs(p0) + abs(p1) * span + abs(p2) * span * span
-    skip = False
-    for j in range(nh):  # e[j] = amp_j exp(lam_j tau): by recursion, re-anchored
-        e[j] = amp[j]
-    for i in range(1, m + 1):
-        tau_b = i * h
-        if (i - 1) % _REANCHOR == 0:
-            # A block of samples whose bound (the modes decayed to its start) cannot beat
-            # best is skipped: its end is re-anchored directly.
-            bound = pb
-            for j in range(nh):
-                lr = lam[j].real
-                bound += abs(amp[j]) * math.exp(max(lr * (tau_b - h), lr * span))
-            skip = bound <= best
-        if skip:
-            if i % _REANCHOR != 0 and i != m:
-                continue
-            for j in range(nh):
-                e[j] = amp[j] * np.exp(lam[j] * tau_b)
-        elif i % _REANCHOR == 0 or i == m:
-            for j in range(nh):
-                e[j] = amp[j] * np.exp(lam[j] * tau_b)
-        else:
-            for j in range(nh):
-                e[j] = e[j] * zs[j]
-        y_b = p0 + tau_b * (p1 + tau_b * p2)
-        yp_b = p1 + 2.0 * tau_b * p2
-        for j in range(nh):
-            y_b += e[j].real
-            yp_b += (e[j] * lam[j]).real
-        best = max(best, abs(y_b))
-        if not skip and yp_a * yp_b < 0.0 and max(abs(y_a), abs(y_b)) + curv * h * h / 8.0 > best:
-            lo, hi = tau_b - h, tau_b
-            g_lo = yp_a
-            tau = lo - yp_a * h / (yp_b - yp_a)  # secant start
-            for _ in range(_NEWTON_ITERS):
-                y, yp, ypp = _peak_eval(nh, lam, amp, p0, p1, p2, tau)
-                if (yp > 0.0) == (g_lo > 0.0):
-                    lo, g_lo = tau, yp
-                else:
-                    hi = tau
-                step = yp / ypp if ypp != 0.0 else 0.0
-                nxt = tau - step
-                if not lo < nxt < hi:
-                    nxt = 0.5 * (lo + hi)
-                if abs(nxt - tau) <= 1e-13 * h or hi - lo <= 1e-13 * h:
-                    tau = nxt
-                    break
-                tau = nxt
-            y, _, _ = _peak_eval(nh, lam, amp, p0, p1, p2, tau)
-            best = max(best, abs(y))
-        y_a, yp_a = y_b, yp_b
-    return best
-
-
 @numba.njit(cache=True)
 def run_peaks(
     tables: ExactTables,
@@ -605,105 +524,50 @@ def run_peaks(
     peaks: np.ndarray,
 ) -> int:
     """:func:`run_kernel` (events into ev_*, info as there; its samples on ``t_out`` are
-    discarded), then the peak |y| over the whole run of each linear output
-    ``y = out_c[k] @ x + out_d[k] @ dx/dt`` (x = [theta; omega], out_c, out_d (k, 2n)) into
-    ``peaks`` (k,), from the closed form on every segment between events and schedule breaks
-    (:func:`_segment_peak`). Returns run_kernel's status (peaks only filled when OK)."""
+    discarded) with the peak |y| over the whole run of each linear output
+    ``y = out_c[k] @ x + out_d[k] @ dx/dt`` (x = [theta; omega], out_c, out_d (k, 2n)) in
+    ``peaks`` (k,), found from the closed form of every segment as the run goes
+    (:func:`twin.solvers.exact.peaks.output_peaks`). Returns run_kernel's status (peaks only
+    complete when OK)."""
     n = theta0.size
-    theta_out = np.empty((n, t_out.size))
-    omega_out = np.empty((n, t_out.size))
-    status = run_kernel(tables, theta0, omega0, reg0, breaks, torques, t_out, dt_out, duration,
-                        max_events, theta_out, omega_out, ev_t, ev_fn, ev_reg, ev_vel, x_end,
-                        info)
-    if status != OK:
-        return status
-    lam_r, lam_i, nh_r, psi2_r, psi2_i = (tables.lam_r, tables.lam_i, tables.nh_r,
-                                          tables.psi2_r, tables.psi2_i)
-    xi_map_r, xi_map_i, q2_map = tables.xi_map_r, tables.xi_map_i, tables.q2_map
-    offset, trans = tables.offset, tables.trans
-    n2, n3 = 2 * n, 3 * n
-    hmax = lam_r.shape[1]
-    nk = out_c.shape[0]
-    n_ev = int(info[0])
-    u = np.empty(n3)
-    xi = np.empty(hmax, dtype=np.complex128)
-    lam = np.empty(hmax, dtype=np.complex128)
-    gm = np.empty((n2, hmax), dtype=np.complex128)
-    q2 = np.empty((n2, 3))
-    amp = np.empty(hmax, dtype=np.complex128)
-    zs = np.empty(hmax, dtype=np.complex128)
-    es = np.empty(hmax, dtype=np.complex128)
-    theta = theta0.copy()
-    omega = omega0.copy()
-    for k in range(nk):
+    nr = tables.valid.size
+    ft = FrictionTables(np.zeros((nr, 0, 3 * n)), np.zeros((nr, 0)),
+                        np.zeros((nr, 0, 3), dtype=np.int64), np.zeros((nr, 0), dtype=np.int64),
+                        np.zeros(0))
+    for k in range(peaks.size):
         peaks[k] = 0.0
-    reg = reg0
-    t = 0.0
-    k_sched = 0
-    e = 0
-    while True:
-        while breaks[k_sched] <= t:
-            k_sched += 1
-        t_in_end = min(breaks[k_sched], duration)
-        is_event = e < n_ev and ev_t[e] <= t_in_end
-        span = (ev_t[e] if is_event else t_in_end) - t
-        if span < 0.0:
-            span = 0.0
-        nh = nh_r[reg]
-        for k in range(n):
-            u[k] = theta[k]
-            u[n + k] = omega[k]
-            u[n2 + k] = torques[k_sched, k] + offset[reg, k]
-        for j in range(nh):
-            sr = 0.0
-            si = 0.0
-            for k in range(n3):
-                sr += xi_map_r[reg, j, k] * u[k]
-                si += xi_map_i[reg, j, k] * u[k]
-            xi[j] = complex(sr, si)
-            lam[j] = complex(lam_r[reg, j], lam_i[reg, j])
-        for row in range(n2):
-            for j in range(nh):
-                gm[row, j] = complex(psi2_r[reg, row, j], psi2_i[reg, row, j]) * xi[j]
-            for p in range(3):
-                s = 0.0
-                for k in range(n3):
-                    s += q2_map[reg, row * 3 + p, k] * u[k]
-                q2[row, p] = s
-        for k in range(nk):
-            p0 = 0.0
-            p1 = 0.0
-            p2 = 0.0
-            for j in range(nh):
-                amp[j] = 0.0
-            for row in range(n2):
-                c, d = out_c[k, row], out_d[k, row]
-                if c == 0.0 and d == 0.0:
-                    continue
-                p0 += c * q2[row, 0] + d * q2[row, 1]
-                p1 += c * q2[row, 1] + 2.0 * d * q2[row, 2]
-                p2 += c * q2[row, 2]
-                for j in range(nh):
-                    amp[j] += (c + d * lam[j]) * gm[row, j]
-            peaks[k] = _segment_peak(nh, lam, amp, p0, p1, p2, span, peaks[k], zs, es)
-        for j in range(nh):
-            amp[j] = np.exp(lam[j] * span)
-        for row in range(n2):
-            s = q2[row, 0] + span * (q2[row, 1] + span * q2[row, 2])
-            for j in range(nh):
-                s += (gm[row, j] * amp[j]).real
-            if row < n:
-                theta[row] = s
-            else:
-                omega[row - n] = s
-        if is_event:
-            if ev_reg[e] != reg:  # the replay left the run's path: never seen
-                return BAD_REGIME
-            t = ev_t[e]
-            reg = trans[reg, ev_fn[e]]
-            e += 1
-            continue
-        t = t_in_end
-        if t >= duration:
-            break
-    return OK
+    full = np.zeros(INFO_SIZE)
+    status = run_loop(tables, ft, theta0, omega0, reg0, breaks, torques, t_out, dt_out,
+                      duration, max_events, np.empty((n, t_out.size)), np.empty((n, t_out.size)),
+                      ev_t, ev_fn, ev_reg, ev_vel, np.empty(1), np.empty(1, dtype=np.int64),
+                      x_end, full, out_c, out_d, peaks)
+    for k in range(5):
+        info[k] = full[k]
+    return status
+
+
+def _refresh_stale_cache() -> None:
+    """Flush this module's on-disk numba cache when :mod:`twin.solvers.exact.peaks` changed.
+
+    numba keys a cached function on its own source file only, but run_loop compiles the peak
+    search of peaks.py into itself: without this a changed peaks.py would still run the old
+    code. The digest of peaks.py is kept beside numba's index; any failure leaves the cache as
+    it is (numba internals that moved, a read-only cache directory)."""
+    try:  # the cache attributes are numba internals (0.68): checked, never required
+        fns: tuple[Any, ...] = (run_loop, run_kernel, run_peaks)
+        caches = [f._cache for f in fns]
+        marker = Path(caches[0].cache_path) / "kernel.peaks-digest"
+        digest = hashlib.blake2b(Path(_peaks_module.__file__).read_bytes(),
+                                 digest_size=16).hexdigest()
+        if marker.is_file() and marker.read_text() == digest:
+            return
+        for c in caches:
+            c.flush()
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.write_text(digest)
+    except (AttributeError, OSError):
+        return
+
+
+_refresh_stale_cache()
+

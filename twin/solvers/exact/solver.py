@@ -253,6 +253,7 @@ class ExactSolver:
         cap = self._event_capacity
         fcap = cap if self.system.frictions else 1
         x_end = np.empty(2 * n)
+        no_out, no_peaks = np.zeros((0, 2 * n)), np.zeros(0)  # the kernel's peaks mode: off
         while True:  # a run; again with larger buffers when they were too short
             ev_t = np.empty(cap)
             ev_fn = np.empty(cap, dtype=np.int64)
@@ -267,7 +268,7 @@ class ExactSolver:
                 status = kern.run_loop(
                     tables, ftables, th, om, reg, breaks, torques, t_out, dt_out,
                     float(duration_s), int(max_events), theta_out, omega_out, ev_t, ev_fn,
-                    ev_reg, ev_vel, fr_t, fr_reg, x_end, info,
+                    ev_reg, ev_vel, fr_t, fr_reg, x_end, info, no_out, no_out, no_peaks,
                 )
                 if status != kern.NEED:
                     break
