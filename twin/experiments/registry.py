@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 from twin.errors import ExperimentError
 from twin.experiments.definitions import RIG_TESTS, RigTest
 from twin.model.system import System
+from twin.solvers import cache
 from twin.solvers.integrate import Inputs
 
 if TYPE_CHECKING:
@@ -118,15 +119,53 @@ def static_equilibrium(
     return found[0]
 
 
+@dataclass(frozen=True)
+class _StateMatrices:
+    """What an equilibrium in one contact state needs beside the torque (memoised)."""
+
+    stiffness: FloatArray  # K_s (n_dof, n_dof)
+    offset_torque: FloatArray  # T_delta(s) (n_dof,)
+    regular: bool  # K_s of full rank
+
+
+# Per model (keyed like the solver cache, on everything but metadata; equal models share it):
+# its convexity and the matrices of each contact state tried. A sweep builds one experiment per
+# case on few models, and these are most of a hinted build's cost.
+_MATRICES: dict[bytes, tuple[bool, dict[State, _StateMatrices]]] = {}
+_MATRICES_MAX = 64
+
+
+def _model_memo(system: System) -> tuple[bool, dict[State, _StateMatrices]]:
+    key = cache.system_key(system)
+    memo = _MATRICES.get(key)
+    if memo is None:
+        if len(_MATRICES) >= _MATRICES_MAX:
+            _MATRICES.pop(next(iter(_MATRICES)))
+        memo = _MATRICES[key] = (_convex_now(system), {})
+    return memo
+
+
+def _state_matrices(system: System, state: State) -> _StateMatrices:
+    per_state = _model_memo(system)[1]
+    found = per_state.get(state)
+    if found is None:
+        k = system.contact_stiffness(state)
+        found = per_state[state] = _StateMatrices(
+            k, system.contact_offset_torque(state),
+            bool(np.linalg.matrix_rank(k) >= system.n_dof))
+    return found
+
+
 def _equilibrium_in(system: System, torque: FloatArray, state: State) -> FloatArray | None:
     """The unique equilibrium of one contact state if it is consistent with it, else None."""
-    k = system.contact_stiffness(state)
-    rhs = torque + system.contact_offset_torque(state)
+    mats = _state_matrices(system, state)
+    k = mats.stiffness
+    rhs = torque + mats.offset_torque
     sol, *_ = np.linalg.lstsq(k, rhs, rcond=None)
     theta: FloatArray = np.asarray(sol, dtype=np.float64)
     if float(np.linalg.norm(k @ theta - rhs)) > 1e-9 * max(float(np.linalg.norm(rhs)), 1e-12):
         return None  # singular here and the load has no equilibrium in this state
-    if np.linalg.matrix_rank(k) < system.n_dof:
+    if not mats.regular:
         return None  # neutral: no unique equilibrium
     if all(_consistent(c.displacement_m(theta), c.lash_m, s)
            for c, s in zip(system.clearances, state, strict=True)):
@@ -135,7 +174,11 @@ def _equilibrium_in(system: System, torque: FloatArray, state: State) -> FloatAr
 
 
 def _convex(system: System) -> bool:
-    """Whether the potential energy is convex (the premise of ``hint``)."""
+    """Whether the potential energy is convex (the premise of ``hint``; memoised)."""
+    return _model_memo(system)[0]
+
+
+def _convex_now(system: System) -> bool:
     k = np.asarray(system.stiffness_nm_per_rad, dtype=float)
     if not np.allclose(k, k.T, rtol=1e-12, atol=0.0):
         return False

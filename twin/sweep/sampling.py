@@ -36,6 +36,8 @@ Nothing here does I/O.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -133,6 +135,56 @@ KERNEL_METRICS = ("impacts", "peak_closing_speed", "first_separation", "peak_twi
                   "peak_pinion_acceleration", "contact_energy")
 
 
+@dataclass(frozen=True)
+class _PeakPlan:
+    """What :func:`kernel_metrics` derives from the model and the grid alone (memoised)."""
+
+    solver: ExactSolver | None  # None: the kernel path does not apply to this model
+    t: FloatArray  # the coarse grid guiding the event search
+    dt_out_s: float
+    out_c: FloatArray  # (k, 2 n_dof) output rows: twist channels, then the pinion acceleration
+    out_d: FloatArray
+    n_twist: int
+    pinion: bool
+    counts: NDArray[np.bool_]  # per clearance: its impacts are counted
+    clunk: int  # index of the clunk clearance
+
+
+_PLANS: dict[tuple[object, ...], _PeakPlan] = {}
+_PLANS_MAX = 16
+
+
+def _plan(system: System, duration_s: float, dt_s: float, coarse_dt_s: float,
+          ctx: MetricContext, twist_wanted: bool, pinion_wanted: bool) -> _PeakPlan:
+    key = (cache.system_key(system), duration_s, dt_s, coarse_dt_s, ctx.pinion_dof,
+           ctx.clunk_clearance, twist_wanted, pinion_wanted)
+    plan = _PLANS.get(key)
+    if plan is not None:
+        return plan
+    solver, _ = cache.cached_solver(system)
+    n = system.n_dof
+    # the requested peaks' output rows: twist channels, then the pinion acceleration (the time
+    # derivative of its speed)
+    twist = system.channels if twist_wanted else ()
+    pinion = ctx.pinion_dof in system.dof_names and pinion_wanted
+    out_c = np.zeros((len(twist) + pinion, 2 * n))
+    out_d = np.zeros_like(out_c)
+    for k, ch in enumerate(twist):
+        np.add.at(out_c[k], list(ch.dofs), ch.coefficients)
+    if pinion:
+        out_d[-1, n + system.dof(ctx.pinion_dof)] = 1.0
+    t = _coarse_grid(duration_s, dt_s, coarse_dt_s)
+    names = [c.name for c in system.clearances]
+    plan = _PeakPlan(
+        solver if coarse_applies(system, solver) else None, t, _uniform_step(t), out_c, out_d,
+        len(twist), pinion, np.array([c.counts_impacts for c in system.clearances], dtype=bool),
+        names.index(clunk_clearance(system, ctx.clunk_clearance)))
+    if len(_PLANS) >= _PLANS_MAX:
+        _PLANS.pop(next(iter(_PLANS)))
+    _PLANS[key] = plan
+    return plan
+
+
 def kernel_metrics(system: System, setup: ExperimentSetup, dt_s: float,
                    coarse_dt_s: float | None, ctx: MetricContext, metrics: tuple[str, ...]
                    ) -> dict[str, tuple[float, ...]] | None:
@@ -141,39 +193,24 @@ def kernel_metrics(system: System, setup: ExperimentSetup, dt_s: float,
     :func:`run_case`)."""
     if coarse_dt_s is None or coarse_dt_s <= dt_s or not set(metrics) <= set(KERNEL_METRICS):
         return None
-    solver, _ = cache.cached_solver(system)
-    if not coarse_applies(system, solver):
+    plan = _plan(system, setup.duration_s, dt_s, coarse_dt_s, ctx, "peak_twist" in metrics,
+                 "peak_pinion_acceleration" in metrics)
+    if plan.solver is None:
         return None
-    inp = setup.to_inputs()
-    assert inp.state0 is not None
-    n = system.n_dof
-    # the requested peaks' output rows: twist channels, then the pinion acceleration (the time
-    # derivative of its speed)
-    twist = system.channels if "peak_twist" in metrics else ()
-    pinion = ctx.pinion_dof in system.dof_names and "peak_pinion_acceleration" in metrics
-    out_c = np.zeros((len(twist) + pinion, 2 * n))
-    out_d = np.zeros_like(out_c)
-    for k, ch in enumerate(twist):
-        np.add.at(out_c[k], list(ch.dofs), ch.coefficients)
-    if pinion:
-        out_d[-1, n + system.dof(ctx.pinion_dof)] = 1.0
-    t = _coarse_grid(setup.duration_s, dt_s, coarse_dt_s)
-    got = peak_run(solver, inp.theta0_rad, inp.omega0_rad_per_s, inp.state0, inp.schedule_t_s,
-                   inp.schedule_torque_nm, t, _uniform_step(t), setup.duration_s, out_c, out_d)
+    got = peak_run(plan.solver, setup.theta0_rad, setup.omega0_rad_per_s, setup.state0,
+                   setup.schedule_t_s, setup.schedule_torque_nm, plan.t, plan.dt_out_s,
+                   setup.duration_s, plan.out_c, plan.out_d)
     if got is None:
         return None
-    counts = np.array([c.counts_impacts for c in system.clearances], dtype=bool)
-    hit = (got.event_new_side != 0) & counts[got.event_clearance]
+    hit = (got.event_new_side != 0) & plan.counts[got.event_clearance]
     speed = np.abs(got.event_rel_velocity_m_per_s[hit])
-    names = [c.name for c in system.clearances]
-    clunk = names.index(clunk_clearance(system, ctx.clunk_clearance))
-    sep = got.event_t_s[(got.event_new_side == 0) & (got.event_clearance == clunk)]
+    sep = got.event_t_s[(got.event_new_side == 0) & (got.event_clearance == plan.clunk)]
     values = {
         "impacts": (float(np.count_nonzero(speed >= ctx.threshold_m_per_s)),),
         "peak_closing_speed": (float(speed.max()) if speed.size else 0.0,),
         "first_separation": (1.0, float(sep[0])) if sep.size else (0.0, float("nan")),
-        "peak_twist": tuple(float(p) for p in got.peaks[:len(twist)]),
-        "peak_pinion_acceleration": (float(got.peaks[-1]) if pinion else float("nan"),),
+        "peak_twist": tuple(float(p) for p in got.peaks[:plan.n_twist]),
+        "peak_pinion_acceleration": (float(got.peaks[-1]) if plan.pinion else float("nan"),),
         "contact_energy": (0.0,),
     }
     return {m: values[m] for m in metrics}

@@ -12,6 +12,9 @@ each restart, amplified by the dynamics (tests/twin/_roundoff.py).
 
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -205,3 +208,42 @@ def test_auto_backend_compiles_friction_models_unless_they_have_too_many_regimes
     assert ExactSolver(many).backend == "numpy"
     with pytest.raises(SolverError, match=r"chain.*regimes.*numpy"):
         ExactSolver(many, backend="numba")
+
+
+def _assert_nonzeros_rebuild_the_maps(solver: ExactSolver) -> None:
+    """The kernel sums the polynomial maps over their listed nonzero columns only: the lists
+    must hold every nonzero entry, in increasing order, and nothing else."""
+    tables = solver._tables
+    assert tables is not None
+    for dense, nz, nnz in ((tables.q2_map, tables.q2_nz, tables.q2_nnz),
+                           (tables.eq_map, tables.eq_nz, tables.eq_nnz),
+                           (tables.eqp_map, tables.eqp_nz, tables.eqp_nnz)):
+        rows = dense.reshape(-1, dense.shape[-1])
+        cols, counts = nz.reshape(rows.shape), nnz.reshape(-1)
+        for row, c, k in zip(rows, cols, counts, strict=True):
+            np.testing.assert_array_equal(c[:k], np.flatnonzero(row))
+    # far fewer terms than the dense sums (which is the point of the lists)
+    assert tables.q2_nnz.sum() < 0.5 * tables.q2_map[..., 0].size * tables.q2_map.shape[-1]
+
+
+def test_the_polynomial_maps_nonzero_columns_are_complete(
+    solvers: tuple[ExactSolver, ExactSolver],
+    friction_runs: dict[str, tuple[ExactSolver, RawResult, RawResult]],
+) -> None:
+    _assert_nonzeros_rebuild_the_maps(solvers[0])  # tabulated up front
+    _assert_nonzeros_rebuild_the_maps(friction_runs["mass-release-2"][0])  # filled as entered
+
+
+def test_a_changed_peak_search_module_flushes_the_kernels_disk_cache() -> None:
+    """numba keys its cache on the caller's file only: the kernel keeps the digest of peaks.py
+    beside the cache and flushes it when they differ."""
+    pytest.importorskip("numba", exc_type=ImportError)
+    from twin.solvers.exact import kernel, peaks  # lazy: numba may be missing
+
+    cache = getattr(kernel.run_loop, "_cache", None)
+    if cache is None or not hasattr(cache, "cache_path"):
+        pytest.skip("numba's cache internals moved; the guard is a no-op")
+    kernel._refresh_stale_cache()
+    marker = Path(cache.cache_path) / "kernel.peaks-digest"
+    want = hashlib.blake2b(Path(peaks.__file__).read_bytes(), digest_size=16).hexdigest()
+    assert marker.read_text() == want

@@ -141,7 +141,8 @@ def run_loop(
 ) -> int:
     """Integrate one run, or resume one; returns OK, FULL, CHATTER, BAD_REGIME, STUCK or NEED.
 
-    theta_out, omega_out (n, n_out) receive the samples; ev_* the contact events, fr_t / fr_reg
+    theta_out, omega_out (n, n_out) receive the samples ((n, 0): none kept, t_out then only
+    guides the search); ev_* the contact events, fr_t / fr_reg
     the friction elements' timeline (time, regime entered); x_end the final [theta; omega].
     info (INFO_SIZE,) holds the loop state in and out: [number of events, next unfilled output
     sample, regime, t, safe steps taken, timeline entries, zero-length segments, pending
@@ -153,16 +154,18 @@ def run_loop(
     """
     (lam_r, lam_i, nh_r, psi2_r, psi2_i, xi_map_r, xi_map_i, q2_map, evh_r, evh_i, evhp_r,
      evhp_i, eq_map, eqp_map, kappa, ev_m2, ne_r, offset, valid, trans, ev_clear,
-     gmat) = tables  # the fields in ExactTables's order
+     gmat, q2_nz, q2_nnz, eq_nz, eq_nnz, eqp_nz, eqp_nnz) = tables  # ExactTables's order
     n = theta0.size
     n2, n3 = 2 * n, 3 * n
     hmax = lam_r.shape[1]
     emax = kappa.shape[1]
     n_out = t_out.size
+    store = theta_out.shape[1] >= n_out  # else t_out only guides the search (peaks mode)
     cap = ev_t.size
     u = np.empty(n3)
     xr = np.empty(hmax)
     xim = np.empty(hmax)
+    xabs = np.empty(hmax)
     gr = np.empty((n2, hmax))
     gi = np.empty((n2, hmax))
     q2 = np.empty((n2, 3))
@@ -293,6 +296,9 @@ def run_loop(
                 si += xi_map_i[reg, j, k] * u[k]
             xr[j] = sr
             xim[j] = si
+            xabs[j] = math.sqrt(sr * sr + si * si)
+        # The polynomial maps are mostly exact zeros: sums over their nonzero columns only
+        # (ExactTables.q2_nz; the same sums bit for bit).
         for row in range(n2):
             for j in range(nh):
                 a, b = psi2_r[reg, row, j], psi2_i[reg, row, j]
@@ -302,8 +308,10 @@ def run_loop(
                 git[j, row] = gi[row, j]
             for p in range(3):
                 s = 0.0
-                for k in range(n3):
-                    s += q2_map[reg, row * 3 + p, k] * u[k]
+                rp = row * 3 + p
+                for m in range(q2_nnz[reg, rp]):
+                    k = q2_nz[reg, rp, m]
+                    s += q2_map[reg, rp, k] * u[k]
                 q2[row, p] = s
                 q2t[p, row] = s
         for i in range(ne):
@@ -314,12 +322,15 @@ def run_loop(
                 a, b = evhp_r[reg, i, j], evhp_i[reg, i, j]
                 egpr[i, j] = a * xr[j] - b * xim[j]
                 egpi[i, j] = a * xim[j] + b * xr[j]
-                m2w[i, j] = ev_m2[reg, i, j] * math.sqrt(xr[j] * xr[j] + xim[j] * xim[j])
+                m2w[i, j] = ev_m2[reg, i, j] * xabs[j]
             for p in range(3):
                 s = 0.0
-                sp = 0.0
-                for k in range(n3):
+                for m in range(eq_nnz[reg, i, p]):
+                    k = eq_nz[reg, i, p, m]
                     s += eq_map[reg, i, p, k] * u[k]
+                sp = 0.0
+                for m in range(eqp_nnz[reg, i, p]):
+                    k = eqp_nz[reg, i, p, m]
                     sp += eqp_map[reg, i, p, k] * u[k]
                 eq[i, p] = s
                 eqp[i, p] = sp
@@ -428,7 +439,7 @@ def run_loop(
                     hpa[i] = hpb[i]
                     ma[i] = mb[i]
                 horizon = tau_a + _safe_step(ne, ha, hpa, ma)
-            if is_sample:
+            if is_sample and store:
                 # Rows innermost (contiguous, vectorisable).
                 tb2 = tau_b * tau_b
                 for row in range(n2):
@@ -441,6 +452,7 @@ def run_loop(
                 for row in range(n):
                     theta_out[row, k_out] = xo[row]
                     omega_out[row, k_out] = xo[n + row]
+            if is_sample:
                 prev_sample = k_out
                 k_out += 1
             for j in range(nh):
@@ -538,7 +550,7 @@ def run_peaks(
         peaks[k] = 0.0
     full = np.zeros(INFO_SIZE)
     status = run_loop(tables, ft, theta0, omega0, reg0, breaks, torques, t_out, dt_out,
-                      duration, max_events, np.empty((n, t_out.size)), np.empty((n, t_out.size)),
+                      duration, max_events, np.empty((n, 0)), np.empty((n, 0)),
                       ev_t, ev_fn, ev_reg, ev_vel, np.empty(1), np.empty(1, dtype=np.int64),
                       x_end, full, out_c, out_d, peaks)
     for k in range(5):

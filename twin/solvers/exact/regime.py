@@ -330,6 +330,16 @@ class ExactTables(NamedTuple):
     trans: NDArray[np.int64]  # (nr, emax) regime entered when a watched function crosses
     ev_clear: NDArray[np.int64]  # (nr, emax) its element (clearances, then frictions)
     gmat: FloatArray  # (n_clearance, n) gap rows
+    # The nonzero columns of the polynomial maps (most of their entries are exact zeros): row
+    # ``q2_map[r, i]`` has q2_nnz[r, i] of them, in increasing order, in q2_nz[r, i, :nnz]; the
+    # same for eq_map / eqp_map. A loop over them gives the dense sum bit for bit (the skipped
+    # terms are 0 * u and the sum never holds -0).
+    q2_nz: NDArray[np.int16]  # (nr, 6n, 3n)
+    q2_nnz: NDArray[np.int64]  # (nr, 6n)
+    eq_nz: NDArray[np.int16]  # (nr, emax, 3, 3n)
+    eq_nnz: NDArray[np.int64]  # (nr, emax, 3)
+    eqp_nz: NDArray[np.int16]
+    eqp_nnz: NDArray[np.int64]
 
 
 class FrictionTables(NamedTuple):
@@ -372,6 +382,12 @@ def allocate_tables(sts: list[State], n: int, hmax: int, emax: int,
         trans=np.zeros((nr, emax), dtype=np.int64),
         ev_clear=np.zeros((nr, emax), dtype=np.int64),
         gmat=np.zeros((n_clear, n)),
+        q2_nz=np.zeros((nr, 6 * n, 3 * n), dtype=np.int16),
+        q2_nnz=np.zeros((nr, 6 * n), dtype=np.int64),
+        eq_nz=np.zeros((nr, emax, 3, 3 * n), dtype=np.int16),
+        eq_nnz=np.zeros((nr, emax, 3), dtype=np.int64),
+        eqp_nz=np.zeros((nr, emax, 3, 3 * n), dtype=np.int16),
+        eqp_nnz=np.zeros((nr, emax, 3), dtype=np.int64),
     )
     fswap = np.zeros((nr, nf, 3), dtype=np.int64)
     fside = np.zeros((nr, nf), dtype=np.int64)
@@ -394,6 +410,18 @@ def no_friction_tables(nr: int, n: int) -> FrictionTables:
                           np.zeros(0))
 
 
+def _nonzeros(dense: FloatArray, nz: NDArray[np.int16], nnz: NDArray[np.int64]) -> None:
+    """Per row of ``dense`` (..., m): the columns of its nonzero entries into nz (..., m), in
+    increasing order, and their count into nnz (...)."""
+    rows = dense.reshape(-1, dense.shape[-1])
+    nz_rows, nnz_rows = nz.reshape(rows.shape), nnz.reshape(-1)
+    nz_rows[:] = 0
+    for i, row in enumerate(rows):
+        cols = np.flatnonzero(row)
+        nz_rows[i, :cols.size] = cols
+        nnz_rows[i] = cols.size
+
+
 def fill_regime(tables: ExactTables, ftables: FrictionTables, r: int, reg: Regime | None,
                 sts: list[State], index: dict[State, int]) -> None:
     """Write regime ``reg`` of ``sts[r]`` into slot r of the tables (None: mark it FAILED)."""
@@ -412,6 +440,9 @@ def fill_regime(tables: ExactTables, ftables: FrictionTables, r: int, reg: Regim
     tables.evhp_i[r, :e, :h] = reg.ev_psi2[e:].imag
     eqm = reg.eq2_map.reshape(2 * e, 3, 3 * n)
     tables.eq_map[r, :e], tables.eqp_map[r, :e] = eqm[:e], eqm[e:]
+    _nonzeros(tables.q2_map[r], tables.q2_nz[r], tables.q2_nnz[r])
+    _nonzeros(tables.eq_map[r], tables.eq_nz[r], tables.eq_nnz[r])
+    _nonzeros(tables.eqp_map[r], tables.eqp_nz[r], tables.eqp_nnz[r])
     tables.kappa[r, :e] = reg.ev_kappa
     tables.ev_m2[r, :e, :h] = reg.ev_m2
     tables.offset[r] = reg.offset_torque

@@ -98,7 +98,6 @@ def peak_run(solver: ExactSolver, theta0: FloatArray, omega0: FloatArray, state0
     m = int(info[0])
     fn, reg = ev_fn[:m], ev_reg[:m]
     clear = tables.ev_clear[reg, fn]
-    sides = np.array(solver._states, dtype=np.int64).reshape(len(solver._states), -1)
-    new_side = sides[tables.trans[reg, fn], clear]
+    new_side = solver._sides[tables.trans[reg, fn], clear]
     return PeakRun(ev_t[:m].copy(), clear, new_side, ev_vel[:m].copy(), peaks)
 

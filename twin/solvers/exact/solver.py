@@ -73,10 +73,12 @@ _LAZY_MAX_BYTES = 64 * 2**20
 
 
 def _table_bytes(n_states: int, n: int, emax: int) -> int:
-    """About the memory of allocate_tables's float arrays for n_states regimes (hmax = 2n)."""
+    """About the memory of allocate_tables's arrays for n_states regimes (hmax = 2n), in bytes:
+    the float tables, then the int16 nonzero columns and int64 counts of the polynomial maps."""
     h = 2 * n
     per = 2 * h + 4 * n * h + 6 * n * h + 18 * n * n + 4 * emax * h + 18 * emax * n + 4 * emax + n
-    return 8 * per * n_states
+    sparse = 2 * (18 * n * n + 18 * emax * n) + 8 * (6 * n + 6 * emax)
+    return (8 * per + sparse) * n_states
 
 
 @dataclass(frozen=True)
@@ -158,6 +160,9 @@ class ExactSolver:
         self._tables: ExactTables | None = None  # only with the compiled kernel
         self._ftables: FrictionTables | None = None
         self._index = {st: r for r, st in enumerate(self._states)}
+        # each regime's contact (and friction) sides, one row per regime of the tables
+        self._sides = np.array(self._states, dtype=np.int64).reshape(len(self._states),
+                                                                      len(sides))
         self.last_safe_steps = 0  # diagnostics of the compiled path: safe steps of the last run
         self._event_capacity = 1024  # first guess of the compiled path; grows (rerun) if short
         if backend != "numpy" and self._states:
