@@ -29,12 +29,19 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from twin.experiments.registry import build_experiment  # noqa: E402
+from twin.experiments.registry import (  # noqa: E402
+    ExperimentSetup,
+    build_experiment,
+    build_experiment_hinted,
+)
 from twin.powertrain.models import get_model  # noqa: E402
 from twin.solvers import cache  # noqa: E402
 from twin.solvers.integrate import output_grid, solve  # noqa: E402
+from twin.sweep.apply import split  # noqa: E402
 from twin.sweep.driver import run_sweep  # noqa: E402
+from twin.sweep.metrics import MetricContext  # noqa: E402
 from twin.sweep.runner import ChunkTask, SweepConfig, run_chunk  # noqa: E402
+from twin.sweep.sampling import KERNEL_METRICS, kernel_metrics  # noqa: E402
 from twin.sweep.spec import Case, build_cases, parse_range  # noqa: E402
 from twin.sweep.table import read_table  # noqa: E402
 
@@ -42,7 +49,10 @@ DURATION_S = 3.0
 DT_S = 5e-4
 
 
-def _repeated_solve(repeat: int) -> None:
+Row = tuple[str, str, str]  # figure, value, target
+
+
+def _repeated_solve(repeat: int) -> list[Row]:
     system = get_model("rig")
     setup = build_experiment("mass-release-2", system, duration_s=DURATION_S)
     first = solve(system, setup, dt_s=DT_S)  # pays the kernel load and factorisation
@@ -62,6 +72,9 @@ def _repeated_solve(repeat: int) -> None:
           f"of {repeat}: {c * 1e3:.2f} ms per call vs {r * 1e3:.2f} ms raw integration = "
           f"{c / r:.2f}x (target <= 1.5x); one-off: kernel load {first.kernel_load_s:.2f} s, "
           f"factorisation {first.factorisation_s * 1e3:.1f} ms")
+    return [("repeated solve() / raw integration", f"{c / r:.2f}x", "<= 1.5x"),
+            ("one-off kernel load, factorisation",
+             f"{first.kernel_load_s:.2f} s, {first.factorisation_s * 1e3:.0f} ms", "")]
 
 
 def _children_cpu_s() -> float:
@@ -69,7 +82,32 @@ def _children_cpu_s() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def _per_case(cases: list[Case]) -> None:
+def _parts(cases: list[Case]) -> dict[str, float]:
+    """CPU per case (s) of the two parts of a kernel-mode case, best of 3: building it (the
+    experiment and its static equilibrium) and the metrics' one compiled call."""
+    system = get_model("rig")
+    setups: list[ExperimentSetup] = []
+    hint: tuple[int, ...] | None = None
+    best = {"case build (experiment, equilibrium)": float("inf"),
+            "kernel call and its metrics": float("inf")}
+    for _ in range(3):
+        t0 = time.process_time()
+        setups = []
+        for c in cases:
+            over = split(c.as_dict())[2]
+            setups.append(build_experiment_hinted("mass-release-2", system, hint, **over))
+            hint = setups[-1].state0
+        t1 = time.process_time()
+        for st in setups:
+            kernel_metrics(system, st, DT_S, 0.01, MetricContext(system, st.to_inputs()),
+                           KERNEL_METRICS)
+        t2 = time.process_time()
+        best = {k: min(v, dt / len(cases)) for (k, v), dt in
+                zip(best.items(), (t1 - t0, t2 - t1), strict=True)}
+    return best
+
+
+def _per_case(cases: list[Case]) -> list[Row]:
     """CPU per case in this process: one run on the 0.5 ms grid vs the coarse event grid with
     20 us peak windows (twin.sweep.sampling), all metrics and the event metrics alone."""
     events = ("impacts", "peak_closing_speed", "first_separation")
@@ -90,6 +128,13 @@ def _per_case(cases: list[Case]) -> None:
             best[name] = min(best[name], (time.process_time() - t0) / len(cases))
     print(f"CPU per case, one process, {len(cases)} cases, best of 3: " + "; ".join(
         f"{name} {v * 1e3:.2f} ms" for name, v in best.items()))
+    parts = _parts(cases)
+    print("of a kernel-mode case: " + "; ".join(f"{name} {v * 1e3:.2f} ms"
+                                              for name, v in parts.items()))
+    rows = [(f"CPU per case, {name}", f"{v * 1e3:.2f} ms",
+             "<= 1.6 ms" if name.startswith("kernel peaks") else "")
+            for name, v in best.items()]
+    return rows + [(f"  of which {name}", f"{v * 1e3:.2f} ms", "") for name, v in parts.items()]
 
 
 def main() -> int:
@@ -100,11 +145,12 @@ def main() -> int:
     ap.add_argument("--no-dask", action="store_true", help="skip the LocalCluster run")
     args = ap.parse_args()
 
-    _repeated_solve(args.repeat)
+    load0 = os.getloadavg()
+    rows = _repeated_solve(args.repeat)
     ranges = [parse_range("mass_kg=15:25", bounds=True),
               parse_range("mean_load_torque_nm=27.37:33.45", bounds=True)]
     cases = build_cases(ranges, "lhs", args.cases, seed=1)
-    _per_case(cases[:200])
+    rows += _per_case(cases[:200])
     config = SweepConfig("mass-release-2", dt_s=DT_S)
     with tempfile.TemporaryDirectory() as tmp:
         local = Path(tmp) / "local.parquet"
@@ -115,13 +161,17 @@ def main() -> int:
               f"{s.wall_s:.2f} s ({s.ran / s.wall_s:.0f} cases/s, incl. process start-up; "
               f"target for 10,000 on 2 cores <= 10 s), {s.failed} failed; worker CPU "
               f"{cpu:.1f} s = {cpu / max(s.ran, 1) * 1e3:.2f} ms per case incl. start-up")
+        rows += [(f"{s.ran} cases, {args.workers} local processes, wall", f"{s.wall_s:.2f} s",
+                  "<= 10 s" if s.ran == 10_000 else ""),
+                 ("  worker CPU per case incl. start-up", f"{cpu / max(s.ran, 1) * 1e3:.2f} ms",
+                  "<= 1.6 ms")]
         if args.no_dask:
-            return 0
+            return _summary(rows, load0)
         try:  # lazy: optional extra
             import distributed
         except ImportError:
             print("dask: distributed not installed, skipped")
-            return 0
+            return _summary(rows, load0)
         t0 = time.perf_counter()
         with distributed.LocalCluster(n_workers=args.workers, threads_per_worker=1,
                                       processes=True, dashboard_address=None) as cluster:
@@ -134,6 +184,21 @@ def main() -> int:
               f"in {d.wall_s:.2f} s ({d.ran / d.wall_s:.0f} cases/s; cluster start-up "
               f"{up:.1f} s not included): {d.wall_s / s.wall_s:.2f}x the local processes' "
               f"time; tables identical: {same}")
+        rows.append((f"{d.ran} cases, Dask LocalCluster of {args.workers}, wall",
+                     f"{d.wall_s:.2f} s ({d.wall_s / s.wall_s:.2f}x local)",
+                     f"tables identical: {same}"))
+    return _summary(rows, load0)
+
+
+def _summary(rows: list[Row], load0: tuple[float, float, float]) -> int:
+    """The figures side by side, with the load average before and after (2 shared cores)."""
+    w = max(len(r[0]) for r in rows)
+    v = max(len(r[1]) for r in rows)
+    print(f"\n{'figure':<{w}}  {'value':<{v}}  target")
+    for name, value, target in rows:
+        print(f"{name:<{w}}  {value:<{v}}  {target}")
+    print("load average (1, 5, 15 min) at the start {:.2f} {:.2f} {:.2f}, at the end "
+          "{:.2f} {:.2f} {:.2f}".format(*load0, *os.getloadavg()))
     return 0
 
 

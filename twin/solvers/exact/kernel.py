@@ -70,12 +70,18 @@ def _eval_events(
 @numba.njit(cache=True)
 def _exp_at(nh: int, lr: np.ndarray, li: np.ndarray, tau: float, er: np.ndarray,
             ei: np.ndarray, mag: np.ndarray) -> None:
-    """exp(lambda tau) into er + i ei, its modulus into mag."""
+    """exp(lambda tau) into er + i ei, its modulus into mag (tau finite)."""
     for j in range(nh):
-        a = math.exp(lr[j] * tau)
+        # exp(+-0) = cos(+-0) = 1 and sin(+-0) = +-0 exactly: real and undamped modes skip
+        # those calls with the same bits
+        a = math.exp(lr[j] * tau) if lr[j] != 0.0 else 1.0
         mag[j] = a
-        er[j] = a * math.cos(li[j] * tau)
-        ei[j] = a * math.sin(li[j] * tau)
+        if li[j] != 0.0:
+            er[j] = a * math.cos(li[j] * tau)
+            ei[j] = a * math.sin(li[j] * tau)
+        else:
+            er[j] = a
+            ei[j] = a * (li[j] * tau)
 
 
 @numba.njit(cache=True)
@@ -304,8 +310,9 @@ def run_loop(
                 a, b = psi2_r[reg, row, j], psi2_i[reg, row, j]
                 gr[row, j] = a * xr[j] - b * xim[j]
                 gi[row, j] = a * xim[j] + b * xr[j]
-                grt[j, row] = gr[row, j]
-                git[j, row] = gi[row, j]
+                if store:
+                    grt[j, row] = gr[row, j]
+                    git[j, row] = gi[row, j]
             for p in range(3):
                 s = 0.0
                 rp = row * 3 + p
