@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -133,15 +134,18 @@ class _StateMatrices:
 # case on few models, and these are most of a hinted build's cost.
 _MATRICES: dict[bytes, tuple[bool, dict[State, _StateMatrices]]] = {}
 _MATRICES_MAX = 64
+_MATRICES_LOCK = threading.Lock()  # experiments may be built on several threads (live twin)
 
 
 def _model_memo(system: System) -> tuple[bool, dict[State, _StateMatrices]]:
     key = cache.system_key(system)
     memo = _MATRICES.get(key)
     if memo is None:
-        if len(_MATRICES) >= _MATRICES_MAX:
-            _MATRICES.pop(next(iter(_MATRICES)))
-        memo = _MATRICES[key] = (_convex_now(system), {})
+        memo = (_convex_now(system), {})
+        with _MATRICES_LOCK:
+            if len(_MATRICES) >= _MATRICES_MAX:
+                _MATRICES.pop(next(iter(_MATRICES)))
+            memo = _MATRICES.setdefault(key, memo)
     return memo
 
 
@@ -150,9 +154,9 @@ def _state_matrices(system: System, state: State) -> _StateMatrices:
     found = per_state.get(state)
     if found is None:
         k = system.contact_stiffness(state)
-        found = per_state[state] = _StateMatrices(
+        found = per_state.setdefault(state, _StateMatrices(
             k, system.contact_offset_torque(state),
-            bool(np.linalg.matrix_rank(k) >= system.n_dof))
+            bool(np.linalg.matrix_rank(k) >= system.n_dof)))
     return found
 
 

@@ -117,6 +117,22 @@ def test_a_hinted_equilibrium_is_the_full_searchs_for_every_hint() -> None:
             np.testing.assert_allclose(th, theta, rtol=1e-12, atol=1e-15)
 
 
+def test_the_memoised_equilibrium_follows_a_changed_model() -> None:
+    """The contact-state matrices are memoised per model: a stiffer model (K and the contact
+    springs x2) after the base one must get its own: its equilibrium is the one solved here from
+    scratch in the same contact state, not the base's."""
+    base = get_model("rig")
+    stiff = apply_scales(base, {"stiffness_scale": 2.0, "contact_stiffness_scale": 2.0})
+    torque = _torques(base)[0]
+    theta_b, state = static_equilibrium(base, torque)
+    theta_s, state_s = static_equilibrium(stiff, torque, hint=state)
+    assert state_s == state
+    rhs = torque + stiff.contact_offset_torque(state)
+    want = np.linalg.solve(stiff.contact_stiffness(state), rhs)
+    np.testing.assert_allclose(theta_s, want, rtol=1e-10, atol=1e-15)
+    assert not np.allclose(theta_s, theta_b, rtol=1e-3)
+
+
 def test_a_hinted_build_is_the_plain_build() -> None:
     system = get_model("rig")
     plain = build_experiment("mass-release-2", system, mass_left_kg=12.0)
