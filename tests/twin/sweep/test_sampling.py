@@ -27,6 +27,7 @@ EVENTS = ("impacts", "peak_closing_speed", "first_separation")
 PEAKS = ("peak_twist", "peak_pinion_acceleration")
 # (mass per side kg, lash scale, mean load N m): no clunk, the threshold region, a hard clunk
 CASES = ((8.0, 1.0, 30.4), (15.0, 1.0, 30.4), (27.0, 1.4, 37.0))
+CHANGES_RUN_S = 0.8  # the many-contact-changes case below: its whole clunk
 
 
 def _metrics(r: SimulationResult, ctx: MetricContext) -> dict[str, np.ndarray]:
@@ -213,15 +214,17 @@ def test_a_sweep_row_from_the_kernel_mode_has_the_windowed_rows_columns() -> Non
                 assert got[name] <= want[name] * 1.05
 
 
-def test_the_kernel_modes_peaks_hold_over_a_long_run_against_the_numpy_loop() -> None:
-    """A 3 s case of the bench's sweep (its case 154) for which the former replay of the segments
-    after the run read a pinion acceleration three times the true peak at t = 0.75 s: the peaks,
-    now found from the run's own segment coefficients, against the independent numpy loop
-    sampled densely inside every segment between its events (200 samples each)."""
+def test_the_kernel_modes_peaks_hold_over_many_contact_changes_against_the_numpy_loop(
+) -> None:
+    """A case of the bench's sweep (its case 154, cut to 0.8 s: all its ~250 contact changes)
+    for which the former replay of the segments after the run read a pinion acceleration three
+    times the true peak at t = 0.75 s: the peaks, now found from the run's own segment
+    coefficients, against the independent numpy loop sampled densely inside every segment
+    between its events (200 samples each)."""
     system = get_model("rig")
     m, load = 16.276639626149912, 29.089904769310312
     setup = build_experiment("mass-release-2", system, mass_left_kg=m, mass_right_kg=m,
-                             mean_load_torque_nm=load, duration_s=3.0)
+                             mean_load_torque_nm=load, duration_s=CHANGES_RUN_S)
     inp = setup.to_inputs()
     ctx = MetricContext(system, inp)
     got = kernel_metrics(system, setup, 5e-4, COARSE_DT_S, ctx, PEAKS)
@@ -229,10 +232,11 @@ def test_the_kernel_modes_peaks_hold_over_a_long_run_against_the_numpy_loop() ->
     ref = ExactSolver(system, backend="numpy")
     args = (inp.theta0_rad, inp.omega0_rad_per_s, inp.state0, inp.schedule_t_s,
             inp.schedule_torque_nm)
-    edges = [0.0, *(e.t_s for e in ref.run(*args, np.array([0.0, 3.0]), 3.0).events), 3.0]
+    events = ref.run(*args, np.array([0.0, CHANGES_RUN_S]), CHANGES_RUN_S).events
+    edges = [0.0, *(e.t_s for e in events), CHANGES_RUN_S]
     segments = [np.linspace(a, b, 200) for a, b in itertools.pairwise(edges)]
     t = np.unique(np.concatenate(segments))
-    dense = result_from_raw(system, "exact", t, ref.run(*args, t, 3.0))
+    dense = result_from_raw(system, "exact", t, ref.run(*args, t, CHANGES_RUN_S))
     acc = pinion_acceleration(dense, ctx)
     assert acc is not None
     outputs = [dense.channels[ch.name] for ch in system.channels] + [acc]
