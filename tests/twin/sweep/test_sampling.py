@@ -13,7 +13,8 @@ from twin.model.system import System
 from twin.powertrain.models import get_model
 from twin.solvers import cache
 from twin.solvers.exact.samples import sample_run
-from twin.solvers.integrate import SimulationResult, solve
+from twin.solvers.exact.solver import ExactSolver
+from twin.solvers.integrate import SimulationResult, result_from_raw, solve
 from twin.sweep.apply import apply_scales
 from twin.sweep.metrics import METRICS, MetricContext, pinion_acceleration
 from twin.sweep.runner import ChunkTask, SweepConfig, columns, run_chunk
@@ -26,6 +27,7 @@ EVENTS = ("impacts", "peak_closing_speed", "first_separation")
 PEAKS = ("peak_twist", "peak_pinion_acceleration")
 # (mass per side kg, lash scale, mean load N m): no clunk, the threshold region, a hard clunk
 CASES = ((8.0, 1.0, 30.4), (15.0, 1.0, 30.4), (27.0, 1.4, 37.0))
+CHANGES_RUN_S = 0.8  # the many-contact-changes case below: its whole clunk
 
 
 def _metrics(r: SimulationResult, ctx: MetricContext) -> dict[str, np.ndarray]:
@@ -116,6 +118,22 @@ def test_a_hinted_equilibrium_is_the_full_searchs_for_every_hint() -> None:
             np.testing.assert_allclose(th, theta, rtol=1e-12, atol=1e-15)
 
 
+def test_the_memoised_equilibrium_follows_a_changed_model() -> None:
+    """The contact-state matrices are memoised per model: a stiffer model (K and the contact
+    springs x2) after the base one must get its own: its equilibrium is the one solved here from
+    scratch in the same contact state, not the base's."""
+    base = get_model("rig")
+    stiff = apply_scales(base, {"stiffness_scale": 2.0, "contact_stiffness_scale": 2.0})
+    torque = _torques(base)[0]
+    theta_b, state = static_equilibrium(base, torque)
+    theta_s, state_s = static_equilibrium(stiff, torque, hint=state)
+    assert state_s == state
+    rhs = torque + stiff.contact_offset_torque(state)
+    want = np.linalg.solve(stiff.contact_stiffness(state), rhs)
+    np.testing.assert_allclose(theta_s, want, rtol=1e-10, atol=1e-15)
+    assert not np.allclose(theta_s, theta_b, rtol=1e-3)
+
+
 def test_a_hinted_build_is_the_plain_build() -> None:
     system = get_model("rig")
     plain = build_experiment("mass-release-2", system, mass_left_kg=12.0)
@@ -194,3 +212,39 @@ def test_a_sweep_row_from_the_kernel_mode_has_the_windowed_rows_columns() -> Non
             if name.startswith("peak_") and name != "peak_closing_speed_m_per_s":
                 assert got[name] >= want[name] * (1 - 1e-4)
                 assert got[name] <= want[name] * 1.05
+
+
+def test_the_kernel_modes_peaks_hold_over_many_contact_changes_against_the_numpy_loop(
+) -> None:
+    """A case of the bench's sweep (its case 154, cut to 0.8 s: all its ~250 contact changes)
+    for which the former replay of the segments after the run read a pinion acceleration three
+    times the true peak at t = 0.75 s: the peaks, now found from the run's own segment
+    coefficients, against the independent numpy loop sampled densely inside every segment
+    between its events (200 samples each)."""
+    system = get_model("rig")
+    m, load = 16.276639626149912, 29.089904769310312
+    setup = build_experiment("mass-release-2", system, mass_left_kg=m, mass_right_kg=m,
+                             mean_load_torque_nm=load, duration_s=CHANGES_RUN_S)
+    inp = setup.to_inputs()
+    ctx = MetricContext(system, inp)
+    got = kernel_metrics(system, setup, 5e-4, COARSE_DT_S, ctx, PEAKS)
+    assert got is not None
+    ref = ExactSolver(system, backend="numpy")
+    args = (inp.theta0_rad, inp.omega0_rad_per_s, inp.state0, inp.schedule_t_s,
+            inp.schedule_torque_nm)
+    events = ref.run(*args, np.array([0.0, CHANGES_RUN_S]), CHANGES_RUN_S).events
+    edges = [0.0, *(e.t_s for e in events), CHANGES_RUN_S]
+    segments = [np.linspace(a, b, 200) for a, b in itertools.pairwise(edges)]
+    t = np.unique(np.concatenate(segments))
+    dense = result_from_raw(system, "exact", t, ref.run(*args, t, CHANGES_RUN_S))
+    acc = pinion_acceleration(dense, ctx)
+    assert acc is not None
+    outputs = [dense.channels[ch.name] for ch in system.channels] + [acc]
+    peaks = [*got["peak_twist"], *got["peak_pinion_acceleration"]]
+    for y, peak in zip(outputs, peaks, strict=True):
+        # the curvature gap of each segment's uniform samples (as _curvature_gap), the largest
+        gap = max(_curvature_gap(y[(t >= a) & (t <= b)]) for a, b in itertools.pairwise(edges)
+                  if np.count_nonzero((t >= a) & (t <= b)) > 2)
+        want = float(np.abs(y).max())
+        assert peak >= want * (1 - 1e-6)
+        assert peak <= want * (1 + 1e-6) + gap
