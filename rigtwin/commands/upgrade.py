@@ -6,27 +6,22 @@ from __future__ import annotations
 import argparse
 import contextlib
 from collections.abc import Sequence
-from pathlib import Path
 
-from daq.outputs import add_force_argument
 from rigtwin.commands._common import add_layout_argument, run_reporting_errors
-from rigtwin.commands._progress import add_quiet_argument, progress_bar
+from rigtwin.commands._progress import progress_bar
+from rigtwin.commands._rewrite import rewrite_parser, run_rewrite
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="rigtwin upgrade",
-        description="Convert a recording of format 1 (JSON messages) to format 2 (protobuf, "
-                    "what 'rigtwin record' writes now), or a format 2 recording to the other "
-                    "layout: the same frames, samples, events, attachments and metadata, "
-                    "streamed in one pass.",
-    )
-    p.add_argument("input", type=Path, metavar="OLD.mcap", help="format 1 or 2 recording")
-    p.add_argument("output", type=Path, metavar="NEW.mcap",
-                   help="format 2 copy (must not exist, and is never OLD itself)")
+    p = rewrite_parser(
+        "upgrade",
+        "Convert a recording of format 1 (JSON messages) to format 2 (protobuf, what 'rigtwin "
+        "record' writes now), or a format 2 recording to the other layout: the same frames, "
+        "samples, events, attachments and metadata, streamed in one pass.",
+        input_metavar="OLD.mcap", input_help="format 1 or 2 recording",
+        output_metavar="NEW.mcap",
+        output_help="format 2 copy (must not exist, and is never OLD itself)")
     add_layout_argument(p, default=None)
-    add_force_argument(p, "NEW")
-    add_quiet_argument(p)
     return p
 
 
@@ -47,6 +42,8 @@ def _run(args: argparse.Namespace) -> int:
         version, layout = src.format_version, src.layout
     want = args.layout or ("batched" if version == 2 and layout == "per-sample"
                            else "per-sample")
+    if version != 2 and want == "per-sample":
+        return run_rewrite("upgrade", args, upgrade, total=total, unit="msg")
     check_output(args.output, force=args.force, inputs=(args.input,),
                  what="upgraded recording")
     with progress_bar("upgrade", total=total, unit="msg", unit_scale=True,
@@ -54,9 +51,6 @@ def _run(args: argparse.Namespace) -> int:
         if version == 2:
             print(relayout(args.input, args.output, want, force=args.force,
                            progress=update).format())
-            return 0
-        if want == "per-sample":
-            print(upgrade(args.input, args.output, force=args.force, progress=update).format())
             return 0
         # format 1 to batched: through a per-sample copy beside the output
         tmp = args.output.with_name(args.output.name + ".per-sample.part")
