@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import eigh
-from scipy.optimize import least_squares
 
 from twin.errors import ExperimentError
 from twin.model.system import System
@@ -139,6 +138,9 @@ def fit_free_state(system: System, solver: ExactSolver, torque_nm: FloatArray,
     # crossings make the cost non-convex: from the linear answer the window is grown in steps
     # (each fit starting from the last), which follows the minimum the short, nearly linear
     # start picks out; the plain fit from the guess over the whole window is the other start
+    # lazy: scipy.optimize costs ~0.4 s to import, and only a rocking test fits a free state
+    from scipy.optimize import least_squares
+
     def fit(u0: FloatArray, t_max: float) -> Any:
         return least_squares(lambda u: residual(u * x_scale, t_max), u0, method="trf",
                              diff_step=1e-4, max_nfev=60)

@@ -62,7 +62,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.signal
 from numpy.typing import NDArray
 
 from twin.analysis.comparison import (
@@ -75,6 +74,7 @@ from twin.analysis.comparison import (
     LashComparison,
     LashPassages,
 )
+from twin.analysis.filters import medfilt
 from twin.analysis.signals import _filled, _fs, bandpass, extrema, lowpass
 
 FloatArray = NDArray[np.float64]
@@ -261,7 +261,7 @@ def flat_stretches(t_s: FloatArray, signals: Sequence[FloatArray], rest: Sequenc
     width = max(1, round(median_s * fs)) | 1
     near = np.ones(t_s.size, dtype=bool)
     for x, r in zip(signals, rest, strict=True):
-        xf = scipy.signal.medfilt(_filled(x), width)
+        xf = medfilt(_filled(x), width)
         near &= np.abs(xf) < zero_fraction * abs(r)
     runs = _runs(near)
     # hysteresis: two stretches are separate passages only if the twist between them leaves
@@ -269,7 +269,7 @@ def flat_stretches(t_s: FloatArray, signals: Sequence[FloatArray], rest: Sequenc
     # or noise at the band's edge and they are one
     out_far = np.zeros(t_s.size, dtype=bool)
     for x, r in zip(signals, rest, strict=True):
-        xf = scipy.signal.medfilt(_filled(x), width)
+        xf = medfilt(_filled(x), width)
         out_far |= np.abs(xf) > HYSTERESIS * zero_fraction * abs(r)
     merged: list[tuple[int, int]] = []
     for a, b in runs:

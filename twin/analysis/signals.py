@@ -8,8 +8,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.signal
 from numpy.typing import NDArray
+
+from twin.analysis.filters import butter_sos, sosfiltfilt
 
 FloatArray = NDArray[np.float64]
 
@@ -35,16 +36,14 @@ def _filled(x: FloatArray) -> FloatArray:
 def lowpass(t_s: FloatArray, x: FloatArray, cutoff_hz: float, order: int = 4) -> FloatArray:
     """Zero-phase Butterworth low-pass (second-order sections), shape (n,) -> (n,)."""
     fs = _fs(t_s)
-    sos = scipy.signal.butter(order, cutoff_hz, "lowpass", fs=fs, output="sos")
-    return np.asarray(scipy.signal.sosfiltfilt(sos, _filled(x)), dtype=np.float64)
+    return sosfiltfilt(butter_sos(order, cutoff_hz, "lowpass", fs), _filled(x))
 
 
 def bandpass(t_s: FloatArray, x: FloatArray, lo_hz: float, hi_hz: float,
              order: int = 3) -> FloatArray:
     """Zero-phase Butterworth band-pass, shape (n,) -> (n,)."""
     fs = _fs(t_s)
-    sos = scipy.signal.butter(order, [lo_hz, hi_hz], "bandpass", fs=fs, output="sos")
-    return np.asarray(scipy.signal.sosfiltfilt(sos, _filled(x)), dtype=np.float64)
+    return sosfiltfilt(butter_sos(order, (lo_hz, hi_hz), "bandpass", fs), _filled(x))
 
 
 def extrema(t_s: FloatArray, x: FloatArray, t_min: float = -math.inf,

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-from scipy.optimize import linear_sum_assignment
+from numpy.typing import NDArray
 
 from twin.errors import ModelError
 from twin.model.system import FloatArray, System
@@ -152,12 +152,29 @@ def _damping_of_modes(
             num = abs(p @ inertia @ u) ** 2
             den = float(p @ inertia @ p) * float(np.real(np.conj(u) @ inertia @ u))
             mac[r, c] = num / den if den > 0 else 0.0
-    rows, cols = linear_sum_assignment(-mac)
+    rows, cols = _best_assignment(mac)
     for r, c in zip(rows, cols, strict=True):
         lk = lam[osc[c]]
         wn = abs(lk)
         out[elastic[r]] = (float(-lk.real / wn), float(lk.imag))
     return out
+
+
+def _best_assignment(score: FloatArray) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Rows and columns of the one-to-one pairing with the largest total score (each row one
+    column). When every row's best column is strictly its best and no two rows share it, that
+    is the unique optimum (any other pairing drops some row below its maximum), so the common
+    case needs no solver; otherwise scipy's assignment solver decides."""
+    if score.shape[0] <= score.shape[1] and score.shape[1] >= 2:
+        top2 = np.sort(score, axis=1)[:, -2:]
+        best = np.argmax(score, axis=1)
+        if np.all(top2[:, 1] > top2[:, 0]) and np.unique(best).size == best.size:
+            return np.arange(score.shape[0], dtype=np.intp), best.astype(np.intp)
+    # lazy: scipy.optimize costs ~0.4 s to import; a replay's modes are paired above
+    from scipy.optimize import linear_sum_assignment
+
+    rows, cols = linear_sum_assignment(-score)
+    return np.asarray(rows, dtype=np.intp), np.asarray(cols, dtype=np.intp)
 
 
 def _roman(k: int) -> str:

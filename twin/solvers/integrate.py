@@ -27,7 +27,6 @@ from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.integrate import solve_ivp
 
 from twin.errors import SolverError
 from twin.model.system import Impact, System
@@ -392,6 +391,9 @@ def _scipy_hook(method: str) -> SolverHook:
 
 
 def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -> RawResult:
+    # lazy: scipy.integrate costs ~0.7 s to import; the exact solver (the default) needs none
+    from scipy.integrate import solve_ivp
+
     n = system.n_dof
     minv = np.linalg.inv(np.asarray(system.inertia_kgm2, dtype=float))
     damp = np.asarray(system.damping_nms_per_rad, dtype=float)
