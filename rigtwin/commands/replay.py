@@ -224,7 +224,7 @@ def _pct(x: Any) -> str:
 
 
 def request_from_args(args: argparse.Namespace, rec: Path,
-                      test: TestWindow | None = None) -> ReplayRequest:
+                      test: TestWindow | None = None, series: int = 1) -> ReplayRequest:
     """The typed replay of one recording (or one of its tests) that the options ask for."""
     from twin.views.replay_files import ReplayRequest
 
@@ -234,7 +234,7 @@ def request_from_args(args: argparse.Namespace, rec: Path,
         save_calibration=args.save_calibration, model=args.model, params=args.params,
         solver=args.solver, allow_gaps=args.allow_gaps, force=args.force, dbc=args.dbc,
         out_dir=args.out_dir, rig=args.rig, facts=facts_from_args(args), sheet=args.sheet,
-        test=test,
+        test=test, series=series,
     )
 
 
@@ -285,10 +285,11 @@ def _series_row(summary: dict[str, Any]) -> str:
 
 
 def _replay_one(args: argparse.Namespace, rec: Path, test: TestWindow | None,
-                series: bool) -> dict[str, Path]:
-    """Replay one recording of the command line (or one of its tests) and print what it
-    wrote."""
-    written = replay_and_print(request_from_args(args, rec, test), json_out=args.json,
+                n_jobs: int) -> dict[str, Path]:
+    """Replay one recording of the command line (or one of its tests; ``n_jobs`` in all)
+    and print what it wrote."""
+    series = n_jobs > 1
+    written = replay_and_print(request_from_args(args, rec, test, n_jobs), json_out=args.json,
                                quiet=args.quiet)
     if not args.quiet and not args.json:
         for kind, path in written.items():
@@ -378,7 +379,7 @@ def _run(args: argparse.Namespace) -> int:
             text = io.StringIO()
             try:
                 with contextlib.redirect_stdout(text):
-                    written = _replay_one(args, rec, test, series)
+                    written = _replay_one(args, rec, test, len(jobs))
             except (DaqError, TwinError, OSError) as exc:  # the next test still runs
                 _emit(text.getvalue())
                 where = f" (test {test.index} of {rec})" if test is not None else ""

@@ -79,6 +79,18 @@ ROCK_REST_MIN_S = 0.1  # rest needed before the hands go on (as the online twin)
 ROCK_FIT_ITERATIONS = 16  # bisection steps for the hand torque (0.02 % of the bracket)
 HAND_PROFILE = "sine"
 SINE_STEPS = 40
+#: a process replaying at most this many tests runs the exact solver's numpy loop for the
+#: experiments solved once: loading the compiled kernel (about 0.8 s CPU and 70 MB per process)
+#: costs more than it saves on a few 10 s runs (0.2 s each in numpy, 0.02 s compiled). A
+#: rocking test solves 17 times (the hand-torque fit) and keeps the kernel.
+NUMPY_LOOP_MAX_TESTS = 3
+
+
+def pick_exact_backend(experiment: str, tests_in_process: int) -> str:
+    """The exact solver backend for one of ``tests_in_process`` replays (see
+    :data:`NUMPY_LOOP_MAX_TESTS`); the two agree to rounding, so this is speed only."""
+    few = tests_in_process <= NUMPY_LOOP_MAX_TESTS
+    return "numpy" if few and experiment != "rocking" else "auto"
 
 
 def _overrides(measured: MeasuredTest) -> dict[str, Any]:
@@ -229,13 +241,13 @@ def rocking_setup(source: str, system: System, over: dict[str, Any], t_s: FloatA
 
 
 def free_rocking_setup(source: str, system: System, rest: ExperimentSetup, t_s: FloatArray,
-                       rad: dict[str, FloatArray], t_end: float
+                       rad: dict[str, FloatArray], t_end: float, exact_backend: str = "auto"
                        ) -> tuple[ExperimentSetup, dict[str, Any]]:
     """A rocking test from its hands-off on: the state there fitted to the measured free
     response (:func:`twin.analysis.freestate.fit_free_state`, from the rest under the mean
     load), then the mean load alone. Model time 0 is the hands-off; ``rad`` holds NaN at
-    clipped samples, which the fit leaves out."""
-    solver = ExactSolver(system)
+    clipped samples, which the fit leaves out; ``exact_backend`` as :func:`run_against_twin`."""
+    solver = ExactSolver(system, exact_backend)
     n = system.n_dof
     rows = {ch: system.channel("twist_" + ch).evaluate(np.eye(n)) for ch in TWIST_CHANNELS}
     theta_rest, _ = static_equilibrium(system, rest.torque_after_nm)
@@ -316,13 +328,13 @@ class TwinSetup:
 def twin_setup(measured: MeasuredTest, *, model: str = "rig", params_path: Path | None = None,
                sensor_map: SensorMap | None = None,
                gauges: dict[str, GaugeCalibration] | None = None,
-               rocking_start: str = "auto") -> TwinSetup:
+               rocking_start: str = "auto", exact_backend: str = "auto") -> TwinSetup:
     """Model, experiment (recorded masses and arm; rocking aligned) and sensor map of a test.
 
     ``rocking_start``: ``"hands"`` fits the hand torque on the recorded rocking (needs the rest
     before the hands-on), ``"free"`` fits the state at the hands-off to the free response after
     it (:func:`free_rocking_setup`, a test recorded the paper's way), ``"auto"`` the first where
-    the recording allows it, else the second.
+    the recording allows it, else the second. ``exact_backend``: as :func:`run_against_twin`.
     """
     if rocking_start not in ("auto", "hands", "free"):
         raise ExperimentError(f"rocking_start {rocking_start!r}: must be auto, hands or free")
@@ -348,14 +360,16 @@ def twin_setup(measured: MeasuredTest, *, model: str = "rig", params_path: Path 
         if rocking_start != "free":
             try:
                 setup, info = rocking_setup(measured.source, system, dict(over), t_s,
-                                            rad0["axle_left"], rest_left, t_end)
+                                            rad0["axle_left"], rest_left, t_end,
+                                            ExactSolver(system, exact_backend))
                 shift = float(info["rock_cycles"]) / float(info["rock_frequency_hz"])
             except ExperimentError as exc:
                 if rocking_start == "hands":
                     raise
                 why = str(exc)
         if rocking_start == "free" or why:
-            setup, info = free_rocking_setup(measured.source, system, prelim, t_s, rad0, t_end)
+            setup, info = free_rocking_setup(measured.source, system, prelim, t_s, rad0, t_end,
+                                             exact_backend)
             info["why"] = why or "asked for (rocking_start='free')"
     else:
         setup = build_experiment(measured.experiment, system, **over,
@@ -368,7 +382,7 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
                      params_path: Path | None = None, sensor_map: SensorMap | None = None,
                      solver: str = "exact",
                      gauges: dict[str, GaugeCalibration] | None = None,
-                     rocking_start: str = "auto") -> TestRun:
+                     rocking_start: str = "auto", exact_backend: str = "auto") -> TestRun:
     """Simulate the recorded test with the twin on the measured timestamps (see module doc).
 
     Parameters
@@ -381,9 +395,13 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
     gauges : known (shunt, dead-weight) gauge calibrations of the rig file
         (:attr:`twin.analysis.rigfile.RigDescription.gauges`), used unless ``sensor_map``
     rocking_start : how a rocking test's model starts (:func:`twin_setup`)
+    exact_backend : the exact solver's loop ("auto", "numba", "numpy";
+        :class:`~twin.solvers.exact.solver.ExactSolver`): the backends agree to rounding, and
+        "numpy" skips loading the compiled kernel (about 0.8 s and 70 MB once per process),
+        which is the faster choice for a process that replays one or two tests
     """
     ts = twin_setup(measured, model=model, params_path=params_path, sensor_map=sensor_map,
-                    gauges=gauges, rocking_start=rocking_start)
+                    gauges=gauges, rocking_start=rocking_start, exact_backend=exact_backend)
     system, setup, smap, shift, setup_info = (ts.system, ts.setup, ts.sensor_map, ts.shift_s,
                                               ts.info)
     t_ns = measured.block(STRAIN_MESSAGE).t_ns
@@ -399,7 +417,8 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
     t_all = np.unique(np.concatenate((t_s[strain_sel], acc_t_s[acc_sel]))) + shift
     t_all = np.clip(t_all, 0.0, setup.duration_s)
     wall0 = time.perf_counter()
-    result = solve(system, setup, solver=solver, t_eval_s=t_all, duration_s=setup.duration_s)
+    result = solve(system, setup, solver=solver, t_eval_s=t_all, duration_s=setup.duration_s,
+                   exact_backend=exact_backend)
     wall = time.perf_counter() - wall0
     pos_strain = np.searchsorted(t_all, t_s[strain_sel] + shift)
     pos_strain = np.clip(pos_strain, 0, t_all.size - 1)

@@ -190,6 +190,7 @@ def solve(
     atol: float = 1e-12,
     exact_solver: ExactSolver | None = None,
     friction_band_rad_per_s: float = 1e-4,
+    exact_backend: str = "auto",
 ) -> SimulationResult:
     """Simulate ``system`` from ``inputs`` with a registered solver.
 
@@ -206,6 +207,10 @@ def solve(
     friction_band_rad_per_s : velocity scale of the scipy solvers' regularised friction law
         (:class:`twin.solvers.friction_law.FrictionLaw`); the exact solver switches stick/slip
         exactly
+    exact_backend : the loop of the cached exact solver: "auto", "numba" or "numpy"
+        (:class:`~twin.solvers.exact.solver.ExactSolver`; they agree to rounding). "numpy"
+        skips loading the compiled kernel, a one-off ~0.8 s that a single short run may not
+        earn back
     """
     if solver not in SOLVERS:
         raise SolverError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
@@ -237,7 +242,7 @@ def solve(
             raise SolverError("exact_solver is only for solver 'exact' on its own system")
         raw, name = _run_exact(exact_solver, inp, opts), "exact"
     elif solver == "exact":
-        exact, timing = cache.cached_solver(system)
+        exact, timing = cache.cached_solver(system, exact_backend)
         raw = _run_exact(exact, inp, opts)
         return replace(result_from_raw(system, "exact", t_eval, raw),
                        kernel_load_s=timing.kernel_load_s,

@@ -22,7 +22,7 @@ import numpy as np
 from daq.outputs import check_output, claimed_output
 from twin.analysis.calibration import SensorMap, load_sensor_map
 from twin.analysis.measured import TestWindow, load_measured
-from twin.analysis.replay import run_against_twin
+from twin.analysis.replay import pick_exact_backend, run_against_twin
 from twin.analysis.rigfile import load_rig
 from twin.analysis.testrun import TWIST_CHANNELS, TestRun
 from twin.analysis.testsheet import TestFacts, load_sheet
@@ -45,6 +45,10 @@ class ReplayRequest:
     model: str = "rig"
     params: Path | None = None
     solver: str = "exact"
+    #: the exact solver's loop (run_against_twin); None: pick_exact_backend from the test's
+    #: experiment and ``series`` (how many tests this process replays)
+    exact_backend: str | None = None
+    series: int = 1
     allow_gaps: bool = False  # run across gaps in the analysis window (they are marked)
     force: bool = False  # replace existing outputs
     out_dir: Path | None = None  # where default-named outputs go; None: beside the recording
@@ -187,6 +191,8 @@ def replay_to_files(request: ReplayRequest,
             warn(f"{rec}: running across {len(measured.gaps)} gap(s): {listed}")
     run = run_against_twin(measured, model=req.model, params_path=req.params,
                            sensor_map=sensor_map, solver=req.solver,
+                           exact_backend=req.exact_backend or pick_exact_backend(
+                               measured.experiment, req.series),
                            gauges=dict(rig.gauges) if rig is not None else None)
     written: dict[str, Path] = {}
     summary = _jsonable(run.summary())
