@@ -148,4 +148,5 @@ def medfilt(x: FloatArray, width: int) -> FloatArray:
         return x.copy()
     h = width // 2
     padded = np.concatenate((np.zeros(h), x, np.zeros(h)))
-    return np.asarray(np.median(sliding_window_view(padded, width), axis=1), dtype=np.float64)
+    # sorting the short windows is faster than np.median's partition, and as exact
+    return np.ascontiguousarray(np.sort(sliding_window_view(padded, width), axis=1)[:, h])

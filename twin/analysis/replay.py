@@ -292,18 +292,17 @@ def angular_acceleration(system: System, setup: ExperimentSetup, result: Simulat
     t = result.t_s[idx]
     k_state = np.searchsorted(result.state_t_s, t, side="right") - 1
     k_sched = np.searchsorted(setup.schedule_t_s, t, side="right") - 1
+    k_state = np.maximum(k_state, 0)
+    torque = setup.schedule_torque_nm[np.maximum(k_sched, 0)].T  # (n_dof, m)
+    th = result.theta_rad[:, idx]
+    om = result.omega_rad_per_s[:, idx]
     out = np.empty((system.n_dof, idx.size))
-    cache: dict[tuple[int, ...], tuple[FloatArray, FloatArray, FloatArray]] = {}
-    for j in range(idx.size):
-        st = tuple(int(s) for s in result.states[max(int(k_state[j]), 0)])
-        if st not in cache:
-            cache[st] = (system.contact_stiffness(st), contact_damping(system, st),
-                         system.contact_offset_torque(st))
-        k, c, off = cache[st]
-        torque = setup.schedule_torque_nm[max(int(k_sched[j]), 0)]
-        th = result.theta_rad[:, idx[j]]
-        om = result.omega_rad_per_s[:, idx[j]]
-        out[:, j] = minv @ (torque + off - k @ th - c @ om)
+    for r in np.unique(k_state).tolist():  # the samples of each contact state at once
+        sel = np.flatnonzero(k_state == r)
+        st = tuple(int(s) for s in result.states[r])
+        k, c = system.contact_stiffness(st), contact_damping(system, st)
+        off = system.contact_offset_torque(st)
+        out[:, sel] = minv @ (torque[:, sel] + off[:, None] - k @ th[:, sel] - c @ om[:, sel])
     return out
 
 
@@ -382,7 +381,7 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
                      params_path: Path | None = None, sensor_map: SensorMap | None = None,
                      solver: str = "exact",
                      gauges: dict[str, GaugeCalibration] | None = None,
-                     rocking_start: str = "auto", exact_backend: str = "auto") -> TestRun:
+                     rocking_start: str = "auto", exact_backend: str | None = None) -> TestRun:
     """Simulate the recorded test with the twin on the measured timestamps (see module doc).
 
     Parameters
@@ -396,10 +395,12 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
         (:attr:`twin.analysis.rigfile.RigDescription.gauges`), used unless ``sensor_map``
     rocking_start : how a rocking test's model starts (:func:`twin_setup`)
     exact_backend : the exact solver's loop ("auto", "numba", "numpy";
-        :class:`~twin.solvers.exact.solver.ExactSolver`): the backends agree to rounding, and
-        "numpy" skips loading the compiled kernel (about 0.8 s and 70 MB once per process),
-        which is the faster choice for a process that replays one or two tests
+        :class:`~twin.solvers.exact.solver.ExactSolver`; they agree to rounding). None: as
+        :func:`pick_exact_backend` chooses for a process replaying this one test ("numpy"
+        skips loading the compiled kernel, about 0.8 s and 70 MB once per process)
     """
+    if exact_backend is None:
+        exact_backend = pick_exact_backend(measured.experiment, 1)
     ts = twin_setup(measured, model=model, params_path=params_path, sensor_map=sensor_map,
                     gauges=gauges, rocking_start=rocking_start, exact_backend=exact_backend)
     system, setup, smap, shift, setup_info = (ts.system, ts.setup, ts.sensor_map, ts.shift_s,
