@@ -34,6 +34,7 @@ from twin.analysis.testrun import TWIST_CHANNELS, TestRun
 from twin.errors import TwinError
 
 if TYPE_CHECKING:
+    from daq.schema import Event
     from twin.analysis.measured import TestWindow
     from twin.analysis.testsheet import TestFacts
     from twin.views.replay_files import ReplayRequest
@@ -224,8 +225,10 @@ def _pct(x: Any) -> str:
 
 
 def request_from_args(args: argparse.Namespace, rec: Path,
-                      test: TestWindow | None = None, series: int = 1) -> ReplayRequest:
-    """The typed replay of one recording (or one of its tests) that the options ask for."""
+                      test: TestWindow | None = None, series: int = 1,
+                      events: tuple[Event, ...] | None = None) -> ReplayRequest:
+    """The typed replay of one recording (or one of its tests; ``series`` tests in all) that
+    the options ask for; ``events``: the recording's, when read already."""
     from twin.views.replay_files import ReplayRequest
 
     return ReplayRequest(
@@ -234,7 +237,7 @@ def request_from_args(args: argparse.Namespace, rec: Path,
         save_calibration=args.save_calibration, model=args.model, params=args.params,
         solver=args.solver, allow_gaps=args.allow_gaps, force=args.force, dbc=args.dbc,
         out_dir=args.out_dir, rig=args.rig, facts=facts_from_args(args), sheet=args.sheet,
-        test=test, series=series,
+        test=test, series=series, events=events,
     )
 
 
@@ -285,11 +288,12 @@ def _series_row(summary: dict[str, Any]) -> str:
 
 
 def _replay_one(args: argparse.Namespace, rec: Path, test: TestWindow | None,
-                n_jobs: int) -> dict[str, Path]:
+                n_jobs: int, events: tuple[Event, ...] | None) -> dict[str, Path]:
     """Replay one recording of the command line (or one of its tests; ``n_jobs`` in all)
     and print what it wrote."""
     series = n_jobs > 1
-    written = replay_and_print(request_from_args(args, rec, test, n_jobs), json_out=args.json,
+    written = replay_and_print(request_from_args(args, rec, test, n_jobs, events),
+                               json_out=args.json,
                                quiet=args.quiet)
     if not args.quiet and not args.json:
         for kind, path in written.items():
@@ -301,14 +305,18 @@ def _replay_one(args: argparse.Namespace, rec: Path, test: TestWindow | None,
     return written
 
 
-def _tests(args: argparse.Namespace, rec: Path) -> list[TestWindow | None]:
+def _tests(args: argparse.Namespace, rec: Path
+           ) -> list[tuple[TestWindow | None, tuple[Event, ...] | None]]:
     """The tests of one recording: each marked release when it holds more than one
-    (:func:`twin.analysis.measured.find_tests`), else the recording as one test (None)."""
+    (:func:`twin.analysis.measured.find_tests`), else the recording as one test (None, with
+    the events find_tests read, so that they are not read twice)."""
     from twin.analysis.measured import find_tests  # lazy: as the replay itself
     from twin.analysis.rigfile import load_rig
 
     tests = find_tests(rec, rig=load_rig(args.rig) if args.rig else None, dbc=args.dbc)
-    return list(tests) if len(tests) > 1 else [None]
+    if len(tests) > 1:
+        return [(t, None) for t in tests]
+    return [(None, tests[0].events if tests else None)]
 
 
 def _emit(text: str) -> None:
@@ -344,16 +352,16 @@ def _run(args: argparse.Namespace) -> int:
     if len(recordings) > 1 and _explicit_paths(args):
         return 2
     failed = 0
-    jobs: list[tuple[Path, TestWindow | None]] = []
+    jobs: list[tuple[Path, TestWindow | None, tuple[Event, ...] | None]] = []
     for rec in recordings:  # a recording with several releases is several tests
         try:
-            jobs += [(rec, t) for t in _tests(args, rec)]
+            jobs += [(rec, t, ev) for t, ev in _tests(args, rec)]
         except (DaqError, TwinError, OSError) as exc:
             print(f"rigtwin replay: error: {exc}", file=sys.stderr)
             failed += 1
     if len(jobs) > 1 and _explicit_paths(args):
         return 2
-    many = sorted({rec for rec, t in jobs if t is not None})
+    many = sorted({rec for rec, t, _ev in jobs if t is not None})
     if args.write_sim is not None and many:
         print(f"rigtwin replay: error: --write-sim copies the whole recording, and {many[0]} "
               "holds several tests (one copy each would repeat it)", file=sys.stderr)
@@ -375,11 +383,11 @@ def _run(args: argparse.Namespace) -> int:
     # redraws the bar around it)
     with progress_bar("replay", total=len(jobs), unit="test",
                       quiet=args.quiet or not series) as advance:
-        for rec, test in jobs:
+        for rec, test, events in jobs:
             text = io.StringIO()
             try:
                 with contextlib.redirect_stdout(text):
-                    written = _replay_one(args, rec, test, len(jobs))
+                    written = _replay_one(args, rec, test, len(jobs), events)
             except (DaqError, TwinError, OSError) as exc:  # the next test still runs
                 _emit(text.getvalue())
                 where = f" (test {test.index} of {rec})" if test is not None else ""

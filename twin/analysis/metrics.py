@@ -260,17 +260,15 @@ def flat_stretches(t_s: FloatArray, signals: Sequence[FloatArray], rest: Sequenc
     fs = _fs(t_s)
     width = max(1, round(median_s * fs)) | 1
     near = np.ones(t_s.size, dtype=bool)
-    for x, r in zip(signals, rest, strict=True):
-        xf = medfilt(_filled(x), width)
-        near &= np.abs(xf) < zero_fraction * abs(r)
-    runs = _runs(near)
     # hysteresis: two stretches are separate passages only if the twist between them leaves
     # the band by a clear margin (HYSTERESIS x the band on some signal), else it is a bounce
     # or noise at the band's edge and they are one
     out_far = np.zeros(t_s.size, dtype=bool)
     for x, r in zip(signals, rest, strict=True):
         xf = medfilt(_filled(x), width)
+        near &= np.abs(xf) < zero_fraction * abs(r)
         out_far |= np.abs(xf) > HYSTERESIS * zero_fraction * abs(r)
+    runs = _runs(near)
     merged: list[tuple[int, int]] = []
     for a, b in runs:
         if merged and (t_s[a] - t_s[merged[-1][1] - 1] <= merge_s

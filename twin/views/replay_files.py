@@ -13,13 +13,14 @@ import json
 import math
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from daq.outputs import check_output, claimed_output
+from daq.schema import Event
 from twin.analysis.calibration import SensorMap, load_sensor_map
 from twin.analysis.measured import TestWindow, load_measured
 from twin.analysis.replay import pick_exact_backend, run_against_twin
@@ -49,6 +50,8 @@ class ReplayRequest:
     #: experiment and ``series`` (how many tests this process replays)
     exact_backend: str | None = None
     series: int = 1
+    #: the recording's events when the caller read them already (find_tests), else None
+    events: tuple[Event, ...] | None = field(default=None, repr=False, compare=False)
     allow_gaps: bool = False  # run across gaps in the analysis window (they are marked)
     force: bool = False  # replace existing outputs
     out_dir: Path | None = None  # where default-named outputs go; None: beside the recording
@@ -173,7 +176,7 @@ def replay_to_files(request: ReplayRequest,
     if req.sheet is not None:  # the command line fills in over the sheet
         facts = facts.merged(load_sheet(req.sheet, rec))
     if req.test is None:
-        measured = load_measured(rec, rig=rig, facts=facts, dbc=req.dbc)
+        measured = load_measured(rec, rig=rig, facts=facts, dbc=req.dbc, events=req.events)
     else:
         t = req.test
         measured = load_measured(rec, rig=rig, facts=facts, dbc=req.dbc, pre_s=t.pre_s,
