@@ -66,6 +66,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"rigtwin: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
+    # The twin's matrices are small (tens of DOF): BLAS threads only wait for each other, and
+    # on a busy machine a threaded 10 x 20,000 product took 25x the CPU of a single-threaded
+    # one. Set before numpy loads OpenBLAS; an explicit setting wins.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     module = importlib.import_module(COMMANDS[name][0])
     try:
         code: int = module.main(rest)
