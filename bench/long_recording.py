@@ -44,7 +44,8 @@ from emulator.config import EmulatorConfig
 from emulator.rig import RigEmulator
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from recording_format import REPO, T0_NS, timed_child  # noqa: E402  (a bench beside this one)
+# the child runner and the epoch of the bench beside this one
+from recording_format import REPO, T0_NS, timed_child
 
 PRE_S = 10.0
 TILE_S = 30.72  # whole counter wraps of every message (see the module doc)
