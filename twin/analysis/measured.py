@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from daq.codec import DecodedSample, load_dbc
+from daq.codec import DecodedSample
 from daq.errors import DaqError, RecordingError
 from daq.mcapio import Event
 from daq.readers import open_source
@@ -44,6 +44,7 @@ from twin.analysis.rigfile import (
     STATUS_MESSAGE,
     STRAIN_MESSAGE,
     RigDescription,
+    cached_dbc,
     shipped_rig,
 )
 from twin.analysis.testrun import TEST_STATE_ROCKING
@@ -392,7 +393,7 @@ def strain_limits(rig: RigDescription, dbc: str | Path | None = None
     compares as clipped whatever the float rounding. Signals the DBC does not have, or a DBC
     that cannot be read here, give no limits (nothing is marked clipped)."""
     try:
-        db = load_dbc(dbc if dbc is not None else rig.dbc_path)
+        db = cached_dbc(dbc if dbc is not None else rig.dbc_path)
     except (DaqError, OSError, ValueError):
         return {}
     out: dict[str, tuple[float, float]] = {}

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cantools
 import numpy as np
 from numpy.typing import NDArray
 
@@ -282,7 +283,7 @@ def rig_from_dict(d: Mapping[str, Any], origin: str, base_dir: Path) -> RigDescr
                              "file, or \"shipped\")")
     dbc = DEFAULT_DBC if dbc_text == "shipped" else (base_dir / dbc_text)
     try:
-        db = load_dbc(dbc)
+        db = cached_dbc(dbc)
     except DbcError as exc:
         raise ParameterError(f"{origin}: dbc: {exc}") from exc
     sigs = d.get("signals")
@@ -325,5 +326,36 @@ def load_rig(path: str | Path) -> RigDescription:
 
 
 def shipped_rig() -> RigDescription:
-    """The shipped rig (``dbc/rig.dbc`` as the analysis reads it)."""
-    return load_rig(SHIPPED_RIG_PATH)
+    """The shipped rig (``dbc/rig.dbc`` as the analysis reads it); read once per process while
+    the file is unchanged (a series of replays asks for it per test)."""
+    key = _stamp(SHIPPED_RIG_PATH)
+    rig = _SHIPPED.get(key)
+    if rig is None:
+        _SHIPPED.clear()
+        rig = _SHIPPED[key] = load_rig(SHIPPED_RIG_PATH)
+    return rig
+
+
+def cached_dbc(path: str | Path) -> cantools.database.can.Database:
+    """:func:`daq.codec.load_dbc`, parsed once per process per unchanged file (path, size
+    and modification time); the databases are read, never changed, by the analysis."""
+    p = Path(path)
+    try:
+        key = (str(p.resolve()), *_stamp(p))
+    except OSError:  # missing or unreadable: load_dbc says so
+        return load_dbc(p)
+    db = _DBCS.get(key)
+    if db is None:
+        if len(_DBCS) >= 16:
+            _DBCS.clear()
+        db = _DBCS[key] = load_dbc(p)
+    return db
+
+
+def _stamp(p: Path) -> tuple[int, int]:
+    st = p.stat()
+    return st.st_mtime_ns, st.st_size
+
+
+_SHIPPED: dict[tuple[int, int], RigDescription] = {}
+_DBCS: dict[tuple[str, int, int], cantools.database.can.Database] = {}
