@@ -32,6 +32,7 @@ from daq.mcapchunks import iwalk as _iwalk
 from daq.mcapchunks import walk as _walk
 from daq.mcapchunks import why as _why
 from daq.mcapcolumns import signal_columns
+from daq.mcapindexed import indexed_records
 from daq.schema import (
     EVENTS_TOPIC,
     LOG_SCHEMA_NAME,
@@ -243,6 +244,10 @@ class McapSource:
         """
         data = self.chunk_bytes(ci)
         try:
+            if ids:  # a few channels (the events): straight to them via the message index
+                found = indexed_records(self.read_at, ci, data, ids)
+                if found is not None:
+                    return found
             return _walk(data, ids) if not lazy else _iwalk(data, ids)
         except _READ_ERRORS as exc:
             raise _ChunkError(ChunkDamage(ci.chunk_start_offset, ci.message_start_time,
