@@ -18,15 +18,14 @@ for an installed package, one warm-up run first): ``rigtwin replay`` of the whol
 summary per test), ``rigtwin info`` and ``rigtwin info --verify``; CPU seconds (the child's
 rusage) and peak RSS (its VmHWM) side by side with the targets.
 
-    python bench/long_recording.py                  # 60 min, 120 tests (~10 min in all)
-    python bench/long_recording.py --minutes 5      # shorter
+    python bench/long_recording.py                  # 120 tests = 61.4 min (~15 min in all)
+    python bench/long_recording.py --tests 10       # shorter
     python bench/long_recording.py --keep /tmp/long.mcap   # keep (and reuse) the file
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import tempfile
@@ -60,8 +59,8 @@ def tile(pre_s: float = PRE_S, tile_s: float = TILE_S) -> list[tuple[int, int, b
     return [f for f in out if f[0] < tile_ns]
 
 
-def write_long(path: Path, minutes: float) -> tuple[int, int, float]:
-    """The long recording through the Recorder; (tests, frames, CPU seconds)."""
+def write_long(path: Path, tests: int) -> tuple[int, int, float]:
+    """``tests`` copies of the test through the Recorder; (tests, frames, CPU seconds)."""
     frames = tile()
     db = cantools.database.load_file(str(DEFAULT_DBC))
     assert isinstance(db, cantools.database.can.Database)
@@ -69,7 +68,6 @@ def write_long(path: Path, minutes: float) -> tuple[int, int, float]:
     # the status frames decoded once; each copy re-encodes them with its own test id
     decoded = {i: dict(status.decode(data, decode_choices=False))  # type: ignore[arg-type]
                for i, (_t, aid, data) in enumerate(frames) if aid == status.frame_id}
-    tests = max(1, math.ceil(minutes * 60 / TILE_S))
     tile_ns = round(TILE_S * 1e9)
     n = 0
     t0 = time.process_time()
@@ -98,7 +96,8 @@ def _env() -> dict[str, str]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--minutes", type=float, default=60.0, help="length (default 60)")
+    ap.add_argument("--tests", type=int, default=120,
+                    help=f"tests, one per {TILE_S} s (default 120: 61.4 min)")
     ap.add_argument("--keep", type=Path, default=None, metavar="FILE.mcap",
                     help="write the recording here and keep it; reused when it exists")
     args = ap.parse_args()
@@ -109,7 +108,7 @@ def main() -> None:
         if rec.exists():
             made = "reused"
         else:
-            tests, n, cpu = write_long(rec, args.minutes)
+            tests, n, cpu = write_long(rec, max(1, args.tests))
             made = (f"{tests} tests, {n} frames through Recorder.on_frame in {cpu:.0f} s CPU "
                     f"({cpu / n * 1e6:.1f} µs/frame)")
         info = read_info(rec, verify=False)
