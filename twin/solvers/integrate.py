@@ -27,7 +27,6 @@ from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.integrate import solve_ivp
 
 from twin.errors import SolverError
 from twin.model.system import Impact, System
@@ -191,6 +190,7 @@ def solve(
     atol: float = 1e-12,
     exact_solver: ExactSolver | None = None,
     friction_band_rad_per_s: float = 1e-4,
+    exact_backend: str = "auto",
 ) -> SimulationResult:
     """Simulate ``system`` from ``inputs`` with a registered solver.
 
@@ -207,6 +207,10 @@ def solve(
     friction_band_rad_per_s : velocity scale of the scipy solvers' regularised friction law
         (:class:`twin.solvers.friction_law.FrictionLaw`); the exact solver switches stick/slip
         exactly
+    exact_backend : the loop of the cached exact solver: "auto", "numba" or "numpy"
+        (:class:`~twin.solvers.exact.solver.ExactSolver`; they agree to rounding). "numpy"
+        skips loading the compiled kernel, a one-off ~0.8 s that a single short run may not
+        earn back
     """
     if solver not in SOLVERS:
         raise SolverError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
@@ -238,7 +242,7 @@ def solve(
             raise SolverError("exact_solver is only for solver 'exact' on its own system")
         raw, name = _run_exact(exact_solver, inp, opts), "exact"
     elif solver == "exact":
-        exact, timing = cache.cached_solver(system)
+        exact, timing = cache.cached_solver(system, exact_backend)
         raw = _run_exact(exact, inp, opts)
         return replace(result_from_raw(system, "exact", t_eval, raw),
                        kernel_load_s=timing.kernel_load_s,
@@ -392,6 +396,9 @@ def _scipy_hook(method: str) -> SolverHook:
 
 
 def _solve_scipy(system: System, inp: Inputs, opts: SolveOptions, method: str) -> RawResult:
+    # lazy: scipy.integrate costs ~0.7 s to import; the exact solver (the default) needs none
+    from scipy.integrate import solve_ivp
+
     n = system.n_dof
     minv = np.linalg.inv(np.asarray(system.inertia_kgm2, dtype=float))
     damp = np.asarray(system.damping_nms_per_rad, dtype=float)
