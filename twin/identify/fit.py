@@ -71,6 +71,7 @@ from twin.identify.results import (
     IdentifyResult,
     Trace,
 )
+from twin.identify.rocking import rocking_twin
 from twin.identify.simulate import FitData, Sim, Simulations, fit_data
 from twin.model.paramfile import read_toml
 
@@ -291,7 +292,8 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
     gains0: dict[str, list[float]] = {ch: [] for ch in TWIST_CHANNELS}
     for group, recs in ((data, recordings), (held, hold_out)):
         for m in recs:
-            ts = twin_setup(m, params_path=start_params, gauges=gauges)
+            ts = (rocking_twin(m, start_params, gauges) if m.experiment == "rocking"
+                  else twin_setup(m, params_path=start_params, gauges=gauges))
             group.append(fit_data(m, window_s, grid_dt_s, ts.sensor_map,
                                   with_accel=group is data and accel_weight > 0))
             if group is data:

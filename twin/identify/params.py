@@ -42,9 +42,9 @@ INFORMED_BY: dict[str, tuple[tuple[str, ...], str]] = {
     "damping": (("mass-release-1", "mass-release-2"), "the decay of the first and axle modes"),
     "stiffness": (("mass-release-1", "mass-release-2"),
                   "the first and axle mode frequencies (the static twist only with known gains)"),
-    "lash": (("mass-release-2",),
-             "a test reaching the far flank: experiment I never leaves the flank, and a "
-             "single-sided clunk comes back to the flank it left"),
+    "lash": (("mass-release-2", "rocking"),
+             "a test reaching the far flank: experiment I never leaves the flank, a "
+             "single-sided clunk comes back to the flank it left; a rocking test bangs on both"),
     "inertia": (("mass-release-1", "mass-release-2"),
                 "the axle mode frequencies against the stiffness: needs known gauge gains"),
     "T_M": (("mass-release-2",), "whether and where the release crosses the lash (the static "

@@ -30,6 +30,7 @@ from twin.analysis.rigfile import ACCEL_MESSAGE, GaugeCalibration
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.errors import TwinError
 from twin.identify.params import IdentifyError, with_values, write_params
+from twin.identify.rocking import rocking_twin
 from twin.solvers.integrate import solve
 
 FloatArray = NDArray[np.float64]
@@ -69,11 +70,10 @@ def fit_data(measured: MeasuredTest, window_s: tuple[float, float], grid_dt_s: f
              sensor_map: SensorMap, with_accel: bool = False) -> FitData:
     """``measured`` on the cost grid; ``with_accel``: also its bar accelerometers (those the
     sensor map maps to a coordinate), low-passed at their own rate, then sampled on the grid."""
-    if measured.experiment == "rocking":
-        raise IdentifyError(f"{measured.source}: rocking tests are not supported by identify "
-                            "(their hand torque is not measured); use mass-release tests")
     t = measured.t_s(STRAIN_MESSAGE)
-    lo = window_s[0] - PRE_S if window_s[0] <= 0 else window_s[0]
+    # a rocking test is rocked by hand before its hands-off: no static level there
+    rocking = measured.experiment == "rocking"
+    lo = window_s[0] - PRE_S if window_s[0] <= 0 and not rocking else window_s[0]
     sel = np.flatnonzero((t >= lo) & (t <= window_s[1]))
     if sel.size < 50 or t[sel[-1]] < window_s[1] - 0.05:
         raise IdentifyError(f"{measured.source}: the recording does not cover the window "
@@ -157,8 +157,10 @@ class Simulations:
         out = []
         far: set[str] = set()
         for d in data:
-            try:
-                ts = twin_setup(d.measured, params_path=path, gauges=self.gauges)
+            try:  # a rocking test from its free response (the hand torque is not measured)
+                ts = (rocking_twin(d.measured, path, self.gauges)
+                      if d.measured.experiment == "rocking"
+                      else twin_setup(d.measured, params_path=path, gauges=self.gauges))
             except TwinError as exc:
                 raise IdentifyError(f"{d.measured.source}: the twin with {dict(key)}: {exc}"
                                     ) from exc
@@ -170,8 +172,9 @@ class Simulations:
             if self.progress is not None:
                 self.progress(1)
             st = np.asarray(res.states)
-            for c, name in enumerate(res.clearance_names):
-                if st.size and np.any(st[:, c] == -ts.setup.state0[c]):
+            for c, name in enumerate(res.clearance_names):  # both flanks touched
+                flanks = {int(ts.setup.state0[c]), *(int(x) for x in np.unique(st[:, c]))}
+                if {-1, 1} <= flanks:
                     far.add(name)
             twist = {ch: np.asarray(res.channels["twist_" + ch], dtype=float)
                      for ch in TWIST_CHANNELS}
