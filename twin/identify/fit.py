@@ -286,6 +286,12 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
         raise IdentifyError(f"--window {window_s[0]:g}:{window_s[1]:g}: need 0 <= start < end")
     if not (math.isfinite(accel_weight) and accel_weight >= 0):
         raise IdentifyError(f"--accel-weight {accel_weight:g}: must be >= 0")
+    exps0 = {m.experiment for m in recordings}
+    if all((e := INFORMED_BY.get(group_of(n), ((), ""))[0]) and not exps0 & set(e)
+           for n in expand(list(free))):  # before any (costly) twin set-up
+        raise IdentifyError(f"--free {','.join(free)}: nothing left to fit (no recording of "
+                            "the tests that inform it; e.g. a rocking test informs the lashes "
+                            "only)")
     doc = read_toml(start_params)
     data: list[FitData] = []
     held: list[FitData] = []

@@ -1,0 +1,64 @@
+"""Lashes from a rocking test: the shipped rocking recording (the emulator's own 11-DOF plant,
+seed 3, hands-on phase recorded) with its truth's gauge gains as a known calibration. One twin
+set-up (a hand fit and a free-state fit, a few seconds); the lash fit itself is in
+bench/identify.py (section E), too slow for the suite."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from rigtwin.cli import main
+from twin.analysis.measured import load_measured
+from twin.analysis.rigfile import load_rig
+from twin.identify.rocking import rocking_twin
+from twin.identify.simulate import PRE_S, Simulations, fit_data
+from twin.model.paramfile import DEFAULT_RIG_PARAMS, read_toml
+
+from .test_fit import independent_rollers, known_gauges_rig
+
+REPO = Path(__file__).resolve().parents[3]
+ROCKING = REPO / "recordings" / "rocking.mcap"
+WINDOW = (0.0, 1.0)
+
+
+@pytest.fixture(scope="module")
+def rocking(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, Path, dict[str, Any]]:
+    d = tmp_path_factory.mktemp("rocking")
+    truth = json.loads(ROCKING.with_suffix(".truth.json").read_text())
+    rig = load_rig(known_gauges_rig(truth, d / "rig.toml"))
+    return load_measured(ROCKING, rig=rig), independent_rollers(d / "split.toml"), \
+        dict(rig.gauges)
+
+
+def test_rocking_twin_bangs_on_both_flanks_as_the_plant_does(
+        rocking: tuple[Any, Path, dict[str, Any]]) -> None:
+    measured, params, gauges = rocking
+    truth = json.loads(ROCKING.with_suffix(".truth.json").read_text())
+    # the plant opens both lashes after the hands-off (its hidden truth)
+    for name in ("parking_pawl", "final_drive"):
+        assert any(b > 0.0 for _, b in truth["plant"]["open_intervals_s"][name])
+    ts = rocking_twin(measured, params, gauges)
+    assert ts.shift_s == 0.0 and ts.info["start"].startswith("free response")
+    # the cost grid of a rocking test starts at the hands-off: no static level before it
+    fd = fit_data(measured, WINDOW, 0.005, ts.sensor_map)
+    assert fd.t_s[0] >= 0.0 > -PRE_S and fd.in_window.all()
+    with Simulations(read_toml(params), [fd], WINDOW, gauges) as sims:
+        # the twin started so reaches both flanks of both lashes (from the rest it never does)
+        assert sims.far_flanks({}) == {"parking_pawl", "final_drive"}
+        (twist, _), = sims.run({})
+        assert all(np.isfinite(v).all() and v.shape == fd.t_s.shape for v in twist.values())
+
+
+def test_cli_refuses_groups_a_rocking_test_does_not_inform(tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]
+                                                           ) -> None:
+    rc = main(["identify", str(ROCKING), "--params", str(DEFAULT_RIG_PARAMS), "--free",
+               "friction,damping", "--out", str(tmp_path / "x.toml"), "-q"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "nothing left to fit" in err and "rocking test informs the lashes" in err
+    assert not (tmp_path / "x.toml").exists()
