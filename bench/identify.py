@@ -15,6 +15,10 @@ C. experiment II from A's file, lashes (+ friction, damping) free (the staged fi
    plant's own sensitivity to its lashes (re-run with each 30 % larger);
 D. experiment I with the gauge gains free (load-step start) with stiffness and hub inertia,
    without and with the bar accelerometers in the cost: gains against the truth.
+E. (``--rocking``: A, then E only; several minutes) a rocking test of the same rig (hands-on
+   phase recorded), the lashes alone free from A's file: each candidate lash pair is a new twin
+   set-up (hand fit, free-state fit at the hands-off), over ``--rocking-window`` after the
+   hands-off; lashes against the truth, solves and time.
 
 Comparing with the truth (the plant's structure differs: 11 DOF, spline lash, stiffening tyre,
 friction at each roller): friction as the hub-side torque of the twin's flywheel friction per
@@ -23,7 +27,7 @@ sides) against the roller friction; axle stiffness against the gauged axle and a
 spline in series; pawl lash in m at the pawl radius; final-drive lash against the truth's
 ``lash_at_ring_deg`` (mesh + mean spline lash seen at the ring). One core.
 
-Usage: ``python bench/identify.py [--seed 1] [--dir /tmp/rigtwin-identify-bench]``
+Usage: ``python bench/identify.py [--seed 1] [--dir /tmp/rigtwin-identify-bench] [--rocking]``
 """
 
 from __future__ import annotations
@@ -50,9 +54,10 @@ from twin.model.paramfile import DEFAULT_RIG_PARAMS, read_toml  # noqa: E402
 
 def recording(d: Path, experiment: str, seed: int) -> tuple[Path, dict[str, Any]]:
     rec, truth = d / f"{experiment}-{seed}.mcap", d / f"{experiment}-{seed}.truth.json"
-    if not rec.exists():
+    if not rec.exists():  # rocking: the emulator's default hold and pre-trigger (the rocking)
+        pre = [] if experiment == "rocking" else ["--pre", "1"]
         rc = emulate_cmd.main(["-i", "virtual", "-c", f"idb{os.getpid()}", "--experiment",
-                               experiment, "--seed", str(seed), "--pre", "1", "--post", "4.5",
+                               experiment, "--seed", str(seed), *pre, "--post", "4.5",
                                "--record", str(rec), "--truth-json", str(truth), "-q",
                                "--force"])
         if rc != 0:
@@ -114,10 +119,39 @@ def plant_lash_sensitivity(experiment: str, seed: int) -> str:
     return "; ".join(out)
 
 
+def rocking_lashes(args: argparse.Namespace, rig: Any, a_file: Path, p1: dict[str, Any],
+                   ph1: dict[str, Any]) -> None:
+    """E: the lashes from a rocking test of the same rig, the rest fixed at A's values."""
+    rr, tr = recording(args.dir, "rocking", args.seed)
+    assert tr["plant"]["physics"] == ph1, "the rocking test's plant is not A's"
+    mr = load_measured(rr, rig=rig)
+    e = identify([mr], a_file, ["lash"], window_s=(0.0, args.rocking_window),
+                 gauges=dict(rig.gauges))
+    print(f"\nE. {rr.name}, lashes alone from A's file, {args.rocking_window:g} s after the "
+          f"hands-off: {timing(e)} (each a new twin set-up: hand fit and free-state fit)")
+    pawl_true = math.radians(p1["lash_deg"]["parking_pawl"]) * ph1["pawl_radius_m"]
+    for name, truth, what in (("clearance.parking_pawl_lash_m", pawl_true, "m at the pawl"),
+                              ("clearance.final_drive_lash_deg", p1["lash_at_ring_deg"],
+                               "deg at the ring")):
+        v = next((x for x in e.values if x.name == name), None)
+        if v is None:
+            print(f"  {name} ({what}): refused; truth {truth:.5g}  [<= 5 %]")
+        else:
+            print(f"  {name} ({what}) {rel(v.value, truth)} +- {v.se:.2g}, start "
+                  f"{v.start:.5g}  [<= 5 %]")
+    print(f"  NRMSE 0-{args.rocking_window:g} s: "
+          f"{nrmse_line(e, (0.0, min(1.0, args.rocking_window)), False)}; cost "
+          f"{e.cost_before:.4g} -> {e.cost_after:.4g}")
+    for w in e.warnings:
+        print(f"  warning: {w}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--dir", type=Path, default=Path("/tmp/rigtwin-identify-bench"))
+    ap.add_argument("--rocking", action="store_true", help="A, then E (lashes from rocking)")
+    ap.add_argument("--rocking-window", type=float, default=1.0, metavar="S")
     args = ap.parse_args()
     args.dir.mkdir(parents=True, exist_ok=True)
     r1, t1 = recording(args.dir, "mass-release-1", args.seed)
@@ -171,6 +205,9 @@ def main() -> None:
               f"{cyc.measured_hz:.3f} / {cyc.simulated_hz:.3f} Hz")
     a_file = args.dir / "A.toml"
     write_params(a_file, a.document, identified_header(a, str(split)))
+    if args.rocking:
+        rocking_lashes(args, rig, a_file, p1, ph1)
+        return
 
     for tag, start, free, what in (
             ("A0", DEFAULT_RIG_PARAMS, ["friction", "damping", "stiffness", "inertia.hub_kgm2"],
