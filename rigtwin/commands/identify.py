@@ -25,8 +25,10 @@ free parameter groups: {', '.join(f'{g} ({", ".join(n)})' for g, n in GROUPS.ite
 or any dotted parameter-file key (e.g. stiffness.output_shaft_nm_per_rad).
 Which test informs what: friction, damping and stiffness from experiment I (mass-release-1);
 lashes need a test that reaches the far flank (refused otherwise, also when experiment II's
-clunk is single-sided); the mean load and the gauge offsets from the static levels; gains
-together with the stiffnesses (correlation reported).
+clunk is single-sided): a rocking test (its free response after the hands-off, the
+twin's state there fitted for every lash tried; the lash group only); the mean load and
+the gauge offsets from the static levels; gains together with the stiffnesses
+(correlation reported).
 
 examples:
   rigtwin identify drop1.mcap --free friction,damping,stiffness --out rig-identified.toml
@@ -62,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
         "replay --params and live --params take.", epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("recordings", type=Path, nargs="+", metavar="REC",
-                   help="recordings to fit (mass-release tests)")
+                   help="recordings to fit (mass-release tests; rocking tests for the lashes)")
     add_rig_argument(p)
     p.add_argument("--params", type=Path, default=None, metavar="START.toml",
                    help="start parameter file (default: the shipped rig.toml)")
@@ -90,6 +92,9 @@ def print_result(res: IdentifyResult) -> None:
           f"{res.solve_wall_s:.1f} s solving ({1e3 * res.solve_wall_s / max(res.n_solves, 1):.0f}"
           f" ms each), {res.wall_s:.1f} s in all; cost {res.cost_before:.4g} -> "
           f"{res.cost_after:.4g}")
+    if res.setup_solves:
+        print(f"  (and {res.setup_solves} short runs fitting the rocking tests' states at the "
+              "hands-off)")
     for v in res.values:
         print(f"  {v.name:42s} {v.value:12.6g} +- {v.se:.2g}  (start {v.start:.6g})")
     for w in res.warnings:

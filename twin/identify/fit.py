@@ -1,11 +1,12 @@
 """Identify rig parameters from recorded tests: :func:`identify` -> :class:`IdentifyResult`.
 
-The cost. For every recording (mass-release tests; rocking is not supported) and twist channel,
-the bridge output ``m(t)`` (mV) over the window (default 0-4 s after the release, plus 0.2 s of
-the static level before it) is compared with ``G * theta_sim(t)``: the twin's twist from the
-exact solver (:func:`twin.solvers.integrate.solve`, the default backend) on a coarse grid (one
-recorded sample per ``grid_dt_s``, default 5 ms: 12 per axle-mode cycle; the solver is exact at
-any sample, so this loses only data: on the bench the identified values agree with a 2 ms grid to
+The cost. For every recording and twist channel, the bridge output ``m(t)`` (mV) over the
+window (default 0-4 s after the release, plus 0.2 s of the static level before it; a rocking
+test's from its hands-off on, the twin's state there fitted to the free response for every
+value set, :mod:`twin.identify.rocking`) is compared with ``G * theta_sim(t)``: the twin's
+twist from the exact solver (:func:`twin.solvers.integrate.solve`, the default backend) on a
+coarse grid (one recorded sample per ``grid_dt_s``, default 5 ms: 12 per axle-mode cycle; the
+solver is exact at any sample, so this loses only data: on the bench the identified values agree with a 2 ms grid to
 0.1 % at a third of the time per solve). The reported NRMSE are on the same grid.
 The bridge offset of each recording and channel is eliminated (the mean of the difference: the
 static level), the residual divided by ``G`` times the measured peak-to-peak twist so every
@@ -420,6 +421,7 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
         held_out=tuple(d.measured.source for d in held), cost_before=cost_before,
         cost_after=float(0.5 * r_hat @ r_hat), n_solves=model.n_solves,
         solve_wall_s=model.solve_wall_s, wall_s=time.perf_counter() - wall0,
+        setup_solves=model.setup_solves,
         document=with_values(doc, v_hat), traces=tuple(traces))
 
 

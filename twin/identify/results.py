@@ -69,6 +69,7 @@ class IdentifyResult:
     n_solves: int
     solve_wall_s: float
     wall_s: float
+    setup_solves: int = 0  # short runs of rocking tests' state fits, not in n_solves
     document: dict[str, Any] = field(repr=False, default_factory=dict)  # the identified file
     traces: tuple[Trace, ...] = field(repr=False, default=())
 
@@ -90,5 +91,6 @@ class IdentifyResult:
             "warnings": list(self.warnings), "refused": list(self.refused),
             "recordings": list(self.recordings), "held_out": list(self.held_out),
             "cost_before": self.cost_before, "cost_after": self.cost_after,
-            "n_solves": self.n_solves, "solve_wall_s": self.solve_wall_s, "wall_s": self.wall_s,
+            "n_solves": self.n_solves, "setup_solves": self.setup_solves,
+            "solve_wall_s": self.solve_wall_s, "wall_s": self.wall_s,
         }

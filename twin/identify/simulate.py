@@ -133,6 +133,7 @@ class Simulations:
         self._far: dict[tuple[tuple[str, float], ...], set[str]] = {}
         self.n_solves = 0
         self.solve_wall_s = 0.0
+        self.setup_solves = 0  # a rocking test's: its hand and free-state fits, per set-up
 
     def __enter__(self) -> Simulations:
         return self
@@ -164,6 +165,7 @@ class Simulations:
             except TwinError as exc:
                 raise IdentifyError(f"{d.measured.source}: the twin with {dict(key)}: {exc}"
                                     ) from exc
+            self.setup_solves += int(ts.info.get("free_solves", 0))
             t_eval = np.clip(d.t_s, 0.0, self.window_s[1])
             w0 = time.perf_counter()
             res = solve(ts.system, ts.setup, t_eval_s=t_eval, duration_s=self.window_s[1])
