@@ -6,8 +6,9 @@ test's from its hands-off on, the twin's state there fitted to the free response
 value set, :mod:`twin.identify.rocking`) is compared with ``G * theta_sim(t)``: the twin's
 twist from the exact solver (:func:`twin.solvers.integrate.solve`, the default backend) on a
 coarse grid (one recorded sample per ``grid_dt_s``, default 5 ms: 12 per axle-mode cycle; the
-solver is exact at any sample, so this loses only data: on the bench the identified values agree with a 2 ms grid to
-0.1 % at a third of the time per solve). The reported NRMSE are on the same grid.
+solver is exact at any sample, so this loses only data: on the bench the identified values
+agree with a 2 ms grid to 0.1 % at a third of the time per solve). The reported NRMSE are on
+the same grid.
 The bridge offset of each recording and channel is eliminated (the mean of the difference: the
 static level), the residual divided by ``G`` times the measured peak-to-peak twist so every
 channel weighs as in an NRMSE. The gain ``G`` is a free parameter (group ``gains``, one per
