@@ -289,11 +289,14 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
     if not (math.isfinite(accel_weight) and accel_weight >= 0):
         raise IdentifyError(f"--accel-weight {accel_weight:g}: must be >= 0")
     exps0 = {m.experiment for m in recordings}
-    if all((e := INFORMED_BY.get(group_of(n), ((), ""))[0]) and not exps0 & set(e)
-           for n in expand(list(free))):  # before any (costly) twin set-up
-        raise IdentifyError(f"--free {','.join(free)}: nothing left to fit (no recording of "
-                            "the tests that inform it; e.g. a rocking test informs the lashes "
-                            "only)")
+    uninformed = []  # before any (costly) twin set-up: nothing any recording informs
+    for name in expand(list(free)):
+        exps, why = INFORMED_BY.get(group_of(name), ((), ""))
+        if not exps or exps0 & set(exps):
+            break
+        uninformed.append(f"{name}: refused: no recording of {' or '.join(exps)} ({why})")
+    else:
+        raise IdentifyError("--free: nothing left to fit (" + "; ".join(uninformed) + ")")
     doc = read_toml(start_params)
     data: list[FitData] = []
     held: list[FitData] = []

@@ -60,5 +60,6 @@ def test_cli_refuses_groups_a_rocking_test_does_not_inform(tmp_path: Path,
     rc = main(["identify", str(ROCKING), "--params", str(DEFAULT_RIG_PARAMS), "--free",
                "friction,damping", "--out", str(tmp_path / "x.toml"), "-q"])
     err = capsys.readouterr().err
-    assert rc == 1 and "nothing left to fit" in err and "rocking test informs the lashes" in err
+    assert rc == 1 and "nothing left to fit" in err
+    assert "friction.torque_nm: refused: no recording of mass-release-1" in err
     assert not (tmp_path / "x.toml").exists()
