@@ -47,8 +47,10 @@ from daq.schema import DEFAULT_DBC  # noqa: E402
 from rigtwin.commands import emulate as emulate_cmd  # noqa: E402
 from twin.analysis.measured import load_measured  # noqa: E402
 from twin.analysis.rigfile import SHIPPED_RIG_PATH, load_rig  # noqa: E402
-from twin.identify.fit import IdentifyResult, identified_header, identify  # noqa: E402
+from twin.identify.fit import IdentifyResult, cost, identified_header, identify  # noqa: E402
 from twin.identify.params import write_params  # noqa: E402
+from twin.identify.rocking import rocking_twin  # noqa: E402
+from twin.identify.simulate import Simulations, fit_data  # noqa: E402
 from twin.model.paramfile import DEFAULT_RIG_PARAMS, read_toml  # noqa: E402
 
 
@@ -142,8 +144,31 @@ def rocking_lashes(args: argparse.Namespace, rig: Any, a_file: Path, p1: dict[st
     print(f"  NRMSE 0-{args.rocking_window:g} s: "
           f"{nrmse_line(e, (0.0, min(1.0, args.rocking_window)), False)}; cost "
           f"{e.cost_before:.4g} -> {e.cost_after:.4g}")
+    if len(e.values) == 2:
+        print(f"  corr(pawl, final drive) = {e.correlation[0, 1]:+.3f}")
     for w in e.warnings:
         print(f"  warning: {w}")
+    # the lashes in series, seen at the hub (pawl: m at its radius -> rad, over the final drive)
+    ratio = ph1["final_drive_ratio"]
+    fitted = {v.name: v.value for v in e.values}
+
+    def at_hub_deg(pawl_m: float, fd_deg: float) -> float:
+        return math.degrees(pawl_m / ph1["pawl_radius_m"]) / ratio + fd_deg
+
+    truth_v = {"clearance.parking_pawl_lash_m": pawl_true,
+               "clearance.final_drive_lash_deg": p1["lash_at_ring_deg"]}
+    got = {**read_toml(a_file)["clearance"],
+           **{k.split(".", 1)[1]: v for k, v in fitted.items()}}
+    hub = at_hub_deg(got["parking_pawl_lash_m"], got["final_drive_lash_deg"])
+    print(f"  total lash at the hub {rel(hub, at_hub_deg(pawl_true, p1['lash_at_ring_deg']))} "
+          "deg")
+    # the cost at the true lashes (the rest at A's values): is the fit's optimum the truth's?
+    win = (0.0, args.rocking_window)
+    ts = rocking_twin(mr, a_file, dict(rig.gauges))
+    fd = fit_data(mr, win, 0.005, ts.sensor_map)
+    with Simulations(read_toml(a_file), [fd], win, dict(rig.gauges)) as sims:
+        for tag, v in (("fitted", fitted), ("true", truth_v)):
+            print(f"  cost at the {tag} lashes {cost([fd], sims.run(v), v):.4g}")
 
 
 def main() -> None:

@@ -212,6 +212,13 @@ def _residuals(data: Sequence[FitData], sims: list[Sim], values: dict[str, float
     return np.concatenate(parts)
 
 
+def cost(data: Sequence[FitData], sims: list[Sim], values: dict[str, float],
+         accel_weight: float = 0.0) -> float:
+    """The fit's cost (half the sum of squared scaled residuals) of ``sims`` of ``data``."""
+    r = _residuals(data, sims, values, accel_weight)
+    return float(0.5 * r @ r)
+
+
 def _nrmse(d: FitData, twist: dict[str, FloatArray], gains: dict[str, float],
            window_s: tuple[float, float]) -> dict[str, float]:
     out = {}
