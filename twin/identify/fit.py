@@ -1,12 +1,14 @@
 """Identify rig parameters from recorded tests: :func:`identify` -> :class:`IdentifyResult`.
 
-The cost. For every recording (mass-release tests; rocking is not supported) and twist channel,
-the bridge output ``m(t)`` (mV) over the window (default 0-4 s after the release, plus 0.2 s of
-the static level before it) is compared with ``G * theta_sim(t)``: the twin's twist from the
-exact solver (:func:`twin.solvers.integrate.solve`, the default backend) on a coarse grid (one
-recorded sample per ``grid_dt_s``, default 5 ms: 12 per axle-mode cycle; the solver is exact at
-any sample, so this loses only data: on the bench the identified values agree with a 2 ms grid to
-0.1 % at a third of the time per solve). The reported NRMSE are on the same grid.
+The cost. For every recording and twist channel, the bridge output ``m(t)`` (mV) over the
+window (default 0-4 s after the release, plus 0.2 s of the static level before it; a rocking
+test's from its hands-off on, the twin's state there fitted to the free response for every
+value set, :mod:`twin.identify.rocking`) is compared with ``G * theta_sim(t)``: the twin's
+twist from the exact solver (:func:`twin.solvers.integrate.solve`, the default backend) on a
+coarse grid (one recorded sample per ``grid_dt_s``, default 5 ms: 12 per axle-mode cycle; the
+solver is exact at any sample, so this loses only data: on the bench the identified values
+agree with a 2 ms grid to 0.1 % at a third of the time per solve). The reported NRMSE are on
+the same grid.
 The bridge offset of each recording and channel is eliminated (the mean of the difference: the
 static level), the residual divided by ``G`` times the measured peak-to-peak twist so every
 channel weighs as in an NRMSE. The gain ``G`` is a free parameter (group ``gains``, one per
@@ -71,6 +73,7 @@ from twin.identify.results import (
     IdentifyResult,
     Trace,
 )
+from twin.identify.rocking import rocking_twin
 from twin.identify.simulate import FitData, Sim, Simulations, fit_data
 from twin.model.paramfile import read_toml
 
@@ -209,6 +212,13 @@ def _residuals(data: Sequence[FitData], sims: list[Sim], values: dict[str, float
     return np.concatenate(parts)
 
 
+def cost(data: Sequence[FitData], sims: list[Sim], values: dict[str, float],
+         accel_weight: float = 0.0) -> float:
+    """The fit's cost (half the sum of squared scaled residuals) of ``sims`` of ``data``."""
+    r = _residuals(data, sims, values, accel_weight)
+    return float(0.5 * r @ r)
+
+
 def _nrmse(d: FitData, twist: dict[str, FloatArray], gains: dict[str, float],
            window_s: tuple[float, float]) -> dict[str, float]:
     out = {}
@@ -285,13 +295,23 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
         raise IdentifyError(f"--window {window_s[0]:g}:{window_s[1]:g}: need 0 <= start < end")
     if not (math.isfinite(accel_weight) and accel_weight >= 0):
         raise IdentifyError(f"--accel-weight {accel_weight:g}: must be >= 0")
+    exps0 = {m.experiment for m in recordings}
+    uninformed = []  # before any (costly) twin set-up: nothing any recording informs
+    for name in expand(list(free)):
+        exps, why = INFORMED_BY.get(group_of(name), ((), ""))
+        if not exps or exps0 & set(exps):
+            break
+        uninformed.append(f"{name}: refused: no recording of {' or '.join(exps)} ({why})")
+    else:
+        raise IdentifyError("--free: nothing left to fit (" + "; ".join(uninformed) + ")")
     doc = read_toml(start_params)
     data: list[FitData] = []
     held: list[FitData] = []
     gains0: dict[str, list[float]] = {ch: [] for ch in TWIST_CHANNELS}
     for group, recs in ((data, recordings), (held, hold_out)):
         for m in recs:
-            ts = twin_setup(m, params_path=start_params, gauges=gauges)
+            ts = (rocking_twin(m, start_params, gauges) if m.experiment == "rocking"
+                  else twin_setup(m, params_path=start_params, gauges=gauges))
             group.append(fit_data(m, window_s, grid_dt_s, ts.sensor_map,
                                   with_accel=group is data and accel_weight > 0))
             if group is data:
@@ -412,6 +432,7 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
         held_out=tuple(d.measured.source for d in held), cost_before=cost_before,
         cost_after=float(0.5 * r_hat @ r_hat), n_solves=model.n_solves,
         solve_wall_s=model.solve_wall_s, wall_s=time.perf_counter() - wall0,
+        setup_solves=model.setup_solves,
         document=with_values(doc, v_hat), traces=tuple(traces))
 
 
