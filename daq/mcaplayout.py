@@ -16,13 +16,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import can
 from mcap.writer import CompressionType, Writer
 
 from daq import mcapv2
 from daq.errors import ConfigError, RecordingError
 from daq.mcapbatch import Batcher
 from daq.mcapio import McapSource
+from daq.mcapupgrade import frame_message
 from daq.mcapwrite import PROFILE, software_version
 from daq.outputs import check_output, open_exclusive
 from daq.proto.batch import raw_batch_file, sample_batch_file
@@ -36,7 +36,6 @@ from daq.schema import (
     SIGNAL_BATCH_SCHEMA_PREFIX,
     SIGNALS_PREFIX,
     TEST_METADATA,
-    RawFrame,
 )
 
 __all__ = ["RelayoutResult", "relayout"]
@@ -83,16 +82,6 @@ def relayout(src: str | Path, dst: str | Path, layout: str, *, force: bool = Fal
             dst_p.unlink(missing_ok=True)
             raise
     return RelayoutResult(dst_p, layout, *counts, src_p.stat().st_size, dst_p.stat().st_size)
-
-
-def _message(f: RawFrame) -> can.Message:
-    return can.Message(arbitration_id=f.arbitration_id, data=f.data,
-                       is_extended_id=f.is_extended_id, channel=f.channel or None,
-                       dlc=len(f.data) if f.dlc is None else f.dlc, is_rx=f.is_rx,
-                       is_fd=f.is_fd, bitrate_switch=f.bitrate_switch,
-                       error_state_indicator=f.error_state_indicator,
-                       is_remote_frame=f.is_remote_frame, is_error_frame=f.is_error_frame,
-                       check=False)
 
 
 def _convert(rec: McapSource, w: Writer, layout: str,
@@ -199,9 +188,9 @@ def _frames(dec: Any, log_ns: int, payload: bytes, batcher: Batcher | None,
         else [dec.frame(payload)]
     for f in frames:
         if batcher is not None:
-            batcher.add_frame(_message(f), f.t_ns, f.channel)
+            batcher.add_frame(frame_message(f), f.t_ns, f.channel)
         else:
-            rows.append((f.t_ns, len(rows), out, f.t_ns, enc.encode(_message(f), f.t_ns,
+            rows.append((f.t_ns, len(rows), out, f.t_ns, enc.encode(frame_message(f), f.t_ns,
                                                                      f.channel)))
     return len(frames)
 

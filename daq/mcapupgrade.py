@@ -169,7 +169,7 @@ def _convert(rec: McapSource, w: Writer,
             try:
                 if k == 0:
                     f = mcapv1.frame(payload)
-                    data = raw_enc.encode(_message(f), f.t_ns, f.channel)
+                    data = raw_enc.encode(frame_message(f), f.t_ns, f.channel)
                 elif k == 1:
                     data = mcapv2.event_bytes(mcapv1.event(payload))
                 elif k == 2:
@@ -198,7 +198,8 @@ def _convert(rec: McapSource, w: Writer,
     return n[0], n[2], n[1], n[3]
 
 
-def _message(f: RawFrame) -> can.Message:
+def frame_message(f: RawFrame) -> can.Message:
+    """The python-can message of a stored frame, its DLC kept (re-encoding keeps its bytes)."""
     return can.Message(arbitration_id=f.arbitration_id, data=f.data,
                        is_extended_id=f.is_extended_id, channel=f.channel or None,
                        dlc=len(f.data) if f.dlc is None else f.dlc, is_rx=f.is_rx,
