@@ -191,8 +191,13 @@ def run_loop(
     eia = np.empty(hmax)
     erb = np.empty(hmax)
     eib = np.empty(hmax)
-    zr = np.empty(hmax)
-    zi = np.empty(hmax)
+    zr_t = np.empty((valid.size, hmax))
+    zi_t = np.empty((valid.size, hmax))
+    zm_t = np.empty((valid.size, hmax))
+    zdone = np.zeros(valid.size, dtype=np.bool_)
+    zr = zr_t[0]
+    zi = zi_t[0]
+    zm = zm_t[0]
     ha = np.empty(emax)
     hpa = np.empty(emax)
     ma = np.empty(emax)
@@ -344,7 +349,12 @@ def run_loop(
             eq[i, 0] += kappa[reg, i]
             p2abs[i] = 2.0 * abs(eq[i, 2])
         if dt_out > 0.0:
-            _exp_at(nh, lam_r[reg], lam_i[reg], dt_out, zr, zi, zm)
+            if not zdone[reg]:  # exp(lambda dt_out) depends on the regime only
+                _exp_at(nh, lam_r[reg], lam_i[reg], dt_out, zr_t[reg], zi_t[reg], zm_t[reg])
+                zdone[reg] = True
+            zr = zr_t[reg]
+            zi = zi_t[reg]
+            zm = zm_t[reg]
         span = t_in_end - t
         last = t_in_end >= duration
         # Start of the segment; h is clamped at 0 (a function that just crossed sits on 0).
@@ -386,25 +396,31 @@ def run_loop(
             if tau_b >= horizon:
                 _eval_events(ne, nh, egr, egi, egpr, egpi, eq, eqp, m2w, p2abs, erb, eib, tau_b,
                              hb, hpb, mb, magb)
-                # Certify [tau_a, tau_b] free of roots.
+                # Certify [tau_a, tau_b] free of roots, function by function; when that
+                # fails, the march ends where the uncertain functions' safe radii back from
+                # tau_b begin (no root there either: the same certificate).
                 length = tau_b - tau_a
-                ok = True
+                nact = 0
+                back = math.inf
                 for i in range(ne):
-                    if not hb[i] > 0.0:
-                        ok = False
-                        break
-                    h0 = ha[i] if ha[i] > 0.0 else 0.0
-                    m = ma[i]
-                    if h0 > 0.0 and h0 + length * (hpa[i] - 0.5 * m * length) > 0.0:
-                        continue  # concave lower bound positive at both ends: no sqrt needed
-                    sl = (hpa[i] + math.sqrt(hpa[i] * hpa[i] + 2.0 * m * h0)) / m
-                    sr = (-hpb[i] + math.sqrt(hpb[i] * hpb[i] + 2.0 * m * hb[i])) / m
-                    if not sl + sr > length:
-                        ok = False
-                        break
-                if not ok:
+                    if hb[i] > 0.0:
+                        h0 = ha[i] if ha[i] > 0.0 else 0.0
+                        m = ma[i]
+                        if h0 > 0.0 and h0 + length * (hpa[i] - 0.5 * m * length) > 0.0:
+                            continue  # concave lower bound positive at both ends: no sqrt
+                        sl = (hpa[i] + math.sqrt(hpa[i] * hpa[i] + 2.0 * m * h0)) / m
+                        sr = (-hpb[i] + math.sqrt(hpb[i] * hpb[i] + 2.0 * m * hb[i])) / m
+                        if sl + sr > length:
+                            continue
+                        if sr < back:
+                            back = sr
+                    else:
+                        back = 0.0  # a root in the interval: the march finds it
+                    nact += 1
+                if nact > 0:
                     # Safe steps from tau_a; the bound is refreshed at every step (it decays).
                     tau = tau_a
+                    lim = tau_b - back
                     for i in range(ne):
                         hs[i] = ha[i]
                         hps[i] = hpa[i]
@@ -422,7 +438,7 @@ def run_loop(
                             if st < best:
                                 best = st
                                 ib = i
-                        if tau + best >= tau_b:
+                        if tau + best >= tau_b or tau + best > lim:
                             done = True
                             break
                         if best <= _TIME_TOL_S:
