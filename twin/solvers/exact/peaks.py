@@ -26,6 +26,17 @@ _NEWTON_ITERS = 40
 
 
 @numba.njit(cache=True)
+def _cexp(lam: complex, tau: float) -> complex:
+    """exp(lam tau) for finite lam tau: np.exp's value, with cos and sin side by side (LLVM
+    fuses them into one sincos call; np.exp's special-value branches keep them apart)."""
+    x = lam.imag * tau
+    c = math.cos(x)
+    s = math.sin(x)
+    a = math.exp(lam.real * tau)
+    return complex(a * c, a * s)
+
+
+@numba.njit(cache=True)
 def _peak_eval(nh: int, lam: np.ndarray, amp: np.ndarray, p0: float, p1: float, p2: float,
                tau: float) -> tuple[float, float, float]:
     """y, y', y'' at tau of y = Re(sum amp exp(lam tau)) + p0 + p1 tau + p2 tau^2."""
@@ -33,7 +44,7 @@ def _peak_eval(nh: int, lam: np.ndarray, amp: np.ndarray, p0: float, p1: float, 
     yp = p1 + 2.0 * tau * p2
     ypp = 2.0 * p2
     for j in range(nh):
-        z = amp[j] * np.exp(lam[j] * tau)
+        z = amp[j] * _cexp(lam[j], tau)
         y += z.real
         z = z * lam[j]
         yp += z.real
@@ -64,7 +75,7 @@ def _segment_peak(nh: int, lam: np.ndarray, lam2: np.ndarray, amp: np.ndarray, p
         m = max(m, 1)
     h = span / m
     for j in range(nh):
-        zs[j] = np.exp(lam[j] * h)
+        zs[j] = _cexp(lam[j], h)
     y_a, yp_a, _ = _peak_eval(nh, lam, amp, p0, p1, p2, 0.0)
     best = max(best, abs(y_a))
     pb = abs(p0) + abs(p1) * span + abs(p2) * span * span
@@ -85,10 +96,10 @@ def _segment_peak(nh: int, lam: np.ndarray, lam2: np.ndarray, amp: np.ndarray, p
             if i % _PEAK_REANCHOR != 0 and i != m:
                 continue
             for j in range(nh):
-                e[j] = amp[j] * np.exp(lam[j] * tau_b)
+                e[j] = amp[j] * _cexp(lam[j], tau_b)
         elif i % _PEAK_REANCHOR == 0 or i == m:
             for j in range(nh):
-                e[j] = amp[j] * np.exp(lam[j] * tau_b)
+                e[j] = amp[j] * _cexp(lam[j], tau_b)
         else:
             for j in range(nh):
                 e[j] = e[j] * zs[j]
