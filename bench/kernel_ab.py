@@ -65,10 +65,11 @@ def main() -> int:
     ctx = MetricContext(system, setups[0].to_inputs())
     plan = _plan(system, setups[0].duration_s, DT_S, 0.01, ctx, "peak_twist" in KERNEL_METRICS,
                  True)
-    assert plan.solver is not None
+    solver = plan.solver
+    assert solver is not None
 
     def one(st: ExperimentSetup) -> PeakRun | None:
-        return peak_run(plan.solver, st.theta0_rad, st.omega0_rad_per_s, st.state0,
+        return peak_run(solver, st.theta0_rad, st.omega0_rad_per_s, st.state0,
                         st.schedule_t_s, st.schedule_torque_nm, plan.t, plan.dt_out_s,
                         st.duration_s, plan.out_c, plan.out_d)
 
