@@ -53,18 +53,20 @@ def _peak_eval(nh: int, lam: np.ndarray, amp: np.ndarray, p0: float, p1: float, 
 
 
 @numba.njit(cache=True)
-def _segment_peak(nh: int, lam: np.ndarray, lam2: np.ndarray, amp: np.ndarray, p0: float,
-                  p1: float, p2: float, span: float, best: float, zs: np.ndarray, e: np.ndarray
-                  ) -> float:
+def _segment_peak(nh: int, lam: np.ndarray, lam2: np.ndarray, amp: np.ndarray, aamp: np.ndarray,
+                  p0: float, p1: float, p2: float, span: float, best: float, zs: np.ndarray,
+                  e: np.ndarray) -> float:
     """max(best, max |y| on [0, span]): the output sub-sampled with a step of _PEAK_STEP_RAD of
     its curvature-weighted frequency, every sign change of y' refined by Newton (bisection
-    safeguard) to the extremum; skipped when a bound on |y| cannot beat ``best``. lam2: |lam|^2."""
+    safeguard) to the extremum; skipped when a bound on |y| cannot beat ``best``.
+    lam2: |lam|^2; aamp: a work array (>= nh) for |amp|."""
     bound = abs(p0) + abs(p1) * span + abs(p2) * span * span
     curv = 2.0 * abs(p2)
     for j in range(nh):
         # max(1, exp(x)) is 1 for x <= 0 (every stable mode): no exp needed
         lr = lam[j].real
-        a = abs(amp[j]) * (max(1.0, math.exp(lr * span)) if lr > 0.0 else 1.0)
+        aamp[j] = abs(amp[j])  # once: a hypot call, reused by every block's bound
+        a = aamp[j] * (max(1.0, math.exp(lr * span)) if lr > 0.0 else 1.0)
         bound += a
         curv += a * lam2[j]
     if bound <= best:
@@ -90,7 +92,7 @@ def _segment_peak(nh: int, lam: np.ndarray, lam2: np.ndarray, amp: np.ndarray, p
             bound = pb
             for j in range(nh):
                 lr = lam[j].real
-                bound += abs(amp[j]) * math.exp(max(lr * (tau_b - h), lr * span))
+                bound += aamp[j] * math.exp(max(lr * (tau_b - h), lr * span))
             skip = bound <= best
         if skip:
             if i % _PEAK_REANCHOR != 0 and i != m:
@@ -145,7 +147,9 @@ def output_peaks(out_c: np.ndarray, out_d: np.ndarray, nh: int, lam_r: np.ndarra
     outputs ``y_k = out_c[k] @ x + out_d[k] @ dx/dt`` (out_c, out_d (k, 2n)); lam, amp, zs, es
     are complex work arrays (>= nh)."""
     nk, n2 = out_c.shape
-    lam2 = np.empty(nh)
+    work = np.empty(2 * nh)
+    lam2 = work[:nh]
+    aamp = work[nh:]
     for j in range(nh):
         lam[j] = complex(lam_r[j], lam_i[j])
         lam2[j] = abs(lam[j]) ** 2
@@ -164,4 +168,4 @@ def output_peaks(out_c: np.ndarray, out_d: np.ndarray, nh: int, lam_r: np.ndarra
             p2 += c * q2[row, 2]
             for j in range(nh):
                 amp[j] += (c + d * lam[j]) * complex(gr[row, j], gi[row, j])
-        peaks[k] = _segment_peak(nh, lam, lam2, amp, p0, p1, p2, span, peaks[k], zs, es)
+        peaks[k] = _segment_peak(nh, lam, lam2, amp, aamp, p0, p1, p2, span, peaks[k], zs, es)
