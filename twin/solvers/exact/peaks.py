@@ -26,6 +26,17 @@ _NEWTON_ITERS = 40
 
 
 @numba.njit(cache=True)
+def _cexp(lam: complex, tau: float) -> complex:
+    """exp(lam tau) for finite lam tau: np.exp's value, with cos and sin side by side (LLVM
+    fuses them into one sincos call; np.exp's special-value branches keep them apart)."""
+    x = lam.imag * tau
+    c = math.cos(x)
+    s = math.sin(x)
+    a = math.exp(lam.real * tau)
+    return complex(a * c, a * s)
+
+
+@numba.njit(cache=True)
 def _peak_eval(nh: int, lam: np.ndarray, amp: np.ndarray, p0: float, p1: float, p2: float,
                tau: float) -> tuple[float, float, float]:
     """y, y', y'' at tau of y = Re(sum amp exp(lam tau)) + p0 + p1 tau + p2 tau^2."""
@@ -33,7 +44,7 @@ def _peak_eval(nh: int, lam: np.ndarray, amp: np.ndarray, p0: float, p1: float, 
     yp = p1 + 2.0 * tau * p2
     ypp = 2.0 * p2
     for j in range(nh):
-        z = amp[j] * np.exp(lam[j] * tau)
+        z = amp[j] * _cexp(lam[j], tau)
         y += z.real
         z = z * lam[j]
         yp += z.real
@@ -42,17 +53,22 @@ def _peak_eval(nh: int, lam: np.ndarray, amp: np.ndarray, p0: float, p1: float, 
 
 
 @numba.njit(cache=True)
-def _segment_peak(nh: int, lam: np.ndarray, amp: np.ndarray, p0: float, p1: float, p2: float,
-                  span: float, best: float, zs: np.ndarray, e: np.ndarray) -> float:
+def _segment_peak(nh: int, lam: np.ndarray, lam2: np.ndarray, amp: np.ndarray, aamp: np.ndarray,
+                  p0: float, p1: float, p2: float, span: float, best: float, zs: np.ndarray,
+                  e: np.ndarray) -> float:
     """max(best, max |y| on [0, span]): the output sub-sampled with a step of _PEAK_STEP_RAD of
     its curvature-weighted frequency, every sign change of y' refined by Newton (bisection
-    safeguard) to the extremum; skipped when a bound on |y| cannot beat ``best``."""
+    safeguard) to the extremum; skipped when a bound on |y| cannot beat ``best``.
+    lam2: |lam|^2; aamp: a work array (>= nh) for |amp|."""
     bound = abs(p0) + abs(p1) * span + abs(p2) * span * span
     curv = 2.0 * abs(p2)
     for j in range(nh):
-        a = abs(amp[j]) * max(1.0, math.exp(lam[j].real * span))
+        # max(1, exp(x)) is 1 for x <= 0 (every stable mode): no exp needed
+        lr = lam[j].real
+        aamp[j] = abs(amp[j])  # once: a hypot call, reused by every block's bound
+        a = aamp[j] * (max(1.0, math.exp(lr * span)) if lr > 0.0 else 1.0)
         bound += a
-        curv += a * abs(lam[j]) ** 2
+        curv += a * lam2[j]
     if bound <= best:
         return best
     m = 1
@@ -61,7 +77,7 @@ def _segment_peak(nh: int, lam: np.ndarray, amp: np.ndarray, p0: float, p1: floa
         m = max(m, 1)
     h = span / m
     for j in range(nh):
-        zs[j] = np.exp(lam[j] * h)
+        zs[j] = _cexp(lam[j], h)
     y_a, yp_a, _ = _peak_eval(nh, lam, amp, p0, p1, p2, 0.0)
     best = max(best, abs(y_a))
     pb = abs(p0) + abs(p1) * span + abs(p2) * span * span
@@ -76,16 +92,16 @@ def _segment_peak(nh: int, lam: np.ndarray, amp: np.ndarray, p0: float, p1: floa
             bound = pb
             for j in range(nh):
                 lr = lam[j].real
-                bound += abs(amp[j]) * math.exp(max(lr * (tau_b - h), lr * span))
+                bound += aamp[j] * math.exp(max(lr * (tau_b - h), lr * span))
             skip = bound <= best
         if skip:
             if i % _PEAK_REANCHOR != 0 and i != m:
                 continue
             for j in range(nh):
-                e[j] = amp[j] * np.exp(lam[j] * tau_b)
+                e[j] = amp[j] * _cexp(lam[j], tau_b)
         elif i % _PEAK_REANCHOR == 0 or i == m:
             for j in range(nh):
-                e[j] = amp[j] * np.exp(lam[j] * tau_b)
+                e[j] = amp[j] * _cexp(lam[j], tau_b)
         else:
             for j in range(nh):
                 e[j] = e[j] * zs[j]
@@ -131,8 +147,12 @@ def output_peaks(out_c: np.ndarray, out_d: np.ndarray, nh: int, lam_r: np.ndarra
     outputs ``y_k = out_c[k] @ x + out_d[k] @ dx/dt`` (out_c, out_d (k, 2n)); lam, amp, zs, es
     are complex work arrays (>= nh)."""
     nk, n2 = out_c.shape
+    work = np.empty(2 * nh)
+    lam2 = work[:nh]
+    aamp = work[nh:]
     for j in range(nh):
         lam[j] = complex(lam_r[j], lam_i[j])
+        lam2[j] = abs(lam[j]) ** 2
     for k in range(nk):
         p0 = 0.0
         p1 = 0.0
@@ -148,4 +168,4 @@ def output_peaks(out_c: np.ndarray, out_d: np.ndarray, nh: int, lam_r: np.ndarra
             p2 += c * q2[row, 2]
             for j in range(nh):
                 amp[j] += (c + d * lam[j]) * complex(gr[row, j], gi[row, j])
-        peaks[k] = _segment_peak(nh, lam, amp, p0, p1, p2, span, peaks[k], zs, es)
+        peaks[k] = _segment_peak(nh, lam, lam2, amp, aamp, p0, p1, p2, span, peaks[k], zs, es)
