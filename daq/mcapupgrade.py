@@ -26,7 +26,7 @@ from daq import mcapv1, mcapv2
 from daq.errors import RecordingError
 from daq.mcapio import McapSource
 from daq.mcapwrite import PROFILE, software_version
-from daq.outputs import check_output, open_exclusive
+from daq.outputs import check_output, exclusive_output
 from daq.proto.schemas import SignalSpec
 from daq.schema import (
     DBC_ATTACHMENT,
@@ -104,16 +104,10 @@ def upgrade(src: str | Path, dst: str | Path, *, force: bool = False,
         if rec.format_version != 1:
             raise RecordingError(f"{src_p}: already format version {rec.format_version}, "
                                  "nothing to upgrade")
-        fh = open_exclusive(dst_p, force=force, what="upgraded recording")
-        try:
-            with fh:
-                # chunks as in the source (flushed per source chunk), never split by size
-                counts = _convert(rec, Writer(fh, chunk_size=1 << 62,
-                                              compression=CompressionType.ZSTD), progress)
-        except BaseException:
-            if dst_p.is_file():
-                dst_p.unlink(missing_ok=True)
-            raise
+        with exclusive_output(dst_p, force=force, what="upgraded recording") as fh:
+            # chunks as in the source (flushed per source chunk), never split by size
+            counts = _convert(rec, Writer(fh, chunk_size=1 << 62,
+                                          compression=CompressionType.ZSTD), progress)
     return UpgradeResult(dst_p, sum(counts), *counts, src_p.stat().st_size,
                          dst_p.stat().st_size)
 

@@ -28,7 +28,8 @@ from typing import IO
 
 from daq.errors import OutputError
 
-__all__ = ["add_force_argument", "check_output", "claimed_output", "open_exclusive",
+__all__ = ["add_force_argument", "check_output", "claimed_output", "exclusive_output",
+           "open_exclusive",
            "same_file"]
 
 _FORCE_HINT = "--force replaces it"
@@ -173,6 +174,33 @@ def _remove_unlocked(p: Path, what: str) -> None:
         os.close(fd)
 
 
+def _remove_if_same(p: Path, st: os.stat_result) -> None:
+    """Unlink ``p`` if it is still the regular file ``st`` (never a device, FIFO, newer file)."""
+    with contextlib.suppress(OSError):
+        now = os.stat(p)
+        if stat.S_ISREG(now.st_mode) and (now.st_dev, now.st_ino) == (st.st_dev, st.st_ino):
+            os.unlink(p)
+
+
+@contextlib.contextmanager
+def exclusive_output(path: str | Path, *, force: bool = False, what: str = "output",
+                     remove_on: type[BaseException] | tuple[type[BaseException], ...]
+                     = BaseException) -> Iterator[IO[bytes]]:
+    """:func:`open_exclusive`, held open and locked while the caller writes; closed after.
+
+    On an exception of ``remove_on`` the file is removed, if it is still the regular file
+    created here.
+    """
+    fh = open_exclusive(path, force=force, what=what)
+    st = os.fstat(fh.fileno())
+    try:
+        with fh:
+            yield fh
+    except remove_on:
+        _remove_if_same(Path(path), st)
+        raise
+
+
 @contextlib.contextmanager
 def claimed_output(path: str | Path, *, force: bool = False,
                    inputs: Iterable[str | Path] = (), what: str = "output") -> Iterator[Path]:
@@ -186,8 +214,5 @@ def claimed_output(path: str | Path, *, force: bool = False,
     try:
         yield p
     except BaseException:
-        with contextlib.suppress(OSError):
-            now = os.stat(p)
-            if (now.st_dev, now.st_ino) == (st.st_dev, st.st_ino):
-                os.unlink(p)
+        _remove_if_same(p, st)
         raise

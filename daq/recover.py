@@ -22,7 +22,7 @@ from mcap.writer import CompressionType, Writer
 from daq import mcapv1, mcapv2
 from daq.errors import RecordingError
 from daq.mcapio import MCAP_MAGIC
-from daq.outputs import check_output, open_exclusive
+from daq.outputs import check_output, exclusive_output
 from daq.proto.batch import decode_raw_batch
 from daq.schema import (
     EVENT_SCHEMA,
@@ -80,14 +80,10 @@ def recover(src: str | Path, dst: str | Path, *, force: bool = False,
         if fin.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             raise RecordingError(f"{src}: not an MCAP file (bad magic), nothing to recover")
         fin.seek(0)
-        fout = open_exclusive(dst, force=force, what="recovered recording")
-        try:
-            with fout:
-                return _copy(src, fin, dst, fout, progress)
-        except RecordingError:
-            if dst.is_file():  # nothing useful was written (never unlink a device or FIFO)
-                dst.unlink(missing_ok=True)
-            raise
+        # only a RecordingError means nothing useful was written; an interrupt keeps the part
+        with exclusive_output(dst, force=force, what="recovered recording",
+                              remove_on=RecordingError) as fout:
+            return _copy(src, fin, dst, fout, progress)
 
 
 def _copy(src: Path, fin: IO[bytes], dst: Path, fout: IO[bytes],
