@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -132,21 +131,13 @@ class _StateMatrices:
 # Per model (keyed like the solver cache, on everything but metadata; equal models share it):
 # its convexity and the matrices of each contact state tried. A sweep builds one experiment per
 # case on few models, and these are most of a hinted build's cost.
-_MATRICES: dict[bytes, tuple[bool, dict[State, _StateMatrices]]] = {}
-_MATRICES_MAX = 64
-_MATRICES_LOCK = threading.Lock()  # experiments may be built on several threads (live twin)
+# experiments may be built on several threads (live twin): the memo is thread-safe
+_MATRICES: cache.BoundedMemo[bytes, tuple[bool, dict[State, _StateMatrices]]] = \
+    cache.BoundedMemo(64)
 
 
 def _model_memo(system: System) -> tuple[bool, dict[State, _StateMatrices]]:
-    key = cache.system_key(system)
-    memo = _MATRICES.get(key)
-    if memo is None:
-        memo = (_convex_now(system), {})
-        with _MATRICES_LOCK:
-            if len(_MATRICES) >= _MATRICES_MAX:
-                _MATRICES.pop(next(iter(_MATRICES)))
-            memo = _MATRICES.setdefault(key, memo)
-    return memo
+    return _MATRICES.get_or_make(cache.system_key(system), lambda: (_convex_now(system), {}))
 
 
 def _state_matrices(system: System, state: State) -> _StateMatrices:

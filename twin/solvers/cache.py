@@ -23,9 +23,9 @@ import threading
 import time
 import weakref
 from collections import OrderedDict
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
@@ -41,6 +41,40 @@ _METADATA_FIELDS = frozenset({
 })
 DEFAULT_MAXSIZE = 32
 _KEY_MEMO = 256
+
+_K = TypeVar("_K")
+_V = TypeVar("_V")
+
+
+class BoundedMemo(Generic[_K, _V]):
+    """A per-process memo of at most ``maxsize`` entries, the oldest dropped first; thread-safe.
+
+    For values derived from a model (keyed with :func:`system_key`) that are cheap to rebuild:
+    ``get_or_make`` builds outside the lock, and of two threads building the same key the first
+    stored value wins.
+    """
+
+    def __init__(self, maxsize: int) -> None:
+        self._maxsize = maxsize
+        self._entries: dict[_K, _V] = {}
+        self._lock = threading.Lock()
+
+    def get_or_make(self, key: _K, make: Callable[[], _V]) -> _V:
+        value = self._entries.get(key)
+        if value is None:
+            value = make()
+            with self._lock:
+                if key not in self._entries and len(self._entries) >= self._maxsize:
+                    self._entries.pop(next(iter(self._entries)))
+                value = self._entries.setdefault(key, value)
+        return value
+
+    def clear(self) -> None:
+        with self._lock:
+            self._entries.clear()
+
+    def __len__(self) -> int:
+        return len(self._entries)
 
 
 @dataclass(frozen=True)

@@ -150,17 +150,19 @@ class _PeakPlan:
     clunk: int  # index of the clunk clearance
 
 
-_PLANS: dict[tuple[object, ...], _PeakPlan] = {}
-_PLANS_MAX = 16
+_PLANS: cache.BoundedMemo[tuple[object, ...], _PeakPlan] = cache.BoundedMemo(16)
 
 
 def _plan(system: System, duration_s: float, dt_s: float, coarse_dt_s: float,
           ctx: MetricContext, twist_wanted: bool, pinion_wanted: bool) -> _PeakPlan:
     key = (cache.system_key(system), duration_s, dt_s, coarse_dt_s, ctx.pinion_dof,
            ctx.clunk_clearance, twist_wanted, pinion_wanted)
-    plan = _PLANS.get(key)
-    if plan is not None:
-        return plan
+    return _PLANS.get_or_make(key, lambda: _make_plan(system, duration_s, dt_s, coarse_dt_s, ctx,
+                                                      twist_wanted, pinion_wanted))
+
+
+def _make_plan(system: System, duration_s: float, dt_s: float, coarse_dt_s: float,
+               ctx: MetricContext, twist_wanted: bool, pinion_wanted: bool) -> _PeakPlan:
     solver, _ = cache.cached_solver(system)
     n = system.n_dof
     # the requested peaks' output rows: twist channels, then the pinion acceleration (the time
@@ -179,9 +181,6 @@ def _plan(system: System, duration_s: float, dt_s: float, coarse_dt_s: float,
         solver if coarse_applies(system, solver) else None, t, _uniform_step(t), out_c, out_d,
         len(twist), pinion, np.array([c.counts_impacts for c in system.clearances], dtype=bool),
         names.index(clunk_clearance(system, ctx.clunk_clearance)))
-    if len(_PLANS) >= _PLANS_MAX:
-        _PLANS.pop(next(iter(_PLANS)))
-    _PLANS[key] = plan
     return plan
 
 
