@@ -64,6 +64,7 @@ from twin.identify.params import (
     expand,
     file_value,
     group_of,
+    lash_clearance,
     with_values,
 )
 from twin.identify.results import (
@@ -86,11 +87,10 @@ DAMPING_STARTS = (1.0, 0.5, 0.25)
 FIRST_MODE_DAMPING = "damping.tyre_inertial_each_nms_per_rad"
 DISSIPATION_NFEV = 4  # evaluations of each brief friction + damping fit from a scanned start
 LASH_STARTS = (0.6, 0.8, 1.0, 1.25, 1.6)  # multiples of each lash scanned once it matters
+FULL_SCAN_LASHES = 2  # up to this many lashes scanned on the full grid, more one at a time
 CORR_LIMIT = 0.95
 NO_INFORMATION = 1e-9  # a Jacobian column this small against the largest: no information
 FD_STEP = 1e-3  # forward-difference step in the scaled coordinate (0.1 % of a log value)
-LASH_CLEARANCE = {"clearance.parking_pawl_lash_m": "parking_pawl",
-                  "clearance.final_drive_lash_deg": "final_drive"}
 REPORT_WINDOWS_S = ((0.0, 1.0), (1.0, 4.0), (0.0, 4.0))
 CYCLE_LOWPASS_HZ = 5.0  # the first mode (1.4 Hz) without the 17 Hz axle ripple
 DEFAULT_BOUNDS = (0.2, 5.0)  # multiples of the start value
@@ -150,7 +150,7 @@ def _staged_fit(fun: Callable[[FloatArray], FloatArray], model: Simulations,
     """The fit in stages (see the module doc): the scanned friction and damping start, every
     value but the lashes, then the lashes the twin now reaches the far flank of (scanned, then
     all together). Returns the scaled values, the lash parameters fitted and the refusals."""
-    lash = [k for k, p in enumerate(params) if p.name in LASH_CLEARANCE]
+    lash = [k for k, p in enumerate(params) if lash_clearance(p.name) is not None]
     base = [k for k in range(len(params)) if k not in lash]
     u = np.array(u0, dtype=float)
     k_fr = next((k for k, p in enumerate(params) if p.name == FRICTION_KEY), None)
@@ -173,7 +173,7 @@ def _staged_fit(fun: Callable[[FloatArray], FloatArray], model: Simulations,
     far = model.far_flanks({p.name: p.from_u(float(x)) for p, x in zip(params, u, strict=True)})
     kept, warnings = [], []
     for k in lash:
-        clearance = LASH_CLEARANCE[params[k].name]
+        clearance = lash_clearance(params[k].name)
         if clearance in far:
             kept.append(k)
             continue
@@ -183,9 +183,14 @@ def _staged_fit(fun: Callable[[FloatArray], FloatArray], model: Simulations,
                         "tests, so its lash size does not change the twist (a test that "
                         "crosses it is needed)")
     if kept:  # the cost is piecewise smooth in a lash (a kink where a crossing appears): scan
-        grid = [dict(zip(kept, (math.log(f) for f in combo), strict=True))
-                for combo in itertools.product(LASH_STARTS, repeat=len(kept))]
-        u = _best_start(fun, u, grid, lo, hi)
+        if len(kept) <= FULL_SCAN_LASHES:
+            grid = [dict(zip(kept, (math.log(f) for f in combo), strict=True))
+                    for combo in itertools.product(LASH_STARTS, repeat=len(kept))]
+            u = _best_start(fun, u, grid, lo, hi)
+        else:  # the full grid grows as 5^n set-ups: one lash at a time, each from the last best
+            for k in kept:
+                u = _best_start(fun, u, [{k: math.log(f)} for f in LASH_STARTS if f != 1.0],
+                                lo, hi)
         u = _fit_subset(fun, u, base + kept, lo, hi, max_nfev)
     return u, {params[k].name for k in kept}, warnings
 
@@ -255,7 +260,7 @@ def _cycles(d: FitData, twist: dict[str, FloatArray], gain: float) -> CycleCompa
 def free_parameters(names: Sequence[str], doc: dict[str, Any], source: str,
                     gains0: dict[str, float]) -> list[FreeParameter]:
     out = []
-    for name in expand(list(names)):
+    for name in expand(list(names), doc):
         if name.startswith("gain."):
             ch = name.split(".", 1)[1]
             if ch not in TWIST_CHANNELS:
@@ -352,8 +357,8 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
                                                      max_nfev)
         warnings += lash_warnings
         keep = [k for k, p in enumerate(all_params)
-                if p.name not in LASH_CLEARANCE or p.name in kept_lashes]
-        refused += [p.name for p in all_params if p.name in LASH_CLEARANCE
+                if lash_clearance(p.name) is None or p.name in kept_lashes]
+        refused += [p.name for p in all_params if lash_clearance(p.name) is not None
                     and p.name not in kept_lashes]
         if not keep:
             raise IdentifyError("--free: nothing left to fit (" + "; ".join(warnings) + ")")

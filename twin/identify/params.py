@@ -3,8 +3,10 @@
 A free parameter is a dotted key of the rig parameter file (``stiffness.axle_left_nm_per_rad``,
 the naming of :mod:`twin.sweep.apply`), ``friction.torque_nm`` (the Coulomb torque of the
 file's first ``[[friction]]`` element, the others scaled alike; one on the flywheel is added
-when the file has none) or ``gain.<channel>`` (a strain gauge's gain, mV/rad: not a model
-parameter, applied to the simulated twist). Groups name sets of them (:data:`GROUPS`).
+when the file has none), ``extra_clearance.<name>.lash_deg`` (the lash of the file's
+``[[extra_clearance]]`` of that name; the ``lash`` group takes every one the file declares) or
+``gain.<channel>`` (a strain gauge's gain, mV/rad: not a model parameter, applied to the
+simulated twist). Groups name sets of them (:data:`GROUPS`).
 """
 
 from __future__ import annotations
@@ -57,6 +59,10 @@ FRICTION_KEY = "friction.torque_nm"
 DEFAULT_FRICTION = {"coordinate": "flywheel", "torque_nm": 1.0, "stiction_torque_nm": 1.3}
 STICTION_RATIO = 1.3  # stiction / Coulomb kept from the start file (this when it has none)
 ARRAY_SECTIONS = ("friction", "extra_clearance")
+# the lashes of the core file -> their clearance (extra clearances: lash_clearance)
+LASH_CLEARANCE = {"clearance.parking_pawl_lash_m": "parking_pawl",
+                  "clearance.final_drive_lash_deg": "final_drive"}
+EXTRA_LASH = "extra_clearance.{name}.lash_deg"
 # optional keys (twin.model.paramfile.OPTIONAL_KEYS) -> the shared key giving their start value
 FALLBACK = {"inertia.hub_left_kgm2": "inertia.hub_kgm2",
             "inertia.hub_right_kgm2": "inertia.hub_kgm2"}
@@ -88,14 +94,38 @@ def group_of(name: str) -> str:
     for g, names in GROUPS.items():
         if name in names:
             return g
+    if lash_clearance(name) is not None:
+        return "lash"
     return name.split(".", 1)[0]
 
 
-def expand(free: list[str]) -> list[str]:
-    """Group names and single parameter names -> parameter names (order kept, no repeats)."""
+def lash_clearance(name: str) -> str | None:
+    """The clearance a lash parameter sizes (None: ``name`` is not a lash)."""
+    if name in LASH_CLEARANCE:
+        return LASH_CLEARANCE[name]
+    parts = name.split(".")
+    if len(parts) == 3 and parts[0] == "extra_clearance" and parts[2] == "lash_deg":
+        return parts[1]
+    return None
+
+
+def _extra_name(item: dict[str, Any]) -> str:
+    return str(item.get("name") or f"{item.get('shaft')}_lash")
+
+
+def extra_lashes(doc: dict[str, Any]) -> tuple[str, ...]:
+    """The lash parameters of a document's ``[[extra_clearance]]`` tables."""
+    return tuple(EXTRA_LASH.format(name=_extra_name(c)) for c in doc.get("extra_clearance", ()))
+
+
+def expand(free: list[str], doc: dict[str, Any] | None = None) -> list[str]:
+    """Group names and single parameter names -> parameter names (order kept, no repeats).
+    With the start document, ``lash`` also takes its extra clearances' lashes."""
     out: list[str] = []
     for item in free:
         names = GROUPS.get(item)
+        if item == "lash" and doc is not None:
+            names = (*GROUPS["lash"], *extra_lashes(doc))
         if names is None:
             if "." not in item:
                 raise IdentifyError(f"--free {item!r}: not a group ({', '.join(GROUPS)}) nor a "
@@ -118,6 +148,8 @@ def file_value(doc: dict[str, Any], name: str, source: str) -> float:
     if name == FRICTION_KEY:
         fr = doc.get("friction") or default_frictions(doc)
         return float(fr[0]["torque_nm"])
+    if name.startswith("extra_clearance."):
+        return float(_extra_table(doc, name, source)["lash_deg"])
     *path, key = name.split(".")
     table: Any = doc
     for part in path:
@@ -127,6 +159,16 @@ def file_value(doc: dict[str, Any], name: str, source: str) -> float:
     if not isinstance(table, dict) or key not in table:
         raise IdentifyError(f"--free {name}: not a key of the parameter file {source}")
     return float(table[key])
+
+
+def _extra_table(doc: dict[str, Any], name: str, source: str) -> dict[str, Any]:
+    """The ``[[extra_clearance]]`` table of ``extra_clearance.<name>.lash_deg``."""
+    clearance = lash_clearance(name)
+    for item in doc.get("extra_clearance", ()):
+        if clearance is not None and _extra_name(item) == clearance:
+            return item
+    raise IdentifyError(f"--free {name}: the parameter file {source or '(start)'} declares no "
+                        f"[[extra_clearance]] named {clearance!r} with a lash_deg")
 
 
 def with_values(doc: dict[str, Any], values: dict[str, float]) -> dict[str, Any]:
@@ -148,6 +190,9 @@ def with_values(doc: dict[str, Any], values: dict[str, float]) -> dict[str, Any]
                 f["stiction_torque_nm"] = f["torque_nm"] * ratio
                 new.append(f)
             out["friction"] = new
+            continue
+        if name.startswith("extra_clearance."):
+            _extra_table(out, name, "")["lash_deg"] = float(v)
             continue
         *path, key = name.split(".")
         table: Any = out

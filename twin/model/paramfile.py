@@ -69,11 +69,24 @@ class FrictionSpec:
 @dataclass(frozen=True)
 class ExtraClearanceSpec:
     """``[[extra_clearance]]``: a dead zone of ``lash_deg`` (total) in series with a named shaft
-    (axle splines, propeller-shaft joints)."""
+    (axle splines, propeller-shaft joints).
+
+    Without ``stiffness_nm_per_rad``/``inertia_kgm2`` the shaft's own spring gets the dead zone.
+    With both, the clearance is a part of its own: a contact of that stiffness at the shaft's
+    driveline end, then a coordinate named ``name`` with that inertia (the spline's hub and the
+    shaft end), then the shaft spring. A gauge on that shaft then measures the shaft's elastic
+    twist only, as a strain gauge does, not the gap.
+    """
 
     name: str
     shaft: str
     lash_deg: float
+    stiffness_nm_per_rad: float | None = None
+    inertia_kgm2: float | None = None
+
+    @property
+    def has_part(self) -> bool:
+        return self.inertia_kgm2 is not None
 
 
 @dataclass(frozen=True)
@@ -324,14 +337,16 @@ def options_from_mapping(data: dict[str, Any], source: str) -> RigOptions:
             f"{source}: [extra_clearance] must be an array of tables ([[extra_clearance]])")
     for k, table in enumerate(raw_c):
         where = f"extra_clearance[{k}]"
-        _check_table_keys(table, where, ("name", "shaft", "lash_deg"), source)
+        _check_table_keys(table, where, ("name", "shaft", "lash_deg", "stiffness_nm_per_rad",
+                                         "inertia_kgm2"), source)
         shaft = _table_value(table, where, "shaft", source, str)
         lash = _table_value(table, where, "lash_deg", source, float)
         if not 0.0 < lash <= 10.0:
             raise ParameterError(f"{source}: key {where}.lash_deg = {lash!r}: lash must be in "
                                  "(0, 10] deg")
         name = _table_value(table, where, "name", source, str, f"{shaft}_lash")
-        extras.append(ExtraClearanceSpec(name, shaft, lash))
+        extras.append(ExtraClearanceSpec(name, shaft, lash,
+                                         *_clearance_part(table, where, source)))
     stiff = None
     if "tyre_stiffening" in data:
         table = data["tyre_stiffening"]
@@ -350,6 +365,27 @@ def options_from_mapping(data: dict[str, Any], source: str) -> RigOptions:
                 f"{source}: key {where}.extra_stiffness_nm_per_rad = {extra!r}: {problem}")
         stiff = StiffeningSpec(bp, extra)
     return RigOptions(tuple(frictions), tuple(extras), stiff)
+
+
+def _clearance_part(table: dict[str, Any], where: str, source: str
+                    ) -> tuple[float | None, float | None]:
+    """An extra clearance's own contact stiffness and inertia: both or neither."""
+    keys = ("stiffness_nm_per_rad", "inertia_kgm2")
+    given = [k for k in keys if k in table]
+    if not given:
+        return None, None
+    if len(given) == 1:
+        missing = next(k for k in keys if k not in given)
+        raise ParameterError(f"{source}: missing key {where}.{missing}: a clearance with its "
+                             f"own part needs both {' and '.join(keys)}")
+    out = []
+    for key in keys:
+        v = _table_value(table, where, key, source, float)
+        problem = "must be positive" if not v > 0.0 else range_problem(key, v)
+        if problem:
+            raise ParameterError(f"{source}: key {where}.{key} = {v!r}: {problem}")
+        out.append(v)
+    return out[0], out[1]
 
 
 def params_from_mapping(data: dict[str, Any], source: str) -> RigParams:

@@ -111,13 +111,23 @@ def build_rig(params: RigParams, *, with_bar: bool = True) -> System:
     clearances ``parking_pawl`` and ``final_drive`` (in that order) and channels
     ``twist_axle_left``, ``twist_axle_right``, ``twist_output_shaft``.
     The parameter file's optional sections (``params.options``) add, after those two, a
-    clearance per ``[[extra_clearance]]`` (the named shaft's spring gets a dead zone; x in rad at
-    a 1 m reference radius), ``tyre_stiffening_left/right`` (stiffness kinks, not impacts) and
+    clearance per ``[[extra_clearance]]`` (the named shaft's spring gets a dead zone, or, with the
+    clearance's own stiffness and inertia, a coordinate of that name is added after the others
+    between the clearance and the shaft spring and the shaft's channel starts there; x in rad
+    at a 1 m reference radius), ``tyre_stiffening_left/right`` (stiffness kinks, not impacts) and
     the ``[[friction]]`` elements.
     """
     p = params
     k_fly = p.stiffness_flywheel_shaft_nm_per_rad
     dofs = RIG_DOFS if k_fly is None else (*RIG_DOFS, SPLIT_FLYWHEEL_DOF)
+    parts = tuple(spec for spec in p.options.extra_clearances if spec.has_part)
+    for k_spec, spec in enumerate(p.options.extra_clearances):
+        if spec.has_part and spec.name in dofs:
+            raise ModelError(f"extra_clearance[{k_spec}].name {spec.name!r} is already a "
+                             "coordinate of the rig: a clearance with its own part names a new "
+                             "one")
+        if spec.has_part:
+            dofs = (*dofs, spec.name)
     d = {name: k for k, name in enumerate(dofs)}
     fly_right = "flywheel" if k_fly is None else SPLIT_FLYWHEEL_DOF
     fly_j = p.inertia_flywheel_kgm2 if k_fly is None else 0.5 * p.inertia_flywheel_kgm2
@@ -163,12 +173,22 @@ def build_rig(params: RigParams, *, with_bar: bool = True) -> System:
                 f"is not one of {', '.join(shafts)}")
             raise ModelError(f"extra_clearance[{k_spec}].shaft {spec.shaft!r} {why}")
         lashed[spec.shaft] = spec
+    gauged = {}  # shaft -> its elastic part's first coordinate, where a clearance has a part
     for shaft, (a, b, k, c) in shafts.items():
-        asm.add(ShaftDamper(d[a], d[b], c))
         lash = lashed.get(shaft)
         if lash is None:
-            asm.add(ShaftSpring(d[a], d[b], k))
+            asm.add(ShaftDamper(d[a], d[b], c), ShaftSpring(d[a], d[b], k))
+        elif lash.stiffness_nm_per_rad is not None and lash.inertia_kgm2 is not None:
+            # a -lash, contact k_c- [part] -shaft k, c- b: the gauge sees the shaft alone
+            m = d[lash.name]
+            gauged[shaft] = lash.name
+            asm.add(Inertia(m, lash.inertia_kgm2), ShaftDamper(m, d[b], c),
+                    ShaftSpring(m, d[b], k))
+            later.append(ClearanceElement(
+                lash.name, LinearContact((d[a], m), (1.0, -1.0), lash.stiffness_nm_per_rad),
+                math.radians(lash.lash_deg)))
         else:  # spline lash in series with the shaft: a dead-zone spring (x in rad at 1 m)
+            asm.add(ShaftDamper(d[a], d[b], c))
             later.append(ClearanceElement(
                 lash.name, LinearContact((d[a], d[b]), (1.0, -1.0), k),
                 math.radians(lash.lash_deg)))
@@ -226,11 +246,10 @@ def build_rig(params: RigParams, *, with_bar: bool = True) -> System:
         ),
         *later,
     )
-    channels = (
-        Channel("twist_axle_left", (d["fd_ring"], d["hub_left"]), (1.0, -1.0)),
-        Channel("twist_axle_right", (d["fd_ring"], d["hub_right"]), (1.0, -1.0)),
-        Channel("twist_output_shaft", (d["trans_ring_gear"], d["output_shaft"]), (1.0, -1.0)),
-    )
+    channels = tuple(
+        Channel(f"twist_{shaft}", (d[gauged.get(shaft, shafts[shaft][0])], d[shafts[shaft][1]]),
+                (1.0, -1.0))
+        for shaft in ("axle_left", "axle_right", "output_shaft"))
     load = RigLoad(
         dofs=(d["hub_left"], d["hub_right"]),
         torque_sign=-1.0,
@@ -241,6 +260,8 @@ def build_rig(params: RigParams, *, with_bar: bool = True) -> System:
     )
     groups = RIG_MODE_GROUPS if k_fly is None else {**RIG_MODE_GROUPS,
                                                     "shuffle": (d["flywheel"], d[fly_right])}
+    if parts:
+        groups = {**groups, **{spec.name.replace("_", " "): (d[spec.name],) for spec in parts}}
     return asm.build("rig", channels, params_path=p.source_path, mode_groups=groups,
                      mode_pairs=RIG_MODE_PAIRS, load=load)  # fmt: skip
 

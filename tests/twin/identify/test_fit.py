@@ -27,6 +27,8 @@ from twin.identify.params import (
     IdentifyError,
     dump_params,
     expand,
+    file_value,
+    group_of,
     with_values,
     write_params,
 )
@@ -163,6 +165,22 @@ def test_free_names_expand_and_unknown_ones_are_refused() -> None:
         "friction.torque_nm", "clearance.parking_pawl_lash_m", "clearance.final_drive_lash_deg"]
     with pytest.raises(IdentifyError, match="'frction'"):
         expand(["frction"])
+
+
+def test_lash_group_takes_the_files_extra_clearances() -> None:
+    doc = read_toml(DEFAULT_RIG_PARAMS)
+    doc["extra_clearance"] = [{"name": "spline_left", "shaft": "axle_left", "lash_deg": 0.4},
+                              {"shaft": "axle_right", "lash_deg": 0.5}]
+    names = expand(["lash"], doc)
+    assert names[2:] == ["extra_clearance.spline_left.lash_deg",
+                         "extra_clearance.axle_right_lash.lash_deg"]
+    assert [group_of(n) for n in names] == ["lash"] * 4
+    assert file_value(doc, names[3], "f.toml") == 0.5
+    new = with_values(doc, {names[2]: 0.3})
+    assert new["extra_clearance"][0]["lash_deg"] == 0.3
+    assert doc["extra_clearance"][0]["lash_deg"] == 0.4  # the start document is not changed
+    with pytest.raises(IdentifyError, match=r"no \[\[extra_clearance\]\] named 'spline_rihgt'"):
+        file_value(doc, "extra_clearance.spline_rihgt.lash_deg", "f.toml")
 
 
 def test_friction_values_keep_the_stiction_ratio_and_the_file_validates() -> None:

@@ -215,6 +215,12 @@ def test_optional_sections_are_off_by_default_and_load_when_declared(tmp_path: P
     assert [(c.name, c.shaft, c.lash_deg) for c in o.extra_clearances] == [
         ("axle_left_lash", "axle_left", 0.3)]
     assert o.tyre_stiffening is not None and o.tyre_stiffening.breakpoint_rad == 0.004
+    part = load_rig_params(_with_options(tmp_path, _OPTIONS.replace(
+        "lash_deg = 0.3", 'name = "spline_left"\nlash_deg = 0.3\nstiffness_nm_per_rad = 3e5\n'
+        "inertia_kgm2 = 0.004"))).options.extra_clearances[0]
+    assert (part.name, part.stiffness_nm_per_rad, part.inertia_kgm2) == ("spline_left", 3e5,
+                                                                         0.004)
+    assert part.has_part and not o.extra_clearances[0].has_part
 
 
 @pytest.mark.parametrize(("edit", "key", "problem"), [
@@ -232,6 +238,12 @@ def test_optional_sections_are_off_by_default_and_load_when_declared(tmp_path: P
     (("extra_stiffness_nm_per_rad = 16000.0", "extra_stiffness_nm_per_rad = 1e30"),
      "tyre_stiffening.extra_stiffness_nm_per_rad", "physical range"),
     (("lash_deg = 0.3", "lash_deg = 0.3\nspline = 1"), "extra_clearance[0].spline", "unknown"),
+    (("lash_deg = 0.3", "lash_deg = 0.3\nstiffness_nm_per_rad = 3e5"),
+     "extra_clearance[0].inertia_kgm2", "needs both"),
+    (("lash_deg = 0.3", "lash_deg = 0.3\nstiffness_nm_per_rad = 3e5\ninertia_kgm2 = 0.0"),
+     "extra_clearance[0].inertia_kgm2", "positive"),
+    (("lash_deg = 0.3", "lash_deg = 0.3\nstiffness_nm_per_rad = 1e30\ninertia_kgm2 = 0.004"),
+     "extra_clearance[0].stiffness_nm_per_rad", "physical range"),
 ])
 def test_bad_optional_sections_name_the_key(tmp_path: Path, edit: tuple[str, str], key: str,
                                             problem: str) -> None:

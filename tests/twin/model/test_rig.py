@@ -169,6 +169,41 @@ def test_extra_clearance_turns_the_shaft_into_a_dead_zone_spring(params: RigPara
     np.testing.assert_array_equal(s.damping_nms_per_rad, base.damping_nms_per_rad)
 
 
+def test_extra_clearance_with_its_own_part_adds_a_coordinate_the_gauge_does_not_see(
+        params: RigParams) -> None:
+    k_c, j_c = 3.0e5, 0.004
+    s = _with_options(params, extra_clearances=(
+        ExtraClearanceSpec("spline_left", "axle_left", 0.4, k_c, j_c),))
+    assert s.dof_names == (*RIG_DOFS, "spline_left")
+    ring, part, hub = s.dof("fd_ring"), s.dof("spline_left"), s.dof("hub_left")
+    assert s.inertia_kgm2[part, part] == j_c
+    spline = s.clearance("spline_left")
+    assert spline.lash_m == pytest.approx(math.radians(0.4))
+    # the gauge measures the axle's elastic twist (part -> hub), not the spline gap
+    ch = s.channel("twist_axle_left")
+    assert dict(zip(ch.dofs, ch.coefficients, strict=True)) == {part: 1.0, hub: -1.0}
+    # closed, the spline and the axle are in series: statically (the ring held, a hub torque)
+    # the part carries no net torque, so k_c * spline gap = k_axle * gauge twist
+    k = s.contact_stiffness((1, 1, 1))
+    k_axle = params.stiffness_axle_left_nm_per_rad
+    assert k[ring, part] == pytest.approx(-k_c) and k[part, hub] == pytest.approx(-k_axle)
+    torque = np.zeros(s.n_dof)
+    torque[hub] = -10.0
+    free = [i for i in range(s.n_dof) if i != ring]
+    theta = np.zeros(s.n_dof)
+    theta[free] = np.linalg.solve(k[np.ix_(free, free)], torque[free])
+    gauge = float(ch.evaluate(theta))
+    assert gauge != 0.0
+    assert k_c * (theta[ring] - theta[part]) == pytest.approx(k_axle * gauge, rel=1e-9)
+    assert len(modal_analysis(s).modes) == len(modal_analysis(build_rig(params)).modes) + 1
+
+
+def test_extra_clearance_part_names_a_new_coordinate(params: RigParams) -> None:
+    with pytest.raises(ModelError, match="'hub_left' is already a coordinate"):
+        _with_options(params, extra_clearances=(
+            ExtraClearanceSpec("hub_left", "axle_left", 0.4, 3e5, 0.004),))
+
+
 def test_stiffening_tyre_kinks_are_not_impacts(params: RigParams) -> None:
     bp, extra = 2e-4, 8000.0
     s = _with_options(params, tyre_stiffening=StiffeningSpec(bp, extra))
