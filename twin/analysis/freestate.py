@@ -61,7 +61,8 @@ def contact_state(system: System, theta_rad: FloatArray) -> tuple[int, ...]:
     return tuple(out)
 
 
-def _modes(system: System, state: tuple[int, ...], n_modes: int) -> tuple[FloatArray, FloatArray]:
+def free_modes(system: System, state: tuple[int, ...], n_modes: int = FREE_MODES
+               ) -> tuple[FloatArray, FloatArray]:
     """Mass-normalised mode shapes (n_dof, k) and frequencies (k,) Hz, lowest first."""
     k = system.contact_stiffness(state)
     lam, phi = eigh(k, system.inertia_kgm2)
@@ -101,7 +102,7 @@ def fit_free_state(system: System, solver: ExactSolver, torque_nm: FloatArray,
     sched_t = np.zeros(1)
     sched_q = np.asarray(torque_nm, dtype=float)[None, :]
     duration = float(t_win[-1])
-    phi, hz = _modes(system, contact_state(system, theta_guess), n_modes)
+    phi, hz = free_modes(system, contact_state(system, theta_guess), n_modes)
     k = phi.shape[1]
     w = 2 * np.pi * np.maximum(hz, 0.5)
     solves = 0

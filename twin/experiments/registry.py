@@ -103,6 +103,11 @@ def static_equilibrium(
         hinted = _equilibrium_in(system, torque, tuple(hint))
         if hinted is not None:
             return hinted, tuple(hint)
+    if states is None and _convex(system):
+        walked = _active_set(system, torque, tuple(hint) if hint is not None and len(hint) == len(
+            system.clearances) else (1,) * len(system.clearances))
+        if walked is not None:
+            return walked
     found: list[tuple[FloatArray, State]] = []
     candidates = (itertools.product((1, -1, 0), repeat=len(system.clearances))
                   if states is None else states)
@@ -117,6 +122,9 @@ def static_equilibrium(
             f"(contact states {states}); cannot start at rest"
         )
     return found[0]
+
+
+ACTIVE_SET_STEPS = 50  # contact-state moves before the full search takes over
 
 
 @dataclass(frozen=True)
@@ -166,6 +174,34 @@ def _equilibrium_in(system: System, torque: FloatArray, state: State) -> FloatAr
            for c, s in zip(system.clearances, state, strict=True)):
         return theta
     return None
+
+
+def _active_set(system: System, torque: FloatArray, start: State
+                ) -> tuple[FloatArray, State] | None:
+    """The equilibrium of a convex model by walking the contact states: solve in a state, move
+    every clearance to the side its displacement is on, repeat until the state holds (the unique
+    equilibrium: see :func:`static_equilibrium`). A few solves where the full search takes
+    3**n_clearance; None (the caller searches them all) when a state is singular or it cycles."""
+    state, seen = start, set()
+    for _ in range(ACTIVE_SET_STEPS):
+        seen.add(state)
+        mats = _state_matrices(system, state)
+        if not mats.regular:
+            return None
+        theta = np.asarray(np.linalg.solve(mats.stiffness, torque + mats.offset_torque),
+                           dtype=np.float64)
+        new = tuple(_side(float(c.displacement_m(theta)), c.lash_m) for c in system.clearances)
+        if new == state:
+            checked = _equilibrium_in(system, torque, state)
+            return None if checked is None else (checked, state)
+        if new in seen:
+            return None
+        state = new
+    return None
+
+
+def _side(x: float, lash_m: float) -> int:
+    return 1 if x > 0.5 * lash_m else (-1 if x < -0.5 * lash_m else 0)
 
 
 def _convex(system: System) -> bool:

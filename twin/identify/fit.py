@@ -53,18 +53,21 @@ from scipy.optimize import least_squares
 
 from twin.analysis.measured import MeasuredTest
 from twin.analysis.metrics import per_cycle
-from twin.analysis.replay import twin_setup
+from twin.analysis.replay import TwinSetup, twin_setup
 from twin.analysis.rigfile import GaugeCalibration
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.identify.params import (
     FRICTION_KEY,
     INFORMED_BY,
+    STATE_BOUND,
+    STATE_GROUP,
     FreeParameter,
     IdentifyError,
     expand,
     file_value,
     group_of,
     lash_clearance,
+    state_name,
     with_values,
 )
 from twin.identify.results import (
@@ -74,7 +77,7 @@ from twin.identify.results import (
     IdentifyResult,
     Trace,
 )
-from twin.identify.rocking import rocking_twin
+from twin.identify.rocking import rocking_anchor, rocking_twin
 from twin.identify.simulate import FitData, Sim, Simulations, fit_data
 from twin.model.paramfile import read_toml
 
@@ -313,10 +316,13 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
     data: list[FitData] = []
     held: list[FitData] = []
     gains0: dict[str, list[float]] = {ch: [] for ch in TWIST_CHANNELS}
+    rocking: dict[int, TwinSetup] = {}  # index in data -> its twin at the start values
     for group, recs in ((data, recordings), (held, hold_out)):
         for m in recs:
             ts = (rocking_twin(m, start_params, gauges) if m.experiment == "rocking"
                   else twin_setup(m, params_path=start_params, gauges=gauges))
+            if group is data and m.experiment == "rocking":
+                rocking[len(data)] = ts
             group.append(fit_data(m, window_s, grid_dt_s, ts.sensor_map,
                                   with_accel=group is data and accel_weight > 0))
             if group is data:
@@ -336,7 +342,12 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
                             f"{' or '.join(exps)} ({why})")
     if not params:
         raise IdentifyError("--free: nothing left to fit (" + "; ".join(warnings) + ")")
-    model = Simulations(doc, data, window_s, gauges, progress)
+    # a rocking test's state at the hands-off is fitted with the model (module doc)
+    anchors = {i: rocking_anchor(data[i].measured, ts) for i, ts in rocking.items()}
+    params += [FreeParameter(state_name(i, j), STATE_GROUP, 0.0, -STATE_BOUND, STATE_BOUND,
+                             log=False)
+               for i, a in anchors.items() for j in range(a.n_state)]
+    model = Simulations(doc, data, window_s, gauges, progress, anchors)
     lo_all = np.array([p.to_u(p.lower) for p in params])
     hi_all = np.array([p.to_u(p.upper) for p in params])
 
@@ -391,6 +402,8 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
         np.fill_diagonal(corr, 1.0)
         for i in range(p_n):
             for j in range(i + 1, p_n):
+                if params[i].group == params[j].group == STATE_GROUP:
+                    continue  # the state's modal amplitudes among themselves: no parameter
                 if abs(corr[i, j]) > CORR_LIMIT:
                     warnings.append(f"{params[i].name} and {params[j].name}: correlation "
                                     f"{corr[i, j]:+.3f}; the data cannot separate them")
@@ -447,6 +460,8 @@ def identified_header(result: IdentifyResult, start: str) -> str:
              f"# (start: {start}; exact solver, {result.n_solves} solves).",
              "# name = value +- standard error (start value; recordings that inform it):"]
     for v in result.values:
+        if v.group == STATE_GROUP:  # a rocking test's start, not a value of the file
+            continue
         lines.append(f"#   {v.name} = {v.value:.6g} +- {v.se:.3g} (start {v.start:.6g}; "
                      f"{', '.join(v.informed_by) or 'none'})")
     gains = [v for v in result.values if v.group == "gains"]

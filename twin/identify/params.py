@@ -17,8 +17,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from twin.errors import TwinError
 from twin.sweep.apply import dump_toml
+
+FloatArray = NDArray[np.float64]
 
 
 class IdentifyError(TwinError):
@@ -33,6 +38,7 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "stiffness": ("stiffness.axle_left_nm_per_rad", "stiffness.axle_right_nm_per_rad",
                   "stiffness.tyre_nm_per_rad", "stiffness.output_shaft_nm_per_rad"),
     "inertia": ("inertia.hub_left_kgm2", "inertia.hub_right_kgm2"),
+    "stiffening": ("tyre_stiffening.breakpoint_rad", "tyre_stiffening.extra_stiffness_nm_per_rad"),
     "T_M": ("load.electromagnet_mass_kg",),
     "gains": ("gain.output_shaft", "gain.axle_left", "gain.axle_right"),
 }
@@ -47,6 +53,8 @@ INFORMED_BY: dict[str, tuple[tuple[str, ...], str]] = {
     "lash": (("mass-release-2", "rocking"),
              "a test reaching the far flank: experiment I never leaves the flank, a "
              "single-sided clunk comes back to the flank it left; a rocking test bangs on both"),
+    "stiffening": (("mass-release-2", "rocking"),
+                   "a test that winds the tyres past the knee (declared with [tyre_stiffening])"),
     "inertia": (("mass-release-1", "mass-release-2"),
                 "the axle mode frequencies against the stiffness: needs known gauge gains"),
     "T_M": (("mass-release-2",), "whether and where the release crosses the lash (the static "
@@ -56,6 +64,10 @@ INFORMED_BY: dict[str, tuple[tuple[str, ...], str]] = {
 }
 
 FRICTION_KEY = "friction.torque_nm"
+# a rocking test's state at the hands-off, fitted with the model (not a parameter-file value)
+STATE_PREFIX = "state."
+STATE_GROUP = "state"
+STATE_BOUND = 20.0  # in units of the anchor's amplitude scale (a full measured range each)
 DEFAULT_FRICTION = {"coordinate": "flywheel", "torque_nm": 1.0, "stiction_torque_nm": 1.3}
 STICTION_RATIO = 1.3  # stiction / Coulomb kept from the start file (this when it has none)
 ARRAY_SECTIONS = ("friction", "extra_clearance")
@@ -171,11 +183,21 @@ def _extra_table(doc: dict[str, Any], name: str, source: str) -> dict[str, Any]:
                         f"[[extra_clearance]] named {clearance!r} with a lash_deg")
 
 
+def state_name(recording: int, j: int) -> str:
+    """The name of a rocking test's state value ``j`` (recording index in the fit's data)."""
+    return f"{STATE_PREFIX}{recording}.{j}"
+
+
+def state_values(values: dict[str, float], recording: int, n: int) -> FloatArray:
+    """A rocking test's state values (n,) from a value set (0 where absent: the anchor)."""
+    return np.array([values.get(state_name(recording, j), 0.0) for j in range(n)])
+
+
 def with_values(doc: dict[str, Any], values: dict[str, float]) -> dict[str, Any]:
     """A copy of a parameter-file document with the model parameters of ``values`` set."""
     out = copy.deepcopy(doc)
     for name, v in values.items():
-        if name.startswith("gain."):
+        if name.startswith(("gain.", STATE_PREFIX)):
             continue
         if name == FRICTION_KEY:
             frs = out.get("friction") or default_frictions(out)

@@ -8,28 +8,38 @@ Where the hands-on phase is recorded, the hand-fitted twin (replay's ``rocking_s
 gives states that do rock across the lashes: its states within half a first-mode period of its
 hands-off are candidates (:data:`CANDIDATE_SPAN_S`), each scored by one free response over the
 fit window, and the best one starts the free-state fit. Without a hands-on phase the rest is
-the guess, as in replay. No I/O beyond the recording already loaded.
+the guess, as in replay.
+
+For the identification that state is then a free value like the model's (:class:`RockingAnchor`):
+the free-state fit's answer moved along the same lowest modes, so the lashes and the state at
+the hands-off are fitted together and a new lash costs one run, not a new set-up. No I/O beyond
+the recording already loaded.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from twin.analysis.calibration import SensorMap
-from twin.analysis.freestate import FREE_WINDOW_S, contact_state, fit_free_state
+from twin.analysis.freestate import FREE_WINDOW_S, contact_state, fit_free_state, free_modes
 from twin.analysis.measured import STRAIN_MESSAGE, MeasuredTest
 from twin.analysis.replay import TwinSetup, clipped_masks, twin_setup
 from twin.analysis.rigfile import GaugeCalibration
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.errors import ExperimentError
+from twin.model.system import System
 from twin.solvers.exact.solver import ExactSolver
 from twin.solvers.integrate import solve
 
+FloatArray = NDArray[np.float64]
+
 CANDIDATE_SPAN_S = 0.35  # about half the first mode's period (1.4 Hz) either side
 N_CANDIDATES = 15
+ANCHOR_ANGLE_RAD = 1e-3  # the most a unit of an anchor's state turns a part (0.06 deg)
 
 
 def _measured_rad(measured: MeasuredTest, smap: SensorMap
@@ -89,3 +99,66 @@ def rocking_twin(measured: MeasuredTest, params_path: Path,
             "candidate_offset_s": float(taus[best] - hands.shift_s),
             "free_window_nrmse": fs.nrmse, "free_solves": fs.solves + taus.size}
     return TwinSetup(system, setup, smap, 0.0, info)
+
+
+@dataclass(frozen=True)
+class RockingAnchor:
+    """A rocking test's twin at the hands-off (``twin``, from :func:`rocking_twin`) and the
+    directions its state is fitted along: ``phi`` (n_dof, k) mass-normalised lowest modes of
+    its contact state, ``omega_scale`` (k,) rad/s per mode (velocities are amplitudes times
+    it), ``x_scale`` (2k,) a modal amplitude that moves the twist by the measured range."""
+
+    twin: TwinSetup
+    phi: FloatArray
+    omega_scale: FloatArray
+    x_scale: FloatArray
+
+    @property
+    def n_state(self) -> int:
+        return int(self.x_scale.size)
+
+    def start(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """theta, omega (n_dof,) at the hands-off for state values ``x`` (2k,) (0: the anchor),
+        in units of :attr:`x_scale`."""
+        k = self.phi.shape[1]
+        a = np.asarray(x, dtype=float) * self.x_scale
+        setup = self.twin.setup
+        return (setup.theta0_rad + self.phi @ a[:k],
+                setup.omega0_rad_per_s + self.phi @ (self.omega_scale * a[k:]))
+
+    def setup_for(self, system: System, x: FloatArray) -> TwinSetup:
+        """The anchor's run on ``system`` (the same coordinates, other values) from state ``x``:
+        the mean load of ``system`` after the hands-off."""
+        if system.n_dof != self.phi.shape[0]:
+            raise ExperimentError(f"rocking anchor of {system.n_dof} coordinates: the anchor has "
+                                  f"{self.phi.shape[0]}")
+        th, om = self.start(x)
+        q = np.zeros(system.n_dof)
+        if system.load is not None:
+            for dof in system.load.dofs:
+                q[dof] = system.load.torque_sign * system.load.mean_load_torque_nm
+        setup = replace(self.twin.setup, theta0_rad=th, omega0_rad_per_s=om,
+                        state0=contact_state(system, th), torque_before_nm=q,
+                        torque_after_nm=q, schedule_t_s=np.zeros(1),
+                        schedule_torque_nm=q[None, :].copy())
+        return TwinSetup(system, setup, self.twin.sensor_map, 0.0, dict(self.twin.info))
+
+
+def rocking_anchor(measured: MeasuredTest, twin: TwinSetup,
+                   window_s: float = FREE_WINDOW_S) -> RockingAnchor:
+    """The anchor of a rocking test's twin (see :class:`RockingAnchor`); the amplitude scale
+    from the measured twist over ``window_s`` after the hands-off."""
+    system = twin.system
+    phi, hz = free_modes(system, tuple(twin.setup.state0))
+    t_s, rad = _measured_rad(measured, twin.sensor_map)
+    win = (t_s >= 0.0) & (t_s <= window_s)
+    rows = np.array([system.channel("twist_" + ch).evaluate(np.eye(system.n_dof))
+                     for ch in TWIST_CHANNELS])
+    scale = max(float(np.nanmax(rad[ch][win]) - np.nanmin(rad[ch][win]))
+                for ch in TWIST_CHANNELS)
+    gain = np.abs(rows @ phi).max(axis=0)
+    # a mode the gauges barely see (the driveline floating in an open lash) moves the parts by
+    # at most ANCHOR_ANGLE_RAD per unit, not by whatever it takes to twist a gauge
+    xs = np.minimum(max(scale, 1e-9) / np.maximum(gain, 1e-12),
+                    ANCHOR_ANGLE_RAD / np.maximum(np.abs(phi).max(axis=0), 1e-12))
+    return RockingAnchor(twin, phi, 2 * np.pi * np.maximum(hz, 0.5), np.r_[xs, xs])

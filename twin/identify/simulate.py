@@ -29,8 +29,9 @@ from twin.analysis.replay import angular_acceleration, twin_setup
 from twin.analysis.rigfile import ACCEL_MESSAGE, GaugeCalibration
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.errors import TwinError
-from twin.identify.params import IdentifyError, with_values, write_params
-from twin.identify.rocking import rocking_twin
+from twin.identify.params import IdentifyError, state_values, with_values, write_params
+from twin.identify.rocking import RockingAnchor, rocking_twin
+from twin.powertrain.models import get_model
 from twin.solvers.integrate import solve
 
 FloatArray = NDArray[np.float64]
@@ -119,13 +120,20 @@ def _bar_accels(system: Any, setup: Any, res: Any, smap: SensorMap, d: FitData
 
 class Simulations:
     """Simulations of the recordings for a set of model values (cached); a context manager
-    owning the temporary directory of the parameter files it writes."""
+    owning the temporary directory of the parameter files it writes.
+
+    ``anchors``: index in ``data`` -> a rocking test's :class:`RockingAnchor`; that recording's
+    twin then starts from the anchor's state moved by the values ``state.<index>.<j>`` (see
+    :func:`twin.identify.params.state_values`) instead of a new set-up per value set.
+    """
 
     def __init__(self, doc: dict[str, Any], data: Sequence[FitData], window_s: tuple[float, float],
                  gauges: dict[str, GaugeCalibration] | None,
-                 progress: Callable[[int], None] | None = None) -> None:
+                 progress: Callable[[int], None] | None = None,
+                 anchors: dict[int, RockingAnchor] | None = None) -> None:
         self.doc, self.data, self.window_s, self.gauges = doc, data, window_s, gauges
         self.progress = progress
+        self.anchors = anchors or {}
         self._tmp = tempfile.TemporaryDirectory(prefix="rigtwin-identify-")
         self._cache: dict[tuple[tuple[str, float], ...],
                           list[tuple[dict[str, FloatArray], dict[str, float]]]] = {}
@@ -157,11 +165,17 @@ class Simulations:
         write_params(path, with_values(self.doc if doc is None else doc, values))
         out = []
         far: set[str] = set()
-        for d in data:
+        system = None
+        for i, d in enumerate(data):
+            anchor = self.anchors.get(i) if data is self.data else None
             try:  # a rocking test from its free response (the hand torque is not measured)
-                ts = (rocking_twin(d.measured, path, self.gauges)
-                      if d.measured.experiment == "rocking"
-                      else twin_setup(d.measured, params_path=path, gauges=self.gauges))
+                if anchor is not None:
+                    system = system or get_model("rig", path)
+                    ts = anchor.setup_for(system, state_values(values, i, anchor.n_state))
+                elif d.measured.experiment == "rocking":
+                    ts = rocking_twin(d.measured, path, self.gauges)
+                else:
+                    ts = twin_setup(d.measured, params_path=path, gauges=self.gauges)
             except TwinError as exc:
                 raise IdentifyError(f"{d.measured.source}: the twin with {dict(key)}: {exc}"
                                     ) from exc

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import itertools
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from twin.errors import ExperimentError
 from twin.experiments.registry import EXPERIMENTS, build_experiment, static_equilibrium
+from twin.model.paramfile import ExtraClearanceSpec, RigOptions, StiffeningSpec
+from twin.model.rig import build_rig, load_rig_params
 from twin.model.system import Clearance, System
 from twin.powertrain.models import get_model
 from twin.solvers.integrate import solve
@@ -59,6 +64,32 @@ def test_static_equilibrium_open_and_closed_stop() -> None:
     th, st = static_equilibrium(sysm, np.array([-3.0]))
     # 100 x + 1e6 (x + 0.01) = -3
     assert st == (-1,) and th[0] == pytest.approx((-3.0 - 1e4) / (100.0 + 1e6))
+
+
+def test_the_contact_state_walk_finds_the_full_searchs_equilibrium() -> None:
+    """Six clearances (pawl, final drive, two splines with their own part, two tyre kinks):
+    the walk over contact states gives the equilibrium the search over all 3**6 states finds,
+    for loads on either flank, small and large."""
+    p = load_rig_params()
+    system = build_rig(replace(p, options=RigOptions(
+        extra_clearances=tuple(ExtraClearanceSpec(f"spline_{s}", f"axle_{s}", 0.45, 3e5, 0.004)
+                               for s in ("left", "right")),
+        tyre_stiffening=StiffeningSpec(4e-3, 8000.0))))
+    assert len(system.clearances) == 6 and system.load is not None
+    every = list(itertools.product((1, -1, 0), repeat=6))
+    seen = set()
+    for scale in (0.001, 0.3, 1.0, 3.0):
+        for sign in (1.0, -1.0):
+            for extra in (0.0, 300.0):
+                t = np.zeros(system.n_dof)
+                t[list(system.load.dofs)] = sign * scale * system.load.mean_load_torque_nm
+                t[system.dof("tyre_left")] = extra  # winds the left tyre past its knee
+                theta, state = static_equilibrium(system, t)
+                th_all, st_all = static_equilibrium(system, t, states=every)
+                assert state == st_all
+                np.testing.assert_allclose(theta, th_all, rtol=1e-10, atol=1e-14)
+                seen.add(state)
+    assert len(seen) >= 3  # both flanks, and a tyre past its knee
 
 
 def test_experiment_one_keeps_the_lashes_closed(rig: System) -> None:

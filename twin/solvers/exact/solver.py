@@ -67,9 +67,11 @@ State = tuple[int, ...]
 _PRECOMPUTE_MAX_CLEARANCES = 5  # 3**5 = 243 regimes at most
 # With friction elements the compiled loop's tables hold every state but are filled as the run
 # enters them (few are visited); these bound their number and memory (~48 kB per regime on the
-# 10-DOF rig, ~35 MB for 729).
-_LAZY_MAX_REGIMES = 729
-_LAZY_MAX_BYTES = 64 * 2**20
+# 10-DOF rig, ~35 MB for 729; 3**8 regimes of the 12-DOF rig with splines, tyre kinks and two
+# rollers ~610 MB). The tables are np.zeros (calloc): only the pages of the regimes a run
+# enters become resident, the rest is address space.
+_LAZY_MAX_REGIMES = 3**8
+_LAZY_MAX_BYTES = 768 * 2**20
 
 
 def _table_bytes(n_states: int, n: int, emax: int) -> int:
@@ -120,7 +122,7 @@ class ExactSolver:
     system : the assembled model (clearances with or without contact damping, friction
         elements).
     backend : "auto" (compiled loop when numba is installed and the regimes are tabulated, i.e.
-        at most 5 clearances without friction elements, at most 729 regimes with them; else
+        at most 5 clearances without friction elements, at most 3**8 regimes with them; else
         numpy), "numba" (error if unavailable) or "numpy".
 
     A regime is the contact state of every clearance followed by the state of every friction
