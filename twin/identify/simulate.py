@@ -32,6 +32,7 @@ from twin.errors import TwinError
 from twin.identify.params import IdentifyError, state_values, with_values, write_params
 from twin.identify.rocking import RockingAnchor, rocking_twin
 from twin.powertrain.models import get_model
+from twin.solvers import cache
 from twin.solvers.integrate import solve
 
 FloatArray = NDArray[np.float64]
@@ -183,6 +184,8 @@ class Simulations:
             t_eval = np.clip(d.t_s, 0.0, self.window_s[1])
             w0 = time.perf_counter()
             res = solve(ts.system, ts.setup, t_eval_s=t_eval, duration_s=self.window_s[1])
+            if anchor is not None:  # a one-off model: its solver (regime tables) goes now
+                cache.evict(ts.system)
             self.solve_wall_s += time.perf_counter() - w0
             self.n_solves += 1
             if self.progress is not None:

@@ -210,6 +210,14 @@ def set_maxsize(n: int) -> None:
         _STATE.entries.popitem(last=False)
 
 
+def evict(system: System, backend: str = "auto") -> None:
+    """Drop ``system``'s solver from the cache (a fit's one-off models: each holds its regime
+    tables, up to a few hundred MB on the larger rigs)."""
+    key = system_key(system, backend)
+    with _STATE.lock:
+        _STATE.entries.pop(key, None)
+
+
 def clear() -> None:
     """Drop every cached solver and reset the counters (the kernel stays loaded)."""
     _STATE.entries.clear()
