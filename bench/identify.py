@@ -15,10 +15,16 @@ C. experiment II from A's file, lashes (+ friction, damping) free (the staged fi
    plant's own sensitivity to its lashes (re-run with each 30 % larger);
 D. experiment I with the gauge gains free (load-step start) with stiffness and hub inertia,
    without and with the bar accelerometers in the cost: gains against the truth.
-E. (``--rocking``: A, then E only; several minutes) a rocking test of the same rig (hands-on
-   phase recorded), the lashes alone free from A's file: each candidate lash pair is a new twin
-   set-up (hand fit, free-state fit at the hands-off), over ``--rocking-window`` after the
-   hands-off; lashes against the truth, solves and time.
+A3. A with the axle splines as clearances of their own (``[[extra_clearance]]`` with a
+   stiffness and an inertia: the gauge sees the axle alone) and a stiffening tyre, at typical
+   values, not the plant's: axles against the gauged axle, hold-out prediction of experiment II.
+E. (``--rocking``: A, A3, then E, E3 and S; a few minutes) a rocking test of the same rig
+   (hands-on phase recorded), the lashes free from A's file (E) and A3's (E3, four lashes),
+   fitted together with the twin's state at the hands-off (its lowest modes' amplitudes, from
+   one set-up), over ``--rocking-window`` after the hands-off; lashes against the truth.
+S. (``--structure`` alone, or after E) the twin of the plant's own values started from the
+   plant's own state at the hands-off: can the twin's structure reproduce the rig's rocking,
+   and how sharply does that pin each lash (NRMSE with each lash x0.8 / x1.25)?
 
 Comparing with the truth (the plant's structure differs: 11 DOF, spline lash, stiffening tyre,
 friction at each roller): friction as the hub-side torque of the twin's flywheel friction per
@@ -27,7 +33,8 @@ sides) against the roller friction; axle stiffness against the gauged axle and a
 spline in series; pawl lash in m at the pawl radius; final-drive lash against the truth's
 ``lash_at_ring_deg`` (mesh + mean spline lash seen at the ring). One core.
 
-Usage: ``python bench/identify.py [--seed 1] [--dir /tmp/rigtwin-identify-bench] [--rocking]``
+Usage: ``python bench/identify.py [--seed 1] [--dir /tmp/rigtwin-identify-bench] [--rocking |
+--structure]``
 """
 
 from __future__ import annotations
@@ -122,53 +129,193 @@ def plant_lash_sensitivity(experiment: str, seed: int) -> str:
 
 
 def rocking_lashes(args: argparse.Namespace, rig: Any, a_file: Path, p1: dict[str, Any],
-                   ph1: dict[str, Any]) -> None:
-    """E: the lashes from a rocking test of the same rig, the rest fixed at A's values."""
+                   ph1: dict[str, Any], tag: str = "E") -> None:
+    """E: the lashes from a rocking test of the same rig, the rest fixed at ``a_file``'s values
+    (A's, or A3's with the splines as clearances of their own: then the final drive against the
+    mesh lash and each spline against its own)."""
     rr, tr = recording(args.dir, "rocking", args.seed)
     assert tr["plant"]["physics"] == ph1, "the rocking test's plant is not A's"
     mr = load_measured(rr, rig=rig)
-    e = identify([mr], a_file, ["lash"], window_s=(0.0, args.rocking_window),
-                 gauges=dict(rig.gauges))
-    print(f"\nE. {rr.name}, lashes alone from A's file, {args.rocking_window:g} s after the "
-          f"hands-off: {timing(e)} (each a new twin set-up: hand fit and free-state fit)")
+    win = (0.0, args.rocking_window)
+    e = identify([mr], a_file, ["lash"], window_s=win, gauges=dict(rig.gauges))
+    n_state = sum(1 for v in e.values if v.group == "state")
+    print(f"\n{tag}. {rr.name}, lashes from {a_file.name}, {args.rocking_window:g} s after the "
+          f"hands-off, with the state there ({n_state} modal values): {timing(e)}")
     pawl_true = math.radians(p1["lash_deg"]["parking_pawl"]) * ph1["pawl_radius_m"]
-    for name, truth, what in (("clearance.parking_pawl_lash_m", pawl_true, "m at the pawl"),
-                              ("clearance.final_drive_lash_deg", p1["lash_at_ring_deg"],
-                               "deg at the ring")):
-        v = next((x for x in e.values if x.name == name), None)
-        if v is None:
-            print(f"  {name} ({what}): refused; truth {truth:.5g}  [<= 5 %]")
+    splines = "extra_clearance" in read_toml(a_file)
+    truth_v = {"clearance.parking_pawl_lash_m": pawl_true,
+               "clearance.final_drive_lash_deg": (ph1["mesh_lash_deg"] if splines
+                                                  else p1["lash_at_ring_deg"])}
+    if splines:
+        truth_v.update({f"extra_clearance.spline_{side}.lash_deg": ph1["spline_lash_deg"]
+                        for side in ("left", "right")})
+    fitted = {v.name: v.value for v in e.values if v.group == "lash"}
+    for name, truth in truth_v.items():
+        fv = next((x for x in e.values if x.name == name), None)
+        if fv is None:
+            print(f"  {name}: refused; truth {truth:.5g}  [<= 5 %]")
         else:
-            print(f"  {name} ({what}) {rel(v.value, truth)} +- {v.se:.2g}, start "
-                  f"{v.start:.5g}  [<= 5 %]")
+            print(f"  {name} {rel(fv.value, truth)} +- {fv.se:.2g}, start {fv.start:.5g}  "
+                  "[<= 5 %]")
     print(f"  NRMSE 0-{args.rocking_window:g} s: "
           f"{nrmse_line(e, (0.0, min(1.0, args.rocking_window)), False)}; cost "
           f"{e.cost_before:.4g} -> {e.cost_after:.4g}")
-    if len(e.values) == 2:
-        print(f"  corr(pawl, final drive) = {e.correlation[0, 1]:+.3f}")
+    names = [v.name for v in e.values]
+    for i, j in ((0, 1),) if len(fitted) >= 2 else ():
+        print(f"  corr({names[i]}, {names[j]}) = {e.correlation[i, j]:+.3f}")
     for w in e.warnings:
         print(f"  warning: {w}")
-    # the lashes in series, seen at the hub (pawl: m at its radius -> rad, over the final drive)
-    ratio = ph1["final_drive_ratio"]
-    fitted = {v.name: v.value for v in e.values}
-
-    def at_hub_deg(pawl_m: float, fd_deg: float) -> float:
-        return math.degrees(pawl_m / ph1["pawl_radius_m"]) / ratio + fd_deg
-
-    truth_v = {"clearance.parking_pawl_lash_m": pawl_true,
-               "clearance.final_drive_lash_deg": p1["lash_at_ring_deg"]}
-    got = {**read_toml(a_file)["clearance"],
-           **{k.split(".", 1)[1]: v for k, v in fitted.items()}}
-    hub = at_hub_deg(got["parking_pawl_lash_m"], got["final_drive_lash_deg"])
-    print(f"  total lash at the hub {rel(hub, at_hub_deg(pawl_true, p1['lash_at_ring_deg']))} "
-          "deg")
-    # the cost at the true lashes (the rest at A's values): is the fit's optimum the truth's?
-    win = (0.0, args.rocking_window)
+    # the cost at the true lashes (the rest at the file's values, the state set up afresh):
+    # is the fit's optimum the truth's?
     ts = rocking_twin(mr, a_file, dict(rig.gauges))
     fd = fit_data(mr, win, 0.005, ts.sensor_map)
     with Simulations(read_toml(a_file), [fd], win, dict(rig.gauges)) as sims:
-        for tag, v in (("fitted", fitted), ("true", truth_v)):
-            print(f"  cost at the {tag} lashes {cost([fd], sims.run(v), v):.4g}")
+        for what, vals in (("fitted", fitted), ("true", truth_v)):
+            print(f"  cost at the {what} lashes (state set up afresh) "
+                  f"{cost([fd], sims.run(vals), vals):.4g}")
+
+
+def with_splines(src: Path, path: Path) -> Path:
+    """``src`` with the axle splines as clearances of their own and a stiffening tyre, at a
+    user's typical values (a 30-tooth side-gear spline, 0.45 deg, 3e5 N m/rad, 0.004 kg m2; a
+    tyre 60 % stiffer past 0.23 deg), not the plant's."""
+    tail = "".join(
+        f'\n[[extra_clearance]]\nname = "spline_{side}"\nshaft = "axle_{side}"\n'
+        "lash_deg = 0.45\nstiffness_nm_per_rad = 3.0e5\ninertia_kgm2 = 0.004\n"
+        for side in ("left", "right"))
+    path.write_text(src.read_text() + tail + "\n[tyre_stiffening]\nbreakpoint_rad = 0.004\n"
+                    "extra_stiffness_nm_per_rad = 8000.0\n")
+    return path
+
+
+def truth_params(seed: int, contact_damping: bool = True, stiffening: bool = True,
+                 splines: bool = True) -> dict[str, Any]:
+    """The twin's parameter document mapped from emulator rig ``seed``'s hidden physics, as far
+    as the twin's structure allows (the tyre keeps a small inertia and a stiff roller contact;
+    the flywheel halves carry the rollers at the twin's tyre radius). ``splines``: the splines
+    as clearances with their own part (else lumped: axle and spline in series, the spline lash
+    added to the final drive's); ``stiffening``: the plant's tyre knee; ``contact_damping``:
+    the plant's contact damping at the pawl and the final drive."""
+    from emulator.plant import Plant  # lazy: bench-only
+
+    ph = Plant.hidden(seed).physics
+    d = read_toml(DEFAULT_RIG_PARAMS)
+    rt, rf = d["geometry"]["tyre_radius_m"], d["geometry"]["flywheel_radius_m"]
+    tyre_j = 0.6
+    d["inertia"].update(
+        trans_ring_gear_kgm2=ph.trans_ring_kgm2, output_shaft_kgm2=ph.os_flange_kgm2,
+        propshaft_mid_kgm2=ph.prop_tube_kgm2, fd_pinion_kgm2=ph.pinion_kgm2,
+        fd_ring_kgm2=ph.diff_kgm2 + (0.0 if splines else 2 * ph.axle_inner_kgm2),
+        hub_kgm2=ph.hub_kgm2, torsion_bar_kgm2=ph.bar_kgm2, tyre_kgm2=tyre_j,
+        flywheel_kgm2=2 * (ph.roller_kgm2 - tyre_j) * (rf / rt) ** 2)
+    axle = {side: float(getattr(ph, f"axle_{side}_nm_per_rad")) for side in ("left", "right")}
+    if not splines:
+        axle = {k: 1 / (1 / v + 1 / ph.spline_nm_per_rad) for k, v in axle.items()}
+    d["stiffness"].update(
+        parking_pawl_n_per_m=ph.pawl_n_per_m, output_shaft_nm_per_rad=ph.output_shaft_nm_per_rad,
+        propshaft_front_nm_per_rad=ph.prop_joint_nm_per_rad,
+        propshaft_rear_nm_per_rad=ph.prop_rear_nm_per_rad,
+        final_drive_mesh_n_per_m=ph.mesh_n_per_m, axle_left_nm_per_rad=axle["left"],
+        axle_right_nm_per_rad=axle["right"], tyre_nm_per_rad=ph.tyre_nm_per_rad,
+        tyre_roller_n_per_m=1e7, flywheel_shaft_nm_per_rad=10.0)
+    d["damping"].update(
+        output_shaft_nms_per_rad=ph.shaft_nms_per_rad, propshaft_nms_per_rad=ph.shaft_nms_per_rad,
+        axle_nms_per_rad=ph.shaft_nms_per_rad, tyre_nms_per_rad=ph.tyre_nms_per_rad,
+        tyre_inertial_each_nms_per_rad=ph.roller_nms_per_rad)
+    if contact_damping:
+        z, r_p = ph.contact_damping_ratio, ph.ring_radius_m / ph.final_drive_ratio
+        d["damping"]["parking_pawl_contact_ns_per_m"] = (
+            2 * z * math.sqrt(ph.pawl_n_per_m * ph.trans_ring_kgm2) / ph.pawl_radius_m)
+        d["damping"]["final_drive_contact_ns_per_m"] = (
+            2 * z * math.sqrt(ph.mesh_n_per_m * ph.pinion_kgm2) / r_p)
+    d["geometry"]["parking_pawl_radius_m"] = ph.pawl_radius_m
+    d["clearance"].update(parking_pawl_lash_m=ph.pawl_lash_m, final_drive_lash_deg=(
+        ph.mesh_lash_deg + (0.0 if splines else ph.spline_lash_deg)))
+    load = d["load"]  # the plant's mean load through the magnet mass
+    load["electromagnet_mass_kg"] = (
+        ph.mean_load_torque_nm / load["g_m_per_s2"]
+        - load["torsion_bar_mass_kg"] * load["torsion_bar_cg_arm_m"]) / load["arm_length_m"]
+    d["friction"] = [{"coordinate": c, "torque_nm": ph.roller_friction_nm * rf / rt,
+                      "stiction_torque_nm": ph.roller_stiction_nm * rf / rt}
+                     for c in ("flywheel", "flywheel_right")]
+    if splines:
+        d["extra_clearance"] = [
+            {"name": f"spline_{s}", "shaft": f"axle_{s}", "lash_deg": ph.spline_lash_deg,
+             "stiffness_nm_per_rad": ph.spline_nm_per_rad, "inertia_kgm2": ph.axle_inner_kgm2}
+            for s in ("left", "right")]
+    if stiffening:
+        d["tyre_stiffening"] = {"breakpoint_rad": ph.tyre_knee_rad, "extra_stiffness_nm_per_rad":
+                                ph.tyre_nm_per_rad * (ph.tyre_stiffening - 1)}
+    return d
+
+
+# the twin's coordinates on the plant's (the plant's angles are positive along the load)
+PLANT_DOF = {"trans_ring_gear": "trans_ring", "output_shaft": "os_flange",
+             "propshaft_mid": "prop_tube", "fd_pinion": "pinion", "fd_ring": "diff",
+             "hub_left": "hub_left", "hub_right": "hub_right", "tyre_left": "roller_left",
+             "tyre_right": "roller_right", "spline_left": "axle_in_left",
+             "spline_right": "axle_in_right"}
+
+
+def structure_check(seed: int, window_s: float = 1.0) -> None:
+    """S: the twin of the plant's own values (:func:`truth_params`) started at the plant's own
+    state at the hands-off of its rocking test: NRMSE of the free response against the plant's
+    noise-free twist, at the true lashes and with each lash x0.8 / x1.25, and with parts of the
+    structure left out. Says whether the twin can reproduce the rig at all, and how sharply
+    its rocking pins the lashes, apart from any fitting."""
+    import numpy as np  # lazy: bench-only
+
+    from emulator.plant import Plant, get_experiment  # lazy: bench-only
+    from twin.analysis.freestate import contact_state  # lazy: bench-only
+    from twin.identify.params import with_values  # lazy: bench-only
+    from twin.model.paramfile import params_from_mapping  # lazy: bench-only
+    from twin.model.rig import build_rig  # lazy: bench-only
+    from twin.solvers.exact.solver import ExactSolver  # lazy: bench-only
+
+    plant = Plant.hidden(seed)
+    t = np.linspace(0.0, window_s, 2001)
+    out = plant.simulate(get_experiment("rocking"), np.r_[0.0, t])
+    ref = [out.twist_axle_left_rad[1:], out.twist_axle_right_rad[1:],
+           out.twist_output_shaft_rad[1:]]
+
+    def nrmse(doc: dict[str, Any]) -> list[float]:
+        p = params_from_mapping(doc, "truth")
+        s = build_rig(p)
+        th, om = np.zeros(s.n_dof), np.zeros(s.n_dof)
+        for i, name in enumerate(s.dof_names):
+            if name in PLANT_DOF:
+                k = plant.driveline.dof(PLANT_DOF[name])
+                th[i], om[i] = -out.theta_rad[k, 0], -out.omega_rad_per_s[k, 0]
+        ratio = p.geometry_tyre_radius_m / p.geometry_flywheel_radius_m
+        for fly, tyre in (("flywheel", "tyre_left"), ("flywheel_right", "tyre_right")):
+            th[s.dof(fly)], om[s.dof(fly)] = th[s.dof(tyre)] * ratio, om[s.dof(tyre)] * ratio
+        q = np.zeros(s.n_dof)
+        assert s.load is not None
+        q[list(s.load.dofs)] = s.load.torque_sign * s.load.mean_load_torque_nm
+        raw = ExactSolver(s).run(th, om, contact_state(s, th), np.zeros(1), q[None, :], t,
+                                 float(t[-1]))
+        return [float(np.sqrt(np.mean((s.channel(f"twist_{ch}").evaluate(raw.theta_rad) - r)
+                                      ** 2)) / np.ptp(r))
+                for ch, r in zip(("axle_left", "axle_right", "output_shaft"), ref, strict=True)]
+
+    def fmt(v: list[float]) -> str:
+        return "/".join(f"{x:.4f}" for x in v)
+
+    full = truth_params(seed)
+    print(f"\nS. the twin of the plant's values from the plant's state at the hands-off of its "
+          f"rocking, NRMSE over {window_s:g} s (axle L/R, output shaft) against the plant:")
+    print(f"  true lashes: {fmt(nrmse(full))}")
+    lashes = {"clearance.parking_pawl_lash_m": full["clearance"]["parking_pawl_lash_m"],
+              "clearance.final_drive_lash_deg": full["clearance"]["final_drive_lash_deg"],
+              "extra_clearance.spline_left.lash_deg": full["extra_clearance"][0]["lash_deg"]}
+    for name, v in lashes.items():
+        print(f"  {name} x0.8: {fmt(nrmse(with_values(full, {name: 0.8 * v})))}, x1.25: "
+              f"{fmt(nrmse(with_values(full, {name: 1.25 * v})))}")
+    for what, doc in (("without contact damping", truth_params(seed, contact_damping=False)),
+                      ("without the tyre stiffening", truth_params(seed, stiffening=False)),
+                      ("splines lumped (axle+spline in series, lash on the final drive)",
+                       truth_params(seed, splines=False))):
+        print(f"  {what}: {fmt(nrmse(doc))}")
 
 
 def main() -> None:
@@ -177,7 +324,12 @@ def main() -> None:
     ap.add_argument("--dir", type=Path, default=Path("/tmp/rigtwin-identify-bench"))
     ap.add_argument("--rocking", action="store_true", help="A, then E (lashes from rocking)")
     ap.add_argument("--rocking-window", type=float, default=1.0, metavar="S")
+    ap.add_argument("--structure", action="store_true",
+                    help="S only: the twin of the plant's values from the plant's own state")
     args = ap.parse_args()
+    if args.structure:
+        structure_check(args.seed, args.rocking_window)
+        return
     args.dir.mkdir(parents=True, exist_ok=True)
     r1, t1 = recording(args.dir, "mass-release-1", args.seed)
     r2, _ = recording(args.dir, "mass-release-2", args.seed)
@@ -230,8 +382,25 @@ def main() -> None:
               f"{cyc.measured_hz:.3f} / {cyc.simulated_hz:.3f} Hz")
     a_file = args.dir / "A.toml"
     write_params(a_file, a.document, identified_header(a, str(split)))
+
+    spl = with_splines(split, args.dir / "splines.toml")
+    a3 = identify([m1], spl, ["friction", "damping", "stiffness", "inertia.hub_kgm2"],
+                  hold_out=[m2], gauges=known)
+    print("\nA3. as A, the axle splines as clearances of their own (the gauge on the axle "
+          "alone) and a stiffening tyre, both at typical values: " + timing(a3) +
+          f"; cost {a3.cost_after:.4g} against {a.cost_after:.4g} in A")
+    friction_per_side(a3, shared=False)
+    for side, k_true in phys_k.items():
+        k = a3.value(f"stiffness.axle_{side}_nm_per_rad").value
+        print(f"  axle {side} stiffness {rel(k, k_true)} against the gauged axle  [<= 3 %]")
+    print(f"  NRMSE 0-4 s: {nrmse_line(a3, (0.0, 4.0), False)}  [<= 0.03]")
+    print(f"  hold-out {r2.name} NRMSE 0-2 s: {nrmse_line(a3, (0.0, 2.0), True)}  [<= 0.05]")
+    a3_file = args.dir / "A3.toml"
+    write_params(a3_file, a3.document, identified_header(a3, str(spl)))
     if args.rocking:
-        rocking_lashes(args, rig, a_file, p1, ph1)
+        rocking_lashes(args, rig, a_file, p1, ph1, "E")
+        rocking_lashes(args, rig, a3_file, p1, ph1, "E3")
+        structure_check(args.seed, args.rocking_window)
         return
 
     for tag, start, free, what in (

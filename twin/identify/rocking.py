@@ -141,7 +141,9 @@ class RockingAnchor:
                         state0=contact_state(system, th), torque_before_nm=q,
                         torque_after_nm=q, schedule_t_s=np.zeros(1),
                         schedule_torque_nm=q[None, :].copy())
-        return TwinSetup(system, setup, self.twin.sensor_map, 0.0, dict(self.twin.info))
+        info = {**self.twin.info, "start": "anchored: " + str(self.twin.info.get("start")),
+                "free_solves": 0}  # no set-up of its own
+        return TwinSetup(system, setup, self.twin.sensor_map, 0.0, info)
 
 
 def rocking_anchor(measured: MeasuredTest, twin: TwinSetup,

@@ -15,7 +15,7 @@ import pytest
 from rigtwin.cli import main
 from twin.analysis.measured import load_measured
 from twin.analysis.rigfile import load_rig
-from twin.identify.rocking import rocking_twin
+from twin.identify.rocking import ANCHOR_ANGLE_RAD, rocking_anchor, rocking_twin
 from twin.identify.simulate import PRE_S, Simulations, fit_data
 from twin.model.paramfile import DEFAULT_RIG_PARAMS, read_toml
 
@@ -52,6 +52,33 @@ def test_rocking_twin_bangs_on_both_flanks_as_the_plant_does(
         assert sims.far_flanks({}) == {"parking_pawl", "final_drive"}
         (twist, _), = sims.run({})
         assert all(np.isfinite(v).all() and v.shape == fd.t_s.shape for v in twist.values())
+
+
+def test_anchored_runs_start_where_the_set_up_does_and_move_with_lash_and_state(
+        rocking: tuple[Any, Path, dict[str, Any]]) -> None:
+    measured, params, gauges = rocking
+    ts = rocking_twin(measured, params, gauges)
+    anchor = rocking_anchor(measured, ts)
+    k = anchor.phi.shape[1]
+    assert anchor.n_state == 2 * k and np.all(anchor.x_scale > 0)
+    # a unit of state turns no part by more than the anchor's angle
+    unit = np.abs(anchor.phi * anchor.x_scale[:k]).max(axis=0)
+    assert np.all(unit <= ANCHOR_ANGLE_RAD * (1 + 1e-12))
+    fd = fit_data(measured, WINDOW, 0.005, ts.sensor_map)
+    doc = read_toml(params)
+    with Simulations(doc, [fd], WINDOW, gauges) as plain, \
+            Simulations(doc, [fd], WINDOW, gauges, anchors={0: anchor}) as anchored:
+        (ref, _), = plain.run({})
+        (same, _), = anchored.run({})
+        for ch in ref:  # the same model from the same state: the same run
+            np.testing.assert_allclose(same[ch], ref[ch], rtol=0, atol=1e-12)
+        setups = anchored.setup_solves
+        lash = doc["clearance"]["final_drive_lash_deg"]
+        (wider, _), = anchored.run({"clearance.final_drive_lash_deg": 1.2 * lash})
+        (moved, _), = anchored.run({"state.0.0": 1.0})
+        assert anchored.setup_solves == setups  # no new set-up per value set
+        for other in (wider, moved):
+            assert max(float(np.abs(other[ch] - ref[ch]).max()) for ch in ref) > 1e-6
 
 
 def test_cli_refuses_groups_a_rocking_test_does_not_inform(tmp_path: Path,

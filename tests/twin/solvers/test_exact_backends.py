@@ -201,7 +201,7 @@ def test_compiled_loop_grows_its_friction_buffer(
 def test_auto_backend_compiles_friction_models_unless_they_have_too_many_regimes() -> None:
     pytest.importorskip("numba", exc_type=ImportError)
     assert ExactSolver(_friction_rig()).backend == "numba"
-    n = 7  # 3**7 stick/slip states: too many to tabulate
+    n = 9  # 3**9 stick/slip states: too many to tabulate
     many = System("chain", tuple(f"x{i}" for i in range(n)), np.eye(n), np.zeros((n, n)),
                   np.eye(n), frictions=tuple(Friction(f"f{i}", (i, None), 1.0, 1.0)
                                              for i in range(n)))
