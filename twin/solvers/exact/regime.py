@@ -9,7 +9,8 @@ kept with weight 2), the watched event functions, and the linear maps from a seg
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import math
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -366,41 +367,65 @@ def allocate_tables(sts: list[State], n: int, hmax: int, emax: int,
     """Zeroed tables for the regimes ``sts`` (all UNBUILT), to be filled by
     :func:`fill_regime`; ``hmax`` / ``emax`` bound every regime's modal and event counts."""
     nr, nf = len(sts), len(limits)
-    index = {st: r for r, st in enumerate(sts)}
-    tables = ExactTables(
-        lam_r=np.zeros((nr, hmax)), lam_i=np.zeros((nr, hmax)),
-        nh_r=np.zeros(nr, dtype=np.int64),
-        psi2_r=np.zeros((nr, 2 * n, hmax)), psi2_i=np.zeros((nr, 2 * n, hmax)),
-        xi_map_r=np.zeros((nr, hmax, 3 * n)), xi_map_i=np.zeros((nr, hmax, 3 * n)),
-        q2_map=np.zeros((nr, 6 * n, 3 * n)),
-        evh_r=np.zeros((nr, emax, hmax)), evh_i=np.zeros((nr, emax, hmax)),
-        evhp_r=np.zeros((nr, emax, hmax)), evhp_i=np.zeros((nr, emax, hmax)),
-        eq_map=np.zeros((nr, emax, 3, 3 * n)), eqp_map=np.zeros((nr, emax, 3, 3 * n)),
-        kappa=np.zeros((nr, emax)), ev_m2=np.zeros((nr, emax, hmax)),
-        ne_r=np.zeros(nr, dtype=np.int64), offset=np.zeros((nr, n)),
-        valid=np.full(nr, UNBUILT, dtype=np.int64),
-        trans=np.zeros((nr, emax), dtype=np.int64),
-        ev_clear=np.zeros((nr, emax), dtype=np.int64),
-        gmat=np.zeros((n_clear, n)),
-        q2_nz=np.zeros((nr, 6 * n, 3 * n), dtype=np.int16),
-        q2_nnz=np.zeros((nr, 6 * n), dtype=np.int64),
-        eq_nz=np.zeros((nr, emax, 3, 3 * n), dtype=np.int16),
-        eq_nnz=np.zeros((nr, emax, 3), dtype=np.int64),
-        eqp_nz=np.zeros((nr, emax, 3, 3 * n), dtype=np.int16),
-        eqp_nnz=np.zeros((nr, emax, 3), dtype=np.int64),
-    )
+    f8, i8, i2 = np.float64, np.int64, np.int16
+    z = _zeroed({
+        "lam_r": ((nr, hmax), f8), "lam_i": ((nr, hmax), f8), "nh_r": ((nr,), i8),
+        "psi2_r": ((nr, 2 * n, hmax), f8), "psi2_i": ((nr, 2 * n, hmax), f8),
+        "xi_map_r": ((nr, hmax, 3 * n), f8), "xi_map_i": ((nr, hmax, 3 * n), f8),
+        "q2_map": ((nr, 6 * n, 3 * n), f8),
+        "evh_r": ((nr, emax, hmax), f8), "evh_i": ((nr, emax, hmax), f8),
+        "evhp_r": ((nr, emax, hmax), f8), "evhp_i": ((nr, emax, hmax), f8),
+        "eq_map": ((nr, emax, 3, 3 * n), f8), "eqp_map": ((nr, emax, 3, 3 * n), f8),
+        "kappa": ((nr, emax), f8), "ev_m2": ((nr, emax, hmax), f8), "ne_r": ((nr,), i8),
+        "offset": ((nr, n), f8), "trans": ((nr, emax), i8), "ev_clear": ((nr, emax), i8),
+        "gmat": ((n_clear, n), f8), "q2_nz": ((nr, 6 * n, 3 * n), i2),
+        "q2_nnz": ((nr, 6 * n), i8), "eq_nz": ((nr, emax, 3, 3 * n), i2),
+        "eq_nnz": ((nr, emax, 3), i8), "eqp_nz": ((nr, emax, 3, 3 * n), i2),
+        "eqp_nnz": ((nr, emax, 3), i8)})
+    tables = ExactTables(**z, valid=np.full(nr, UNBUILT, dtype=np.int64))
     fswap = np.zeros((nr, nf, 3), dtype=np.int64)
-    fside = np.zeros((nr, nf), dtype=np.int64)
-    for r, st in enumerate(sts):
-        for f in range(nf):
-            fside[r, f] = st[n_clear + f]
-            for s in (-1, 0, 1):
-                new = list(st)
-                new[n_clear + f] = s
-                fswap[r, f, s + 1] = index[tuple(new)]
+    arr = np.array(sts, dtype=np.int64).reshape(nr, -1)
+    fside = arr[:, n_clear:n_clear + nf].copy()
+    for f in range(nf):  # the state with friction element f set to s, for every state at once
+        for s in (-1, 0, 1):
+            fswap[:, f, s + 1] = _swapped(sts, arr, n_clear + f, s)
     ftables = FrictionTables(hold_map=np.zeros((nr, nf, 3 * n)), hold_off=np.zeros((nr, nf)),
                              fswap=fswap, fside=fside, limit=np.array(limits, dtype=float))
     return tables, ftables
+
+
+def _zeroed(specs: dict[str, tuple[tuple[int, ...], type]]) -> dict[str, Any]:
+    """Zeroed arrays carved out of one block: one large np.zeros is mapped lazily (a page costs
+    memory only once a regime written there touches it), where many mid-sized ones come from
+    the heap and are cleared byte by byte (~90 ms a solver at 3**8 regimes)."""
+    layout, offset = {}, 0
+    for name, (shape, dtype) in specs.items():
+        layout[name] = (offset, shape, dtype)
+        offset += -(-math.prod(shape) * np.dtype(dtype).itemsize // 64) * 64  # 64-byte aligned
+    block = np.zeros(max(offset, 1), dtype=np.uint8)
+    return {name: np.ndarray(shape, dtype=dtype, buffer=block, offset=off)
+            for name, (off, shape, dtype) in layout.items()}
+
+
+def _swapped(sts: list[State], arr: NDArray[np.int64], k: int, value: int) -> NDArray[np.int64]:
+    """Index of each state of ``sts`` (rows of ``arr``) with entry ``k`` set to ``value``: by
+    the strides of a product of sides (the solver's itertools order), checked, else looked up."""
+    nr = len(sts)
+    col = arr[:, k]
+    vals, first = np.unique(col, return_index=True)
+    order = vals[np.argsort(first)]  # the sides of entry k in product order
+    pos = {int(v): i for i, v in enumerate(order)}
+    stride = int(np.prod([np.unique(arr[:, j]).size for j in range(k + 1, arr.shape[1])]))
+    if value in pos:
+        cur_pos = np.empty(nr, dtype=np.int64)
+        for v, i in pos.items():
+            cur_pos[col == v] = i
+        out = np.arange(nr, dtype=np.int64) + (pos[value] - cur_pos) * stride
+        if (((out >= 0) & (out < nr)).all() and (arr[out.clip(0, nr - 1), k] == value).all()
+                and np.array_equal(np.delete(arr[out], k, axis=1), np.delete(arr, k, axis=1))):
+            return out
+    index = {st: r for r, st in enumerate(sts)}
+    return np.array([index[(*st[:k], value, *st[k + 1:])] for st in sts], dtype=np.int64)
 
 
 def no_friction_tables(nr: int, n: int) -> FrictionTables:
@@ -415,11 +440,12 @@ def _nonzeros(dense: FloatArray, nz: NDArray[np.int16], nnz: NDArray[np.int64]) 
     increasing order, and their count into nnz (...)."""
     rows = dense.reshape(-1, dense.shape[-1])
     nz_rows, nnz_rows = nz.reshape(rows.shape), nnz.reshape(-1)
-    nz_rows[:] = 0
-    for i, row in enumerate(rows):
-        cols = np.flatnonzero(row)
-        nz_rows[i, :cols.size] = cols
-        nnz_rows[i] = cols.size
+    mask = rows != 0.0
+    counts = mask.sum(axis=1)
+    # a stable sort of "is zero" puts each row's nonzero columns first, in increasing order
+    cols = np.argsort(~mask, axis=1, kind="stable")
+    nz_rows[:] = np.where(np.arange(rows.shape[1]) < counts[:, None], cols, 0)
+    nnz_rows[:] = counts
 
 
 def fill_regime(tables: ExactTables, ftables: FrictionTables, r: int, reg: Regime | None,

@@ -301,12 +301,13 @@ class ExactSolver:
                                    t_out, duration_s, max_events)
         events: list[RawEvent] = []
         states = [state[:nc]]
-        trans_l, clear_l = tables.trans.tolist(), tables.ev_clear.tolist()
         sts = self._states
-        for tk, r, i, vk in zip(ev_t[:n_ev].tolist(), ev_reg[:n_ev].tolist(),
-                                ev_fn[:n_ev].tolist(), ev_vel[:n_ev].tolist(), strict=True):
-            ci = clear_l[r][i]
-            new = sts[trans_l[r][i]]
+        # only the events' rows of the tables (the whole of them is 3**8 x emax on big rigs)
+        reg_e, fn_e = ev_reg[:n_ev], ev_fn[:n_ev]
+        clear_e, trans_e = tables.ev_clear[reg_e, fn_e].tolist(), tables.trans[reg_e, fn_e].tolist()
+        for tk, r, ci, tr, vk in zip(ev_t[:n_ev].tolist(), reg_e.tolist(), clear_e, trans_e,
+                                     ev_vel[:n_ev].tolist(), strict=True):
+            new = sts[tr]
             events.append(RawEvent(tk, ci, new[ci], sts[r][ci], vk))
             states.append(new[:nc])
         raw = _finish(theta_out, omega_out, k_out, x_end[:n], x_end[n:],
