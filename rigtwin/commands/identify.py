@@ -16,7 +16,7 @@ from twin.analysis.measured import load_measured
 from twin.analysis.rigfile import load_rig
 from twin.errors import TwinError
 from twin.identify.fit import IdentifyResult, identified_header, identify
-from twin.identify.params import GROUPS, IdentifyError, expand, write_params
+from twin.identify.params import GROUPS, STATE_GROUP, IdentifyError, expand, write_params
 from twin.model.paramfile import DEFAULT_RIG_PARAMS
 from twin.powertrain.models import get_model
 
@@ -25,8 +25,9 @@ free parameter groups: {', '.join(f'{g} ({", ".join(n)})' for g, n in GROUPS.ite
 or any dotted parameter-file key (e.g. stiffness.output_shaft_nm_per_rad).
 Which test informs what: friction, damping and stiffness from experiment I (mass-release-1);
 lashes need a test that reaches the far flank (refused otherwise, also when experiment II's
-clunk is single-sided): a rocking test (its free response after the hands-off, the
-twin's state there fitted for every lash tried; the lash group only); the mean load and
+clunk is single-sided): a rocking test (its free response after the hands-off, fitted
+with the twin's state there, reported as state.*; the lash and stiffening groups); the
+splines of [[extra_clearance]] tables are lashes too; the mean load and
 the gauge offsets from the static levels; gains together with the stiffnesses
 (correlation reported).
 
@@ -96,7 +97,13 @@ def print_result(res: IdentifyResult) -> None:
         print(f"  (and {res.setup_solves} short runs fitting the rocking tests' states at the "
               "hands-off)")
     for v in res.values:
+        if v.group == STATE_GROUP:  # modal amplitudes of a rocking start: counted, not listed
+            continue
         print(f"  {v.name:42s} {v.value:12.6g} +- {v.se:.2g}  (start {v.start:.6g})")
+    n_state = sum(v.group == STATE_GROUP for v in res.values)
+    if n_state:
+        print(f"  (and {n_state} state.* values: the rocking tests' states at the hands-off, in "
+              "--json)")
     for w in res.warnings:
         print(f"  warning: {w}")
     print("NRMSE before -> after (twist, measured peak-to-peak):")

@@ -2,8 +2,9 @@
 
 The cost. For every recording and twist channel, the bridge output ``m(t)`` (mV) over the
 window (default 0-4 s after the release, plus 0.2 s of the static level before it; a rocking
-test's from its hands-off on, the twin's state there fitted to the free response for every
-value set, :mod:`twin.identify.rocking`) is compared with ``G * theta_sim(t)``: the twin's
+test's from its hands-off on, the twin's state there set up once from the free response and
+then fitted with the model as the ``state.*`` values, :mod:`twin.identify.rocking`) is
+compared with ``G * theta_sim(t)``: the twin's
 twist from the exact solver (:func:`twin.solvers.integrate.solve`, the default backend) on a
 coarse grid (one recorded sample per ``grid_dt_s``, default 5 ms: 12 per axle-mode cycle; the
 solver is exact at any sample, so this loses only data: on the bench the identified values
@@ -27,8 +28,8 @@ parameter and recording; gain columns reuse the cached simulation). It runs in s
 3. A lash enters the twist only once the twin reaches the clearance's far flank (the flank
    position is its reference otherwise): with the stage-2 values each lash whose far flank is
    reached is kept, the others refused. The kept ones are scanned (:data:`LASH_STARTS`: the
-   cost is piecewise smooth in a lash, kinked where a crossing appears), then everything is
-   fitted together.
+   cost is piecewise smooth in a lash, kinked where a crossing appears; on the full grid up to
+   :data:`FULL_SCAN_LASHES`, one at a time beyond), then everything is fitted together.
 
 Standard errors from ``(J^T J)^-1 s^2`` with ``s^2 = SSR / (n - p)``: the residuals are
 correlated in time (colored noise and model error), so they are lower bounds. Parameters with
