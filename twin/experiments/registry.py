@@ -92,6 +92,9 @@ def static_equilibrium(
     consistent with a regular K_s it is the only equilibrium, because the potential energy (K
     symmetric positive semi-definite, contact springs >= 0) is convex and strictly convex
     around that point; otherwise the full search runs. Same answer, one solve instead of 3**n.
+    For the same reason a convex model without ``states`` first walks the contact states
+    (:func:`_active_set`, a few solves from the hint or the loaded flanks); the full search
+    runs only where the walk meets a singular state or a cycle.
 
     Returns
     -------
@@ -103,9 +106,10 @@ def static_equilibrium(
         hinted = _equilibrium_in(system, torque, tuple(hint))
         if hinted is not None:
             return hinted, tuple(hint)
-    if states is None and _convex(system):
-        walked = _active_set(system, torque, tuple(hint) if hint is not None and len(hint) == len(
-            system.clearances) else (1,) * len(system.clearances))
+    if states is None and _convex(system):  # unique: walk to it (from the hint if any)
+        n_c = len(system.clearances)
+        start = tuple(hint) if hint is not None and len(hint) == n_c else (1,) * n_c
+        walked = _active_set(system, torque, start)
         if walked is not None:
             return walked
     found: list[tuple[FloatArray, State]] = []

@@ -68,8 +68,8 @@ _PRECOMPUTE_MAX_CLEARANCES = 5  # 3**5 = 243 regimes at most
 # With friction elements the compiled loop's tables hold every state but are filled as the run
 # enters them (few are visited); these bound their number and memory (~48 kB per regime on the
 # 10-DOF rig, ~35 MB for 729; 3**8 regimes of the 12-DOF rig with splines, tyre kinks and two
-# rollers ~610 MB). The tables are np.zeros (calloc): only the pages of the regimes a run
-# enters become resident, the rest is address space.
+# rollers ~610 MB). The tables are views of one zero block (regime.allocate_tables), which the
+# OS maps lazily: only the pages of the regimes a run enters become resident.
 _LAZY_MAX_REGIMES = 3**8
 _LAZY_MAX_BYTES = 768 * 2**20
 
