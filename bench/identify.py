@@ -22,6 +22,9 @@ E. (``--rocking``: A, A3, then E, E3 and S; a few minutes) a rocking test of the
    (hands-on phase recorded), the lashes free from A's file (E) and A3's (E3, four lashes),
    fitted together with the twin's state at the hands-off (its lowest modes' amplitudes, from
    one set-up), over ``--rocking-window`` after the hands-off; lashes against the truth.
+E4. (``--descent``: A, A3, then E4 only; about 40 min) the four lashes by coordinate descent
+   with a fresh set-up of the state (1 s free-state window) per point, from A3's file and from
+   the plant's own values with the lashes at their defaults.
 S. (``--structure`` alone, or after E) the twin of the plant's own values started from the
    plant's own state at the hands-off: can the twin's structure reproduce the rig's rocking,
    and how sharply does that pin each lash (NRMSE with each lash x0.8 / x1.25)?
@@ -34,7 +37,7 @@ spline in series; pawl lash in m at the pawl radius; final-drive lash against th
 ``lash_at_ring_deg`` (mesh + mean spline lash seen at the ring). One core.
 
 Usage: ``python bench/identify.py [--seed 1] [--dir /tmp/rigtwin-identify-bench] [--rocking |
---structure]``
+--descent | --structure]``
 """
 
 from __future__ import annotations
@@ -188,6 +191,65 @@ def with_splines(src: Path, path: Path) -> Path:
     return path
 
 
+def rocking_descent(args: argparse.Namespace, rig: Any, start: Path | dict[str, Any],
+                    ph1: dict[str, Any], tag: str) -> None:
+    """E4: the lashes by coordinate descent, a fresh set-up of the state at the hands-off (the
+    free-state fit over the whole 1 s window) at every point: slow (~30 s a point), but the
+    state follows the lashes, which the anchored fit's does not."""
+    from twin.identify.params import with_values  # lazy: bench-only
+    from twin.identify.rocking import rocking_anchor  # lazy: bench-only
+
+    rr, _ = recording(args.dir, "rocking", args.seed)
+    mr = load_measured(rr, rig=rig)
+    doc = read_toml(start) if isinstance(start, Path) else start
+    names = ["clearance.parking_pawl_lash_m", "clearance.final_drive_lash_deg",
+             "extra_clearance.spline_left.lash_deg", "extra_clearance.spline_right.lash_deg"]
+    truth = [ph1["pawl_lash_m"], ph1["mesh_lash_deg"], ph1["spline_lash_deg"],
+             ph1["spline_lash_deg"]]
+    lash = {n: (float(doc["clearance"][n.split(".")[1]]) if n.startswith("clearance.") else
+                float(next(c["lash_deg"] for c in doc["extra_clearance"]
+                           if c["name"] == n.split(".")[1])))
+            for n in names}
+    path = args.dir / f"descent-{tag}.toml"
+    win = (0.0, 1.0)
+    runs = 0
+
+    def cost_at(values: dict[str, float]) -> float:
+        nonlocal runs
+        runs += 1
+        write_params(path, with_values(doc, values))
+        ts = rocking_twin(mr, path, dict(rig.gauges), window_s=win[1])
+        fd = fit_data(mr, win, 0.005, ts.sensor_map)
+        with Simulations(read_toml(path), [fd], win, dict(rig.gauges),
+                         anchors={0: rocking_anchor(mr, ts)}) as sims:
+            return cost([fd], sims.run({}), {})
+
+    def where() -> str:
+        return ", ".join(f"{n.split('.')[1]} {100 * (lash[n] / t - 1):+.1f} %"
+                         for n, t in zip(names, truth, strict=True))
+
+    import time  # lazy: bench-only
+
+    t0 = time.perf_counter()
+    best = cost_at(lash)
+    print(f"\nE4 ({tag}). {rr.name}, the four lashes by coordinate descent, a fresh 1 s "
+          f"free-state set-up per point; start cost {best:.4g}: {where()}")
+    for mults in ((0.8, 0.9, 1.1, 1.25), (0.94, 0.97, 1.03, 1.06)):
+        for name in names:
+            here = lash[name]
+            for f in mults:
+                c = cost_at({**lash, name: here * f})
+                if c < best:
+                    best, lash[name] = c, here * f
+        print(f"  after the x{mults[0]:g}..x{mults[-1]:g} sweep: cost {best:.4g}; {where()}")
+    at_hub = [math.degrees(lash[names[0]] / ph1["pawl_radius_m"]) / ph1["final_drive_ratio"]
+              + lash[names[1]], math.degrees(truth[0] / ph1["pawl_radius_m"])
+              / ph1["final_drive_ratio"] + truth[1]]
+    print(f"  pawl + final drive at the hub {rel(at_hub[0], at_hub[1])} deg; cost at the true "
+          f"lashes {cost_at(dict(zip(names, truth, strict=True))):.4g}; {runs} set-ups, "
+          f"{time.perf_counter() - t0:.0f} s")
+
+
 def truth_params(seed: int, contact_damping: bool = True, stiffening: bool = True,
                  splines: bool = True) -> dict[str, Any]:
     """The twin's parameter document mapped from emulator rig ``seed``'s hidden physics, as far
@@ -326,6 +388,9 @@ def main() -> None:
     ap.add_argument("--rocking-window", type=float, default=1.0, metavar="S")
     ap.add_argument("--structure", action="store_true",
                     help="S only: the twin of the plant's values from the plant's own state")
+    ap.add_argument("--descent", action="store_true",
+                    help="E4 only (~40 min): the lashes by coordinate descent with a fresh "
+                    "set-up per point, from A3's file and from the plant's own values")
     args = ap.parse_args()
     if args.structure:
         structure_check(args.seed, args.rocking_window)
@@ -397,6 +462,14 @@ def main() -> None:
     print(f"  hold-out {r2.name} NRMSE 0-2 s: {nrmse_line(a3, (0.0, 2.0), True)}  [<= 0.05]")
     a3_file = args.dir / "A3.toml"
     write_params(a3_file, a3.document, identified_header(a3, str(spl)))
+    if args.descent:
+        rocking_descent(args, rig, a3_file, ph1, "A3")
+        known_rest = truth_params(args.seed)  # the rest of the rig known, lashes at defaults
+        known_rest["clearance"].update(parking_pawl_lash_m=0.0038, final_drive_lash_deg=1.1)
+        for c in known_rest["extra_clearance"]:
+            c["lash_deg"] = 0.45
+        rocking_descent(args, rig, known_rest, ph1, "plant values")
+        return
     if args.rocking:
         rocking_lashes(args, rig, a_file, p1, ph1, "E")
         rocking_lashes(args, rig, a3_file, p1, ph1, "E3")
