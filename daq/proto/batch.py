@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from google.protobuf import descriptor_pb2
 
-from daq.proto.schemas import SignalSpec, _field, _ts_dep, message_class
+from daq.proto.schemas import SignalSpec, _field, _ts_dep, frame_message_file, message_class
 from daq.proto.wire import TimestampEncoder, tag, varint
 from daq.schema import SIGNAL_BATCH_SCHEMA_PREFIX
 
@@ -65,13 +65,7 @@ SIGNAL_FIRST_FIELD = 5
 
 
 def raw_batch_file() -> descriptor_pb2.FileDescriptorProto:
-    fdp = descriptor_pb2.FileDescriptorProto(name="rigtwin/CanDataFrameBatch.proto",
-                                             package="rigtwin", syntax="proto3")
-    _ts_dep(fdp)
-    m = fdp.message_type.add(name="CanDataFrameBatch")
-    e = m.enum_type.add(name="Direction")
-    e.value.add(name="Rx", number=0)
-    e.value.add(name="Tx", number=1)
+    fdp, m = frame_message_file("CanDataFrameBatch")
     _field(m, "timestamp", 1, _F.TYPE_MESSAGE, _TS)
     _field(m, "BusChannel", 2, _F.TYPE_STRING)
     for name, number, ftype in RAW_BATCH_FIELDS:

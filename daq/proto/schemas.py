@@ -71,14 +71,22 @@ def _ts_dep(fdp: descriptor_pb2.FileDescriptorProto) -> None:
     fdp.dependency.append("google/protobuf/timestamp.proto")
 
 
-def raw_file() -> descriptor_pb2.FileDescriptorProto:
-    fdp = descriptor_pb2.FileDescriptorProto(name="rigtwin/CanDataFrame.proto",
+def frame_message_file(message: str) -> tuple[descriptor_pb2.FileDescriptorProto,
+                                               descriptor_pb2.DescriptorProto]:
+    """The file ``rigtwin/<message>.proto`` with one message of that name, its ``Direction``
+    enum (Rx 0, Tx 1) and the Timestamp dependency: the start of both CAN frame schemas."""
+    fdp = descriptor_pb2.FileDescriptorProto(name=f"rigtwin/{message}.proto",
                                              package="rigtwin", syntax="proto3")
     _ts_dep(fdp)
-    m = fdp.message_type.add(name="CanDataFrame")
+    m = fdp.message_type.add(name=message)
     e = m.enum_type.add(name="Direction")
     e.value.add(name="Rx", number=0)
     e.value.add(name="Tx", number=1)
+    return fdp, m
+
+
+def raw_file() -> descriptor_pb2.FileDescriptorProto:
+    fdp, m = frame_message_file("CanDataFrame")
     for name, number, ftype in RAW_FIELDS:
         tn = _TS if ftype == _F.TYPE_MESSAGE else \
             ".rigtwin.CanDataFrame.Direction" if ftype == _F.TYPE_ENUM else ""
