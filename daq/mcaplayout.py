@@ -16,15 +16,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import Writer
 
 from daq import mcapv2
 from daq.errors import ConfigError, RecordingError
 from daq.mcapbatch import Batcher
 from daq.mcapio import McapSource
-from daq.mcapupgrade import frame_message
+from daq.mcapupgrade import frame_message, rewrite_output
 from daq.mcapwrite import PROFILE, software_version
-from daq.outputs import check_output, exclusive_output
+from daq.outputs import check_output
 from daq.proto.batch import raw_batch_file, sample_batch_file
 from daq.proto.schemas import SignalSpec, descriptor_set
 from daq.schema import (
@@ -73,8 +73,7 @@ def relayout(src: str | Path, dst: str | Path, layout: str, *, force: bool = Fal
                                  "format 2's (upgrade it first)")
         if rec.layout == layout:
             raise RecordingError(f"{src_p}: already in the {layout} layout, nothing to do")
-        with exclusive_output(dst_p, force=force, what="converted recording") as fh:
-            w = Writer(fh, chunk_size=1 << 62, compression=CompressionType.ZSTD)
+        with rewrite_output(dst_p, force=force, what="converted recording") as w:
             counts = _convert(rec, w, layout, progress)
     return RelayoutResult(dst_p, layout, *counts, src_p.stat().st_size, dst_p.stat().st_size)
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -104,12 +104,19 @@ def upgrade(src: str | Path, dst: str | Path, *, force: bool = False,
         if rec.format_version != 1:
             raise RecordingError(f"{src_p}: already format version {rec.format_version}, "
                                  "nothing to upgrade")
-        with exclusive_output(dst_p, force=force, what="upgraded recording") as fh:
-            # chunks as in the source (flushed per source chunk), never split by size
-            counts = _convert(rec, Writer(fh, chunk_size=1 << 62,
-                                          compression=CompressionType.ZSTD), progress)
+        with rewrite_output(dst_p, force=force, what="upgraded recording") as w:
+            counts = _convert(rec, w, progress)
     return UpgradeResult(dst_p, sum(counts), *counts, src_p.stat().st_size,
                          dst_p.stat().st_size)
+
+
+@contextlib.contextmanager
+def rewrite_output(dst: Path, *, force: bool, what: str) -> Iterator[Writer]:
+    """The MCAP writer of a rewritten recording on ``dst`` (:func:`daq.outputs.exclusive_output`:
+    locked, removed on failure): its chunks are the source's, flushed per source chunk by the
+    converter and never split by size."""
+    with exclusive_output(dst, force=force, what=what) as fh:
+        yield Writer(fh, chunk_size=1 << 62, compression=CompressionType.ZSTD)
 
 
 def _convert(rec: McapSource, w: Writer,
