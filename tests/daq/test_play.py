@@ -70,9 +70,10 @@ def test_replay_reproduces_every_frame_in_order_on_time(
     assert report.frames_sent == len(playable) and report.error_frames_skipped == 1
     # timing is measured and reported (its figures are bench/play_timing.py's, not asserted
     # here: a loaded machine delays frames by milliseconds, which no scheduler can hide)
+    # (that p50 <= p99 <= max is numpy's percentile, not the player; that no frame leaves early
+    # is the absolute-schedule check below)
     assert np.isfinite([report.timing_error_p50_s, report.timing_error_p99_s,
                         report.timing_error_max_s, report.timing_error_mean_s]).all()
-    assert 0 <= report.timing_error_p50_s <= report.timing_error_p99_s <= report.timing_error_max_s
     assert report.late_over_1ms <= report.frames_sent
     assert "p99" in report.format() and report.to_json()["timing_error_s"]["max"] >= 0
     # the schedule is absolute and never early, whatever the load: frame k leaves no sooner than
