@@ -15,6 +15,8 @@ C. experiment II from A's file, lashes (+ friction, damping) free (the staged fi
    plant's own sensitivity to its lashes (re-run with each 30 % larger);
 D. experiment I with the gauge gains free (load-step start) with stiffness and hub inertia,
    without and with the bar accelerometers in the cost: gains against the truth.
+D2. as D from A3's structure with the hub, torsion-bar and flywheel inertias known (a rig's
+   CAD values) instead of a free hub inertia: the gains then carry no inertia-scale error.
 A3. A with the axle splines as clearances of their own (``[[extra_clearance]]`` with a
    stiffness and an inertia: the gauge sees the axle alone) and a stiffening tyre, at typical
    values, not the plant's: axles against the gauged axle, hold-out prediction of experiment II.
@@ -311,6 +313,7 @@ def truth_params(seed: int, contact_damping: bool = True, stiffening: bool = Tru
     return d
 
 
+CHANNELS = ("axle_left", "axle_right", "output_shaft")  # the plant's twist outputs, in order
 # the twin's coordinates on the plant's (the plant's angles are positive along the load)
 PLANT_DOF = {"trans_ring_gear": "trans_ring", "output_shaft": "os_flange",
              "propshaft_mid": "prop_tube", "fd_pinion": "pinion", "fd_ring": "diff",
@@ -339,8 +342,10 @@ def structure_check(seed: int, window_s: float = 1.0) -> None:
     out = plant.simulate(get_experiment("rocking"), np.r_[0.0, t])
     ref = [out.twist_axle_left_rad[1:], out.twist_axle_right_rad[1:],
            out.twist_output_shaft_rad[1:]]
+    twins: list[list[Any]] = []  # each run's twist channels, for the sensitivity below
 
-    def nrmse(doc: dict[str, Any]) -> list[float]:
+    def nrmse(doc: dict[str, Any], kick: float = 0.0) -> list[float]:
+        """Against the plant; ``kick``: relative change of the start velocities."""
         p = params_from_mapping(doc, "truth")
         s = build_rig(p)
         th, om = np.zeros(s.n_dof), np.zeros(s.n_dof)
@@ -354,11 +359,12 @@ def structure_check(seed: int, window_s: float = 1.0) -> None:
         q = np.zeros(s.n_dof)
         assert s.load is not None
         q[list(s.load.dofs)] = s.load.torque_sign * s.load.mean_load_torque_nm
+        om = om * (1.0 + kick)
         raw = ExactSolver(s).run(th, om, contact_state(s, th), np.zeros(1), q[None, :], t,
                                  float(t[-1]))
-        return [float(np.sqrt(np.mean((s.channel(f"twist_{ch}").evaluate(raw.theta_rad) - r)
-                                      ** 2)) / np.ptp(r))
-                for ch, r in zip(("axle_left", "axle_right", "output_shaft"), ref, strict=True)]
+        twins.append([s.channel(f"twist_{ch}").evaluate(raw.theta_rad) for ch in CHANNELS])
+        return [float(np.sqrt(np.mean((tw - r) ** 2)) / np.ptp(r))
+                for tw, r in zip(twins[-1], ref, strict=True)]
 
     def fmt(v: list[float]) -> str:
         return "/".join(f"{x:.4f}" for x in v)
@@ -373,6 +379,21 @@ def structure_check(seed: int, window_s: float = 1.0) -> None:
     for name, v in lashes.items():
         print(f"  {name} x0.8: {fmt(nrmse(with_values(full, {name: 0.8 * v})))}, x1.25: "
               f"{fmt(nrmse(with_values(full, {name: 1.25 * v})))}")
+    # the split: each pawl lash with the final-drive lash that fits best beside it
+    pawl, fd = lashes["clearance.parking_pawl_lash_m"], lashes["clearance.final_drive_lash_deg"]
+    for fp in (0.8, 0.9, 1.1, 1.2):
+        best = min(((ff, nrmse(with_values(full, {"clearance.parking_pawl_lash_m": fp * pawl,
+                                                   "clearance.final_drive_lash_deg": ff * fd})))
+                    for ff in np.linspace(0.5, 1.6, 23)), key=lambda x: sum(x[1]))
+        print(f"  pawl x{fp:g} with the best final drive (x{best[0]:.2f}): {fmt(best[1])}")
+    # how fast a tiny change of the state grows: the clunks' re-contacts amplify it
+    nrmse(full)
+    nrmse(full, kick=1e-9)
+    growth = [max(float(np.max(np.abs(b[t <= te] - a[t <= te]))) / float(np.ptp(a))
+                  for a, b in zip(twins[-2], twins[-1], strict=True))
+              for te in (0.1, 0.3, 0.6, 1.0)]
+    print("  start velocities x(1 + 1e-9): largest change of a twist channel over its range "
+          "within 0.1 / 0.3 / 0.6 / 1.0 s: " + " / ".join(f"{g:.1e}" for g in growth))
     for what, doc in (("without contact damping", truth_params(seed, contact_damping=False)),
                       ("without the tyre stiffening", truth_params(seed, stiffening=False)),
                       ("splines lumped (axle+spline in series, lash on the final drive)",
@@ -537,6 +558,27 @@ def main() -> None:
             for j in range(i + 1, len(names)):
                 if abs(d.correlation[i, j]) > 0.9:
                     print(f"  corr({n}, {names[j]}) = {d.correlation[i, j]:+.3f}")
+
+    # D2: what a rig's CAD gives (hub, torsion bar and flywheel inertias), the rest typical
+    tp, cad = truth_params(args.seed), args.dir / "cad-inertias.toml"
+    doc_cad = read_toml(spl)
+    for key in ("hub_kgm2", "torsion_bar_kgm2", "flywheel_kgm2"):
+        doc_cad["inertia"][key] = tp["inertia"][key]
+    write_params(cad, doc_cad)
+    for weight in (0.0, 1.0):
+        d2 = identify([load_measured(r1)], cad, ["friction", "damping", "stiffness", "gains"],
+                      accel_weight=weight)
+        print(f"\nD2. as D from A3's structure with the rig's hub, bar and flywheel inertias "
+              f"known (no hub inertia free), accelerometers weight {weight:g}: " + timing(d2))
+        for g in t1["gauges"]:
+            ch = g["channel"]
+            gv = d2.value(f"gain.{ch}").value
+            k = d2.value(f"stiffness.{ch}_nm_per_rad").value
+            print(f"  gain {ch} {rel(gv, g['gain_mv_per_rad'])}  [<= 2 %]; stiffness "
+                  f"{rel(k, ph1[f'{ch}_nm_per_rad'])}")
+        for w in d2.warnings:
+            if "correlation" in w:
+                print(f"  warning: {w}")
 
 
 if __name__ == "__main__":

@@ -35,8 +35,10 @@ Standard errors from ``(J^T J)^-1 s^2`` with ``s^2 = SSR / (n - p)``: the residu
 correlated in time (colored noise and model error), so they are lower bounds. Parameters with
 ``|corr| > 0.95`` are named in ``warnings``; a group no recording informs
 (:data:`twin.identify.params.INFORMED_BY`, e.g. lashes from experiment I only) is refused (held
-at its start value, with a warning). With ``accel_weight`` the bar accelerometers join the cost
-(absolute units, see :mod:`twin.identify.simulate`).
+at its start value, with a warning). Free gains come with a warning that they take their
+scale from the file's inertias (:data:`twin.identify.params.GAIN_SCALE_WARNING`; the bench
+recovers the axle gains to 0.1 % with the rig's inertias known). With ``accel_weight`` the
+bar accelerometers join the cost (absolute units, see :mod:`twin.identify.simulate`).
 """
 
 from __future__ import annotations
@@ -59,6 +61,7 @@ from twin.analysis.rigfile import GaugeCalibration
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.identify.params import (
     FRICTION_KEY,
+    GAIN_SCALE_WARNING,
     INFORMED_BY,
     STATE_BOUND,
     STATE_GROUP,
@@ -408,6 +411,8 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
                 if abs(corr[i, j]) > CORR_LIMIT:
                     warnings.append(f"{params[i].name} and {params[j].name}: correlation "
                                     f"{corr[i, j]:+.3f}; the data cannot separate them")
+        if any(p.is_gain for p in params):
+            warnings.append(GAIN_SCALE_WARNING)
         v_hat = values_of(params, u_hat)
         for k, p in enumerate(params):
             if not lo[k] + 1e-6 < u_hat[k] < hi[k] - 1e-6:

@@ -60,8 +60,15 @@ INFORMED_BY: dict[str, tuple[tuple[str, ...], str]] = {
     "T_M": (("mass-release-2",), "whether and where the release crosses the lash (the static "
             "level alone goes into the gauge offsets, which are fitted)"),
     "gains": (("mass-release-1", "mass-release-2"),
-              "the load step (static twist) against the stiffness seen in the frequencies"),
+              "the load step (static twist) against the stiffness seen in the frequencies, "
+              "at the file's inertias"),
 }
+# inertias, stiffnesses and damping times s with lashes over s move every part by 1/s: a gain
+# times s reads the same, so gains fitted to twist readings carry the file's inertia error
+GAIN_SCALE_WARNING = (
+    "gain.*: the gains, with the stiffnesses and damping, take their scale from the start "
+    "file's inertias (all of them times s leave every twist reading the same with the gains "
+    "times s): they are as accurate as the hub, torsion-bar and flywheel inertias there")
 
 FRICTION_KEY = "friction.torque_nm"
 # a rocking test's state at the hands-off, fitted with the model (not a parameter-file value)

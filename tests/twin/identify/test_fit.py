@@ -24,6 +24,7 @@ from twin.analysis.testrun import TWIST_CHANNELS
 from twin.identify.fit import IdentifyResult, identified_header, identify
 from twin.identify.params import (
     FRICTION_KEY,
+    GAIN_SCALE_WARNING,
     IdentifyError,
     dump_params,
     expand,
@@ -302,3 +303,4 @@ def test_free_gains_are_fixed_only_over_their_stiffness(
         # the step is ~1e3 times the bridge noise: 1 % leaves room for the structure's share
         # while a gain traded against stiffness (5-7 % here) fails
         assert ratio == pytest.approx(1.0, abs=0.01), ch
+    assert GAIN_SCALE_WARNING in res.warnings  # the scale comes from the file's inertias

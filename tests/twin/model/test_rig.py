@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import itertools
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -20,6 +22,8 @@ from twin.model.paramfile import (
     RigParams,
     StiffeningSpec,
     check_natural_frequencies,
+    params_from_mapping,
+    read_toml,
 )
 from twin.model.rig import RIG_DOFS, build_rig, load_rig_params
 from twin.model.system import System
@@ -273,3 +277,49 @@ def test_flywheel_shaft_splits_the_set_and_a_stiff_one_is_the_rigid_set(
     f_soft = check_natural_frequencies(soft, state, 0, "soft")
     # independent rollers: each side has its own first mode (the axles differ), both near 1.4 Hz
     assert 1.0 < f_soft[0] < f_soft[1] < 2.0 < f_soft[2]
+
+
+def test_one_scale_on_inertias_stiffnesses_and_damping_is_invisible_to_the_gauges() -> None:
+    """Why gauge gains are only as good as the file's inertias (twin.identify): inertias,
+    stiffnesses and damping times s, lashes and the tyre knee over s, friction and load as they
+    are, give every coordinate 1/s of the motion. A gauge of gain s*G then reads what one of
+    gain G reads on the unscaled rig: twist readings cannot fix the scale.
+
+    In every contact state the scaled rig's equations are the unscaled ones times s for the
+    motion over s (closed form, so lash crossings keep the symmetry), and a stick-slip release
+    shows it in time. A clunk is not compared in time: its chattering re-contacts amplify
+    round-off by about 1e6 within a second, so the two runs agree only to what the CPU gives."""
+    doc = read_toml(DEFAULT_RIG_PARAMS)
+    doc["friction"] = [{"coordinate": "flywheel", "torque_nm": 2.0, "stiction_torque_nm": 2.6}]
+    doc["tyre_stiffening"] = {"breakpoint_rad": 0.004, "extra_stiffness_nm_per_rad": 8000.0}
+    doc["damping"]["parking_pawl_contact_ns_per_m"] = 3000.0
+    s_ = 1.37
+    big_doc = copy.deepcopy(doc)
+    for section in ("inertia", "stiffness", "damping"):
+        big_doc[section] = {k: v * s_ for k, v in doc[section].items()}
+    big_doc["clearance"] = {k: v / s_ for k, v in doc["clearance"].items()}
+    big_doc["tyre_stiffening"] = {"breakpoint_rad": 0.004 / s_,
+                                  "extra_stiffness_nm_per_rad": 8000.0 * s_}
+    base, big = (build_rig(params_from_mapping(d, "scale test")) for d in (doc, big_doc))
+    np.testing.assert_allclose(big.inertia_kgm2, s_ * base.inertia_kgm2, rtol=1e-12)
+    np.testing.assert_allclose(big.damping_nms_per_rad, s_ * base.damping_nms_per_rad,
+                               rtol=1e-12)
+    assert len(base.clearances) == 4  # pawl, final drive and the two tyre knees
+    for state in itertools.product((-1, 0, 1), repeat=len(base.clearances)):
+        k0 = base.contact_stiffness(state)
+        np.testing.assert_allclose(big.contact_stiffness(state), s_ * k0, rtol=1e-12,
+                                   atol=1e-12 * float(np.abs(k0).max()))
+        # the closed flanks' lash offsets: a torque that is the same on both rigs
+        off0 = base.contact_offset_torque(state)
+        np.testing.assert_allclose(big.contact_offset_torque(state), off0, rtol=1e-12,
+                                   atol=1e-12 * max(float(np.abs(off0).max()), 1.0))
+    runs = []
+    for s in (base, big):
+        setup = build_experiment("mass-release-1", s)
+        runs.append(solve(s, setup, t_eval_s=np.linspace(0.0, setup.duration_s, 1201)))
+    assert runs[0].friction_states.size > 1  # it sticks and slips: friction is in the claim
+    for name, y in runs[0].channels.items():
+        # exact solver, no impacts: round-off (1e-11 of the range), far below the 27 % a
+        # broken symmetry would leave
+        np.testing.assert_allclose(runs[1].channels[name] * s_, y, rtol=0,
+                                   atol=1e-8 * float(np.ptp(y)), err_msg=name)
