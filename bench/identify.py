@@ -59,6 +59,7 @@ from daq.schema import DEFAULT_DBC  # noqa: E402
 from rigtwin.commands import emulate as emulate_cmd  # noqa: E402
 from twin.analysis.measured import load_measured  # noqa: E402
 from twin.analysis.rigfile import SHIPPED_RIG_PATH, load_rig  # noqa: E402
+from twin.identify.combined import pawl_at_ring_deg  # noqa: E402
 from twin.identify.fit import IdentifyResult, cost, identified_header, identify  # noqa: E402
 from twin.identify.params import write_params  # noqa: E402
 from twin.identify.rocking import rocking_twin  # noqa: E402
@@ -162,6 +163,12 @@ def rocking_lashes(args: argparse.Namespace, rig: Any, a_file: Path, p1: dict[st
         else:
             print(f"  {name} {rel(fv.value, truth)} +- {fv.se:.2g}, start {fv.start:.5g}  "
                   "[<= 5 %]")
+    doc_a = read_toml(a_file)
+    for v in e.combined:  # pawl + final drive at the ring, what the rocking fixes best
+        sum_true = (pawl_at_ring_deg(doc_a, truth_v["clearance.parking_pawl_lash_m"])
+                    + truth_v["clearance.final_drive_lash_deg"])
+        print(f"  {v.name} {rel(v.value, sum_true)} +- {v.se:.2g}, start {v.start:.5g}  "
+              "[the sum the split comes from]")
     print(f"  NRMSE 0-{args.rocking_window:g} s: "
           f"{nrmse_line(e, (0.0, min(1.0, args.rocking_window)), False)}; cost "
           f"{e.cost_before:.4g} -> {e.cost_after:.4g}")

@@ -100,6 +100,9 @@ def print_result(res: IdentifyResult) -> None:
         if v.group == STATE_GROUP:  # modal amplitudes of a rocking start: counted, not listed
             continue
         print(f"  {v.name:42s} {v.value:12.6g} +- {v.se:.2g}  (start {v.start:.6g})")
+    for v in res.combined:  # what the data fix better than its parts
+        print(f"  {v.name:42s} {v.value:12.6g} +- {v.se:.2g}  (start {v.start:.6g}; a sum, "
+              "not a file key)")
     n_state = sum(v.group == STATE_GROUP for v in res.values)
     if n_state:
         print(f"  (and {n_state} state.* values: the rocking tests' states at the hands-off, in "

@@ -59,6 +59,7 @@ from twin.analysis.metrics import per_cycle
 from twin.analysis.replay import TwinSetup, twin_setup
 from twin.analysis.rigfile import GaugeCalibration
 from twin.analysis.testrun import TWIST_CHANNELS
+from twin.identify.combined import combined_values
 from twin.identify.params import (
     FRICTION_KEY,
     GAIN_SCALE_WARNING,
@@ -457,7 +458,8 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
         cost_after=float(0.5 * r_hat @ r_hat), n_solves=model.n_solves,
         solve_wall_s=model.solve_wall_s, wall_s=time.perf_counter() - wall0,
         setup_solves=model.setup_solves,
-        document=with_values(doc, v_hat), traces=tuple(traces))
+        document=with_values(doc, v_hat), traces=tuple(traces),
+        combined=combined_values(params, u_hat, cov, fitted, doc))
 
 
 def identified_header(result: IdentifyResult, start: str) -> str:
@@ -474,5 +476,7 @@ def identified_header(result: IdentifyResult, start: str) -> str:
     if gains:
         lines.append("# gauge gains are not model parameters: give them to replay in a rig file "
                      "[gauges] table")
+    lines += [f"#   ({v.name} = {v.value:.6g} +- {v.se:.3g}, start {v.start:.6g}: not a key of "
+              "the file)" for v in result.combined]
     lines += [f"# warning: {w}" for w in result.warnings]
     return "\n".join(lines) + "\n\n"

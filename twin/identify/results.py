@@ -72,6 +72,8 @@ class IdentifyResult:
     setup_solves: int = 0  # short runs of rocking tests' state fits, not in n_solves
     document: dict[str, Any] = field(repr=False, default_factory=dict)  # the identified file
     traces: tuple[Trace, ...] = field(repr=False, default=())
+    # combinations the data fix better than their parts (twin.identify.combined); not file keys
+    combined: tuple[FittedValue, ...] = ()
 
     def value(self, name: str) -> FittedValue:
         return next(v for v in self.values if v.name == name)
@@ -80,6 +82,9 @@ class IdentifyResult:
         return {
             "values": [{"name": v.name, "group": v.group, "start": v.start, "value": v.value,
                         "se": v.se, "informed_by": list(v.informed_by)} for v in self.values],
+            "combined": [{"name": v.name, "group": v.group, "start": v.start, "value": v.value,
+                          "se": v.se, "informed_by": list(v.informed_by)}
+                         for v in self.combined],
             "correlation": self.correlation.tolist(),
             "nrmse": [{"recording": c.recording, "channel": c.channel,
                        "window_s": list(c.window_s), "before": c.before, "after": c.after,
