@@ -31,7 +31,8 @@ from pathlib import Path
 import can
 import cantools
 
-from daq.mcapio import McapSource, read_info
+from daq.mcapinfo import read_info
+from daq.mcapio import McapSource
 from daq.recorder import Recorder
 from daq.schema import DEFAULT_DBC
 

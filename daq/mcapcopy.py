@@ -17,7 +17,7 @@ from typing import Any
 from mcap.writer import CompressionType, Writer
 
 from daq.errors import RecordingError
-from daq.mcapio import _READ_ERRORS, open_recording
+from daq.mcapopen import _READ_ERRORS, open_recording
 from daq.mcapwrite import PROFILE
 from daq.outputs import same_file
 

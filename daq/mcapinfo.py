@@ -15,7 +15,8 @@ from daq.codec import COUNTER_KINDS
 from daq.errors import RecordingError
 from daq.mcapchunks import ChunkDamage
 from daq.mcapchunks import why as _why
-from daq.mcapio import _READ_ERRORS, Event, McapSource, counter_kind
+from daq.mcapio import Event, McapSource, counter_kind
+from daq.mcapopen import _READ_ERRORS
 from daq.schema import EVENTS_TOPIC, RAW_TOPIC, SUMMARY_METADATA
 from daq.source import DataGap, data_gaps
 

@@ -10,7 +10,6 @@ import contextlib
 import heapq
 import zlib
 from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
@@ -34,6 +33,7 @@ from daq.mcapchunks import walk as _walk
 from daq.mcapchunks import why as _why
 from daq.mcapcolumns import batch_columns, signal_columns
 from daq.mcapindexed import indexed_records
+from daq.mcapopen import _READ_ERRORS, check_complete, open_recording
 from daq.schema import (
     EVENTS_TOPIC,
     LOG_SCHEMA_NAME,
@@ -50,12 +50,6 @@ from daq.schema import (
 )
 from daq.source import sample_table
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-# A garbled file makes the mcap reader (and zstd/lz4 below it) raise almost anything:
-# McapError, struct.error, OverflowError, ZstdError, KeyError... all mean "corrupt" here.
-_READ_ERRORS = (Exception,)
-#: magic, header, footer, magic: anything shorter cannot hold a complete MCAP
-_MIN_COMPLETE_BYTES = 8 + 17 + 29 + 8
 # what a payload that does not fit its schema raises (json, upb's DecodeError is a ValueError...)
 _PAYLOAD_ERRORS = (ValueError, KeyError, TypeError, IndexError, DecodeError)
 # the v1 decoders' markers in McapSource._decoders (module functions, not objects)
@@ -67,50 +61,6 @@ BATCH_SPAN_NS = 2_000_000_000
 
 __all__ = ["Event", "McapSource", "check_complete", "iter_events", "iter_messages", "iter_raw",
            "iter_samples", "open_recording"]
-
-
-def check_complete(path: str | Path) -> Path:
-    """Raise :class:`RecordingError` unless ``path`` starts and ends with the MCAP magic."""
-    p = Path(path)
-    try:
-        size = p.stat().st_size
-        with open(p, "rb") as fh:
-            head = fh.read(len(MCAP_MAGIC))
-            fh.seek(max(0, size - len(MCAP_MAGIC)))
-            tail = fh.read(len(MCAP_MAGIC))
-    except FileNotFoundError as exc:
-        raise RecordingError(f"{p}: no such recording") from exc
-    except OSError as exc:
-        raise RecordingError(f"{p}: cannot read: {exc.strerror}") from exc
-    if head != MCAP_MAGIC:
-        raise RecordingError(f"{p}: not an MCAP file (bad magic)")
-    if size < _MIN_COMPLETE_BYTES and tail == MCAP_MAGIC:
-        raise RecordingError(f"{p}: only {size} bytes, the MCAP magic and no records: "
-                             "an empty or cut file, not a recording")
-    if size < 2 * len(MCAP_MAGIC) or tail != MCAP_MAGIC:
-        raise RecordingError(f"{p}: truncated recording (no footer); "
-                             f"rebuild it with 'rigtwin recover {p} OUT.mcap'")
-    return p
-
-
-@contextmanager
-def open_recording(path: str | Path) -> Iterator[SeekingReader]:
-    """A seeking reader on a complete recording; read errors become :class:`RecordingError`."""
-    p = check_complete(path)
-    fh: IO[bytes]
-    with open(p, "rb") as fh:
-        try:
-            reader = make_reader(fh, validate_crcs=True)
-            if not isinstance(reader, SeekingReader):  # pragma: no cover - files are seekable
-                raise RecordingError(f"{p}: not seekable")
-            if reader.get_summary() is None:
-                raise RecordingError(f"{p}: recording has no summary section (corrupt); "
-                                     f"try 'rigtwin recover {p} OUT.mcap'")
-            yield reader
-        except RecordingError:
-            raise
-        except _READ_ERRORS as exc:
-            raise RecordingError(f"{p}: corrupt recording: {_why(exc)}") from exc
 
 
 _Msg = Msg
@@ -609,14 +559,3 @@ def read_test_metadata(path: str | Path) -> dict[str, str]:
 
 def read_summary_metadata(path: str | Path) -> dict[str, str]:
     return read_metadata(path).get(SUMMARY_METADATA, {})
-
-
-
-def __getattr__(name: str) -> Any:
-    """``RecordingInfo`` and ``read_info`` live in :mod:`daq.mcapinfo` (kept apart for size;
-    it imports this module, so it is imported on first use here, not at the top)."""
-    if name in ("RecordingInfo", "read_info"):
-        from daq import mcapinfo  # lazy: mcapinfo imports this module (no import cycle)
-
-        return getattr(mcapinfo, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

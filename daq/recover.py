@@ -21,7 +21,7 @@ from mcap.writer import CompressionType, Writer
 
 from daq import mcapv1, mcapv2
 from daq.errors import RecordingError
-from daq.mcapio import MCAP_MAGIC
+from daq.mcapopen import MCAP_MAGIC
 from daq.outputs import check_output, exclusive_output
 from daq.proto.batch import decode_raw_batch
 from daq.schema import (

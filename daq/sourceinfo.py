@@ -1,6 +1,6 @@
 """``rigtwin info`` for any recording: :func:`recording_info`.
 
-An MCAP file is summarised by :func:`daq.mcapio.read_info` (its summary section, every chunk
+An MCAP file is summarised by :func:`daq.mcapinfo.read_info` (its summary section, every chunk
 checked); any other :class:`daq.source.RecordingSource` (a python-can log) by streaming it:
 the frames counted per topic as an import would write them, the events decoded as a live
 recording would hold them. A log has no chunks (``chunk_count`` 0, nothing damaged).
@@ -12,8 +12,8 @@ from pathlib import Path
 
 from daq.canfilter import CanFilters
 from daq.errors import RecordingError
-from daq.mcapinfo import tally_events
-from daq.mcapio import McapSource, RecordingInfo, read_info
+from daq.mcapinfo import RecordingInfo, read_info, tally_events
+from daq.mcapio import McapSource
 from daq.readers import open_source
 from daq.schema import EVENTS_TOPIC, RAW_TOPIC, SIGNALS_PREFIX
 from daq.source import RecordingSource, data_gaps
@@ -22,7 +22,7 @@ from daq.source import RecordingSource, data_gaps
 def recording_info(path: str | Path, *, dbc: str | Path | None = None,
                    filters: CanFilters | None = None, verify: bool = True) -> RecordingInfo:
     """The summary of ``path``, whatever its format (``dbc``/``filters``: logs only;
-    ``verify``: MCAP only, :func:`daq.mcapio.read_info`)."""
+    ``verify``: MCAP only, :func:`daq.mcapinfo.read_info`)."""
     p = Path(path)
     with open_source(p, dbc=dbc, filters=filters) as src:
         if not isinstance(src, McapSource):

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from daq.mcapio import iter_events, read_info
+from daq.mcapinfo import read_info
+from daq.mcapio import iter_events
 from rigtwin.commands import demo
 
 

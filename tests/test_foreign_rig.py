@@ -24,7 +24,8 @@ import pytest
 
 from daq.bus import RxMessage
 from daq.codec import Codec, load_dbc
-from daq.mcapio import iter_events, iter_samples, read_info
+from daq.mcapinfo import read_info
+from daq.mcapio import iter_events, iter_samples
 from daq.readers import open_source
 from daq.recorder import Recorder
 from daq.schema import DEFAULT_DBC

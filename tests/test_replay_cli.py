@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daq.mcapio import iter_messages, read_info, read_metadata
+from daq.mcapinfo import read_info
+from daq.mcapio import iter_messages, read_metadata
 from rigtwin.cli import main
 from twin.analysis.measured import load_measured
 from twin.analysis.replay import run_against_twin

@@ -15,7 +15,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from daq import mcapio
+from daq import mcapinfo, mcapio
 from daq.codec import CodecEvent, DecodedSample
 from daq.errors import RecordingError
 from daq.mcaplayout import relayout
@@ -114,7 +114,7 @@ def test_both_layouts_read_back_the_same(pair: tuple[Path, Path]) -> None:
     assert sum(e[4].get("dropped", 0) for e in b["events"] if e[1] == "gap") >= 3
     assert len(b["strain_window"]) > 250 and all(
         int((T0 + 0.05) * 1e9) <= s.t_ns < int((T0 + 0.2) * 1e9) for s in b["strain_window"])
-    info_ps, info_b = mcapio.read_info(pair[0]), mcapio.read_info(pair[1])
+    info_ps, info_b = mcapinfo.read_info(pair[0]), mcapinfo.read_info(pair[1])
     assert info_b.layout == "batched" and info_b.frames == info_ps.frames
     assert info_b.file_size_bytes < info_ps.file_size_bytes / 2
     assert (info_b.start_ns, info_b.end_ns) == (info_ps.start_ns, info_ps.end_ns)

@@ -10,7 +10,8 @@ import can
 import pytest
 
 from daq.codec import Codec, CodecEvent, DecodedSample
-from daq.mcapio import read_info, read_summary_metadata
+from daq.mcapinfo import read_info
+from daq.mcapio import read_summary_metadata
 from daq.recorder import Recorder
 from daq.source import TIME_GAP
 

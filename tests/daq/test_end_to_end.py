@@ -11,7 +11,8 @@ import cantools
 import numpy as np
 import pytest
 
-from daq.mcapio import iter_events, iter_raw, iter_samples, read_info, read_test_metadata
+from daq.mcapinfo import read_info
+from daq.mcapio import iter_events, iter_raw, iter_samples, read_test_metadata
 from daq.play import PlayConfig, enter_realtime, leave_realtime, play
 from daq.recorder import Recorder, RecordingSummary, TestMetadata, record_bus
 from daq.schema import DEFAULT_DBC

@@ -18,7 +18,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from daq import mcapio, mcapv2
+from daq import mcapinfo, mcapio, mcapv2
 from daq.errors import RecordingError
 from daq.mcapcopy import ExtraChannel, copy_with_channels
 from daq.mcapupgrade import upgrade
@@ -181,7 +181,7 @@ def test_both_formats_read_back_the_same(recorded: tuple[Path, Path]) -> None:
     strip = [(e.kind, e.source, e.detail, e.data) for e in mcapio.iter_events(v1)]
     assert strip == [(e.kind, e.source, e.detail, e.data) for e in mcapio.iter_events(v2)]
     assert {"gap", "unknown_id", "bus_error"} <= {k for k, *_ in strip}
-    i1, i2 = mcapio.read_info(v1), mcapio.read_info(v2)
+    i1, i2 = mcapinfo.read_info(v1), mcapinfo.read_info(v2)
     assert (i1.frames, i1.dropped, i1.event_counts, i1.start_ns, i1.end_ns) == \
         (i2.frames, i2.dropped, i2.event_counts, i2.start_ns, i2.end_ns)
     assert i2.file_size_bytes < i1.file_size_bytes

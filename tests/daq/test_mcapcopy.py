@@ -10,7 +10,8 @@ import pytest
 
 from daq.errors import RecordingError
 from daq.mcapcopy import ExtraChannel, copy_with_channels
-from daq.mcapio import iter_messages, read_attachments, read_info, read_metadata
+from daq.mcapinfo import read_info
+from daq.mcapio import iter_messages, read_attachments, read_metadata
 
 SRC = Path(__file__).resolve().parents[2] / "recordings" / "mass-release-1.mcap"
 

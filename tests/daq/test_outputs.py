@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from daq import mcapio
+from daq import mcapinfo
 from daq.errors import OutputError
 from daq.outputs import check_output, claimed_output, open_exclusive, same_file
 from daq.recorder import Recorder
@@ -88,7 +88,7 @@ def test_record_refuses_an_existing_recording_and_keeps_it(tmp_path: Path) -> No
     res = _rigtwin("record", "-i", "virtual", "-c", f"out-{os.getpid()}", "-o", str(rec),
                    "--duration", "0.2", "--force", "-q")
     assert res.returncode == 0, res.stderr
-    assert mcapio.read_info(rec).frames == 0  # replaced, as asked
+    assert mcapinfo.read_info(rec).frames == 0  # replaced, as asked
 
 
 def test_two_recorders_on_one_name_the_second_fails_the_first_is_valid(tmp_path: Path) -> None:
@@ -103,7 +103,7 @@ def test_two_recorders_on_one_name_the_second_fails_the_first_is_valid(tmp_path:
     assert codes == [0, 1], results
     err = next(e for rc, _o, e in results if rc == 1)
     assert "same.mcap: recording already exists" in err and "Traceback" not in err
-    info = mcapio.read_info(out)  # the winner's file is complete
+    info = mcapinfo.read_info(out)  # the winner's file is complete
     assert info.frames == 0 and "rigtwin.summary" in info.metadata
 
 
@@ -146,7 +146,7 @@ def test_recover_and_export_never_write_over_their_input(tmp_path: Path) -> None
     out.write_bytes(b"keep")
     assert main(["recover", str(a), str(out)]) == 1 and out.read_bytes() == b"keep"
     assert main(["recover", str(a), str(out), "--force"]) == 0
-    assert mcapio.read_info(out).frames > 0
+    assert mcapinfo.read_info(out).frames > 0
     csv = tmp_path / "a.csv"
     csv.write_text("keep")
     assert main(["export", str(a), "-f", "csv", "--beside"]) == 1 and csv.read_text() == "keep"

@@ -14,7 +14,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.decoder import DecoderFactory
 
-from daq import mcapio
+from daq import mcapinfo, mcapio, mcapopen
 from daq.errors import RecordingError
 from daq.readers import open_source
 from daq.recover import recover
@@ -158,7 +158,7 @@ def test_a_bit_flip_is_found_recover_marks_the_hole_and_replay_refuses_it(
     rec = REPO / "recordings" / "mass-release-2.mcap"
     flipped = tmp_path / "flip.mcap"
     lo, hi = _flip_chunk(rec, flipped, 2)
-    info = mcapio.read_info(flipped)
+    info = mcapinfo.read_info(flipped)
     assert [(d.start_ns, d.end_ns) for d in info.damaged] == [(lo, hi)]
     assert cli.main(["info", str(flipped)]) == 0  # that chunk holds no event: not read
     assert "--verify checks every one" in capsys.readouterr().out
@@ -167,12 +167,12 @@ def test_a_bit_flip_is_found_recover_marks_the_hole_and_replay_refuses_it(
     assert "1 DAMAGED" in out and "flip.mcap" in err and "recover" in err
     with pytest.raises(RecordingError, match=r"flip\.mcap: corrupt chunk.*\d\.\d{3} s\)"):
         list(mcapio.iter_raw(flipped))
-    assert mcapio.read_info(rec).damaged == ()
+    assert mcapinfo.read_info(rec).damaged == ()
 
     fixed = tmp_path / "fixed.mcap"
     res = recover(flipped, fixed)
     assert res.bad_chunks == 1
-    info = mcapio.read_info(fixed)
+    info = mcapinfo.read_info(fixed)
     assert [(g.kind, g.start_ns, g.end_ns) for g in info.gaps] == [(LOST_CHUNK, lo, hi)]
     assert cli.main(["info", str(fixed)]) == 0
     assert f"gaps:      1 ({(hi - lo) / 1e9:.3f} s without data)" in capsys.readouterr().out
@@ -214,7 +214,7 @@ def test_foreign_and_empty_files_give_one_line_errors(
     if kind == "foreign":
         _foreign(f)
     else:
-        f.write_bytes(mcapio.MCAP_MAGIC * (1 if kind == "magic-only" else 2))
+        f.write_bytes(mcapopen.MCAP_MAGIC * (1 if kind == "magic-only" else 2))
     argv = [a.format(f=f, d=tmp_path) for a in command]
     assert cli.main(argv) == 1
     err = capsys.readouterr().err.strip()
@@ -236,7 +236,7 @@ def test_info_without_verify_reports_a_damaged_chunk_it_reads(
     without --verify, and the JSON says the file was not checked whole."""
     flipped = tmp_path / "flip0.mcap"
     lo, hi = _flip_chunk(REPO / "recordings" / "mass-release-2.mcap", flipped, 0)
-    info = mcapio.read_info(flipped, verify=False)
+    info = mcapinfo.read_info(flipped, verify=False)
     assert not info.verified and [(d.start_ns, d.end_ns) for d in info.damaged] == [(lo, hi)]
     assert cli.main(["info", str(flipped)]) == 1
     assert "1 DAMAGED" in capsys.readouterr().out

@@ -20,7 +20,7 @@ from mcap.reader import make_reader
 from mcap.records import Chunk
 from mcap.stream_reader import StreamReader
 
-from daq import mcapio
+from daq import mcapinfo, mcapio
 from daq.codec import DecodedSample
 from daq.errors import ConfigError, RecordingError
 from daq.recorder import Recorder, TestMetadata, raw_frame_json, record_bus
@@ -383,7 +383,7 @@ def test_cli_record_runs_and_reports(tmp_path: Path, vchannel: str) -> None:
         capture_output=True, text=True, timeout=60, cwd=REPO)
     assert res.returncode == 0, res.stderr
     assert "recorded" in res.stdout and "dropped frames: 0" in res.stdout
-    info = mcapio.read_info(out)
+    info = mcapinfo.read_info(out)
     assert 500 < info.frames < 1500 and info.dropped_total == 0
     assert info.metadata[TEST_METADATA]["test_id"] == "9"
     bad = subprocess.run(
@@ -450,7 +450,7 @@ def test_emulate_record_stops_on_ctrl_c_and_keeps_its_frames(tmp_path: Path) -> 
     assert proc.returncode == 0, err
     assert "stopped early" in out_text and "Traceback" not in err
     assert took < 5.0  # 10x the 0.5 s target
-    info = mcapio.read_info(out)  # complete, with what the pre-trigger buffer held
+    info = mcapinfo.read_info(out)  # complete, with what the pre-trigger buffer held
     assert info.frames > 100 and info.metadata[SUMMARY_METADATA]["frames"] == str(info.frames)
     notes = [e.detail for e in mcapio.iter_events(out) if e.kind == "note"]
     assert any("stopped before the trigger fired" in d for d in notes)

@@ -18,7 +18,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import IndexType, Writer
 from mcap_protobuf.decoder import DecoderFactory
 
-from daq import mcapio
+from daq import mcapinfo, mcapio
 from daq.codec import DecodedSample
 from daq.mcapwrite import FastWriter
 from daq.recorder import Recorder
@@ -69,7 +69,7 @@ def test_sequence_zero_and_every_chunk_message_indexed(v2: Path) -> None:
     with mcapio.McapSource(v2) as src:
         assert len(src.summary.chunk_indexes) >= 5
         assert all(ci.message_index_offsets for ci in src.summary.chunk_indexes)
-    info = mcapio.read_info(v2)
+    info = mcapinfo.read_info(v2)
     assert info.frames == 2000 + 2000 + 50 and not info.damaged
 
 

@@ -15,7 +15,7 @@ import can
 import pytest
 from mcap.reader import make_reader
 
-from daq import mcapio
+from daq import mcapinfo, mcapio
 from daq.errors import RecordingError
 from daq.recorder import Recorder
 from daq.recover import recover
@@ -55,7 +55,7 @@ def test_kill_9_then_recover_keeps_everything_older_than_1s(
             proc.kill()
     assert proc.returncode == -signal.SIGKILL
     with pytest.raises(RecordingError, match="truncated"):
-        mcapio.read_info(out)
+        mcapinfo.read_info(out)
     fixed = tmp_path / "fixed.mcap"
     assert recover_cmd.main([str(out), str(fixed)]) == 0
     raw = list(mcapio.iter_raw(fixed))
@@ -104,7 +104,7 @@ def test_corrupt_and_foreign_files_give_clear_errors(make_frame: MakeFrame,
     not_mcap = tmp_path / "notes.mcap"
     not_mcap.write_text("this is not a recording\n")
     with pytest.raises(RecordingError, match=r"notes\.mcap: not an MCAP file"):
-        mcapio.read_info(not_mcap)
+        mcapinfo.read_info(not_mcap)
     with pytest.raises(RecordingError, match=r"notes\.mcap: not an MCAP"):
         recover(not_mcap, tmp_path / "o.mcap")
     with pytest.raises(RecordingError, match="no such recording"):
@@ -120,7 +120,7 @@ def test_corrupt_and_foreign_files_give_clear_errors(make_frame: MakeFrame,
     empty = tmp_path / "empty.mcap"
     empty.write_bytes(b"")
     with pytest.raises(RecordingError, match=r"empty\.mcap"):
-        mcapio.read_info(empty)
+        mcapinfo.read_info(empty)
 
 
 @pytest.mark.parametrize("layout", ["per-sample", "batched"])
@@ -129,7 +129,7 @@ def test_recover_skips_a_corrupt_chunk_and_keeps_the_rest(make_frame: MakeFrame,
     good = _recording(make_frame, tmp_path / "good.mcap", layout=layout)
     n_all = sum(1 for _ in mcapio.iter_raw(good))
     data = bytearray(good.read_bytes())
-    info = mcapio.read_info(good)
+    info = mcapinfo.read_info(good)
     assert info.chunk_count >= 4
     # flip bytes inside the compressed payload of the second chunk (CRC then fails)
     start, length = _chunk_span(good, 1)
