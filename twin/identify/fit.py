@@ -29,7 +29,9 @@ parameter and recording; gain columns reuse the cached simulation). It runs in s
    position is its reference otherwise): with the stage-2 values each lash whose far flank is
    reached is kept, the others refused. The kept ones are scanned (:data:`LASH_STARTS`: the
    cost is piecewise smooth in a lash, kinked where a crossing appears; on the full grid up to
-   :data:`FULL_SCAN_LASHES`, one at a time beyond), then everything is fitted together.
+   :data:`FULL_SCAN_LASHES`, one at a time beyond), refined one at a time on finer grids
+   (:data:`LASH_REFINE`: least squares does not leave a kink), then everything is fitted
+   together.
 
 Standard errors from ``(J^T J)^-1 s^2`` with ``s^2 = SSR / (n - p)``: the residuals are
 correlated in time (colored noise and model error), so they are lower bounds. Parameters with
@@ -96,6 +98,7 @@ FIRST_MODE_DAMPING = "damping.tyre_inertial_each_nms_per_rad"
 DISSIPATION_NFEV = 4  # evaluations of each brief friction + damping fit from a scanned start
 LASH_STARTS = (0.6, 0.8, 1.0, 1.25, 1.6)  # multiples of each lash scanned once it matters
 FULL_SCAN_LASHES = 2  # up to this many lashes scanned on the full grid, more one at a time
+LASH_REFINE = ((0.9, 0.95, 1.05, 1.1), (0.97, 0.985, 1.015, 1.03))  # then around the best
 CORR_LIMIT = 0.95
 NO_INFORMATION = 1e-9  # a Jacobian column this small against the largest: no information
 FD_STEP = 1e-3  # forward-difference step in the scaled coordinate (0.1 % of a log value)
@@ -199,6 +202,11 @@ def _staged_fit(fun: Callable[[FloatArray], FloatArray], model: Simulations,
             for k in kept:
                 u = _best_start(fun, u, [{k: math.log(f)} for f in LASH_STARTS if f != 1.0],
                                 lo, hi)
+        # the kinks stop least squares at the grid point it starts from (the lashes came out
+        # at exactly 0.8 and 1.0 times their starts): refine one lash at a time on finer grids
+        for factors in LASH_REFINE:
+            for k in kept:
+                u = _best_start(fun, u, [{k: math.log(f)} for f in factors], lo, hi)
         u = _fit_subset(fun, u, base + kept, lo, hi, max_nfev)
     return u, {params[k].name for k in kept}, warnings
 

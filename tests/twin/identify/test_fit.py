@@ -21,10 +21,17 @@ from twin.analysis.measured import load_measured
 from twin.analysis.replay import run_against_twin, twin_setup
 from twin.analysis.rigfile import SHIPPED_RIG_PATH, load_rig
 from twin.analysis.testrun import TWIST_CHANNELS
-from twin.identify.fit import IdentifyResult, identified_header, identify
+from twin.identify.fit import (
+    LASH_REFINE,
+    IdentifyResult,
+    _staged_fit,
+    identified_header,
+    identify,
+)
 from twin.identify.params import (
     FRICTION_KEY,
     GAIN_SCALE_WARNING,
+    FreeParameter,
     IdentifyError,
     dump_params,
     expand,
@@ -304,3 +311,26 @@ def test_free_gains_are_fixed_only_over_their_stiffness(
         # while a gain traded against stiffness (5-7 % here) fails
         assert ratio == pytest.approx(1.0, abs=0.01), ch
     assert GAIN_SCALE_WARNING in res.warnings  # the scale comes from the file's inertias
+
+
+def test_lash_refinement_leaves_the_coarse_grid_on_a_rippled_cost() -> None:
+    """The staged fit's lash stage on a cost with ripples (crossings appearing and going, as a
+    rocking test's): least squares from the coarse grid's point stops at the ripple next to it
+    (the coarse grid alone ends 7.6 % off here), the finer grids get within 2 %."""
+    true_m = 0.0038 * 0.93
+    lash = FreeParameter("clearance.parking_pawl_lash_m", "lash", 0.0038, 0.0038 * 0.2,
+                         0.0038 * 5)
+
+    class Reaches:  # the twin reaches the pawl's far flank: the lash is kept
+        def far_flanks(self, values: dict[str, float]) -> set[str]:
+            return {"parking_pawl"}
+
+    def fun(u: np.ndarray) -> np.ndarray:
+        x = float(u[0]) - math.log(true_m)
+        return np.array([10 * x + 0.06 * math.sin(400 * x), 0.3 * x])
+
+    u, kept, warnings = _staged_fit(fun, Reaches(), [lash],  # type: ignore[arg-type]
+                                    np.array([math.log(0.0038)]), np.log([lash.lower]),
+                                    np.log([lash.upper]), 30)
+    assert LASH_REFINE and kept == {lash.name} and not warnings
+    assert math.exp(u[0]) == pytest.approx(true_m, rel=0.02)
