@@ -13,6 +13,7 @@ import pytest
 
 from daq.codec import DecodedSample
 from daq.mcapio import iter_events, iter_samples
+from tests._identified import identified_params
 from tests.twin._roundoff import impact_time_tol_s, restart_tol
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.experiments.registry import build_experiment
@@ -219,25 +220,27 @@ def test_release_matches_the_replay_of_the_whole_recording(name: str) -> None:
     assert [t.t_ns for t in twin.tests] == [measured.load_measured(path).release_t_ns]
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "the emulator's own rig: the shipped rocking test does not clip (max 24 mV), but the twin "
-    "has one mode below 10 Hz at rest (1.44 Hz) where the plant has two (1.41, 1.53 Hz), so "
-    "the free response misses the measured one whatever the start: NRMSE 0.28/0.21/0.24 over "
-    "1 s from the fitted hands, 0.14/0.16/0.12 from the state fitted to the free response "
-    "(replay of the file cut at the hands-off), "
-    "against the 0.07 this test holds; needs identified parameters (issue 12 section 2)"))
-def test_live_rocking_fits_the_hands_as_the_replay_does() -> None:
+@pytest.fixture(scope="module")
+def identified(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return identified_params(tmp_path_factory.mktemp("identified"))
+
+
+def test_live_rocking_fits_the_hands_as_the_replay_does(identified: Path) -> None:
     """Experiment III live: the hand torque is fitted on the history at the hands-off and the
     model is run through the rocking, so the free response starts from the rocked state. The
-    reference is the replay of the whole recording (same fit, offsets from the end rest)."""
+    reference is the replay of the whole recording (same fit, offsets from the end rest). The
+    twin is the rig's own, identified from its experiment I: the shipped values have one low
+    mode where this rig has two (1.41, 1.46 Hz), and no start follows it (0.13-0.17 over 1 s
+    from the hands, against 0.05 identified)."""
     from twin.analysis.measured import load_measured
     from twin.analysis.replay import run_against_twin
 
     path = REC / "rocking.mcap"
-    twin = OnlineTwin(config=OnlineConfig(experiment="rocking", duration_s=2.0))
+    twin = OnlineTwin(get_model("rig", identified),
+                      config=OnlineConfig(experiment="rocking", duration_s=2.0))
     live = replay_online(path, twin)
     assert twin.errors == []
-    offline = run_against_twin(load_measured(path))
+    offline = run_against_twin(load_measured(path), params_path=identified)
     fit, ref = twin.tests[0].rocking, offline.setup["rocking"]
     assert fit is not None and fit["rock_cycles"] == ref["rock_cycles"] == 3  # the emulator's
     assert fit["rock_frequency_hz"] == pytest.approx(1.2, rel=0.02)

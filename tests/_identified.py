@@ -1,0 +1,33 @@
+"""The twin of the shipped recordings' rig, identified from its experiment I.
+
+The three shipped recordings are of one emulated rig (seed 1), so a parameter file identified
+from ``mass-release-1.mcap`` is that rig's twin for the others: what a test engineer does with
+``rigtwin identify`` before replaying or running live. The flywheel set is split (the plant
+has one roller per side); friction, damping, the axle and tyre stiffnesses and the hub inertia
+are fitted, the output shaft's stiffness held: with load-step gains experiment I fixes only its
+gain over its stiffness (bench D).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from twin.analysis.measured import load_measured
+from twin.identify.fit import identified_header, identify
+from twin.identify.params import write_params
+from twin.model.paramfile import DEFAULT_RIG_PARAMS
+
+RECORDINGS = Path(__file__).resolve().parents[1] / "recordings"
+FREE = ["friction", "damping", "stiffness.axle_left_nm_per_rad",
+        "stiffness.axle_right_nm_per_rad", "stiffness.tyre_nm_per_rad", "inertia.hub_kgm2"]
+
+
+def identified_params(directory: Path) -> Path:
+    """Identify the shipped experiment I into ``directory`` (a few seconds); the file's path."""
+    start = directory / "split.toml"
+    start.write_text(DEFAULT_RIG_PARAMS.read_text().replace(
+        "[damping]", "flywheel_shaft_nm_per_rad = 10.0\n\n[damping]", 1))
+    res = identify([load_measured(RECORDINGS / "mass-release-1.mcap")], start, FREE)
+    out = directory / "identified.toml"
+    write_params(out, res.document, identified_header(res, str(start)))
+    return out
