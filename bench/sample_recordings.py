@@ -20,12 +20,12 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from twin.analysis.measured import load_measured  # noqa: E402
-from twin.analysis.replay import run_against_twin  # noqa: E402
-from twin.analysis.testrun import TWIST_CHANNELS, TestRun  # noqa: E402
-from twin.identify.fit import identify  # noqa: E402
-from twin.identify.params import write_params  # noqa: E402
-from twin.model.paramfile import DEFAULT_RIG_PARAMS  # noqa: E402
+from twin.analysis.measured import load_measured
+from twin.analysis.replay import run_against_twin
+from twin.analysis.testrun import TWIST_CHANNELS, TestRun
+from twin.identify.fit import identify
+from twin.identify.params import write_params
+from twin.model.paramfile import DEFAULT_RIG_PARAMS
 
 RECORDINGS = Path(__file__).resolve().parents[1] / "recordings"
 FILES = ("mass-release-1", "mass-release-2", "rocking")
