@@ -1,7 +1,7 @@
 """Lashes from a rocking test: the shipped rocking recording (the emulator's own 11-DOF plant,
 seed 1 like the other two, hands-on phase recorded) with its truth's gauge gains as a known
-calibration. One twin set-up (a hand fit and a free-state fit, a few seconds); the lash fit itself is in
-bench/identify.py (section E), too slow for the suite."""
+calibration. One twin set-up (a hand fit and a free-state fit, a few seconds); the lash fit
+itself is in bench/identify.py (section E), too slow for the suite."""
 
 from __future__ import annotations
 
