@@ -7,7 +7,7 @@ flywheel set split, friction, damping, axle and tyre stiffness and hub inertia f
 output shaft's stiffness held, experiment I fixes only its gain over it): NRMSE per channel
 over 1.0 and 1.4 s, load-step gains against the truth's, lash passages and the first
 separation measured and simulated. The rocking test is also replayed cut at its hands-off (the
-paper's way: the state fitted to the free response from the rest). One core, about a minute.
+paper's way: the state fitted to the free response). One core, about a minute.
 """
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ def main() -> None:
                 print(f"    lash passages measured / simulated: {passages(run)}")
             cut = run_against_twin(load_measured(RECORDINGS / "rocking.mcap", pre_s=0.02),
                                    params_path=params)
-            print(f"  rocking cut at the hands-off (state fitted from the rest): 1.0 s "
+            print(f"  rocking cut at the hands-off (state fitted to the free response): 1.0 s "
                   f"{nrmse(cut, '1.0')}")
 
 

@@ -22,8 +22,10 @@ from numpy.typing import NDArray
 from scipy.linalg import eigh
 
 from twin.errors import ExperimentError
+from twin.experiments.registry import build_experiment
 from twin.model.system import System
 from twin.solvers.exact.solver import ExactSolver
+from twin.solvers.integrate import solve
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -32,6 +34,8 @@ FREE_WINDOW_S = 0.4  # a half period of the first (shuffle) mode: amplitude and 
 FREE_MODES = 4  # the lowest modes: shuffle and axles (the rest state has 3 below 60 Hz)
 FREE_MAX_HZ = 60.0  # above this the gauges see nothing that survives the window
 CONTINUATION = (0.125, 0.25, 0.5, 1.0)  # fractions of the window the fit grows through
+ROCKED_HANDS = tuple(np.geomspace(0.1, 8.0, 10))  # hand torques of the rocked starts / T_M
+ROCKED_CANDIDATES = 24  # states per simulated rocking, over its last cycle
 
 
 @dataclass(frozen=True)
@@ -69,6 +73,54 @@ def free_modes(system: System, state: tuple[int, ...], n_modes: int = FREE_MODES
     hz = np.sqrt(np.clip(lam, 0.0, None)) / (2 * np.pi)
     keep = np.flatnonzero(hz <= FREE_MAX_HZ)[:n_modes]
     return phi[:, keep], hz[keep]
+
+
+def rocked_start(system: System, solver: ExactSolver, torque_nm: FloatArray,
+                 rows: Mapping[str, FloatArray], t_s: FloatArray,
+                 measured_rad: Mapping[str, FloatArray], *, window_s: float = FREE_WINDOW_S
+                 ) -> tuple[FloatArray, FloatArray, dict[str, float]]:
+    """A start for :func:`fit_free_state` when nothing before the instant was recorded: the
+    state of a simulated rocking (the registry's, hands of :data:`ROCKED_HANDS` times the mean
+    load) within its last cycle whose free response over ``window_s`` is closest to the
+    measured one (one exact run per candidate, measured samples thinned tenfold).
+
+    From the rest the fit stays in the loaded contact state and never finds the far flanks a
+    rocked driveline is swinging between; a rocked state is already there. On the shipped
+    rocking test cut at the hands-off: 0.13-0.14 over 1 s after the fit, against 0.29 from the
+    rest (0.06-0.08 with the rig's identified values).
+
+    Returns theta, omega (n_dof,) and what was picked (``hand_x_mean_load``, ``offset_s``
+    before the simulated hands-off, ``runs``).
+    """
+    n = system.n_dof
+    chans = [ch for ch in rows if ch in measured_rad]
+    win = np.flatnonzero((t_s >= 0.0) & (t_s <= window_s))[::10]
+    tw = t_s[win]
+    meas = np.array([measured_rad[ch][win] for ch in chans])
+    scale = np.maximum(np.nanmax(meas, axis=1) - np.nanmin(meas, axis=1), 1e-12)
+    row_mat = np.array([rows[ch] for ch in chans])
+    q = np.asarray(torque_nm, dtype=float)
+    mean_load = system.load.mean_load_torque_nm if system.load is not None else 30.0
+    best: tuple[float, FloatArray, FloatArray, dict[str, float]] = (
+        np.inf, np.zeros(n), np.zeros(n), {})
+    runs = 0
+    for hand in ROCKED_HANDS:
+        setup = build_experiment("rocking", system, hand_torque_nm=float(hand * mean_load))
+        f = setup.parameters["rock_frequency_hz"]
+        off = setup.parameters["rock_cycles"] / f
+        taus = off + np.linspace(-1.0 / f, 0.0, ROCKED_CANDIDATES)
+        cand = solve(system, setup, t_eval_s=taus, duration_s=float(taus[-1]) + 1e-3,
+                     exact_solver=solver)
+        for j in range(taus.size):
+            th, om = cand.theta_rad[:, j], cand.omega_rad_per_s[:, j]
+            raw = solver.run(th, om, contact_state(system, th), np.zeros(1), q[None, :], tw,
+                             float(tw[-1]))
+            runs += 1
+            cost = float(np.nansum(((row_mat @ raw.theta_rad - meas) / scale[:, None]) ** 2))
+            if cost < best[0]:
+                best = (cost, th, om, {"hand_x_mean_load": float(hand),
+                                       "offset_s": float(taus[j] - off)})
+    return best[1], best[2], {**best[3], "runs": float(runs)}
 
 
 def fit_free_state(system: System, solver: ExactSolver, torque_nm: FloatArray,

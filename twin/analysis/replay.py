@@ -58,7 +58,7 @@ from twin.analysis.calibration import (
     calibrate_with_gauges,
     nominal_sensor_map,
 )
-from twin.analysis.freestate import fit_free_state
+from twin.analysis.freestate import fit_free_state, rocked_start
 from twin.analysis.measured import ACCEL_MESSAGE, STRAIN_MESSAGE, MeasuredTest, describe
 from twin.analysis.metrics import compare
 from twin.analysis.onset import motion_onset
@@ -244,24 +244,32 @@ def free_rocking_setup(source: str, system: System, rest: ExperimentSetup, t_s: 
                        rad: dict[str, FloatArray], t_end: float, exact_backend: str = "auto"
                        ) -> tuple[ExperimentSetup, dict[str, Any]]:
     """A rocking test from its hands-off on: the state there fitted to the measured free
-    response (:func:`twin.analysis.freestate.fit_free_state`, from the rest under the mean
-    load), then the mean load alone. Model time 0 is the hands-off; ``rad`` holds NaN at
-    clipped samples, which the fit leaves out; ``exact_backend`` as :func:`run_against_twin`."""
+    response (:func:`twin.analysis.freestate.fit_free_state`, once from the rest under the mean
+    load and once from a simulated rocking's state, :func:`~twin.analysis.freestate.rocked_start`;
+    the better fit over its window is kept), then the mean load alone. Model time 0 is the
+    hands-off; ``rad`` holds NaN at clipped samples, which the fit leaves out;
+    ``exact_backend`` as :func:`run_against_twin`."""
     solver = ExactSolver(system, exact_backend)
     n = system.n_dof
     rows = {ch: system.channel("twist_" + ch).evaluate(np.eye(n)) for ch in TWIST_CHANNELS}
     theta_rest, _ = static_equilibrium(system, rest.torque_after_nm)
     valid = {ch: np.isfinite(v) for ch, v in rad.items()}
-    fs = fit_free_state(system, solver, rest.torque_after_nm, rows, t_s, rad, valid,
-                        theta_rest, np.zeros(n), source=source)
     q = rest.torque_after_nm
+    th_r, om_r, picked = rocked_start(system, solver, q, rows, t_s, rad)
+    fits = [(fit_free_state(system, solver, q, rows, t_s, rad, valid, th0, om0, source=source),
+             what) for th0, om0, what in ((theta_rest, np.zeros(n), "rest"),
+                                          (th_r, om_r, "rocked"))]
+    fs, start = min(fits, key=lambda f: sum(v ** 2 for v in f[0].nrmse.values()))
     setup = replace(rest, name="rocking", torque_before_nm=q, theta0_rad=fs.theta_rad,
                     omega0_rad_per_s=fs.omega_rad_per_s, state0=fs.state,
                     duration_s=max(t_end, 1e-3), schedule_t_s=np.zeros(1),
                     schedule_torque_nm=q[None, :].copy())
     info = {"start": "free response", "free_window_s": fs.window_s,
             "free_window_nrmse": fs.nrmse, "free_modes_hz": list(fs.modes_hz),
-            "free_solves": fs.solves,
+            "free_solves": sum(f.solves for f, _ in fits) + int(picked["runs"]),
+            "free_fit_from": start if start == "rest" else (
+                f"a rocking's state (hands {picked['hand_x_mean_load']:.2g} x the mean load, "
+                f"{abs(picked['offset_s']):.2f} s before its hands-off)"),
             "alignment": "twin state fitted at the recorded release (hands-off)"}
     return setup, info
 

@@ -5,12 +5,19 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from twin.analysis.freestate import contact_state, fit_free_state
+from twin.analysis.freestate import (
+    ROCKED_CANDIDATES,
+    ROCKED_HANDS,
+    contact_state,
+    fit_free_state,
+    rocked_start,
+)
 from twin.analysis.metrics import nrmse
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.experiments.registry import build_experiment, static_equilibrium
 from twin.powertrain.models import get_model
 from twin.solvers.exact.solver import ExactSolver
+from twin.solvers.integrate import solve
 
 
 def test_free_state_fit_recovers_a_response_the_model_can_make() -> None:
@@ -48,3 +55,29 @@ def test_free_state_fit_recovers_a_response_the_model_can_make() -> None:
         assert fs.nrmse[ch] < 1e-6, (ch, fs.nrmse)
         assert nrmse(t, meas[ch], rows[ch] @ got.theta_rad, 1.0) < 1e-4, ch
     assert st == contact_state(system, rest)
+
+
+def test_rocked_start_finds_the_rocking_a_free_response_came_from() -> None:
+    """A free response the twin makes from the hands-off of one of the searched rockings (the
+    estimator's check): that rocking and instant come out, with nothing left over."""
+    system = get_model("rig")
+    solver = ExactSolver(system)
+    n = system.n_dof
+    t_m = system.load.mean_load_torque_nm if system.load is not None else 0.0
+    hand = ROCKED_HANDS[6]
+    setup = build_experiment("rocking", system, hand_torque_nm=hand * t_m)
+    t_off = setup.parameters["rock_cycles"] / setup.parameters["rock_frequency_hz"]
+    at = solve(system, setup, t_eval_s=np.array([t_off]), duration_s=t_off + 1e-3,
+               exact_solver=solver)
+    q = setup.torque_after_nm
+    rows = {ch: system.channel("twist_" + ch).evaluate(np.eye(n)) for ch in TWIST_CHANNELS}
+    t = np.arange(0, 801) / 2000.0
+    free = solver.run(at.theta_rad[:, 0], at.omega_rad_per_s[:, 0],
+                      contact_state(system, at.theta_rad[:, 0]), np.zeros(1), q[None, :], t,
+                      float(t[-1]))
+    meas = {ch: rows[ch] @ free.theta_rad for ch in TWIST_CHANNELS}
+    theta, omega, picked = rocked_start(system, solver, q, rows, t, meas)
+    assert picked["hand_x_mean_load"] == hand and picked["offset_s"] == 0.0
+    assert picked["runs"] == len(ROCKED_HANDS) * ROCKED_CANDIDATES
+    np.testing.assert_allclose(theta, at.theta_rad[:, 0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(omega, at.omega_rad_per_s[:, 0], rtol=0, atol=1e-9)

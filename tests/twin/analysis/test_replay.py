@@ -306,11 +306,13 @@ def test_rocking_recorded_from_the_hands_off_replays(from_hands_off: testrun.Tes
     t = (cut.t_ns - cut.release_t_ns) * 1e-9
     assert np.isfinite(cut.simulated_rad["axle_left"][t >= 0]).all()
     assert np.isnan(cut.simulated_rad["axle_left"][t < 0]).all()
-    # the state fitted to the free response beats the rest it starts from over its window.
-    # Not more: the shipped values have one low mode where the rig has two, and from the rest
-    # the fit finds no state that follows (0.50-0.56 over the window on this recording, 0.30-
-    # 0.58 on another seed's; the hands fitted on the whole record do better here, 0.13-0.17
-    # over 1 s, worse there)
+    # the state fitted to the free response beats the rest over its window, and follows the
+    # second after it: from a simulated rocking's state 0.13-0.14 over 1 s on this recording,
+    # where the fit from the rest stays at 0.29 (the rig has two low modes, the shipped
+    # values one: the identified twin gets 0.06-0.08)
+    assert info["free_fit_from"].startswith("a rocking's state"), info["free_fit_from"]
+    for ch in TWIST_CHANNELS:
+        assert cut.comparison.channels[ch].nrmse["1.0"] < 0.2, ch
     system = get_model("rig")
     rest, _ = static_equilibrium(system, build_experiment("rocking", system).torque_after_nm)
     win = (t >= 0.0) & (t <= info["free_window_s"])
