@@ -27,9 +27,11 @@ Which test informs what: friction, damping and stiffness from experiment I (mass
 lashes need a test that reaches the far flank (refused otherwise, also when experiment II's
 clunk is single-sided): a rocking test (its free response after the hands-off, fitted
 with the twin's state there, reported as state.*; the lash and stiffening groups); the
-splines of [[extra_clearance]] tables are lashes too; the mean load and
-the gauge offsets from the static levels; gains together with the stiffnesses
-(correlation reported).
+splines of [[extra_clearance]] tables are lashes too (a rocking test fixes the pawl and
+final-drive sum better than the split: the sum at the ring gear is reported); the mean load
+and the gauge offsets from the static levels; gains together with the stiffnesses
+(correlation reported), and only as accurate as the start file's inertias (hub, torsion
+bar, flywheel): one scale on all inertias, stiffnesses and damping reads the same.
 
 examples:
   rigtwin identify drop1.mcap --free friction,damping,stiffness --out rig-identified.toml
