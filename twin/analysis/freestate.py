@@ -75,6 +75,38 @@ def free_modes(system: System, state: tuple[int, ...], n_modes: int = FREE_MODES
     return phi[:, keep], hz[keep]
 
 
+def closest_free_response(system: System, solver: ExactSolver, torque_nm: FloatArray,
+                          rows: Mapping[str, FloatArray], t_s: FloatArray,
+                          measured_rad: Mapping[str, FloatArray], theta_rad: FloatArray,
+                          omega_rad_per_s: FloatArray, *, window_s: float = FREE_WINDOW_S,
+                          centred: bool = False) -> tuple[int, float]:
+    """Which candidate state starts the free response closest to the measured one.
+
+    ``theta_rad``, ``omega_rad_per_s`` (n_dof, m): the candidates; one exact run each over
+    ``window_s`` under ``torque_nm``, the measured samples thinned tenfold, each channel
+    weighed by its measured range there. ``centred``: each channel's mean residual is removed
+    first (offsets that are not the state's business). Returns the index and its cost.
+    """
+    chans = [ch for ch in rows if ch in measured_rad]
+    win = np.flatnonzero((t_s >= 0.0) & (t_s <= window_s))[::10]
+    tw = t_s[win]
+    meas = np.array([measured_rad[ch][win] for ch in chans])
+    scale = np.maximum(np.nanmax(meas, axis=1) - np.nanmin(meas, axis=1), 1e-12)
+    row_mat = np.array([rows[ch] for ch in chans])
+    q = np.asarray(torque_nm, dtype=float)
+    costs = np.empty(theta_rad.shape[1])
+    for j in range(costs.size):
+        th, om = theta_rad[:, j], omega_rad_per_s[:, j]
+        raw = solver.run(th, om, contact_state(system, th), np.zeros(1), q[None, :], tw,
+                         float(tw[-1]))
+        d = (row_mat @ raw.theta_rad - meas) / scale[:, None]
+        if centred:
+            d -= np.nanmean(d, axis=1, keepdims=True)
+        costs[j] = float(np.nansum(d ** 2))
+    best = int(np.argmin(costs))
+    return best, float(costs[best])
+
+
 def rocked_start(system: System, solver: ExactSolver, torque_nm: FloatArray,
                  rows: Mapping[str, FloatArray], t_s: FloatArray,
                  measured_rad: Mapping[str, FloatArray], *, window_s: float = FREE_WINDOW_S
@@ -82,7 +114,7 @@ def rocked_start(system: System, solver: ExactSolver, torque_nm: FloatArray,
     """A start for :func:`fit_free_state` when nothing before the instant was recorded: the
     state of a simulated rocking (the registry's, hands of :data:`ROCKED_HANDS` times the mean
     load) within its last cycle whose free response over ``window_s`` is closest to the
-    measured one (one exact run per candidate, measured samples thinned tenfold).
+    measured one (:func:`closest_free_response`).
 
     From the rest the fit stays in the loaded contact state and never finds the far flanks a
     rocked driveline is swinging between; a rocked state is already there. On the shipped
@@ -93,17 +125,9 @@ def rocked_start(system: System, solver: ExactSolver, torque_nm: FloatArray,
     before the simulated hands-off, ``runs``).
     """
     n = system.n_dof
-    chans = [ch for ch in rows if ch in measured_rad]
-    win = np.flatnonzero((t_s >= 0.0) & (t_s <= window_s))[::10]
-    tw = t_s[win]
-    meas = np.array([measured_rad[ch][win] for ch in chans])
-    scale = np.maximum(np.nanmax(meas, axis=1) - np.nanmin(meas, axis=1), 1e-12)
-    row_mat = np.array([rows[ch] for ch in chans])
-    q = np.asarray(torque_nm, dtype=float)
     mean_load = system.load.mean_load_torque_nm if system.load is not None else 30.0
     best: tuple[float, FloatArray, FloatArray, dict[str, float]] = (
         np.inf, np.zeros(n), np.zeros(n), {})
-    runs = 0
     for hand in ROCKED_HANDS:
         setup = build_experiment("rocking", system, hand_torque_nm=float(hand * mean_load))
         f = setup.parameters["rock_frequency_hz"]
@@ -111,16 +135,13 @@ def rocked_start(system: System, solver: ExactSolver, torque_nm: FloatArray,
         taus = off + np.linspace(-1.0 / f, 0.0, ROCKED_CANDIDATES)
         cand = solve(system, setup, t_eval_s=taus, duration_s=float(taus[-1]) + 1e-3,
                      exact_solver=solver)
-        for j in range(taus.size):
-            th, om = cand.theta_rad[:, j], cand.omega_rad_per_s[:, j]
-            raw = solver.run(th, om, contact_state(system, th), np.zeros(1), q[None, :], tw,
-                             float(tw[-1]))
-            runs += 1
-            cost = float(np.nansum(((row_mat @ raw.theta_rad - meas) / scale[:, None]) ** 2))
-            if cost < best[0]:
-                best = (cost, th, om, {"hand_x_mean_load": float(hand),
-                                       "offset_s": float(taus[j] - off)})
-    return best[1], best[2], {**best[3], "runs": float(runs)}
+        j, cost = closest_free_response(system, solver, torque_nm, rows, t_s, measured_rad,
+                                        cand.theta_rad, cand.omega_rad_per_s,
+                                        window_s=window_s)
+        if cost < best[0]:
+            best = (cost, cand.theta_rad[:, j], cand.omega_rad_per_s[:, j],
+                    {"hand_x_mean_load": float(hand), "offset_s": float(taus[j] - off)})
+    return best[1], best[2], {**best[3], "runs": float(len(ROCKED_HANDS) * ROCKED_CANDIDATES)}
 
 
 def fit_free_state(system: System, solver: ExactSolver, torque_nm: FloatArray,

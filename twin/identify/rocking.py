@@ -25,7 +25,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twin.analysis.calibration import SensorMap
-from twin.analysis.freestate import FREE_WINDOW_S, contact_state, fit_free_state, free_modes
+from twin.analysis.freestate import (
+    FREE_WINDOW_S,
+    closest_free_response,
+    contact_state,
+    fit_free_state,
+    free_modes,
+)
 from twin.analysis.measured import STRAIN_MESSAGE, MeasuredTest
 from twin.analysis.replay import TwinSetup, clipped_masks, twin_setup
 from twin.analysis.rigfile import GaugeCalibration
@@ -72,21 +78,8 @@ def rocking_twin(measured: MeasuredTest, params_path: Path,
     taus = hands.shift_s + np.linspace(-CANDIDATE_SPAN_S, CANDIDATE_SPAN_S, N_CANDIDATES)
     cand = solve(system, hands.setup, t_eval_s=taus, duration_s=float(taus[-1]))
     solver = ExactSolver(system)
-    win = np.flatnonzero((t_s >= 0.0) & (t_s <= window_s))[::10]
-    tw = t_s[win]
-    row_mat = np.array([rows[ch] for ch in TWIST_CHANNELS])
-    meas = np.array([rad[ch][win] for ch in TWIST_CHANNELS])
-    scale = np.nanmax(meas, axis=1) - np.nanmin(meas, axis=1)
-    best, best_cost = 0, np.inf
-    for j in range(taus.size):
-        th, om = cand.theta_rad[:, j], cand.omega_rad_per_s[:, j]
-        raw = solver.run(th, om, contact_state(system, th), np.zeros(1), q[None, :], tw,
-                         float(tw[-1]))
-        d = (row_mat @ raw.theta_rad - meas) / scale[:, None]
-        d -= np.nanmean(d, axis=1, keepdims=True)  # offsets are not the state's business
-        cost = float(np.nansum(d ** 2))
-        if cost < best_cost:
-            best, best_cost = j, cost
+    best, _ = closest_free_response(system, solver, q, rows, t_s, rad, cand.theta_rad,
+                                    cand.omega_rad_per_s, window_s=window_s, centred=True)
     valid = {ch: np.isfinite(v) for ch, v in rad.items()}
     fs = fit_free_state(system, solver, q, rows, t_s, rad, valid,
                         cand.theta_rad[:, best], cand.omega_rad_per_s[:, best],
