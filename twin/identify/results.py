@@ -20,6 +20,10 @@ class FittedValue:
     se: float  # standard error (from the Jacobian; a lower bound, see the module doc)
     informed_by: tuple[str, ...]  # the recordings whose experiment informs it
 
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "group": self.group, "start": self.start,
+                "value": self.value, "se": self.se, "informed_by": list(self.informed_by)}
+
 
 @dataclass(frozen=True)
 class ChannelFit:
@@ -80,11 +84,8 @@ class IdentifyResult:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "values": [{"name": v.name, "group": v.group, "start": v.start, "value": v.value,
-                        "se": v.se, "informed_by": list(v.informed_by)} for v in self.values],
-            "combined": [{"name": v.name, "group": v.group, "start": v.start, "value": v.value,
-                          "se": v.se, "informed_by": list(v.informed_by)}
-                         for v in self.combined],
+            "values": [v.to_dict() for v in self.values],
+            "combined": [v.to_dict() for v in self.combined],
             "correlation": self.correlation.tolist(),
             "nrmse": [{"recording": c.recording, "channel": c.channel,
                        "window_s": list(c.window_s), "before": c.before, "after": c.after,
