@@ -18,13 +18,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from twin.identify.params import FreeParameter
+from twin.identify.params import GROUPS, FreeParameter
 from twin.identify.results import FittedValue
 
 FloatArray = NDArray[np.float64]
 
-PAWL_LASH = "clearance.parking_pawl_lash_m"
-FINAL_DRIVE_LASH = "clearance.final_drive_lash_deg"
+PAWL_LASH, FINAL_DRIVE_LASH = GROUPS["lash"]  # the core file's two lashes
 LASH_AT_RING = "lash.pawl_and_final_drive_at_ring_deg"
 
 
