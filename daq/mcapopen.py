@@ -21,6 +21,7 @@ _READ_ERRORS = (Exception,)
 #: magic, header, footer, magic: anything shorter cannot hold a complete MCAP
 _MIN_COMPLETE_BYTES = 8 + 17 + 29 + 8
 
+
 def check_complete(path: str | Path) -> Path:
     """Raise :class:`RecordingError` unless ``path`` starts and ends with the MCAP magic."""
     p = Path(path)
