@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import can
 import pytest
@@ -42,3 +43,13 @@ def _rerun_analytics_off(tmp_path_factory: pytest.TempPathFactory) -> Iterator[N
         for key, value in env.items():
             mp.setenv(key, value)
         yield
+
+
+@pytest.fixture(scope="session")
+def identified(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The shipped recordings' rig identified from its experiment I (tests._identified), once
+    per session for the tests that run that rig's twin."""
+    # lazy: the identification stack (scipy) is not needed by the VM's CAN tests
+    from tests._identified import identified_params
+
+    return identified_params(tmp_path_factory.mktemp("identified"))

@@ -24,7 +24,6 @@ from daq.recorder import Recorder, record_bus
 from daq.trigger import TriggerConfig
 from emulator.rig import EmulatorConfig, RigEmulator, sample_rate_overrides
 from rigtwin.commands import live
-from tests._identified import identified_params
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.live.online import OnlineConfig, OnlineTwin, replay_online
 from twin.powertrain.models import get_model
@@ -191,11 +190,6 @@ def test_live_on_the_virtual_bus_with_the_emulator(tmp_path: Path, dashboard: bo
             np.testing.assert_allclose(series[f"/simulated/{ch}"].values,
                                        sim[f"simulated_rad_{ch}"][sim["simulated"]])
         assert any(text.startswith("release") for _t, text in events)
-
-
-@pytest.fixture(scope="module")
-def identified(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return identified_params(tmp_path_factory.mktemp("identified"))
 
 
 def test_live_rocking_test_starts_the_twin_from_the_rocked_state(

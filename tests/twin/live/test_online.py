@@ -13,7 +13,6 @@ import pytest
 
 from daq.codec import DecodedSample
 from daq.mcapio import iter_events, iter_samples
-from tests._identified import identified_params
 from tests.twin._roundoff import impact_time_tol_s, restart_tol
 from twin.analysis.testrun import TWIST_CHANNELS
 from twin.experiments.registry import build_experiment
@@ -218,11 +217,6 @@ def test_release_matches_the_replay_of_the_whole_recording(name: str) -> None:
     twin = OnlineTwin(config=OnlineConfig(duration_s=0.2))
     replay_online(path, twin)
     assert [t.t_ns for t in twin.tests] == [measured.load_measured(path).release_t_ns]
-
-
-@pytest.fixture(scope="module")
-def identified(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return identified_params(tmp_path_factory.mktemp("identified"))
 
 
 def test_live_rocking_fits_the_hands_as_the_replay_does(identified: Path) -> None:
