@@ -20,12 +20,13 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from identify import independent_rollers  # bench/identify.py, beside this script
+
 from twin.analysis.measured import load_measured
 from twin.analysis.replay import run_against_twin
 from twin.analysis.testrun import TWIST_CHANNELS, TestRun
 from twin.identify.fit import identify
 from twin.identify.params import write_params
-from twin.model.paramfile import DEFAULT_RIG_PARAMS
 
 RECORDINGS = Path(__file__).resolve().parents[1] / "recordings"
 FILES = ("mass-release-1", "mass-release-2", "rocking")
@@ -63,9 +64,7 @@ def main() -> None:
     seeds = {t["seed"] for t in truths.values()}
     print(f"shipped recordings of emulator rig seed {', '.join(map(str, sorted(seeds)))}")
     with tempfile.TemporaryDirectory() as tmp:
-        start = Path(tmp) / "split.toml"
-        start.write_text(DEFAULT_RIG_PARAMS.read_text().replace(
-            "[damping]", "flywheel_shaft_nm_per_rad = 10.0\n\n[damping]", 1))
+        start = independent_rollers(Path(tmp) / "split.toml")
         res = identify([load_measured(RECORDINGS / "mass-release-1.mcap")], start, FREE)
         ident = Path(tmp) / "identified.toml"
         write_params(ident, res.document)

@@ -22,11 +22,17 @@ FREE = ["friction", "damping", "stiffness.axle_left_nm_per_rad",
         "stiffness.axle_right_nm_per_rad", "stiffness.tyre_nm_per_rad", "inertia.hub_kgm2"]
 
 
+def independent_rollers(path: Path) -> Path:
+    """The shipped parameters with the flywheel set split by a soft shaft (the emulator's plant
+    has one roller per side)."""
+    path.write_text(DEFAULT_RIG_PARAMS.read_text().replace(
+        "[damping]", "flywheel_shaft_nm_per_rad = 10.0\n\n[damping]", 1))
+    return path
+
+
 def identified_params(directory: Path) -> Path:
     """Identify the shipped experiment I into ``directory`` (a few seconds); the file's path."""
-    start = directory / "split.toml"
-    start.write_text(DEFAULT_RIG_PARAMS.read_text().replace(
-        "[damping]", "flywheel_shaft_nm_per_rad = 10.0\n\n[damping]", 1))
+    start = independent_rollers(directory / "split.toml")
     res = identify([load_measured(RECORDINGS / "mass-release-1.mcap")], start, FREE)
     out = directory / "identified.toml"
     write_params(out, res.document, identified_header(res, str(start)))

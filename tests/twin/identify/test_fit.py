@@ -17,6 +17,7 @@ import pytest
 from daq.schema import DEFAULT_DBC
 from rigtwin.cli import main
 from rigtwin.commands import live
+from tests._identified import independent_rollers
 from twin.analysis.measured import load_measured
 from twin.analysis.replay import run_against_twin, twin_setup
 from twin.analysis.rigfile import SHIPPED_RIG_PATH, load_rig
@@ -76,14 +77,6 @@ def fitted(recorded: tuple[Path, dict[str, Any]]) -> IdentifyResult:
     rig = load_rig(known_gauges_rig(recorded[1], recorded[0].with_suffix(".rig.toml")))
     return identify([load_measured(recorded[0], rig=rig)], DEFAULT_RIG_PARAMS, FREE,
                     window_s=WINDOW, gauges=dict(rig.gauges))
-
-
-def independent_rollers(path: Path) -> Path:
-    """The shipped parameters with the flywheel set split by a soft shaft (the emulator's plant
-    has one roller per side)."""
-    path.write_text(DEFAULT_RIG_PARAMS.read_text().replace(
-        "[damping]", "flywheel_shaft_nm_per_rad = 10.0\n\n[damping]", 1))
-    return path
 
 
 @pytest.fixture(scope="module")

@@ -13,13 +13,14 @@ import numpy as np
 import pytest
 
 from rigtwin.cli import main
+from tests._identified import independent_rollers
 from twin.analysis.measured import load_measured
 from twin.analysis.rigfile import load_rig
 from twin.identify.rocking import ANCHOR_ANGLE_RAD, rocking_anchor, rocking_twin
 from twin.identify.simulate import PRE_S, Simulations, fit_data
 from twin.model.paramfile import DEFAULT_RIG_PARAMS, read_toml
 
-from .test_fit import independent_rollers, known_gauges_rig
+from .test_fit import known_gauges_rig
 
 REPO = Path(__file__).resolve().parents[3]
 ROCKING = REPO / "recordings" / "rocking.mcap"
