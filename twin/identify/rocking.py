@@ -18,6 +18,7 @@ the recording already loaded.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -46,6 +47,7 @@ FloatArray = NDArray[np.float64]
 CANDIDATE_SPAN_S = 0.35  # about half the first mode's period (1.4 Hz) either side
 N_CANDIDATES = 15
 ANCHOR_ANGLE_RAD = 1e-3  # the most a unit of an anchor's state turns a part (0.06 deg)
+FLANK_SHIFT_MASS = 1e-9  # kinetic metric against the springs' in flank_shift (relative)
 
 
 def _measured_rad(measured: MeasuredTest, smap: SensorMap
@@ -105,6 +107,7 @@ class RockingAnchor:
     phi: FloatArray
     omega_scale: FloatArray
     x_scale: FloatArray
+    lash_m: tuple[float, ...] = ()  # the anchor's clearances' lashes (its system's)
 
     @property
     def n_state(self) -> int:
@@ -126,6 +129,8 @@ class RockingAnchor:
             raise ExperimentError(f"rocking anchor of {system.n_dof} coordinates: the anchor has "
                                   f"{self.phi.shape[0]}")
         th, om = self.start(x)
+        if self.lash_m:
+            th = th + flank_shift(system, th, self.lash_m)
         q = np.zeros(system.n_dof)
         if system.load is not None:
             for dof in system.load.dofs:
@@ -156,4 +161,38 @@ def rocking_anchor(measured: MeasuredTest, twin: TwinSetup,
     # at most ANCHOR_ANGLE_RAD per unit, not by whatever it takes to twist a gauge
     xs = np.minimum(max(scale, 1e-9) / np.maximum(gain, 1e-12),
                     ANCHOR_ANGLE_RAD / np.maximum(np.abs(phi).max(axis=0), 1e-12))
-    return RockingAnchor(twin, phi, 2 * np.pi * np.maximum(hz, 0.5), np.r_[xs, xs])
+    return RockingAnchor(twin, phi, 2 * np.pi * np.maximum(hz, 0.5), np.r_[xs, xs],
+                         tuple(c.lash_m for c in system.clearances))
+
+
+def flank_shift(system: System, theta_rad: FloatArray, lash_m: Sequence[float]) -> FloatArray:
+    """The move (n_dof,) that keeps a configuration ``theta_rad`` (n_dof,) where it is against
+    its flanks when the clearances' lashes change from ``lash_m`` to ``system``'s.
+
+    The dead zones are centred (a flank at half the lash either side), so a new lash moves the
+    flanks, and an anchored state would start pressed into a flank or off it: a spurious clunk
+    at t = 0 that swamps what the lash changes (a 0.1 % lash step meant about 400 N at the
+    pawl). A closed clearance keeps its penetration past the flank, an open one its fraction
+    of the gap; the parts move rigidly where they can: the least spring energy (plus a little
+    of the kinetic metric, for the floating pieces) under those gap constraints. Stiffness
+    kinks (the stiffening tyre) are not flanks: they take no constraint.
+    """
+    rows, dx = [], []
+    for c, old in zip(system.clearances, lash_m, strict=True):
+        if not c.counts_impacts:
+            continue
+        x = float(c.displacement_m(theta_rad))
+        closed = abs(x) > 0.5 * old
+        rows.append(c.gap_vector(system.n_dof))
+        dx.append(np.sign(x) * 0.5 * (c.lash_m - old) if closed
+                  else x * (c.lash_m / old - 1.0) if old > 0 else 0.0)
+    if not rows or not np.any(dx):
+        return np.zeros(system.n_dof)
+    k = system.contact_stiffness((0,) * len(system.clearances))
+    m = system.inertia_kgm2
+    a = k + FLANK_SHIFT_MASS * (np.trace(k) / np.trace(m)) * m
+    g = np.array(rows)
+    kkt = np.block([[a, g.T], [g, np.zeros((g.shape[0], g.shape[0]))]])
+    sol = np.linalg.lstsq(kkt, np.r_[np.zeros(system.n_dof), dx], rcond=None)[0]
+    out: FloatArray = sol[:system.n_dof]
+    return out

@@ -16,9 +16,16 @@ from rigtwin.cli import main
 from tests._identified import independent_rollers
 from twin.analysis.measured import load_measured
 from twin.analysis.rigfile import load_rig
-from twin.identify.rocking import ANCHOR_ANGLE_RAD, rocking_anchor, rocking_twin
+from twin.identify.params import with_values, write_params
+from twin.identify.rocking import (
+    ANCHOR_ANGLE_RAD,
+    flank_shift,
+    rocking_anchor,
+    rocking_twin,
+)
 from twin.identify.simulate import PRE_S, Simulations, fit_data
 from twin.model.paramfile import DEFAULT_RIG_PARAMS, read_toml
+from twin.powertrain.models import get_model
 
 from .test_fit import known_gauges_rig
 
@@ -91,3 +98,32 @@ def test_cli_refuses_groups_a_rocking_test_does_not_inform(tmp_path: Path,
     assert rc == 1 and "nothing left to fit" in err
     assert "friction.torque_nm: refused: no recording of mass-release-1" in err
     assert not (tmp_path / "x.toml").exists()
+
+
+def test_flank_shift_keeps_each_clearance_where_it_was_against_its_flanks(
+        tmp_path: Path) -> None:
+    """A new lash moves the centred flanks: the anchored state is moved with them, a closed
+    clearance keeping its penetration (its contact force), an open one its fraction of the gap,
+    every spring its twist (the parts move rigidly)."""
+    doc = read_toml(DEFAULT_RIG_PARAMS)
+    old = get_model("rig", DEFAULT_RIG_PARAMS)
+    path = tmp_path / "lash.toml"
+    write_params(path, with_values(doc, {
+        "clearance.parking_pawl_lash_m": 1.2 * doc["clearance"]["parking_pawl_lash_m"],
+        "clearance.final_drive_lash_deg": 0.9 * doc["clearance"]["final_drive_lash_deg"]}))
+    new = get_model("rig", path)
+    pawl, fd = old.clearances
+    theta = np.random.default_rng(0).standard_normal(old.n_dof) * 2e-3
+    g = pawl.gap_vector(old.n_dof)  # press the pawl 2 um past its loaded flank
+    theta += g * (-(0.5 * pawl.lash_m + 2e-6) - float(pawl.displacement_m(theta))) / (g @ g)
+    assert abs(float(fd.displacement_m(theta))) < 0.5 * fd.lash_m  # the mesh open
+    moved = theta + flank_shift(new, theta, tuple(c.lash_m for c in old.clearances))
+    x_pawl = float(new.clearances[0].displacement_m(moved))
+    assert x_pawl == pytest.approx(-(0.5 * new.clearances[0].lash_m + 2e-6), rel=0, abs=1e-12)
+    assert (float(new.clearances[1].displacement_m(moved)) / new.clearances[1].lash_m
+            == pytest.approx(float(fd.displacement_m(theta)) / fd.lash_m, rel=1e-9))
+    k = old.contact_stiffness((0, 0))  # the springs alone
+    torque = k @ theta
+    np.testing.assert_allclose(k @ moved, torque, rtol=0, atol=1e-8 * np.abs(torque).max())
+    # the same lashes: nothing moves
+    assert not flank_shift(old, theta, tuple(c.lash_m for c in old.clearances)).any()
