@@ -16,7 +16,9 @@ C. experiment II from A's file, lashes (+ friction, damping) free (the staged fi
 D. experiment I with the gauge gains free (load-step start) with stiffness and hub inertia,
    without and with the bar accelerometers in the cost: gains against the truth.
 D2. as D from A3's structure with the hub, torsion-bar and flywheel inertias known (a rig's
-   CAD values) instead of a free hub inertia: the gains then carry no inertia-scale error.
+   CAD values, ``held``) instead of a free hub inertia: the gains then carry no inertia-scale
+   error. D3: D2 with the output shaft's stiffness known too: its gain, which experiment I
+   fixes only over that stiffness.
 A3. A with the axle splines as clearances of their own (``[[extra_clearance]]`` with a
    stiffness and an inertia: the gauge sees the axle alone) and a stiffening tyre, at typical
    values, not the plant's: axles against the gauged axle, hold-out prediction of experiment II.
@@ -92,6 +94,25 @@ def nrmse_line(res: IdentifyResult, window: tuple[float, float], held: bool) -> 
 def timing(res: IdentifyResult) -> str:
     return (f"{res.n_solves} solves, {1e3 * res.solve_wall_s / max(res.n_solves, 1):.0f} ms "
             f"each, {res.wall_s:.1f} s in all")
+
+
+def gains_case(tag: str, title: str, rec: Path, start: Path, free: list[str], weight: float,
+               truth: dict[str, Any], held: dict[str, float] | None = None) -> IdentifyResult:
+    """D, D2, D3: experiment I with the gains free; each gain (and its section's stiffness,
+    where fitted) against the truth, and the correlation warnings."""
+    d = identify([load_measured(rec)], start, free, accel_weight=weight, held=held)
+    print(f"\n{tag}. {title}, bar accelerometers weight {weight:g}: " + timing(d))
+    phys = truth["plant"]["physics"]
+    for g in truth["gauges"]:
+        ch = g["channel"]
+        k = next((v.value for v in d.values if v.name == f"stiffness.{ch}_nm_per_rad"), None)
+        print(f"  gain {ch} {rel(d.value(f'gain.{ch}').value, g['gain_mv_per_rad'])}  "
+              "[<= 2 %]; stiffness " + (rel(k, phys[f"{ch}_nm_per_rad"]) if k is not None
+                                         else "held"))
+    for w in d.warnings:
+        if "correlation" in w:
+            print(f"  warning: {w}")
+    return d
 
 
 def independent_rollers(path: Path) -> Path:
@@ -545,47 +566,31 @@ def main() -> None:
     print("  " + plant_lash_sensitivity("mass-release-2", args.seed))
 
     for weight in (0.0, 1.0):
-        d = identify([load_measured(r1)], split, ["friction", "damping", "stiffness",
-                                                  "inertia.hub_kgm2", "gains"],
-                     accel_weight=weight)
-        print(f"\nD. experiment I, gauge gains free with stiffness and hub inertia (load-step "
-              f"start), bar accelerometers weight {weight:g}: " + timing(d))
-        for g in t1["gauges"]:
-            gv = d.value(f"gain.{g['channel']}").value
-            print(f"  gain {g['channel']} {rel(gv, g['gain_mv_per_rad'])}  [<= 2 %]")
+        d = gains_case("D", "experiment I, gauge gains free with stiffness and hub inertia "
+                       "(load-step start)", r1, split, ["friction", "damping", "stiffness",
+                                                        "inertia.hub_kgm2", "gains"],
+                       weight, t1)
         for g in t1["gauges"]:  # what the load step fixes: gain / stiffness
             ch = g["channel"]
             k = d.value(f"stiffness.{ch}_nm_per_rad").value
             ratio = (d.value(f"gain.{ch}").value / g["gain_mv_per_rad"]
                      * ph1[f"{ch}_nm_per_rad"] / k)
-            print(f"  {ch}: stiffness {rel(k, ph1[f'{ch}_nm_per_rad'])}; gain/true x "
-                  f"k_plant/k_twin = {ratio:.4f}")
-        names = [v.name for v in d.values]
-        for i, n in enumerate(names):
-            for j in range(i + 1, len(names)):
-                if abs(d.correlation[i, j]) > 0.9:
-                    print(f"  corr({n}, {names[j]}) = {d.correlation[i, j]:+.3f}")
+            print(f"  {ch}: gain/true x k_plant/k_twin = {ratio:.4f}")
 
-    # D2: what a rig's CAD gives (hub, torsion bar and flywheel inertias), the rest typical
-    tp, cad = truth_params(args.seed), args.dir / "cad-inertias.toml"
-    doc_cad = read_toml(spl)
-    for key in ("hub_kgm2", "torsion_bar_kgm2", "flywheel_kgm2"):
-        doc_cad["inertia"][key] = tp["inertia"][key]
-    write_params(cad, doc_cad)
+    # D2: what a rig's CAD gives (hub, torsion bar and flywheel inertias), the rest typical;
+    # D3: and the output shaft's stiffness from its geometry (G J / L), held with --set
+    tp = truth_params(args.seed)
+    cad = {f"inertia.{key}": tp["inertia"][key]
+           for key in ("hub_kgm2", "torsion_bar_kgm2", "flywheel_kgm2")}
+    shaft = {"stiffness.output_shaft_nm_per_rad": tp["stiffness"]["output_shaft_nm_per_rad"]}
     for weight in (0.0, 1.0):
-        d2 = identify([load_measured(r1)], cad, ["friction", "damping", "stiffness", "gains"],
-                      accel_weight=weight)
-        print(f"\nD2. as D from A3's structure with the rig's hub, bar and flywheel inertias "
-              f"known (no hub inertia free), accelerometers weight {weight:g}: " + timing(d2))
-        for g in t1["gauges"]:
-            ch = g["channel"]
-            gv = d2.value(f"gain.{ch}").value
-            k = d2.value(f"stiffness.{ch}_nm_per_rad").value
-            print(f"  gain {ch} {rel(gv, g['gain_mv_per_rad'])}  [<= 2 %]; stiffness "
-                  f"{rel(k, ph1[f'{ch}_nm_per_rad'])}")
-        for w in d2.warnings:
-            if "correlation" in w:
-                print(f"  warning: {w}")
+        gains_case("D2", "as D from A3's structure with the rig's hub, bar and flywheel "
+                   "inertias known (--set; no hub inertia free)", r1, spl,
+                   ["friction", "damping", "stiffness", "gains"], weight, t1, cad)
+    gains_case("D3", "D2 with the output shaft's stiffness known too (--set)", r1, spl,
+               ["friction", "damping", "stiffness.axle_left_nm_per_rad",
+                "stiffness.axle_right_nm_per_rad", "stiffness.tyre_nm_per_rad", "gains"],
+               0.0, t1, {**cad, **shaft})
 
 
 if __name__ == "__main__":

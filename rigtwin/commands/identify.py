@@ -28,14 +28,18 @@ lashes need a test that reaches the far flank (refused otherwise, also when expe
 clunk is single-sided): a rocking test (its free response after the hands-off, fitted
 with the twin's state there, reported as state.*; the lash and stiffening groups); the
 splines of [[extra_clearance]] tables are lashes too (a rocking test fixes the pawl and
-final-drive sum better than the split: the sum at the ring gear is reported); the mean load
-and the gauge offsets from the static levels; gains together with the stiffnesses
-(correlation reported), and only as accurate as the start file's inertias (hub, torsion
-bar, flywheel): one scale on all inertias, stiffnesses and damping reads the same.
+final-drive sum far better than the split: the sum at the ring gear is reported; hold one
+with --set if the split matters); the mean load and the gauge offsets from the static
+levels; gains together with the stiffnesses (correlation reported), and only as accurate as
+the start file's inertias (hub, torsion bar, flywheel): one scale on all inertias,
+stiffnesses and damping reads the same. Experiment I does not excite the output shaft's own
+mode: its gain comes out with its stiffness held (--set).
 
 examples:
   rigtwin identify drop1.mcap --free friction,damping,stiffness --out rig-identified.toml
   rigtwin identify drop1.mcap --hold-out drop2.mcap --report fit.png --out rig-id.toml
+  rigtwin identify drop1.mcap --free friction,damping,stiffness,gains \\
+      --set stiffness.output_shaft_nm_per_rad=41900 --out rig-id.toml   # a known shaft
   rigtwin replay drop2.mcap --params rig-id.toml          # the identified twin against a test
 """
 
@@ -60,6 +64,18 @@ def _weight(text: str) -> float:
     return w
 
 
+def _held(text: str) -> tuple[str, float]:
+    key, sep, value = text.partition("=")
+    try:
+        v = float(value)
+    except ValueError:
+        v = math.nan
+    if not sep or not key.strip() or not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected KEY=VALUE with a number, e.g. "
+                                         "stiffness.output_shaft_nm_per_rad=41900")
+    return key.strip(), v
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rigtwin identify", description="Fit rig parameters to recorded tests (scipy "
@@ -73,6 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start parameter file (default: the shipped rig.toml)")
     p.add_argument("--free", default="friction,damping",
                    help="comma-separated groups or keys to fit (default: %(default)s)")
+    p.add_argument("--set", type=_held, action="append", default=[], metavar="KEY=VALUE",
+                   dest="held", help="hold a value known from elsewhere (CAD, a torsion test, "
+                   "a lash check) through the fit: a parameter-file key, or gain.<channel> "
+                   "(mV/rad) as a known gauge calibration; repeatable")
     p.add_argument("--window", type=_window, default=(0.0, 4.0), metavar="START:END",
                    help="fit window in s after the release (default: 0:4)")
     p.add_argument("--hold-out", type=Path, nargs="+", default=[], metavar="REC",
@@ -141,7 +161,7 @@ def _run(args: argparse.Namespace) -> int:
     with progress_bar("identify", unit="solve", quiet=args.quiet) as update:
         res = identify(recs, Path(start), free, window_s=args.window, hold_out=held,
                        gauges=dict(rig.gauges) if rig is not None else None, progress=update,
-                       accel_weight=args.accel_weight)
+                       accel_weight=args.accel_weight, held=dict(args.held))
     write_params(args.out, res.document, identified_header(res, str(start)))
     try:  # the normal validating loader: what replay/live --params will do
         get_model("rig", args.out)

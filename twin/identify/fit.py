@@ -47,8 +47,10 @@ from __future__ import annotations
 
 import itertools
 import math
+import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -74,8 +76,10 @@ from twin.identify.params import (
     file_value,
     group_of,
     lash_clearance,
+    split_held,
     state_name,
     with_values,
+    write_params,
 )
 from twin.identify.results import (
     ChannelFit,
@@ -273,6 +277,19 @@ def _cycles(d: FitData, twist: dict[str, FloatArray], gain: float) -> CycleCompa
                         tuple(m["cycle_damping_ratio"][:3]), tuple(s["cycle_damping_ratio"][:3]))
 
 
+def separate_advice(a: str, b: str) -> str:
+    """What separates two values the data cannot: one of them held at a value known from
+    elsewhere (``--set``), the kind of measurement named where it is standard."""
+    gain, other = (a, b) if a.startswith("gain.") else (b, a)
+    if gain.startswith("gain.") and other == f"stiffness.{gain[5:]}_nm_per_rad":
+        # a dead-weight load fixes only gain / stiffness, as the static level already does
+        return (f"hold one at a known value: --set {other}=... (the shaft's torsional "
+                f"stiffness G J / L, from its geometry or a torsion test) or --set {gain}=... "
+                "(mV/rad: a shunt calibration times the shaft's shear strain per radian of "
+                "twist, r / L)")
+    return f"hold one at a value known from elsewhere (--set {a}=... or --set {b}=...)"
+
+
 def free_parameters(names: Sequence[str], doc: dict[str, Any], source: str,
                     gains0: dict[str, float]) -> list[FreeParameter]:
     out = []
@@ -301,9 +318,13 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
              window_s: tuple[float, float] = (0.0, 4.0), hold_out: Sequence[MeasuredTest] = (),
              gauges: dict[str, GaugeCalibration] | None = None, grid_dt_s: float = 0.005,
              max_nfev: int = 30, progress: Callable[[int], None] | None = None,
-             accel_weight: float = 0.0) -> IdentifyResult:
+             accel_weight: float = 0.0, held: Mapping[str, float] | None = None
+             ) -> IdentifyResult:
     """Fit ``free`` parameters (groups or names, :data:`twin.identify.params.GROUPS`) of the rig
     parameter file ``start_params`` to ``recordings`` (see the module doc).
+
+    ``held``: values known from elsewhere, set before the fit and held through it (file keys,
+    or ``gain.<channel>`` as a known gauge calibration; :func:`~twin.identify.params.split_held`).
 
     ``accel_weight``: weight of each bar accelerometer in the cost against a bridge channel's
     (0: not used; see :mod:`twin.identify.simulate`).
@@ -325,7 +346,29 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
         uninformed.append(f"{name}: refused: no recording of {' or '.join(exps)} ({why})")
     else:
         raise IdentifyError("--free: nothing left to fit (" + "; ".join(uninformed) + ")")
-    doc = read_toml(start_params)
+    doc, held_gains = split_held(read_toml(start_params), dict(held or {}), list(free),
+                                 str(start_params))
+    if held_gains:
+        gauges = {**(gauges or {}), **{
+            ch: (replace(gauges[ch], gain_mv_per_rad=g, source="--set") if gauges and ch in gauges
+                 else GaugeCalibration(ch, g, None, "--set")) for ch, g in held_gains.items()}}
+    with tempfile.TemporaryDirectory(prefix="rigtwin-held-") as tmp:
+        if held:  # the set-ups read a file: the start with the held values
+            start_params = Path(tmp) / "start.toml"
+            write_params(start_params, doc)
+        result = _identify(recordings, start_params, doc, free, window_s, hold_out, gauges,
+                           grid_dt_s, max_nfev, progress, accel_weight)
+    return replace(result, held=tuple((k, float(v)) for k, v in (held or {}).items()),
+                   wall_s=time.perf_counter() - wall0)
+
+
+def _identify(recordings: Sequence[MeasuredTest], start_params: Path, doc: dict[str, Any],
+              free: Sequence[str], window_s: tuple[float, float],
+              hold_out: Sequence[MeasuredTest], gauges: dict[str, GaugeCalibration] | None,
+              grid_dt_s: float, max_nfev: int, progress: Callable[[int], None] | None,
+              accel_weight: float) -> IdentifyResult:
+    """:func:`identify` once the held values are in ``doc`` (read from ``start_params``)."""
+    wall0 = time.perf_counter()
     data: list[FitData] = []
     held: list[FitData] = []
     gains0: dict[str, list[float]] = {ch: [] for ch in TWIST_CHANNELS}
@@ -419,7 +462,8 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
                     continue  # the state's modal amplitudes among themselves: no parameter
                 if abs(corr[i, j]) > CORR_LIMIT:
                     warnings.append(f"{params[i].name} and {params[j].name}: correlation "
-                                    f"{corr[i, j]:+.3f}; the data cannot separate them")
+                                    f"{corr[i, j]:+.3f}; the data cannot separate them: "
+                                    + separate_advice(params[i].name, params[j].name))
         if any(p.is_gain for p in params):
             warnings.append(GAIN_SCALE_WARNING)
         v_hat = values_of(params, u_hat)
@@ -480,6 +524,7 @@ def identified_header(result: IdentifyResult, start: str) -> str:
             continue
         lines.append(f"#   {v.name} = {v.value:.6g} +- {v.se:.3g} (start {v.start:.6g}; "
                      f"{', '.join(v.informed_by) or 'none'})")
+    lines += [f"#   {name} = {v:.6g} (held at a known value: --set)" for name, v in result.held]
     gains = [v for v in result.values if v.group == "gains"]
     if gains:
         lines.append("# gauge gains are not model parameters: give them to replay in a rig file "

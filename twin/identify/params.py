@@ -190,6 +190,38 @@ def _extra_table(doc: dict[str, Any], name: str, source: str) -> dict[str, Any]:
                         f"[[extra_clearance]] named {clearance!r} with a lash_deg")
 
 
+def split_held(doc: dict[str, Any], held: dict[str, float], free: list[str], source: str
+               ) -> tuple[dict[str, Any], dict[str, float]]:
+    """``--set``: values known from elsewhere (CAD, a torsion test, a dial-gauge lash check, a
+    shunt calibration) held through the fit. Returns the start document with the held model
+    values set and the held gauge gains (channel -> mV/rad). Raises :class:`IdentifyError`
+    naming the key: not a key of ``source`` nor a gain, not finite (or not positive, for a
+    model value), or also in ``free``."""
+    fitted = set(expand(free, doc))
+    model: dict[str, float] = {}
+    gains: dict[str, float] = {}
+    for name, v in held.items():
+        if name in fitted:
+            raise IdentifyError(f"--set {name}: also free (--free); a value is held or fitted")
+        if name.startswith("gain."):
+            if name not in GROUPS["gains"]:
+                raise IdentifyError(f"--set {name}: no such gauge; the gains are "
+                                    f"{', '.join(GROUPS['gains'])}")
+            if not (math.isfinite(v) and v != 0):
+                raise IdentifyError(f"--set {name}={v:g}: a gain must be finite and non-zero")
+            gains[name.split(".", 1)[1]] = float(v)
+            continue
+        try:
+            file_value(doc, name, source)
+        except IdentifyError as exc:
+            raise IdentifyError(f"--set {name}: not a key of the parameter file {source} nor "
+                                "a gain (gain.<channel>)") from exc
+        if not (math.isfinite(v) and v > 0):
+            raise IdentifyError(f"--set {name}={v:g}: must be finite and > 0")
+        model[name] = float(v)
+    return with_values(doc, model), gains
+
+
 def state_name(recording: int, j: int) -> str:
     """The name of a rocking test's state value ``j`` (recording index in the fit's data)."""
     return f"{STATE_PREFIX}{recording}.{j}"

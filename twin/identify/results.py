@@ -78,6 +78,7 @@ class IdentifyResult:
     traces: tuple[Trace, ...] = field(repr=False, default=())
     # combinations the data fix better than their parts (twin.identify.combined); not file keys
     combined: tuple[FittedValue, ...] = ()
+    held: tuple[tuple[str, float], ...] = ()  # values known from elsewhere, held (--set)
 
     def value(self, name: str) -> FittedValue:
         return next(v for v in self.values if v.name == name)
@@ -85,6 +86,7 @@ class IdentifyResult:
     def to_dict(self) -> dict[str, Any]:
         return {
             "values": [v.to_dict() for v in self.values],
+            "held": dict(self.held),
             "combined": [v.to_dict() for v in self.combined],
             "correlation": self.correlation.tolist(),
             "nrmse": [{"recording": c.recording, "channel": c.channel,

@@ -38,6 +38,7 @@ from twin.identify.params import (
     expand,
     file_value,
     group_of,
+    split_held,
     with_values,
     write_params,
 )
@@ -203,10 +204,12 @@ def test_cli_writes_json_and_refuses_to_overwrite(
         capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "cli.toml"
     argv = ["identify", str(recorded[0]), "--free", "friction", "--window", "0:1",
-            "--out", str(out), "--json", "-q"]
+            "--set", "inertia.hub_kgm2=0.45", "--out", str(out), "--json", "-q"]
     assert main(argv) == 0
     res = json.loads(capsys.readouterr().out)
     assert [v["name"] for v in res["values"]] == [FRICTION_KEY] and res["n_solves"] > 2
+    assert res["held"] == {"inertia.hub_kgm2": 0.45}
+    assert tomllib.loads(out.read_text())["inertia"]["hub_kgm2"] == 0.45
     get_model("rig", out)
     assert main(argv) == 1
     err = capsys.readouterr().err
@@ -220,6 +223,13 @@ def test_cli_writes_json_and_refuses_to_overwrite(
     assert main(["identify", str(recorded[0]), "--accel-weight", "-1", "--out",
                  str(tmp_path / "z.toml")]) == 2
     assert "--accel-weight" in capsys.readouterr().err
+    assert main(["identify", str(recorded[0]), "--set", "hub", "--out",
+                 str(tmp_path / "s.toml")]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err
+    assert main(["identify", str(recorded[0]), "--set", "inertia.nope_kgm2=1", "--out",
+                 str(tmp_path / "s.toml")]) == 1
+    err = capsys.readouterr().err
+    assert "--set inertia.nope_kgm2" in err and err.count("\n") == 1
 
 
 @pytest.fixture(scope="module")
@@ -304,6 +314,44 @@ def test_free_gains_are_fixed_only_over_their_stiffness(
         # while a gain traded against stiffness (5-7 % here) fails
         assert ratio == pytest.approx(1.0, abs=0.01), ch
     assert GAIN_SCALE_WARNING in res.warnings  # the scale comes from the file's inertias
+    # the output shaft's own mode is not excited: its gain and stiffness trade exactly, and the
+    # warning says what separates them
+    assert any("gain.output_shaft" in w and "--set stiffness.output_shaft_nm_per_rad" in w
+               for w in res.warnings), res.warnings
+
+
+def test_a_held_shaft_stiffness_gives_the_output_shafts_gain(
+        recorded: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
+    """--set: the output shaft's stiffness known (its geometry, a torsion test) is held, and
+    the load step then fixes the gain itself: gain / stiffness is what it fixes, to ~1 %."""
+    truth = recorded[1]
+    k_shaft = truth["plant"]["physics"]["output_shaft_nm_per_rad"]
+    start = independent_rollers(tmp_path / "split.toml")
+    key = "stiffness.output_shaft_nm_per_rad"
+    res = identify([load_measured(recorded[0])], start,
+                   ["friction", "damping", "stiffness.axle_left_nm_per_rad",
+                    "stiffness.axle_right_nm_per_rad", "gains"], window_s=WINDOW,
+                   held={key: k_shaft})
+    gain = next(g["gain_mv_per_rad"] for g in truth["gauges"] if g["channel"] == "output_shaft")
+    assert res.value("gain.output_shaft").value == pytest.approx(gain, rel=0.01)
+    assert res.document["stiffness"]["output_shaft_nm_per_rad"] == k_shaft
+    assert res.held == ((key, k_shaft),) and all(v.name != key for v in res.values)
+    assert f"{key} = {k_shaft:.6g} (held" in identified_header(res, str(start))
+
+
+def test_held_values_are_checked_before_the_fit() -> None:
+    doc = read_toml(DEFAULT_RIG_PARAMS)
+    out, gains = split_held(doc, {"inertia.hub_kgm2": 0.5, "gain.axle_left": -1200.0},
+                            ["friction"], "rig.toml")
+    assert out["inertia"]["hub_kgm2"] == 0.5 and gains == {"axle_left": -1200.0}
+    assert doc["inertia"]["hub_kgm2"] != 0.5  # the caller's document untouched
+    for held, free, what in (({"inertia.nope_kgm2": 1.0}, [], "inertia.nope_kgm2: not a key"),
+                             ({"gain.pinion": 1.0}, [], "gain.pinion: no such gauge"),
+                             ({"inertia.hub_kgm2": -1.0}, [], "must be finite and > 0"),
+                             ({"gain.axle_left": 0.0}, [], "non-zero"),
+                             ({"friction.torque_nm": 2.0}, ["friction"], "also free")):
+        with pytest.raises(IdentifyError, match=what):
+            split_held(doc, held, free, "rig.toml")
 
 
 def test_lash_refinement_leaves_the_coarse_grid_on_a_rippled_cost() -> None:
