@@ -25,6 +25,11 @@ FloatArray = NDArray[np.float64]
 
 PAWL_LASH, FINAL_DRIVE_LASH = GROUPS["lash"]  # the core file's two lashes
 LASH_AT_RING = "lash.pawl_and_final_drive_at_ring_deg"
+SPLIT_WARNING = (
+    f"{PAWL_LASH} and {FINAL_DRIVE_LASH}: the recordings fix their sum at the ring gear "
+    f"({LASH_AT_RING}) far better than the split between them; on emulated rigs with a known "
+    "truth the split came out 30 % and more off while the sum and the fit were good: hold one "
+    "at a measured value (--set, e.g. from a dial-gauge lash check) if the split matters")
 
 
 def pawl_at_ring_deg(doc: dict[str, Any], pawl_lash_m: float) -> float:
@@ -58,3 +63,9 @@ def combined_values(params: Sequence[FreeParameter], u_hat: FloatArray, cov_u: F
     return (FittedValue(LASH_AT_RING, "lash", per_m * pawl.start + fd.start,
                         per_m * pawl.value + fd.value, math.sqrt(max(var, 0.0)),
                         tuple(dict.fromkeys((*pawl.informed_by, *fd.informed_by)))),)
+
+
+def split_warnings(combined: Sequence[FittedValue]) -> tuple[str, ...]:
+    """The warning that goes with a reported lash sum (:data:`SPLIT_WARNING`): the two values
+    it adds up are fitted, and only the sum is well fixed."""
+    return (SPLIT_WARNING,) if any(v.name == LASH_AT_RING for v in combined) else ()

@@ -63,7 +63,7 @@ from twin.analysis.metrics import per_cycle
 from twin.analysis.replay import TwinSetup, twin_setup
 from twin.analysis.rigfile import GaugeCalibration
 from twin.analysis.testrun import TWIST_CHANNELS
-from twin.identify.combined import combined_values
+from twin.identify.combined import combined_values, split_warnings
 from twin.identify.params import (
     FRICTION_KEY,
     GAIN_SCALE_WARNING,
@@ -503,15 +503,17 @@ def _identify(recordings: Sequence[MeasuredTest], start_params: Path, doc: dict[
                                     _calibrated(d, tw1, g1), tw0, tw1))
     finally:
         model.close()
+    combined = combined_values(params, u_hat, cov, fitted, doc)
     return IdentifyResult(
         values=fitted, correlation=corr, nrmse=tuple(fits), cycles=tuple(cycles),
-        warnings=tuple(warnings), refused=tuple(refused), recordings=tuple(names),
+        warnings=(*warnings, *split_warnings(combined)), refused=tuple(refused),
+        recordings=tuple(names),
         held_out=tuple(d.measured.source for d in held), cost_before=cost_before,
         cost_after=float(0.5 * r_hat @ r_hat), n_solves=model.n_solves,
         solve_wall_s=model.solve_wall_s, wall_s=time.perf_counter() - wall0,
         setup_solves=model.setup_solves,
         document=with_values(doc, v_hat), traces=tuple(traces),
-        combined=combined_values(params, u_hat, cov, fitted, doc))
+        combined=combined)
 
 
 def identified_header(result: IdentifyResult, start: str) -> str:

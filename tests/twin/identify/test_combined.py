@@ -11,8 +11,10 @@ from twin.identify.combined import (
     FINAL_DRIVE_LASH,
     LASH_AT_RING,
     PAWL_LASH,
+    SPLIT_WARNING,
     combined_values,
     pawl_at_ring_deg,
+    split_warnings,
 )
 from twin.identify.params import FreeParameter
 from twin.identify.results import FittedValue
@@ -68,3 +70,12 @@ def test_nothing_without_both_lashes_and_no_error_without_information() -> None:
     cov[2, 2] = np.nan  # a lash the data carry no information on
     (lash,) = combined_values(params, u, cov, fitted, doc)
     assert lash.se == math.inf
+
+
+def test_a_reported_sum_comes_with_the_split_warning() -> None:
+    sum_ = FittedValue(LASH_AT_RING, "lash", 2.0, 2.1, 0.01, ("rocking.mcap",))
+    other = FittedValue(PAWL_LASH, "lash", 0.0038, 0.004, 1e-4, ("rocking.mcap",))
+    assert split_warnings((sum_,)) == (SPLIT_WARNING,)
+    assert split_warnings((other,)) == () == split_warnings(())
+    assert PAWL_LASH in SPLIT_WARNING and FINAL_DRIVE_LASH in SPLIT_WARNING
+    assert "--set" in SPLIT_WARNING
