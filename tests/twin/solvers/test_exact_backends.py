@@ -243,7 +243,7 @@ def test_a_changed_peak_search_module_flushes_the_kernels_disk_cache() -> None:
     cache = getattr(kernel.run_loop, "_cache", None)
     if cache is None or not hasattr(cache, "cache_path"):
         pytest.skip("numba's cache internals moved; the guard is a no-op")
-    kernel._refresh_stale_cache()
-    marker = Path(cache.cache_path) / "kernel.peaks-digest"
+    kernel.refresh_peaks_cache()
+    marker = Path(cache.cache_path) / kernel.PEAKS_DIGEST
     want = hashlib.blake2b(Path(peaks.__file__).read_bytes(), digest_size=16).hexdigest()
     assert marker.read_text() == want

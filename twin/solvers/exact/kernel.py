@@ -24,15 +24,15 @@ Only imported when numba is installed; :mod:`twin.solvers.exact.solver` keeps th
 
 from __future__ import annotations
 
-import hashlib
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
 
 from twin.solvers.exact import peaks as _peaks_module
+from twin.solvers.exact.kernelcache import refresh_stale_cache
 from twin.solvers.exact.peaks import output_peaks
 from twin.solvers.exact.regime import FrictionTables
 
@@ -581,28 +581,14 @@ def run_peaks(
     return status
 
 
-def _refresh_stale_cache() -> None:
-    """Flush this module's on-disk numba cache when :mod:`twin.solvers.exact.peaks` changed.
-
-    numba keys a cached function on its own source file only, but run_loop compiles the peak
-    search of peaks.py into itself: without this a changed peaks.py would still run the old
-    code. The digest of peaks.py is kept beside numba's index; any failure leaves the cache as
-    it is (numba internals that moved, a read-only cache directory)."""
-    try:  # the cache attributes are numba internals (0.68): checked, never required
-        fns: tuple[Any, ...] = (run_loop, run_kernel, run_peaks)
-        caches = [f._cache for f in fns]
-        marker = Path(caches[0].cache_path) / "kernel.peaks-digest"
-        digest = hashlib.blake2b(Path(_peaks_module.__file__).read_bytes(),
-                                 digest_size=16).hexdigest()
-        if marker.is_file() and marker.read_text() == digest:
-            return
-        for c in caches:
-            c.flush()
-        marker.parent.mkdir(parents=True, exist_ok=True)
-        marker.write_text(digest)
-    except (AttributeError, OSError):
-        return
+PEAKS_DIGEST = "kernel.peaks-digest"  # beside numba's index: the peaks.py compiled in
 
 
-_refresh_stale_cache()
+def refresh_peaks_cache() -> None:
+    """Flush this module's numba cache if peaks.py changed since it was compiled: run_loop
+    compiles peaks.py's search into itself, and numba keys the cache on this file only."""
+    refresh_stale_cache((run_loop, run_kernel, run_peaks), Path(_peaks_module.__file__),
+                        PEAKS_DIGEST)
 
+
+refresh_peaks_cache()

@@ -9,7 +9,7 @@ Newton on y' (:func:`_segment_peak`), skipping a segment (or a block of it) whos
 beat the peak found so far. Nothing here does I/O.
 
 numba's on-disk cache of a compiled function is keyed on its own source file only, so the kernel
-module checks this file's stamp itself (``kernel._refresh_stale_cache``).
+module checks this file's stamp itself (:func:`twin.solvers.exact.kernel.refresh_peaks_cache`).
 """
 
 from __future__ import annotations
