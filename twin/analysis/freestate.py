@@ -36,6 +36,7 @@ FREE_MAX_HZ = 60.0  # above this the gauges see nothing that survives the window
 CONTINUATION = (0.125, 0.25, 0.5, 1.0)  # fractions of the window the fit grows through
 ROCKED_HANDS = tuple(np.geomspace(0.1, 8.0, 10))  # hand torques of the rocked starts / T_M
 ROCKED_CANDIDATES = 24  # states per simulated rocking, over its last cycle
+NO_LOAD_SCALE_NM = 30.0  # hand-torque scale of a model without a load (a powertrain model)
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,12 @@ def closest_free_response(system: System, solver: ExactSolver, torque_nm: FloatA
     return best, float(costs[best])
 
 
+def rocking_scale_nm(system: System) -> float:
+    """The torque a rocking's hand torques are scaled by: the mean load per side, or
+    :data:`NO_LOAD_SCALE_NM` for a model without a load (a powertrain model)."""
+    return system.load.mean_load_torque_nm if system.load is not None else NO_LOAD_SCALE_NM
+
+
 def rocked_start(system: System, solver: ExactSolver, torque_nm: FloatArray,
                  rows: Mapping[str, FloatArray], t_s: FloatArray,
                  measured_rad: Mapping[str, FloatArray], *, window_s: float = FREE_WINDOW_S
@@ -125,7 +132,7 @@ def rocked_start(system: System, solver: ExactSolver, torque_nm: FloatArray,
     before the simulated hands-off, ``runs``).
     """
     n = system.n_dof
-    mean_load = system.load.mean_load_torque_nm if system.load is not None else 30.0
+    mean_load = rocking_scale_nm(system)
     best: tuple[float, FloatArray, FloatArray, dict[str, float]] = (
         np.inf, np.zeros(n), np.zeros(n), {})
     for hand in ROCKED_HANDS:

@@ -58,7 +58,7 @@ from twin.analysis.calibration import (
     calibrate_with_gauges,
     nominal_sensor_map,
 )
-from twin.analysis.freestate import fit_free_state, rocked_start
+from twin.analysis.freestate import fit_free_state, rocked_start, rocking_scale_nm
 from twin.analysis.measured import ACCEL_MESSAGE, STRAIN_MESSAGE, MeasuredTest, describe
 from twin.analysis.metrics import compare
 from twin.analysis.onset import motion_onset
@@ -225,7 +225,7 @@ def rocking_setup(source: str, system: System, over: dict[str, Any], t_s: FloatA
 
         # the response jumps once the far flank is reached, so bisect (in log) rather than
         # scale: the last-cycle peak-to-peak grows monotonically with the hand torque
-        t_m = max(system.load.mean_load_torque_nm if system.load else 30.0, 1.0)
+        t_m = max(rocking_scale_nm(system), 1.0)
         lo, hi = math.log(0.05 * t_m), math.log(30.0 * t_m)
         for _ in range(ROCK_FIT_ITERATIONS):
             mid = 0.5 * (lo + hi)
