@@ -67,6 +67,7 @@ from twin.identify.params import write_params  # noqa: E402
 from twin.identify.rocking import rocking_twin  # noqa: E402
 from twin.identify.simulate import Simulations, fit_data  # noqa: E402
 from twin.model.paramfile import DEFAULT_RIG_PARAMS, read_toml  # noqa: E402
+from twin.model.structure import with_structure  # noqa: E402
 
 
 def recording(d: Path, experiment: str, seed: int) -> tuple[Path, dict[str, Any]]:
@@ -117,9 +118,7 @@ def gains_case(tag: str, title: str, rec: Path, start: Path, free: list[str], we
 
 def independent_rollers(path: Path) -> Path:
     """The shipped parameters with the flywheel set split by a soft shaft (0.06 Hz)."""
-    path.write_text(DEFAULT_RIG_PARAMS.read_text().replace(
-        "[damping]", "flywheel_shaft_nm_per_rad = 10.0\n\n[damping]", 1))
-    return path
+    return write_params(path, with_structure(read_toml(DEFAULT_RIG_PARAMS), ["split-rollers"]))
 
 
 def plant_lash_sensitivity(experiment: str, seed: int) -> str:
@@ -210,15 +209,8 @@ def rocking_lashes(args: argparse.Namespace, rig: Any, a_file: Path, p1: dict[st
 
 def with_splines(src: Path, path: Path) -> Path:
     """``src`` with the axle splines as clearances of their own and a stiffening tyre, at a
-    user's typical values (a 30-tooth side-gear spline, 0.45 deg, 3e5 N m/rad, 0.004 kg m2; a
-    tyre 60 % stiffer past 0.23 deg), not the plant's."""
-    tail = "".join(
-        f'\n[[extra_clearance]]\nname = "spline_{side}"\nshaft = "axle_{side}"\n'
-        "lash_deg = 0.45\nstiffness_nm_per_rad = 3.0e5\ninertia_kgm2 = 0.004\n"
-        for side in ("left", "right"))
-    path.write_text(src.read_text() + tail + "\n[tyre_stiffening]\nbreakpoint_rad = 0.004\n"
-                    "extra_stiffness_nm_per_rad = 8000.0\n")
-    return path
+    user's typical values (:mod:`twin.model.structure`), not the plant's."""
+    return write_params(path, with_structure(read_toml(src), ["splines", "stiffening-tyre"]))
 
 
 def rocking_descent(args: argparse.Namespace, rig: Any, start: Path | dict[str, Any],

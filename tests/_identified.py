@@ -15,7 +15,8 @@ from pathlib import Path
 from twin.analysis.measured import load_measured
 from twin.identify.fit import identified_header, identify
 from twin.identify.params import write_params
-from twin.model.paramfile import DEFAULT_RIG_PARAMS
+from twin.model.paramfile import DEFAULT_RIG_PARAMS, read_toml
+from twin.model.structure import with_structure
 
 RECORDINGS = Path(__file__).resolve().parents[1] / "recordings"
 FREE = ["friction", "damping", "stiffness.axle_left_nm_per_rad",
@@ -24,10 +25,8 @@ FREE = ["friction", "damping", "stiffness.axle_left_nm_per_rad",
 
 def independent_rollers(path: Path) -> Path:
     """The shipped parameters with the flywheel set split by a soft shaft (the emulator's plant
-    has one roller per side)."""
-    path.write_text(DEFAULT_RIG_PARAMS.read_text().replace(
-        "[damping]", "flywheel_shaft_nm_per_rad = 10.0\n\n[damping]", 1))
-    return path
+    has one roller per side): ``rigtwin model params --with split-rollers``."""
+    return write_params(path, with_structure(read_toml(DEFAULT_RIG_PARAMS), ["split-rollers"]))
 
 
 def identified_params(directory: Path) -> Path:

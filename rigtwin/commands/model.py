@@ -18,6 +18,10 @@ from daq.errors import OutputError
 from daq.outputs import add_force_argument, check_output
 from rigtwin.commands._common import run_reporting_errors
 from twin.errors import ExperimentError
+from twin.identify.params import dump_params
+from twin.model.paramfile import DEFAULT_RIG_PARAMS, read_toml
+from twin.model.structure import STRUCTURES, with_structure
+from twin.powertrain.models import get_model
 
 
 def _write_atomic(path: Path, text: str, force: bool = False) -> None:
@@ -60,8 +64,11 @@ def build_parser() -> argparse.ArgumentParser:
             "ODE solver."
         ),
         epilog=(
-            "example: rigtwin model export --model rig --experiment mass-release-2 --json rig.json"
+            "examples:\n"
+            "  rigtwin model export --model rig --experiment mass-release-2 --json rig.json\n"
+            "  rigtwin model params --with split-rollers,splines -o start.toml"
         ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = ap.add_subparsers(dest="action", required=True, metavar="ACTION")
     ex = sub.add_parser(
@@ -87,6 +94,29 @@ def build_parser() -> argparse.ArgumentParser:
         "--json", dest="out", required=True, metavar="OUT", help="output file ('-' for stdout)"
     )
     add_force_argument(ex, "OUT")
+    pa = sub.add_parser(
+        "params",
+        prog="rigtwin model params",
+        help="write a start parameter file for identify: the shipped rig plus structure",
+        description=(
+            "Write the shipped rig parameter file with structure your rig has and the paper's "
+            "does not, declared at typical values, as the start of 'rigtwin identify --params' "
+            "(which fits what the tests inform). Pieces: "
+            + "; ".join(f"{name}" for name in STRUCTURES) + " (see twin/model/structure.py)."
+        ),
+        epilog=(
+            "example: rigtwin model params --with split-rollers,splines,stiffening-tyre "
+            "-o start.toml"
+        ),
+    )
+    pa.add_argument("--with", dest="pieces", default="", metavar="PIECE,...",
+                    help=f"structure pieces, comma-separated: {', '.join(STRUCTURES)} "
+                    "(default: none, the shipped file's values)")
+    pa.add_argument("--params", type=Path, default=None,
+                    help="parameter file to add them to (default: the shipped rig.toml)")
+    pa.add_argument("-o", "--output", dest="out", required=True, metavar="OUT.toml",
+                    help="parameter file to write")
+    add_force_argument(pa, "OUT.toml")
     return ap
 
 
@@ -95,13 +125,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run_reporting_errors("model", lambda: _run(args))
 
 
+def _run_params(args: argparse.Namespace) -> int:
+    src = args.params or DEFAULT_RIG_PARAMS
+    check_output(args.out, force=args.force, inputs=[src], what="-o output")
+    pieces = [p.strip() for p in args.pieces.split(",") if p.strip()]
+    doc = with_structure(read_toml(Path(src)), pieces)
+    header = (f"# {src} with {', '.join(pieces) or 'no structure pieces'} at typical values "
+              "(rigtwin model params): a start for rigtwin identify --params\n\n")
+    text = dump_params(doc, header)
+    try:
+        _write_atomic(Path(args.out), text, args.force)
+    except FileExistsError:
+        raise OutputError(f"{args.out}: -o output already exists (created meanwhile); "
+                          "--force replaces it") from None
+    except OSError as exc:
+        raise OutputError(f"cannot write {args.out}: {exc.strerror}") from exc
+    get_model("rig", Path(args.out))  # what identify --params will load: fail here, not there
+    print(f"wrote {args.out}")
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
+    if args.action == "params":
+        return _run_params(args)
     if args.out != "-":
         inputs = [args.params] if args.params is not None else []
         # before building anything
         check_output(args.out, force=args.force, inputs=inputs, what="--json output")
     from twin.model.export import export_dict
-    from twin.powertrain.models import get_model
 
     options = {"with_bar": False} if args.no_bar else {}
     system = get_model(args.model, args.params, **options)
