@@ -2,10 +2,11 @@
 
 The three recordings are tests of one emulated rig (``recordings/README.md``). Each is replayed
 (``rigtwin replay``'s path: load-step gains, or the rest for the rocking test) with the shipped
-parameters, then with the parameters ``rigtwin identify`` learns from experiment I alone (the
-flywheel set split, friction, damping, axle and tyre stiffness and hub inertia free; the
-output shaft's stiffness held, experiment I fixes only its gain over it): NRMSE per channel
-over 1.0 and 1.4 s, load-step gains against the truth's, lash passages and the first
+parameters, then with the parameters ``rigtwin identify`` learns from experiment I alone, from
+two starts (``rigtwin model params``: the flywheel set split; and split with splines and a
+stiffening tyre at typical values), friction, damping, axle and tyre stiffness and hub inertia
+free, the output shaft's stiffness held (experiment I fixes only its gain over it): NRMSE per
+channel over 1.0 and 1.4 s, load-step gains against the truth's, lash passages and the first
 separation measured and simulated. The rocking test is also replayed cut at its hands-off (the
 paper's way: the state fitted to the free response). One core, about a minute.
 """
@@ -20,13 +21,13 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from identify import independent_rollers  # bench/identify.py, beside this script
-
 from twin.analysis.measured import load_measured
 from twin.analysis.replay import run_against_twin
 from twin.analysis.testrun import TWIST_CHANNELS, TestRun
 from twin.identify.fit import identify
 from twin.identify.params import write_params
+from twin.model.paramfile import DEFAULT_RIG_PARAMS, read_toml
+from twin.model.structure import with_structure
 
 RECORDINGS = Path(__file__).resolve().parents[1] / "recordings"
 FILES = ("mass-release-1", "mass-release-2", "rocking")
@@ -64,12 +65,17 @@ def main() -> None:
     seeds = {t["seed"] for t in truths.values()}
     print(f"shipped recordings of emulator rig seed {', '.join(map(str, sorted(seeds)))}")
     with tempfile.TemporaryDirectory() as tmp:
-        start = independent_rollers(Path(tmp) / "split.toml")
-        res = identify([load_measured(RECORDINGS / "mass-release-1.mcap")], start, FREE)
-        ident = Path(tmp) / "identified.toml"
-        write_params(ident, res.document)
-        print(f"identified from mass-release-1.mcap: {res.n_solves} solves, {res.wall_s:.1f} s")
-        for label, params in (("shipped parameters", None), ("identified from I", ident)):
+        files: list[tuple[str, Path | None]] = [("shipped parameters", None)]
+        for pieces in (["split-rollers"], ["split-rollers", "splines", "stiffening-tyre"]):
+            tag = "+".join(pieces)
+            start = write_params(Path(tmp) / f"{tag}.toml",
+                                 with_structure(read_toml(DEFAULT_RIG_PARAMS), pieces))
+            res = identify([load_measured(RECORDINGS / "mass-release-1.mcap")], start, FREE)
+            ident = write_params(Path(tmp) / f"identified-{tag}.toml", res.document)
+            print(f"identified from mass-release-1.mcap with {tag}: {res.n_solves} solves, "
+                  f"{res.wall_s:.1f} s")
+            files.append((f"identified from I ({tag})", ident))
+        for label, params in files:
             print(f"\n{label} (NRMSE axle L / axle R / output shaft):")
             for name in FILES:
                 run = run_against_twin(load_measured(RECORDINGS / f"{name}.mcap"),

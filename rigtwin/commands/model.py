@@ -11,7 +11,7 @@ import json
 import os
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from daq.errors import OutputError
@@ -24,18 +24,29 @@ from twin.model.structure import STRUCTURES, with_structure
 from twin.powertrain.models import get_model
 
 
-def _write_atomic(path: Path, text: str, force: bool = False) -> None:
-    """Write via a temporary file in the same directory so a failure leaves no half file;
-    without ``force`` it is linked into place, which fails rather than replace a file that
-    appeared meanwhile."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+def _write_atomic(path: Path, text: str, force: bool, what: str,
+                  check: Callable[[Path], object] | None = None) -> None:
+    """Write via a temporary file in the same directory so a failure leaves no half file (and
+    ``check`` of the temporary file, raising, leaves none at all); without ``force`` it is
+    linked into place, which fails rather than replace a file that appeared meanwhile."""
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise OutputError(f"cannot write {path}: {exc.strerror}") from exc
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
+        if check is not None:
+            check(Path(tmp))
         if force:
             os.replace(tmp, path)
         else:
             os.link(tmp, path)
+    except FileExistsError:
+        raise OutputError(f"{path}: {what} already exists (created meanwhile); --force "
+                          "replaces it") from None
+    except OSError as exc:
+        raise OutputError(f"cannot write {path}: {exc.strerror}") from exc
     finally:
         Path(tmp).unlink(missing_ok=True)
 
@@ -132,15 +143,9 @@ def _run_params(args: argparse.Namespace) -> int:
     doc = with_structure(read_toml(Path(src)), pieces)
     header = (f"# {src} with {', '.join(pieces) or 'no structure pieces'} at typical values "
               "(rigtwin model params): a start for rigtwin identify --params\n\n")
-    text = dump_params(doc, header)
-    try:
-        _write_atomic(Path(args.out), text, args.force)
-    except FileExistsError:
-        raise OutputError(f"{args.out}: -o output already exists (created meanwhile); "
-                          "--force replaces it") from None
-    except OSError as exc:
-        raise OutputError(f"cannot write {args.out}: {exc.strerror}") from exc
-    get_model("rig", Path(args.out))  # what identify --params will load: fail here, not there
+    # loaded as identify --params will load it before it is in place: fail here, not there
+    _write_atomic(Path(args.out), dump_params(doc, header), args.force, "-o output",
+                  check=lambda tmp: get_model("rig", tmp))
     print(f"wrote {args.out}")
     return 0
 
@@ -167,13 +172,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.out == "-":
         sys.stdout.write(text)
         return 0
-    try:
-        _write_atomic(Path(args.out), text, args.force)
-    except FileExistsError:
-        raise OutputError(f"{args.out}: --json output already exists (created meanwhile); "
-                          "--force replaces it") from None
-    except OSError as exc:
-        raise OutputError(f"cannot write {args.out}: {exc.strerror}") from exc
+    _write_atomic(Path(args.out), text, args.force, "--json output")
     return 0
 
 

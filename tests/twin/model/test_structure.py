@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -76,3 +77,11 @@ def test_cli_writes_a_start_file_and_refuses_to_overwrite(
     assert main(["model", "params", "--with", "nope", "-o", str(tmp_path / "x.toml")]) == 1
     err = capsys.readouterr().err
     assert "'nope'" in err and err.count("\n") == 1 and not (tmp_path / "x.toml").exists()
+    # a start the model does not load is refused before anything is written
+    bad = tmp_path / "bad.toml"
+    text = DEFAULT_RIG_PARAMS.read_text()
+    bad.write_text(re.sub(r"(?m)^axle_left_nm_per_rad = .*$", "axle_left_nm_per_rad = -1.0",
+                          text))
+    assert bad.read_text() != text
+    assert main(["model", "params", "--params", str(bad), "-o", str(tmp_path / "y.toml")]) == 1
+    assert "axle_left" in capsys.readouterr().err and not list(tmp_path.glob("*y.toml*"))
