@@ -461,6 +461,12 @@ def compare(
     lash_meas = lash_from_signals(t, measured_rad, rest_rad, o)
     lash_sim = lash_from_timeline(np.asarray(sim_state_t_s, dtype=float), sim_states,
                                   clearance_names, t_end, o)
+    if any(e in LASH_SIGNALS for e in clearance_names):
+        # like with like: the measured side sees the pawl and the final drive only (a spline
+        # of the twin separates first and silently, inside the gauged axle's load path)
+        seps = [c["t_s"] for c in lash_sim["crossings"]
+                if c["kind"] == "separation" and c["element"] in LASH_SIGNALS]
+        lash_sim["first_separation_t_s"] = min(seps) if seps else None
     sim_sel = after & np.all([np.isfinite(simulated_rad[c]) for c in simulated_rad], axis=0)
     lash_sim_sig = lash_from_signals(t, {c: np.where(sim_sel, v, np.nan)
                                          for c, v in simulated_rad.items()}, rest_rad, o)

@@ -476,10 +476,14 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
             axle_hz[ch] = modes.mode(name).frequency_hz
         except Exception:  # a model without named axle modes
             continue
+    # lashes only: a stiffness kink (the stiffening tyre) opens and closes no gap
+    kinks = {c.name for c in system.clearances if not c.counts_impacts}
+    lashes = [k for k, name in enumerate(result.clearance_names) if name not in kinks]
     comparison = compare(
         t_s, _masked(rad, clip), simulated, rest_rad=rest, model_first_mode_hz=first.frequency_hz,
         model_axle_mode_hz=axle_hz, sim_state_t_s=np.asarray(result.state_t_s) - shift,
-        sim_states=result.states, clearance_names=result.clearance_names,
+        sim_states=np.asarray(result.states)[:, lashes],
+        clearance_names=[result.clearance_names[k] for k in lashes],
     )
 
     events = _events(measured)

@@ -194,3 +194,23 @@ def test_compare_to_dict_is_json_with_the_contract_keys() -> None:
     # no axle mode in these signals (the band-pass rings at its edge only): NaN -> null
     assert d["axle_mode"]["axle_left"]["measured"]["hz"] is None
     assert d["first_mode"]["signal"] == "axle_left" and d["first_mode"]["model_hz"] == 1.44
+
+
+def test_simulated_first_separation_is_of_the_clearances_the_gauges_show() -> None:
+    """A twin's spline separates first, inside the gauged axle's load path, where the measured
+    side cannot see it: the separation compared is the pawl's or the final drive's."""
+    t = _t(-0.5, 3.0)
+    base = np.where(t < 0, 0.005, 0.0025 + 0.002 * _damped(np.clip(t, 0, None), 1.44, 0.14))
+    meas = {"axle_left": base, "axle_right": base * 1.01, "output_shaft": base * 0.16}
+    sim = {k: np.where(t >= 0, v * 0.98, np.nan) for k, v in meas.items()}
+    st = np.array([0.0, 0.04, 0.2, 0.6, 0.9, 1.2])
+    spline = [1, 0, 0, 1, 1, 1]
+    pawl = [1, 1, 0, 0, 1, 1]
+    fd = [1, 1, 1, 0, 0, 1]
+    c = compare(t, meas, sim, rest_rad=REST, model_first_mode_hz=1.44,
+                model_axle_mode_hz={"axle_left": 17.1, "axle_right": 17.6},
+                sim_state_t_s=st, sim_states=np.array([pawl, fd, spline]).T,
+                clearance_names=("parking_pawl", "final_drive", "spline_left"))
+    assert c.lash.simulated is not None
+    assert c.lash.simulated.count["spline_left"] == 2  # still counted and shown
+    assert c.lash.simulated.first_separation_t_s == pytest.approx(0.2)
