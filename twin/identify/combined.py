@@ -28,8 +28,9 @@ LASH_AT_RING = "lash.pawl_and_final_drive_at_ring_deg"
 SPLIT_WARNING = (
     f"{PAWL_LASH} and {FINAL_DRIVE_LASH}: the recordings fix their sum at the ring gear "
     f"({LASH_AT_RING}) far better than the split between them; on emulated rigs with a known "
-    "truth the split came out 30 % and more off while the sum and the fit were good: hold one "
-    "at a measured value (--set, e.g. from a dial-gauge lash check) if the split matters")
+    "truth the split came out 30-50 % off while the twist fitted well and the sum was within "
+    "4-20 %: hold one at a measured value (--set, e.g. from a dial-gauge lash check) if the "
+    "split matters")
 
 
 def pawl_at_ring_deg(doc: dict[str, Any], pawl_lash_m: float) -> float:
