@@ -352,23 +352,24 @@ def identify(recordings: Sequence[MeasuredTest], start_params: Path, free: Seque
         gauges = {**(gauges or {}), **{
             ch: (replace(gauges[ch], gain_mv_per_rad=g, source="--set") if gauges and ch in gauges
                  else GaugeCalibration(ch, g, None, "--set")) for ch, g in held_gains.items()}}
+    if not held:
+        return _identify(recordings, start_params, doc, free, window_s, hold_out, gauges,
+                         grid_dt_s, max_nfev, progress, accel_weight, wall0)
     with tempfile.TemporaryDirectory(prefix="rigtwin-held-") as tmp:
-        if held:  # the set-ups read a file: the start with the held values
-            start_params = Path(tmp) / "start.toml"
-            write_params(start_params, doc)
-        result = _identify(recordings, start_params, doc, free, window_s, hold_out, gauges,
-                           grid_dt_s, max_nfev, progress, accel_weight)
-    return replace(result, held=tuple((k, float(v)) for k, v in (held or {}).items()),
-                   wall_s=time.perf_counter() - wall0)
+        # the set-ups read a file: the start with the held values
+        start = write_params(Path(tmp) / "start.toml", doc)
+        result = _identify(recordings, start, doc, free, window_s, hold_out, gauges,
+                           grid_dt_s, max_nfev, progress, accel_weight, wall0)
+    return replace(result, held=tuple((k, float(v)) for k, v in held.items()))
 
 
 def _identify(recordings: Sequence[MeasuredTest], start_params: Path, doc: dict[str, Any],
               free: Sequence[str], window_s: tuple[float, float],
               hold_out: Sequence[MeasuredTest], gauges: dict[str, GaugeCalibration] | None,
               grid_dt_s: float, max_nfev: int, progress: Callable[[int], None] | None,
-              accel_weight: float) -> IdentifyResult:
-    """:func:`identify` once the held values are in ``doc`` (read from ``start_params``)."""
-    wall0 = time.perf_counter()
+              accel_weight: float, wall0: float) -> IdentifyResult:
+    """:func:`identify` once the held values are in ``doc`` (read from ``start_params``);
+    ``wall0`` is when the call began (the result's ``wall_s`` counts from there)."""
     data: list[FitData] = []
     held: list[FitData] = []
     gains0: dict[str, list[float]] = {ch: [] for ch in TWIST_CHANNELS}
