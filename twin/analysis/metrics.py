@@ -57,7 +57,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -323,10 +323,13 @@ def lash_from_signals(t_s: FloatArray, twists: Mapping[str, FloatArray],
 
 def lash_from_timeline(state_t_s: FloatArray, states: NDArray[np.int64],
                        clearance_names: Sequence[str], t_end_s: float,
-                       opts: CompareOptions = CompareOptions()) -> dict[str, Any]:
+                       opts: CompareOptions = CompareOptions(),
+                       first_separation_of: Collection[str] | None = None) -> dict[str, Any]:
     """Lash passages of the simulated contact timeline after the release (see module doc).
 
     ``state_t_s`` (k,) in seconds from the release, ``states`` (k, n_clearance).
+    ``first_separation_of``: the clearances whose separations count for
+    ``first_separation_t_s`` (None: all).
     """
     crossings: list[dict[str, Any]] = []
     intervals: dict[str, list[tuple[float, float]]] = {}
@@ -368,16 +371,18 @@ def lash_from_timeline(state_t_s: FloatArray, states: NDArray[np.int64],
             if b <= t_end_s:
                 crossings.append({"t_s": b, "element": element, "kind": "contact",
                                   "side": int(s_to)})
-    out = _lash_summary(crossings, intervals)
+    out = _lash_summary(crossings, intervals, first_separation_of)
     out["count_raw"] = raw_count
     return out
 
 
 def _lash_summary(crossings: list[dict[str, Any]],
-                  intervals: Mapping[str, list[tuple[float, float]]]) -> dict[str, Any]:
+                  intervals: Mapping[str, list[tuple[float, float]]],
+                  first_separation_of: Collection[str] | None = None) -> dict[str, Any]:
     crossings.sort(key=lambda c: c["t_s"])
     count = {e: sum(1 for c in crossings if c["element"] == e) for e in intervals}
-    seps = [c["t_s"] for c in crossings if c["kind"] == "separation"]
+    seps = [c["t_s"] for c in crossings if c["kind"] == "separation"
+            and (first_separation_of is None or c["element"] in first_separation_of)]
     # a passage is double-sided when it leaves one flank and closes on the other
     passages: list[tuple[float, float, bool]] = []
     by_element: dict[str, str] = {}
@@ -459,14 +464,11 @@ def compare(
     after = t >= 0
     t_end = float(t[-1])
     lash_meas = lash_from_signals(t, measured_rad, rest_rad, o)
+    # like with like: the measured side sees the pawl and the final drive only (a spline of
+    # the twin separates first and silently, inside the gauged axle's load path)
+    seen = LASH_SIGNALS if any(e in LASH_SIGNALS for e in clearance_names) else None
     lash_sim = lash_from_timeline(np.asarray(sim_state_t_s, dtype=float), sim_states,
-                                  clearance_names, t_end, o)
-    if any(e in LASH_SIGNALS for e in clearance_names):
-        # like with like: the measured side sees the pawl and the final drive only (a spline
-        # of the twin separates first and silently, inside the gauged axle's load path)
-        seps = [c["t_s"] for c in lash_sim["crossings"]
-                if c["kind"] == "separation" and c["element"] in LASH_SIGNALS]
-        lash_sim["first_separation_t_s"] = min(seps) if seps else None
+                                  clearance_names, t_end, o, first_separation_of=seen)
     sim_sel = after & np.all([np.isfinite(simulated_rad[c]) for c in simulated_rad], axis=0)
     lash_sim_sig = lash_from_signals(t, {c: np.where(sim_sel, v, np.nan)
                                          for c, v in simulated_rad.items()}, rest_rad, o)
