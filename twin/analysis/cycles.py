@@ -32,7 +32,7 @@ def simulated_cycles(result: SimulationResult, channel: str, *, system: System |
     """
     opts = CompareOptions() if opts is None else opts
     t = result.t_s - t_release_s
-    kinks = {c.name for c in system.clearances if not c.counts_impacts} if system else set()
+    kinks = system.stiffness_kinks if system else frozenset()
     keep = [k for k, name in enumerate(result.clearance_names) if name not in kinks]
     lash = lash_from_timeline(result.state_t_s - t_release_s, result.states[:, keep],
                               [result.clearance_names[k] for k in keep], float(t[-1]), opts)

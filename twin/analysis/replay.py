@@ -477,7 +477,7 @@ def run_against_twin(measured: MeasuredTest, *, model: str = "rig",
         except Exception:  # a model without named axle modes
             continue
     # lashes only: a stiffness kink (the stiffening tyre) opens and closes no gap
-    kinks = {c.name for c in system.clearances if not c.counts_impacts}
+    kinks = system.stiffness_kinks
     lashes = [k for k, name in enumerate(result.clearance_names) if name not in kinks]
     comparison = compare(
         t_s, _masked(rad, clip), simulated, rest_rad=rest, model_first_mode_hz=first.frequency_hz,

@@ -213,6 +213,12 @@ class System:
         return len(self.dof_names)
 
     @property
+    def stiffness_kinks(self) -> frozenset[str]:
+        """The clearances that are stiffness kinks (``counts_impacts`` False, e.g. a stiffening
+        tyre), not lashes: no impacts, no lash passages."""
+        return frozenset(c.name for c in self.clearances if not c.counts_impacts)
+
+    @property
     def full_dof_names(self) -> tuple[str, ...]:
         """The unconstrained coordinate names (``dof_names`` unless constrained)."""
         return self.reduction.full_dof_names if self.reduction is not None else self.dof_names

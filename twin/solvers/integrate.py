@@ -296,7 +296,7 @@ def result_from_raw(system: System, solver: str, t: FloatArray, raw: RawResult) 
         len(names), system.n_dof
     )
     events = tuple(_event(names, e) for e in raw.events)
-    kinks = {c.name for c in system.clearances if not c.counts_impacts}
+    kinks = system.stiffness_kinks
     impacts = tuple(
         Impact(e.t_s, e.element, e.side, e.rel_velocity_m_per_s)
         for e in events
