@@ -113,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
             "Write the shipped rig parameter file with structure your rig has and the paper's "
             "does not, declared at typical values, as the start of 'rigtwin identify --params' "
             "(which fits what the tests inform). Pieces: "
-            + "; ".join(f"{name}" for name in STRUCTURES) + " (see twin/model/structure.py)."
+            + "; ".join(STRUCTURES) + " (see twin/model/structure.py)."
         ),
         epilog=(
             "example: rigtwin model params --with split-rollers,splines,stiffening-tyre "
